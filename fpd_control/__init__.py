@@ -1,0 +1,58 @@
+"""fpd_control: fully probabilistic design (FPD) of randomised controllers on python-control.
+
+Global FPD (:func:`dfpd`, :func:`fpd_design`), the randomised controller as a
+``control.StateSpace`` (:class:`FPDController`), the KL rate it minimises
+(:func:`kl_rate`), Monte-Carlo simulation (:func:`simulate`), distributed FPD by message
+passing (:class:`DistributedFPD`) and coupled map lattices (:func:`coupled_map_lattice`).
+
+The conventional import is ``import fpd_control as fpd``.
+"""
+
+from .controller import FPDController, create_fpd_iosystem, fpd_controller
+from .design import FPDDesign, dfpd, fpd_design
+from .distributed import DistributedFPD, Subsystem
+from .errors import (
+    ConvergenceWarning,
+    DesignError,
+    FPDArgumentError,
+    FPDDimensionError,
+    FPDError,
+    FPDValueError,
+    NotStabilizableError,
+)
+from .evaluation import kl_rate
+from .lattice import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
+from .simulation import SimulationResult, simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    # global design
+    "dfpd",
+    "fpd_design",
+    "FPDDesign",
+    # randomised controller
+    "FPDController",
+    "fpd_controller",
+    "create_fpd_iosystem",
+    # evaluation and simulation
+    "kl_rate",
+    "simulate",
+    "SimulationResult",
+    # distributed design
+    "Subsystem",
+    "DistributedFPD",
+    # coupled map lattices
+    "coupled_map_lattice",
+    "cml_jacobian",
+    "cml_fixed_point",
+    "pinning_matrix",
+    # errors
+    "FPDError",
+    "FPDArgumentError",
+    "FPDDimensionError",
+    "FPDValueError",
+    "NotStabilizableError",
+    "DesignError",
+    "ConvergenceWarning",
+]
