@@ -1,0 +1,270 @@
+"""Tests of fpd_control.simulation: the vectorised Monte-Carlo simulator."""
+
+import dataclasses
+
+import control
+import numpy as np
+import pytest
+
+import fpd_control as fpd
+from fpd_control.evaluation import stationary_covariance
+
+A = np.array([[1.2, 0.3, 0.0], [0.0, 0.8, 0.5], [0.1, 0.0, 1.05]])
+B = np.array([[1.0, 0.0], [0.0, 0.0], [0.2, 1.0]])
+SIGMA = np.diag([0.2, 0.1, 0.3])
+GAMMA = np.array([[0.4, 0.1], [0.1, 0.3]])
+NOISE = np.array([[0.05, 0.01, 0.0], [0.01, 0.08, 0.0], [0.0, 0.0, 0.02]])
+X0 = np.array([1.0, -0.5, 0.25])
+
+
+@pytest.fixture(scope="module")
+def loop():
+    return fpd.create_fpd_iosystem(A, B, SIGMA, GAMMA, noise_cov=NOISE)
+
+
+@pytest.fixture(scope="module")
+def offset_loop():
+    return fpd.create_fpd_iosystem(A, B, SIGMA, GAMMA, ideal_state=[0.5, 0.0, -0.2])
+
+
+def _forced(clsys, x0, w, v, steps):
+    """control.forced_response of one run on T = (0..steps) dt (the last input column unused)."""
+    U = np.concatenate([w, v], axis=0)
+    if clsys.input_labels[-1] == "one":
+        U = np.vstack([U, np.ones((1, steps))])
+    U = np.hstack([U, np.zeros((U.shape[0], 1))])
+    dt = 1.0 if clsys.dt is True else clsys.dt
+    return control.forced_response(clsys, dt * np.arange(steps + 1), U, X0=x0)
+
+
+# --- agreement with python-control and between the two forms ---------------------------------
+
+@pytest.mark.parametrize("which", ["loop", "offset_loop"])
+def test_matches_forced_response_on_same_noise(which, request):
+    _, clsys = request.getfixturevalue(which)
+    steps, runs = 30, 4
+    res = fpd.simulate(clsys, X0, steps, n_runs=runs, rng=0)
+    assert res.states.shape == (runs, 3, steps + 1) and res.inputs.shape == (runs, 2, steps)
+    for r in range(runs):
+        fr = _forced(clsys, X0, res.w[r], res.v[r], steps)
+        # tolerance 1e-12 absolute on O(1) trajectories: both are the same recursion
+        np.testing.assert_allclose(res.states[r], fr.states, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(res.inputs[r], fr.outputs[3:, :steps], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(res.states[r], fr.outputs[:3], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("which", ["loop", "offset_loop"])
+def test_closed_loop_and_plant_forms_agree(which, request):
+    ctrl, clsys = request.getfixturevalue(which)
+    res_a = fpd.simulate(clsys, X0, 25, n_runs=5, rng=1)
+    plant = control.ss(A, B, np.eye(3), 0, dt=True)
+    for system, c in [((A, B), ctrl), (plant, ctrl), ((A, B), ctrl.design)]:
+        res_b = fpd.simulate(system, X0, 25, controller=c, noise=(res_a.w, res_a.v))
+        np.testing.assert_allclose(res_b.states, res_a.states, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(res_b.inputs, res_a.inputs, rtol=0, atol=1e-12)
+
+
+def test_general_closed_loop_with_more_noise_inputs():
+    # inputs [w (2); v (3)], outputs [x (2); u (1)], like DistributedFPD.closed_loop()
+    rng = np.random.default_rng(2)
+    Acl = np.array([[0.5, 0.1], [-0.2, 0.3]])
+    Bcl = np.hstack([np.eye(2), rng.standard_normal((2, 3))])
+    Ccl = np.vstack([np.eye(2), rng.standard_normal((1, 2))])
+    Dcl = np.vstack([np.zeros((2, 5)), np.hstack([np.zeros((1, 2)), rng.standard_normal((1, 3))])])
+    sys = control.ss(Acl, Bcl, Ccl, Dcl, dt=0.1)
+    res = fpd.simulate(sys, [1.0, 2.0], 15, noise_cov=0.1 * np.eye(2), n_runs=2, rng=3)
+    assert res.v.shape == (2, 3, 15) and res.inputs.shape == (2, 1, 15)
+    np.testing.assert_allclose(res.t, 0.1 * np.arange(16), rtol=1e-14)
+    fr = _forced(sys, [1.0, 2.0], res.w[1], res.v[1], 15)
+    np.testing.assert_allclose(res.states[1], fr.states, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.inputs[1], fr.outputs[2:, :15], rtol=0, atol=1e-12)
+
+
+def test_per_run_initial_states(loop):
+    _, clsys = loop
+    x0 = np.random.default_rng(4).standard_normal((3, 3))
+    res = fpd.simulate(clsys, x0, 10, rng=5)           # n_runs taken from x0
+    assert res.n_runs == 3
+    np.testing.assert_array_equal(res.states[:, :, 0], x0)
+    for r in range(3):
+        fr = _forced(clsys, x0[r], res.w[r], res.v[r], 10)
+        np.testing.assert_allclose(res.states[r], fr.states, rtol=0, atol=1e-12)
+
+
+# --- statistics ------------------------------------------------------------------------------
+
+def test_stationary_covariance_matches_lyapunov(loop):
+    # 20000 independent runs from x0 = 0; after 80 steps the transient is < rho^80 ~ 1e-20.
+    # Each entry of the sample covariance lies within 5 standard errors
+    # sqrt((P_ii P_jj + P_ij^2) / N) of the stationary covariance.
+    ctrl, clsys = loop
+    N = 20_000
+    res = fpd.simulate(clsys, np.zeros(3), 80, n_runs=N, rng=6)
+    Acl = A - B @ ctrl.gain
+    assert np.max(np.abs(np.linalg.eigvals(Acl))) ** 80 < 1e-15
+    P = stationary_covariance(Acl, B @ ctrl.cov @ B.T + NOISE)
+    se = np.sqrt((np.outer(np.diag(P), np.diag(P)) + P**2) / N)
+    assert np.all(np.abs(res.state_covariance(-1) - P) < 5 * se)
+    # mean: within 5 standard errors sqrt(P_ii / N) of zero
+    assert np.all(np.abs(res.mean_states()[:, -1]) < 5 * np.sqrt(np.diag(P) / N))
+
+
+def test_mean_trajectory_follows_mean_dynamics(offset_loop):
+    # E[x_k] = Acl^k x0 + sum_j Acl^j B k0; check at every step within 5 standard errors,
+    # using the exact per-step covariance from the Lyapunov recursion.
+    ctrl, clsys = offset_loop
+    N, steps = 5000, 12
+    res = fpd.simulate(clsys, X0, steps, n_runs=N, rng=7)
+    Acl = A - B @ ctrl.gain
+    W = B @ ctrl.cov @ B.T + SIGMA          # default noise_cov = Sigma
+    mu, P = X0.copy(), np.zeros((3, 3))
+    for k in range(steps + 1):
+        se = np.sqrt(np.diag(P) / N)
+        assert np.all(np.abs(res.mean_states()[:, k] - mu) <= 5 * se + 1e-12), k
+        mu, P = Acl @ mu + B @ ctrl.offset, Acl @ P @ Acl.T + W
+
+
+# --- noise covariance defaults ---------------------------------------------------------------
+
+def test_noise_cov_defaults(loop):
+    ctrl, clsys = loop
+    # the closed loop's attached noise_cov (NOISE, not Sigma) is the default
+    r1 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8)
+    r2 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=NOISE)
+    np.testing.assert_array_equal(r1.w, r2.w)
+    r3 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=SIGMA)
+    assert not np.allclose(r3.w, r1.w)
+    # form (b): the controller design's noise_cov
+    r4 = fpd.simulate((A, B), X0, 5, controller=ctrl, n_runs=3, rng=8)
+    np.testing.assert_array_equal(r4.w, r1.w)
+    # w really is drawn with chol(noise_cov): same standard normals, scaled
+    z = np.random.default_rng(8).standard_normal((3, 3, 5))
+    np.testing.assert_allclose(r1.w, np.einsum("ij,rjk->rik", np.linalg.cholesky(NOISE), z),
+                               rtol=1e-13)
+
+
+def test_missing_noise_cov_is_an_error(loop):
+    _, clsys = loop
+    bare = control.ss(clsys)                # a copy without the noise_cov attribute
+    assert not hasattr(bare, "noise_cov")
+    with pytest.raises(fpd.FPDArgumentError, match="noise_cov is needed"):
+        fpd.simulate(bare, X0, 5)
+    res = fpd.simulate(bare, X0, 5, noise_cov=NOISE, rng=0)
+    assert res.states.shape == (1, 3, 6)
+
+
+# --- seeding, progress, result object ---------------------------------------------------------
+
+def test_seeding_reproduces(loop):
+    _, clsys = loop
+    a = fpd.simulate(clsys, X0, 20, n_runs=4, rng=9)
+    b = fpd.simulate(clsys, X0, 20, n_runs=4, rng=9)
+    c = fpd.simulate(clsys, X0, 20, n_runs=4, rng=np.random.default_rng(9))
+    d = fpd.simulate(clsys, X0, 20, n_runs=4, rng=10)
+    np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_array_equal(a.states, c.states)
+    assert not np.allclose(a.states, d.states)
+
+
+def test_progress_bar(loop, capsys):
+    _, clsys = loop
+    fpd.simulate(clsys, X0, 7, rng=0, progress=True)
+    err = capsys.readouterr().err
+    assert "simulate" in err and "7/7" in err
+    fpd.simulate(clsys, X0, 7, rng=0)
+    assert capsys.readouterr().err == ""
+
+
+def test_result_object(loop):
+    _, clsys = loop
+    res = fpd.simulate(clsys, X0, 40, n_runs=50, rng=11)
+    assert (res.n_runs, res.nstates, res.ninputs, res.steps) == (50, 3, 2, 40)
+    assert res.mean_states().shape == (3, 41) and res.mean_inputs().shape == (2, 40)
+    assert res.state_covariance(10).shape == (3, 3)
+    np.testing.assert_array_equal(res.t, np.arange(41))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.states = None
+    single = fpd.simulate(clsys, X0, 3, rng=0)
+    with pytest.raises(fpd.FPDValueError, match="n_runs >= 2"):
+        single.state_covariance()
+
+
+def test_settling_step():
+    states = np.zeros((1, 1, 6))
+    states[0, 0] = [1.0, 0.5, 0.01, 0.03, 0.01, 0.0]
+    res = fpd.SimulationResult(t=np.arange(6), states=states, inputs=np.zeros((1, 1, 5)),
+                               w=np.zeros((1, 1, 5)), v=np.zeros((1, 1, 5)))
+    assert res.settling_step(0.02) == 4          # 0.03 at step 3 is outside the 2 % band
+    assert res.settling_step(0.05) == 2
+    assert res.settling_step(0.6) == 1
+    states2 = states.copy()
+    states2[0, 0, -1] = 0.5
+    res2 = dataclasses.replace(res, states=states2)
+    assert res2.settling_step(0.02) is None
+
+
+# --- validation ------------------------------------------------------------------------------
+
+def test_validation_errors(loop):
+    ctrl, clsys = loop
+    with pytest.raises(fpd.FPDDimensionError, match=r"x0 must be \(3,\) or \(n_runs, 3\)"):
+        fpd.simulate(clsys, np.zeros(2), 5)
+    with pytest.raises(fpd.FPDDimensionError, match="x0 must be"):
+        fpd.simulate(clsys, np.zeros((2, 2, 3)), 5)
+    with pytest.raises(fpd.FPDDimensionError, match="x0 implies 4 runs but n_runs implies 3"):
+        fpd.simulate(clsys, np.zeros((4, 3)), 5, n_runs=3)
+    with pytest.raises(fpd.FPDValueError, match="x0 must be finite"):
+        fpd.simulate(clsys, [0.0, np.inf, 0.0], 5)
+    w, v = np.zeros((2, 3, 5)), np.zeros((2, 2, 5))
+    with pytest.raises(fpd.FPDDimensionError, match=r"noise\[0\] \(w\) must be"):
+        fpd.simulate(clsys, X0, 5, noise=(np.zeros((2, 3, 4)), v))
+    with pytest.raises(fpd.FPDDimensionError, match=r"noise\[1\] \(v\) must be"):
+        fpd.simulate(clsys, X0, 5, noise=(w, np.zeros((2, 3, 5))))
+    with pytest.raises(fpd.FPDDimensionError, match="implies 3 runs"):
+        fpd.simulate(clsys, X0, 5, noise=(w, np.zeros((3, 2, 5))))
+    with pytest.raises(fpd.FPDArgumentError, match="noise must be a pair"):
+        fpd.simulate(clsys, X0, 5, noise=w)
+    with pytest.raises(fpd.FPDValueError, match="noise.* must be finite"):
+        fpd.simulate(clsys, X0, 5, noise=(w, np.full((2, 2, 5), np.nan)))
+    with pytest.raises(fpd.FPDValueError, match="noise_cov must be positive definite"):
+        fpd.simulate(clsys, X0, 5, noise_cov=np.diag([1.0, -1.0, 1.0]))
+    with pytest.raises(fpd.FPDValueError, match="noise_cov must be symmetric"):
+        fpd.simulate(clsys, X0, 5, noise_cov=np.triu(np.ones((3, 3))))
+    with pytest.raises(fpd.FPDDimensionError, match=r"noise_cov must be \(3, 3\)"):
+        fpd.simulate(clsys, X0, 5, noise_cov=np.eye(2))
+    with pytest.raises(fpd.FPDArgumentError, match="rng must be None, an int or"):
+        fpd.simulate(clsys, X0, 5, rng="seed")
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(fpd.FPDArgumentError, match="steps must be a positive integer"):
+            fpd.simulate(clsys, X0, bad)
+        with pytest.raises(fpd.FPDArgumentError, match="n_runs must be a positive integer"):
+            fpd.simulate(clsys, X0, 3, n_runs=bad)
+
+
+def test_validation_errors_systems(loop):
+    ctrl, clsys = loop
+    finite = fpd.fpd_design(A, B, Sigma=SIGMA, Gamma=GAMMA, horizon=4)
+    with pytest.raises(fpd.FPDArgumentError, match="design must be a stationary design"):
+        fpd.simulate((A, B), X0, 5, controller=finite)
+    with pytest.raises(fpd.FPDArgumentError, match="controller must be an FPDController"):
+        fpd.simulate((A, B), X0, 5, controller=ctrl.gain)
+    with pytest.raises(fpd.FPDArgumentError, match="system is an FPDController"):
+        fpd.simulate(ctrl, X0, 5)
+    with pytest.raises(fpd.FPDArgumentError, match="system must be a closed-loop"):
+        fpd.simulate((A, B), X0, 5)
+    with pytest.raises(fpd.FPDArgumentError, match="discrete-time"):
+        fpd.simulate(control.ss(A, np.eye(3), np.eye(3), 0), X0, 5, noise_cov=NOISE)
+    with pytest.raises(fpd.FPDArgumentError, match="discrete-time"):
+        fpd.simulate(control.ss(A, B, np.eye(3), 0), X0, 5, controller=ctrl)
+    with pytest.raises(fpd.FPDArgumentError, match="first n outputs must be its states"):
+        fpd.simulate(control.ss(A, np.eye(3), 2 * np.eye(3), 0, dt=True), X0, 5,
+                     noise_cov=NOISE)
+    with pytest.raises(fpd.FPDDimensionError, match="closed loop with inputs"):
+        fpd.simulate(control.ss(A, B, np.eye(3), 0, dt=True), X0, 5, noise_cov=NOISE)
+    with pytest.raises(fpd.FPDDimensionError, match="but controller has gain"):
+        fpd.simulate((A[:2, :2], B[:2]), X0[:2], 5, controller=ctrl)
+    with pytest.raises(fpd.FPDArgumentError, match="system must be a control.StateSpace or"):
+        fpd.simulate([A, B], X0, 5, controller=ctrl)
+    with pytest.raises(fpd.FPDArgumentError, match="has dt = 0.5 but controller has dt = 2"):
+        c2 = fpd.FPDController(ctrl.design, dt=2.0)
+        fpd.simulate(control.ss(A, B, np.eye(3), 0, dt=0.5), X0, 5, controller=c2)
