@@ -9,6 +9,7 @@ import numbers
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
@@ -52,6 +53,7 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
         raise FPDArgumentError(f"{name} must be a 2-D array, got None")
     if hasattr(M, "toarray") and callable(M.toarray):  # scipy.sparse
         M = M.toarray()
+    _check_real(M, name, "a 2-D array of real numbers")
     try:
         arr = np.array(M, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -72,13 +74,27 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
         raise FPDDimensionError(f"{name} must be {_shape_str(shape)}, got {arr.shape}")
     if arr.size == 0:
         raise FPDDimensionError(f"{name} must not be empty, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     if symmetric or spd:
         arr = _symmetric(arr, name)
     if spd:
         _cholesky(arr, name)
     return arr
+
+
+def _check_real(M, name, expected):
+    """Reject complex, string and date entries, which ``np.array(M, dtype=float)`` would
+    silently convert (dropping imaginary parts, parsing strings)."""
+    try:
+        kind = M.dtype.kind if isinstance(M, np.ndarray) else np.asarray(M).dtype.kind
+    except Exception:  # ragged or exotic: the float conversion reports it
+        return
+    if kind == "c":
+        raise FPDValueError(f"{name} must be real, got complex entries")
+    if kind in "USMmV":
+        raise FPDArgumentError(f"{name} must be {expected}, got entries of type "
+                               f"{np.asarray(M).dtype}")
 
 
 def _has_complex(M):
@@ -89,26 +105,34 @@ def _has_complex(M):
 
 
 def _symmetric(arr, name):
-    scale = np.linalg.norm(arr, 1)
-    if np.linalg.norm(arr - arr.T, 1) > _SYM_RTOL * max(scale, np.finfo(float).tiny):
+    diff = arr - arr.T
+    err, scale = np.abs(diff).sum(axis=0).max(), np.abs(arr).sum(axis=0).max()  # 1-norms
+    if not (np.isfinite(err) and np.isfinite(scale)):  # entries near the float maximum
+        amax = np.abs(arr).max()
+        err, scale = np.abs(diff / amax).sum(axis=0).max(), np.abs(arr / amax).sum(axis=0).max()
+    if err > _SYM_RTOL * max(scale, np.finfo(float).tiny):
         raise FPDValueError(f"{name} must be symmetric, got max |{name} - {name}.T| = "
-                            f"{np.abs(arr - arr.T).max():.3g}")
+                            f"{np.abs(diff).max():.3g}")
     return symmetrize(arr)
 
 
 def _cholesky(arr, name):
-    try:
-        return scipy.linalg.cho_factor(arr, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
+    """Lower Cholesky factor of the symmetric ``arr`` (LAPACK potrf, upper part untouched),
+    or a clear error when ``arr`` is not positive definite."""
+    c, info = scipy.linalg.lapack.dpotrf(arr, lower=1, clean=0)
+    if info != 0:
         lam = np.linalg.eigvalsh(arr).min()
         raise FPDValueError(
-            f"{name} must be positive definite, got smallest eigenvalue {lam:.3g}"
-        ) from None
+            f"{name} must be positive definite, got smallest eigenvalue {lam:.3g}")
+    return c
 
 
 def symmetrize(M):
-    """Return ``(M + M.T) / 2``."""
-    return (M + M.T) / 2
+    """Return ``(M + M.T) / 2`` (without overflow for entries near the float maximum)."""
+    S = (M + M.T) / 2
+    if not np.isfinite(S).all() and np.isfinite(M).all():
+        S = M / 2 + M.T / 2
+    return S
 
 
 def spd_inverse(M, name, n=None):
@@ -118,8 +142,9 @@ def spd_inverse(M, name, n=None):
     which also proves positive definiteness.
     """
     arr = as_matrix(M, name, None if n is None else (n, n), symmetric=True)
-    factor = _cholesky(arr, name)
-    inv = scipy.linalg.cho_solve(factor, np.eye(arr.shape[0]), check_finite=False)
+    inv, info = scipy.linalg.lapack.dpotrs(_cholesky(arr, name), np.eye(arr.shape[0]), lower=1)
+    if info != 0 or not np.isfinite(inv).all():
+        raise FPDValueError(f"{name} is too close to singular: its inverse overflows")
     return arr, symmetrize(inv)
 
 
@@ -127,6 +152,7 @@ def as_vector(v, name, length, default=0.0):
     """Return ``v`` as a finite float vector of ``length`` (a scalar is broadcast)."""
     if v is None:
         return np.full(length, float(default))
+    _check_real(v, name, "a vector of real numbers")
     try:
         arr = np.array(v, dtype=float)
     except (TypeError, ValueError):

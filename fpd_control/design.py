@@ -16,6 +16,7 @@ import zipfile
 import control
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from ._validation import (
     as_matrix,
@@ -41,13 +42,37 @@ def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
     """Return an eigenvalue ``lam`` of ``A`` with ``|lam| >= 1`` that fails the PBH test
     ``rank [A - lam I, B] = n``, or ``None`` when ``(A, B)`` is stabilisable."""
     n = A.shape[0]
-    lam = np.linalg.eigvals(A)
-    scale = max(1.0, np.linalg.norm(np.hstack([A, B]), 2))
-    for lam_k in sorted(lam[np.abs(lam) >= 1 - 1e-10], key=abs, reverse=True):
-        smin = scipy.linalg.svdvals(np.hstack([A - lam_k * np.eye(n), B]))[-1]
-        if smin <= tol * scale:
-            return lam_k
+    try:
+        with np.errstate(all="ignore"):
+            lam = np.linalg.eigvals(A)
+            scale = max(1.0, np.linalg.norm(np.hstack([A, B]), 2))
+            if not np.isfinite(scale):  # entries near overflow: undecidable
+                return None
+            for lam_k in sorted(lam[np.abs(lam) >= 1 - 1e-10], key=abs, reverse=True):
+                smin = scipy.linalg.svdvals(np.hstack([A - lam_k * np.eye(n), B]))[-1]
+                if smin <= tol * scale:
+                    return lam_k
+    except (np.linalg.LinAlgError, ValueError):
+        return None
     return None
+
+
+def _closed_loop_radius(Acl, P):
+    """``None`` when ``Acl`` is certified Schur stable, else its spectral radius.
+
+    Fast path (O(n^3) matmuls and two Cholesky factorisations, far cheaper than eigvals):
+    Stein's certificate ``P > 0`` and ``P - Acl' P Acl > 0``, which the stabilising DARE
+    solution satisfies since ``P - Acl' P Acl = Q + K'RK``. When it is inconclusive
+    (``Q`` singular, near-marginal loops), the eigenvalues decide.
+    """
+    with np.errstate(all="ignore"):
+        W = P - Acl.T @ P @ Acl          # potrf reads the lower triangle only
+    if not np.isfinite(W).all():
+        return float("inf")
+    if (scipy.linalg.lapack.dpotrf(P, lower=1, clean=0)[1] == 0
+            and scipy.linalg.lapack.dpotrf(W, lower=1, clean=0)[1] == 0):
+        return None
+    return float(np.max(np.abs(np.linalg.eigvals(Acl))))
 
 
 def _fmt_eig(lam):
@@ -90,7 +115,8 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             P, E, K = control.dare(A, B, Q, R, np.zeros((n, m)), method=method, _Ss="N")
-    except (SlycotError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
+    except (SlycotError, ArithmeticError, np.linalg.LinAlgError, ValueError,
+            control.ControlArgument) as exc:  # inputs are validated: any failure is the solver's
         failure = f"{type(exc).__name__}: {exc}"
     else:
         if not (np.all(np.isfinite(P)) and np.all(np.isfinite(K))):
@@ -98,6 +124,12 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
         elif np.max(np.abs(E)) >= 1:
             failure = ("the solution is not stabilising "
                        f"(max |eig(A - B K)| = {np.max(np.abs(E)):.6g})")
+        else:
+            # slycot's E comes from the pencil and can claim stability for a solution that
+            # is not stabilising (e.g. A = 2 I, B of rank 1): check A - B K itself.
+            rho = _closed_loop_radius(A - B @ K, P)
+            if rho is not None and rho >= 1:
+                failure = f"the solution is not stabilising (max |eig(A - B K)| = {rho:.6g})"
     if failure is None:
         return K, P, E
     lam = _uncontrollable_unstable_eigenvalue(A, B)
@@ -193,6 +225,7 @@ def _readonly(x):
     if isinstance(x, np.ndarray):
         x = x.copy()
         x.flags.writeable = False
+        x = x.view()  # a view of a read-only base: its WRITEABLE flag cannot be set back
     return x
 
 
@@ -314,7 +347,8 @@ class FPDDesign:
         data["dt"] = np.float64(np.nan if self.dt is True else self.dt)
         data["__tag__"] = np.str_(_FILE_TAG)
         data["__version__"] = np.int64(_FILE_VERSION)
-        np.savez(path, **data)
+        with open(path, "wb") as f:  # np.savez(path) would append ".npz" to other names
+            np.savez(f, **data)
 
     @classmethod
     def load(cls, path):
@@ -336,11 +370,16 @@ class FPDDesign:
         missing = [k for k in _ARRAY_FIELDS + _SCALAR_FIELDS if k not in data]
         if missing:
             raise FPDValueError(f"FPDDesign file {str(path)!r} lacks fields {missing}")
-        horizon = int(data["horizon"])
-        method = str(data["method"])
-        dt = float(data["dt"])
+        try:
+            horizon = int(data["horizon"])
+            method = str(data["method"])
+            dt = float(data["dt"])
+            kl = float(data["kl_rate"])
+        except (TypeError, ValueError) as exc:
+            raise FPDValueError(f"FPDDesign file {str(path)!r} has a malformed scalar field "
+                                f"({type(exc).__name__}: {exc})") from None
         return cls(**{k: data[k] for k in _ARRAY_FIELDS},
-                   kl_rate=float(data["kl_rate"]),
+                   kl_rate=kl,
                    horizon=None if horizon < 0 else horizon,
                    method=method or None,
                    dt=True if np.isnan(dt) else dt)
@@ -349,7 +388,7 @@ class FPDDesign:
 def _scalar_equal(a, b):
     if isinstance(a, float) and isinstance(b, float) and np.isnan(a) and np.isnan(b):
         return True
-    return a == b and type(a) is type(b) or (a is True and b is True)
+    return (a is True) == (b is True) and a == b
 
 
 def _logdet_spd(M):
@@ -440,6 +479,7 @@ def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, idea
         raise FPDArgumentError("fpd_design() needs Sigma and Gamma")
     A, B, dt, Sigma, Sigma_inv, Gamma, Gamma_inv = _design_inputs("fpd_design", args)
     n, m = B.shape
+    dt = True if dt is None or dt is True else float(dt)
     if noise_cov is None:
         noise_cov = Sigma
     else:

@@ -5,7 +5,7 @@ import scipy.linalg
 
 from ._validation import as_matrix, as_vector, spd_inverse, symmetrize
 from .design import _logdet_spd, gaussian_kl_constant
-from .errors import FPDDimensionError
+from .errors import FPDDimensionError, FPDValueError
 
 __all__ = ["kl_rate", "stationary_covariance"]
 
@@ -84,10 +84,19 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     x_r = as_vector(ideal_state, "ideal_state", n)
     u_r = as_vector(ideal_input, "ideal_input", m)
 
-    Acl = A - B @ K
+    with np.errstate(over="ignore", invalid="ignore"):
+        Acl = A - B @ K
+        W = B @ G @ B.T + noise_cov
+    if not (np.all(np.isfinite(Acl)) and np.all(np.isfinite(W))):
+        raise FPDValueError("A - B K or B controller_cov B' + noise_cov overflows: "
+                            "A, B, K or controller_cov is too large")
     if np.max(np.abs(np.linalg.eigvals(Acl))) >= 1:
         return float("inf")
-    Px = stationary_covariance(Acl, B @ G @ B.T + noise_cov)
+    with np.errstate(over="ignore", invalid="ignore"):
+        Px = stationary_covariance(Acl, W)
+    if not np.all(np.isfinite(Px)):
+        raise FPDValueError("the stationary state covariance overflows: the closed loop "
+                            "A - B K is too close to instability or the noise too large")
     mu_x = np.linalg.solve(np.eye(n) - Acl, B @ k0)
     mu_u = -K @ mu_x + k0
     dx, du = mu_x - x_r, mu_u - u_r
