@@ -1,4 +1,1117 @@
-"""PLACEHOLDER: being written (issue 3)."""
+"""Distributed fully probabilistic design by message passing (paper §III-B, math.md §4).
+
+A network ``x' = A x + sum_i B_i u_i + eta`` is regulated by local FPD controllers. Subsystem
+``i`` regulates its nodes ``own_i``, models the nodes ``ext_i`` of its neighbourhood as external
+observable variables, and designs its controller on the window ``W_i = own_i ∪ ext_i``. The
+external rows of its model are unknown; they are improved from the closed-loop "messages" of
+the subsystems owning those nodes until all the local designs agree.
+
+The network's graph is the sparsity pattern of ``A`` (dense or ``scipy.sparse``). Every piece
+of the message exchange is an index array built once, so a round over 10**5 nodes is a few
+vectorised numpy operations plus the local Riccati equations, which are solved in stacks
+(:func:`fpd_control.riccati.solve_riccati_batched`) or one by one by
+:func:`fpd_control.design.solve_riccati`.
+"""
+
+import numbers
+import time
+import warnings
+
+import control
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+from ._progress import Progress
+from ._validation import as_matrix, as_rng, check_option, spd_inverse, symmetrize
+from .design import FPDDesign, fpd_design, solve_riccati
+from .errors import (
+    ConvergenceWarning,
+    DesignError,
+    FPDArgumentError,
+    FPDDimensionError,
+    FPDValueError,
+    NotStabilizableError,
+)
+from .evaluation import kl_rate as _kl_rate
+from .riccati import check_stabilisable, solve_riccati_batched
+
 __all__ = ["Subsystem", "DistributedFPD"]
-class Subsystem: pass
-class DistributedFPD: pass
+
+INITS = ("open-loop", "random")
+SOLVERS = ("auto", "dare", "batched")
+#: ``solver='auto'`` stacks the local DAREs of a window size when at least this many share it.
+BATCH_MIN = 50
+#: Largest network whose global spectral radius is recorded in ``history_`` every round.
+HISTORY_RHO_MAX_N = 200
+#: Largest network whose spectral radius is computed from dense eigenvalues.
+DENSE_EIG_MAX_N = 2000
+#: Relative accuracy of the ARPACK spectral radius for ``n > DENSE_EIG_MAX_N``.
+ARPACK_TOL = 1e-4
+#: Largest network for :meth:`DistributedFPD.kl_rate` and ``centralised_design`` (dense O(n³)).
+DENSE_KL_MAX_N = 3000
+_DARE_CHUNK = 16        # local DAREs per executor task (solver 'dare')
+_BATCH_CHUNK = 8192     # local DAREs per executor task (solver 'batched')
+
+
+# ---------------------------------------------------------------------------------------------
+# Subsystem
+
+
+def _as_index_array(x, name):
+    """1-D array of integer node indices (ints, not floats or bools)."""
+    try:
+        arr = np.asarray(x)
+    except (TypeError, ValueError):
+        raise FPDArgumentError(f"{name} must be a sequence of integer node indices") from None
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.dtype == object or arr.dtype.kind not in "iu":
+        if arr.size == 0 and arr.dtype.kind == "f":
+            arr = arr.astype(np.int64)
+        else:
+            raise FPDArgumentError(
+                f"{name} must be integer node indices, got dtype {arr.dtype}")
+    if arr.ndim != 1:
+        raise FPDDimensionError(f"{name} must be 1-D, got shape {arr.shape}")
+    arr = arr.astype(np.int64)
+    if np.unique(arr).size != arr.size:
+        values, counts = np.unique(arr, return_counts=True)
+        raise FPDValueError(f"{name} must not repeat nodes, got {values[counts > 1].tolist()} "
+                            f"more than once")
+    return arr
+
+
+class Subsystem:
+    """One local controller of a :class:`DistributedFPD`: its nodes, actuators and ideal.
+
+    Parameters
+    ----------
+    own : sequence of int, length n_i
+        Nodes the subsystem regulates (its ``x_{t;i}``); unique, non-empty. Several
+        subsystems may own the same node.
+    B : (n_i, m_i) array_like
+        How its inputs ``u_i`` enter its own nodes (rows in the order of ``own``). A scalar is
+        read as (1, 1).
+    Gamma : (m_i, m_i) array_like
+        Covariance of its ideal controller pdf ``N(0, Gamma)`` (SPD); a scalar for one input.
+    external : sequence of int, optional
+        Nodes it models as external observable variables (its ``y_{t;i}``). Default: the
+        nodes within graph distance ``halo`` of ``own`` (see :class:`DistributedFPD`).
+
+    Raises
+    ------
+    FPDArgumentError
+        Non-integer node indices.
+    FPDDimensionError
+        ``B`` not (n_i, m_i), ``Gamma`` not (m_i, m_i).
+    FPDValueError
+        Empty or repeated ``own``, repeated or owned ``external`` nodes, negative indices,
+        non-finite ``B``, ``Gamma`` not symmetric positive definite.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> sub = fpd.Subsystem(own=[0, 1, 2], B=np.ones((3, 1)), Gamma=0.1)
+    >>> bool(sub.B.shape == (3, 1) and sub.Gamma[0, 0] == 0.1)
+    True
+    """
+
+    def __init__(self, own, B, Gamma, external=None):
+        own = _as_index_array(own, "own")
+        if own.size == 0:
+            raise FPDValueError("own must contain at least one node, got none")
+        if own.min() < 0:
+            raise FPDValueError(f"own must hold non-negative node indices, got {own.min()}")
+        if np.ndim(B) == 1 and np.shape(B)[0] == own.size and own.size > 1:
+            raise FPDDimensionError(
+                f"B must be ({own.size}, m), got a 1-D array of shape {np.shape(B)}; "
+                f"use np.reshape(B, (-1, 1)) for one input")
+        B = as_matrix(B, "B", (own.size, None))
+        Gamma, Gamma_inv = spd_inverse(Gamma, "Gamma", B.shape[1])
+        if external is not None:
+            external = _as_index_array(external, "external")
+            if external.size and external.min() < 0:
+                raise FPDValueError(
+                    f"external must hold non-negative node indices, got {external.min()}")
+            both = np.intersect1d(own, external)
+            if both.size:
+                raise FPDValueError(
+                    f"external must not contain own nodes, got {both.tolist()} in both")
+            external = np.sort(external)
+        for arr in (own, B, Gamma, Gamma_inv):
+            arr.flags.writeable = False
+        if external is not None:
+            external.flags.writeable = False
+        self.own, self.B, self.Gamma, self.external = own, B, Gamma, external
+        self._Gamma_inv = Gamma_inv
+
+    @property
+    def ninputs(self):
+        """Number of inputs ``m_i``."""
+        return self.B.shape[1]
+
+    def __repr__(self):
+        ext = "halo" if self.external is None else self.external.tolist()
+        return f"Subsystem(own={self.own.tolist()}, m={self.ninputs}, external={ext})"
+
+
+# ---------------------------------------------------------------------------------------------
+# Argument parsing
+
+
+def _parse_A(A):
+    """``A`` as (dense ndarray | csr), its size and whether it is sparse."""
+    if scipy.sparse.issparse(A):
+        A = scipy.sparse.csr_matrix(A, copy=True)
+        if np.iscomplexobj(A.data):
+            raise FPDValueError("A must be real, got complex entries")
+        A = A.astype(float)
+        if A.shape[0] != A.shape[1]:
+            raise FPDDimensionError(f"A must be square, got {A.shape}")
+        if A.shape[0] == 0:
+            raise FPDDimensionError("A must not be empty, got shape (0, 0)")
+        A.sum_duplicates()
+        if not np.all(np.isfinite(A.data)):
+            raise FPDValueError("A must be finite, got NaN or Inf entries")
+        A.eliminate_zeros()
+        A.sort_indices()
+        return A, True
+    if isinstance(A, (control.LTI, control.InputOutputSystem)):
+        raise FPDArgumentError(f"A must be a matrix (array or scipy.sparse), got "
+                               f"{type(A).__name__}; pass sys.A")
+    A = as_matrix(A, "A")
+    if A.shape[0] != A.shape[1]:
+        raise FPDDimensionError(f"A must be square, got {A.shape}")
+    return A, False
+
+
+def _parse_Sigma(Sigma, n):
+    """``Sigma`` as ('diag', d) | ('dense', array) | ('sparse', csr), validated cheaply."""
+    if Sigma is None:
+        raise FPDArgumentError("Sigma must be a scalar, a 1-D array of variances or an (n, n) "
+                               "matrix, got None")
+    if scipy.sparse.issparse(Sigma):
+        S = scipy.sparse.csr_matrix(Sigma, copy=True)
+        if np.iscomplexobj(S.data):
+            raise FPDValueError("Sigma must be real, got complex entries")
+        S = S.astype(float)
+        if S.shape != (n, n):
+            raise FPDDimensionError(f"Sigma must be ({n}, {n}), got {S.shape}")
+        if not np.all(np.isfinite(S.data)):
+            raise FPDValueError("Sigma must be finite, got NaN or Inf entries")
+        asym = abs(S - S.T).max() if S.nnz else 0.0
+        if asym > 1e-10 * max(abs(S).max() if S.nnz else 0.0, np.finfo(float).tiny):
+            raise FPDValueError(f"Sigma must be symmetric, got max |Sigma - Sigma.T| = "
+                                f"{asym:.3g}")
+        return "sparse", S
+    if isinstance(Sigma, numbers.Number) or (np.ndim(Sigma) == 0 and not isinstance(Sigma, str)):
+        try:
+            v = float(Sigma)
+        except (TypeError, ValueError):
+            raise FPDArgumentError(f"Sigma must be a real number or an array, got "
+                                   f"{Sigma!r}") from None
+        if not np.isfinite(v) or v <= 0:
+            raise FPDValueError(f"Sigma must be a positive variance, got {v}")
+        return "diag", np.full(n, v)
+    if np.ndim(Sigma) == 1:
+        try:
+            d = np.array(Sigma, dtype=float)
+        except (TypeError, ValueError):
+            raise FPDArgumentError("Sigma must be a 1-D array of real variances") from None
+        if d.shape != (n,):
+            raise FPDDimensionError(f"Sigma must be ({n},) per-node variances or ({n}, {n}), "
+                                    f"got shape {d.shape}")
+        if not np.all(np.isfinite(d)) or np.any(d <= 0):
+            raise FPDValueError("Sigma (per-node variances) must be finite and positive")
+        return "diag", d
+    return "dense", as_matrix(Sigma, "Sigma", (n, n), symmetric=True)
+
+
+def _ragged_arange(counts):
+    """``concatenate([arange(c) for c in counts])``, vectorised."""
+    counts = np.asarray(counts, dtype=np.int64)
+    total = int(counts.sum())
+    starts = np.cumsum(counts) - counts
+    return np.arange(total, dtype=np.int64) - np.repeat(starts, counts)
+
+
+def _offsets(sizes):
+    sizes = np.asarray(sizes, dtype=np.int64)
+    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+
+def _entries(A, rows, cols, sparse):
+    """``A[rows[k], cols[k]]`` for all k, dense or csr."""
+    if rows.size == 0:
+        return np.zeros(0)
+    if sparse:
+        return np.asarray(A[rows, cols]).ravel().astype(float)
+    return A[rows, cols]
+
+
+# ---------------------------------------------------------------------------------------------
+# Executor jobs (module level so that process pools and dask can pickle them)
+
+
+def _design_job(job):
+    """Solve the local DAREs of one job; return ``(K, Gstar, failure)``.
+
+    ``job = (solver, subs, round, A, B, Q, R)`` with stacks ``A (N, s, s)``, ``B (N, s, m)``,
+    ``Q (N, s, s)``, ``R (N, m, m)``. ``failure`` is ``None`` or
+    ``(subsystem, error class name, message, eigenvalue)`` of the first problem that failed.
+    """
+    solver, subs, rnd, A, B, Q, R = job
+    N, s, m = B.shape
+    names = [f"subsystem {j} in round {rnd}" for j in subs]
+    K = np.empty((N, m, s))
+    G = np.empty((N, m, m))
+    try:
+        if solver == "batched":
+            K, P, _ = solve_riccati_batched(A, B, Q, R, names=names)
+            Bt = np.swapaxes(B, 1, 2)
+            H = R + Bt @ P @ B
+            G = np.linalg.inv((H + np.swapaxes(H, 1, 2)) / 2)            # Γ* = H⁻¹
+            G = (G + np.swapaxes(G, 1, 2)) / 2
+        else:
+            for k in range(N):
+                check_stabilisable(A[k], B[k], names[k])
+                K[k], P, _ = solve_riccati(A[k], B[k], Q[k], R[k], what=names[k])
+                H = symmetrize(R[k] + B[k].T @ P @ B[k])                  # Γ*⁻¹ = Γ⁻¹ + BᵀPB
+                G[k] = symmetrize(scipy.linalg.cho_solve(
+                    scipy.linalg.cho_factor(H, lower=True), np.eye(m)))
+    except (NotStabilizableError, DesignError) as exc:
+        which = next((j for j, name in zip(subs, names, strict=True) if name in str(exc)),
+                     subs[0])
+        return None, None, (int(which), type(exc).__name__, str(exc),
+                            getattr(exc, "eigenvalue", None))
+    return K, G, None
+
+
+def _is_future(x):
+    return not isinstance(x, tuple) and callable(getattr(x, "result", None))
+
+
+def _run_jobs(executor, jobs):
+    """Map :func:`_design_job` over ``jobs``: serially, or with ``executor.map``/``submit``."""
+    if executor is None:
+        return [_design_job(job) for job in jobs]
+    if callable(getattr(executor, "map", None)):
+        out = list(executor.map(_design_job, jobs))
+    else:
+        out = [executor.submit(_design_job, job) for job in jobs]
+    if out and _is_future(out[0]):
+        if callable(getattr(executor, "gather", None)):      # dask.distributed.Client
+            out = executor.gather(out)
+        else:
+            out = [f.result() for f in out]
+    return list(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# DistributedFPD
+
+
+class DistributedFPD:
+    """Distributed FPD of a network by local controllers exchanging closed-loop messages.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or scipy.sparse matrix
+        Network matrix of ``x' = A x + sum_i B_i u_i + eta``. Its off-diagonal nonzeros,
+        read as undirected edges, are the network's graph.
+    Sigma : float, (n,) array_like, (n, n) array_like or scipy.sparse matrix
+        Covariance of the ideal state pdf: a variance times the identity, per-node variances
+        or a full SPD matrix. Subsystem ``i`` uses only its block ``Sigma[own_i, own_i]``, so
+        a sparse or 1-D ``Sigma`` is never densified by the design.
+    subsystems : sequence of Subsystem
+        The local controllers. Nodes owned by nobody keep their open-loop dynamics.
+    halo : int, default 1
+        Default external nodes of a subsystem: the nodes within this graph distance of its own
+        nodes (0: none). A ``Subsystem.external`` overrides it.
+    dt : float or True, default 1
+        Time step of :meth:`closed_loop`.
+
+    Attributes
+    ----------
+    gains_ : list of (m_i, |W_i|) ndarray
+        Local mean gains, ``u_i = -K_i x[W_i] + eps_i`` (the paper's ``C_i = -K_i``, eq 31).
+    windows_ : list of (|W_i|,) ndarray
+        Windows ``W_i``: the own nodes (in the order given) then the external ones (sorted).
+    controller_covs_ : list of (m_i, m_i) ndarray
+        Local controller covariances ``Gamma*_i = inv(inv(Gamma_i) + B_i' P_i B_i)``.
+    local_models_ : list of (|W_i|, |W_i|) ndarray
+        The window models ``A_i`` the final gains were designed from.
+    n_iter_ : int
+        Rounds performed.
+    converged_ : bool
+        Whether ``max |ΔK| < tol`` was reached.
+    history_ : dict of ndarray
+        Per round: ``'residual'`` (``max |K^(k) - K^(k-1)|`` over all gain entries, with
+        ``K^(0) = 0``), ``'spectral_radius'`` (of the true global loop, ``nan`` when
+        ``n > HISTORY_RHO_MAX_N``; call :meth:`spectral_radius`) and ``'time'`` (seconds).
+
+    Raises
+    ------
+    FPDArgumentError
+        ``subsystems`` not a sequence of :class:`Subsystem`, a bad ``halo`` or ``dt``.
+    FPDDimensionError
+        ``A`` not square, ``Sigma`` of the wrong shape.
+    FPDValueError
+        Node indices outside ``0..n-1`` (the message names the subsystem), NaN/Inf entries,
+        a ``Sigma`` block that is not SPD.
+
+    Warns
+    -----
+    UserWarning
+        ``A`` couples an own node of a subsystem to a node outside its window: that coupling
+        is missing from the local model (the message names the subsystem and the nodes).
+
+    Notes
+    -----
+    Local model of subsystem ``i`` in window coordinates (paper eq 26, math.md §4): the rows of
+    ``own_i`` are the exact ``A[own_i, W_i]``; the rows of ``ext_i`` are unknown and start as
+    ``A[ext_i, W_i]`` (``init='open-loop'``) or, as in the paper (its ``a_{1;44}``,
+    ``a_{1;55}``), as a random diagonal: ``a_ee ~ U(-1, 1)`` with the rest of the row zero
+    (``init='random'``). Input matrix ``B_i`` on the own rows, zero on the external rows.
+    Ideal (eq 27): ``Q_i = blockdiag(inv(Sigma[own_i, own_i]), 0)`` (the external part copies
+    its own model, so it adds no KL: zero weight; this is the paper's ``Σ_i⁻¹`` of a singular
+    ``Σ_i``), ``R_i = inv(Gamma_i)``.
+
+    Each round (Jacobi) every subsystem solves the DARE of ``(A_i, B_i, Q_i, R_i)`` (eq 31-32)
+    for ``K_i``; then every own row of its closed loop ``(A_i - B_i K_i)[node, :]`` (eq 34) is
+    sent to each subsystem ``j`` that models ``node`` as external, which replaces its row by the
+    message in its own columns (eq 35; columns outside ``W_j`` are dropped, exact when the
+    sender's window lies in ``W_j``), damped: ``row <- (1 - damping) row + damping message``.
+    When several subsystems own ``node``, the open-loop part of its row is taken once (from
+    the first owner) and every owner's control term ``-(B_o K_o)[node, :]`` is added, so the
+    received row is the true closed-loop row whenever the windows nest. External nodes that
+    nobody owns keep their open-loop rows (also with ``init='random'``).
+
+    The applied control is ``u_i = -K_i x[W_i] + eps_i``, ``eps_i ~ N(0, Gamma*_i)``, so the true
+    global loop is ``A_cl = A - sum_i B_i K_i E_i``. A design can be stable in every local model
+    while ``A_cl`` is not: :meth:`spectral_radius` reports ``A_cl`` itself.
+
+    Examples
+    --------
+    The paper's 5-node lattice (§IV-C): two controllers sharing node 2 (0-based).
+
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> alpha, eps = -1.0, 0.33
+    >>> A = alpha * ((1 - 2 * eps) * np.eye(5) + eps * (np.roll(np.eye(5), 1, 0)
+    ...                                                 + np.roll(np.eye(5), -1, 0)))
+    >>> subs = [fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
+    ...         fpd.Subsystem([2, 3, 4], np.ones((3, 1)), 0.1)]
+    >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0)
+    >>> bool(dist.converged_ and dist.spectral_radius() < 1)
+    True
+    """
+
+    def __init__(self, A, Sigma, subsystems, *, halo=1, dt=1):
+        self.A, self._sparse = _parse_A(A)
+        n = self.A.shape[0]
+        self.n = n
+        self._Sigma_kind, self._Sigma = _parse_Sigma(Sigma, n)
+        if isinstance(subsystems, Subsystem):
+            subsystems = [subsystems]
+        try:
+            subsystems = list(subsystems)
+        except TypeError:
+            raise FPDArgumentError("subsystems must be a sequence of fpd.Subsystem, got "
+                                   f"{type(subsystems).__name__}") from None
+        if not subsystems:
+            raise FPDValueError("subsystems must contain at least one Subsystem, got none")
+        for j, sub in enumerate(subsystems):
+            if not isinstance(sub, Subsystem):
+                raise FPDArgumentError(f"subsystems[{j}] must be an fpd.Subsystem, got "
+                                       f"{type(sub).__name__}")
+            for name in ("own", "external"):
+                idx = getattr(sub, name)
+                if idx is not None and idx.size and idx.max() >= n:
+                    raise FPDValueError(
+                        f"subsystems[{j}].{name} contains node {int(idx.max())}, outside the "
+                        f"network's nodes 0..{n - 1}")
+        self.subsystems = tuple(subsystems)
+        if isinstance(halo, bool) or not isinstance(halo, numbers.Integral) or halo < 0:
+            raise FPDArgumentError(f"halo must be a non-negative integer, got {halo!r}")
+        self.halo = int(halo)
+        if dt is True:
+            self.dt = True
+        else:
+            ok = isinstance(dt, numbers.Real) and not isinstance(dt, bool)
+            if not ok or not np.isfinite(dt) or dt <= 0:
+                raise FPDArgumentError(f"dt must be a positive number or True, got {dt!r}")
+            self.dt = dt
+        self._build_structure()
+
+    # -- structure (index arrays, built once) ---------------------------------------------
+
+    def _adjacency(self):
+        n = self.n
+        if self._sparse:
+            coo = self.A.tocoo()
+            r, c = coo.row, coo.col
+        else:
+            r, c = np.nonzero(self.A)
+        off = r != c
+        r, c = r[off], c[off]
+        adj = scipy.sparse.csr_matrix((np.ones(2 * r.size), (np.r_[r, c], np.r_[c, r])),
+                                      shape=(n, n))
+        adj.sum_duplicates()
+        adj.data[:] = 1.0
+        return adj
+
+    def _build_structure(self):
+        n, subs = self.n, self.subsystems
+        ns = len(subs)
+        n_own = np.array([s.own.size for s in subs], dtype=np.int64)
+        m = np.array([s.ninputs for s in subs], dtype=np.int64)
+        own_cat = np.concatenate([s.own for s in subs])
+        own_sub = np.repeat(np.arange(ns), n_own)
+        # Default externals: nodes within graph distance `halo` (sparse frontier expansion).
+        S_own = scipy.sparse.csr_matrix((np.ones(own_cat.size), (own_sub, own_cat)),
+                                        shape=(ns, n))
+        S = S_own.copy()
+        if self.halo > 0:
+            adj = self._adjacency()
+            for _ in range(self.halo):
+                S = S + S @ adj
+                S.data[:] = 1.0
+        D = (S - S_own).tocsr()
+        D.data[np.abs(D.data) < 0.5] = 0.0
+        D.eliminate_zeros()
+        D.sort_indices()
+        ext_sub = np.repeat(np.arange(ns), np.diff(D.indptr))
+        ext_cat = D.indices.astype(np.int64)
+        explicit = np.array([s.external is not None for s in subs])
+        if explicit.any():
+            keep = ~explicit[ext_sub]
+            ext_sub = np.concatenate([ext_sub[keep]] + [np.full(subs[j].external.size, j)
+                                                        for j in np.flatnonzero(explicit)])
+            ext_cat = np.concatenate([ext_cat[keep]] + [subs[j].external
+                                                        for j in np.flatnonzero(explicit)])
+            order = np.lexsort((ext_cat, ext_sub))
+            ext_sub, ext_cat = ext_sub[order], ext_cat[order].astype(np.int64)
+        n_ext = np.bincount(ext_sub, minlength=ns).astype(np.int64)
+        s = n_own + n_ext
+        # Windows: own nodes (given order) then external nodes (sorted), flattened.
+        part = np.r_[np.zeros(own_cat.size, np.int64), np.ones(ext_cat.size, np.int64)]
+        subj = np.r_[own_sub, ext_sub]
+        order = np.lexsort((np.arange(part.size), part, subj))
+        win_nodes, win_sub, is_own = np.r_[own_cat, ext_cat][order], subj[order], part[order] == 0
+        win_ptr = _offsets(s)
+        win_pos = np.arange(win_nodes.size) - win_ptr[win_sub]
+        self._ns, self._n_own, self._m, self._s = ns, n_own, m, s
+        self._win_nodes, self._win_sub, self._win_ptr = win_nodes, win_sub, win_ptr
+        self._win_pos, self._is_own = win_pos, is_own
+        self._in_off = _offsets(m)
+
+        # Flat storage of all window models: entry (j, p, q) at off2[j] + p s_j + q.
+        off2 = _offsets(s * s)
+        sub2 = np.repeat(np.arange(ns), s * s)
+        t = np.arange(off2[-1]) - off2[sub2]
+        p, q = t // s[sub2], t % s[sub2]
+        row_slot, col_slot = win_ptr[sub2] + p, win_ptr[sub2] + q
+        rows, cols = win_nodes[row_slot], win_nodes[col_slot]
+        self._off2, self._A0 = off2, _entries(self.A, rows, cols, self._sparse)
+        self._own_row = is_own[row_slot]
+        self._diag_entry = (p == q)
+        self._check_dropped_couplings(row_slot, self._A0)
+
+        # Ownership: which subsystems own each node (owner slots sorted by node).
+        own_slots = np.flatnonzero(is_own)
+        by_node = own_slots[np.argsort(win_nodes[own_slots], kind="stable")]
+        owner_nodes = win_nodes[by_node]
+        ext_slots = np.flatnonzero(~is_own)
+        e_nodes = win_nodes[ext_slots]
+        lo = np.searchsorted(owner_nodes, e_nodes, "left")
+        hi = np.searchsorted(owner_nodes, e_nodes, "right")
+        n_owners = hi - lo
+        owned_ext = ext_slots[n_owners > 0]
+        # Entries of the external rows that receive messages (all their columns).
+        rj = win_sub[owned_ext]
+        rcount = s[rj]
+        self._msg_rows = (np.repeat(off2[rj] + win_pos[owned_ext] * s[rj], rcount)
+                          + _ragged_arange(rcount))
+        self._random_diag = self._msg_rows[self._diag_entry[self._msg_rows]]
+        # (receiver ext slot, owner slot) pairs; the first owner sends the whole row.
+        pair_ext = np.repeat(ext_slots, n_owners)
+        k = _ragged_arange(n_owners)
+        pair_own = by_node[np.repeat(lo, n_owners) + k]
+        primary = k == 0
+        # expand every pair over the sender's window columns
+        i_sub = win_sub[pair_own]
+        ccount = s[i_sub]
+        q = _ragged_arange(ccount)
+        pe, po = np.repeat(pair_ext, ccount), np.repeat(pair_own, ccount)
+        prim = np.repeat(primary, ccount)
+        i_sub, j_sub = win_sub[po], win_sub[pe]
+        col_node = win_nodes[win_ptr[i_sub] + q]
+        # position of col_node in W_j (sorted keys sub * n + node)
+        slot_keys = win_sub * n + win_nodes
+        korder = np.argsort(slot_keys, kind="stable")
+        skeys = slot_keys[korder]
+        want = j_sub * n + col_node
+        loc = np.minimum(np.searchsorted(skeys, want), skeys.size - 1)
+        found = skeys[loc] == want
+        pos_j = win_pos[korder[loc]]
+        src = off2[i_sub] + win_pos[po] * s[i_sub] + q
+        src = np.where(prim, src, src + off2[-1])        # secondary owners: control term only
+        dst = off2[j_sub] + win_pos[pe] * s[j_sub] + pos_j
+        self._msg_src, self._msg_dst = src[found], dst[found]
+
+        # Gains: entry (j, a, q) of K_j at offK[j] + a s_j + q.
+        offK = _offsets(m * s)
+        subK = np.repeat(np.arange(ns), m * s)
+        tK = np.arange(offK[-1]) - offK[subK]
+        self._offK = offK
+        self._K_rows = self._in_off[subK] + tK // s[subK]
+        self._K_cols = win_nodes[win_ptr[subK] + tK % s[subK]]
+        # Global input matrix entries (own node, input column).
+        B_cat = np.concatenate([sub.B.ravel() for sub in subs])
+        subB = np.repeat(np.arange(ns), n_own * m)
+        tB = np.arange(B_cat.size) - _offsets(n_own * m)[subB]
+        rB, aB = tB // m[subB], tB % m[subB]
+        own_ptr = _offsets(n_own)
+        self._B_entries = (own_cat[own_ptr[subB] + rB], self._in_off[subB] + aB, B_cat)
+
+        # Groups of equal (window size, inputs) with their constant stacks B, Q, R.
+        Qown = self._own_precisions()
+        self._groups = []
+        group_keys = s * (m.max() + 1) + m
+        for key in np.unique(group_keys):
+            J = np.flatnonzero(group_keys == key)
+            sg, mg = int(s[J[0]]), int(m[J[0]])
+            local = np.full(ns, -1)
+            local[J] = np.arange(J.size)
+            Bst = np.zeros((J.size, sg, mg))
+            inJ = local[subB] >= 0
+            Bst[local[subB][inJ], rB[inJ], aB[inJ]] = B_cat[inJ]
+            Qst = np.zeros((J.size, sg, sg))
+            for k_, j in enumerate(J):
+                no = n_own[j]
+                Qst[k_, :no, :no] = Qown[j]
+            Rst = np.stack([subs[j]._Gamma_inv for j in J])
+            idxA = off2[J][:, None] + np.arange(sg * sg)
+            idxK = offK[J][:, None] + np.arange(mg * sg)
+            self._groups.append((J, sg, mg, Bst, Qst, Rst, idxA, idxK))
+
+    def _own_precisions(self):
+        """``inv(Sigma[own_i, own_i])`` per subsystem (validated SPD; names the subsystem)."""
+        out = []
+        for j, sub in enumerate(self.subsystems):
+            if self._Sigma_kind == "diag":
+                out.append(np.diag(1.0 / self._Sigma[sub.own]))
+                continue
+            if self._Sigma_kind == "dense":
+                block = self._Sigma[np.ix_(sub.own, sub.own)]
+            else:
+                block = self._Sigma[sub.own][:, sub.own].toarray()
+            out.append(spd_inverse(block, f"Sigma[own, own] of subsystem {j}")[1])
+        return out
+
+    def _check_dropped_couplings(self, row_slot, A0):
+        """Warn when ``A`` couples an own node to a node outside its window."""
+        if self._sparse:
+            row_nnz = np.diff(self.A.indptr)
+        else:
+            row_nnz = np.count_nonzero(self.A, axis=1)
+        captured = np.bincount(row_slot[(A0 != 0) & self._own_row],
+                               minlength=self._win_nodes.size)
+        own_slots = np.flatnonzero(self._is_own)
+        bad = own_slots[captured[own_slots] < row_nnz[self._win_nodes[own_slots]]]
+        if bad.size == 0:
+            return
+        parts = []
+        for slot in bad[:5]:
+            j, node = int(self._win_sub[slot]), int(self._win_nodes[slot])
+            window = self.window(j)
+            if self._sparse:
+                lo, hi = self.A.indptr[node], self.A.indptr[node + 1]
+                nbrs = self.A.indices[lo:hi]
+            else:
+                nbrs = np.flatnonzero(self.A[node])
+            outside = np.setdiff1d(nbrs, window)
+            parts.append(f"subsystem {j}: own node {node} to nodes {outside.tolist()}")
+        more = f" (and {bad.size - 5} more own nodes)" if bad.size > 5 else ""
+        warnings.warn("A couples own nodes to nodes outside their windows, and these couplings "
+                      "are missing from the local models: " + "; ".join(parts) + more
+                      + ". Increase halo or list the nodes in Subsystem(external=...).",
+                      UserWarning, stacklevel=4)
+
+    def _index(self, i):
+        if (isinstance(i, bool) or not isinstance(i, numbers.Integral)
+                or not 0 <= i < self._ns):
+            raise FPDArgumentError(f"i must be a subsystem index 0..{self._ns - 1}, got {i!r}")
+        return int(i)
+
+    def window(self, i):
+        """Window ``W_i`` of subsystem ``i``: its own nodes (given order), then its external
+        nodes (sorted). Available before :meth:`fit`."""
+        i = self._index(i)
+        lo, hi = self._win_ptr[i], self._win_ptr[i + 1]
+        return self._win_nodes[lo:hi].copy()
+
+    def local_problem(self, i, model=None):
+        """The local design problem ``(A_i, B_i, Q_i, R_i)`` of subsystem ``i``.
+
+        Parameters
+        ----------
+        i : int
+            Subsystem index.
+        model : (|W_i|, |W_i|) array_like, optional
+            Window model ``A_i``; default ``local_models_[i]`` after :meth:`fit`, the
+            open-loop window model ``A[W_i, W_i]`` before.
+
+        Returns
+        -------
+        A_i, B_i, Q_i, R_i : ndarray
+            ``(|W_i|, |W_i|)``, ``(|W_i|, m_i)`` (zero external rows),
+            ``blockdiag(inv(Sigma[own_i, own_i]), 0)`` and ``inv(Gamma_i)``: ``gains_[i]`` is
+            the gain of this DARE (math.md §4).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> from fpd_control.design import solve_riccati
+        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
+        >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
+        >>> K, P, E = solve_riccati(*dist.local_problem(1))
+        >>> bool(np.allclose(K, dist.gains_[1], rtol=1e-12, atol=0))
+        True
+        """
+        i = self._index(i)
+        s = int(self._s[i])
+        for J, _sg, _mg, Bst, Qst, Rst, idxA, _ in self._groups:
+            k = np.flatnonzero(J == i)
+            if k.size:
+                k = int(k[0])
+                if model is None:
+                    flat = getattr(self, "_A_flat_final", self._A0)
+                    model = flat[idxA[k]].reshape(s, s)
+                model = as_matrix(model, "model", (s, s))
+                return model.copy(), Bst[k].copy(), Qst[k].copy(), Rst[k].copy()
+        raise AssertionError("unreachable: every subsystem is in a group")  # pragma: no cover
+
+    # -- fitting ----------------------------------------------------------------------------
+
+    def fit(self, *, max_iter=100, tol=1e-8, damping=1.0, init="open-loop", rng=None,
+            executor=None, progress=False, solver="auto"):
+        """Run the message passing until the local gains agree; returns ``self``.
+
+        Parameters
+        ----------
+        max_iter : int, default 100
+            Maximal number of rounds.
+        tol : float, default 1e-8
+            Stop when ``max |K^(k) - K^(k-1)|`` over all local gain entries is below ``tol``.
+        damping : float in (0, 1], default 1.0
+            Weight ``beta`` of the new message: ``row <- (1 - beta) row + beta message``.
+        init : {'open-loop', 'random'}
+            Initial external rows: ``A[ext_i, W_i]`` or the paper's random diagonal
+            (``U(-1, 1)`` on the diagonal, zero elsewhere; see the class Notes).
+        rng : None, int or numpy.random.Generator
+            Randomness of ``init='random'``.
+        executor : object with ``map(fn, *iterables)`` or ``submit(fn, *args)``, optional
+            Runs the independent local designs of a round, e.g. a
+            ``concurrent.futures.Executor`` or a ``dask.distributed.Client`` (futures are
+            gathered). Results equal the serial ones exactly: the work is split into the same
+            tasks either way.
+        progress : bool
+            Show a progress bar of the rounds on stderr.
+        solver : {'auto', 'dare', 'batched'}
+            Local DAREs by :func:`fpd_control.design.solve_riccati` one at a time (``'dare'``),
+            stacked by :func:`fpd_control.riccati.solve_riccati_batched` (``'batched'``), or
+            batched for window sizes shared by at least ``BATCH_MIN`` subsystems (``'auto'``).
+
+        Returns
+        -------
+        DistributedFPD
+            ``self``, with the fitted attributes.
+
+        Raises
+        ------
+        FPDArgumentError
+            Unknown ``init``/``solver``, bad ``max_iter``, ``tol``, ``damping``, ``executor``.
+        NotStabilizableError
+            A local model is not stabilisable; the message names the subsystem, the round and
+            the mode (e.g. an unstable external mode the subsystem cannot influence).
+        DesignError
+            A local DARE could not be solved for another reason (named likewise).
+
+        Warns
+        -----
+        ConvergenceWarning
+            ``max_iter`` rounds did not reach ``tol``; ``converged_`` is then ``False``.
+        UserWarning
+            The converged global loop is not Schur stable (checked when
+            ``n <= HISTORY_RHO_MAX_N``).
+        """
+        check_option(init, "init", INITS)
+        check_option(solver, "solver", SOLVERS)
+        if (isinstance(max_iter, bool) or not isinstance(max_iter, numbers.Integral)
+                or max_iter < 1):
+            raise FPDArgumentError(f"max_iter must be a positive integer, got {max_iter!r}")
+        if not isinstance(tol, numbers.Real) or not np.isfinite(tol) or tol <= 0:
+            raise FPDArgumentError(f"tol must be a positive number, got {tol!r}")
+        if (not isinstance(damping, numbers.Real) or not np.isfinite(damping)
+                or not 0 < damping <= 1):
+            raise FPDArgumentError(f"damping must be in (0, 1], got {damping!r}")
+        if executor is not None and not (callable(getattr(executor, "map", None))
+                                         or callable(getattr(executor, "submit", None))):
+            raise FPDArgumentError("executor must have a map(fn, *iterables) or submit(fn, "
+                                   f"*args) method, got {type(executor).__name__}")
+        gen = as_rng(rng)
+        A_flat = self._A0.copy()
+        if init == "random":
+            A_flat[self._msg_rows] = 0.0
+            A_flat[self._random_diag] = gen.uniform(-1.0, 1.0, self._random_diag.size)
+        has_messages = self._msg_rows.size > 0
+        K_prev = np.zeros(self._offK[-1])
+        resid_hist, rho_hist, time_hist = [], [], []
+        converged = False
+        with Progress(max_iter, "DistributedFPD rounds", enabled=progress) as bar:
+            for rnd in range(1, max_iter + 1):
+                t0 = time.perf_counter()
+                K_flat, G_list, Acl_flat = self._round(A_flat, rnd, solver, executor, init)
+                resid = float(np.max(np.abs(K_flat - K_prev))) if K_flat.size else 0.0
+                K_prev = K_flat
+                rho = (self._spectral_radius(K_flat) if self.n <= HISTORY_RHO_MAX_N
+                       else float("nan"))
+                resid_hist.append(resid)
+                rho_hist.append(rho)
+                bar.update(postfix=f"max|dK| {resid:.2e}")
+                done = (not has_messages) or (rnd > 1 and resid < tol)
+                if done or rnd == max_iter:
+                    time_hist.append(time.perf_counter() - t0)
+                    converged = done
+                    break
+                # messages (eqs 34-35), damped; the open-loop part once, control terms added
+                V = np.concatenate([Acl_flat, Acl_flat - A_flat])
+                new = np.bincount(self._msg_dst, weights=V[self._msg_src],
+                                  minlength=A_flat.size)
+                rows = self._msg_rows
+                A_flat[rows] = (1.0 - damping) * A_flat[rows] + damping * new[rows]
+                time_hist.append(time.perf_counter() - t0)
+        self._store(A_flat, K_flat, G_list)
+        self.n_iter_ = rnd
+        self.converged_ = bool(converged)
+        self.history_ = {"residual": np.array(resid_hist), "spectral_radius": np.array(rho_hist),
+                         "time": np.array(time_hist)}
+        if not converged:
+            rho_note = (f" (global spectral radius {rho_hist[-1]:.4g})"
+                        if np.isfinite(rho_hist[-1]) else "")
+            warnings.warn(
+                f"DistributedFPD did not converge: max |dK| = {resid_hist[-1]:.3g} >= tol = "
+                f"{tol:g} after {rnd} rounds{rho_note}; try damping < 1, more rounds, a larger "
+                f"halo, or more actuators", ConvergenceWarning, stacklevel=2)
+        elif np.isfinite(rho_hist[-1]) and rho_hist[-1] >= 1:
+            warnings.warn(
+                f"DistributedFPD converged in {rnd} rounds, but the global closed loop "
+                f"A - sum_i B_i K_i E_i is not Schur stable (spectral radius "
+                f"{rho_hist[-1]:.4g}): the local designs are stable only in their own models",
+                UserWarning, stacklevel=2)
+        return self
+
+    def _jobs(self, A_flat, rnd, solver):
+        jobs, where = [], []
+        for g, (J, sg, _mg, Bst, Qst, Rst, idxA, _) in enumerate(self._groups):
+            batched = solver == "batched" or (solver == "auto" and J.size >= BATCH_MIN)
+            chunk = _BATCH_CHUNK if batched else _DARE_CHUNK
+            Ast = A_flat[idxA].reshape(J.size, sg, sg)
+            for lo in range(0, J.size, chunk):
+                sl = slice(lo, min(lo + chunk, J.size))
+                jobs.append(("batched" if batched else "dare", J[sl].tolist(), rnd, Ast[sl],
+                             Bst[sl], Qst[sl], Rst[sl]))
+                where.append((g, sl))
+        return jobs, where
+
+    def _round(self, A_flat, rnd, solver, executor, init):
+        """One Jacobi round: every local design from the current models."""
+        jobs, where = self._jobs(A_flat, rnd, solver)
+        results = _run_jobs(executor, jobs)
+        K_flat = np.empty(self._offK[-1])
+        Acl_flat = np.empty_like(A_flat)
+        G_list = [None] * self._ns
+        for (g, sl), (K, G, failure) in zip(where, results, strict=True):
+            if failure is not None:
+                self._raise_local_failure(A_flat, failure, rnd, init)
+            J, sg, _mg, Bst, _, _, idxA, idxK = self._groups[g]
+            K_flat[idxK[sl]] = K.reshape(K.shape[0], -1)
+            Ast = A_flat[idxA[sl]].reshape(-1, sg, sg)
+            Acl_flat[idxA[sl]] = (Ast - Bst[sl] @ K).reshape(K.shape[0], -1)   # A_i - B_i K_i
+            for k, j in enumerate(J[sl]):
+                G_list[j] = G[k]
+        return K_flat, G_list, Acl_flat
+
+    def _raise_local_failure(self, A_flat, failure, rnd, init):
+        """Re-raise a local design failure naming the subsystem, the round and why."""
+        j, cls_name, message, eig = failure
+        s = int(self._s[j])
+        model = A_flat[self._off2[j]:self._off2[j + 1]].reshape(s, s)
+        window, n_own = self.window(j), int(self._n_own[j])
+        if cls_name != "NotStabilizableError" or eig is None:
+            raise DesignError(f"{message} (local window {window.tolist()})")
+        lam, W = np.linalg.eig(model.T)                      # left eigenvectors of the model
+        w = np.abs(W[:, np.argmin(np.abs(lam - eig))])
+        on = w >= 0.1 * w.max()
+        own_nodes, ext_nodes = window[:n_own][on[:n_own]], window[n_own:][on[n_own:]]
+        where = f"the mode lives on own nodes {own_nodes.tolist()}"
+        if ext_nodes.size == 0:
+            why = "; its actuators B cannot reach it: add or move actuators"
+        else:
+            source = ("the open-loop start truncates the neighbours' rows (try init='random')"
+                      if rnd == 1 and init == "open-loop" else
+                      "they come from the initialisation" if rnd == 1 else
+                      "they come from the neighbours' messages (try damping < 1)")
+            why = (f" and external nodes {ext_nodes.tolist()}: an unstable external mode it "
+                   f"cannot influence, made by its model of the external rows; {source}, or "
+                   f"use a larger halo or more actuators")
+        raise NotStabilizableError(f"{message}; {where}{why}", eigenvalue=eig)
+
+    def _store(self, A_flat, K_flat, G_list):
+        self._A_flat_final = A_flat.copy()
+        self._K_flat = K_flat
+        s, m = self._s, self._m
+        self.windows_ = [self.window(j) for j in range(self._ns)]
+        self.local_models_ = [A_flat[self._off2[j]:self._off2[j + 1]].reshape(s[j], s[j]).copy()
+                              for j in range(self._ns)]
+        self.gains_ = [K_flat[self._offK[j]:self._offK[j + 1]].reshape(m[j], s[j]).copy()
+                       for j in range(self._ns)]
+        self.controller_covs_ = G_list
+
+    # -- global views -----------------------------------------------------------------------
+
+    def _check_fitted(self):
+        if not hasattr(self, "gains_"):
+            raise FPDValueError("this DistributedFPD is not fitted yet; call fit() first")
+
+    def _global_gain(self, K_flat):
+        shape = (int(self._in_off[-1]), self.n)
+        Kg = scipy.sparse.csr_matrix((K_flat, (self._K_rows, self._K_cols)), shape=shape)
+        return Kg
+
+    def _input_matrix_sparse(self):
+        rows, cols, vals = self._B_entries
+        return scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(self.n, int(self._in_off[-1])))
+
+    def _closed_loop_matrix(self, K_flat):
+        BK = self._input_matrix_sparse() @ self._global_gain(K_flat)
+        if self._sparse:
+            return (self.A - BK).tocsr()
+        return self.A - BK.toarray()
+
+    def _spectral_radius(self, K_flat):
+        Acl = self._closed_loop_matrix(K_flat)
+        if self.n <= DENSE_EIG_MAX_N:
+            dense = Acl.toarray() if scipy.sparse.issparse(Acl) else Acl
+            return float(np.max(np.abs(np.linalg.eigvals(dense))))
+        Acl = scipy.sparse.csr_matrix(Acl)
+        v0 = np.random.default_rng(0).standard_normal(self.n)     # fixed start: deterministic
+        try:
+            vals = scipy.sparse.linalg.eigs(Acl, k=1, which="LM", ncv=min(self.n - 1, 20),
+                                            tol=ARPACK_TOL, maxiter=max(3000, self.n), v0=v0,
+                                            return_eigenvectors=False)
+        except scipy.sparse.linalg.ArpackNoConvergence as exc:
+            if len(exc.eigenvalues) == 0:
+                raise DesignError("the spectral radius of the global closed loop could not be "
+                                  "computed: ARPACK did not converge") from None
+            warnings.warn("ARPACK did not converge; the spectral radius is the largest Ritz "
+                          "value found, an estimate from below", UserWarning, stacklevel=3)
+            vals = exc.eigenvalues
+        return float(np.max(np.abs(vals)))
+
+    def global_gain(self):
+        """Global gain ``K`` (sum m_i, n): ``u = -K x`` stacks every ``u_i = -K_i x[W_i]``.
+
+        Returns
+        -------
+        (sum m_i, n) ndarray, or scipy.sparse.csr_matrix when ``A`` is sparse
+            ``K = [K_1 E_1; K_2 E_2; ...]`` with ``E_i`` selecting ``W_i``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
+        >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
+        >>> K = dist.global_gain()
+        >>> bool(K.shape == (3, 6) and np.allclose(K[1, dist.windows_[1]], dist.gains_[1]))
+        True
+        """
+        self._check_fitted()
+        Kg = self._global_gain(self._K_flat)
+        return Kg if self._sparse else Kg.toarray()
+
+    def input_matrix(self):
+        """Global input matrix (n, sum m_i): the ``B_i`` on their own rows, side by side.
+
+        Returns
+        -------
+        (n, sum m_i) ndarray, or scipy.sparse.csr_matrix when ``A`` is sparse
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> subs = [fpd.Subsystem([0, 1], [[1.0], [2.0]], 1.0), fpd.Subsystem([2], 1.0, 1.0)]
+        >>> dist = fpd.DistributedFPD(0.5 * np.eye(3), 1.0, subs)
+        >>> bool(np.array_equal(dist.input_matrix(), [[1, 0], [2, 0], [0, 1]]))
+        True
+        """
+        Bg = self._input_matrix_sparse()
+        return Bg if self._sparse else Bg.toarray()
+
+    def _sigma_dense(self):
+        if self._Sigma_kind == "diag":
+            return np.diag(self._Sigma)
+        if self._Sigma_kind == "sparse":
+            return self._Sigma.toarray()
+        return self._Sigma.copy()
+
+    def _gamma_blocks(self, covs):
+        return scipy.linalg.block_diag(*covs)
+
+    def closed_loop(self):
+        """The randomised global closed loop as a ``control.StateSpace`` (dense).
+
+        ``x' = A_cl x + w + B L v``, outputs ``[x; u]`` with ``u = -K x + L v``, where
+        ``A_cl = A - B K``, ``K`` = :meth:`global_gain`, ``B`` = :meth:`input_matrix` and
+        ``L = blockdiag(chol(Gamma*_i))``. Inputs: ``w[0..n-1]`` (additive process noise, of
+        covariance ``Sigma`` in the paper's setting) then ``v[0..sum m_i - 1]`` (standard
+        normal controller noise); outputs: ``x[0..n-1]`` then ``u[0..sum m_i - 1]``. The
+        attribute ``noise_cov`` (= dense ``Sigma``) lets :func:`fpd_control.simulate` sample
+        ``w``; :func:`control.forced_response` with sampled inputs simulates it too.
+
+        Returns
+        -------
+        control.StateSpace
+            With ``dt`` of the constructor; dense, so O(n²) memory.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
+        >>> sys = fpd.DistributedFPD(A, 1e-3, subs).fit().closed_loop()
+        >>> (sys.ninputs, sys.noutputs, sys.input_labels[6], sys.output_labels[6])
+        (9, 9, 'v[0]', 'u[0]')
+        >>> bool(np.all(np.abs(np.linalg.eigvals(sys.A)) < 1))
+        True
+        """
+        self._check_fitted()
+        n, mt = self.n, int(self._in_off[-1])
+        Bg = self._input_matrix_sparse().toarray()
+        Kg = self._global_gain(self._K_flat).toarray()
+        L = self._gamma_blocks([np.linalg.cholesky(G) for G in self.controller_covs_])
+        A = self.A.toarray() if self._sparse else self.A
+        Acl = A - Bg @ Kg
+        Bcl = np.hstack([np.eye(n), Bg @ L])
+        C = np.vstack([np.eye(n), -Kg])
+        D = np.block([[np.zeros((n, n)), np.zeros((n, mt))], [np.zeros((mt, n)), L]])
+        sys = control.StateSpace(
+            Acl, Bcl, C, D, self.dt,
+            inputs=[f"w[{k}]" for k in range(n)] + [f"v[{k}]" for k in range(mt)],
+            outputs=[f"x[{k}]" for k in range(n)] + [f"u[{k}]" for k in range(mt)],
+            states=[f"x[{k}]" for k in range(n)], name="distributed_fpd_closed_loop")
+        sys.noise_cov = self._sigma_dense()
+        return sys
+
+    def spectral_radius(self):
+        """Spectral radius of the true global loop ``A_cl = A - sum_i B_i K_i E_i``.
+
+        Dense eigenvalues for ``n <= DENSE_EIG_MAX_N`` (2000), else ARPACK
+        (``scipy.sparse.linalg.eigs``, largest magnitude, relative tolerance ``ARPACK_TOL`` =
+        1e-4, fixed start vector; about 1.5 s at n = 10**5 on a ring, slower for spectra with
+        many eigenvalues of nearly the largest magnitude).
+
+        Returns
+        -------
+        float
+            ``max |eig(A_cl)|``; below 1 means the global randomised loop is Schur stable.
+
+        Warns
+        -----
+        UserWarning
+            ARPACK did not converge; the value is the largest Ritz value found.
+        """
+        self._check_fitted()
+        return self._spectral_radius(self._K_flat)
+
+    def _dense_problem(self, what):
+        if self.n > DENSE_KL_MAX_N:
+            raise FPDValueError(f"{what} is dense (O(n^3)); n = {self.n} exceeds "
+                                f"DENSE_KL_MAX_N = {DENSE_KL_MAX_N}")
+        A = self.A.toarray() if self._sparse else self.A
+        Gamma = self._gamma_blocks([sub.Gamma for sub in self.subsystems])
+        return A, self._input_matrix_sparse().toarray(), self._sigma_dense(), Gamma
+
+    def kl_rate(self, noise_cov=None):
+        """Stationary KL rate of the global randomised loop against the global ideal.
+
+        The controller is ``u = -K x + eps`` with ``eps ~ N(0, blockdiag(Gamma*_i))``
+        (independent local controllers); the ideal is ``N(0, Sigma) N(0, blockdiag(Gamma_i))``.
+
+        Parameters
+        ----------
+        noise_cov : (n, n) array_like, optional
+            Plant noise covariance; default ``Sigma``.
+
+        Returns
+        -------
+        float
+            :func:`fpd_control.kl_rate` of the global loop (math.md §3); ``inf`` if unstable.
+
+        Raises
+        ------
+        FPDValueError
+            ``n > DENSE_KL_MAX_N`` (3000): the computation is dense.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
+        >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
+        >>> ratio = dist.kl_rate() / dist.centralised_design().kl_rate   # D_dist / D_central
+        >>> bool(1 <= ratio < 1.01)
+        True
+        """
+        self._check_fitted()
+        A, Bg, Sigma, Gamma = self._dense_problem("kl_rate")
+        K = self._global_gain(self._K_flat).toarray()
+        G = self._gamma_blocks(self.controller_covs_)
+        return _kl_rate(A, Bg, K, G, Sigma=Sigma, Gamma=Gamma, noise_cov=noise_cov)
+
+    def centralised_design(self, *, noise_cov=None, method=None) -> FPDDesign:
+        """The centralised FPD design with the same actuators, for comparison.
+
+        ``fpd_design(A, input_matrix(), Sigma, blockdiag(Gamma_i))``, so
+        ``dist.kl_rate() / dist.centralised_design().kl_rate`` is ``D_dist / D_central``
+        (at least 1: the centralised design is optimal over all linear Gaussian controllers).
+
+        Returns
+        -------
+        FPDDesign
+
+        Raises
+        ------
+        FPDValueError
+            ``n > DENSE_KL_MAX_N`` (3000).
+        """
+        A, Bg, Sigma, Gamma = self._dense_problem("centralised_design")
+        return fpd_design(A, Bg, Sigma=Sigma, Gamma=Gamma, noise_cov=noise_cov, method=method)
+
+    def __repr__(self):
+        fitted = (f", n_iter_={self.n_iter_}, converged_={self.converged_}"
+                  if hasattr(self, "gains_") else "")
+        return (f"DistributedFPD(n={self.n}, subsystems={self._ns}, halo={self.halo}"
+                f"{fitted})")

@@ -165,3 +165,55 @@ def bad_matrix_list(n=2, m=2, square_spd=False):
 def bad_matrices(draw, n=2, m=2, square_spd=False):
     """One of :func:`bad_matrix_list` (matrices that must be rejected)."""
     return draw(st.sampled_from(bad_matrix_list(n, m, square_spd)))
+
+
+# ---------------------------------------------------------------------------
+# Network strategies (distributed design, tests/test_distributed.py)
+# ---------------------------------------------------------------------------
+
+__all__ += ["random_sparse_network", "random_partition", "network_problems"]
+
+
+def random_sparse_network(rng, n, density=0.3, radius=0.9):
+    """Random sparse (n, n) network matrix with spectral radius exactly ``radius``.
+
+    Off-diagonal entries are nonzero with probability ``density`` (the graph), the diagonal
+    is always present.
+    """
+    A = rng.standard_normal((n, n)) * (rng.random((n, n)) < density)
+    A[np.diag_indices(n)] = rng.standard_normal(n)
+    rho = max(np.abs(np.linalg.eigvals(A)).max(), 1e-12)
+    return A * (radius / rho)
+
+
+def random_partition(rng, n, k, max_m=2):
+    """``k`` subsystems covering nodes 0..n-1: a list of ``(own, B, Gamma)``.
+
+    Every node is owned by exactly one subsystem, every subsystem owns at least one node
+    (in shuffled order), has 1..max_m inputs with Gaussian ``B`` and an SPD ``Gamma``.
+    """
+    labels = np.r_[np.arange(k), rng.integers(0, k, n - k)]
+    rng.shuffle(labels)
+    parts = []
+    for g in range(k):
+        own = np.flatnonzero(labels == g)
+        rng.shuffle(own)
+        m = int(rng.integers(1, max_m + 1))
+        B = rng.standard_normal((own.size, m))
+        G = rng.standard_normal((m, m))
+        parts.append((own, B, G @ G.T + 0.5 * np.eye(m)))
+    return parts
+
+
+@st.composite
+def network_problems(draw, max_n=12, max_parts=4):
+    """``(A, Sigma, parts)``: a random sparse Schur-stable network (spectral radius in
+    [0.3, 0.99]), per-node ideal variances and a random partition into subsystems."""
+    n = draw(st.integers(3, max_n))
+    k = draw(st.integers(1, min(n, max_parts)))
+    density = draw(st.floats(0.1, 0.5))
+    radius = draw(st.floats(0.3, 0.99))
+    rng = np.random.default_rng(draw(_SEEDS))
+    A = random_sparse_network(rng, n, density, radius)
+    Sigma = rng.uniform(0.1, 2.0, n)
+    return A, Sigma, random_partition(rng, n, k)
