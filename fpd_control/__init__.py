@@ -8,6 +8,7 @@ passing (:class:`DistributedFPD`) and coupled map lattices (:func:`coupled_map_l
 The conventional import is ``import fpd_control as fpd``.
 """
 
+from .closed_loop import LatticeSimulation, simulate_lattice
 from .controller import FPDController, create_fpd_iosystem, fpd_controller
 from .design import FPDDesign, dfpd, fpd_design
 from .distributed import DistributedFPD, Subsystem
@@ -47,6 +48,8 @@ __all__ = [
     "cml_jacobian",
     "cml_fixed_point",
     "pinning_matrix",
+    "simulate_lattice",
+    "LatticeSimulation",
     # errors
     "FPDError",
     "FPDArgumentError",
