@@ -30,11 +30,6 @@ from fpd_control.plotting import plot_convergence  # noqa: E402
 L_NODES, EPS, BLOCK = 30, 0.33, 2
 
 
-def lattice_jacobian(L, a, eps):
-    """``A = alpha ((1 - 2 eps) I + eps (P + P'))``, ``alpha = 2 - a`` (paper eq 39)."""
-    shift = np.roll(np.eye(L), 1, axis=1)
-    return (2.0 - a) * ((1 - 2 * eps) * np.eye(L) + eps * (shift + shift.T))
-
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -47,7 +42,7 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
-    A = lattice_jacobian(L_NODES, args.a, EPS)
+    A = fpd.cml_jacobian(L_NODES, args.a, EPS)
     subsystems = [fpd.Subsystem(own=range(k, k + BLOCK), B=np.ones((BLOCK, 1)), Gamma=0.1)
                   for k in range(0, L_NODES, BLOCK)]
     dist = fpd.DistributedFPD(A, 1e-3, subsystems, halo=1)

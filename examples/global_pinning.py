@@ -30,11 +30,6 @@ PAPER_GAIN = np.array([[0.39672, 0.45474, 0.15075, 0.08997, 0.35023],
                        [0.35023, 0.08997, 0.15075, 0.45474, 0.39672]])
 
 
-def lattice_jacobian(L, a, eps):
-    """``A = alpha ((1 - 2 eps) I + eps (P + P'))``, ``alpha = 2 - a`` (paper eq 39)."""
-    shift = np.roll(np.eye(L), 1, axis=1)
-    return (2.0 - a) * ((1 - 2 * eps) * np.eye(L) + eps * (shift + shift.T))
-
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -48,8 +43,8 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
-    A = lattice_jacobian(L_NODES, A_LOGISTIC, EPS)
-    B = np.eye(L_NODES)[:, PINS]
+    A = fpd.cml_jacobian(L_NODES, A_LOGISTIC, EPS)
+    B = fpd.pinning_matrix(L_NODES, PINS)
     Sigma, Gamma = 1e-3 * np.eye(L_NODES), 0.1 * np.eye(len(PINS))
 
     design = fpd.fpd_design(A, B, Sigma=Sigma, Gamma=Gamma)
