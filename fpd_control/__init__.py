@@ -11,7 +11,7 @@ The conventional import is ``import fpd_control as fpd``.
 from .closed_loop import LatticeSimulation, simulate_lattice
 from .controller import FPDController, create_fpd_iosystem, fpd_controller
 from .design import FPDDesign, dfpd, fpd_design
-from .distributed import DistributedFPD, Subsystem
+from .distributed import DistributedFPD
 from .errors import (
     ConvergenceWarning,
     DesignError,
@@ -24,6 +24,7 @@ from .errors import (
 from .evaluation import kl_rate
 from .lattice import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
 from .simulation import SimulationResult, simulate
+from .subsystem import Subsystem
 
 __version__ = "0.1.0"
 

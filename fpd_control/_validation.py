@@ -10,11 +10,14 @@ import numbers
 import numpy as np
 import scipy.linalg
 import scipy.linalg.lapack
+import scipy.sparse
 
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = [
     "as_matrix",
+    "as_sparse_matrix",
+    "as_node_covariance",
     "as_vector",
     "spd_inverse",
     "parse_system",
@@ -83,6 +86,163 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
     return arr
 
 
+def as_sparse_matrix(M, name, shape=None, *, symmetric=False):
+    """Return the ``scipy.sparse`` matrix ``M`` as a validated float CSR matrix.
+
+    The sparse counterpart of :func:`as_matrix`, with the same checks and messages: real,
+    ``shape``, non-empty, finite and, with ``symmetric``, symmetric up to the same relative
+    tolerance (in the 1-norm). The result is canonical: a new ``csr_matrix`` of floats with
+    duplicates summed, explicit zeros removed and sorted indices.
+
+    Parameters
+    ----------
+    M : scipy.sparse matrix or array
+        The argument.
+    name : str
+        The argument's name, used in messages.
+    shape : tuple of (int or None), optional
+        Expected shape; ``None`` entries accept any size.
+    symmetric : bool
+        Require symmetry and return the symmetrised matrix ``(M + M.T) / 2``.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix
+
+    Raises
+    ------
+    FPDArgumentError
+        ``M`` cannot be read as a sparse matrix of real numbers.
+    FPDDimensionError
+        Wrong shape, not square (with ``symmetric``), empty.
+    FPDValueError
+        Complex, NaN/Inf or (with ``symmetric``) asymmetric entries.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse
+    >>> S = as_sparse_matrix(scipy.sparse.coo_matrix(([1, 2, 0], ([0, 0, 1], [0, 0, 1]))), "S")
+    >>> bool(S.format == "csr" and S.nnz == 1 and S[0, 0] == 3.0)
+    True
+    """
+    try:
+        S = scipy.sparse.csr_matrix(M, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise FPDArgumentError(f"{name} must be a sparse matrix of real numbers, got "
+                               f"{type(M).__name__} ({exc})") from None
+    if np.iscomplexobj(S.data):
+        raise FPDValueError(f"{name} must be real, got complex entries")
+    if S.dtype.kind not in "biuf":
+        raise FPDArgumentError(f"{name} must be a sparse matrix of real numbers, got entries "
+                               f"of type {S.dtype}")
+    S = S.astype(float, copy=False)
+    if symmetric and S.shape[0] != S.shape[1]:
+        raise FPDDimensionError(f"{name} must be square, got {S.shape}")
+    if shape is not None and any(
+            s is not None and s != a for s, a in zip(shape, S.shape, strict=True)):
+        raise FPDDimensionError(f"{name} must be {_shape_str(shape)}, got {S.shape}")
+    if 0 in S.shape:
+        raise FPDDimensionError(f"{name} must not be empty, got shape {S.shape}")
+    S.sum_duplicates()
+    if not np.isfinite(S.data).all():
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    if symmetric:
+        S = scipy.sparse.csr_matrix(_symmetric(S, name))
+        S.sum_duplicates()
+    S.eliminate_zeros()
+    S.sort_indices()
+    return S
+
+
+def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=True):
+    """Validate a covariance of ``n`` nodes given in any of the network forms.
+
+    Parameters
+    ----------
+    C : float, (n,) array_like, (n, n) array_like or scipy.sparse matrix
+        One variance for every node, per-node variances, or a full covariance matrix (dense
+        or sparse).
+    name : str
+        The argument's name, used in messages.
+    n : int
+        Number of nodes.
+    allow_zero : bool
+        Accept zero variances (e.g. noise switched off at some nodes); otherwise they must
+        be positive.
+    spd : bool
+        Require a dense matrix to be positive definite (Cholesky). A sparse matrix kept
+        sparse is checked symmetric only: the caller checks the blocks it uses.
+    keep_sparse : bool
+        Return a sparse ``C`` as sparse; otherwise a diagonal one becomes per-node variances
+        and any other one a dense matrix, checked as such.
+
+    Returns
+    -------
+    kind : {'diag', 'dense', 'sparse'}
+    value : (n,) ndarray, (n, n) ndarray or (n, n) scipy.sparse.csr_matrix
+        The variances, the symmetrised dense matrix or the canonical symmetrised CSR matrix.
+
+    Raises
+    ------
+    FPDArgumentError
+        ``None``, not real numbers.
+    FPDDimensionError
+        Not ``(n,)`` or ``(n, n)``.
+    FPDValueError
+        Complex or NaN/Inf entries, a negative (or, without ``allow_zero``, zero) variance,
+        a matrix not symmetric or (with ``spd``) not positive definite.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse
+    >>> kind, d = as_node_covariance(2.0, "Sigma", 3)
+    >>> kind, d.tolist()
+    ('diag', [2.0, 2.0, 2.0])
+    >>> kind, d = as_node_covariance(scipy.sparse.identity(3), "C", 3, keep_sparse=False)
+    >>> bool(kind == "diag" and np.array_equal(d, np.ones(3)))
+    True
+    """
+    if C is None:
+        raise FPDArgumentError(f"{name} must be a scalar, a 1-D array of variances or an (n, n) "
+                               "matrix, got None")
+    if scipy.sparse.issparse(C):
+        S = as_sparse_matrix(C, name, (n, n), symmetric=True)
+        if keep_sparse:
+            return "sparse", S
+        coo = S.tocoo()
+        C = S.diagonal() if np.array_equal(coo.row, coo.col) else S.toarray()
+    _check_real(C, name, "a variance, per-node variances or a matrix of real numbers")
+    try:
+        ndim = np.ndim(C)
+    except (TypeError, ValueError):  # ragged: as_matrix reports it
+        ndim = 2
+    pos = "non-negative" if allow_zero else "positive"
+    if isinstance(C, numbers.Number) or (ndim == 0 and not isinstance(C, str)):
+        try:
+            v = float(C)
+        except (TypeError, ValueError):
+            raise FPDArgumentError(f"{name} must be a real number or an array, got "
+                                   f"{C!r}") from None
+        if not (np.isfinite(v) and (v > 0 or (allow_zero and v == 0))):
+            raise FPDValueError(f"{name} must be a {pos} variance, got {v}")
+        return "diag", np.full(n, v)
+    if ndim == 1:
+        try:
+            d = np.array(C, dtype=float)
+        except (TypeError, ValueError):
+            raise FPDArgumentError(f"{name} must be a 1-D array of real variances") from None
+        if d.shape != (n,):
+            raise FPDDimensionError(f"{name} must be ({n},) per-node variances or ({n}, {n}), "
+                                    f"got shape {d.shape}")
+        bad = ~(np.isfinite(d) & ((d > 0) | (allow_zero & (d == 0))))
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise FPDValueError(f"{name} (per-node variances) must be finite and {pos}, got "
+                                f"{d[k]:.3g} at node {k}")
+        return "diag", d
+    return "dense", as_matrix(C, name, (n, n), symmetric=True, spd=spd)
+
+
 def _check_real(M, name, expected):
     """Reject complex, string and date entries, which ``np.array(M, dtype=float)`` would
     silently convert (dropping imaginary parts, parsing strings)."""
@@ -104,16 +264,23 @@ def _has_complex(M):
         return False
 
 
-def _symmetric(arr, name):
-    diff = arr - arr.T
-    err, scale = np.abs(diff).sum(axis=0).max(), np.abs(arr).sum(axis=0).max()  # 1-norms
+def _one_norm(M):
+    """``||M||_1`` (largest column sum of ``|M|``) of a dense or sparse matrix."""
+    return float(abs(M).sum(axis=0).max())
+
+
+def _symmetric(M, name):
+    """``symmetrize(M)`` of a dense or sparse ``M``, or an error when
+    ``||M - M^T||_1 > _SYM_RTOL ||M||_1``."""
+    diff = M - M.T
+    err, scale = _one_norm(diff), _one_norm(M)
     if not (np.isfinite(err) and np.isfinite(scale)):  # entries near the float maximum
-        amax = np.abs(arr).max()
-        err, scale = np.abs(diff / amax).sum(axis=0).max(), np.abs(arr / amax).sum(axis=0).max()
+        amax = abs(M).max()
+        err, scale = _one_norm(diff / amax), _one_norm(M / amax)
     if err > _SYM_RTOL * max(scale, np.finfo(float).tiny):
         raise FPDValueError(f"{name} must be symmetric, got max |{name} - {name}.T| = "
-                            f"{np.abs(diff).max():.3g}")
-    return symmetrize(arr)
+                            f"{abs(diff).max():.3g}")
+    return symmetrize(M)
 
 
 def _cholesky(arr, name):
@@ -128,11 +295,20 @@ def _cholesky(arr, name):
 
 
 def symmetrize(M):
-    """Return ``(M + M.T) / 2`` (without overflow for entries near the float maximum)."""
-    S = (M + M.T) / 2
-    if not np.isfinite(S).all() and np.isfinite(M).all():
-        S = M / 2 + M.T / 2
+    """Return ``(M + M.T) / 2`` (without overflow for entries near the float maximum).
+
+    ``M`` is a dense (n, n) array, a stack (..., n, n) of them (each is symmetrised) or a
+    ``scipy.sparse`` matrix.
+    """
+    Mt = M.T if scipy.sparse.issparse(M) or np.ndim(M) < 3 else np.swapaxes(M, -1, -2)
+    S = (M + Mt) / 2
+    if not _all_finite(S) and _all_finite(M):
+        S = M / 2 + Mt / 2
     return S
+
+
+def _all_finite(M):
+    return bool(np.isfinite(M.data if scipy.sparse.issparse(M) else M).all())
 
 
 def spd_inverse(M, name, n=None):

@@ -28,7 +28,8 @@ from ._validation import (
 )
 from .errors import DesignError, FPDArgumentError, FPDValueError, NotStabilizableError
 
-__all__ = ["dfpd", "fpd_design", "FPDDesign", "solve_riccati"]
+__all__ = ["dfpd", "fpd_design", "FPDDesign", "solve_riccati", "check_stabilisable",
+           "controller_covariance"]
 
 METHODS = (None, "slycot", "scipy")
 
@@ -78,6 +79,46 @@ def _closed_loop_radius(Acl, P):
 def _fmt_eig(lam):
     lam = complex(lam)
     return f"{lam.real:.6g}" if abs(lam.imag) < 1e-12 else f"{lam:.6g}"
+
+
+def check_stabilisable(A, B, what="(A, B)"):
+    """Raise :class:`~fpd_control.NotStabilizableError` if ``(A, B)`` fails the PBH test.
+
+    The test :func:`solve_riccati` applies when the Riccati equation fails: an eigenvalue
+    ``|lam| >= 1`` with ``rank [A - lam I, B] < n`` to a relative tolerance of 1e-8. Also
+    usable before solving: ``control.dare`` can return a "stabilising" gain of enormous norm
+    for a mode that is uncontrollable up to rounding (e.g. the antisymmetric mode of a
+    mirror-symmetric window with a symmetric actuator); this check rejects such problems.
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    what : str
+        How the message names the pair, e.g. ``"subsystem 3 in round 2"``.
+
+    Raises
+    ------
+    NotStabilizableError
+        Naming the uncontrollable unstable eigenvalue (also its ``eigenvalue`` attribute).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> from fpd_control.design import check_stabilisable
+    >>> check_stabilisable(np.diag([2.0, 0.5]), np.array([[1.0], [0.0]]))   # stabilisable
+    >>> try:
+    ...     check_stabilisable(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]))
+    ... except fpd.NotStabilizableError as exc:
+    ...     print(exc.eigenvalue == 2.0)
+    True
+    """
+    lam = _uncontrollable_unstable_eigenvalue(A, B)
+    if lam is not None:
+        raise NotStabilizableError(
+            f"{what} is not stabilisable: the eigenvalue {_fmt_eig(lam)} of A "
+            f"(|lambda| = {abs(lam):.6g} >= 1) is uncontrollable from B", eigenvalue=lam)
 
 
 def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
@@ -132,12 +173,53 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
                 failure = f"the solution is not stabilising (max |eig(A - B K)| = {rho:.6g})"
     if failure is None:
         return K, P, E
-    lam = _uncontrollable_unstable_eigenvalue(A, B)
-    if lam is not None:
-        raise NotStabilizableError(
-            f"{what} is not stabilisable: the eigenvalue {_fmt_eig(lam)} of A "
-            f"(|lambda| = {abs(lam):.6g} >= 1) is uncontrollable from B", eigenvalue=lam)
+    check_stabilisable(A, B, what)
     raise DesignError(f"the Riccati equation of {what} could not be solved: {failure}")
+
+
+def controller_covariance(R, B, P):
+    """Covariance of the optimal randomised controller, ``inv(R + B' P B)``.
+
+    The one place the package computes ``Gamma* = inv(inv(Gamma) + B' P B)``: for the global
+    design (:func:`fpd_design`, every step of a finite horizon) and for the local designs of
+    :class:`fpd_control.DistributedFPD`, one problem or a stack of them.
+
+    Parameters
+    ----------
+    R : (m, m) or (N, m, m) array_like
+        Precision ``inv(Gamma)`` of the ideal controller pdf (symmetric positive definite).
+    B : (n, m) or (N, n, m) array_like
+        Input matrix.
+    P : (n, n) or (N, n, n) array_like
+        Riccati solution ``S`` (symmetric positive semi-definite).
+
+    Returns
+    -------
+    (m, m) or (N, m, m) ndarray
+        ``Gamma*`` (each exactly symmetric).
+
+    Notes
+    -----
+    The optimal controller pdf is ``c*(u | x) ∝ I_c(u) exp(-beta(u, x))`` with ``beta``
+    quadratic in ``u`` (paper eqs 18-21, ``shared/design/math.md`` §2), so its precision is
+    ``H = inv(Gamma) + B' P B`` and its covariance ``inv(H)``. ``H`` is symmetrised before it
+    is inverted (LU, batched over the stack) and the inverse after.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> from fpd_control.design import controller_covariance
+    >>> A = np.array([[1.1, 0.2], [0.0, 0.9]]); B = np.array([[0.0], [1.0]])
+    >>> d = fpd.fpd_design(A, B, Sigma=0.1 * np.eye(2), Gamma=[[0.5]])
+    >>> G = controller_covariance(np.linalg.inv(d.Gamma), B, d.S)
+    >>> Gs = controller_covariance(np.stack([[[2.0]]] * 3), np.stack([B] * 3), np.stack([d.S] * 3))
+    >>> bool(np.array_equal(G, d.controller_cov) and np.allclose(Gs, G, rtol=1e-15, atol=0))
+    True
+    """
+    R, B, P = (np.asarray(X, dtype=float) for X in (R, B, P))
+    H = symmetrize(R + np.swapaxes(B, -1, -2) @ P @ B)        # Γ*⁻¹ = Γ⁻¹ + BᵀPB
+    return symmetrize(np.linalg.inv(H))
 
 
 def _design_inputs(func, args):
@@ -492,21 +574,20 @@ def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, idea
         return _finite_horizon(horizon, Sigma_inv, Gamma_inv, common)
 
     K, P, E = solve_riccati(A, B, Sigma_inv, Gamma_inv, method=method)
-    H = symmetrize(Gamma_inv + B.T @ P @ B)
-    H_factor = scipy.linalg.cho_factor(H, lower=True)
-    controller_cov = symmetrize(scipy.linalg.cho_solve(H_factor, np.eye(m)))
+    controller_cov = controller_covariance(Gamma_inv, B, P)    # Γ* = H⁻¹
     M = P - Sigma_inv
     # Offsets for non-zero ideal means (math.md §2); both vanish for regulation.
     if np.any(x_r) or np.any(u_r):
         Acl = A - B @ K
         h = np.linalg.solve(np.eye(n) - Acl.T, Acl.T @ (Sigma_inv @ x_r) - K.T @ (Gamma_inv @ u_r))
-        k0 = scipy.linalg.cho_solve(H_factor, Gamma_inv @ u_r + B.T @ (Sigma_inv @ x_r + h))
+        Hk0 = Gamma_inv @ u_r + B.T @ (Sigma_inv @ x_r + h)   # H k0
+        k0 = controller_cov @ Hk0
     else:
-        k0 = np.zeros(m)
+        Hk0 = k0 = np.zeros(m)
     kl = (gaussian_kl_constant(Sigma_inv, Sigma, noise_cov)
           + 0.5 * np.sum(M * noise_cov)
-          + 0.5 * (_logdet_spd(Gamma) + _logdet_spd(H))       # ½ ln|I + Γ BᵀPB|
-          + 0.5 * x_r @ Sigma_inv @ x_r + 0.5 * u_r @ Gamma_inv @ u_r - 0.5 * k0 @ H @ k0)
+          + 0.5 * (_logdet_spd(Gamma) - _logdet_spd(controller_cov))  # ½ ln|I + Γ BᵀPB|
+          + 0.5 * x_r @ Sigma_inv @ x_r + 0.5 * u_r @ Gamma_inv @ u_r - 0.5 * k0 @ Hk0)
     return FPDDesign(K=K, k0=k0, S=P, M=M, E=E, controller_cov=controller_cov,
                      kl_rate=float(kl), horizon=None, **common)
 
@@ -524,13 +605,11 @@ def _finite_horizon(horizon, Sigma_inv, Gamma_inv, common):
     M_next, h_next = np.zeros((n, n)), np.zeros(n)
     for t in range(H_ - 1, -1, -1):
         P = M_next + Sigma_inv                                 # P_t = M_{t+1} + Σ⁻¹
-        Hm = symmetrize(Gamma_inv + B.T @ P @ B)               # H_t = Γ⁻¹ + BᵀP_tB
+        cov = controller_covariance(Gamma_inv, B, P)           # H_t⁻¹, H_t = Γ⁻¹ + BᵀP_tB
         g = Sigma_inv @ x_r + h_next                           # g_t = Σ⁻¹x_r + h_{t+1}
-        fac = scipy.linalg.cho_factor(Hm, lower=True)
-        K = scipy.linalg.cho_solve(fac, B.T @ P @ A)           # K_t = H_t⁻¹BᵀP_tA
-        k0 = scipy.linalg.cho_solve(fac, Gamma_inv @ u_r + B.T @ g)
-        Ks[t], k0s[t], Ps[t], Ms[t] = K, k0, P, M_next
-        covs[t] = symmetrize(scipy.linalg.cho_solve(fac, np.eye(m)))
+        K = cov @ (B.T @ P @ A)                                # K_t = H_t⁻¹BᵀP_tA
+        k0 = cov @ (Gamma_inv @ u_r + B.T @ g)
+        Ks[t], k0s[t], Ps[t], Ms[t], covs[t] = K, k0, P, M_next, cov
         Es[t] = np.linalg.eigvals(A - B @ K)
         M_next = symmetrize(A.T @ P @ A - A.T @ P @ B @ K)      # M_t = AᵀPA - AᵀPB H⁻¹BᵀPA
         h_next = A.T @ g - K.T @ (Gamma_inv @ u_r + B.T @ g)   # h_t

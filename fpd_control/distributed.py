@@ -10,7 +10,8 @@ The network's graph is the sparsity pattern of ``A`` (dense or ``scipy.sparse``)
 of the message exchange is an index array built once, so a round over 10**5 nodes is a few
 vectorised numpy operations plus the local Riccati equations, which are solved in stacks
 (:func:`fpd_control.riccati.solve_riccati_batched`) or one by one by
-:func:`fpd_control.design.solve_riccati`.
+:func:`fpd_control.design.solve_riccati`. The local controllers themselves, and the index
+arithmetic over many of them, are in :mod:`fpd_control.subsystem`.
 """
 
 import numbers
@@ -24,8 +25,21 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from ._progress import Progress
-from ._validation import as_matrix, as_rng, check_option, spd_inverse, symmetrize
-from .design import FPDDesign, fpd_design, solve_riccati
+from ._validation import (
+    as_matrix,
+    as_node_covariance,
+    as_rng,
+    as_sparse_matrix,
+    check_option,
+    spd_inverse,
+)
+from .design import (
+    FPDDesign,
+    check_stabilisable,
+    controller_covariance,
+    fpd_design,
+    solve_riccati,
+)
 from .errors import (
     ConvergenceWarning,
     DesignError,
@@ -35,7 +49,8 @@ from .errors import (
     NotStabilizableError,
 )
 from .evaluation import kl_rate as _kl_rate
-from .riccati import check_stabilisable, solve_riccati_batched
+from .riccati import solve_riccati_batched
+from .subsystem import Subsystem, _entries, _offsets, _ragged_arange
 
 __all__ = ["Subsystem", "DistributedFPD"]
 
@@ -56,200 +71,19 @@ _BATCH_CHUNK = 8192     # local DAREs per executor task (solver 'batched')
 
 
 # ---------------------------------------------------------------------------------------------
-# Subsystem
-
-
-def _as_index_array(x, name):
-    """1-D array of integer node indices (ints, not floats or bools)."""
-    try:
-        arr = np.asarray(x)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(f"{name} must be a sequence of integer node indices") from None
-    if arr.ndim == 0:
-        arr = arr.reshape(1)
-    if arr.dtype == object or arr.dtype.kind not in "iu":
-        if arr.size == 0 and arr.dtype.kind == "f":
-            arr = arr.astype(np.int64)
-        else:
-            raise FPDArgumentError(
-                f"{name} must be integer node indices, got dtype {arr.dtype}")
-    if arr.ndim != 1:
-        raise FPDDimensionError(f"{name} must be 1-D, got shape {arr.shape}")
-    arr = arr.astype(np.int64)
-    if np.unique(arr).size != arr.size:
-        values, counts = np.unique(arr, return_counts=True)
-        raise FPDValueError(f"{name} must not repeat nodes, got {values[counts > 1].tolist()} "
-                            f"more than once")
-    return arr
-
-
-class Subsystem:
-    """One local controller of a :class:`DistributedFPD`: its nodes, actuators and ideal.
-
-    Parameters
-    ----------
-    own : sequence of int, length n_i
-        Nodes the subsystem regulates (its ``x_{t;i}``); unique, non-empty. Several
-        subsystems may own the same node.
-    B : (n_i, m_i) array_like
-        How its inputs ``u_i`` enter its own nodes (rows in the order of ``own``). A scalar is
-        read as (1, 1).
-    Gamma : (m_i, m_i) array_like
-        Covariance of its ideal controller pdf ``N(0, Gamma)`` (SPD); a scalar for one input.
-    external : sequence of int, optional
-        Nodes it models as external observable variables (its ``y_{t;i}``). Default: the
-        nodes within graph distance ``halo`` of ``own`` (see :class:`DistributedFPD`).
-
-    Raises
-    ------
-    FPDArgumentError
-        Non-integer node indices.
-    FPDDimensionError
-        ``B`` not (n_i, m_i), ``Gamma`` not (m_i, m_i).
-    FPDValueError
-        Empty or repeated ``own``, repeated or owned ``external`` nodes, negative indices,
-        non-finite ``B``, ``Gamma`` not symmetric positive definite.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> import fpd_control as fpd
-    >>> sub = fpd.Subsystem(own=[0, 1, 2], B=np.ones((3, 1)), Gamma=0.1)
-    >>> bool(sub.B.shape == (3, 1) and sub.Gamma[0, 0] == 0.1)
-    True
-    """
-
-    def __init__(self, own, B, Gamma, external=None):
-        own = _as_index_array(own, "own")
-        if own.size == 0:
-            raise FPDValueError("own must contain at least one node, got none")
-        if own.min() < 0:
-            raise FPDValueError(f"own must hold non-negative node indices, got {own.min()}")
-        if np.ndim(B) == 1 and np.shape(B)[0] == own.size and own.size > 1:
-            raise FPDDimensionError(
-                f"B must be ({own.size}, m), got a 1-D array of shape {np.shape(B)}; "
-                f"use np.reshape(B, (-1, 1)) for one input")
-        B = as_matrix(B, "B", (own.size, None))
-        Gamma, Gamma_inv = spd_inverse(Gamma, "Gamma", B.shape[1])
-        if external is not None:
-            external = _as_index_array(external, "external")
-            if external.size and external.min() < 0:
-                raise FPDValueError(
-                    f"external must hold non-negative node indices, got {external.min()}")
-            both = np.intersect1d(own, external)
-            if both.size:
-                raise FPDValueError(
-                    f"external must not contain own nodes, got {both.tolist()} in both")
-            external = np.sort(external)
-        for arr in (own, B, Gamma, Gamma_inv):
-            arr.flags.writeable = False
-        if external is not None:
-            external.flags.writeable = False
-        self.own, self.B, self.Gamma, self.external = own, B, Gamma, external
-        self._Gamma_inv = Gamma_inv
-
-    @property
-    def ninputs(self):
-        """Number of inputs ``m_i``."""
-        return self.B.shape[1]
-
-    def __repr__(self):
-        ext = "halo" if self.external is None else self.external.tolist()
-        return f"Subsystem(own={self.own.tolist()}, m={self.ninputs}, external={ext})"
-
-
-# ---------------------------------------------------------------------------------------------
 # Argument parsing
 
 
 def _parse_A(A):
-    """``A`` as (dense ndarray | csr), its size and whether it is sparse."""
-    if scipy.sparse.issparse(A):
-        A = scipy.sparse.csr_matrix(A, copy=True)
-        if np.iscomplexobj(A.data):
-            raise FPDValueError("A must be real, got complex entries")
-        A = A.astype(float)
-        if A.shape[0] != A.shape[1]:
-            raise FPDDimensionError(f"A must be square, got {A.shape}")
-        if A.shape[0] == 0:
-            raise FPDDimensionError("A must not be empty, got shape (0, 0)")
-        A.sum_duplicates()
-        if not np.all(np.isfinite(A.data)):
-            raise FPDValueError("A must be finite, got NaN or Inf entries")
-        A.eliminate_zeros()
-        A.sort_indices()
-        return A, True
+    """``A`` as (dense ndarray | csr) and whether it is sparse."""
     if isinstance(A, (control.LTI, control.InputOutputSystem)):
         raise FPDArgumentError(f"A must be a matrix (array or scipy.sparse), got "
                                f"{type(A).__name__}; pass sys.A")
-    A = as_matrix(A, "A")
+    sparse = scipy.sparse.issparse(A)
+    A = as_sparse_matrix(A, "A") if sparse else as_matrix(A, "A")
     if A.shape[0] != A.shape[1]:
         raise FPDDimensionError(f"A must be square, got {A.shape}")
-    return A, False
-
-
-def _parse_Sigma(Sigma, n):
-    """``Sigma`` as ('diag', d) | ('dense', array) | ('sparse', csr), validated cheaply."""
-    if Sigma is None:
-        raise FPDArgumentError("Sigma must be a scalar, a 1-D array of variances or an (n, n) "
-                               "matrix, got None")
-    if scipy.sparse.issparse(Sigma):
-        S = scipy.sparse.csr_matrix(Sigma, copy=True)
-        if np.iscomplexobj(S.data):
-            raise FPDValueError("Sigma must be real, got complex entries")
-        S = S.astype(float)
-        if S.shape != (n, n):
-            raise FPDDimensionError(f"Sigma must be ({n}, {n}), got {S.shape}")
-        if not np.all(np.isfinite(S.data)):
-            raise FPDValueError("Sigma must be finite, got NaN or Inf entries")
-        asym = abs(S - S.T).max() if S.nnz else 0.0
-        if asym > 1e-10 * max(abs(S).max() if S.nnz else 0.0, np.finfo(float).tiny):
-            raise FPDValueError(f"Sigma must be symmetric, got max |Sigma - Sigma.T| = "
-                                f"{asym:.3g}")
-        return "sparse", S
-    if isinstance(Sigma, numbers.Number) or (np.ndim(Sigma) == 0 and not isinstance(Sigma, str)):
-        try:
-            v = float(Sigma)
-        except (TypeError, ValueError):
-            raise FPDArgumentError(f"Sigma must be a real number or an array, got "
-                                   f"{Sigma!r}") from None
-        if not np.isfinite(v) or v <= 0:
-            raise FPDValueError(f"Sigma must be a positive variance, got {v}")
-        return "diag", np.full(n, v)
-    if np.ndim(Sigma) == 1:
-        try:
-            d = np.array(Sigma, dtype=float)
-        except (TypeError, ValueError):
-            raise FPDArgumentError("Sigma must be a 1-D array of real variances") from None
-        if d.shape != (n,):
-            raise FPDDimensionError(f"Sigma must be ({n},) per-node variances or ({n}, {n}), "
-                                    f"got shape {d.shape}")
-        if not np.all(np.isfinite(d)) or np.any(d <= 0):
-            raise FPDValueError("Sigma (per-node variances) must be finite and positive")
-        return "diag", d
-    return "dense", as_matrix(Sigma, "Sigma", (n, n), symmetric=True)
-
-
-def _ragged_arange(counts):
-    """``concatenate([arange(c) for c in counts])``, vectorised."""
-    counts = np.asarray(counts, dtype=np.int64)
-    total = int(counts.sum())
-    starts = np.cumsum(counts) - counts
-    return np.arange(total, dtype=np.int64) - np.repeat(starts, counts)
-
-
-def _offsets(sizes):
-    sizes = np.asarray(sizes, dtype=np.int64)
-    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-
-
-def _entries(A, rows, cols, sparse):
-    """``A[rows[k], cols[k]]`` for all k, dense or csr."""
-    if rows.size == 0:
-        return np.zeros(0)
-    if sparse:
-        return np.asarray(A[rows, cols]).ravel().astype(float)
-    return A[rows, cols]
+    return A, sparse
 
 
 # ---------------------------------------------------------------------------------------------
@@ -267,21 +101,15 @@ def _design_job(job):
     N, s, m = B.shape
     names = [f"subsystem {j} in round {rnd}" for j in subs]
     K = np.empty((N, m, s))
-    G = np.empty((N, m, m))
     try:
         if solver == "batched":
             K, P, _ = solve_riccati_batched(A, B, Q, R, names=names)
-            Bt = np.swapaxes(B, 1, 2)
-            H = R + Bt @ P @ B
-            G = np.linalg.inv((H + np.swapaxes(H, 1, 2)) / 2)            # Γ* = H⁻¹
-            G = (G + np.swapaxes(G, 1, 2)) / 2
         else:
+            P = np.empty((N, s, s))
             for k in range(N):
                 check_stabilisable(A[k], B[k], names[k])
-                K[k], P, _ = solve_riccati(A[k], B[k], Q[k], R[k], what=names[k])
-                H = symmetrize(R[k] + B[k].T @ P @ B[k])                  # Γ*⁻¹ = Γ⁻¹ + BᵀPB
-                G[k] = symmetrize(scipy.linalg.cho_solve(
-                    scipy.linalg.cho_factor(H, lower=True), np.eye(m)))
+                K[k], P[k], _ = solve_riccati(A[k], B[k], Q[k], R[k], what=names[k])
+        G = controller_covariance(R, B, P)                      # Γ*_i = inv(Γ_i⁻¹ + B_iᵀP_iB_i)
     except (NotStabilizableError, DesignError) as exc:
         which = next((j for j, name in zip(subs, names, strict=True) if name in str(exc)),
                      subs[0])
@@ -414,7 +242,7 @@ class DistributedFPD:
         self.A, self._sparse = _parse_A(A)
         n = self.A.shape[0]
         self.n = n
-        self._Sigma_kind, self._Sigma = _parse_Sigma(Sigma, n)
+        self._Sigma_kind, self._Sigma = as_node_covariance(Sigma, "Sigma", n)
         if isinstance(subsystems, Subsystem):
             subsystems = [subsystems]
         try:

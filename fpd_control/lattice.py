@@ -18,7 +18,7 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ._validation import as_matrix, as_vector
+from ._validation import as_matrix, as_node_covariance, as_sparse_matrix, as_vector
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = ["coupled_map_lattice", "cml_jacobian", "cml_fixed_point", "pinning_matrix"]
@@ -351,12 +351,7 @@ def _actuator_matrix(actuators, L):
     if actuators is None:
         return np.zeros((L, 0))
     if scipy.sparse.issparse(actuators):
-        B = scipy.sparse.csr_matrix(actuators, dtype=float)
-        if B.shape[0] != L:
-            raise FPDDimensionError(f"actuators must be ({L}, m), got {B.shape}")
-        if not np.all(np.isfinite(B.data)):
-            raise FPDValueError("actuators must be finite, got NaN or Inf entries")
-        return B
+        return as_sparse_matrix(actuators, "actuators", (L, None))
     if np.ndim(actuators) <= 1:
         return pinning_matrix(L, actuators) if np.ndim(actuators) == 1 else pinning_matrix(
             L, [actuators])
@@ -364,24 +359,12 @@ def _actuator_matrix(actuators, L):
 
 
 def _noise_cov(noise_cov, L):
-    """``None`` | variance | (L,) variances | (L, L) SPD -> None, (L,) or (L, L) ndarray."""
+    """``None`` | variance | (L,) variances | (L, L) SPD, dense or sparse -> None, (L,) or
+    (L, L) ndarray; zero variances switch the noise off, a sparse diagonal gives variances."""
     if noise_cov is None:
         return None
-    if scipy.sparse.issparse(noise_cov):
-        nc = scipy.sparse.csr_matrix(noise_cov)
-        if nc.shape != (L, L):
-            raise FPDDimensionError(f"noise_cov must be ({L}, {L}), got {nc.shape}")
-        if (nc - scipy.sparse.diags(nc.diagonal())).nnz == 0:
-            noise_cov = nc.diagonal()
-        else:
-            noise_cov = nc.toarray()
-    if np.ndim(noise_cov) <= 1:
-        var = as_vector(noise_cov, "noise_cov", L)
-        if np.any(var < 0):
-            raise FPDValueError("noise_cov (per-site variances) must be non-negative, got "
-                                f"min {var.min():.3g}")
-        return var
-    return as_matrix(noise_cov, "noise_cov", (L, L), spd=True)
+    return as_node_covariance(noise_cov, "noise_cov", L, allow_zero=True, spd=True,
+                              keep_sparse=False)[1]
 
 
 def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None):

@@ -11,9 +11,10 @@ Riccati wrapper, so its error message names the problem exactly as a single desi
 
 import numpy as np
 
-from .design import _fmt_eig, _uncontrollable_unstable_eigenvalue, solve_riccati
-from .errors import FPDDimensionError, NotStabilizableError
+from .design import check_stabilisable, solve_riccati
+from .errors import FPDDimensionError
 
+# check_stabilisable lives in fpd_control.design (solve_riccati uses it) and is re-exported.
 __all__ = ["solve_riccati_batched", "check_stabilisable"]
 
 # The doubling converges quadratically: a relative change below _SDA_TOL leaves an error
@@ -21,22 +22,6 @@ __all__ = ["solve_riccati_batched", "check_stabilisable"]
 # ||P||) is not trusted and goes to the fallback.
 _SDA_TOL = 1e-12
 _RESIDUAL_TOL = 1e-9
-
-
-def check_stabilisable(A, B, what="(A, B)"):
-    """Raise :class:`~fpd_control.NotStabilizableError` if ``(A, B)`` fails the PBH test.
-
-    The test of :func:`fpd_control.design.solve_riccati` (an eigenvalue ``|lam| >= 1`` with
-    ``rank [A - lam I, B] < n`` to a relative tolerance of 1e-8). ``control.dare`` can return
-    a "stabilising" gain of enormous norm for a mode that is uncontrollable up to rounding
-    (e.g. the antisymmetric mode of a mirror-symmetric window with a symmetric actuator);
-    this check rejects such problems before they are solved.
-    """
-    lam = _uncontrollable_unstable_eigenvalue(A, B)
-    if lam is not None:
-        raise NotStabilizableError(
-            f"{what} is not stabilisable: the eigenvalue {_fmt_eig(lam)} of A "
-            f"(|lambda| = {abs(lam):.6g} >= 1) is uncontrollable from B", eigenvalue=lam)
 
 
 def _check_stacks(A, B, Q, R):

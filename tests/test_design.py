@@ -570,3 +570,22 @@ def test_benchmark_smoke(monkeypatch, capsys):
     assert len(rows) == 1 and rows[0]["n"] == 10
     assert rows[0]["max rel. gain difference"] < 1e-10
     assert "dfpd/dlqr" in capsys.readouterr().out
+
+
+def test_controller_covariance_single_and_stacked():
+    from fpd_control.design import controller_covariance
+
+    rng = np.random.default_rng(7)
+    problems = []
+    for _ in range(4):
+        A = rng.standard_normal((4, 4))
+        B = rng.standard_normal((4, 2))
+        d = fpd.fpd_design(A, B, Sigma=np.eye(4), Gamma=0.3 * np.eye(2))
+        R = np.linalg.inv(d.Gamma)
+        G = controller_covariance(R, B, d.S)
+        expected = np.linalg.inv(R + B.T @ d.S @ B)
+        np.testing.assert_allclose(G, expected, rtol=1e-12)
+        np.testing.assert_array_equal(G, G.T)
+        problems.append((R, B, d.S, G))
+    R, B, P, G = (np.stack(x) for x in zip(*problems, strict=True))
+    np.testing.assert_allclose(controller_covariance(R, B, P), G, rtol=1e-14)

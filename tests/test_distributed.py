@@ -330,10 +330,12 @@ def test_dense_limits_are_enforced(monkeypatch):
 def dask_client():
     distributed_ = pytest.importorskip("dask.distributed")
     start = time.perf_counter()
-    cluster = distributed_.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+    # Real worker processes: jobs and results cross process boundaries (pickled), as on a
+    # multi-machine cluster.
+    cluster = distributed_.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                         dashboard_address=None)
     client = distributed_.Client(cluster)
-    assert time.perf_counter() - start < 10
+    assert time.perf_counter() - start < 30
     yield client
     client.close()
     cluster.close()

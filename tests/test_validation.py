@@ -508,3 +508,53 @@ def test_every_bad_value_in_every_slot(func, n, m):
             args = dict(good, **{slot: value})
             with pytest.raises(fpd.FPDError):
                 _call(func, args)
+
+
+# ---------------------------------------------------------------------------------------------
+# Network-form helpers: sparse matrices and per-node covariances
+
+
+def test_as_sparse_matrix_is_canonical_and_validated():
+    import scipy.sparse
+
+    from fpd_control._validation import as_sparse_matrix
+
+    M = scipy.sparse.coo_matrix(([1.0, 2.0, 0.0], ([0, 0, 1], [1, 1, 0])), shape=(2, 2))
+    out = as_sparse_matrix(M, "A")
+    assert scipy.sparse.isspmatrix_csr(out) and out.has_sorted_indices
+    np.testing.assert_array_equal(out.toarray(), [[0.0, 3.0], [0.0, 0.0]])
+    with pytest.raises(fpd.FPDDimensionError, match=r"A must be \(3, \?\), got \(2, 2\)"):
+        as_sparse_matrix(M, "A", (3, None))
+    bad = scipy.sparse.csr_matrix(np.array([[np.nan, 0.0], [0.0, 1.0]]))
+    with pytest.raises(fpd.FPDValueError, match="A must be finite"):
+        as_sparse_matrix(bad, "A")
+    asym = scipy.sparse.csr_matrix(np.array([[1.0, 1.0], [0.0, 1.0]]))
+    with pytest.raises(fpd.FPDValueError, match="S must be symmetric"):
+        as_sparse_matrix(asym, "S", symmetric=True)
+
+
+def test_as_node_covariance_forms():
+    import scipy.sparse
+
+    from fpd_control._validation import as_node_covariance
+
+    assert as_node_covariance(0.5, "Sigma", 3)[0] == "diag"
+    kind, d = as_node_covariance([1.0, 2.0, 3.0], "Sigma", 3)
+    assert kind == "diag" and d.tolist() == [1.0, 2.0, 3.0]
+    kind, S = as_node_covariance(scipy.sparse.diags([1.0, 2.0, 3.0]), "Sigma", 3)
+    assert kind == "sparse" and scipy.sparse.issparse(S)
+    kind, d = as_node_covariance(scipy.sparse.diags([1.0, 0.0, 3.0]), "C", 3, allow_zero=True,
+                                 keep_sparse=False)
+    assert kind == "diag" and d.tolist() == [1.0, 0.0, 3.0]
+    kind, S = as_node_covariance(np.eye(3), "Sigma", 3, spd=True)
+    assert kind == "dense" and S.shape == (3, 3)
+    with pytest.raises(fpd.FPDValueError, match="Sigma"):
+        as_node_covariance([1.0, 0.0, 3.0], "Sigma", 3)          # zero variance not allowed
+    with pytest.raises(fpd.FPDValueError, match="C"):
+        as_node_covariance(-1.0, "C", 3, allow_zero=True)
+    with pytest.raises(fpd.FPDDimensionError, match="Sigma"):
+        as_node_covariance([1.0, 2.0], "Sigma", 3)
+    with pytest.raises(fpd.FPDValueError, match="positive definite"):
+        as_node_covariance(-np.eye(3), "Sigma", 3, spd=True)
+    with pytest.raises(fpd.FPDArgumentError, match="Sigma"):
+        as_node_covariance(None, "Sigma", 3)
