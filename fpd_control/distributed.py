@@ -228,9 +228,7 @@ class DistributedFPD:
 
     >>> import numpy as np
     >>> import fpd_control as fpd
-    >>> alpha, eps = -1.0, 0.33
-    >>> A = alpha * ((1 - 2 * eps) * np.eye(5) + eps * (np.roll(np.eye(5), 1, 0)
-    ...                                                 + np.roll(np.eye(5), -1, 0)))
+    >>> A = fpd.cml_jacobian(5, a=3.0, eps=0.33)     # the paper's matrix after eq (42)
     >>> subs = [fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
     ...         fpd.Subsystem([2, 3, 4], np.ones((3, 1)), 0.1)]
     >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0)
@@ -506,7 +504,7 @@ class DistributedFPD:
         >>> import numpy as np
         >>> import fpd_control as fpd
         >>> from fpd_control.design import solve_riccati
-        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> A = fpd.cml_jacobian(6, a=3.0, eps=0.33)     # 6-site lattice, paper eq (39)
         >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
         >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
         >>> K, P, E = solve_riccati(*dist.local_problem(1))
@@ -766,7 +764,7 @@ class DistributedFPD:
         --------
         >>> import numpy as np
         >>> import fpd_control as fpd
-        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> A = fpd.cml_jacobian(6, a=3.0, eps=0.33)     # 6-site lattice, paper eq (39)
         >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
         >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
         >>> K = dist.global_gain()
@@ -826,7 +824,7 @@ class DistributedFPD:
         --------
         >>> import numpy as np
         >>> import fpd_control as fpd
-        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> A = fpd.cml_jacobian(6, a=3.0, eps=0.33)     # 6-site lattice, paper eq (39)
         >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
         >>> sys = fpd.DistributedFPD(A, 1e-3, subs).fit().closed_loop()
         >>> (sys.ninputs, sys.noutputs, sys.input_labels[6], sys.output_labels[6])
@@ -906,7 +904,7 @@ class DistributedFPD:
         --------
         >>> import numpy as np
         >>> import fpd_control as fpd
-        >>> A = -0.33 * (np.roll(np.eye(6), 1, 0) + np.roll(np.eye(6), -1, 0)) - 0.34 * np.eye(6)
+        >>> A = fpd.cml_jacobian(6, a=3.0, eps=0.33)     # 6-site lattice, paper eq (39)
         >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
         >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
         >>> ratio = dist.kl_rate() / dist.centralised_design().kl_rate   # D_dist / D_central
