@@ -616,6 +616,8 @@ class DistributedFPD:
                 if done or rnd == max_iter:
                     time_hist.append(time.perf_counter() - t0)
                     converged = done
+                    bar.postfix = (f"converged: max|dK| {resid:.2e} < tol" if done
+                                   else f"not converged: max|dK| {resid:.2e}")
                     break
                 # messages (eqs 34-35), damped; the open-loop part once, control terms added
                 V = np.concatenate([Acl_flat, Acl_flat - A_flat])
