@@ -42,8 +42,10 @@ PAPER_PINS = (0, 4)                                 # the paper's nodes 1 and 5
 PAPER_OWN = ((0, 1, 2), (2, 3, 4))                  # nodes {1, 2, 3} and {3, 4, 5}
 #: Settling band, relative to max |x0|: the classic 2 % criterion on the mean response.
 SETTLING_FRACTION = 0.02
-#: Largest lattice whose KL rate the ``lattice`` command computes (dense O(n^3)).
-LATTICE_KL_MAX_N = 400
+#: Largest lattice whose KL rate the ``lattice`` command computes (dense O(n^3), ~4 s here).
+LATTICE_KL_MAX_N = 1000
+#: Largest sites x time steps of one simulated trajectory (8 bytes each, several arrays).
+MAX_CELLS = 10**8
 #: A run counts as captured when max |z - z*| stays below this over its last 10 steps.
 CAPTURE_TOL = 0.3
 #: Largest number of sites drawn in the space-time picture.
@@ -408,7 +410,8 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
     A = cml_jacobian(N, a_sites, eps, at=lat0.fixed_point, sparse=True)
     subs = [Subsystem(own, np.ones((own.size, 1)), gamma) for own in _blocks(N, block)]
 
-    print(f"lattice: N = {N}, {a_text}, eps = {eps:g}, {len(subs)} subsystems of {block} "
+    sizes = f"{block}" if N % block == 0 else f"{block} (the last of {N % block})"
+    print(f"lattice: N = {N}, {a_text}, eps = {eps:g}, {len(subs)} subsystems of {sizes} "
           f"node(s), one broadcast actuator each, halo 1, noise variance {noise:g}",
           file=stream)
     t0 = time.perf_counter()
@@ -496,6 +499,12 @@ def main(argv=None):
         args = parser.parse_args(argv)
     except SystemExit as exc:                      # argparse: --help (0) or bad arguments (2)
         return int(exc.code or 0)
+    sites = args.nodes if args.command == "lattice" else PAPER_L
+    if sites * (args.steps + 1) > MAX_CELLS:
+        print(f"{PROG} {args.command}: error: {sites} sites x {args.steps} steps is too large "
+              f"to simulate (limit {MAX_CELLS:.0e} site-steps); choose fewer --steps"
+              + (" or --nodes" if args.command == "lattice" else ""), file=sys.stderr)
+        return 2
     try:
         if args.command == "paper":
             run_paper(out=args.out, seed=args.seed, steps=args.steps, model=args.model)
@@ -510,6 +519,10 @@ def main(argv=None):
                 return 1
     except (FPDError, argparse.ArgumentTypeError) as exc:
         print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"{PROG} {args.command}: error: not enough memory for this problem size; "
+              "choose fewer --steps or --nodes", file=sys.stderr)
         return 2
     except BrokenPipeError:            # e.g. `fpd-control paper | head`: the reader has gone
         try:

@@ -175,11 +175,12 @@ class DistributedFPD:
     n_iter_ : int
         Rounds performed.
     converged_ : bool
-        Whether ``max |ΔK| < tol`` was reached.
+        Whether ``max |ΔK| < tol * damping`` was reached.
     history_ : dict of ndarray
         Per round: ``'residual'`` (``max |K^(k) - K^(k-1)|`` over all gain entries, with
-        ``K^(0) = 0``), ``'spectral_radius'`` (of the true global loop, ``nan`` when
-        ``n > HISTORY_RHO_MAX_N``; call :meth:`spectral_radius`) and ``'time'`` (seconds).
+        ``K^(0) = 0``), ``'spectral_radius'`` (of the true global loop; when
+        ``n > HISTORY_RHO_MAX_N`` only the last round's is computed, earlier ones are ``nan``)
+        and ``'time'`` (seconds).
 
     Raises
     ------
@@ -535,7 +536,11 @@ class DistributedFPD:
         max_iter : int, default 100
             Maximal number of rounds.
         tol : float, default 1e-8
-            Stop when ``max |K^(k) - K^(k-1)|`` over all local gain entries is below ``tol``.
+            Stop when ``max |K^(k) - K^(k-1)|`` over all local gain entries is below
+            ``tol * damping``. A damped round moves the external rows only the fraction
+            ``damping`` of the way to the messages, so the gain change of a round shrinks with
+            it; dividing by ``damping`` measures the step of the undamped exchange, and a tiny
+            ``damping`` cannot pass for convergence.
         damping : float in (0, 1], default 1.0
             Weight ``beta`` of the new message: ``row <- (1 - beta) row + beta message``.
         init : {'open-loop', 'random'}
@@ -575,7 +580,8 @@ class DistributedFPD:
         ConvergenceWarning
             ``max_iter`` rounds did not reach ``tol``; ``converged_`` is then ``False``.
         UserWarning
-            The converged global loop is not Schur stable (checked when
+            The converged global loop is not Schur stable (its spectral radius is computed
+            after the last round for every ``n``; per round only for
             ``n <= HISTORY_RHO_MAX_N``).
         """
         check_option(init, "init", INITS)
@@ -612,7 +618,7 @@ class DistributedFPD:
                 resid_hist.append(resid)
                 rho_hist.append(rho)
                 bar.update(postfix=f"max|dK| {resid:.2e}")
-                done = (not has_messages) or (rnd > 1 and resid < tol)
+                done = (not has_messages) or (rnd > 1 and resid < tol * damping)
                 if done or rnd == max_iter:
                     time_hist.append(time.perf_counter() - t0)
                     converged = done
@@ -627,6 +633,11 @@ class DistributedFPD:
                 A_flat[rows] = (1.0 - damping) * A_flat[rows] + damping * new[rows]
                 time_hist.append(time.perf_counter() - t0)
         self._store(A_flat, K_flat, G_list)
+        if not np.isfinite(rho_hist[-1]):
+            # large n: the radius was not tracked per round; the final one is always checked,
+            # so an unstable global loop is never returned silently
+            rho_hist[-1] = self._spectral_radius(K_flat)
+        self._rho = rho_hist[-1]
         self.n_iter_ = rnd
         self.converged_ = bool(converged)
         self.history_ = {"residual": np.array(resid_hist), "spectral_radius": np.array(rho_hist),
@@ -855,7 +866,8 @@ class DistributedFPD:
     def spectral_radius(self):
         """Spectral radius of the true global loop ``A_cl = A - sum_i B_i K_i E_i``.
 
-        Dense eigenvalues for ``n <= DENSE_EIG_MAX_N`` (2000), else ARPACK
+        Computed once, at the end of :meth:`fit`. Dense eigenvalues for
+        ``n <= DENSE_EIG_MAX_N`` (2000), else ARPACK
         (``scipy.sparse.linalg.eigs``, largest magnitude, relative tolerance ``ARPACK_TOL`` =
         1e-4, fixed start vector; about 1.5 s at n = 10**5 on a ring, slower for spectra with
         many eigenvalues of nearly the largest magnitude).
@@ -871,7 +883,7 @@ class DistributedFPD:
             ARPACK did not converge; the value is the largest Ritz value found.
         """
         self._check_fitted()
-        return self._spectral_radius(self._K_flat)
+        return self._rho          # computed at the end of fit
 
     def _dense_problem(self, what):
         if self.n > DENSE_KL_MAX_N:

@@ -166,6 +166,9 @@ def test_lattice_unstable_design_exits_1(tmp_path, capsys, monkeypatch):
     (["paper", "--seed", "-1"], ">= 0"),
     (["paper", "--steps", "0"], ">= 1"),
     (["paper", "--model", "cubic"], "invalid choice"),
+    (["paper", "--steps", "10000000000000"], "too large to simulate"),
+    (["lattice", "--nodes", "10", "--steps", "10000000000000"], "too large to simulate"),
+    (["lattice", "--nodes", "1000000000000"], "too large to simulate"),
 ])
 def test_bad_arguments_exit_2(argv, message, tmp_path, capsys):
     if argv[:1] == ["lattice"] and "--nodes" in argv:

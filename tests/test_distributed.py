@@ -535,3 +535,36 @@ def test_unfitted_views_raise():
     assert d.input_matrix().shape == (6, 3)               # structural: available before fit
     with pytest.raises(fpd.FPDArgumentError, match="subsystem index"):
         d.local_problem(5)
+
+
+def test_tiny_damping_is_not_mistaken_for_convergence():
+    # with damping beta the gains move ~beta * (distance to the fixed point) per round: the
+    # stopping test scales with beta, so a crawl is reported as non-convergence
+    A = fpd.cml_jacobian(5, 3.0, 0.33)
+    subs = [fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
+            fpd.Subsystem([2, 3, 4], np.ones((3, 1)), 0.1)]
+    ref = fpd.DistributedFPD(A, 1e-3, subs).fit()
+    with pytest.warns(fpd.ConvergenceWarning, match="did not converge"):
+        slow = fpd.DistributedFPD(A, 1e-3, subs).fit(damping=1e-6, max_iter=20)
+    assert not slow.converged_
+    assert np.max(np.abs(slow.gains_[0] - ref.gains_[0])) > 1e-4
+
+
+def test_large_networks_check_the_final_spectral_radius():
+    import fpd_control.distributed as dmod
+
+    A = ring(30, 3.9)
+    small = fpd.DistributedFPD(A, 1e-3, blocks(30, 2)).fit(init="random", rng=0)
+    old = dmod.HISTORY_RHO_MAX_N
+    try:
+        dmod.HISTORY_RHO_MAX_N = 10                    # pretend the network is large
+        big = fpd.DistributedFPD(A, 1e-3, blocks(30, 2)).fit(init="random", rng=0)
+        with pytest.warns(fpd.ConvergenceWarning, match=r"global spectral radius \d"):
+            bad = fpd.DistributedFPD(A, 1e-3, blocks(30, 3)).fit(init="random", rng=0,
+                                                                  max_iter=5)
+    finally:
+        dmod.HISTORY_RHO_MAX_N = old
+    assert np.all(np.isnan(big.history_["spectral_radius"][:-1]))
+    assert big.history_["spectral_radius"][-1] == pytest.approx(small.spectral_radius(), 1e-12)
+    assert big.spectral_radius() == big.history_["spectral_radius"][-1]
+    assert bad.spectral_radius() > 1

@@ -345,6 +345,8 @@ def test_validation_helpers_directly():
         v.as_rng("seed")
     with pytest.raises(fpd.FPDArgumentError, match=r"rng must be"):
         v.as_rng(True)
+    with pytest.raises(fpd.FPDArgumentError, match=r"rng must be a non-negative int seed, got -1"):
+        v.as_rng(-1)
     assert isinstance(v.as_rng(3), np.random.Generator)
     g = np.random.default_rng(1)
     assert v.as_rng(g) is g
