@@ -24,6 +24,8 @@ __all__ = [
     "check_option",
     "as_rng",
     "symmetrize",
+    "check_real",
+    "as_positive",
 ]
 
 # Two matrices are "symmetric" when ||M - M^T||_1 <= _SYM_RTOL * ||M||_1; inv() of a
@@ -56,7 +58,7 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
         raise FPDArgumentError(f"{name} must be a 2-D array, got None")
     if hasattr(M, "toarray") and callable(M.toarray):  # scipy.sparse
         M = M.toarray()
-    _check_real(M, name, "a 2-D array of real numbers")
+    check_real(M, name, "a 2-D array of real numbers")
     try:
         arr = np.array(M, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -211,7 +213,7 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
             return "sparse", S
         coo = S.tocoo()
         C = S.diagonal() if np.array_equal(coo.row, coo.col) else S.toarray()
-    _check_real(C, name, "a variance, per-node variances or a matrix of real numbers")
+    check_real(C, name, "a variance, per-node variances or a matrix of real numbers")
     try:
         ndim = np.ndim(C)
     except (TypeError, ValueError):  # ragged: as_matrix reports it
@@ -243,7 +245,7 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
     return "dense", as_matrix(C, name, (n, n), symmetric=True, spd=spd)
 
 
-def _check_real(M, name, expected):
+def check_real(M, name, expected):
     """Reject complex, string and date entries, which ``np.array(M, dtype=float)`` would
     silently convert (dropping imaginary parts, parsing strings)."""
     try:
@@ -328,7 +330,7 @@ def as_vector(v, name, length, default=0.0):
     """Return ``v`` as a finite float vector of ``length`` (a scalar is broadcast)."""
     if v is None:
         return np.full(length, float(default))
-    _check_real(v, name, "a vector of real numbers")
+    check_real(v, name, "a vector of real numbers")
     try:
         arr = np.array(v, dtype=float)
     except (TypeError, ValueError):
@@ -341,6 +343,15 @@ def as_vector(v, name, length, default=0.0):
     if not np.all(np.isfinite(arr)):
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     return arr
+
+
+def as_positive(v, name):
+    """``v`` as a finite positive float, or a clear error naming ``name``."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+        raise FPDArgumentError(f"{name} must be a positive real number, got {v!r}")
+    if not (np.isfinite(v) and v > 0):
+        raise FPDValueError(f"{name} must be a positive finite number, got {v!r}")
+    return float(v)
 
 
 def check_option(value, name, choices):

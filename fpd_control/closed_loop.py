@@ -17,7 +17,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from ._validation import as_matrix, as_rng, as_vector, check_option
+from ._validation import as_matrix, as_positive, as_rng, as_vector, check_option, check_real
 from .design import FPDDesign
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from .lattice import _coupled, cml_jacobian
@@ -82,7 +82,7 @@ class LatticeSimulation:
         (n_runs,) ndarray of float
             The step, or ``nan`` for runs that are not inside the band at the last step.
         """
-        tol = _positive(tol, "tol")
+        tol = as_positive(tol, "tol")
         outside = ~(np.max(np.abs(self.x), axis=2) < tol)       # nan counts as outside
         out = np.full(self.n_runs, np.nan)
         for r in range(self.n_runs):
@@ -101,22 +101,39 @@ class LatticeSimulation:
         captured lattice (max over 30 sites about 0.06 at noise variance 1e-4 and 0.2 at 1e-3)
         and the chaotic amplitude (``max_j |x_j|`` of 0.6-0.75 for ``3.7 <= a <= 4``).
         """
-        tol = _positive(tol, "tol")
+        tol = as_positive(tol, "tol")
         last = _count(last, "last", minimum=1)
         tail = self.x[:, -min(last, self.x.shape[1]):, :]
         return np.all(np.max(np.abs(tail), axis=2) < tol, axis=1)
-
-
-def _positive(v, name):
-    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not np.isfinite(v) or v <= 0:
-        raise FPDValueError(f"{name} must be a positive number, got {v!r}")
-    return float(v)
 
 
 def _count(v, name, minimum=0):
     if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < minimum:
         raise FPDArgumentError(f"{name} must be an integer >= {minimum}, got {v!r}")
     return int(v)
+
+
+def _initial_states(x0, L, n_runs):
+    """``x0``: scalar, (L,) or (n_runs, L) real -> (n_runs, L) float array, or a clear error."""
+    expected = f"a scalar, a ({L},) or a ({n_runs}, {L}) array of real numbers"
+    if x0 is None or isinstance(x0, (bool, np.bool_)):
+        raise FPDArgumentError(f"x0 must be {expected}, got {x0!r}")
+    check_real(x0, "x0", expected)
+    try:
+        X0 = np.array(x0, dtype=float)
+    except (TypeError, ValueError):
+        raise FPDArgumentError(f"x0 must be {expected} (not ragged), got "
+                               f"{type(x0).__name__}") from None
+    if X0.ndim > 2:
+        raise FPDArgumentError(f"x0 must be {expected}, got shape {X0.shape}")
+    if X0.ndim < 2 and X0.size in (1, L):
+        X0 = np.broadcast_to(X0.reshape(-1), (n_runs, L)).copy()
+    if X0.shape != (n_runs, L):
+        raise FPDDimensionError(f"x0 must be a scalar, ({L},) or ({n_runs}, {L}), got "
+                                f"{np.shape(x0)}")
+    if not np.all(np.isfinite(X0)):
+        raise FPDValueError("x0 must be finite, got NaN or Inf entries")
+    return X0
 
 
 def _chol(G, name):
@@ -300,6 +317,8 @@ def simulate_lattice(lattice, controller, x0, steps, *, rng=None, n_runs=1, satu
     check_option(method, "method", METHODS)
     check_option(model, "model", MODELS)
     check_option(capture, "capture", CAPTURE)
+    if not isinstance(noise, (bool, np.bool_)):
+        raise FPDArgumentError(f"noise must be True or False, got {noise!r}")
     for attr in ("nsites", "actuators", "fixed_point", "eps", "a"):
         if not hasattr(lattice, attr):
             raise FPDArgumentError("lattice must be a system made by coupled_map_lattice(), "
@@ -325,21 +344,15 @@ def simulate_lattice(lattice, controller, x0, steps, *, rng=None, n_runs=1, satu
             raise FPDValueError("the controller was designed for other actuators than the "
                                 "lattice's: build the lattice with actuators=<its B>")
     k0 = as_vector(k0, "controller k0", m)
+    if isinstance(saturation, (bool, np.bool_)):
+        raise FPDArgumentError(f"saturation must be a positive number or ({m},) array, got "
+                               f"{saturation!r}")
     umax = None if saturation is None else as_vector(saturation, "saturation", m)
     if umax is not None and np.any(umax <= 0):
         raise FPDValueError("saturation must be positive")
-    radius = None if capture_radius is None else _positive(capture_radius, "capture_radius")
+    radius = None if capture_radius is None else as_positive(capture_radius, "capture_radius")
     zstar = np.asarray(lattice.fixed_point, float)
-    X0 = np.array(x0, dtype=float) if not isinstance(x0, bool) else None
-    if X0 is None or X0.ndim > 2:
-        raise FPDArgumentError(f"x0 must be a scalar, ({L},) or (n_runs, {L}), got {x0!r}")
-    if X0.ndim < 2 and X0.size in (1, L):
-        X0 = np.broadcast_to(X0, (n_runs, L)).copy()
-    if X0.shape != (n_runs, L):
-        raise FPDDimensionError(f"x0 must be a scalar, ({L},) or ({n_runs}, {L}), got "
-                                f"{np.shape(x0)}")
-    if not np.all(np.isfinite(X0)):
-        raise FPDValueError("x0 must be finite")
+    X0 = _initial_states(x0, L, n_runs)
 
     rng = as_rng(rng)
     p = Lv.shape[1]

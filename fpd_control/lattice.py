@@ -18,7 +18,13 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ._validation import as_matrix, as_node_covariance, as_sparse_matrix, as_vector
+from ._validation import (
+    as_matrix,
+    as_node_covariance,
+    as_sparse_matrix,
+    as_vector,
+    check_real,
+)
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = ["coupled_map_lattice", "cml_jacobian", "cml_fixed_point", "pinning_matrix"]
@@ -37,8 +43,9 @@ def _as_size(L, name="L"):
 
 
 def _as_real(x, name):
-    if isinstance(x, bool):
+    if x is None or isinstance(x, (bool, np.bool_)):
         raise FPDArgumentError(f"{name} must be a real number, got {x!r}")
+    check_real(x, name, "a real number")
     try:
         arr = np.asarray(x, dtype=float)
     except (TypeError, ValueError):
@@ -50,10 +57,25 @@ def _as_real(x, name):
     return float(arr)
 
 
+def _ndim(x):
+    """``np.ndim(x)``, or ``None`` for a ragged nested sequence."""
+    try:
+        return np.ndim(x)
+    except (TypeError, ValueError):
+        return None
+
+
 def _as_a(a, L):
     """``a`` (scalar or (L,)) -> finite, non-zero (L,) array."""
-    if isinstance(a, bool):
+    if a is None or isinstance(a, (bool, np.bool_)):
         raise FPDArgumentError(f"a must be a real number or an array of one per site, got {a!r}")
+    ndim = _ndim(a)
+    if ndim is None:
+        raise FPDArgumentError(f"a must be a real number or a 1-D array of one per site, got "
+                               f"a ragged {type(a).__name__}")
+    if ndim > 1:
+        raise FPDDimensionError(f"a must be a scalar or 1-D ({L},) (one value per site), got "
+                                f"shape {np.shape(a)}")
     a = as_vector(a, "a", L)
     if np.any(a == 0):
         raise FPDValueError("a must be non-zero (the fixed point is 1 - 1/a), got a = 0 at "
@@ -157,8 +179,12 @@ def cml_fixed_point(a, eps=None):
     >>> bool(np.allclose(a * y * (1 - y), z, atol=1e-13, rtol=0))
     True
     """
-    scalar = np.ndim(a) == 0
-    if not scalar and np.ndim(a) != 1:
+    ndim = _ndim(a)
+    if ndim is None:
+        raise FPDArgumentError(f"a must be a real number or a 1-D array of one per site, got "
+                               f"a ragged {type(a).__name__}")
+    scalar = ndim == 0
+    if not scalar and ndim != 1:
         raise FPDDimensionError(f"a must be a scalar or 1-D (one value per site), got shape "
                                 f"{np.shape(a)}")
     L = 1 if scalar else len(a)
@@ -260,7 +286,8 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False):
     Raises
     ------
     FPDArgumentError, FPDDimensionError, FPDValueError
-        Bad ``L``, ``a``, ``eps`` or ``at``; no fixed point (heterogeneous ``a``).
+        Bad ``L``, ``a`` (not a scalar or (L,)), ``eps`` or ``at``; no fixed point
+        (heterogeneous ``a``).
 
     Notes
     -----
@@ -352,9 +379,14 @@ def _actuator_matrix(actuators, L):
         return np.zeros((L, 0))
     if scipy.sparse.issparse(actuators):
         return as_sparse_matrix(actuators, "actuators", (L, None))
-    if np.ndim(actuators) <= 1:
-        return pinning_matrix(L, actuators) if np.ndim(actuators) == 1 else pinning_matrix(
-            L, [actuators])
+    ndim = _ndim(actuators)
+    if ndim is None:
+        raise FPDArgumentError("actuators must be a sequence of site indices or an (L, m) "
+                               f"matrix, got a ragged {type(actuators).__name__}")
+    if ndim <= 1:
+        sites = actuators if ndim == 1 else [actuators]
+        idx = _site_indices(sites, L, "actuators (pinned sites)")
+        return pinning_matrix(L, idx)
     return as_matrix(actuators, "actuators", (L, None))
 
 
@@ -404,7 +436,8 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None)
     Raises
     ------
     FPDArgumentError, FPDDimensionError, FPDValueError
-        Invalid ``L``, ``a``, ``eps``, ``noise_cov`` or ``actuators``.
+        Invalid ``L``, ``a`` (not a scalar or (L,)), ``eps``, ``noise_cov``, ``actuators``
+        (e.g. ragged) or ``name`` (not ``None`` or a str).
 
     Notes
     -----
@@ -426,6 +459,8 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None)
     >>> bool(np.allclose(sys.updfcn(0, z, np.zeros(7), sys.params), z))
     True
     """
+    if name is not None and not isinstance(name, str):
+        raise FPDArgumentError(f"name must be None or a str, got {type(name).__name__}")
     L = _as_size(L)
     a = _as_a(a, L)
     eps = _as_real(eps, "eps")

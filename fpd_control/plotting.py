@@ -9,7 +9,8 @@ import numbers
 
 import numpy as np
 
-from .errors import FPDArgumentError, FPDDimensionError
+from ._validation import check_real
+from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = ["plot_trajectories", "plot_spacetime", "plot_convergence"]
 
@@ -22,8 +23,50 @@ def _pyplot():
     return plt
 
 
+def _as_times(t, name="t"):
+    """Time points: a finite real (T,) array (any shape is flattened)."""
+    if t is None or isinstance(t, (bool, np.bool_)):
+        raise FPDArgumentError(f"{name} must be a 1-D array of real time points, got {t!r}")
+    check_real(t, name, "a 1-D array of real time points")
+    try:
+        arr = np.array(t, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise FPDArgumentError(f"{name} must be a 1-D array of real time points, got "
+                               f"{type(t).__name__}") from None
+    if not np.all(np.isfinite(arr)):
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    return arr
+
+
+def _as_limit(v, name):
+    """``None`` or a finite real number (a colour limit)."""
+    if v is None:
+        return None
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+        raise FPDArgumentError(f"{name} must be None or a real number, got {v!r}")
+    if not np.isfinite(v):
+        raise FPDValueError(f"{name} must be finite, got {v!r}")
+    return float(v)
+
+
+def _as_cmap(cmap):
+    """``None``, a registered colour-map name or a ``Colormap`` -> as given, or an error."""
+    import matplotlib
+    from matplotlib.colors import Colormap
+
+    if cmap is None or isinstance(cmap, Colormap):
+        return cmap
+    if isinstance(cmap, str) and cmap in matplotlib.colormaps:
+        return cmap
+    raise FPDArgumentError(f"cmap must be a matplotlib colour map or the name of a registered "
+                           f"one (e.g. 'viridis', see matplotlib.colormaps), got {cmap!r}")
+
+
 def _as_series(v, name, length=None):
     """(T,) or (T, k) finite-or-nan float array -> (T, k)."""
+    if v is None:
+        raise FPDArgumentError(f"{name} must be an array of real numbers, got None")
+    check_real(v, name, "an array of real numbers")
     try:
         arr = np.array(v, dtype=float)
     except (TypeError, ValueError):
@@ -42,7 +85,14 @@ def _as_series(v, name, length=None):
 def _labels(labels, k, name, default):
     if labels is None:
         return [default.format(i) for i in range(k)]
-    labels = list(labels)
+    if isinstance(labels, (str, bytes)):
+        raise FPDArgumentError(f"{name} must be a sequence of {k} str, got the single string "
+                               f"{labels!r}; use [{labels!r}] for one series")
+    try:
+        labels = list(labels)
+    except TypeError:
+        raise FPDArgumentError(f"{name} must be a sequence of {k} str, got "
+                               f"{type(labels).__name__}") from None
     if len(labels) != k:
         raise FPDDimensionError(f"{name} must have {k} entries, got {len(labels)}")
     return [str(s) for s in labels]
@@ -55,11 +105,14 @@ def _axes_list(ax, count):
         fig, axes = plt.subplots(count, 1, sharex=True, squeeze=False,
                                  figsize=(6.4, 2.6 + 2.2 * count))
         return fig, list(axes[:, 0])
+    expected = "an Axes" if count == 1 else f"{count} Axes"
     axes = list(ax) if isinstance(ax, (list, tuple, np.ndarray)) else [ax]
-    axes = list(np.ravel(np.array(axes, dtype=object)))
+    try:
+        axes = list(np.ravel(np.array(axes, dtype=object)))
+    except ValueError:                                   # ragged nesting
+        raise FPDArgumentError(f"ax must be {expected} for this plot, got {ax!r}") from None
     if len(axes) != count or not all(hasattr(a, "plot") for a in axes):
-        raise FPDArgumentError(f"ax must be {'an Axes' if count == 1 else f'{count} Axes'} "
-                               f"for this plot, got {ax!r}")
+        raise FPDArgumentError(f"ax must be {expected} for this plot, got {ax!r}")
     return axes[0].figure, axes
 
 
@@ -92,7 +145,9 @@ def plot_trajectories(t, states, inputs=None, *, ax=None, title=None, state_labe
     Raises
     ------
     FPDArgumentError, FPDDimensionError
-        Non-numeric data, inconsistent lengths, wrong ``ax``.
+        Non-numeric data, inconsistent lengths, labels not a sequence, wrong ``ax``.
+    FPDValueError
+        ``t`` not finite.
 
     Examples
     --------
@@ -103,7 +158,7 @@ def plot_trajectories(t, states, inputs=None, *, ax=None, title=None, state_labe
     >>> len(fig.axes) == 2 and len(fig.axes[0].get_legend().get_texts()) == 2
     True
     """
-    t = np.asarray(t, dtype=float).reshape(-1)
+    t = _as_times(t)
     X = _as_series(states, "states", (t.size,))
     U = None if inputs is None else _as_series(inputs, "inputs", (t.size, t.size - 1))
     fig, axes = _axes_list(ax, 1 if U is None else 2)
@@ -143,8 +198,9 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis",
     title : str, optional
     t_on : float, optional
         Time at which control switches on: drawn as a dashed vertical line.
-    cmap : str
-        Colour map.
+    cmap : str or matplotlib.colors.Colormap, optional
+        Colour map: a registered name (``matplotlib.colormaps``), a ``Colormap``, or ``None``
+        for matplotlib's default.
     vmin, vmax : float, optional
         Colour limits; default the data's finite range.
     colorbar : bool
@@ -159,7 +215,11 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis",
     Raises
     ------
     FPDArgumentError, FPDDimensionError
-        ``z`` not (T, L) numeric, ``t`` of the wrong length, wrong ``ax``.
+        ``z`` not (T, L) numeric, ``t`` of the wrong length, ``t_on``, ``vmin`` or ``vmax``
+        not a number, ``cmap`` not a colour map (or registered name), wrong ``ax``.
+    FPDValueError
+        ``t``, ``t_on``, ``vmin`` or ``vmax`` not finite; ``vmin > vmax`` (after the
+        defaults).
 
     Examples
     --------
@@ -170,6 +230,9 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis",
     >>> len(fig.axes[0].images) == 1 and len(fig.axes) == 2     # image and colour bar
     True
     """
+    if z is None:
+        raise FPDArgumentError("z must be a (T, L) array of real numbers, got None")
+    check_real(z, "z", "a (T, L) array of real numbers")
     try:
         Z = np.array(z, dtype=float)
     except (TypeError, ValueError):
@@ -177,22 +240,31 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis",
     if Z.ndim != 2 or Z.size == 0:
         raise FPDDimensionError(f"z must be a non-empty (T, L) array, got shape {Z.shape}")
     T, L = Z.shape
-    t = np.arange(T, dtype=float) if t is None else np.asarray(t, dtype=float).reshape(-1)
+    t = np.arange(T, dtype=float) if t is None else _as_times(t)
     if t.size != T:
         raise FPDDimensionError(f"t must have {T} entries (rows of z), got {t.size}")
+    if t_on is not None:
+        if isinstance(t_on, (bool, np.bool_)) or not isinstance(t_on, numbers.Real):
+            raise FPDArgumentError(f"t_on must be a number, got {t_on!r}")
+        if not np.isfinite(t_on):
+            raise FPDValueError(f"t_on must be finite, got {t_on!r}")
+    cmap = _as_cmap(cmap)
+    vmin, vmax = _as_limit(vmin, "vmin"), _as_limit(vmax, "vmax")
     dt = (t[-1] - t[0]) / (T - 1) if T > 1 else 1.0
-    fig, (a,) = _axes_list(ax, 1)
     finite = Z[np.isfinite(Z)]
+    lo = "vmin" if vmin is not None else "the data's minimum (default vmin)"
+    hi = "vmax" if vmax is not None else "the data's maximum (default vmax)"
     if vmin is None:
         vmin = float(finite.min()) if finite.size else 0.0
     if vmax is None:
         vmax = float(finite.max()) if finite.size else 1.0
+    if vmin > vmax:
+        raise FPDValueError(f"vmin must be <= vmax: {lo} = {vmin:g} > {hi} = {vmax:g}")
+    fig, (a,) = _axes_list(ax, 1)
     im = a.imshow(Z.T, origin="lower", aspect="auto", interpolation="nearest", cmap=cmap,
                   vmin=vmin, vmax=vmax,
                   extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, L - 0.5))
     if t_on is not None:
-        if isinstance(t_on, bool) or not isinstance(t_on, numbers.Real):
-            raise FPDArgumentError(f"t_on must be a number, got {t_on!r}")
         a.axvline(float(t_on), color="white", linestyle="--", linewidth=1.5,
                   label="control on")
         a.legend(loc="upper left", fontsize="small", framealpha=0.6)
@@ -221,6 +293,13 @@ def _history_arrays(history):
     if isinstance(history, dict):
         res, rho = pick(history, keys_res), pick(history, keys_rho)
     elif isinstance(history, (list, tuple)) and history and isinstance(history[0], dict):
+        for i, h in enumerate(history):
+            if not isinstance(h, dict):
+                raise FPDArgumentError(f"history[{i}] must be a dict of the round's values "
+                                       f"like history[0], got {type(h).__name__}")
+            if pick(h, keys_res) is None:
+                raise FPDArgumentError(f"history[{i}] has no 'residual' (keys: "
+                                       f"{sorted(map(str, h))})")
         res = [pick(h, keys_res) for h in history]
         rho = [pick(h, keys_rho) for h in history]
         rho = None if all(r is None for r in rho) else [np.nan if r is None else r for r in rho]
@@ -232,6 +311,9 @@ def _history_arrays(history):
     if res is None:
         raise FPDArgumentError("history must hold per-round residuals ('residual') and "
                                "optionally 'spectral_radius', e.g. DistributedFPD.history_")
+    check_real(res, "history (residuals)", "numbers, one per round")
+    if rho is not None:
+        check_real(rho, "history (spectral radii)", "numbers, one per round")
     try:
         res = np.array(res, dtype=float).reshape(-1)
         rho = None if rho is None else np.array(rho, dtype=float).reshape(-1)
@@ -263,7 +345,8 @@ def plot_convergence(history, *, ax=None, title=None):
     Raises
     ------
     FPDArgumentError, FPDDimensionError
-        ``history`` without residuals, or of inconsistent lengths.
+        ``history`` without residuals (or a list entry that is not a dict with one), not
+        numbers, or of inconsistent lengths.
 
     Examples
     --------

@@ -6,12 +6,13 @@ runs. Arrays follow python-control's time-last convention (``states[r, i, k]`` i
 """
 
 import dataclasses
+import numbers
 
 import control
 import numpy as np
 
 from ._progress import Progress
-from ._validation import as_matrix, as_rng
+from ._validation import as_matrix, as_positive, as_rng, check_real
 from .controller import OFFSET_INPUT, FPDController
 from .design import FPDDesign
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
@@ -72,10 +73,29 @@ class SimulationResult:
         return self.inputs.mean(axis=0)
 
     def state_covariance(self, step=-1):
-        """Sample covariance (n, n) of the state over the runs at ``step`` (needs 2 runs)."""
+        """Sample covariance (n, n) of the state over the runs at ``step`` (needs 2 runs).
+
+        ``step`` is an integer index into the ``steps + 1`` time points: ``0 .. steps``, or
+        negative from the end down to ``-(steps + 1)``.
+
+        Raises
+        ------
+        FPDArgumentError
+            ``step`` not an integer.
+        FPDDimensionError
+            ``step`` outside ``-(steps + 1) .. steps``.
+        FPDValueError
+            Fewer than 2 runs.
+        """
+        if isinstance(step, (bool, np.bool_)) or not isinstance(step, numbers.Integral):
+            raise FPDArgumentError(f"step must be an integer time index, got {step!r}")
+        npoints = self.states.shape[2]
+        if not -npoints <= step < npoints:
+            raise FPDDimensionError(f"step must be in {-npoints}..{npoints - 1} (the result "
+                                    f"has {npoints} time points), got {step}")
         if self.n_runs < 2:
             raise FPDValueError("state_covariance needs n_runs >= 2")
-        X = self.states[:, :, step]
+        X = self.states[:, :, int(step)]
         return np.atleast_2d(np.cov(X, rowvar=False))
 
     def settling_step(self, tol=0.02, *, reference=None):
@@ -94,6 +114,13 @@ class SimulationResult:
             The smallest ``k`` with ``max_i |mean x_i(j)| <= tol * reference`` for all
             ``j >= k``; ``None`` if the last step is still outside the band.
 
+        Raises
+        ------
+        FPDArgumentError
+            ``tol`` or ``reference`` not a real number.
+        FPDValueError
+            ``tol`` or ``reference`` not finite and positive.
+
         Examples
         --------
         >>> import numpy as np
@@ -106,9 +133,12 @@ class SimulationResult:
         >>> bool(abs(res.states[0, 0, k]) <= 0.02 < abs(res.states[0, 0, k - 1]))
         True
         """
+        tol = as_positive(tol, "tol")
         mean = self.mean_states()
         if reference is None:
             reference = float(np.max(np.abs(mean[:, 0]))) or 1.0
+        else:
+            reference = as_positive(reference, "reference")
         inside = np.max(np.abs(mean), axis=0) <= tol * reference
         if not inside[-1]:
             return None
@@ -117,6 +147,7 @@ class SimulationResult:
 
 
 def _noise_array(a, name, n_runs, rows, steps):
+    check_real(a, name, "an array of real numbers")
     try:
         arr = np.asarray(a, dtype=float)
     except (TypeError, ValueError):
@@ -298,6 +329,9 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
             default_cov = controller.design.noise_cov
 
     # initial state(s)
+    if x0 is None or isinstance(x0, (bool, np.bool_)):
+        raise FPDArgumentError(f"x0 must be an array of real numbers, got {x0!r}")
+    check_real(x0, "x0", "an array of real numbers")
     try:
         x0 = np.asarray(x0, dtype=float)
     except (TypeError, ValueError):

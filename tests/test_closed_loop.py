@@ -246,6 +246,10 @@ def test_result_helpers():
     assert not res.captured(last=1)[0]
     with pytest.raises(fpd.FPDValueError, match="tol must be a positive"):
         res.settling_time(0)
+    with pytest.raises(fpd.FPDArgumentError, match="tol must be a positive real number"):
+        res.settling_time("a")
+    with pytest.raises(fpd.FPDArgumentError, match="tol must be a positive real number"):
+        res.captured(tol=None)
     with pytest.raises(fpd.FPDArgumentError, match="last must be an integer"):
         res.captured(last=0)
 
@@ -274,6 +278,19 @@ def test_errors():
         (dict(x0=np.zeros(4)), fpd.FPDDimensionError, "x0"),
         (dict(x0=np.zeros((1, 1, 5))), fpd.FPDArgumentError, "x0"),
         (dict(x0=np.nan), fpd.FPDValueError, "x0 must be finite"),
+        (dict(x0="ab"), fpd.FPDArgumentError, r"x0 must be a scalar, a \(5,\) or a \(1, 5\)"),
+        (dict(x0="0.1"), fpd.FPDArgumentError, "x0 must be .*real numbers"),
+        (dict(x0=["a"] * 5), fpd.FPDArgumentError, "x0 must be .*real numbers"),
+        (dict(x0=[[0.0] * 5, [0.0] * 4], n_runs=2), fpd.FPDArgumentError,
+         r"x0 must be .*\(2, 5\) array of real numbers \(not ragged\)"),
+        (dict(x0=None), fpd.FPDArgumentError, "x0 must be .* got None"),
+        (dict(x0=True), fpd.FPDArgumentError, "x0 must be .* got True"),
+        (dict(x0=1j), fpd.FPDValueError, "x0 must be real"),
+        (dict(x0=np.zeros((3, 5)), n_runs=2), fpd.FPDDimensionError, r"\(2, 5\), got \(3, 5\)"),
+        (dict(noise="no"), fpd.FPDArgumentError, "noise must be True or False"),
+        (dict(saturation=True), fpd.FPDArgumentError, "saturation must be a positive number"),
+        (dict(saturation="1"), fpd.FPDArgumentError, "saturation must be"),
+        (dict(capture_radius="x"), fpd.FPDArgumentError, "capture_radius must be a positive"),
         (dict(steps=-1), fpd.FPDArgumentError, "steps"),
         (dict(steps=2.5), fpd.FPDArgumentError, "steps"),
         (dict(n_runs=0), fpd.FPDArgumentError, "n_runs"),

@@ -152,6 +152,8 @@ def test_continued_fixed_point_is_fixed(seed):
     (np.ones((2, 2)), fpd.FPDDimensionError, "1-D"),
     ("x", fpd.FPDArgumentError, "real"),
     (np.array([]), fpd.FPDDimensionError, "empty"),
+    ([[1.0, 2.0], [3.0]], fpd.FPDArgumentError, "a must be .* got a ragged list"),
+    (None, fpd.FPDArgumentError, "a must be a real number .* got None"),
 ])
 def test_fixed_point_errors(a, exc, match):
     with pytest.raises(exc, match=match):
@@ -272,7 +274,15 @@ def test_noise_cov_forms():
     (dict(noise_cov=np.ones((5, 5))), fpd.FPDValueError, "positive definite"),
     (dict(noise_cov=np.eye(4)), fpd.FPDDimensionError, r"noise_cov must be \(5, 5\)"),
     (dict(noise_cov=scipy.sparse.identity(4)), fpd.FPDDimensionError, "noise_cov"),
-    (dict(actuators=[0, 5]), fpd.FPDValueError, r"sites must be in 0..4"),
+    (dict(actuators=[0, 5]), fpd.FPDValueError, r"actuators \(pinned sites\) must be in 0..4"),
+    (dict(actuators=[[0, 1], [2]]), fpd.FPDArgumentError, "actuators must be .* got a ragged"),
+    (dict(actuators="ab"), fpd.FPDArgumentError, r"actuators \(pinned sites\) must be integer"),
+    (dict(name=5), fpd.FPDArgumentError, "name must be None or a str, got int"),
+    (dict(a=None), fpd.FPDArgumentError, "a must be a real number"),
+    (dict(a=[[3.0, 3.9], [3.0]]), fpd.FPDArgumentError, "a must be .* got a ragged list"),
+    (dict(a=np.full((5, 1), 3.0)), fpd.FPDDimensionError, r"a must be a scalar or 1-D \(5,\)"),
+    (dict(eps="0.3"), fpd.FPDArgumentError, "eps must be a real number"),
+    (dict(eps=None), fpd.FPDArgumentError, "eps must be a real number, got None"),
     (dict(actuators=np.ones((4, 1))), fpd.FPDDimensionError, r"actuators must be \(5, \?\)"),
     (dict(actuators=scipy.sparse.csr_matrix(np.ones((4, 1)))), fpd.FPDDimensionError,
      "actuators"),
@@ -291,6 +301,13 @@ def test_jacobian_errors():
         fpd.cml_jacobian(5, 3.9, 0.33, at=np.zeros(4))
     with pytest.raises(fpd.FPDArgumentError, match="positive integer"):
         fpd.cml_jacobian("5", 3.9, 0.33)
+    for a in (np.full((5, 1), 3.0), np.full((1, 5), 3.0)):      # only a scalar or (L,)
+        with pytest.raises(fpd.FPDDimensionError, match=r"a must be a scalar or 1-D \(5,\)"):
+            fpd.cml_jacobian(5, a, 0.33)
+    with pytest.raises(fpd.FPDArgumentError, match="at must be a vector of real numbers"):
+        fpd.cml_jacobian(5, 3.9, 0.33, at=[[1.0], [1.0, 2.0]])
+    with pytest.raises(fpd.FPDArgumentError, match="eps must be a real number"):
+        fpd.cml_jacobian(5, 3.9, "0.33")
 
 
 # ---------------------------------------------------------------------------------------------

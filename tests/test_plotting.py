@@ -74,12 +74,24 @@ def test_trajectories_many_series_no_legend():
     (dict(states=[["a"] * 2] * 5), fpd.FPDArgumentError, "real numbers"),
     (dict(state_labels=["a"]), fpd.FPDDimensionError, "state_labels must have 2"),
     (dict(ax="axes"), fpd.FPDArgumentError, "ax must be"),
+    (dict(ax=[[object()], [object(), object()]]), fpd.FPDArgumentError, "ax must be an Axes"),
+    (dict(t="abc"), fpd.FPDArgumentError, "t must be a 1-D array of real time points"),
+    (dict(t=[str(k) for k in range(5)]), fpd.FPDArgumentError, "t must be .*real time points"),
+    (dict(t=None), fpd.FPDArgumentError, "t must be .* got None"),
+    (dict(t=[0.0, 1.0, np.nan, 3.0, 4.0]), fpd.FPDValueError, "t must be finite"),
+    (dict(state_labels=5), fpd.FPDArgumentError, "state_labels must be a sequence of 2 str"),
+    (dict(state_labels="ab"), fpd.FPDArgumentError, "state_labels .* single string 'ab'"),
+    (dict(inputs=np.zeros((4, 1)), input_labels=5), fpd.FPDArgumentError,
+     "input_labels must be a sequence of 1 str"),
+    (dict(states=[["1", "2"]] * 5), fpd.FPDArgumentError, "states must be .*real numbers"),
+    (dict(states=None), fpd.FPDArgumentError, "states must be an array of real numbers"),
+    (dict(states=[[0.0, 1.0]] * 4 + [[0.0]]), fpd.FPDArgumentError, "states must be an array"),
 ])
 def test_trajectories_errors(kwargs, exc, match):
-    args = dict(states=np.zeros((5, 2)))
+    args = dict(t=np.arange(5), states=np.zeros((5, 2)))
     args.update(kwargs)
     with pytest.raises(exc, match=match):
-        plot_trajectories(np.arange(5), args.pop("states"), **args)
+        plot_trajectories(args.pop("t"), args.pop("states"), **args)
 
 
 def test_trajectories_with_inputs_need_two_axes():
@@ -107,6 +119,14 @@ def test_spacetime_image_colorbar_and_switch_line():
     assert fig.axes[1].get_ylabel() == "z"
 
 
+def test_spacetime_accepts_colormap_objects_and_one_sided_limits():
+    z = np.linspace(0.0, 1.0, 12).reshape(4, 3)
+    fig = plot_spacetime(z, cmap=matplotlib.colormaps["magma"], vmin=0.5, colorbar=False)
+    im = fig.axes[0].images[0]
+    assert im.get_cmap().name == "magma" and im.get_clim() == (0.5, 1.0)
+    assert plot_spacetime(z, cmap=None).axes[0].images[0].get_clim() == (0.0, 1.0)
+
+
 def test_spacetime_time_axis_no_colorbar_and_nan():
     z = np.ones((5, 3))
     z[2, 1] = np.nan
@@ -122,6 +142,19 @@ def test_spacetime_time_axis_no_colorbar_and_nan():
     (dict(z=[["x"]]), fpd.FPDArgumentError, "real numbers"),
     (dict(t=np.arange(3)), fpd.FPDDimensionError, "t must have 4"),
     (dict(t_on="now"), fpd.FPDArgumentError, "t_on"),
+    (dict(t_on=np.nan), fpd.FPDValueError, "t_on must be finite"),
+    (dict(t="abcd"), fpd.FPDArgumentError, "t must be a 1-D array of real time points"),
+    (dict(t=[0.0, np.nan, 2.0, 3.0]), fpd.FPDValueError, "t must be finite"),
+    (dict(z=None), fpd.FPDArgumentError, "z must be a .* got None"),
+    (dict(z=[["1", "2"], ["3", "4"]]), fpd.FPDArgumentError, "z must be .*real numbers"),
+    (dict(z=[[1.0, 2.0], [3.0]]), fpd.FPDArgumentError, "z must be .*real numbers"),
+    (dict(cmap="nonexistent"), fpd.FPDArgumentError, "cmap must be a matplotlib colour map"),
+    (dict(cmap=5), fpd.FPDArgumentError, "cmap must be .* got 5"),
+    (dict(vmin="x"), fpd.FPDArgumentError, "vmin must be None or a real number, got 'x'"),
+    (dict(vmax=[1.0]), fpd.FPDArgumentError, "vmax must be None or a real number"),
+    (dict(vmax=np.nan), fpd.FPDValueError, "vmax must be finite"),
+    (dict(vmin=2.0, vmax=1.0), fpd.FPDValueError, "vmin must be <= vmax: vmin = 2 > vmax = 1"),
+    (dict(vmin=2.0), fpd.FPDValueError, r"vmin = 2 > the data's maximum \(default vmax\) = 0"),
 ])
 def test_spacetime_errors(kwargs, exc, match):
     args = dict(z=np.zeros((4, 3)))
@@ -171,6 +204,14 @@ def test_convergence_of_a_fitted_distributed_design():
     ({"spectral_radius": [1.0]}, fpd.FPDArgumentError, "residual"),
     ({"residual": [1.0, 0.1], "spectral_radius": [1.0]}, fpd.FPDDimensionError, "2 residuals"),
     ({"residual": ["a"]}, fpd.FPDArgumentError, "numbers"),
+    ({"residual": ["1", "2"]}, fpd.FPDArgumentError, r"history \(residuals\) must be numbers"),
+    ({"residual": [1.0], "spectral_radius": ["1"]}, fpd.FPDArgumentError,
+     r"history \(spectral radii\) must be numbers"),
+    ({"residual": [[1.0, 2.0], [3.0]]}, fpd.FPDArgumentError, "numbers per round"),
+    ([{"residual": [1, 2]}, 5], fpd.FPDArgumentError, r"history\[1\] must be a dict"),
+    ([{"residual": 1.0}, {"rho": 0.5}], fpd.FPDArgumentError,
+     r"history\[1\] has no 'residual' \(keys: \['rho'\]\)"),
+    (None, fpd.FPDArgumentError, "per-round residuals"),
 ])
 def test_convergence_errors(history, exc, match):
     with pytest.raises(exc, match=match):

@@ -189,6 +189,19 @@ def test_result_object(loop):
         single.state_covariance()
 
 
+def test_state_covariance_step(loop):
+    _, clsys = loop
+    res = fpd.simulate(clsys, X0, 10, n_runs=20, rng=3)
+    np.testing.assert_array_equal(res.state_covariance(-11), res.state_covariance(0))
+    np.testing.assert_array_equal(res.state_covariance(np.int64(-1)), res.state_covariance(10))
+    for bad in (11, -12, 100):
+        with pytest.raises(fpd.FPDDimensionError, match=rf"step must be in -11..10 .*got {bad}"):
+            res.state_covariance(bad)
+    for bad in ("a", 1.5, True, None, [1]):
+        with pytest.raises(fpd.FPDArgumentError, match="step must be an integer time index"):
+            res.state_covariance(bad)
+
+
 def test_settling_step():
     states = np.zeros((1, 1, 6))
     states[0, 0] = [1.0, 0.5, 0.01, 0.03, 0.01, 0.0]
@@ -201,6 +214,17 @@ def test_settling_step():
     states2[0, 0, -1] = 0.5
     res2 = dataclasses.replace(res, states=states2)
     assert res2.settling_step(0.02) is None
+    assert res.settling_step(0.02, reference=np.float64(2.0)) == 2     # band 0.04 holds 0.03
+    for bad in ("a", None, True, [0.1]):
+        with pytest.raises(fpd.FPDArgumentError, match="tol must be a positive real number"):
+            res.settling_step(bad)
+        with pytest.raises(fpd.FPDArgumentError, match="reference must be a positive real"):
+            res.settling_step(0.02, reference="a" if bad is None else bad)
+    for bad in (-1, 0, 0.0, np.nan, np.inf):
+        with pytest.raises(fpd.FPDValueError, match="tol must be a positive finite number"):
+            res.settling_step(bad)
+        with pytest.raises(fpd.FPDValueError, match="reference must be a positive finite"):
+            res.settling_step(0.02, reference=bad)
 
 
 # --- validation ------------------------------------------------------------------------------
@@ -215,6 +239,14 @@ def test_validation_errors(loop):
         fpd.simulate(clsys, np.zeros((4, 3)), 5, n_runs=3)
     with pytest.raises(fpd.FPDValueError, match="x0 must be finite"):
         fpd.simulate(clsys, [0.0, np.inf, 0.0], 5)
+    with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
+        fpd.simulate(clsys, ["1", "2", "3"], 5)                  # strings are not parsed
+    with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
+        fpd.simulate(clsys, None, 5)
+    with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
+        fpd.simulate(clsys, [[1.0, 2.0, 3.0], [1.0]], 5)
+    with pytest.raises(fpd.FPDValueError, match="x0 must be real"):
+        fpd.simulate(clsys, [1j, 0.0, 0.0], 5)
     w, v = np.zeros((2, 3, 5)), np.zeros((2, 2, 5))
     with pytest.raises(fpd.FPDDimensionError, match=r"noise\[0\] \(w\) must be"):
         fpd.simulate(clsys, X0, 5, noise=(np.zeros((2, 3, 4)), v))
@@ -226,6 +258,8 @@ def test_validation_errors(loop):
         fpd.simulate(clsys, X0, 5, noise=w)
     with pytest.raises(fpd.FPDValueError, match="noise.* must be finite"):
         fpd.simulate(clsys, X0, 5, noise=(w, np.full((2, 2, 5), np.nan)))
+    with pytest.raises(fpd.FPDArgumentError, match=r"noise\[0\] \(w\) must be an array of real"):
+        fpd.simulate(clsys, X0, 5, noise=(np.full((2, 3, 5), "0"), v))
     with pytest.raises(fpd.FPDValueError, match="noise_cov must be positive definite"):
         fpd.simulate(clsys, X0, 5, noise_cov=np.diag([1.0, -1.0, 1.0]))
     with pytest.raises(fpd.FPDValueError, match="noise_cov must be symmetric"):
