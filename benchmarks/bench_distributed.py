@@ -13,8 +13,10 @@ split into blocks of 2 nodes with one broadcast actuator each (``B_i = [1, 1]'``
 - ``distributed``: ``DistributedFPD(A, Sigma, subsystems).fit(...)`` (every round: the local
   DAREs, batched when >= 50 share a window size, and the message exchange), the constructor
   (windows, index arrays) included. The per-round global spectral radius of ``history_``
-  (dense, ``n <= HISTORY_RHO_MAX_N``) is switched off for the timing; the table reports
-  ``spectral_radius()`` of the result instead.
+  (dense, ``n <= HISTORY_RHO_MAX_N``) is switched off for the timing, but ``fit`` always
+  computes the final one (dense eigenvalues up to ``DENSE_EIG_MAX_N`` = 2000 nodes, ARPACK
+  above), so the distributed time includes that stability check; ``spectral_radius()``
+  returns it.
 - ``dlqr``: ``control.dlqr(A, B, inv(Sigma), inv(Gamma))`` with the same actuators (stacked
   ``B_i``), dense, inverses precomputed: the centralised O(n³) design.
 
@@ -35,7 +37,6 @@ import argparse  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-import warnings  # noqa: E402
 
 import control  # noqa: E402
 import numpy as np  # noqa: E402
@@ -96,17 +97,13 @@ def compared(sizes, repeats):
 
 def alone(sizes):
     print(f"\n{'n':>7} {'subsys':>6} {'rounds':>6} {'converged':>9} {'fit [s]':>8} "
-          f"{'per round [s]':>13} {'rho (ARPACK)':>12} {'rho time [s]':>12}")
+          f"{'per round [s]':>13} {'rho (ARPACK, in fit)':>20}")
     for n in sizes:
         A, subs = ring_jacobian(n), subsystems(n)
         td, dist = time_distributed(A, subs)
-        start = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            rho = dist.spectral_radius()
-        t_rho = time.perf_counter() - start
+        rho = dist.spectral_radius()
         print(f"{n:7d} {len(subs):6d} {dist.n_iter_:6d} {str(dist.converged_):>9} {td:8.2f} "
-              f"{np.median(dist.history_['time']):13.3f} {rho:12.4f} {t_rho:12.2f}",
+              f"{np.median(dist.history_['time']):13.3f} {rho:20.4f}",
               flush=True)
 
 
