@@ -1,0 +1,35 @@
+"""The scripts in benchmarks/ that produce the figures quoted in closing notes still run and
+still give those figures' qualitative results."""
+
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def run(script, *args):
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_distributed_figures():
+    out = run("distributed_figures.py")
+    ratios = [float(line.rsplit("|", 2)[-2]) for line in out.splitlines()
+              if line.startswith("| a=") and "True" in line]
+    assert len(ratios) == 3 and all(1.0 <= r < 1.05 for r in ratios)
+    assert "blocks of 3" in out and "False (ConvergenceWarning)" in out
+    assert out.count("rho 0.56540") == 3          # seed-independent L=5 fixed point
+
+
+@pytest.mark.parametrize("runs", ["40"])
+def test_capture_fraction(runs):
+    out = run("capture_fraction.py", "--runs", runs)
+    rows = [line.split() for line in out.splitlines()[1:]]
+    controlled = {float(r[0]): float(r[1]) for r in rows}
+    uncontrolled = {float(r[0]): float(r[2]) for r in rows}
+    assert controlled[0.3] >= 0.9 and uncontrolled[0.3] == 0.0
