@@ -26,6 +26,7 @@ __all__ = [
     "symmetrize",
     "check_real",
     "as_positive",
+    "as_real_array",
 ]
 
 # Two matrices are "symmetric" when ||M - M^T||_1 <= _SYM_RTOL * ||M||_1; inv() of a
@@ -259,6 +260,23 @@ def check_real(M, name, expected):
                                f"{np.asarray(M).dtype}")
 
 
+def as_real_array(x, name, expected):
+    """``x`` as a float ndarray of any shape, or a clear error naming ``name``.
+
+    Rejects ``None``, complex, string and date entries and ragged nesting, which
+    ``np.array(x, dtype=float)`` would raise on in its own words or silently convert;
+    messages read ``"{name} must be {expected} ..."``.
+    """
+    if x is None:
+        raise FPDArgumentError(f"{name} must be {expected}, got None")
+    check_real(x, name, expected)
+    try:
+        return np.array(x, dtype=float)
+    except (TypeError, ValueError):
+        raise FPDArgumentError(f"{name} must be {expected} (not ragged), got "
+                               f"{type(x).__name__}") from None
+
+
 def _has_complex(M):
     try:
         return np.iscomplexobj(np.asarray(M))
@@ -330,11 +348,7 @@ def as_vector(v, name, length, default=0.0):
     """Return ``v`` as a finite float vector of ``length`` (a scalar is broadcast)."""
     if v is None:
         return np.full(length, float(default))
-    check_real(v, name, "a vector of real numbers")
-    try:
-        arr = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(f"{name} must be a vector of real numbers") from None
+    arr = as_real_array(v, name, "a vector of real numbers")
     if arr.ndim == 0:
         arr = np.full(length, float(arr))
     arr = arr.reshape(-1) if arr.ndim == 2 and 1 in arr.shape else arr

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from ._validation import as_matrix, as_positive, as_rng, as_vector, check_option, check_real
+from ._validation import as_matrix, as_positive, as_real_array, as_rng, as_vector, check_option
 from .design import FPDDesign
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from .lattice import _coupled, cml_jacobian
@@ -118,12 +118,7 @@ def _initial_states(x0, L, n_runs):
     expected = f"a scalar, a ({L},) or a ({n_runs}, {L}) array of real numbers"
     if x0 is None or isinstance(x0, (bool, np.bool_)):
         raise FPDArgumentError(f"x0 must be {expected}, got {x0!r}")
-    check_real(x0, "x0", expected)
-    try:
-        X0 = np.array(x0, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(f"x0 must be {expected} (not ragged), got "
-                               f"{type(x0).__name__}") from None
+    X0 = as_real_array(x0, "x0", expected)
     if X0.ndim > 2:
         raise FPDArgumentError(f"x0 must be {expected}, got shape {X0.shape}")
     if X0.ndim < 2 and X0.size in (1, L):

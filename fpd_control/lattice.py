@@ -21,9 +21,9 @@ import scipy.sparse.linalg
 from ._validation import (
     as_matrix,
     as_node_covariance,
+    as_real_array,
     as_sparse_matrix,
     as_vector,
-    check_real,
 )
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
@@ -45,11 +45,7 @@ def _as_size(L, name="L"):
 def _as_real(x, name):
     if x is None or isinstance(x, (bool, np.bool_)):
         raise FPDArgumentError(f"{name} must be a real number, got {x!r}")
-    check_real(x, name, "a real number")
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(f"{name} must be a real number, got {x!r}") from None
+    arr = as_real_array(x, name, "a real number")
     if arr.ndim != 0:
         raise FPDDimensionError(f"{name} must be a scalar, got shape {arr.shape}")
     if not np.isfinite(arr):

@@ -9,7 +9,7 @@ import numbers
 
 import numpy as np
 
-from ._validation import check_real
+from ._validation import as_real_array, check_real
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = ["plot_trajectories", "plot_spacetime", "plot_convergence"]
@@ -27,12 +27,7 @@ def _as_times(t, name="t"):
     """Time points: a finite real (T,) array (any shape is flattened)."""
     if t is None or isinstance(t, (bool, np.bool_)):
         raise FPDArgumentError(f"{name} must be a 1-D array of real time points, got {t!r}")
-    check_real(t, name, "a 1-D array of real time points")
-    try:
-        arr = np.array(t, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(f"{name} must be a 1-D array of real time points, got "
-                               f"{type(t).__name__}") from None
+    arr = as_real_array(t, name, "a 1-D array of real time points").reshape(-1)
     if not np.all(np.isfinite(arr)):
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     return arr
@@ -64,13 +59,7 @@ def _as_cmap(cmap):
 
 def _as_series(v, name, length=None):
     """(T,) or (T, k) finite-or-nan float array -> (T, k)."""
-    if v is None:
-        raise FPDArgumentError(f"{name} must be an array of real numbers, got None")
-    check_real(v, name, "an array of real numbers")
-    try:
-        arr = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(f"{name} must be an array of real numbers") from None
+    arr = as_real_array(v, name, "an array of real numbers")
     if arr.ndim == 1:
         arr = arr[:, None]
     if arr.ndim != 2:
@@ -230,13 +219,7 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis",
     >>> len(fig.axes[0].images) == 1 and len(fig.axes) == 2     # image and colour bar
     True
     """
-    if z is None:
-        raise FPDArgumentError("z must be a (T, L) array of real numbers, got None")
-    check_real(z, "z", "a (T, L) array of real numbers")
-    try:
-        Z = np.array(z, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError("z must be a (T, L) array of real numbers") from None
+    Z = as_real_array(z, "z", "a (T, L) array of real numbers")
     if Z.ndim != 2 or Z.size == 0:
         raise FPDDimensionError(f"z must be a non-empty (T, L) array, got shape {Z.shape}")
     T, L = Z.shape

@@ -12,7 +12,7 @@ import control
 import numpy as np
 
 from ._progress import Progress
-from ._validation import as_matrix, as_positive, as_rng, check_real
+from ._validation import as_matrix, as_positive, as_real_array, as_rng
 from .controller import OFFSET_INPUT, FPDController
 from .design import FPDDesign
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
@@ -147,11 +147,7 @@ class SimulationResult:
 
 
 def _noise_array(a, name, n_runs, rows, steps):
-    check_real(a, name, "an array of real numbers")
-    try:
-        arr = np.asarray(a, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(f"{name} must be an array of real numbers") from None
+    arr = as_real_array(a, name, "an array of real numbers")
     if arr.ndim == 2:
         arr = arr[np.newaxis]
     expected = ("?" if n_runs is None else n_runs, rows, steps)
@@ -331,11 +327,7 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
     # initial state(s)
     if x0 is None or isinstance(x0, (bool, np.bool_)):
         raise FPDArgumentError(f"x0 must be an array of real numbers, got {x0!r}")
-    check_real(x0, "x0", "an array of real numbers")
-    try:
-        x0 = np.asarray(x0, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError("x0 must be an array of real numbers") from None
+    x0 = as_real_array(x0, "x0", "an array of real numbers")
     if x0.ndim == 0 and n == 1:
         x0 = x0.reshape(1)
     if x0.ndim not in (1, 2) or x0.shape[-1] != n:
