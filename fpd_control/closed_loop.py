@@ -21,6 +21,7 @@ from ._validation import as_matrix, as_positive, as_real_array, as_rng, as_vecto
 from .design import FPDDesign
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from .lattice import _coupled, cml_jacobian
+from .simulation import settled_from
 
 __all__ = ["simulate_lattice", "LatticeSimulation"]
 
@@ -83,15 +84,8 @@ class LatticeSimulation:
             The step, or ``nan`` for runs that are not inside the band at the last step.
         """
         tol = as_positive(tol, "tol")
-        outside = ~(np.max(np.abs(self.x), axis=2) < tol)       # nan counts as outside
-        out = np.full(self.n_runs, np.nan)
-        for r in range(self.n_runs):
-            idx = np.flatnonzero(outside[r])
-            if idx.size == 0:
-                out[r] = 0.0
-            elif idx[-1] < outside.shape[1] - 1:
-                out[r] = float(idx[-1] + 1)
-        return out
+        k = settled_from(np.max(np.abs(self.x), axis=2) < tol)  # nan counts as outside
+        return np.where(k < 0, np.nan, k.astype(float))
 
     def captured(self, tol=0.3, last=10):
         """(n_runs,) bool: runs with ``max_j |x_j| < tol`` throughout their last ``last`` steps.

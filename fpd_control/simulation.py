@@ -139,11 +139,34 @@ class SimulationResult:
             reference = float(np.max(np.abs(mean[:, 0]))) or 1.0
         else:
             reference = as_positive(reference, "reference")
-        inside = np.max(np.abs(mean), axis=0) <= tol * reference
-        if not inside[-1]:
-            return None
-        outside = np.flatnonzero(~inside)
-        return 0 if outside.size == 0 else int(outside[-1] + 1)
+        k = int(settled_from(np.max(np.abs(mean), axis=0) <= tol * reference))
+        return None if k < 0 else k
+
+
+def settled_from(inside):
+    """First step from which a band condition holds to the end, for every row at once.
+
+    Parameters
+    ----------
+    inside : (..., T) array_like of bool
+        Whether the signal is inside its band at each step.
+
+    Returns
+    -------
+    (...) ndarray of int
+        The smallest ``k`` with ``inside[..., k:]`` all true; ``-1`` where the last step is
+        outside the band.
+
+    Examples
+    --------
+    >>> settled_from([[False, True, True], [True, True, True], [True, False, False]]).tolist()
+    [1, 0, -1]
+    """
+    inside = np.asarray(inside, dtype=bool)
+    T = inside.shape[-1]
+    trailing = np.argmin(inside[..., ::-1], axis=-1)         # steps inside at the end
+    trailing = np.where(inside.all(axis=-1), T, trailing)
+    return np.where(inside[..., -1], T - trailing, -1)
 
 
 def _noise_array(a, name, n_runs, rows, steps):
