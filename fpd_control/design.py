@@ -10,13 +10,10 @@ the ordinary discrete algebraic Riccati equation (DARE) with weights ``Q = inv(S
 """
 
 import dataclasses
-import warnings
 import zipfile
 
 import control
 import numpy as np
-import scipy.linalg
-import scipy.linalg.lapack
 
 from ._validation import (
     as_matrix,
@@ -26,155 +23,13 @@ from ._validation import (
     spd_inverse,
     symmetrize,
 )
-from .errors import DesignError, FPDArgumentError, FPDValueError, NotStabilizableError
+from .errors import FPDArgumentError, FPDValueError
+from .evaluation import gaussian_kl_constant, logdet_spd
+from .riccati import check_stabilisable, solve_riccati  # noqa: F401 (check_stabilisable: kept importable from here)
 
-__all__ = ["dfpd", "fpd_design", "FPDDesign", "solve_riccati", "check_stabilisable",
-           "controller_covariance"]
+__all__ = ["dfpd", "fpd_design", "FPDDesign", "controller_covariance"]
 
 METHODS = (None, "slycot", "scipy")
-
-try:  # slycot is a dependency, but keep the error translation importable without it
-    from slycot.exceptions import SlycotError
-except ImportError:  # pragma: no cover
-    SlycotError = RuntimeError
-
-
-def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
-    """Return an eigenvalue ``lam`` of ``A`` with ``|lam| >= 1`` that fails the PBH test
-    ``rank [A - lam I, B] = n``, or ``None`` when ``(A, B)`` is stabilisable."""
-    n = A.shape[0]
-    try:
-        with np.errstate(all="ignore"):
-            lam = np.linalg.eigvals(A)
-            scale = max(1.0, np.linalg.norm(np.hstack([A, B]), 2))
-            if not np.isfinite(scale):  # entries near overflow: undecidable
-                return None
-            for lam_k in sorted(lam[np.abs(lam) >= 1 - 1e-10], key=abs, reverse=True):
-                smin = scipy.linalg.svdvals(np.hstack([A - lam_k * np.eye(n), B]))[-1]
-                if smin <= tol * scale:
-                    return lam_k
-    except (np.linalg.LinAlgError, ValueError):
-        return None
-    return None
-
-
-def _closed_loop_radius(Acl, P):
-    """``None`` when ``Acl`` is certified Schur stable, else its spectral radius.
-
-    Fast path (O(n^3) matmuls and two Cholesky factorisations, far cheaper than eigvals):
-    Stein's certificate ``P > 0`` and ``P - Acl' P Acl > 0``, which the stabilising DARE
-    solution satisfies since ``P - Acl' P Acl = Q + K'RK``. When it is inconclusive
-    (``Q`` singular, near-marginal loops), the eigenvalues decide.
-    """
-    with np.errstate(all="ignore"):
-        W = P - Acl.T @ P @ Acl          # potrf reads the lower triangle only
-    if not np.isfinite(W).all():
-        return float("inf")
-    if (scipy.linalg.lapack.dpotrf(P, lower=1, clean=0)[1] == 0
-            and scipy.linalg.lapack.dpotrf(W, lower=1, clean=0)[1] == 0):
-        return None
-    return float(np.max(np.abs(np.linalg.eigvals(Acl))))
-
-
-def _fmt_eig(lam):
-    lam = complex(lam)
-    return f"{lam.real:.6g}" if abs(lam.imag) < 1e-12 else f"{lam:.6g}"
-
-
-def check_stabilisable(A, B, what="(A, B)"):
-    """Raise :class:`~fpd_control.NotStabilizableError` if ``(A, B)`` fails the PBH test.
-
-    The test :func:`solve_riccati` applies when the Riccati equation fails: an eigenvalue
-    ``|lam| >= 1`` with ``rank [A - lam I, B] < n`` to a relative tolerance of 1e-8. Also
-    usable before solving: ``control.dare`` can return a "stabilising" gain of enormous norm
-    for a mode that is uncontrollable up to rounding (e.g. the antisymmetric mode of a
-    mirror-symmetric window with a symmetric actuator); this check rejects such problems.
-
-    Parameters
-    ----------
-    A : (n, n) ndarray
-    B : (n, m) ndarray
-    what : str
-        How the message names the pair, e.g. ``"subsystem 3 in round 2"``.
-
-    Raises
-    ------
-    NotStabilizableError
-        Naming the uncontrollable unstable eigenvalue (also its ``eigenvalue`` attribute).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> import fpd_control as fpd
-    >>> from fpd_control.design import check_stabilisable
-    >>> check_stabilisable(np.diag([2.0, 0.5]), np.array([[1.0], [0.0]]))   # stabilisable
-    >>> try:
-    ...     check_stabilisable(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]))
-    ... except fpd.NotStabilizableError as exc:
-    ...     print(exc.eigenvalue == 2.0)
-    True
-    """
-    lam = _uncontrollable_unstable_eigenvalue(A, B)
-    if lam is not None:
-        raise NotStabilizableError(
-            f"{what} is not stabilisable: the eigenvalue {_fmt_eig(lam)} of A "
-            f"(|lambda| = {abs(lam):.6g} >= 1) is uncontrollable from B", eigenvalue=lam)
-
-
-def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
-    """Stabilising solution of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
-
-    The one Riccati solver of the package: a thin wrapper of :func:`control.dare` that turns
-    solver failures into :class:`~fpd_control.NotStabilizableError` (naming the
-    uncontrollable unstable eigenvalue) or :class:`~fpd_control.DesignError`. Arguments are
-    assumed validated: ``Q`` symmetric positive semi-definite, ``R`` symmetric positive
-    definite (both exactly symmetric).
-
-    Parameters
-    ----------
-    A : (n, n) ndarray
-    B : (n, m) ndarray
-    Q : (n, n) ndarray
-    R : (m, m) ndarray
-    method : {None, 'slycot', 'scipy'}
-        Passed to :func:`control.dare`.
-    what : str
-        How messages name the pair, e.g. ``"subsystem 3 in round 2"``.
-
-    Returns
-    -------
-    K : (m, n) ndarray
-        Gain, ``K = (R + B'PB)^-1 B'PA``.
-    P : (n, n) ndarray
-        Stabilising Riccati solution.
-    E : (n,) ndarray
-        Eigenvalues of ``A - B K``.
-    """
-    n, m = B.shape
-    failure = None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            P, E, K = control.dare(A, B, Q, R, np.zeros((n, m)), method=method, _Ss="N")
-    except (SlycotError, ArithmeticError, np.linalg.LinAlgError, ValueError,
-            control.ControlArgument) as exc:  # inputs are validated: any failure is the solver's
-        failure = f"{type(exc).__name__}: {exc}"
-    else:
-        if not (np.all(np.isfinite(P)) and np.all(np.isfinite(K))):
-            failure = "the solution is not finite"
-        elif np.max(np.abs(E)) >= 1:
-            failure = ("the solution is not stabilising "
-                       f"(max |eig(A - B K)| = {np.max(np.abs(E)):.6g})")
-        else:
-            # slycot's E comes from the pencil and can claim stability for a solution that
-            # is not stabilising (e.g. A = 2 I, B of rank 1): check A - B K itself.
-            rho = _closed_loop_radius(A - B @ K, P)
-            if rho is not None and rho >= 1:
-                failure = f"the solution is not stabilising (max |eig(A - B K)| = {rho:.6g})"
-    if failure is None:
-        return K, P, E
-    check_stabilisable(A, B, what)
-    raise DesignError(f"the Riccati equation of {what} could not be solved: {failure}")
 
 
 def controller_covariance(R, B, P):
@@ -473,16 +328,6 @@ def _scalar_equal(a, b):
     return (a is True) == (b is True) and a == b
 
 
-def _logdet_spd(M):
-    return 2.0 * np.sum(np.log(np.diag(scipy.linalg.cholesky(M, lower=True))))
-
-
-def gaussian_kl_constant(Sigma_inv, Sigma, noise_cov):
-    """``½[tr(Σ⁻¹Σn) - n + ln|Σ| - ln|Σn|]``: KL of the plant noise to the ideal spread."""
-    n = Sigma.shape[0]
-    return 0.5 * (np.sum(Sigma_inv * noise_cov) - n + _logdet_spd(Sigma) - _logdet_spd(noise_cov))
-
-
 def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, ideal_state=None,
                ideal_input=None, horizon=None, method=None):
     """Fully probabilistic design of the optimal randomised controller.
@@ -586,7 +431,7 @@ def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, idea
         Hk0 = k0 = np.zeros(m)
     kl = (gaussian_kl_constant(Sigma_inv, Sigma, noise_cov)
           + 0.5 * np.sum(M * noise_cov)
-          + 0.5 * (_logdet_spd(Gamma) - _logdet_spd(controller_cov))  # ½ ln|I + Γ BᵀPB|
+          + 0.5 * (logdet_spd(Gamma) - logdet_spd(controller_cov))  # ½ ln|I + Γ BᵀPB|
           + 0.5 * x_r @ Sigma_inv @ x_r + 0.5 * u_r @ Gamma_inv @ u_r - 0.5 * k0 @ Hk0)
     return FPDDesign(K=K, k0=k0, S=P, M=M, E=E, controller_cov=controller_cov,
                      kl_rate=float(kl), horizon=None, **common)

@@ -10,7 +10,7 @@ The network's graph is the sparsity pattern of ``A`` (dense or ``scipy.sparse``)
 of the message exchange is an index array built once, so a round over 10**5 nodes is a few
 vectorised numpy operations plus the local Riccati equations, which are solved in stacks
 (:func:`fpd_control.riccati.solve_riccati_batched`) or one by one by
-:func:`fpd_control.design.solve_riccati`. The local controllers themselves, and the index
+:func:`fpd_control.riccati.solve_riccati`. The local controllers themselves, and the index
 arithmetic over many of them, are in :mod:`fpd_control.subsystem`.
 """
 
@@ -33,13 +33,7 @@ from ._validation import (
     check_option,
     spd_inverse,
 )
-from .design import (
-    FPDDesign,
-    check_stabilisable,
-    controller_covariance,
-    fpd_design,
-    solve_riccati,
-)
+from .design import FPDDesign, controller_covariance, fpd_design
 from .errors import (
     ConvergenceWarning,
     DesignError,
@@ -49,7 +43,7 @@ from .errors import (
     NotStabilizableError,
 )
 from .evaluation import kl_rate as _kl_rate
-from .riccati import solve_riccati_batched
+from .riccati import check_stabilisable, solve_riccati, solve_riccati_batched
 from .subsystem import Subsystem, _entries, _offsets, _ragged_arange
 
 __all__ = ["Subsystem", "DistributedFPD"]
@@ -504,7 +498,7 @@ class DistributedFPD:
         --------
         >>> import numpy as np
         >>> import fpd_control as fpd
-        >>> from fpd_control.design import solve_riccati
+        >>> from fpd_control.riccati import solve_riccati
         >>> A = fpd.cml_jacobian(6, a=3.0, eps=0.33)     # 6-site lattice, paper eq (39)
         >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
         >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
@@ -556,7 +550,7 @@ class DistributedFPD:
         progress : bool
             Show a progress bar of the rounds on stderr.
         solver : {'auto', 'dare', 'batched'}
-            Local DAREs by :func:`fpd_control.design.solve_riccati` one at a time (``'dare'``),
+            Local DAREs by :func:`fpd_control.riccati.solve_riccati` one at a time (``'dare'``),
             stacked by :func:`fpd_control.riccati.solve_riccati_batched` (``'batched'``), or
             batched for window sizes shared by at least ``BATCH_MIN`` subsystems (``'auto'``).
 
@@ -606,11 +600,16 @@ class DistributedFPD:
         has_messages = self._msg_rows.size > 0
         K_prev = np.zeros(self._offK[-1])
         resid_hist, rho_hist, time_hist = [], [], []
-        converged = False
+        converged, failed, A_prev = False, None, A_flat
         with Progress(max_iter, "DistributedFPD rounds", enabled=progress) as bar:
             for rnd in range(1, max_iter + 1):
                 t0 = time.perf_counter()
-                K_flat, G_list, Acl_flat = self._round(A_flat, rnd, solver, executor, init)
+                out = self._round(A_flat, rnd, solver, executor, init)
+                if isinstance(out, str):       # a later round's local design failed: stop
+                    failed = out
+                    A_flat = A_prev
+                    break
+                K_flat, G_list, Acl_flat = out
                 resid = float(np.max(np.abs(K_flat - K_prev))) if K_flat.size else 0.0
                 K_prev = K_flat
                 rho = (self._spectral_radius(K_flat) if self.n <= HISTORY_RHO_MAX_N
@@ -626,6 +625,7 @@ class DistributedFPD:
                                    else f"not converged: max|dK| {resid:.2e}")
                     break
                 # messages (eqs 34-35), damped; the open-loop part once, control terms added
+                A_prev = A_flat.copy()
                 V = np.concatenate([Acl_flat, Acl_flat - A_flat])
                 new = np.bincount(self._msg_dst, weights=V[self._msg_src],
                                   minlength=A_flat.size)
@@ -638,11 +638,16 @@ class DistributedFPD:
             # so an unstable global loop is never returned silently
             rho_hist[-1] = self._spectral_radius(K_flat)
         self._rho = rho_hist[-1]
-        self.n_iter_ = rnd
+        self.n_iter_ = rnd - 1 if failed is not None else rnd
         self.converged_ = bool(converged)
         self.history_ = {"residual": np.array(resid_hist), "spectral_radius": np.array(rho_hist),
                          "time": np.array(time_hist)}
-        if not converged:
+        if failed is not None:
+            warnings.warn(
+                f"DistributedFPD did not converge: {failed}; stopped after {rnd - 1} rounds "
+                "with the previous round's gains; try damping < 1, a larger halo, or more "
+                "actuators", ConvergenceWarning, stacklevel=2)
+        elif not converged:
             rho_note = (f" (global spectral radius {rho_hist[-1]:.4g})"
                         if np.isfinite(rho_hist[-1]) else "")
             warnings.warn(
@@ -679,6 +684,8 @@ class DistributedFPD:
         G_list = [None] * self._ns
         for (g, sl), (K, G, failure) in zip(where, results, strict=True):
             if failure is not None:
+                if rnd > 1 and failure[1] == "DesignError":
+                    return failure[2]
                 self._raise_local_failure(A_flat, failure, rnd, init)
             J, sg, _mg, Bst, _, _, idxA, idxK = self._groups[g]
             K_flat[idxK[sl]] = K.reshape(K.shape[0], -1)

@@ -4,10 +4,21 @@ import numpy as np
 import scipy.linalg
 
 from ._validation import as_matrix, as_vector, spd_inverse, symmetrize
-from .design import _logdet_spd, gaussian_kl_constant
 from .errors import FPDDimensionError, FPDValueError
+from .riccati import is_schur_stable
 
-__all__ = ["kl_rate", "stationary_covariance"]
+__all__ = ["kl_rate", "stationary_covariance", "gaussian_kl_constant", "logdet_spd"]
+
+
+def logdet_spd(M):
+    """``ln |M|`` of a symmetric positive definite matrix, from its Cholesky factor."""
+    return 2.0 * np.sum(np.log(np.diag(scipy.linalg.cholesky(M, lower=True))))
+
+
+def gaussian_kl_constant(Sigma_inv, Sigma, noise_cov):
+    """``½[tr(Σ⁻¹Σn) - n + ln|Σ| - ln|Σn|]``: KL of the plant noise to the ideal spread."""
+    n = Sigma.shape[0]
+    return 0.5 * (np.sum(Sigma_inv * noise_cov) - n + logdet_spd(Sigma) - logdet_spd(noise_cov))
 
 
 def stationary_covariance(Acl, W):
@@ -43,7 +54,8 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     -------
     float
         The expected per-step KL divergence ``D`` under the stationary state distribution;
-        ``inf`` when ``A - B K`` is not Schur stable.
+        ``inf`` when ``A - B K`` is not Schur stable with the margin of
+        :data:`fpd_control.riccati.STABILITY_MARGIN` (spectral radius above ``1 - 1e-8``).
 
     Notes
     -----
@@ -90,7 +102,7 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     if not (np.all(np.isfinite(Acl)) and np.all(np.isfinite(W))):
         raise FPDValueError("A - B K or B controller_cov B' + noise_cov overflows: "
                             "A, B, K or controller_cov is too large")
-    if np.max(np.abs(np.linalg.eigvals(Acl))) >= 1:
+    if not is_schur_stable(Acl)[0]:         # spectral radius above 1 - STABILITY_MARGIN
         return float("inf")
     with np.errstate(over="ignore", invalid="ignore"):
         Px = stationary_covariance(Acl, W)
@@ -102,6 +114,6 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     dx, du = mu_x - x_r, mu_u - u_r
     state = (gaussian_kl_constant(Sigma_inv, Sigma, noise_cov)
              + 0.5 * np.sum(Sigma_inv * (Px - noise_cov)) + 0.5 * dx @ Sigma_inv @ dx)
-    control_part = 0.5 * (np.sum(Gamma_inv * G) - m + _logdet_spd(Gamma) - _logdet_spd(G)
+    control_part = 0.5 * (np.sum(Gamma_inv * G) - m + logdet_spd(Gamma) - logdet_spd(G)
                           + np.sum(Gamma_inv * (K @ Px @ K.T)) + du @ Gamma_inv @ du)
     return float(state + control_part)

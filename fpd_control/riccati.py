@@ -1,31 +1,400 @@
-"""Batched solution of many small discrete algebraic Riccati equations (DAREs) at once.
+"""Riccati and Stein solvers, the stabilisability test and the stability certificate.
 
-A distributed design round solves one small DARE per subsystem; subsystems with equal window
-sizes stack into arrays of shape ``(N, n, n)``. :func:`solve_riccati_batched` solves such a
-stack with the structure-preserving doubling algorithm (SDA), which needs only batched matrix
-products and solves, so ``N = 10**5`` problems cost about as much as a few large numpy calls.
-Any problem the doubling does not solve to full accuracy (no convergence, a non-stabilising or
-inaccurate solution) is handed to :func:`fpd_control.design.solve_riccati`, the package's one
-Riccati wrapper, so its error message names the problem exactly as a single design would.
+The numerical layer below the designs, as python-control keeps ``mateqn`` below ``statefbk``:
+this module imports no design code; :mod:`fpd_control.design` and
+:mod:`fpd_control.distributed` import it.
+
+- :func:`solve_riccati`: one discrete algebraic Riccati equation (DARE) by
+  :func:`control.dare`, with scaling, a fallback solver, Newton refinement and a residual check,
+  so that a returned solution is accurate and stabilising, or a clear error says why not.
+- :func:`solve_riccati_batched`: many small DAREs at once (stacks ``(N, n, n)``), by
+  structure-preserving doubling or, from a previous solution, by Newton-Kleinman steps.
+- :func:`solve_stein_batched`: stacked Stein equations ``X = A' X A + W`` by doubling.
+- :func:`check_stabilisable`: the PBH test on a balanced pair.
+- :func:`riccati_residual`, :func:`is_schur_stable` and :data:`STABILITY_MARGIN`: the
+  acceptance tests every solution passes.
+
+Every stack function also accepts complex (Hermitian) problems, which the spatially invariant
+design of :func:`fpd_control.circulant_design` solves one per spatial frequency.
 """
 
+import threading
+import warnings
+
+import control
 import numpy as np
+import scipy.linalg
 
-from .design import check_stabilisable, solve_riccati
-from .errors import FPDDimensionError
+from .errors import DesignError, FPDDimensionError, NotStabilizableError
 
-# check_stabilisable lives in fpd_control.design (solve_riccati uses it) and is re-exported.
-__all__ = ["solve_riccati_batched", "check_stabilisable"]
+__all__ = [
+    "solve_riccati",
+    "solve_riccati_batched",
+    "solve_stein_batched",
+    "check_stabilisable",
+    "riccati_residual",
+    "is_schur_stable",
+    "STABILITY_MARGIN",
+    "RESIDUAL_TOL",
+]
 
-# The doubling converges quadratically: a relative change below _SDA_TOL leaves an error
-# far below rounding. A result whose DARE residual exceeds _RESIDUAL_TOL (relative to
-# ||P||) is not trusted and goes to the fallback.
+try:  # slycot is a dependency; keep the error translation importable without it
+    from slycot.exceptions import SlycotError, SlycotWarning
+except ImportError:  # pragma: no cover
+    SlycotError = SlycotWarning = None
+
+#: A closed loop counts as Schur stable when its spectral radius is at most
+#: ``1 - STABILITY_MARGIN``. A mode with ``|lambda| = 1 - delta`` has a stationary variance
+#: ``1 / (1 - |lambda|^2) ~ 1 / (2 delta)`` times its noise, 5e7 at the margin: loops closer
+#: to the unit circle than that are numerically marginal (rounding in the eigenvalues of a
+#: defective matrix alone is of order ``sqrt(eps) ~ 1.5e-8``), and are not accepted as stable.
+STABILITY_MARGIN = 1e-8
+
+#: A Riccati solution is accepted when its relative residual (:func:`riccati_residual`) is at
+#: most this.
+RESIDUAL_TOL = 1e-8
+
+# Newton refinement aims at a residual far below RESIDUAL_TOL; doubling stops at a relative
+# change below _SDA_TOL (quadratic convergence: the error is then far below rounding).
+_REFINE_TARGET = 1e-13
+_REFINE_STEPS = 8
 _SDA_TOL = 1e-12
-_RESIDUAL_TOL = 1e-9
+
+# python-control's dare() (and our own code around it) changes the process-wide warning
+# filters with warnings.catch_warnings(), which is not thread-safe: two threads interleaving
+# their enter/exit leave filters changed for good. Every such region of this package holds
+# this lock, so a threaded executor cannot corrupt the filters.
+WARNINGS_LOCK = threading.RLock()
+
+_SOLVER_ERRORS = tuple(e for e in (SlycotError, SlycotWarning, ArithmeticError,
+                                   np.linalg.LinAlgError, ValueError, control.ControlArgument)
+                       if e is not None)
+
+
+# ---------------------------------------------------------------------------------------------
+# Small helpers on single matrices and stacks
+
+
+def _H(M):
+    """Conjugate transpose of a matrix or of each matrix of a stack."""
+    return np.conj(np.swapaxes(M, -1, -2))
+
+
+def _herm(M):
+    """``(M + M^H) / 2``: the Hermitian (symmetric) part, of a matrix or a stack."""
+    return (M + _H(M)) / 2
+
+
+def _norm1(M):
+    """Entrywise 1-norm ``sum |M_ij|`` of a matrix, or of each matrix of a stack."""
+    return np.abs(M).sum(axis=(-2, -1))
+
+
+def _fmt_eig(lam):
+    lam = complex(lam)
+    return f"{lam.real:.6g}" if abs(lam.imag) < 1e-12 else f"{lam:.6g}"
+
+
+def riccati_residual(A, B, Q, R, P):
+    """Relative residual of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
+
+    Parameters
+    ----------
+    A, B, Q, R, P : ndarray
+        One problem ``(n, n), (n, m), (n, n), (m, m), (n, n)`` or stacks with a leading axis.
+
+    Returns
+    -------
+    float or (N,) ndarray
+        ``||Q + A'PA - A'PB (R + B'PB)^-1 B'PA - P||_1 / max(||P||_1, ||Q||_1)`` (entrywise
+        1-norms); ``inf`` where it is not finite.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> from fpd_control.riccati import riccati_residual
+    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    >>> P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
+    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12)
+    True
+    """
+    with np.errstate(all="ignore"):
+        BtP = _H(B) @ P
+        try:
+            G = np.linalg.solve(R + BtP @ B, BtP @ A)
+        except np.linalg.LinAlgError:
+            return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
+        res = Q + _H(A) @ P @ A - _H(BtP @ A) @ G - P
+        rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
+    rel = np.where(np.isfinite(rel), rel, np.inf)
+    return float(rel) if np.ndim(rel) == 0 else rel
+
+
+def _gain(A, B, R, P):
+    """``K = (R + B'PB)^-1 B'PA`` (single or stacked)."""
+    BtP = _H(B) @ P
+    return np.linalg.solve(_herm(R + BtP @ B), BtP @ A)
+
+
+def is_schur_stable(Acl, margin=STABILITY_MARGIN):
+    """Whether ``max |eig(Acl)| <= 1 - margin``, and the spectral radius.
+
+    Parameters
+    ----------
+    Acl : (n, n) ndarray
+        Closed-loop matrix (dense).
+    margin : float
+        Distance from the unit circle required (default :data:`STABILITY_MARGIN`).
+
+    Returns
+    -------
+    stable : bool
+    rho : float
+        ``max |eig(Acl)|`` (``inf`` for non-finite entries).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fpd_control.riccati import is_schur_stable
+    >>> th = 0.3
+    >>> rotation = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    >>> is_schur_stable(rotation)[0], is_schur_stable(0.5 * rotation)[0]
+    (False, True)
+    """
+    Acl = np.asarray(Acl)
+    if not np.all(np.isfinite(Acl)):
+        return False, float("inf")
+    rho = float(np.max(np.abs(np.linalg.eigvals(Acl)))) if Acl.size else 0.0
+    return rho <= 1.0 - margin, rho
+
+
+# ---------------------------------------------------------------------------------------------
+# Stabilisability
+
+
+def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
+    """An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` that fails the
+    PBH test ``rank [A - lam I, B] = n`` on the balanced pair, or ``None``."""
+    n, m = B.shape
+    try:
+        with np.errstate(all="ignore"):
+            # Balance [[A, B], [0, 0]]: a diagonal scaling of the states and the inputs (a
+            # similarity that leaves controllability unchanged) evens out badly scaled B
+            # such as [1e6, 0.1]', whose small entry would otherwise count as rounding.
+            M = np.zeros((n + m, n + m), dtype=np.result_type(A, B, float))
+            M[:n, :n], M[:n, n:] = A, B
+            Mb = scipy.linalg.matrix_balance(M, permute=False)[0]
+            Ab, Bb = Mb[:n, :n], Mb[:n, n:]
+            lam = np.linalg.eigvals(Ab)
+            scale = max(1.0, np.linalg.norm(np.hstack([Ab, Bb]), 2))
+            if not np.isfinite(scale):  # entries near overflow: undecidable
+                return None
+            for lam_k in sorted(lam[np.abs(lam) >= 1 - STABILITY_MARGIN], key=abs,
+                                reverse=True):
+                smin = scipy.linalg.svdvals(np.hstack([Ab - lam_k * np.eye(n), Bb]))[-1]
+                if smin <= tol * scale:
+                    return lam_k
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    return None
+
+
+def check_stabilisable(A, B, what="(A, B)"):
+    """Raise :class:`~fpd_control.NotStabilizableError` if ``(A, B)`` fails the PBH test.
+
+    An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` (on or outside the
+    unit circle, up to the stability margin) is uncontrollable when
+    ``rank [A - lam I, B] < n``, decided by the smallest singular value against a relative
+    tolerance of 1e-8 on the balanced pair (see Notes).
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    what : str
+        How the message names the pair, e.g. ``"subsystem 3 in round 2"``.
+
+    Raises
+    ------
+    NotStabilizableError
+        Naming the uncontrollable unstable eigenvalue (also its ``eigenvalue`` attribute).
+
+    Notes
+    -----
+    The test runs on ``D^-1 [[A, B], [0, 0]] D`` balanced by
+    :func:`scipy.linalg.matrix_balance` (``D`` diagonal: a scaling of states and inputs, which
+    leaves controllability unchanged), so that a badly scaled ``B`` such as ``[1e6, 0.1]'`` is
+    not mistaken for a rank-deficient one. ``control.dare`` can return a "stabilising" gain of
+    enormous norm for a mode that is uncontrollable up to rounding (e.g. the antisymmetric mode
+    of a mirror-symmetric window with a symmetric actuator); this check rejects such problems.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> from fpd_control.riccati import check_stabilisable
+    >>> check_stabilisable(np.diag([2.0, 0.5]), np.array([[1.0], [0.0]]))   # stabilisable
+    >>> check_stabilisable(np.diag([0.5, 2.0]), np.array([[1e6], [0.1]]))   # badly scaled
+    >>> try:
+    ...     check_stabilisable(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]))
+    ... except fpd.NotStabilizableError as exc:
+    ...     print(exc.eigenvalue == 2.0)
+    True
+    """
+    lam = _uncontrollable_unstable_eigenvalue(A, B)
+    if lam is not None:
+        raise NotStabilizableError(
+            f"{what} is not stabilisable: the eigenvalue {_fmt_eig(lam)} of A "
+            f"(|lambda| = {abs(lam):.6g} >= 1 - {STABILITY_MARGIN:g}) is uncontrollable "
+            f"from B", eigenvalue=lam)
+
+
+# ---------------------------------------------------------------------------------------------
+# One DARE
+
+
+def _stein(Acl, W):
+    """Dense ``X = Acl' X Acl + W`` (Hermitian part)."""
+    return _herm(scipy.linalg.solve_discrete_lyapunov(_H(Acl), W))
+
+
+def _newton_refine(A, B, Q, R, P, steps=_REFINE_STEPS):
+    """Newton-Kleinman steps from ``P`` while the residual falls; the best ``P`` and its
+    residual. Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``."""
+    best, best_res = P, riccati_residual(A, B, Q, R, P)
+    for _ in range(steps):
+        if best_res <= _REFINE_TARGET:
+            break
+        with np.errstate(all="ignore"):
+            try:
+                K = _gain(A, B, R, best)
+                Acl = A - B @ K
+                if not is_schur_stable(Acl, 0.0)[0]:
+                    break
+                with WARNINGS_LOCK, warnings.catch_warnings():
+                    warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+                    P_new = _stein(Acl, Q + _H(K) @ R @ K)
+            except (np.linalg.LinAlgError, ValueError):
+                break
+        res = riccati_residual(A, B, Q, R, P_new)
+        if not res < best_res:
+            break
+        best, best_res = P_new, res
+    return best, best_res
+
+
+def _dare_attempt(A, B, Q, R, method):
+    """``control.dare`` on the scaled problem, refined; ``(K, P, E)`` or a failure text."""
+    n, m = B.shape
+    # P(Q/s, R/s) = P(Q, R)/s with the same gain: solve at unit scale, so that weights of
+    # 1e100 (covariances of 1e-100) do not overflow the solver.
+    s = max(float(np.max(np.abs(Q))), float(np.max(np.abs(R))), np.finfo(float).tiny)
+    Qs, Rs = Q / s, R / s
+    try:
+        with WARNINGS_LOCK, warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            if SlycotWarning is not None:
+                warnings.simplefilter("error", SlycotWarning)   # an inaccurate slycot result
+            Ps, _, _ = control.dare(A, B, Qs, Rs, np.zeros((n, m)), method=method, _Ss="N")
+    except _SOLVER_ERRORS as exc:  # inputs are validated: any failure is the solver's
+        text = " ".join(str(exc).split())
+        return None, f"{type(exc).__name__}: {text}"
+    if not np.all(np.isfinite(Ps)):
+        return None, "the solution is not finite"
+    Ps, res = _newton_refine(A, B, Qs, Rs, _herm(Ps))
+    if not res <= RESIDUAL_TOL:
+        return None, (f"the solution is inaccurate (relative residual {res:.2g} > "
+                      f"{RESIDUAL_TOL:g} after Newton refinement)")
+    with np.errstate(all="ignore"):
+        K = _gain(A, B, Rs, Ps)
+        E = np.linalg.eigvals(A - B @ K)
+    if not np.all(np.isfinite(K)):
+        return None, "the gain is not finite"
+    rho = float(np.max(np.abs(E)))
+    if rho > 1.0 - STABILITY_MARGIN:
+        return None, ("the solution is not stabilising with margin "
+                      f"(max |eig(A - B K)| = {rho:.17g} > 1 - {STABILITY_MARGIN:g})")
+    return (K, s * Ps, E), None
+
+
+def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
+    """Stabilising solution of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
+
+    The one single-problem Riccati solver of the package: :func:`control.dare`, with the
+    safeguards listed in Notes, so that what it returns is accurate and stabilising.
+    Arguments are assumed validated: ``Q`` symmetric positive semi-definite, ``R`` symmetric
+    positive definite (both exactly symmetric).
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    Q : (n, n) ndarray
+    R : (m, m) ndarray
+    method : {None, 'slycot', 'scipy'}
+        Passed to :func:`control.dare`. ``None`` tries slycot, then scipy.
+    what : str
+        How messages name the pair, e.g. ``"subsystem 3 in round 2"``.
+
+    Returns
+    -------
+    K : (m, n) ndarray
+        Gain, ``K = (R + B'PB)^-1 B'PA``.
+    P : (n, n) ndarray
+        Stabilising Riccati solution, exactly symmetric.
+    E : (n,) ndarray
+        Eigenvalues of ``A - B K``, all of modulus at most ``1 - STABILITY_MARGIN``.
+
+    Raises
+    ------
+    NotStabilizableError
+        No solver succeeded and ``(A, B)`` fails :func:`check_stabilisable`.
+    DesignError
+        No solver succeeded for another reason; the message gives each solver's.
+
+    Notes
+    -----
+    1. ``Q`` and ``R`` are divided by ``s = max(max|Q|, max|R|)`` (which scales ``P`` by
+       ``1/s`` and leaves the gain unchanged), so that tiny or huge covariances do not
+       overflow the solver.
+    2. Slycot's "the computed solution may be inaccurate" warning counts as a failure, and
+       with ``method=None`` a failed slycot solve is retried with scipy.
+    3. Up to 8 Newton-Kleinman steps refine the solution while its residual falls
+       (weak actuators, ``B ~ 1e-6``, leave ``control.dare`` with residuals of 0.1; two
+       Newton steps bring them to 1e-13).
+    4. The result is accepted only if its relative residual (:func:`riccati_residual`) is at
+       most :data:`RESIDUAL_TOL` and ``max |eig(A - B K)| <= 1 - STABILITY_MARGIN``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fpd_control.riccati import riccati_residual, solve_riccati
+    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    >>> K, P, E = solve_riccati(A, B, np.eye(2), np.eye(1))
+    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12 and max(abs(E)) < 1)
+    True
+    """
+    methods = [method] if method is not None else (
+        ["slycot", "scipy"] if SlycotError is not None else ["scipy"])
+    failures = []
+    for meth in methods:  # the first accurate, stabilising solution wins
+        result, failure = _dare_attempt(A, B, Q, R, meth)
+        if result is not None:
+            return result
+        failures.append(f"{meth}: {failure}")
+    check_stabilisable(A, B, what)
+    raise DesignError(f"the Riccati equation of {what} could not be solved: "
+                      + "; ".join(failures))
+
+
+# ---------------------------------------------------------------------------------------------
+# Stacks of DAREs and Stein equations
 
 
 def _check_stacks(A, B, Q, R):
-    A, B, Q, R = (np.asarray(X, dtype=float) for X in (A, B, Q, R))
+    A, B, Q, R = (np.asarray(X) for X in (A, B, Q, R))
+    dtype = np.result_type(A, B, Q, R, float)
+    A, B, Q, R = (X.astype(dtype, copy=False) for X in (A, B, Q, R))
     if A.ndim != 3 or A.shape[1] != A.shape[2]:
         raise FPDDimensionError(f"A must be a stack (N, n, n), got shape {A.shape}")
     N, n = A.shape[:2]
@@ -40,13 +409,26 @@ def _check_stacks(A, B, Q, R):
 
 
 def _rel_change(new, old):
-    num = np.abs(new - old).sum(axis=(1, 2))
-    den = np.abs(new).sum(axis=(1, 2))
-    return num / np.maximum(den, np.finfo(float).tiny)
+    return _norm1(new - old) / np.maximum(_norm1(new), np.finfo(float).tiny)
+
+
+def _solve_stack(W, Y):
+    """``W^-1 Y`` for each problem; problems with a singular ``W`` get NaN."""
+    try:
+        return np.linalg.solve(W, Y)
+    except np.linalg.LinAlgError:
+        out = np.full(Y.shape, np.nan, dtype=np.result_type(W, Y))
+        for k in range(W.shape[0]):
+            try:
+                out[k] = np.linalg.solve(W[k], Y[k])
+            except np.linalg.LinAlgError:
+                pass
+        return out
 
 
 def _doubling(A, G, H, tol, max_iter):
-    """SDA iterates ``(A_k, G_k, H_k)``; returns ``H`` (-> P) and a converged mask."""
+    """Structure-preserving doubling iterates ``(A_k, G_k, H_k)``; returns ``H`` (-> P) and a
+    converged mask. Problems leave the iteration as they converge."""
     N, n, _ = A.shape
     P = np.array(H, copy=True)
     done = np.zeros(N, dtype=bool)
@@ -56,47 +438,125 @@ def _doubling(A, G, H, tol, max_iter):
     for _ in range(max_iter):
         if active.size == 0:
             break
-        # W = I + G_k H_k;  Z = W^-1 [A_k, G_k]
-        W = eye + Gk @ Hk
         with np.errstate(all="ignore"):
-            try:
-                Z = np.linalg.solve(W, np.concatenate([Ak, Gk], axis=2))
-            except np.linalg.LinAlgError:
-                # a singular W cannot occur for PSD G, H in exact arithmetic; solve one by one
-                Z = np.full((active.size, n, 2 * n), np.nan)
-                for k in range(active.size):
-                    try:
-                        Z[k] = np.linalg.solve(W[k], np.concatenate([Ak[k], Gk[k]], axis=1))
-                    except np.linalg.LinAlgError:
-                        pass
+            # W = I + G_k H_k;  Z = W^-1 [A_k, G_k]
+            Z = _solve_stack(eye + Gk @ Hk, np.concatenate([Ak, Gk], axis=2))
             ZA, ZG = Z[:, :, :n], Z[:, :, n:]
-            AkT = np.swapaxes(Ak, 1, 2)
+            AkH = _H(Ak)
             A_new = Ak @ ZA                                  # A_{k+1} = A_k W^-1 A_k
-            G_new = _symmetrize_stack(Gk + Ak @ ZG @ AkT)     # G_{k+1} = G_k + A_k W^-1 G_k A_k'
-            H_new = _symmetrize_stack(Hk + AkT @ Hk @ ZA)     # H_{k+1} = H_k + A_k' H_k W^-1 A_k
+            G_new = _herm(Gk + Ak @ ZG @ AkH)                # G_{k+1} = G_k + A_k W^-1 G_k A_k'
+            H_new = _herm(Hk + AkH @ Hk @ ZA)                # H_{k+1} = H_k + A_k' H_k W^-1 A_k
             change = _rel_change(H_new, Hk)
         finite = np.isfinite(change)
         conv = finite & (change <= tol)
         P[active[conv]] = H_new[conv]
         done[active[conv]] = True
-        P[active[~finite]] = np.nan
         keep = finite & ~conv
         active = active[keep]
         Ak, Gk, Hk = A_new[keep], G_new[keep], H_new[keep]
     return P, done
 
 
-def _symmetrize_stack(M):
-    """``(M + M^T) / 2`` for each matrix of a stack ``(N, n, n)``."""
-    return (M + np.swapaxes(M, 1, 2)) / 2
+def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
+    """Solutions of the stacked Stein (discrete Lyapunov) equations ``X = A' X A + W``.
+
+    Parameters
+    ----------
+    A : (N, n, n) array_like
+        Schur-stable matrices (real or complex).
+    W : (N, n, n) array_like
+        Hermitian right-hand sides.
+    tol : float
+        Stop a problem when the relative size of the last doubling term is below ``tol``.
+    max_iter : int
+        Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
+
+    Returns
+    -------
+    X : (N, n, n) ndarray
+        Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
+    converged : (N,) ndarray of bool
+
+    Notes
+    -----
+    Smith's doubling: ``X_{k+1} = X_k + A_k' X_k A_k``, ``A_{k+1} = A_k A_k``, from
+    ``X_0 = W``, ``A_0 = A``; ``X_k`` sums the first ``2^k`` terms of
+    ``sum_j (A')^j W A^j``. Only batched products: no solves.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.linalg
+    >>> from fpd_control.riccati import solve_stein_batched
+    >>> rng = np.random.default_rng(0)
+    >>> A = 0.2 * rng.standard_normal((50, 3, 3)); W = np.broadcast_to(np.eye(3), (50, 3, 3))
+    >>> X, ok = solve_stein_batched(A, W)
+    >>> ref = scipy.linalg.solve_discrete_lyapunov(A[4].T, np.eye(3))
+    >>> bool(ok.all() and np.allclose(X[4], ref, rtol=1e-12, atol=0))
+    True
+    """
+    A = np.asarray(A)
+    W = np.asarray(W)
+    dtype = np.result_type(A, W, float)
+    N = A.shape[0]
+    X = np.array(W, dtype=dtype, copy=True)
+    out = np.full(X.shape, np.nan, dtype=dtype)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Ak = np.array(A, dtype=dtype, copy=True)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            term = _H(Ak) @ X @ Ak
+            X = X + term
+            small = _norm1(term) <= tol * _norm1(X)
+        finite = np.isfinite(_norm1(X))
+        conv = finite & small
+        out[active[conv]] = _herm(X[conv])
+        done[active[conv]] = True
+        keep = finite & ~small
+        active, X = active[keep], X[keep]
+        with np.errstate(all="ignore"):
+            Ak = Ak[keep] @ Ak[keep]
+    return out, done
 
 
-def solve_riccati_batched(A, B, Q, R, *, names=None, method=None, tol=_SDA_TOL, max_iter=100):
+def _newton_batched(A, B, Q, R, P0, tol, max_steps):
+    """Newton-Kleinman from ``P0`` for each problem; ``(P, converged mask)``."""
+    N = A.shape[0]
+    P = np.array(P0, copy=True)
+    out = np.full(P.shape, np.nan, dtype=P.dtype)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Aa, Ba, Qa, Ra = A, B, Q, R
+    for _ in range(max_steps):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            try:
+                K = _gain(Aa, Ba, Ra, P)                     # K = (R + B'PB)^-1 B'PA
+            except np.linalg.LinAlgError:
+                break
+            Acl = Aa - Ba @ K
+            P_new, ok = solve_stein_batched(Acl, _herm(Qa + _H(K) @ Ra @ K))
+            change = _rel_change(P_new, P)
+        conv = ok & (change <= tol)
+        out[active[conv]] = P_new[conv]
+        done[active[conv]] = True
+        keep = ok & ~conv
+        active = active[keep]
+        P = P_new[keep]
+        Aa, Ba, Qa, Ra = Aa[keep], Ba[keep], Qa[keep], Ra[keep]
+    return out, done
+
+
+def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_SDA_TOL,
+                          max_iter=100):
     """Stabilising solutions of a stack of DAREs ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
 
-    The batched counterpart of :func:`fpd_control.design.solve_riccati`: problem ``k`` is
+    The batched counterpart of :func:`solve_riccati`: problem ``k`` is
     ``(A[k], B[k], Q[k], R[k])``. Arguments are assumed validated as there (``Q[k]``
-    symmetric positive semi-definite, ``R[k]`` symmetric positive definite).
+    Hermitian positive semi-definite, ``R[k]`` Hermitian positive definite).
 
     Parameters
     ----------
@@ -104,13 +564,19 @@ def solve_riccati_batched(A, B, Q, R, *, names=None, method=None, tol=_SDA_TOL, 
     B : (N, n, m) array_like
     Q : (N, n, n) array_like
     R : (N, m, m) array_like
+        Real, or complex for Hermitian problems.
+    P0 : (N, n, n) array_like, optional
+        Warm start, e.g. the solutions of a nearby stack (the previous round of a distributed
+        design): problems whose gain from ``P0`` stabilises ``A[k]`` are solved by
+        Newton-Kleinman steps from it, the others (and those it does not solve) by doubling.
     names : sequence of str, optional
-        How error messages name each problem (``what`` of ``solve_riccati``), e.g.
+        How error messages name each problem (``what`` of :func:`solve_riccati`), e.g.
         ``"subsystem 3 in round 2"``; default ``"problem k of the stack"``.
     method : {None, 'slycot', 'scipy'}, optional
         Solver of the fallback (``control.dare``).
     tol : float
-        Relative change of the doubling iterate at which a problem counts as converged.
+        Relative change of the doubling (or Newton) iterate at which a problem counts as
+        converged.
     max_iter : int
         Maximal number of doubling steps (each squares the closed-loop contraction).
 
@@ -128,8 +594,8 @@ def solve_riccati_batched(A, B, Q, R, *, names=None, method=None, tol=_SDA_TOL, 
     FPDDimensionError
         Stacks of inconsistent shapes.
     NotStabilizableError, DesignError
-        Raised by :func:`fpd_control.design.solve_riccati` for the first problem that the
-        doubling did not solve and the fallback could not solve either; the message names it.
+        Raised by :func:`solve_riccati` for the first problem that the stacked solvers did not
+        solve and the fallback could not solve either; the message names it.
 
     Notes
     -----
@@ -141,24 +607,28 @@ def solve_riccati_batched(A, B, Q, R, *, names=None, method=None, tol=_SDA_TOL, 
     ``H_{k+1} = H_k + A_k' H_k (I + G_k H_k)^-1 A_k``.
 
     ``H_k`` converges quadratically to the stabilising solution ``P`` whenever it exists
-    and no closed-loop eigenvalue lies on the unit circle. Every doubling result is checked
-    (finite, DARE residual ``<= 1e-9 ||P||_1``, ``max |E| < 1``); problems failing a check
-    go one by one to the PBH test (:func:`check_stabilisable`) and ``solve_riccati``
-    (``control.dare``), which either solves them or raises ``NotStabilizableError`` or
-    ``DesignError`` naming them. Problems that converge early leave
-    the iteration, so a few slow problems do not slow the rest.
+    and no closed-loop eigenvalue lies on the unit circle. With ``P0``, Newton-Kleinman steps
+    ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``
+    (:func:`solve_stein_batched`) converge quadratically from any stabilising gain, monotonically
+    from above. Every stacked result is accepted only if it is finite, its residual
+    (:func:`riccati_residual`) is at most :data:`RESIDUAL_TOL` and
+    ``max |eig(A - B K)| <= 1 - STABILITY_MARGIN``; problems failing a check go one by one
+    to :func:`check_stabilisable` and :func:`solve_riccati`, which either solves them or
+    raises naming them. Problems that converge early leave the iteration, so a few slow
+    problems do not slow the rest.
 
     References
     ----------
     E. K.-W. Chu, H.-Y. Fan and W.-W. Lin, "A structure-preserving doubling algorithm for
     continuous-time algebraic Riccati equations", Linear Algebra Appl. 396 (2005) 55-80
-    (and the discrete-time SDA therein).
+    (and the discrete-time SDA therein). D. L. Kleinman, "Stabilizing a discrete, constant,
+    linear system with application to iterative methods for solving the Riccati equation",
+    IEEE Trans. Automat. Control 19 (1974) 252-254.
 
     Examples
     --------
     >>> import numpy as np
-    >>> from fpd_control.design import solve_riccati
-    >>> from fpd_control.riccati import solve_riccati_batched
+    >>> from fpd_control.riccati import solve_riccati, solve_riccati_batched
     >>> rng = np.random.default_rng(0)
     >>> A = rng.standard_normal((200, 4, 4)); B = rng.standard_normal((200, 4, 1))
     >>> Q = np.broadcast_to(np.eye(4), (200, 4, 4)); R = np.ones((200, 1, 1))
@@ -166,36 +636,46 @@ def solve_riccati_batched(A, B, Q, R, *, names=None, method=None, tol=_SDA_TOL, 
     >>> K7, P7, E7 = solve_riccati(A[7], B[7], np.eye(4), np.ones((1, 1)))
     >>> bool(np.allclose(P[7], P7, rtol=1e-10, atol=0) and np.all(np.abs(E) < 1))
     True
+    >>> K2, P2, E2 = solve_riccati_batched(A, B, Q, R, P0=P)       # warm start: Newton
+    >>> bool(np.allclose(P2, P, rtol=1e-10, atol=0))
+    True
     """
     A, B, Q, R = _check_stacks(A, B, Q, R)
     N, n, m = B.shape
-    K = np.zeros((N, m, n))
-    P = np.zeros((N, n, n))
+    dtype = A.dtype
+    K = np.zeros((N, m, n), dtype=dtype)
+    P = np.zeros((N, n, n), dtype=dtype)
     E = np.zeros((N, n), dtype=complex)
     if N == 0:
         return K, P, E
-    Bt = np.swapaxes(B, 1, 2)
-    G0 = _symmetrize_stack(B @ np.linalg.solve(R, Bt))                  # G_0 = B R^-1 B'
-    P, ok = _doubling(A, G0, _symmetrize_stack(Q.copy()), tol, max_iter)
+    ok = np.zeros(N, dtype=bool)
+    if P0 is not None:
+        P0 = np.asarray(P0, dtype=dtype)
+        if P0.shape != (N, n, n):
+            raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
+        P, ok = _newton_batched(A, B, Q, R, _herm(P0), tol, _REFINE_STEPS)
+    cold = np.flatnonzero(~ok)
+    if cold.size:
+        with np.errstate(all="ignore"):
+            Bc = B[cold]
+            G0 = _herm(Bc @ np.linalg.solve(R[cold], _H(Bc)))          # G_0 = B R^-1 B'
+        Pc, okc = _doubling(A[cold], G0, _herm(Q[cold]), tol, max_iter)
+        P[cold], ok[cold] = Pc, okc
     idx = np.flatnonzero(ok)
     if idx.size:
-        Pk, Ak, Bk = P[idx], A[idx], B[idx]
-        Bkt = Bt[idx]
         with np.errstate(all="ignore"):
-            H = _symmetrize_stack(R[idx] + Bkt @ Pk @ Bk)
+            Pk, Ak, Bk = P[idx], A[idx], B[idx]
             try:
-                Kk = np.linalg.solve(H, Bkt @ Pk @ Ak)                 # K = H^-1 B'PA
+                Kk = _gain(Ak, Bk, R[idx], Pk)                          # K = (R + B'PB)^-1 B'PA
             except np.linalg.LinAlgError:
-                Kk = np.full((idx.size, m, n), np.nan)
-            AkT = np.swapaxes(Ak, 1, 2)
-            res = Q[idx] + AkT @ Pk @ Ak - AkT @ Pk @ Bk @ Kk - Pk
-            rel = np.abs(res).sum(axis=(1, 2)) / np.maximum(
-                np.abs(Pk).sum(axis=(1, 2)), np.finfo(float).tiny)
-            good = np.isfinite(rel) & (rel <= _RESIDUAL_TOL)
+                Kk = np.full((idx.size, m, n), np.nan, dtype=dtype)
+            rel = riccati_residual(Ak, Bk, Q[idx], R[idx], Pk)
+            good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk),
+                                                                      axis=(1, 2))
             Ek = np.zeros((idx.size, n), dtype=complex)
             if np.any(good):
                 Ek[good] = np.linalg.eigvals(Ak[good] - Bk[good] @ Kk[good])
-            good &= np.max(np.abs(Ek), axis=1) < 1
+            good &= np.max(np.abs(Ek), axis=1) <= 1.0 - STABILITY_MARGIN
         K[idx[good]], E[idx[good]] = Kk[good], Ek[good]
         P[idx[good]] = Pk[good]
         ok[idx[~good]] = False

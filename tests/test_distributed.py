@@ -13,8 +13,7 @@ from strategies import network_problems, random_spd, random_stabilizable
 
 import fpd_control as fpd
 from fpd_control import distributed
-from fpd_control.design import solve_riccati
-from fpd_control.riccati import solve_riccati_batched
+from fpd_control.riccati import solve_riccati, solve_riccati_batched
 
 
 def ring(L, a, eps=0.33, sparse=False):
@@ -142,7 +141,7 @@ def test_ring_blocks_of_three_are_never_reported_as_success():
     d = fpd.DistributedFPD(A, 1e-3, blocks(30, 3))
     with pytest.warns(fpd.ConvergenceWarning, match="did not converge"):
         d.fit(init="random", rng=0, max_iter=30)
-    assert not d.converged_ and d.n_iter_ == 30
+    assert not d.converged_ and d.n_iter_ <= 30
     assert d.spectral_radius() > 1
     assert d.history_["spectral_radius"][-1] > 1
 
@@ -174,9 +173,12 @@ def test_failure_in_a_later_round_names_that_round(monkeypatch):
 
     monkeypatch.setattr(distributed, "solve_riccati", failing)
     d = fpd.DistributedFPD(ring(6, 3.0), 1e-3, blocks(6, 2))
-    with pytest.raises(fpd.DesignError,
-                       match=r"subsystem 1 in round 2 could not .*local window \[2, 3, 1, 4\]"):
+    with pytest.warns(fpd.ConvergenceWarning, match=r"subsystem 1 in round 2 could not .*"
+                      r"stopped after 1 rounds"):
         d.fit(solver="dare")
+    assert not d.converged_ and d.n_iter_ == 1
+    ref = fpd.DistributedFPD(ring(6, 3.0), 1e-3, blocks(6, 2)).fit(solver="dare", max_iter=1)
+    np.testing.assert_array_equal(d.global_gain(), ref.global_gain())   # round 1's gains
 
 
 @pytest.mark.parametrize("solver", ["dare", "batched"])

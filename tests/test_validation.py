@@ -224,10 +224,24 @@ def test_unstabilisable_pair_any_weight(method, g):
         fpd.dfpd(2.0 * np.eye(2), [[1.0], [0.5]], np.eye(2), [[g]], method=method)
 
 
-def test_design_error_is_clear():
-    # A stabilisable pair on which the solver fails: Sigma's inverse is huge.
-    with pytest.raises(fpd.DesignError, match=r"Riccati equation of \(A, B\) could not be solved"):
-        fpd.dfpd(0.5 * np.eye(2), [[1.0], [0.5]], 1e-300 * np.eye(2), G1)
+def test_design_error_is_clear(monkeypatch):
+    # A stabilisable pair on which every solver fails: the message names each solver's failure.
+    def failing(*args, **kwargs):
+        raise np.linalg.LinAlgError("no luck")
+
+    monkeypatch.setattr(control, "dare", failing)
+    with pytest.raises(fpd.DesignError, match=r"Riccati equation of \(A, B\) could not be solved"
+                       r": slycot: LinAlgError: no luck; scipy: LinAlgError: no luck"):
+        fpd.dfpd(0.5 * np.eye(2), [[1.0], [0.5]], np.eye(2), G1)
+
+
+def test_tiny_covariances_scaled_together_leave_the_gain_unchanged():
+    """U1: Sigma and Gamma of 1e-300 overflowed the solvers; the gain depends on their ratio."""
+    K_ref, _, _ = fpd.dfpd(0.5 * np.eye(2), [[1.0], [0.5]], np.eye(2), G1)
+    for method in (None, "scipy"):
+        K, S, _ = fpd.dfpd(0.5 * np.eye(2), [[1.0], [0.5]], 1e-300 * np.eye(2), 1e-300 * G1,
+                           method=method)
+        np.testing.assert_allclose(K, K_ref, rtol=1e-10)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,255 @@
+"""Tests of fpd_control.riccati: the solver layer below every design."""
+
+import concurrent.futures
+import threading
+import warnings
+
+import control
+import numpy as np
+import pytest
+import scipy.linalg
+from strategies import random_spd, random_stabilizable
+
+import fpd_control as fpd
+from fpd_control import riccati
+from fpd_control.riccati import (
+    RESIDUAL_TOL,
+    STABILITY_MARGIN,
+    check_stabilisable,
+    is_schur_stable,
+    riccati_residual,
+    solve_riccati,
+    solve_riccati_batched,
+    solve_stein_batched,
+)
+
+
+def rotation(theta):
+    return np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+
+
+def weak_actuator_plant(scale=1e-6, seed=0):
+    """Controllable, with unstable modes reached only through a tiny B."""
+    rng = np.random.default_rng(seed)
+    T = rng.standard_normal((4, 4))
+    A = T @ np.diag([4.0, 2.5, 0.5, -0.3]) @ np.linalg.inv(T)
+    return A, scale * rng.standard_normal((4, 1))
+
+
+# ---------------------------------------------------------------------------------------------
+# Accuracy: what control.dare returns is checked and refined
+
+
+@pytest.mark.parametrize("method", [None, "slycot", "scipy"])
+def test_weak_actuator_solution_is_refined_to_full_accuracy(method):
+    """W3: control.dare leaves a relative residual ~0.1 here (B ~ 1e-6); Newton refinement
+    brings it to rounding, and the closed-form KL rate then equals the KL of the controller."""
+    A, B = weak_actuator_plant()
+    P_raw, _, _ = control.dare(A, B, np.eye(4), np.eye(1))
+    assert riccati_residual(A, B, np.eye(4), np.eye(1), P_raw) > 1e-3      # the finding
+    K, P, E = solve_riccati(A, B, np.eye(4), np.eye(1), method=method)
+    assert riccati_residual(A, B, np.eye(4), np.eye(1), P) < 1e-12
+    d = fpd.fpd_design(A, B, Sigma=np.eye(4), Gamma=np.eye(1), method=method)
+    D = fpd.kl_rate(A, B, d.K, d.controller_cov, Sigma=np.eye(4), Gamma=np.eye(1))
+    assert d.kl_rate == pytest.approx(D, rel=1e-8)
+
+
+def test_solver_results_are_refined_or_refused(monkeypatch):
+    """W3: whatever control.dare returns is residual-checked: a slightly wrong solution is
+    refined by Newton steps, one that cannot be refined is refused (never returned)."""
+    A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
+    returned = {}
+    monkeypatch.setattr(control, "dare", lambda *a, **k: (returned["P"], None, None))
+    returned["P"] = P * (1 + 1e-6)                      # 1e-6 off: refined
+    K, P2, _ = solve_riccati(A, B, np.eye(2), np.eye(1))
+    assert riccati_residual(A, B, np.eye(2), np.eye(1), P2) < 1e-13
+    returned["P"] = 0 * P                               # gain 0 does not stabilise: refused
+    with pytest.raises(fpd.DesignError, match=r"slycot: the solution is inaccurate \(relative "
+                       r"residual 1 > 1e-08 after Newton refinement\); scipy: "):
+        solve_riccati(A, B, np.eye(2), np.eye(1))
+
+
+def test_nearly_uncontrollable_local_problem_is_solved_accurately_by_the_batch():
+    """The batched solver's residual acceptance: on this local problem (the chaotic ring in
+    blocks of 3, after 5 rounds) doubling "converges" to a residual of ~3e-8; the result
+    must not be returned as it is, but refined by the fallback."""
+    A = fpd.cml_jacobian(30, 3.9, 0.33)
+    subs = [fpd.Subsystem(list(range(k, k + 3)), np.ones((3, 1)), 0.1) for k in range(0, 30, 3)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.ConvergenceWarning)
+        d = fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0, max_iter=5)
+    Ai, Bi, Qi, Ri = (X[None] for X in d.local_problem(0))
+    G0 = Bi @ np.linalg.solve(Ri, np.swapaxes(Bi, 1, 2))
+    P_sda, done = riccati._doubling(Ai, G0, Qi.copy(), 1e-12, 100)
+    assert done[0] and riccati_residual(Ai, Bi, Qi, Ri, P_sda)[0] > RESIDUAL_TOL  # precondition
+    K, P, E = solve_riccati_batched(Ai, Bi, Qi, Ri)
+    assert riccati_residual(Ai, Bi, Qi, Ri, P)[0] <= RESIDUAL_TOL
+    assert np.max(np.abs(E)) <= 1 - STABILITY_MARGIN
+
+
+def test_default_solver_falls_back_to_scipy_and_says_what_failed(monkeypatch):
+    """U1: slycot refusing Sigma = diag(1e-8, 1) was reported as its raw error text; the
+    default method now retries with scipy, and a double failure names both solvers."""
+    A, B = np.array([[1.5, 1.0], [0.0, 0.7]]), np.array([[0.0], [1.0]])
+    Q = np.diag([1e8, 1.0])
+    K, P, E = solve_riccati(A, B, Q, np.eye(1))
+    K_scipy, _, _ = solve_riccati(A, B, Q, np.eye(1), method="scipy")
+    np.testing.assert_allclose(K, K_scipy, rtol=1e-8)
+    calls = []
+    real = control.dare
+
+    def slycot_fails(A, B, Q, R, S, method=None, **kw):
+        calls.append(method)
+        if method == "slycot":
+            raise np.linalg.LinAlgError("slycot refuses")
+        return real(A, B, Q, R, S, method=method, **kw)
+
+    monkeypatch.setattr(control, "dare", slycot_fails)
+    K2, _, _ = solve_riccati(A, B, Q, np.eye(1))
+    assert calls == ["slycot", "scipy"]
+    np.testing.assert_allclose(K2, K, rtol=1e-8)
+    calls.clear()
+    with pytest.raises(fpd.DesignError, match="slycot: LinAlgError: slycot refuses"):
+        solve_riccati(A, B, Q, np.eye(1), method="slycot")      # an explicit method: no retry
+    assert calls == ["slycot"]
+
+
+def test_slycot_warning_never_escapes():
+    """C2: slycot's SlycotResultWarning reached the caller raw (two uncontrollable rotations,
+    on the unit circle): now a project error from every entry point."""
+    A = scipy.linalg.block_diag(0.5, rotation(0.3), rotation(1.1))
+    B = np.array([[1.0], [0.0], [0.0], [0.0], [0.0]])
+    sys = control.ss(A, B, np.eye(5), 0, dt=1)
+    calls = [lambda: fpd.dfpd(sys, np.eye(5), [[1.0]]),
+             lambda: fpd.fpd_design(sys, np.eye(5), [[1.0]]),
+             lambda: fpd.fpd_controller(sys, np.eye(5), [[1.0]]),
+             lambda: fpd.create_fpd_iosystem(sys, np.eye(5), [[1.0]])]
+    for call in calls:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                     # nothing may warn either
+            with pytest.raises(fpd.NotStabilizableError, match="uncontrollable"):
+                call()
+
+
+# ---------------------------------------------------------------------------------------------
+# Stability with a margin, stabilisability
+
+
+@pytest.mark.parametrize("method", ["slycot", "scipy"])
+def test_uncontrollable_mode_on_the_unit_circle_is_not_stabilisable(method):
+    """W2: with method='scipy' a rotation block the actuator cannot reach was returned as a
+    'stabilising' design (|eig(A - BK)| = 1 up to rounding, S ~ 2.6e7)."""
+    A = scipy.linalg.block_diag(0.5, rotation(0.3))
+    B = np.array([[1.0], [0.0], [0.0]])
+    with pytest.raises(fpd.NotStabilizableError, match=r"\|lambda\| = 1 >= 1 - 1e-08") as info:
+        fpd.fpd_design(A, B, np.eye(3), [[1.0]], method=method)
+    assert abs(abs(info.value.eigenvalue) - 1) < 1e-12
+
+
+def test_schur_stability_needs_the_margin():
+    th = 0.3
+    assert is_schur_stable(rotation(th)) == (False, pytest.approx(1.0, abs=1e-15))
+    assert not is_schur_stable((1 - STABILITY_MARGIN / 2) * rotation(th))[0]
+    assert is_schur_stable((1 - 2 * STABILITY_MARGIN) * rotation(th))[0]
+    assert is_schur_stable(np.array([[np.nan]])) == (False, np.inf)
+    # the KL rate uses the same test: a marginal loop has no stationary distribution
+    A = scipy.linalg.block_diag(0.5, rotation(0.3))
+    B = np.array([[1.0], [0.0], [0.0]])
+    D = fpd.kl_rate(A, B, np.zeros((1, 3)), [[1.0]], Sigma=np.eye(3), Gamma=[[1.0]])
+    assert D == np.inf
+
+
+def test_badly_scaled_actuator_is_stabilisable():
+    """W5: B = [1e6, 0.1]' reaches the unstable node with gain 0.1; the PBH test on the
+    unbalanced pair called it uncontrollable while fpd_design solved it."""
+    A, B = np.diag([0.5, 2.0]), np.array([[1e6], [0.1]])
+    check_stabilisable(A, B)
+    d = fpd.fpd_design(A, B, Sigma=np.eye(2), Gamma=np.eye(1))
+    dist = fpd.DistributedFPD(A, 1.0, [fpd.Subsystem([0, 1], B, 1.0)]).fit(solver="dare")
+    np.testing.assert_allclose(dist.gains_[0], d.K, rtol=1e-8)
+    # an exactly uncontrollable mode is still found, whatever the scaling
+    with pytest.raises(fpd.NotStabilizableError) as info:
+        check_stabilisable(A, np.array([[1e6], [0.0]]))
+    assert info.value.eigenvalue == 2.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Stacks
+
+
+def test_stein_doubling_matches_scipy_and_flags_unstable_problems():
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((40, 4, 4))
+    A /= np.max(np.abs(np.linalg.eigvals(A)), axis=1)[:, None, None] * 1.25   # rho = 0.8
+    A[7] *= 2.0                                                               # rho = 1.6
+    W = np.stack([random_spd(rng, 4) for _ in range(40)])
+    X, ok = solve_stein_batched(A, W)
+    assert ok.sum() == 39 and not ok[7] and np.all(np.isnan(X[7]))
+    for k in (0, 13, 39):
+        ref = scipy.linalg.solve_discrete_lyapunov(A[k].T, W[k])
+        np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
+
+
+def test_warm_started_batch_matches_cold_start():
+    rng = np.random.default_rng(5)
+    pairs = [random_stabilizable(rng, 5, 2) for _ in range(30)]
+    A = np.stack([p[0] for p in pairs])
+    B = np.stack([p[1] for p in pairs])
+    Q = np.stack([random_spd(rng, 5) for _ in range(30)])
+    R = np.stack([random_spd(rng, 2) for _ in range(30)])
+    K, P, E = solve_riccati_batched(A, B, Q, R)
+    A2 = A * (1 + 1e-3)                                     # a nearby stack
+    K_cold, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
+    K_warm, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=P)
+    np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(K_warm, K_cold, rtol=1e-9, atol=1e-11)
+    assert not np.array_equal(P_warm, P_cold)               # a different path (Newton)
+    # a warm start that does not stabilise (P0 = 0: K = 0) falls back to doubling
+    K_zero, _, _ = solve_riccati_batched(A2, B, Q, R, P0=np.zeros_like(P))
+    np.testing.assert_allclose(K_zero, K_cold, rtol=1e-9, atol=1e-11)
+    with pytest.raises(fpd.FPDDimensionError, match=r"P0 must be a stack \(30, 5, 5\)"):
+        solve_riccati_batched(A2, B, Q, R, P0=P[:3])
+
+
+def test_complex_hermitian_stack_matches_its_real_embedding():
+    rng = np.random.default_rng(8)
+    N, n, m = 6, 3, 1
+    A = 0.7 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
+    B = rng.standard_normal((N, n, m)) + 1j * rng.standard_normal((N, n, m))
+    Q = np.broadcast_to(np.eye(n), (N, n, n)).astype(complex)
+    R = np.ones((N, m, m), complex)
+    K, P, E = solve_riccati_batched(A, B, Q, R)
+    assert np.all(riccati_residual(A, B, Q, R, P) < 1e-12)
+    np.testing.assert_allclose(P, np.conj(np.swapaxes(P, 1, 2)), atol=1e-12)
+    for k in range(N):                 # the real embedding [[Re, -Im], [Im, Re]] solves the same
+        def emb(M):
+            return np.block([[M.real, -M.imag], [M.imag, M.real]])
+        Kr, Pr, _ = solve_riccati(emb(A[k]), emb(B[k]), emb(Q[k]), emb(R[k]))
+        np.testing.assert_allclose(Pr[:n, :n] + 1j * Pr[n:, :n], P[k], rtol=1e-9, atol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------------
+# Threads
+
+
+def test_threaded_solves_leave_the_warning_filters_unchanged():
+    """L1: warnings.catch_warnings() in control.dare is not thread-safe; concurrent fits left
+    filters changed process-wide."""
+    A = fpd.cml_jacobian(200, a=3.9, eps=0.33, sparse=True)
+    subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in range(0, 200, 2)]
+    before = list(warnings.filters)
+    barrier = threading.Barrier(4)
+
+    def solve(k):
+        barrier.wait()
+        rng = np.random.default_rng(k)
+        for _ in range(20):
+            A_, B_ = random_stabilizable(rng, 3, 1)
+            solve_riccati(A_, B_, np.eye(3), np.eye(1))
+        return k
+
+    with concurrent.futures.ThreadPoolExecutor(4) as ex:
+        list(ex.map(solve, range(4)))
+        fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0, solver="dare", executor=ex)
+    assert list(warnings.filters) == before
