@@ -6,8 +6,15 @@ additive noise (Herzallah, eqs 36-38),
 ``z_{t+1}^j = f_j((1 - 2 eps) z_t^j + eps (z_t^{j-1} + z_t^{j+1})) + (B u_t)_j + kappa_{t+1}^j``,
 
 ``f_j(y) = a_j y (1 - y)``, sites ``j = 0 .. L-1`` with ``z^{j+L} = z^j``. Its homogeneous fixed
-point is ``z* = 1 - 1/a`` and its Jacobian there is eq (39). See ``shared/design/math.md`` §5.
-The closed-loop simulation under FPD controllers is in :mod:`fpd_control.closed_loop`.
+point is ``z* = 1 - 1/a`` and its Jacobian there is eq (39). The lattice is chaotic for
+``3.57 < a <= 4`` (the paper's §IV-A); ``a = 3``, the paper's example, is the period-doubling
+point, where the Jacobian's uniform mode has eigenvalue ``-1``. The closed-loop simulation
+under FPD controllers is in :mod:`fpd_control.closed_loop`.
+
+References
+----------
+R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+Systems", §IV (eqs 36-42).
 """
 
 import numbers
@@ -289,15 +296,21 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False):
     -----
     With ``x = z - z*`` the lattice linearises to ``x' = A x + B u + kappa`` (eq 39). At the
     homogeneous fixed point ``(C z*)_j = z* = 1 - 1/a``, so every row is scaled by
-    ``alpha = f'(z*) = 2 - a`` (computed exactly so) and ``A`` is the paper's matrix: at
-    ``a = 3``, ``eps = 0.33`` the diagonal is ``-0.34`` and the cyclic off-diagonals ``-0.33``
-    (eq 42). Its eigenvalues are ``alpha (1 - 4 eps sin^2(pi k / L))``, ``k = 0 .. L-1``.
+    ``alpha = f'(z*) = 2 - a`` (computed exactly so), and at ``a = 3``, ``eps = 0.33``,
+    ``L = 5`` ``A`` is the matrix the paper prints after eq (42): ``-0.34`` on the diagonal
+    and ``-0.33`` on the cyclic off-diagonals. Its eigenvalues are
+    ``alpha (1 - 4 eps sin^2(pi k / L))``, ``k = 0 .. L-1``.
 
     With per-site ``a_j`` the sites' fixed points ``1 - 1/a_j`` differ, so the homogeneous
     state is no longer a fixed point of the lattice; the default then linearises at the true
     fixed point of the heterogeneous lattice (Newton's method, see :func:`cml_fixed_point`),
     where ``d_j = a_j (1 - 2 (C z*)_j)`` is close to, but not equal to, ``2 - a_j``.
     For ``L <= 2`` both neighbours of a site coincide and their couplings add.
+
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", eq (39) and the matrix after eq (42).
 
     Examples
     --------
@@ -340,8 +353,8 @@ def pinning_matrix(L, sites, *, sparse=False):
     Returns
     -------
     B : (L, len(sites)) ndarray or scipy.sparse.csr_matrix
-        ``B[sites[k], k] = 1``, zero elsewhere (the paper's
-        ``B_jm = sum_k delta(m - k) delta(j - j_k)``).
+        ``B[sites[k], k] = 1``, zero elsewhere (``B_jm = sum_k delta(m - k) delta(j - j_k)``
+        in the notation of the paper's eq (39)).
 
     Raises
     ------
@@ -441,8 +454,13 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None)
 
     ``z_{t+1} = f((1 - 2 eps) z_t + eps (S z_t + S' z_t)) + B u_t + kappa_t``
 
-    with ``S`` the cyclic shift. Input ``kappa_t`` is the paper's ``kappa_{t+1}``, the noise
-    added in the step from ``t`` to ``t + 1``.
+    with ``S`` the cyclic shift. Input ``kappa_t`` is what eq (36) calls ``kappa_{t+1}``: the
+    noise added in the step from ``t`` to ``t + 1``.
+
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", eqs (36)-(38).
 
     Examples
     --------

@@ -3,6 +3,10 @@
 Every function draws into a new figure or into the ``ax`` it is given, returns the
 :class:`matplotlib.figure.Figure`, and never calls ``plt.show()``; save it with
 ``fig.savefig(path)``. Matplotlib is imported on first use.
+
+Arrays are time-last, as in python-control's ``TimeResponseData``: a trajectory of ``n``
+signals over ``T`` time points is ``(n, T)``, Monte-Carlo runs are ``(n_runs, n, T)``, and a
+lattice over time is ``(L, T)`` (sites down, time across, as it is drawn).
 """
 
 import numbers
@@ -15,6 +19,8 @@ from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 __all__ = ["plot_trajectories", "plot_spacetime", "plot_convergence"]
 
 _MAX_LEGEND = 10
+#: Colour-scale choices of :func:`plot_spacetime`.
+NORMS = ("linear", "centered", "symlog")
 
 
 def _pyplot():
@@ -57,18 +63,44 @@ def _as_cmap(cmap):
                            f"one (e.g. 'viridis', see matplotlib.colormaps), got {cmap!r}")
 
 
-def _as_series(v, name, length=None):
-    """(T,) or (T, k) finite-or-nan float array -> (T, k)."""
+def _as_series(v, name, lengths=None):
+    """(T,) or (k, T) real (NaN allowed) array -> (k, T); ``lengths``: allowed values of T."""
     arr = as_real_array(v, name, "an array of real numbers")
     if arr.ndim == 1:
-        arr = arr[:, None]
+        arr = arr[None, :]
     if arr.ndim != 2:
-        raise FPDDimensionError(f"{name} must be (T,) or (T, k), got shape {arr.shape}")
-    if length is not None and arr.shape[0] not in length:
-        allowed = " or ".join(str(n) for n in length)
-        raise FPDDimensionError(f"{name} must have {allowed} rows (time steps), got "
-                                f"{arr.shape[0]}")
+        raise FPDDimensionError(f"{name} must be (T,) or (k, T) (time last), got shape "
+                                f"{arr.shape}")
+    if lengths is not None and arr.shape[1] not in lengths:
+        allowed = " or ".join(str(n) for n in lengths)
+        raise FPDDimensionError(f"{name} must have {allowed} columns (time points, time last), "
+                                f"got shape {arr.shape}")
     return arr
+
+
+def _as_runs(v, name, k, T):
+    """Monte-Carlo samples (n_runs, k, T) (or (n_runs, T) for k = 1) -> (n_runs, k, T)."""
+    arr = as_real_array(v, name, "an (n_runs, k, T) array of real numbers")
+    if arr.ndim == 2 and k == 1:
+        arr = arr[:, None, :]
+    if arr.ndim != 3 or arr.shape[1:] != (k, T):
+        raise FPDDimensionError(f"{name} must be (n_runs, {k}, {T}) (runs, signals, time), got "
+                                f"shape {arr.shape}")
+    if arr.shape[0] < 2:
+        raise FPDValueError(f"{name} needs at least 2 runs for a band, got {arr.shape[0]}")
+    return arr
+
+
+def _as_band(band):
+    """Two percentiles ``0 <= lo < hi <= 100``."""
+    try:
+        lo, hi = (float(b) for b in band)
+    except (TypeError, ValueError):
+        raise FPDArgumentError(f"band must be two percentiles (lo, hi), e.g. (5, 95), got "
+                               f"{band!r}") from None
+    if not (0 <= lo < hi <= 100):
+        raise FPDValueError(f"band must satisfy 0 <= lo < hi <= 100, got {band!r}")
+    return lo, hi
 
 
 def _labels(labels, k, name, default):
@@ -105,8 +137,9 @@ def _axes_list(ax, count):
     return axes[0].figure, axes
 
 
-def plot_trajectories(t, states, inputs=None, *, ax=None, title=None, state_labels=None,
-                      input_labels=None, xlabel="time step t", state_ylabel="state x",
+def plot_trajectories(t, states, inputs=None, *, state_runs=None, input_runs=None,
+                      band=(5, 95), ax=None, title=None, state_labels=None, input_labels=None,
+                      xlabel="time step t", state_ylabel="state x",
                       input_ylabel="control effort u"):
     """Plot state trajectories and, below them, control inputs against time.
 
@@ -114,16 +147,25 @@ def plot_trajectories(t, states, inputs=None, *, ax=None, title=None, state_labe
     ----------
     t : (T,) array_like
         Time points of ``states``.
-    states : (T,) or (T, n) array_like
-        One trajectory per column.
-    inputs : (T,) or (T - 1, m) array_like, optional
-        Control inputs (a trajectory per column; one step fewer than ``states`` is allowed).
+    states : (T,) or (n, T) array_like
+        One trajectory per row (time last, as python-control's ``TimeResponseData.states``),
+        e.g. the noise-free response.
+    inputs : (T,), (T - 1,), (m, T) or (m, T - 1) array_like, optional
+        Control inputs, one per row (one time point fewer than ``states`` is allowed).
+    state_runs : (n_runs, n, T) array_like, optional
+        Monte-Carlo runs of the states: their ``band`` percentiles are shaded behind each
+        trajectory, which is then drawn bold.
+    input_runs : (n_runs, m, T) or (n_runs, m, T - 1) array_like, optional
+        Monte-Carlo runs of the inputs, likewise (needs ``inputs``).
+    band : (float, float)
+        Lower and upper percentile of the shaded band (default the 5-95 % range).
     ax : matplotlib Axes, or sequence of 2 Axes with ``inputs``, optional
         Where to draw; default a new figure with one (or two stacked) axes.
     title : str, optional
         Title of the (top) axes.
     state_labels, input_labels : sequence of str, optional
-        Legend entries; default ``x1 .. xn`` and ``u1 .. um`` (legend shown for up to 10).
+        Legend entries; default ``x1 .. xn`` and ``u1 .. um``. The legend (shown for up to 10
+        series) is placed outside the axes, on the right.
     xlabel, state_ylabel, input_ylabel : str
         Axis labels.
 
@@ -134,64 +176,143 @@ def plot_trajectories(t, states, inputs=None, *, ax=None, title=None, state_labe
     Raises
     ------
     FPDArgumentError, FPDDimensionError
-        Non-numeric data, inconsistent lengths, labels not a sequence, wrong ``ax``.
+        Non-numeric data, inconsistent lengths or shapes, labels not a sequence, wrong ``ax``,
+        ``input_runs`` without ``inputs``.
     FPDValueError
-        ``t`` not finite.
+        ``t`` not finite; a band from fewer than 2 runs; percentiles outside ``0 .. 100``.
 
     Examples
     --------
     >>> import numpy as np
     >>> from fpd_control.plotting import plot_trajectories
     >>> t = np.arange(10)
-    >>> fig = plot_trajectories(t, 0.5 ** t[:, None] * [1, 2], 0.1 * np.ones((9, 1)))
-    >>> len(fig.axes) == 2 and len(fig.axes[0].get_legend().get_texts()) == 2
+    >>> x = np.array([1.0, 2.0])[:, None] * 0.5 ** t          # (2, 10): time last
+    >>> runs = x + np.random.default_rng(0).normal(0, 0.05, (50, 2, 10))
+    >>> fig = plot_trajectories(t, x, 0.1 * np.ones((1, 9)), state_runs=runs)
+    >>> top = fig.axes[0]
+    >>> len(top.get_legend().get_texts()) == 2 and len(top.collections) == 2   # 2 bands
     True
     """
     t = _as_times(t)
     X = _as_series(states, "states", (t.size,))
     U = None if inputs is None else _as_series(inputs, "inputs", (t.size, t.size - 1))
-    fig, axes = _axes_list(ax, 1 if U is None else 2)
-    series = [(axes[0], X, _labels(state_labels, X.shape[1], "state_labels", "x{}"),
-               state_ylabel)]
+    if input_runs is not None and U is None:
+        raise FPDArgumentError("input_runs needs inputs (the trajectory drawn over the band)")
+    lo, hi = _as_band(band)
+    bands = [None if state_runs is None else
+             _as_runs(state_runs, "state_runs", X.shape[0], X.shape[1])]
     if U is not None:
-        series.append((axes[1], U, _labels(input_labels, U.shape[1], "input_labels", "u{}"),
-                       input_ylabel))
-    for a, Y, labels, ylabel in series:
-        tt = t[:Y.shape[0]]
-        marker = "." if Y.shape[0] <= 80 else None
-        for k in range(Y.shape[1]):
-            a.plot(tt, Y[:, k], marker=marker, markersize=4, linewidth=1.2, label=labels[k])
+        bands.append(None if input_runs is None else
+                     _as_runs(input_runs, "input_runs", U.shape[0], U.shape[1]))
+    fig, axes = _axes_list(ax, 1 if U is None else 2)
+    series = [(axes[0], X, _labels(state_labels, X.shape[0], "state_labels", "x{}"),
+               state_ylabel, bands[0])]
+    if U is not None:
+        series.append((axes[1], U, _labels(input_labels, U.shape[0], "input_labels", "u{}"),
+                       input_ylabel, bands[1]))
+    for a, Y, labels, ylabel, runs in series:
+        tt = t[:Y.shape[1]]
+        marker = "." if Y.shape[1] <= 80 and runs is None else None
+        if runs is not None:
+            with np.errstate(invalid="ignore"):
+                q_lo, q_hi = np.nanpercentile(runs, [lo, hi], axis=0)
+        for k in range(Y.shape[0]):
+            (line,) = a.plot(tt, Y[k], marker=marker, markersize=4,
+                             linewidth=2.2 if runs is not None else 1.2, label=labels[k],
+                             zorder=3)
+            if runs is not None:
+                a.fill_between(tt, q_lo[k], q_hi[k], color=line.get_color(), alpha=0.1,
+                               linewidth=0, zorder=1)
         a.axhline(0.0, color="0.6", linewidth=0.6, zorder=0)
         a.set_ylabel(ylabel)
         a.grid(True, alpha=0.3)
-        if Y.shape[1] <= _MAX_LEGEND:
-            a.legend(loc="upper right", fontsize="small", ncol=min(Y.shape[1], 5))
+        if Y.shape[0] <= _MAX_LEGEND:
+            a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+                     borderaxespad=0.0)
     axes[-1].set_xlabel(xlabel)
     if title is not None:
         axes[0].set_title(title)
     return fig
 
 
-def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis", vmin=None,
-                   vmax=None, colorbar=True, label="z"):
+def _as_norm(norm, vmin, vmax, linthresh, finite):
+    """Colour normalisation of :func:`plot_spacetime` -> (matplotlib Normalize, diverging)."""
+    from matplotlib import colors
+
+    if isinstance(norm, colors.Normalize):
+        if vmin is not None or vmax is not None or linthresh is not None:
+            raise FPDArgumentError("vmin, vmax and linthresh must be None when norm is a "
+                                   "matplotlib Normalize (it carries its own limits)")
+        return norm, False
+    if norm is None:
+        norm = "linear"
+    if not isinstance(norm, str) or norm not in NORMS:
+        raise FPDArgumentError(f"norm must be one of {', '.join(map(repr, NORMS))} or a "
+                               f"matplotlib.colors.Normalize, got {norm!r}")
+    if norm != "symlog" and linthresh is not None:
+        raise FPDArgumentError(f"linthresh is only used with norm='symlog', got norm={norm!r}")
+    if norm == "linear":
+        lo = "vmin" if vmin is not None else "the data's minimum (default vmin)"
+        hi = "vmax" if vmax is not None else "the data's maximum (default vmax)"
+        if vmin is None:
+            vmin = float(finite.min()) if finite.size else 0.0
+        if vmax is None:
+            vmax = float(finite.max()) if finite.size else 1.0
+        if vmin > vmax:
+            raise FPDValueError(f"vmin must be <= vmax: {lo} = {vmin:g} > {hi} = {vmax:g}")
+        return colors.Normalize(vmin=vmin, vmax=vmax), False
+    # diverging scales, centred at zero: the limit is +-vmax (default max |z|)
+    if vmin is not None and vmax is not None and vmin != -vmax:
+        raise FPDValueError(f"norm={norm!r} is centred at 0: give vmax (the scale is "
+                            f"-vmax .. vmax), got vmin = {vmin:g}, vmax = {vmax:g}")
+    if vmax is None and vmin is not None:
+        vmax = -vmin
+    elif vmax is None:                                   # max |z|, or 1 for all-zero data
+        vmax = float(np.max(np.abs(finite), initial=0.0)) or 1.0
+    if vmax <= 0:
+        raise FPDValueError(f"vmax must be positive for norm={norm!r}, got {vmax:g}")
+    if norm == "centered":
+        return colors.Normalize(vmin=-vmax, vmax=vmax), True
+    if linthresh is None:
+        linthresh = vmax / 100
+    linthresh = _as_limit(linthresh, "linthresh")
+    if not 0 < linthresh < vmax:
+        raise FPDValueError(f"linthresh must be in (0, vmax = {vmax:g}), got {linthresh:g}")
+    return colors.SymLogNorm(linthresh=linthresh, linscale=0.5, vmin=-vmax, vmax=vmax,
+                             base=10), True
+
+
+def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap=None, norm=None,
+                   vmin=None, vmax=None, linthresh=None, colorbar=True, label="z"):
     """Space-time image of a lattice: site on the vertical axis, time on the horizontal.
 
     Parameters
     ----------
-    z : (T, L) array_like
-        Lattice state over time (``z[t, j]``), e.g. ``LatticeSimulation.z[0]``.
+    z : (L, T) array_like
+        Lattice state over time, time last (``z[j, k]``: site ``j`` at time point ``k``),
+        e.g. ``LatticeSimulation.x[0]`` (the deviation from ``z*``) or ``.z[0]``.
     t : (T,) array_like, optional
         Time points (evenly spaced); default ``0 .. T-1``.
     ax : matplotlib Axes, optional
         Where to draw; default a new figure.
     title : str, optional
     t_on : float, optional
-        Time at which control switches on: drawn as a dashed vertical line.
+        Time at which control switches on: drawn as a dashed vertical line, labelled above the
+        axes (outside the data).
     cmap : str or matplotlib.colors.Colormap, optional
-        Colour map: a registered name (``matplotlib.colormaps``), a ``Colormap``, or ``None``
-        for matplotlib's default.
+        Colour map: a registered name (``matplotlib.colormaps``) or a ``Colormap``. Default
+        ``'viridis'`` for ``norm='linear'`` and the diverging ``'RdBu_r'`` (white at zero)
+        for ``'centered'`` and ``'symlog'``.
+    norm : {'linear', 'centered', 'symlog'} or matplotlib.colors.Normalize, optional
+        Colour scale. ``'linear'`` (default): ``vmin .. vmax``. ``'centered'``: linear from
+        ``-vmax`` to ``vmax``, zero in the middle. ``'symlog'``: symmetric logarithmic about
+        zero, linear within ``+-linthresh``, so that both a large deviation (chaos) and a
+        small one (the controlled residual) are visible; use it for ``x = z - z*``.
     vmin, vmax : float, optional
-        Colour limits; default the data's finite range.
+        Colour limits; default the data's finite range (``'linear'``) or ``max |z|``
+        (centred scales, which take ``vmax`` only, or ``vmin = -vmax``).
+    linthresh : float, optional
+        Half-width of the linear range of ``'symlog'`` (default ``vmax / 100``).
     colorbar : bool
         Add a colour bar labelled ``label``.
     label : str
@@ -204,28 +325,33 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis",
     Raises
     ------
     FPDArgumentError, FPDDimensionError
-        ``z`` not (T, L) numeric, ``t`` of the wrong length, ``t_on``, ``vmin`` or ``vmax``
-        not a number, ``cmap`` not a colour map (or registered name), wrong ``ax``.
+        ``z`` not (L, T) numeric, ``t`` of the wrong length, ``t_on``, ``vmin``, ``vmax`` or
+        ``linthresh`` not a number, ``cmap`` or ``norm`` not a valid choice, limits given
+        together with a ``Normalize``, wrong ``ax``.
     FPDValueError
         ``t``, ``t_on``, ``vmin`` or ``vmax`` not finite; ``vmin > vmax`` (after the
-        defaults).
+        defaults); a centred scale with ``vmin != -vmax``; ``linthresh`` not in
+        ``(0, vmax)``.
 
     Examples
     --------
     >>> import numpy as np
     >>> from fpd_control.plotting import plot_spacetime
-    >>> z = np.random.default_rng(0).uniform(size=(50, 20))
-    >>> fig = plot_spacetime(z, t_on=25)
-    >>> len(fig.axes[0].images) == 1 and len(fig.axes) == 2     # image and colour bar
+    >>> x = np.random.default_rng(0).uniform(-0.7, 0.7, size=(20, 50))    # (sites, time)
+    >>> x[:, 25:] *= 0.05                                  # a small residual after t = 25
+    >>> fig = plot_spacetime(x, t_on=25, norm="symlog", label="z - z*")
+    >>> im = fig.axes[0].images[0]
+    >>> bool(im.norm.vmin == -im.norm.vmax) and len(fig.axes) == 2   # centred; colour bar
     True
     """
-    Z = as_real_array(z, "z", "a (T, L) array of real numbers")
+    Z = as_real_array(z, "z", "an (L, T) array of real numbers")
     if Z.ndim != 2 or Z.size == 0:
-        raise FPDDimensionError(f"z must be a non-empty (T, L) array, got shape {Z.shape}")
-    T, L = Z.shape
+        raise FPDDimensionError(f"z must be a non-empty (L, T) array (sites, time), got shape "
+                                f"{Z.shape}")
+    L, T = Z.shape
     t = np.arange(T, dtype=float) if t is None else _as_times(t)
     if t.size != T:
-        raise FPDDimensionError(f"t must have {T} entries (rows of z), got {t.size}")
+        raise FPDDimensionError(f"t must have {T} entries (columns of z), got {t.size}")
     if t_on is not None:
         if isinstance(t_on, (bool, np.bool_)) or not isinstance(t_on, numbers.Real):
             raise FPDArgumentError(f"t_on must be a number, got {t_on!r}")
@@ -233,30 +359,38 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap="viridis",
             raise FPDValueError(f"t_on must be finite, got {t_on!r}")
     cmap = _as_cmap(cmap)
     vmin, vmax = _as_limit(vmin, "vmin"), _as_limit(vmax, "vmax")
-    dt = (t[-1] - t[0]) / (T - 1) if T > 1 else 1.0
     finite = Z[np.isfinite(Z)]
-    lo = "vmin" if vmin is not None else "the data's minimum (default vmin)"
-    hi = "vmax" if vmax is not None else "the data's maximum (default vmax)"
-    if vmin is None:
-        vmin = float(finite.min()) if finite.size else 0.0
-    if vmax is None:
-        vmax = float(finite.max()) if finite.size else 1.0
-    if vmin > vmax:
-        raise FPDValueError(f"vmin must be <= vmax: {lo} = {vmin:g} > {hi} = {vmax:g}")
+    cnorm, diverging = _as_norm(norm, vmin, vmax, linthresh, finite)
+    if cmap is None:
+        cmap = "RdBu_r" if diverging else "viridis"
+    dt = (t[-1] - t[0]) / (T - 1) if T > 1 else 1.0
     fig, (a,) = _axes_list(ax, 1)
-    im = a.imshow(Z.T, origin="lower", aspect="auto", interpolation="nearest", cmap=cmap,
-                  vmin=vmin, vmax=vmax,
-                  extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, L - 0.5))
+    im = a.imshow(Z, origin="lower", aspect="auto", interpolation="nearest", cmap=cmap,
+                  norm=cnorm, extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, L - 0.5))
     if t_on is not None:
-        a.axvline(float(t_on), color="white", linestyle="--", linewidth=1.5,
+        a.axvline(float(t_on), color="black", linestyle="--", linewidth=1.5,
                   label="control on")
-        a.legend(loc="upper left", fontsize="small", framealpha=0.6)
+        a.annotate("control on", xy=(float(t_on), 1.0), xycoords=("data", "axes fraction"),
+                   xytext=(3, 2), textcoords="offset points", ha="left", va="bottom",
+                   fontsize="small", annotation_clip=False)
     a.set_xlabel("time step t")
     a.set_ylabel("site j")
     if colorbar:
-        fig.colorbar(im, ax=a, label=label)
+        from matplotlib.colors import SymLogNorm
+        from matplotlib.ticker import FuncFormatter, NullLocator
+
+        bar = fig.colorbar(im, ax=a, label=label)
+        if isinstance(cnorm, SymLogNorm):
+            # 0 and the decades outside the linear range: no crowded labels at +-linthresh
+            k = np.arange(np.floor(np.log10(cnorm.linthresh)) + 1,
+                          np.floor(np.log10(cnorm.vmax)) + 1)
+            pos = 10.0 ** k
+            pos = pos[pos > cnorm.linthresh * 1.01]
+            bar.set_ticks(np.concatenate([-pos[::-1], [0.0], pos]))
+            bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+            bar.ax.yaxis.set_minor_locator(NullLocator())
     if title is not None:
-        a.set_title(title)
+        a.set_title(title, pad=14 if t_on is not None else 6)
     return fig
 
 
@@ -308,18 +442,28 @@ def _history_arrays(history):
     return res, rho
 
 
-def plot_convergence(history, *, ax=None, title=None):
-    """Message-passing convergence: residual per round (log scale) and spectral radius.
+def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
+    """Message-passing convergence: the residual and the spectral radius, per round.
+
+    Two panels that share the round axis: the residual ``max |Delta K|`` on a log scale
+    (top) and the spectral radius of the true global closed loop with the stability limit
+    ``rho = 1`` (bottom). Rounds whose spectral radius was not computed (``nan``, e.g. when
+    ``DistributedFPD`` tracks it only at the end on large networks) are left out of the
+    bottom panel, and its title says in how many rounds it was computed.
 
     Parameters
     ----------
     history : DistributedFPD, dict, list of dict or (R,) array_like
         A fitted ``DistributedFPD`` (its ``history_``), or per-round records with a
         ``'residual'`` (``max |Delta K|`` of the round) and optionally ``'spectral_radius'``
-        (of the true global closed loop), or just the residuals.
-    ax : matplotlib Axes, optional
-        Where to draw the residual; the spectral radius goes on a twin axis on the right.
+        (``nan`` where not computed), or just the residuals.
+    ax : matplotlib Axes or sequence of 2 Axes, optional
+        Where to draw: one Axes for the residual alone, two (residual, spectral radius) when
+        the history has spectral radii and ``spectral_radius`` is true. Default: a new figure.
     title : str, optional
+        Title of the top panel.
+    spectral_radius : bool
+        Draw the spectral-radius panel when the history has one.
 
     Returns
     -------
@@ -329,35 +473,61 @@ def plot_convergence(history, *, ax=None, title=None):
     ------
     FPDArgumentError, FPDDimensionError
         ``history`` without residuals (or a list entry that is not a dict with one), not
-        numbers, or of inconsistent lengths.
+        numbers, or of inconsistent lengths; ``ax`` not the number of Axes needed.
 
     Examples
     --------
+    >>> import numpy as np
     >>> from fpd_control.plotting import plot_convergence
-    >>> hist = {"residual": [1.0, 0.1, 1e-3, 1e-6], "spectral_radius": [1.2, 0.7, 0.6, 0.6]}
+    >>> hist = {"residual": [1.0, 0.1, 1e-3, 1e-6],
+    ...         "spectral_radius": [np.nan, np.nan, np.nan, 0.6]}   # only the last computed
     >>> fig = plot_convergence(hist)
-    >>> fig.axes[0].get_yscale() == "log" and len(fig.axes) == 2
+    >>> top, bottom = fig.axes
+    >>> top.get_yscale() == "log" and len(bottom.get_lines()[0].get_xdata()) == 1
     True
     """
+    if not isinstance(spectral_radius, (bool, np.bool_)):
+        raise FPDArgumentError(f"spectral_radius must be True or False, got {spectral_radius!r}")
     res, rho = _history_arrays(history)
-    fig, (a,) = _axes_list(ax, 1)
+    if not spectral_radius:
+        rho = None
+    count = 1 if rho is None else 2
+    if ax is None:
+        plt = _pyplot()
+        fig, axes = plt.subplots(count, 1, sharex=True, squeeze=False, layout="constrained",
+                                 figsize=(6.4, 3.2 if count == 1 else 5.2),
+                                 height_ratios=None if count == 1 else [3, 2])
+        axes = list(axes[:, 0])
+    else:
+        fig, axes = _axes_list(ax, count)
     rounds = np.arange(1, res.size + 1)
+    a = axes[0]
     positive = np.where(res > 0, res, np.nan)
-    a.semilogy(rounds, positive, "o-", color="C0", label="max |ΔK| (residual)")
-    a.set_xlabel("message-passing round")
-    a.set_ylabel("residual max |ΔK|", color="C0")
+    a.semilogy(rounds, positive, "o-", color="C0", markersize=4, label="residual max |ΔK|")
+    a.set_ylabel("residual max |ΔK|")
     a.grid(True, which="both", alpha=0.3)
-    handles = a.get_lines()[:1]
-    if rho is not None:
-        b = a.twinx()
-        b.plot(rounds, rho, "s--", color="C3", label="spectral radius ρ(A_cl)")
-        b.axhline(1.0, color="C3", linewidth=0.8, linestyle=":")
-        b.set_ylabel("spectral radius ρ(A_cl)", color="C3")
-        handles = handles + b.get_lines()[:1]
-    a.legend(handles=handles, labels=[h.get_label() for h in handles], loc="upper right",
-             fontsize="small")
-    if res.size <= 20:
-        a.set_xticks(rounds)
     if title is not None:
         a.set_title(title)
+    if rho is not None:
+        b = axes[1]
+        known = np.isfinite(rho)
+        b.plot(rounds[known], rho[known], "s-", color="C3", markersize=5,
+               label="ρ(A_cl), global loop")
+        b.axhline(1.0, color="0.3", linewidth=1.0, linestyle=":", label="ρ = 1 (stability limit)")
+        b.set_ylabel("spectral radius ρ")
+        b.grid(True, alpha=0.3)
+        top = max(1.1, float(np.max(rho[known], initial=0.0)) * 1.1)
+        b.set_ylim(0.0, top)
+        if known.sum() < res.size:
+            b.set_title(f"ρ computed in {int(known.sum())} of {res.size} rounds",
+                        fontsize="small", loc="left")
+        b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+                 borderaxespad=0.0)
+    from matplotlib.ticker import MaxNLocator
+
+    axes[-1].set_xlabel("message-passing round")
+    for each in axes:                                    # rounds are whole numbers
+        each.xaxis.set_major_locator(MaxNLocator(integer=True))
+        if res.size <= 20:
+            each.set_xticks(rounds)
     return fig

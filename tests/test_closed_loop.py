@@ -76,7 +76,8 @@ def test_iosys_path_is_state_feedback_through_python_control():
     a = simulate_lattice(lat, design, 0.1, 5, rng=0, method="iosys")
     b = simulate_lattice(lat, design, 0.2, 5, rng=0, method="iosys")
     np.testing.assert_array_equal(a.controller_noise, b.controller_noise)
-    np.testing.assert_allclose(b.u[0, 0] - a.u[0, 0], -design.K @ np.full(5, 0.1), atol=1e-14)
+    np.testing.assert_allclose(b.u[0, :, 0] - a.u[0, :, 0], -design.K @ np.full(5, 0.1),
+                               atol=1e-14)
 
 
 def test_controller_forms_agree():
@@ -92,11 +93,11 @@ def test_controller_forms_agree():
 def test_distributed_noise_is_per_subsystem(ring):
     lat, dist = ring
     sim = simulate_lattice(lat, dist, 0.0, 3, rng=0, model="linear")
-    assert sim.controller_noise.shape == (1, 3, 15)     # one standard normal per subsystem
+    assert sim.controller_noise.shape == (1, 15, 3)     # one standard normal per subsystem
     K = dist.global_gain()
     Lv = np.diag([np.sqrt(G[0, 0]) for G in dist.controller_covs_])
-    u0 = -K @ sim.x[0, 0] + Lv @ sim.controller_noise[0, 0]
-    np.testing.assert_allclose(sim.u[0, 0], u0, atol=1e-15)
+    u0 = -K @ sim.x[0, :, 0] + Lv @ sim.controller_noise[0, :, 0]
+    np.testing.assert_allclose(sim.u[0, :, 0], u0, atol=1e-15)
 
 
 def test_sparse_distributed_design(ring):
@@ -117,7 +118,7 @@ def test_linear_noise_free_is_the_mean_closed_loop():
     Acl = design.A - design.B @ design.K
     x = np.full(5, 0.25)
     for t in range(13):
-        np.testing.assert_allclose(sim.x[0, t], x, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(sim.x[0, :, t], x, rtol=0, atol=1e-14)
         x = Acl @ x
     assert not np.any(sim.process_noise) and not np.any(sim.controller_noise)
 
@@ -125,10 +126,10 @@ def test_linear_noise_free_is_the_mean_closed_loop():
 def test_process_noise_statistics():
     lat, design = global_pinning(a=3.0)
     sim = simulate_lattice(lat, design, 0.0, 200, rng=5, n_runs=50, model="linear")
-    kappa = sim.process_noise.reshape(-1, 5)
+    kappa = np.moveaxis(sim.process_noise, 1, 2).reshape(-1, 5)
     # 10000 samples per site: the sample variance is within 5 standard errors of 1e-3
     assert np.all(np.abs(kappa.var(axis=0) - 1e-3) < 5 * 1e-3 * np.sqrt(2 / kappa.shape[0]))
-    v = sim.controller_noise.reshape(-1, 2)
+    v = np.moveaxis(sim.controller_noise, 1, 2).reshape(-1, 2)
     assert np.all(np.abs(v.var(axis=0) - 1.0) < 5 * np.sqrt(2 / v.shape[0]))
 
 
@@ -139,7 +140,7 @@ def test_full_noise_covariance():
     A = fpd.cml_jacobian(L, 3.0, EPS)
     d = fpd.fpd_design(A, lat.actuators, Sigma=S, Gamma=[[0.1]])
     sim = simulate_lattice(lat, d, 0.0, 500, rng=0, n_runs=20, model="linear")
-    C = np.cov(sim.process_noise.reshape(-1, L).T)
+    C = np.cov(np.moveaxis(sim.process_noise, 1, 2).reshape(-1, L).T)
     np.testing.assert_allclose(C, S, atol=1e-4)     # 10000 samples: std error ~1.5e-5
 
 
@@ -166,9 +167,9 @@ def test_saturation_bounds_the_input():
 def test_t_on_and_capture_radius_switch_the_input_off():
     lat, design = global_pinning()
     sim = simulate_lattice(lat, design, 0.02, 30, rng=0, t_on=5, capture_radius=0.1)
-    assert not np.any(sim.u[:, :5]) and not np.any(sim.active[:, :5])
-    inside = np.max(np.abs(sim.x[:, :-1]), axis=2) < 0.1
-    on = sim.active[:, :, 0]
+    assert not np.any(sim.u[:, :, :5]) and not np.any(sim.active[:, :, :5])
+    inside = np.max(np.abs(sim.x[:, :, :-1]), axis=1) < 0.1
+    on = sim.active[:, 0, :]
     np.testing.assert_array_equal(on[:, 5:], inside[:, 5:])
     assert np.all(sim.u[~sim.active] == 0)
 
@@ -180,14 +181,14 @@ def test_local_capture_watches_each_window(ring):
     sim = simulate_lattice(lat, dist, x0, 1, noise=False, capture_radius=0.2, capture="local")
     K = dist.global_gain()
     watching = K[:, 10] != 0
-    np.testing.assert_array_equal(sim.active[0, 0], ~watching)
+    np.testing.assert_array_equal(sim.active[0, :, 0], ~watching)
     assert 0 < watching.sum() < 15
     glob = simulate_lattice(lat, dist, x0, 1, noise=False, capture_radius=0.2)
     assert not np.any(glob.active)
 
 
 def test_always_on_linear_control_fails_from_random_starts():
-    # math.md §5: at a = 3.9, pins 1 and 5, always-on linear control from uniform random
+    # at a = 3.9, pins 1 and 5, always-on linear control from uniform random
     # starts captures (almost) nothing; measured 4.9 % of 1000 runs; saturation helps (82 %)
     lat, design = global_pinning()
     x0 = np.random.default_rng(0).uniform(0, 1, (200, 5)) - lat.fixed_point
@@ -221,7 +222,7 @@ def test_chaos_is_captured_by_saturated_feedback(ring):
     x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (20, 30))
     lat4 = fpd.coupled_map_lattice(30, 3.9, EPS, noise_cov=1e-4, actuators=lat.actuators)
     sim = simulate_lattice(lat4, dist, x0, 100, rng=1, n_runs=20, t_on=40, saturation=0.2)
-    assert np.all(np.max(np.abs(sim.x[:, 30:41]), axis=(1, 2)) > 0.4)   # chaotic before
+    assert np.all(np.max(np.abs(sim.x[:, :, 30:41]), axis=(1, 2)) > 0.4)   # chaotic before
     assert sim.captured().mean() >= 0.9
 
 
@@ -230,19 +231,21 @@ def test_chaos_is_captured_by_saturated_feedback(ring):
 
 
 def test_result_helpers():
-    x = np.zeros((2, 6, 3))
-    x[0, :3] = 0.5                 # settles at step 3
-    x[1, -1] = 1.0                 # leaves the band at the end: never settles
-    res = LatticeSimulation(t=np.arange(6), x=x, u=np.zeros((2, 5, 1)),
-                            active=np.ones((2, 5, 1), bool), fixed_point=np.full(3, 0.7),
-                            process_noise=np.zeros((2, 5, 3)),
-                            controller_noise=np.zeros((2, 5, 1)), model="nonlinear",
+    x = np.zeros((2, 3, 6))        # (runs, sites, time points): time last
+    x[0, :, :3] = 0.5              # settles at step 3
+    x[1, :, -1] = 1.0              # leaves the band at the end: never settles
+    res = LatticeSimulation(t=np.arange(6), x=x, u=np.zeros((2, 1, 5)),
+                            active=np.ones((2, 1, 5), bool), fixed_point=np.full(3, 0.7),
+                            process_noise=np.zeros((2, 3, 5)),
+                            controller_noise=np.zeros((2, 1, 5)), model="nonlinear",
                             method="fast")
     np.testing.assert_array_equal(res.settling_time(0.05), [3.0, np.nan])
     np.testing.assert_array_equal(res.captured(tol=0.3, last=2), [True, False])
-    np.testing.assert_array_equal(res.z[0, -1], [0.7, 0.7, 0.7])
+    np.testing.assert_array_equal(res.z[0, :, -1], [0.7, 0.7, 0.7])
+    x[0, 1, 4] = 0.1               # one site leaves the band late: settles at step 5
+    np.testing.assert_array_equal(res.settling_time(0.05), [5.0, np.nan])
     assert res.n_runs == 2
-    x[0, -1, 0] = np.nan
+    x[0, 0, -1] = np.nan
     assert not res.captured(last=1)[0]
     with pytest.raises(fpd.FPDValueError, match="tol must be a positive"):
         res.settling_time(0)
@@ -320,3 +323,61 @@ def test_lattice_without_fixed_point():
 def test_public_names():
     assert fpd.simulate_lattice is simulate_lattice
     assert fpd.LatticeSimulation is LatticeSimulation
+
+
+# ---------------------------------------------------------------------------------------------
+# layout and the controller covariance override
+
+
+def test_arrays_are_time_last():
+    lat, design = global_pinning(a=3.0)
+    sim = simulate_lattice(lat, design, 0.25, 7, rng=0, n_runs=3)
+    assert sim.t.shape == (8,)
+    assert sim.x.shape == (3, 5, 8) and sim.z.shape == (3, 5, 8)
+    assert sim.u.shape == sim.active.shape == (3, 2, 7)
+    assert sim.process_noise.shape == (3, 5, 7) and sim.controller_noise.shape == (3, 2, 7)
+    np.testing.assert_array_equal(sim.x[:, :, 0], np.full((3, 5), 0.25))
+    # x_{k+1} = A x_k + B u_k + kappa_k along the last axis (linear model)
+    lin = simulate_lattice(lat, design, 0.25, 7, rng=0, model="linear")
+    k = 3
+    np.testing.assert_allclose(lin.x[0, :, k + 1], design.A @ lin.x[0, :, k]
+                               + design.B @ lin.u[0, :, k] + lin.process_noise[0, :, k],
+                               atol=1e-15)
+
+
+def test_controller_cov_override():
+    lat, design = global_pinning(a=3.0)
+    ref = simulate_lattice(lat, design, 0.1, 20, rng=4, n_runs=2)
+    same = simulate_lattice(lat, design, 0.1, 20, rng=4, n_runs=2,
+                            controller_cov=design.controller_cov)
+    np.testing.assert_allclose(same.x, ref.x, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(same.controller_noise, ref.controller_noise)
+    # the ideal's Gamma = 0.1 I: the same v, scaled by sqrt(0.1) instead of the optimum's
+    # smaller factor; scalar, per-input and matrix forms agree
+    forms = [0.1, [0.1, 0.1], 0.1 * np.eye(2)]
+    runs = [simulate_lattice(lat, design, 0.0, 1, rng=4, controller_cov=c, noise=True)
+            for c in forms]
+    for r in runs:
+        np.testing.assert_allclose(r.u[0, :, 0], np.sqrt(0.1) * r.controller_noise[0, :, 0],
+                                   atol=1e-15)
+    assert np.all(np.diag(design.controller_cov) < 0.1)
+
+
+def test_controller_cov_override_distributed(ring):
+    lat, dist = ring
+    sim = simulate_lattice(lat, dist, 0.0, 1, rng=0, model="linear", controller_cov=0.1)
+    np.testing.assert_allclose(sim.u[0, :, 0], np.sqrt(0.1) * sim.controller_noise[0, :, 0],
+                               atol=1e-15)
+
+
+@pytest.mark.parametrize("cov, exc, match", [
+    (True, fpd.FPDArgumentError, "controller_cov must be a variance"),
+    (np.eye(3), fpd.FPDDimensionError, "controller_cov"),
+    ([[1.0, 2.0], [2.0, 1.0]], fpd.FPDValueError, "controller_cov"),
+    (-0.1, fpd.FPDValueError, "controller_cov"),
+    ("0.1", fpd.FPDArgumentError, "controller_cov"),
+])
+def test_controller_cov_errors(cov, exc, match):
+    lat, design = global_pinning(a=3.0)
+    with pytest.raises(exc, match=match):
+        simulate_lattice(lat, design, 0.0, 3, controller_cov=cov)
