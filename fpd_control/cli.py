@@ -2,36 +2,43 @@
 ``fpd-control``).
 
 ``paper``
-    Reproduces the paper's Fig. 1 (§IV-B/C): the 5-node lattice (a = 3, eps = 0.33,
-    Sigma = 1e-3 I, x0 = 0.25 on every node) under the global FPD pinning controller (pins at
-    nodes 1 and 5, Gamma = 0.1 I) and under the two distributed FPD controllers (own nodes
-    {1, 2, 3} and {3, 4, 5}, broadcast actuators, Gamma_i = 0.1). Writes
-    ``fig1a_global_states.png``, ``fig1b_global_inputs.png``,
-    ``fig1c_distributed_states.png``, ``fig1d_distributed_inputs.png`` and the combined
-    ``fig1.png``, and prints a table comparing the two designs.
+    The setting of the paper's Fig. 1 (Herzallah, §IV-B/C): the 5-node lattice (a = 3,
+    eps = 0.33, Sigma = 1e-3 I, x0 = 0.25 on every node) under the global FPD pinning
+    controller (pins at nodes 1 and 5, Gamma = 0.1 I) and under the two distributed FPD
+    controllers (own nodes {1, 2, 3} and {3, 4, 5}, one broadcast actuator [1, 1, 1]' each,
+    Gamma_i = 0.1). Draws the noise-free response bold over a 5-95 % Monte-Carlo band, with
+    shared y-limits for the two designs, and prints a table of the designs, including the
+    global design with the distributed design's actuators. ``--controller-noise paper``
+    simulates with Gamma as the controller covariance, as the paper writes it; the table
+    always gives the KL rate of both. Writes ``fig1a_global_states``, ``fig1b_global_inputs``,
+    ``fig1c_distributed_states``, ``fig1d_distributed_inputs`` and the combined ``fig1``
+    (``--format png|pdf|svg``, 300 dpi PNG by default).
 ``lattice``
     A large (by default chaotic, a = 3.9) ring controlled by ``DistributedFPD``: blocks of
     ``--block`` nodes with one broadcast actuator each, halo 1. The nonlinear lattice starts
     within +-0.05 of ``z*``, runs uncontrolled for a third of the steps (the instability
     grows into spatiotemporal chaos), then the saturated feedback is switched on and captures
-    it. Writes ``spacetime.png`` and ``convergence.png`` and prints a summary.
+    it. Writes a space-time picture of ``z - z*`` and the message-passing convergence, named
+    after the run's parameters, and prints a summary.
 
 Bad arguments exit with code 2 and a message on stderr, never a traceback; a distributed
 design that does not stabilise the lattice exits with code 1 after its summary.
 """
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
+import textwrap
 import time
 import warnings
 
 import numpy as np
 
-from .errors import ConvergenceWarning, FPDError
+from .errors import ConvergenceWarning, FPDArgumentError, FPDError
 
-__all__ = ["main", "build_parser", "run_paper", "run_lattice"]
+__all__ = ["main", "build_parser", "run_paper", "run_lattice", "PaperRun", "lattice_run_name"]
 
 PROG = "fpd-control"
 
@@ -50,6 +57,12 @@ MAX_CELLS = 10**8
 CAPTURE_TOL = 0.3
 #: Largest number of sites drawn in the space-time picture.
 SPACETIME_MAX_SITES = 1000
+#: Lattice models, controller covariances and figure formats the commands offer.
+MODELS = ("linear", "nonlinear")
+CONTROLLER_NOISE = ("optimal", "paper")
+FORMATS = ("png", "pdf", "svg")
+#: Monte-Carlo runs behind the bands of Fig. 1.
+PAPER_RUNS = 500
 
 
 # ---------------------------------------------------------------------------------------------
@@ -95,10 +108,7 @@ def _nonnegative(text):
 
 
 def _a_value(text):
-    value = _finite(text)
-    if value == 0:
-        raise argparse.ArgumentTypeError("a must be non-zero (the fixed point is 1 - 1/a)")
-    return value
+    return _check_logistic(_finite(text))
 
 
 def _a_range(text):
@@ -108,8 +118,6 @@ def _a_range(text):
     lo, hi = (_a_value(p) for p in parts)
     if not lo < hi:
         raise argparse.ArgumentTypeError(f"expected LO < HI, got {text!r}")
-    if lo < 0 < hi:
-        raise argparse.ArgumentTypeError(f"the range must not contain a = 0, got {text!r}")
     return lo, hi
 
 
@@ -129,14 +137,22 @@ def build_parser():
                     "lattice (a = 3, eps = 0.33) under the global FPD pinning controller and "
                     "the two distributed FPD controllers, and a table comparing them.")
     p.add_argument("--out", default="figures", metavar="DIR",
-                   help="folder for the PNG files (default: ./figures)")
+                   help="folder for the figures (default: ./figures)")
     p.add_argument("--seed", type=_nonneg_int, default=0, metavar="N",
                    help="seed of the noise and of the random initialisation (default 0)")
     p.add_argument("--steps", type=_positive_int, default=40, metavar="T",
                    help="number of time steps (default 40)")
-    p.add_argument("--model", choices=("linear", "nonlinear"), default="linear",
+    p.add_argument("--runs", type=lambda s: _positive_int(s, 2), default=PAPER_RUNS,
+                   metavar="R", help=f"Monte-Carlo runs behind the 5-95 %% bands (default "
+                                     f"{PAPER_RUNS})")
+    p.add_argument("--model", choices=MODELS, default="linear",
                    help="simulate the linearised lattice, eq (42), as the paper does "
                         "(default), or the nonlinear lattice in deviation coordinates")
+    p.add_argument("--controller-noise", choices=CONTROLLER_NOISE, default="optimal",
+                   help="covariance of the simulated randomised controllers: the optimal "
+                        "inv(inv(Gamma) + B'SB) (default), or Gamma as the paper writes it; "
+                        "the table gives the KL rate of both")
+    _add_format(p)
 
     q = sub.add_parser(
         "lattice", help="control a large (chaotic) ring with distributed FPD",
@@ -148,7 +164,8 @@ def build_parser():
                    help="number of sites (>= 3)")
     group = q.add_mutually_exclusive_group()
     group.add_argument("--a", type=_a_value, default=None, metavar="A",
-                       help="logistic parameter of every site (default 3.9, chaotic)")
+                       help="logistic parameter of every site, in (0, 4] (default 3.9, "
+                            "chaotic)")
     group.add_argument("--a-range", type=_a_range, default=None, metavar="LO:HI",
                        help="heterogeneous lattice: per-site a drawn uniformly from [LO, HI] "
                             "(seeded); linearised at the lattice's own fixed point")
@@ -161,7 +178,8 @@ def build_parser():
     q.add_argument("--seed", type=_nonneg_int, default=0, metavar="S",
                    help="seed of a-range, initial state, noise and initialisation (default 0)")
     q.add_argument("--out", default="figures", metavar="DIR",
-                   help="folder for the PNG files (default: ./figures)")
+                   help="folder for the figures, whose names carry the run's parameters "
+                        "(default: ./figures)")
     q.add_argument("--noise", type=_positive, default=1e-4, metavar="VAR",
                    help="process noise variance per site, also the ideal Sigma (default 1e-4; "
                         "at 1e-3 the uncontrolled noisy logistic lattice escapes to infinity "
@@ -174,25 +192,33 @@ def build_parser():
                    help="switch each subsystem's feedback on only while its window is within "
                         "R of z* (local OGY-style capture; default: always on)")
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_format(q)
     return parser
+
+
+def _add_format(parser):
+    parser.add_argument("--format", choices=FORMATS, default="png", dest="fmt",
+                        help="file format of the figures (default png)")
+    parser.add_argument("--dpi", type=_positive_int, default=300, metavar="DPI",
+                        help="resolution of PNG figures (default 300)")
 
 
 # ---------------------------------------------------------------------------------------------
 # helpers
 
 
-def _figure(nrows=1, ncols=1, figsize=(6.4, 4.0)):
+def _figure(nrows=1, ncols=1, figsize=(6.4, 4.0), sharex=False):
     """A figure without pyplot: no GUI backend, nothing to close."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=figsize, layout="constrained")
-    axes = fig.subplots(nrows, ncols, squeeze=False)
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=sharex)
     return fig, axes
 
 
-def _save(fig, out, name, written):
+def _save(fig, out, name, written, dpi=300):
     path = os.path.join(out, name)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi)
     written.append(path)
 
 
@@ -215,13 +241,89 @@ def _fmt_time(seconds):
 # paper
 
 
-def run_paper(out="figures", seed=0, steps=40, model="linear", stream=None):
-    """Reproduce Fig. 1 of the paper; returns the list of written files.
+@dataclasses.dataclass(frozen=True)
+class PaperRun:
+    """What :func:`run_paper` wrote and printed: ``files``, the table ``rows`` and the
+    combined ``figure``."""
+
+    files: list
+    rows: list
+    figure: object
+
+
+class _PaperDesign:
+    """One design of the ``paper`` table: its name, actuators and the numbers in its row."""
+
+    def __init__(self, key, name, actuators, ctrl, B, K, opt_cov, kl_opt, rounds, secs, rho):
+        self.key, self.name, self.actuators = key, name, actuators
+        self.ctrl, self.B, self.K, self.opt_cov = ctrl, B, K, opt_cov
+        self.kl_opt, self.rounds, self.secs, self.rho = kl_opt, rounds, secs, rho
+
+
+def _paper_designs(seed_init):
+    """The global pinning design (pins 1, 5), the distributed design (broadcast [1,1,1]' on
+    nodes 1-3 and 3-5) and the global design with the distributed design's actuators."""
+    from .design import fpd_design
+    from .distributed import DistributedFPD, Subsystem
+    from .lattice import cml_jacobian, pinning_matrix
+
+    L = PAPER_L
+    A = cml_jacobian(L, PAPER_A, PAPER_EPS)              # eq (39); its values print after eq (42)
+    Sigma = PAPER_SIGMA * np.eye(L)
+
+    t0 = time.perf_counter()
+    B = pinning_matrix(L, PAPER_PINS)
+    glob = fpd_design(A, B, Sigma=Sigma, Gamma=PAPER_GAMMA * np.eye(B.shape[1]))
+    t_global = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    subs = [Subsystem(own, np.ones((len(own), 1)), PAPER_GAMMA) for own in PAPER_OWN]
+    dist = DistributedFPD(A, PAPER_SIGMA, subs).fit(init="random",
+                                                    rng=np.random.default_rng(seed_init))
+    t_dist = time.perf_counter() - t0
+    Bd = np.asarray(dist.input_matrix(), float)
+
+    t0 = time.perf_counter()
+    same = dist.centralised_design()
+    t_same = time.perf_counter() - t0
+
+    def rho(design):
+        return float(np.max(np.abs(design.E)))
+
+    broadcast = "[1,1,1]' on nodes 1-3 and 3-5"
+    rounds = f"{dist.n_iter_}" + ("" if dist.converged_ else " (not converged)")
+    Kd = dist.global_gain()
+    Kd = Kd.toarray() if hasattr(Kd, "toarray") else np.asarray(Kd, float)
+    import scipy.linalg
+
+    return A, Sigma, [
+        _PaperDesign("global", "global FPD, pins 1, 5", "pins at nodes 1 and 5", glob, B,
+                     glob.K, glob.controller_cov, glob.kl_rate, "—", t_global, rho(glob)),
+        _PaperDesign("distributed", "distributed FPD", f"broadcast {broadcast}", dist, Bd, Kd,
+                     scipy.linalg.block_diag(*dist.controller_covs_), dist.kl_rate(), rounds,
+                     t_dist, dist.spectral_radius()),
+        _PaperDesign("same-actuators", "global FPD, distributed's actuators",
+                     f"broadcast {broadcast}", same, Bd, same.K, same.controller_cov,
+                     same.kl_rate, "—", t_same, rho(same)),
+    ]
+
+
+def run_paper(out="figures", seed=0, steps=40, model="linear", runs=500,
+              controller_noise="optimal", fmt="png", dpi=300, stream=None):
+    """Reproduce the setting of the paper's Fig. 1 and print a table of the designs.
+
+    The paper's example (Herzallah, §IV-B and §IV-C): the 5-node logistic lattice at
+    ``a = 3``, ``eps = 0.33``, linearised (eqs 39, 42), ``Sigma = 1e-3 I``, every node
+    starting at ``x0 = 0.25``, ``Gamma = 0.1 I``. The global pinning design acts on nodes 1 and
+    5; the two distributed controllers regulate nodes {1, 2, 3} and {3, 4, 5}, each with one
+    broadcast actuator ``[1, 1, 1]'`` on its nodes. The paper shows their responses (its
+    Fig. 1) but prints no gain, KL rate or settling time: every number in the table is this
+    package's, computed from the paper's data.
 
     Parameters
     ----------
     out : str
-        Folder for the PNG files (created if needed).
+        Folder for the figures (created if needed).
     seed : int
         Seed of the process and controller noise and of the distributed design's random
         initialisation of the external model rows.
@@ -229,103 +331,202 @@ def run_paper(out="figures", seed=0, steps=40, model="linear", stream=None):
         Simulated time steps.
     model : {'linear', 'nonlinear'}
         The linearised lattice (eq 42, as in the paper) or the nonlinear one.
+    runs : int
+        Monte-Carlo runs behind the 5-95 % bands (at least 2).
+    controller_noise : {'optimal', 'paper'}
+        Covariance of the simulated randomised controllers: the optimal
+        ``inv(inv(Gamma) + B' S B)`` (default), or ``Gamma`` itself, as the paper's
+        eqs (18)/(21) write the controller. The table gives the KL rate of both.
+    fmt : {'png', 'pdf', 'svg'}
+        File format of the figures.
+    dpi : int
+        Resolution of PNG files (default 300).
     stream : file, optional
         Where the table goes (default ``sys.stdout``).
 
     Returns
     -------
-    list of str
-        Paths of the PNG files.
+    PaperRun
+        ``files`` (paths of the written figures), ``rows`` (one dict per design: ``name``,
+        ``actuators``, ``settling``, ``kl_rate``, ``kl_rate_gamma``, ``mean_abs_u``,
+        ``rounds``, ``spectral_radius``) and ``figure`` (the combined Fig. 1).
+
+    Raises
+    ------
+    FPDArgumentError
+        An option outside its choices, ``runs < 2``, ``steps < 1`` or ``dpi < 1``.
 
     Notes
     -----
-    Settling time: the first step after which the noise-free (mean) response stays within
-    ``max_j |x_j| < 0.02 max_j |x_j(0)|`` (the 2 % criterion, 0.005 here). Mean ``|u|``: the
-    mean over steps and actuators of the noisy run's ``|u_t|``. KL rate: the stationary KL
-    divergence rate per step of the randomised closed loop against the ideal (math.md §3).
-    Both simulations share the process noise (same seed).
-    """
-    from . import closed_loop, plotting
-    from .design import fpd_design
-    from .distributed import DistributedFPD, Subsystem
-    from .lattice import cml_jacobian, coupled_map_lattice, pinning_matrix
+    Settling: the first step after which the noise-free response stays within
+    ``max_j |x_j| < 0.02 x0`` (the 2 % criterion, 0.005 here), drawn in the figure as a grey
+    band and a dotted line. Mean ``|u|``: over the Monte-Carlo runs, steps and actuators. KL
+    rate: the stationary Kullback-Leibler divergence rate per step between the closed loop and
+    the ideal, which FPD minimises; "KL, Gamma as cov." is the same loop with ``Gamma`` as the
+    controller covariance. The optimum's rate is lower for every design. All simulations
+    share the process noise (same seed).
 
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", §IV-B, §IV-C and Fig. 1.
+    """
+    from . import closed_loop
+    from .evaluation import kl_rate
+    from .lattice import coupled_map_lattice
+
+    for value, name, choices in ((model, "model", MODELS), (controller_noise,
+                                 "controller_noise", CONTROLLER_NOISE), (fmt, "fmt", FORMATS)):
+        if value not in choices:
+            raise FPDArgumentError(f"{name} must be one of {', '.join(map(repr, choices))}, "
+                                   f"got {value!r}")
+    for value, name, low in ((runs, "runs", 2), (dpi, "dpi", 1), (steps, "steps", 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise FPDArgumentError(f"{name} must be an integer >= {low}, got {value!r}")
     stream = sys.stdout if stream is None else stream
     os.makedirs(out, exist_ok=True)
     L = PAPER_L
     seeds = np.random.SeedSequence(seed).spawn(2)        # [distributed init, noise]
-    A = cml_jacobian(L, PAPER_A, PAPER_EPS)              # eq (42)
-    Sigma = PAPER_SIGMA * np.eye(L)
+    A, Sigma, designs = _paper_designs(seeds[0])
+    band_tol = SETTLING_FRACTION * PAPER_X0
 
-    t0 = time.perf_counter()
-    B = pinning_matrix(L, PAPER_PINS)
-    design = fpd_design(A, B, Sigma=Sigma, Gamma=PAPER_GAMMA * np.eye(B.shape[1]))
-    t_global = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    subs = [Subsystem(own, np.ones((len(own), 1)), PAPER_GAMMA) for own in PAPER_OWN]
-    dist = DistributedFPD(A, PAPER_SIGMA, subs).fit(init="random", rng=np.random.default_rng(
-        seeds[0]))
-    t_dist = time.perf_counter() - t0
-
-    results = {}
-    for key, ctrl, Bk in (("global", design, B), ("distributed", dist, dist.input_matrix())):
-        lat = coupled_map_lattice(L, PAPER_A, PAPER_EPS, noise_cov=PAPER_SIGMA, actuators=Bk)
-        run = closed_loop.simulate_lattice(lat, ctrl, PAPER_X0, steps, model=model,
-                                           rng=np.random.default_rng(seeds[1]))
-        mean = closed_loop.simulate_lattice(lat, ctrl, PAPER_X0, steps, model=model,
+    sims = {}
+    for d in designs:
+        m = d.B.shape[1]
+        Gamma = PAPER_GAMMA * np.eye(m)
+        d.kl_paper = kl_rate(A, d.B, d.K, Gamma, Sigma=Sigma, Gamma=Gamma)
+        lat = coupled_map_lattice(L, PAPER_A, PAPER_EPS, noise_cov=PAPER_SIGMA, actuators=d.B)
+        mc = closed_loop.simulate_lattice(
+            lat, d.ctrl, PAPER_X0, steps, model=model, n_runs=runs,
+            rng=np.random.default_rng(seeds[1]),
+            controller_cov=Gamma if controller_noise == "paper" else None)
+        mean = closed_loop.simulate_lattice(lat, d.ctrl, PAPER_X0, steps, model=model,
                                             noise=False)
-        results[key] = (run, mean)
+        ts = mean.settling_time(band_tol)[0]
+        d.settling = None if np.isnan(ts) else int(ts)
+        finite = np.all(np.isfinite(mc.x), axis=(1, 2))
+        d.diverged = int(np.sum(~finite))
+        d.mean_u = float(np.mean(np.abs(mc.u[finite]))) if finite.any() else float("nan")
+        sims[d.key] = (mc, mean)
 
-    rows = []
-    for key, kl, rounds, secs, rho in (
-            ("global FPD (pins 1, 5)", design.kl_rate, "—", t_global,
-             float(np.max(np.abs(design.E)))),
-            ("distributed FPD (2 controllers)", dist.kl_rate(),
-             f"{dist.n_iter_}" + ("" if dist.converged_ else " (not converged)"), t_dist,
-             dist.spectral_radius())):
-        run, mean = results["global" if key.startswith("global") else "distributed"]
-        ts = mean.settling_time(SETTLING_FRACTION * PAPER_X0)[0]
-        rows.append([key, "never" if np.isnan(ts) else f"{int(ts)}", f"{kl:.4f}",
-                     f"{np.mean(np.abs(run.u)):.4f}", rounds, _fmt_time(secs), f"{rho:.4f}"])
+    print(textwrap.fill(
+        f"The setting of the paper's Fig. 1 (§IV-B, §IV-C): L = {L}, a = {PAPER_A:g}, "
+        f"eps = {PAPER_EPS:g}, Sigma = {PAPER_SIGMA:g} I, Gamma = {PAPER_GAMMA:g} I, "
+        f"x0 = {PAPER_X0:g}; {steps} steps of the {model} lattice model, {runs} Monte-Carlo "
+        f"runs (seed {seed}), controller covariance: "
+        + ("Gamma (as the paper writes it)" if controller_noise == "paper"
+           else "the optimal inv(inv(Gamma) + B'SB)") + ". The paper prints none of these "
+        "numbers: they are this package's, computed from its data.", width=100), file=stream)
+    rows = [[d.name, "never" if d.settling is None else f"{d.settling}", f"{d.kl_opt:.4f}",
+             f"{d.kl_paper:.4f}", f"{d.mean_u:.4f}", d.rounds, _fmt_time(d.secs),
+             f"{d.rho:.4f}"] for d in designs]
+    _print_table(rows, ["design", "settling [steps]", "KL rate", "KL, Gamma as cov.",
+                        "mean |u|", "rounds", "design time", "rho(A_cl)"], stream)
+    for line in (
+            "actuators: " + "; ".join(f"{d.name}: {d.actuators}" for d in designs[:2])
+            + "; the last row is the global design with the distributed design's actuators "
+              "(like for like)",
+            f"settling: first step after which the noise-free response stays within "
+            f"max|x| < {band_tol:g} (2 % of x0)",
+            "KL rate: stationary KL divergence per step from the ideal, with the optimal "
+            "controller covariance; KL, Gamma as cov.: the same mean gains with Gamma",
+            f"mean |u|: over the {runs} runs, the steps and the actuators; rounds: message "
+            "passing; rho(A_cl): spectral radius of the global closed loop"):
+        print(textwrap.fill(line, width=100, subsequent_indent="  "), file=stream)
+    for d in designs:
+        if d.diverged:
+            print(f"warning: {d.diverged} of {runs} runs of '{d.name}' diverged (left out of "
+                  "the bands and of mean |u|)", file=stream)
 
-    print(f"Fig. 1 of the paper: L = {L}, a = {PAPER_A:g}, eps = {PAPER_EPS:g}, "
-          f"Sigma = {PAPER_SIGMA:g} I, x0 = {PAPER_X0:g}, {steps} steps, {model} lattice "
-          f"model, seed {seed}", file=stream)
-    _print_table(rows, ["design", "settling [steps]", "KL rate", "mean |u|", "rounds",
-                        "design time", "rho(A_cl)"], stream)
-    print(f"settling: first step after which the noise-free response stays within "
-          f"max|x| < {SETTLING_FRACTION * PAPER_X0:g} (2 % of x0); mean |u| over the noisy "
-          f"run; KL rate per step (math.md §3)", file=stream)
+    written, figure = _paper_figures(designs[:2], sims, out, fmt, dpi, steps, model, runs,
+                                     controller_noise, seed, band_tol)
+    print("wrote " + ", ".join(written), file=stream)
+    rows = [{"name": d.name, "actuators": d.actuators, "settling": d.settling,
+             "kl_rate": d.kl_opt, "kl_rate_gamma": d.kl_paper, "mean_abs_u": d.mean_u,
+             "rounds": d.rounds, "spectral_radius": d.rho} for d in designs]
+    return PaperRun(files=written, rows=rows, figure=figure)
 
-    written = []
-    panels = (("global", "a", "global FPD controller"),
-              ("distributed", "c", "distributed FPD controllers"))
-    big, axes = _figure(2, 2, figsize=(11, 7.5))
-    for row, (key, letter, what) in enumerate(panels):
-        run = results[key][0]
-        nu = run.u.shape[2]
+
+def _paper_figures(designs, sims, out, fmt, dpi, steps, model, runs, controller_noise, seed,
+                   band_tol):
+    """Fig. 1: states (top row) and control efforts (bottom row), global left, distributed
+    right, shared y-limits per row; one file per panel and the combined figure."""
+    from . import plotting
+
+    L = PAPER_L
+    suffix = "" if controller_noise == "optimal" else "_paper-noise"
+    noise_text = ("controller covariance Gamma, as in the paper" if controller_noise == "paper"
+                  else "optimal controller covariance")
+    caption = (f"bold: noise-free response; band: 5-95 % of {runs} runs ({noise_text})\n"
+               "by the example's mirror symmetry x5 lies on x1, x4 on x2 and u2 on u1")
+    big, axes = _figure(2, 2, figsize=(12.5, 7.8))
+    letters = {"global": ("a", "b"), "distributed": ("c", "d")}
+    panels = []
+    for col, d in enumerate(designs):
+        mc, mean = sims[d.key]
+        ls, lu = letters[d.key]
+        nu = d.B.shape[1]
         slabels = [f"$x_{j + 1}$" for j in range(L)]
         ulabels = [f"$u_{k + 1}$" for k in range(nu)]
-        letter_u = chr(ord(letter) + 1)
-        kwargs_s = dict(state_labels=slabels, state_ylabel="state $x = z - z^*$")
-        kwargs_u = dict(state_labels=ulabels, state_ylabel="control effort $u$")
-        title_s = f"({letter}) states, {what}"
-        title_u = f"({letter_u}) control efforts, {what}"
-        for target, data, kw, title, name in (
-                ("s", run.x[0], kwargs_s, title_s, f"fig1{letter}_{key}_states.png"),
-                ("u", run.u[0], kwargs_u, title_u, f"fig1{letter_u}_{key}_inputs.png")):
-            t = run.t if target == "s" else run.t[:-1]
-            fig, ax = _figure()
-            plotting.plot_trajectories(t, data, ax=ax[0, 0], title=title, **kw)
-            _save(fig, out, name, written)
-            plotting.plot_trajectories(t, data, ax=axes[row, 0 if target == "s" else 1],
-                                       title=title, **kw)
-    big.suptitle(f"States and control efforts of a non-chaotic coupled map lattice, L = {L}, "
-                 f"a = {PAPER_A:g}, eps = {PAPER_EPS:g} ({model} model, seed {seed})")
-    _save(big, out, "fig1.png", written)
-    print("wrote " + ", ".join(written), file=stream)
-    return written
+        what = "global FPD" if d.key == "global" else "distributed FPD"
+        finite = np.all(np.isfinite(mc.x), axis=(1, 2))
+        state = dict(t=mc.t, states=mean.x[0], state_runs=mc.x[finite],
+                     state_labels=slabels, state_ylabel="state $x = z - z^*$",
+                     title=f"({ls}) states, {what}\n{d.actuators}")
+        inputs = dict(t=mc.t[:-1], states=mean.u[0], state_runs=mc.u[finite],
+                      state_labels=ulabels, state_ylabel="control effort $u$",
+                      title=f"({lu}) control efforts, {what}\n{d.actuators}")
+        for row, kw in ((0, state), (1, inputs)):
+            kw = dict(kw)
+            if np.sum(finite) < 2:
+                kw.pop("state_runs")
+            plotting.plot_trajectories(kw.pop("t"), kw.pop("states"), ax=axes[row, col], **kw)
+            panels.append((row, col, kw, d, mc, mean, f"fig1{ls if row == 0 else lu}_{d.key}_"
+                           f"{'states' if row == 0 else 'inputs'}{suffix}.{fmt}"))
+        _mark_settling(axes[0, col], d.settling, band_tol, mc.t, mean.x[0])
+    for row in range(2):                                  # global and distributed comparable
+        lo = min(axes[row, c].get_ylim()[0] for c in range(2))
+        hi = max(axes[row, c].get_ylim()[1] for c in range(2))
+        for c in range(2):
+            axes[row, c].set_ylim(lo, hi)
+    big.suptitle(f"States and control efforts of the non-chaotic coupled map lattice of the "
+                 f"paper's Fig. 1: L = {L}, a = {PAPER_A:g}, eps = {PAPER_EPS:g} "
+                 f"({model} model, seed {seed})\n{caption}")
+    written = []
+    for row, col, kw, d, mc, mean, name in panels:
+        fig, ax = _figure(figsize=(6.6, 4.2))
+        t = mc.t if row == 0 else mc.t[:-1]
+        data = mean.x[0] if row == 0 else mean.u[0]
+        plotting.plot_trajectories(t, data, ax=ax[0, 0], **kw)
+        if row == 0:
+            _mark_settling(ax[0, 0], d.settling, band_tol, mc.t, mean.x[0])
+        ax[0, 0].set_ylim(axes[row, col].get_ylim())
+        fig.suptitle(caption, fontsize="small")
+        _save(fig, out, name, written, dpi)
+    _save(big, out, f"fig1{suffix}.{fmt}", written, dpi)
+    return written, big
+
+
+def _mark_settling(ax, settling, tol, t, mean):
+    """The +-tol band and the settling step of the noise-free response ``mean`` (n, T), with
+    an inset that zooms into the band so that the step the table reports can be read off."""
+    ax.axhspan(-tol, tol, color="0.5", alpha=0.25, linewidth=0, zorder=0,
+               label=f"|x| < {tol:g} (2 % of x0)")
+    if settling is not None:
+        ax.axvline(settling, color="0.2", linestyle=":", linewidth=1.4,
+                   label=f"settled at t = {settling}")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+              borderaxespad=0.0)
+    inset = ax.inset_axes([0.42, 0.6, 0.56, 0.3])
+    for k in range(mean.shape[0]):
+        inset.plot(t, mean[k], linewidth=1.2, color=f"C{k}")
+    inset.axhspan(-tol, tol, color="0.5", alpha=0.25, linewidth=0)
+    if settling is not None:
+        inset.axvline(settling, color="0.2", linestyle=":", linewidth=1.4)
+    inset.set_ylim(-4 * tol, 4 * tol)
+    inset.set_xlim(t[0], t[-1])
+    inset.tick_params(labelsize="x-small")
+    inset.set_title(f"noise-free, zoomed to +-{4 * tol:g}", fontsize="x-small", pad=2)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -338,7 +539,7 @@ def _blocks(N, size):
 
 def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=0,
                 out="figures", noise=1e-4, gamma=0.1, saturation=0.2, capture_radius=None,
-                progress=True, stream=None):
+                progress=True, stream=None, fmt="png", dpi=300):
     """Distributed FPD of a large coupled map lattice and its nonlinear closed loop.
 
     Parameters
@@ -359,7 +560,9 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
         Seed of ``a_range``, the initial state (uniform within +-0.05 of ``z*``), the noise
         and the random initialisation of the message passing.
     out : str
-        Folder for ``spacetime.png`` and ``convergence.png``.
+        Folder for the two figures, named after the run's parameters
+        (:func:`lattice_run_name`), e.g. ``lattice_N1000_a3.9_eps0.33_block2_seed0_spacetime.png``
+        and ``..._convergence.png``.
     noise : float
         Process noise variance per site; also the ideal ``Sigma`` (as in the paper).
     gamma : float
@@ -372,33 +575,44 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
         Progress bar of the message passing.
     stream : file, optional
         Where the summary goes (default ``sys.stdout``).
+    fmt : {'png', 'pdf', 'svg'}
+        File format of the figures.
+    dpi : int
+        Resolution of PNG files.
 
     Returns
     -------
     dict
         The summary figures (rounds, converged, spectral_radius, kl_rate, design_time,
-        final_deviation, captured, files).
+        final_deviation, captured), the written ``files`` and the two matplotlib
+        ``figures`` (space-time picture, convergence).
 
     Notes
     -----
     Why switching on with saturation: a linear feedback from the linearisation at ``z*``
     applied without limits to the chaotic lattice drives it far from ``z*``, where the
-    linearisation is wrong, and the run diverges (math.md §5). Limiting ``|u|`` keeps the
+    linearisation is wrong, and the run diverges (see
+    :func:`fpd_control.simulate_lattice`). Limiting ``|u|`` keeps the
     lattice in ``[0, 1]`` while the chaotic orbit is steered into the basin of the linear
     loop; at ``a = 3.9``, ``eps = 0.33``, blocks of 2, ``UMAX = 0.2`` captures typically
     within a few steps. A global capture radius (OGY) would wait for the whole lattice to come
     near ``z*`` at once, which practically never happens for many sites; the local one of
     ``capture_radius`` works per subsystem window.
     """
-    from . import closed_loop, plotting
+    from . import closed_loop
     from .distributed import DistributedFPD, Subsystem
     from .lattice import cml_jacobian, coupled_map_lattice
 
     stream = sys.stdout if stream is None else stream
-    os.makedirs(out, exist_ok=True)
     N = nodes
     if block > N:
         raise argparse.ArgumentTypeError(f"--block must be at most --nodes = {N}, got {block}")
+    for value in ([] if a is None else [a]) + ([] if a_range is None else list(a_range)):
+        _check_logistic(value)
+    if fmt not in FORMATS:
+        raise argparse.ArgumentTypeError(f"format must be one of {', '.join(FORMATS)}, got "
+                                         f"{fmt!r}")
+    os.makedirs(out, exist_ok=True)
     seeds = np.random.SeedSequence(seed).spawn(4)      # [a, x0, noise, init]
     if a_range is not None:
         a_sites = np.random.default_rng(seeds[0]).uniform(a_range[0], a_range[1], N)
@@ -436,25 +650,14 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
         saturation=saturation if saturation > 0 else None, capture_radius=capture_radius,
         capture="local")
     t_sim = time.perf_counter() - t0
-    x = sim.x[0]
-    final = float(np.max(np.abs(x[-1]))) if np.all(np.isfinite(x[-1])) else float("inf")
+    x = sim.x[0]                                        # (N, steps + 1), time last
+    final = float(np.max(np.abs(x[:, -1]))) if np.all(np.isfinite(x[:, -1])) else float("inf")
     captured = bool(sim.captured(tol=CAPTURE_TOL, last=min(10, steps - t_on))[0])
-    chaos = float(np.nanmax(np.abs(x[max(t_on - 10, 0):t_on + 1])))
+    chaos = float(np.nanmax(np.abs(x[:, max(t_on - 10, 0):t_on + 1])))
 
-    written = []
-    shown = min(N, SPACETIME_MAX_SITES)
-    fig, ax = _figure(figsize=(9, 4.5))
-    zt = sim.z[0][:, :shown]
-    plotting.plot_spacetime(
-        zt, ax=ax[0, 0], t_on=t_on, label="$z$", vmin=0.0, vmax=1.0,
-        title=(f"{a_text}, eps = {eps:g}, N = {N}" + (f" (sites 0-{shown - 1})" if shown < N
-                                                       else "")
-               + f": uncontrolled, then distributed FPD from t = {t_on}"))
-    _save(fig, out, "spacetime.png", written)
-    fig, ax = _figure()
-    plotting.plot_convergence(dist, ax=ax[0, 0],
-                              title=f"message passing, N = {N}, blocks of {block}")
-    _save(fig, out, "convergence.png", written)
+    written, figures = _lattice_figures(x, dist, out, fmt, dpi, lattice_run_name(
+        N, a=a, a_range=a_range, eps=eps, block=block, seed=seed), a_text, eps, N, block,
+        t_on, saturation)
 
     rows = [
         ["message-passing rounds", f"{dist.n_iter_}" + ("" if dist.converged_
@@ -473,7 +676,57 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
     print("wrote " + ", ".join(written), file=stream)
     return {"rounds": dist.n_iter_, "converged": dist.converged_, "spectral_radius": rho,
             "kl_rate": kl, "design_time": t_design, "final_deviation": final,
-            "captured": captured, "files": written}
+            "captured": captured, "files": written, "figures": figures}
+
+
+def lattice_run_name(nodes, *, a=None, a_range=None, eps=0.33, block=2, seed=0):
+    """The stem of a ``lattice`` run's file names: its parameters, so runs do not overwrite
+    each other.
+
+    Examples
+    --------
+    >>> lattice_run_name(1000, a=3.9)
+    'lattice_N1000_a3.9_eps0.33_block2_seed0'
+    >>> lattice_run_name(20, a_range=(3.8, 3.95), seed=4)
+    'lattice_N20_a3.8-3.95_eps0.33_block2_seed4'
+    """
+    a_tag = (f"a{a_range[0]:g}-{a_range[1]:g}" if a_range is not None
+             else f"a{3.9 if a is None else a:g}")
+    return f"lattice_N{nodes}_{a_tag}_eps{eps:g}_block{block}_seed{seed}"
+
+
+def _lattice_figures(x, dist, out, fmt, dpi, stem, a_text, eps, N, block, t_on, saturation):
+    """The space-time picture of ``x = z - z*`` (diverging, symmetric-log colours centred at
+    0) and the message-passing convergence (residual and spectral radius in two panels)."""
+    from . import plotting
+
+    written = []
+    shown = min(N, SPACETIME_MAX_SITES)
+    fig, ax = _figure(figsize=(10, 4.8))
+    limit = f", |u| <= {saturation:g}" if saturation > 0 else ""
+    with np.errstate(invalid="ignore"):
+        shown_x = np.where(np.isfinite(x[:shown]), x[:shown], np.nan)
+    plotting.plot_spacetime(
+        shown_x, ax=ax[0, 0], t_on=t_on, norm="symlog", label="deviation $z - z^*$",
+        title=(f"{a_text}, eps = {eps:g}, N = {N}" + (f" (sites 0-{shown - 1} shown)"
+                                                       if shown < N else "")
+               + f": uncontrolled, then distributed FPD{limit} from t = {t_on}"))
+    _save(fig, out, f"{stem}_spacetime.{fmt}", written, dpi)
+    conv, ax = _figure(2, 1, figsize=(7.5, 5.6), sharex=True)
+    plotting.plot_convergence(dist, ax=list(ax[:, 0]),
+                              title=f"message passing, N = {N}, blocks of {block}")
+    _save(conv, out, f"{stem}_convergence.{fmt}", written, dpi)
+    return written, [fig, conv]
+
+
+def _check_logistic(a):
+    """``a`` inside the logistic map's invariant range, ``0 < a <= 4``."""
+    if not 0 < a <= 4:
+        raise argparse.ArgumentTypeError(
+            f"a must be in (0, 4], got {a:g}: the logistic map f(z) = a z (1 - z) keeps "
+            "[0, 1] invariant only for 0 <= a <= 4 (for a > 4 it sends part of [0, 1] outside "
+            "and the lattice diverges), and a = 0 has no fixed point 1 - 1/a")
+    return a
 
 
 # ---------------------------------------------------------------------------------------------
@@ -507,12 +760,15 @@ def main(argv=None):
         return 2
     try:
         if args.command == "paper":
-            run_paper(out=args.out, seed=args.seed, steps=args.steps, model=args.model)
+            run_paper(out=args.out, seed=args.seed, steps=args.steps, model=args.model,
+                      runs=args.runs, controller_noise=args.controller_noise, fmt=args.fmt,
+                      dpi=args.dpi)
         else:
             summary = run_lattice(args.nodes, a=args.a, a_range=args.a_range, eps=args.eps,
                         block=args.block, steps=args.steps, seed=args.seed, out=args.out,
                         noise=args.noise, gamma=args.gamma, saturation=args.saturation,
-                        capture_radius=args.capture_radius, progress=not args.no_progress)
+                        capture_radius=args.capture_radius, progress=not args.no_progress,
+                        fmt=args.fmt, dpi=args.dpi)
             if not (summary["converged"] and summary["spectral_radius"] < 1):
                 print(f"{PROG} lattice: the distributed design did not give a stable global "
                       "loop (see the summary)", file=sys.stderr)
