@@ -1,4 +1,5 @@
-"""Figure of issue 4: how often DistributedFPD captures the chaotic nonlinear lattice.
+"""Figure of issue 4: how often DistributedFPD captures the chaotic nonlinear lattice (this
+package's measurement; the paper's examples stay in the non-chaotic regime a = 3).
 
 Run: ``python benchmarks/capture_fraction.py [--runs N]``. a = 3.9, L = 30, eps = 0.33, blocks
 of 2 with one broadcast actuator each, noise variance 1e-3, always-on feedback, starts drawn

@@ -1,8 +1,10 @@
-"""Figures of issue 3: D_dist / D_central on 30-node rings and the paper's L=5 fixed point.
+"""Figures of issue 3: D_dist / D_central on 30-node rings, and the fixed point this package's
+message passing reaches on the paper's L=5 example (§IV-C data; the paper prints no gains).
 
 Run: ``python benchmarks/distributed_figures.py``. Deterministic (seeded); prints a markdown
 table of rounds, convergence, the global spectral radius and the KL rates, then the L=5
-fixed-point gains for three seeds of the random external initialisation.
+fixed-point gains for three seeds of the random external initialisation. All numbers are
+this package's computations.
 """
 
 import warnings
@@ -45,7 +47,7 @@ def main():
     A5 = fpd.cml_jacobian(5, 3.0, EPS)
     subs = [fpd.Subsystem([0, 1, 2], np.ones((3, 1)), GAMMA),
             fpd.Subsystem([2, 3, 4], np.ones((3, 1)), GAMMA)]
-    print("\npaper L=5 (own {0,1,2} and {2,3,4}), init='random':")
+    print("\nthe paper's L=5 example (own {0,1,2} and {2,3,4}), init='random' (our fixed point):")
     for seed in range(3):
         d = fpd.DistributedFPD(A5, SIGMA, subs).fit(init="random", rng=seed)
         gains = "; ".join(f"C_{i + 1} on W={w.tolist()}: {np.round(-K[0], 6).tolist()}"

@@ -1,66 +1,84 @@
-"""Capturing a chaotic coupled map lattice with distributed FPD (beyond the paper's §IV).
+"""
+Capturing a chaotic coupled map lattice with distributed FPD
+============================================================
 
-A ring of 60 logistic maps at a = 3.9 (spatiotemporal chaos), 30 subsystems of 2 nodes, each
-with one broadcast actuator, designed by DistributedFPD on the linearisation at z*. The
-nonlinear stochastic lattice starts near z*, runs uncontrolled for 40 steps (the unstable
-fixed point dissolves into chaos), then the feedback is switched on. The script compares
-three switch-on strategies over 40 seeded runs each and draws the space-time picture of one
-run captured by the saturated feedback.
+Beyond the paper's §IV, which stays in the non-chaotic regime: a ring of 60 logistic maps at
+``a = 3.9`` (spatiotemporal chaos), 30 subsystems of 2 nodes, each with one broadcast
+actuator, designed by :class:`fpd_control.DistributedFPD` on the linearisation at ``z*``. The
+nonlinear stochastic lattice starts near ``z*``, runs uncontrolled for 40 steps (the unstable
+fixed point dissolves into chaos), then the feedback is switched on. The script compares three
+switch-on strategies over 40 seeded runs each and draws the deviation ``z - z*`` of one run
+captured by the saturated feedback.
 
-    python examples/chaotic_lattice.py [--out DIR]
+Run it standalone with ``python examples/chaotic_lattice.py [--out DIR]``.
 """
 
 import argparse
 import os
 
+import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.figure import Figure
 
 import fpd_control as fpd
 from fpd_control.plotting import plot_spacetime
 
+parser = argparse.ArgumentParser(description="Capturing a chaotic lattice with distributed FPD")
+parser.add_argument("--out", default="figures", help="folder for the figure")
+args = parser.parse_args()
+
 L, A_LOG, EPS, NOISE, GAMMA = 60, 3.9, 0.33, 1e-4, 0.1
 T_ON, STEPS, RUNS = 40, 120, 40
 
+# %%
+# The distributed design on the linearisation
+# -------------------------------------------
 
-def main(out):
-    os.makedirs(out, exist_ok=True)
-    A = fpd.cml_jacobian(L, A_LOG, EPS, sparse=True)
-    subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), GAMMA) for k in range(0, L, 2)]
-    dist = fpd.DistributedFPD(A, NOISE, subs).fit(init="random", rng=0)
-    print(f"DistributedFPD: {dist.n_iter_} rounds, converged {dist.converged_}, "
-          f"spectral radius {dist.spectral_radius():.3f}")
+A = fpd.cml_jacobian(L, A_LOG, EPS, sparse=True)
+subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), GAMMA) for k in range(0, L, 2)]
+dist = fpd.DistributedFPD(A, NOISE, subs).fit(init="random", rng=0)
+print(f"DistributedFPD: {dist.n_iter_} rounds, converged {dist.converged_}, "
+      f"spectral radius {dist.spectral_radius():.3f}")
 
-    lat = fpd.coupled_map_lattice(L, A_LOG, EPS, noise_cov=NOISE, actuators=dist.input_matrix())
-    x0 = np.random.default_rng(1).uniform(-0.05, 0.05, (RUNS, L))
-    strategies = {
-        "always on, unlimited": {},
-        "always on, |u| <= 0.2": {"saturation": 0.2},
-        "local capture r = 0.5, |u| <= 0.2": {"saturation": 0.2, "capture_radius": 0.5,
-                                              "capture": "local"},
-    }
-    print(f"{'switch-on strategy':36s} captured  median capture time")
-    results = {}
-    for name, options in strategies.items():
-        sim = fpd.simulate_lattice(lat, dist, x0, STEPS, rng=2, n_runs=RUNS, t_on=T_ON,
-                                   **options)
-        results[name] = sim
-        ok = sim.captured(tol=0.2)
-        settle = sim.settling_time(0.2)[ok] - T_ON
-        median = f"{np.median(settle):.0f} steps" if settle.size else "—"
-        print(f"{name:36s} {ok.mean():7.0%}  {median}")
+# %%
+# Three ways of switching the feedback on
+# ---------------------------------------
+# A linear feedback designed at ``z*`` is only right near ``z*``. Applied without limits to
+# the chaotic lattice it pushes it further away; limiting ``|u|``, or switching each
+# subsystem on only while its window is near ``z*``, lets the chaos bring the lattice close
+# enough to be captured.
 
-    sim = results["always on, |u| <= 0.2"]
-    fig = Figure(figsize=(9, 4.5), layout="constrained")
-    plot_spacetime(sim.z[0], ax=fig.subplots(), t_on=T_ON, vmin=0, vmax=1, label="$z$",
-                   title=f"a = {A_LOG}, eps = {EPS}, L = {L}: chaos, then distributed FPD "
-                         f"(|u| <= 0.2) from t = {T_ON}")
-    path = os.path.join(out, "chaotic_lattice_spacetime.png")
-    fig.savefig(path, dpi=120)
-    print(f"wrote {path}")
+lat = fpd.coupled_map_lattice(L, A_LOG, EPS, noise_cov=NOISE, actuators=dist.input_matrix())
+x0 = np.random.default_rng(1).uniform(-0.05, 0.05, (RUNS, L))
+strategies = {
+    "always on, unlimited": {},
+    "always on, |u| <= 0.2": {"saturation": 0.2},
+    "local capture r = 0.5, |u| <= 0.2": {"saturation": 0.2, "capture_radius": 0.5,
+                                          "capture": "local"},
+}
+print(f"{'switch-on strategy':36s} captured  median capture time")
+results = {}
+for name, options in strategies.items():
+    sim = fpd.simulate_lattice(lat, dist, x0, STEPS, rng=2, n_runs=RUNS, t_on=T_ON,
+                               **options)
+    results[name] = sim
+    ok = sim.captured(tol=0.2)
+    settle = sim.settling_time(0.2)[ok] - T_ON
+    median = f"{np.median(settle):.0f} steps" if settle.size else "—"
+    print(f"{name:36s} {ok.mean():7.0%}  {median}")
 
+# %%
+# One captured run
+# ----------------
+# The deviation ``z - z*`` on a symmetric-logarithmic colour scale centred at zero, so that
+# both the chaos (``|z - z*|`` up to about 0.7) and the controlled residual (a few hundredths)
+# are visible.
 
-if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="figures", help="folder for the figure")
-    main(parser.parse_args().out)
+sim = results["always on, |u| <= 0.2"]
+fig, ax = plt.subplots(figsize=(9, 4.5), layout="constrained")
+plot_spacetime(sim.x[0], ax=ax, t_on=T_ON, norm="symlog", label="deviation $z - z^*$",
+               title=f"a = {A_LOG}, eps = {EPS}, L = {L}: chaos, then distributed FPD "
+                     f"(|u| <= 0.2) from t = {T_ON}")
+os.makedirs(args.out, exist_ok=True)
+path = os.path.join(args.out, "chaotic_lattice_spacetime.png")
+fig.savefig(path, dpi=150)
+print(f"wrote {path}")

@@ -1,107 +1,114 @@
-"""Global FPD pinning control of the paper's L = 5 coupled map lattice (Herzallah, §IV-B).
+"""
+Global FPD pinning control of the paper's 5-node lattice
+========================================================
 
-The lattice ``z' = f((1-2eps) z^j + eps (z^{j-1} + z^{j+1})) + u^j + noise`` with
-``f(z) = a z (1 - z)`` is linearised about its homogeneous fixed point: ``x = z - z*``,
-``A = alpha ((1-2eps) I + eps (P + P'))`` with ``P`` the cyclic shift and
-``alpha = f'(z*) = 2 - a`` (eq 39). Two pins at nodes 1 and 5 (``B = [e1, e5]``),
-``Sigma = 1e-3 I``, ``Gamma = 0.1 I``, ``x0 = 0.25`` on every node.
+The example of Herzallah's §IV-B: the logistic coupled map lattice
+``z' = f((1 - 2 eps) z^j + eps (z^{j-1} + z^{j+1})) + u^j + noise``, ``f(z) = a z (1 - z)``,
+at ``a = 3``, ``eps = 0.33``, ``L = 5``, linearised about its homogeneous fixed point
+(``x = z - z*``, eq 39; the paper prints the resulting matrix after eq 42), with two pins at
+nodes 1 and 5 (``B = [e1, e5]``), ``Sigma = 1e-3 I``, ``Gamma = 0.1 I`` and ``x0 = 0.25`` on
+every node.
 
-The script designs the FPD controller, checks its mean gain ``C = -K`` against the paper's,
-simulates the randomised closed loop and saves the states and control efforts (the paper's
-Fig. 1(a)-(b)) as a PNG.
+The script designs the global FPD controller, checks its mean gain against
+``control.dlqr`` and against the paper's recursion (22)-(23) iterated by hand, then simulates
+500 runs of the randomised closed loop and draws the noise-free response over the 5-95 %
+band of the runs (the paper's Fig. 1(a)-(b) show the same setting).
 
-    python examples/global_pinning.py [--out DIR] [--seed N] [--steps N] [--runs N]
+Run it standalone with ``python examples/global_pinning.py [--out DIR] [--seed N]
+[--steps N] [--runs N]``.
 """
 
 import argparse
 import os
-import sys
 
+import control
+import matplotlib.pyplot as plt
 import numpy as np
 
 import fpd_control as fpd
+from fpd_control.plotting import plot_trajectories
 
-L_NODES, A_LOGISTIC, EPS = 5, 3.0, 0.33
+parser = argparse.ArgumentParser(description="Global FPD pinning control of the 5-node lattice")
+parser.add_argument("--out", default="figures", help="output directory (default ./figures)")
+parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+parser.add_argument("--steps", type=int, default=30, help="time steps (default 30)")
+parser.add_argument("--runs", type=int, default=500,
+                    help="Monte-Carlo runs for the band (default 500)")
+args = parser.parse_args()
+
+L_NODES, A_LOGISTIC, EPS, X0 = 5, 3.0, 0.33, 0.25
 PINS = (0, 4)                       # nodes 1 and 5 of the paper (0-based)
-X0 = 0.25
 
-#: The paper's FPD gain C = -K (math.md §5), printed to five decimals.
-PAPER_GAIN = np.array([[0.39672, 0.45474, 0.15075, 0.08997, 0.35023],
-                       [0.35023, 0.08997, 0.15075, 0.45474, 0.39672]])
+# %%
+# The design: a drop-in for ``control.dlqr``
+# ------------------------------------------
+# FPD's mean gain is the LQR gain with ``Q = inv(Sigma)`` and ``R = inv(Gamma)``;
+# :func:`fpd_control.dfpd` returns exactly what ``control.dlqr`` returns for them.
 
+A = fpd.cml_jacobian(L_NODES, A_LOGISTIC, EPS)
+B = fpd.pinning_matrix(L_NODES, PINS)
+Sigma, Gamma = 1e-3 * np.eye(L_NODES), 0.1 * np.eye(len(PINS))
 
+K, S, E = fpd.dfpd(A, B, Sigma, Gamma)
+K_lqr, _, _ = control.dlqr(A, B, np.linalg.inv(Sigma), np.linalg.inv(Gamma))
+design = fpd.fpd_design(A, B, Sigma=Sigma, Gamma=Gamma)
+np.set_printoptions(precision=5, suppress=True)
+print("Jacobian A (eq 39 at a = 3, eps = 0.33; the paper prints it after eq 42):")
+print(A)
+print("FPD mean gain C = -K (the paper's sign convention u = C x):")
+print(-K)
+print(f"equals control.dlqr(A, B, inv(Sigma), inv(Gamma)): {np.allclose(K, K_lqr)}")
 
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="figures", help="output directory (default ./figures)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--steps", type=int, default=30, help="time steps (default 30)")
-    parser.add_argument("--runs", type=int, default=500,
-                        help="Monte-Carlo runs for the state spread (default 500)")
-    return parser.parse_args(argv)
+# %%
+# The paper's recursion (22)-(23), iterated by hand
+# -------------------------------------------------
+# The paper gives the gain as the fixed point of its eqs (22)-(23) in the cost matrix ``M``
+# but prints no numbers. Iterating the recursion from ``M = 0`` gives the same gain: the
+# gain above *is* the gain of eqs (22)-(23) computed for the paper's example data.
 
+Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
+M = np.zeros_like(A)
+for _ in range(500):
+    H = B.T @ M @ B + B.T @ Si @ B + Gi
+    C = -np.linalg.solve(H, B.T @ M @ A + B.T @ Si @ A)                              # eq (22)
+    M_next = A.T @ Si @ A + A.T @ M @ A + (A.T @ M @ B + A.T @ Si @ B) @ C             # eq (23)
+    if np.max(np.abs(M_next - M)) <= 1e-13 * np.max(np.abs(M_next)):
+        break
+    M = M_next
+matches = np.allclose(C, -K, rtol=0, atol=1e-10)
+print(f"gain of eqs (22)-(23) iterated by hand equals dfpd's: {matches}")
+print(f"spectral radius of A - B K: {np.max(np.abs(design.E)):.4f}")
+print(f"optimal controller covariance inv(inv(Gamma) + B'SB), diagonal: "
+      f"{np.diag(design.controller_cov)} (Gamma = 0.1 I is the ideal's)")
+print(f"stationary KL rate per step: {design.kl_rate:.4f} "
+      f"(with Gamma as the controller covariance: "
+      f"{fpd.kl_rate(A, B, K, Gamma, Sigma=Sigma, Gamma=Gamma):.4f})")
+if not matches:
+    raise SystemExit(1)
 
-def main(argv=None):
-    args = parse_args(argv)
-    A = fpd.cml_jacobian(L_NODES, A_LOGISTIC, EPS)
-    B = fpd.pinning_matrix(L_NODES, PINS)
-    Sigma, Gamma = 1e-3 * np.eye(L_NODES), 0.1 * np.eye(len(PINS))
+# %%
+# The randomised closed loop
+# --------------------------
+# 500 seeded runs of the linearised lattice under the optimal randomised controller,
+# and the noise-free response: it settles (stays within 2 % of ``x0``) at the step marked.
 
-    design = fpd.fpd_design(A, B, Sigma=Sigma, Gamma=Gamma)
-    ctrl, clsys = fpd.create_fpd_iosystem(A, B, Sigma, Gamma)
-    gain = -design.K
-    np.set_printoptions(precision=5, suppress=True)
-    print("FPD gain C = -K:")
-    print(gain)
-    matches = np.allclose(gain, PAPER_GAIN, rtol=0, atol=5e-6)
-    print(f"equals the paper's gain (to its 5 decimals): {matches}")
-    print(f"spectral radius of A - B K: {np.max(np.abs(design.E)):.4f}")
-    print(f"stationary KL rate per step: {design.kl_rate:.6f}")
+lattice = fpd.coupled_map_lattice(L_NODES, A_LOGISTIC, EPS, noise_cov=1e-3, actuators=B)
+runs = fpd.simulate_lattice(lattice, design, X0, args.steps, model="linear",
+                            n_runs=args.runs, rng=args.seed)
+mean = fpd.simulate_lattice(lattice, design, X0, args.steps, model="linear", noise=False)
+settle = int(mean.settling_time(0.02 * X0)[0])
+print(f"noise-free response within 2 % of x0 from step {settle} on")
+spread = runs.x[:, :, -1].std(axis=0)
+print(f"state std over {args.runs} runs at step {args.steps}: {spread.round(4)}")
 
-    x0 = np.full(L_NODES, X0)
-    res = fpd.simulate(clsys, x0, args.steps, n_runs=args.runs, rng=args.seed)
-    # The mean state E[x_t] = (A - B K)^t x0: the same loop with the noise switched off.
-    zero = (np.zeros((1, L_NODES, args.steps)), np.zeros((1, len(PINS), args.steps)))
-    mean = fpd.simulate(clsys, x0, args.steps, noise=zero)
-    settle = mean.settling_step(0.02)
-    print(f"settling step of the mean state (max |E x_t| <= 2 % of x0 = {0.02 * X0:g}): "
-          f"{settle}")
-    spread = np.sqrt(np.diag(res.state_covariance(-1)))
-    print(f"state std over {args.runs} runs at step {args.steps}: "
-          f"{np.array2string(spread, precision=4)} (noise floor, Sigma = 1e-3 I)")
-
-    path = save_figure(res, mean, args.out)
-    print(f"figure: {path}")
-    return 0 if matches else 1
-
-
-def save_figure(res, mean, out):
-    import matplotlib
-
-    if not os.environ.get("DISPLAY") and "MPLBACKEND" not in os.environ:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    os.makedirs(out, exist_ok=True)
-    fig, (ax_x, ax_u) = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
-    for i in range(res.nstates):
-        line, = ax_x.plot(res.t, res.states[0, i], marker=".", label=f"node {i + 1}")
-        ax_x.plot(mean.t, mean.states[0, i], color=line.get_color(), ls=":", lw=1)
-    ax_x.set(title="(a) states, global FPD (run 0; dotted: mean)", xlabel="time step t",
-             ylabel=r"$x_t = z_t - z^*$")
-    ax_x.legend(fontsize="small")
-    for j, node in enumerate(PINS):
-        ax_u.step(res.t[:-1], res.inputs[0, j], where="post", label=f"pin at node {node + 1}")
-    ax_u.set(title="(b) control efforts (run 0)", xlabel="time step t", ylabel=r"$u_t$")
-    ax_u.legend(fontsize="small")
-    for ax in (ax_x, ax_u):
-        ax.axhline(0, color="0.6", lw=0.8)
-        ax.grid(alpha=0.3)
-    path = os.path.join(out, "global_pinning.png")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, layout="constrained")
+plot_trajectories(runs.t, mean.x[0], mean.u[0], state_runs=runs.x, input_runs=runs.u,
+                  ax=axes, state_labels=[f"node {j + 1}" for j in range(L_NODES)],
+                  input_labels=[f"pin at node {j + 1}" for j in PINS],
+                  state_ylabel=r"$x_t = z_t - z^*$", input_ylabel=r"$u_t$",
+                  title="Global FPD, pins at nodes 1 and 5 (bold: noise-free; band: 5-95 %)")
+axes[0].axvline(settle, color="0.2", linestyle=":", label=f"settled at t = {settle}")
+os.makedirs(args.out, exist_ok=True)
+path = os.path.join(args.out, "global_pinning.png")
+fig.savefig(path, dpi=150)
+print(f"figure: {path}")
