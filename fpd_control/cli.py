@@ -133,7 +133,7 @@ def build_parser():
 
     p = sub.add_parser(
         "paper", help="reproduce Fig. 1 of the paper (global vs distributed FPD, L = 5)",
-        description="Reproduce the paper's Fig. 1: states and control efforts of the 5-node "
+        description="The setting of the paper's Fig. 1: states and control efforts of the 5-node "
                     "lattice (a = 3, eps = 0.33) under the global FPD pinning controller and "
                     "the two distributed FPD controllers, and a table comparing them.")
     p.add_argument("--out", default="figures", metavar="DIR",

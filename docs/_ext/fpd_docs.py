@@ -1,0 +1,109 @@
+"""Local Sphinx extension of the fpd_control documentation.
+
+At ``config-inited`` it writes generated sources, so that the site follows the code without
+hand-kept lists:
+
+- ``api_sections.rst`` (included by ``api.rst``): one autosummary section per defining
+  module of every name in ``fpd_control.__all__`` (new public names appear on their own),
+  then the public names of the modules imported by name (plotting, command line, Riccati);
+- ``_generated/cli_*.txt``: the ``--help`` text of the command line;
+- ``_generated/figures/``: Fig. 1, its printed table and a lattice run, made by the command
+  line while the site is built.
+
+It also provides ``reset_argv`` for sphinx-gallery: every example runs with ``--out`` pointing
+into the build tree, as the test suite runs it with ``--out DIR``.
+"""
+
+import importlib
+import inspect
+import os
+
+#: Modules whose public names are used as ``fpd_control.<module>.<name>``.
+EXTRA_MODULES = ("fpd_control.plotting", "fpd_control.cli", "fpd_control.riccati")
+
+
+def _summary(module):
+    doc = inspect.getdoc(module) or module.__name__
+    return doc.strip().splitlines()[0].rstrip(".")
+
+
+def _section(title, text, names):
+    lines = [title, "-" * len(title), "", text, "", ".. autosummary::",
+             "   :toctree: generated/", "   :nosignatures:", ""]
+    lines += [f"   {name}" for name in names]
+    return lines + [""]
+
+
+def api_sections():
+    """reST of the API reference: the package's ``__all__`` grouped by defining module."""
+    import fpd_control
+
+    groups = {}
+    for name in fpd_control.__all__:
+        obj = getattr(fpd_control, name)
+        module = getattr(obj, "__module__", "fpd_control") or "fpd_control"
+        groups.setdefault(module, []).append(f"fpd_control.{name}")
+    lines = []
+    for module, names in groups.items():
+        mod = importlib.import_module(module)
+        lines += _section(f"``{module}``", _summary(mod) + ".", names)
+    lines += ["Modules used by name", "====================", "",
+              "These modules are imported as ``from fpd_control.<module> import <name>``.", ""]
+    for module in EXTRA_MODULES:
+        mod = importlib.import_module(module)
+        names = [f"{module}.{n}" for n in getattr(mod, "__all__", [])]
+        lines += _section(f"``{module}``", _summary(mod) + ".", names)
+    return "\n".join(lines)
+
+
+def _write(path, text):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    old = open(path, encoding="utf-8").read() if os.path.exists(path) else None
+    if old != text:                       # unchanged files keep their time stamps
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write(text)
+
+
+def _command_figures(out):
+    """Fig. 1 and a lattice run, drawn by the command line itself, and the printed table."""
+    import io
+
+    from fpd_control import cli
+
+    os.makedirs(out, exist_ok=True)
+    text = io.StringIO()
+    cli.run_paper(out=out, dpi=110, stream=text)
+    # the sample output: what the command prints, with the folder as the user would type it
+    _write(os.path.join(out, "paper_output.txt"), text.getvalue().replace(out, "figures"))
+    summary = cli.run_lattice(200, out=out, dpi=110, progress=False, stream=io.StringIO())
+    for path in summary["files"]:
+        kind = path.rsplit("_", 1)[1]                      # spacetime.png, convergence.png
+        os.replace(path, os.path.join(out, f"lattice_{kind}"))
+
+
+def generate(app, config=None):
+    from fpd_control.cli import build_parser
+
+    out = os.path.join(app.srcdir, "_generated")
+    # beside api.rst, so that autosummary's stub pages land in generated/ for both
+    _write(os.path.join(app.srcdir, "api_sections.rst"), api_sections())
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    os.environ.setdefault("COLUMNS", "92")
+    _write(os.path.join(out, "cli_main.txt"), parser.format_help())
+    for name, p in sub.choices.items():
+        _write(os.path.join(out, f"cli_{name}.txt"), p.format_help())
+    _command_figures(os.path.join(out, "figures"))
+
+
+def reset_argv(gallery_conf, script_vars):
+    """Arguments of every gallery example: ``--out`` inside the build tree."""
+    out = os.path.join(gallery_conf["src_dir"], "auto_examples", "_out")
+    os.makedirs(out, exist_ok=True)
+    return ["--out", out]
+
+
+def setup(app):
+    # before autosummary reads its sources (autosummary_generate lists the generated file)
+    app.connect("config-inited", generate, priority=100)
+    return {"parallel_read_safe": True, "parallel_write_safe": True}

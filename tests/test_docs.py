@@ -1,0 +1,117 @@
+"""The documentation: it builds with Sphinx with warnings as errors, documents every public
+name, shows every example of the gallery, and points nowhere outside the repository."""
+
+import importlib.util
+import os
+import pathlib
+import re
+import subprocess
+import sys
+
+import pytest
+
+import fpd_control
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
+README = (ROOT / "README.md").read_text()
+
+DOCS_MODULES = ("sphinx", "numpydoc", "sphinx_gallery", "pydata_sphinx_theme")
+
+
+def require_docs_extra():
+    missing = [m for m in DOCS_MODULES if importlib.util.find_spec(m) is None]
+    if missing:
+        pytest.fail(f"the docs extra is not installed (missing {', '.join(missing)}): run "
+                    "python -m pip install -e \".[test,docs]\", the README's test command")
+
+
+@pytest.fixture(scope="module")
+def html(tmp_path_factory):
+    """Build the site once, as CI does: sphinx-build -W (warnings are errors)."""
+    require_docs_extra()
+    out = tmp_path_factory.mktemp("html")
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-b", "html",
+                           "-q", str(DOCS), str(out)], capture_output=True, text=True,
+                          env=env, cwd=ROOT, timeout=900)
+    assert proc.returncode == 0, f"sphinx-build -W failed:\n{proc.stdout}\n{proc.stderr}"
+    return out
+
+
+def test_docs_build_with_warnings_as_errors(html):
+    assert (html / "index.html").is_file()
+    for page in ("getting_started", "from_dlqr", "mathematics", "distributed", "dask",
+                 "command_line", "benchmarks", "api", "changelog"):
+        assert (html / f"{page}.html").is_file(), page
+
+
+def test_every_public_name_has_an_api_page(html):
+    api = (html / "api.html").read_text()
+    for name in fpd_control.__all__:
+        page = html / "generated" / f"fpd_control.{name}.html"
+        assert page.is_file(), f"no API page for fpd_control.{name}"
+        assert f"generated/fpd_control.{name}.html" in api
+    text = (html / "generated" / "fpd_control.fpd_design.html").read_text()
+    assert "Parameters" in text and "Returns" in text and "Examples" in text   # numpydoc
+
+
+def test_gallery_shows_every_example_with_figures_and_output(html):
+    for script in EXAMPLES:
+        page = html / "auto_examples" / f"{script.stem}.html"
+        assert page.is_file(), f"{script.name} is not in the gallery"
+        text = page.read_text()
+        assert re.search(r'<img[^>]+src="[^"]*sphx_glr_' + script.stem, text), \
+            f"{script.name}: no figure on its gallery page"
+        assert "sphx-glr-script-out" in text, f"{script.name}: no printed output"
+
+
+def test_maths_is_typeset_offline(html):
+    text = (html / "mathematics.html").read_text()
+    assert r"\Gamma^*" in text and 'class="math' in text
+    # MathJax is served from the site itself: no request leaves the machine
+    (script,) = re.findall(r'<script[^>]+src="([^"]*mathjax[^"]*)"', text)
+    assert not script.startswith(("http:", "https:", "//")), script
+    assert (html / "_static" / "mathjax" / "tex-chtml.js").is_file()
+
+
+def test_command_line_page_shows_fig1_and_the_table(html):
+    text = (html / "command_line.html").read_text()
+    assert "fig1.png" in text and "lattice_spacetime.png" in text
+    assert "global FPD, distributed" in text and "KL, Gamma as cov." in text
+    assert (html / "_images" / "fig1.png").is_file()
+
+
+@pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
+def test_examples_have_a_gallery_title(script):
+    """sphinx-gallery needs a module docstring that starts with a title and its underline."""
+    text = script.read_text()
+    match = re.match(r'"""\n(?P<title>[^\n]+)\n(?P<rule>=+)\n', text)
+    assert match, f"{script.name}: the docstring must start with a title line and ==== below"
+    assert len(match["rule"]) >= len(match["title"]), script.name
+
+
+def test_getting_started_has_the_readme_commands():
+    bash = [b.strip() for b in re.findall(r"```bash\n(.*?)```", README, flags=re.S)][:2]
+    page = (DOCS / "getting_started.rst").read_text()
+    for command in bash:
+        assert f"   {command}\n" in page, command
+
+
+def test_nothing_points_outside_the_repository():
+    texts = {"README.md": README}
+    generated = {"api_sections.rst", "sg_execution_times.rst"}       # written by the build
+    sources = [p for p in DOCS.glob("*.rst") if p.name not in generated]
+    for path in sources + list((ROOT / "fpd_control").glob("*.py")) \
+            + EXAMPLES + list((ROOT / "benchmarks").glob("*.py")):
+        texts[str(path.relative_to(ROOT))] = path.read_text()
+    owned = ("README.md", "docs/", "examples/", "benchmarks/", "fpd_control/cli.py",
+             "fpd_control/plotting.py", "fpd_control/closed_loop.py", "fpd_control/lattice.py",
+             "fpd_control/_progress.py")
+    for name, text in texts.items():
+        if not name.startswith(owned):
+            continue
+        assert "math.md" not in text and "shared/" not in text, name
+        assert "../" not in re.sub(r"literalinclude:: \.\./CHANGELOG\.md", "", text), name
+    assert not re.findall(r"\]\((?:https?:|\.\./)", README)        # links stay in the repo
