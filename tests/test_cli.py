@@ -105,7 +105,8 @@ def test_paper_table_has_the_designs(paper_run):
         assert float(row[2]) < float(row[3])
     for row in (glob, dist, same):
         assert 0.0 < float(row[4]) < 0.2                         # mean |u|
-    assert "pins at nodes 1 and 5" in text and "[1,1,1]' on nodes 1-3 and 3-5" in text
+    words = " ".join(text.split())
+    assert "pins at nodes 1 and 5" in words and "[1,1,1]' on nodes 1-3 and 3-5" in words
 
 
 def test_paper_kl_rates_are_the_librarys(paper_result):
@@ -161,7 +162,7 @@ def test_paper_controller_noise_as_in_the_paper(paper_run, tmp_path, capsys):
     assert main(["paper", "--out", str(tmp_path), "--controller-noise", "paper", "--runs",
                  "100", "--dpi", "40"]) == 0
     text = capsys.readouterr().out
-    assert "controller covariance: Gamma (as the paper writes it)" in text
+    assert "controller covariance: Gamma (as the paper writes it)" in " ".join(text.split())
     for name in FIG1:
         assert (tmp_path / name.replace(".png", "_paper-noise.png")).is_file()
     opt_rows, paper_rows = table_cells(optimal), table_cells(text)
