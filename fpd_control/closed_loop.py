@@ -70,6 +70,11 @@ class LatticeSimulation:
     model, method : str
         What was simulated and how.
 
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", §IV.
+
     Examples
     --------
     >>> import numpy as np
@@ -358,6 +363,11 @@ def simulate_lattice(lattice, controller, x0, steps, *, rng=None, n_runs=1, satu
 
     The random draws are independent of ``controller_cov`` and of the layout of the result:
     the same ``rng`` gives the same process and controller noise ``v``.
+
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", §IV (eqs 36-42) and eqs (20)/(40) for the controlled linear lattice.
 
     Examples
     --------

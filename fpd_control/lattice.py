@@ -170,6 +170,11 @@ def cml_fixed_point(a, eps=None):
     If the branch ends (a Jacobian eigenvalue reaches 1) before ``eps``, there is no such
     fixed point and :class:`FPDValueError` is raised.
 
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", §IV-A (the homogeneous steady state ``z* = 1 - 1/a``).
+
     Examples
     --------
     >>> import numpy as np
@@ -362,6 +367,11 @@ def pinning_matrix(L, sites, *, sparse=False):
         ``L`` not an integer, ``sites`` not integers.
     FPDValueError
         ``sites`` empty, out of range or repeated.
+
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", eq (38) and the matrix ``B`` after eq (42).
 
     Examples
     --------
