@@ -2,7 +2,8 @@
 
 Global FPD (:func:`dfpd`, :func:`fpd_design`), the randomised controller as a
 ``control.StateSpace`` (:class:`FPDController`), the KL rate it minimises
-(:func:`kl_rate`), Monte-Carlo simulation (:func:`simulate`), distributed FPD by message
+(:func:`kl_rate`), output feedback through a Kalman filter (:func:`fpd_output_design`),
+Monte-Carlo simulation (:func:`simulate`), distributed FPD by message
 passing (:class:`DistributedFPD`) and coupled map lattices (:func:`coupled_map_lattice`).
 
 The conventional import is ``import fpd_control as fpd``.
@@ -23,6 +24,16 @@ from .errors import (
 )
 from .evaluation import kl_rate
 from .lattice import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
+from .output_feedback import (
+    OutputFeedbackEvaluation,
+    OutputFPDDesign,
+    create_fpd_output_iosystem,
+    evaluate_output_feedback,
+    fpd_output_design,
+    kalman_estimator,
+    output_feedback_kl_rate,
+    simulate_output_feedback,
+)
 from .simulation import SimulationResult, simulate
 from .subsystem import Subsystem
 
@@ -41,6 +52,15 @@ __all__ = [
     "kl_rate",
     "simulate",
     "SimulationResult",
+    # output feedback (Kalman front end)
+    "fpd_output_design",
+    "OutputFPDDesign",
+    "kalman_estimator",
+    "create_fpd_output_iosystem",
+    "evaluate_output_feedback",
+    "OutputFeedbackEvaluation",
+    "output_feedback_kl_rate",
+    "simulate_output_feedback",
     # distributed design
     "Subsystem",
     "DistributedFPD",
