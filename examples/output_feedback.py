@@ -113,11 +113,10 @@ def main(argv=None):
     print(f"LQG gain (control.dlqr) equals the FPD gain: {np.allclose(K_lqr, d.K)}; "
           f"Kalman gain equals control.dlqe's: {np.allclose(L_lqe, d.predictor_gain)}")
 
-    # python-control's LQG in its steady state, as one linear controller [y; v] -> u (v unused)
-    lqg_linear = control.ss(A - B @ K_lqr - L_lqe @ C, np.hstack([L_lqe, np.zeros((n, m))]),
-                            -K_lqr, np.zeros((m, p + m)), dt=1,
-                            inputs=sys_.output_labels + [f"v[{j}]" for j in range(m)],
-                            outputs=sys_.input_labels, name="lqg_linear")
+    # python-control's LQG at its steady state: the one-step predictor with dlqe's gain and
+    # the deterministic law u = -K xhat (controller covariance 0), as one linear controller
+    predictor = control.ss(A - L_lqe @ C, np.hstack([L_lqe, B]), np.eye(n), 0, dt=1)
+    lqg_ctrl, lqg_clsys = fpd.output_feedback_loop(sys_, K_lqr, np.zeros((m, m)), predictor)
     rows = [
         ("full-state FPD", "x (exact)", full_state_stats(d), 0.0),
         ("output-feedback FPD", "xhat[k|k]", fpd.evaluate_output_feedback(sys_, ctrl, **kl),
@@ -125,7 +124,7 @@ def main(argv=None):
         ("FPD on prediction", "xhat[k|k-1]", fpd.evaluate_output_feedback(sys_, pred_ctrl, **kl),
          np.trace(d.prior_cov)),
         ("python-control LQG", "xhat[k|k-1]", fpd.evaluate_output_feedback(
-            sys_, lqg_linear, **kl), np.trace(P_lqe)),
+            sys_, lqg_ctrl, **kl), np.trace(P_lqe)),
     ]
     print()
     print(f"{'controller':22s} {'acts on':12s} {'KL rate':>10s} {'E[xQx+uRu]':>11s} "
@@ -151,13 +150,11 @@ def main(argv=None):
     lqg = control.input_output_response(pc_lqg_loop(sys_, K_lqr, QN, RN, P_lqe), t,
                                         np.vstack([w, e]), np.r_[x0, np.zeros(n), P_lqe.ravel()])
     # python-control's nonlinear LQG loop is the linear controller evaluated above
-    linear_loop = control.interconnect(
-        [noisy_plant(sys_), lqg_linear[:, :p]], inplist=[f"w[{i}]" for i in range(n)]
-        + [f"e[{k}]" for k in range(p)], outlist=[f"x[{i}]" for i in range(n)])
-    check = control.forced_response(linear_loop, t, np.vstack([w, e]), np.r_[x0, np.zeros(n)])
-    gap = np.max(np.abs(check.outputs - lqg.outputs[:n]))
+    check = fpd.simulate_output_feedback(lqg_clsys, np.r_[x0, np.zeros(n)], T,
+                                         noise=np.vstack([w, e, v]), noise_cov=clsys.noise_cov)
+    gap = np.max(np.abs(check.outputs[:2 * n, 0] - lqg.outputs[:2 * n]))
     print(f"python-control's LQG loop vs the steady-state controller evaluated above: "
-          f"max |dx| = {gap:.1e}")
+          f"max |d(x, xhat)| = {gap:.1e}")
 
     # Estimation error over many runs, from the prior mean 0 while x0 = 0.25
     err = {}

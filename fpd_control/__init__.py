@@ -32,6 +32,7 @@ from .output_feedback import (
     fpd_output_design,
     kalman_estimator,
     output_feedback_kl_rate,
+    output_feedback_loop,
     simulate_output_feedback,
 )
 from .simulation import SimulationResult, simulate
@@ -57,6 +58,7 @@ __all__ = [
     "OutputFPDDesign",
     "kalman_estimator",
     "create_fpd_output_iosystem",
+    "output_feedback_loop",
     "evaluate_output_feedback",
     "OutputFeedbackEvaluation",
     "output_feedback_kl_rate",

@@ -64,6 +64,7 @@ __all__ = [
     "fpd_output_design",
     "kalman_estimator",
     "create_fpd_output_iosystem",
+    "output_feedback_loop",
     "OutputFeedbackEvaluation",
     "evaluate_output_feedback",
     "output_feedback_kl_rate",
@@ -509,6 +510,19 @@ def kalman_estimator(design, *, form="filter", name=None, measurement_labels=Non
                       name=name)
 
 
+def _psd_factor(G, name):
+    """``L`` with ``L L' = G`` for a symmetric PSD ``G``: Cholesky, or ``V sqrt(lambda)`` when
+    ``G`` is singular; an error naming ``name`` when ``G`` has a negative eigenvalue."""
+    try:
+        return np.linalg.cholesky(G)
+    except np.linalg.LinAlgError:
+        lam, V = np.linalg.eigh(G)
+        if lam.min() < -1e-12 * max(1.0, abs(lam).max()):
+            raise FPDValueError(f"{name} must be positive semi-definite, got smallest "
+                                f"eigenvalue {lam.min():.3g}") from None
+        return V * np.sqrt(np.clip(lam, 0, None))
+
+
 def _label_list(labels, name, default, count):
     labels = default if labels is None else labels
     if isinstance(labels, str):
@@ -520,17 +534,62 @@ def _label_list(labels, name, default, count):
     return labels
 
 
-def _fpd_loop(plant, K, noise_gain, estimator, *, name=None, ctrl_name=None):
-    """The FPD law (F1) on an estimator's output, as controller and closed loop.
+def output_feedback_loop(sys, K, controller_cov, estimator, *, name=None, ctrl_name=None):
+    """The randomised law ``u = ud - K (xhat - xd) + L_c v`` on any estimator, with its loop.
 
-    The one place the output-feedback loop is assembled (with :func:`control.interconnect`):
-    from the plant, the mean gain ``K``, the factor ``noise_gain`` of the controller
-    covariance and any linear estimator with inputs ``[y; u]`` and outputs ``xhat``.
-    Internal signals carry private names, so the plant's own labels cannot collide with
-    ours; the external labels are set at the end.
+    The one place the output-feedback loop is assembled (with :func:`control.interconnect`),
+    from the plant, a mean gain, a controller covariance and any linear estimator:
+    :func:`create_fpd_output_iosystem` calls it with an FPD design and its Kalman filter.
+
+    Parameters
+    ----------
+    sys : control.StateSpace or (A, B, C)
+        The plant (discrete, ``D = 0``); its labels name the signals.
+    K : (m, n) array_like
+        Mean gain on the estimate.
+    controller_cov : (m, m) array_like
+        Covariance of ``u`` given the data, symmetric positive semi-definite (0 gives a
+        deterministic controller, e.g. LQG); ``L_c`` is its Cholesky factor (or, when
+        singular, its symmetric square root).
+    estimator : control.StateSpace
+        Inputs ``[y (p); u (m)]``, outputs ``xhat (n)`` (python-control's convention), no
+        direct feedthrough from ``u``.
+    name, ctrl_name : str, optional
+        Names of the closed loop and of the controller.
+
+    Returns
+    -------
+    ctrl, clsys : control.StateSpace
+        As :func:`create_fpd_output_iosystem` (without ``clsys.noise_cov``, which needs the
+        noise covariances).
+
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        Wrong kinds, shapes or values; ``controller_cov`` not PSD; an estimator with direct
+        feedthrough from ``u`` (an algebraic loop).
+
+    Notes
+    -----
+    Internal signals carry private names, so the plant's own labels cannot collide with ours;
+    the external labels are set at the end.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> import fpd_control as fpd
+    >>> sys = control.ss([[1.1, 0.2], [0.0, 0.9]], [[0.0], [1.0]], [[1.0, 0.0]], 0, dt=1)
+    >>> d = fpd.fpd_output_design(sys, 0.1 * np.eye(2), [[0.5]], 0.1 * np.eye(2), [[0.05]])
+    >>> lqg, _ = fpd.output_feedback_loop(sys, d.K, 0.0, fpd.kalman_estimator(d))
+    >>> fpd.output_feedback_kl_rate(sys, lqg, Sigma=d.Sigma, Gamma=d.Gamma, QN=d.QN, RN=d.RN)
+    inf
     """
+    plant = _parse_plant(sys)
     A, B, C = plant.A, plant.B, plant.C
     (n, m), p = B.shape, C.shape[0]
+    K = as_matrix(K, "K", (m, n))
+    noise_gain = _psd_factor(as_matrix(controller_cov, "controller_cov", (m, m),
+                                       symmetric=True), "controller_cov")
     if not isinstance(estimator, control.StateSpace):
         raise FPDArgumentError(
             f"estimator must be a linear control.StateSpace with inputs [y ({p}); u ({m})] and "
@@ -566,6 +625,8 @@ def _fpd_loop(plant, K, noise_gain, estimator, *, name=None, ctrl_name=None):
     xd, ud = [f"xd[{i}]" for i in range(n)], [f"ud[{j}]" for j in range(m)]
     v = [f"v[{j}]" for j in range(m)]
     est_states = list(estimator.state_labels)
+    if set(est_states) & set(plant.states) or len(set(est_states)) < len(est_states):
+        est_states = [f"xi[{i}]" for i in range(len(est_states))]   # e.g. default 'x[i]'
     ctrl = control.interconnect([est_sys, law], inplist=_xd + _ud + _y + _v, outlist=_u,
                                 inputs=xd + ud + plant.outputs + v, outputs=plant.inputs,
                                 states=est_states, name=ctrl_name, check_unused=False)
@@ -648,12 +709,13 @@ def create_fpd_output_iosystem(sys, design, *, estimator=None, name=None, ctrl_n
         if X.shape != Y.shape or not np.allclose(X, Y, rtol=1e-12, atol=0):
             raise FPDValueError(f"sys is not the plant of design: its {label} differs from "
                                 f"design.{label}")
-    if plant.dt is True and design.dt is not True:
-        plant = dataclasses.replace(plant, dt=design.dt)
+    plant_arg = sys
+    if plant.dt is True and design.dt is not True:       # bare matrices: the design's step
+        plant_arg = control.ss(plant.A, plant.B, plant.C, 0, design.dt)
     if estimator is None:
         estimator = kalman_estimator(design)
-    ctrl, clsys = _fpd_loop(plant, design.K, np.linalg.cholesky(design.controller_cov),
-                            estimator, name=name, ctrl_name=ctrl_name)
+    ctrl, clsys = output_feedback_loop(plant_arg, design.K, design.controller_cov, estimator,
+                                       name=name, ctrl_name=ctrl_name)
     clsys.noise_cov = scipy.linalg.block_diag(design.QN, design.RN, np.eye(design.ninputs))
     return ctrl, clsys
 

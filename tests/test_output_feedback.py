@@ -342,6 +342,25 @@ def test_controller_closes_the_loop_by_name_with_a_default_named_plant():
     assert np.allclose(np.sort_complex(pc_loop.poles()), np.sort_complex(d.poles))
 
 
+def test_any_gain_covariance_and_estimator_make_a_loop():
+    """output_feedback_loop: python-control's LQG (dlqr, dlqe, deterministic) as a loop."""
+    sys, kw = problem(12, n=3, m=1, p=2)
+    n, m = 3, 1
+    K, _, _ = control.dlqr(sys, np.linalg.inv(kw["Sigma"]), np.linalg.inv(kw["Gamma"]))
+    L, P, _ = control.dlqe(sys.A, np.eye(n), sys.C, kw["QN"], kw["RN"])
+    predictor = control.ss(sys.A - L @ sys.C, np.hstack([L, sys.B]), np.eye(n), 0, dt=1)
+    ctrl, clsys = fpd.output_feedback_loop(sys, K, np.zeros((m, m)), predictor)
+    assert clsys.state_labels[n:] == ["xi[0]", "xi[1]", "xi[2]"]   # 'x[i]' taken by the plant
+    poles = np.r_[np.linalg.eigvals(sys.A - sys.B @ K), np.linalg.eigvals(sys.A - L @ sys.C)]
+    assert np.allclose(np.sort_complex(clsys.poles()), np.sort_complex(poles))
+    ev = fpd.evaluate_output_feedback(sys, ctrl, **kw)
+    assert ev.stable and ev.kl_rate == np.inf                 # deterministic: infinite KL
+    E = np.hstack([np.eye(n), -np.eye(n)])
+    assert np.allclose(E @ ev.joint_cov @ E.T, P)             # error covariance = dlqe's P
+    with pytest.raises(fpd.FPDValueError, match="controller_cov must be positive semi-definite"):
+        fpd.output_feedback_loop(sys, K, -np.eye(m), predictor)
+
+
 def test_estimator_forms_match_python_controls_estimator():
     """Our predictor is python-control's create_estimator_iosystem at its steady state; our
     filter is that prediction corrected by the current measurement (K1)."""
