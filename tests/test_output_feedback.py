@@ -329,6 +329,43 @@ def test_closed_loop_is_the_filter_equations():
     assert np.array_equal(clsys.noise_cov, scipy.linalg.block_diag(d.QN, d.RN, np.eye(m)))
 
 
+def interconnected(sys, K, Lc, estimator):
+    """The same controller and loop built by control.interconnect from three blocks: plant
+    with noise inputs, estimator and the static law (F1) (the python-control route)."""
+    n, m, p = sys.nstates, sys.ninputs, sys.noutputs
+    lab = {k: [f"{k}[{i}]" for i in range(c)] for k, c in
+           dict(u=m, w=n, e=p, y=p, x=n, xhat=n, xd=n, ud=m, v=m).items()}
+    D = np.zeros((p + n, m + n + p))
+    D[:p, m + n:] = np.eye(p)
+    plant = control.ss(sys.A, np.hstack([sys.B, np.eye(n), np.zeros((n, p))]),
+                       np.vstack([sys.C, np.eye(n)]), D, dt=1, inputs=lab["u"] + lab["w"]
+                       + lab["e"], outputs=lab["y"] + lab["x"], name="p")
+    est = control.ss(estimator.A, estimator.B, estimator.C, estimator.D, dt=1,
+                     inputs=lab["y"] + lab["u"], outputs=lab["xhat"], name="est")
+    law = control.ss([], [], [], np.hstack([K, np.eye(m), -K, Lc]), dt=1,
+                     inputs=lab["xd"] + lab["ud"] + lab["xhat"] + lab["v"], outputs=lab["u"],
+                     name="law")
+    ctrl = control.interconnect([est, law], inplist=lab["xd"] + lab["ud"] + lab["y"] + lab["v"],
+                                outlist=lab["u"], check_unused=False)
+    clsys = control.interconnect([plant, est, law], inplist=lab["xd"] + lab["ud"] + lab["w"]
+                                 + lab["e"] + lab["v"], outlist=lab["x"] + lab["xhat"]
+                                 + lab["u"])
+    return ctrl, clsys
+
+
+@pytest.mark.parametrize("form", ["filter", "predictor"])
+def test_loop_matrices_equal_interconnect(form):
+    sys, kw = problem(13, n=4, m=2, p=3)
+    d = fpd.fpd_output_design(sys, **kw)
+    est = fpd.kalman_estimator(d, form=form)
+    ctrl, clsys = fpd.create_fpd_output_iosystem(sys, d, estimator=est)
+    ref_ctrl, ref_clsys = interconnected(sys, d.K, np.linalg.cholesky(d.controller_cov), est)
+    for ours, ref in ((ctrl, ref_ctrl), (clsys, ref_clsys)):
+        for X, Y in zip((ours.A, ours.B, ours.C, ours.D), (ref.A, ref.B, ref.C, ref.D),
+                        strict=True):
+            np.testing.assert_allclose(X, Y, rtol=0, atol=1e-12)
+
+
 def test_controller_closes_the_loop_by_name_with_a_default_named_plant():
     sys, kw = problem(7, n=3, m=2, p=2)
     d = fpd.fpd_output_design(sys, **kw)
