@@ -16,7 +16,8 @@ and the randomised controller is a pdf ``c(u[k] | d[k])`` of the data
   estimator conventions (inputs ``y`` then ``u``, outputs ``xhat``).
 - :func:`create_fpd_output_iosystem`: the controller-with-estimator as one
   ``control.StateSpace`` (inputs ``xd, ud, y, v``, output ``u``) and the closed loop
-  (inputs ``xd, ud, w, e, v``, outputs ``x, xhat, u``).
+  (inputs ``xd, ud, w, e, v``, outputs ``x, xhat, u``), assembled by
+  :func:`output_feedback_loop` from any gain, controller covariance and linear estimator.
 - :func:`evaluate_output_feedback` / :func:`output_feedback_kl_rate`: the stationary KL rate
   of *any* linear dynamic output-feedback controller, from the joint stationary covariance
   of plant and controller states.
@@ -915,7 +916,7 @@ def evaluate_output_feedback(sys, controller, *, Sigma, Gamma, QN, RN, reference
     Gamma, Gamma_inv = spd_inverse(Gamma, "Gamma", m)
     QN = as_matrix(QN, "QN", (n, n), spd=True)
     RN = as_matrix(RN, "RN", (p, p), spd=True)
-    r = as_vector(reference, "reference", q) if q else np.zeros(0)
+    r = as_vector(reference, "reference", q)
     x_r = as_vector(ideal_state, "ideal_state", n)
     u_r = as_vector(ideal_input, "ideal_input", m)
 
@@ -1090,9 +1091,12 @@ def simulate_output_feedback(clsys, x0, steps, *, noise_cov=None, reference=None
     npts = steps + 1
 
     x0 = as_real_array(x0, "x0", "an array of real numbers")
-    if x0.ndim not in (1, 2) or x0.shape[-1] != nz or not np.all(np.isfinite(x0)):
-        raise FPDDimensionError(f"x0 must be finite, ({nz},) or (n_runs, {nz}) (the closed "
-                                f"loop's states {list(clsys.state_labels)}), got {x0.shape}")
+    if x0.ndim not in (1, 2) or x0.shape[-1] != nz:
+        states = ", ".join(clsys.state_labels)
+        raise FPDDimensionError(f"x0 must be ({nz},) or (n_runs, {nz}), the closed loop's "
+                                f"states [{states}], got {x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise FPDValueError("x0 must be finite, got NaN or Inf entries")
     implied = [("n_runs", n_runs)] + ([("x0", x0.shape[0])] if x0.ndim == 2 else [])
     if noise is not None:
         noise = as_real_array(noise, "noise", "an array of real numbers")

@@ -102,6 +102,10 @@ def test_design_is_immutable_and_keeps_the_time_step():
     same = fpd.fpd_output_design(sys.A, sys.B, sys.C, kw["Sigma"], kw["Gamma"], QN=kw["QN"],
                                  RN=kw["RN"])
     assert np.array_equal(same.kalman_gain, d.kalman_gain) and same.kl_rate == d.kl_rate
+    assert same.dt is True
+    # bare matrices as the plant: the loop takes the design's time step
+    ctrl, clsys = fpd.create_fpd_output_iosystem((sys.A, sys.B, sys.C), d)
+    assert ctrl.dt == 0.25 and clsys.dt == 0.25 and ctrl.input_labels[-2:] == ["y[1]", "v[0]"]
 
 
 def test_optimal_covariance_is_the_full_state_one_not_gamma():
@@ -498,8 +502,13 @@ def test_errors_name_the_argument():
                                     **kl_args(d))
     with pytest.raises(fpd.FPDDimensionError, match=r"reference must be \(4,\)"):
         fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d), reference=np.zeros(3))
-    with pytest.raises(fpd.FPDDimensionError, match=r"x0 must be finite, \(6,\)"):
+    with pytest.raises(fpd.FPDDimensionError, match=r"x0 must be \(6,\) or \(n_runs, 6\), "
+                                                    r"the closed loop's states \[x\[0\]"):
         fpd.simulate_output_feedback(clsys, np.zeros(3), 5)
+    with pytest.raises(fpd.FPDValueError, match="x0 must be finite"):
+        fpd.simulate_output_feedback(clsys, np.full(6, np.nan), 5)
+    with pytest.raises(fpd.FPDDimensionError, match=r"reference must be \(0,\)"):
+        fpd.output_feedback_kl_rate(sys, ctrl[:, 4:], **kl_args(d), reference=[1.0])
     with pytest.raises(fpd.FPDDimensionError, match=r"noise must be \(6, n_runs, 6\)"):
         fpd.simulate_output_feedback(clsys, np.zeros(6), 5, noise=np.zeros((6, 2, 5)))
     with pytest.raises(fpd.FPDDimensionError, match="noise implies 2 runs but n_runs implies 3"):
