@@ -353,13 +353,13 @@ def fpd_output_design(*args, Sigma=None, Gamma=None, QN=None, RN=None, ideal_sta
     cost-to-go from ``k+1`` is ``½ xhat'[k+1|k+1] M[k+1] xhat[k+1|k+1] - h' xhat + kappa``
     (true at the horizon). Then the paper's ``beta`` of eq (7) becomes, for regulation,
 
-    ``beta(u, d[k]) = ½ (A xhat[k|k] + B u)' P (A xhat[k|k] + B u) + c[k]``,
-    ``P = M[k+1] + inv(Sigma)``,
+    ``beta(u, d[k]) = ½ (A xhat[k|k] + B u)' S[k] (A xhat[k|k] + B u) + c[k]``,
+    ``S[k] = M[k+1] + inv(Sigma)`` (the control Riccati matrix; ``P`` is the filter's),
 
     where ``c[k] = ½ tr(A' inv(Sigma) A P_f[k]) + ½ tr(M[k+1] (P[k+1] - P_f[k+1]))`` plus the
     full-state constant does not depend on ``u`` or on the data. This is the full-state
     ``beta`` with ``x[k]`` replaced by ``xhat[k|k]``, so the minimiser
-    ``c* ∝ I_c exp(-beta)`` (eq 7) is ``N(-K xhat[k|k] + k0, inv(inv(Gamma) + B' P B))``:
+    ``c* ∝ I_c exp(-beta)`` (eq 7) is ``N(-K xhat[k|k] + k0, inv(inv(Gamma) + B' S[k] B))``:
     the full-state gain, and the full-state optimal covariance ``controller_cov`` (not the
     paper's ``Gamma``, and not enlarged by the estimation error, which only adds the
     constant ``c[k]``), and ``M[k]`` obeys the full-state recursion (eqs 22-23). With
