@@ -40,6 +40,7 @@ Equations referred to in this module:
 """
 
 import dataclasses
+from typing import NamedTuple
 
 import control
 import numpy as np
@@ -64,6 +65,8 @@ __all__ = [
     "OutputFPDDesign",
     "fpd_output_design",
     "kalman_estimator",
+    "kalman_gains",
+    "KalmanGains",
     "create_fpd_output_iosystem",
     "output_feedback_loop",
     "OutputFeedbackEvaluation",
@@ -265,8 +268,63 @@ class OutputFPDDesign:
                 f"kl_rate={self.kl_rate:.6g}, kl_rate_full_state={self.kl_rate_full_state:.6g})")
 
 
-def _kalman(A, C, QN, RN, method, what):
-    """Steady-state Kalman filter of (A, C, QN, RN): (M, L, P, P_f, poles)."""
+class KalmanGains(NamedTuple):
+    """The steady-state Kalman filter of :func:`kalman_gains` (shapes for ``n`` states,
+    ``p`` measurements)."""
+
+    #: (n, p) filter gain ``M`` of (K1).
+    kalman_gain: np.ndarray
+    #: (n, p) predictor gain ``L = A M`` (``control.dlqe``'s ``L``).
+    predictor_gain: np.ndarray
+    #: (n, n) a priori error covariance ``P`` (``control.dlqe``'s ``P``).
+    prior_cov: np.ndarray
+    #: (n, n) a posteriori error covariance ``P_f``.
+    posterior_cov: np.ndarray
+    #: (n,) eigenvalues of ``A - L C`` (``control.dlqe``'s ``E``).
+    poles: np.ndarray
+
+
+def kalman_gains(A, C, QN, RN, *, method=None, what="the plant"):
+    """Steady-state Kalman filter of ``x' = A x + w``, ``y = C x + e``, both forms.
+
+    The dual DARE of ``control.dlqe`` (``(A', C')`` with weights ``QN``, ``RN``), solved by
+    :func:`fpd_control.riccati.solve_riccati` with its scaling, refinement and acceptance
+    checks; the result equals ``control.dlqe(A, I, C, QN, RN)`` plus the filter gain and the
+    a posteriori covariance. Arguments are assumed validated (``QN``, ``RN`` SPD): this is
+    the building block of :func:`fpd_output_design` and of local filters.
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    C : (p, n) ndarray
+    QN, RN : (n, n), (p, p) ndarray
+        Process and measurement noise covariances.
+    method : {None, 'slycot', 'scipy'}
+        Riccati solver.
+    what : str
+        How messages name the plant, e.g. ``"subsystem 3"``.
+
+    Returns
+    -------
+    KalmanGains
+
+    Raises
+    ------
+    NotStabilizableError
+        ``(A, C)`` is not detectable; the message names the unobservable unstable eigenvalue.
+    DesignError
+        The Riccati equation could not be solved for another reason.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> from fpd_control.output_feedback import kalman_gains
+    >>> A, C = np.array([[1.1, 0.2], [0.0, 0.9]]), np.array([[1.0, 0.0]])
+    >>> g = kalman_gains(A, C, 0.1 * np.eye(2), np.array([[0.05]]))
+    >>> L, P, E = control.dlqe(A, np.eye(2), C, 0.1 * np.eye(2), [[0.05]])
+    >>> bool(np.allclose(g.predictor_gain, L) and np.allclose(A @ g.kalman_gain, L))
+    True
+    """
     n = A.shape[0]
     try:
         # control.dlqe's own equation: the DARE of the dual pair (A', C') with weights QN, RN
@@ -282,7 +340,7 @@ def _kalman(A, C, QN, RN, method, what):
     M = np.linalg.solve(symmetrize(C @ P @ C.T + RN), C @ P).T  # (K1) M = P C' (CPC'+RN)^-1
     IMC = np.eye(n) - M @ C
     P_f = symmetrize(IMC @ P @ IMC.T + M @ RN @ M.T)           # (K2) Joseph form, PSD
-    return M, L, symmetrize(P), P_f, E
+    return KalmanGains(M, L, symmetrize(P), P_f, E)
 
 
 def fpd_output_design(*args, Sigma=None, Gamma=None, QN=None, RN=None, ideal_state=None,
@@ -426,7 +484,7 @@ def fpd_output_design(*args, Sigma=None, Gamma=None, QN=None, RN=None, ideal_sta
                         ideal_state=ideal_state, ideal_input=ideal_input, method=method)
     if plant.dt is not True:                     # fpd_design(A, B, ...) cannot know the step
         design = dataclasses.replace(design, dt=float(plant.dt))
-    M, L, P, P_f, E = _kalman(A, C, QN_, RN_, method, "the plant")
+    M, L, P, P_f, E = kalman_gains(A, C, QN_, RN_, method=method)
     # (D1) D = D_fs + ½ tr(H K P_f K'), H = Γ⁻¹ + B'SB (the optimal controller's precision)
     H = symmetrize(spd_inverse(design.Gamma, "Gamma")[1] + B.T @ design.S @ B)
     kl = design.kl_rate + 0.5 * float(np.sum(H * (design.K @ P_f @ design.K.T)))
