@@ -1,5 +1,8 @@
-"""FPD from measured outputs on the paper's 5-node lattice: full state, Kalman filter, LQG.
+"""
+FPD from measured outputs on the paper's 5-node lattice
+========================================================
 
+Full state, Kalman filter and python-control's LQG, compared by their KL rates.
 The paper's coupled map lattice (Herzallah, §IV-B) linearised at its fixed point
 (``A = cml_jacobian(5, 3.0, 0.33)``, eq 39), pinned at nodes 1 and 5, with
 ``Sigma = 1e-3 I``, ``Gamma = 0.1 I`` and process noise ``QN = Sigma``, is now measured only
@@ -28,12 +31,11 @@ output-feedback results.
 
 import argparse
 import os
-import sys
 from types import SimpleNamespace
 
 import control
+import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.figure import Figure
 
 import fpd_control as fpd
 from fpd_control.evaluation import stationary_covariance
@@ -46,7 +48,8 @@ X0 = 0.25
 
 
 def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description="FPD from measured outputs on the paper's 5-node lattice")
     parser.add_argument("--out", default="figures", help="output directory (default ./figures)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--steps", type=int, default=40, help="time steps (default 40)")
@@ -210,7 +213,7 @@ def full_state_run(A, B, Sigma, Gamma, x0, t, w, v):
 def save_figure(t, runs, err, out):
     """Top: states of one run; bottom: estimation errors over runs and two estimated nodes."""
     os.makedirs(out, exist_ok=True)
-    fig = Figure(figsize=(13, 7), constrained_layout=True)
+    fig = plt.figure(figsize=(13, 7), layout="constrained")   # pyplot: the gallery shows it
     axes = fig.subplots(2, 3, sharex=True)
     for ax, (title, x, _) in zip(axes[0], runs, strict=True):
         for i in range(x.shape[0]):
@@ -243,4 +246,4 @@ def save_figure(t, runs, err, out):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()
