@@ -43,8 +43,9 @@ from .errors import (
     NotStabilizableError,
 )
 from .evaluation import kl_rate as _kl_rate
+from .layout import WindowLayout
 from .riccati import check_stabilisable, solve_riccati, solve_riccati_batched
-from .subsystem import Subsystem, _entries, _offsets, _ragged_arange
+from .subsystem import Subsystem, SubsystemTable
 
 __all__ = ["Subsystem", "DistributedFPD"]
 
@@ -238,24 +239,16 @@ class DistributedFPD:
         self._Sigma_kind, self._Sigma = as_node_covariance(Sigma, "Sigma", n)
         if isinstance(subsystems, Subsystem):
             subsystems = [subsystems]
-        try:
-            subsystems = list(subsystems)
-        except TypeError:
-            raise FPDArgumentError("subsystems must be a sequence of fpd.Subsystem, got "
-                                   f"{type(subsystems).__name__}") from None
-        if not subsystems:
-            raise FPDValueError("subsystems must contain at least one Subsystem, got none")
-        for j, sub in enumerate(subsystems):
-            if not isinstance(sub, Subsystem):
-                raise FPDArgumentError(f"subsystems[{j}] must be an fpd.Subsystem, got "
-                                       f"{type(sub).__name__}")
-            for name in ("own", "external"):
-                idx = getattr(sub, name)
-                if idx is not None and idx.size and idx.max() >= n:
-                    raise FPDValueError(
-                        f"subsystems[{j}].{name} contains node {int(idx.max())}, outside the "
-                        f"network's nodes 0..{n - 1}")
+        table = SubsystemTable.from_subsystems(subsystems)
+        for name, nodes, ptr in (("own", table.own_nodes, table.own_ptr),
+                                 ("external", table.external_nodes, table.external_ptr)):
+            if nodes.size and nodes.max() >= n:
+                j = int(np.searchsorted(ptr, int(np.argmax(nodes)), side="right") - 1)
+                raise FPDValueError(
+                    f"subsystems[{j}].{name} contains node {int(nodes.max())}, outside the "
+                    f"network's nodes 0..{n - 1}")
         self.subsystems = tuple(subsystems)
+        self._table = table
         if isinstance(halo, bool) or not isinstance(halo, numbers.Integral) or halo < 0:
             raise FPDArgumentError(f"halo must be a non-negative integer, got {halo!r}")
         self.halo = int(halo)
@@ -270,155 +263,36 @@ class DistributedFPD:
 
     # -- structure (index arrays, built once) ---------------------------------------------
 
-    def _adjacency(self):
-        n = self.n
-        if self._sparse:
-            coo = self.A.tocoo()
-            r, c = coo.row, coo.col
-        else:
-            r, c = np.nonzero(self.A)
-        off = r != c
-        r, c = r[off], c[off]
-        adj = scipy.sparse.csr_matrix((np.ones(2 * r.size), (np.r_[r, c], np.r_[c, r])),
-                                      shape=(n, n))
-        adj.sum_duplicates()
-        adj.data[:] = 1.0
-        return adj
-
     def _build_structure(self):
-        n, subs = self.n, self.subsystems
-        ns = len(subs)
-        n_own = np.array([s.own.size for s in subs], dtype=np.int64)
-        m = np.array([s.ninputs for s in subs], dtype=np.int64)
-        own_cat = np.concatenate([s.own for s in subs])
-        own_sub = np.repeat(np.arange(ns), n_own)
-        # Default externals: nodes within graph distance `halo` (sparse frontier expansion).
-        S_own = scipy.sparse.csr_matrix((np.ones(own_cat.size), (own_sub, own_cat)),
-                                        shape=(ns, n))
-        S = S_own.copy()
-        if self.halo > 0:
-            adj = self._adjacency()
-            for _ in range(self.halo):
-                S = S + S @ adj
-                S.data[:] = 1.0
-        D = (S - S_own).tocsr()
-        D.data[np.abs(D.data) < 0.5] = 0.0
-        D.eliminate_zeros()
-        D.sort_indices()
-        ext_sub = np.repeat(np.arange(ns), np.diff(D.indptr))
-        ext_cat = D.indices.astype(np.int64)
-        explicit = np.array([s.external is not None for s in subs])
-        if explicit.any():
-            keep = ~explicit[ext_sub]
-            ext_sub = np.concatenate([ext_sub[keep]] + [np.full(subs[j].external.size, j)
-                                                        for j in np.flatnonzero(explicit)])
-            ext_cat = np.concatenate([ext_cat[keep]] + [subs[j].external
-                                                        for j in np.flatnonzero(explicit)])
-            order = np.lexsort((ext_cat, ext_sub))
-            ext_sub, ext_cat = ext_sub[order], ext_cat[order].astype(np.int64)
-        n_ext = np.bincount(ext_sub, minlength=ns).astype(np.int64)
-        s = n_own + n_ext
-        # Windows: own nodes (given order) then external nodes (sorted), flattened.
-        part = np.r_[np.zeros(own_cat.size, np.int64), np.ones(ext_cat.size, np.int64)]
-        subj = np.r_[own_sub, ext_sub]
-        order = np.lexsort((np.arange(part.size), part, subj))
-        win_nodes, win_sub, is_own = np.r_[own_cat, ext_cat][order], subj[order], part[order] == 0
-        win_ptr = _offsets(s)
-        win_pos = np.arange(win_nodes.size) - win_ptr[win_sub]
-        self._ns, self._n_own, self._m, self._s = ns, n_own, m, s
-        self._win_nodes, self._win_sub, self._win_ptr = win_nodes, win_sub, win_ptr
-        self._win_pos, self._is_own = win_pos, is_own
-        self._in_off = _offsets(m)
-
-        # Flat storage of all window models: entry (j, p, q) at off2[j] + p s_j + q.
-        off2 = _offsets(s * s)
-        sub2 = np.repeat(np.arange(ns), s * s)
-        t = np.arange(off2[-1]) - off2[sub2]
-        p, q = t // s[sub2], t % s[sub2]
-        row_slot, col_slot = win_ptr[sub2] + p, win_ptr[sub2] + q
-        rows, cols = win_nodes[row_slot], win_nodes[col_slot]
-        self._off2, self._A0 = off2, _entries(self.A, rows, cols, self._sparse)
-        self._own_row = is_own[row_slot]
-        self._diag_entry = (p == q)
-        self._check_dropped_couplings(row_slot, self._A0)
-
-        # Ownership: which subsystems own each node (owner slots sorted by node).
-        own_slots = np.flatnonzero(is_own)
-        by_node = own_slots[np.argsort(win_nodes[own_slots], kind="stable")]
-        owner_nodes = win_nodes[by_node]
-        ext_slots = np.flatnonzero(~is_own)
-        e_nodes = win_nodes[ext_slots]
-        lo = np.searchsorted(owner_nodes, e_nodes, "left")
-        hi = np.searchsorted(owner_nodes, e_nodes, "right")
-        n_owners = hi - lo
-        owned_ext = ext_slots[n_owners > 0]
-        # Entries of the external rows that receive messages (all their columns).
-        rj = win_sub[owned_ext]
-        rcount = s[rj]
-        self._msg_rows = (np.repeat(off2[rj] + win_pos[owned_ext] * s[rj], rcount)
-                          + _ragged_arange(rcount))
-        self._random_diag = self._msg_rows[self._diag_entry[self._msg_rows]]
-        # (receiver ext slot, owner slot) pairs; the first owner sends the whole row.
-        pair_ext = np.repeat(ext_slots, n_owners)
-        k = _ragged_arange(n_owners)
-        pair_own = by_node[np.repeat(lo, n_owners) + k]
-        primary = k == 0
-        # expand every pair over the sender's window columns
-        i_sub = win_sub[pair_own]
-        ccount = s[i_sub]
-        q = _ragged_arange(ccount)
-        pe, po = np.repeat(pair_ext, ccount), np.repeat(pair_own, ccount)
-        prim = np.repeat(primary, ccount)
-        i_sub, j_sub = win_sub[po], win_sub[pe]
-        col_node = win_nodes[win_ptr[i_sub] + q]
-        # position of col_node in W_j (sorted keys sub * n + node)
-        slot_keys = win_sub * n + win_nodes
-        korder = np.argsort(slot_keys, kind="stable")
-        skeys = slot_keys[korder]
-        want = j_sub * n + col_node
-        loc = np.minimum(np.searchsorted(skeys, want), skeys.size - 1)
-        found = skeys[loc] == want
-        pos_j = win_pos[korder[loc]]
-        src = off2[i_sub] + win_pos[po] * s[i_sub] + q
-        src = np.where(prim, src, src + off2[-1])        # secondary owners: control term only
-        dst = off2[j_sub] + win_pos[pe] * s[j_sub] + pos_j
-        self._msg_src, self._msg_dst = src[found], dst[found]
-
-        # Gains: entry (j, a, q) of K_j at offK[j] + a s_j + q.
-        offK = _offsets(m * s)
-        subK = np.repeat(np.arange(ns), m * s)
-        tK = np.arange(offK[-1]) - offK[subK]
-        self._offK = offK
-        self._K_rows = self._in_off[subK] + tK // s[subK]
-        self._K_cols = win_nodes[win_ptr[subK] + tK % s[subK]]
-        # Global input matrix entries (own node, input column).
-        B_cat = np.concatenate([sub.B.ravel() for sub in subs])
-        subB = np.repeat(np.arange(ns), n_own * m)
-        tB = np.arange(B_cat.size) - _offsets(n_own * m)[subB]
-        rB, aB = tB // m[subB], tB % m[subB]
-        own_ptr = _offsets(n_own)
-        self._B_entries = (own_cat[own_ptr[subB] + rB], self._in_off[subB] + aB, B_cat)
-
-        # Groups of equal (window size, inputs) with their constant stacks B, Q, R.
+        L = self._layout = WindowLayout.build(self.A, self._table, self.halo)
+        self._ns = L.count
+        self._n_own, self._m, self._s = L.n_own, L.inputs, L.size
+        self._win_ptr, self._in_off, self._off2, self._offK = (L.window_ptr, L.input_ptr,
+                                                              L.model_ptr, L.gain_ptr)
+        self._A0 = L.open_loop
+        rows = L.messages.rows
+        self._msg_rows = rows
+        diag = ((np.arange(L.open_loop.size) - np.repeat(L.model_ptr[:-1], L.size ** 2))
+                % (L.size + 1)[np.repeat(np.arange(L.count), L.size ** 2)] == 0)
+        self._random_diag = rows[diag[rows]]
+        count, examples = L.dropped_couplings(self.A)
+        if count:
+            parts = [f"subsystem {j}: own node {node} to nodes {outside}"
+                     for j, node, outside in examples]
+            more = f" (and {count - len(examples)} more own nodes)" if count > len(examples) else ""
+            warnings.warn("A couples own nodes to nodes outside their windows, and these "
+                          "couplings are missing from the local models: " + "; ".join(parts)
+                          + more + ". Increase halo or list the nodes in "
+                          "Subsystem(external=...).", UserWarning, stacklevel=3)
         Qown = self._own_precisions()
         self._groups = []
-        group_keys = s * (m.max() + 1) + m
-        for key in np.unique(group_keys):
-            J = np.flatnonzero(group_keys == key)
-            sg, mg = int(s[J[0]]), int(m[J[0]])
-            local = np.full(ns, -1)
-            local[J] = np.arange(J.size)
-            Bst = np.zeros((J.size, sg, mg))
-            inJ = local[subB] >= 0
-            Bst[local[subB][inJ], rB[inJ], aB[inJ]] = B_cat[inJ]
+        for grp in L.groups:
+            J, sg, mg, no = grp.subsystems, grp.size, grp.inputs, grp.n_own
             Qst = np.zeros((J.size, sg, sg))
             for k_, j in enumerate(J):
-                no = n_own[j]
                 Qst[k_, :no, :no] = Qown[j]
-            Rst = np.stack([subs[j]._Gamma_inv for j in J])
-            idxA = off2[J][:, None] + np.arange(sg * sg)
-            idxK = offK[J][:, None] + np.arange(mg * sg)
-            self._groups.append((J, sg, mg, Bst, Qst, Rst, idxA, idxK))
+            Rst = np.stack([self.subsystems[j]._Gamma_inv for j in J])
+            self._groups.append((J, sg, mg, grp.B, Qst, Rst, grp.model_index, grp.gain_index))
 
     def _own_precisions(self):
         """``inv(Sigma[own_i, own_i])`` per subsystem (validated SPD; names the subsystem)."""
@@ -434,35 +308,6 @@ class DistributedFPD:
             out.append(spd_inverse(block, f"Sigma[own, own] of subsystem {j}")[1])
         return out
 
-    def _check_dropped_couplings(self, row_slot, A0):
-        """Warn when ``A`` couples an own node to a node outside its window."""
-        if self._sparse:
-            row_nnz = np.diff(self.A.indptr)
-        else:
-            row_nnz = np.count_nonzero(self.A, axis=1)
-        captured = np.bincount(row_slot[(A0 != 0) & self._own_row],
-                               minlength=self._win_nodes.size)
-        own_slots = np.flatnonzero(self._is_own)
-        bad = own_slots[captured[own_slots] < row_nnz[self._win_nodes[own_slots]]]
-        if bad.size == 0:
-            return
-        parts = []
-        for slot in bad[:5]:
-            j, node = int(self._win_sub[slot]), int(self._win_nodes[slot])
-            window = self.window(j)
-            if self._sparse:
-                lo, hi = self.A.indptr[node], self.A.indptr[node + 1]
-                nbrs = self.A.indices[lo:hi]
-            else:
-                nbrs = np.flatnonzero(self.A[node])
-            outside = np.setdiff1d(nbrs, window)
-            parts.append(f"subsystem {j}: own node {node} to nodes {outside.tolist()}")
-        more = f" (and {bad.size - 5} more own nodes)" if bad.size > 5 else ""
-        warnings.warn("A couples own nodes to nodes outside their windows, and these couplings "
-                      "are missing from the local models: " + "; ".join(parts) + more
-                      + ". Increase halo or list the nodes in Subsystem(external=...).",
-                      UserWarning, stacklevel=4)
-
     def _index(self, i):
         if (isinstance(i, bool) or not isinstance(i, numbers.Integral)
                 or not 0 <= i < self._ns):
@@ -472,9 +317,7 @@ class DistributedFPD:
     def window(self, i):
         """Window ``W_i`` of subsystem ``i``: its own nodes (given order), then its external
         nodes (sorted). Available before :meth:`fit`."""
-        i = self._index(i)
-        lo, hi = self._win_ptr[i], self._win_ptr[i + 1]
-        return self._win_nodes[lo:hi].copy()
+        return self._layout.window(self._index(i)).copy()
 
     def local_problem(self, i, model=None):
         """The local design problem ``(A_i, B_i, Q_i, R_i)`` of subsystem ``i``.
@@ -626,11 +469,9 @@ class DistributedFPD:
                     break
                 # messages (eqs 34-35), damped; the open-loop part once, control terms added
                 A_prev = A_flat.copy()
-                V = np.concatenate([Acl_flat, Acl_flat - A_flat])
-                new = np.bincount(self._msg_dst, weights=V[self._msg_src],
-                                  minlength=A_flat.size)
+                new = self._layout.messages(Acl_flat, Acl_flat - A_flat)          # eq (35)
                 rows = self._msg_rows
-                A_flat[rows] = (1.0 - damping) * A_flat[rows] + damping * new[rows]
+                A_flat[rows] = (1.0 - damping) * A_flat[rows] + damping * new
                 time_hist.append(time.perf_counter() - t0)
         self._store(A_flat, K_flat, G_list)
         if not np.isfinite(rho_hist[-1]):
@@ -739,11 +580,11 @@ class DistributedFPD:
 
     def _global_gain(self, K_flat):
         shape = (int(self._in_off[-1]), self.n)
-        Kg = scipy.sparse.csr_matrix((K_flat, (self._K_rows, self._K_cols)), shape=shape)
-        return Kg
+        L = self._layout
+        return scipy.sparse.csr_matrix((K_flat, (L.gain_rows, L.gain_columns)), shape=shape)
 
     def _input_matrix_sparse(self):
-        rows, cols, vals = self._B_entries
+        rows, cols, vals = self._layout.input_entries
         return scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(self.n, int(self._in_off[-1])))
 
     def _closed_loop_matrix(self, K_flat):

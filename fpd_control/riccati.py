@@ -551,7 +551,7 @@ def _newton_batched(A, B, Q, R, P0, tol, max_steps):
 
 
 def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_SDA_TOL,
-                          max_iter=100):
+                          max_iter=100, errors="raise", eigenvalues=True):
     """Stabilising solutions of a stack of DAREs ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
 
     The batched counterpart of :func:`solve_riccati`: problem ``k`` is
@@ -579,6 +579,13 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
         converged.
     max_iter : int
         Maximal number of doubling steps (each squares the closed-loop contraction).
+    errors : {'raise', 'return'}
+        What a problem that no solver solves does: raise (the default), or leave its
+        ``K``, ``P``, ``E`` as NaN and report it in a fourth return value.
+    eigenvalues : bool
+        Compute ``E`` and check ``max |E| <= 1 - STABILITY_MARGIN``. With ``False``, stability
+        is certified instead by Stein's test (``P`` and ``P - Acl' P Acl`` positive definite,
+        batched Cholesky), which proves ``max |E| < 1`` without the margin, and ``E`` is NaN.
 
     Returns
     -------
@@ -588,6 +595,8 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
         Stabilising Riccati solutions.
     E : (N, n) ndarray
         Eigenvalues of ``A[k] - B[k] K[k]``.
+    failed : dict of int to FPDError
+        Only with ``errors='return'``: the problems that could not be solved, and why.
 
     Raises
     ------
@@ -640,14 +649,17 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
     >>> bool(np.allclose(P2, P, rtol=1e-10, atol=0))
     True
     """
+    if errors not in ("raise", "return"):
+        raise ValueError(f"errors must be 'raise' or 'return', got {errors!r}")
     A, B, Q, R = _check_stacks(A, B, Q, R)
     N, n, m = B.shape
     dtype = A.dtype
     K = np.zeros((N, m, n), dtype=dtype)
     P = np.zeros((N, n, n), dtype=dtype)
     E = np.zeros((N, n), dtype=complex)
+    failed = {}
     if N == 0:
-        return K, P, E
+        return (K, P, E, failed) if errors == "return" else (K, P, E)
     ok = np.zeros(N, dtype=bool)
     if P0 is not None:
         P0 = np.asarray(P0, dtype=dtype)
@@ -672,15 +684,34 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
             rel = riccati_residual(Ak, Bk, Q[idx], R[idx], Pk)
             good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk),
                                                                       axis=(1, 2))
-            Ek = np.zeros((idx.size, n), dtype=complex)
+            Ek = np.full((idx.size, n), np.nan, dtype=complex)
             if np.any(good):
-                Ek[good] = np.linalg.eigvals(Ak[good] - Bk[good] @ Kk[good])
-            good &= np.max(np.abs(Ek), axis=1) <= 1.0 - STABILITY_MARGIN
+                Acl = Ak[good] - Bk[good] @ Kk[good]
+                if eigenvalues:
+                    Ek[good] = np.linalg.eigvals(Acl)
+                    stable = np.max(np.abs(Ek[good]), axis=1) <= 1.0 - STABILITY_MARGIN
+                else:
+                    stable = _stein_certified(Acl, Pk[good])
+                good[np.flatnonzero(good)[~stable]] = False
         K[idx[good]], E[idx[good]] = Kk[good], Ek[good]
         P[idx[good]] = Pk[good]
         ok[idx[~good]] = False
     for k in np.flatnonzero(~ok):
         what = names[k] if names is not None else f"problem {k} of the stack"
-        check_stabilisable(A[k], B[k], what)
-        K[k], P[k], E[k] = solve_riccati(A[k], B[k], Q[k], R[k], method=method, what=what)
-    return K, P, E
+        try:
+            check_stabilisable(A[k], B[k], what)
+            K[k], P[k], E[k] = solve_riccati(A[k], B[k], Q[k], R[k], method=method, what=what)
+        except (NotStabilizableError, DesignError) as exc:
+            if errors == "raise":
+                raise
+            failed[int(k)] = exc
+            K[k], P[k], E[k] = np.nan, np.nan, np.nan
+    return (K, P, E, failed) if errors == "return" else (K, P, E)
+
+
+def _stein_certified(Acl, P):
+    """Stein's test per problem: ``P > 0`` and ``P - Acl' P Acl > 0`` (so ``rho(Acl) < 1``)."""
+    with np.errstate(all="ignore"):
+        lam_P = np.linalg.eigvalsh(_herm(P))[:, 0]
+        lam_W = np.linalg.eigvalsh(_herm(P - _H(Acl) @ P @ Acl))[:, 0]
+    return (lam_P > 0) & (lam_W > 0)

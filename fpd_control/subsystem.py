@@ -1,26 +1,59 @@
-"""The local controllers of a distributed design, and the index arithmetic over them.
+"""The local controllers of a distributed design: one :class:`Subsystem`, or a table of many.
 
 A :class:`Subsystem` is one local controller of :class:`fpd_control.DistributedFPD`: the nodes
 it regulates (``own``), its actuators ``B``, its ideal controller covariance ``Gamma`` and,
-optionally, the nodes it models as external observable variables. The helpers below build the
-flat index arrays of many subsystems at once (ragged ranges, offsets, matrix entries), so that
-the message passing of :mod:`fpd_control.distributed` is vectorised over all of them.
+optionally, the nodes it models as external observable variables. A network of 10**5-10**6
+subsystems is better declared without a Python object per subsystem:
+:class:`SubsystemTable` holds any number of them in flat arrays, built from a list of
+:class:`Subsystem` or, vectorised, from a partition of the nodes
+(:meth:`SubsystemTable.from_partition`, used by
+:meth:`fpd_control.DistributedFPD.from_partition`).
 """
 
-import numpy as np
+import dataclasses
+import numbers
 
-from ._validation import as_matrix, spd_inverse
+import numpy as np
+import scipy.linalg.lapack
+
+from ._validation import as_matrix, as_real_array, spd_inverse
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
-__all__ = ["Subsystem"]
+__all__ = ["Subsystem", "SubsystemTable", "ragged_arange", "offsets"]
 
 
 # ---------------------------------------------------------------------------------------------
-# Subsystem
+# Index helpers
+
+
+def ragged_arange(counts):
+    """``concatenate([arange(c) for c in counts])``, vectorised.
+
+    Examples
+    --------
+    >>> ragged_arange([2, 0, 3]).tolist()
+    [0, 1, 0, 1, 2]
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    total = int(counts.sum())
+    starts = np.cumsum(counts) - counts
+    return np.arange(total, dtype=np.int64) - np.repeat(starts, counts)
+
+
+def offsets(sizes):
+    """``[0, cumsum(sizes)]``: where each of consecutive pieces of these sizes starts.
+
+    Examples
+    --------
+    >>> offsets([2, 0, 3]).tolist()
+    [0, 2, 2, 5]
+    """
+    sizes = np.asarray(sizes, dtype=np.int64)
+    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
 
 def _as_index_array(x, name):
-    """1-D array of integer node indices (ints, not floats or bools)."""
+    """1-D array of integer node indices (ints, not floats or bools), without repeats."""
     try:
         arr = np.asarray(x)
     except (TypeError, ValueError):
@@ -41,6 +74,10 @@ def _as_index_array(x, name):
         raise FPDValueError(f"{name} must not repeat nodes, got {values[counts > 1].tolist()} "
                             f"more than once")
     return arr
+
+
+# ---------------------------------------------------------------------------------------------
+# Subsystem
 
 
 class Subsystem:
@@ -69,6 +106,11 @@ class Subsystem:
     FPDValueError
         Empty or repeated ``own``, repeated or owned ``external`` nodes, negative indices,
         non-finite ``B``, ``Gamma`` not symmetric positive definite.
+
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", §III-B (eqs 25-28: the subsystem's state, external variables and ideals).
 
     Examples
     --------
@@ -119,26 +161,255 @@ class Subsystem:
 
 
 # ---------------------------------------------------------------------------------------------
-# Index arrays over many subsystems
+# Many subsystems in flat arrays
 
 
-def _ragged_arange(counts):
-    """``concatenate([arange(c) for c in counts])``, vectorised."""
-    counts = np.asarray(counts, dtype=np.int64)
-    total = int(counts.sum())
-    starts = np.cumsum(counts) - counts
-    return np.arange(total, dtype=np.int64) - np.repeat(starts, counts)
+def _readonly(*arrays):
+    for a in arrays:
+        a.flags.writeable = False
 
 
-def _offsets(sizes):
-    sizes = np.asarray(sizes, dtype=np.int64)
-    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+@dataclasses.dataclass(frozen=True, eq=False)
+class SubsystemTable:
+    """Many subsystems in flat arrays: what :class:`~fpd_control.DistributedFPD` is built from.
+
+    Subsystem ``i`` owns ``own_nodes[own_ptr[i]:own_ptr[i+1]]``; its ``B_i`` (n_i, m_i) is
+    ``B_flat[B_ptr[i]:B_ptr[i+1]]`` in row-major order, its ``Gamma_i`` and ``inv(Gamma_i)``
+    (m_i, m_i) likewise in ``Gamma_flat`` / ``Gamma_inv_flat`` from ``Gamma_ptr``. Subsystems
+    with ``explicit[i]`` list their external nodes in
+    ``external_nodes[external_ptr[i]:external_ptr[i+1]]`` (sorted); the others take the
+    default of their distributed design (the graph neighbourhood).
+
+    Build it with :meth:`from_subsystems` or :meth:`from_partition`; every array is read-only.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fpd_control.subsystem import SubsystemTable
+    >>> t = SubsystemTable.from_partition([0, 0, 1, 1, 1], B="broadcast", Gamma=0.1)
+    >>> t.count, t.inputs.tolist(), t.subsystem(1).own.tolist()
+    (2, [1, 1], [2, 3, 4])
+    """
+
+    own_ptr: np.ndarray
+    own_nodes: np.ndarray
+    inputs: np.ndarray
+    B_ptr: np.ndarray
+    B_flat: np.ndarray
+    Gamma_ptr: np.ndarray
+    Gamma_flat: np.ndarray
+    Gamma_inv_flat: np.ndarray
+    explicit: np.ndarray
+    external_ptr: np.ndarray
+    external_nodes: np.ndarray
+
+    @property
+    def count(self):
+        """Number of subsystems."""
+        return int(self.inputs.size)
+
+    @property
+    def n_own(self):
+        """(count,) ndarray: number of own nodes of each subsystem."""
+        return np.diff(self.own_ptr)
+
+    def own(self, i):
+        """Own nodes of subsystem ``i``."""
+        return self.own_nodes[self.own_ptr[i]:self.own_ptr[i + 1]]
+
+    def subsystem(self, i):
+        """Subsystem ``i`` as a :class:`Subsystem` (built on request)."""
+        n_i, m_i = int(self.own_ptr[i + 1] - self.own_ptr[i]), int(self.inputs[i])
+        B = self.B_flat[self.B_ptr[i]:self.B_ptr[i + 1]].reshape(n_i, m_i)
+        G = self.Gamma_flat[self.Gamma_ptr[i]:self.Gamma_ptr[i + 1]].reshape(m_i, m_i)
+        ext = (self.external_nodes[self.external_ptr[i]:self.external_ptr[i + 1]]
+               if self.explicit[i] else None)
+        return Subsystem(self.own(i), B, G, external=ext)
+
+    @classmethod
+    def from_subsystems(cls, subsystems):
+        """The table of a sequence of :class:`Subsystem` (validated when they were made)."""
+        if isinstance(subsystems, Subsystem):
+            subsystems = [subsystems]
+        if isinstance(subsystems, SubsystemTable):
+            return subsystems
+        try:
+            subsystems = list(subsystems)
+        except TypeError:
+            raise FPDArgumentError("subsystems must be a sequence of fpd.Subsystem, got "
+                                   f"{type(subsystems).__name__}") from None
+        if not subsystems:
+            raise FPDValueError("subsystems must contain at least one Subsystem, got none")
+        for j, sub in enumerate(subsystems):
+            if not isinstance(sub, Subsystem):
+                raise FPDArgumentError(f"subsystems[{j}] must be an fpd.Subsystem, got "
+                                       f"{type(sub).__name__}")
+        m = np.array([s.ninputs for s in subsystems], dtype=np.int64)
+        n_own = np.array([s.own.size for s in subsystems], dtype=np.int64)
+        explicit = np.array([s.external is not None for s in subsystems])
+        ext = [s.external if s.external is not None else np.zeros(0, np.int64)
+               for s in subsystems]
+        table = cls(own_ptr=offsets(n_own),
+                    own_nodes=np.concatenate([s.own for s in subsystems]),
+                    inputs=m, B_ptr=offsets(n_own * m),
+                    B_flat=np.concatenate([s.B.ravel() for s in subsystems]),
+                    Gamma_ptr=offsets(m * m),
+                    Gamma_flat=np.concatenate([s.Gamma.ravel() for s in subsystems]),
+                    Gamma_inv_flat=np.concatenate([s._Gamma_inv.ravel() for s in subsystems]),
+                    explicit=explicit, external_ptr=offsets([e.size for e in ext]),
+                    external_nodes=np.concatenate(ext).astype(np.int64))
+        _readonly(*(getattr(table, f.name) for f in dataclasses.fields(table)))
+        return table
+
+    @classmethod
+    def from_partition(cls, labels, *, B="broadcast", Gamma=1.0):
+        """Subsystems from a partition of the nodes, vectorised: no object per subsystem.
+
+        Parameters
+        ----------
+        labels : (n,) array_like of int
+            ``labels[j]`` is the subsystem (block) that owns node ``j``; blocks are numbered
+            by their labels in increasing order (any non-negative integers; gaps are
+            skipped); a negative label leaves the node to nobody (open loop).
+        B : {'broadcast', 'node'} or array_like
+            Actuators of every block: ``'broadcast'``, one input entering all its nodes
+            (``B_i = [1, ..., 1]'``); ``'node'``, one input per node (``B_i = I``); an
+            ``(b, m)`` array for blocks that all have ``b`` nodes; or a sequence (or
+            ``(k, b, m)`` stack) of one array per block.
+        Gamma : float, (m, m) array_like or (k, m, m) array_like
+            Ideal controller covariance: a variance times the identity, one matrix for all
+            blocks, or one per block (blocks with equal numbers of inputs for the first two).
+
+        Returns
+        -------
+        SubsystemTable
+
+        Raises
+        ------
+        FPDArgumentError, FPDDimensionError, FPDValueError
+            Non-integer or empty labels, actuator or covariance stacks of the wrong shape,
+            non-finite entries, a ``Gamma`` that is not symmetric positive definite (the
+            message names the block).
+        """
+        lab = as_real_array(labels, "labels", "a 1-D array of integer block labels")
+        if lab.ndim != 1 or lab.size == 0:
+            raise FPDDimensionError(f"labels must be a non-empty 1-D array, got shape "
+                                    f"{lab.shape}")
+        if not np.all(np.isfinite(lab)) or np.any(lab != np.round(lab)) or np.asarray(
+                labels).dtype == bool:
+            raise FPDArgumentError("labels must be integers (the block of each node)")
+        lab = lab.astype(np.int64)
+        nodes = np.flatnonzero(lab >= 0)
+        if nodes.size == 0:
+            raise FPDValueError("labels must assign at least one node to a block, got none "
+                                "(all negative)")
+        order = nodes[np.argsort(lab[nodes], kind="stable")]
+        blocks, n_own = np.unique(lab[order], return_counts=True)
+        k = blocks.size
+        B_flat, m = _block_actuators(B, n_own)
+        G_flat, Ginv_flat = _block_covariances(Gamma, m)
+        table = cls(own_ptr=offsets(n_own), own_nodes=order.astype(np.int64), inputs=m,
+                    B_ptr=offsets(n_own * m), B_flat=B_flat, Gamma_ptr=offsets(m * m),
+                    Gamma_flat=G_flat, Gamma_inv_flat=Ginv_flat,
+                    explicit=np.zeros(k, dtype=bool), external_ptr=np.zeros(k + 1, np.int64),
+                    external_nodes=np.zeros(0, np.int64))
+        _readonly(*(getattr(table, f.name) for f in dataclasses.fields(table)))
+        return table
 
 
-def _entries(A, rows, cols, sparse):
-    """``A[rows[k], cols[k]]`` for all k, dense or csr."""
-    if rows.size == 0:
-        return np.zeros(0)
-    if sparse:
-        return np.asarray(A[rows, cols]).ravel().astype(float)
-    return A[rows, cols]
+def _block_actuators(B, n_own):
+    """``B`` of :meth:`SubsystemTable.from_partition` -> (row-major entries, inputs)."""
+    k = n_own.size
+    if isinstance(B, str):
+        if B == "broadcast":
+            return np.ones(int(n_own.sum())), np.ones(k, dtype=np.int64)
+        if B == "node":
+            # I_{n_i} row-major: entry (p, q) at p n_i + q is 1 when p == q
+            size = n_own * n_own
+            t = ragged_arange(size)
+            n_rep = np.repeat(n_own, size)
+            return (t // n_rep == t % n_rep).astype(float), n_own.astype(np.int64)
+        raise FPDArgumentError(f"B must be 'broadcast', 'node' or an array, got {B!r}")
+    if isinstance(B, (list, tuple)) and len(B) == k and k > 0 and np.ndim(B[0]) >= 1 and not (
+            np.ndim(B) == 2 and np.shape(B)[0] == n_own[0] and k == n_own[0]):
+        mats = [as_matrix(Bi, f"B[{i}]", (int(n_own[i]), None)) for i, Bi in enumerate(B)]
+        return (np.concatenate([Bi.ravel() for Bi in mats]),
+                np.array([Bi.shape[1] for Bi in mats], dtype=np.int64))
+    arr = as_real_array(B, "B", "'broadcast', 'node', a (b, m) array or one array per block")
+    if arr.ndim == 3:
+        if arr.shape[0] != k or np.any(n_own != arr.shape[1]):
+            raise FPDDimensionError(
+                f"B as a stack must be ({k}, b, m) for {k} blocks of b nodes, got shape "
+                f"{arr.shape} (block sizes {np.unique(n_own).tolist()})")
+        if not np.all(np.isfinite(arr)):
+            raise FPDValueError("B must be finite, got NaN or Inf entries")
+        return arr.reshape(-1).copy(), np.full(k, arr.shape[2], dtype=np.int64)
+    if arr.ndim == 1 and np.all(n_own == arr.size):
+        arr = arr.reshape(-1, 1)
+    if arr.ndim != 2:
+        raise FPDDimensionError(f"B must be a (b, m) array, a (k, b, m) stack, 'broadcast' "
+                                f"or 'node', got shape {arr.shape}")
+    if np.any(n_own != arr.shape[0]):
+        raise FPDDimensionError(
+            f"B of shape {arr.shape} fits blocks of {arr.shape[0]} nodes, but the partition "
+            f"has blocks of {np.unique(n_own).tolist()} nodes; give one B per block")
+    if not np.all(np.isfinite(arr)):
+        raise FPDValueError("B must be finite, got NaN or Inf entries")
+    return np.tile(arr.ravel(), k), np.full(k, arr.shape[1], dtype=np.int64)
+
+
+def _block_covariances(Gamma, m):
+    """``Gamma`` of :meth:`SubsystemTable.from_partition` -> (entries, inverse entries)."""
+    k = m.size
+    if isinstance(Gamma, (bool, np.bool_)):
+        raise FPDArgumentError(f"Gamma must be a positive variance or SPD matrices, got "
+                               f"{Gamma!r}")
+    if isinstance(Gamma, numbers.Real):
+        g = float(Gamma)
+        if not (np.isfinite(g) and g > 0):
+            raise FPDValueError(f"Gamma must be a positive variance, got {g}")
+        t = ragged_arange(m * m)
+        mrep = np.repeat(m, m * m)
+        eye = (t // mrep == t % mrep).astype(float)
+        return g * eye, eye / g
+    arr = as_real_array(Gamma, "Gamma", "a variance or SPD matrices")
+    if arr.ndim == 2:
+        if np.any(m != arr.shape[0]):
+            raise FPDDimensionError(
+                f"Gamma of shape {arr.shape} fits blocks of {arr.shape[0]} inputs, but the "
+                f"blocks have {np.unique(m).tolist()} inputs; give one Gamma per block")
+        G, Ginv = spd_inverse(arr, "Gamma", int(m[0]))
+        return np.tile(G.ravel(), k), np.tile(Ginv.ravel(), k)
+    if arr.ndim == 3:
+        if arr.shape[0] != k or np.any(m != arr.shape[1]) or arr.shape[1] != arr.shape[2]:
+            raise FPDDimensionError(f"Gamma as a stack must be ({k}, m, m), got shape "
+                                    f"{arr.shape}")
+        return _stack_spd_inverse(arr, "Gamma")
+    raise FPDDimensionError(f"Gamma must be a scalar, an (m, m) matrix or a (k, m, m) stack, "
+                            f"got shape {arr.shape}")
+
+
+def _stack_spd_inverse(S, name):
+    """Validated SPD stack (k, m, m) -> (entries, inverse entries); names the first bad one."""
+    if not np.all(np.isfinite(S)):
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    asym = np.abs(S - np.swapaxes(S, 1, 2)).sum(axis=(1, 2))
+    scale = np.maximum(np.abs(S).sum(axis=(1, 2)), np.finfo(float).tiny)
+    bad = np.flatnonzero(asym > 1e-10 * scale)
+    if bad.size:
+        raise FPDValueError(f"{name}[{int(bad[0])}] must be symmetric")
+    S = (S + np.swapaxes(S, 1, 2)) / 2
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        for j in range(S.shape[0]):
+            if scipy.linalg.lapack.dpotrf(S[j], lower=1)[1] != 0:
+                lam = np.linalg.eigvalsh(S[j]).min()
+                raise FPDValueError(f"{name}[{j}] must be positive definite, got smallest "
+                                    f"eigenvalue {lam:.3g}") from None
+        raise  # pragma: no cover
+    eye = np.broadcast_to(np.eye(S.shape[1]), S.shape)
+    Linv = np.linalg.solve(L, eye)
+    inv = np.swapaxes(Linv, 1, 2) @ Linv
+    inv = (inv + np.swapaxes(inv, 1, 2)) / 2
+    return S.reshape(-1).copy(), inv.reshape(-1)
