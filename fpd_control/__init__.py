@@ -10,7 +10,7 @@ The conventional import is ``import fpd_control as fpd``.
 
 from .closed_loop import LatticeSimulation, simulate_lattice
 from .controller import FPDController, create_fpd_iosystem, fpd_controller
-from .design import FPDDesign, dfpd, fpd_design
+from .design import FPDDesign, dfpd, fpd_design, ideal_from_lqr
 from .distributed import DistributedFPD
 from .errors import (
     ConvergenceWarning,
@@ -18,8 +18,12 @@ from .errors import (
     FPDArgumentError,
     FPDDimensionError,
     FPDError,
+    FPDFileError,
     FPDValueError,
+    GainShapeError,
     NotStabilizableError,
+    NotSymmetricError,
+    SizeLimitError,
 )
 from .evaluation import kl_rate
 from .lattice import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
@@ -33,6 +37,7 @@ __all__ = [
     "dfpd",
     "fpd_design",
     "FPDDesign",
+    "ideal_from_lqr",
     # randomised controller
     "FPDController",
     "fpd_controller",
@@ -58,5 +63,9 @@ __all__ = [
     "FPDValueError",
     "NotStabilizableError",
     "DesignError",
+    "NotSymmetricError",
+    "GainShapeError",
+    "FPDFileError",
+    "SizeLimitError",
     "ConvergenceWarning",
 ]

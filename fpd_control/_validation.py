@@ -12,26 +12,56 @@ import scipy.linalg
 import scipy.linalg.lapack
 import scipy.sparse
 
-from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
+from .errors import (
+    FPDArgumentError,
+    FPDDimensionError,
+    FPDValueError,
+    NotSymmetricError,
+    SizeLimitError,
+)
 
 __all__ = [
+    "COND_LIMIT",
+    "DEFAULT_MEMORY_LIMIT",
     "as_matrix",
+    "as_square",
     "as_sparse_matrix",
     "as_node_covariance",
     "as_vector",
     "spd_inverse",
     "parse_system",
+    "split_system",
     "check_option",
     "as_rng",
     "symmetrize",
     "check_real",
     "as_positive",
     "as_real_array",
+    "as_int",
+    "as_dt",
+    "as_index_array",
+    "as_initial_state",
+    "as_name",
+    "as_labels",
+    "as_signal_indices",
+    "check_keywords",
+    "check_memory",
+    "nbytes_of",
 ]
 
 # Two matrices are "symmetric" when ||M - M^T||_1 <= _SYM_RTOL * ||M||_1; inv() of a
 # symmetric matrix is asymmetric at ~1e-16 relative, user typos are far larger.
 _SYM_RTOL = 1e-10
+
+#: A covariance is refused as numerically singular when its condition number exceeds this,
+#: ``1 / eps`` (about 4.5e15): a relative perturbation of one rounding error can then make it
+#: singular, so double precision does not resolve its inverse (the precision of the pdf).
+COND_LIMIT = 1.0 / np.finfo(float).eps
+
+#: Memory budget, in bytes, of a request that allocates arrays whose size the caller chooses
+#: (simulation length, finite horizon, lattice size): 4 GiB unless ``memory_limit=`` says
+#: otherwise. A request above it is refused with the estimate in the message.
+DEFAULT_MEMORY_LIMIT = 4 * 2**30
 
 
 def _shape_str(shape):
@@ -51,15 +81,44 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
         Expected shape; ``None`` entries accept any size.
     symmetric : bool
         Require symmetry up to a relative tolerance of 1e-10 and return the
-        symmetrised matrix ``(M + M.T) / 2``.
+        symmetrised matrix ``(M + M.T) / 2``. Booleans are refused (a symmetric matrix here is
+        a covariance or a weight).
     spd : bool
-        Require symmetric positive definite (checked by Cholesky).
+        Require symmetric positive definite (checked by Cholesky) and a condition number of
+        at most :data:`COND_LIMIT`. With a fully known ``shape=(n, n)`` the argument is a
+        covariance and may also be a scalar ``s`` (meaning ``s I``) or a 1-D array ``v`` of
+        ``n`` variances (meaning ``diag(v)``).
+
+    Raises
+    ------
+    FPDArgumentError
+        ``None``, not an array of real numbers, booleans for a symmetric matrix.
+    FPDDimensionError
+        Wrong shape, not square, empty.
+    FPDValueError
+        Complex, NaN/Inf or masked entries; not positive definite or numerically singular
+        (with ``spd``).
+    NotSymmetricError
+        Not symmetric (with ``symmetric`` or ``spd``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> as_matrix(2.0, "Sigma", (3, 3), spd=True).tolist() == (2 * np.eye(3)).tolist()
+    True
+    >>> bool(np.array_equal(as_matrix([1.0, 2.0], "Gamma", (2, 2), spd=True), np.diag([1, 2])))
+    True
     """
     if M is None:
         raise FPDArgumentError(f"{name} must be a 2-D array, got None")
     if hasattr(M, "toarray") and callable(M.toarray):  # scipy.sparse
         M = M.toarray()
     check_real(M, name, "a 2-D array of real numbers")
+    if symmetric or spd:
+        _reject_bool(M, name)
+    if spd and shape is not None and len(shape) == 2 and None not in shape \
+            and shape[0] == shape[1]:
+        M = _covariance_form(M, name, shape[0])
     try:
         arr = np.array(M, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -87,6 +146,56 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
     if spd:
         _cholesky(arr, name)
     return arr
+
+
+def as_square(M, name):
+    """``M`` as a finite square 2-D float array (:func:`as_matrix`), or a clear error.
+
+    Examples
+    --------
+    >>> as_square([[1, 2], [3, 4]], "A").shape
+    (2, 2)
+    """
+    arr = as_matrix(M, name)
+    if arr.shape[0] != arr.shape[1]:
+        raise FPDDimensionError(f"{name} must be square, got {arr.shape}")
+    return arr
+
+
+def _reject_bool(M, name):
+    """Booleans are not covariances: ``True`` would silently read as 1."""
+    try:
+        kind = M.dtype.kind if isinstance(M, np.ndarray) else np.asarray(M).dtype.kind
+    except Exception:  # ragged or exotic: the float conversion reports it
+        return
+    if kind == "b":
+        raise FPDArgumentError(f"{name} must be real numbers, got booleans ({M!r:.60})")
+
+
+def _covariance_form(M, name, n):
+    """A scalar ``s`` -> ``s I``, a 1-D array of ``n`` variances -> ``diag(v)``; other
+    arguments unchanged. A 1-D array of another length is an error naming its shape."""
+    try:
+        ndim = np.ndim(M)
+    except (TypeError, ValueError):  # ragged: as_matrix reports it
+        return M
+    if ndim == 0:
+        try:
+            s = float(M)
+        except (TypeError, ValueError):
+            return M  # as_matrix reports it
+        return s * np.eye(n)
+    if ndim == 1:
+        try:
+            v = np.array(M, dtype=float)
+        except (TypeError, ValueError):
+            return M
+        if v.shape != (n,):
+            raise FPDDimensionError(
+                f"{name} must be a scalar, ({n},) variances or a ({n}, {n}) matrix, got "
+                f"shape {v.shape}")
+        return np.diag(v)
+    return M
 
 
 def as_sparse_matrix(M, name, shape=None, *, symmetric=False):
@@ -215,6 +324,7 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
         coo = S.tocoo()
         C = S.diagonal() if np.array_equal(coo.row, coo.col) else S.toarray()
     check_real(C, name, "a variance, per-node variances or a matrix of real numbers")
+    _reject_bool(C, name)
     try:
         ndim = np.ndim(C)
     except (TypeError, ValueError):  # ragged: as_matrix reports it
@@ -228,6 +338,9 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
                                    f"{C!r}") from None
         if not (np.isfinite(v) and (v > 0 or (allow_zero and v == 0))):
             raise FPDValueError(f"{name} must be a {pos} variance, got {v}")
+        if v < np.finfo(float).tiny and not allow_zero:
+            raise FPDValueError(f"{name} is too close to singular: its inverse overflows "
+                                f"(variance {v:.3g})")
         return "diag", np.full(n, v)
     if ndim == 1:
         try:
@@ -242,13 +355,20 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
             k = int(np.flatnonzero(bad)[0])
             raise FPDValueError(f"{name} (per-node variances) must be finite and {pos}, got "
                                 f"{d[k]:.3g} at node {k}")
+        if not allow_zero:
+            _check_condition(float(d.max() / d.min()), name, "variances")
         return "diag", d
     return "dense", as_matrix(C, name, (n, n), symmetric=True, spd=spd)
 
 
 def check_real(M, name, expected):
     """Reject complex, string and date entries, which ``np.array(M, dtype=float)`` would
-    silently convert (dropping imaginary parts, parsing strings)."""
+    silently convert (dropping imaginary parts, parsing strings), and masked arrays with
+    masked entries, whose mask it would drop."""
+    if np.ma.isMaskedArray(M) and np.ma.getmaskarray(M).any():
+        raise FPDValueError(f"{name} has {int(np.ma.getmaskarray(M).sum())} masked entries, "
+                            f"which would be read as their hidden values; fill them "
+                            f"({name}.filled(value)) or pass a plain array")
     try:
         kind = M.dtype.kind if isinstance(M, np.ndarray) else np.asarray(M).dtype.kind
     except Exception:  # ragged or exotic: the float conversion reports it
@@ -298,20 +418,39 @@ def _symmetric(M, name):
         amax = abs(M).max()
         err, scale = _one_norm(diff / amax), _one_norm(M / amax)
     if err > _SYM_RTOL * max(scale, np.finfo(float).tiny):
-        raise FPDValueError(f"{name} must be symmetric, got max |{name} - {name}.T| = "
-                            f"{abs(diff).max():.3g}")
+        raise NotSymmetricError(f"{name} must be symmetric, got max |{name} - {name}.T| = "
+                                f"{abs(diff).max():.3g}")
     return symmetrize(M)
 
 
 def _cholesky(arr, name):
     """Lower Cholesky factor of the symmetric ``arr`` (LAPACK potrf, upper part untouched),
-    or a clear error when ``arr`` is not positive definite."""
+    or a clear error when ``arr`` is not positive definite or is numerically singular
+    (condition number above :data:`COND_LIMIT`, estimated by LAPACK pocon from the factor)."""
     c, info = scipy.linalg.lapack.dpotrf(arr, lower=1, clean=0)
     if info != 0:
         lam = np.linalg.eigvalsh(arr).min()
         raise FPDValueError(
             f"{name} must be positive definite, got smallest eigenvalue {lam:.3g}")
+    # rcond is scale invariant: estimate it on arr / s (whose 1-norm cannot overflow)
+    s = float(np.max(np.abs(np.diag(arr))))
+    with np.errstate(all="ignore"):
+        cs = np.tril(c) / np.sqrt(s)
+        anorm = _one_norm(arr / s)
+        rcond, info = scipy.linalg.lapack.dpocon(cs, anorm, uplo="L")
+    cond = float("inf") if info != 0 or not rcond > 0 else 1.0 / float(rcond)
+    _check_condition(cond, name, "matrix")
     return c
+
+
+def _check_condition(cond, name, what):
+    """Refuse a covariance whose condition number exceeds :data:`COND_LIMIT`."""
+    if not cond <= COND_LIMIT:
+        raise FPDValueError(
+            f"{name} is numerically singular: condition number {cond:.3g} (of the {what}) "
+            f"exceeds 1/eps = {COND_LIMIT:.2g}, beyond what double precision resolves, so its "
+            f"inverse is not determined; a covariance must be a proper (non-degenerate) "
+            f"Gaussian spread (e.g. inv(Q) of a singular weight Q is not one)")
 
 
 def symmetrize(M):
@@ -335,8 +474,21 @@ def spd_inverse(M, name, n=None):
     """Validate the SPD covariance ``M`` (n, n) and return ``(M, inv(M))``.
 
     Both are exactly symmetric; the inverse comes from a Cholesky factorisation,
-    which also proves positive definiteness.
+    which also proves positive definiteness. With ``n`` given, a scalar ``s`` means ``s I`` and
+    a 1-D array ``v`` of ``n`` variances means ``diag(v)``; a condition number above
+    :data:`COND_LIMIT` is refused (see :func:`as_matrix`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> S, S_inv = spd_inverse(0.5, "Sigma", 2)
+    >>> bool(np.allclose(S_inv, 2 * np.eye(2), rtol=1e-15, atol=0))
+    True
     """
+    if M is not None and n is not None:
+        check_real(M, name, "a 2-D array of real numbers")
+        _reject_bool(M, name)
+        M = _covariance_form(M, name, n)
     arr = as_matrix(M, name, None if n is None else (n, n), symmetric=True)
     inv, info = scipy.linalg.lapack.dpotrs(_cholesky(arr, name), np.eye(arr.shape[0]), lower=1)
     if info != 0 or not np.isfinite(inv).all():
@@ -399,6 +551,41 @@ def parse_system(args, nmore, func):
     Returns ``A, B, dt, more`` with ``A`` (n, n) and ``B`` (n, m) validated;
     ``dt`` is the system's time step (``True`` for bare matrices).
     """
+    A, B, dt, rest = split_system(args, func)
+    if len(rest) != nmore:
+        raise FPDArgumentError(
+            f"{func}() takes (sys, {nmore} matrices) or (A, B, {nmore} matrices); "
+            f"got {len(args)} positional arguments")
+    return A, B, dt, rest
+
+
+def split_system(args, func):
+    """Split ``(sys, *rest)`` or ``(A, B, *rest)`` as ``control.dlqr`` does.
+
+    Parameters
+    ----------
+    args : tuple
+        The positional arguments: a discrete-time ``control.StateSpace`` first, or the
+        matrices ``A`` and ``B``.
+    func : str
+        The function's name, used in messages.
+
+    Returns
+    -------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    dt : float or True
+        The system's time step (``True`` for bare matrices or an unspecified ``dt``).
+    rest : tuple
+        The remaining positional arguments, unvalidated.
+
+    Raises
+    ------
+    FPDArgumentError
+        No arguments, ``A`` without ``B``, a continuous-time or non-state-space system.
+    FPDDimensionError, FPDValueError
+        ``A`` or ``B`` of the wrong shape or with invalid values.
+    """
     import control
 
     if len(args) == 0:
@@ -420,13 +607,7 @@ def parse_system(args, nmore, func):
             raise FPDArgumentError(f"{func}() needs B after A")
         A, B, dt, rest = args[0], args[1], True, args[2:]
         names = ("A", "B")
-    if len(rest) != nmore:
-        raise FPDArgumentError(
-            f"{func}() takes (sys, {nmore} matrices) or (A, B, {nmore} matrices); "
-            f"got {len(args)} positional arguments")
-    A = as_matrix(A, names[0])
-    if A.shape[0] != A.shape[1]:
-        raise FPDDimensionError(f"{names[0]} must be square, got {A.shape}")
+    A = as_square(A, names[0])
     n = A.shape[0]
     try:
         Bshape = np.shape(B)
@@ -436,4 +617,311 @@ def parse_system(args, nmore, func):
         raise FPDDimensionError(f"{names[1]} must be ({n}, m), got a 1-D array of shape {Bshape};"
                                 f" use B.reshape(-1, 1) for one input")
     B = as_matrix(B, names[1], (n, None))
-    return A, B, dt, rest
+    dt = True if dt is None or dt is True else dt
+    return A, B, dt, tuple(rest)
+
+
+# ---------------------------------------------------------------------------------------------
+# Integers, time steps, indices, initial states, names, labels, keywords, memory
+
+
+def as_int(v, name, *, minimum=None, maximum=None):
+    """``v`` as a Python ``int`` (a Python or numpy integer; booleans and floats refused).
+
+    Parameters
+    ----------
+    v : int
+        The argument.
+    name : str
+        The argument's name, used in messages.
+    minimum, maximum : int, optional
+        Inclusive bounds.
+
+    Raises
+    ------
+    FPDArgumentError
+        Not an integer (``True``, ``2.0``, ``"3"`` included).
+    FPDValueError
+        Outside ``minimum .. maximum``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> as_int(np.int64(3), "steps", minimum=1)
+    3
+    """
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
+        raise FPDArgumentError(f"{name} must be an integer, got {v!r}")
+    v = int(v)
+    if minimum is not None and v < minimum:
+        raise FPDValueError(f"{name} must be >= {minimum}, got {v}")
+    if maximum is not None and v > maximum:
+        raise FPDValueError(f"{name} must be <= {maximum}, got {v}")
+    return v
+
+
+def as_dt(dt, name="dt", default=None):
+    """A discrete-time step: a positive finite number or ``True`` (discrete, unspecified).
+
+    ``None`` means ``default`` (and ``None`` there means ``True``). ``0``/``False``
+    (continuous time), negative, NaN or non-numbers are refused.
+
+    Examples
+    --------
+    >>> as_dt(None), as_dt(0.1), as_dt(None, default=2)
+    (True, 0.1, 2)
+    """
+    dt = default if dt is None else dt
+    if dt is None or dt is True:
+        return True
+    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, numbers.Real) \
+            or not np.isfinite(dt) or dt <= 0:
+        raise FPDArgumentError(
+            f"{name} must be a positive sampling time or True (discrete, unspecified), got "
+            f"{dt!r}; FPD controllers are discrete-time")
+    return dt
+
+
+def as_index_array(x, name, size, *, unique=True, allow_empty=False):
+    """``x`` as a 1-D ``int64`` array of indices in ``0 .. size-1``.
+
+    Parameters
+    ----------
+    x : int or sequence of int
+        The indices (a single integer is one index). Floats and booleans are refused.
+    name : str
+        The argument's name, used in messages.
+    size : int
+        Number of items indexed.
+    unique : bool
+        Refuse repeated indices.
+    allow_empty : bool
+        Accept an empty list.
+
+    Raises
+    ------
+    FPDArgumentError
+        Not integers, or not 1-D.
+    FPDValueError
+        Empty (unless allowed), out of range, repeated (with ``unique``).
+
+    Examples
+    --------
+    >>> as_index_array([3, 0], "sites", 5).tolist()
+    [3, 0]
+    """
+    try:
+        raw = np.asarray(x)
+    except (TypeError, ValueError):
+        raw = None
+    if raw is None or raw.dtype == object or raw.ndim > 1:
+        raise FPDArgumentError(f"{name} must be a 1-D sequence of integer indices, got {x!r}")
+    raw = raw.reshape(-1)
+    if raw.size == 0:
+        if allow_empty:
+            return np.zeros(0, dtype=np.int64)
+        raise FPDValueError(f"{name} must list at least one index, got none")
+    if raw.dtype == bool or not np.issubdtype(raw.dtype, np.integer):
+        raise FPDArgumentError(f"{name} must be integer indices, got {x!r}")
+    idx = raw.astype(np.int64)
+    bad = idx[(idx < 0) | (idx >= size)]
+    if bad.size:
+        raise FPDValueError(f"{name} must be in 0..{size - 1}, got {bad.tolist()[:10]}")
+    if unique:
+        uniq, counts = np.unique(idx, return_counts=True)
+        if np.any(counts > 1):
+            raise FPDValueError(f"{name} must be unique, got repeated "
+                                f"{uniq[counts > 1].tolist()[:10]}")
+    return idx
+
+
+def as_initial_state(x0, name, n, *, runs=None):
+    """An initial state: ``(n,)`` shared by every run, or ``(n, runs)`` one column per run.
+
+    The layout is that of a multi-trace ``control.TimeResponseData`` (``states[:, r, 0]``
+    is run ``r``'s initial state). A scalar is accepted for ``n = 1``.
+
+    Returns
+    -------
+    (n,) or (n, runs) ndarray
+
+    Raises
+    ------
+    FPDArgumentError
+        ``None``, a boolean, not real numbers.
+    FPDDimensionError
+        Not ``(n,)`` or ``(n, runs)``.
+    FPDValueError
+        NaN/Inf entries.
+
+    Examples
+    --------
+    >>> as_initial_state(0.5, "x0", 1).tolist()
+    [0.5]
+    >>> as_initial_state([[1, 2, 3], [4, 5, 6]], "x0", 2).shape
+    (2, 3)
+    """
+    if x0 is None or isinstance(x0, (bool, np.bool_)):
+        raise FPDArgumentError(f"{name} must be an array of real numbers, got {x0!r}")
+    arr = as_real_array(x0, name, "an array of real numbers")
+    if arr.ndim == 0 and n == 1:
+        arr = arr.reshape(1)
+    if arr.ndim not in (1, 2) or arr.shape[0] != n or (
+            runs is not None and arr.ndim == 2 and arr.shape[1] != runs):
+        expected = f"({n},) or ({n}, {'n_runs' if runs is None else runs})"
+        raise FPDDimensionError(f"{name} must be {expected}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    return arr
+
+
+def as_name(name, what="name"):
+    """A system name: ``None`` or a ``str``.
+
+    Examples
+    --------
+    >>> as_name("ctrl") == "ctrl" and as_name(None) is None
+    True
+    """
+    if name is not None and not isinstance(name, str):
+        raise FPDArgumentError(f"{what} must be None or a str, got {type(name).__name__} "
+                               f"{name!r}")
+    return name
+
+
+def as_labels(labels, name, count, default):
+    """Signal labels as python-control reads them: ``None`` (the default format), a format
+    string using ``{i}``, or a list of ``count`` strings.
+
+    Examples
+    --------
+    >>> as_labels("xd[{i}]", "xd_labels", 2, "x[{i}]")
+    ['xd[0]', 'xd[1]']
+    """
+    if labels is None:
+        labels = default
+    if isinstance(labels, str):
+        try:
+            return [labels.format(i=i) for i in range(count)]
+        except (KeyError, IndexError, ValueError) as exc:
+            raise FPDValueError(f"{name} must be a format string using {{i}} or a list of "
+                                f"{count} strings, got {labels!r} ({exc})") from None
+    if isinstance(labels, (list, tuple)) and all(isinstance(s, str) for s in labels):
+        if len(labels) != count:
+            raise FPDDimensionError(f"{name} must list {count} labels, got {len(labels)}")
+        return list(labels)
+    raise FPDArgumentError(f"{name} must be a format string or a list of {count} strings, "
+                           f"got {labels!r}")
+
+
+def as_signal_indices(arg, name, labels, length):
+    """Signal indices as python-control's ``control_indices``/``state_indices``.
+
+    ``None``: the first ``length`` signals; an int ``k``: the first ``k`` (or, negative, the
+    last ``-k``); a slice; or a list of integer offsets and signal names from ``labels``.
+
+    Returns
+    -------
+    list of int
+
+    Raises
+    ------
+    FPDArgumentError
+        Another kind of argument.
+    FPDValueError
+        An unknown signal name, an offset out of range, a repeated signal, no signal.
+
+    Examples
+    --------
+    >>> as_signal_indices(["u[1]", 0], "control_indices", ["u[0]", "u[1]"], 2)
+    [1, 0]
+    """
+    size = len(labels)
+    if arg is None:
+        arg = length
+    if isinstance(arg, (numbers.Integral)) and not isinstance(arg, (bool, np.bool_)):
+        idx = list(range(int(arg))) if arg > 0 else list(range(size))[int(arg):]
+        if arg > size:
+            raise FPDValueError(f"{name} = {arg} asks for more than the {size} signals "
+                                f"{labels}")
+    elif isinstance(arg, slice):
+        idx = list(range(size))[arg]
+    elif isinstance(arg, (list, tuple, np.ndarray)):
+        idx = []
+        for item in list(arg):
+            if isinstance(item, str):
+                if item not in labels:
+                    raise FPDValueError(f"{name}: no signal named {item!r} in {labels}")
+                idx.append(labels.index(item))
+            elif isinstance(item, numbers.Integral) and not isinstance(item, (bool, np.bool_)):
+                if not 0 <= item < size:
+                    raise FPDValueError(f"{name}: offset {item} is not in 0..{size - 1}")
+                idx.append(int(item))
+            else:
+                raise FPDArgumentError(f"{name} must list signal names or integer offsets, "
+                                       f"got {item!r}")
+    else:
+        raise FPDArgumentError(f"{name} must be None, an int, a slice or a list of signal "
+                               f"names or offsets, got {arg!r}")
+    if not idx:
+        raise FPDValueError(f"{name} selects no signal")
+    if len(set(idx)) != len(idx):
+        raise FPDValueError(f"{name} selects a signal twice: {idx}")
+    return idx
+
+
+def check_keywords(kwargs, func):
+    """Refuse unknown keyword arguments as python-control does (its ``TypeError``, here an
+    :class:`~fpd_control.FPDArgumentError`, which is one), naming them."""
+    if kwargs:
+        raise FPDArgumentError(f"{func}() got unrecognized keyword(s): "
+                               f"{', '.join(sorted(map(str, kwargs)))}")
+
+
+def nbytes_of(*shapes, itemsize=8):
+    """Bytes of float arrays of the given shapes (exact integer arithmetic, no overflow)."""
+    total = 0
+    for shape in shapes:
+        count = 1
+        for s in shape:
+            count *= int(s)
+        total += count
+    return total * itemsize
+
+
+def check_memory(nbytes, what, memory_limit=None):
+    """Refuse a request whose memory estimate ``nbytes`` exceeds the budget.
+
+    Parameters
+    ----------
+    nbytes : int
+        Estimated memory of the request.
+    what : str
+        What is being allocated, for the message (e.g. ``"simulate(steps=1000, n_runs=10)"``).
+    memory_limit : int, optional
+        Budget in bytes; default :data:`DEFAULT_MEMORY_LIMIT` (4 GiB).
+
+    Raises
+    ------
+    SizeLimitError
+        Over budget; the message gives the estimate and the budget.
+    FPDArgumentError
+        ``memory_limit`` is not a positive integer.
+
+    Examples
+    --------
+    >>> import fpd_control as fpd
+    >>> try:
+    ...     check_memory(nbytes_of((10**6, 10**6)), "a dense 10^6 x 10^6 matrix")
+    ... except fpd.SizeLimitError as exc:
+    ...     print(exc.nbytes, "bytes" in str(exc), isinstance(exc, MemoryError))
+    8000000000000 True True
+    """
+    limit = DEFAULT_MEMORY_LIMIT if memory_limit is None else as_int(
+        memory_limit, "memory_limit", minimum=1)
+    if nbytes > limit:
+        raise SizeLimitError(
+            f"{what} needs about {float(nbytes):.2g} bytes ({nbytes / 2**30:.2g} GiB), more "
+            f"than the memory budget of {limit / 2**30:.3g} GiB; reduce the size or raise "
+            f"memory_limit (bytes)", nbytes=int(nbytes), limit=int(limit))
+    return int(nbytes)

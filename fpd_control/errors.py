@@ -12,6 +12,18 @@ Every exception derives from :class:`FPDError` and from the python-control
   eigenvalue; the message names it.
 - ``DesignError`` (also ``ValueError``): the Riccati solver failed for another reason.
 
+Where python-control reports a mistake with a class other than the one above, the error is an
+instance of both, so that code written for python-control catches it:
+
+- ``NotSymmetricError`` (an ``FPDValueError`` and an ``FPDArgumentError``): a matrix that must
+  be symmetric is not (python-control's ``dare`` raises ``ControlArgument`` for this).
+- ``GainShapeError`` (an ``FPDDimensionError`` and an ``FPDArgumentError``): a gain or an
+  ``integral_action`` matrix of the wrong size (python-control raises ``ControlArgument``).
+- ``FPDFileError`` (an ``FPDValueError`` and an ``OSError``): a design file that cannot be
+  written or read.
+- ``SizeLimitError`` (an ``FPDValueError`` and a ``MemoryError``): a request whose memory would
+  exceed the stated budget; the message gives the estimate and the budget.
+
 :class:`ConvergenceWarning` is issued when the distributed message passing stops
 before its tolerance is met.
 """
@@ -25,6 +37,10 @@ __all__ = [
     "FPDValueError",
     "NotStabilizableError",
     "DesignError",
+    "NotSymmetricError",
+    "GainShapeError",
+    "FPDFileError",
+    "SizeLimitError",
     "ConvergenceWarning",
 ]
 
@@ -61,6 +77,44 @@ class NotStabilizableError(FPDValueError):
 
 class DesignError(FPDError, ValueError):
     """The Riccati equation of a design could not be solved."""
+
+
+class NotSymmetricError(FPDValueError, FPDArgumentError):
+    """A matrix that must be symmetric is not.
+
+    A ``ValueError`` (as every invalid value here) and a ``control.ControlArgument`` (as
+    python-control's ``dare``/``dlqr`` report a non-symmetric weight).
+    """
+
+
+class GainShapeError(FPDDimensionError, FPDArgumentError):
+    """A gain or ``integral_action`` matrix of the wrong size.
+
+    A ``control.ControlDimension`` (as every wrong shape here) and a
+    ``control.ControlArgument`` (as python-control's ``dlqr`` and
+    ``create_statefbk_iosystem`` report these sizes).
+    """
+
+
+class FPDFileError(FPDValueError, OSError):
+    """A design file cannot be written, or is not a readable, consistent design file."""
+
+
+class SizeLimitError(FPDValueError, MemoryError):
+    """The memory a request needs exceeds its stated budget (``memory_limit``).
+
+    Attributes
+    ----------
+    nbytes : int
+        The estimated memory, in bytes.
+    limit : int
+        The budget, in bytes.
+    """
+
+    def __init__(self, message, nbytes=None, limit=None):
+        super().__init__(message)
+        self.nbytes = nbytes
+        self.limit = limit
 
 
 class ConvergenceWarning(UserWarning):

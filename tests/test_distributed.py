@@ -461,7 +461,7 @@ def test_fit_batched_equals_dare_on_a_lattice():
     (dict(own=[0, 1], B=np.ones(2), Gamma=1.0), fpd.FPDDimensionError, "reshape"),
     (dict(own=[0, 1], B=np.ones((2, 1)), Gamma=-1.0), fpd.FPDValueError,
      "Gamma must be positive definite"),
-    (dict(own=[0, 1], B=np.ones((2, 2)), Gamma=1.0), fpd.FPDDimensionError,
+    (dict(own=[0, 1], B=np.ones((2, 2)), Gamma=np.eye(3)), fpd.FPDDimensionError,
      r"Gamma must be \(2, 2\)"),
     (dict(own=[0, 1], B=[[np.nan], [1]], Gamma=1.0), fpd.FPDValueError, "B must be finite"),
     (dict(own=[0, 1], B=np.ones((2, 1)), Gamma=1.0, external=[1, 2]), fpd.FPDValueError,

@@ -83,7 +83,10 @@ def test_raised_errors_are_catchable_as_python_control_errors():
     ("Sigma", np.eye(2)[None], r"Sigma must be a 2-D array, got 3-D"),
     ("Sigma", np.zeros((0, 0)), r"Sigma must be \(2, 2\), got \(0, 0\)"),
     ("Gamma", np.eye(2), r"Gamma must be \(1, 1\), got \(2, 2\)"),
-    ("Gamma", np.ones(3), r"Gamma must be a 2-D array, got 1-D"),
+    ("Gamma", np.ones(3), r"Gamma must be a scalar, \(1,\) variances or a \(1, 1\) matrix, "
+     r"got shape \(3,\)"),
+    ("Sigma", np.ones(3), r"Sigma must be a scalar, \(2,\) variances or a \(2, 2\) matrix, "
+     r"got shape \(3,\)"),
 ])
 def test_covariance_shapes(name, design, slot, value, match):
     args = dict(A=A2, B=B2, S=S2, G=G1)
@@ -114,14 +117,21 @@ def test_call_forms():
         fpd.dfpd()
     with pytest.raises(fpd.FPDArgumentError, match=r"dfpd\(\) needs B after A"):
         fpd.dfpd(A2)
-    with pytest.raises(fpd.FPDArgumentError, match=r"dfpd\(\) takes .*got 3 positional"):
+    with pytest.raises(fpd.FPDArgumentError, match=r"dfpd\(\) needs Sigma and Gamma.*missing "
+                       r"Gamma"):
         fpd.dfpd(A2, B2, S2)
-    with pytest.raises(fpd.FPDArgumentError, match=r"got 5 positional"):
+    with pytest.raises(fpd.FPDArgumentError, match=r"got 5 positional.*no cross weight N.*"
+                       r"ideal_from_lqr"):
         fpd.dfpd(A2, B2, S2, G1, G1)
     sys = control.ss(A2, B2, np.eye(2), 0, True)
-    with pytest.raises(fpd.FPDArgumentError, match=r"takes \(sys, 2 matrices\)"):
+    with pytest.raises(fpd.FPDArgumentError, match=r"missing Gamma"):
         fpd.dfpd(sys, S2)
-    with pytest.raises(fpd.FPDArgumentError, match="B must not be given with a system"):
+    with pytest.raises(fpd.FPDArgumentError, match=r"missing Sigma and Gamma"):
+        fpd.dfpd(sys)
+    with pytest.raises(fpd.FPDArgumentError, match=r"Sigma both positionally and by keyword"):
+        fpd.dfpd(sys, S2, Sigma=S2)
+    with pytest.raises(fpd.FPDArgumentError, match="three matrices: with a system sys, B is "
+                       "sys.B"):
         fpd.fpd_design(sys, B2, Sigma=S2, Gamma=G1)
     with pytest.raises(fpd.FPDArgumentError, match=r"fpd_design\(\) needs Sigma and Gamma"):
         fpd.fpd_design(A2, B2, Sigma=S2)
@@ -343,8 +353,33 @@ def test_integer_and_bool_input():
     K0, _, _ = fpd.dfpd(A.astype(float), B.astype(float), np.eye(2), [[1.0]])
     K, _, _ = fpd.dfpd(A, B, np.eye(2, dtype=int), [[1]])
     assert np.array_equal(K, K0)
-    K, _, _ = fpd.dfpd(A, B.astype(bool), np.eye(2, dtype=bool), [[True]])
+    K, _, _ = fpd.dfpd(A, B.astype(bool), np.eye(2), [[1.0]])   # a 0/1 actuator pattern
     assert np.array_equal(K, K0)
+
+
+@pytest.mark.parametrize("slot, value", [
+    ("Sigma", np.eye(2, dtype=bool)), ("Gamma", [[True]]), ("Gamma", True),
+    ("Sigma", [True, True]), ("noise_cov", np.eye(2, dtype=bool)),
+])
+def test_booleans_are_not_covariances(slot, value):
+    """L2: booleans were accepted as Sigma/Gamma (True read as 1)."""
+    kw = dict(Sigma=S2, Gamma=G1)
+    kw[slot] = value
+    with pytest.raises(fpd.FPDArgumentError, match=f"{slot} must be real numbers, got "
+                       "booleans"):
+        fpd.fpd_design(A2, B2, **kw)
+
+
+def test_masked_arrays_are_not_silently_unmasked():
+    """L2: a masked array's mask was dropped (the hidden value used)."""
+    S = np.ma.masked_array(S2, mask=[[False, True], [True, False]])
+    for call in (lambda: fpd.dfpd(A2, B2, S, G1),
+                 lambda: fpd.dfpd(np.ma.masked_array(A2, mask=A2 > 1), B2, S2, G1),
+                 lambda: fpd.kl_rate(A2, B2, [[0.5, 0.1]], G1, Sigma=S, Gamma=G1)):
+        with pytest.raises(fpd.FPDValueError, match=r"masked entries.*filled"):
+            call()
+    unmasked = np.ma.masked_array(S2, mask=False)       # nothing hidden: accepted
+    assert np.array_equal(fpd.dfpd(A2, B2, unmasked, G1)[0], fpd.dfpd(A2, B2, S2, G1)[0])
 
 
 def test_scalars_for_one_state():
