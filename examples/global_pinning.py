@@ -61,7 +61,7 @@ def main(argv=None):
     x0 = np.full(L_NODES, X0)
     res = fpd.simulate(clsys, x0, args.steps, n_runs=args.runs, rng=args.seed)
     # The mean state E[x_t] = (A - B K)^t x0: the same loop with the noise switched off.
-    zero = (np.zeros((1, L_NODES, args.steps)), np.zeros((1, len(PINS), args.steps)))
+    zero = (np.zeros((L_NODES, args.steps + 1)), np.zeros((len(PINS), args.steps + 1)))
     mean = fpd.simulate(clsys, x0, args.steps, noise=zero)
     settle = mean.settling_step(0.02)
     print(f"settling step of the mean state (max |E x_t| <= 2 % of x0 = {0.02 * X0:g}): "
@@ -85,13 +85,14 @@ def save_figure(res, mean, out):
     os.makedirs(out, exist_ok=True)
     fig, (ax_x, ax_u) = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
     for i in range(res.nstates):
-        line, = ax_x.plot(res.t, res.states[0, i], marker=".", label=f"node {i + 1}")
-        ax_x.plot(mean.t, mean.states[0, i], color=line.get_color(), ls=":", lw=1)
+        line, = ax_x.plot(res.time, res.states[i, 0], marker=".", label=f"node {i + 1}")
+        ax_x.plot(mean.time, mean.states[i, 0], color=line.get_color(), ls=":", lw=1)
     ax_x.set(title="(a) states, global FPD (run 0; dotted: mean)", xlabel="time step t",
              ylabel=r"$x_t = z_t - z^*$")
     ax_x.legend(fontsize="small")
     for j, node in enumerate(PINS):
-        ax_u.step(res.t[:-1], res.inputs[0, j], where="post", label=f"pin at node {node + 1}")
+        ax_u.step(res.time, res.outputs[f"u[{j}]"][0], where="post",
+                  label=f"pin at node {node + 1}")
     ax_u.set(title="(b) control efforts (run 0)", xlabel="time step t", ylabel=r"$u_t$")
     ax_u.legend(fontsize="small")
     for ax in (ax_x, ax_u):

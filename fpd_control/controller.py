@@ -3,25 +3,41 @@
 The fully probabilistic design (:func:`~fpd_control.fpd_design`) of the plant
 ``x' = A x + B u + w`` is the Gaussian randomised controller
 
-``c*(u | x) = N(-K x + k0, controller_cov)``        (``shared/design/math.md`` §2).
+``c*(u | x) = N(-K x + k0, controller_cov)``.
 
-:class:`FPDController` writes it as a static (memoryless) ``control.StateSpace``
-whose inputs are the plant states followed by standard-normal noise inputs ``v``:
+:class:`FPDController` writes it as a ``control.StateSpace`` whose inputs are the plant
+states followed by standard-normal noise inputs ``v``:
 
 ``u = -K x + k0 + L v``,   ``v ~ N(0, I_m)``,   ``L L' = controller_cov``,
 
 so it can be connected, interconnected and simulated with python-control like any other
 system, and it also evaluates the controller pdf (:meth:`FPDController.mean`,
-:meth:`FPDController.sample`, :meth:`FPDController.logpdf`).
+:meth:`FPDController.draw`, :meth:`FPDController.logpdf`).
+:func:`create_fpd_iosystem` builds it with :func:`control.create_statefbk_iosystem`'s
+conventions (reference inputs ``xd``, ``ud``, signals named after the plant's, an
+estimator, integral action) together with the closed loop.
 """
+
+import warnings
 
 import control
 import numpy as np
 import scipy.linalg
 
-from ._validation import as_rng
+from ._validation import (
+    as_dt,
+    as_labels,
+    as_matrix,
+    as_name,
+    as_rng,
+    as_signal_indices,
+    as_vector,
+    check_keywords,
+    check_option,
+    split_system,
+)
 from .design import FPDDesign, fpd_design
-from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
+from .errors import FPDArgumentError, FPDDimensionError, FPDValueError, GainShapeError
 
 __all__ = ["FPDController", "fpd_controller", "create_fpd_iosystem", "OFFSET_INPUT"]
 
@@ -51,23 +67,8 @@ def as_points(x, name, size):
     return arr
 
 
-def _resolve_dt(dt, default):
-    """Discrete time step: ``dt`` if given, else ``default``; ``None`` means ``True``."""
-    dt = default if dt is None else dt
-    if dt is None:
-        return True
-    if dt is True:
-        return True
-    if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(dt) or dt <= 0:
-        raise FPDArgumentError(
-            f"dt must be a positive sampling time or True (discrete, unspecified), got {dt!r}; "
-            f"the FPD controller is discrete-time")
-    return dt
-
-
 class FPDController(control.StateSpace):
-    """The optimal randomised FPD state feedback as a static ``control.StateSpace``.
+    """The optimal randomised FPD state feedback as a ``control.StateSpace``.
 
     ``u = -K x + k0 + L v`` with ``v ~ N(0, I_m)`` and ``L L' = controller_cov``: a
     sample of the optimal controller pdf ``c*(u | x) = N(-K x + k0, controller_cov)``.
@@ -85,56 +86,77 @@ class FPDController(control.StateSpace):
         Whether to add a last input ``'one'``, to be held at 1, whose column of ``D`` is
         ``k0``. Default: exactly when ``k0 != 0``. ``False`` with ``k0 != 0`` is an error,
         because a linear system without it cannot represent the offset.
+    reference : bool, optional
+        Add python-control's trajectory-generation inputs: the controller becomes
+        ``u = ud - K (x - xd) + k0 + L v`` with inputs ``xd`` (desired state) and ``ud``
+        (desired input) in front, as :func:`control.create_statefbk_iosystem`'s.
+    inputs : list of str or str, optional
+        Labels of the python-control part of the inputs: ``[xd, ud]`` (with ``reference``)
+        then the measured state (default ``xd[i]``, ``ud[j]``, ``x[i]``; a format string uses
+        ``{i}``). The noise inputs are always ``v[j]`` and the offset input ``'one'``.
+    outputs : list of str or str, optional
+        Labels of the outputs (default ``u[j]``).
+    states : list of str or str, optional
+        Labels of the integrator states (default ``z[k]``; only with integral action).
 
     Attributes
     ----------
-    design : FPDDesign
-        The design the controller implements.
+    design : FPDDesign or None
+        The design the controller implements (``None`` when built by :meth:`from_gain`).
     gain : (m, n) ndarray
-        Mean gain ``K`` (``E[u | x] = -K x + k0``; the paper's ``C = -K``).
+        Mean gain ``K`` (``E[u | x] = -K x + k0``; the paper's ``C = -K``); with integral
+        action its last ``k`` columns act on the integrator states.
     offset : (m,) ndarray
         Feedforward offset ``k0`` (zero for regulation).
     cov : (m, m) ndarray
         Controller covariance ``controller_cov = inv(inv(Gamma) + B' S B)``.
     noise_gain : (m, m) ndarray
         Lower Cholesky factor ``L`` of ``cov``.
+    integral_action : (k, n - k) ndarray
+        The integrated combinations of the measured state (``k = 0``: none).
     offset_input : bool
         True when the system has the constant input ``'one'``.
+    reference : bool
+        True when the system has the reference inputs ``xd``, ``ud``.
     nstates_plant : int
-        Number of plant states ``n`` (the controller itself has no states).
+        Number of states ``n`` of the design (the measured plant states and the integrator
+        states); ``mean``, ``draw`` and ``logpdf`` take states of this size.
 
-    The ``control.StateSpace`` part has no states, inputs ``x[0..n-1]`` then
-    ``v[0..m-1]`` (then ``'one'`` if ``offset_input``), outputs ``u[0..m-1]`` and
-    ``D = [-K, L]`` (``[-K, L, k0]`` with the offset input).
+    Without integral action the ``control.StateSpace`` part has no states, inputs
+    ``x[0..n-1]`` then ``v[0..m-1]`` (then ``'one'`` if ``offset_input``), outputs
+    ``u[0..m-1]`` and ``D = [-K, L]`` (``[-K, L, k0]`` with the offset input). With integral
+    action ``C`` (``k`` rows) it has the states ``z`` of the discrete integrators
+    ``z_{t+1} = z_t + C (x_t - xd_t)`` (python-control's) and ``u = ud - Kp (x - xd) -
+    Ki z + k0 + L v`` with ``K = [Kp, Ki]``.
 
     Raises
     ------
     FPDArgumentError
-        ``design`` is not an :class:`FPDDesign`, is a finite-horizon design, ``dt`` is not
-        a positive sampling time or ``True``, or ``offset_input=False`` with ``k0 != 0``.
+        ``design`` is not an :class:`FPDDesign` (for instance four matrices: use
+        :func:`fpd_controller` or ``control.ss``), is a finite-horizon design, ``dt`` is not
+        a positive sampling time or ``True``, ``name`` not a string, or
+        ``offset_input=False`` with ``k0 != 0``.
 
     Notes
     -----
     Paper eq (21) writes the optimal controller as ``u = C x + eps`` with
     ``eps ~ N(0, Gamma)``; the exact optimum has covariance ``controller_cov`` (strictly
-    smaller than ``Gamma``), which is what this class samples (``math.md`` §2).
+    smaller than ``Gamma``), which is what this class samples.
 
     The offset is never dropped: with ``k0 != 0`` the system carries the constant input
     ``'one'``, and ``control.forced_response`` needs that input row set to 1 (a row of
     the wrong length is an error, not a silent omission). :func:`~fpd_control.simulate`
     holds it at 1 itself.
 
-    The static system composes with python-control: ``control.forced_response``,
+    The system composes with python-control: ``control.forced_response``,
     ``control.interconnect`` (signals by name: ``x[i]``, ``v[j]``, ``u[j]``) and
     ``control.feedback(ctrl, plant, sign=1)`` with ``plant = ss(A, B, [I; 0], 0)``, which
     leaves ``v`` as the closed loop's external input and has dynamics ``A - B K``
     (``sign=1`` because ``-K`` is already inside ``D``). Operations that build new systems
     (``feedback``, ``series``, ``ctrl * sys``, indexing) return plain
-    ``control.StateSpace`` objects; ``FPDController(A, B, C, D[, dt])`` and
-    ``FPDController(plain_statespace)`` do the same, so python-control code that rebuilds
-    a system through its type keeps working. :meth:`sample` replaces
-    ``StateSpace.sample`` (continuous-to-discrete conversion), which does not apply to a
-    discrete-time system (``control.sample_system`` rejects one before calling it).
+    ``control.StateSpace`` objects. ``sample`` is python-control's
+    ``StateSpace.sample`` (continuous-to-discrete conversion, which refuses a discrete
+    system); random controls are drawn with :meth:`draw`.
 
     Examples
     --------
@@ -150,30 +172,86 @@ class FPDController(control.StateSpace):
     True
     """
 
-    def __new__(cls, *args, **kwargs):
-        # python-control compatibility: FPDController(A, B, C, D[, dt]) or
-        # FPDController(plain StateSpace) is a generic system, not an FPD controller.
-        if args and not isinstance(args[0], (FPDDesign, FPDController)) and (
-                len(args) in (4, 5) or isinstance(args[0], control.StateSpace)):
-            return control.StateSpace(*args, **kwargs)
-        return super().__new__(cls)
-
-    def __init__(self, design, dt=None, name=None, *, offset_input=None):
+    def __init__(self, design, *args, dt=None, name=None, offset_input=None, reference=False,
+                 inputs=None, outputs=None, states=None):
         if isinstance(design, FPDController):  # copy constructor
             if offset_input is None:
                 offset_input = design.offset_input
-            dt = design.dt if dt is None else dt
+            dt = design.dt if dt is None and not args else dt
             design = design.design
         if not isinstance(design, FPDDesign):
+            hint = (" FPDController(A, B, C, D) is not a generic state-space constructor: "
+                    "build the controller with fpd.fpd_controller(sys, Sigma, Gamma) (or "
+                    "FPDController(fpd.fpd_design(...))), and a plain system with "
+                    "control.ss(A, B, C, D)") if args or isinstance(
+                        design, (np.ndarray, list, control.StateSpace)) else ""
             raise FPDArgumentError(
-                f"design must be an FPDDesign (from fpd_design), got {type(design).__name__}")
+                f"design must be an FPDDesign (from fpd_design), got "
+                f"{type(design).__name__}.{hint}")
+        if len(args) > 2:
+            raise FPDArgumentError(
+                f"FPDController(design, dt=None, name=None) takes at most 3 positional "
+                f"arguments, got {1 + len(args)}; for a controller from matrices use "
+                f"fpd.fpd_controller(sys, Sigma, Gamma)")
+        if args:
+            dt = args[0] if dt is None else dt
+            name = args[1] if len(args) > 1 and name is None else name
         if not design.stationary:
             raise FPDArgumentError(
                 f"design must be a stationary design (horizon=None); got a finite-horizon "
                 f"design (horizon={design.horizon}) whose gains vary with time, which a "
                 f"time-invariant FPDController cannot represent")
-        K, k0, G = design.K, design.k0, design.controller_cov
+        self._build(design.K, design.k0, design.controller_cov, design.integral_action,
+                    as_dt(dt, default=design.dt), name, offset_input, reference, inputs,
+                    outputs, states)
+        self.design = design
+
+    @classmethod
+    def from_gain(cls, gain, controller_cov, *, offset=None, integral_action=None, dt=True,
+                  name=None, offset_input=None, reference=False, inputs=None, outputs=None,
+                  states=None):
+        """A randomised state feedback ``u = -K x + k0 + L v`` from its gain and covariance.
+
+        For gains that do not come from :func:`~fpd_control.fpd_design` (e.g. the message
+        passing of :class:`~fpd_control.DistributedFPD`, or a hand-tuned one); ``design`` is
+        then ``None``. Arguments as for the constructor.
+
+        Parameters
+        ----------
+        gain : (m, n) array_like
+            Mean gain ``K`` (with integral action, ``n`` counts the integrator states).
+        controller_cov : (m, m) array_like
+            Covariance of the controls given the state (SPD).
+        offset : (m,) array_like, optional
+            ``k0``; default 0.
+        integral_action : (k, n - k) array_like, optional
+            The integrated combinations of the measured state.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> c = fpd.FPDController.from_gain([[0.5, 0.1]], [[0.2]])
+        >>> c.design is None and c.input_labels == ['x[0]', 'x[1]', 'v[0]']
+        True
+        """
+        self = cls.__new__(cls)
+        K = as_matrix(gain, "gain")
         m, n = K.shape
+        cov = as_matrix(controller_cov, "controller_cov", (m, m), spd=True)
+        k0 = as_vector(offset, "offset", m)
+        C_int = _integral_matrix(integral_action, ntotal=n)
+        self._build(K, k0, cov, C_int, as_dt(dt), name, offset_input, reference, inputs,
+                    outputs, states)
+        self.design = None
+        return self
+
+    def _build(self, K, k0, cov, C_int, dt, name, offset_input, reference, inputs, outputs,
+               states):
+        """Assemble the state-space realisation (see the class docstring)."""
+        m, n = K.shape
+        ni = C_int.shape[0]
+        n0 = n - ni                                    # measured (plant) states
         has_offset = bool(np.any(k0 != 0))
         if offset_input is None:
             offset_input = has_offset
@@ -185,24 +263,41 @@ class FPDController(control.StateSpace):
                 "offset_input=False is impossible with a non-zero offset k0 "
                 f"(max |k0| = {np.max(np.abs(k0)):.3g}): a linear system cannot represent it "
                 "without the constant input")
-        dt = _resolve_dt(dt, design.dt)
-        # L L' = controller_cov (lower Cholesky; controller_cov is SPD by construction)
-        L = np.linalg.cholesky(G)
-        # u = -K x + L v (+ k0 * 1)
-        D = np.hstack([-K, L] + ([k0.reshape(m, 1)] if offset_input else []))
-        inputs = [f"x[{i}]" for i in range(n)] + [f"v[{j}]" for j in range(m)]
-        if offset_input:
-            inputs.append(OFFSET_INPUT)
-        super().__init__(np.zeros((0, 0)), np.zeros((0, D.shape[1])), np.zeros((m, 0)), D,
-                         dt, inputs=inputs, outputs=[f"u[{j}]" for j in range(m)],
-                         name=name)
-        self.design = design
-        self.gain = design.K
-        self.offset = design.k0
-        self.cov = design.controller_cov
-        L.flags.writeable = False
-        self.noise_gain = L
+        if not isinstance(reference, (bool, np.bool_)):
+            raise FPDArgumentError(f"reference must be True or False, got {reference!r}")
+        name = as_name(name)
+        # L L' = controller_cov (lower Cholesky; SPD by construction or validation)
+        L = np.linalg.cholesky(cov)
+        Kp, Ki = K[:, :n0], K[:, n0:]
+        # u = ud - Kp (x - xd) - Ki z + L v (+ k0 * 1); z' = z + C (x - xd)
+        ref_cols = [Kp, np.eye(m)] if reference else []
+        D = np.hstack(ref_cols + [-Kp, L] + ([k0.reshape(m, 1)] if offset_input else []))
+        nin = D.shape[1]
+        Bz = np.zeros((ni, nin))
+        off = n0 + m if reference else 0
+        if reference:
+            Bz[:, :n0] = -C_int
+        Bz[:, off:off + n0] = C_int
+        if inputs is None:
+            labels = ([f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)]
+                      if reference else []) + [f"x[{i}]" for i in range(n0)]
+        else:
+            labels = as_labels(inputs, "inputs", n0 + (n0 + m if reference else 0), None)
+        labels = labels + [f"v[{j}]" for j in range(m)] + (
+            [OFFSET_INPUT] if offset_input else [])
+        out_labels = as_labels(outputs, "outputs", m, "u[{i}]")
+        st_labels = as_labels(states, "states", ni, "z[{i}]") if ni else None
+        if len(set(labels)) != len(labels):
+            raise FPDValueError(f"the controller's input labels repeat: {labels}")
+        super().__init__(np.eye(ni), Bz, -Ki, D, dt, inputs=labels, outputs=out_labels,
+                         states=st_labels if ni else 0, name=name)
+        self.gain = _readonly(K)
+        self.offset = _readonly(k0)
+        self.cov = _readonly(cov)
+        self.noise_gain = _readonly(L)
+        self.integral_action = _readonly(C_int)
         self.offset_input = bool(offset_input)
+        self.reference = bool(reference)
         self.nstates_plant = n
 
     # -- the controller pdf -----------------------------------------------------------------
@@ -213,7 +308,8 @@ class FPDController(control.StateSpace):
         Parameters
         ----------
         x : (n,) or (..., n) array_like
-            Plant state(s); leading axes are a batch.
+            State(s) of the design (plant states, then integrator states if any); leading
+            axes are a batch.
 
         Returns
         -------
@@ -235,13 +331,13 @@ class FPDController(control.StateSpace):
         x = as_points(x, "x", self.nstates_plant)
         return x @ (-self.gain.T) + self.offset
 
-    def sample(self, x, rng=None):
+    def draw(self, x, rng=None):
         """Draw ``u ~ N(-K x + k0, cov)`` for each state in ``x``.
 
         Parameters
         ----------
         x : (n,) or (..., n) array_like
-            Plant state(s); one independent sample per state.
+            State(s); one independent draw per state.
         rng : None, int or numpy.random.Generator, optional
             Random source (``numpy.random.default_rng(rng)``; never the global RNG).
 
@@ -262,7 +358,7 @@ class FPDController(control.StateSpace):
         >>> import numpy as np
         >>> import fpd_control as fpd
         >>> ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
-        >>> u = ctrl.sample(np.zeros((20000, 1)), rng=0)
+        >>> u = ctrl.draw(np.zeros((20000, 1)), rng=0)
         >>> bool(abs(u.var() - ctrl.cov[0, 0]) < 0.05 * ctrl.cov[0, 0])
         True
         """
@@ -270,6 +366,19 @@ class FPDController(control.StateSpace):
         mu = self.mean(x)
         z = rng.standard_normal(mu.shape)
         return mu + z @ self.noise_gain.T
+
+    def sample(self, Ts, *args, **kwargs):
+        """python-control's :meth:`control.StateSpace.sample` (continuous to discrete).
+
+        Kept with its python-control meaning (the controller is discrete-time, so
+        python-control refuses it). Random controls are drawn with :meth:`draw`; a call in
+        the old form ``sample(x, rng=...)`` or with an array says so.
+        """
+        if "rng" in kwargs or np.ndim(Ts) > 0:
+            raise FPDArgumentError(
+                "FPDController.sample is python-control's StateSpace.sample (continuous-to-"
+                "discrete conversion); draw random controls with ctrl.draw(x, rng=None)")
+        return super().sample(Ts, *args, **kwargs)
 
     def logpdf(self, u, x):
         """Log density ``ln N(u; -K x + k0, cov)`` of the controller pdf.
@@ -334,6 +443,28 @@ class FPDController(control.StateSpace):
                 f"dt={self.dt!r}, offset_input={self.offset_input}, name={self.name!r})")
 
 
+def _readonly(x):
+    x = np.array(x, dtype=float)
+    x.flags.writeable = False
+    return x
+
+
+def _integral_matrix(integral_action, *, nmeasured=None, ntotal=None):
+    """``integral_action`` as a (k, nmeasured) matrix, ``nmeasured`` given or
+    ``ntotal - k`` (a gain's columns: the measured states, then the k integrators)."""
+    if integral_action is None or np.size(integral_action) == 0:
+        return np.zeros((0, ntotal if nmeasured is None else nmeasured))
+    C = as_matrix(np.atleast_2d(integral_action) if np.ndim(integral_action) == 1
+                  else integral_action, "integral_action")
+    k = C.shape[0]
+    expected = ntotal - k if nmeasured is None else nmeasured
+    if C.shape[1] != expected:
+        raise GainShapeError(f"integral_action must be (k, {expected}) (one row per "
+                             f"integrated combination of the {expected} measured states), got "
+                             f"{C.shape}")
+    return C
+
+
 def fpd_controller(*args, name=None, dt=None, **design_options):
     """Design the optimal randomised controller and return it as an :class:`FPDController`.
 
@@ -353,7 +484,8 @@ def fpd_controller(*args, name=None, dt=None, **design_options):
     dt : float or True, optional
         Sampling time; default the plant's.
     **design_options
-        ``noise_cov``, ``ideal_state``, ``ideal_input``, ``method``: passed to
+        ``Sigma``, ``Gamma``, ``noise_cov``, ``ideal_state``, ``ideal_input``,
+        ``ideal_gain``, ``integral_action``, ``method``: passed to
         :func:`~fpd_control.fpd_design` (``horizon`` is rejected: the controller is
         time-invariant).
 
@@ -364,7 +496,8 @@ def fpd_controller(*args, name=None, dt=None, **design_options):
     Raises
     ------
     FPDArgumentError, FPDDimensionError, FPDValueError, NotStabilizableError
-        As :func:`~fpd_control.fpd_design`; ``FPDArgumentError`` for a finite horizon.
+        As :func:`~fpd_control.fpd_design`; ``FPDArgumentError`` for a finite horizon, an
+        unknown keyword or a non-string ``name``.
 
     Examples
     --------
@@ -376,56 +509,129 @@ def fpd_controller(*args, name=None, dt=None, **design_options):
     >>> bool(np.allclose(ctrl.gain, K) and ctrl.isdtime())
     True
     """
+    name = as_name(name)
     return FPDController(fpd_design(*args, **design_options), dt=dt, name=name)
 
 
-def create_fpd_iosystem(*args, name=None, ctrl_name=None, **design_options):
-    """Create the randomised FPD controller and the closed loop it makes with the plant.
+_UNSUPPORTED = {  # create_statefbk_iosystem options with no FPD meaning here, and why
+    "feedfwd_gain": "the reference-gain pattern is not implemented; use xd/ud inputs",
+    "gainsched_indices": "gain scheduling is not implemented (one linear FPD design)",
+    "gainsched_method": "gain scheduling is not implemented (one linear FPD design)",
+    "ref_labels": "the reference-gain pattern is not implemented; use xd_labels/ud_labels",
+    "params": "the FPD controller is linear and has no parameters",
+}
 
-    Mirrors :func:`control.create_statefbk_iosystem`:
-    ``ctrl, clsys = create_fpd_iosystem(sys, Sigma, Gamma, **design_options)`` (or with
-    ``A, B`` in place of ``sys``).
+
+def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=None,
+                        integral_action=None, xd_labels=None, ud_labels=None,
+                        control_indices=None, state_indices=None, name=None, inputs=None,
+                        outputs=None, states=None, controller_type=None,
+                        feedfwd_pattern="trajgen", ctrl_name=None, **options):
+    """Create the randomised FPD controller and its closed loop with the plant.
+
+    Mirrors :func:`control.create_statefbk_iosystem` (trajectory-generation pattern)::
+
+        ctrl, clsys = create_fpd_iosystem(sys, Sigma, Gamma, **design_options)
+        ctrl, clsys = create_fpd_iosystem(sys, design)                # an FPDDesign
+        ctrl, clsys = create_fpd_iosystem(sys, gain=K, controller_cov=G)
+        ctrl, clsys = create_fpd_iosystem(A, B, Sigma, Gamma, **design_options)
+
+    The controller is ``u = ud - K (x - xd) + k0 + L v`` with ``L L' = controller_cov``
+    and ``v ~ N(0, I)``.
 
     Parameters
     ----------
     sys : control.StateSpace
-        Discrete-time plant ``x' = A x + B u + w`` (only ``A``, ``B`` and the state labels
-        are used: the controller feeds back the full state). Alternatively ``A, B``.
-    Sigma : (n, n) array_like
-        Covariance of the ideal state pdf (SPD).
-    Gamma : (m, m) array_like
-        Covariance of the ideal controller pdf (SPD).
-    name, ctrl_name : str, optional
-        Names of the closed-loop system and of the controller.
-    **design_options
-        Passed to :func:`~fpd_control.fpd_design` (``noise_cov``, ``ideal_state``,
-        ``ideal_input``, ``method``).
+        Discrete-time plant ``x' = A x + B u + w``. Without an ``estimator`` its outputs at
+        ``state_indices`` must be its states (``C = I``, ``D = 0`` there). Alternatively the
+        matrices ``A, B`` (then the plant has outputs ``x[i]`` and inputs ``u[j]``).
+    Sigma, Gamma : array_like
+        The ideal covariances, designed with :func:`~fpd_control.fpd_design`.
+    design : FPDDesign
+        A stationary design of ``sys`` instead.
+    gain : (m, n) array_like, optional
+        A gain instead of a design (with ``controller_cov``): any randomised linear state
+        feedback ``N(-K x, controller_cov)``.
+    controller_cov : (m, m) array_like, optional
+        Its covariance (required with ``gain``).
+    estimator : control.InputOutputSystem, optional
+        A system whose outputs (at ``state_indices``) are the state estimate the controller
+        uses, e.g. :func:`control.create_estimator_iosystem`'s; its inputs connect by name to
+        the plant's outputs and inputs. The closed loop then contains it. Needed when the
+        plant's outputs are not its states.
+    integral_action : (k, n) array_like, optional
+        Integrators ``z_{t+1} = z_t + C (x_t - xd_t)``, as in
+        :func:`control.create_statefbk_iosystem`; the design must have been made with the
+        same ``integral_action`` (``fpd_design(..., integral_action=C)``), or a ``gain``
+        must have ``n + k`` columns.
+    xd_labels, ud_labels : str or list of str, optional
+        Labels of the desired state and input (default ``'xd[{i}]'``, ``'ud[{i}]'``).
+    control_indices : int, slice or list of int or str, optional
+        The plant inputs the controller drives (default all); the others stay inputs of
+        the closed loop.
+    state_indices : int, slice or list of int or str, optional
+        The plant (or estimator) outputs that carry the state, in order (default the first
+        ``n``).
+    name : str, optional
+        Name of the controller (python-control's meaning); the closed loop is named
+        ``sys.name + '_' + name``.
+    inputs, outputs, states : list of str or str, optional
+        Labels of the controller's ``[xd, ud, measured state]`` inputs (default: ``xd``,
+        ``ud``, then the plant's or estimator's output labels, so ``control.interconnect``
+        connects by name), outputs (default: the plant's input labels) and integrator states.
+    controller_type : {None, 'linear'}, optional
+        Only the linear controller exists.
+    feedfwd_pattern : {'trajgen'}, optional
+        Only python-control's trajectory-generation pattern.
+    ctrl_name : str, optional
+        Deprecated alias of ``name``.
+    **options
+        ``noise_cov`` (the process-noise covariance carried by ``clsys``; default the
+        design's) and, with ``(Sigma, Gamma)``, the options of
+        :func:`~fpd_control.fpd_design`.
 
     Returns
     -------
     ctrl : FPDController
-        The randomised controller.
-    clsys : control.StateSpace
-        The closed loop, discrete with the plant's ``dt``; inputs ``w[0..n-1]`` (process
-        noise, added to the state), ``v[0..m-1]`` (standard-normal controller noise) and,
-        when ``k0 != 0``, ``'one'`` (hold at 1); outputs ``x[0..n-1]`` then
-        ``u[0..m-1]``. Its attribute ``clsys.noise_cov`` ((n, n) ndarray, the design's
-        ``noise_cov``) is the covariance ``w`` should have; :func:`~fpd_control.simulate`
-        uses it by default.
+        The controller, inputs ``[xd, ud, measured state, v, ('one')]``, outputs the plant's
+        control inputs.
+    clsys : control.StateSpace (or control.InterconnectedSystem with a nonlinear estimator)
+        The closed loop, discrete with the plant's ``dt``: inputs ``xd``, ``ud``,
+        ``w[0..n-1]`` (process noise, added to the plant state), ``v[0..m-1]``
+        (standard-normal controller noise), ``'one'`` when ``k0 != 0`` (hold at 1), then
+        the plant inputs the controller does not drive; outputs the plant's outputs then the
+        controls. Its attribute ``noise_cov`` (the design's, over the plant states) is the
+        covariance ``w`` should have; :func:`~fpd_control.simulate` uses it.
 
     Raises
     ------
-    FPDArgumentError, FPDDimensionError, FPDValueError, NotStabilizableError
-        As :func:`~fpd_control.fpd_design`.
+    FPDArgumentError
+        ``sys`` not a discrete ``control.StateSpace``; outputs not the full state without
+        an estimator; an estimator with too few outputs; a finite-horizon design; an
+        unsupported python-control option (the message says which and why); unknown
+        keywords; a non-string ``name`` (all ``control.ControlArgument`` s, as in
+        python-control).
+    GainShapeError
+        ``gain`` of the wrong size (a ``control.ControlArgument`` too).
+    FPDDimensionError, FPDValueError, NotStabilizableError
+        As :func:`~fpd_control.fpd_design`; bad labels or indices.
 
     Notes
     -----
-    With ``u = -K x + k0 + L v`` (math.md §2) the closed loop is
+    With ``u = ud - K (x - xd) + k0 + L v`` the closed loop without an estimator is
 
-    ``x' = (A - B K) x + w + B L v + B k0``,   ``u = -K x + L v + k0``,
+    ``x' = (A - B K) x + B K xd + B ud + w + B L v + B k0``,  ``[y; u] = [C x; u]``,
 
-    so ``control.forced_response(clsys, T, U)`` with ``U = [w; v]`` sampled as
-    ``w ~ N(0, noise_cov)``, ``v ~ N(0, I)`` is one run of the randomised loop.
+    so ``control.forced_response(clsys, T, U)`` with ``U`` holding ``xd``, ``ud``, sampled
+    ``w ~ N(0, noise_cov)``, ``v ~ N(0, I)`` (and 1 for ``'one'``) is one run of the
+    randomised loop. ``xd``, ``ud`` = 0 give the FPD regulator.
+
+    Supported python-control options: ``xd_labels``, ``ud_labels``, ``control_indices``,
+    ``state_indices``, ``estimator``, ``integral_action``, ``name``, ``inputs``,
+    ``outputs``, ``states``, ``controller_type='linear'``, ``feedfwd_pattern='trajgen'``.
+    Not supported (an error says so): ``feedfwd_gain``/``'refgain'``, gain scheduling
+    (a tuple gain, ``gainsched_indices``, ``gainsched_method``), ``ref_labels``,
+    ``controller_type='nonlinear'``/``'iosystem'``, ``params``.
 
     Examples
     --------
@@ -434,31 +640,186 @@ def create_fpd_iosystem(*args, name=None, ctrl_name=None, **design_options):
     >>> A = np.array([[1.1, 0.2], [0.0, 0.9]]); B = np.array([[0.0], [1.0]])
     >>> ctrl, clsys = fpd.create_fpd_iosystem(A, B, 0.1 * np.eye(2), [[0.5]])
     >>> clsys.input_labels
-    ['w[0]', 'w[1]', 'v[0]']
+    ['xd[0]', 'xd[1]', 'ud[0]', 'w[0]', 'w[1]', 'v[0]']
     >>> bool(np.allclose(clsys.A, A - B @ ctrl.gain) and clsys.noise_cov.shape == (2, 2))
     True
+    >>> plant = control.ss(A, B, np.eye(2), 0, dt=1)         # outputs y[0], y[1]
+    >>> ctrl, _ = fpd.create_fpd_iosystem(plant, 0.1, 0.5)
+    >>> loop = control.interconnect([plant, ctrl], inplist=ctrl.input_labels[:3] + ["v[0]"],
+    ...                             outlist=plant.output_labels)
+    >>> bool(np.allclose(np.sort(loop.poles()), np.sort(np.linalg.eigvals(A - B @ ctrl.gain))))
+    True
     """
-    design = fpd_design(*args, **design_options)
-    ctrl = FPDController(design, name=ctrl_name)
-    A, B, K, k0, L = design.A, design.B, design.K, design.k0, ctrl.noise_gain
-    n, m = B.shape
-    plant = args[0]
-    if isinstance(plant, control.StateSpace) and plant.nstates == n:
-        states = list(plant.state_labels)
+    noise_cov = options.pop("noise_cov", None)
+    for key in _UNSUPPORTED:
+        if key in options and options[key] is not None:
+            raise FPDArgumentError(f"create_fpd_iosystem does not support {key}: "
+                                   f"{_UNSUPPORTED[key]}")
+        options.pop(key, None)
+    if ctrl_name is not None:
+        warnings.warn("create_fpd_iosystem(ctrl_name=...) is deprecated: name names the "
+                      "controller, as in control.create_statefbk_iosystem", FutureWarning,
+                      stacklevel=2)
+        if name is None:
+            name = ctrl_name
+    name = as_name(name)
+    if controller_type not in (None, "linear"):
+        raise FPDArgumentError(f"controller_type must be None or 'linear' (the FPD controller "
+                               f"is linear), got {controller_type!r}")
+    check_option(feedfwd_pattern, "feedfwd_pattern", ("trajgen",))
+
+    plant, args = _plant(sys, args)
+    n0, m_all = plant.nstates, plant.ninputs
+    ctrl_idx = as_signal_indices(control_indices, "control_indices", plant.input_labels, m_all)
+    Bu = np.asarray(plant.B)[:, ctrl_idx]
+
+    # -- the controller: a design, a gain, or (Sigma, Gamma) to design ------------------
+    if gain is not None or controller_cov is not None:
+        if args or options:
+            raise FPDArgumentError("create_fpd_iosystem(sys, gain=K, controller_cov=G) takes "
+                                   "no design arguments; got "
+                                   f"{len(args)} positional and {sorted(options)}")
+        if gain is None or controller_cov is None:
+            raise FPDArgumentError("gain and controller_cov go together (the controller is "
+                                   "N(-K x, controller_cov))")
+        if isinstance(gain, tuple):
+            raise FPDArgumentError("create_fpd_iosystem does not support gain scheduling "
+                                   "(a tuple gain)")
+        C_int = _integral_matrix(integral_action, nmeasured=n0)
+        K = as_matrix(gain, "gain")
+        if K.shape != (len(ctrl_idx), n0 + C_int.shape[0]):
+            raise GainShapeError(f"gain must be ({len(ctrl_idx)}, {n0 + C_int.shape[0]}) "
+                                 f"(controlled inputs, states + integrators), got {K.shape}")
+        spec = dict(K=K, k0=np.zeros(K.shape[0]),
+                    cov=as_matrix(controller_cov, "controller_cov", (K.shape[0],) * 2,
+                                  spd=True), C_int=C_int, design=None)
+        if noise_cov is not None:
+            noise_cov = as_matrix(noise_cov, "noise_cov", (n0, n0), spd=True)
     else:
-        states = [f"x[{i}]" for i in range(n)]
-    # x' = (A - BK) x + [I, B L, (B k0)] [w; v; (1)]
-    Bcl = np.hstack([np.eye(n), B @ L] + ([B @ k0.reshape(m, 1)] if ctrl.offset_input else []))
-    # [x; u] = [I; -K] x + [[0, 0, (0)], [0, L, (k0)]] [w; v; (1)]
-    Ccl = np.vstack([np.eye(n), -K])
-    Dcl = np.zeros((n + m, Bcl.shape[1]))
-    Dcl[n:, n:] = ctrl.D[:, n:]
-    inputs = [f"w[{i}]" for i in range(n)] + [f"v[{j}]" for j in range(m)]
-    if ctrl.offset_input:
-        inputs.append(OFFSET_INPUT)
-    clsys = control.StateSpace(
-        A - B @ K, Bcl, Ccl, Dcl, ctrl.dt, inputs=inputs,
-        outputs=[f"x[{i}]" for i in range(n)] + [f"u[{j}]" for j in range(m)],
-        states=states, name=name)
-    clsys.noise_cov = design.noise_cov
+        if len(args) == 1 and isinstance(args[0], FPDDesign):
+            design = args[0]
+            if options:
+                check_keywords(options, "create_fpd_iosystem(sys, design)")
+            if integral_action is not None and not np.array_equal(
+                    np.atleast_2d(np.asarray(integral_action, float)), design.integral_action):
+                raise FPDArgumentError("integral_action differs from the design's; design with "
+                                       "fpd_design(..., integral_action=...) instead")
+        else:
+            if len(args) == 1 and isinstance(args[0], tuple):
+                raise FPDArgumentError("create_fpd_iosystem does not support gain scheduling "
+                                       "(a tuple gain)")
+            design = fpd_design(control.ss(plant.A, Bu, np.eye(n0), 0, plant.dt), *args,
+                                integral_action=integral_action, noise_cov=noise_cov,
+                                **options)
+            noise_cov = None
+        if not isinstance(design, FPDDesign) or not design.stationary:
+            raise FPDArgumentError("create_fpd_iosystem needs a stationary FPDDesign "
+                                   "(horizon=None)")
+        ni = design.nintegrators
+        if design.B.shape != (n0 + ni, len(ctrl_idx)) or not np.allclose(
+                design.A[:n0, :n0], plant.A, rtol=1e-12, atol=1e-12 * max(
+                    1.0, np.abs(plant.A).max())) or not np.allclose(
+                design.B[:n0], Bu, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Bu).max())):
+            raise FPDDimensionError(
+                f"design (A {design.A.shape}, B {design.B.shape}) is not a design of sys's "
+                f"A ({n0}, {n0}) and controlled inputs B {Bu.shape}")
+        spec = dict(K=design.K, k0=design.k0, cov=design.controller_cov,
+                    C_int=design.integral_action, design=design)
+        if noise_cov is None:
+            noise_cov = design.noise_cov[:n0, :n0]
+        else:
+            noise_cov = as_matrix(noise_cov, "noise_cov", (n0, n0), spd=True)
+
+    # -- which signals carry the state ----------------------------------------------------
+    source = plant if estimator is None else _estimator(estimator, plant)
+    if source.noutputs < n0:
+        raise FPDArgumentError(
+            f"system output must include the full state: sys has {plant.noutputs} outputs for "
+            f"{n0} states; give an estimator= whose outputs are the state estimate, e.g. "
+            f"control.create_estimator_iosystem(sys, QN, RN)")
+    st_idx = as_signal_indices(state_indices, "state_indices", source.output_labels, n0)
+    if len(st_idx) != n0:
+        raise FPDArgumentError(
+            f"{'system' if estimator is None else 'estimator'} output must include the full "
+            f"state: state_indices selects {len(st_idx)} of {n0} states")
+    if estimator is None:
+        C, D = np.asarray(plant.C), np.asarray(plant.D)
+        if not (np.array_equal(C[st_idx], np.eye(n0)) and not np.any(D[st_idx])):
+            raise FPDArgumentError(
+                "system output must include the full state: the outputs "
+                f"{[plant.output_labels[i] for i in st_idx]} are not the states (C = I, D = 0 "
+                "there); give an estimator= whose outputs are the state estimate, e.g. "
+                "control.create_estimator_iosystem(sys, QN, RN)")
+    measured = [source.output_labels[i] for i in st_idx]
+    m = len(ctrl_idx)
+    xd = as_labels(xd_labels, "xd_labels", n0, "xd[{i}]")
+    ud = as_labels(ud_labels, "ud_labels", m, "ud[{i}]")
+    ctrl_inputs = xd + ud + measured if inputs is None else as_labels(
+        inputs, "inputs", 2 * n0 + m, None)
+    ctrl_outputs = [plant.input_labels[i] for i in ctrl_idx] if outputs is None else outputs
+    kw = dict(dt=plant.dt, name=name, reference=True, inputs=ctrl_inputs,
+              outputs=ctrl_outputs, states=states)
+    if spec["design"] is not None:
+        ctrl = FPDController(spec["design"], **kw)
+    else:
+        ctrl = FPDController.from_gain(spec["K"], spec["cov"], offset=spec["k0"],
+                                       integral_action=spec["C_int"], **kw)
+
+    # -- the closed loop --------------------------------------------------------------------
+    w = [f"w[{i}]" for i in range(n0)]
+    clash = set(w) & (set(plant.input_labels) | set(ctrl.input_labels))
+    if clash:
+        raise FPDValueError(f"the plant or controller already has inputs named {sorted(clash)},"
+                            f" the closed loop's process-noise labels")
+    plant_w = control.ss(plant.A, np.hstack([plant.B, np.eye(n0)]), plant.C,
+                         np.hstack([plant.D, np.zeros((plant.noutputs, n0))]), plant.dt,
+                         inputs=list(plant.input_labels) + w, outputs=plant.output_labels,
+                         states=plant.state_labels, name=plant.name)
+    others = [plant.input_labels[i] for i in range(m_all) if i not in ctrl_idx]
+    cl_inputs = ctrl.input_labels[:n0 + m] + w + ctrl.input_labels[2 * n0 + m:] + others
+    cl_outputs = list(plant.output_labels) + list(ctrl.output_labels)
+    syslist = [plant_w, ctrl] + ([source] if estimator is not None else [])
+    state_labels = [s for sysk in syslist for s in sysk.state_labels]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)       # python-control's unused-signal notes
+        clsys = control.interconnect(
+            syslist, inplist=cl_inputs, inputs=cl_inputs, outlist=cl_outputs,
+            outputs=cl_outputs, add_unused=True, name=f"{plant.name}_{ctrl.name}",
+            states=state_labels if len(set(state_labels)) == len(state_labels) else None)
+    clsys.noise_cov = noise_cov
     return ctrl, clsys
+
+
+def _plant(sys, args):
+    """The plant as a discrete ``control.StateSpace`` and the remaining arguments."""
+    if isinstance(sys, control.StateSpace):
+        if control.isctime(sys, strict=True):
+            raise FPDArgumentError("sys must be a discrete-time system (dt != 0), got a "
+                                   "continuous-time one; discretise it first, e.g. "
+                                   "control.c2d(sys, Ts)")
+        return sys, args
+    if isinstance(sys, control.InputOutputSystem) or isinstance(sys, control.LTI):
+        raise FPDArgumentError(f"sys must be a control.StateSpace, got {type(sys).__name__}; "
+                               f"convert it with control.ss(sys)")
+    if not args:
+        raise FPDArgumentError("create_fpd_iosystem() needs a system sys or the matrices A, B")
+    A, B, dt, _ = split_system((sys, args[0]), "create_fpd_iosystem")
+    n, m = B.shape
+    plant = control.ss(A, B, np.eye(n), np.zeros((n, m)), dt,
+                       inputs=[f"u[{j}]" for j in range(m)],
+                       outputs=[f"x[{i}]" for i in range(n)],
+                       states=[f"x[{i}]" for i in range(n)], name="plant")
+    return plant, args[1:]
+
+
+def _estimator(estimator, plant):
+    """Check that ``estimator`` is a discrete I/O system compatible with ``plant``."""
+    if not isinstance(estimator, control.InputOutputSystem):
+        raise FPDArgumentError(f"estimator must be a control.StateSpace or NonlinearIOSystem, "
+                               f"got {type(estimator).__name__}")
+    if control.isctime(estimator, strict=True):
+        raise FPDArgumentError("estimator must be discrete-time, like the plant")
+    if estimator.noutputs < plant.nstates:
+        raise FPDArgumentError(f"estimator output must include the full state: it has "
+                               f"{estimator.noutputs} outputs for {plant.nstates} states")
+    return estimator

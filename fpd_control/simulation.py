@@ -1,82 +1,125 @@
 """Vectorised Monte-Carlo simulation of the stochastic closed loop.
 
 All runs advance together: one batched matrix product per time step, no Python loop over
-runs. Arrays follow python-control's time-last convention (``states[r, i, k]`` is state
-``i`` of run ``r`` at step ``k``).
+runs. The result is a multi-trace :class:`control.TimeResponseData` (one trace per run) with
+python-control's time-last layout (``states[i, r, k]`` is state ``i`` of run ``r`` at time
+``k``) and python-control's meaning of ``inputs``: the external inputs of the simulated
+closed loop (noise included).
 """
 
-import dataclasses
 import numbers
+import re
 
 import control
 import numpy as np
 
 from ._progress import Progress
-from ._validation import as_matrix, as_positive, as_real_array, as_rng
+from ._validation import (
+    as_initial_state,
+    as_int,
+    as_matrix,
+    as_positive,
+    as_real_array,
+    as_rng,
+    check_memory,
+    nbytes_of,
+)
 from .controller import OFFSET_INPUT, FPDController
 from .design import FPDDesign
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = ["simulate", "SimulationResult"]
 
+_W_LABEL = re.compile(r"w\[\d+\]\Z")
+_V_LABEL = re.compile(r"v\[\d+\]\Z")
+_TIME_CHUNK = 64          # time steps whose input drive B u is formed in one product
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class SimulationResult:
-    """Trajectories of a Monte-Carlo simulation, as returned by :func:`simulate`.
+
+class SimulationResult(control.TimeResponseData):
+    """Monte-Carlo trajectories: a multi-trace ``control.TimeResponseData``, one trace per run.
+
+    Everything python-control offers works: ``.time``, ``.states`` (n, n_runs, T),
+    ``.outputs`` (p, n_runs, T), ``.inputs`` (the closed loop's external inputs, noise
+    included, (q, n_runs, T)), signal names as indices (``res.outputs['u[0]']``),
+    ``.plot()``, ``.to_pandas()``. ``T = steps + 1`` time points ``0, dt, ..., steps * dt``.
 
     Attributes
     ----------
-    t : (steps + 1,) ndarray
-        Times ``k * dt`` (``dt = 1`` when the system's sampling time is unspecified).
-    states : (n_runs, n, steps + 1) ndarray
-        States ``x_0 ... x_steps`` of every run.
-    inputs : (n_runs, m, steps) ndarray
-        Control inputs ``u_0 ... u_{steps-1}`` of every run.
-    w : (n_runs, n, steps) ndarray
-        Process noise used (``x_{k+1} = ... + w_k``).
-    v : (n_runs, nv, steps) ndarray
-        Standard-normal controller noise used.
+    n_runs : int
+        Number of runs (``ntraces``).
+    w : (n_w, n_runs, T) ndarray
+        The process noise used (the inputs labelled ``w[i]``); its last column only enters
+        the outputs at the last time.
+    v : (n_v, n_runs, T) ndarray
+        The standard-normal controller noise used (the inputs labelled ``v[j]``).
     """
 
-    t: np.ndarray
-    states: np.ndarray
-    inputs: np.ndarray
-    w: np.ndarray
-    v: np.ndarray
+    def __init__(self, time, outputs, states, inputs, *, output_labels, state_labels,
+                 input_labels, w_index, v_index, sysname=None):
+        ntraces = np.shape(states)[1]
+        super().__init__(
+            time, outputs, states, inputs, issiso=False, output_labels=output_labels,
+            state_labels=state_labels, input_labels=input_labels, multi_trace=True,
+            trace_labels=[f"run {r}" for r in range(ntraces)], trace_types=[None] * ntraces,
+            plot_inputs=False, sysname=sysname, title=f"Monte Carlo of {sysname} "
+            f"({ntraces} runs)")
+        self._w_index, self._v_index = list(w_index), list(v_index)
 
     @property
     def n_runs(self):
         """Number of runs."""
-        return self.states.shape[0]
+        return self.ntraces
 
     @property
-    def nstates(self):
-        """Number of states ``n``."""
-        return self.states.shape[1]
+    def w(self):
+        """Process noise used, (n_w, n_runs, T)."""
+        return self.u[self._w_index]
 
     @property
-    def ninputs(self):
-        """Number of control inputs ``m``."""
-        return self.inputs.shape[1]
+    def v(self):
+        """Standard-normal controller noise used, (n_v, n_runs, T)."""
+        return self.u[self._v_index]
 
-    @property
-    def steps(self):
-        """Number of time steps simulated."""
-        return self.inputs.shape[2]
+    def plot(self, *args, **kwargs):
+        """:meth:`control.TimeResponseData.plot` with Monte-Carlo defaults.
+
+        The runs are overlaid (``overlay_traces=True``) as thin solid lines, without a legend
+        entry per run beyond ten runs; the noise inputs are not plotted
+        (``plot_inputs=False``). Every keyword of :func:`control.time_response_plot`
+        overrides these.
+
+        Returns
+        -------
+        control.ControlPlot
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> _, clsys = fpd.create_fpd_iosystem(np.array([[0.9]]), np.array([[1.0]]), 0.1, 1.0)
+        >>> cplt = fpd.simulate(clsys, [1.0], 20, n_runs=30, rng=0).plot()
+        >>> cplt.axes.shape                     # outputs x[0] and u[0]
+        (2, 1)
+        """
+        kwargs.setdefault("overlay_traces", True)
+        if self.ntraces > 1:
+            kwargs.setdefault("trace_props", [{"linestyle": "-"}])
+            if len(args) == 0:
+                kwargs.setdefault("linewidth", 0.8)
+                kwargs.setdefault("alpha", max(0.1, min(1.0, 3.0 / np.sqrt(self.ntraces))))
+        if self.ntraces > 10:
+            kwargs.setdefault("legend_loc", False)
+        return super().plot(*args, **kwargs)
 
     def mean_states(self):
-        """Mean state over the runs, (n, steps + 1)."""
-        return self.states.mean(axis=0)
-
-    def mean_inputs(self):
-        """Mean control input over the runs, (m, steps)."""
-        return self.inputs.mean(axis=0)
+        """Mean state over the runs, (n, T)."""
+        return self.x.mean(axis=1)
 
     def state_covariance(self, step=-1):
         """Sample covariance (n, n) of the state over the runs at ``step`` (needs 2 runs).
 
-        ``step`` is an integer index into the ``steps + 1`` time points: ``0 .. steps``, or
-        negative from the end down to ``-(steps + 1)``.
+        ``step`` is an integer index into the ``T = steps + 1`` time points: ``0 .. steps``,
+        or negative from the end down to ``-(steps + 1)``.
 
         Raises
         ------
@@ -89,14 +132,14 @@ class SimulationResult:
         """
         if isinstance(step, (bool, np.bool_)) or not isinstance(step, numbers.Integral):
             raise FPDArgumentError(f"step must be an integer time index, got {step!r}")
-        npoints = self.states.shape[2]
+        npoints = self.x.shape[2]
         if not -npoints <= step < npoints:
             raise FPDDimensionError(f"step must be in {-npoints}..{npoints - 1} (the result "
                                     f"has {npoints} time points), got {step}")
         if self.n_runs < 2:
             raise FPDValueError("state_covariance needs n_runs >= 2")
-        X = self.states[:, :, int(step)]
-        return np.atleast_2d(np.cov(X, rowvar=False))
+        X = self.x[:, :, int(step)]
+        return np.atleast_2d(np.cov(X, rowvar=True))
 
     def settling_step(self, tol=0.02, *, reference=None):
         """First step from which the mean state stays within ``tol * reference``.
@@ -127,7 +170,7 @@ class SimulationResult:
         >>> import fpd_control as fpd
         >>> ctrl, clsys = fpd.create_fpd_iosystem(np.array([[0.9]]), np.array([[1.0]]),
         ...                                       1e-4, 1.0)
-        >>> quiet = (np.zeros((1, 1, 20)), np.zeros((1, 1, 20)))   # noise off: the mean
+        >>> quiet = (np.zeros((1, 21)), np.zeros((1, 21)))   # noise off: the mean
         >>> res = fpd.simulate(clsys, [1.0], 20, noise=quiet)
         >>> k = res.settling_step(0.02)
         >>> bool(abs(res.states[0, 0, k]) <= 0.02 < abs(res.states[0, 0, k - 1]))
@@ -169,256 +212,264 @@ def settled_from(inside):
     return np.where(inside[..., -1], T - trailing, -1)
 
 
-def _noise_array(a, name, n_runs, rows, steps):
+def _signal_array(a, name, rows, runs, T):
+    """A time-last signal: (rows, runs, T), or (rows, T) for one run / shared by all runs."""
     arr = as_real_array(a, name, "an array of real numbers")
-    if arr.ndim == 2:
-        arr = arr[np.newaxis]
-    expected = ("?" if n_runs is None else n_runs, rows, steps)
-    if arr.ndim != 3 or arr.shape[1:] != (rows, steps) or (
-            n_runs is not None and arr.shape[0] != n_runs):
+    if arr.ndim == 2 and arr.shape == (rows, T):
+        arr = arr[:, np.newaxis, :]
+    if arr.ndim != 3 or arr.shape[0] != rows or arr.shape[2] != T or (
+            runs is not None and arr.shape[1] not in (runs, 1)):
+        shown = "n_runs" if runs is None else runs
         raise FPDDimensionError(
-            f"{name} must be ({', '.join(map(str, expected))}) (n_runs, {rows}, steps), "
-            f"got {arr.shape}")
+            f"{name} must be ({rows}, {shown}, {T}) or ({rows}, {T}) (signals, runs, steps + 1 "
+            f"time points), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     return arr
 
 
-def _closed_loop_parts(system):
-    """Split a closed loop with inputs [w; v; ('one')] and outputs [x; u]."""
-    n = system.nstates
-    if n == 0:
-        raise FPDArgumentError("system must have states (a closed loop with inputs [w; v] "
-                               "and outputs [x; u]); pass the controller as controller=")
-    labels = list(system.input_labels)
-    has_one = bool(labels) and labels[-1] == OFFSET_INPUT
-    nv = system.ninputs - n - has_one
-    m = system.noutputs - n
-    if nv < 0 or m < 0:
-        raise FPDDimensionError(
-            f"system must be a closed loop with inputs [w ({n}); v] and outputs [x ({n}); u], "
-            f"got {system.ninputs} inputs and {system.noutputs} outputs for {n} states")
-    C, D = np.asarray(system.C), np.asarray(system.D)
-    if not (np.allclose(C[:n], np.eye(n), rtol=0, atol=1e-12)
-            and np.allclose(D[:n], 0, rtol=0, atol=1e-12)):
-        raise FPDArgumentError("system's first n outputs must be its states (C[:n] = I, "
-                               "D[:n] = 0), as in create_fpd_iosystem's clsys")
-    return n, nv, m, has_one
-
-
-def _plant_matrices(system):
-    if isinstance(system, control.StateSpace):
-        if control.isctime(system, strict=True):
+def _closed_loop_from(plant, controller):
+    """Form (b): the loop ``x' = (A - BK) x + w + B (L v + k0)``, ``[x; u]`` as outputs."""
+    if isinstance(controller, FPDDesign):
+        controller = FPDController(controller)      # rejects finite-horizon designs
+    if not isinstance(controller, FPDController):
+        raise FPDArgumentError(
+            f"controller must be an FPDController or a stationary FPDDesign, got "
+            f"{type(controller).__name__}")
+    if controller.nstates:
+        raise FPDArgumentError("controller has integrator states; simulate the closed loop "
+                               "of create_fpd_iosystem(sys, design) instead (form (a))")
+    if isinstance(plant, control.StateSpace):
+        if control.isctime(plant, strict=True):
             raise FPDArgumentError("system must be discrete-time, got a continuous-time one")
-        return as_matrix(system.A, "system.A"), as_matrix(system.B, "system.B"), system.dt
-    if isinstance(system, tuple) and len(system) == 2:
-        A = as_matrix(system[0], "A")
+        A, B, dt = as_matrix(plant.A, "system.A"), as_matrix(plant.B, "system.B"), plant.dt
+    elif isinstance(plant, tuple) and len(plant) == 2:
+        A = as_matrix(plant[0], "A")
         if A.shape[0] != A.shape[1]:
             raise FPDDimensionError(f"A must be square, got {A.shape}")
-        return A, as_matrix(system[1], "B", (A.shape[0], None)), None
-    raise FPDArgumentError(
-        f"system must be a control.StateSpace or a pair (A, B), got {type(system).__name__}")
-
-
-def _time_step(dt):
-    return 1.0 if dt is None or dt is True else float(dt)
+        B, dt = as_matrix(plant[1], "B", (A.shape[0], None)), None
+    else:
+        raise FPDArgumentError(f"system must be a control.StateSpace or a pair (A, B), got "
+                               f"{type(plant).__name__}")
+    n, m = A.shape[0], controller.ninputs_plant
+    if B.shape != (n, m) or controller.nstates_plant != n:
+        raise FPDDimensionError(
+            f"system has A {A.shape} and B {B.shape}, but controller has gain "
+            f"{controller.gain.shape} (expected B ({n}, {m}) and gain (m, {n}))")
+    if dt is None or dt is True:
+        dt = controller.dt
+    elif controller.dt is not True and not np.isclose(dt, controller.dt):
+        raise FPDArgumentError(f"system has dt = {dt} but controller has dt = "
+                               f"{controller.dt}")
+    K, k0, L = controller.gain, controller.offset, controller.noise_gain
+    one = controller.offset_input
+    # x' = (A - BK) x + [I, B L, (B k0)] [w; v; (1)];  [x; u] = [I; -K] x + [0; [0, L, (k0)]]
+    Bcl = np.hstack([np.eye(n), B @ L] + ([B @ k0.reshape(m, 1)] if one else []))
+    Dcl = np.zeros((n + m, Bcl.shape[1]))
+    Dcl[n:, n:n + m] = L
+    if one:
+        Dcl[n:, -1] = k0
+    inputs = [f"w[{i}]" for i in range(n)] + [f"v[{j}]" for j in range(m)] + (
+        [OFFSET_INPUT] if one else [])
+    loop = control.StateSpace(A - B @ K, Bcl, np.vstack([np.eye(n), -K]), Dcl, dt,
+                              inputs=inputs, states=[f"x[{i}]" for i in range(n)],
+                              outputs=[f"x[{i}]" for i in range(n)] + [f"u[{j}]"
+                                                                      for j in range(m)],
+                              name="fpd_closed_loop")
+    noise_cov = getattr(plant, "noise_cov", None)
+    if noise_cov is None and controller.design is not None:
+        noise_cov = controller.design.noise_cov
+    return loop, noise_cov
 
 
 def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None, rng=None,
-             noise=None, progress=False):
+             noise=None, U=None, memory_limit=None, progress=False):
     """Monte-Carlo simulation of the randomised closed loop, all runs at once.
 
     Two forms:
 
-    (a) ``simulate(clsys, x0, steps)``: ``clsys`` is a discrete closed loop with inputs
-        ``[w (n); v (nv)]`` (and optionally a last input ``'one'``, held at 1) and outputs
-        ``[x (n); u (m)]``, e.g. from :func:`~fpd_control.create_fpd_iosystem`. Then
-        ``x_{k+1} = A x_k + B [w_k; v_k; (1)]`` and ``[x_k; u_k] = C x_k + D [w_k; v_k; (1)]``.
+    (a) ``simulate(clsys, x0, steps)``: ``clsys`` is a discrete linear closed loop, e.g.
+        from :func:`~fpd_control.create_fpd_iosystem` or
+        :meth:`~fpd_control.DistributedFPD.closed_loop`. Its inputs are recognised by their
+        labels: ``w[i]`` process noise ``~ N(0, noise_cov)``, ``v[j]`` standard-normal
+        controller noise, ``'one'`` held at 1, and any other input (``xd``, ``ud``,
+        disturbances) deterministic, given by ``U`` (default 0). Then
+        ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k + D u_k`` with ``u_k`` those inputs.
     (b) ``simulate(plant, x0, steps, controller=ctrl)``: ``plant`` is a discrete
         ``control.StateSpace`` (only ``A``, ``B`` are used) or a pair ``(A, B)``, ``ctrl``
-        an :class:`~fpd_control.FPDController`; then
-        ``x_{k+1} = A x_k + B u_k + w_k`` with ``u_k = -K x_k + k0 + L v_k``.
+        an :class:`~fpd_control.FPDController` without integrators (or a stationary
+        design); then ``x_{k+1} = A x_k + B u_k + w_k`` with ``u_k = -K x_k + k0 + L v_k``:
+        the closed loop with inputs ``w``, ``v`` (``'one'``) and outputs ``x``, ``u``.
 
     Parameters
     ----------
     system : control.StateSpace or (A, B)
         The closed loop (form a) or the plant (form b).
-    x0 : (n,) or (n_runs, n) array_like
-        Initial state, shared by all runs or one per run.
+    x0 : (N,) or (N, n_runs) array_like
+        Initial state of the closed loop, shared by all runs or one column per run.
     steps : int
-        Number of time steps (``>= 1``).
+        Number of time steps (``>= 1``); the result has ``T = steps + 1`` time points.
     controller : FPDController or FPDDesign, optional
-        The controller of form (b); a stationary design is wrapped in an
-        :class:`~fpd_control.FPDController`.
-    noise_cov : (n, n) array_like, optional
+        The controller of form (b).
+    noise_cov : (n_w, n_w) array_like, scalar or (n_w,) variances, optional
         Covariance (SPD) of the process noise ``w``. Default: ``system.noise_cov`` if the
-        system carries one (as ``create_fpd_iosystem``'s does), else
+        system carries one (as ``create_fpd_iosystem``'s and ``DistributedFPD``'s do), else
         ``controller.design.noise_cov``. Ignored when ``noise`` is given.
     n_runs : int, optional
-        Number of runs; default 1, or the number of runs of ``noise`` or of a 2-D ``x0``.
+        Number of runs; default 1, or the number of runs of ``noise``, ``U`` or a 2-D ``x0``.
     rng : None, int or numpy.random.Generator, optional
         Random source; ``w`` is drawn first, then ``v``. Never the global RNG.
     noise : tuple (w, v), optional
-        Pre-sampled noise, ``w`` (n_runs, n, steps) and ``v`` (n_runs, nv, steps) (2-D
-        arrays are read as one run); replaces sampling, e.g. to compare with
+        Pre-sampled noise, ``w`` (n_w, n_runs, T) and ``v`` (n_v, n_runs, T) (2-D arrays
+        (n_w, T) are one run); replaces sampling, e.g. to compare with
         ``control.forced_response``.
+    U : array_like, optional
+        Values of the other inputs, in the order of ``system.input_labels``: (q,) constant,
+        (q, T) shared by all runs, or (q, n_runs, T). Default 0.
+    memory_limit : int, optional
+        Budget in bytes for the result and its work arrays (default 4 GiB); a larger
+        request is refused before anything is allocated.
     progress : bool
         Show a progress bar on stderr.
 
     Returns
     -------
     SimulationResult
-        ``t`` (steps+1,), ``states`` (n_runs, n, steps+1), ``inputs`` (n_runs, m, steps),
-        ``w``, ``v``.
+        A ``control.TimeResponseData`` with one trace per run: ``time`` (T,), ``states``
+        (N, n_runs, T), ``outputs`` (p, n_runs, T), ``inputs`` (all inputs of the loop,
+        (q_all, n_runs, T)), and ``w``, ``v``, ``mean_states``, ``state_covariance``,
+        ``settling_step``.
 
     Raises
     ------
     FPDArgumentError
         Wrong kind of ``system``/``controller``/``rng``, continuous time, no noise
-        covariance known, bad ``steps``/``n_runs``.
+        covariance known, no noise inputs, bad ``steps``/``n_runs``.
     FPDDimensionError
-        Wrong shape of ``x0``, ``noise`` or of the system's signals.
+        Wrong shape of ``x0``, ``noise`` or ``U``.
     FPDValueError
         ``noise_cov`` not symmetric positive definite, NaN/Inf.
+    SizeLimitError
+        The arrays would exceed ``memory_limit`` (the message gives the estimate).
 
     Notes
     -----
-    Form (a) is exactly ``control.forced_response(clsys, T, U, x0)`` with
-    ``U = [w; v]`` on ``T = arange(steps + 1)`` (its states, and its outputs ``u`` at the
-    first ``steps`` times), run for every run at once. Each step costs one
-    ``(n_runs, n) @ (n, n)`` product.
+    Form (a) is exactly ``control.forced_response(clsys, T, U_all, x0)`` on
+    ``T = dt * arange(steps + 1)`` with ``U_all`` the result's ``inputs`` of a run, for every
+    run at once: each time step costs one ``(n_runs, N) @ (N, N)`` product, and the input
+    drive ``B u`` is formed for 64 steps per product.
 
     Examples
     --------
-    >>> import numpy as np
+    >>> import numpy as np, control
     >>> import fpd_control as fpd
     >>> A = np.array([[1.1, 0.2], [0.0, 0.9]]); B = np.array([[0.0], [1.0]])
     >>> ctrl, clsys = fpd.create_fpd_iosystem(A, B, 0.1 * np.eye(2), [[0.5]])
     >>> res = fpd.simulate(clsys, [1.0, -1.0], 50, n_runs=200, rng=1)
-    >>> res.states.shape, res.inputs.shape
-    ((200, 2, 51), (200, 1, 50))
-    >>> same = fpd.simulate((A, B), [1.0, -1.0], 50, controller=ctrl, noise=(res.w, res.v))
-    >>> bool(np.allclose(same.states, res.states, rtol=0, atol=1e-12))
+    >>> res.states.shape, res.outputs["u[0]"].shape
+    ((2, 200, 51), (200, 51))
+    >>> fr = control.forced_response(clsys, res.time, res.inputs[:, 7], X0=[1.0, -1.0])
+    >>> bool(np.allclose(fr.states, res.states[:, 7], rtol=0, atol=1e-12))
     True
     """
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise FPDArgumentError(f"steps must be a positive integer, got {steps!r}")
-    steps = int(steps)
-    if n_runs is not None and (isinstance(n_runs, bool) or not isinstance(
-            n_runs, (int, np.integer)) or n_runs < 1):
-        raise FPDArgumentError(f"n_runs must be a positive integer, got {n_runs!r}")
-
+    steps = as_int(steps, "steps", minimum=1)
+    if n_runs is not None:
+        n_runs = as_int(n_runs, "n_runs", minimum=1)
     if controller is None:
         if isinstance(system, FPDController):
             raise FPDArgumentError("system is an FPDController; pass the plant as system and "
                                    "the controller as controller=")
         if not isinstance(system, control.StateSpace):
             raise FPDArgumentError(
-                f"system must be a closed-loop control.StateSpace (or pass controller= with a "
-                f"plant), got {type(system).__name__}")
+                f"system must be a linear closed loop (control.StateSpace), or a plant with "
+                f"controller=, got {type(system).__name__}; a loop with a nonlinear "
+                f"estimator is simulated with control.input_output_response")
         if control.isctime(system, strict=True):
             raise FPDArgumentError("system must be discrete-time, got a continuous-time one")
-        n, nv, m, has_one = _closed_loop_parts(system)
-        A, Bsys = np.asarray(system.A, float), np.asarray(system.B, float)
-        C, Dsys = np.asarray(system.C, float), np.asarray(system.D, float)
-        dt = system.dt
-        default_cov = getattr(system, "noise_cov", None)
+        loop, default_cov = system, getattr(system, "noise_cov", None)
     else:
-        if isinstance(controller, FPDDesign):
-            controller = FPDController(controller)   # rejects finite-horizon designs
-        if not isinstance(controller, FPDController):
-            raise FPDArgumentError(
-                f"controller must be an FPDController or a stationary FPDDesign, got "
-                f"{type(controller).__name__}")
-        A, B, dt = _plant_matrices(system)
-        n = A.shape[0]
-        m = nv = controller.ninputs_plant
-        if B.shape != (n, m) or controller.nstates_plant != n:
-            raise FPDDimensionError(
-                f"system has A {A.shape} and B {B.shape}, but controller has gain "
-                f"{controller.gain.shape} (expected B ({n}, {controller.ninputs_plant}) and "
-                f"gain (m, {n}))")
-        if dt is None or dt is True:
-            dt = controller.dt
-        elif controller.dt is not True and not np.isclose(dt, controller.dt):
-            raise FPDArgumentError(f"system has dt = {dt} but controller has dt = "
-                                   f"{controller.dt}")
-        default_cov = getattr(system, "noise_cov", None)
-        if default_cov is None:
-            default_cov = controller.design.noise_cov
+        loop, default_cov = _closed_loop_from(system, controller)
+    labels = list(loop.input_labels)
+    w_idx = [i for i, s in enumerate(labels) if _W_LABEL.match(s)]
+    v_idx = [i for i, s in enumerate(labels) if _V_LABEL.match(s)]
+    one_idx = [i for i, s in enumerate(labels) if s == OFFSET_INPUT]
+    u_idx = [i for i in range(len(labels)) if i not in set(w_idx + v_idx + one_idx)]
+    if not (w_idx or v_idx):
+        raise FPDArgumentError(
+            f"system has no noise inputs (labels 'w[i]' for process noise, 'v[j]' for "
+            f"controller noise), got inputs {labels[:8]}{'...' if len(labels) > 8 else ''}; "
+            f"label them as create_fpd_iosystem does, or use control.forced_response")
+    N, nin, p, T = loop.nstates, loop.ninputs, loop.noutputs, steps + 1
 
-    # initial state(s)
-    if x0 is None or isinstance(x0, (bool, np.bool_)):
-        raise FPDArgumentError(f"x0 must be an array of real numbers, got {x0!r}")
-    x0 = as_real_array(x0, "x0", "an array of real numbers")
-    if x0.ndim == 0 and n == 1:
-        x0 = x0.reshape(1)
-    if x0.ndim not in (1, 2) or x0.shape[-1] != n:
-        raise FPDDimensionError(f"x0 must be ({n},) or (n_runs, {n}), got {x0.shape}")
-    if not np.all(np.isfinite(x0)):
-        raise FPDValueError("x0 must be finite, got NaN or Inf entries")
-
-    # number of runs, from the first source that fixes it
-    implied = [("n_runs", n_runs)]
+    x0 = as_initial_state(x0, "x0", N)
+    sources = [("n_runs", n_runs)]
     if x0.ndim == 2:
-        implied.append(("x0", x0.shape[0]))
+        sources.append(("x0", x0.shape[1]))
     if noise is not None:
         if not (isinstance(noise, (tuple, list)) and len(noise) == 2):
             raise FPDArgumentError("noise must be a pair (w, v) of arrays")
-        w = _noise_array(noise[0], "noise[0] (w)", None, n, steps)
-        v = _noise_array(noise[1], "noise[1] (v)", None, nv, steps)
-        implied += [("noise[0] (w)", w.shape[0]), ("noise[1] (v)", v.shape[0])]
-    given = [(k, r) for k, r in implied if r is not None]
+        w = _signal_array(noise[0], "noise[0] (w)", len(w_idx), None, T)
+        v = _signal_array(noise[1], "noise[1] (v)", len(v_idx), None, T)
+        sources += [("noise[0] (w)", w.shape[1]), ("noise[1] (v)", v.shape[1])]
+    if U is not None:
+        U_arr = as_real_array(U, "U", "an array of real numbers")
+        if U_arr.ndim == 1 and U_arr.shape == (len(u_idx),):
+            U_arr = np.repeat(U_arr[:, None, None], T, axis=2)
+        U_arr = _signal_array(U_arr, f"U (inputs {[labels[i] for i in u_idx][:6]})",
+                              len(u_idx), None, T)
+        if U_arr.shape[1] > 1:
+            sources.append(("U", U_arr.shape[1]))
+    given = [(k, r) for k, r in sources if r is not None]
     runs = given[0][1] if given else 1
     for k, r in given:
         if r != runs:
-            raise FPDDimensionError(
-                f"{k} implies {r} runs but {given[0][0]} implies {runs}")
+            raise FPDDimensionError(f"{k} implies {r} runs but {given[0][0]} implies {runs}")
+    check_memory(2 * nbytes_of((T, runs, N + nin + p)),
+                 f"simulate(steps={steps}, n_runs={runs}) of a loop with {N} states, {nin} "
+                 f"inputs and {p} outputs", memory_limit)
 
+    # all inputs, time-first (T, runs, nin): the drive of the recursion and of the outputs
+    Uall = np.zeros((T, runs, nin))
     if noise is None:
-        if noise_cov is None:
-            noise_cov = default_cov
-        if noise_cov is None:
-            raise FPDArgumentError(
-                "noise_cov is needed: the system carries no noise_cov attribute; pass "
-                "noise_cov=(n, n) covariance of the process noise w, or noise=(w, v)")
-        noise_cov = as_matrix(noise_cov, "noise_cov", (n, n), spd=True)
+        if w_idx:
+            noise_cov = default_cov if noise_cov is None else noise_cov
+            if noise_cov is None:
+                raise FPDArgumentError(
+                    "noise_cov is needed: the system carries no noise_cov attribute; pass "
+                    "noise_cov=(n_w, n_w) covariance of the process noise w, or noise=(w, v)")
+            noise_cov = as_matrix(noise_cov, "noise_cov", (len(w_idx),) * 2, spd=True)
         rng = as_rng(rng)
-        # w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
-        chol = np.linalg.cholesky(noise_cov)
-        w = np.einsum("ij,rjk->rik", chol, rng.standard_normal((runs, n, steps)))
-        v = rng.standard_normal((runs, nv, steps))
-    x0 = np.broadcast_to(x0, (runs, n))
-
-    # Drive of the state recursion and of the outputs, time-first: F[k] is (runs, n)
-    if controller is None:
-        ext = np.concatenate([w, v] + ([np.ones((runs, 1, steps))] if has_one else []), axis=1)
-        extT = ext.transpose(2, 0, 1)                      # (steps, runs, nin)
-        F = extT @ Bsys.T                                  # B [w; v; (1)]
-        Acl = A
+        if w_idx:   # w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
+            chol = np.linalg.cholesky(noise_cov)
+            Uall[:, :, w_idx] = rng.standard_normal((T, runs, len(w_idx))) @ chol.T
+        if v_idx:
+            Uall[:, :, v_idx] = rng.standard_normal((T, runs, len(v_idx)))
     else:
-        K, k0, L = controller.gain, controller.offset, controller.noise_gain
-        vT = v.transpose(2, 0, 1)                          # (steps, runs, m)
-        ff = vT @ L.T + k0                                 # L v + k0
-        F = w.transpose(2, 0, 1) + ff @ B.T                # w + B (L v + k0)
-        Acl = A - B @ K
+        Uall[:, :, w_idx] = np.broadcast_to(w, (len(w_idx), runs, T)).transpose(2, 1, 0)
+        Uall[:, :, v_idx] = np.broadcast_to(v, (len(v_idx), runs, T)).transpose(2, 1, 0)
+    Uall[:, :, one_idx] = 1.0
+    if U is not None:
+        Uall[:, :, u_idx] = np.broadcast_to(U_arr, (len(u_idx), runs, T)).transpose(2, 1, 0)
 
-    X = np.empty((steps + 1, runs, n))
-    X[0] = x0
-    AclT = Acl.T
+    A, B = np.asarray(loop.A, float), np.asarray(loop.B, float)
+    C, D = np.asarray(loop.C, float), np.asarray(loop.D, float)
+    X = np.empty((T, runs, N))
+    X[0] = (x0[:, None] if x0.ndim == 1 else x0).T
+    AT, BT = A.T, B.T
     with Progress(steps, "simulate", enabled=progress) as bar:
-        for k in range(steps):
-            # x_{k+1} = Acl x_k + F_k   (all runs at once)
-            np.matmul(X[k], AclT, out=X[k + 1])
-            X[k + 1] += F[k]
-            bar.update()
-
-    if controller is None:
-        # u_k = C[n:] x_k + D[n:] [w_k; v_k; (1)]
-        U = X[:steps] @ C[n:].T + extT @ Dsys[n:].T
-    else:
-        U = X[:steps] @ (-K.T) + ff                        # u_k = -K x_k + k0 + L v_k
-    states = np.ascontiguousarray(X.transpose(1, 2, 0))
-    inputs = np.ascontiguousarray(U.transpose(1, 2, 0))
-    t = np.arange(steps + 1) * _time_step(dt)
-    return SimulationResult(t=t, states=states, inputs=inputs, w=np.asarray(w), v=np.asarray(v))
+        for k0 in range(0, steps, _TIME_CHUNK):
+            k1 = min(k0 + _TIME_CHUNK, steps)
+            F = Uall[k0:k1] @ BT                              # B u_k for a block of steps
+            for k in range(k0, k1):
+                # x_{k+1} = A x_k + B u_k   (all runs at once)
+                np.matmul(X[k], AT, out=X[k + 1])
+                X[k + 1] += F[k - k0]
+                bar.update()
+    Y = X @ C.T                                               # y_k = C x_k + D u_k
+    Y += Uall @ D.T
+    dt = loop.dt
+    t = np.arange(T) * (1.0 if dt is None or dt is True else float(dt))
+    return SimulationResult(
+        t, Y.transpose(2, 1, 0), X.transpose(2, 1, 0), Uall.transpose(2, 1, 0),
+        output_labels=list(loop.output_labels), state_labels=list(loop.state_labels),
+        input_labels=labels, w_index=w_idx, v_index=v_idx, sysname=loop.name)

@@ -85,7 +85,7 @@ def test_shapes_and_batching(ctrl3, batch):
     rng = np.random.default_rng(1)
     x = rng.standard_normal(batch + (3,))
     assert ctrl3.mean(x).shape == batch + (2,)
-    assert ctrl3.sample(x, rng=2).shape == batch + (2,)
+    assert ctrl3.draw(x, rng=2).shape == batch + (2,)
     u = rng.standard_normal(batch + (2,))
     lp = ctrl3.logpdf(u, x)
     if batch:
@@ -111,7 +111,7 @@ def test_logpdf_broadcasts_u_against_x(ctrl3):
 def test_logpdf_matches_scipy(ctrl3):
     rng = np.random.default_rng(4)
     x = rng.standard_normal((50, 3))
-    u = ctrl3.sample(x, rng=5)
+    u = ctrl3.draw(x, rng=5)
     ref = [scipy.stats.multivariate_normal(ctrl3.mean(xi), ctrl3.cov).logpdf(ui)
            for ui, xi in zip(u, x, strict=True)]
     np.testing.assert_allclose(ctrl3.logpdf(u, x), ref, rtol=1e-10)
@@ -123,7 +123,7 @@ def test_sample_statistics_match_design(ctrl3):
     # sqrt((G_ii G_jj + G_ij^2) / N) of the sample covariance.
     N = 40_000
     x = np.array([0.5, -1.0, 2.0])
-    u = ctrl3.sample(np.broadcast_to(x, (N, 3)), rng=6)
+    u = ctrl3.draw(np.broadcast_to(x, (N, 3)), rng=6)
     G = ctrl3.cov
     se_mean = np.sqrt(np.diag(G) / N)
     assert np.all(np.abs(u.mean(axis=0) - ctrl3.mean(x)) < 4 * se_mean)
@@ -133,10 +133,10 @@ def test_sample_statistics_match_design(ctrl3):
 
 def test_sample_seeding(ctrl3):
     x = np.zeros((10, 3))
-    np.testing.assert_array_equal(ctrl3.sample(x, rng=7), ctrl3.sample(x, rng=7))
-    assert not np.array_equal(ctrl3.sample(x, rng=7), ctrl3.sample(x, rng=8))
+    np.testing.assert_array_equal(ctrl3.draw(x, rng=7), ctrl3.draw(x, rng=7))
+    assert not np.array_equal(ctrl3.draw(x, rng=7), ctrl3.draw(x, rng=8))
     g1, g2 = np.random.default_rng(9), np.random.default_rng(9)
-    np.testing.assert_array_equal(ctrl3.sample(x, rng=g1), ctrl3.sample(x, rng=g2))
+    np.testing.assert_array_equal(ctrl3.draw(x, rng=g1), ctrl3.draw(x, rng=g2))
 
 
 def test_scalar_state_for_one_state_plant():
@@ -176,21 +176,27 @@ def test_interconnect_equals_create_fpd_iosystem(ctrl3):
         [plant, ctrl3], inplist=["w[0]", "w[1]", "w[2]", "v[0]", "v[1]"],
         outlist=["x[0]", "x[1]", "x[2]", "u[0]", "u[1]"])
     _, clsys = fpd.create_fpd_iosystem(A3, B3, SIGMA3, GAMMA3)
-    for M in "ABCD":
-        np.testing.assert_allclose(getattr(ic, M), getattr(clsys, M), rtol=1e-12, atol=1e-14,
-                                   err_msg=M)
+    noise = [clsys.input_labels.index(s) for s in ["w[0]", "w[1]", "w[2]", "v[0]", "v[1]"]]
+    np.testing.assert_allclose(ic.A, clsys.A, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(ic.C, clsys.C, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(ic.B, clsys.B[:, noise], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(ic.D, clsys.D[:, noise], rtol=1e-12, atol=1e-14)
 
 
-def test_copy_and_type_reconstruction(ctrl3):
+def test_copy_and_construction_from_matrices_is_refused(ctrl3):
+    """Issue 10 item 5: FPDController(A, B, C, D) silently returned a plain StateSpace with
+    C = Sigma, D = Gamma; now it is an error pointing to fpd_controller."""
     for c in (copy.deepcopy(ctrl3), ctrl3.copy(), fpd.FPDController(ctrl3)):
         assert isinstance(c, fpd.FPDController)
         np.testing.assert_array_equal(c.D, ctrl3.D)
         np.testing.assert_array_equal(c.gain, ctrl3.gain)
-    # python-control code that rebuilds a system through type(sys) gets a plain StateSpace
-    plain = type(ctrl3)(ctrl3.A, ctrl3.B, ctrl3.C, ctrl3.D, ctrl3.dt)
-    assert type(plain) is control.StateSpace
-    np.testing.assert_array_equal(plain.D, ctrl3.D)
-    assert type(fpd.FPDController(control.ss(plain))) is control.StateSpace
+    for args in [(A3, B3, SIGMA3, GAMMA3), (ctrl3.A, ctrl3.B, ctrl3.C, ctrl3.D, True),
+                 (control.ss(A3, B3, np.eye(3), 0, True),)]:
+        with pytest.raises(fpd.FPDArgumentError, match=r"design must be an FPDDesign.*"
+                           r"fpd_controller\(sys, Sigma, Gamma\).*control.ss"):
+            fpd.FPDController(*args)
+    with pytest.raises(fpd.FPDArgumentError, match="at most 3 positional"):
+        fpd.FPDController(ctrl3.design, 1.0, "c", "extra")
     # block-diagram algebra returns plain systems with the right matrices
     neg = -ctrl3
     assert type(neg) is control.StateSpace
@@ -198,27 +204,220 @@ def test_copy_and_type_reconstruction(ctrl3):
     np.testing.assert_array_equal((2 * ctrl3).D, 2 * ctrl3.D)
 
 
+def test_sample_keeps_its_python_control_meaning():
+    """Issue 10 item 5: ctrl.sample(x, rng) shadowed StateSpace.sample(Ts); with n = 1,
+    ctrl.sample(0.1) silently returned a random draw. Now sample is python-control's (which
+    refuses a discrete system) and the draw is ctrl.draw."""
+    ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
+    with pytest.raises(ValueError, match="continuous-time"):   # python-control's own error
+        ctrl.sample(0.1)
+    with pytest.raises(ValueError, match="continuous-time") as info:
+        control.StateSpace.sample(ctrl, 0.1)
+    assert not isinstance(info.value, fpd.FPDError)
+    with pytest.raises(fpd.FPDArgumentError, match=r"draw random controls with ctrl.draw"):
+        ctrl.sample(np.zeros((3, 1)), rng=0)
+    assert ctrl.draw(0.1, rng=0).shape == (1,)
+
+
 # --- create_fpd_iosystem ---------------------------------------------------------------------
 
 def test_create_fpd_iosystem_closed_loop(plant3):
-    ctrl, clsys = fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3, name="cl")
+    ctrl, clsys = fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3, name="ctrl")
     K, L = ctrl.gain, ctrl.noise_gain
     assert isinstance(ctrl, fpd.FPDController)
-    assert clsys.name == "cl" and clsys.dt == 0.5 and ctrl.dt == 0.5
-    assert clsys.input_labels == ["w[0]", "w[1]", "w[2]", "v[0]", "v[1]"]
+    assert ctrl.name == "ctrl" and clsys.name == "plant_ctrl"
+    assert clsys.dt == 0.5 and ctrl.dt == 0.5
+    xd, ud = ["xd[0]", "xd[1]", "xd[2]"], ["ud[0]", "ud[1]"]
+    assert ctrl.input_labels == xd + ud + ["x[0]", "x[1]", "x[2]", "v[0]", "v[1]"]
+    assert ctrl.output_labels == ["u[0]", "u[1]"]
+    assert clsys.input_labels == xd + ud + ["w[0]", "w[1]", "w[2]", "v[0]", "v[1]"]
     assert clsys.output_labels == ["x[0]", "x[1]", "x[2]", "u[0]", "u[1]"]
+    assert clsys.state_labels == plant3.state_labels
     np.testing.assert_allclose(clsys.A, A3 - B3 @ K, rtol=1e-14)
-    np.testing.assert_allclose(clsys.B, np.hstack([np.eye(3), B3 @ L]), rtol=1e-14)
+    # x' = (A - BK) x + BK xd + B ud + w + B L v;  u = -K x + K xd + ud + L v
+    np.testing.assert_allclose(clsys.B, np.hstack([B3 @ K, B3, np.eye(3), B3 @ L]),
+                               rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(clsys.C, np.vstack([np.eye(3), -K]), rtol=1e-14)
-    np.testing.assert_allclose(clsys.D[3:, 3:], L, rtol=1e-14)
+    np.testing.assert_allclose(clsys.D[3:], np.hstack([K, np.eye(2), np.zeros((2, 3)), L]),
+                               rtol=1e-14)
     np.testing.assert_array_equal(clsys.D[:3], 0)
     np.testing.assert_array_equal(clsys.noise_cov, SIGMA3)      # default noise_cov = Sigma
+
+
+def test_default_named_plant_closes_the_loop_by_name():
+    """Issue 10 item 4: controller inputs were called x[i], so interconnect with a
+    default-named plant (outputs y[i]) silently built an open loop."""
+    plant = control.ss(A3, B3, np.eye(3), 0, dt=True)          # outputs y[i], inputs u[j]
+    assert plant.output_labels == ["y[0]", "y[1]", "y[2]"]
+    ctrl, _ = fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3)
+    assert ctrl.input_labels[5:8] == plant.output_labels
+    assert ctrl.output_labels == plant.input_labels
+    ext = ctrl.input_labels[:5] + ["v[0]", "v[1]"]
+    loop = control.interconnect([plant, ctrl], inplist=ext, outlist=plant.output_labels)
+    want = np.sort_complex(np.linalg.eigvals(A3 - B3 @ ctrl.gain))
+    np.testing.assert_allclose(np.sort_complex(loop.poles()), want, rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(want)) < 1 < np.max(np.abs(np.linalg.eigvals(A3)))   # closed, stable
+
+
+def test_trajectory_generation_tracks_xd_ud():
+    """u = ud - K (x - xd) + L v: with the noise off and an equilibrium (xd, ud) of the plant
+    the closed loop converges to xd."""
+    A, B = np.array([[1.1, 0.2], [0.0, 0.9]]), np.array([[0.0], [1.0]])
+    ctrl, clsys = fpd.create_fpd_iosystem(A, B, 0.1, 0.5)
+    xd = np.array([1.0, -0.5])                    # (I - A) xd = [0, -0.05] is in range(B)
+    ud = np.linalg.lstsq(B, xd - A @ xd, rcond=None)[0]         # A xd + B ud = xd
+    np.testing.assert_allclose(A @ xd + B @ ud, xd, atol=1e-12)
+    T = np.arange(200)
+    U = np.zeros((clsys.ninputs, T.size))
+    U[:2], U[2] = xd[:, None], ud[0]
+    resp = control.forced_response(clsys, T, U, X0=[0.0, 0.0])
+    np.testing.assert_allclose(resp.states[:, -1], xd, atol=1e-10)
+    np.testing.assert_allclose(resp.outputs[2, -1], ud[0], atol=1e-10)
+
+
+def test_design_and_gain_forms_agree_with_the_one_shot_form(plant3):
+    d = fpd.fpd_design(plant3, SIGMA3, GAMMA3)
+    c1, l1 = fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3)
+    c2, l2 = fpd.create_fpd_iosystem(plant3, d)
+    c3, l3 = fpd.create_fpd_iosystem(plant3, gain=d.K, controller_cov=d.controller_cov,
+                                     noise_cov=SIGMA3)
+    assert c2.design == d and c3.design is None
+    for c, loop in ((c2, l2), (c3, l3)):
+        np.testing.assert_array_equal(c.D, c1.D)
+        for M in "ABCD":
+            np.testing.assert_array_equal(getattr(loop, M), getattr(l1, M))
+        assert loop.input_labels == l1.input_labels
+    np.testing.assert_array_equal(l3.noise_cov, SIGMA3)
+    _, l4 = fpd.create_fpd_iosystem(plant3, gain=d.K, controller_cov=d.controller_cov)
+    assert l4.noise_cov is None                 # no design: simulate then needs noise_cov=
+    with pytest.raises(fpd.GainShapeError, match=r"gain must be \(2, 3\)") as info:
+        fpd.create_fpd_iosystem(plant3, gain=d.K.T, controller_cov=d.controller_cov)
+    assert isinstance(info.value, control.ControlArgument)      # python-control's class
+    with pytest.raises(fpd.FPDArgumentError, match="gain and controller_cov go together"):
+        fpd.create_fpd_iosystem(plant3, gain=d.K)
+    other = fpd.fpd_design(2 * A3, B3, SIGMA3, GAMMA3)
+    with pytest.raises(fpd.FPDDimensionError, match="is not a design of sys"):
+        fpd.create_fpd_iosystem(plant3, other)
+
+
+def test_plant_labels_control_indices_and_disturbance_inputs():
+    # a plant with a disturbance input d between the two control inputs
+    Bfull = np.hstack([B3[:, :1], np.ones((3, 1)), B3[:, 1:]])
+    plant = control.ss(A3, Bfull, np.eye(3), 0, dt=True, inputs=["F", "d", "tau"],
+                       outputs=["p", "q", "r"], states=["sp", "sq", "sr"], name="cart")
+    ctrl, clsys = fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3, control_indices=["F", "tau"],
+                                          xd_labels="ref[{i}]", ud_labels=["F0", "tau0"])
+    np.testing.assert_allclose(ctrl.gain, fpd.dfpd(A3, B3, SIGMA3, GAMMA3)[0], rtol=1e-12)
+    assert ctrl.output_labels == ["F", "tau"]
+    assert ctrl.input_labels[:8] == ["ref[0]", "ref[1]", "ref[2]", "F0", "tau0", "p", "q", "r"]
+    assert clsys.input_labels[-1] == "d" and clsys.output_labels == ["p", "q", "r", "F", "tau"]
+    assert clsys.state_labels == ["sp", "sq", "sr"]
+    np.testing.assert_allclose(clsys.B[:, -1], 1.0)              # d still drives the plant
+    np.testing.assert_allclose(clsys.A, A3 - B3 @ ctrl.gain, rtol=1e-13)
+    # state_indices picks the outputs carrying the state, in order
+    perm = control.ss(A3, B3, np.eye(3)[[2, 0, 1]], 0, dt=True)   # outputs are (x2, x0, x1)
+    with pytest.raises(fpd.FPDArgumentError, match="system output must include the full "
+                       "state"):
+        fpd.create_fpd_iosystem(perm, SIGMA3, GAMMA3)
+    ctrl_p, cl_p = fpd.create_fpd_iosystem(perm, SIGMA3, GAMMA3, state_indices=[1, 2, 0])
+    assert ctrl_p.input_labels[5:8] == ["y[1]", "y[2]", "y[0]"]
+    np.testing.assert_allclose(cl_p.A, A3 - B3 @ ctrl_p.gain, rtol=1e-13)
+
+
+def test_outputs_not_the_state_need_an_estimator():
+    """Issue 10 item 4: C != I was silently ignored; it is refused unless an estimator is
+    given, and with one the loop has the separation-principle poles."""
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    plant = control.ss(A3, B3, C, 0, dt=True)
+    with pytest.raises(fpd.FPDArgumentError, match="system output must include the full "
+                       "state.*estimator=") as info:
+        fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3)
+    assert isinstance(info.value, control.ControlArgument)
+    # a linear observer x^' = A x^ + B u + Lo (y - C x^), outputs the estimate
+    Lo, _, _ = control.dlqe(A3, np.eye(3), C, np.eye(3), np.eye(2))
+    est = control.ss(A3 - Lo @ C, np.hstack([Lo, B3]), np.eye(3), 0, dt=True,
+                     inputs=plant.output_labels + plant.input_labels,
+                     outputs=[f"xhat[{i}]" for i in range(3)], name="est")
+    ctrl, clsys = fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3, estimator=est)
+    assert ctrl.input_labels[5:8] == est.output_labels
+    assert isinstance(clsys, control.StateSpace) and clsys.nstates == 6
+    want = np.concatenate([np.linalg.eigvals(A3 - B3 @ ctrl.gain),
+                           np.linalg.eigvals(A3 - Lo @ C)])
+    np.testing.assert_allclose(np.sort_complex(clsys.poles()), np.sort_complex(want),
+                               rtol=1e-8, atol=1e-10)
+    with pytest.raises(fpd.FPDArgumentError, match="estimator output must include the full"):
+        fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3, estimator=est[:2, :])
+    # python-control's own estimator (a NonlinearIOSystem) gives an interconnected system
+    kf = control.create_estimator_iosystem(plant, np.eye(2), np.eye(2))
+    _, cl_kf = fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3, estimator=kf)
+    assert isinstance(cl_kf, control.InterconnectedSystem) and "w[0]" in cl_kf.input_labels
+
+
+def test_integral_action_matches_python_controls_controller():
+    """Ported from python-control's test_lqr_integral_discrete: the controller of
+    create_fpd_iosystem(..., integral_action=C) has python-control's matrices, with the FPD
+    noise column L added."""
+    rng = np.random.default_rng(11)
+    A, B = 0.9 * np.linalg.qr(rng.standard_normal((4, 4)))[0], rng.standard_normal((4, 2))
+    plant = control.ss(A, B, np.eye(4), 0, dt=True)
+    C_int = np.eye(2, 4)
+    ctrl, clsys = fpd.create_fpd_iosystem(plant, np.eye(6), np.eye(2), integral_action=C_int)
+    K = ctrl.gain
+    K_ref, _, _ = control.dlqr(plant, np.eye(6), np.eye(2), integral_action=C_int)
+    np.testing.assert_allclose(K, K_ref, rtol=1e-10)
+    Kp, Ki = K[:, :4], K[:, 4:]
+    # python-control's hand-built controller: z' = z - C xd + C x, u = ud - Kp (x - xd) - Ki z
+    np.testing.assert_array_equal(ctrl.A, np.eye(2))
+    np.testing.assert_array_equal(ctrl.B, np.hstack([-C_int, np.zeros((2, 2)), C_int,
+                                                     np.zeros((2, 2))]))
+    np.testing.assert_array_equal(ctrl.C, -Ki)
+    np.testing.assert_array_equal(ctrl.D, np.hstack([Kp, np.eye(2), -Kp, ctrl.noise_gain]))
+    ref_ctrl, ref_cl = control.create_statefbk_iosystem(plant, K_ref, integral_action=C_int)
+    np.testing.assert_allclose(ctrl.A, ref_ctrl.A)
+    np.testing.assert_allclose(ctrl.B[:, :10], ref_ctrl.B, rtol=1e-12)
+    np.testing.assert_allclose(ctrl.C, ref_ctrl.C, rtol=1e-10)
+    np.testing.assert_allclose(ctrl.D[:, :10], ref_ctrl.D, rtol=1e-10)
+    np.testing.assert_allclose(ctrl.D[:, 10:], ctrl.noise_gain)
+    np.testing.assert_array_equal(ctrl.B[:, 10:], 0)
+    assert ctrl.nstates == 2 and ctrl.state_labels == ["z[0]", "z[1]"]
+    np.testing.assert_allclose(np.sort_complex(clsys.poles()), np.sort_complex(
+        np.linalg.eigvals(ctrl.design.A - ctrl.design.B @ K)), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(clsys.A, ref_cl.A, rtol=1e-10, atol=1e-12)
+    with pytest.raises(fpd.GainShapeError, match=r"integral_action must be \(k, 4\)"):
+        fpd.create_fpd_iosystem(plant, np.eye(6), np.eye(2), integral_action=np.eye(2, 3))
 
 
 def test_create_fpd_iosystem_noise_cov_option():
     Sn = 0.05 * np.eye(2)
     _, clsys = fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, noise_cov=Sn)
     np.testing.assert_array_equal(clsys.noise_cov, Sn)
+
+
+def test_unsupported_options_say_so(plant3):
+    for kw in (dict(feedfwd_pattern="refgain"), dict(controller_type="nonlinear"),
+               dict(gainsched_indices=[0]), dict(params={"a": 1}), dict(feedfwd_gain=1)):
+        with pytest.raises(fpd.FPDArgumentError):
+            fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3, **kw)
+    with pytest.raises(fpd.FPDArgumentError, match="gain scheduling"):
+        fpd.create_fpd_iosystem(plant3, gain=([np.ones((2, 3))], [0]), controller_cov=GAMMA3)
+    with pytest.warns(FutureWarning, match="ctrl_name"):
+        ctrl, _ = fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3, ctrl_name="old")
+    assert ctrl.name == "old"
+
+
+def test_names_and_keywords_raise_project_errors(plant3):
+    """U6: name=3 and unknown keywords raised raw TypeErrors."""
+    d = fpd.fpd_design(plant3, SIGMA3, GAMMA3)
+    for call in (lambda: fpd.FPDController(d, name=3),
+                 lambda: fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, name=5),
+                 lambda: fpd.fpd_controller(A2, B2, SIGMA2, GAMMA2, name=1.5)):
+        with pytest.raises(fpd.FPDArgumentError, match="name must be None or a str"):
+            call()
+    for call in (lambda: fpd.fpd_controller(A2, B2, SIGMA2, GAMMA2, foo=1),
+                 lambda: fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, foo=1),
+                 lambda: fpd.dfpd(A2, B2, SIGMA2, GAMMA2, integrator=None)):
+        with pytest.raises(fpd.FPDArgumentError, match="unrecognized keyword.*(foo|integrator)"):
+            call()
 
 
 # --- the offset k0 ---------------------------------------------------------------------------
@@ -230,7 +429,7 @@ def test_offset_is_a_constant_input_never_dropped():
     assert ctrl.input_labels[-1] == OFFSET_INPUT and clsys.input_labels[-1] == OFFSET_INPUT
     np.testing.assert_array_equal(ctrl.D[:, -1], k0)
     x, v = np.array([0.2, -0.4]), np.array([0.7])
-    u = ctrl.D @ np.concatenate([x, v, [1.0]])
+    u = ctrl.D @ np.concatenate([np.zeros(3), x, v, [1.0]])       # xd = 0, ud = 0
     np.testing.assert_allclose(u, ctrl.mean(x) + ctrl.noise_gain @ v, rtol=1e-13)
     np.testing.assert_allclose(ctrl.mean(x), -ctrl.gain @ x + k0, rtol=1e-13)
     # the closed loop's constant column is B k0
@@ -238,7 +437,7 @@ def test_offset_is_a_constant_input_never_dropped():
     np.testing.assert_allclose(clsys.D[2:, -1], k0, rtol=1e-14)
     # forced_response without the constant row is an error, not a silent omission
     with pytest.raises(ValueError):
-        control.forced_response(ctrl, np.arange(3), np.zeros((3, 3)))
+        control.forced_response(ctrl, np.arange(3), np.zeros((5, 3)))
 
 
 def test_offset_input_option():
@@ -273,7 +472,7 @@ def test_errors_shapes_and_values(ctrl3):
     with pytest.raises(fpd.FPDDimensionError, match=r"x must have shape \(3,\) or \(\.\.\., 3\)"):
         ctrl3.mean(np.zeros(2))
     with pytest.raises(fpd.FPDDimensionError, match="x must have shape"):
-        ctrl3.sample(np.zeros((4, 2)), rng=0)
+        ctrl3.draw(np.zeros((4, 2)), rng=0)
     with pytest.raises(fpd.FPDDimensionError, match="x must have shape"):
         ctrl3.mean(1.0)
     with pytest.raises(fpd.FPDDimensionError, match=r"u must have shape \(2,\)"):
@@ -285,9 +484,9 @@ def test_errors_shapes_and_values(ctrl3):
     with pytest.raises(fpd.FPDArgumentError, match="x must be an array of real numbers"):
         ctrl3.mean(["a", "b", "c"])
     with pytest.raises(fpd.FPDArgumentError, match="rng must be None, an int or"):
-        ctrl3.sample(np.zeros(3), rng="seed")
+        ctrl3.draw(np.zeros(3), rng="seed")
     with pytest.raises(fpd.FPDArgumentError, match="rng must be"):
-        ctrl3.sample(np.zeros(3), rng=1.5)
+        ctrl3.draw(np.zeros(3), rng=1.5)
 
 
 # --- property: output = mean + L v for random designs ----------------------------------------
