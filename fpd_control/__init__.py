@@ -24,6 +24,7 @@ from .errors import (
     NotStabilizableError,
     NotSymmetricError,
     SizeLimitError,
+    UnsupportedOptionError,
 )
 from .evaluation import kl_rate
 from .lattice import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
@@ -67,5 +68,6 @@ __all__ = [
     "GainShapeError",
     "FPDFileError",
     "SizeLimitError",
+    "UnsupportedOptionError",
     "ConvergenceWarning",
 ]

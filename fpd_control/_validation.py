@@ -625,7 +625,7 @@ def split_system(args, func):
 # Integers, time steps, indices, initial states, names, labels, keywords, memory
 
 
-def as_int(v, name, *, minimum=None, maximum=None):
+def as_int(v, name, *, minimum=None, maximum=None, expected=None):
     """``v`` as a Python ``int`` (a Python or numpy integer; booleans and floats refused).
 
     Parameters
@@ -636,6 +636,9 @@ def as_int(v, name, *, minimum=None, maximum=None):
         The argument's name, used in messages.
     minimum, maximum : int, optional
         Inclusive bounds.
+    expected : str, optional
+        What the argument is, for both messages (e.g. ``"a positive integer (number of
+        sites)"``); default ``"an integer"`` and the bound.
 
     Raises
     ------
@@ -651,12 +654,12 @@ def as_int(v, name, *, minimum=None, maximum=None):
     3
     """
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
-        raise FPDArgumentError(f"{name} must be an integer, got {v!r}")
+        raise FPDArgumentError(f"{name} must be {expected or 'an integer'}, got {v!r}")
     v = int(v)
     if minimum is not None and v < minimum:
-        raise FPDValueError(f"{name} must be >= {minimum}, got {v}")
+        raise FPDValueError(f"{name} must be {expected or f'>= {minimum}'}, got {v}")
     if maximum is not None and v > maximum:
-        raise FPDValueError(f"{name} must be <= {maximum}, got {v}")
+        raise FPDValueError(f"{name} must be {expected or f'<= {maximum}'}, got {v}")
     return v
 
 

@@ -37,7 +37,13 @@ from ._validation import (
     split_system,
 )
 from .design import FPDDesign, fpd_design
-from .errors import FPDArgumentError, FPDDimensionError, FPDValueError, GainShapeError
+from .errors import (
+    FPDArgumentError,
+    FPDDimensionError,
+    FPDValueError,
+    GainShapeError,
+    UnsupportedOptionError,
+)
 
 __all__ = ["FPDController", "fpd_controller", "create_fpd_iosystem", "OFFSET_INPUT"]
 
@@ -607,10 +613,13 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
     ------
     FPDArgumentError
         ``sys`` not a discrete ``control.StateSpace``; outputs not the full state without
-        an estimator; an estimator with too few outputs; a finite-horizon design; an
-        unsupported python-control option (the message says which and why); unknown
+        an estimator; an estimator with too few outputs; a finite-horizon design; unknown
         keywords; a non-string ``name`` (all ``control.ControlArgument`` s, as in
         python-control).
+    UnsupportedOptionError
+        A python-control option with no FPD implementation (the message says which and
+        why); also a ``NotImplementedError``, as python-control raises for an unknown
+        pattern.
     GainShapeError
         ``gain`` of the wrong size (a ``control.ControlArgument`` too).
     FPDDimensionError, FPDValueError, NotStabilizableError
@@ -653,8 +662,8 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
     noise_cov = options.pop("noise_cov", None)
     for key in _UNSUPPORTED:
         if key in options and options[key] is not None:
-            raise FPDArgumentError(f"create_fpd_iosystem does not support {key}: "
-                                   f"{_UNSUPPORTED[key]}")
+            raise UnsupportedOptionError(f"create_fpd_iosystem does not support {key}: "
+                                         f"{_UNSUPPORTED[key]}")
         options.pop(key, None)
     if ctrl_name is not None:
         warnings.warn("create_fpd_iosystem(ctrl_name=...) is deprecated: name names the "
@@ -663,10 +672,16 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
         if name is None:
             name = ctrl_name
     name = as_name(name)
-    if controller_type not in (None, "linear"):
-        raise FPDArgumentError(f"controller_type must be None or 'linear' (the FPD controller "
-                               f"is linear), got {controller_type!r}")
-    check_option(feedfwd_pattern, "feedfwd_pattern", ("trajgen",))
+    if controller_type in ("nonlinear", "iosystem"):
+        raise UnsupportedOptionError(f"create_fpd_iosystem does not support controller_type="
+                                     f"{controller_type!r}: the FPD controller is linear")
+    check_option(controller_type, "controller_type", (None, "linear"))
+    if feedfwd_pattern == "refgain":
+        raise UnsupportedOptionError("create_fpd_iosystem does not support feedfwd_pattern="
+                                     "'refgain'; use the xd/ud inputs of 'trajgen'")
+    if feedfwd_pattern != "trajgen":
+        raise UnsupportedOptionError(f"unknown pattern {feedfwd_pattern!r}: feedfwd_pattern "
+                                     f"must be 'trajgen'")
 
     plant, args = _plant(sys, args)
     n0, m_all = plant.nstates, plant.ninputs
@@ -675,16 +690,16 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
 
     # -- the controller: a design, a gain, or (Sigma, Gamma) to design ------------------
     if gain is not None or controller_cov is not None:
-        if args or options:
+        check_keywords(options, "create_fpd_iosystem(sys, gain=K, controller_cov=G)")
+        if args:
             raise FPDArgumentError("create_fpd_iosystem(sys, gain=K, controller_cov=G) takes "
-                                   "no design arguments; got "
-                                   f"{len(args)} positional and {sorted(options)}")
+                                   f"no design arguments; got {len(args)} positional")
         if gain is None or controller_cov is None:
             raise FPDArgumentError("gain and controller_cov go together (the controller is "
                                    "N(-K x, controller_cov))")
         if isinstance(gain, tuple):
-            raise FPDArgumentError("create_fpd_iosystem does not support gain scheduling "
-                                   "(a tuple gain)")
+            raise UnsupportedOptionError("create_fpd_iosystem does not support gain "
+                                         "scheduling (a tuple gain)")
         C_int = _integral_matrix(integral_action, nmeasured=n0)
         K = as_matrix(gain, "gain")
         if K.shape != (len(ctrl_idx), n0 + C_int.shape[0]):
@@ -706,8 +721,8 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
                                        "fpd_design(..., integral_action=...) instead")
         else:
             if len(args) == 1 and isinstance(args[0], tuple):
-                raise FPDArgumentError("create_fpd_iosystem does not support gain scheduling "
-                                       "(a tuple gain)")
+                raise UnsupportedOptionError("create_fpd_iosystem does not support gain "
+                                             "scheduling (a tuple gain)")
             design = fpd_design(control.ss(plant.A, Bu, np.eye(n0), 0, plant.dt), *args,
                                 integral_action=integral_action, noise_cov=noise_cov,
                                 **options)

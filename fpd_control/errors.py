@@ -23,6 +23,9 @@ instance of both, so that code written for python-control catches it:
   written or read.
 - ``SizeLimitError`` (an ``FPDValueError`` and a ``MemoryError``): a request whose memory would
   exceed the stated budget; the message gives the estimate and the budget.
+- ``UnsupportedOptionError`` (an ``FPDArgumentError`` and a ``NotImplementedError``): a
+  python-control option with no FPD implementation (python-control raises
+  ``NotImplementedError`` for patterns it does not know).
 
 :class:`ConvergenceWarning` is issued when the distributed message passing stops
 before its tolerance is met.
@@ -41,6 +44,7 @@ __all__ = [
     "GainShapeError",
     "FPDFileError",
     "SizeLimitError",
+    "UnsupportedOptionError",
     "ConvergenceWarning",
 ]
 
@@ -115,6 +119,10 @@ class SizeLimitError(FPDValueError, MemoryError):
         super().__init__(message)
         self.nbytes = nbytes
         self.limit = limit
+
+
+class UnsupportedOptionError(FPDArgumentError, NotImplementedError):
+    """A python-control option that has no FPD implementation here; the message says why."""
 
 
 class ConvergenceWarning(UserWarning):

@@ -10,7 +10,6 @@ point is ``z* = 1 - 1/a`` and its Jacobian there is eq (39). See ``shared/design
 The closed-loop simulation under FPD controllers is in :mod:`fpd_control.closed_loop`.
 """
 
-import numbers
 import warnings
 
 import control
@@ -19,11 +18,14 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from ._validation import (
+    as_index_array,
+    as_int,
     as_matrix,
     as_node_covariance,
     as_real_array,
     as_sparse_matrix,
     as_vector,
+    check_memory,
 )
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
@@ -34,12 +36,13 @@ __all__ = ["coupled_map_lattice", "cml_jacobian", "cml_fixed_point", "pinning_ma
 # Validation helpers
 
 
-def _as_size(L, name="L"):
-    if isinstance(L, bool) or not isinstance(L, numbers.Integral):
-        raise FPDArgumentError(f"{name} must be a positive integer (number of sites), got {L!r}")
-    if L < 1:
-        raise FPDValueError(f"{name} must be a positive integer (number of sites), got {L}")
-    return int(L)
+def _as_size(L, name="L", *, bytes_per_site=None, what=None, memory_limit=None):
+    """The number of sites, and (with ``bytes_per_site``) a refusal of lattices whose arrays
+    would exceed the memory budget, before anything of size ``L`` is allocated."""
+    L = as_int(L, name, minimum=1, expected="a positive integer (number of sites)")
+    if bytes_per_site is not None:
+        check_memory(L * bytes_per_site, f"{what} with L = {L} sites", memory_limit)
+    return L
 
 
 def _as_real(x, name):
@@ -81,26 +84,7 @@ def _as_a(a, L):
 
 def _site_indices(sites, L, name="sites"):
     """Validated 1-D integer array of unique sites in ``0 .. L-1``."""
-    try:
-        raw = np.asarray(sites)
-    except (TypeError, ValueError):
-        raw = None
-    if raw is None or raw.dtype == object or raw.ndim > 1:
-        raise FPDArgumentError(f"{name} must be a 1-D sequence of site indices, got {sites!r}")
-    raw = raw.reshape(-1)
-    if raw.size == 0:
-        raise FPDValueError(f"{name} must list at least one site, got none")
-    if raw.dtype == bool or not np.issubdtype(raw.dtype, np.integer):
-        raise FPDArgumentError(f"{name} must be integer site indices, got {sites!r}")
-    idx = raw.astype(np.int64)
-    bad = idx[(idx < 0) | (idx >= L)]
-    if bad.size:
-        raise FPDValueError(f"{name} must be in 0..{L - 1} (L = {L}), got {bad.tolist()[:10]}")
-    uniq, counts = np.unique(idx, return_counts=True)
-    if np.any(counts > 1):
-        raise FPDValueError(f"{name} must be unique, got repeated site(s) "
-                            f"{uniq[counts > 1].tolist()[:10]}")
-    return idx
+    return as_index_array(sites, name, L)
 
 
 def _coupling(L, eps, row_scale, sparse):
@@ -255,7 +239,7 @@ def _lattice_fixed_point(a, eps, z0, tol=1e-13, max_iter=30):
     return z
 
 
-def cml_jacobian(L, a, eps, *, at=None, sparse=False):
+def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
     """Jacobian of the coupled map lattice (eq 39), dense or ``scipy.sparse``.
 
     Parameters
@@ -272,6 +256,9 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False):
     sparse : bool
         Return a ``scipy.sparse`` CSR matrix (3 L stored entries, O(L) memory, for large
         lattices) instead of a dense (L, L) array.
+    memory_limit : int, optional
+        Budget in bytes (default 4 GiB): about ``8 L^2`` bytes dense, ``120 L`` sparse
+        (with the work arrays); a larger lattice is refused before anything is allocated.
 
     Returns
     -------
@@ -284,6 +271,8 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False):
     FPDArgumentError, FPDDimensionError, FPDValueError
         Bad ``L``, ``a`` (not a scalar or (L,)), ``eps`` or ``at``; no fixed point
         (heterogeneous ``a``).
+    SizeLimitError
+        The matrix would exceed ``memory_limit``.
 
     Notes
     -----
@@ -311,6 +300,8 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False):
     True
     """
     L = _as_size(L)
+    check_memory(L * (120 + (0 if sparse else 8 * L)),              # CSR + work, or dense
+                 f"cml_jacobian(L={L}, sparse={bool(sparse)})", memory_limit)
     a = _as_a(a, L)
     eps = _as_real(eps, "eps")
     if at is None:
@@ -325,7 +316,7 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False):
     return _coupling(L, eps, d, bool(sparse))
 
 
-def pinning_matrix(L, sites, *, sparse=False):
+def pinning_matrix(L, sites, *, sparse=False, memory_limit=None):
     """Input matrix of pinning control: one actuator on each listed site (eq 38).
 
     Parameters
@@ -336,6 +327,9 @@ def pinning_matrix(L, sites, *, sparse=False):
         Distinct pinned sites, 0-based (the paper's nodes 1 and 5 are ``[0, 4]``).
     sparse : bool
         Return a ``scipy.sparse`` CSR matrix instead of a dense array.
+    memory_limit : int, optional
+        Budget in bytes (default 4 GiB): ``8 L len(sites)`` dense, ``8 L`` sparse (the CSR
+        row pointers).
 
     Returns
     -------
@@ -361,6 +355,8 @@ def pinning_matrix(L, sites, *, sparse=False):
     """
     L = _as_size(L)
     idx = _site_indices(sites, L)
+    check_memory(8 * (L + 1) if sparse else 8 * L * idx.size,     # CSR row pointers | dense
+                 f"pinning_matrix(L={L}, sparse={bool(sparse)})", memory_limit)
     k = np.arange(idx.size)
     if sparse:
         return scipy.sparse.csr_matrix((np.ones(idx.size), (idx, k)), shape=(L, idx.size))
@@ -395,7 +391,8 @@ def _noise_cov(noise_cov, L):
                               keep_sparse=False)[1]
 
 
-def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None):
+def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None,
+                        memory_limit=None):
     """The stochastic logistic coupled map lattice as a ``control.NonlinearIOSystem``.
 
     Parameters
@@ -417,6 +414,9 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None)
         Default: no control inputs.
     name : str, optional
         System name.
+    memory_limit : int, optional
+        Budget in bytes (default 4 GiB) for the per-site arrays and signal labels, about
+        ``250 L`` bytes: larger lattices are refused before anything is allocated.
 
     Returns
     -------
@@ -457,7 +457,7 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None)
     """
     if name is not None and not isinstance(name, str):
         raise FPDArgumentError(f"name must be None or a str, got {type(name).__name__}")
-    L = _as_size(L)
+    L = _as_size(L, bytes_per_site=250, what="coupled_map_lattice", memory_limit=memory_limit)
     a = _as_a(a, L)
     eps = _as_real(eps, "eps")
     B = _actuator_matrix(actuators, L)

@@ -353,38 +353,33 @@ def test_outputs_not_the_state_need_an_estimator():
     assert isinstance(cl_kf, control.InterconnectedSystem) and "w[0]" in cl_kf.input_labels
 
 
-def test_integral_action_matches_python_controls_controller():
-    """Ported from python-control's test_lqr_integral_discrete: the controller of
-    create_fpd_iosystem(..., integral_action=C) has python-control's matrices, with the FPD
-    noise column L added."""
+def test_integral_action_controller_and_loop_equal_python_controls():
+    """With integral action, the controller and the closed loop equal
+    control.create_statefbk_iosystem's for the same gain, plus the FPD noise columns
+    (python-control's own hand-built matrices: test_pycontrol_compat.py)."""
     rng = np.random.default_rng(11)
     A, B = 0.9 * np.linalg.qr(rng.standard_normal((4, 4)))[0], rng.standard_normal((4, 2))
     plant = control.ss(A, B, np.eye(4), 0, dt=True)
     C_int = np.eye(2, 4)
     ctrl, clsys = fpd.create_fpd_iosystem(plant, np.eye(6), np.eye(2), integral_action=C_int)
     K = ctrl.gain
-    K_ref, _, _ = control.dlqr(plant, np.eye(6), np.eye(2), integral_action=C_int)
-    np.testing.assert_allclose(K, K_ref, rtol=1e-10)
-    Kp, Ki = K[:, :4], K[:, 4:]
-    # python-control's hand-built controller: z' = z - C xd + C x, u = ud - Kp (x - xd) - Ki z
-    np.testing.assert_array_equal(ctrl.A, np.eye(2))
-    np.testing.assert_array_equal(ctrl.B, np.hstack([-C_int, np.zeros((2, 2)), C_int,
-                                                     np.zeros((2, 2))]))
-    np.testing.assert_array_equal(ctrl.C, -Ki)
-    np.testing.assert_array_equal(ctrl.D, np.hstack([Kp, np.eye(2), -Kp, ctrl.noise_gain]))
-    ref_ctrl, ref_cl = control.create_statefbk_iosystem(plant, K_ref, integral_action=C_int)
-    np.testing.assert_allclose(ctrl.A, ref_ctrl.A)
-    np.testing.assert_allclose(ctrl.B[:, :10], ref_ctrl.B, rtol=1e-12)
-    np.testing.assert_allclose(ctrl.C, ref_ctrl.C, rtol=1e-10)
-    np.testing.assert_allclose(ctrl.D[:, :10], ref_ctrl.D, rtol=1e-10)
+    ref_ctrl, ref_cl = control.create_statefbk_iosystem(plant, K, integral_action=C_int)
+    np.testing.assert_array_equal(ctrl.A, ref_ctrl.A)
+    np.testing.assert_allclose(ctrl.B[:, :10], ref_ctrl.B, rtol=1e-14)
+    np.testing.assert_allclose(ctrl.C, ref_ctrl.C, rtol=1e-14)
+    np.testing.assert_allclose(ctrl.D[:, :10], ref_ctrl.D, rtol=1e-14)
     np.testing.assert_allclose(ctrl.D[:, 10:], ctrl.noise_gain)
     np.testing.assert_array_equal(ctrl.B[:, 10:], 0)
     assert ctrl.nstates == 2 and ctrl.state_labels == ["z[0]", "z[1]"]
+    np.testing.assert_allclose(clsys.A, ref_cl.A, rtol=1e-12, atol=1e-14)
+    ref_in = [clsys.input_labels.index(s) for s in ref_cl.input_labels]
+    np.testing.assert_allclose(clsys.B[:, ref_in], ref_cl.B, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(np.sort_complex(clsys.poles()), np.sort_complex(
         np.linalg.eigvals(ctrl.design.A - ctrl.design.B @ K)), rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(clsys.A, ref_cl.A, rtol=1e-10, atol=1e-12)
     with pytest.raises(fpd.GainShapeError, match=r"integral_action must be \(k, 4\)"):
         fpd.create_fpd_iosystem(plant, np.eye(6), np.eye(2), integral_action=np.eye(2, 3))
+    with pytest.raises(fpd.FPDArgumentError, match="integral_action differs from the design"):
+        fpd.create_fpd_iosystem(plant, ctrl.design, integral_action=np.eye(1, 4))
 
 
 def test_create_fpd_iosystem_noise_cov_option():

@@ -413,7 +413,7 @@ def test_design_is_immutable():
     with pytest.raises(dataclasses.FrozenInstanceError):
         d.kl_rate = 0.0
     for name in ("A", "B", "Sigma", "Gamma", "noise_cov", "ideal_state", "ideal_input",
-                 "K", "k0", "S", "M", "E", "controller_cov"):
+                 "K", "k0", "S", "M", "E", "controller_cov", "ideal_gain"):
         arr = getattr(d, name)
         assert not arr.flags.writeable, name
         with pytest.raises(ValueError, match="read-only"):
@@ -437,6 +437,9 @@ def _design_variants():
                                          noise_cov=2 * Sigma, method="slycot"),
         "horizon": fpd.fpd_design(sys, Sigma, Gamma, horizon=4, ideal_state=x_r),
         "horizon-1": fpd.fpd_design(A, B, Sigma, Gamma, horizon=1),
+        "ideal-gain": fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=[[0.1, 0, 0], [0, 0.2, 0]],
+                                     ideal_input=u_r),
+        "integral": fpd.fpd_design(sys, np.eye(4), Gamma, integral_action=[[1.0, 0, 0]]),
     }
 
 
@@ -589,3 +592,309 @@ def test_controller_covariance_single_and_stacked():
         problems.append((R, B, d.S, G))
     R, B, P, G = (np.stack(x) for x in zip(*problems, strict=True))
     np.testing.assert_allclose(controller_covariance(R, B, P), G, rtol=1e-14)
+
+
+# ---------------------------------------------------------------------------------------------
+# dlqr's surface: keywords, the cross weight as an ideal gain, integral action (issue 10 item 1)
+
+
+def test_sigma_and_gamma_by_keyword():
+    A, B, Sigma, Gamma = problem(20)
+    sys = control.ss(A, B, np.eye(3), 0, True)
+    K0 = fpd.dfpd(A, B, Sigma, Gamma)[0]
+    for K in (fpd.dfpd(A, B, Sigma=Sigma, Gamma=Gamma)[0], fpd.dfpd(sys, Sigma=Sigma,
+              Gamma=Gamma)[0], fpd.dfpd(sys, Sigma, Gamma=Gamma)[0],
+              fpd.dfpd(A, B, Sigma, Gamma=Gamma)[0]):
+        np.testing.assert_array_equal(K, K0)
+
+
+def test_fpd_design_system_with_gamma_keyword():
+    """U5: fpd_design(sys, Sigma, Gamma=G) said "B must not be given"."""
+    A, B, Sigma, Gamma = problem(21)
+    sys = control.ss(A, B, np.eye(3), 0, True)
+    ref = fpd.fpd_design(sys, Sigma, Gamma)
+    assert fpd.fpd_design(sys, Sigma, Gamma=Gamma) == ref
+    assert fpd.fpd_design(sys, Sigma=Sigma, Gamma=Gamma) == ref
+
+
+def _kl_rate_with_ideal_gain(A, B, K, G, Sigma, Gamma, F, noise_cov):
+    """math.md §3 with the ideal controller N(-F x, Gamma), written out independently: the
+    control term is E KL(N(-Kx, G) || N(-Fx, Gamma)) = ½[tr(Γ⁻¹G) - m + ln|Γ|/|G|
+    + tr(Γ⁻¹ (K - F) Px (K - F)')]."""
+    n, m = B.shape
+    Acl = A - B @ K
+    Px = scipy.linalg.solve_discrete_lyapunov(Acl, B @ G @ B.T + noise_cov)
+    Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
+    ld = lambda X: np.linalg.slogdet(X)[1]                               # noqa: E731
+    state = 0.5 * (np.trace(Si @ noise_cov) - n + ld(Sigma) - ld(noise_cov)
+                   + np.trace(Si @ (Px - noise_cov)))
+    KF = K - F
+    ctrl = 0.5 * (np.trace(Gi @ G) - m + ld(Gamma) - ld(G) + np.trace(Gi @ KF @ Px @ KF.T))
+    return state + ctrl
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_ideal_from_lqr_reproduces_dlqr_with_cross_weight(method, seed):
+    rng = np.random.default_rng(100 + seed)
+    n, m = 4, 2
+    A, B = random_stabilizable(rng, n, m)
+    R = random_spd(rng, m, 5.0)
+    N = 0.3 * rng.standard_normal((n, m))
+    Q = random_spd(rng, n, 5.0) + N @ np.linalg.solve(R, N.T)       # Q - N R^-1 N' > 0
+    Q = (Q + Q.T) / 2
+    Sigma, Gamma, F = fpd.ideal_from_lqr(Q, R, N)
+    np.testing.assert_allclose(np.linalg.inv(Sigma), Q - N @ np.linalg.solve(R, N.T),
+                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(F, np.linalg.solve(R, N.T), rtol=1e-12)
+    K, S, E = fpd.dfpd(A, B, Sigma, Gamma, ideal_gain=F, method=method)
+    K0, S0, E0 = control.dlqr(A, B, Q, R, N, method=method)
+    # different weights only by inversion round-off of well-conditioned matrices: 1e-9
+    assert_close(K, K0, 1e-9, "K")
+    assert_close(S, S0, 1e-9, "S")
+    assert_close(np.sort_complex(E), np.sort_complex(E0), 1e-9, "E")
+    # fpd_design carries the ideal gain: same K, S; its KL rate is the KL of its own
+    # controller against the ideal N(x; 0, Sigma) N(u; -F x, Gamma)
+    d = fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=F, method=method)
+    np.testing.assert_array_equal(d.ideal_gain, F)
+    assert_close(d.K, K0, 1e-9, "design K")
+    D = _kl_rate_with_ideal_gain(A, B, d.K, d.controller_cov, Sigma, Gamma, F, Sigma)
+    assert abs(D - d.kl_rate) <= 1e-9 * abs(D)
+    # ... and it is the optimum: perturbing the gain or the covariance raises it
+    for dK in (1e-3 * rng.standard_normal(d.K.shape), -1e-3 * rng.standard_normal(d.K.shape)):
+        assert _kl_rate_with_ideal_gain(A, B, d.K + dK, d.controller_cov, Sigma, Gamma, F,
+                                        Sigma) > d.kl_rate
+    assert _kl_rate_with_ideal_gain(A, B, d.K, 1.01 * d.controller_cov, Sigma, Gamma, F,
+                                    Sigma) > d.kl_rate
+    # the evaluation module's kl_rate gives it in u + F x coordinates (plant A - B F)
+    D_ev = fpd.kl_rate(A - B @ F, B, d.K - F, d.controller_cov, Sigma=Sigma, Gamma=Gamma)
+    assert abs(D_ev - d.kl_rate) <= 1e-9 * abs(D)
+
+
+def test_ideal_from_lqr_without_cross_weight_is_the_inverse():
+    Q, R = np.diag([2.0, 4.0]), np.array([[0.5]])
+    Sigma, Gamma, F = fpd.ideal_from_lqr(Q, R)
+    np.testing.assert_allclose(Sigma, np.diag([0.5, 0.25]), rtol=1e-15)
+    np.testing.assert_allclose(Gamma, [[2.0]], rtol=1e-15)
+    assert F.shape == (1, 2) and not F.any()
+    Sigma0, Gamma0, F0 = fpd.ideal_from_lqr(Q, R, np.zeros((2, 1)))   # N = 0 is accepted
+    np.testing.assert_array_equal(Sigma0, Sigma)
+    assert not F0.any()
+
+
+def test_finite_horizon_with_ideal_gain_matches_direct_recursion():
+    """The ideal-gain design is computed in u + F x; check it against the recursion derived
+    directly in u (fpd_design Notes): K_t = H^-1 (B'PA + Γ^-1 F), M_t = A'PA + F'Γ^-1 F
+    - K'HK, h_t = A'g + F'Γ^-1 u_r - K'(Γ^-1 u_r + B'g)."""
+    A, B, Sigma, Gamma = problem(30)
+    rng = np.random.default_rng(30)
+    F, x_r, u_r = 0.2 * rng.standard_normal((2, 3)), rng.standard_normal(3), np.array([0.3, -1])
+    H = 6
+    d = fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r,
+                       horizon=H)
+    Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
+    M, h = np.zeros((3, 3)), np.zeros(3)
+    for t in reversed(range(H)):
+        P = M + Si
+        Hm = Gi + B.T @ P @ B
+        g = Si @ x_r + h
+        K = np.linalg.solve(Hm, B.T @ P @ A + Gi @ F)
+        k0 = np.linalg.solve(Hm, Gi @ u_r + B.T @ g)
+        np.testing.assert_allclose(d.K[t], K, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(d.k0[t], k0, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(d.M[t], M, rtol=1e-10, atol=1e-12)
+        M = A.T @ P @ A + F.T @ Gi @ F - K.T @ Hm @ K
+        h = A.T @ g + F.T @ Gi @ u_r - K.T @ (Gi @ u_r + B.T @ g)
+    # and the long horizon converges to the stationary ideal-gain design
+    long = fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r,
+                          horizon=400)
+    stat = fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r)
+    np.testing.assert_allclose(long.K[0], stat.K, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(long.k0[0], stat.k0, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("Q, R, N, match", [
+    # python-control's testDLQR_warning case: [Q N; N' R] is not positive semi-definite
+    (np.eye(3), np.eye(1), np.array([[1.0], [1.0], [2.0]]),
+     r"Q - N R\^-1 N' must be positive definite, got smallest eigenvalue -5"),
+    # the issue's silent wrong answer: Q of rank 2 in three states
+    (np.diag([1.0, 1.0, 0.0]), np.eye(1), None, r"Q must be positive definite"),
+    (np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), np.eye(1), None, r"Q "),
+])
+def test_ideal_from_lqr_refuses_weights_without_a_proper_ideal(Q, R, N, match):
+    with pytest.raises(fpd.FPDValueError, match=match) as info:
+        fpd.ideal_from_lqr(Q, R, N)
+    assert "FPD needs a proper ideal state pdf" in str(info.value)
+
+
+def test_ideal_from_lqr_argument_errors():
+    with pytest.raises(fpd.NotSymmetricError, match="Q must be symmetric") as info:
+        fpd.ideal_from_lqr([[1.0, 0.5], [0.0, 1.0]], [[1.0]])
+    assert isinstance(info.value, control.ControlArgument)       # python-control's class
+    with pytest.raises(fpd.FPDValueError, match="R must be positive definite"):
+        fpd.ideal_from_lqr(np.eye(2), [[-1.0]])
+    with pytest.raises(fpd.FPDDimensionError, match=r"N must be \(2, 1\), got \(1, 2\)"):
+        fpd.ideal_from_lqr(np.eye(2), [[1.0]], [[1.0, 0.0]])
+
+
+def test_inverse_of_a_singular_weight_is_refused_with_its_condition_number():
+    """Issue 10: inv(Q) of a rank-2 3x3 Q has condition number ~1e17, passed the Cholesky
+    test and gave a gain unrelated to dlqr's. It is refused, naming Sigma and the number."""
+    rng = np.random.default_rng(0)
+    V = rng.standard_normal((3, 2))
+    Q = V @ V.T                                                  # rank 2
+    Sigma = np.linalg.inv(Q)
+    Sigma = (Sigma + Sigma.T) / 2
+    assert np.linalg.cond(Sigma) > 1e16
+    np.linalg.cholesky(Sigma)                                    # it does pass Cholesky
+    A, B = np.diag([1.2, 0.5, 0.3]), np.ones((3, 1))
+    with pytest.raises(fpd.FPDValueError, match=r"Sigma is numerically singular: condition "
+                       r"number \d\.\d+e\+1[6-9] .* exceeds 1/eps = 4.5e\+15"):
+        fpd.dfpd(A, B, Sigma, [[1.0]])
+
+
+@pytest.mark.parametrize("method", [None, "scipy"])
+def test_integral_action_matches_dlqr(method):
+    """As python-control's test_lqr_integral_discrete: dlqr's augmented problem."""
+    rng = np.random.default_rng(40)
+    sys = control.ss(0.9 * np.linalg.qr(rng.standard_normal((4, 4)))[0],
+                     rng.standard_normal((4, 2)), np.eye(4), 0, dt=True)
+    C_int = np.eye(2, 4)
+    Q, R = np.diag([1.0, 2.0, 3.0, 4.0, 0.5, 0.25]), np.diag([1.0, 3.0])
+    K0, S0, E0 = control.dlqr(sys, Q, R, integral_action=C_int, method=method)
+    K, S, E = fpd.dfpd(sys, np.linalg.inv(Q), np.linalg.inv(R), integral_action=C_int,
+                       method=method)
+    assert K.shape == (2, 6)
+    assert_close(K, K0, 1e-10, "K")
+    assert_close(S, S0, 1e-10, "S")
+    assert_close(np.sort_complex(E), np.sort_complex(E0), 1e-10, "E")
+    d = fpd.fpd_design(sys, np.linalg.inv(Q), np.linalg.inv(R), integral_action=C_int)
+    assert d.nintegrators == 2 and d.nstates == 6
+    np.testing.assert_array_equal(d.integral_action, C_int)
+    np.testing.assert_array_equal(d.A[4:, :4], C_int)
+    np.testing.assert_array_equal(d.A[4:, 4:], np.eye(2))
+    # a 1-D integral_action is one integrator
+    K1, _, _ = fpd.dfpd(sys, 0.5, 1.0, integral_action=[1.0, 0, 0, 0])
+    assert K1.shape == (2, 5)
+
+
+def test_integral_action_errors():
+    sys = control.ss(np.diag([0.5, 0.4, 0.3, 0.2]), np.ones((4, 2)), np.eye(4), 0, dt=True)
+    with pytest.raises(control.ControlArgument, match="integral_action must be a 2-D array "
+                       "of real numbers"):
+        fpd.dfpd(sys, np.eye(4), np.eye(2), integral_action="invalid argument")
+    with pytest.raises(fpd.GainShapeError, match=r"integral_action must be \(k, 4\)") as info:
+        fpd.dfpd(sys, np.eye(6), np.eye(2), integral_action=np.eye(2, 3))
+    assert isinstance(info.value, control.ControlArgument)
+    with pytest.raises(fpd.FPDDimensionError, match=r"Sigma must be \(6, 6\), got \(4, 4\) "
+                       r"\(the 4 plant states and 2 integrator states\)"):
+        fpd.dfpd(sys, np.eye(4), np.eye(2), integral_action=np.eye(2, 4))
+    with pytest.raises(fpd.NotStabilizableError, match="eigenvalue 1 of A"):
+        # an integrator of a state no input reaches (first two rows of B zero)
+        fpd.dfpd(np.diag([0.5, 0.4]), [[0.0], [1.0]], np.eye(3), [[1.0]],
+                 integral_action=[[1.0, 0.0]])
+
+
+# ---------------------------------------------------------------------------------------------
+# Audit findings on files (U2, U3) and sizes (U6)
+
+
+def test_load_refuses_npy_none_and_byte_flips(tmp_path):
+    """U2: a .npy file, None and byte-flipped archives raised raw TypeError/
+    NotImplementedError; each is an FPDFileError (a project error and an OSError) now."""
+    npy = tmp_path / "array.npz"
+    with open(npy, "wb") as f:
+        np.save(f, np.ones(3))
+    with pytest.raises(fpd.FPDFileError, match=r"single array \(.npy format\)"):
+        fpd.FPDDesign.load(npy)
+    for bad in (None, 123, 4.5):
+        with pytest.raises(fpd.FPDArgumentError, match="needs path as a str"):
+            fpd.FPDDesign.load(bad)
+    good = tmp_path / "good.npz"
+    d = _design_variants()["stationary"]
+    d.save(good)
+    blob = good.read_bytes()
+    flipped = tmp_path / "flipped.npz"
+    refused = 0
+    for pos in range(0, len(blob), 7):                  # every 7th byte of the archive
+        b = bytearray(blob)
+        b[pos] ^= 0xFF
+        flipped.write_bytes(bytes(b))
+        try:
+            e = fpd.FPDDesign.load(flipped)
+        except fpd.FPDFileError:
+            refused += 1
+            continue
+        # a flip in a field zip does not check (a timestamp, say) loads the same design:
+        # never a different one
+        assert e == d, pos
+    assert refused > len(blob) // 7 // 2
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"K": np.ones((5, 7))}, r"K must be \(2, 3\) for n = 3, m = 2"),
+    ({"controller_cov": -np.eye(2)}, r"controller_cov must be positive definite"),
+    ({"Sigma": -np.eye(3)}, r"Sigma must be positive definite"),
+    ({"noise_cov": np.diag([1.0, 1.0, -1e-3])}, r"noise_cov must be positive definite"),
+    ({"__version__": np.int64(99)}, r"unsupported file version"),
+    ({"K": np.array([["a", "b"]])}, r"K has entries of type <U1"),
+    ({"E": np.full(3, np.nan)}, r"E has NaN"),
+    ({"horizon": np.int64(5)}, r"kl_rate .* does not fit horizon 5"),
+    ({"method": np.str_("foo")}, r"method 'foo'"),
+    ({"dt": np.float64(-5.0)}, r"dt must be positive"),
+    ({"zzz": np.ones(1)}, r"unexpected fields \['zzz'\]"),
+])
+def test_load_refuses_forged_files(tmp_path, change, match):
+    """U2: a forged file with the right tag but inconsistent shapes or a negative covariance
+    loaded silently (and failed later with LinAlgError)."""
+    good = tmp_path / "good.npz"
+    _design_variants()["stationary"].save(good)
+    with np.load(good) as f:
+        data = {k: f[k] for k in f.files}
+    data.update(change)
+    forged = tmp_path / "forged.npz"
+    np.savez(forged, **data)
+    with pytest.raises(fpd.FPDFileError, match=f"FPDDesign file .* is inconsistent: .*{match}"):
+        fpd.FPDDesign.load(forged)
+
+
+def test_version_1_files_still_load(tmp_path):
+    d = _design_variants()["tracking-noise"]
+    path = tmp_path / "v2.npz"
+    d.save(path)
+    with np.load(path) as f:
+        data = {k: f[k] for k in f.files if k not in ("ideal_gain", "integral_action")}
+    data["__version__"] = np.int64(1)
+    old = tmp_path / "v1.npz"
+    np.savez(old, **data)
+    assert fpd.FPDDesign.load(old) == d                 # ideal_gain 0, no integrators
+
+
+def test_save_refuses_directories_and_missing_folders(tmp_path):
+    """U3: save to a directory or a missing folder raised IsADirectoryError /
+    FileNotFoundError; now FPDFileError (still an OSError) with the path in the message."""
+    d = _design_variants()["stationary"]
+    with pytest.raises(fpd.FPDFileError, match="is a directory; give a file name") as info:
+        d.save(tmp_path)
+    assert isinstance(info.value, OSError)
+    with pytest.raises(fpd.FPDFileError, match=r"the folder .*no.* does not exist"):
+        d.save(tmp_path / "no" / "such" / "x.npz")
+    with pytest.raises(fpd.FPDArgumentError, match="needs path as a str"):
+        d.save(None)
+    import io
+
+    buf = io.BytesIO()
+    d.save(buf)
+    buf.seek(0)
+    assert fpd.FPDDesign.load(buf) == d
+
+
+def test_huge_horizon_is_refused_against_the_memory_budget():
+    """U6: horizon=10**12 raised numpy's raw MemoryError (or ValueError)."""
+    A, B, Sigma, Gamma = problem(50)
+    with pytest.raises(fpd.SizeLimitError, match=r"fpd_design\(horizon=1000000000000\) with "
+                       r"n = 3, m = 2 needs about .* GiB\), more than the memory budget of 4 GiB"):
+        fpd.fpd_design(A, B, Sigma, Gamma, horizon=10**12)
+    with pytest.raises(fpd.SizeLimitError, match="budget of"):
+        fpd.fpd_design(A, B, Sigma, Gamma, horizon=1000, memory_limit=10_000)
+    assert fpd.fpd_design(A, B, Sigma, Gamma, horizon=3, memory_limit=10_000).horizon == 3

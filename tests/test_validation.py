@@ -609,3 +609,158 @@ def test_as_node_covariance_forms():
         as_node_covariance(-np.eye(3), "Sigma", 3, spd=True)
     with pytest.raises(fpd.FPDArgumentError, match="Sigma"):
         as_node_covariance(None, "Sigma", 3)
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 10 item 2: numerically singular covariances, in every function that takes one
+
+
+def _near_singular(n=3, cond=1e17, seed=0):
+    """An SPD matrix that passes Cholesky but whose condition number is ``cond``."""
+    Q, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((n, n)))
+    M = (Q * np.geomspace(1.0, 1.0 / cond, n)) @ Q.T
+    M = (M + M.T) / 2
+    np.linalg.cholesky(M)
+    return M
+
+
+def test_condition_number_refusal_everywhere():
+    bad3, bad2 = _near_singular(3), _near_singular(2, 1e16)
+    A3, B3 = np.diag([1.2, 0.5, 0.3]), np.ones((3, 1))
+    d = fpd.fpd_design(A3, B3, np.eye(3), [[1.0]])
+    _, clsys = fpd.create_fpd_iosystem(A3, B3, np.eye(3), [[1.0]])
+    ring = fpd.cml_jacobian(6, 3.0, 0.33)
+    calls = {
+        "Sigma": lambda: fpd.fpd_design(A3, B3, bad3, [[1.0]]),
+        "Gamma": lambda: fpd.dfpd(A3, np.ones((3, 2)), np.eye(3), bad2),
+        "noise_cov": lambda: fpd.fpd_design(A3, B3, np.eye(3), [[1.0]], noise_cov=bad3),
+        "controller_cov": lambda: fpd.kl_rate(A3, np.ones((3, 2)), np.zeros((2, 3)), bad2,
+                                              Sigma=np.eye(3), Gamma=np.eye(2)),
+        "Sigma ": lambda: fpd.kl_rate(A3, B3, d.K, d.controller_cov, Sigma=bad3, Gamma=1.0),
+        "noise_cov ": lambda: fpd.simulate(clsys, np.zeros(3), 3, noise_cov=bad3),
+        "Gamma  ": lambda: fpd.Subsystem([0, 1], np.ones((2, 2)), bad2),
+        "Sigma  ": lambda: fpd.DistributedFPD(ring, np.kron(np.eye(2), bad3), [
+            fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
+            fpd.Subsystem([3, 4, 5], np.ones((3, 1)), 0.1)]).fit(),
+        "Sigma   ": lambda: fpd.DistributedFPD(ring, [1.0, 1.0, 1e-17, 1.0, 1.0, 1.0], [
+            fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1)]),
+    }
+    for name, call in calls.items():
+        with pytest.raises(fpd.FPDValueError, match=rf"{name.strip()}.* is numerically singular:"
+                           r" condition number .* exceeds 1/eps") as info:
+            call()
+        assert "beyond what double precision resolves" in str(info.value)
+    # well-conditioned (even badly scaled) covariances pass: diag(1e-8, 1) has cond 1e8
+    fpd.dfpd(np.array([[1.1, 0.2], [0.0, 0.9]]), [[0.0], [1.0]], np.diag([1e-8, 1.0]), [[0.5]],
+             method="scipy")
+    v.spd_inverse(_near_singular(3, 1e14), "X", 3)
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 10 item 7: scalar and 1-D covariances mean s I and diag(v) everywhere
+
+
+def test_scalar_and_vector_covariances_mean_sI_and_diag():
+    """The issue: a scalar Sigma worked in DistributedFPD and failed in dfpd with "Sigma
+    must be (3, 3), got (1, 1)", a shape the user never passed."""
+    A3, B3 = np.array([[1.2, 0.3, 0.0], [0.0, 0.8, 0.5], [0.1, 0.0, 1.05]]), np.ones((3, 1))
+    K_full = fpd.dfpd(A3, B3, 0.2 * np.eye(3), [[0.5]])[0]
+    np.testing.assert_array_equal(fpd.dfpd(A3, B3, 0.2, 0.5)[0], K_full)
+    np.testing.assert_array_equal(fpd.dfpd(A3, B3, [0.2, 0.2, 0.2], [0.5])[0], K_full)
+    d_full = fpd.fpd_design(A3, B3, np.diag([0.1, 0.2, 0.3]), [[0.5]],
+                            noise_cov=np.diag([0.3, 0.2, 0.1]))
+    d_vec = fpd.fpd_design(A3, B3, [0.1, 0.2, 0.3], 0.5, noise_cov=[0.3, 0.2, 0.1])
+    assert d_vec == d_full
+    D = fpd.kl_rate(A3, B3, d_full.K, d_full.controller_cov[0, 0], Sigma=[0.1, 0.2, 0.3],
+                    Gamma=0.5, noise_cov=[0.3, 0.2, 0.1])
+    assert np.isclose(D, d_full.kl_rate, rtol=1e-12)
+    sub_vec, sub_full = fpd.Subsystem([0, 1], np.eye(2), [0.1, 0.2]), \
+        fpd.Subsystem([0, 1], np.eye(2), np.diag([0.1, 0.2]))
+    np.testing.assert_array_equal(sub_vec.Gamma, sub_full.Gamma)
+    with pytest.raises(fpd.FPDDimensionError, match=r"Sigma must be a scalar, \(3,\) variances "
+                       r"or a \(3, 3\) matrix, got shape \(2,\)"):
+        fpd.dfpd(A3, B3, [0.1, 0.2], 0.5)
+    with pytest.raises(fpd.FPDValueError, match="Sigma must be positive definite"):
+        fpd.dfpd(A3, B3, [0.1, -0.2, 0.3], 0.5)
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 10 item 7: the shared parsers
+
+
+def test_shared_parsers():
+    assert v.as_int(np.int32(4), "k", minimum=1) == 4
+    for bad in (True, 2.0, "3", None, np.float64(1)):
+        with pytest.raises(fpd.FPDArgumentError, match="k must be an integer"):
+            v.as_int(bad, "k")
+    with pytest.raises(fpd.FPDValueError, match="k must be >= 1, got 0"):
+        v.as_int(0, "k", minimum=1)
+    with pytest.raises(fpd.FPDValueError, match="k must be <= 3, got 4"):
+        v.as_int(4, "k", maximum=3)
+    assert v.as_dt(None) is True and v.as_dt(0.5) == 0.5 and v.as_dt(None, default=2) == 2
+    for bad in (0, -1.0, False, "1", np.nan, np.inf):
+        with pytest.raises(fpd.FPDArgumentError, match="dt must be a positive sampling time"):
+            v.as_dt(bad)
+    np.testing.assert_array_equal(v.as_index_array(np.int64(2), "i", 3), [2])
+    for bad, exc, match in [([0.0, 1.0], fpd.FPDArgumentError, "integer indices"),
+                            ([True], fpd.FPDArgumentError, "integer indices"),
+                            ([[0, 1]], fpd.FPDArgumentError, "1-D sequence"),
+                            ([3], fpd.FPDValueError, r"must be in 0..2, got \[3\]"),
+                            ([-1], fpd.FPDValueError, r"must be in 0..2, got \[-1\]"),
+                            ([1, 1], fpd.FPDValueError, r"unique, got repeated \[1\]"),
+                            ([], fpd.FPDValueError, "at least one index")]:
+        with pytest.raises(exc, match=match):
+            v.as_index_array(bad, "i", 3)
+    assert v.as_index_array([], "i", 3, allow_empty=True).size == 0
+    assert v.as_initial_state([1, 2], "x0", 2).shape == (2,)
+    with pytest.raises(fpd.FPDDimensionError, match=r"x0 must be \(2,\) or \(2, 5\), got shape "
+                       r"\(5, 2\)"):
+        v.as_initial_state(np.zeros((5, 2)), "x0", 2, runs=5)
+    with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
+        v.as_initial_state(True, "x0", 1)
+    assert v.as_labels(["a", "b"], "lab", 2, "x[{i}]") == ["a", "b"]
+    with pytest.raises(fpd.FPDDimensionError, match="lab must list 3 labels, got 2"):
+        v.as_labels(["a", "b"], "lab", 3, "x[{i}]")
+    with pytest.raises(fpd.FPDArgumentError, match="lab must be a format string"):
+        v.as_labels(3, "lab", 3, "x[{i}]")
+    labels = ["u[0]", "d", "u[1]"]
+    assert v.as_signal_indices(None, "ci", labels, 3) == [0, 1, 2]
+    assert v.as_signal_indices(2, "ci", labels, 3) == [0, 1]
+    assert v.as_signal_indices(-1, "ci", labels, 3) == [2]
+    assert v.as_signal_indices(slice(0, 3, 2), "ci", labels, 3) == [0, 2]
+    assert v.as_signal_indices(["u[1]", 0], "ci", labels, 3) == [2, 0]
+    for bad, exc, match in [(["nope"], fpd.FPDValueError, "no signal named 'nope'"),
+                            ([5], fpd.FPDValueError, "offset 5 is not in 0..2"),
+                            ([0, "u[0]"], fpd.FPDValueError, "selects a signal twice"),
+                            (4, fpd.FPDValueError, "asks for more than the 3 signals"),
+                            ([1.5], fpd.FPDArgumentError, "signal names or integer offsets"),
+                            ({"a"}, fpd.FPDArgumentError, "None, an int, a slice")]:
+        with pytest.raises(exc, match=match):
+            v.as_signal_indices(bad, "ci", labels, 3)
+    with pytest.raises(fpd.FPDArgumentError, match=r"f\(\) got unrecognized keyword\(s\): a, b"):
+        v.check_keywords({"b": 1, "a": 2}, "f")
+    with pytest.raises(fpd.FPDArgumentError, match="memory_limit must be an integer"):
+        v.check_memory(10, "x", memory_limit=1.5)
+
+
+# ---------------------------------------------------------------------------------------------
+# U6: sizes whose memory would exceed the budget are refused with the estimate
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: fpd.cml_jacobian(10**10, 3.0, 0.33, sparse=True),
+     r"cml_jacobian\(L=10000000000, sparse=True\) needs about 1.2e\+12 bytes"),
+    (lambda: fpd.cml_jacobian(10**5, 3.0, 0.33), r"cml_jacobian\(L=100000, sparse=False\)"),
+    (lambda: fpd.coupled_map_lattice(10**10, 3.9, 0.33), r"coupled_map_lattice with L = "
+     r"10000000000 sites"),
+    (lambda: fpd.pinning_matrix(10**9, [0, 1]), r"pinning_matrix\(L=1000000000, "
+     r"sparse=False\)"),
+    (lambda: fpd.pinning_matrix(10**10, [0, 1], sparse=True), r"pinning_matrix\(L=10000000000, "
+     r"sparse=True\)"),
+    (lambda: fpd.cml_jacobian(10**4, 3.0, 0.33, memory_limit=10**6), r"budget of 0.000931"),
+])
+def test_lattice_sizes_are_bounded(call, match):
+    """U6: cml_jacobian(10**10, sparse=True) raised numpy's raw MemoryError."""
+    with pytest.raises(fpd.SizeLimitError, match=match) as info:
+        call()
+    assert isinstance(info.value, MemoryError) and info.value.nbytes > info.value.limit
