@@ -16,6 +16,7 @@ from .errors import (
     FPDArgumentError,
     FPDDimensionError,
     FPDValueError,
+    GainShapeError,
     NotSymmetricError,
     SizeLimitError,
 )
@@ -41,6 +42,7 @@ __all__ = [
     "as_dt",
     "as_index_array",
     "as_initial_state",
+    "as_integral_action",
     "as_name",
     "as_labels",
     "as_signal_indices",
@@ -776,6 +778,39 @@ def as_initial_state(x0, name, n, *, runs=None):
     if not np.all(np.isfinite(arr)):
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     return arr
+
+
+def as_integral_action(integral_action, *, nmeasured=None, ntotal=None):
+    """dlqr's ``integral_action``: a (k, nmeasured) matrix, one row per integrated combination
+    of the measured states (``None`` or an empty array: ``k = 0``; a 1-D array: ``k = 1``).
+
+    Give ``nmeasured``, or ``ntotal`` for a gain's columns: the ``ntotal - k`` measured
+    states, then the ``k`` integrators.
+
+    Raises
+    ------
+    FPDArgumentError
+        Not an array of real numbers.
+    GainShapeError
+        Not ``(k, nmeasured)`` (also a ``control.ControlArgument``, as in python-control).
+
+    Examples
+    --------
+    >>> as_integral_action([1.0, 0.0, 0.0], nmeasured=3).shape
+    (1, 3)
+    >>> as_integral_action(None, ntotal=4).shape
+    (0, 4)
+    """
+    if integral_action is None or np.size(integral_action) == 0:
+        return np.zeros((0, ntotal if nmeasured is None else nmeasured))
+    C = as_matrix(np.atleast_2d(integral_action) if np.ndim(integral_action) == 1
+                  else integral_action, "integral_action")
+    expected = ntotal - C.shape[0] if nmeasured is None else nmeasured
+    if C.shape[1] != expected:
+        raise GainShapeError(f"integral_action must be (k, {expected}) (one row per "
+                             f"integrated combination of the {expected} measured states), got "
+                             f"{C.shape}")
+    return C
 
 
 def as_name(name, what="name"):

@@ -26,6 +26,7 @@ import scipy.linalg
 
 from ._validation import (
     as_dt,
+    as_integral_action,
     as_labels,
     as_matrix,
     as_name,
@@ -246,7 +247,7 @@ class FPDController(control.StateSpace):
         m, n = K.shape
         cov = as_matrix(controller_cov, "controller_cov", (m, m), spd=True)
         k0 = as_vector(offset, "offset", m)
-        C_int = _integral_matrix(integral_action, ntotal=n)
+        C_int = as_integral_action(integral_action, ntotal=n)
         self._build(K, k0, cov, C_int, as_dt(dt), name, offset_input, reference, inputs,
                     outputs, states)
         self.design = None
@@ -453,22 +454,6 @@ def _readonly(x):
     x = np.array(x, dtype=float)
     x.flags.writeable = False
     return x
-
-
-def _integral_matrix(integral_action, *, nmeasured=None, ntotal=None):
-    """``integral_action`` as a (k, nmeasured) matrix, ``nmeasured`` given or
-    ``ntotal - k`` (a gain's columns: the measured states, then the k integrators)."""
-    if integral_action is None or np.size(integral_action) == 0:
-        return np.zeros((0, ntotal if nmeasured is None else nmeasured))
-    C = as_matrix(np.atleast_2d(integral_action) if np.ndim(integral_action) == 1
-                  else integral_action, "integral_action")
-    k = C.shape[0]
-    expected = ntotal - k if nmeasured is None else nmeasured
-    if C.shape[1] != expected:
-        raise GainShapeError(f"integral_action must be (k, {expected}) (one row per "
-                             f"integrated combination of the {expected} measured states), got "
-                             f"{C.shape}")
-    return C
 
 
 def fpd_controller(*args, name=None, dt=None, **design_options):
@@ -700,7 +685,7 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
         if isinstance(gain, tuple):
             raise UnsupportedOptionError("create_fpd_iosystem does not support gain "
                                          "scheduling (a tuple gain)")
-        C_int = _integral_matrix(integral_action, nmeasured=n0)
+        C_int = as_integral_action(integral_action, nmeasured=n0)
         K = as_matrix(gain, "gain")
         if K.shape != (len(ctrl_idx), n0 + C_int.shape[0]):
             raise GainShapeError(f"gain must be ({len(ctrl_idx)}, {n0 + C_int.shape[0]}) "
@@ -716,7 +701,7 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
             if options:
                 check_keywords(options, "create_fpd_iosystem(sys, design)")
             if integral_action is not None and not np.array_equal(
-                    np.atleast_2d(np.asarray(integral_action, float)), design.integral_action):
+                    as_integral_action(integral_action, nmeasured=n0), design.integral_action):
                 raise FPDArgumentError("integral_action differs from the design's; design with "
                                        "fpd_design(..., integral_action=...) instead")
         else:
@@ -795,12 +780,10 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
     cl_outputs = list(plant.output_labels) + list(ctrl.output_labels)
     syslist = [plant_w, ctrl] + ([source] if estimator is not None else [])
     state_labels = [s for sysk in syslist for s in sysk.state_labels]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)       # python-control's unused-signal notes
-        clsys = control.interconnect(
-            syslist, inplist=cl_inputs, inputs=cl_inputs, outlist=cl_outputs,
-            outputs=cl_outputs, add_unused=True, name=f"{plant.name}_{ctrl.name}",
-            states=state_labels if len(set(state_labels)) == len(state_labels) else None)
+    clsys = control.interconnect(
+        syslist, inplist=cl_inputs, inputs=cl_inputs, outlist=cl_outputs,
+        outputs=cl_outputs, add_unused=True, name=f"{plant.name}_{ctrl.name}",
+        states=state_labels if len(set(state_labels)) == len(state_labels) else None)
     clsys.noise_cov = noise_cov
     return ctrl, clsys
 

@@ -17,6 +17,7 @@ import control
 import numpy as np
 
 from ._validation import (
+    as_integral_action,
     as_matrix,
     as_vector,
     check_keywords,
@@ -33,7 +34,6 @@ from .errors import (
     FPDError,
     FPDFileError,
     FPDValueError,
-    GainShapeError,
 )
 from .evaluation import gaussian_kl_constant, logdet_spd
 from .riccati import check_stabilisable, solve_riccati  # noqa: F401 (check_stabilisable: kept importable from here)
@@ -122,14 +122,7 @@ def _system_and_weights(func, args, Sigma, Gamma):
 def _design_problem(A, B, dt, Sigma, Gamma, ideal_gain=None, integral_action=None):
     """Validate the ideal of a design and augment the plant with integrators."""
     n0, m = B.shape
-    if integral_action is None:
-        C_int = np.zeros((0, n0))
-    else:
-        C_int = as_matrix(np.atleast_2d(integral_action) if np.ndim(integral_action) == 1
-                          else integral_action, "integral_action")
-        if C_int.shape[1] != n0:
-            raise GainShapeError(f"integral_action must be (k, {n0}) (one row per integrated "
-                                 f"combination of the {n0} states), got {C_int.shape}")
+    C_int = as_integral_action(integral_action, nmeasured=n0)
     ni = C_int.shape[0]
     if ni:
         # augmented plant (dlqr's integral_action): z_{t+1} = z_t + C_int x_t

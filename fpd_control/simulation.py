@@ -57,12 +57,17 @@ class SimulationResult(control.TimeResponseData):
     def __init__(self, time, outputs, states, inputs, *, output_labels, state_labels,
                  input_labels, w_index, v_index, sysname=None):
         ntraces = np.shape(states)[1]
+        # TimeResponseData copies the arrays it is given; a large Monte Carlo would need
+        # twice its memory for a moment. It is built on the first time point (which checks
+        # shapes and labels) and then given the whole arrays, its documented attributes t,
+        # y, x and u, without a copy.
         super().__init__(
-            time, outputs, states, inputs, issiso=False, output_labels=output_labels,
-            state_labels=state_labels, input_labels=input_labels, multi_trace=True,
-            trace_labels=[f"run {r}" for r in range(ntraces)], trace_types=[None] * ntraces,
-            plot_inputs=False, sysname=sysname, title=f"Monte Carlo of {sysname} "
-            f"({ntraces} runs)")
+            time[:1], outputs[..., :1], states[..., :1], inputs[..., :1], issiso=False,
+            output_labels=output_labels, state_labels=state_labels, input_labels=input_labels,
+            multi_trace=True, trace_labels=[f"run {r}" for r in range(ntraces)],
+            trace_types=[None] * ntraces, plot_inputs=False, sysname=sysname,
+            title=f"Monte Carlo of {sysname} ({ntraces} runs)")
+        self.t, self.y, self.x, self.u = time, outputs, states, inputs
         self._w_index, self._v_index = list(w_index), list(v_index)
 
     @property
@@ -282,6 +287,80 @@ def _closed_loop_from(plant, controller):
     return loop, noise_cov
 
 
+def _unit_vectors(M, axis):
+    """Indices ``j`` where ``M`` (taken along ``axis``) is a unit vector ``e_i``, and the
+    ``i``: the columns of ``B`` that add an input to one state, the rows of ``C`` that copy
+    one state to an output."""
+    M = M if axis == 0 else M.T
+    ones = (M == 1.0) & (np.count_nonzero(M, axis=0) == 1)
+    js = np.flatnonzero(ones.any(axis=0))
+    return js, np.argmax(ones[:, js], axis=0)
+
+
+def _index(idx):
+    """A list of indices as a slice when it is a contiguous range (numpy's fancy indexing
+    on the last axis copies element by element, a slice does not), else an array."""
+    idx = np.asarray(idx, dtype=int).reshape(-1)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
+def _recursion(loop, x0, T, runs, fill, zero_inputs, progress):
+    """``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k + D u_k`` for all runs at ``T`` time points.
+
+    Arrays are (time, signal, run): ``X`` (T, N, runs), ``Y`` (T, p, runs) and the inputs
+    ``U`` (T, nin, runs), which ``fill(k0, k1, U[k0:k1])`` writes block by block; a signal
+    of one time step is then a contiguous row over the runs. Blocks of ``_TIME_CHUNK`` steps
+    keep the work in cache: the block's inputs, its drive ``B u``, the recursion, then its
+    outputs. The usual structure of a closed loop is used, not assumed: inputs known to be
+    zero (``zero_inputs``) are skipped, inputs whose columns of ``B`` are distinct unit
+    vectors (process noise ``w``) are added, and outputs whose rows of ``C`` are unit vectors
+    with zero rows of ``D`` (the states among ``[x; u]``) are copied.
+    """
+    A, B = np.asarray(loop.A, float), np.asarray(loop.B, float)
+    C, D = np.asarray(loop.C, float), np.asarray(loop.D, float)
+    N, nin, p = A.shape[0], B.shape[1], C.shape[0]
+    live = np.setdiff1d(np.arange(nin), zero_inputs)
+    add_j, add_i = _unit_vectors(B[:, live], 0)          # B[:, j] = e_i: add u_j to x_i
+    _, first = np.unique(add_i, return_index=True)       # one input per state
+    add_j, add_i = live[add_j[np.sort(first)]], add_i[np.sort(first)]
+    mul = np.setdiff1d(live, add_j)
+    copy_r, copy_i = _unit_vectors(C, 1)                 # C[r] = e_i and D[r] = 0: copy x_i
+    keep = ~np.any(D[copy_r], axis=1)
+    copy_r, copy_i = copy_r[keep], copy_i[keep]
+    rest = np.setdiff1d(np.arange(p), copy_r)
+    d_cols = live[np.any(D[np.ix_(rest, live)], axis=0)] if rest.size else live[:0]
+    Bm, Cr, Dr = B[:, mul], C[rest], D[np.ix_(rest, d_cols)]
+    add_j, add_i, mul, copy_r, copy_i, rest_, d_cols_ = (
+        _index(i) for i in (add_j, add_i, mul, copy_r, copy_i, rest, d_cols))
+
+    X, Y, U = np.empty((T, N, runs)), np.empty((T, p, runs)), np.zeros((T, nin, runs))
+    X[0] = x0
+    # work buffers reused by every block: fresh large temporaries cost page faults each time
+    Fb, Yb, Db = (np.empty((_TIME_CHUNK, r, runs)) for r in (N, rest.size, rest.size))
+    with Progress(T - 1, "simulate", enabled=progress) as bar:
+        for k0 in range(0, T, _TIME_CHUNK):
+            k1 = min(k0 + _TIME_CHUNK, T)
+            Ub, F = U[k0:k1], Fb[:k1 - k0]
+            fill(k0, k1, Ub)
+            np.matmul(Bm, Ub[:, mul], out=F)                 # B u_k for the block
+            F[:, add_i] += Ub[:, add_j]
+            for k in range(k0, min(k1, T - 1)):
+                # x_{k+1} = A x_k + B u_k   (all runs at once)
+                np.matmul(A, X[k], out=X[k + 1])
+                X[k + 1] += F[k - k0]
+                bar.update()
+            # y_k = C x_k + D u_k
+            Y[k0:k1, copy_r] = X[k0:k1, copy_i]
+            if rest.size:
+                Yr, Dr_u = Yb[:k1 - k0], Db[:k1 - k0]
+                np.matmul(Cr, X[k0:k1], out=Yr)
+                np.matmul(Dr, Ub[:, d_cols_], out=Dr_u)
+                np.add(Yr, Dr_u, out=Y[k0:k1, rest_])
+    return X, Y, U
+
+
 def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None, rng=None,
              noise=None, U=None, memory_limit=None, progress=False):
     """Monte-Carlo simulation of the randomised closed loop, all runs at once.
@@ -424,12 +503,10 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
     for k, r in given:
         if r != runs:
             raise FPDDimensionError(f"{k} implies {r} runs but {given[0][0]} implies {runs}")
-    check_memory(2 * nbytes_of((T, runs, N + nin + p)),
+    check_memory(nbytes_of((T, runs, N + nin + p), (_TIME_CHUNK, runs, 2 * N + 2 * p + nin)),
                  f"simulate(steps={steps}, n_runs={runs}) of a loop with {N} states, {nin} "
                  f"inputs and {p} outputs", memory_limit)
 
-    # all inputs, time-first (T, runs, nin): the drive of the recursion and of the outputs
-    Uall = np.zeros((T, runs, nin))
     if noise is None:
         if w_idx:
             noise_cov = default_cov if noise_cov is None else noise_cov
@@ -438,38 +515,39 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
                     "noise_cov is needed: the system carries no noise_cov attribute; pass "
                     "noise_cov=(n_w, n_w) covariance of the process noise w, or noise=(w, v)")
             noise_cov = as_matrix(noise_cov, "noise_cov", (len(w_idx),) * 2, spd=True)
-        rng = as_rng(rng)
-        if w_idx:   # w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
             chol = np.linalg.cholesky(noise_cov)
-            Uall[:, :, w_idx] = rng.standard_normal((T, runs, len(w_idx))) @ chol.T
-        if v_idx:
-            Uall[:, :, v_idx] = rng.standard_normal((T, runs, len(v_idx)))
-    else:
-        Uall[:, :, w_idx] = np.broadcast_to(w, (len(w_idx), runs, T)).transpose(2, 1, 0)
-        Uall[:, :, v_idx] = np.broadcast_to(v, (len(v_idx), runs, T)).transpose(2, 1, 0)
-    Uall[:, :, one_idx] = 1.0
-    if U is not None:
-        Uall[:, :, u_idx] = np.broadcast_to(U_arr, (len(u_idx), runs, T)).transpose(2, 1, 0)
+        rng = as_rng(rng)
 
-    A, B = np.asarray(loop.A, float), np.asarray(loop.B, float)
-    C, D = np.asarray(loop.C, float), np.asarray(loop.D, float)
-    X = np.empty((T, runs, N))
-    X[0] = (x0[:, None] if x0.ndim == 1 else x0).T
-    AT, BT = A.T, B.T
-    with Progress(steps, "simulate", enabled=progress) as bar:
-        for k0 in range(0, steps, _TIME_CHUNK):
-            k1 = min(k0 + _TIME_CHUNK, steps)
-            F = Uall[k0:k1] @ BT                              # B u_k for a block of steps
-            for k in range(k0, k1):
-                # x_{k+1} = A x_k + B u_k   (all runs at once)
-                np.matmul(X[k], AT, out=X[k + 1])
-                X[k + 1] += F[k - k0]
-                bar.update()
-    Y = X @ C.T                                               # y_k = C x_k + D u_k
-    Y += Uall @ D.T
+    w_at, v_at, one_at, u_at = (_index(i) for i in (w_idx, v_idx, one_idx, u_idx))
+    diagonal = noise is None and bool(w_idx) and not np.any(chol - np.diag(np.diag(chol)))
+    zb, vb = (np.empty((_TIME_CHUNK, len(i), runs)) for i in (w_idx, v_idx))
+
+    def fill(k0, k1, Ub):
+        """The inputs of time points k0..k1-1 into the block Ub (k1 - k0, runs, nin)."""
+        if noise is None:   # per block: w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
+            if w_idx:
+                z = rng.standard_normal(out=zb[:k1 - k0])
+                if diagonal:
+                    np.multiply(z, np.diag(chol)[:, None], out=Ub[:, w_at])
+                else:
+                    np.matmul(chol, z, out=Ub[:, w_at])
+            if v_idx:
+                Ub[:, v_at] = rng.standard_normal(out=vb[:k1 - k0])
+        else:   # (signals, runs, T) -> (T, signals, runs)
+            Ub[:, w_at] = np.broadcast_to(w[:, :, k0:k1], (len(w_idx), runs, k1 - k0)
+                                          ).transpose(2, 0, 1)
+            Ub[:, v_at] = np.broadcast_to(v[:, :, k0:k1], (len(v_idx), runs, k1 - k0)
+                                          ).transpose(2, 0, 1)
+        Ub[:, one_at] = 1.0
+        if U is not None:
+            Ub[:, u_at] = np.broadcast_to(U_arr[:, :, k0:k1], (len(u_idx), runs, k1 - k0)
+                                          ).transpose(2, 0, 1)
+
+    x0 = x0[:, None] if x0.ndim == 1 else x0
+    X, Y, Uall = _recursion(loop, x0, T, runs, fill, u_idx if U is None else [], progress)
     dt = loop.dt
     t = np.arange(T) * (1.0 if dt is None or dt is True else float(dt))
-    return SimulationResult(
-        t, Y.transpose(2, 1, 0), X.transpose(2, 1, 0), Uall.transpose(2, 1, 0),
+    return SimulationResult(   # (T, signal, run) -> python-control's (signal, run, T)
+        t, Y.transpose(1, 2, 0), X.transpose(1, 2, 0), Uall.transpose(1, 2, 0),
         output_labels=list(loop.output_labels), state_labels=list(loop.state_labels),
         input_labels=labels, w_index=w_idx, v_index=v_idx, sysname=loop.name)

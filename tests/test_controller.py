@@ -333,6 +333,13 @@ def test_outputs_not_the_state_need_an_estimator():
                        "state.*estimator=") as info:
         fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3)
     assert isinstance(info.value, control.ControlArgument)
+    scaled = control.ss(A3, B3, np.diag([1.0, 2.0, 1.0]), 0, dt=True)   # 3 outputs, not x
+    with pytest.raises(fpd.FPDArgumentError, match=r"the outputs \['y\[0\]', 'y\[1\]', "
+                       r"'y\[2\]'\] are not the states"):
+        fpd.create_fpd_iosystem(scaled, SIGMA3, GAMMA3)
+    feedthrough = control.ss(A3, B3, np.eye(3), np.ones((3, 2)), dt=True)   # D != 0
+    with pytest.raises(fpd.FPDArgumentError, match="are not the states"):
+        fpd.create_fpd_iosystem(feedthrough, SIGMA3, GAMMA3)
     # a linear observer x^' = A x^ + B u + Lo (y - C x^), outputs the estimate
     Lo, _, _ = control.dlqe(A3, np.eye(3), C, np.eye(3), np.eye(2))
     est = control.ss(A3 - Lo @ C, np.hstack([Lo, B3]), np.eye(3), 0, dt=True,

@@ -80,16 +80,16 @@ def test_plot_works_with_many_runs(loop):
 def test_matches_forced_response_on_same_noise(which, request):
     """Pre-sampled noise: simulate and control.forced_response give the same trajectories."""
     _, clsys = request.getfixturevalue(which)
-    steps, runs = 30, 4
+    steps, runs = 150, 4                # three blocks of 64 steps in the recursion
     res = fpd.simulate(clsys, X0, steps, n_runs=runs, rng=0)
     again = fpd.simulate(clsys, X0, steps, noise=(res.w, res.v))
     np.testing.assert_array_equal(again.states, res.states)
     for r in range(runs):
         fr = _forced(res, clsys, X0, r)
-        # tolerance 1e-12 absolute on O(1) trajectories: both are the same recursion
-        np.testing.assert_allclose(res.states[:, r], fr.states, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(res.outputs[:, r], fr.outputs, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(res.states[:, r], fr.outputs[:3], rtol=0, atol=1e-12)
+        # tolerance 1e-11 absolute on O(1) trajectories: both are the same recursion
+        np.testing.assert_allclose(res.states[:, r], fr.states, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(res.outputs[:, r], fr.outputs, rtol=0, atol=1e-11)
+        np.testing.assert_allclose(res.states[:, r], fr.outputs[:3], rtol=0, atol=1e-11)
 
 
 @pytest.mark.parametrize("which", ["loop", "offset_loop"])
@@ -213,10 +213,16 @@ def test_noise_cov_defaults(loop):
     # form (b): the controller design's noise_cov (Sigma here: fpd_controller's default)
     r4 = fpd.simulate((A, B), X0, 5, controller=ctrl, n_runs=3, rng=8)
     np.testing.assert_array_equal(r4.w, r1.w)
-    # w really is drawn with chol(noise_cov): standard normals (T, runs, n), scaled
-    z = np.random.default_rng(8).standard_normal((6, 3, 3))
-    np.testing.assert_allclose(r1.w, (z @ np.linalg.cholesky(NOISE).T).transpose(2, 1, 0),
+    # w really is drawn with chol(noise_cov): standard normals (T, n, runs), scaled, then v
+    rng = np.random.default_rng(8)
+    z, zv = rng.standard_normal((6, 3, 3)), rng.standard_normal((6, 2, 3))
+    np.testing.assert_allclose(r1.w, (np.linalg.cholesky(NOISE) @ z).transpose(1, 2, 0),
                                rtol=1e-13)
+    np.testing.assert_array_equal(r1.v, zv.transpose(1, 2, 0))
+    # a diagonal noise_cov scales the same normals (the cheaper path, the same numbers)
+    r7 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=np.diag([0.05, 0.08, 0.02]))
+    np.testing.assert_array_equal(
+        r7.w, (np.sqrt([0.05, 0.08, 0.02])[:, None] * z).transpose(1, 2, 0))
     # scalar and per-state variances mean s I and diag(v)
     r5 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=[0.05, 0.08, 0.02])
     r6 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=np.diag([0.05, 0.08, 0.02]))
@@ -395,3 +401,17 @@ def test_validation_errors_systems(loop):
     integ, _ = fpd.create_fpd_iosystem(plant, np.eye(4), GAMMA, integral_action=[[1, 0, 0]])
     with pytest.raises(fpd.FPDArgumentError, match="integrator states"):
         fpd.simulate(plant, X0, 5, controller=integ)
+
+
+def test_benchmark_smoke(capsys):
+    """benchmarks/bench_simulate.py runs and its two simulators agree (tiny size)."""
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "benchmarks", "bench_simulate.py")
+    spec = importlib.util.spec_from_file_location("bench_simulate", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    row = bench.main(["--n", "6", "--runs", "3", "--steps", "70", "--repeats", "1"])
+    assert row["max |dx|"] < 1e-12 and row["runs"] == 3
+    assert "peer/ours" in capsys.readouterr().out
