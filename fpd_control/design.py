@@ -1,12 +1,14 @@
 """Global fully probabilistic design (FPD) of linear Gaussian randomised controllers.
 
 The plant is ``x' = A x + B u + eta``, ``eta ~ N(0, noise_cov)``; the ideal closed loop is
-``I_s(x'|u, x) = N(ideal_state, Sigma)`` and ``I_c(u|x) = N(ideal_input, Gamma)``. FPD
+``I_s(x'|u, x) = N(ideal_state, Sigma)`` and ``I_c(u|x) = N(-F x + ideal_input, Gamma)``
+(``F``, the ideal gain, is zero unless given: it is how dlqr's cross weight reads here). FPD
 chooses the randomised controller ``c(u|x)`` minimising the Kullback-Leibler divergence
 between the closed-loop joint pdf and the ideal one (Herzallah, eqs 3-7). For this model the
 optimum is Gaussian, ``c*(u|x) = N(-K x + k0, controller_cov)``, and its Riccati equation is
 the ordinary discrete algebraic Riccati equation (DARE) with weights ``Q = inv(Sigma)``,
-``R = inv(Gamma)``, solved here by :func:`control.dare` (see ``shared/design/math.md`` §1-2).
+``R = inv(Gamma)``, solved here by :func:`control.dare` (the paper's eqs 22-23 written in
+``P = M + inv(Sigma)``; see :func:`dfpd` and :func:`fpd_design`).
 """
 
 import collections
@@ -67,7 +69,7 @@ def controller_covariance(R, B, P):
     Notes
     -----
     The optimal controller pdf is ``c*(u | x) ∝ I_c(u) exp(-beta(u, x))`` with ``beta``
-    quadratic in ``u`` (paper eqs 18-21, ``shared/design/math.md`` §2), so its precision is
+    quadratic in ``u`` (paper eqs 18-21), so its precision is
     ``H = inv(Gamma) + B' P B`` and its covariance ``inv(H)``. ``H`` is symmetrised before it
     is inverted (LU, batched over the stack) and the inverse after.
 
@@ -557,9 +559,7 @@ class FPDDesign:
                                f"{_FILE_TAG!r} tag)")
         try:
             return cls(**_checked_fields(data))
-        except _Inconsistent as exc:
-            raise FPDFileError(f"FPDDesign file {where} is inconsistent: {exc}") from None
-        except FPDError as exc:
+        except (_Inconsistent, FPDError) as exc:
             raise FPDFileError(f"FPDDesign file {where} is inconsistent: {exc}") from None
 
 
@@ -595,9 +595,9 @@ def _checked_fields(data):
         raise _Inconsistent(f"it lacks fields {missing}")
     if extra:
         raise _Inconsistent(f"it has unexpected fields {extra}")
-    for k in fields + _SCALAR_FIELDS:
-        kinds = "f" if k in _SCALAR_FIELDS[:1] + _SCALAR_FIELDS[3:] else "fiu"
-        kinds = {"horizon": "iu", "method": "U", "E": "fc"}.get(k, kinds)
+    for k in fields + _SCALAR_FIELDS:       # numpy dtype kinds each field may have
+        kinds = {"kl_rate": "f", "dt": "f", "horizon": "iu", "method": "U", "E": "fc"}.get(
+            k, "fiu")
         if data[k].dtype.kind not in kinds:
             raise _Inconsistent(f"{k} has entries of type {data[k].dtype}")
     for k in _SCALAR_FIELDS:
@@ -799,7 +799,7 @@ def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, idea
     F, Sigma_inv, Gamma_inv = prob.ideal_gain, prob.Sigma_inv, prob.Gamma_inv
     controller_cov = controller_covariance(Gamma_inv, B, P)    # Γ* = H⁻¹
     M = P - Sigma_inv                                          # eq (24): M = P - Σ⁻¹
-    # Offsets for non-zero ideal means (math.md §2, in u~ = u + F x: K~ = K - F); both
+    # Offsets for non-zero ideal means (Notes above, in u~ = u + F x: K~ = K - F); both
     # vanish for regulation.
     if np.any(x_r) or np.any(u_r):
         Acl = A - B @ K                                        # = (A - BF) - B K~
@@ -818,7 +818,7 @@ def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, idea
 
 
 def _finite_horizon(horizon, prob, common, memory_limit):
-    """Backward recursion of math.md §2 for ``t = H-1, ..., 0`` with ``M_H = 0, h_H = 0``,
+    """The finite-horizon recursion for ``t = H-1, ..., 0`` with ``M_H = 0, h_H = 0``,
     in ``u~ = u + F x`` (plant ``A - B F``, see :func:`fpd_design`), then ``K_t = K~_t + F``."""
     if horizon is None or isinstance(horizon, (bool, np.bool_)) or not isinstance(
             horizon, (int, np.integer)) or horizon < 1:

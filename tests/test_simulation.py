@@ -415,3 +415,14 @@ def test_benchmark_smoke(capsys):
     row = bench.main(["--n", "6", "--runs", "3", "--steps", "70", "--repeats", "1"])
     assert row["max |dx|"] < 1e-12 and row["runs"] == 3
     assert "peer/ours" in capsys.readouterr().out
+
+
+def test_distributed_closed_loop_simulates():
+    """DistributedFPD.closed_loop() labels its inputs w[i], v[j] and carries noise_cov."""
+    A6 = fpd.cml_jacobian(6, 3.0, 0.33)
+    subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
+    loop = fpd.DistributedFPD(A6, 1e-3, subs).fit().closed_loop()
+    res = fpd.simulate(loop, np.full(6, 0.1), 70, n_runs=2, rng=3)
+    assert res.w.shape == (6, 2, 71) and res.v.shape == (3, 2, 71)
+    fr = _forced(res, loop, np.full(6, 0.1), 1)
+    np.testing.assert_allclose(res.states[:, 1], fr.states, rtol=0, atol=1e-12)
