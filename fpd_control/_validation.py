@@ -70,7 +70,7 @@ def _shape_str(shape):
     return "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
 
 
-def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
+def as_matrix(M, name, shape=None, *, symmetric=False, spd=False, covariance=None):
     """Return ``M`` as a finite 2-D float array, or raise a clear error.
 
     Parameters
@@ -87,9 +87,10 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
         a covariance or a weight).
     spd : bool
         Require symmetric positive definite (checked by Cholesky) and a condition number of
-        at most :data:`COND_LIMIT`. With a fully known ``shape=(n, n)`` the argument is a
-        covariance and may also be a scalar ``s`` (meaning ``s I``) or a 1-D array ``v`` of
-        ``n`` variances (meaning ``diag(v)``).
+        at most :data:`COND_LIMIT`.
+    covariance : bool, optional
+        Read a scalar ``s`` as ``s I`` and a 1-D array ``v`` of ``n`` variances as
+        ``diag(v)`` (needs ``shape=(n, n)``). Default: with ``spd`` and such a shape.
 
     Raises
     ------
@@ -118,8 +119,9 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False):
     check_real(M, name, "a 2-D array of real numbers")
     if symmetric or spd:
         _reject_bool(M, name)
-    if spd and shape is not None and len(shape) == 2 and None not in shape \
-            and shape[0] == shape[1]:
+    square = shape is not None and len(shape) == 2 and None not in shape \
+        and shape[0] == shape[1]
+    if (spd if covariance is None else covariance) and square:
         M = _covariance_form(M, name, shape[0])
     try:
         arr = np.array(M, dtype=float)
@@ -164,13 +166,18 @@ def as_square(M, name):
     return arr
 
 
+def _dtype_kind(M):
+    """numpy's dtype kind of ``M`` (``None`` for ragged or exotic input, which the float
+    conversion then reports)."""
+    try:
+        return M.dtype.kind if isinstance(M, np.ndarray) else np.asarray(M).dtype.kind
+    except Exception:  # noqa: BLE001 - any failure here is reported by the conversion
+        return None
+
+
 def _reject_bool(M, name):
     """Booleans are not covariances: ``True`` would silently read as 1."""
-    try:
-        kind = M.dtype.kind if isinstance(M, np.ndarray) else np.asarray(M).dtype.kind
-    except Exception:  # ragged or exotic: the float conversion reports it
-        return
-    if kind == "b":
+    if _dtype_kind(M) == "b":
         raise FPDArgumentError(f"{name} must be real numbers, got booleans ({M!r:.60})")
 
 
@@ -371,13 +378,10 @@ def check_real(M, name, expected):
         raise FPDValueError(f"{name} has {int(np.ma.getmaskarray(M).sum())} masked entries, "
                             f"which would be read as their hidden values; fill them "
                             f"({name}.filled(value)) or pass a plain array")
-    try:
-        kind = M.dtype.kind if isinstance(M, np.ndarray) else np.asarray(M).dtype.kind
-    except Exception:  # ragged or exotic: the float conversion reports it
-        return
+    kind = _dtype_kind(M)
     if kind == "c":
         raise FPDValueError(f"{name} must be real, got complex entries")
-    if kind in "USMmV":
+    if kind is not None and kind in "USMmV":
         raise FPDArgumentError(f"{name} must be {expected}, got entries of type "
                                f"{np.asarray(M).dtype}")
 
@@ -487,11 +491,8 @@ def spd_inverse(M, name, n=None):
     >>> bool(np.allclose(S_inv, 2 * np.eye(2), rtol=1e-15, atol=0))
     True
     """
-    if M is not None and n is not None:
-        check_real(M, name, "a 2-D array of real numbers")
-        _reject_bool(M, name)
-        M = _covariance_form(M, name, n)
-    arr = as_matrix(M, name, None if n is None else (n, n), symmetric=True)
+    arr = as_matrix(M, name, None if n is None else (n, n), symmetric=True,
+                    covariance=n is not None)
     inv, info = scipy.linalg.lapack.dpotrs(_cholesky(arr, name), np.eye(arr.shape[0]), lower=1)
     if info != 0 or not np.isfinite(inv).all():
         raise FPDValueError(f"{name} is too close to singular: its inverse overflows")

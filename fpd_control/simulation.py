@@ -530,7 +530,7 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
     zb, vb = (np.empty((_TIME_CHUNK, len(i), runs)) for i in (w_idx, v_idx))
 
     def fill(k0, k1, Ub):
-        """The inputs of time points k0..k1-1 into the block Ub (k1 - k0, runs, nin)."""
+        """The inputs of time points k0..k1-1 into the block Ub (k1 - k0, nin, runs)."""
         if noise is None:   # per block: w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
             if w_idx:
                 z = rng.standard_normal(out=zb[:k1 - k0])

@@ -155,22 +155,22 @@ def test_difference_lqr_call_format_fifth_argument():
         fpd.dfpd(A, B, np.eye(2), np.eye(2), np.zeros((2, 2)))
 
 
-@pytest.mark.parametrize("stabilizing", [True, False])
-def test_dare(stabilizing):
-    """statefbk_test.test_dare: stabilising feedback (anti-stabilising: a difference)."""
+def test_dare():
+    """statefbk_test.test_dare, stabilising feedback (the anti-stabilising case: below)."""
     A = np.diag([0.5, 2])
     B = np.identity(2)
     Q = np.identity(2)
     R = np.identity(2)
-    if stabilizing:
-        K, X, L = fpd.dfpd(A, B, inv(Q), inv(R))
-        assert np.all(np.abs(L) - 1 < 0)
-    else:
-        # FPD difference: the optimal FPD controller is the stabilising solution; there is
-        # no anti-stabilising FPD design (control.dare(..., stabilizing=False) has no
-        # counterpart), so dfpd takes no such option.
-        with pytest.raises(TypeError, match="unrecognized keyword.*stabilizing"):
-            fpd.dfpd(A, B, inv(Q), inv(R), stabilizing=False)
+    K, X, L = fpd.dfpd(A, B, inv(Q), inv(R))
+    assert np.all(np.abs(L) - 1 < 0)
+
+
+def test_difference_dare_antistabilizing():
+    """FPD difference (statefbk_test.test_dare with stabilizing=False): the optimal FPD
+    controller is the stabilising solution; an anti-stabilising one is no FPD design, so
+    dfpd has no such option (an unrecognized keyword, python-control's TypeError)."""
+    with pytest.raises(TypeError, match="unrecognized keyword.*stabilizing"):
+        fpd.dfpd(np.diag([0.5, 2]), np.eye(2), np.eye(2), np.eye(2), stabilizing=False)
 
 
 def test_lqr_discrete():
