@@ -11,7 +11,7 @@ The conventional import is ``import fpd_control as fpd``.
 
 from .closed_loop import LatticeSimulation, simulate_lattice
 from .controller import FPDController, create_fpd_iosystem, fpd_controller
-from .design import FPDDesign, dfpd, fpd_design
+from .design import FPDDesign, dfpd, fpd_design, ideal_from_lqr
 from .distributed import DistributedFPD
 from .errors import (
     ConvergenceWarning,
@@ -19,8 +19,13 @@ from .errors import (
     FPDArgumentError,
     FPDDimensionError,
     FPDError,
+    FPDFileError,
     FPDValueError,
+    GainShapeError,
     NotStabilizableError,
+    NotSymmetricError,
+    SizeLimitError,
+    UnsupportedOptionError,
 )
 from .evaluation import kl_rate
 from .lattice import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
@@ -45,6 +50,7 @@ __all__ = [
     "dfpd",
     "fpd_design",
     "FPDDesign",
+    "ideal_from_lqr",
     # randomised controller
     "FPDController",
     "fpd_controller",
@@ -80,5 +86,10 @@ __all__ = [
     "FPDValueError",
     "NotStabilizableError",
     "DesignError",
+    "NotSymmetricError",
+    "GainShapeError",
+    "FPDFileError",
+    "SizeLimitError",
+    "UnsupportedOptionError",
     "ConvergenceWarning",
 ]
