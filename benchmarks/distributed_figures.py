@@ -22,22 +22,23 @@ def blocks(size, B=None):
 
 
 def row(label, A, subs):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        d = fpd.DistributedFPD(A, SIGMA, subs).fit(init="random", rng=0, max_iter=30)
-    if not d.converged_:
-        names = sorted({type(w.message).__name__ for w in caught})
-        return f"| {label} | {d.n_iter_} | False ({', '.join(names)}) | " \
-               f"{d.spectral_radius():.3g} | — | — | — |"
+    """One table row, with the paper's ideal (external weight 0) and its random start."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.FPDWarning)
+        d = fpd.DistributedFPD(A, SIGMA, subs, external_weight=0.0).fit(init="random", rng=0,
+                                                                        max_iter=30)
+    if not (d.converged_ and d.stable_):
+        return (f"| {label} | {d.n_iter_} | {d.converged_} | {d.stable_} | "
+                f"{d.spectral_radius():.3g} | — | — | — |")
     D, Dc = d.kl_rate(), d.centralised_design().kl_rate
-    return (f"| {label} | {d.n_iter_} | True | {d.spectral_radius():.4f} | {D:.4f} | "
+    return (f"| {label} | {d.n_iter_} | True | True | {d.spectral_radius():.4f} | {D:.4f} | "
             f"{Dc:.4f} | {D / Dc:.5f} |")
 
 
 def main():
-    print("| 30-node ring, eps=0.33 | rounds | converged | rho(A_cl) | D_dist | D_central "
-          "| ratio |")
-    print("|---|---|---|---|---|---|---|")
+    print("| 30-node ring, eps=0.33 | rounds | converged | stable | rho(A_cl) | D_dist "
+          "| D_central | ratio |")
+    print("|---|---|---|---|---|---|---|---|")
     for a in (3.0, 3.9):
         print(row(f"a={a}, blocks of 2, [1,1]'", fpd.cml_jacobian(L, a, EPS), blocks(2)))
     A = fpd.cml_jacobian(L, 3.9, EPS)
@@ -49,7 +50,8 @@ def main():
             fpd.Subsystem([2, 3, 4], np.ones((3, 1)), GAMMA)]
     print("\nthe paper's L=5 example (own {0,1,2} and {2,3,4}), init='random' (our fixed point):")
     for seed in range(3):
-        d = fpd.DistributedFPD(A5, SIGMA, subs).fit(init="random", rng=seed)
+        d = fpd.DistributedFPD(A5, SIGMA, subs, external_weight=0.0).fit(init="random",
+                                                                         rng=seed)
         gains = "; ".join(f"C_{i + 1} on W={w.tolist()}: {np.round(-K[0], 6).tolist()}"
                           for i, (w, K) in enumerate(zip(d.windows_, d.gains_, strict=True)))
         print(f"  seed {seed}: {d.n_iter_} rounds, rho {d.spectral_radius():.5f}, {gains}, "

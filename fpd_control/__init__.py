@@ -9,6 +9,7 @@ passing (:class:`DistributedFPD`) and coupled map lattices (:func:`coupled_map_l
 The conventional import is ``import fpd_control as fpd``.
 """
 
+from .circulant import CirculantDesign, circulant_design
 from .closed_loop import LatticeSimulation, simulate_lattice
 from .controller import FPDController, create_fpd_iosystem, fpd_controller
 from .design import FPDDesign, dfpd, fpd_design, ideal_from_lqr
@@ -16,15 +17,18 @@ from .distributed import DistributedFPD
 from .errors import (
     ConvergenceWarning,
     DesignError,
+    ExecutorError,
     FPDArgumentError,
     FPDDimensionError,
     FPDError,
     FPDFileError,
     FPDValueError,
+    FPDWarning,
     GainShapeError,
     NotStabilizableError,
     NotSymmetricError,
     SizeLimitError,
+    StabilityWarning,
     UnsupportedOptionError,
 )
 from .evaluation import kl_rate
@@ -40,6 +44,7 @@ from .output_feedback import (
     output_feedback_loop,
     simulate_output_feedback,
 )
+from .partition import partition
 from .simulation import SimulationResult, simulate
 from .subsystem import Subsystem
 
@@ -72,6 +77,9 @@ __all__ = [
     # distributed design
     "Subsystem",
     "DistributedFPD",
+    "partition",
+    "circulant_design",
+    "CirculantDesign",
     # coupled map lattices
     "coupled_map_lattice",
     "cml_jacobian",
@@ -91,5 +99,8 @@ __all__ = [
     "FPDFileError",
     "SizeLimitError",
     "UnsupportedOptionError",
+    "ExecutorError",
+    "FPDWarning",
     "ConvergenceWarning",
+    "StabilityWarning",
 ]

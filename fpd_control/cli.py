@@ -36,7 +36,7 @@ import warnings
 
 import numpy as np
 
-from .errors import ConvergenceWarning, FPDArgumentError, FPDError
+from .errors import FPDArgumentError, FPDError
 
 __all__ = ["main", "build_parser", "run_paper", "run_lattice", "PaperRun", "lattice_run_name"]
 
@@ -49,8 +49,6 @@ PAPER_PINS = (0, 4)                                 # the paper's nodes 1 and 5
 PAPER_OWN = ((0, 1, 2), (2, 3, 4))                  # nodes {1, 2, 3} and {3, 4, 5}
 #: Settling band, relative to max |x0|: the classic 2 % criterion on the mean response.
 SETTLING_FRACTION = 0.02
-#: Largest lattice whose KL rate the ``lattice`` command computes (dense O(n^3), ~4 s here).
-LATTICE_KL_MAX_N = 1000
 #: Largest sites x time steps of one simulated trajectory (8 bytes each, several arrays).
 MAX_CELLS = 10**8
 #: A run counts as captured when max |z - z*| stays below this over its last 10 steps.
@@ -173,8 +171,10 @@ def build_parser():
                    help="coupling strength (default 0.33)")
     q.add_argument("--block", type=_positive_int, default=2, metavar="B",
                    help="nodes per subsystem, one broadcast actuator each (default 2)")
-    q.add_argument("--steps", type=lambda s: _positive_int(s, 3), default=150, metavar="T",
-                   help="number of time steps; control is switched on at T // 3 (default 150)")
+    q.add_argument("--steps", type=lambda s: _positive_int(s, 3), default=None, metavar="T",
+                   help="number of time steps; control is switched on at T // 3 (default 150, "
+                        f"fewer above {MAX_CELLS // 150} sites: at most {MAX_CELLS:.0e} "
+                        "site-steps)")
     q.add_argument("--seed", type=_nonneg_int, default=0, metavar="S",
                    help="seed of a-range, initial state, noise and initialisation (default 0)")
     q.add_argument("--out", default="figures", metavar="DIR",
@@ -264,8 +264,9 @@ def _paper_designs(seed_init):
     """The global pinning design (pins 1, 5), the distributed design (broadcast [1,1,1]' on
     nodes 1-3 and 3-5) and the global design with the distributed design's actuators."""
     from .design import fpd_design
-    from .distributed import DistributedFPD, Subsystem
+    from .distributed import DistributedFPD
     from .lattice import cml_jacobian, pinning_matrix
+    from .subsystem import Subsystem
 
     L = PAPER_L
     A = cml_jacobian(L, PAPER_A, PAPER_EPS)              # eq (39); its values print after eq (42)
@@ -278,8 +279,9 @@ def _paper_designs(seed_init):
 
     t0 = time.perf_counter()
     subs = [Subsystem(own, np.ones((len(own), 1)), PAPER_GAMMA) for own in PAPER_OWN]
-    dist = DistributedFPD(A, PAPER_SIGMA, subs).fit(init="random",
-                                                    rng=np.random.default_rng(seed_init))
+    # the paper's method as written: its ideal (eq 27, external weight 0), random start
+    dist = DistributedFPD(A, PAPER_SIGMA, subs, external_weight=0.0).fit(
+        init="random", rng=np.random.default_rng(seed_init))
     t_dist = time.perf_counter() - t0
     Bd = np.asarray(dist.input_matrix(), float)
 
@@ -533,11 +535,19 @@ def _mark_settling(ax, settling, tol, t, mean):
 # lattice
 
 
-def _blocks(N, size):
-    return [np.arange(k, min(k + size, N)) for k in range(0, N, size)]
+def default_lattice_steps(nodes):
+    """Default ``lattice --steps``: 150, fewer for large lattices (at most ``MAX_CELLS``
+    site-steps, at least 30 steps).
+
+    Examples
+    --------
+    >>> default_lattice_steps(1000), default_lattice_steps(10**6)
+    (150, 99)
+    """
+    return int(max(30, min(150, MAX_CELLS // nodes - 1)))
 
 
-def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=0,
+def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed=0,
                 out="figures", noise=1e-4, gamma=0.1, saturation=0.2, capture_radius=None,
                 progress=True, stream=None, fmt="png", dpi=300):
     """Distributed FPD of a large coupled map lattice and its nonlinear closed loop.
@@ -554,11 +564,12 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
         Coupling strength.
     block : int
         Nodes per subsystem; each has one broadcast actuator ``[1, ..., 1]'`` on its nodes.
-    steps : int
-        Time steps; feedback is switched on at ``steps // 3``.
+    steps : int, optional
+        Time steps; feedback is switched on at ``steps // 3``. Default
+        :func:`default_lattice_steps` (150 up to 666,666 sites).
     seed : int
-        Seed of ``a_range``, the initial state (uniform within +-0.05 of ``z*``), the noise
-        and the random initialisation of the message passing.
+        Seed of ``a_range``, the initial state (uniform within +-0.05 of ``z*``) and the
+        noise.
     out : str
         Folder for the two figures, named after the run's parameters
         (:func:`lattice_run_name`), e.g. ``lattice_N1000_a3.9_eps0.33_block2_seed0_spacetime.png``
@@ -600,7 +611,7 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
     ``capture_radius`` works per subsystem window.
     """
     from . import closed_loop
-    from .distributed import DistributedFPD, Subsystem
+    from .distributed import DistributedFPD
     from .lattice import cml_jacobian, coupled_map_lattice
 
     stream = sys.stdout if stream is None else stream
@@ -620,26 +631,37 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
     else:
         a_sites = 3.9 if a is None else a
         a_text = f"a = {a_sites:g}"
+    steps = default_lattice_steps(N) if steps is None else steps
     lat0 = coupled_map_lattice(N, a_sites, eps)                   # the fixed point, validated
     A = cml_jacobian(N, a_sites, eps, at=lat0.fixed_point, sparse=True)
-    subs = [Subsystem(own, np.ones((own.size, 1)), gamma) for own in _blocks(N, block)]
+    labels = np.arange(N) // block                                # blocks of `block` sites
+    n_sub = int(labels[-1]) + 1
 
     sizes = f"{block}" if N % block == 0 else f"{block} (the last of {N % block})"
-    print(f"lattice: N = {N}, {a_text}, eps = {eps:g}, {len(subs)} subsystems of {sizes} "
+    print(f"lattice: N = {N}, {a_text}, eps = {eps:g}, {n_sub} subsystems of {sizes} "
           f"node(s), one broadcast actuator each, halo 1, noise variance {noise:g}",
           file=stream)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        dist = DistributedFPD(A, noise, subs).fit(init="random",
-                                                  rng=np.random.default_rng(seeds[3]),
-                                                  progress=progress)
+        dist = DistributedFPD.from_partition(A, noise, labels, B="broadcast", Gamma=gamma)
+        dist.fit(progress=progress)                                # the defaults
     t_design = time.perf_counter() - t0
     for w in caught:
-        if issubclass(w.category, (ConvergenceWarning, UserWarning)):
+        if issubclass(w.category, UserWarning):
             print(f"warning: {w.message}", file=stream)
-    rho = dist.spectral_radius()
-    kl = dist.kl_rate() if N <= LATTICE_KL_MAX_N else float("nan")
+    cert = dist.certificate_
+    rho = cert.radius if np.isfinite(cert.radius) else cert.upper
+    t0 = time.perf_counter()
+    kl = dist.kl_rate()
+    t_kl = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        central = dist.centralised_design()          # dense, or exact circulant at any size
+        ratio, central_note = kl / central.kl_rate, ""
+    except FPDError as exc:
+        ratio, central_note = float("nan"), type(exc).__name__
+    t_central = time.perf_counter() - t0
 
     lat = coupled_map_lattice(N, a_sites, eps, noise_cov=noise, actuators=dist.input_matrix())
     t_on = steps // 3
@@ -659,13 +681,19 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
         N, a=a, a_range=a_range, eps=eps, block=block, seed=seed), a_text, eps, N, block,
         t_on, saturation)
 
+    rho_what = "spectral radius rho(A_cl)" if np.isfinite(cert.radius) else \
+        "spectral radius rho(A_cl), upper bound"
     rows = [
         ["message-passing rounds", f"{dist.n_iter_}" + ("" if dist.converged_
                                                          else " (not converged)")],
-        ["spectral radius rho(A_cl)", f"{rho:.4f}" + ("" if rho < 1 else " (UNSTABLE)")],
-        ["KL rate", f"{kl:.4f}" if np.isfinite(kl) or np.isinf(kl) else
-         f"not computed (N > {LATTICE_KL_MAX_N})"],
-        ["design time", _fmt_time(t_design)],
+        [rho_what, f"{rho:.4f}" + ("" if dist.stable_ else " (NOT CERTIFIED STABLE)")],
+        ["KL rate D_dist (nats/step)", f"{kl:.4f}"],
+        ["D_dist / D_central", f"{ratio:.5f}" if np.isfinite(ratio) else
+         f"not computed ({central_note or 'unstable'}: heterogeneous lattices above "
+         f"1500 sites have no exact centralised reference)"],
+        ["design time (construction, fit, certificate)", _fmt_time(t_design)],
+        ["KL rate time", _fmt_time(t_kl)],
+        ["centralised design time", _fmt_time(t_central)],
         ["simulation time", _fmt_time(t_sim)],
         [f"max |z - z*| before switch-on (t = {max(t_on - 10, 0)}..{t_on})", f"{chaos:.3f}"],
         [f"final max |z - z*| (t = {steps})", f"{final:.4f}"],
@@ -674,8 +702,9 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=150, seed=
     ]
     _print_table(rows, ["quantity", "value"], stream)
     print("wrote " + ", ".join(written), file=stream)
-    return {"rounds": dist.n_iter_, "converged": dist.converged_, "spectral_radius": rho,
-            "kl_rate": kl, "design_time": t_design, "final_deviation": final,
+    return {"rounds": dist.n_iter_, "converged": dist.converged_, "stable": dist.stable_,
+            "spectral_radius": rho, "kl_rate": kl, "ratio": ratio, "design_time": t_design,
+            "kl_time": t_kl, "central_time": t_central, "final_deviation": final,
             "captured": captured, "files": written, "figures": figures}
 
 
@@ -753,6 +782,8 @@ def main(argv=None):
     except SystemExit as exc:                      # argparse: --help (0) or bad arguments (2)
         return int(exc.code or 0)
     sites = args.nodes if args.command == "lattice" else PAPER_L
+    if args.command == "lattice" and args.steps is None:
+        args.steps = default_lattice_steps(args.nodes)
     if sites * (args.steps + 1) > MAX_CELLS:
         print(f"{PROG} {args.command}: error: {sites} sites x {args.steps} steps is too large "
               f"to simulate (limit {MAX_CELLS:.0e} site-steps); choose fewer --steps"
@@ -769,7 +800,7 @@ def main(argv=None):
                         noise=args.noise, gamma=args.gamma, saturation=args.saturation,
                         capture_radius=args.capture_radius, progress=not args.no_progress,
                         fmt=args.fmt, dpi=args.dpi)
-            if not (summary["converged"] and summary["spectral_radius"] < 1):
+            if not (summary["converged"] and summary["stable"]):
                 print(f"{PROG} lattice: the distributed design did not give a stable global "
                       "loop (see the summary)", file=sys.stderr)
                 return 1

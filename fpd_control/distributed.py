@@ -1,19 +1,29 @@
-"""Distributed fully probabilistic design by message passing (paper §III-B, math.md §4).
+"""Distributed fully probabilistic design by message passing (paper §III-B).
 
 A network ``x' = A x + sum_i B_i u_i + eta`` is regulated by local FPD controllers. Subsystem
 ``i`` regulates its nodes ``own_i``, models the nodes ``ext_i`` of its neighbourhood as external
-observable variables, and designs its controller on the window ``W_i = own_i ∪ ext_i``. The
-external rows of its model are unknown; they are improved from the closed-loop "messages" of
-the subsystems owning those nodes until all the local designs agree.
+observable variables, and designs its controller on the window ``W_i = own_i ∪ ext_i``
+(eqs 25-28). The external rows of its window model are unknown; they are improved from the
+closed-loop "messages" of the subsystems owning those nodes (eqs 34-35) until all the local
+designs agree. A round reads as the paper:
 
-The network's graph is the sparsity pattern of ``A`` (dense or ``scipy.sparse``). Every piece
-of the message exchange is an index array built once, so a round over 10**5 nodes is a few
-vectorised numpy operations plus the local Riccati equations, which are solved in stacks
-(:func:`fpd_control.riccati.solve_riccati_batched`) or one by one by
-:func:`fpd_control.riccati.solve_riccati`. The local controllers themselves, and the index
-arithmetic over many of them, are in :mod:`fpd_control.subsystem`.
+1. local designs: every subsystem solves the DARE of its window model (eqs 31-32);
+2. closed-loop rows: ``A_i - B_i K_i`` (eq 34);
+3. damped messages: each external row moves towards its owner's closed-loop row (eq 35).
+
+The windows and the message exchange are index arithmetic done once
+(:class:`fpd_control.layout.WindowLayout`); the local Riccati equations are solved in stacks
+(:func:`fpd_control.riccati.solve_riccati_batched`, warm-started by Newton-Kleinman steps from
+the previous round) or one by one (:func:`fpd_control.riccati.solve_riccati`), optionally on an
+executor (e.g. a Dask cluster).
+
+References
+----------
+R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+Systems", §III-B, eqs (25)-(35).
 """
 
+import concurrent.futures
 import numbers
 import time
 import warnings
@@ -22,47 +32,61 @@ import control
 import numpy as np
 import scipy.linalg
 import scipy.sparse
-import scipy.sparse.linalg
 
+from ._covariance import NodeCovariance
 from ._progress import Progress
 from ._validation import (
+    as_int,
     as_matrix,
-    as_node_covariance,
     as_rng,
     as_sparse_matrix,
+    check_memory,
     check_option,
-    spd_inverse,
+    nbytes_of,
 )
-from .design import FPDDesign, controller_covariance, fpd_design
+from .design import controller_covariance, fpd_design
 from .errors import (
     ConvergenceWarning,
     DesignError,
+    ExecutorError,
     FPDArgumentError,
     FPDDimensionError,
+    FPDError,
     FPDValueError,
     NotStabilizableError,
+    SizeLimitError,
+    StabilityWarning,
 )
-from .evaluation import kl_rate as _kl_rate
+from .evaluation import network_kl_rate
 from .layout import WindowLayout
 from .riccati import check_stabilisable, solve_riccati, solve_riccati_batched
+from .stability import DENSE_MAX_N
+from .stability import spectral_radius as _certificate
 from .subsystem import Subsystem, SubsystemTable
 
-__all__ = ["Subsystem", "DistributedFPD"]
+__all__ = ["DistributedFPD"]
 
-INITS = ("open-loop", "random")
+INITS = ("zero", "random", "open-loop")
 SOLVERS = ("auto", "dare", "batched")
-#: ``solver='auto'`` stacks the local DAREs of a window size when at least this many share it.
-BATCH_MIN = 50
-#: Largest network whose global spectral radius is recorded in ``history_`` every round.
-HISTORY_RHO_MAX_N = 200
-#: Largest network whose spectral radius is computed from dense eigenvalues.
-DENSE_EIG_MAX_N = 2000
-#: Relative accuracy of the ARPACK spectral radius for ``n > DENSE_EIG_MAX_N``.
-ARPACK_TOL = 1e-4
-#: Largest network for :meth:`DistributedFPD.kl_rate` and ``centralised_design`` (dense O(n³)).
-DENSE_KL_MAX_N = 3000
+#: Default weight of the external nodes in each local ideal (see ``external_weight``).
+DEFAULT_EXTERNAL_WEIGHT = 0.5
+# solver='auto' stacks the local DAREs of every group whose windows have at most this many
+# nodes (larger windows, e.g. around the hubs of a scale-free graph, go one by one to
+# control.dare, a structured solver).
+_BATCH_MAX_SIZE = 256
 _DARE_CHUNK = 16        # local DAREs per executor task (solver 'dare')
 _BATCH_CHUNK = 8192     # local DAREs per executor task (solver 'batched')
+# Safeguards of the message passing (fit(adaptive=True)): a residual this many times the
+# best so far means divergence, this many rounds without a new best a stall; either halves
+# the damping and restarts from the best iterate, down to _MIN_ADAPTIVE_DAMPING.
+_GROWTH = 10.0
+_PATIENCE = 15
+_MIN_ADAPTIVE_DAMPING = 1.0 / 64
+#: Smallest ``damping`` accepted: below it a damped update moves the models by less than
+#: their rounding error, and unmoved models would look converged.
+MIN_DAMPING = 1e-6
+# Dense views and the dense centralised design: memory and time budgets.
+_CENTRAL_MAX_N = 1500
 
 
 # ---------------------------------------------------------------------------------------------
@@ -81,56 +105,209 @@ def _parse_A(A):
     return A, sparse
 
 
+def _as_real(v, name, lo, hi, lo_open=False):
+    """A real number in [lo, hi] ((lo, hi] with ``lo_open``); booleans refused."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not np.isfinite(v):
+        raise FPDArgumentError(f"{name} must be a real number, got {v!r}")
+    if (v <= lo if lo_open else v < lo) or v > hi:
+        interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise FPDValueError(f"{name} must be in {interval}, got {v!r}")
+    return float(v)
+
+
 # ---------------------------------------------------------------------------------------------
 # Executor jobs (module level so that process pools and dask can pickle them)
 
 
 def _design_job(job):
-    """Solve the local DAREs of one job; return ``(K, Gstar, failure)``.
+    """Solve the local DAREs of one job (eqs 31-32).
 
-    ``job = (solver, subs, round, A, B, Q, R)`` with stacks ``A (N, s, s)``, ``B (N, s, m)``,
-    ``Q (N, s, s)``, ``R (N, m, m)``. ``failure`` is ``None`` or
-    ``(subsystem, error class name, message, eigenvalue)`` of the first problem that failed.
+    ``job = (solver, subsystems, round, A, B, Q, R, P0)`` with stacks ``A (N, s, s)``,
+    ``B (N, s, m)``, ``Q (N, s, s)``, ``R (N, m, m)`` and ``P0`` (the previous round's
+    solutions) or ``None``. Returns ``(K, G, P, failures)``: gains, controller covariances
+    ``Gamma*_i = inv(R_i + B_i' P_i B_i)``, Riccati solutions, and a list of
+    ``(position in the job, error class name, message, eigenvalue)`` for the problems that
+    could not be solved (their rows of ``K``, ``G``, ``P`` are NaN).
     """
-    solver, subs, rnd, A, B, Q, R = job
+    solver, subs, rnd, A, B, Q, R, P0 = job
     N, s, m = B.shape
     names = [f"subsystem {j} in round {rnd}" for j in subs]
-    K = np.empty((N, m, s))
-    try:
-        if solver == "batched":
-            K, P, _ = solve_riccati_batched(A, B, Q, R, names=names)
-        else:
-            P = np.empty((N, s, s))
-            for k in range(N):
+    if solver == "batched":
+        K, P, _, failed = solve_riccati_batched(A, B, Q, R, P0=P0, names=names,
+                                                errors="return", eigenvalues=False)
+    else:
+        K, P, failed = np.empty((N, m, s)), np.empty((N, s, s)), {}
+        for k in range(N):
+            try:
                 check_stabilisable(A[k], B[k], names[k])
                 K[k], P[k], _ = solve_riccati(A[k], B[k], Q[k], R[k], what=names[k])
-        G = controller_covariance(R, B, P)                      # Γ*_i = inv(Γ_i⁻¹ + B_iᵀP_iB_i)
-    except (NotStabilizableError, DesignError) as exc:
-        which = next((j for j, name in zip(subs, names, strict=True) if name in str(exc)),
-                     subs[0])
-        return None, None, (int(which), type(exc).__name__, str(exc),
-                            getattr(exc, "eigenvalue", None))
-    return K, G, None
+            except (NotStabilizableError, DesignError) as exc:
+                failed[k] = exc
+                K[k], P[k] = np.nan, np.nan
+    with np.errstate(all="ignore"):
+        G = controller_covariance(R, B, np.nan_to_num(P))       # Γ*_i = inv(Γ_i⁻¹ + B_iᵀP_iB_i)
+    failures = []
+    for k, exc in sorted(failed.items()):
+        G[k] = np.nan
+        failures.append((int(k), type(exc).__name__, str(exc), getattr(exc, "eigenvalue", None)))
+    return K, G, P, failures
 
 
 def _is_future(x):
     return not isinstance(x, tuple) and callable(getattr(x, "result", None))
 
 
-def _run_jobs(executor, jobs):
-    """Map :func:`_design_job` over ``jobs``: serially, or with ``executor.map``/``submit``."""
+#: A dask cluster without a single worker for this long fails the round (its tasks could
+#: otherwise wait forever for workers that never come back).
+NO_WORKERS_GRACE = 30.0
+
+
+def _worker_count(executor):
+    try:
+        return len(executor.scheduler_info().get("workers", {}))
+    except Exception:  # noqa: BLE001 - no scheduler information: assume workers exist
+        return 1
+
+
+def _wait_first_exception(futures, timeout, executor=None):
+    """Wait until all futures are done, one failed, or ``timeout`` passed (then raise
+    ``TimeoutError``); dask and ``concurrent.futures`` futures, else one by one. A dask
+    cluster left without workers for :data:`NO_WORKERS_GRACE` seconds raises
+    ``RuntimeError``."""
+    first = futures[0] if futures else None
+    module = type(first).__module__ if first is not None else ""
+    if module.startswith("distributed"):                 # dask.distributed futures
+        import distributed
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        pending, no_workers_since = list(futures), None
+        while pending:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                raise TimeoutError(f"{len(pending)} of {len(futures)} tasks not done")
+            try:
+                done, not_done = distributed.wait(
+                    pending, timeout=5.0 if left is None else min(5.0, left),
+                    return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done, not_done = set(), set(pending)
+            for f in done:
+                if f.status != "finished":
+                    f.result()                           # raises the task's error
+            pending = list(not_done)
+            if pending and executor is not None and _worker_count(executor) == 0:
+                no_workers_since = no_workers_since or time.monotonic()
+                if time.monotonic() - no_workers_since > NO_WORKERS_GRACE:
+                    raise RuntimeError(f"the dask cluster has had no workers for "
+                                       f"{NO_WORKERS_GRACE:g} s with {len(pending)} tasks "
+                                       "pending")
+            else:
+                no_workers_since = None
+    elif isinstance(first, concurrent.futures.Future):
+        _, pending = concurrent.futures.wait(futures, timeout=timeout,
+                                             return_when=concurrent.futures.FIRST_EXCEPTION)
+        if pending and not any(f.done() and f.exception() is not None for f in futures):
+            raise TimeoutError(f"{len(pending)} of {len(futures)} tasks not done")
+
+
+def _collect(futures, timeout, executor=None):
+    """Results of futures in order; the first failure, or ``timeout`` seconds, stops the wait
+    (remaining futures are cancelled)."""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    out = []
+    try:
+        _wait_first_exception(futures, timeout, executor)
+        for f in futures:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            out.append(f.result(timeout=left))
+    except BaseException:
+        for f in futures:
+            cancel = getattr(f, "cancel", None)
+            if callable(cancel):
+                try:
+                    cancel()
+                except Exception:  # noqa: BLE001 - best effort clean-up
+                    pass
+        raise
+    return out
+
+
+def _run_jobs(executor, jobs, timeout, rnd):
+    """Map :func:`_design_job` over ``jobs``: serially, or with ``executor.submit``/``map``.
+
+    Executor failures (a killed worker, a broken pool, a timeout, results of the wrong kind)
+    become :class:`~fpd_control.ExecutorError`; nothing is waited on beyond ``timeout``.
+    """
     if executor is None:
         return [_design_job(job) for job in jobs]
-    if callable(getattr(executor, "map", None)):
-        out = list(executor.map(_design_job, jobs))
-    else:
-        out = [executor.submit(_design_job, job) for job in jobs]
-    if out and _is_future(out[0]):
-        if callable(getattr(executor, "gather", None)):      # dask.distributed.Client
-            out = executor.gather(out)
+    what = f"the executor ({type(executor).__name__}) running round {rnd}'s local designs"
+    try:
+        if callable(getattr(executor, "submit", None)):
+            out = _collect([executor.submit(_design_job, job) for job in jobs], timeout,
+                           executor)
         else:
-            out = [f.result() for f in out]
-    return list(out)
+            out = list(executor.map(_design_job, jobs))
+            if out and _is_future(out[0]):
+                out = _collect(out, timeout, executor)
+    except FPDError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any failure of someone else's executor
+        name = type(exc).__name__
+        if "Timeout" in name or isinstance(exc, TimeoutError):
+            raise ExecutorError(f"{what} did not finish within timeout = {timeout:g} s "
+                                "(are its workers alive?)") from exc
+        raise ExecutorError(f"{what} failed: {name}: {exc}") from exc
+    if len(out) != len(jobs) or not all(isinstance(r, tuple) and len(r) == 4 for r in out):
+        raise ExecutorError(f"{what} returned {len(out)} results of kinds "
+                            f"{sorted({type(r).__name__ for r in out})} for {len(jobs)} "
+                            "tasks: it must return one (K, G, P, failures) tuple per task")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Sequences of per-subsystem arrays that are views of the flat storage
+
+
+class _Blocks:
+    """Read-only sequence of the per-subsystem arrays of a flat vector (no copies)."""
+
+    def __init__(self, flat, ptr, shapes):
+        self._flat, self._ptr, self._shapes = flat, ptr, shapes
+
+    def __len__(self):
+        return len(self._ptr) - 1
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        i = range(len(self))[i]
+        view = self._flat[self._ptr[i]:self._ptr[i + 1]].reshape(self._shapes(i))
+        view.flags.writeable = False
+        return view
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def __repr__(self):
+        return f"<{len(self)} arrays>"
+
+
+class _SubsystemSequence:
+    """The subsystems of a table, built on request (``DistributedFPD.from_partition``)."""
+
+    def __init__(self, table):
+        self._table = table
+
+    def __len__(self):
+        return self._table.count
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        return self._table.subsystem(range(len(self))[i])
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -147,45 +324,58 @@ class DistributedFPD:
         read as undirected edges, are the network's graph.
     Sigma : float, (n,) array_like, (n, n) array_like or scipy.sparse matrix
         Covariance of the ideal state pdf: a variance times the identity, per-node variances
-        or a full SPD matrix. Subsystem ``i`` uses only its block ``Sigma[own_i, own_i]``, so
-        a sparse or 1-D ``Sigma`` is never densified by the design.
+        or a full SPD matrix (a sparse one block diagonal up to a permutation, with
+        correlated groups of at most 4000 nodes). A 10**5-node network is never densified.
     subsystems : sequence of Subsystem
-        The local controllers. Nodes owned by nobody keep their open-loop dynamics.
+        The local controllers. Nodes owned by nobody keep their open-loop dynamics. For
+        10**5-10**6 subsystems use :meth:`from_partition` instead (no object per subsystem).
     halo : int, default 1
         Default external nodes of a subsystem: the nodes within this graph distance of its own
         nodes (0: none). A ``Subsystem.external`` overrides it.
+    external_weight : float, default 0.5
+        Weight ``w`` of the external nodes in each local ideal (see Notes): 0 is the paper's
+        ideal (eq 27); ``w > 0`` lets each controller care, with a fraction ``w`` of their
+        ideal precision, about what its input does to its neighbours' nodes.
     dt : float or True, default 1
         Time step of :meth:`closed_loop`.
 
     Attributes
     ----------
-    gains_ : list of (m_i, |W_i|) ndarray
-        Local mean gains, ``u_i = -K_i x[W_i] + eps_i`` (the paper's ``C_i = -K_i``, eq 31).
-    windows_ : list of (|W_i|,) ndarray
+    gains_ : sequence of (m_i, s_i) ndarray
+        Local mean gains, ``u_i = -K_i x[W_i] + eps_i`` (the paper's ``C_i = -K_i``, eq 31),
+        with ``s_i = len(W_i)``.
+    windows_ : sequence of (s_i,) ndarray
         Windows ``W_i``: the own nodes (in the order given) then the external ones (sorted).
-    controller_covs_ : list of (m_i, m_i) ndarray
+    controller_covs_ : sequence of (m_i, m_i) ndarray
         Local controller covariances ``Gamma*_i = inv(inv(Gamma_i) + B_i' P_i B_i)``.
-    local_models_ : list of (|W_i|, |W_i|) ndarray
+    local_models_ : sequence of (s_i, s_i) ndarray
         The window models ``A_i`` the final gains were designed from.
     n_iter_ : int
         Rounds performed.
     converged_ : bool
-        Whether ``max |ΔK| < tol * damping`` was reached.
+        Whether the message passing met its tolerance (``max |ΔK| < tol * damping``).
+    stable_ : bool
+        Whether the true global loop ``A_cl = A - sum_i B_i K_i E_i`` is certified Schur
+        stable with the margin of :data:`fpd_control.riccati.STABILITY_MARGIN`.
+    certificate_ : fpd_control.stability.StabilityCertificate
+        How ``stable_`` was decided: spectral radius, its rigorous upper bound, method, time.
     history_ : dict of ndarray
         Per round: ``'residual'`` (``max |K^(k) - K^(k-1)|`` over all gain entries, with
-        ``K^(0) = 0``), ``'spectral_radius'`` (of the true global loop; when
-        ``n > HISTORY_RHO_MAX_N`` only the last round's is computed, earlier ones are ``nan``)
-        and ``'time'`` (seconds).
+        ``K^(0) = 0``), ``'spectral_radius'`` (of the true global loop, for networks of at
+        most ``fit(track_radius=...)`` nodes; otherwise NaN but for the last round, whose
+        value is the certificate's), ``'damping'`` (the weight of the messages), ``'failed'``
+        (local designs that failed and kept their previous model) and ``'time'`` (seconds).
 
     Raises
     ------
     FPDArgumentError
-        ``subsystems`` not a sequence of :class:`Subsystem`, a bad ``halo`` or ``dt``.
+        ``subsystems`` not a sequence of :class:`Subsystem`, a bad ``halo``, ``dt`` or
+        ``external_weight``.
     FPDDimensionError
         ``A`` not square, ``Sigma`` of the wrong shape.
     FPDValueError
         Node indices outside ``0..n-1`` (the message names the subsystem), NaN/Inf entries,
-        a ``Sigma`` block that is not SPD.
+        a ``Sigma`` that is not SPD or numerically singular.
 
     Warns
     -----
@@ -195,28 +385,47 @@ class DistributedFPD:
 
     Notes
     -----
-    Local model of subsystem ``i`` in window coordinates (paper eq 26, math.md §4): the rows of
-    ``own_i`` are the exact ``A[own_i, W_i]``; the rows of ``ext_i`` are unknown and start as
-    ``A[ext_i, W_i]`` (``init='open-loop'``) or, as in the paper (its ``a_{1;44}``,
-    ``a_{1;55}``), as a random diagonal: ``a_ee ~ U(-1, 1)`` with the rest of the row zero
-    (``init='random'``). Input matrix ``B_i`` on the own rows, zero on the external rows.
-    Ideal (eq 27): ``Q_i = blockdiag(inv(Sigma[own_i, own_i]), 0)`` (the external part copies
-    its own model, so it adds no KL: zero weight; this is the paper's ``Σ_i⁻¹`` of a singular
-    ``Σ_i``), ``R_i = inv(Gamma_i)``.
+    Local model of subsystem ``i`` in window coordinates (paper eq 26): the rows of ``own_i``
+    are the exact ``A[own_i, W_i]``; the rows of ``ext_i`` are unknown. They start at zero
+    (``init='zero'``: an external node is assumed regulated to the origin until its owner's
+    first message), as the paper's random diagonal (``init='random'``: ``a_ee ~ U(-1, 1)``,
+    its ``a_{1;44}``, ``a_{1;55}``), or as ``A[ext_i, W_i]`` (``init='open-loop'``, which
+    truncates the neighbours' rows and fails on chaotic lattices). Input matrix ``B_i`` on the
+    own rows, zero on the external rows.
 
-    Each round (Jacobi) every subsystem solves the DARE of ``(A_i, B_i, Q_i, R_i)`` (eq 31-32)
-    for ``K_i``; then every own row of its closed loop ``(A_i - B_i K_i)[node, :]`` (eq 34) is
-    sent to each subsystem ``j`` that models ``node`` as external, which replaces its row by the
-    message in its own columns (eq 35; columns outside ``W_j`` are dropped, exact when the
-    sender's window lies in ``W_j``), damped: ``row <- (1 - damping) row + damping message``.
-    When several subsystems own ``node``, the open-loop part of its row is taken once (from
-    the first owner) and every owner's control term ``-(B_o K_o)[node, :]`` is added, so the
-    received row is the true closed-loop row whenever the windows nest. External nodes that
-    nobody owns keep their open-loop rows (also with ``init='random'``).
+    Ideal: ``Q_i = blockdiag(inv(Sigma[own_i, own_i]), w inv(Sigma[ext_i, ext_i]))``,
+    ``R_i = inv(Gamma_i)``. With ``w = 0`` this is the paper's eq (27): the external part
+    copies its own model, so it adds no KL (the paper's ``Sigma_i^-1`` of a singular
+    ``Sigma_i``). With ``w > 0`` the local ideal of the external nodes is the model's pdf
+    tilted towards the global ideal, ``I_y(y'|w) ∝ s(y'|w) N(y'; 0, Sigma_y / w)``, whose
+    KL from the model is ``(w / 2) E[y' inv(Sigma_y) y']`` plus a constant: a fraction ``w``
+    of what the global objective charges for those nodes. The local objective then counts the
+    controller's effect on its neighbours, as the global objective does.
 
-    The applied control is ``u_i = -K_i x[W_i] + eps_i``, ``eps_i ~ N(0, Gamma*_i)``, so the true
-    global loop is ``A_cl = A - sum_i B_i K_i E_i``. A design can be stable in every local model
-    while ``A_cl`` is not: :meth:`spectral_radius` reports ``A_cl`` itself.
+    Each round (Jacobi) every subsystem solves the DARE of ``(A_i, B_i, Q_i, R_i)``
+    (eqs 31-32); then every own row of its closed loop ``(A_i - B_i K_i)[node, :]`` (eq 34)
+    is sent to each subsystem ``j`` that models ``node`` as external, which moves its row
+    towards the message in its own columns (eq 35; columns outside ``W_j`` are dropped,
+    exact when the sender's window lies in ``W_j``):
+    ``row <- (1 - damping) row + damping message``. Several owners of a node: the open-loop
+    part is taken once and every owner's control term is added. External nodes nobody owns
+    keep their open-loop rows.
+
+    Safeguards (``fit(adaptive=True)``): a local design that fails in a later round keeps its
+    previous model and gain for that round; a residual ten times the best so far, or fifteen
+    rounds without a new best, halves the damping and restarts from the best iterate; below a
+    damping of 1/64 the fit stops with ``converged_ = False``. A fit that does not converge
+    keeps the best iterate.
+
+    The applied control is ``u_i = -K_i x[W_i] + eps_i``, ``eps_i ~ N(0, Gamma*_i)``, so the
+    true global loop is ``A_cl = A - sum_i B_i K_i E_i``. A design can be stable in every local
+    model while ``A_cl`` is not: :attr:`stable_` and :meth:`spectral_radius` report ``A_cl``
+    itself.
+
+    References
+    ----------
+    R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
+    Systems", §III-B, eqs (25)-(35).
 
     Examples
     --------
@@ -227,19 +436,77 @@ class DistributedFPD:
     >>> A = fpd.cml_jacobian(5, a=3.0, eps=0.33)     # the paper's matrix after eq (42)
     >>> subs = [fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
     ...         fpd.Subsystem([2, 3, 4], np.ones((3, 1)), 0.1)]
-    >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0)
-    >>> bool(dist.converged_ and dist.spectral_radius() < 1)
+    >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
+    >>> bool(dist.converged_ and dist.stable_ and dist.spectral_radius() < 1)
     True
     """
 
-    def __init__(self, A, Sigma, subsystems, *, halo=1, dt=1):
-        self.A, self._sparse = _parse_A(A)
-        n = self.A.shape[0]
-        self.n = n
-        self._Sigma_kind, self._Sigma = as_node_covariance(Sigma, "Sigma", n)
+    def __init__(self, A, Sigma, subsystems, *, halo=1, external_weight=DEFAULT_EXTERNAL_WEIGHT,
+                 dt=1):
         if isinstance(subsystems, Subsystem):
             subsystems = [subsystems]
         table = SubsystemTable.from_subsystems(subsystems)
+        self._subsystem_objects = tuple(subsystems)
+        self._setup(A, Sigma, table, halo, external_weight, dt)
+
+    @classmethod
+    def from_partition(cls, A, Sigma, labels, *, B="broadcast", Gamma=1.0, halo=1,
+                       external_weight=DEFAULT_EXTERNAL_WEIGHT, dt=1):
+        """A distributed design with one subsystem per block of a partition, vectorised.
+
+        The same design as ``DistributedFPD(A, Sigma, [Subsystem(own_b, B_b, Gamma_b) for
+        each block b])``, without a Python object per subsystem: 10**6 nodes in blocks of 2
+        take about 2 s to set up.
+
+        Parameters
+        ----------
+        A, Sigma, halo, external_weight, dt
+            As for the constructor.
+        labels : (n,) array_like of int
+            ``labels[j]``: the block (subsystem) owning node ``j``, e.g. from
+            :func:`fpd_control.partition`. Blocks are ordered by label; a negative label
+            leaves the node to nobody.
+        B : {'broadcast', 'node'} or array_like, default 'broadcast'
+            Actuators: one broadcast input per block (``[1, ..., 1]'``), one input per node
+            (identity), one ``(b, m)`` array for blocks that all have ``b`` nodes, or one array
+            per block (a sequence or a ``(k, b, m)`` stack), rows in the order of the block's
+            nodes (increasing).
+        Gamma : float or array_like, default 1.0
+            Ideal controller covariance: a variance times the identity, one ``(m, m)`` matrix
+            for all blocks, or a ``(k, m, m)`` stack.
+
+        Returns
+        -------
+        DistributedFPD
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> A = fpd.cml_jacobian(6, a=3.0, eps=0.33)
+        >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
+        >>> one = fpd.DistributedFPD(A, 1e-3, subs).fit()
+        >>> two = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(6) // 2,
+        ...                                          B="broadcast", Gamma=0.1).fit()
+        >>> bool(np.array_equal(one.global_gain(), two.global_gain()))
+        True
+        """
+        obj = cls.__new__(cls)
+        A_parsed, _ = _parse_A(A)
+        n = A_parsed.shape[0]
+        lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
+        if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
+            raise FPDDimensionError(f"labels must be ({n},), one block label per node, got "
+                                    f"shape {np.shape(lab)}")
+        table = SubsystemTable.from_partition(lab, B=B, Gamma=Gamma)
+        obj._subsystem_objects = None
+        obj._setup(A_parsed, Sigma, table, halo, external_weight, dt)
+        return obj
+
+    def _setup(self, A, Sigma, table, halo, external_weight, dt):
+        self.A, self._sparse = _parse_A(A)
+        n = self.n = self.A.shape[0]
+        self._Sigma = NodeCovariance(Sigma, "Sigma", n)
         for name, nodes, ptr in (("own", table.own_nodes, table.own_ptr),
                                  ("external", table.external_nodes, table.external_ptr)):
             if nodes.size and nodes.max() >= n:
@@ -247,35 +514,37 @@ class DistributedFPD:
                 raise FPDValueError(
                     f"subsystems[{j}].{name} contains node {int(nodes.max())}, outside the "
                     f"network's nodes 0..{n - 1}")
-        self.subsystems = tuple(subsystems)
         self._table = table
-        if isinstance(halo, bool) or not isinstance(halo, numbers.Integral) or halo < 0:
-            raise FPDArgumentError(f"halo must be a non-negative integer, got {halo!r}")
-        self.halo = int(halo)
+        self.halo = as_int(halo, "halo", minimum=0, expected="a non-negative integer")
+        self.external_weight = _as_real(external_weight, "external_weight", 0.0, 1e6)
         if dt is True:
             self.dt = True
         else:
-            ok = isinstance(dt, numbers.Real) and not isinstance(dt, bool)
+            ok = isinstance(dt, numbers.Real) and not isinstance(dt, (bool, np.bool_))
             if not ok or not np.isfinite(dt) or dt <= 0:
                 raise FPDArgumentError(f"dt must be a positive number or True, got {dt!r}")
             self.dt = dt
-        self._build_structure()
+        self._layout = WindowLayout.build(self.A, table, self.halo)
+        self._warn_dropped_couplings()
+        self._ideals = [self._local_ideal(g) for g in self._layout.groups]
+        where = np.empty((table.count, 2), dtype=np.int64)
+        for g, grp in enumerate(self._layout.groups):
+            where[grp.subsystems, 0] = g
+            where[grp.subsystems, 1] = np.arange(grp.subsystems.size)
+        self._where = where
 
-    # -- structure (index arrays, built once) ---------------------------------------------
+    @property
+    def subsystems(self):
+        """The local controllers, as a sequence of :class:`Subsystem` (built on request for a
+        design made by :meth:`from_partition`)."""
+        if self._subsystem_objects is not None:
+            return self._subsystem_objects
+        return _SubsystemSequence(self._table)
 
-    def _build_structure(self):
-        L = self._layout = WindowLayout.build(self.A, self._table, self.halo)
-        self._ns = L.count
-        self._n_own, self._m, self._s = L.n_own, L.inputs, L.size
-        self._win_ptr, self._in_off, self._off2, self._offK = (L.window_ptr, L.input_ptr,
-                                                              L.model_ptr, L.gain_ptr)
-        self._A0 = L.open_loop
-        rows = L.messages.rows
-        self._msg_rows = rows
-        diag = ((np.arange(L.open_loop.size) - np.repeat(L.model_ptr[:-1], L.size ** 2))
-                % (L.size + 1)[np.repeat(np.arange(L.count), L.size ** 2)] == 0)
-        self._random_diag = rows[diag[rows]]
-        count, examples = L.dropped_couplings(self.A)
+    # -- structure -----------------------------------------------------------------------
+
+    def _warn_dropped_couplings(self):
+        count, examples = self._layout.dropped_couplings(self.A)
         if count:
             parts = [f"subsystem {j}: own node {node} to nodes {outside}"
                      for j, node, outside in examples]
@@ -283,35 +552,51 @@ class DistributedFPD:
             warnings.warn("A couples own nodes to nodes outside their windows, and these "
                           "couplings are missing from the local models: " + "; ".join(parts)
                           + more + ". Increase halo or list the nodes in "
-                          "Subsystem(external=...).", UserWarning, stacklevel=3)
-        Qown = self._own_precisions()
-        self._groups = []
-        for grp in L.groups:
-            J, sg, mg, no = grp.subsystems, grp.size, grp.inputs, grp.n_own
-            Qst = np.zeros((J.size, sg, sg))
-            for k_, j in enumerate(J):
-                Qst[k_, :no, :no] = Qown[j]
-            Rst = np.stack([self.subsystems[j]._Gamma_inv for j in J])
-            self._groups.append((J, sg, mg, grp.B, Qst, Rst, grp.model_index, grp.gain_index))
+                          "Subsystem(external=...).", UserWarning, stacklevel=4)
 
-    def _own_precisions(self):
-        """``inv(Sigma[own_i, own_i])`` per subsystem (validated SPD; names the subsystem)."""
-        out = []
-        for j, sub in enumerate(self.subsystems):
-            if self._Sigma_kind == "diag":
-                out.append(np.diag(1.0 / self._Sigma[sub.own]))
-                continue
-            if self._Sigma_kind == "dense":
-                block = self._Sigma[np.ix_(sub.own, sub.own)]
-            else:
-                block = self._Sigma[sub.own][:, sub.own].toarray()
-            out.append(spd_inverse(block, f"Sigma[own, own] of subsystem {j}")[1])
-        return out
+    def _local_ideal(self, grp):
+        """``Q_i = blockdiag(inv(Sigma[own, own]), w inv(Sigma[ext, ext]))`` and
+        ``R_i = inv(Gamma_i)`` for the stack of one group (eq 27 with the weight ``w``)."""
+        L, t = self._layout, self._table
+        J, s, no, m = grp.subsystems, grp.size, grp.n_own, grp.inputs
+        nodes = L.window_nodes[L.window_ptr[J][:, None] + np.arange(s)]       # (N, s)
+        Q = np.zeros((J.size, s, s))
+        w = self.external_weight
+        if self._Sigma.kind == "diag":
+            prec = 1.0 / self._Sigma.diagonal[nodes]
+            prec[:, no:] *= w
+            Q[:, np.arange(s), np.arange(s)] = prec
+        else:
+            Q[:, :no, :no] = self._stack_inverse(nodes[:, :no], J, "own")
+            if w > 0 and s > no:
+                Q[:, no:, no:] = w * self._stack_inverse(nodes[:, no:], J, "external")
+        R = t.Gamma_inv_flat[t.Gamma_ptr[J][:, None] + np.arange(m * m)].reshape(-1, m, m)
+        Q.flags.writeable = False
+        return Q, R
+
+    def _stack_inverse(self, nodes, J, which):
+        """Inverses of the blocks ``Sigma[nodes[k], nodes[k]]`` (SPD, named on failure)."""
+        blocks = self._Sigma.blocks(nodes)
+        try:
+            L = np.linalg.cholesky(blocks)
+        except np.linalg.LinAlgError:
+            for k in range(blocks.shape[0]):
+                if np.any(np.linalg.eigvalsh(blocks[k]) <= 0):
+                    raise FPDValueError(
+                        f"Sigma[{which}, {which}] of subsystem {int(J[k])} must be positive "
+                        f"definite, got smallest eigenvalue "
+                        f"{np.linalg.eigvalsh(blocks[k]).min():.3g}") from None
+            raise  # pragma: no cover
+        eye = np.broadcast_to(np.eye(nodes.shape[1]), blocks.shape)
+        Linv = np.linalg.solve(L, eye)
+        inv = np.swapaxes(Linv, 1, 2) @ Linv
+        return (inv + np.swapaxes(inv, 1, 2)) / 2
 
     def _index(self, i):
-        if (isinstance(i, bool) or not isinstance(i, numbers.Integral)
-                or not 0 <= i < self._ns):
-            raise FPDArgumentError(f"i must be a subsystem index 0..{self._ns - 1}, got {i!r}")
+        if (isinstance(i, (bool, np.bool_)) or not isinstance(i, numbers.Integral)
+                or not 0 <= i < self._table.count):
+            raise FPDArgumentError(f"i must be a subsystem index 0..{self._table.count - 1}, "
+                                   f"got {i!r}")
         return int(i)
 
     def window(self, i):
@@ -326,16 +611,16 @@ class DistributedFPD:
         ----------
         i : int
             Subsystem index.
-        model : (|W_i|, |W_i|) array_like, optional
+        model : (s_i, s_i) array_like, optional
             Window model ``A_i``; default ``local_models_[i]`` after :meth:`fit`, the
             open-loop window model ``A[W_i, W_i]`` before.
 
         Returns
         -------
         A_i, B_i, Q_i, R_i : ndarray
-            ``(|W_i|, |W_i|)``, ``(|W_i|, m_i)`` (zero external rows),
-            ``blockdiag(inv(Sigma[own_i, own_i]), 0)`` and ``inv(Gamma_i)``: ``gains_[i]`` is
-            the gain of this DARE (math.md §4).
+            ``(s_i, s_i)``, ``(s_i, m_i)`` (zero external rows), the local ideal precision
+            ``blockdiag(inv(Sigma[own_i, own_i]), w inv(Sigma[ext_i, ext_i]))`` and
+            ``inv(Gamma_i)``: ``gains_[i]`` is the gain of this DARE (eqs 31-32).
 
         Examples
         --------
@@ -346,26 +631,24 @@ class DistributedFPD:
         >>> subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in (0, 2, 4)]
         >>> dist = fpd.DistributedFPD(A, 1e-3, subs).fit()
         >>> K, P, E = solve_riccati(*dist.local_problem(1))
-        >>> bool(np.allclose(K, dist.gains_[1], rtol=1e-12, atol=0))
+        >>> bool(np.allclose(K, dist.gains_[1], rtol=1e-10, atol=1e-12))
         True
         """
         i = self._index(i)
-        s = int(self._s[i])
-        for J, _sg, _mg, Bst, Qst, Rst, idxA, _ in self._groups:
-            k = np.flatnonzero(J == i)
-            if k.size:
-                k = int(k[0])
-                if model is None:
-                    flat = getattr(self, "_A_flat_final", self._A0)
-                    model = flat[idxA[k]].reshape(s, s)
-                model = as_matrix(model, "model", (s, s))
-                return model.copy(), Bst[k].copy(), Qst[k].copy(), Rst[k].copy()
-        raise AssertionError("unreachable: every subsystem is in a group")  # pragma: no cover
+        g, k = self._where[i]
+        grp = self._layout.groups[g]
+        s = grp.size
+        if model is None:
+            flat = getattr(self, "_models", self._layout.open_loop)
+            model = flat[grp.model_index[k]].reshape(s, s)
+        model = as_matrix(model, "model", (s, s))
+        Q, R = self._ideals[g]
+        return model.copy(), grp.B[k].copy(), Q[k].copy(), R[k].copy()
 
     # -- fitting ----------------------------------------------------------------------------
 
-    def fit(self, *, max_iter=100, tol=1e-8, damping=1.0, init="open-loop", rng=None,
-            executor=None, progress=False, solver="auto"):
+    def fit(self, *, max_iter=100, tol=1e-8, damping=1.0, init="zero", rng=None, executor=None,
+            progress=False, solver="auto", adaptive=True, timeout=600.0, track_radius=200):
         """Run the message passing until the local gains agree; returns ``self``.
 
         Parameters
@@ -374,28 +657,40 @@ class DistributedFPD:
             Maximal number of rounds.
         tol : float, default 1e-8
             Stop when ``max |K^(k) - K^(k-1)|`` over all local gain entries is below
-            ``tol * damping``. A damped round moves the external rows only the fraction
-            ``damping`` of the way to the messages, so the gain change of a round shrinks with
-            it; dividing by ``damping`` measures the step of the undamped exchange, and a tiny
-            ``damping`` cannot pass for convergence.
-        damping : float in (0, 1], default 1.0
-            Weight ``beta`` of the new message: ``row <- (1 - beta) row + beta message``.
-        init : {'open-loop', 'random'}
-            Initial external rows: ``A[ext_i, W_i]`` or the paper's random diagonal
-            (``U(-1, 1)`` on the diagonal, zero elsewhere; see the class Notes).
+            ``tol * damping``: a damped round moves the external rows only the fraction
+            ``damping`` of the way to the messages, so its gain change shrinks with it.
+        damping : float in [1e-6, 1], default 1.0
+            Weight ``beta`` of the new message: ``row <- (1 - beta) row + beta message``
+            (the initial weight when ``adaptive``).
+        init : {'zero', 'random', 'open-loop'}, default 'zero'
+            Initial external rows (see the class Notes).
         rng : None, int or numpy.random.Generator
             Randomness of ``init='random'``.
-        executor : object with ``map(fn, *iterables)`` or ``submit(fn, *args)``, optional
+        executor : object with ``submit(fn, *args)`` or ``map(fn, iterable)``, optional
             Runs the independent local designs of a round, e.g. a
             ``concurrent.futures.Executor`` or a ``dask.distributed.Client`` (futures are
-            gathered). Results equal the serial ones exactly: the work is split into the same
+            collected). Results equal the serial ones exactly: the work is split into the same
             tasks either way.
         progress : bool
             Show a progress bar of the rounds on stderr.
         solver : {'auto', 'dare', 'batched'}
-            Local DAREs by :func:`fpd_control.riccati.solve_riccati` one at a time (``'dare'``),
-            stacked by :func:`fpd_control.riccati.solve_riccati_batched` (``'batched'``), or
-            batched for window sizes shared by at least ``BATCH_MIN`` subsystems (``'auto'``).
+            Local DAREs by :func:`fpd_control.riccati.solve_riccati` one at a time
+            (``'dare'``), stacked by :func:`fpd_control.riccati.solve_riccati_batched`
+            (``'batched'``, warm-started from the previous round), or batched for windows of
+            at most 256 nodes and one by one above (``'auto'``).
+        adaptive : bool, default True
+            The safeguards of the class Notes (back-off of failed local designs, damping
+            halved on divergence or stall, restart from the best iterate, early stop).
+            ``False``: fixed damping; a local design failing in a later round stops the fit.
+        timeout : float or None, default 600
+            Seconds an ``executor`` may take for one round's local designs before
+            :class:`~fpd_control.ExecutorError` is raised (``None``: no limit). A task that
+            fails (e.g. a Dask ``KilledWorker`` after its retries) raises at once, and a Dask
+            cluster left without workers for 30 s raises too; a single killed worker is
+            survived by Dask's own retry, with results identical to the serial ones.
+        track_radius : int, default 200
+            Record the global loop's spectral radius in ``history_`` every round for networks
+            of at most this many nodes (dense eigenvalues); 0 records only the final one.
 
         Returns
         -------
@@ -404,144 +699,200 @@ class DistributedFPD:
 
         Raises
         ------
-        FPDArgumentError
-            Unknown ``init``/``solver``, bad ``max_iter``, ``tol``, ``damping``, ``executor``.
+        FPDArgumentError, FPDValueError
+            Unknown ``init``/``solver``, bad ``max_iter``, ``tol``, ``damping``, ``timeout``,
+            ``executor``.
         NotStabilizableError
-            A local model is not stabilisable; the message names the subsystem, the round and
-            the mode (e.g. an unstable external mode the subsystem cannot influence).
+            A local model of the first round is not stabilisable; the message names the
+            subsystem and the mode (e.g. a mode of its own nodes its actuators cannot reach).
         DesignError
-            A local DARE could not be solved for another reason (named likewise).
+            A local DARE of the first round could not be solved (named likewise).
+        ExecutorError
+            The executor failed or timed out.
 
         Warns
         -----
         ConvergenceWarning
-            ``max_iter`` rounds did not reach ``tol``; ``converged_`` is then ``False``.
-        UserWarning
-            The converged global loop is not Schur stable (its spectral radius is computed
-            after the last round for every ``n``; per round only for
-            ``n <= HISTORY_RHO_MAX_N``).
+            The message passing stopped before its tolerance (``converged_ = False``); the
+            message says why (rounds exhausted, divergence, stall, failed local designs),
+            which subsystems moved most, and what to try.
+        StabilityWarning
+            The global loop is not certified stable (``stable_ = False``).
         """
         check_option(init, "init", INITS)
         check_option(solver, "solver", SOLVERS)
-        if (isinstance(max_iter, bool) or not isinstance(max_iter, numbers.Integral)
-                or max_iter < 1):
-            raise FPDArgumentError(f"max_iter must be a positive integer, got {max_iter!r}")
-        if not isinstance(tol, numbers.Real) or not np.isfinite(tol) or tol <= 0:
-            raise FPDArgumentError(f"tol must be a positive number, got {tol!r}")
-        if (not isinstance(damping, numbers.Real) or not np.isfinite(damping)
-                or not 0 < damping <= 1):
-            raise FPDArgumentError(f"damping must be in (0, 1], got {damping!r}")
+        max_iter = as_int(max_iter, "max_iter", minimum=1, expected="a positive integer")
+        tol = _as_real(tol, "tol", 0.0, 1e300, lo_open=True)
+        damping = _as_real(damping, "damping", MIN_DAMPING, 1.0)
+        if not isinstance(adaptive, (bool, np.bool_)):
+            raise FPDArgumentError(f"adaptive must be True or False, got {adaptive!r}")
+        if timeout is not None:
+            timeout = _as_real(timeout, "timeout", 0.0, 1e12, lo_open=True)
+        track_radius = as_int(track_radius, "track_radius", minimum=0,
+                              expected="a non-negative integer (largest n tracked)")
         if executor is not None and not (callable(getattr(executor, "map", None))
                                          or callable(getattr(executor, "submit", None))):
-            raise FPDArgumentError("executor must have a map(fn, *iterables) or submit(fn, "
-                                   f"*args) method, got {type(executor).__name__}")
+            raise FPDArgumentError("executor must have a submit(fn, *args) or map(fn, "
+                                   f"iterable) method, got {type(executor).__name__}")
         gen = as_rng(rng)
-        A_flat = self._A0.copy()
-        if init == "random":
-            A_flat[self._msg_rows] = 0.0
-            A_flat[self._random_diag] = gen.uniform(-1.0, 1.0, self._random_diag.size)
-        has_messages = self._msg_rows.size > 0
-        K_prev = np.zeros(self._offK[-1])
-        resid_hist, rho_hist, time_hist = [], [], []
-        converged, failed, A_prev = False, None, A_flat
+        self._reset()
+        L = self._layout
+        rows = L.messages.rows
+        models = L.open_loop.copy()
+        if init == "zero":
+            models[rows] = 0.0
+        elif init == "random":
+            s_of = np.repeat(L.size, L.size ** 2)
+            t = np.arange(models.size) - np.repeat(L.model_ptr[:-1], L.size ** 2)
+            diag = rows[(t % (s_of + 1) == 0)[rows]]
+            models[rows] = 0.0
+            models[diag] = gen.uniform(-1.0, 1.0, diag.size)
+        has_messages = rows.size > 0
+        beta = damping
+        K_prev = np.zeros(L.gain_ptr[-1])
+        G_prev, models_prev = None, models.copy()
+        P = [None] * len(L.groups)            # warm starts of the batched solver
+        history = {k: [] for k in ("residual", "spectral_radius", "damping", "failed", "time")}
+        best = None                           # (residual, round, models, K, G, P)
+        converged, stop = False, None
+        worst = np.zeros(0, dtype=np.int64)
         with Progress(max_iter, "DistributedFPD rounds", enabled=progress) as bar:
             for rnd in range(1, max_iter + 1):
                 t0 = time.perf_counter()
-                out = self._round(A_flat, rnd, solver, executor, init)
-                if isinstance(out, str):       # a later round's local design failed: stop
-                    failed = out
-                    A_flat = A_prev
+                K, G, P_new, failures = self._local_designs(models, P, rnd, solver, executor,
+                                                            timeout)           # eqs (31)-(32)
+                if failures and (rnd == 1 or not adaptive):
+                    if rnd == 1:
+                        self._raise_local_failure(models, failures[0], init)
+                    stop = f"a local design failed in round {rnd}: {failures[0][2]}"
+                    K, G, P_new, models = K_prev, G_prev, P, models_prev
+                    rnd -= 1
                     break
-                K_flat, G_list, Acl_flat = out
-                resid = float(np.max(np.abs(K_flat - K_prev))) if K_flat.size else 0.0
-                K_prev = K_flat
-                rho = (self._spectral_radius(K_flat) if self.n <= HISTORY_RHO_MAX_N
-                       else float("nan"))
-                resid_hist.append(resid)
-                rho_hist.append(rho)
+                if failures:                  # keep the previous model and design of these
+                    bad = np.array([f[0] for f in failures])
+                    K, G, P_new, models = self._keep_previous(bad, K, G, P_new, K_prev, G_prev,
+                                                              P, models, models_prev)
+                resid = float(np.max(np.abs(K - K_prev))) if K.size else 0.0
+                if not np.isfinite(resid):
+                    resid = np.inf
+                history["residual"].append(resid)
+                history["damping"].append(beta)
+                history["failed"].append(len(failures))
+                history["spectral_radius"].append(
+                    _dense_radius(self._closed_loop_matrix(K)) if self.n <= track_radius
+                    else np.nan)
                 bar.update(postfix=f"max|dK| {resid:.2e}")
-                done = (not has_messages) or (rnd > 1 and resid < tol * damping)
-                if done or rnd == max_iter:
-                    time_hist.append(time.perf_counter() - t0)
-                    converged = done
-                    bar.postfix = (f"converged: max|dK| {resid:.2e} < tol" if done
-                                   else f"not converged: max|dK| {resid:.2e}")
+                moved = np.abs(K - K_prev)
+                K_prev, G_prev, P, models_prev = K, G, P_new, models.copy()
+                if (not has_messages) or (rnd > 1 and resid < tol * beta and not failures):
+                    converged = True
+                    history["time"].append(time.perf_counter() - t0)
                     break
-                # messages (eqs 34-35), damped; the open-loop part once, control terms added
-                A_prev = A_flat.copy()
-                new = self._layout.messages(Acl_flat, Acl_flat - A_flat)          # eq (35)
-                rows = self._msg_rows
-                A_flat[rows] = (1.0 - damping) * A_flat[rows] + damping * new
-                time_hist.append(time.perf_counter() - t0)
-        self._store(A_flat, K_flat, G_list)
-        if not np.isfinite(rho_hist[-1]):
-            # large n: the radius was not tracked per round; the final one is always checked,
-            # so an unstable global loop is never returned silently
-            rho_hist[-1] = self._spectral_radius(K_flat)
-        self._rho = rho_hist[-1]
-        self.n_iter_ = rnd - 1 if failed is not None else rnd
-        self.converged_ = bool(converged)
-        self.history_ = {"residual": np.array(resid_hist), "spectral_radius": np.array(rho_hist),
-                         "time": np.array(time_hist)}
-        if failed is not None:
-            warnings.warn(
-                f"DistributedFPD did not converge: {failed}; stopped after {rnd - 1} rounds "
-                "with the previous round's gains; try damping < 1, a larger halo, or more "
-                "actuators", ConvergenceWarning, stacklevel=2)
-        elif not converged:
-            rho_note = (f" (global spectral radius {rho_hist[-1]:.4g})"
-                        if np.isfinite(rho_hist[-1]) else "")
-            warnings.warn(
-                f"DistributedFPD did not converge: max |dK| = {resid_hist[-1]:.3g} >= tol = "
-                f"{tol:g} after {rnd} rounds{rho_note}; try damping < 1, more rounds, a larger "
-                f"halo, or more actuators", ConvergenceWarning, stacklevel=2)
-        elif np.isfinite(rho_hist[-1]) and rho_hist[-1] >= 1:
-            warnings.warn(
-                f"DistributedFPD converged in {rnd} rounds, but the global closed loop "
-                f"A - sum_i B_i K_i E_i is not Schur stable (spectral radius "
-                f"{rho_hist[-1]:.4g}): the local designs are stable only in their own models",
-                UserWarning, stacklevel=2)
+                if adaptive and rnd > 1:
+                    if best is None or resid < best[0]:
+                        best = (resid, rnd, models.copy(), K, G, P)
+                    elif resid > _GROWTH * best[0] or rnd - best[1] >= _PATIENCE:
+                        why = "diverged" if resid > _GROWTH * best[0] else "stalled"
+                        if beta / 2 < _MIN_ADAPTIVE_DAMPING:
+                            stop = (f"the message passing {why} (max |dK| = {resid:.3g}, best "
+                                    f"{best[0]:.3g} in round {best[1]}) at damping {beta:g}")
+                            worst = _worst_subsystems(moved, L)
+                            history["time"].append(time.perf_counter() - t0)
+                            break
+                        beta /= 2                          # back off, restart from the best
+                        _, best_rnd, models, K, G, P = best
+                        models = models.copy()
+                        K_prev, G_prev, models_prev = K, G, models.copy()
+                        best = (best[0], rnd, *best[2:])   # patience counts from here
+                if rnd == max_iter:
+                    history["time"].append(time.perf_counter() - t0)
+                    worst = _worst_subsystems(moved, L)
+                    break
+                # closed-loop rows (eq 34) and damped messages (eq 35)
+                BK = self._control_terms(K)
+                closed = models - BK
+                messages = L.messages(closed, -BK)
+                models[rows] = (1.0 - beta) * models[rows] + beta * messages
+                history["time"].append(time.perf_counter() - t0)
+            bar.postfix = ("converged" if converged else "not converged") + \
+                f": max|dK| {history['residual'][-1]:.2e}"
+        if not converged and best is not None and best[0] < history["residual"][-1]:
+            _, _, models_prev, K_prev, G_prev, P = best      # keep the best iterate
+        self._store(models_prev, K_prev, G_prev, rnd, converged, history)
+        self._report(converged, stop, worst, rnd, tol, beta)
         return self
 
-    def _jobs(self, A_flat, rnd, solver):
+    def _reset(self):
+        """Forget a previous fit, so that a failed re-fit leaves no stale results."""
+        for name in ("gains_", "windows_", "controller_covs_", "local_models_", "n_iter_",
+                     "converged_", "stable_", "certificate_", "history_", "_models", "_K_flat",
+                     "_G_flat"):
+            self.__dict__.pop(name, None)
+
+    def _jobs(self, models, P, rnd, solver):
         jobs, where = [], []
-        for g, (J, sg, _mg, Bst, Qst, Rst, idxA, _) in enumerate(self._groups):
-            batched = solver == "batched" or (solver == "auto" and J.size >= BATCH_MIN)
+        for g, grp in enumerate(self._layout.groups):
+            N, s = grp.subsystems.size, grp.size
+            batched = solver == "batched" or (solver == "auto" and s <= _BATCH_MAX_SIZE)
             chunk = _BATCH_CHUNK if batched else _DARE_CHUNK
-            Ast = A_flat[idxA].reshape(J.size, sg, sg)
-            for lo in range(0, J.size, chunk):
-                sl = slice(lo, min(lo + chunk, J.size))
-                jobs.append(("batched" if batched else "dare", J[sl].tolist(), rnd, Ast[sl],
-                             Bst[sl], Qst[sl], Rst[sl]))
+            Ast = models[grp.model_index].reshape(N, s, s)
+            Q, R = self._ideals[g]
+            for lo in range(0, N, chunk):
+                sl = slice(lo, min(lo + chunk, N))
+                P0 = None if (P[g] is None or not batched) else P[g][sl]
+                jobs.append(("batched" if batched else "dare", grp.subsystems[sl].tolist(), rnd,
+                             Ast[sl], grp.B[sl], Q[sl], R[sl], P0))
                 where.append((g, sl))
         return jobs, where
 
-    def _round(self, A_flat, rnd, solver, executor, init):
-        """One Jacobi round: every local design from the current models."""
-        jobs, where = self._jobs(A_flat, rnd, solver)
-        results = _run_jobs(executor, jobs)
-        K_flat = np.empty(self._offK[-1])
-        Acl_flat = np.empty_like(A_flat)
-        G_list = [None] * self._ns
-        for (g, sl), (K, G, failure) in zip(where, results, strict=True):
-            if failure is not None:
-                if rnd > 1 and failure[1] == "DesignError":
-                    return failure[2]
-                self._raise_local_failure(A_flat, failure, rnd, init)
-            J, sg, _mg, Bst, _, _, idxA, idxK = self._groups[g]
-            K_flat[idxK[sl]] = K.reshape(K.shape[0], -1)
-            Ast = A_flat[idxA[sl]].reshape(-1, sg, sg)
-            Acl_flat[idxA[sl]] = (Ast - Bst[sl] @ K).reshape(K.shape[0], -1)   # A_i - B_i K_i
-            for k, j in enumerate(J[sl]):
-                G_list[j] = G[k]
-        return K_flat, G_list, Acl_flat
+    def _local_designs(self, models, P, rnd, solver, executor, timeout):
+        """Eqs (31)-(32) for every subsystem: flat gains, flat controller covariances, the
+        Riccati solutions per group, and the failures (subsystem, class, message, eig)."""
+        L = self._layout
+        jobs, where = self._jobs(models, P, rnd, solver)
+        results = _run_jobs(executor, jobs, timeout, rnd)
+        K = np.empty(L.gain_ptr[-1])
+        G = np.empty(self._table.Gamma_ptr[-1])
+        P_new = [np.empty((grp.subsystems.size, grp.size, grp.size)) for grp in L.groups]
+        failures = []
+        Gptr = self._table.Gamma_ptr
+        for (g, sl), (Kj, Gj, Pj, fails) in zip(where, results, strict=True):
+            grp = L.groups[g]
+            J = grp.subsystems[sl]
+            K[grp.gain_index[sl]] = Kj.reshape(J.size, -1)
+            G[Gptr[J][:, None] + np.arange(grp.inputs ** 2)] = Gj.reshape(J.size, -1)
+            P_new[g][sl] = Pj
+            failures += [(int(J[k]), cls, msg, eig) for k, cls, msg, eig in fails]
+        return K, G, P_new, failures
 
-    def _raise_local_failure(self, A_flat, failure, rnd, init):
-        """Re-raise a local design failure naming the subsystem, the round and why."""
+    def _keep_previous(self, bad, K, G, P_new, K_prev, G_prev, P, models, models_prev):
+        """Failed local designs of a later round keep their previous model and design."""
+        L, t = self._layout, self._table
+        K, G, models = K.copy(), G.copy(), models.copy()
+        for j in bad:
+            g, k = self._where[j]
+            K[L.gain_ptr[j]:L.gain_ptr[j + 1]] = K_prev[L.gain_ptr[j]:L.gain_ptr[j + 1]]
+            G[t.Gamma_ptr[j]:t.Gamma_ptr[j + 1]] = G_prev[t.Gamma_ptr[j]:t.Gamma_ptr[j + 1]]
+            models[L.model_ptr[j]:L.model_ptr[j + 1]] = \
+                models_prev[L.model_ptr[j]:L.model_ptr[j + 1]]
+            P_new[g][k] = P[g][k]
+        return K, G, P_new, models
+
+    def _control_terms(self, K):
+        """Flat ``B_i K_i`` of every window (the control part of eq 34)."""
+        L = self._layout
+        BK = np.zeros(L.open_loop.size)
+        for grp in L.groups:
+            N, s, m = grp.subsystems.size, grp.size, grp.inputs
+            BK[grp.model_index] = (grp.B @ K[grp.gain_index].reshape(N, m, s)).reshape(N, -1)
+        return BK
+
+    def _raise_local_failure(self, models, failure, init):
+        """Re-raise a first-round local failure naming the subsystem and why."""
         j, cls_name, message, eig = failure
-        s = int(self._s[j])
-        model = A_flat[self._off2[j]:self._off2[j + 1]].reshape(s, s)
-        window, n_own = self.window(j), int(self._n_own[j])
+        L = self._layout
+        model = L.model(models, j)
+        window, n_own = L.window(j), int(L.n_own[j])
         if cls_name != "NotStabilizableError" or eig is None:
             raise DesignError(f"{message} (local window {window.tolist()})")
         lam, W = np.linalg.eig(model.T)                      # left eigenvectors of the model
@@ -550,27 +901,59 @@ class DistributedFPD:
         own_nodes, ext_nodes = window[:n_own][on[:n_own]], window[n_own:][on[n_own:]]
         where = f"the mode lives on own nodes {own_nodes.tolist()}"
         if ext_nodes.size == 0:
-            why = "; its actuators B cannot reach it: add or move actuators"
+            why = ("; its actuators B cannot reach it (in the local model, where the external "
+                   "nodes are not yet regulated): add or move actuators")
         else:
-            source = ("the open-loop start truncates the neighbours' rows (try init='random')"
-                      if rnd == 1 and init == "open-loop" else
-                      "they come from the initialisation" if rnd == 1 else
-                      "they come from the neighbours' messages (try damping < 1)")
+            source = ("the open-loop start truncates the neighbours' rows (try init='zero')"
+                      if init == "open-loop" else "they come from the initialisation")
             why = (f" and external nodes {ext_nodes.tolist()}: an unstable external mode it "
                    f"cannot influence, made by its model of the external rows; {source}, or "
                    f"use a larger halo or more actuators")
         raise NotStabilizableError(f"{message}; {where}{why}", eigenvalue=eig)
 
-    def _store(self, A_flat, K_flat, G_list):
-        self._A_flat_final = A_flat.copy()
-        self._K_flat = K_flat
-        s, m = self._s, self._m
-        self.windows_ = [self.window(j) for j in range(self._ns)]
-        self.local_models_ = [A_flat[self._off2[j]:self._off2[j + 1]].reshape(s[j], s[j]).copy()
-                              for j in range(self._ns)]
-        self.gains_ = [K_flat[self._offK[j]:self._offK[j + 1]].reshape(m[j], s[j]).copy()
-                       for j in range(self._ns)]
-        self.controller_covs_ = G_list
+    def _store(self, models, K, G, rnd, converged, history):
+        L, t = self._layout, self._table
+        self._models, self._K_flat, self._G_flat = models, K, G
+        s, m = L.size, L.inputs
+        self.windows_ = _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),))
+        self.local_models_ = _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i])))
+        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
+        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
+        self.n_iter_ = rnd
+        self.converged_ = bool(converged)
+        # the certificate: dense eigenvalues up to 2000 nodes, else the rigorous bound
+        # (ARPACK's estimate only when the bound does not certify stability)
+        Acl = self._closed_loop_matrix(K)
+        if self.n <= DENSE_MAX_N:
+            cert = _certificate(Acl, method="dense")
+        else:
+            cert = _certificate(Acl, method="bound")
+            if not cert.stable:
+                cert = _certificate(Acl, method="auto")
+        self.certificate_ = cert
+        self.stable_ = cert.stable
+        rho = history["spectral_radius"]
+        if rho:                                      # the last round: the certificate's value
+            rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper
+        self.history_ = {k: np.array(v) for k, v in history.items()}
+
+    def _report(self, converged, stop, worst, rnd, tol, beta):
+        if not converged:
+            why = stop or (f"max |dK| = {self.history_['residual'][-1]:.3g} >= tol * damping = "
+                           f"{tol * beta:.3g} after {rnd} rounds")
+            moved = (f"; the gains of subsystems {worst.tolist()} moved most in the last round"
+                     if worst.size else "")
+            warnings.warn(
+                f"DistributedFPD did not converge: {why}{moved}; the design keeps the best "
+                f"iterate ({self.certificate_}). Try a larger halo, more or other actuators "
+                "(e.g. one per node), another init, a smaller damping or more rounds",
+                ConvergenceWarning, stacklevel=3)
+        if not self.stable_:
+            warnings.warn(
+                f"the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not "
+                f"certified Schur stable ({self.certificate_}): stable_ = False"
+                + ("; the local designs converged, but they are stable only in their own models"
+                   if converged else ""), StabilityWarning, stacklevel=3)
 
     # -- global views -----------------------------------------------------------------------
 
@@ -579,39 +962,20 @@ class DistributedFPD:
             raise FPDValueError("this DistributedFPD is not fitted yet; call fit() first")
 
     def _global_gain(self, K_flat):
-        shape = (int(self._in_off[-1]), self.n)
         L = self._layout
+        shape = (int(L.input_ptr[-1]), self.n)
         return scipy.sparse.csr_matrix((K_flat, (L.gain_rows, L.gain_columns)), shape=shape)
 
     def _input_matrix_sparse(self):
         rows, cols, vals = self._layout.input_entries
-        return scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(self.n, int(self._in_off[-1])))
+        return scipy.sparse.csr_matrix((vals, (rows, cols)),
+                                       shape=(self.n, int(self._layout.input_ptr[-1])))
 
     def _closed_loop_matrix(self, K_flat):
         BK = self._input_matrix_sparse() @ self._global_gain(K_flat)
         if self._sparse:
             return (self.A - BK).tocsr()
         return self.A - BK.toarray()
-
-    def _spectral_radius(self, K_flat):
-        Acl = self._closed_loop_matrix(K_flat)
-        if self.n <= DENSE_EIG_MAX_N:
-            dense = Acl.toarray() if scipy.sparse.issparse(Acl) else Acl
-            return float(np.max(np.abs(np.linalg.eigvals(dense))))
-        Acl = scipy.sparse.csr_matrix(Acl)
-        v0 = np.random.default_rng(0).standard_normal(self.n)     # fixed start: deterministic
-        try:
-            vals = scipy.sparse.linalg.eigs(Acl, k=1, which="LM", ncv=min(self.n - 1, 20),
-                                            tol=ARPACK_TOL, maxiter=max(3000, self.n), v0=v0,
-                                            return_eigenvectors=False)
-        except scipy.sparse.linalg.ArpackNoConvergence as exc:
-            if len(exc.eigenvalues) == 0:
-                raise DesignError("the spectral radius of the global closed loop could not be "
-                                  "computed: ARPACK did not converge") from None
-            warnings.warn("ARPACK did not converge; the spectral radius is the largest Ritz "
-                          "value found, an estimate from below", UserWarning, stacklevel=3)
-            vals = exc.eigenvalues
-        return float(np.max(np.abs(vals)))
 
     def global_gain(self):
         """Global gain ``K`` (sum m_i, n): ``u = -K x`` stacks every ``u_i = -K_i x[W_i]``.
@@ -655,17 +1019,24 @@ class DistributedFPD:
         Bg = self._input_matrix_sparse()
         return Bg if self._sparse else Bg.toarray()
 
-    def _sigma_dense(self):
-        if self._Sigma_kind == "diag":
-            return np.diag(self._Sigma)
-        if self._Sigma_kind == "sparse":
-            return self._Sigma.toarray()
-        return self._Sigma.copy()
+    def _controller_cov_blocks(self, G_flat):
+        t = self._table
+        m = t.inputs
+        return [G_flat[t.Gamma_ptr[i]:t.Gamma_ptr[i + 1]].reshape(int(m[i]), int(m[i]))
+                for i in range(t.count)]
 
-    def _gamma_blocks(self, covs):
-        return scipy.linalg.block_diag(*covs)
+    def _block_diag(self, flat):
+        """Sparse block-diagonal matrix of the per-subsystem (m_i, m_i) blocks of ``flat``."""
+        t = self._table
+        m = t.inputs
+        sub = np.repeat(np.arange(t.count), m * m)
+        tt = np.arange(flat.size) - t.Gamma_ptr[sub]
+        off = self._layout.input_ptr[sub]
+        rows, cols = off + tt // m[sub], off + tt % m[sub]
+        M = int(self._layout.input_ptr[-1])
+        return scipy.sparse.csr_matrix((flat, (rows, cols)), shape=(M, M))
 
-    def closed_loop(self):
+    def closed_loop(self, *, memory_limit=None):
         """The randomised global closed loop as a ``control.StateSpace`` (dense).
 
         ``x' = A_cl x + w + B L v``, outputs ``[x; u]`` with ``u = -K x + L v``, where
@@ -676,10 +1047,21 @@ class DistributedFPD:
         attribute ``noise_cov`` (= dense ``Sigma``) lets :func:`fpd_control.simulate` sample
         ``w``; :func:`control.forced_response` with sampled inputs simulates it too.
 
+        Parameters
+        ----------
+        memory_limit : int, optional
+            Budget in bytes for the dense matrices (default 4 GiB); the system needs about
+            ``8 (n + m)^2 * 3`` bytes (``m = sum m_i``), e.g. 3.8 GB at ``n = 10**4``.
+
         Returns
         -------
         control.StateSpace
-            With ``dt`` of the constructor; dense, so O(n²) memory.
+            With ``dt`` of the constructor.
+
+        Raises
+        ------
+        SizeLimitError
+            The dense system would exceed ``memory_limit``; the message gives the estimate.
 
         Examples
         --------
@@ -694,10 +1076,13 @@ class DistributedFPD:
         True
         """
         self._check_fitted()
-        n, mt = self.n, int(self._in_off[-1])
+        n, mt = self.n, int(self._layout.input_ptr[-1])
+        check_memory(3 * nbytes_of((n + mt, n + mt)), f"DistributedFPD.closed_loop() (dense, "
+                     f"n = {n}, inputs {mt})", memory_limit)
         Bg = self._input_matrix_sparse().toarray()
         Kg = self._global_gain(self._K_flat).toarray()
-        L = self._gamma_blocks([np.linalg.cholesky(G) for G in self.controller_covs_])
+        blocks = self._controller_cov_blocks(self._G_flat)
+        L = scipy.linalg.block_diag(*[np.linalg.cholesky(G) for G in blocks])
         A = self.A.toarray() if self._sparse else self.A
         Acl = A - Bg @ Kg
         Bcl = np.hstack([np.eye(n), Bg @ L])
@@ -708,59 +1093,74 @@ class DistributedFPD:
             inputs=[f"w[{k}]" for k in range(n)] + [f"v[{k}]" for k in range(mt)],
             outputs=[f"x[{k}]" for k in range(n)] + [f"u[{k}]" for k in range(mt)],
             states=[f"x[{k}]" for k in range(n)], name="distributed_fpd_closed_loop")
-        sys.noise_cov = self._sigma_dense()
+        sys.noise_cov = self._Sigma.toarray()
         return sys
 
-    def spectral_radius(self):
+    def spectral_radius(self, method="auto", *, certificate=False, **options):
         """Spectral radius of the true global loop ``A_cl = A - sum_i B_i K_i E_i``.
 
-        Computed once, at the end of :meth:`fit`. Dense eigenvalues for
-        ``n <= DENSE_EIG_MAX_N`` (2000), else ARPACK
-        (``scipy.sparse.linalg.eigs``, largest magnitude, relative tolerance ``ARPACK_TOL`` =
-        1e-4, fixed start vector; about 1.5 s at n = 10**5 on a ring, slower for spectra with
-        many eigenvalues of nearly the largest magnitude).
+        Parameters
+        ----------
+        method : {'auto', 'dense', 'arpack', 'bound'}
+            How (see :func:`fpd_control.stability.spectral_radius`): ``'dense'`` eigenvalues
+            (exact up to rounding; 'auto' up to 2000 nodes); ``'arpack'``, an estimate with the
+            residual of its eigenpair; ``'bound'``, a rigorous upper bound (Gelfand and
+            Collatz-Wielandt on sparse powers of ``A_cl``). ``'auto'`` above 2000 nodes: the
+            bound and ARPACK, each within a budget (seconds at 10**5 nodes), never a hang.
+        certificate : bool
+            Return the :class:`~fpd_control.stability.StabilityCertificate` (value, bound,
+            residual, method, time) instead of the number.
+        **options
+            ``tol``, ``maxiter``, ``fill_budget``, ``time_budget`` of
+            :func:`fpd_control.stability.spectral_radius`.
 
         Returns
         -------
-        float
-            ``max |eig(A_cl)|``; below 1 means the global randomised loop is Schur stable.
+        float or StabilityCertificate
+            ``max |eig(A_cl)|`` (its estimate for ``'arpack'``, the bound for ``'bound'``);
+            below ``1 - 1e-8`` means the global randomised loop is Schur stable.
 
-        Warns
-        -----
-        UserWarning
-            ARPACK did not converge; the value is the largest Ritz value found.
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> A = fpd.cml_jacobian(3000, a=3.9, eps=0.33, sparse=True)
+        >>> dist = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(3000) // 2,
+        ...                                           Gamma=0.1).fit()
+        >>> cert = dist.spectral_radius(certificate=True)        # sparse: bound + ARPACK
+        >>> bool(dist.stable_ and cert.radius <= cert.upper < 1)
+        True
         """
         self._check_fitted()
-        return self._rho          # computed at the end of fit
+        if not isinstance(certificate, (bool, np.bool_)):
+            raise FPDArgumentError(f"certificate must be True or False, got {certificate!r}")
+        cert = _certificate(self._closed_loop_matrix(self._K_flat), method=method, **options)
+        return cert if certificate else cert.radius
 
-    def _dense_problem(self, what):
-        if self.n > DENSE_KL_MAX_N:
-            raise FPDValueError(f"{what} is dense (O(n^3)); n = {self.n} exceeds "
-                                f"DENSE_KL_MAX_N = {DENSE_KL_MAX_N}")
-        A = self.A.toarray() if self._sparse else self.A
-        Gamma = self._gamma_blocks([sub.Gamma for sub in self.subsystems])
-        return A, self._input_matrix_sparse().toarray(), self._sigma_dense(), Gamma
-
-    def kl_rate(self, noise_cov=None):
+    def kl_rate(self, noise_cov=None, *, tol=1e-10, max_terms=10000, memory_limit=None):
         """Stationary KL rate of the global randomised loop against the global ideal.
 
         The controller is ``u = -K x + eps`` with ``eps ~ N(0, blockdiag(Gamma*_i))``
         (independent local controllers); the ideal is ``N(0, Sigma) N(0, blockdiag(Gamma_i))``.
+        Computed without a dense n x n array (:func:`fpd_control.evaluation.network_kl_rate`),
+        so it works for 10**5-10**6 nodes.
 
         Parameters
         ----------
-        noise_cov : (n, n) array_like, optional
+        noise_cov : float, (n,), (n, n) array_like or scipy.sparse, optional
             Plant noise covariance; default ``Sigma``.
+        tol : float
+            Relative accuracy of the stationary covariance series (see
+            :func:`~fpd_control.evaluation.network_kl_rate` for the guarantee).
+        max_terms : int
+            Most terms of the series.
+        memory_limit : int, optional
+            Budget in bytes of the sparse series (default 4 GiB).
 
         Returns
         -------
         float
-            :func:`fpd_control.kl_rate` of the global loop (math.md §3); ``inf`` if unstable.
-
-        Raises
-        ------
-        FPDValueError
-            ``n > DENSE_KL_MAX_N`` (3000): the computation is dense.
+            The KL rate (``inf`` if the global loop is not certified stable).
 
         Examples
         --------
@@ -774,32 +1174,88 @@ class DistributedFPD:
         True
         """
         self._check_fitted()
-        A, Bg, Sigma, Gamma = self._dense_problem("kl_rate")
-        K = self._global_gain(self._K_flat).toarray()
-        G = self._gamma_blocks(self.controller_covs_)
-        return _kl_rate(A, Bg, K, G, Sigma=Sigma, Gamma=Gamma, noise_cov=noise_cov)
+        if not self.stable_:
+            return float("inf")
+        t = self._table
+        noise = self._Sigma if noise_cov is None else NodeCovariance(noise_cov, "noise_cov",
+                                                                     self.n)
+        return network_kl_rate(
+            self._closed_loop_matrix(self._K_flat), self._input_matrix_sparse(),
+            self._global_gain(self._K_flat), self._block_diag(self._G_flat),
+            Sigma=self._Sigma, Gamma=self._block_diag(t.Gamma_flat), noise_cov=noise,
+            tol=tol, max_terms=max_terms, memory_limit=memory_limit)
 
-    def centralised_design(self, *, noise_cov=None, method=None) -> FPDDesign:
+    def centralised_design(self, *, noise_cov=None, method=None, max_n=_CENTRAL_MAX_N):
         """The centralised FPD design with the same actuators, for comparison.
 
         ``fpd_design(A, input_matrix(), Sigma, blockdiag(Gamma_i))``, so
         ``dist.kl_rate() / dist.centralised_design().kl_rate`` is ``D_dist / D_central``
         (at least 1: the centralised design is optimal over all linear Gaussian controllers).
+        For a spatially invariant network (block-circulant ``A`` with identical blocks,
+        actuators and ideals, as the homogeneous ring) the exact optimum is computed at any
+        size by :func:`fpd_control.circulant_design`, one small DARE per spatial frequency.
+
+        Parameters
+        ----------
+        noise_cov : optional
+            Plant noise covariance for the KL rate; default ``Sigma``.
+        method : {None, 'slycot', 'scipy'}
+            Riccati solver of the dense design.
+        max_n : int, default 1500
+            Largest network designed densely (O(n^3): about 23 s at n = 800 with slycot,
+            8x per doubling).
 
         Returns
         -------
-        FPDDesign
+        FPDDesign or fpd_control.CirculantDesign
 
         Raises
         ------
-        FPDValueError
-            ``n > DENSE_KL_MAX_N`` (3000).
+        SizeLimitError
+            ``n > max_n`` and the network is not spatially invariant.
         """
-        A, Bg, Sigma, Gamma = self._dense_problem("centralised_design")
-        return fpd_design(A, Bg, Sigma=Sigma, Gamma=Gamma, noise_cov=noise_cov, method=method)
+        from .circulant import CirculantDesign, circulant_structure
+
+        max_n = as_int(max_n, "max_n", minimum=1)
+        if self.n > max_n:
+            structure = circulant_structure(self)
+            if structure is not None:
+                return CirculantDesign.from_distributed(self, structure, noise_cov=noise_cov,
+                                                        method=method)
+            raise SizeLimitError(
+                f"centralised_design() is dense (O(n^3) time, O(n^2) memory): n = {self.n} "
+                f"exceeds max_n = {max_n} (about {23 * (self.n / 800) ** 3:.0f} s estimated), "
+                "and the network is not spatially invariant (block-circulant with identical "
+                "blocks), for which fpd.circulant_design is exact at any size",
+                nbytes=nbytes_of((self.n, self.n)) * 10, limit=nbytes_of((max_n, max_n)) * 10)
+        A = self.A.toarray() if self._sparse else self.A
+        Gamma = self._block_diag(self._table.Gamma_flat).toarray()
+        noise = None if noise_cov is None else NodeCovariance(noise_cov, "noise_cov",
+                                                              self.n).toarray()
+        return fpd_design(A, self._input_matrix_sparse().toarray(), Sigma=self._Sigma.toarray(),
+                          Gamma=Gamma, noise_cov=noise, method=method)
 
     def __repr__(self):
-        fitted = (f", n_iter_={self.n_iter_}, converged_={self.converged_}"
-                  if hasattr(self, "gains_") else "")
-        return (f"DistributedFPD(n={self.n}, subsystems={self._ns}, halo={self.halo}"
+        fitted = (f", n_iter_={self.n_iter_}, converged_={self.converged_}, "
+                  f"stable_={self.stable_}" if hasattr(self, "gains_") else "")
+        return (f"DistributedFPD(n={self.n}, subsystems={self._table.count}, halo={self.halo}"
                 f"{fitted})")
+
+
+def _dense_radius(Acl):
+    dense = Acl.toarray() if scipy.sparse.issparse(Acl) else Acl
+    if not np.all(np.isfinite(dense)):
+        return float("inf")
+    return float(np.max(np.abs(np.linalg.eigvals(dense))))
+
+
+def _worst_subsystems(moved, layout, count=5):
+    """The subsystems whose gains moved most (by ``max |dK|``), largest first."""
+    if moved.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    sub = np.repeat(np.arange(layout.count), np.diff(layout.gain_ptr))
+    per = np.zeros(layout.count)
+    np.maximum.at(per, sub, np.nan_to_num(moved, nan=np.inf))
+    order = np.argsort(per)[::-1][:count]
+    return order[per[order] > 0]
+

@@ -45,7 +45,10 @@ __all__ = [
     "FPDFileError",
     "SizeLimitError",
     "UnsupportedOptionError",
+    "ExecutorError",
+    "FPDWarning",
     "ConvergenceWarning",
+    "StabilityWarning",
 ]
 
 
@@ -125,5 +128,19 @@ class UnsupportedOptionError(FPDArgumentError, NotImplementedError):
     """A python-control option that has no FPD implementation here; the message says why."""
 
 
-class ConvergenceWarning(UserWarning):
+class ExecutorError(FPDError, RuntimeError):
+    """An executor running the local designs of a distributed design failed, returned
+    something other than the results asked for, or did not finish within the timeout."""
+
+
+class FPDWarning(UserWarning):
+    """Base class of the warnings issued by :mod:`fpd_control`."""
+
+
+class ConvergenceWarning(FPDWarning):
     """An iterative design stopped before meeting its tolerance."""
+
+
+class StabilityWarning(FPDWarning):
+    """A design's true closed loop is not certified Schur stable (with the stability margin):
+    the result also says so (e.g. ``DistributedFPD.stable_ = False``)."""

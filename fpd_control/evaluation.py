@@ -1,13 +1,29 @@
-"""The KL-divergence rate that FPD minimises, for any linear Gaussian randomised feedback."""
+"""The KL-divergence rate that FPD minimises, for any linear Gaussian randomised feedback.
+
+:func:`kl_rate` evaluates it for a dense closed loop (a dense Lyapunov equation) and, for
+sparse ones, through :func:`network_kl_rate`, which never forms an n x n array: networks of
+10**5-10**6 nodes.
+"""
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
-from ._validation import as_matrix, as_vector, spd_inverse, symmetrize
-from .errors import FPDDimensionError, FPDValueError
+from ._covariance import NodeCovariance
+from ._validation import (
+    as_int,
+    as_matrix,
+    as_sparse_matrix,
+    as_vector,
+    check_memory,
+    spd_inverse,
+    symmetrize,
+)
+from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from .riccati import is_schur_stable
 
-__all__ = ["kl_rate", "stationary_covariance", "gaussian_kl_constant", "logdet_spd"]
+__all__ = ["kl_rate", "network_kl_rate", "stationary_covariance", "gaussian_kl_constant",
+           "logdet_spd"]
 
 
 def logdet_spd(M):
@@ -65,8 +81,11 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     ``D = ½[tr(Σ⁻¹Σn) - n + ln|Σ| - ln|Σn|] + ½ tr(Σ⁻¹(Px - Σn)) + ½ (μx-x_r)'Σ⁻¹(μx-x_r)
     + ½[tr(Γ⁻¹G) - m + ln|Γ| - ln|G| + tr(Γ⁻¹ K Px K') + (μu-u_r)'Γ⁻¹(μu-u_r)]``.
 
-    The Lyapunov equation is solved densely (``scipy.linalg.solve_discrete_lyapunov``),
-    O(n³) time and O(n²) memory.
+    For dense arguments the Lyapunov equation is solved densely
+    (``scipy.linalg.solve_discrete_lyapunov``), O(n³) time and O(n²) memory. If ``A``, ``B``
+    or ``K`` is ``scipy.sparse``, the rate is computed by :func:`network_kl_rate` (regulation
+    only: no ``k0`` or ideal means), after a sparse stability certificate
+    (:func:`fpd_control.stability.spectral_radius`): ``inf`` when the loop is not certified.
 
     Examples
     --------
@@ -81,6 +100,27 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     >>> fpd.kl_rate(A, B, 0 * d.K, d.controller_cov, Sigma=d.Sigma, Gamma=d.Gamma)
     inf
     """
+    if any(scipy.sparse.issparse(X) for X in (A, B, K)):
+        if any(x is not None and np.any(np.asarray(x) != 0) for x in (k0, ideal_state,
+                                                                      ideal_input)):
+            raise FPDArgumentError("kl_rate of a sparse closed loop is for regulation: k0, "
+                                   "ideal_state and ideal_input must be None or zero")
+        A = as_sparse_matrix(A, "A")
+        if A.shape[0] != A.shape[1]:
+            raise FPDDimensionError(f"A must be square, got {A.shape}")
+        n = A.shape[0]
+        B = as_sparse_matrix(B, "B", (n, None))
+        K = as_sparse_matrix(K, "K", (B.shape[1], n))
+        with np.errstate(over="ignore", invalid="ignore"):
+            Acl = (A - B @ K).tocsr()
+        if not np.all(np.isfinite(Acl.data)):
+            raise FPDValueError("A - B K overflows: A, B or K is too large")
+        from .stability import spectral_radius
+
+        if not spectral_radius(Acl).stable:
+            return float("inf")
+        return network_kl_rate(Acl, B, K, controller_cov, Sigma=Sigma, Gamma=Gamma,
+                               noise_cov=noise_cov)
     A = as_matrix(A, "A")
     if A.shape[0] != A.shape[1]:
         raise FPDDimensionError(f"A must be square, got {A.shape}")
@@ -117,3 +157,153 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     control_part = 0.5 * (np.sum(Gamma_inv * G) - m + logdet_spd(Gamma) - logdet_spd(G)
                           + np.sum(Gamma_inv * (K @ Px @ K.T)) + du @ Gamma_inv @ du)
     return float(state + control_part)
+
+
+def _as_node_covariance(C, name, n):
+    return C if isinstance(C, NodeCovariance) else NodeCovariance(C, name, n)
+
+
+def _power_norm_bound(Acl, fill_budget=2e7, max_power=64):
+    """``(p, c)`` with ``||Acl^p||_2 <= c = sqrt(||Acl^p||_1 ||Acl^p||_inf)`` for the power
+    ``p`` in 1, 2, 4, ... (within the fill budget) minimising ``c^(1/p)``; ``c`` may be >= 1."""
+    M = Acl.tocsr()
+    best_p, best_c, p = 1, np.inf, 1
+    while True:
+        absM = abs(M)
+        c = float(np.sqrt(absM.sum(axis=0).max() * absM.sum(axis=1).max())) if M.nnz else 0.0
+        if c ** (1.0 / p) < best_c ** (1.0 / best_p) or not np.isfinite(best_c):
+            best_p, best_c = p, c
+        if p >= max_power or M.nnz ** 2 / max(M.shape[0], 1) > fill_budget or c == 0:
+            break
+        M = M @ M
+        p *= 2
+        if M.nnz > fill_budget:
+            break
+    return best_p, best_c
+
+
+def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, tol=1e-10,
+                    max_terms=10000, memory_limit=None):
+    """Stationary KL rate of a sparse stable closed loop, without dense n x n arrays.
+
+    The loop is ``x' = Acl x + B eps + eta`` with the controller ``u = -K x + eps``,
+    ``eps ~ N(0, controller_cov)``, ``eta ~ N(0, noise_cov)``, against the ideal
+    ``N(0, Sigma) N(0, Gamma)`` (the regulation case of :func:`kl_rate`).
+
+    Parameters
+    ----------
+    Acl : (n, n) scipy.sparse matrix
+        The closed loop ``A - B K``, assumed Schur stable (e.g. certified by
+        :func:`fpd_control.stability.spectral_radius`).
+    B : (n, m) scipy.sparse matrix
+    K : (m, n) scipy.sparse matrix
+    controller_cov, Gamma : float, (m,), (m, m) array_like or scipy.sparse
+        Controller and ideal controller covariances (block diagonal, e.g. one block per
+        local controller).
+    Sigma, noise_cov : float, (n,), (n, n) array_like or scipy.sparse
+        Ideal state covariance and plant noise covariance (default ``Sigma``).
+    tol : float
+        Relative accuracy of the series for the stationary covariance (see Notes).
+    max_terms : int
+        Most terms of the series.
+    memory_limit : int, optional
+        Budget in bytes for the sparse iterates (default 4 GiB).
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    FPDValueError
+        The series does not converge within ``max_terms`` (the loop is not stable).
+    SizeLimitError
+        The iterates would exceed ``memory_limit``.
+
+    Notes
+    -----
+    With ``W = B G B' + Σn = F F'`` (``F = [B chol(G), chol(Σn)]``, sparse) and
+    ``Qt = Σ⁻¹ + K' Γ⁻¹ K``,
+
+    ``D = ½[ln|Σ| - ln|Σn| - n + tr(Γ⁻¹G) - m + ln|Γ| - ln|G|] + ½ tr(Qt Px)``,
+
+    the rate of :func:`kl_rate`, and ``tr(Qt Px) = sum_j t_j`` with
+    ``t_j = tr(Z_j' Qt Z_j)``, ``Z_j = Acl^j F`` (Smith's series of the stationary covariance
+    ``Px``), computed by sparse products ``Z_{j+1} = Acl Z_j``. Entries below ``1e-17`` of
+    the largest of an iterate are dropped (their effect is below ``1e-15`` relative).
+    Guarantee: with ``u_j = ||Z_j||_F^2``, ``t_j <= ||Qt||_inf u_j`` and
+    ``u_{j+p} <= c^2 u_j`` for ``c = sqrt(||Acl^p||_1 ||Acl^p||_inf) >= ||Acl^p||_2``; the
+    series stops once the remaining terms are bounded by
+    ``||Qt||_inf c^2 / (1 - c^2) (u_{J-p} + ... + u_{J-1}) <= tol * sum_{j<J} t_j``, a
+    rigorous bound on the relative truncation error. If no power ``p <= 64`` within the
+    fill budget has ``c < 1`` (a strongly non-normal loop), it stops when the terms' ratio
+    extrapolates the remainder below ``tol`` over three consecutive terms (an estimate).
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse
+    >>> import fpd_control as fpd
+    >>> A = fpd.cml_jacobian(200, 3.9, 0.33, sparse=True)
+    >>> dist = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(200) // 2, Gamma=0.1).fit()
+    >>> dense = fpd.kl_rate(A.toarray(), dist.input_matrix().toarray(),
+    ...                     dist.global_gain().toarray(),
+    ...                     scipy.linalg.block_diag(*dist.controller_covs_),
+    ...                     Sigma=1e-3 * np.eye(200), Gamma=0.1 * np.eye(100))
+    >>> bool(abs(dist.kl_rate() - dense) <= 1e-9 * dense)
+    True
+    """
+    Acl = scipy.sparse.csr_matrix(Acl)
+    n = Acl.shape[0]
+    B = scipy.sparse.csr_matrix(B)
+    K = scipy.sparse.csr_matrix(K)
+    m = B.shape[1]
+    tol = float(tol)
+    max_terms = as_int(max_terms, "max_terms", minimum=1)
+    Sigma = _as_node_covariance(Sigma, "Sigma", n)
+    noise = Sigma if noise_cov is None else _as_node_covariance(noise_cov, "noise_cov", n)
+    Gamma = _as_node_covariance(Gamma, "Gamma", m)
+    G = _as_node_covariance(controller_cov, "controller_cov", m)
+    Sigma_inv = scipy.sparse.csr_matrix(Sigma.inverse())
+    Gamma_inv = scipy.sparse.csr_matrix(Gamma.inverse())
+    Qt = (Sigma_inv + K.T @ Gamma_inv @ K).tocsr()                      # Σ⁻¹ + K'Γ⁻¹K
+    lam_Q = float(abs(Qt).sum(axis=1).max())                           # >= lambda_max(Qt)
+    F = scipy.sparse.hstack([B @ scipy.sparse.csr_matrix(G.factor()),
+                             scipy.sparse.csr_matrix(noise.factor())]).tocsc()
+    p, c = _power_norm_bound(Acl)
+    rigorous = c < 1
+    total, u_recent, t_recent = 0.0, [], []
+    Z = F
+    for j in range(max_terms):
+        check_memory(16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
+                     memory_limit)
+        QZ = Qt @ Z
+        t_j = float(Z.multiply(QZ).sum())                              # tr(Z_j' Qt Z_j)
+        u_j = float(Z.multiply(Z).sum())                               # ||Z_j||_F^2
+        total += t_j
+        u_recent.append(u_j)
+        t_recent.append(t_j)
+        if rigorous and len(u_recent) >= p:
+            tail = lam_Q * c * c / (1 - c * c) * sum(u_recent[-p:])
+            if tail <= tol * total:
+                break
+        elif not rigorous and len(t_recent) >= 4:
+            r = [t_recent[-k] / t_recent[-k - 1] if t_recent[-k - 1] > 0 else 0.0
+                 for k in (1, 2, 3)]
+            if all(0 <= x < 1 for x in r) and t_j * max(r) / (1 - max(r)) <= tol * total:
+                break
+        if not np.isfinite(total):
+            break
+        Z = (Acl @ Z).tocsc()                                          # Z_{j+1} = Acl Z_j
+        if Z.nnz:
+            Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
+            Z.eliminate_zeros()
+    else:
+        raise FPDValueError(f"the stationary covariance series did not converge within "
+                            f"max_terms = {max_terms} terms: the loop is not (robustly) "
+                            f"stable")
+    if not np.isfinite(total):
+        raise FPDValueError("the stationary covariance overflows: the closed loop is too close "
+                            "to instability or the noise too large")
+    tr_GammaG = float(Gamma_inv.multiply(scipy.sparse.csr_matrix(G.matrix())).sum())
+    const = (Sigma.logdet() - noise.logdet() - n + tr_GammaG - m + Gamma.logdet() - G.logdet())
+    return float(0.5 * const + 0.5 * total)

@@ -9,7 +9,8 @@ combines two sparse methods with stated accuracy and a budget:
   vector ``v`` (Gelfand's formula and the Collatz-Wielandt bound of the non-negative matrix
   ``|A^k|``); the powers ``A^k``, ``k = 1, 2, 4, ...``, are formed by sparse squaring while
   their fill stays within a budget, and ``v`` is refined by a few power steps on ``|A^k|``.
-  The bound tends to ``rho(A)`` as ``k`` grows.
+  The bound tends to ``rho(A)`` as ``k`` grows; it is inflated by 1e-12 relative for the
+  rounding of its own sparse products.
 - ``'arpack'``: the eigenvalue of largest modulus by ARPACK (implicitly restarted Arnoldi,
   :func:`scipy.sparse.linalg.eigs`), with its residual ``||A x - lambda x|| / ||x||``: the
   returned ``lambda`` is an exact eigenvalue of a matrix within that distance of ``A``
@@ -105,8 +106,13 @@ def _collatz_wielandt(M, steps=30):
     return best
 
 
+#: The bound is inflated by this relative amount for the rounding of its own products.
+_ROUNDING = 1e-12
+
+
 def _power_bound(A, fill_budget, deadline):
-    """Rigorous upper bound ``min_k (CW bound of |A^k|)^(1/k)`` over ``k = 1, 2, 4, ...``."""
+    """Rigorous upper bound ``min_k (CW bound of |A^k|)^(1/k)`` over ``k = 1, 2, 4, ...``,
+    inflated by :data:`_ROUNDING` for the rounding of the sparse products."""
     M = scipy.sparse.csr_matrix(A)
     best, k, best_k = np.inf, 1, 1
     while True:
@@ -125,7 +131,7 @@ def _power_bound(A, fill_budget, deadline):
         if M.nnz > fill_budget or not np.all(np.isfinite(M.data)):
             break
         k *= 2
-    return best, best_k
+    return best * (1.0 + _ROUNDING), best_k
 
 
 def spectral_radius(A, *, method="auto", margin=STABILITY_MARGIN, tol=1e-6, maxiter=300,
@@ -198,7 +204,7 @@ def spectral_radius(A, *, method="auto", margin=STABILITY_MARGIN, tol=1e-6, maxi
         if note:
             notes.append(note)
     if method == "bound":
-        radius = upper
+        radius = np.nan                          # an upper bound, not an estimate of the value
     return StabilityCertificate(float(radius), float(upper), float(residual), "+".join(used),
                                 margin, time.perf_counter() - start, "; ".join(notes))
 

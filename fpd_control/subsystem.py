@@ -317,6 +317,13 @@ class SubsystemTable:
         return table
 
 
+def _ndim(x):
+    try:
+        return np.ndim(x)
+    except (TypeError, ValueError):      # ragged
+        return -1
+
+
 def _block_actuators(B, n_own):
     """``B`` of :meth:`SubsystemTable.from_partition` -> (row-major entries, inputs)."""
     k = n_own.size
@@ -330,8 +337,7 @@ def _block_actuators(B, n_own):
             n_rep = np.repeat(n_own, size)
             return (t // n_rep == t % n_rep).astype(float), n_own.astype(np.int64)
         raise FPDArgumentError(f"B must be 'broadcast', 'node' or an array, got {B!r}")
-    if isinstance(B, (list, tuple)) and len(B) == k and k > 0 and np.ndim(B[0]) >= 1 and not (
-            np.ndim(B) == 2 and np.shape(B)[0] == n_own[0] and k == n_own[0]):
+    if isinstance(B, (list, tuple)) and len(B) == k and all(_ndim(Bi) == 2 for Bi in B):
         mats = [as_matrix(Bi, f"B[{i}]", (int(n_own[i]), None)) for i, Bi in enumerate(B)]
         return (np.concatenate([Bi.ravel() for Bi in mats]),
                 np.array([Bi.shape[1] for Bi in mats], dtype=np.int64))
@@ -368,10 +374,16 @@ def _block_covariances(Gamma, m):
         g = float(Gamma)
         if not (np.isfinite(g) and g > 0):
             raise FPDValueError(f"Gamma must be a positive variance, got {g}")
-        t = ragged_arange(m * m)
-        mrep = np.repeat(m, m * m)
-        eye = (t // mrep == t % mrep).astype(float)
-        return g * eye, eye / g
+        # per distinct input count, the matrices as spd_inverse validates and inverts them, so
+        # that a partition and the list of its Subsystem objects give identical designs
+        G_flat, Ginv_flat = np.empty(int((m * m).sum())), np.empty(int((m * m).sum()))
+        ptr = offsets(m * m)
+        for mi in np.unique(m):
+            G, Ginv = spd_inverse(g * np.eye(int(mi)), "Gamma", int(mi))
+            at = np.flatnonzero(m == mi)
+            idx = ptr[at][:, None] + np.arange(int(mi) ** 2)
+            G_flat[idx], Ginv_flat[idx] = G.ravel(), Ginv.ravel()
+        return G_flat, Ginv_flat
     arr = as_real_array(Gamma, "Gamma", "a variance or SPD matrices")
     if arr.ndim == 2:
         if np.any(m != arr.shape[0]):

@@ -20,9 +20,10 @@ def run(script, *args):
 def test_distributed_figures():
     out = run("distributed_figures.py")
     ratios = [float(line.rsplit("|", 2)[-2]) for line in out.splitlines()
-              if line.startswith("| a=") and "True" in line]
+              if line.startswith("| a=") and "| True | True |" in line]
     assert len(ratios) == 3 and all(1.0 <= r < 1.05 for r in ratios)
-    assert "blocks of 3" in out and "False (ConvergenceWarning)" in out
+    (blocks3,) = [line for line in out.splitlines() if "blocks of 3" in line]
+    assert "| False |" in blocks3                  # not certified stable, and says so
     assert out.count("rho 0.56540") == 3          # seed-independent L=5 fixed point
 
 

@@ -70,21 +70,19 @@ def test_solver_results_are_refined_or_refused(monkeypatch):
         solve_riccati(A, B, np.eye(2), np.eye(1))
 
 
-def test_nearly_uncontrollable_local_problem_is_solved_accurately_by_the_batch():
-    """The batched solver's residual acceptance: on this local problem (the chaotic ring in
-    blocks of 3, after 5 rounds) doubling "converges" to a residual of ~3e-8; the result
-    must not be returned as it is, but refined by the fallback."""
-    A = fpd.cml_jacobian(30, 3.9, 0.33)
-    subs = [fpd.Subsystem(list(range(k, k + 3)), np.ones((3, 1)), 0.1) for k in range(0, 30, 3)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", fpd.ConvergenceWarning)
-        d = fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0, max_iter=5)
-    Ai, Bi, Qi, Ri = (X[None] for X in d.local_problem(0))
-    G0 = Bi @ np.linalg.solve(Ri, np.swapaxes(Bi, 1, 2))
-    P_sda, done = riccati._doubling(Ai, G0, Qi.copy(), 1e-12, 100)
-    assert done[0] and riccati_residual(Ai, Bi, Qi, Ri, P_sda)[0] > RESIDUAL_TOL  # precondition
-    K, P, E = solve_riccati_batched(Ai, Bi, Qi, Ri)
-    assert riccati_residual(Ai, Bi, Qi, Ri, P)[0] <= RESIDUAL_TOL
+def test_batched_residual_acceptance_refines_what_the_doubling_left_inaccurate():
+    """A doubling stopped early (tol=0.1) "converges" to an inaccurate solution that two
+    Newton steps do not repair for every problem: the residual acceptance must not return it
+    as it is, but send it to the fallback."""
+    rng = np.random.default_rng(4)
+    pairs = [random_stabilizable(rng, 4, 1) for _ in range(20)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q, R = np.stack([np.eye(4)] * 20), np.ones((20, 1, 1))
+    G0 = B @ np.swapaxes(B, 1, 2)
+    P_rough, done = riccati._doubling(A, G0, Q.copy(), 0.1, 100)
+    assert done.all() and riccati_residual(A, B, Q, R, P_rough).max() > 1e-3   # precondition
+    K, P, E = solve_riccati_batched(A, B, Q, R, tol=0.1)
+    assert riccati_residual(A, B, Q, R, P).max() <= RESIDUAL_TOL
     assert np.max(np.abs(E)) <= 1 - STABILITY_MARGIN
 
 

@@ -1,0 +1,150 @@
+"""The KL rate of sparse closed loops (fpd_control.evaluation.network_kl_rate) and the exact
+centralised design of spatially invariant networks (fpd_control.circulant)."""
+
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.sparse
+
+import fpd_control as fpd
+from fpd_control import networks
+from fpd_control.evaluation import network_kl_rate
+
+
+def dense_rate(d, noise_cov=None):
+    """The KL rate of a fitted DistributedFPD by the dense Lyapunov path of fpd.kl_rate."""
+    A = d.A.toarray() if scipy.sparse.issparse(d.A) else d.A
+    B = d.input_matrix()
+    K = d.global_gain()
+    B = B.toarray() if scipy.sparse.issparse(B) else B
+    K = K.toarray() if scipy.sparse.issparse(K) else K
+    G = scipy.linalg.block_diag(*d.controller_covs_)
+    Gamma = scipy.linalg.block_diag(*[s.Gamma for s in d.subsystems])
+    return fpd.kl_rate(A, B, K, G, Sigma=d._Sigma.toarray(), Gamma=Gamma, noise_cov=noise_cov)
+
+
+def _grid_labels(side):
+    idx = np.arange(side * side).reshape(side, side)
+    return (((idx // side) // 2) * (side // 2) + (idx % side) // 2).ravel()
+
+
+@pytest.mark.parametrize("net", ["ring", "heterogeneous ring", "grid", "geometric",
+                                 "scale-free", "overlapping"])
+def test_sparse_kl_rate_equals_the_dense_lyapunov_value(net):
+    if net in ("ring", "heterogeneous ring"):
+        a = 3.9 if net == "ring" else np.random.default_rng(1).uniform(3.6, 4.0, 600)
+        d = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(600, a, 0.33, sparse=True),
+                                              1e-3, np.arange(600) // 2, Gamma=0.1)
+    elif net == "grid":
+        d = fpd.DistributedFPD.from_partition(
+            networks.coupled_map_network(networks.grid_graph(20, 20), 3.9, 0.4),
+            np.random.default_rng(2).uniform(5e-4, 2e-3, 400), _grid_labels(20), B="node",
+            Gamma=1e-3)
+    elif net == "overlapping":          # blocks of 3 sharing a node, as the paper's example
+        A = fpd.cml_jacobian(60, 3.5, 0.33, sparse=True)
+        subs = [fpd.Subsystem([k % 60 for k in range(j, j + 3)], np.ones((3, 1)), 0.1)
+                for j in range(0, 60, 2)]
+        d = fpd.DistributedFPD(A, 1e-3, subs)
+    else:
+        S = (networks.random_geometric_graph(500, 6, rng=0) if net == "geometric"
+             else networks.scale_free_graph(500, 2, rng=0))
+        d = fpd.DistributedFPD.from_partition(networks.coupled_map_network(S, 3.9, 0.4), 1e-3,
+                                              fpd.partition(S, block_size=4), B="node",
+                                              Gamma=1e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.FPDWarning)
+        d.fit()
+    assert d.stable_
+    ref = dense_rate(d)
+    assert d.kl_rate() == pytest.approx(ref, rel=1e-8)
+    # another plant noise covariance, per node
+    noise = np.random.default_rng(3).uniform(5e-4, 2e-3, d.n)
+    assert d.kl_rate(noise) == pytest.approx(dense_rate(d, np.diag(noise)), rel=1e-8)
+
+
+def test_public_kl_rate_takes_sparse_loops_and_says_inf_when_not_certified():
+    A = fpd.cml_jacobian(300, 3.9, 0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(300) // 2, Gamma=0.1).fit()
+    G = scipy.sparse.block_diag(list(d.controller_covs_)).tocsr()
+    D = fpd.kl_rate(A, d.input_matrix(), d.global_gain(), G, Sigma=1e-3,
+                    Gamma=0.1 * scipy.sparse.identity(150))
+    assert D == pytest.approx(dense_rate(d), rel=1e-8)
+    assert fpd.kl_rate(A, d.input_matrix(), 0 * d.global_gain(), G, Sigma=1e-3,
+                       Gamma=0.1) == np.inf
+    with pytest.raises(fpd.FPDArgumentError, match="regulation"):
+        fpd.kl_rate(A, d.input_matrix(), d.global_gain(), G, Sigma=1e-3, Gamma=0.1,
+                    ideal_state=np.ones(300))
+
+
+def test_series_budget_and_accuracy_options():
+    A = fpd.cml_jacobian(200, 3.9, 0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(200) // 2, Gamma=0.1).fit()
+    Acl = d._closed_loop_matrix(d._K_flat)
+    args = (Acl, d.input_matrix(), d.global_gain(), scipy.sparse.block_diag(
+        list(d.controller_covs_)))
+    exact = network_kl_rate(*args, Sigma=1e-3, Gamma=0.1, tol=1e-14)
+    rough = network_kl_rate(*args, Sigma=1e-3, Gamma=0.1, tol=1e-3)
+    assert 0 < exact - rough <= 1e-3 * exact               # the bound holds: truncated below
+    with pytest.raises(fpd.FPDValueError, match="did not converge within max_terms = 3"):
+        network_kl_rate(*args, Sigma=1e-3, Gamma=0.1, max_terms=3)
+    with pytest.raises(fpd.SizeLimitError, match="network_kl_rate"):
+        network_kl_rate(*args, Sigma=1e-3, Gamma=0.1, memory_limit=1000)
+
+
+# ---------------------------------------------------------------------------------------------
+# The circulant (spatially invariant) centralised design
+
+
+@pytest.mark.parametrize(("L", "b", "a"), [(40, 2, 3.9), (60, 3, 3.5), (48, 4, 3.0)])
+def test_circulant_design_equals_the_dense_centralised_design(L, b, a):
+    A = fpd.cml_jacobian(L, a, 0.33, sparse=True)
+    rng = np.random.default_rng(L)
+    Bb = rng.uniform(0.5, 1.5, (b, 1 + b // 3))
+    var = rng.uniform(5e-4, 2e-3, b)
+    Gam = np.diag(rng.uniform(0.05, 0.2, Bb.shape[1]))
+    c = fpd.circulant_design(A, b, Bb, var, Gam)
+    N = L // b
+    dense = fpd.fpd_design(A.toarray(), np.kron(np.eye(N), Bb), Sigma=np.diag(np.tile(var, N)),
+                           Gamma=np.kron(np.eye(N), Gam))
+    assert c.kl_rate == pytest.approx(dense.kl_rate, rel=1e-10)
+    np.testing.assert_allclose(c.global_gain(), dense.K, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.sort(np.abs(c.E)), np.sort(np.abs(dense.E)), atol=1e-10)
+    assert c.spectral_radius == pytest.approx(np.max(np.abs(dense.E)), rel=1e-10)
+    np.testing.assert_allclose(c.controller_cov, dense.controller_cov[:Bb.shape[1],
+                                                                      :Bb.shape[1]], rtol=1e-9)
+
+
+def test_distributed_ratio_at_scale_uses_the_circulant_reference():
+    n = 20_000
+    A = fpd.cml_jacobian(n, 3.9, 0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(n) // 2, Gamma=0.1).fit()
+    central = d.centralised_design()
+    assert isinstance(central, fpd.CirculantDesign)
+    ratio = d.kl_rate() / central.kl_rate
+    small = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(400, 3.9, 0.33, sparse=True),
+                                              1e-3, np.arange(400) // 2, Gamma=0.1).fit()
+    ratio_small = small.kl_rate() / small.centralised_design().kl_rate   # dense reference
+    assert ratio == pytest.approx(ratio_small, rel=1e-6)     # a per-node quantity on a ring
+    assert 1 < ratio < 1.01
+
+
+def test_circulant_structure_is_detected_only_where_it_holds():
+    from fpd_control.circulant import circulant_structure
+
+    A = fpd.cml_jacobian(40, 3.9, 0.33, sparse=True)
+    ok = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(40) // 2, Gamma=0.1)
+    assert circulant_structure(ok) is not None
+    het = fpd.cml_jacobian(40, np.linspace(3.6, 4.0, 40), 0.33, sparse=True)
+    for d in (fpd.DistributedFPD.from_partition(het, 1e-3, np.arange(40) // 2, Gamma=0.1),
+              fpd.DistributedFPD.from_partition(A, np.linspace(1e-3, 2e-3, 40),
+                                                np.arange(40) // 2, Gamma=0.1),
+              fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(40) // 2,
+                                                B=[np.ones((2, 1))] * 19 + [2 * np.ones((2, 1))],
+                                                Gamma=0.1)):
+        assert circulant_structure(d) is None
+    with pytest.raises(fpd.FPDValueError, match="not block circulant"):
+        fpd.circulant_design(het, 2, np.ones((2, 1)), 1e-3, 0.1)
+    with pytest.raises(fpd.FPDDimensionError, match="not a multiple of block = 3"):
+        fpd.circulant_design(A, 3, np.ones((3, 1)), 1e-3, 0.1)
