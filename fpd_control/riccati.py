@@ -569,8 +569,13 @@ def _newton_batched(A, B, Q, R, P0, tol, max_steps):
             Acl = Aa - Ba @ K
             P_new, ok = solve_stein_batched(Acl, _herm(Qa + _Hc(K) @ (Ra @ K)))
             change = _rel_change(P_new, P)
-        # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16
+        # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;
+        # a larger change is accepted when the new iterate already satisfies the DARE
         conv = ok & (change <= _NEWTON_ACCEPT)
+        check = ok & ~conv & (change <= 1e-3)
+        if check.any():
+            res = riccati_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
+            conv[np.flatnonzero(check)[res <= _REFINE_TARGET]] = True
         out[active[conv]] = P_new[conv]
         done[active[conv]] = True
         keep = ok & ~conv
