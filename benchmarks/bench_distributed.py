@@ -1,29 +1,35 @@
-"""Benchmark: distributed FPD (message passing) vs the centralised design (control.dlqr).
+"""Benchmark: distributed FPD on large sparse networks, against the centralised design.
 
 Usage::
 
-    python benchmarks/bench_distributed.py            # n = 100..800 compared, 1e4 and 1e5 alone
-    python benchmarks/bench_distributed.py --quick    # smoke run: n = 100, 200 and 1e4
+    python benchmarks/bench_distributed.py            # the full tables (about 15-25 minutes)
+    python benchmarks/bench_distributed.py --quick    # smoke run: 400 nodes, n = 100, 200
 
-Network: the linearised chaotic coupled map lattice (ring) ``A = alpha ((1-2eps) I +
-eps (S + S'))``, ``alpha = 2 - a``, ``a = 3.9``, ``eps = 0.33`` (built here as a sparse matrix),
-split into blocks of 2 nodes with one broadcast actuator each (``B_i = [1, 1]'``),
-``Gamma_i = 0.1``, ``Sigma = 1e-3 I``, halo 1, ``init='random'`` (seed 0), ``tol = 1e-8``.
+Networks (the defaults of ``DistributedFPD`` throughout: ``fit()`` with no arguments):
 
-- ``distributed``: ``DistributedFPD(A, Sigma, subsystems).fit(...)`` (every round: the local
-  DAREs, batched when >= 50 share a window size, and the message exchange), the constructor
-  (windows, index arrays) included. The per-round global spectral radius of ``history_``
-  (dense, ``n <= HISTORY_RHO_MAX_N``) is switched off for the timing, but ``fit`` always
-  computes the final one (dense eigenvalues up to ``DENSE_EIG_MAX_N`` = 2000 nodes, ARPACK
-  above), so the distributed time includes that stability check; ``spectral_radius()``
-  returns it.
-- ``dlqr``: ``control.dlqr(A, B, inv(Sigma), inv(Gamma))`` with the same actuators (stacked
-  ``B_i``), dense, inverses precomputed: the centralised O(n³) design.
+- ``ring``: the linearised chaotic coupled map lattice ``fpd.cml_jacobian(n, 3.9, 0.33)``,
+  blocks of 2 nodes with one broadcast actuator ``[1, 1]'`` each, ``Gamma_i = 0.1``;
+- ``het-ring``: the same with ``a_j ~ U[3.6, 4]`` (seed 0), linearised at its own fixed point;
+- ``grid``: a periodic 2-D lattice of logistic maps (4 neighbours, ``eps = 0.4``, ``a = 3.9``),
+  blocks of 2 x 2 nodes with one actuator per node, ``Gamma_i = 1e-3 I``;
+- ``geometric``: a random geometric graph (mean degree 6, seed 0), ``scale-free``: a
+  Barabasi-Albert graph (``m = 2``, seed 0, hubs of degree ~ sqrt(n)), both with the same node
+  dynamics, split by ``fpd.partition(block_size=4)``, one actuator per node, ``Gamma = 1e-3``.
 
-Compared sizes run interleaved (distributed, dlqr, distributed, dlqr, ...); the table shows the
-median time of each and the median of the per-repeat ratios dlqr / distributed. The large
-sizes run the distributed design alone and report the rounds, the time per round and the
-spectral radius of the global loop (ARPACK, timed separately).
+``Sigma = 1e-3`` everywhere. Every case runs in a fresh process (``--case``), which reports its
+own peak resident memory. Columns: ``build`` (network, partition and
+``DistributedFPD.from_partition``), ``rounds``, ``fit`` (all rounds, the final stability
+certificate included), ``per round``, ``peak RSS``, ``rho`` (the spectral radius of the true
+global loop: dense eigenvalues up to 2000 nodes, else the rigorous upper bound of the
+certificate, marked ``<=``), ``KL`` (``dist.kl_rate()`` by the sparse series), ``KL time``,
+``D_dist / D_central`` (centralised design with the same actuators: dense up to 1500 nodes,
+the exact circulant design for the homogeneous ring at any size; ``-`` where neither exists)
+and ``rho_central``.
+
+A second table runs ``control.dlqr`` (the centralised design, dense, ``inv(Sigma)``,
+``inv(Gamma)`` precomputed) on the ring at n = 100-800 interleaved with the distributed design
+(median of the per-repeat ratios), the anchor of the scaling. A third prints
+``D_dist / D_central`` against ``external_weight`` and ``halo``.
 
 BLAS threads are pinned to 1 (``OPENBLAS_NUM_THREADS=1`` etc.) unless already set.
 """
@@ -34,90 +40,186 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
 import statistics  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import warnings  # noqa: E402
 
 import control  # noqa: E402
 import numpy as np  # noqa: E402
-import scipy.sparse  # noqa: E402
 
 import fpd_control as fpd  # noqa: E402
-from fpd_control import distributed  # noqa: E402
+from fpd_control import networks  # noqa: E402
 
-A_LOGISTIC, EPS, BLOCK, SIGMA, GAMMA = 3.9, 0.33, 2, 1e-3, 0.1
-COMPARED = (100, 200, 400, 800)
-ALONE = (10_000, 100_000)
-
-
-def ring_jacobian(n, a=A_LOGISTIC, eps=EPS):
-    """Sparse ``alpha ((1 - 2 eps) I + eps (S + S'))`` with ``S`` the cyclic shift."""
-    S = scipy.sparse.eye(n, k=1) + scipy.sparse.eye(n, k=1 - n)
-    return ((2.0 - a) * ((1 - 2 * eps) * scipy.sparse.eye(n) + eps * (S + S.T))).tocsr()
+SIGMA = 1e-3
+NETWORKS = ("ring", "het-ring", "grid", "geometric", "scale-free")
+SIZES = {"ring": (10**3, 10**4, 10**5, 10**6), "het-ring": (10**3, 10**4, 10**5, 10**6),
+         "grid": (10**3, 10**4, 10**5), "geometric": (10**3, 10**4, 10**5),
+         "scale-free": (10**3, 10**4, 10**5)}
+QUICK_SIZES = (400,)
 
 
-def subsystems(n):
-    return [fpd.Subsystem(own=[k, k + 1], B=np.ones((BLOCK, 1)), Gamma=GAMMA)
-            for k in range(0, n, BLOCK)]
+def build(net, n, external_weight=None, halo=1):
+    """``(DistributedFPD, description)`` of a benchmark network of about ``n`` nodes."""
+    kw = {} if external_weight is None else {"external_weight": external_weight}
+    if net in ("ring", "het-ring"):
+        a = 3.9 if net == "ring" else np.random.default_rng(0).uniform(3.6, 4.0, n)
+        A = fpd.cml_jacobian(n, a, 0.33, sparse=True)
+        return fpd.DistributedFPD.from_partition(A, SIGMA, np.arange(n) // 2, B="broadcast",
+                                                 Gamma=0.1, halo=halo, **kw)
+    if net == "grid":
+        side = int(round(np.sqrt(n) / 2)) * 2
+        A = networks.coupled_map_network(networks.grid_graph(side, side), 3.9, 0.4)
+        idx = np.arange(side * side).reshape(side, side)
+        labels = (((idx // side) // 2) * (side // 2) + (idx % side) // 2).ravel()
+        return fpd.DistributedFPD.from_partition(A, SIGMA, labels, B="node", Gamma=1e-3,
+                                                 halo=halo, **kw)
+    adj = (networks.random_geometric_graph(n, 6, rng=0) if net == "geometric"
+           else networks.scale_free_graph(n, 2, rng=0))
+    A = networks.coupled_map_network(adj, 3.9, 0.4)
+    return fpd.DistributedFPD.from_partition(A, SIGMA, fpd.partition(adj, block_size=4),
+                                             B="node", Gamma=1e-3, halo=halo, **kw)
 
 
-def time_distributed(A, subs):
-    start = time.perf_counter()
-    dist = fpd.DistributedFPD(A, SIGMA, subs).fit(init="random", rng=0)
-    return time.perf_counter() - start, dist
+def run_case(net, n):
+    """One row, measured in this process (run in a fresh one by the table)."""
+    t0 = time.perf_counter()
+    d = build(net, n)
+    t_build = time.perf_counter() - t0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", fpd.FPDWarning)
+        t0 = time.perf_counter()
+        d.fit()
+        t_fit = time.perf_counter() - t0
+    cert = d.certificate_
+    row = dict(net=net, n=d.n, subsystems=len(d.subsystems), build=t_build, rounds=d.n_iter_,
+               fit=t_fit, per_round=float(np.median(d.history_["time"])),
+               converged=d.converged_, stable=d.stable_,
+               rho=cert.radius if np.isfinite(cert.radius) else cert.upper,
+               rho_is_bound=not np.isfinite(cert.radius),
+               warnings=sorted({w.category.__name__ for w in caught}))
+    t0 = time.perf_counter()
+    row["kl"] = d.kl_rate()
+    row["kl_time"] = time.perf_counter() - t0
+    row["ratio"] = row["rho_central"] = None
+    try:
+        t0 = time.perf_counter()
+        central = d.centralised_design()
+        row["central_time"] = time.perf_counter() - t0
+        row["ratio"] = row["kl"] / central.kl_rate
+        E = central.E
+        row["rho_central"] = float(np.max(np.abs(E)))
+    except fpd.FPDError as exc:
+        row["central_note"] = type(exc).__name__
+    row["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    return row
 
 
-def time_dlqr(A_dense, B, Q, R):
-    start = time.perf_counter()
-    _, _, E = control.dlqr(A_dense, B, Q, R)
-    return time.perf_counter() - start, float(np.max(np.abs(E)))
+def table(rows):
+    head = (f"{'network':>10} {'n':>8} {'build [s]':>9} {'rounds':>6} {'fit [s]':>8} "
+            f"{'per round':>9} {'RSS [GB]':>8} {'rho':>9} {'KL':>11} {'KL [s]':>7} "
+            f"{'Dd/Dc':>8} {'rho_c':>6}  notes")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"{r['net']:>10} {r['n']:>8}  {r['error']}")
+            continue
+        rho = ("<=" if r["rho_is_bound"] else "  ") + f"{r['rho']:.4f}"
+        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.5f}"
+        rho_c = "-" if r["rho_central"] is None else f"{r['rho_central']:.3f}"
+        notes = [] if r["converged"] else ["not converged"]
+        notes += [] if r["stable"] else ["NOT STABLE"]
+        notes += r["warnings"]
+        lines.append(f"{r['net']:>10} {r['n']:>8} {r['build']:9.2f} {r['rounds']:>6} "
+                     f"{r['fit']:8.2f} {r['per_round']:9.3f} {r['peak_rss_gb']:8.2f} {rho:>9} "
+                     f"{r['kl']:11.5g} {r['kl_time']:7.2f} {ratio:>8} {rho_c:>6}  "
+                     f"{', '.join(notes)}")
+    return "\n".join(lines)
 
 
-def compared(sizes, repeats):
-    print(f"{'n':>6} {'subsys':>6} {'rounds':>6} {'distributed [s]':>15} {'dlqr [s]':>10} "
-          f"{'dlqr/distributed':>16} {'rho_dist':>8} {'rho_dlqr':>8}")
+def scale_table(sizes_of, nets):
+    rows = []
+    for net in nets:
+        for n in sizes_of(net):
+            cmd = [sys.executable, __file__, "--case", net, "--n", str(n)]
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
+            if proc.returncode:
+                rows.append(dict(net=net, n=n, error=proc.stderr.strip().splitlines()[-1]))
+            else:
+                rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+            print(table(rows[-1:]).splitlines()[-1], flush=True)
+    return rows
+
+
+def anchor(sizes, repeats):
+    """control.dlqr (centralised) against the distributed design on the ring, interleaved."""
+    print(f"\n{'n':>6} {'dist [s]':>9} {'dlqr [s]':>9} {'dlqr/dist':>10} {'rho_dist':>8} "
+          f"{'rho_dlqr':>8}")
     for n in sizes:
-        A, subs = ring_jacobian(n), subsystems(n)
+        A = fpd.cml_jacobian(n, 3.9, 0.33, sparse=True)
         A_dense = A.toarray()
-        B = np.zeros((n, n // BLOCK))
-        B[np.arange(n), np.arange(n) // BLOCK] = 1.0          # the stacked B_i
-        Q, R = np.eye(n) / SIGMA, np.eye(n // BLOCK) / GAMMA
+        Bg = np.zeros((n, n // 2))
+        Bg[np.arange(n), np.arange(n) // 2] = 1.0
+        Q, R = np.eye(n) / SIGMA, np.eye(n // 2) / 0.1
         t_d, t_c, ratios = [], [], []
-        reps = repeats if n < 800 else max(1, repeats - 1)
-        for _ in range(reps):                                 # interleaved A B A B ...
-            td, dist = time_distributed(A, subs)
-            tc, rho_c = time_dlqr(A_dense, B, Q, R)
-            t_d.append(td)
-            t_c.append(tc)
-            ratios.append(tc / td)
-        print(f"{n:6d} {len(subs):6d} {dist.n_iter_:6d} {statistics.median(t_d):15.4f} "
-              f"{statistics.median(t_c):10.4f} {statistics.median(ratios):16.1f} "
-              f"{dist.spectral_radius():8.4f} {rho_c:8.4f}", flush=True)
+        for _ in range(repeats):
+            start = time.perf_counter()
+            d = fpd.DistributedFPD.from_partition(A, SIGMA, np.arange(n) // 2, Gamma=0.1).fit()
+            t_d.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            _, _, E = control.dlqr(A_dense, Bg, Q, R)
+            t_c.append(time.perf_counter() - start)
+            ratios.append(t_c[-1] / t_d[-1])
+        print(f"{n:6d} {statistics.median(t_d):9.4f} {statistics.median(t_c):9.4f} "
+              f"{statistics.median(ratios):10.1f} {d.spectral_radius():8.4f} "
+              f"{np.max(np.abs(E)):8.4f}", flush=True)
 
 
-def alone(sizes):
-    print(f"\n{'n':>7} {'subsys':>6} {'rounds':>6} {'converged':>9} {'fit [s]':>8} "
-          f"{'per round [s]':>13} {'rho (ARPACK, in fit)':>20}")
-    for n in sizes:
-        A, subs = ring_jacobian(n), subsystems(n)
-        td, dist = time_distributed(A, subs)
-        rho = dist.spectral_radius()
-        print(f"{n:7d} {len(subs):6d} {dist.n_iter_:6d} {str(dist.converged_):>9} {td:8.2f} "
-              f"{np.median(dist.history_['time']):13.3f} {rho:20.4f}",
+def weights_table(quick):
+    """D_dist / D_central against external_weight and halo (the cooperative ideal)."""
+    ws = (0.0, 0.25, 0.5, 1.0)
+    print(f"\n{'network':>10} {'n':>5} {'halo':>4} " + " ".join(f"{'w=' + str(w):>16}"
+                                                         for w in ws))
+    cases = [("ring", 30, h) for h in (1, 2, 3)]
+    if not quick:
+        cases += [("het-ring", 400, 1)]
+        cases += [("grid", 400, 1), ("geometric", 500, 1), ("scale-free", 500, 1)]
+    for net, n, halo in cases:
+        cells = []
+        for w in ws:
+            d = build(net, n, external_weight=w, halo=halo)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", fpd.FPDWarning)
+                d.fit()
+            ratio = d.kl_rate() / d.centralised_design().kl_rate if d.stable_ else np.inf
+            cells.append(f"{ratio:.5f} ({d.n_iter_:2d} it)")
+        print(f"{net:>10} {d.n:>5} {halo:>4} " + " ".join(f"{c:>16}" for c in cells),
               flush=True)
 
 
 def main(argv=None):
-    distributed.HISTORY_RHO_MAX_N = 0          # time the design, not the diagnostics
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small smoke run")
-    parser.add_argument("--repeats", type=int, default=3, help="repeats per size (default 3)")
+    parser.add_argument("--case", choices=NETWORKS, help=argparse.SUPPRESS)
+    parser.add_argument("--n", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
+    parser.add_argument("--repeats", type=int, default=3, help="anchor repeats (default 3)")
     args = parser.parse_args(argv)
-    print(f"ring a={A_LOGISTIC}, eps={EPS}, blocks of {BLOCK} with one broadcast actuator, "
-          f"Sigma={SIGMA} I, Gamma_i={GAMMA}, halo 1, init='random'")
-    print(f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}\n")
-    compared((100, 200) if args.quick else COMPARED, 1 if args.quick else args.repeats)
-    alone((10_000,) if args.quick else ALONE)
+    if args.case:
+        print(json.dumps(run_case(args.case, args.n)))
+        return 0
+    print(f"DistributedFPD defaults (fit() without arguments), Sigma = {SIGMA}; "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, control "
+          f"{control.__version__}, numpy {np.__version__}; one process per row")
+    print(table([]))
+    scale_table((lambda net: QUICK_SIZES) if args.quick else (lambda net: SIZES[net]),
+                args.networks)
+    anchor((100, 200) if args.quick else (100, 200, 400, 800),
+           1 if args.quick else args.repeats)
+    weights_table(args.quick)
     return 0
 
 

@@ -19,7 +19,7 @@ from ._validation import (
     spd_inverse,
     symmetrize,
 )
-from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
+from .errors import FPDArgumentError, FPDDimensionError, FPDValueError, SizeLimitError
 from .riccati import is_schur_stable
 
 __all__ = ["kl_rate", "network_kl_rate", "stationary_covariance", "gaussian_kl_constant",
@@ -222,7 +222,8 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
 
     Notes
     -----
-    With ``W = B G B' + Σn = F F'`` (``F = [B chol(G), chol(Σn)]``, sparse) and
+    With ``W = B G B' + Σn = F F'`` (``F`` the Cholesky factor of ``W``'s correlated groups,
+    sparse, one column per node) and
     ``Qt = Σ⁻¹ + K' Γ⁻¹ K``,
 
     ``D = ½[ln|Σ| - ln|Σn| - n + tr(Γ⁻¹G) - m + ln|Γ| - ln|G|] + ½ tr(Qt Px)``,
@@ -267,8 +268,26 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     Gamma_inv = scipy.sparse.csr_matrix(Gamma.inverse())
     Qt = (Sigma_inv + K.T @ Gamma_inv @ K).tocsr()                      # Σ⁻¹ + K'Γ⁻¹K
     lam_Q = float(abs(Qt).sum(axis=1).max())                           # >= lambda_max(Qt)
-    F = scipy.sparse.hstack([B @ scipy.sparse.csr_matrix(G.factor()),
-                             scipy.sparse.csr_matrix(noise.factor())]).tocsc()
+    # W = B G B' + Σn = F F': one column per node (a grouped Cholesky factor of W)
+    W = (B @ scipy.sparse.csr_matrix(G.matrix()) @ B.T
+         + scipy.sparse.csr_matrix(noise.matrix())).tocsr()
+    try:
+        F = scipy.sparse.csr_matrix(NodeCovariance(W, "B controller_cov B' + noise_cov",
+                                                   n).factor())
+    except SizeLimitError:     # groups chained by shared actuators: one column per noise
+        F = scipy.sparse.hstack([B @ scipy.sparse.csr_matrix(G.factor()),
+                                 scipy.sparse.csr_matrix(noise.factor())]).tocsr()
+    # tr(Z' Qt Z) = tr(Z' Σ⁻¹ Z) + tr((KZ)' Γ⁻¹ (KZ)); with a diagonal Σ the first term is a
+    # weighted sum of squares of Z's entries
+    diag_inv = 1.0 / Sigma.diagonal if Sigma.kind == "diag" else None
+
+    def trace_Qt(Z):
+        KZ = K @ Z
+        t = float(KZ.multiply(Gamma_inv @ KZ).sum())
+        if diag_inv is not None:
+            rows = np.repeat(np.arange(n), np.diff(Z.indptr))
+            return t + float(np.dot(Z.data * Z.data, diag_inv[rows]))
+        return t + float(Z.multiply(Sigma_inv @ Z).sum())
     p, c = _power_norm_bound(Acl)
     rigorous = c < 1
     total, u_recent, t_recent = 0.0, [], []
@@ -276,9 +295,8 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     for j in range(max_terms):
         check_memory(16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
                      memory_limit)
-        QZ = Qt @ Z
-        t_j = float(Z.multiply(QZ).sum())                              # tr(Z_j' Qt Z_j)
-        u_j = float(Z.multiply(Z).sum())                               # ||Z_j||_F^2
+        t_j = trace_Qt(Z)                                              # tr(Z_j' Qt Z_j)
+        u_j = float(np.dot(Z.data, Z.data))                            # ||Z_j||_F^2
         total += t_j
         u_recent.append(u_j)
         t_recent.append(t_j)
@@ -293,7 +311,7 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                 break
         if not np.isfinite(total):
             break
-        Z = (Acl @ Z).tocsc()                                          # Z_{j+1} = Acl Z_j
+        Z = (Acl @ Z).tocsr()                                          # Z_{j+1} = Acl Z_j
         if Z.nnz:
             Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
             Z.eliminate_zeros()
