@@ -22,7 +22,7 @@ def main(argv=None):
     runs = parser.parse_args(argv).runs
     A = fpd.cml_jacobian(L, A_LOG, EPS)
     subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in range(0, L, 2)]
-    dist = fpd.DistributedFPD(A, NOISE, subs).fit(init="random", rng=0)
+    dist = fpd.DistributedFPD(A, NOISE, subs).fit()
     lat = fpd.coupled_map_lattice(L, A_LOG, EPS, noise_cov=NOISE, actuators=dist.input_matrix())
     x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (runs, L))
     sim = fpd.simulate_lattice(lat, dist, x0, 100, rng=1, n_runs=runs)

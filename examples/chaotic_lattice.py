@@ -34,8 +34,8 @@ T_ON, STEPS, RUNS = 40, 120, 40
 # -------------------------------------------
 
 A = fpd.cml_jacobian(L, A_LOG, EPS, sparse=True)
-subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), GAMMA) for k in range(0, L, 2)]
-dist = fpd.DistributedFPD(A, NOISE, subs).fit(init="random", rng=0)
+dist = fpd.DistributedFPD.from_partition(A, NOISE, np.arange(L) // 2, B="broadcast",
+                                         Gamma=GAMMA).fit()      # blocks of 2, the defaults
 print(f"DistributedFPD: {dist.n_iter_} rounds, converged {dist.converged_}, "
       f"spectral radius {dist.spectral_radius():.3f}")
 
