@@ -159,6 +159,10 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     return float(state + control_part)
 
 
+#: Columns of the noise factor iterated together by :func:`network_kl_rate`.
+_COLUMN_BLOCK = 2**16
+
+
 def _as_node_covariance(C, name, n):
     return C if isinstance(C, NodeCovariance) else NodeCovariance(C, name, n)
 
@@ -290,35 +294,42 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
         return t + float(Z.multiply(Sigma_inv @ Z).sum())
     p, c = _power_norm_bound(Acl)
     rigorous = c < 1
-    total, u_recent, t_recent = 0.0, [], []
-    Z = F
-    for j in range(max_terms):
-        check_memory(16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
-                     memory_limit)
-        t_j = trace_Qt(Z)                                              # tr(Z_j' Qt Z_j)
-        u_j = float(np.dot(Z.data, Z.data))                            # ||Z_j||_F^2
-        total += t_j
-        u_recent.append(u_j)
-        t_recent.append(t_j)
-        if rigorous and len(u_recent) >= p:
-            tail = lam_Q * c * c / (1 - c * c) * sum(u_recent[-p:])
-            if tail <= tol * total:
-                break
-        elif not rigorous and len(t_recent) >= 4:
-            r = [t_recent[-k] / t_recent[-k - 1] if t_recent[-k - 1] > 0 else 0.0
-                 for k in (1, 2, 3)]
-            if all(0 <= x < 1 for x in r) and t_j * max(r) / (1 - max(r)) <= tol * total:
-                break
-        if not np.isfinite(total):
-            break
-        Z = (Acl @ Z).tocsr()                                          # Z_{j+1} = Acl Z_j
-        if Z.nnz:
-            Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
-            Z.eliminate_zeros()
-    else:
+
+    def series(Z):
+        """``sum_j tr(Z_j' Qt Z_j)`` for one block of columns, to the relative ``tol``."""
+        total, u_recent, t_recent = 0.0, [], []
+        for j in range(max_terms):
+            check_memory(16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
+                         memory_limit)
+            t_j = trace_Qt(Z)                                          # tr(Z_j' Qt Z_j)
+            u_j = float(np.dot(Z.data, Z.data))                        # ||Z_j||_F^2
+            total += t_j
+            u_recent.append(u_j)
+            t_recent.append(t_j)
+            if rigorous and len(u_recent) >= p:
+                tail = lam_Q * c * c / (1 - c * c) * sum(u_recent[-p:])
+                if tail <= tol * total:
+                    return total
+            elif not rigorous and len(t_recent) >= 4:
+                r = [t_recent[-k] / t_recent[-k - 1] if t_recent[-k - 1] > 0 else 0.0
+                     for k in (1, 2, 3)]
+                if all(0 <= x < 1 for x in r) and t_j * max(r) / (1 - max(r)) <= tol * total:
+                    return total
+            if not np.isfinite(total):
+                return total
+            Z = (Acl @ Z).tocsr()                                      # Z_{j+1} = Acl Z_j
+            if Z.nnz:
+                Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
+                Z.eliminate_zeros()
         raise FPDValueError(f"the stationary covariance series did not converge within "
                             f"max_terms = {max_terms} terms: the loop is not (robustly) "
                             f"stable")
+
+    # the columns are independent: blocks of them bound the memory of the iterates
+    Fc = F.tocsc()
+    total = 0.0
+    for lo in range(0, Fc.shape[1], _COLUMN_BLOCK):
+        total += series(Fc[:, lo:lo + _COLUMN_BLOCK].tocsr())
     if not np.isfinite(total):
         raise FPDValueError("the stationary covariance overflows: the closed loop is too close "
                             "to instability or the noise too large")

@@ -284,11 +284,14 @@ def test_lattice_heterogeneous_with_capture_radius(tmp_path, capsys):
     assert "a ~ U(3.8, 3.95) per site" in captured.out
 
 
-def test_lattice_unstable_design_exits_1(tmp_path, capsys, monkeypatch):
-    summary = {"converged": False, "spectral_radius": 1.3}
-    monkeypatch.setattr(cli, "run_lattice", lambda *a, **k: summary)
-    assert main(["lattice", "--nodes", "12", "--block", "3", "--out", str(tmp_path)]) == 1
-    assert "did not give a stable global loop" in capsys.readouterr().err
+def test_lattice_unstable_design_exits_1(tmp_path, capsys):
+    """One symmetric actuator per block of 3 on a ring of 10 blocks: the local designs
+    converge, the global loop is not stable; the summary is printed and the exit code is 1."""
+    assert main(["lattice", "--nodes", "30", "--block", "3", "--steps", "30", "--no-progress",
+                 "--out", str(tmp_path)]) == 1
+    captured = capsys.readouterr()
+    assert "NOT CERTIFIED STABLE" in captured.out
+    assert "did not give a stable global loop" in captured.err
 
 
 # ---------------------------------------------------------------------------------------------
@@ -334,13 +337,13 @@ def test_bad_arguments_exit_2(argv, message, tmp_path, capsys):
     assert "error" in err and message in err and "Traceback" not in err
 
 
-def test_library_errors_are_reported_not_raised(monkeypatch, capsys):
-    def fail(**kwargs):
-        raise fpd.FPDValueError("Sigma must be positive definite")
-
-    monkeypatch.setattr(cli, "run_paper", fail)
-    assert main(["paper"]) == 2
-    assert capsys.readouterr().err == "fpd-control paper: error: Sigma must be positive definite\n"
+def test_library_errors_are_reported_not_raised(tmp_path, capsys):
+    """An error of the library (here a numerically singular ideal covariance) is a message
+    and exit code 2, not a traceback."""
+    assert main(["lattice", "--nodes", "30", "--noise", "1e-320", "--steps", "30",
+                 "--no-progress", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fpd-control lattice: error: Sigma ") and "Traceback" not in err
 
 
 def test_unwritable_output_exits_1(tmp_path, capsys):
