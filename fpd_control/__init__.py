@@ -4,7 +4,8 @@ Global FPD (:func:`dfpd`, :func:`fpd_design`), the randomised controller as a
 ``control.StateSpace`` (:class:`FPDController`), the KL rate it minimises
 (:func:`kl_rate`), output feedback through a Kalman filter (:func:`fpd_output_design`),
 Monte-Carlo simulation (:func:`simulate`), distributed FPD by message
-passing (:class:`DistributedFPD`) and coupled map lattices (:func:`coupled_map_lattice`).
+passing (:class:`DistributedFPD`), with local Kalman filters
+(:func:`distributed_output_design`), and coupled map lattices (:func:`coupled_map_lattice`).
 
 The conventional import is ``import fpd_control as fpd``.
 """
@@ -14,6 +15,7 @@ from .closed_loop import LatticeSimulation, simulate_lattice
 from .controller import FPDController, create_fpd_iosystem, fpd_controller
 from .design import FPDDesign, dfpd, fpd_design, ideal_from_lqr
 from .distributed import DistributedFPD
+from .distributed_output import DistributedOutputDesign, LocalFilter, distributed_output_design
 from .errors import (
     ConvergenceWarning,
     DesignError,
@@ -77,6 +79,9 @@ __all__ = [
     # distributed design
     "Subsystem",
     "DistributedFPD",
+    "distributed_output_design",
+    "DistributedOutputDesign",
+    "LocalFilter",
     "partition",
     "circulant_design",
     "CirculantDesign",
