@@ -1,6 +1,9 @@
 """Tests of fpd_control.distributed_output: local Kalman filters in the distributed design."""
 
 import dataclasses
+import pathlib
+import subprocess
+import sys
 import warnings
 
 import control
@@ -398,3 +401,24 @@ def test_errors_name_the_argument():
     res = call(dist, np.vstack([I6, np.zeros((1, 6))]), 1e-3, compare=True)
     assert all(6 not in S for S in res.sensors) and res.central.C.shape == (6, 6)
     assert isinstance(res.controller, control.StateSpace)
+
+
+# ---------------------------------------------------------------------------------------------
+# The comparison table of the closing note
+
+
+def test_the_comparison_table_script_runs_and_orders_the_designs():
+    root = pathlib.Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, str(root / "benchmarks" / "distributed_output_table.py"),
+                           "--quick"], capture_output=True, text=True, timeout=300, cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in proc.stdout.splitlines()
+            if line.startswith(("| ring", "| torus"))]
+    assert len(rows) == 5
+    for r in rows:
+        assert r[3] == r[6] == "True" and r[-1] == "-"             # stable, no warnings
+        fs_ratio, of_ratio = float(r[-3]), float(r[-2])
+        assert 1 <= fs_ratio < 1.05 and of_ratio >= 1
+        assert float(r[8]) > float(r[5])                  # measuring costs KL
+    by = {(r[0], r[1]): float(r[-2]) for r in rows}
+    assert by["torus 4x4", "node, own"] > by["torus 4x4", "node, window"]
