@@ -53,6 +53,7 @@ from .errors import (
     FPDDimensionError,
     FPDError,
     FPDValueError,
+    FPDWarning,
     NotStabilizableError,
     SizeLimitError,
     StabilityWarning,
@@ -534,6 +535,18 @@ class DistributedFPD:
         self._where = where
 
     @property
+    def Sigma(self):
+        """The ideal state covariance as given, validated: per-node variances (n,) for a
+        scalar, 1-D or diagonal ``Sigma``, else the (n, n) dense array or sparse matrix."""
+        C = self._Sigma
+        return C.diagonal if C.kind == "diag" else C.matrix()
+
+    def sigma_matrix(self):
+        """The ideal state covariance as a dense (n, n) array (O(n^2) memory)."""
+        check_memory(nbytes_of((self.n, self.n)), f"DistributedFPD.sigma_matrix() (n = {self.n})")
+        return self._Sigma.toarray()
+
+    @property
     def subsystems(self):
         """The local controllers, as a sequence of :class:`Subsystem` (built on request for a
         design made by :meth:`from_partition`)."""
@@ -826,7 +839,7 @@ class DistributedFPD:
         """Forget a previous fit, so that a failed re-fit leaves no stale results."""
         for name in ("gains_", "windows_", "controller_covs_", "local_models_", "n_iter_",
                      "converged_", "stable_", "certificate_", "history_", "_models", "_K_flat",
-                     "_G_flat"):
+                     "_G_flat", "_certificates"):
             self.__dict__.pop(name, None)
 
     def _jobs(self, models, P, rnd, solver):
@@ -924,12 +937,13 @@ class DistributedFPD:
         # the certificate: dense eigenvalues up to 2000 nodes, else the rigorous bound
         # (ARPACK's estimate only when the bound does not certify stability)
         Acl = self._closed_loop_matrix(K)
+        self._certificates = {}
         if self.n <= DENSE_MAX_N:
-            cert = _certificate(Acl, method="dense")
+            cert = self._certificates[("dense", ())] = _certificate(Acl, method="dense")
         else:
-            cert = _certificate(Acl, method="bound")
+            cert = self._certificates[("bound", ())] = _certificate(Acl, method="bound")
             if not cert.stable:
-                cert = _certificate(Acl, method="auto")
+                cert = self._certificates[("auto", ())] = _certificate(Acl, method="auto")
         self.certificate_ = cert
         self.stable_ = cert.stable
         rho = history["spectral_radius"]
@@ -1118,7 +1132,9 @@ class DistributedFPD:
         -------
         float or StabilityCertificate
             ``max |eig(A_cl)|`` (its estimate for ``'arpack'``, the bound for ``'bound'``);
-            below ``1 - 1e-8`` means the global randomised loop is Schur stable.
+            below ``1 - 1e-8`` means the global randomised loop is Schur stable. When ARPACK
+            finds no eigenvalue within its budget, the rigorous upper bound, with an
+            :class:`~fpd_control.FPDWarning` (never a silent NaN).
 
         Examples
         --------
@@ -1134,8 +1150,25 @@ class DistributedFPD:
         self._check_fitted()
         if not isinstance(certificate, (bool, np.bool_)):
             raise FPDArgumentError(f"certificate must be True or False, got {certificate!r}")
-        cert = _certificate(self._closed_loop_matrix(self._K_flat), method=method, **options)
-        return cert if certificate else cert.radius
+        if method == "auto" and not options and self.n <= DENSE_MAX_N:
+            method = "dense"                     # what 'auto' computes: the fit's certificate
+        key = (method, tuple(sorted(options.items())))
+        cert = self._certificates.get(key)
+        if cert is None:
+            cert = _certificate(self._closed_loop_matrix(self._K_flat), method=method,
+                                **options)
+            self._certificates[key] = cert
+        if certificate:
+            return cert
+        if method == "bound":
+            return cert.upper
+        if not np.isfinite(cert.radius) and np.isfinite(cert.upper):
+            warnings.warn(f"the spectral radius could not be estimated within the budget "
+                          f"({cert.note or cert.method}); returning its rigorous upper bound "
+                          f"{cert.upper:.6g} (certificate=True gives the details)",
+                          FPDWarning, stacklevel=2)
+            return cert.upper
+        return cert.radius
 
     def kl_rate(self, noise_cov=None, *, tol=1e-10, max_terms=10000, memory_limit=None):
         """Stationary KL rate of the global randomised loop against the global ideal.
@@ -1234,6 +1267,23 @@ class DistributedFPD:
                                                               self.n).toarray()
         return fpd_design(A, self._input_matrix_sparse().toarray(), Sigma=self._Sigma.toarray(),
                           Gamma=Gamma, noise_cov=noise, method=method)
+
+    def output_feedback(self, C, RN, **options):
+        """Output-feedback design on top of this fit: one Kalman filter per subsystem.
+
+        ``dist.output_feedback(C, RN, ...)`` is
+        :func:`fpd_control.distributed_output_design` ``(dist, C, RN, ...)``: each subsystem
+        estimates its window from the sensors ``y = C x + e`` it reads, and the certificate
+        is that of the true global loop with all the estimators.
+
+        Returns
+        -------
+        fpd_control.DistributedOutputDesign
+        """
+        self._check_fitted()
+        from .distributed_output import distributed_output_design
+
+        return distributed_output_design(self, C, RN, **options)
 
     def __repr__(self):
         fitted = (f", n_iter_={self.n_iter_}, converged_={self.converged_}, "

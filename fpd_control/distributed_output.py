@@ -674,7 +674,7 @@ def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
     C = as_matrix(C, "C", (None, n))
     p = C.shape[0]
     RN = as_matrix(RN, "RN", (p, p), spd=True)
-    Sigma = dist._Sigma.toarray()
+    Sigma = dist.sigma_matrix()
     QN = Sigma.copy() if QN is None else as_matrix(QN, "QN", (n, n), spd=True)
     A = dist.A.toarray() if scipy.sparse.issparse(dist.A) else np.asarray(dist.A, float)
     Bg = scipy.sparse.csr_matrix(dist.input_matrix())
