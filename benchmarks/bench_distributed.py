@@ -29,7 +29,9 @@ and ``rho_central``.
 A second table runs ``control.dlqr`` (the centralised design, dense, ``inv(Sigma)``,
 ``inv(Gamma)`` precomputed) on the ring at n = 100-800 interleaved with the distributed design
 (median of the per-repeat ratios), the anchor of the scaling. A third prints
-``D_dist / D_central`` against ``external_weight`` and ``halo``.
+``D_dist / D_central`` against ``external_weight`` and ``halo``, and a fourth the time of
+construction + fit for every accepted form of ``Sigma`` (scalar, per node, sparse diagonal,
+sparse block diagonal) at 10^5 nodes.
 
 BLAS threads are pinned to 1 (``OPENBLAS_NUM_THREADS=1`` etc.) unless already set.
 """
@@ -178,6 +180,30 @@ def anchor(sizes, repeats):
               f"{np.max(np.abs(E)):8.4f}", flush=True)
 
 
+def sigma_forms_table(n, repeats):
+    """Construction + fit of the heterogeneous ring with every accepted form of ``Sigma``,
+    interleaved; medians and the median ratio to the scalar form."""
+    import scipy.sparse
+
+    a = np.random.default_rng(0).uniform(3.6, 4.0, n)
+    A = fpd.cml_jacobian(n, a, 0.33, sparse=True)
+    block = scipy.sparse.block_diag([np.array([[1.0, 0.2], [0.2, 1.0]]) * SIGMA] * (n // 2))
+    forms = {"scalar": SIGMA, "per node (n,)": np.full(n, SIGMA),
+             "sparse diagonal": scipy.sparse.identity(n, format="csr") * SIGMA,
+             "sparse 2x2 blocks": block.tocsr()}
+    times = {k: [] for k in forms}
+    for _ in range(repeats):
+        for name, Sig in forms.items():
+            start = time.perf_counter()
+            fpd.DistributedFPD.from_partition(A, Sig, np.arange(n) // 2, Gamma=0.1).fit()
+            times[name].append(time.perf_counter() - start)
+    print(f"\nSigma forms, heterogeneous ring n = {n}: construction + fit, median of {repeats}")
+    print(f"{'Sigma':>18} {'time [s]':>9} {'/ scalar':>9}")
+    for name, t in times.items():
+        ratio = statistics.median(np.array(t) / np.array(times["scalar"]))
+        print(f"{name:>18} {statistics.median(t):9.3f} {ratio:9.3f}", flush=True)
+
+
 def weights_table(quick):
     """D_dist / D_central against external_weight and halo (the cooperative ideal)."""
     ws = (0.0, 0.25, 0.5, 1.0)
@@ -219,6 +245,7 @@ def main(argv=None):
                 args.networks)
     anchor((100, 200) if args.quick else (100, 200, 400, 800),
            1 if args.quick else args.repeats)
+    sigma_forms_table(10**4 if args.quick else 10**5, 1 if args.quick else args.repeats)
     weights_table(args.quick)
     return 0
 
