@@ -229,8 +229,10 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
 
     the rate of :func:`kl_rate`, and ``tr(Qt Px) = sum_j t_j`` with
     ``t_j = tr(Z_j' Qt Z_j)``, ``Z_j = Acl^j F`` (Smith's series of the stationary covariance
-    ``Px``), computed by sparse products ``Z_{j+1} = Acl Z_j``. Entries below ``1e-17`` of
-    the largest of an iterate are dropped (their effect is below ``1e-15`` relative).
+    ``Px``), computed by sparse products ``Z_{j+1} = Acl Z_j``. When a power bound
+    ``c < 1`` holds (below), entries below ``1e-17`` of the largest of an iterate are dropped
+    (their effect is below ``1e-15`` relative); otherwise none are, since a strongly non-normal
+    loop can amplify them by orders of magnitude in later terms.
     Guarantee: with ``u_j = ||Z_j||_F^2``, ``t_j <= ||Qt||_inf u_j`` and
     ``u_{j+p} <= c^2 u_j`` for ``c = sqrt(||Acl^p||_1 ||Acl^p||_inf) >= ||Acl^p||_2``; the
     series stops once the remaining terms are bounded by
@@ -294,7 +296,9 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
         if not np.isfinite(total):
             break
         Z = (Acl @ Z).tocsc()                                          # Z_{j+1} = Acl Z_j
-        if Z.nnz:
+        if rigorous and Z.nnz:
+            # drop what is below rounding; not without a power bound < 1: a strongly
+            # non-normal loop amplifies the dropped entries in later terms
             Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
             Z.eliminate_zeros()
     else:

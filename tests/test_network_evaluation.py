@@ -148,3 +148,46 @@ def test_circulant_structure_is_detected_only_where_it_holds():
         fpd.circulant_design(het, 2, np.ones((2, 1)), 1e-3, 0.1)
     with pytest.raises(fpd.FPDDimensionError, match="not a multiple of block = 3"):
         fpd.circulant_design(A, 3, np.ones((3, 1)), 1e-3, 0.1)
+
+
+# ---------------------------------------------------------------------------------------------
+# The series of network_kl_rate on small loops against the dense Lyapunov value
+
+
+def _small_loop(kind):
+    """``(Acl, B, G, Sigma, noise_cov)`` of a 30-node (100 for the shift) sparse loop."""
+    n = 100 if kind == "nilpotent shift" else 30
+    rng = np.random.default_rng(7)
+    B = (scipy.sparse.random(n, 3, density=0.3, random_state=1) + scipy.sparse.eye(n, 3)).tocsr()
+    G = np.diag([0.1, 0.2, 0.3])
+    Sigma, noise = np.linspace(1.0, 2.0, n), rng.uniform(0.5, 2.0, n)
+    if kind in ("slow", "tiny noise"):              # a contraction (p = 1) with rho = 0.98
+        Acl = scipy.sparse.diags(np.linspace(0.5, 0.98, n))
+        if kind == "tiny noise":                    # noise far below the ideal spread
+            G, noise = 1e-8 * G, 1e-8 * noise
+    elif kind == "non-normal":                      # ||Acl^p|| > 1 for every p <= 64
+        Acl = scipy.sparse.diags([0.8 * np.ones(n), np.ones(n - 1)], [0, 1])
+    elif kind == "nilpotent shift":                 # Acl^n = 0, but ||Acl^64|| = 1
+        Acl = scipy.sparse.diags([np.ones(n - 1)], [1])
+    else:                                           # dead-beat: Acl = 0
+        Acl = scipy.sparse.csr_matrix((n, n))
+    return Acl.tocsr(), B, G, Sigma, noise
+
+
+@pytest.mark.parametrize("kind", ["slow", "tiny noise", "non-normal", "nilpotent shift",
+                                  "dead-beat"])
+def test_series_equals_the_dense_lyapunov_value_on_hard_small_loops(kind):
+    """network_kl_rate meets its relative accuracy on loops that stress the series: a slow
+    contraction (rho = 0.98, the rigorous tail bound), the same with noise 1e-8 times the
+    ideal spread (the accuracy is relative), a strongly non-normal chain whose power bounds
+    all exceed 1 (the ratio estimate; a transient growth of 1e20 amplifies what a truncation
+    drops), a nilpotent shift (terms that become exactly 0) and a dead-beat loop (one term)."""
+    Acl, B, G, Sigma, noise = _small_loop(kind)
+    n, m = B.shape
+    kw = dict(Sigma=Sigma, Gamma=0.5, noise_cov=noise)
+    if kind == "dead-beat":
+        kw["max_terms"] = 1                         # the only nonzero term is the first
+    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((m, n)), G, **kw)
+    ref = fpd.kl_rate(Acl.toarray(), B.toarray(), np.zeros((m, n)), G, Sigma=np.diag(Sigma),
+                      Gamma=0.5 * np.eye(m), noise_cov=np.diag(noise))
+    assert got == pytest.approx(ref, rel=1e-9)
