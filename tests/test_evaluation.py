@@ -1,5 +1,7 @@
 """Tests of fpd.kl_rate: closed form vs general formula, optimality, Monte Carlo, errors."""
 
+import warnings
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -250,6 +252,7 @@ def _kl_args():
     ("Sigma", -np.eye(3), fpd.FPDValueError, r"Sigma must be positive definite"),
     ("Gamma", [[1.0, np.inf], [np.inf, 1.0]], fpd.FPDValueError, r"Gamma must be finite"),
     ("Gamma", [[1.0, 2.0], [0.0, 1.0]], fpd.FPDValueError, r"Gamma must be symmetric"),
+    ("Gamma", np.eye(3), fpd.FPDDimensionError, r"Gamma must be \(2, 2\), got \(3, 3\)"),
     ("noise_cov", np.diag([1.0, 1.0, -1.0]), fpd.FPDValueError,
      r"noise_cov must be positive definite"),
     ("noise_cov", np.eye(2), fpd.FPDDimensionError, r"noise_cov must be \(3, 3\)"),
@@ -264,3 +267,21 @@ def test_kl_rate_bad_inputs(arg, value, exc, match):
     A, B, K, G = kw.pop("A"), kw.pop("B"), kw.pop("K"), kw.pop("controller_cov")
     with pytest.raises(exc, match=match):
         fpd.kl_rate(A, B, K, G, **kw)
+
+
+def test_overflow_is_a_project_error_without_numpy_warnings():
+    """An overflowing closed loop A - BK (here inf - inf), an overflowing noise B G B' + Σn
+    (with a finite A - BK) and an overflowing stationary covariance are each reported as
+    FPDValueError saying what overflowed, with no numpy RuntimeWarning on the way."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.FPDValueError, match=r"A - B K or B controller_cov B' \+ "
+                           r"noise_cov overflows: A, B, K or controller_cov is too large"):
+            fpd.kl_rate([[0.5]], [[2.0, 2.0]], [[1e308], [-1e308]], np.eye(2), Sigma=1.0,
+                        Gamma=np.eye(2))
+        with pytest.raises(fpd.FPDValueError, match=r"B controller_cov B' \+ noise_cov"):
+            fpd.kl_rate([[0.5]], [[1e200]], [[0.0]], 1.0, Sigma=1.0, Gamma=1.0)
+        with pytest.raises(fpd.FPDValueError, match=r"the stationary state covariance "
+                           r"overflows: the closed loop A - B K is too close to instability"):
+            fpd.kl_rate([[0.999]], [[1.0]], [[0.0]], 1.0, Sigma=1.0, Gamma=1.0,
+                        noise_cov=1e307)

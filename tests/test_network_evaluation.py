@@ -191,3 +191,93 @@ def test_series_equals_the_dense_lyapunov_value_on_hard_small_loops(kind):
     ref = fpd.kl_rate(Acl.toarray(), B.toarray(), np.zeros((m, n)), G, Sigma=np.diag(Sigma),
                       Gamma=0.5 * np.eye(m), noise_cov=np.diag(noise))
     assert got == pytest.approx(ref, rel=1e-9)
+
+
+def test_power_norm_bound_is_the_best_bound_over_powers_of_two():
+    """_power_norm_bound returns the power p in 1, 2, 4, ..., 64 minimising c^(1/p) with
+    c = sqrt(||Acl^p||_1 ||Acl^p||_inf), an upper bound of ||Acl^p||_2 (computed densely
+    here): p = 1 for a contraction, a higher power for a non-normal loop that contracts only
+    after a transient, and c = 0 once a power of a nilpotent loop vanishes."""
+    from fpd_control.evaluation import _power_norm_bound
+
+    n = 12
+    loops = {"contraction": scipy.sparse.diags(np.linspace(0.1, 0.9, n)),
+             "transient": scipy.sparse.diags([0.3 * np.ones(n), 1.0 * np.ones(n - 1)], [0, 1]),
+             "rectangular": scipy.sparse.random(n, n, density=0.3, random_state=0) * 0.4,
+             "nilpotent": scipy.sparse.diags([np.ones(n - 1)], [1])}
+    for name, A in loops.items():
+        p, c = _power_norm_bound(A.tocsr())
+        Ad = A.toarray()
+        best = (np.inf, 0)
+        for k in (1, 2, 4, 8, 16, 32, 64):
+            Ak = np.linalg.matrix_power(Ad, k)
+            ck = np.sqrt(np.abs(Ak).sum(axis=0).max() * np.abs(Ak).sum(axis=1).max())
+            if ck == 0:
+                best = (0.0, k)
+                break
+            best = min(best, (ck ** (1 / k), k))
+        assert (c ** (1 / p), p) == pytest.approx(best, rel=1e-12), name
+        assert np.linalg.norm(np.linalg.matrix_power(Ad, p), 2) <= c * (1 + 1e-12)
+    assert _power_norm_bound(loops["transient"].tocsr())[0] > 1
+    assert _power_norm_bound(loops["nilpotent"].tocsr()) == (16, 0.0)      # A^16 = 0 (n = 12)
+    assert _power_norm_bound(loops["transient"].tocsr(), fill_budget=1)[0] == 1   # no squaring
+
+
+def _sparse_loop_args(n=6, m=2):
+    A = scipy.sparse.csr_matrix(0.5 * np.eye(n) + 0.2 * np.eye(n, k=1))
+    B = scipy.sparse.csr_matrix(np.eye(n, m) + 0.3)
+    K = scipy.sparse.csr_matrix(0.1 * np.ones((m, n)))
+    return A, B, K
+
+
+def test_sparse_kl_rate_matches_dense_with_any_noise_and_zero_offsets():
+    """fpd.kl_rate of sparse arguments equals the dense value, also with another plant noise
+    covariance, and accepts offsets and ideal means that are exactly zero."""
+    A, B, K = _sparse_loop_args()
+    G, noise = np.diag([0.2, 0.3]), np.linspace(0.5, 1.5, 6)
+    kw = dict(Sigma=np.linspace(1.0, 2.0, 6), Gamma=np.diag([0.5, 0.7]))
+    dense_kw = dict(Sigma=np.diag(kw["Sigma"]), Gamma=kw["Gamma"])
+    for noise_cov in (None, noise):
+        got = fpd.kl_rate(A, B, K, G, noise_cov=noise_cov, k0=np.zeros(2),
+                          ideal_state=np.zeros(6), ideal_input=None, **kw)
+        ref = fpd.kl_rate(A.toarray(), B.toarray(), K.toarray(), G, **dense_kw,
+                          noise_cov=None if noise_cov is None else np.diag(noise_cov))
+        assert got == pytest.approx(ref, rel=1e-9)
+
+
+@pytest.mark.parametrize(("change", "exc", "match"), [
+    (dict(A=scipy.sparse.csr_matrix(np.ones((6, 5)))), fpd.FPDDimensionError,
+     r"A must be square, got \(6, 5\)"),
+    (dict(B=scipy.sparse.csr_matrix(np.ones((5, 2)))), fpd.FPDDimensionError,
+     r"B must be \(6, \?\), got \(5, 2\)"),
+    (dict(K=scipy.sparse.csr_matrix(np.ones((3, 6)))), fpd.FPDDimensionError,
+     r"K must be \(2, 6\), got \(3, 6\)"),
+    (dict(k0=np.ones(2)), fpd.FPDArgumentError, r"kl_rate of a sparse closed loop is for "
+     r"regulation: k0, ideal_state and ideal_input must be None or zero"),
+    (dict(K=scipy.sparse.csr_matrix(np.full((2, 6), 1.5e308))), fpd.FPDValueError,
+     r"A - B K overflows: A, B or K is too large"),
+])
+def test_sparse_kl_rate_validation(change, exc, match):
+    """The sparse route of fpd.kl_rate validates its arguments with messages naming them."""
+    A, B, K = _sparse_loop_args()
+    args = dict(A=A, B=B, K=K)
+    args.update({k: v for k, v in change.items() if k in args})
+    with pytest.raises(exc, match=match):
+        fpd.kl_rate(args["A"], args["B"], args["K"], np.eye(2), Sigma=1.0, Gamma=np.eye(2),
+                    k0=change.get("k0"))
+
+
+@pytest.mark.parametrize(("change", "match"), [
+    (dict(Sigma=np.ones(5)), r"Sigma must be \(6,\) per-node variances or \(6, 6\)"),
+    (dict(noise_cov=np.ones(4)), r"noise_cov must be \(6,\) per-node variances or \(6, 6\)"),
+    (dict(Gamma=np.ones(3)), r"Gamma must be \(2,\) per-node variances or \(2, 2\)"),
+    (dict(controller_cov=np.ones(3)), r"controller_cov must be \(2,\) per-node variances"),
+    (dict(max_terms=0), r"max_terms must be >= 1, got 0"),
+])
+def test_network_kl_rate_names_the_bad_argument(change, match):
+    A, B, K = _sparse_loop_args()
+    kw = dict(Sigma=1.0, Gamma=1.0, controller_cov=1.0)
+    kw.update(change)
+    G = kw.pop("controller_cov")
+    with pytest.raises((fpd.FPDDimensionError, fpd.FPDValueError), match=match):
+        network_kl_rate((A - B @ K).tocsr(), B, K, G, **kw)
