@@ -1170,7 +1170,8 @@ class DistributedFPD:
             return cert.upper
         return cert.radius
 
-    def kl_rate(self, noise_cov=None, *, tol=1e-10, max_terms=10000, memory_limit=None):
+    def kl_rate(self, noise_cov=None, *, tol=1e-10, max_terms=10000, memory_limit=None,
+                time_limit=300.0):
         """Stationary KL rate of the global randomised loop against the global ideal.
 
         The controller is ``u = -K x + eps`` with ``eps ~ N(0, blockdiag(Gamma*_i))``
@@ -1188,7 +1189,13 @@ class DistributedFPD:
         max_terms : int
             Most terms of the series.
         memory_limit : int, optional
-            Budget in bytes of the sparse series (default 4 GiB).
+            Budget in bytes of the series (default 4 GiB).
+        time_limit : float or None, default 300
+            Seconds the series may take; a series estimated to take longer is refused at once
+            with a :class:`~fpd_control.SizeLimitError` giving the estimate. Local networks
+            (rings, lattices, geometric graphs) take seconds at 10**5 nodes; on small-world
+            and scale-free graphs the stationary covariance is dense and the time grows as
+            ``n^2`` (about a minute at 10**4 nodes).
 
         Returns
         -------
@@ -1216,7 +1223,7 @@ class DistributedFPD:
             self._closed_loop_matrix(self._K_flat), self._input_matrix_sparse(),
             self._global_gain(self._K_flat), self._block_diag(self._G_flat),
             Sigma=self._Sigma, Gamma=self._block_diag(t.Gamma_flat), noise_cov=noise,
-            tol=tol, max_terms=max_terms, memory_limit=memory_limit)
+            tol=tol, max_terms=max_terms, memory_limit=memory_limit, time_limit=time_limit)
 
     def centralised_design(self, *, noise_cov=None, method=None, max_n=_CENTRAL_MAX_N):
         """The centralised FPD design with the same actuators, for comparison.

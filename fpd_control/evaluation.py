@@ -5,14 +5,18 @@ sparse ones, through :func:`network_kl_rate`, which never forms an n x n array: 
 10**5-10**6 nodes.
 """
 
+import time
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse
 
 from ._covariance import NodeCovariance
 from ._validation import (
+    DEFAULT_MEMORY_LIMIT,
     as_int,
     as_matrix,
+    as_positive,
     as_sparse_matrix,
     as_vector,
     check_memory,
@@ -76,7 +80,7 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     Notes
     -----
     With ``Px = (A-BK) Px (A-BK)' + B G B' + Σn`` the stationary covariance and ``μx``,
-    ``μu`` the stationary means (``shared/design/math.md`` §3),
+    ``μu`` the stationary means (derived on the documentation's mathematics page),
 
     ``D = ½[tr(Σ⁻¹Σn) - n + ln|Σ| - ln|Σn|] + ½ tr(Σ⁻¹(Px - Σn)) + ½ (μx-x_r)'Σ⁻¹(μx-x_r)
     + ½[tr(Γ⁻¹G) - m + ln|Γ| - ln|G| + tr(Γ⁻¹ K Px K') + (μu-u_r)'Γ⁻¹(μu-u_r)]``.
@@ -161,6 +165,8 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
 
 #: Columns of the noise factor iterated together by :func:`network_kl_rate`.
 _COLUMN_BLOCK = 2**16
+#: Fraction of stored entries above which a block of iterates continues as a dense array.
+_DENSE_FILL = 0.25
 
 
 def _as_node_covariance(C, name, n):
@@ -187,7 +193,7 @@ def _power_norm_bound(Acl, fill_budget=2e7, max_power=64):
 
 
 def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, tol=1e-10,
-                    max_terms=10000, memory_limit=None):
+                    max_terms=10000, memory_limit=None, time_limit=300.0):
     """Stationary KL rate of a sparse stable closed loop, without dense n x n arrays.
 
     The loop is ``x' = Acl x + B eps + eta`` with the controller ``u = -K x + eps``,
@@ -211,7 +217,10 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     max_terms : int
         Most terms of the series.
     memory_limit : int, optional
-        Budget in bytes for the sparse iterates (default 4 GiB).
+        Budget in bytes for the iterates (default 4 GiB).
+    time_limit : float or None, default 300
+        Seconds the series may take. Checked from the first terms on: a series whose
+        estimated time exceeds it is refused at once, with the estimate (``None``: no limit).
 
     Returns
     -------
@@ -222,7 +231,8 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     FPDValueError
         The series does not converge within ``max_terms`` (the loop is not stable).
     SizeLimitError
-        The iterates would exceed ``memory_limit``.
+        The iterates would exceed ``memory_limit``, or the series ``time_limit`` (the message
+        gives the estimate).
 
     Notes
     -----
@@ -246,6 +256,14 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     fill budget has ``c < 1`` (a strongly non-normal loop), it stops when the terms' ratio
     extrapolates the remainder below ``tol`` over three consecutive terms (an estimate).
 
+    Cost: on a loop whose coupling is local (rings, lattices, geometric graphs) the iterates
+    stay sparse and the cost is about ``n`` times the number of terms times the nodes within
+    reach of a column, seconds at ``10**5`` nodes. On a small-world or scale-free graph the
+    iterates fill in within a few terms (the covariance is dense to the accuracy asked for);
+    a block of columns that is a quarter full continues as a dense array, in sub-blocks that
+    fit the memory budget, and the cost becomes ``O(n^2)`` per term: seconds to a minute at
+    ``10**4`` nodes, hours at ``10**5``, which ``time_limit`` refuses up front.
+
     Examples
     --------
     >>> import numpy as np, scipy.sparse
@@ -266,6 +284,8 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     m = B.shape[1]
     tol = float(tol)
     max_terms = as_int(max_terms, "max_terms", minimum=1)
+    if time_limit is not None:
+        time_limit = as_positive(time_limit, "time_limit")
     Sigma = _as_node_covariance(Sigma, "Sigma", n)
     noise = Sigma if noise_cov is None else _as_node_covariance(noise_cov, "noise_cov", n)
     Gamma = _as_node_covariance(Gamma, "Gamma", m)
@@ -297,14 +317,62 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     p, c = _power_norm_bound(Acl)
     rigorous = c < 1
 
-    def series(Z):
-        """``sum_j tr(Z_j' Qt Z_j)`` for one block of columns, to the relative ``tol``."""
+    def trace_dense(Z):
+        KZ = K @ Z
+        t = float(np.sum(KZ * (Gamma_inv @ KZ)))
+        if diag_inv is not None:
+            return t + float(np.dot(diag_inv, np.einsum("ij,ij->i", Z, Z)))
+        return t + float(np.sum(Z * (Sigma_inv @ Z)))
+
+    start = time.perf_counter()
+    n_cols = F.shape[1]
+
+    def check_time(j, done, width):
+        """Refuse a series whose time, extrapolated from the columns done, exceeds the limit."""
+        if time_limit is None:
+            return
+        elapsed = time.perf_counter() - start
+        if elapsed < min(1.0, time_limit / 10):         # too early to extrapolate
+            return
+        # the columns done so far took `elapsed`; terms still to come are at most as many
+        estimate = elapsed * n_cols / max(done + width / 2, 1)
+        if estimate > time_limit or elapsed > time_limit:
+            raise SizeLimitError(
+                f"network_kl_rate would take about {estimate:.0f} s (term {j}, {done + width} "
+                f"of {n_cols} noise columns in {elapsed:.0f} s), more than time_limit = "
+                f"{time_limit:g} s: the iterates Acl^j F have filled in (a small-world or "
+                f"scale-free graph, whose stationary covariance is dense); raise time_limit or "
+                f"use the dense kl_rate for n up to a few thousand")
+
+    def series(Z, done, j0=0):
+        """``sum_{j >= j0} tr(Z_j' Qt Z_j)`` for one block of columns (``Z = Z_j0``), to the
+        relative ``tol``; ``done`` columns of ``F`` are finished before this block."""
         total, u_recent, t_recent = 0.0, [], []
-        for j in range(max_terms):
-            check_memory(16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
-                         memory_limit)
-            t_j = trace_Qt(Z)                                          # tr(Z_j' Qt Z_j)
-            u_j = float(np.dot(Z.data, Z.data))                        # ||Z_j||_F^2
+        width = Z.shape[1]
+        for j in range(j0, max_terms):
+            dense = isinstance(Z, np.ndarray)
+            if not dense and Z.nnz > _DENSE_FILL * Z.shape[0] * width:
+                # filled in: a dense block is cheaper; split it to fit the memory budget
+                # (Z, Acl Z, K Z and a product in flight: 4 arrays of n x width doubles)
+                limit = DEFAULT_MEMORY_LIMIT if memory_limit is None else memory_limit
+                sub = max(1, int(limit // (4 * 8 * n)))
+                if sub < width:
+                    Zc = Z.tocsc()
+                    # each sub-block's tail is bounded against its own terms from j on, which
+                    # only makes the stopping test stricter
+                    return total + sum(series(Zc[:, lo:lo + sub].toarray(), done + lo, j)
+                                       for lo in range(0, width, sub))
+                Z, dense = Z.toarray(), True
+            if dense:
+                check_memory(32 * Z.size, f"network_kl_rate (dense block of {width} columns)",
+                             memory_limit)
+                t_j = trace_dense(Z)                                   # tr(Z_j' Qt Z_j)
+                u_j = float(np.vdot(Z, Z))                             # ||Z_j||_F^2
+            else:
+                check_memory(16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored "
+                             f"entries)", memory_limit)
+                t_j = trace_Qt(Z)
+                u_j = float(np.dot(Z.data, Z.data))
             total += t_j
             u_recent.append(u_j)
             t_recent.append(t_j)
@@ -319,12 +387,15 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                     return total
             if not np.isfinite(total):
                 return total
-            Z = (Acl @ Z).tocsr()                                      # Z_{j+1} = Acl Z_j
-            if rigorous and Z.nnz:
-                # drop what is below rounding; not without a power bound < 1: a strongly
-                # non-normal loop amplifies the dropped entries in later terms
-                Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
-                Z.eliminate_zeros()
+            check_time(j, done, width)
+            Z = Acl @ Z                                                # Z_{j+1} = Acl Z_j
+            if not dense:
+                Z = Z.tocsr()
+                if rigorous and Z.nnz:
+                    # drop what is below rounding; not without a power bound < 1: a strongly
+                    # non-normal loop amplifies the dropped entries in later terms
+                    Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
+                    Z.eliminate_zeros()
         raise FPDValueError(f"the stationary covariance series did not converge within "
                             f"max_terms = {max_terms} terms: the loop is not (robustly) "
                             f"stable")
@@ -333,7 +404,7 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     Fc = F.tocsc()
     total = 0.0
     for lo in range(0, Fc.shape[1], _COLUMN_BLOCK):
-        total += series(Fc[:, lo:lo + _COLUMN_BLOCK].tocsr())
+        total += series(Fc[:, lo:lo + _COLUMN_BLOCK].tocsr(), lo)
     if not np.isfinite(total):
         raise FPDValueError("the stationary covariance overflows: the closed loop is too close "
                             "to instability or the noise too large")

@@ -281,3 +281,39 @@ def test_network_kl_rate_names_the_bad_argument(change, match):
     G = kw.pop("controller_cov")
     with pytest.raises((fpd.FPDDimensionError, fpd.FPDValueError), match=match):
         network_kl_rate((A - B @ K).tocsr(), B, K, G, **kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loops whose covariance is dense: scale-free graphs (the iterates fill in)
+
+
+def _scale_free_design(n=300):
+    adj = networks.scale_free_graph(n, 2, rng=0)
+    A = networks.coupled_map_network(adj, 3.9, 0.4)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(adj, block_size=4), B="node",
+                                          Gamma=1e-3).fit()
+    G = scipy.linalg.block_diag(*d.controller_covs_)
+    dense = fpd.kl_rate(A.toarray(), d.input_matrix().toarray(), d.global_gain().toarray(), G,
+                        Sigma=1e-3 * np.eye(n), Gamma=1e-3 * np.eye(G.shape[0]))
+    return d, dense
+
+
+def test_series_that_fills_in_continues_dense_in_blocks_within_the_memory_budget():
+    """On a scale-free graph the iterates Acl^j F fill in within a few terms; the series then
+    continues as dense blocks of columns, split to fit ``memory_limit``. 600 kB holds the
+    sparse iterates only up to about 40 % fill (16 bytes per entry), so the result exists only
+    if the quarter-full block went dense, in sub-blocks of 62 columns (4 n x 62 doubles)."""
+    d, dense = _scale_free_design()
+    assert d.kl_rate() == pytest.approx(dense, rel=1e-9)
+    assert d.kl_rate(memory_limit=600_000) == pytest.approx(dense, rel=1e-9)
+    with pytest.raises(fpd.SizeLimitError, match="network_kl_rate"):
+        d.kl_rate(memory_limit=50_000)       # not even one dense column block of 4 n doubles
+
+
+def test_series_over_its_time_limit_is_refused_with_the_estimate():
+    d, _ = _scale_free_design()
+    with pytest.raises(fpd.SizeLimitError, match=r"network_kl_rate would take about \d+ s "
+                       r".*more than time_limit = 1e-05 s: the iterates Acl\^j F have filled"):
+        d.kl_rate(time_limit=1e-5)
+    with pytest.raises(fpd.FPDValueError, match="time_limit must be a positive finite"):
+        d.kl_rate(time_limit=-1.0)
