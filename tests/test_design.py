@@ -20,7 +20,7 @@ METHODS = [None, "slycot", "scipy"]
 
 
 def sym_inv(M):
-    """inv(M) symmetrised: the weights control.dlqr needs for FPD (math.md §1)."""
+    """inv(M) symmetrised: the weights control.dlqr needs for FPD (docs/mathematics.rst)."""
     X = np.linalg.inv(M)
     return (X + X.T) / 2
 
@@ -70,7 +70,7 @@ def paper_recursion(A, B, Sigma, Gamma, tol=1e-14, maxiter=20000):
 
 
 def hand_finite_horizon(A, B, Sigma, Gamma, x_r, u_r, H):
-    """math.md §2 backward recursion written out independently; lists indexed by t."""
+    """docs/mathematics.rst: backward recursion written out independently; lists indexed by t."""
     Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
     n = A.shape[0]
     M, h = np.zeros((n, n)), np.zeros(n)
@@ -382,7 +382,7 @@ def test_horizon_one_is_one_step_closed_form():
 
 
 # ---------------------------------------------------------------------------------------------
-# The paper's L = 5 example (math.md §5)
+# The paper's L = 5 example (docs/mathematics.rst)
 
 
 def test_paper_L5_example_gain():
@@ -618,7 +618,7 @@ def test_fpd_design_system_with_gamma_keyword():
 
 
 def _kl_rate_with_ideal_gain(A, B, K, G, Sigma, Gamma, F, noise_cov):
-    """math.md §3 with the ideal controller N(-F x, Gamma), written out independently: the
+    """docs/mathematics.rst: with the ideal controller N(-F x, Gamma), written out independently: the
     control term is E KL(N(-Kx, G) || N(-Fx, Gamma)) = ½[tr(Γ⁻¹G) - m + ln|Γ|/|G|
     + tr(Γ⁻¹ (K - F) Px (K - F)')]."""
     n, m = B.shape

@@ -99,7 +99,7 @@ def independent_loop(res):
 
 
 def independent_kl_rate(res):
-    """math.md §3 generalised to the dynamic controller, from a scipy Lyapunov solve."""
+    """docs/mathematics.rst: generalised to the dynamic controller, from a scipy Lyapunov solve."""
     Acl, Bn, Tu, Du = independent_loop(res)
     n, p, m = res.A.shape[0], res.C.shape[0], res.B.shape[1]
     W = scipy.linalg.block_diag(res.QN, res.RN, np.eye(m))

@@ -42,7 +42,7 @@ def test_jacobian_is_the_papers_matrix():
     # equal to the printed two-decimal matrix up to rounding of 1 - 2 * 0.33 (one ulp)
     np.testing.assert_allclose(A, PAPER_A, rtol=0, atol=1e-15)
     assert np.array_equal(np.round(A, 2), PAPER_A)
-    # math.md §5: eigenvalues -1 (uniform mode), -0.544 (twice), 0.194 (twice)
+    # docs/mathematics.rst: eigenvalues -1 (uniform mode), -0.544 (twice), 0.194 (twice)
     np.testing.assert_allclose(np.sort(np.linalg.eigvalsh(A)),
                                [-1.0, -0.5439, -0.5439, 0.1939, 0.1939], atol=1e-4)
 

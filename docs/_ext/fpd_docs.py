@@ -19,7 +19,8 @@ import inspect
 import os
 
 #: Modules whose public names are used as ``fpd_control.<module>.<name>``.
-EXTRA_MODULES = ("fpd_control.plotting", "fpd_control.cli", "fpd_control.riccati")
+EXTRA_MODULES = ("fpd_control.plotting", "fpd_control.cli", "fpd_control.riccati",
+                 "fpd_control.stability", "fpd_control.networks")
 
 
 def _summary(module):
@@ -75,7 +76,10 @@ def _command_figures(out):
     cli.run_paper(out=out, dpi=110, stream=text)
     # the sample output: what the command prints, with the folder as the user would type it
     _write(os.path.join(out, "paper_output.txt"), text.getvalue().replace(out, "figures"))
-    summary = cli.run_lattice(200, out=out, dpi=110, progress=False, stream=io.StringIO())
+    text = io.StringIO()
+    summary = cli.run_lattice(200, out=out, dpi=110, progress=False, stream=text)
+    printed = [line for line in text.getvalue().splitlines() if not line.startswith("wrote")]
+    _write(os.path.join(out, "lattice_output.txt"), "\n".join(printed) + "\n")
     for path in summary["files"]:
         kind = path.rsplit("_", 1)[1]                      # spacetime.png, convergence.png
         os.replace(path, os.path.join(out, f"lattice_{kind}"))
