@@ -672,3 +672,72 @@ def test_unfitted_views_raise():
         d.local_problem(5)
     with pytest.raises(fpd.FPDDimensionError, match=r"model must be \(4, 4\)"):
         d.local_problem(0, model=np.eye(3))
+
+
+# ---------------------------------------------------------------------------------------------
+# Views and reports (mutation-testing additions)
+
+
+def small_ring_design(n=12, **kw):
+    """The chaotic ring of paper eq (39) in blocks of 2 with a broadcast actuator each."""
+    return fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.0, 0.33), 1e-3,
+                                             np.arange(n) // 2, Gamma=0.1, **kw)
+
+
+def test_repr_shows_the_structure_then_the_fit():
+    d = small_ring_design(halo=2)
+    assert repr(d) == "DistributedFPD(n=12, subsystems=6, halo=2)"
+    d.fit()
+    assert repr(d) == (f"DistributedFPD(n=12, subsystems=6, halo=2, n_iter_={d.n_iter_}, "
+                       "converged_=True, stable_=True)")
+
+
+def test_subsystem_index_validation_and_sequence_slices():
+    d = small_ring_design()
+    np.testing.assert_array_equal(d.window(5), [10, 11, 0, 9])
+    for bad in (6, -1, True, 1.0):
+        with pytest.raises(fpd.FPDArgumentError,
+                           match=rf"^i must be a subsystem index 0\.\.5, got {bad!r}$"):
+            d.window(bad)
+    subs = d.subsystems[1:5:2]                            # built on request, sliced
+    assert [s.own.tolist() for s in subs] == [[2, 3], [6, 7]]
+
+
+def test_sigma_matrix_refuses_a_dense_view_beyond_the_budget():
+    n = 100_000
+    d = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.0, 0.33, sparse=True), 1e-3,
+                                          np.arange(n) // 2, Gamma=0.1)
+    with pytest.raises(fpd.SizeLimitError, match=r"^DistributedFPD\.sigma_matrix\(\) "
+                       r"\(n = 100000\) needs about 8e\+10 bytes"):
+        d.sigma_matrix()
+
+
+def test_output_feedback_is_distributed_output_design_with_its_options():
+    d = small_ring_design(6).fit()
+    res = d.output_feedback(np.eye(6)[::2], 2e-3, compare=False, external_noise="none")
+    ref = fpd.distributed_output_design(d, np.eye(6)[::2], 2e-3, compare=False,
+                                        external_noise="none")
+    np.testing.assert_array_equal(res.C, np.eye(6)[::2])
+    np.testing.assert_array_equal(res.RN, 2e-3 * np.eye(3))
+    assert res.external_noise == "none" and res.central is None
+    assert res.evaluation.kl_rate == ref.evaluation.kl_rate
+
+
+def test_closed_loop_memory_budget_and_sparse_network():
+    """closed_loop() needs 8 (n + m)^2 * 3 bytes (docstring): exactly that budget suffices,
+    one byte less is refused; a sparse A gives the same (dense) system."""
+    d = small_ring_design().fit()
+    need = 8 * (12 + 6) ** 2 * 3
+    sys = d.closed_loop(memory_limit=need)
+    assert sys.name == "distributed_fpd_closed_loop"
+    with pytest.raises(fpd.SizeLimitError, match=r"closed_loop\(\) \(dense, n = 12, inputs 6\)")\
+            as info:
+        d.closed_loop(memory_limit=need - 1)
+    assert info.value.nbytes == need
+    sp = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(12, 3.0, 0.33, sparse=True), 1e-3,
+                                           np.arange(12) // 2, Gamma=0.1).fit()
+    sys_sp = sp.closed_loop()
+    assert type(sys_sp.A) is np.ndarray
+    np.testing.assert_array_equal(sys_sp.A, sys.A)
+    np.testing.assert_array_equal(sys_sp.A, fpd.cml_jacobian(12, 3.0, 0.33)
+                                  - d.input_matrix() @ d.global_gain())
