@@ -741,3 +741,121 @@ def test_closed_loop_memory_budget_and_sparse_network():
     np.testing.assert_array_equal(sys_sp.A, sys.A)
     np.testing.assert_array_equal(sys_sp.A, fpd.cml_jacobian(12, 3.0, 0.33)
                                   - d.input_matrix() @ d.global_gain())
+
+
+def test_centralised_design_paths_agree_and_bound_the_distributed_rate():
+    """The dense design up to max_n, the exact circulant design above it for the homogeneous
+    ring: the same optimum, with and without a plant noise covariance, for a dense or sparse A;
+    D_dist / D_central >= 1."""
+    d = small_ring_design().fit()
+    dense = d.centralised_design()
+    at_max = d.centralised_design(max_n=12)
+    circ = d.centralised_design(max_n=11)
+    assert isinstance(dense, fpd.FPDDesign) and isinstance(at_max, fpd.FPDDesign)
+    assert isinstance(circ, fpd.CirculantDesign)
+    assert isinstance(d.centralised_design(max_n=1), fpd.CirculantDesign)
+    assert circ.kl_rate == pytest.approx(dense.kl_rate, rel=1e-10)
+    assert d.kl_rate() / dense.kl_rate >= 1 - 1e-12
+    noisy = d.centralised_design(noise_cov=2e-3)
+    assert noisy.kl_rate == pytest.approx(d.centralised_design(noise_cov=2e-3, max_n=6).kl_rate,
+                                          rel=1e-10)
+    assert noisy.kl_rate > dense.kl_rate * 1.05                # more noise, larger rate
+    # an independent reference: the dense design of the same problem by fpd_design
+    ref = fpd.fpd_design(fpd.cml_jacobian(12, 3.0, 0.33), d.input_matrix(), Sigma=1e-3 * np.eye(12),
+                         Gamma=0.1 * np.eye(6), noise_cov=2e-3 * np.eye(12))
+    assert noisy.kl_rate == pytest.approx(ref.kl_rate, rel=1e-12)
+    sp = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(12, 3.0, 0.33, sparse=True), 1e-3,
+                                           np.arange(12) // 2, Gamma=0.1)
+    sp_dense = sp.centralised_design(method="scipy")
+    assert sp_dense.kl_rate == pytest.approx(dense.kl_rate, rel=1e-10)
+
+
+def test_centralised_design_validation_and_refusal_above_max_n():
+    A = fpd.cml_jacobian(1600, 3.0, 0.33, sparse=True).tolil()
+    A[0, 0] += 0.01                                       # not spatially invariant any more
+    d = fpd.DistributedFPD.from_partition(A.tocsr(), 1e-3, np.arange(1600) // 2, Gamma=0.1)
+    with pytest.raises(fpd.SizeLimitError) as info:
+        d.centralised_design()
+    assert str(info.value) == (
+        "centralised_design() is dense (O(n^3) time, O(n^2) memory): n = 1600 exceeds "
+        "max_n = 1500 (about 184 s estimated), and the network is not spatially invariant "
+        "(block-circulant with identical blocks), for which fpd.circulant_design is exact at "
+        "any size")
+    assert info.value.nbytes == 10 * 8 * 1600 ** 2 and info.value.limit == 10 * 8 * 1500 ** 2
+    small = small_ring_design()
+    with pytest.raises(fpd.FPDValueError, match=r"^max_n must be >= 1, got 0$"):
+        small.centralised_design(max_n=0)
+    with pytest.raises(fpd.FPDArgumentError, match="method must be one of None, 'slycot'"):
+        small.centralised_design(method="qz")
+    with pytest.raises(fpd.FPDValueError, match=r"^noise_cov must be a positive variance"):
+        small.centralised_design(noise_cov=-1.0)
+    with pytest.raises(fpd.FPDDimensionError, match=r"^noise_cov must be \(12,\)"):
+        small.centralised_design(noise_cov=np.ones(5))
+
+
+def test_spectral_radius_methods_certificates_and_cache():
+    """'auto' on a small network is the fit's dense certificate; 'bound' returns the rigorous
+    upper bound and 'arpack' the estimate, each with its own certificate, both against
+    numpy.linalg.eigvals of the dense global loop."""
+    d = small_ring_design().fit()
+    Acl = fpd.cml_jacobian(12, 3.0, 0.33) - d.input_matrix() @ d.global_gain()
+    rho = np.max(np.abs(np.linalg.eigvals(Acl)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert d.spectral_radius() == pytest.approx(rho, rel=1e-12)
+        assert d.spectral_radius(certificate=True) is d.certificate_
+        bound = d.spectral_radius("bound", certificate=True)
+        assert bound.method.startswith("bound") and np.isnan(bound.radius)
+        assert d.spectral_radius("bound") == bound.upper >= rho * (1 - 1e-12)
+        arpack = d.spectral_radius("arpack", certificate=True)
+        assert arpack.method == "arpack" and arpack.radius == pytest.approx(rho, rel=1e-8)
+        assert d.spectral_radius("arpack") == arpack.radius
+        assert d.spectral_radius("dense", certificate=True).method == "dense"
+        assert d.spectral_radius("bound", certificate=True) is bound            # cached
+        tight = d.spectral_radius("arpack", tol=1e-12, maxiter=500, certificate=True)
+        assert tight is not arpack and tight.radius == pytest.approx(rho, rel=1e-10)
+    with pytest.raises(fpd.FPDArgumentError,
+                       match=r"^certificate must be True or False, got 'yes'$"):
+        d.spectral_radius(certificate="yes")
+
+
+def test_spectral_radius_without_an_arpack_estimate_returns_the_bound_with_a_warning():
+    """Above 2000 nodes 'auto' is the bound plus ARPACK; when ARPACK finds no eigenvalue
+    within its budget the rigorous bound is returned with an FPDWarning, never a NaN."""
+    A = fpd.cml_jacobian(2002, a=3.9, eps=0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2002) // 2, Gamma=0.1).fit()
+    with pytest.warns(fpd.FPDWarning) as record:
+        value = d.spectral_radius(maxiter=1, tol=1e-14)
+    cert = d.spectral_radius(certificate=True, maxiter=1, tol=1e-14)
+    assert np.isnan(cert.radius) and value == cert.upper < 1
+    [w] = record
+    assert str(w.message) == (
+        "the spectral radius could not be estimated within the budget (ARPACK found no "
+        f"eigenvalue within its budget); returning its rigorous upper bound {cert.upper:.6g} "
+        "(certificate=True gives the details)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        full = d.spectral_radius(certificate=True)     # bound + ARPACK within its default budget
+        assert d.spectral_radius() == full.radius <= full.upper
+
+
+def test_kl_rate_noise_covariance_and_budgets():
+    """kl_rate(noise_cov) against the dense Lyapunov equation of the global loop; tol,
+    max_terms and memory_limit reach the series."""
+    d = small_ring_design().fit()
+    K, B, G = d.global_gain(), d.input_matrix(), scipy.linalg.block_diag(*d.controller_covs_)
+    Acl = fpd.cml_jacobian(12, 3.0, 0.33) - B @ K
+    noise = np.linspace(1e-3, 3e-3, 12)
+    Px = scipy.linalg.solve_discrete_lyapunov(Acl, np.diag(noise) + B @ G @ B.T)
+    D = (0.5 * (np.trace(Px) / 1e-3 - 12) + 0.5 * (np.trace(G) / 0.1 - 6 + 6 * np.log(0.1)
+                                                  - np.linalg.slogdet(G)[1]
+                                                  + np.trace(K @ Px @ K.T) / 0.1)
+         + 0.5 * (12 * np.log(1e-3) - np.sum(np.log(noise))))
+    assert d.kl_rate(noise_cov=noise) == pytest.approx(D, rel=1e-9)
+    assert d.kl_rate(noise_cov=noise, tol=0.3) != d.kl_rate(noise_cov=noise)
+    with pytest.raises(fpd.FPDValueError, match=r"^noise_cov must be a positive variance"):
+        d.kl_rate(noise_cov=-1.0)
+    with pytest.raises(fpd.FPDValueError, match="within max_terms = 2 terms"):
+        d.kl_rate(max_terms=2)
+    with pytest.raises(fpd.SizeLimitError, match="network_kl_rate"):
+        d.kl_rate(memory_limit=100)
