@@ -1,5 +1,8 @@
 """Tests of fpd_control.distributed: DistributedFPD, its message passing, safeguards and views."""
 
+import concurrent.futures
+import contextlib
+import threading
 import time
 import warnings
 
@@ -859,3 +862,208 @@ def test_kl_rate_noise_covariance_and_budgets():
         d.kl_rate(max_terms=2)
     with pytest.raises(fpd.SizeLimitError, match="network_kl_rate"):
         d.kl_rate(memory_limit=100)
+
+
+# ---------------------------------------------------------------------------------------------
+# Executors, fast (tests/test_executors.py has the real clusters and killed workers)
+
+
+def executor_design(n=12):
+    """The chaotic ring of paper eq (39) in blocks of 2; with solver='dare' each round is
+    ceil(n / 32) tasks of at most 16 local designs."""
+    return fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.9, 0.33), 1e-3,
+                                             np.arange(n) // 2, Gamma=0.1)
+
+
+def assert_same_fit(d1, d2):
+    assert d1.n_iter_ == d2.n_iter_ and d1.converged_ and d2.converged_
+    np.testing.assert_array_equal(d1.history_["residual"], d2.history_["residual"])
+    np.testing.assert_array_equal(d1.global_gain(), d2.global_gain())
+    for G1, G2 in zip(d1.controller_covs_, d2.controller_covs_, strict=True):
+        np.testing.assert_array_equal(G1, G2)
+
+
+_RELEASE = {}                                 # Scripted's events, by id (tasks are pickled)
+
+
+def _scripted_task(how, key, fn, job):
+    if how == "fail":
+        raise ValueError("boom")
+    if how == "block":
+        _RELEASE[key].wait(2.0)
+    return fn(job)
+
+
+class Scripted:
+    """An executor that runs each task on ``pool``; the k-th task submitted in round 1 can be
+    made to fail (``'fail'``) or to block until ``release`` is set (``'block'``, at most 2 s)."""
+
+    def __init__(self, pool, script=(), **submit_kw):
+        self.pool, self.script, self.kw = pool, dict(script), submit_kw
+        self.release, self.futures = threading.Event(), []
+        _RELEASE[id(self)] = self.release
+
+    def submit(self, fn, job):
+        how = self.script.get(len(self.futures)) if job[2] == 1 else None
+        future = self.pool.submit(_scripted_task, how, id(self), fn, job, **self.kw)
+        self.futures.append(future)
+        return future
+
+    def scheduler_info(self):                 # a dask client's, if the pool is one
+        return self.pool.scheduler_info()
+
+
+class MapTo:
+    """An executor with only ``map``: returns what ``wrap`` makes of each task."""
+
+    def __init__(self, wrap):
+        self.wrap = wrap
+
+    def map(self, fn, jobs):
+        return [self.wrap(fn, job) for job in jobs]
+
+
+class Deferred:
+    """A future that is neither a dask nor a concurrent.futures one: its result is ready
+    ``delay`` seconds after it is asked for (never, for ``delay=None``), and it checks that
+    nobody waits for it longer than ``limit`` seconds. It has no ``cancel``."""
+
+    def __init__(self, value, delay=0.05, limit=600.0, error=None):
+        self.value, self.delay, self.limit, self.error = value, delay, limit, error
+
+    def result(self, timeout=None):
+        if self.error is not None:
+            raise self.error
+        if timeout is None or timeout > self.limit:
+            raise RuntimeError(f"asked to wait {timeout} s, beyond the fit's timeout")
+        if self.delay is None or timeout < self.delay:
+            raise TimeoutError("not ready")
+        return self.value
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    distributed = pytest.importorskip("dask.distributed")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        client = distributed.Client(processes=False, n_workers=1, threads_per_worker=2,
+                                    dashboard_address=None)
+    yield client
+    client.close()
+
+
+def test_executors_give_the_serial_fit_exactly(dask_client):
+    """fit(executor=...) docstring: results equal the serial ones exactly, for submit-style
+    executors (concurrent.futures, a dask Client), map-style ones returning results or
+    futures, and futures of any other kind; with or without a timeout."""
+    serial = executor_design(40).fit(solver="dare")
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        for executor, timeout in [(pool, 600.0), (pool, None), (dask_client, 600.0),
+                                  (dask_client, None), (Scripted(dask_client, pure=False), 5.0),
+                                  (MapTo(lambda fn, job: fn(job)), 600.0),
+                                  (MapTo(lambda fn, job: pool.submit(fn, job)), 600.0),
+                                  (MapTo(lambda fn, job: Deferred(fn(job))), 600.0),
+                                  (MapTo(lambda fn, job: Deferred(fn(job), limit=5.0)), 5.0)]:
+            par = executor_design(40).fit(solver="dare", executor=executor, timeout=timeout)
+            assert_same_fit(serial, par)
+
+
+def test_an_executor_returning_other_things_is_an_executor_error():
+    with pytest.raises(fpd.ExecutorError, match=r"^the executor \(MapTo\) running round 1's "
+                       r"local designs returned 1 results of kinds \['str'\] for 1 tasks: it "
+                       r"must return one \(K, G, P, failures\) tuple per task$"):
+        executor_design().fit(solver="dare", executor=MapTo(lambda fn, job: "x"))
+
+
+@pytest.mark.parametrize("kind", ["threads", "dask", "deferred"])
+def test_a_task_that_does_not_finish_raises_within_the_timeout(kind, dask_client):
+    """Nothing is waited on beyond ``timeout``: an ExecutorError that says so, chained to the
+    TimeoutError that counts the tasks not done."""
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        if kind == "deferred":
+            executor = MapTo(lambda fn, job: Deferred(fn(job), delay=None, limit=0.3))
+        else:
+            executor = Scripted(pool if kind == "threads" else dask_client, {0: "block"},
+                                **({} if kind == "threads" else {"pure": False}))
+        try:
+            with pytest.raises(fpd.ExecutorError, match=r"^the executor \(\w+\) running round "
+                               r"1's local designs did not finish within timeout = 0.3 s \(are "
+                               r"its workers alive\?\)$") as info:
+                executor_design().fit(solver="dare", executor=executor, timeout=0.3)
+        finally:
+            if kind != "deferred":
+                executor.release.set()
+    cause = info.value.__cause__
+    assert isinstance(cause, TimeoutError)
+    if kind != "deferred":
+        assert str(cause) == "1 of 1 tasks not done"
+
+
+@pytest.mark.parametrize("kind", ["threads", "dask", "deferred"])
+def test_a_failing_task_raises_at_once_and_the_rest_are_cancelled(kind, dask_client):
+    """The first failure stops the wait: an ExecutorError naming it, and the tasks not yet
+    started are cancelled (not run after the fit has failed)."""
+    if kind == "deferred":
+        boom = iter([ValueError("boom")])
+        executor = MapTo(lambda fn, job: Deferred(None, error=next(boom, None)))
+        ctx = contextlib.nullcontext()
+    else:
+        ctx = (concurrent.futures.ThreadPoolExecutor(1) if kind == "threads"
+               else contextlib.nullcontext())
+    with ctx as pool:
+        if kind != "deferred":
+            executor = Scripted(pool if kind == "threads" else dask_client,
+                                {0: "fail", 1: "block"} if kind == "threads"
+                                else {0: "block", 1: "fail"},
+                                **({} if kind == "threads" else {"pure": False}))
+        try:
+            with pytest.raises(fpd.ExecutorError, match=r"^the executor \(\w+\) running round "
+                               r"1's local designs failed: ValueError: boom$"):
+                executor_design(66).fit(solver="dare", executor=executor, timeout=1.0)
+        finally:
+            if kind != "deferred":
+                executor.release.set()
+        if kind == "threads":                       # one worker: the third task never started
+            assert len(executor.futures) == 3 and executor.futures[2].cancelled()
+
+
+def test_a_dask_cluster_without_workers_is_an_executor_error(monkeypatch):
+    """fit(timeout=None) on a dask cluster that has no workers: an ExecutorError after the
+    grace period (NO_WORKERS_GRACE, here 0.2 s, polled every 0.1 s), not a hang."""
+    distributed = pytest.importorskip("distributed")
+    from fpd_control import distributed as fpd_distributed
+
+    real_wait = distributed.wait
+    monkeypatch.setattr(distributed, "wait", lambda fs, timeout=None, return_when=None:
+                        real_wait(fs, timeout=0.1 if timeout is None else min(timeout, 0.1),
+                                  return_when=return_when))
+    monkeypatch.setattr(fpd_distributed, "NO_WORKERS_GRACE", 0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cluster = distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None)
+        client = distributed.Client(cluster)
+    try:
+        with pytest.raises(fpd.ExecutorError, match=r"^the executor \(Client\) running round 1's "
+                           r"local designs failed: RuntimeError: the dask cluster has had no "
+                           r"workers for 0.2 s with 1 tasks pending$"):
+            executor_design().fit(solver="dare", executor=client, timeout=None)
+    finally:
+        client.close()
+        cluster.close()
+
+
+def test_a_dask_cluster_with_workers_is_waited_for(monkeypatch, dask_client):
+    """The no-worker check counts the cluster's workers: with a worker alive, a slow task is
+    waited for (here the grace period is 0 and the wait polls every 0.1 s)."""
+    distributed = pytest.importorskip("distributed")
+    from fpd_control import distributed as fpd_distributed
+
+    real_wait = distributed.wait
+    monkeypatch.setattr(distributed, "wait", lambda fs, timeout=None, return_when=None:
+                        real_wait(fs, timeout=0.1 if timeout is None else min(timeout, 0.1),
+                                  return_when=return_when))
+    monkeypatch.setattr(fpd_distributed, "NO_WORKERS_GRACE", 0.0)
+    executor = Scripted(dask_client, {0: "block"}, pure=False)
+    threading.Timer(0.4, executor.release.set).start()
+    assert_same_fit(executor_design().fit(solver="dare"),
+                    executor_design().fit(solver="dare", executor=executor, timeout=None))
