@@ -205,9 +205,12 @@ def _wait_first_exception(futures, timeout, executor=None):
             else:
                 no_workers_since = None
     elif isinstance(first, concurrent.futures.Future):
-        _, pending = concurrent.futures.wait(futures, timeout=timeout,
-                                             return_when=concurrent.futures.FIRST_EXCEPTION)
-        if pending and not any(f.done() and f.exception() is not None for f in futures):
+        done, pending = concurrent.futures.wait(futures, timeout=timeout,
+                                                return_when=concurrent.futures.FIRST_EXCEPTION)
+        for f in futures:                # a failure raises now, not after the earlier tasks
+            if f in done and not f.cancelled() and f.exception() is not None:
+                f.result()
+        if pending:
             raise TimeoutError(f"{len(pending)} of {len(futures)} tasks not done")
 
 

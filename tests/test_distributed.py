@@ -1027,6 +1027,22 @@ def test_a_failing_task_raises_at_once_and_the_rest_are_cancelled(kind, dask_cli
             assert len(executor.futures) == 3 and executor.futures[2].cancelled()
 
 
+@pytest.mark.parametrize("kind", ["threads", "dask"])
+def test_a_failing_task_raises_before_earlier_tasks_finish(kind, dask_client):
+    """A failure is raised at once even when an earlier task is still running: not after it
+    (nor as a timeout). Concurrent futures waited on the earlier tasks before the fix."""
+    ctx = (concurrent.futures.ThreadPoolExecutor(2) if kind == "threads"
+           else contextlib.nullcontext(dask_client))
+    with ctx as pool:
+        executor = Scripted(pool, {0: "block", 1: "fail"},
+                            **({} if kind == "threads" else {"pure": False}))
+        try:
+            with pytest.raises(fpd.ExecutorError, match=r"failed: ValueError: boom$"):
+                executor_design(66).fit(solver="dare", executor=executor, timeout=1.0)
+        finally:
+            executor.release.set()
+
+
 def test_a_dask_cluster_without_workers_is_an_executor_error(monkeypatch):
     """fit(timeout=None) on a dask cluster that has no workers: an ExecutorError after the
     grace period (NO_WORKERS_GRACE, here 0.2 s, polled every 0.1 s), not a hang."""
