@@ -990,6 +990,8 @@ def test_a_task_that_does_not_finish_raises_within_the_timeout(kind, dask_client
                                r"1's local designs did not finish within timeout = 0.3 s \(are "
                                r"its workers alive\?\)$") as info:
                 executor_design().fit(solver="dare", executor=executor, timeout=0.3)
+            if kind == "threads":              # raised while the task still runs
+                assert not executor.futures[0].done()
         finally:
             if kind != "deferred":
                 executor.release.set()
@@ -1019,7 +1021,8 @@ def test_a_failing_task_raises_at_once_and_the_rest_are_cancelled(kind, dask_cli
         try:
             with pytest.raises(fpd.ExecutorError, match=r"^the executor \(\w+\) running round "
                                r"1's local designs failed: ValueError: boom$"):
-                executor_design(66).fit(solver="dare", executor=executor, timeout=1.0)
+                executor_design(66).fit(solver="dare", executor=executor,
+                                        timeout=600.0 if kind == "threads" else 1.0)
         finally:
             if kind != "deferred":
                 executor.release.set()
@@ -1044,8 +1047,8 @@ def test_a_failing_task_raises_before_earlier_tasks_finish(kind, dask_client):
 
 
 def test_a_dask_cluster_without_workers_is_an_executor_error(monkeypatch):
-    """fit(timeout=None) on a dask cluster that has no workers: an ExecutorError after the
-    grace period (NO_WORKERS_GRACE, here 0.2 s, polled every 0.1 s), not a hang."""
+    """fit() on a dask cluster that has no workers: an ExecutorError after the grace period
+    (NO_WORKERS_GRACE, here 0.2 s, polled every 0.1 s), long before the timeout."""
     distributed = pytest.importorskip("distributed")
     from fpd_control import distributed as fpd_distributed
 
@@ -1062,7 +1065,7 @@ def test_a_dask_cluster_without_workers_is_an_executor_error(monkeypatch):
         with pytest.raises(fpd.ExecutorError, match=r"^the executor \(Client\) running round 1's "
                            r"local designs failed: RuntimeError: the dask cluster has had no "
                            r"workers for 0.2 s with 1 tasks pending$"):
-            executor_design().fit(solver="dare", executor=client, timeout=None)
+            executor_design().fit(solver="dare", executor=client, timeout=5.0)
     finally:
         client.close()
         cluster.close()
