@@ -244,6 +244,7 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     assert h["failed"].sum() > 0                             # designs kept their previous model
     assert h["damping"][0] == 1 and h["damping"][-1] <= 1 / 32   # backed off
     assert np.all(np.diff(h["damping"]) <= 0)
+    assert h["time"].dtype == float and np.all(h["time"] >= 0) and h["time"].size == d.n_iter_
     assert np.max(np.abs(d.centralised_design().E)) < 1
 
 
@@ -1086,3 +1087,134 @@ def test_a_dask_cluster_with_workers_is_waited_for(monkeypatch, dask_client):
     threading.Timer(0.4, executor.release.set).start()
     assert_same_fit(executor_design().fit(solver="dare"),
                     executor_design().fit(solver="dare", executor=executor, timeout=None))
+
+
+# ---------------------------------------------------------------------------------------------
+# Failure reports and local ideals (mutation-testing additions)
+
+
+def _rewrite_failures(failures):
+    """A map-only executor whose round-1 results report ``failures`` (as a remote task
+    reports the local designs it could not solve)."""
+    def run(fn, job):
+        K, G, P, _ = fn(job)
+        return (K, G, P, failures) if job[2] == 1 else (K, G, P, [])
+    return MapTo(run)
+
+
+@pytest.mark.parametrize("cls", ["DesignError", "NotStabilizableError"])
+def test_a_first_round_failure_without_a_mode_is_a_design_error_naming_the_window(cls):
+    """A failed local DARE of round 1 (reported by a task, here without an eigenvalue) is
+    raised as DesignError with the task's message and the local window."""
+    msg = "the Riccati equation of subsystem 0 in round 1 could not be solved"
+    with pytest.raises(fpd.DesignError) as info:
+        executor_design().fit(solver="dare", executor=_rewrite_failures([(0, cls, msg, None)]))
+    assert str(info.value) == msg + " (local window [0, 1, 2, 11])"
+
+
+def test_an_unreachable_own_mode_suggests_actuators():
+    A = np.diag([0.5, 2.0, 0.3, 0.4])
+    A[0, 2] = A[2, 0] = 0.1
+    subs = [fpd.Subsystem([0, 1], [[1.0], [0.0]], 1.0), fpd.Subsystem([2, 3], np.eye(2), 1.0)]
+    with pytest.raises(fpd.NotStabilizableError) as info:
+        fpd.DistributedFPD(A, 1.0, subs).fit()
+    assert str(info.value).endswith(
+        "; the mode lives on own nodes [1]; its actuators B cannot reach it (in the local "
+        "model, where the external nodes are not yet regulated): add or move actuators")
+
+
+@pytest.mark.parametrize("n", [12, 6])
+def test_non_convergence_names_the_subsystems_whose_gains_moved_most(n):
+    """The ConvergenceWarning lists the (at most five) subsystems whose gains moved most in
+    the last round, largest first, and none that did not move (the isolated last one): the
+    change between fit(max_iter=3) and fit(max_iter=2) of the same design."""
+    rng = np.random.default_rng(1)
+    A = scipy.linalg.block_diag(ring(n, 3.9) + np.diag(rng.uniform(-0.2, 0.2, n)), [[0.5]])
+    subs = blocks(n, 2) + [fpd.Subsystem([n], [[1.0]], 0.1)]
+
+    def gains(k):
+        with pytest.warns(fpd.ConvergenceWarning) as record:
+            d = fpd.DistributedFPD(A, 1e-3, subs).fit(max_iter=k, adaptive=False)
+        return d.gains_, str(record[0].message)
+
+    g2, _ = gains(2)
+    g3, message = gains(3)
+    moved = np.array([np.max(np.abs(a - b)) for a, b in zip(g3, g2, strict=True)])
+    assert moved[-1] == 0 and np.all(moved[:-1] > 0)
+    worst = np.argsort(-moved[:-1], kind="stable")[:5].tolist()
+    assert f"; the gains of subsystems {worst} moved most in the last round;" in message
+
+
+def test_local_ideal_of_a_dense_sigma_is_the_inverse_of_its_blocks():
+    """Q_i = blockdiag(inv(Sigma[own, own]), w inv(Sigma[ext, ext])) for a full SPD Sigma,
+    exactly symmetric (a precision matrix)."""
+    rng = np.random.default_rng(3)
+    M = rng.standard_normal((8, 8))
+    Sigma = 1e-3 * (M @ M.T / 8 + np.eye(8))
+    d = fpd.DistributedFPD(ring(8, 3.0), Sigma, blocks(8, 2), external_weight=0.25)
+    for i in range(4):
+        W, Q = d.window(i), d.local_problem(i)[2]
+        own, ext = W[:2], W[2:]
+        np.testing.assert_array_equal(Q, Q.T)
+        np.testing.assert_allclose(Q[:2, :2], np.linalg.inv(Sigma[np.ix_(own, own)]), rtol=1e-10)
+        np.testing.assert_allclose(Q[2:, 2:], 0.25 * np.linalg.inv(Sigma[np.ix_(ext, ext)]),
+                                   rtol=1e-10)
+        assert not Q[:2, 2:].any()
+
+
+def test_designs_kept_after_later_failures_are_their_windows_dares():
+    """Local designs that fail in a later round keep their previous model, gain and controller
+    covariance: every stored gains_[i] and controller_covs_[i] is still the solution of the
+    DARE of local_problem(i) (Gamma*_i = inv(R_i + B_i' P_i B_i))."""
+    S = networks.scale_free_graph(30, 2, rng=6)
+    A = networks.coupled_map_network(S, 3.9, 0.4)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    quiet_fit(d, max_iter=6)               # the best iterate kept has designs kept from before
+    assert d.history_["failed"].tolist() == [0, 0, 2, 2, 5, 2]
+    for i in range(len(d.subsystems)):
+        Ai, Bi, Qi, Ri = d.local_problem(i)
+        K, P, _ = solve_riccati(Ai, Bi, Qi, Ri)
+        np.testing.assert_allclose(d.gains_[i], K, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(d.controller_covs_[i], np.linalg.inv(Ri + Bi.T @ P @ Bi),
+                                   rtol=1e-6)
+
+
+def test_construction_messages_and_structure():
+    """A single Subsystem is accepted and kept as given; a node in no window still has its
+    column in the (sum m_i, n) global gain; the validation messages read in full."""
+    A = scipy.linalg.block_diag(ring(6, 3.0), [[0.5]])        # node 6: isolated, owned by nobody
+    sub = fpd.Subsystem([0, 1], np.ones((2, 1)), 0.1)
+    d = fpd.DistributedFPD(A, 1e-3, sub)
+    assert d.subsystems == (sub,) and d.subsystems[0] is sub
+    with pytest.raises(fpd.FPDValueError,
+                       match=r"^this DistributedFPD is not fitted yet; call fit\(\) first$"):
+        d.global_gain()
+    quiet_fit(d)
+    assert d.global_gain().shape == (1, 7) and d.closed_loop().nstates == 7
+    np.testing.assert_array_equal(d.global_gain()[:, d.windows_[0]], d.gains_[0])
+    assert len(d.windows_[0:1]) == 1 and len(d.gains_[1:]) == 0
+    np.testing.assert_array_equal(d.windows_[0:1][0], d.windows_[0])
+    for kwargs, exc, message in [
+            (dict(halo=-1), fpd.FPDValueError, "halo must be a non-negative integer, got -1"),
+            (dict(dt=np.inf), fpd.FPDArgumentError, "dt must be a positive number or True, got inf"),
+            (dict(dt="1"), fpd.FPDArgumentError, "dt must be a positive number or True, got '1'")]:
+        with pytest.raises(exc) as info:
+            fpd.DistributedFPD(A, 1e-3, sub, **kwargs)
+        assert str(info.value) == message
+    for kwargs, message in [(dict(max_iter=2.0), "max_iter must be a positive integer, got 2.0"),
+                            (dict(timeout=0), "timeout must be in (0, 1e+12], got 0")]:
+        with pytest.raises(fpd.FPDError) as info:
+            d.fit(**kwargs)
+        assert str(info.value) == message
+    part = fpd.DistributedFPD.from_partition(ring(6, 3.0), 1e-3, np.arange(6) // 2)
+    assert part.dt == 1
+    with pytest.raises(fpd.FPDDimensionError, match=r"^labels must be \(6,\), one block label "
+                       r"per node, got shape \(1, 6\)$"):
+        fpd.DistributedFPD.from_partition(ring(6, 3.0), 1e-3,
+                                          scipy.sparse.csr_matrix(np.arange(6) // 2))
+
+
+def test_progress_bar_reports_non_convergence(capsys):
+    with pytest.warns(fpd.ConvergenceWarning):
+        small_ring_design().fit(max_iter=2, progress=True)
+    assert capsys.readouterr().err.rstrip().endswith("not converged: max|dK| 1.57e-04")
