@@ -128,8 +128,10 @@ def test_a_slow_executor_times_out():
 def _worker_pids():
     import psutil
 
+    # a worker's command line, or the title dask gives it when setproctitle is installed
     return [c.pid for c in psutil.Process().children(recursive=True)
-            if any("spawn_main" in part or "forkserver" in part for part in c.cmdline())]
+            if any("spawn_main" in part or "forkserver" in part or part.startswith("dask worker")
+                   for part in c.cmdline())]
 
 
 def _fit_while_killing(kills, timeout, every=0.5, at_once=1):
