@@ -1121,6 +1121,13 @@ def test_an_unreachable_own_mode_suggests_actuators():
     assert str(info.value).endswith(
         "; the mode lives on own nodes [1]; its actuators B cannot reach it (in the local "
         "model, where the external nodes are not yet regulated): add or move actuators")
+    # the nodes named are those carrying at least 10% of the mode's largest (left
+    # eigenvector) component: here the unit eigenvector of the eigenvalue 2 is w
+    w = np.array([0.0, 6.0, 8.0, 1.0]) / np.sqrt(101.0)        # 1/sqrt(101) >= 0.1 * 8/sqrt(101)
+    one = fpd.Subsystem([0, 1, 2, 3], [[1.0], [0.0], [0.0], [0.0]], 1.0)
+    with pytest.raises(fpd.NotStabilizableError, match=r"the eigenvalue 2 .* the mode lives on "
+                       r"own nodes \[1, 2, 3\]; its actuators"):
+        fpd.DistributedFPD(0.5 * np.eye(4) + 1.5 * np.outer(w, w), 1.0, one).fit()
 
 
 @pytest.mark.parametrize("n", [12, 6])
