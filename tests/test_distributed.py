@@ -1,5 +1,8 @@
 """Tests of fpd_control.distributed: DistributedFPD, its message passing, safeguards and views."""
 
+import concurrent.futures
+import contextlib
+import threading
 import time
 import warnings
 
@@ -241,6 +244,7 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     assert h["failed"].sum() > 0                             # designs kept their previous model
     assert h["damping"][0] == 1 and h["damping"][-1] <= 1 / 32   # backed off
     assert np.all(np.diff(h["damping"]) <= 0)
+    assert h["time"].dtype == float and np.all(h["time"] >= 0) and h["time"].size == d.n_iter_
     assert np.max(np.abs(d.centralised_design().E)) < 1
 
 
@@ -672,3 +676,552 @@ def test_unfitted_views_raise():
         d.local_problem(5)
     with pytest.raises(fpd.FPDDimensionError, match=r"model must be \(4, 4\)"):
         d.local_problem(0, model=np.eye(3))
+
+
+# ---------------------------------------------------------------------------------------------
+# Views and reports (mutation-testing additions)
+
+
+def small_ring_design(n=12, **kw):
+    """The chaotic ring of paper eq (39) in blocks of 2 with a broadcast actuator each."""
+    return fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.0, 0.33), 1e-3,
+                                             np.arange(n) // 2, Gamma=0.1, **kw)
+
+
+def test_repr_shows_the_structure_then_the_fit():
+    d = small_ring_design(halo=2)
+    assert repr(d) == "DistributedFPD(n=12, subsystems=6, halo=2)"
+    d.fit()
+    assert repr(d) == (f"DistributedFPD(n=12, subsystems=6, halo=2, n_iter_={d.n_iter_}, "
+                       "converged_=True, stable_=True)")
+
+
+def test_subsystem_index_validation_and_sequence_slices():
+    d = small_ring_design()
+    np.testing.assert_array_equal(d.window(5), [10, 11, 0, 9])
+    for bad in (6, -1, True, 1.0):
+        with pytest.raises(fpd.FPDArgumentError,
+                           match=rf"^i must be a subsystem index 0\.\.5, got {bad!r}$"):
+            d.window(bad)
+    subs = d.subsystems[1:5:2]                            # built on request, sliced
+    assert [s.own.tolist() for s in subs] == [[2, 3], [6, 7]]
+
+
+def test_sigma_matrix_refuses_a_dense_view_beyond_the_budget():
+    n = 100_000
+    d = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.0, 0.33, sparse=True), 1e-3,
+                                          np.arange(n) // 2, Gamma=0.1)
+    with pytest.raises(fpd.SizeLimitError, match=r"^DistributedFPD\.sigma_matrix\(\) "
+                       r"\(n = 100000\) needs about 8e\+10 bytes"):
+        d.sigma_matrix()
+
+
+def test_output_feedback_is_distributed_output_design_with_its_options():
+    d = small_ring_design(6).fit()
+    res = d.output_feedback(np.eye(6)[::2], 2e-3, compare=False, external_noise="none")
+    ref = fpd.distributed_output_design(d, np.eye(6)[::2], 2e-3, compare=False,
+                                        external_noise="none")
+    np.testing.assert_array_equal(res.C, np.eye(6)[::2])
+    np.testing.assert_array_equal(res.RN, 2e-3 * np.eye(3))
+    assert res.external_noise == "none" and res.central is None
+    assert res.evaluation.kl_rate == ref.evaluation.kl_rate
+
+
+def test_closed_loop_memory_budget_and_sparse_network():
+    """closed_loop() needs 8 (n + m)^2 * 3 bytes (docstring): exactly that budget suffices,
+    one byte less is refused; a sparse A gives the same (dense) system."""
+    d = small_ring_design().fit()
+    need = 8 * (12 + 6) ** 2 * 3
+    sys = d.closed_loop(memory_limit=need)
+    assert sys.name == "distributed_fpd_closed_loop"
+    with pytest.raises(fpd.SizeLimitError, match=r"closed_loop\(\) \(dense, n = 12, inputs 6\)")\
+            as info:
+        d.closed_loop(memory_limit=need - 1)
+    assert info.value.nbytes == need
+    sp = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(12, 3.0, 0.33, sparse=True), 1e-3,
+                                           np.arange(12) // 2, Gamma=0.1).fit()
+    sys_sp = sp.closed_loop()
+    assert type(sys_sp.A) is np.ndarray
+    np.testing.assert_array_equal(sys_sp.A, sys.A)
+    np.testing.assert_array_equal(sys_sp.A, fpd.cml_jacobian(12, 3.0, 0.33)
+                                  - d.input_matrix() @ d.global_gain())
+
+
+def test_centralised_design_paths_agree_and_bound_the_distributed_rate():
+    """The dense design up to max_n, the exact circulant design above it for the homogeneous
+    ring: the same optimum, with and without a plant noise covariance, for a dense or sparse A;
+    D_dist / D_central >= 1."""
+    d = small_ring_design().fit()
+    dense = d.centralised_design()
+    at_max = d.centralised_design(max_n=12)
+    circ = d.centralised_design(max_n=11)
+    assert isinstance(dense, fpd.FPDDesign) and isinstance(at_max, fpd.FPDDesign)
+    assert isinstance(circ, fpd.CirculantDesign)
+    assert isinstance(d.centralised_design(max_n=1), fpd.CirculantDesign)
+    assert circ.kl_rate == pytest.approx(dense.kl_rate, rel=1e-10)
+    assert d.kl_rate() / dense.kl_rate >= 1 - 1e-12
+    noisy = d.centralised_design(noise_cov=2e-3)
+    assert noisy.kl_rate == pytest.approx(d.centralised_design(noise_cov=2e-3, max_n=6).kl_rate,
+                                          rel=1e-10)
+    assert noisy.kl_rate > dense.kl_rate * 1.05                # more noise, larger rate
+    # an independent reference: the dense design of the same problem by fpd_design
+    ref = fpd.fpd_design(fpd.cml_jacobian(12, 3.0, 0.33), d.input_matrix(), Sigma=1e-3 * np.eye(12),
+                         Gamma=0.1 * np.eye(6), noise_cov=2e-3 * np.eye(12))
+    assert noisy.kl_rate == pytest.approx(ref.kl_rate, rel=1e-12)
+    sp = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(12, 3.0, 0.33, sparse=True), 1e-3,
+                                           np.arange(12) // 2, Gamma=0.1)
+    sp_dense = sp.centralised_design(method="scipy")
+    assert sp_dense.kl_rate == pytest.approx(dense.kl_rate, rel=1e-10)
+
+
+def test_centralised_design_validation_and_refusal_above_max_n():
+    A = fpd.cml_jacobian(1600, 3.0, 0.33, sparse=True).tolil()
+    A[0, 0] += 0.01                                       # not spatially invariant any more
+    d = fpd.DistributedFPD.from_partition(A.tocsr(), 1e-3, np.arange(1600) // 2, Gamma=0.1)
+    with pytest.raises(fpd.SizeLimitError) as info:
+        d.centralised_design()
+    assert str(info.value) == (
+        "centralised_design() is dense (O(n^3) time, O(n^2) memory): n = 1600 exceeds "
+        "max_n = 1500 (about 184 s estimated), and the network is not spatially invariant "
+        "(block-circulant with identical blocks), for which fpd.circulant_design is exact at "
+        "any size")
+    assert info.value.nbytes == 10 * 8 * 1600 ** 2 and info.value.limit == 10 * 8 * 1500 ** 2
+    small = small_ring_design()
+    with pytest.raises(fpd.FPDValueError, match=r"^max_n must be >= 1, got 0$"):
+        small.centralised_design(max_n=0)
+    with pytest.raises(fpd.FPDArgumentError, match="method must be one of None, 'slycot'"):
+        small.centralised_design(method="qz")
+    with pytest.raises(fpd.FPDValueError, match=r"^noise_cov must be a positive variance"):
+        small.centralised_design(noise_cov=-1.0)
+    with pytest.raises(fpd.FPDDimensionError, match=r"^noise_cov must be \(12,\)"):
+        small.centralised_design(noise_cov=np.ones(5))
+
+
+def test_spectral_radius_methods_certificates_and_cache():
+    """'auto' on a small network is the fit's dense certificate; 'bound' returns the rigorous
+    upper bound and 'arpack' the estimate, each with its own certificate, both against
+    numpy.linalg.eigvals of the dense global loop."""
+    d = small_ring_design().fit()
+    Acl = fpd.cml_jacobian(12, 3.0, 0.33) - d.input_matrix() @ d.global_gain()
+    rho = np.max(np.abs(np.linalg.eigvals(Acl)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert d.spectral_radius() == pytest.approx(rho, rel=1e-12)
+        assert d.spectral_radius(certificate=True) is d.certificate_
+        bound = d.spectral_radius("bound", certificate=True)
+        assert bound.method.startswith("bound") and np.isnan(bound.radius)
+        assert d.spectral_radius("bound") == bound.upper >= rho * (1 - 1e-12)
+        arpack = d.spectral_radius("arpack", certificate=True)
+        assert arpack.method == "arpack" and arpack.radius == pytest.approx(rho, rel=1e-8)
+        assert d.spectral_radius("arpack") == arpack.radius
+        assert d.spectral_radius("dense", certificate=True).method == "dense"
+        assert d.spectral_radius("bound", certificate=True) is bound            # cached
+        tight = d.spectral_radius("arpack", tol=1e-12, maxiter=500, certificate=True)
+        assert tight is not arpack and tight.radius == pytest.approx(rho, rel=1e-10)
+    with pytest.raises(fpd.FPDArgumentError,
+                       match=r"^certificate must be True or False, got 'yes'$"):
+        d.spectral_radius(certificate="yes")
+
+
+def test_spectral_radius_without_an_arpack_estimate_returns_the_bound_with_a_warning():
+    """Above 2000 nodes 'auto' is the bound plus ARPACK; when ARPACK finds no eigenvalue
+    within its budget the rigorous bound is returned with an FPDWarning, never a NaN."""
+    A = fpd.cml_jacobian(2002, a=3.9, eps=0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2002) // 2, Gamma=0.1).fit()
+    with pytest.warns(fpd.FPDWarning) as record:
+        value = d.spectral_radius(maxiter=1, tol=1e-14)
+    cert = d.spectral_radius(certificate=True, maxiter=1, tol=1e-14)
+    assert np.isnan(cert.radius) and value == cert.upper < 1
+    [w] = record
+    assert str(w.message) == (
+        "the spectral radius could not be estimated within the budget (ARPACK found no "
+        f"eigenvalue within its budget); returning its rigorous upper bound {cert.upper:.6g} "
+        "(certificate=True gives the details)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        full = d.spectral_radius(certificate=True)     # bound + ARPACK within its default budget
+        assert d.spectral_radius() == full.radius <= full.upper
+
+
+def test_kl_rate_noise_covariance_and_budgets():
+    """kl_rate(noise_cov) against the dense Lyapunov equation of the global loop; tol,
+    max_terms and memory_limit reach the series."""
+    d = small_ring_design().fit()
+    K, B, G = d.global_gain(), d.input_matrix(), scipy.linalg.block_diag(*d.controller_covs_)
+    Acl = fpd.cml_jacobian(12, 3.0, 0.33) - B @ K
+    noise = np.linspace(1e-3, 3e-3, 12)
+    Px = scipy.linalg.solve_discrete_lyapunov(Acl, np.diag(noise) + B @ G @ B.T)
+    D = (0.5 * (np.trace(Px) / 1e-3 - 12) + 0.5 * (np.trace(G) / 0.1 - 6 + 6 * np.log(0.1)
+                                                  - np.linalg.slogdet(G)[1]
+                                                  + np.trace(K @ Px @ K.T) / 0.1)
+         + 0.5 * (12 * np.log(1e-3) - np.sum(np.log(noise))))
+    assert d.kl_rate(noise_cov=noise) == pytest.approx(D, rel=1e-9)
+    assert d.kl_rate(noise_cov=noise, tol=0.3) != d.kl_rate(noise_cov=noise)
+    with pytest.raises(fpd.FPDValueError, match=r"^noise_cov must be a positive variance"):
+        d.kl_rate(noise_cov=-1.0)
+    with pytest.raises(fpd.FPDValueError, match="within max_terms = 2 terms"):
+        d.kl_rate(max_terms=2)
+    with pytest.raises(fpd.SizeLimitError, match="network_kl_rate"):
+        d.kl_rate(memory_limit=100)
+
+
+# ---------------------------------------------------------------------------------------------
+# Executors, fast (tests/test_executors.py has the real clusters and killed workers)
+
+
+def executor_design(n=12):
+    """The chaotic ring of paper eq (39) in blocks of 2; with solver='dare' each round is
+    ceil(n / 32) tasks of at most 16 local designs."""
+    return fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.9, 0.33), 1e-3,
+                                             np.arange(n) // 2, Gamma=0.1)
+
+
+def assert_same_fit(d1, d2):
+    assert d1.n_iter_ == d2.n_iter_ and d1.converged_ and d2.converged_
+    np.testing.assert_array_equal(d1.history_["residual"], d2.history_["residual"])
+    np.testing.assert_array_equal(d1.global_gain(), d2.global_gain())
+    for G1, G2 in zip(d1.controller_covs_, d2.controller_covs_, strict=True):
+        np.testing.assert_array_equal(G1, G2)
+
+
+_RELEASE = {}                                 # Scripted's events, by id (tasks are pickled)
+
+
+def _scripted_task(how, key, fn, job):
+    if how == "fail":
+        raise ValueError("boom")
+    if how == "block":
+        _RELEASE[key].wait(2.0)
+    return fn(job)
+
+
+class Scripted:
+    """An executor that runs each task on ``pool``; the k-th task submitted in round 1 can be
+    made to fail (``'fail'``) or to block until ``release`` is set (``'block'``, at most 2 s)."""
+
+    def __init__(self, pool, script=(), **submit_kw):
+        self.pool, self.script, self.kw = pool, dict(script), submit_kw
+        self.release, self.futures = threading.Event(), []
+        _RELEASE[id(self)] = self.release
+
+    def submit(self, fn, job):
+        how = self.script.get(len(self.futures)) if job[2] == 1 else None
+        future = self.pool.submit(_scripted_task, how, id(self), fn, job, **self.kw)
+        self.futures.append(future)
+        return future
+
+    def scheduler_info(self):                 # a dask client's, if the pool is one
+        return self.pool.scheduler_info()
+
+
+class MapTo:
+    """An executor with only ``map``: returns what ``wrap`` makes of each task."""
+
+    def __init__(self, wrap):
+        self.wrap = wrap
+
+    def map(self, fn, jobs):
+        return [self.wrap(fn, job) for job in jobs]
+
+
+class Deferred:
+    """A future that is neither a dask nor a concurrent.futures one: its result is ready
+    ``delay`` seconds after it is asked for (never, for ``delay=None``), and it checks that
+    nobody waits for it longer than ``limit`` seconds. It has no ``cancel``."""
+
+    def __init__(self, value, delay=0.05, limit=600.0, error=None):
+        self.value, self.delay, self.limit, self.error = value, delay, limit, error
+
+    def result(self, timeout=None):
+        if self.error is not None:
+            raise self.error
+        if timeout is None or timeout > self.limit:
+            raise RuntimeError(f"asked to wait {timeout} s, beyond the fit's timeout")
+        if self.delay is None or timeout < self.delay:
+            raise TimeoutError("not ready")
+        return self.value
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    distributed = pytest.importorskip("dask.distributed")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        client = distributed.Client(processes=False, n_workers=1, threads_per_worker=2,
+                                    dashboard_address=None)
+    yield client
+    client.close()
+
+
+def test_executors_give_the_serial_fit_exactly(dask_client):
+    """fit(executor=...) docstring: results equal the serial ones exactly, for submit-style
+    executors (concurrent.futures, a dask Client), map-style ones returning results or
+    futures, and futures of any other kind; with or without a timeout."""
+    serial = executor_design(40).fit(solver="dare")
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        for executor, timeout in [(pool, 600.0), (pool, None), (dask_client, 600.0),
+                                  (dask_client, None), (Scripted(dask_client, pure=False), 5.0),
+                                  (MapTo(lambda fn, job: fn(job)), 600.0),
+                                  (MapTo(lambda fn, job: pool.submit(fn, job)), 600.0),
+                                  (MapTo(lambda fn, job: Deferred(fn(job))), 600.0),
+                                  (MapTo(lambda fn, job: Deferred(fn(job), limit=5.0)), 5.0)]:
+            par = executor_design(40).fit(solver="dare", executor=executor, timeout=timeout)
+            assert_same_fit(serial, par)
+
+
+def test_an_executor_returning_other_things_is_an_executor_error():
+    with pytest.raises(fpd.ExecutorError, match=r"^the executor \(MapTo\) running round 1's "
+                       r"local designs returned 1 results of kinds \['str'\] for 1 tasks: it "
+                       r"must return one \(K, G, P, failures\) tuple per task$"):
+        executor_design().fit(solver="dare", executor=MapTo(lambda fn, job: "x"))
+
+
+@pytest.mark.parametrize("kind", ["threads", "dask", "deferred"])
+def test_a_task_that_does_not_finish_raises_within_the_timeout(kind, dask_client):
+    """Nothing is waited on beyond ``timeout``: an ExecutorError that says so, chained to the
+    TimeoutError that counts the tasks not done."""
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        if kind == "deferred":
+            executor = MapTo(lambda fn, job: Deferred(fn(job), delay=None, limit=0.3))
+        else:
+            executor = Scripted(pool if kind == "threads" else dask_client, {0: "block"},
+                                **({} if kind == "threads" else {"pure": False}))
+        try:
+            with pytest.raises(fpd.ExecutorError, match=r"^the executor \(\w+\) running round "
+                               r"1's local designs did not finish within timeout = 0.3 s \(are "
+                               r"its workers alive\?\)$") as info:
+                executor_design().fit(solver="dare", executor=executor, timeout=0.3)
+            if kind == "threads":              # raised while the task still runs
+                assert not executor.futures[0].done()
+        finally:
+            if kind != "deferred":
+                executor.release.set()
+    cause = info.value.__cause__
+    assert isinstance(cause, TimeoutError)
+    if kind != "deferred":
+        assert str(cause) == "1 of 1 tasks not done"
+
+
+@pytest.mark.parametrize("kind", ["threads", "dask", "deferred"])
+def test_a_failing_task_raises_at_once_and_the_rest_are_cancelled(kind, dask_client):
+    """The first failure stops the wait: an ExecutorError naming it, and the tasks not yet
+    started are cancelled (not run after the fit has failed)."""
+    if kind == "deferred":
+        boom = iter([ValueError("boom")])
+        executor = MapTo(lambda fn, job: Deferred(None, error=next(boom, None)))
+        ctx = contextlib.nullcontext()
+    else:
+        ctx = (concurrent.futures.ThreadPoolExecutor(1) if kind == "threads"
+               else contextlib.nullcontext())
+    with ctx as pool:
+        if kind != "deferred":
+            executor = Scripted(pool if kind == "threads" else dask_client,
+                                {0: "fail", 1: "block"} if kind == "threads"
+                                else {0: "block", 1: "fail"},
+                                **({} if kind == "threads" else {"pure": False}))
+        try:
+            with pytest.raises(fpd.ExecutorError, match=r"^the executor \(\w+\) running round "
+                               r"1's local designs failed: ValueError: boom$"):
+                executor_design(66).fit(solver="dare", executor=executor,
+                                        timeout=600.0 if kind == "threads" else 1.0)
+        finally:
+            if kind != "deferred":
+                executor.release.set()
+        if kind == "threads":                       # one worker: the third task never started
+            assert len(executor.futures) == 3 and executor.futures[2].cancelled()
+
+
+@pytest.mark.parametrize("kind", ["threads", "dask"])
+def test_a_failing_task_raises_before_earlier_tasks_finish(kind, dask_client):
+    """A failure is raised at once even when an earlier task is still running: not after it
+    (nor as a timeout). Concurrent futures waited on the earlier tasks before the fix."""
+    ctx = (concurrent.futures.ThreadPoolExecutor(2) if kind == "threads"
+           else contextlib.nullcontext(dask_client))
+    with ctx as pool:
+        executor = Scripted(pool, {0: "block", 1: "fail"},
+                            **({} if kind == "threads" else {"pure": False}))
+        try:
+            with pytest.raises(fpd.ExecutorError, match=r"failed: ValueError: boom$"):
+                executor_design(66).fit(solver="dare", executor=executor, timeout=1.0)
+        finally:
+            executor.release.set()
+
+
+def test_a_dask_cluster_without_workers_is_an_executor_error(monkeypatch):
+    """fit() on a dask cluster that has no workers: an ExecutorError after the grace period
+    (NO_WORKERS_GRACE, here 0.2 s, polled every 0.1 s), long before the timeout."""
+    distributed = pytest.importorskip("distributed")
+    from fpd_control import distributed as fpd_distributed
+
+    real_wait = distributed.wait
+    monkeypatch.setattr(distributed, "wait", lambda fs, timeout=None, return_when=None:
+                        real_wait(fs, timeout=0.1 if timeout is None else min(timeout, 0.1),
+                                  return_when=return_when))
+    monkeypatch.setattr(fpd_distributed, "NO_WORKERS_GRACE", 0.2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cluster = distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None)
+        client = distributed.Client(cluster)
+    try:
+        with pytest.raises(fpd.ExecutorError, match=r"^the executor \(Client\) running round 1's "
+                           r"local designs failed: RuntimeError: the dask cluster has had no "
+                           r"workers for 0.2 s with 1 tasks pending$"):
+            executor_design().fit(solver="dare", executor=client, timeout=5.0)
+    finally:
+        client.close()
+        cluster.close()
+
+
+def test_a_dask_cluster_with_workers_is_waited_for(monkeypatch, dask_client):
+    """The no-worker check counts the cluster's workers: with a worker alive, a slow task is
+    waited for (here the grace period is 0 and the wait polls every 0.1 s)."""
+    distributed = pytest.importorskip("distributed")
+    from fpd_control import distributed as fpd_distributed
+
+    real_wait = distributed.wait
+    monkeypatch.setattr(distributed, "wait", lambda fs, timeout=None, return_when=None:
+                        real_wait(fs, timeout=0.1 if timeout is None else min(timeout, 0.1),
+                                  return_when=return_when))
+    monkeypatch.setattr(fpd_distributed, "NO_WORKERS_GRACE", 0.0)
+    executor = Scripted(dask_client, {0: "block"}, pure=False)
+    threading.Timer(0.4, executor.release.set).start()
+    assert_same_fit(executor_design().fit(solver="dare"),
+                    executor_design().fit(solver="dare", executor=executor, timeout=None))
+
+
+# ---------------------------------------------------------------------------------------------
+# Failure reports and local ideals (mutation-testing additions)
+
+
+def _rewrite_failures(failures):
+    """A map-only executor whose round-1 results report ``failures`` (as a remote task
+    reports the local designs it could not solve)."""
+    def run(fn, job):
+        K, G, P, _ = fn(job)
+        return (K, G, P, failures) if job[2] == 1 else (K, G, P, [])
+    return MapTo(run)
+
+
+@pytest.mark.parametrize("cls", ["DesignError", "NotStabilizableError"])
+def test_a_first_round_failure_without_a_mode_is_a_design_error_naming_the_window(cls):
+    """A failed local DARE of round 1 (reported by a task, here without an eigenvalue) is
+    raised as DesignError with the task's message and the local window."""
+    msg = "the Riccati equation of subsystem 0 in round 1 could not be solved"
+    with pytest.raises(fpd.DesignError) as info:
+        executor_design().fit(solver="dare", executor=_rewrite_failures([(0, cls, msg, None)]))
+    assert str(info.value) == msg + " (local window [0, 1, 2, 11])"
+
+
+def test_an_unreachable_own_mode_suggests_actuators():
+    A = np.diag([0.5, 2.0, 0.3, 0.4])
+    A[0, 2] = A[2, 0] = 0.1
+    subs = [fpd.Subsystem([0, 1], [[1.0], [0.0]], 1.0), fpd.Subsystem([2, 3], np.eye(2), 1.0)]
+    with pytest.raises(fpd.NotStabilizableError) as info:
+        fpd.DistributedFPD(A, 1.0, subs).fit()
+    assert str(info.value).endswith(
+        "; the mode lives on own nodes [1]; its actuators B cannot reach it (in the local "
+        "model, where the external nodes are not yet regulated): add or move actuators")
+    # the nodes named are those carrying at least 10% of the mode's largest (left
+    # eigenvector) component: here the unit eigenvector of the eigenvalue 2 is w
+    w = np.array([0.0, 6.0, 8.0, 1.0]) / np.sqrt(101.0)        # 1/sqrt(101) >= 0.1 * 8/sqrt(101)
+    one = fpd.Subsystem([0, 1, 2, 3], [[1.0], [0.0], [0.0], [0.0]], 1.0)
+    with pytest.raises(fpd.NotStabilizableError, match=r"the eigenvalue 2 .* the mode lives on "
+                       r"own nodes \[1, 2, 3\]; its actuators"):
+        fpd.DistributedFPD(0.5 * np.eye(4) + 1.5 * np.outer(w, w), 1.0, one).fit()
+
+
+@pytest.mark.parametrize("n", [12, 6])
+def test_non_convergence_names_the_subsystems_whose_gains_moved_most(n):
+    """The ConvergenceWarning lists the (at most five) subsystems whose gains moved most in
+    the last round, largest first, and none that did not move (the isolated last one): the
+    change between fit(max_iter=3) and fit(max_iter=2) of the same design."""
+    rng = np.random.default_rng(1)
+    A = scipy.linalg.block_diag(ring(n, 3.9) + np.diag(rng.uniform(-0.2, 0.2, n)), [[0.5]])
+    subs = blocks(n, 2) + [fpd.Subsystem([n], [[1.0]], 0.1)]
+
+    def gains(k):
+        with pytest.warns(fpd.ConvergenceWarning) as record:
+            d = fpd.DistributedFPD(A, 1e-3, subs).fit(max_iter=k, adaptive=False)
+        return d.gains_, str(record[0].message)
+
+    g2, _ = gains(2)
+    g3, message = gains(3)
+    moved = np.array([np.max(np.abs(a - b)) for a, b in zip(g3, g2, strict=True)])
+    assert moved[-1] == 0 and np.all(moved[:-1] > 0)
+    worst = np.argsort(-moved[:-1], kind="stable")[:5].tolist()
+    assert f"; the gains of subsystems {worst} moved most in the last round;" in message
+
+
+def test_local_ideal_of_a_dense_sigma_is_the_inverse_of_its_blocks():
+    """Q_i = blockdiag(inv(Sigma[own, own]), w inv(Sigma[ext, ext])) for a full SPD Sigma,
+    exactly symmetric (a precision matrix)."""
+    rng = np.random.default_rng(3)
+    M = rng.standard_normal((8, 8))
+    Sigma = 1e-3 * (M @ M.T / 8 + np.eye(8))
+    d = fpd.DistributedFPD(ring(8, 3.0), Sigma, blocks(8, 2), external_weight=0.25)
+    for i in range(4):
+        W, Q = d.window(i), d.local_problem(i)[2]
+        own, ext = W[:2], W[2:]
+        np.testing.assert_array_equal(Q, Q.T)
+        np.testing.assert_allclose(Q[:2, :2], np.linalg.inv(Sigma[np.ix_(own, own)]), rtol=1e-10)
+        np.testing.assert_allclose(Q[2:, 2:], 0.25 * np.linalg.inv(Sigma[np.ix_(ext, ext)]),
+                                   rtol=1e-10)
+        assert not Q[:2, 2:].any()
+
+
+def test_designs_kept_after_later_failures_are_their_windows_dares():
+    """Local designs that fail in a later round keep their previous model, gain and controller
+    covariance: every stored gains_[i] and controller_covs_[i] is still the solution of the
+    DARE of local_problem(i) (Gamma*_i = inv(R_i + B_i' P_i B_i))."""
+    S = networks.scale_free_graph(30, 2, rng=6)
+    A = networks.coupled_map_network(S, 3.9, 0.4)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    quiet_fit(d, max_iter=6)               # the best iterate kept has designs kept from before
+    assert d.history_["failed"].tolist() == [0, 0, 2, 2, 5, 2]
+    for i in range(len(d.subsystems)):
+        Ai, Bi, Qi, Ri = d.local_problem(i)
+        K, P, _ = solve_riccati(Ai, Bi, Qi, Ri)
+        np.testing.assert_allclose(d.gains_[i], K, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(d.controller_covs_[i], np.linalg.inv(Ri + Bi.T @ P @ Bi),
+                                   rtol=1e-6)
+
+
+def test_construction_messages_and_structure():
+    """A single Subsystem is accepted and kept as given; a node in no window still has its
+    column in the (sum m_i, n) global gain; the validation messages read in full."""
+    A = scipy.linalg.block_diag(ring(6, 3.0), [[0.5]])        # node 6: isolated, owned by nobody
+    sub = fpd.Subsystem([0, 1], np.ones((2, 1)), 0.1)
+    d = fpd.DistributedFPD(A, 1e-3, sub)
+    assert d.subsystems == (sub,) and d.subsystems[0] is sub
+    with pytest.raises(fpd.FPDValueError,
+                       match=r"^this DistributedFPD is not fitted yet; call fit\(\) first$"):
+        d.global_gain()
+    quiet_fit(d)
+    assert d.global_gain().shape == (1, 7) and d.closed_loop().nstates == 7
+    np.testing.assert_array_equal(d.global_gain()[:, d.windows_[0]], d.gains_[0])
+    assert len(d.windows_[0:1]) == 1 and len(d.gains_[1:]) == 0
+    np.testing.assert_array_equal(d.windows_[0:1][0], d.windows_[0])
+    for kwargs, exc, message in [
+            (dict(halo=-1), fpd.FPDValueError, "halo must be a non-negative integer, got -1"),
+            (dict(dt=np.inf), fpd.FPDArgumentError, "dt must be a positive number or True, got inf"),
+            (dict(dt="1"), fpd.FPDArgumentError, "dt must be a positive number or True, got '1'")]:
+        with pytest.raises(exc) as info:
+            fpd.DistributedFPD(A, 1e-3, sub, **kwargs)
+        assert str(info.value) == message
+    for kwargs, message in [(dict(max_iter=2.0), "max_iter must be a positive integer, got 2.0"),
+                            (dict(timeout=0), "timeout must be in (0, 1e+12], got 0")]:
+        with pytest.raises(fpd.FPDError) as info:
+            d.fit(**kwargs)
+        assert str(info.value) == message
+    part = fpd.DistributedFPD.from_partition(ring(6, 3.0), 1e-3, np.arange(6) // 2)
+    assert part.dt == 1
+    with pytest.raises(fpd.FPDDimensionError, match=r"^labels must be \(6,\), one block label "
+                       r"per node, got shape \(1, 6\)$"):
+        fpd.DistributedFPD.from_partition(ring(6, 3.0), 1e-3,
+                                          scipy.sparse.csr_matrix(np.arange(6) // 2))
+
+
+def test_progress_bar_reports_non_convergence(capsys):
+    with pytest.warns(fpd.ConvergenceWarning):
+        small_ring_design().fit(max_iter=2, progress=True)
+    assert capsys.readouterr().err.rstrip().endswith("not converged: max|dK| 1.57e-04")
