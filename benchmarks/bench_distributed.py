@@ -15,6 +15,9 @@ Networks (the defaults of ``DistributedFPD`` throughout: ``fit()`` with no argum
 - ``geometric``: a random geometric graph (mean degree 6, seed 0), ``scale-free``: a
   Barabasi-Albert graph (``m = 2``, seed 0, hubs of degree ~ sqrt(n)), both with the same node
   dynamics, split by ``fpd.partition(block_size=4)``, one actuator per node, ``Gamma = 1e-3``.
+  The scale-free graph runs at 10^3 and 10^4 nodes only: a block holding a hub of degree ``d``
+  has a window of about ``d`` nodes and a dense local DARE of ``O(d^3)`` per round; at 10^5
+  nodes 18 windows exceed 256 nodes, the largest 2173, and a fit takes hours.
 
 ``Sigma = 1e-3`` everywhere. Every case runs in a fresh process (``--case``), which reports its
 own peak resident memory. Columns: ``build`` (network, partition and
@@ -60,7 +63,7 @@ SIGMA = 1e-3
 NETWORKS = ("ring", "het-ring", "grid", "geometric", "scale-free")
 SIZES = {"ring": (10**3, 10**4, 10**5, 10**6), "het-ring": (10**3, 10**4, 10**5, 10**6),
          "grid": (10**3, 10**4, 10**5), "geometric": (10**3, 10**4, 10**5),
-         "scale-free": (10**3, 10**4, 10**5)}
+         "scale-free": (10**3, 10**4)}     # 10**5: hub windows of ~2000 nodes (see below)
 QUICK_SIZES = (400,)
 
 

@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 import scipy.sparse
 
-from ._validation import as_int, as_matrix, as_node_covariance, spd_inverse
+from ._validation import as_int, as_matrix, as_node_covariance, check_option, spd_inverse
 from .errors import FPDDimensionError, FPDValueError
 from .riccati import solve_riccati_batched
 
@@ -232,6 +232,7 @@ def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
     ...      and np.allclose(c.global_gain(), d.K, rtol=1e-8, atol=1e-10))
     True
     """
+    check_option(method, "method", (None, "slycot", "scipy"))
     b = as_int(block, "block", minimum=1, expected="a positive integer (nodes per block)")
     if scipy.sparse.issparse(A):
         A = scipy.sparse.csr_matrix(A, dtype=float)

@@ -44,7 +44,7 @@ from ._validation import (
     check_option,
     nbytes_of,
 )
-from .design import controller_covariance, fpd_design
+from .design import METHODS, controller_covariance, fpd_design
 from .errors import (
     ConvergenceWarning,
     DesignError,
@@ -1165,12 +1165,14 @@ class DistributedFPD:
             return cert
         if method == "bound":
             return cert.upper
-        if not np.isfinite(cert.radius) and np.isfinite(cert.upper):
+        if not np.isfinite(cert.radius):
+            # ARPACK found no eigenvalue within its budget: the rigorous bound, never a NaN
+            upper = cert.upper if np.isfinite(cert.upper) else self.spectral_radius("bound")
             warnings.warn(f"the spectral radius could not be estimated within the budget "
                           f"({cert.note or cert.method}); returning its rigorous upper bound "
-                          f"{cert.upper:.6g} (certificate=True gives the details)",
+                          f"{upper:.6g} (certificate=True gives the details)",
                           FPDWarning, stacklevel=2)
-            return cert.upper
+            return upper
         return cert.radius
 
     def kl_rate(self, noise_cov=None, *, tol=1e-10, max_terms=10000, memory_limit=None,
@@ -1259,6 +1261,7 @@ class DistributedFPD:
         """
         from .circulant import CirculantDesign, circulant_structure
 
+        check_option(method, "method", METHODS)
         max_n = as_int(max_n, "max_n", minimum=1)
         if self.n > max_n:
             structure = circulant_structure(self)

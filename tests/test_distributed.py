@@ -841,6 +841,10 @@ def test_spectral_radius_without_an_arpack_estimate_returns_the_bound_with_a_war
         warnings.simplefilter("error")
         full = d.spectral_radius(certificate=True)     # bound + ARPACK within its default budget
         assert d.spectral_radius() == full.radius <= full.upper
+    # method='arpack' alone has no bound of its own: the bound is computed, never a NaN
+    with pytest.warns(fpd.FPDWarning, match="returning its rigorous upper bound"):
+        value = d.spectral_radius("arpack", maxiter=1, tol=1e-14)
+    assert value == d.spectral_radius("bound") < 1
 
 
 def test_kl_rate_noise_covariance_and_budgets():

@@ -317,3 +317,12 @@ def test_series_over_its_time_limit_is_refused_with_the_estimate():
         d.kl_rate(time_limit=1e-5)
     with pytest.raises(fpd.FPDValueError, match="time_limit must be a positive finite"):
         d.kl_rate(time_limit=-1.0)
+
+
+def test_unknown_riccati_method_is_refused_on_the_circulant_path():
+    A = fpd.cml_jacobian(40, 3.9, 0.33, sparse=True)
+    with pytest.raises(fpd.FPDArgumentError, match=r"method must be one of None, 'slycot'"):
+        fpd.circulant_design(A, 2, np.ones((2, 1)), 1e-3, 0.1, method="bogus")
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(40) // 2, Gamma=0.1).fit()
+    with pytest.raises(fpd.FPDArgumentError, match=r"method must be one of None, 'slycot'"):
+        d.centralised_design(method="bogus", max_n=10)           # the circulant path
