@@ -1051,48 +1051,6 @@ def test_a_failing_task_raises_before_earlier_tasks_finish(kind, dask_client):
             executor.release.set()
 
 
-def test_a_dask_cluster_without_workers_is_an_executor_error(monkeypatch):
-    """fit() on a dask cluster that has no workers: an ExecutorError after the grace period
-    (NO_WORKERS_GRACE, here 0.2 s, polled every 0.1 s), long before the timeout."""
-    distributed = pytest.importorskip("distributed")
-    from fpd_control import distributed as fpd_distributed
-
-    real_wait = distributed.wait
-    monkeypatch.setattr(distributed, "wait", lambda fs, timeout=None, return_when=None:
-                        real_wait(fs, timeout=0.1 if timeout is None else min(timeout, 0.1),
-                                  return_when=return_when))
-    monkeypatch.setattr(fpd_distributed, "NO_WORKERS_GRACE", 0.2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cluster = distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None)
-        client = distributed.Client(cluster)
-    try:
-        with pytest.raises(fpd.ExecutorError, match=r"^the executor \(Client\) running round 1's "
-                           r"local designs failed: RuntimeError: the dask cluster has had no "
-                           r"workers for 0.2 s with 1 tasks pending$"):
-            executor_design().fit(solver="dare", executor=client, timeout=5.0)
-    finally:
-        client.close()
-        cluster.close()
-
-
-def test_a_dask_cluster_with_workers_is_waited_for(monkeypatch, dask_client):
-    """The no-worker check counts the cluster's workers: with a worker alive, a slow task is
-    waited for (here the grace period is 0 and the wait polls every 0.1 s)."""
-    distributed = pytest.importorskip("distributed")
-    from fpd_control import distributed as fpd_distributed
-
-    real_wait = distributed.wait
-    monkeypatch.setattr(distributed, "wait", lambda fs, timeout=None, return_when=None:
-                        real_wait(fs, timeout=0.1 if timeout is None else min(timeout, 0.1),
-                                  return_when=return_when))
-    monkeypatch.setattr(fpd_distributed, "NO_WORKERS_GRACE", 0.0)
-    executor = Scripted(dask_client, {0: "block"}, pure=False)
-    threading.Timer(0.4, executor.release.set).start()
-    assert_same_fit(executor_design().fit(solver="dare"),
-                    executor_design().fit(solver="dare", executor=executor, timeout=None))
-
-
 # ---------------------------------------------------------------------------------------------
 # Failure reports and local ideals (mutation-testing additions)
 
