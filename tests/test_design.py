@@ -618,8 +618,8 @@ def test_fpd_design_system_with_gamma_keyword():
 
 
 def _kl_rate_with_ideal_gain(A, B, K, G, Sigma, Gamma, F, noise_cov):
-    """docs/mathematics.rst: with the ideal controller N(-F x, Gamma), written out independently: the
-    control term is E KL(N(-Kx, G) || N(-Fx, Gamma)) = ½[tr(Γ⁻¹G) - m + ln|Γ|/|G|
+    """docs/mathematics.rst: with the ideal controller N(-F x, Gamma), written out
+    independently: the control term is E KL(N(-Kx, G) || N(-Fx, Gamma)) = ½[tr(Γ⁻¹G) - m + ln|Γ|/|G|
     + tr(Γ⁻¹ (K - F) Px (K - F)')]."""
     n, m = B.shape
     Acl = A - B @ K

@@ -1165,7 +1165,8 @@ def test_construction_messages_and_structure():
     np.testing.assert_array_equal(d.windows_[0:1][0], d.windows_[0])
     for kwargs, exc, message in [
             (dict(halo=-1), fpd.FPDValueError, "halo must be a non-negative integer, got -1"),
-            (dict(dt=np.inf), fpd.FPDArgumentError, "dt must be a positive number or True, got inf"),
+            (dict(dt=np.inf), fpd.FPDArgumentError,
+             "dt must be a positive number or True, got inf"),
             (dict(dt="1"), fpd.FPDArgumentError, "dt must be a positive number or True, got '1'")]:
         with pytest.raises(exc) as info:
             fpd.DistributedFPD(A, 1e-3, sub, **kwargs)

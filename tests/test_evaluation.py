@@ -103,7 +103,8 @@ def test_optimum_minimises_kl_rate(prob, seed):
 
 
 def test_ideal_covariance_is_not_optimal():
-    """docs/mathematics.rst: using the paper's Gamma as the controller covariance raises the KL rate."""
+    """docs/mathematics.rst: the paper's Gamma as the controller covariance raises the KL
+    rate."""
     for seed in range(5):
         A, B, Sigma, Gamma = problem(seed, n=3, m=2)
         d = fpd.fpd_design(A, B, Sigma, Gamma)
