@@ -106,12 +106,7 @@ def test_nothing_points_outside_the_repository():
     for path in sources + list((ROOT / "fpd_control").glob("*.py")) \
             + EXAMPLES + list((ROOT / "benchmarks").glob("*.py")):
         texts[str(path.relative_to(ROOT))] = path.read_text()
-    owned = ("README.md", "docs/", "examples/", "benchmarks/", "fpd_control/cli.py",
-             "fpd_control/plotting.py", "fpd_control/closed_loop.py", "fpd_control/lattice.py",
-             "fpd_control/_progress.py")
     for name, text in texts.items():
-        if not name.startswith(owned):
-            continue
         assert "math.md" not in text and "shared/" not in text, name
         assert "../" not in re.sub(r"literalinclude:: \.\./CHANGELOG\.md", "", text), name
     assert not re.findall(r"\]\((?:https?:|\.\./)", README)        # links stay in the repo
