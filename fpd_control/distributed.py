@@ -916,7 +916,13 @@ class DistributedFPD:
         on = w >= 0.1 * w.max()
         own_nodes, ext_nodes = window[:n_own][on[:n_own]], window[n_own:][on[n_own:]]
         where = f"the mode lives on own nodes {own_nodes.tolist()}"
-        if ext_nodes.size == 0:
+        # unless the start is open-loop, the external rows do not depend on the own nodes, so
+        # the model is block upper triangular and an eigenvalue of the own block A_oo is a
+        # mode of the own nodes (its left eigenvector still reaches the external nodes)
+        own_eigs = np.linalg.eigvals(model[:n_own, :n_own])
+        own_mode = init != "open-loop" and bool(
+            np.min(np.abs(own_eigs - eig)) <= 1e-8 * max(1.0, abs(eig)))
+        if ext_nodes.size == 0 or own_mode:
             why = ("; its actuators B cannot reach it (in the local model, where the external "
                    "nodes are not yet regulated): add or move actuators")
         else:

@@ -1188,3 +1188,20 @@ def test_progress_bar_reports_non_convergence(capsys):
     with pytest.warns(fpd.ConvergenceWarning):
         small_ring_design().fit(max_iter=2, progress=True)
     assert capsys.readouterr().err.rstrip().endswith("not converged: max|dK| 1.57e-04")
+
+
+def test_an_unactuated_own_node_coupled_to_a_neighbour_is_diagnosed_as_an_own_mode():
+    """Node 1 of subsystem 0 is unstable (a = 2), has no actuator and is coupled to node 2 of
+    the neighbour. With external rows that do not depend on the own nodes (zero or random
+    start) the mode is the own node's, whatever its left eigenvector on node 2: the advice is
+    to add or move actuators. Only the open-loop start can make an external mode."""
+    A = np.diag([0.5, 2.0, 0.3])
+    A[1, 2] = 0.5
+    subs = [fpd.Subsystem([0, 1], [[1.0], [0.0]], 1.0), fpd.Subsystem([2], [[1.0]], 1.0)]
+    for init in ("zero", "random"):
+        with pytest.raises(fpd.NotStabilizableError, match=r"the mode lives on own nodes \[1\]; "
+                           r"its actuators B cannot reach it .*add or move actuators$"):
+            fpd.DistributedFPD(A, 1.0, subs).fit(init=init, rng=0)
+    with pytest.raises(fpd.NotStabilizableError, match=r"own nodes \[1\] and external nodes "
+                       r"\[2\]: an unstable external mode .*try init='zero'"):
+        fpd.DistributedFPD(A, 1.0, subs).fit(init="open-loop")
