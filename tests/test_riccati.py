@@ -251,3 +251,90 @@ def test_threaded_solves_leave_the_warning_filters_unchanged():
         list(ex.map(solve, range(4)))
         fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0, solver="dare", executor=ex)
     assert list(warnings.filters) == before
+
+
+# ---------------------------------------------------------------------------------------------
+# The PBH diagnosis: which mode, decided how
+
+
+def test_not_stabilisable_message_names_the_unreachable_mode():
+    """A symmetric actuator on a mirror-symmetric pair cannot reach the antisymmetric mode:
+    the error names that eigenvalue (real ones as a real number, complex ones in full) and,
+    by default, the pair as "(A, B)"."""
+    A = np.array([[-0.75, 1.25], [1.25, -0.75]])    # modes 0.5 on [1, 1], -2 on [1, -1]
+    B = np.array([[1.0], [1.0]])                    # symmetric: reaches only [1, 1]
+    with pytest.raises(fpd.NotStabilizableError) as info:
+        check_stabilisable(A, B)
+    assert str(info.value) == ("(A, B) is not stabilisable: the eigenvalue -2 of A "
+                               "(|lambda| = 2 >= 1 - 1e-08) is uncontrollable from B")
+    assert info.value.eigenvalue == pytest.approx(-2.0, abs=1e-12)
+    check_stabilisable(A, np.array([[1.0], [0.0]]))             # an asymmetric one reaches both
+    # an unreachable rotation: a complex pair, printed with its imaginary part
+    A = scipy.linalg.block_diag(0.5, rotation(0.3))
+    with pytest.raises(fpd.NotStabilizableError,
+                       match=r"the eigenvalue 0\.955336[+-]0\.29552j of A") as info:
+        check_stabilisable(A, np.array([[1.0], [0.0], [0.0]]), "window 7")
+    assert str(info.value).startswith("window 7 is not stabilisable")
+    assert abs(info.value.eigenvalue - np.exp(0.3j)) < 1e-12 or \
+        abs(info.value.eigenvalue - np.exp(-0.3j)) < 1e-12
+
+
+def test_the_most_unstable_unreachable_mode_is_named():
+    """With several unreachable unstable modes the error names the one of largest modulus."""
+    A, B = np.diag([2.0, -3.0, 0.5, 1.5]), np.array([[0.0], [0.0], [1.0], [0.0]])
+    with pytest.raises(fpd.NotStabilizableError) as info:
+        check_stabilisable(A, B)
+    assert info.value.eigenvalue == -3.0
+
+
+@pytest.mark.parametrize("lam", [1.5, 100.0])
+def test_pbh_tolerance_is_relative_to_the_norm_of_the_pair(lam):
+    """The mode ``lam`` is reached by an input of gain ``delta`` (the smallest singular value
+    of ``[A - lam I, B]``): the pair counts as uncontrollable iff ``delta <= 1e-8 ||[A, B]||_2``
+    (here ``||[A, B]||_2 = lam``), whatever the size of the plant."""
+    A = np.diag([lam, 0.5])
+    for factor, expected in [(0.8, False), (1.2, True)]:
+        B = np.diag([factor * 1e-8 * lam, 1.0])
+        assert scipy.linalg.svdvals(np.hstack([A - lam * np.eye(2), B]))[-1] == \
+            pytest.approx(factor * 1e-8 * lam, rel=1e-12)
+        if expected:
+            check_stabilisable(A, B)
+        else:
+            with pytest.raises(fpd.NotStabilizableError):
+                check_stabilisable(A, B)
+
+
+def stabilisable(A, B):
+    try:
+        check_stabilisable(A, B)
+    except fpd.NotStabilizableError:
+        return False
+    return True
+
+
+def test_pbh_test_on_complex_and_single_precision_pairs():
+    """The batched solver passes complex (Hermitian) problems to the test: no part of A or B
+    is dropped; single-precision inputs are judged as their double-precision values."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.NotStabilizableError) as info:       # 1.5j: no input
+            check_stabilisable(np.diag([1.5j, 0.5]), np.array([[0.0], [1.0]]))
+        assert info.value.eigenvalue == 1.5j
+        check_stabilisable(np.diag([2.0, 0.5]), np.array([[1j], [0.0]]))   # reached by 1j
+    for seed in range(40):   # mode 2 unreachable, up to the rounding of A, B to float32
+        rng = np.random.default_rng(seed)
+        T = rng.standard_normal((3, 3))
+        A = (T @ np.diag([2.0, 0.5, -0.3]) @ np.linalg.inv(T)).astype(np.float32)
+        B = T[:, 1:2].astype(np.float32)
+        assert stabilisable(A, B) == stabilisable(A.astype(float), B.astype(float))
+
+
+def test_pbh_test_near_overflow_does_not_warn():
+    """Entries near overflow: the unreachable mode 2 is still found, and no floating-point
+    warning escapes."""
+    A, B = np.array([[0.5, 1e308], [0.0, 2.0]]), np.array([[1e308], [0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.NotStabilizableError) as info:
+            check_stabilisable(A, B)
+    assert info.value.eigenvalue == 2.0
