@@ -5,6 +5,7 @@ import warnings
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.sparse
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import design_problems, random_spd, random_stabilizable
@@ -285,3 +286,24 @@ def test_overflow_is_a_project_error_without_numpy_warnings():
                            r"overflows: the closed loop A - B K is too close to instability"):
             fpd.kl_rate([[0.999]], [[1.0]], [[0.0]], 1.0, Sigma=1.0, Gamma=1.0,
                         noise_cov=1e307)
+        # an overflowing noise whose entries are inf - inf (nan), not only inf
+        with pytest.raises(fpd.FPDValueError, match=r"B controller_cov B' \+ noise_cov"):
+            fpd.kl_rate(0.5 * np.eye(2), [[1e300, 1e300], [1e300, -1e300]], np.zeros((2, 2)),
+                        1e10 * np.eye(2), Sigma=np.eye(2), Gamma=np.eye(2))
+
+
+def test_sparse_closed_loop_errors_name_the_argument_and_the_overflow():
+    """The sparse branch reports bad input and an overflowing A - B K in its own words, as
+    the dense one does, without numpy warnings."""
+    sp = scipy.sparse
+    kw = dict(Sigma=1.0, Gamma=np.eye(1))
+    with pytest.raises(fpd.FPDValueError, match=r"^A must be finite, got NaN or Inf entries"):
+        fpd.kl_rate(sp.csr_matrix([[np.nan]]), sp.csr_matrix([[1.0]]), [[0.1]], 1.0, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.FPDValueError, match=r"^A - B K overflows: A, B or K is too "
+                           r"large$"):
+            fpd.kl_rate(sp.csr_matrix([[0.5]]), sp.csr_matrix([[2.0, 2.0]]),
+                        sp.csr_matrix([[1e308], [-1e308]]), np.eye(2), Sigma=1.0,
+                        Gamma=np.eye(2))
+
