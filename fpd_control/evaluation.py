@@ -38,8 +38,17 @@ def gaussian_kl_constant(Sigma_inv, Sigma, noise_cov):
 
 
 def stationary_covariance(Acl, W):
-    """Stationary covariance ``X = Acl X Acl' + W`` of a Schur-stable loop (dense)."""
-    return symmetrize(scipy.linalg.solve_discrete_lyapunov(Acl, W))
+    """Stationary covariance ``X = Acl X Acl' + W`` of a Schur-stable loop (dense).
+
+    The equation is solved for ``W / max|W|`` and the solution scaled back (``X`` is linear
+    in ``W``): for ``n >= 10`` scipy's solver (bilinear method, LAPACK ``trsyl``) returns a
+    solution wrongly scaled down, not an overflow, when ``W`` is near the float maximum. An
+    ``X`` that overflows is returned with ``inf`` entries.
+    """
+    s = np.max(np.abs(W)) if np.size(W) else 0.0
+    if not (np.isfinite(s) and s > 0):
+        return symmetrize(scipy.linalg.solve_discrete_lyapunov(Acl, W))
+    return symmetrize(s * scipy.linalg.solve_discrete_lyapunov(Acl, W / s))
 
 
 def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,

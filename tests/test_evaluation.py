@@ -307,3 +307,23 @@ def test_sparse_closed_loop_errors_name_the_argument_and_the_overflow():
                         sp.csr_matrix([[1e308], [-1e308]]), np.eye(2), Sigma=1.0,
                         Gamma=np.eye(2))
 
+
+@pytest.mark.parametrize("n", [3, 12])
+def test_kl_rate_with_noise_near_the_float_maximum_is_exact_or_an_overflow_error(n):
+    """A = a I, K = 0, G = Gamma = 1: Px = Σn / (1 - a²), so D = ½[tr Σn - n - ln|Σn|]
+    + ½ tr Σn a² / (1 - a²). scipy's Lyapunov solver for n >= 10 returned a solution scaled
+    down by LAPACK's overflow guard (D = 0.0 here); the rate must be exact while Px is finite,
+    and an overflow error when it is not."""
+    T = np.eye(n) - 0.4 * np.eye(n, k=1) - 0.4 * np.eye(n, k=-1)        # SPD
+    B, K = np.zeros((n, 1)), np.zeros((1, n))
+    for a, c in [(0.5, 1e300), (0.9, 1e306)]:
+        S = c * T
+        D_ref = (0.5 * (np.trace(S) - n - np.linalg.slogdet(S)[1])
+                 + 0.5 * np.trace(S) * a**2 / (1 - a**2))
+        D = fpd.kl_rate(a * np.eye(n), B, K, 1.0, Sigma=np.eye(n), Gamma=1.0, noise_cov=S)
+        assert D == pytest.approx(D_ref, rel=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.FPDValueError, match=r"stationary state covariance overflows"):
+            fpd.kl_rate(0.999 * np.eye(n), B, K, 1.0, Sigma=np.eye(n), Gamma=1.0,
+                        noise_cov=1e306 * T)
