@@ -281,3 +281,78 @@ def test_network_kl_rate_names_the_bad_argument(change, match):
     G = kw.pop("controller_cov")
     with pytest.raises((fpd.FPDDimensionError, fpd.FPDValueError), match=match):
         network_kl_rate((A - B @ K).tocsr(), B, K, G, **kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# The stopping rules of the series, on loops built to fool them
+
+
+def _chain(n, d):
+    """``d I + S`` (S the shift): Schur stable for |d| < 1, power bounds > 1 up to p = 64."""
+    return scipy.sparse.diags([d * np.ones(n), np.ones(n - 1)], [0, 1])
+
+
+def test_ratio_estimate_is_not_fooled_by_a_late_transient():
+    """A fast contraction (0.3 I, unit noise) next to a non-normal chain with noise 1e-12
+    whose terms grow by ~1e6 only after the contraction's have died out: the ratio estimate
+    (no power bound < 1 here) must keep summing through the second transient (the chain adds
+    ~2e-5 of the rate) and use the ratios of the last three terms, whatever their scale."""
+    Acl = scipy.sparse.block_diag([0.3 * scipy.sparse.eye(5), _chain(5, 0.9)]).tocsr()
+    B = scipy.sparse.csr_matrix(np.r_[np.ones(5), np.zeros(5)][:, None])
+    noise = np.r_[np.ones(5), 1e-12 * np.ones(5)]
+    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, 10)), 0.1, Sigma=1.0,
+                          Gamma=0.5, noise_cov=noise)
+    ref = fpd.kl_rate(Acl.toarray(), B.toarray(), np.zeros((1, 10)), [[0.1]], Sigma=np.eye(10),
+                      Gamma=[[0.5]], noise_cov=np.diag(noise))
+    assert got == pytest.approx(ref, rel=1e-9)
+
+
+def test_weighted_nilpotent_shift_is_summed_exactly():
+    """x'_{i+1} = 2 x_i on 70 nodes: nilpotent (every term from the 70th is exactly 0) and
+    growing by 4 per step until then, so no power bound holds and the ratios never fall below
+    1 before the terms vanish. The series is finite: tr Px = sum_j (n - j + 0.1) 4^j."""
+    n = 70
+    Acl = scipy.sparse.diags([2.0 * np.ones(n - 1)], [-1]).tocsr()
+    B = scipy.sparse.csr_matrix(np.eye(n, 1))
+    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, n)), 0.1, Sigma=1.0, Gamma=0.5)
+    tr_Px = sum((n - j + 0.1) * 4.0**j for j in range(n))       # Σn = I, B G B' = 0.1 e0 e0'
+    const = -n + 0.1 / 0.5 - 1 + np.log(0.5) - np.log(0.1)       # ln|Σ| = ln|Σn| = 0
+    assert got == pytest.approx(0.5 * const + 0.5 * tr_Px, rel=1e-12)
+
+
+def test_tail_bound_counts_the_feedback_cost_and_a_finite_series_stops_at_tol_zero():
+    """The rigorous tail bound is ``||Qt||_inf`` with ``Qt = Σ⁻¹ + K'Γ⁻¹K``: with
+    ``K'Γ⁻¹K = Σ⁻¹`` on a slow contraction (rho = 0.98) the rate still meets ``tol``. A
+    dead-beat loop (one nonzero term) is summed exactly even with ``tol = 0``."""
+    n = 20
+    Acl, I = 0.98 * scipy.sparse.eye(n).tocsr(), scipy.sparse.eye(n).tocsr()
+    got = network_kl_rate(Acl, I, I, 1.0, Sigma=1.0, Gamma=1.0)
+    ref = fpd.kl_rate(1.98 * np.eye(n), np.eye(n), np.eye(n), np.eye(n),
+                      Sigma=np.eye(n), Gamma=np.eye(n))                  # A - B K = 0.98 I
+    assert got == pytest.approx(ref, rel=1e-9)
+    B = scipy.sparse.csr_matrix(np.eye(n, 1))
+    got = network_kl_rate(scipy.sparse.csr_matrix((n, n)), B, scipy.sparse.csr_matrix((1, n)),
+                          0.1, Sigma=1.0, Gamma=1.0, tol=0)
+    assert got == pytest.approx(0.5 * (0.1 - 1 - np.log(0.1)) + 0.5 * 0.1, rel=1e-14)
+
+
+def test_chained_noise_groups_fall_back_to_one_column_per_noise(monkeypatch):
+    """Actuators shared by neighbouring nodes chain W = B G B' + Σn into one correlated group;
+    beyond the largest group factorised densely, the noise factor is [B chol(G), chol(Σn)],
+    with the same rate. A W too ill-conditioned to factorise is named in the error."""
+    from fpd_control import _covariance
+    n = 12
+    Acl = _chain(n, 0.5).tocsr()
+    B = scipy.sparse.diags([np.ones(n - 1), np.ones(n - 1)], [0, -1], shape=(n, n - 1)).tocsr()
+    G, noise = np.linspace(0.1, 0.3, n - 1), np.linspace(0.5, 1.5, n)
+    kw = dict(Sigma=1.0, Gamma=0.5, noise_cov=noise)
+    ref = fpd.kl_rate(Acl.toarray(), B.toarray(), np.zeros((n - 1, n)), np.diag(G),
+                      Sigma=np.eye(n), Gamma=0.5 * np.eye(n - 1), noise_cov=np.diag(noise))
+    monkeypatch.setattr(_covariance, "MAX_GROUP", 5)
+    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((n - 1, n)), G, **kw)
+    assert got == pytest.approx(ref, rel=1e-9)
+    monkeypatch.undo()
+    with pytest.raises(fpd.FPDValueError, match=r"^B controller_cov B' \+ noise_cov is "
+                       r"numerically singular: condition number"):
+        network_kl_rate(Acl, scipy.sparse.csr_matrix(np.eye(n, 1)),
+                        scipy.sparse.csr_matrix((1, n)), 1e20, **kw)
