@@ -672,3 +672,162 @@ def test_unfitted_views_raise():
         d.local_problem(5)
     with pytest.raises(fpd.FPDDimensionError, match=r"model must be \(4, 4\)"):
         d.local_problem(0, model=np.eye(3))
+
+
+# ---------------------------------------------------------------------------------------------
+# Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
+# (mutation-testing pass, branch mut-b)
+
+
+def _table_arrays(t):
+    from dataclasses import fields
+    return {f.name: getattr(t, f.name) for f in fields(t)}
+
+
+def _spd_stack(rng, k, m):
+    X = rng.standard_normal((k, m, m))
+    return X @ np.swapaxes(X, 1, 2) + m * np.eye(m)
+
+
+def test_subsystem_repr_and_scalar_own():
+    sub = fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0)
+    assert repr(sub) == "Subsystem(own=[0, 1], m=1, external=halo)"
+    sub = fpd.Subsystem([0, 1], np.ones((2, 2)), np.eye(2), external=[5, 3])
+    assert repr(sub) == "Subsystem(own=[0, 1], m=2, external=[3, 5])"
+    assert fpd.Subsystem(7, 1.0, 1.0).own.tolist() == [7]          # a scalar: one node
+
+
+def test_from_partition_every_form_equals_the_list_of_subsystems():
+    """A (k, b, m) actuator stack, one (m, m) Gamma for all blocks and a (k, m, m) Gamma stack
+    give the table of the equivalent list of Subsystem objects: the same flat arrays (types
+    included), Gamma blocks exactly symmetric (an asymmetry at rounding level is averaged
+    out), their inverses those of numpy.linalg.inv, and nothing stored for halo externals."""
+    from fpd_control.subsystem import SubsystemTable
+    rng = np.random.default_rng(0)
+    labels = np.array([2, 2, 0, 0, -1, 5, 5])               # blocks 0, 2, 5; node 4 unowned
+    own = [[2, 3], [0, 1], [5, 6]]
+    Bs = rng.standard_normal((3, 2, 2))
+    G2 = np.array([[2.0, 0.5], [0.5, 1.0]])
+    Gs = _spd_stack(rng, 3, 2)
+    Gs_noisy = Gs.copy()
+    Gs_noisy[1, 0, 1] *= 1 + 1e-13                          # relative asymmetry 1e-13: accepted
+    for B, Gamma, Gamma_list in [(Bs, G2, [G2] * 3), (Bs, Gs_noisy, list(Gs)),
+                                 ("node", Gs, list(Gs))]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            table = SubsystemTable.from_partition(labels, B=B, Gamma=Gamma)
+        B_list = [np.eye(2)] * 3 if isinstance(B, str) else list(Bs)
+        ref = SubsystemTable.from_subsystems(
+            [fpd.Subsystem(o, Bi, Gi) for o, Bi, Gi in zip(own, B_list, Gamma_list)])
+        got, want = _table_arrays(table), _table_arrays(ref)
+        for name in got:
+            assert got[name].dtype == want[name].dtype, name
+            assert got[name].shape == want[name].shape, name
+            np.testing.assert_allclose(got[name], want[name], rtol=1e-12, err_msg=name)
+        G = table.Gamma_flat.reshape(3, 2, 2)
+        Ginv = table.Gamma_inv_flat.reshape(3, 2, 2)
+        np.testing.assert_array_equal(G, np.swapaxes(G, 1, 2))
+        np.testing.assert_array_equal(Ginv, np.swapaxes(Ginv, 1, 2))
+        np.testing.assert_allclose(Ginv, np.linalg.inv(np.stack(Gamma_list)), rtol=1e-12)
+        np.testing.assert_allclose(table.subsystem(2).B, B_list[2])
+    # one block: one Gamma for all blocks
+    one = SubsystemTable.from_partition([0, 0], B=np.ones((2, 2)), Gamma=G2)
+    np.testing.assert_allclose(one.Gamma_inv_flat, np.linalg.inv(G2).ravel(), rtol=1e-12)
+    # a 1-D actuator (a list too) is one column for every block
+    col = SubsystemTable.from_partition(np.arange(6) // 2, B=[1.0, 2.0])
+    np.testing.assert_array_equal(col.B_flat, np.tile([1.0, 2.0], 3))
+    # the defaults: one broadcast actuator per block, Gamma = 1
+    default = SubsystemTable.from_partition([0, 0, 1])
+    assert default.B_flat.tolist() == [1.0, 1.0, 1.0] and default.Gamma_flat.tolist() == [1, 1]
+    # from_subsystems takes one Subsystem, a table, or a sequence
+    sub = fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0)
+    assert SubsystemTable.from_subsystems(sub).count == 1
+    assert SubsystemTable.from_subsystems(one) is one
+
+
+def _gamma_stack(k=3, m=1):
+    return np.stack([np.eye(m)] * k)
+
+
+@pytest.mark.parametrize(("kwargs", "exc", "match"), [
+    (dict(B=np.ones((2, 2, 1))), fpd.FPDDimensionError,
+     r"^B as a stack must be \(3, b, m\) for 3 blocks of b nodes, got shape \(2, 2, 1\) "
+     r"\(block sizes \[2\]\)$"),
+    (dict(B=np.ones((3, 3, 1))), fpd.FPDDimensionError, r"^B as a stack must be \(3, b, m\)"),
+    (dict(B=np.full((3, 2, 1), np.nan)), fpd.FPDValueError,
+     r"^B must be finite, got NaN or Inf entries$"),
+    (dict(B=np.ones((3, 2, 1, 1))), fpd.FPDDimensionError,
+     r"^B must be a \(b, m\) array, a \(k, b, m\) stack, 'broadcast' or 'node', got shape "
+     r"\(3, 2, 1, 1\)$"),
+    (dict(B=[np.ones((2, 1)), np.ones((3, 1)), np.ones((2, 1))]), fpd.FPDDimensionError,
+     r"^B\[1\] must be \(2, \?\), got \(3, 1\)$"),
+    (dict(B={"a": 1}), fpd.FPDArgumentError,
+     r"^B must be 'broadcast', 'node', a \(b, m\) array or one array per block"),
+    (dict(labels="abc"), fpd.FPDArgumentError,
+     r"^labels must be a 1-D array of integer block labels, got entries of type"),
+    (dict(labels=[]), fpd.FPDDimensionError,
+     r"^labels must be a non-empty 1-D array, got shape \(0,\)$"),
+    (dict(labels=[0.5, 1.0]), fpd.FPDArgumentError,
+     r"^labels must be integers \(the block of each node\)$"),
+    (dict(Gamma=True), fpd.FPDArgumentError,
+     r"^Gamma must be a positive variance or SPD matrices, got True$"),
+    (dict(Gamma=0.0), fpd.FPDValueError, r"^Gamma must be a positive variance, got 0.0$"),
+    (dict(Gamma=5e-324), fpd.FPDValueError,
+     r"^Gamma is too close to singular: its inverse overflows"),
+    (dict(Gamma="big"), fpd.FPDArgumentError,
+     r"^Gamma must be a variance or SPD matrices, got entries of type"),
+    (dict(B="node", Gamma=np.ones((2, 3))), fpd.FPDDimensionError,
+     r"^Gamma must be square, got \(2, 3\)$"),
+    (dict(Gamma=np.ones((3, 2))), fpd.FPDDimensionError,
+     r"^Gamma of shape \(3, 2\) fits blocks of 3 inputs, but the blocks have \[1\] inputs; "
+     r"give one Gamma per block$"),
+    (dict(B="node", Gamma=[[1.0, 2.0], [2.0, 1.0]]), fpd.FPDValueError,
+     r"^Gamma must be positive definite"),
+    (dict(Gamma=_gamma_stack(k=2)), fpd.FPDDimensionError,
+     r"^Gamma as a stack must be \(3, m, m\), got shape \(2, 1, 1\)$"),
+    (dict(Gamma=_gamma_stack(m=2)), fpd.FPDDimensionError,
+     r"^Gamma as a stack must be \(3, m, m\), got shape \(3, 2, 2\)$"),
+    (dict(B="node", Gamma=_gamma_stack(m=2)[:, :, :1]), fpd.FPDDimensionError,
+     r"^Gamma as a stack must be \(3, m, m\), got shape \(3, 2, 1\)$"),
+    (dict(Gamma=np.ones(3)), fpd.FPDDimensionError,
+     r"^Gamma must be a scalar, an \(m, m\) matrix or a \(k, m, m\) stack, got shape \(3,\)$"),
+    (dict(Gamma=np.stack([np.eye(1), np.eye(1), np.full((1, 1), np.inf)])), fpd.FPDValueError,
+     r"^Gamma must be finite, got NaN or Inf entries$"),
+    (dict(B="node", Gamma=np.stack([np.eye(2), [[1.0, 0.0], [1e-6, 1.0]], np.eye(2)])),
+     fpd.FPDValueError, r"^Gamma\[1\] must be symmetric$"),
+    (dict(B="node", Gamma=np.stack([1e6 * np.eye(2), 1e-6 * np.array([[1.0, 1e-8], [0.0, 1.0]]),
+                                    np.eye(2)])),
+     fpd.FPDValueError, r"^Gamma\[1\] must be symmetric$"),     # relative to each block
+    (dict(B="node", Gamma=np.stack([np.eye(2), np.eye(2), [[1.0, 2.0], [2.0, 1.0]]])),
+     fpd.FPDValueError, r"^Gamma\[2\] must be positive definite, got smallest eigenvalue -1$"),
+])
+def test_subsystem_table_validation_messages(kwargs, exc, match):
+    """SubsystemTable.from_partition names the argument, the block and what is wrong."""
+    from fpd_control.subsystem import SubsystemTable
+    kw = dict(labels=np.arange(6) // 2, B="broadcast", Gamma=1.0)
+    kw.update(kwargs)
+    labels = kw.pop("labels")
+    with pytest.raises(exc, match=match):
+        SubsystemTable.from_partition(labels, **kw)
+
+
+def test_subsystem_table_symmetry_tolerance_is_relative_to_each_block():
+    """An asymmetry of 1e-12 relative to a block of scale 1e6 is rounding (accepted and
+    averaged out), while the same relative asymmetry 1e-8 is refused (previous case)."""
+    from fpd_control.subsystem import SubsystemTable
+    big = 1e6 * np.array([[2.0, 1.0 + 1e-12], [1.0, 2.0]])
+    t = SubsystemTable.from_partition(np.arange(6) // 2, B="node",
+                                      Gamma=np.stack([np.eye(2), big, np.eye(2)]))
+    np.testing.assert_allclose(t.Gamma_flat[4:8], ((big + big.T) / 2).ravel(), rtol=1e-15)
+
+
+@pytest.mark.parametrize(("subsystems", "exc", "match"), [
+    (5, fpd.FPDArgumentError, r"^subsystems must be a sequence of fpd.Subsystem, got int$"),
+    ([], fpd.FPDValueError, r"^subsystems must contain at least one Subsystem, got none$"),
+    ([fpd.Subsystem([0], 1.0, 1.0), "x"], fpd.FPDArgumentError,
+     r"^subsystems\[1\] must be an fpd.Subsystem, got str$"),
+])
+def test_subsystem_table_from_subsystems_messages(subsystems, exc, match):
+    from fpd_control.subsystem import SubsystemTable
+    with pytest.raises(exc, match=match):
+        SubsystemTable.from_subsystems(subsystems)
