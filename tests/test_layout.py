@@ -134,3 +134,42 @@ def test_partition_table_matches_the_list_form():
     for f in ("own_ptr", "own_nodes", "inputs", "B_ptr", "B_flat", "Gamma_ptr", "Gamma_flat",
               "Gamma_inv_flat"):
         np.testing.assert_array_equal(getattr(t, f), getattr(ref, f), err_msg=f)
+
+
+def test_gain_is_the_documented_view_of_the_flat_gain():
+    """``L.gain(K, j)`` is K_j (m_j, size_j), entry (a, q) at ``gain_ptr[j] + a size_j + q``,
+    a view of the flat vector, and K_j's entries sit at the global (input, node) positions
+    ``gain_rows, gain_columns`` (``K = sum_j K_j E_j``): input ``input_ptr[j] + a``, node
+    ``window(j)[q]``."""
+    A = line(7) + 0.05 * np.eye(7, k=2) + 0.05 * np.eye(7, k=-2)
+    subs = [fpd.Subsystem([0, 1, 2], np.array([[1.0], [0.5], [0.2]]), 1.0),
+            fpd.Subsystem([2, 3], np.array([[0.3, 1.0], [1.0, 0.0]]), np.eye(2)),
+            fpd.Subsystem([6], [[1.0]], 1.0, external=[0, 1, 2, 3, 4, 5])]
+    L = WindowLayout.build(A, SubsystemTable.from_subsystems(subs), halo=2)
+    K = np.random.default_rng(1).standard_normal(L.gain_ptr[-1])
+    K_global = np.zeros((4, 7))
+    np.add.at(K_global, (L.gain_rows, L.gain_columns), K)
+    for j in range(L.count):
+        Kj, W, s = L.gain(K, j), L.window(j), int(L.size[j])
+        assert Kj.shape == (int(L.inputs[j]), s) and np.shares_memory(Kj, K)
+        for a in range(Kj.shape[0]):
+            for q in range(s):
+                assert Kj[a, q] == K[L.gain_ptr[j] + a * s + q]
+        rows = slice(int(L.input_ptr[j]), int(L.input_ptr[j + 1]))   # inputs of j only
+        np.testing.assert_array_equal(K_global[rows][:, W], Kj)
+
+
+def test_explicit_zeros_and_a_single_stored_entry_of_a_sparse_network():
+    """The graph of a sparse A is that of its nonzeros (a stored 0 is no edge), and window
+    models read from CSR equal the dense ones, also for a network with one stored entry."""
+    A = scipy.sparse.csr_matrix((np.array([0.5, 0.0, 0.7]),
+                                 (np.array([0, 1, 2]), np.array([1, 2, 2]))), shape=(3, 3))
+    assert graph_adjacency(A).toarray().tolist() == [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
+    one = scipy.sparse.csr_matrix((np.array([0.5]), (np.array([0]), np.array([1]))),
+                                  shape=(3, 3))
+    table = SubsystemTable.from_subsystems([fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0),
+                                            fpd.Subsystem([2], [[1.0]], 1.0, external=[0, 1])])
+    L, Ld = WindowLayout.build(one, table, halo=1), WindowLayout.build(one.toarray(), table, 1)
+    np.testing.assert_array_equal(L.open_loop, Ld.open_loop)
+    W = L.window(1)
+    np.testing.assert_array_equal(L.model(L.open_loop, 1), one.toarray()[np.ix_(W, W)])
