@@ -338,3 +338,24 @@ def test_pbh_test_near_overflow_does_not_warn():
         with pytest.raises(fpd.NotStabilizableError) as info:
             check_stabilisable(A, B)
     assert info.value.eigenvalue == 2.0
+
+
+def test_single_complex_problem_is_solved_through_its_real_embedding():
+    """solve_riccati accepts one complex (Hermitian) problem, as the spatially invariant design
+    passes them: an accurate stabilising solution, the same as the batched solver's."""
+    rng = np.random.default_rng(9)
+    n, m = 3, 2
+    A = 0.8 * (rng.standard_normal((n, n)) + 1j * rng.standard_normal((n, n)))
+    B = rng.standard_normal((n, m)) + 1j * rng.standard_normal((n, m))
+    X = rng.standard_normal((n, n)) + 1j * rng.standard_normal((n, n))
+    Q = X @ X.conj().T + np.eye(n)
+    R = np.diag([1.0, 2.0]).astype(complex)
+    K, P, E = solve_riccati(A, B, Q, R)
+    assert riccati_residual(A, B, Q, R, P) < 1e-12
+    np.testing.assert_allclose(P, P.conj().T, atol=1e-12)
+    np.testing.assert_allclose(np.sort_complex(E), np.sort_complex(np.linalg.eigvals(A - B @ K)),
+                               atol=1e-12)
+    assert np.max(np.abs(E)) < 1
+    Kb, Pb, _ = solve_riccati_batched(A[None], B[None], Q[None], R[None])
+    np.testing.assert_allclose(P, Pb[0], rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(K, Kb[0], rtol=1e-9, atol=1e-10)
