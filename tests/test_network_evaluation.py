@@ -318,6 +318,10 @@ def test_weighted_nilpotent_shift_is_summed_exactly():
     tr_Px = sum((n - j + 0.1) * 4.0**j for j in range(n))       # Σn = I, B G B' = 0.1 e0 e0'
     const = -n + 0.1 / 0.5 - 1 + np.log(0.5) - np.log(0.1)       # ln|Σ| = ln|Σn| = 0
     assert got == pytest.approx(0.5 * const + 0.5 * tr_Px, rel=1e-12)
+    # a finite series is summed to the end even with tol = 0
+    exact = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, n)), 0.1, Sigma=1.0,
+                            Gamma=0.5, tol=0)
+    assert exact == pytest.approx(0.5 * const + 0.5 * tr_Px, rel=1e-12)
 
 
 def test_tail_bound_counts_the_feedback_cost_and_a_finite_series_stops_at_tol_zero():
@@ -356,3 +360,49 @@ def test_chained_noise_groups_fall_back_to_one_column_per_noise(monkeypatch):
                        r"numerically singular: condition number"):
         network_kl_rate(Acl, scipy.sparse.csr_matrix(np.eye(n, 1)),
                         scipy.sparse.csr_matrix((1, n)), 1e20, **kw)
+
+
+def test_rate_is_invariant_under_a_common_scale_and_the_column_blocks_add_up(monkeypatch):
+    """The KL rate is unchanged when Σ, Σn, G and Γ are all multiplied by 1e-30 (the series,
+    its stopping rule and what it drops are relative), and summing the columns of the noise
+    factor in blocks of 2 gives the rate of one block."""
+    from fpd_control import evaluation
+    n = 12
+    Acl = _chain(n, 0.3).tocsr() * 0.5 + 0.4 * scipy.sparse.eye(n)       # rho = 0.55
+    B = scipy.sparse.csr_matrix(np.eye(n, 2) + 0.1)
+    K = scipy.sparse.csr_matrix(0.2 * np.ones((2, n)))
+    Sigma, noise, G = np.linspace(1.0, 2.0, n), np.linspace(0.5, 1.5, n), np.diag([0.2, 0.3])
+    ref = network_kl_rate(Acl, B, K, G, Sigma=Sigma, Gamma=0.5, noise_cov=noise)
+    dense = fpd.kl_rate(Acl.toarray() + (B @ K).toarray(), B.toarray(), K.toarray(), G,
+                        Sigma=np.diag(Sigma), Gamma=0.5 * np.eye(2), noise_cov=np.diag(noise))
+    assert ref == pytest.approx(dense, rel=1e-9)
+    c = 1e-30
+    scaled = network_kl_rate(Acl, B, K, c * G, Sigma=c * Sigma, Gamma=c * 0.5,
+                             noise_cov=c * noise)
+    assert scaled == pytest.approx(ref, rel=1e-12)
+    monkeypatch.setattr(evaluation, "_COLUMN_BLOCK", 2)
+    assert network_kl_rate(Acl, B, K, G, Sigma=Sigma, Gamma=0.5, noise_cov=noise) == \
+        pytest.approx(ref, rel=1e-12)
+
+
+def test_series_that_overflows_is_an_error_in_words():
+    n = 4
+    Acl = 0.999 * scipy.sparse.eye(n).tocsr()
+    with pytest.raises(fpd.FPDValueError, match=r"^the stationary covariance overflows: the "
+                       r"closed loop is too close to instability or the noise too large$"):
+        network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n)),
+                        1.0, Sigma=1.0, Gamma=1.0, noise_cov=1e306)
+
+
+def test_power_norm_bound_squares_large_sparse_loops_within_the_fill_budget():
+    """2000 Jordan blocks [[0.5, 2], [0, 0.5]] (4000 nodes, 6000 entries): ||A|| = 2.5, but
+    ||A^64|| < 1; the fill budget (nnz^2 / n = 9000 << 2e7) allows every squaring, so the
+    bound found is a contraction and the series is certified (rigorous)."""
+    from fpd_control.evaluation import _power_norm_bound
+    J = np.array([[0.5, 2.0], [0.0, 0.5]])
+    A = scipy.sparse.block_diag([J] * 2000).tocsr()
+    p, c = _power_norm_bound(A)
+    Jp = np.linalg.matrix_power(J, p)
+    assert p > 1 and c < 1
+    assert c == pytest.approx(np.sqrt(np.abs(Jp).sum(axis=0).max() * np.abs(Jp).sum(axis=1).max()),
+                              rel=1e-12)
