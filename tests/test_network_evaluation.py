@@ -326,3 +326,138 @@ def test_unknown_riccati_method_is_refused_on_the_circulant_path():
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(40) // 2, Gamma=0.1).fit()
     with pytest.raises(fpd.FPDArgumentError, match=r"method must be one of None, 'slycot'"):
         d.centralised_design(method="bogus", max_n=10)           # the circulant path
+
+
+# The stopping rules of the series, on loops built to fool them
+
+
+def _chain(n, d):
+    """``d I + S`` (S the shift): Schur stable for |d| < 1, power bounds > 1 up to p = 64."""
+    return scipy.sparse.diags([d * np.ones(n), np.ones(n - 1)], [0, 1])
+
+
+def test_ratio_estimate_is_not_fooled_by_a_late_transient():
+    """A fast contraction (0.3 I, unit noise) next to a non-normal chain with noise 1e-12
+    whose terms grow by ~1e6 only after the contraction's have died out: the ratio estimate
+    (no power bound < 1 here) must keep summing through the second transient (the chain adds
+    ~2e-5 of the rate) and use the ratios of the last three terms, whatever their scale."""
+    Acl = scipy.sparse.block_diag([0.3 * scipy.sparse.eye(5), _chain(5, 0.9)]).tocsr()
+    B = scipy.sparse.csr_matrix(np.r_[np.ones(5), np.zeros(5)][:, None])
+    noise = np.r_[np.ones(5), 1e-12 * np.ones(5)]
+    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, 10)), 0.1, Sigma=1.0,
+                          Gamma=0.5, noise_cov=noise)
+    ref = fpd.kl_rate(Acl.toarray(), B.toarray(), np.zeros((1, 10)), [[0.1]], Sigma=np.eye(10),
+                      Gamma=[[0.5]], noise_cov=np.diag(noise))
+    assert got == pytest.approx(ref, rel=1e-9)
+
+
+def test_weighted_nilpotent_shift_is_summed_exactly():
+    """x'_{i+1} = 2 x_i on 70 nodes: nilpotent (every term from the 70th is exactly 0) and
+    growing by 4 per step until then, so no power bound holds and the ratios never fall below
+    1 before the terms vanish. The series is finite: tr Px = sum_j (n - j + 0.1) 4^j."""
+    n = 70
+    Acl = scipy.sparse.diags([2.0 * np.ones(n - 1)], [-1]).tocsr()
+    B = scipy.sparse.csr_matrix(np.eye(n, 1))
+    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, n)), 0.1, Sigma=1.0, Gamma=0.5)
+    tr_Px = sum((n - j + 0.1) * 4.0**j for j in range(n))       # Σn = I, B G B' = 0.1 e0 e0'
+    const = -n + 0.1 / 0.5 - 1 + np.log(0.5) - np.log(0.1)       # ln|Σ| = ln|Σn| = 0
+    assert got == pytest.approx(0.5 * const + 0.5 * tr_Px, rel=1e-12)
+    # a finite series is summed to the end even with tol = 0
+    exact = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, n)), 0.1, Sigma=1.0,
+                            Gamma=0.5, tol=0)
+    assert exact == pytest.approx(0.5 * const + 0.5 * tr_Px, rel=1e-12)
+
+
+def test_tail_bound_counts_the_feedback_cost_and_a_finite_series_stops_at_tol_zero():
+    """The rigorous tail bound is ``||Qt||_inf`` with ``Qt = Σ⁻¹ + K'Γ⁻¹K``: with
+    ``K'Γ⁻¹K = Σ⁻¹`` on a slow contraction (rho = 0.98) the rate still meets ``tol``. A
+    dead-beat loop (one nonzero term) is summed exactly even with ``tol = 0``."""
+    n = 20
+    Acl, I = 0.98 * scipy.sparse.eye(n).tocsr(), scipy.sparse.eye(n).tocsr()
+    got = network_kl_rate(Acl, I, I, 1.0, Sigma=1.0, Gamma=1.0)
+    ref = fpd.kl_rate(1.98 * np.eye(n), np.eye(n), np.eye(n), np.eye(n),
+                      Sigma=np.eye(n), Gamma=np.eye(n))                  # A - B K = 0.98 I
+    assert got == pytest.approx(ref, rel=1e-9)
+    B = scipy.sparse.csr_matrix(np.eye(n, 1))
+    got = network_kl_rate(scipy.sparse.csr_matrix((n, n)), B, scipy.sparse.csr_matrix((1, n)),
+                          0.1, Sigma=1.0, Gamma=1.0, tol=0)
+    assert got == pytest.approx(0.5 * (0.1 - 1 - np.log(0.1)) + 0.5 * 0.1, rel=1e-14)
+
+
+def _closed_form_rate(a, B, G, noise):
+    """KL rate of ``x' = a x + B eps + eta`` (``K = 0``, ``Sigma = I``, ``Gamma = 0.5 I``):
+    ``Px = W / (1 - a^2)`` with ``W = B G B' + diag(noise)``."""
+    n, m = B.shape
+    trW = float((B.multiply(B) @ G).sum() + noise.sum())
+    const = -np.sum(np.log(noise)) - n + np.sum(G) / 0.5 - m + m * np.log(0.5) - np.sum(np.log(G))
+    return 0.5 * const + 0.5 * trW / (1 - a * a)
+
+
+def test_chained_noise_groups_fall_back_to_one_column_per_noise():
+    """Actuators shared by neighbouring nodes chain W = B G B' + Σn into one correlated group;
+    above the largest group factorised densely (4000 nodes) the noise factor is
+    [B chol(G), chol(Σn)], with the same rate (here against the closed form of a diagonal
+    loop). A W too ill-conditioned to factorise is named in the error."""
+    n = 4100
+    B = scipy.sparse.diags([np.ones(n - 1), np.ones(n - 1)], [0, -1], shape=(n, n - 1)).tocsr()
+    G, noise = np.linspace(0.1, 0.3, n - 1), np.linspace(0.5, 1.5, n)
+    Acl = 0.5 * scipy.sparse.identity(n, format="csr")
+    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((n - 1, n)), G, Sigma=1.0,
+                          Gamma=0.5, noise_cov=noise)
+    assert got == pytest.approx(_closed_form_rate(0.5, B, G, noise), rel=1e-9)
+    m = 12
+    with pytest.raises(fpd.FPDValueError, match=r"^B controller_cov B' \+ noise_cov is "
+                       r"numerically singular: condition number"):
+        network_kl_rate(_chain(m, 0.5).tocsr(), scipy.sparse.csr_matrix(np.eye(m, 1)),
+                        scipy.sparse.csr_matrix((1, m)), 1e20, Sigma=1.0, Gamma=0.5,
+                        noise_cov=noise[:m])
+
+
+def test_rate_is_invariant_under_a_common_scale_and_the_column_blocks_add_up():
+    """The KL rate is unchanged when Σ, Σn, G and Γ are all multiplied by 1e-30 (the series,
+    its stopping rule and what it drops are relative); a loop with more noise columns than one
+    block of the series (2**16) sums its blocks to the closed form."""
+    n = 12
+    Acl = _chain(n, 0.3).tocsr() * 0.5 + 0.4 * scipy.sparse.eye(n)       # rho = 0.55
+    B = scipy.sparse.csr_matrix(np.eye(n, 2) + 0.1)
+    K = scipy.sparse.csr_matrix(0.2 * np.ones((2, n)))
+    Sigma, noise, G = np.linspace(1.0, 2.0, n), np.linspace(0.5, 1.5, n), np.diag([0.2, 0.3])
+    ref = network_kl_rate(Acl, B, K, G, Sigma=Sigma, Gamma=0.5, noise_cov=noise)
+    dense = fpd.kl_rate(Acl.toarray() + (B @ K).toarray(), B.toarray(), K.toarray(), G,
+                        Sigma=np.diag(Sigma), Gamma=0.5 * np.eye(2), noise_cov=np.diag(noise))
+    assert ref == pytest.approx(dense, rel=1e-9)
+    c = 1e-30
+    scaled = network_kl_rate(Acl, B, K, c * G, Sigma=c * Sigma, Gamma=c * 0.5,
+                             noise_cov=c * noise)
+    assert scaled == pytest.approx(ref, rel=1e-12)
+    big = 70_000                                           # two blocks of noise columns
+    Bb = scipy.sparse.csr_matrix((big, 1))
+    noise_b = np.linspace(0.5, 1.5, big)
+    got = network_kl_rate(0.5 * scipy.sparse.identity(big, format="csr"), Bb,
+                          scipy.sparse.csr_matrix((1, big)), np.array([0.2]), Sigma=1.0,
+                          Gamma=0.5, noise_cov=noise_b)
+    assert got == pytest.approx(_closed_form_rate(0.5, Bb, np.array([0.2]), noise_b),
+                                rel=1e-9)
+
+
+def test_series_that_overflows_is_an_error_in_words():
+    n = 4
+    Acl = 0.999 * scipy.sparse.eye(n).tocsr()
+    with pytest.raises(fpd.FPDValueError, match=r"^the stationary covariance overflows: the "
+                       r"closed loop is too close to instability or the noise too large$"):
+        network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n)),
+                        1.0, Sigma=1.0, Gamma=1.0, noise_cov=1e306)
+
+
+def test_power_norm_bound_squares_large_sparse_loops_within_the_fill_budget():
+    """2000 Jordan blocks [[0.5, 2], [0, 0.5]] (4000 nodes, 6000 entries): ||A|| = 2.5, but
+    ||A^64|| < 1; the fill budget (nnz^2 / n = 9000 << 2e7) allows every squaring, so the
+    bound found is a contraction and the series is certified (rigorous)."""
+    from fpd_control.evaluation import _power_norm_bound
+    J = np.array([[0.5, 2.0], [0.0, 0.5]])
+    A = scipy.sparse.block_diag([J] * 2000).tocsr()
+    p, c = _power_norm_bound(A)
+    Jp = np.linalg.matrix_power(J, p)
+    assert p > 1 and c < 1
+    assert c == pytest.approx(np.sqrt(np.abs(Jp).sum(axis=0).max() * np.abs(Jp).sum(axis=1).max()),
+                              rel=1e-12)
