@@ -336,15 +336,15 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     start = time.perf_counter()
     n_cols = F.shape[1]
 
-    def check_time(j, done, width):
-        """Refuse a series whose time, extrapolated from the columns done, exceeds the limit."""
+    def check_time(j, done, width, fraction):
+        """Refuse a series whose time, extrapolated from the columns done and the fraction of
+        the current block's terms done, exceeds the limit."""
         if time_limit is None:
             return
         elapsed = time.perf_counter() - start
         if elapsed < min(1.0, time_limit / 10):         # too early to extrapolate
             return
-        # the columns done so far took `elapsed`; terms still to come are at most as many
-        estimate = elapsed * n_cols / max(done + width / 2, 1)
+        estimate = elapsed * n_cols / max(done + width * fraction, 1)
         if estimate > time_limit or elapsed > time_limit:
             raise SizeLimitError(
                 f"network_kl_rate would take about {estimate:.0f} s (term {j}, {done + width} "
@@ -396,7 +396,14 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                     return total
             if not np.isfinite(total):
                 return total
-            check_time(j, done, width)
+            # the terms still needed, from the tail bound's decay by c^2 every p terms
+            k = j - j0 + 1
+            fraction = 0.5
+            if rigorous and len(u_recent) >= p and c > 0 and np.isfinite(tail):
+                ratio = tol * total / tail
+                if 0 < ratio < 1:
+                    fraction = k / (k + p * np.log(ratio) / np.log(c * c))
+            check_time(j, done, width, fraction)
             Z = Acl @ Z                                                # Z_{j+1} = Acl Z_j
             if not dense:
                 Z = Z.tocsr()
