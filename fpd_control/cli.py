@@ -36,7 +36,7 @@ import warnings
 
 import numpy as np
 
-from .errors import FPDArgumentError, FPDError
+from .errors import FPDArgumentError, FPDError, SizeLimitError
 
 __all__ = ["main", "build_parser", "run_paper", "run_lattice", "PaperRun", "lattice_run_name"]
 
@@ -657,7 +657,10 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
     t_kl = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
-        central = dist.centralised_design()          # dense, or exact circulant at any size
+        try:      # the exact circulant design of a homogeneous ring, at any size (fast)
+            central = dist.centralised_design(max_n=1)
+        except SizeLimitError:                       # otherwise dense, up to 1500 sites
+            central = dist.centralised_design()
         ratio, central_note = kl / central.kl_rate, ""
     except FPDError as exc:
         ratio, central_note = float("nan"), type(exc).__name__
