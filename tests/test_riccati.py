@@ -359,3 +359,62 @@ def test_single_complex_problem_is_solved_through_its_real_embedding():
     Kb, Pb, _ = solve_riccati_batched(A[None], B[None], Q[None], R[None])
     np.testing.assert_allclose(P, Pb[0], rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(K, Kb[0], rtol=1e-9, atol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------------
+# Mutation sample 2 (mut-c): complex stacks, the empty loop, warm starts without eigenvalues
+
+
+def test_is_schur_stable_of_an_empty_loop_is_stable_with_radius_zero():
+    """A 0 x 0 closed loop has no eigenvalues: stable, spectral radius 0 (not an error)."""
+    assert is_schur_stable(np.zeros((0, 0))) == (True, 0.0)
+
+
+def test_batched_riccati_keeps_a_complex_A_with_real_B_Q_R():
+    """The stack's dtype comes from all of A, B, Q, R: a complex (Hermitian) problem whose only
+    complex matrix is A is solved as such, matching scipy's complex DARE."""
+    rng = np.random.default_rng(31)
+    N, n, m = 3, 3, 2
+    A = 0.6 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
+    B = rng.standard_normal((N, n, m))
+    Q = np.broadcast_to(np.eye(n), (N, n, n))
+    R = np.broadcast_to(np.eye(m), (N, m, m))
+    K, P, E = solve_riccati_batched(A, B, Q, R)
+    assert np.iscomplexobj(P) and np.iscomplexobj(K)
+    for k in range(N):
+        ref = scipy.linalg.solve_discrete_are(A[k], B[k], Q[k], R[k])
+        np.testing.assert_allclose(P[k], ref, rtol=1e-9, atol=1e-10)
+
+
+def test_stein_stack_with_complex_A_and_real_or_integer_W_matches_scipy():
+    """X = A^H X A + W for complex A and a real (here integer-valued) W: complex Hermitian
+    solutions equal to scipy's solve_discrete_lyapunov(A^H, W); W itself is not modified."""
+    rng = np.random.default_rng(32)
+    N, n = 4, 3
+    A = 0.3 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
+    for W in (np.broadcast_to(2.0 * np.eye(n), (N, n, n)),
+              np.broadcast_to(np.diag([1, 2, 3]), (N, n, n))):
+        W_before = np.array(W)
+        X, ok = solve_stein_batched(A, W)
+        assert ok.all() and np.iscomplexobj(X)
+        for k in range(N):
+            ref = scipy.linalg.solve_discrete_lyapunov(A[k].conj().T, W[k])
+            np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-13)
+        np.testing.assert_array_equal(W, W_before)
+
+
+def test_warm_started_batch_without_eigenvalues_solves_by_newton_and_leaves_E_nan():
+    """With P0 and eigenvalues=False the Newton steps' converged solutions are returned (as
+    documented, E is NaN: no problem went to the per-problem fallback) and equal scipy's."""
+    rng = np.random.default_rng(33)
+    N, n, m = 5, 4, 2
+    A = rng.standard_normal((N, n, n))
+    B = rng.standard_normal((N, n, m))
+    Q = np.broadcast_to(np.eye(n), (N, n, n))
+    R = np.broadcast_to(np.eye(m), (N, m, m))
+    _, P, _ = solve_riccati_batched(A, B, Q, R)
+    K2, P2, E2 = solve_riccati_batched(A, B, Q, R, P0=P * (1 + 1e-6), eigenvalues=False)
+    assert np.all(np.isnan(E2))
+    for k in range(N):
+        ref = scipy.linalg.solve_discrete_are(A[k], B[k], Q[k], R[k])
+        np.testing.assert_allclose(P2[k], ref, rtol=1e-9, atol=1e-10)
