@@ -461,3 +461,55 @@ def test_power_norm_bound_squares_large_sparse_loops_within_the_fill_budget():
     assert p > 1 and c < 1
     assert c == pytest.approx(np.sqrt(np.abs(Jp).sum(axis=0).max() * np.abs(Jp).sum(axis=1).max()),
                               rel=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Mutation sample 2 (mut-c): the stopping rules of the series and the dense-block memory check
+
+
+def test_rigorous_series_stops_at_the_first_term_the_documented_bound_allows():
+    """Acl = a I, F = I, Qt = I (||Qt||_inf = 1): u_j = t_j = n a^(2j), and the documented
+    bound ||Qt||_inf c^2/(1-c^2) u_J <= tol sum_{j<=J} t_j first holds when
+    a^(2J+2) <= tol/(1+tol): the series needs exactly that many terms (max_terms one fewer is
+    refused), and its value is the closed form."""
+    n, a, tol = 50, 0.9, 1e-10
+    Acl = a * scipy.sparse.identity(n, format="csr")
+    B, K = scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n))
+    terms = int(np.ceil(np.log(tol / (1 + tol)) / np.log(a * a)))          # 110
+    got = network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, tol=tol, max_terms=terms)
+    dense = fpd.kl_rate(a * np.eye(n), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
+                        Sigma=np.eye(n), Gamma=np.eye(1))
+    assert got == pytest.approx(dense, rel=1e-9)
+    with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {terms - 1} terms"):
+        network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, tol=tol, max_terms=terms - 1)
+
+
+def test_estimated_stop_of_a_non_normal_loop_is_within_tol_of_the_dense_rate():
+    """A Jordan block [[0.9, 100], [0, 0.9]] has ||J^p|| > 1 for every p <= 64 (no rigorous
+    bound): the series stops when the terms' ratio extrapolates the geometric remainder
+    t r/(1-r) below tol; the ratios fall towards 0.81, so that estimate bounds the true
+    remainder and the rate is within tol of the dense Lyapunov value."""
+    J = np.array([[0.9, 100.0], [0.0, 0.9]])
+    B, K = scipy.sparse.csr_matrix((2, 1)), scipy.sparse.csr_matrix((1, 2))
+    dense = fpd.kl_rate(J, np.zeros((2, 1)), np.zeros((1, 2)), np.eye(1), Sigma=np.eye(2),
+                        Gamma=np.eye(1))
+    for tol in (1e-6, 1e-8):
+        got = network_kl_rate(scipy.sparse.csr_matrix(J), B, K, 1.0, Sigma=1.0, Gamma=1.0,
+                              tol=tol)
+        assert abs(got - dense) <= tol * dense
+
+
+def test_dense_block_over_the_memory_limit_is_refused_naming_it():
+    """Acl = 0.5 * ones/n fills in at the first term; with memory_limit = 24 n bytes the
+    sparse first term fits (16 n) but even a one-column dense block (32 n) does not: a
+    SizeLimitError naming the dense block, not a silent run past the budget."""
+    n = 20
+    Acl = scipy.sparse.csr_matrix(np.full((n, n), 0.5 / n))
+    B, K = scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n))
+    with pytest.raises(fpd.SizeLimitError, match=r"dense block of 1 columns"):
+        network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, memory_limit=24 * n)
+    got = network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0)
+    dense = fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
+                        Sigma=np.eye(n), Gamma=np.eye(1))
+    # tol is relative to tr(Qt Px) ~ n, which the constant -n/2 nearly cancels in the rate
+    assert got == pytest.approx(dense, abs=1e-9 * n)
