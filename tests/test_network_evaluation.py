@@ -513,3 +513,22 @@ def test_dense_block_over_the_memory_limit_is_refused_naming_it():
                         Sigma=np.eye(n), Gamma=np.eye(1))
     # tol is relative to tr(Qt Px) ~ n, which the constant -n/2 nearly cancels in the rate
     assert got == pytest.approx(dense, abs=1e-9 * n)
+
+
+def test_memory_split_sub_blocks_count_max_terms_from_the_first_term():
+    """Acl = a ones/n fills in at term 1; memory_limit = 32 n 5 bytes splits the block into
+    dense sub-blocks of 5 columns from there. Each sub-block bounds its tail against its own
+    terms from term 1 on (u_j, t_j proportional to a^(2j)), which first holds at
+    a^(2J) <= tol/(1+tol), J = 110: terms 0..J, so max_terms = J + 1 suffices and J is
+    refused - max_terms counts the series' terms from its start, not from the split."""
+    n, a, tol = 20, 0.9, 1e-10
+    Acl = scipy.sparse.csr_matrix(np.full((n, n), a / n))
+    B, K = scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n))
+    J = int(np.ceil(np.log(tol / (1 + tol)) / np.log(a * a)))              # 110
+    kw = dict(Sigma=1.0, Gamma=1.0, tol=tol, memory_limit=32 * n * 5)
+    got = network_kl_rate(Acl, B, K, 1.0, max_terms=J + 1, **kw)
+    dense = fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
+                        Sigma=np.eye(n), Gamma=np.eye(1))
+    assert got == pytest.approx(dense, abs=1e-9 * n)
+    with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {J} terms"):
+        network_kl_rate(Acl, B, K, 1.0, max_terms=J, **kw)
