@@ -12,7 +12,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from ._validation import COND_LIMIT, as_node_covariance
+from ._validation import COND_LIMIT, as_node_covariance, stacked_cholesky
 from .errors import FPDValueError, SizeLimitError
 
 __all__ = ["NodeCovariance"]
@@ -99,16 +99,9 @@ class NodeCovariance:
             idx = order[ptr[comps][:, None] + np.arange(size)]        # (g, size)
             blocks = np.asarray(S[idx.reshape(-1).repeat(size),
                                   np.tile(idx, size).reshape(-1)]).reshape(-1, size, size)
-            try:
-                L = np.linalg.cholesky(blocks)
-            except np.linalg.LinAlgError:
-                for g in range(blocks.shape[0]):
-                    if scipy.linalg.lapack.dpotrf(blocks[g], lower=1)[1] != 0:
-                        lam = np.linalg.eigvalsh(blocks[g]).min()
-                        raise FPDValueError(
-                            f"{self.name} must be positive definite, got smallest eigenvalue "
-                            f"{lam:.3g} in the block of node {int(idx[g, 0])}") from None
-                raise  # pragma: no cover
+            L = stacked_cholesky(blocks, lambda g, lam, idx=idx: (
+                f"{self.name} must be positive definite, got smallest eigenvalue {lam:.3g} "
+                f"in the block of node {int(idx[g, 0])}"))
             d = np.diagonal(L, axis1=1, axis2=2)
             cond = (d.max(axis=1) / d.min(axis=1)) ** 2
             if not np.all(cond <= COND_LIMIT):

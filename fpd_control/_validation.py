@@ -928,6 +928,22 @@ def nbytes_of(*shapes, itemsize=8):
     return total * itemsize
 
 
+def stacked_cholesky(S, message):
+    """Lower Cholesky factors of a ``(k, s, s)`` stack of SPD blocks, in one LAPACK sweep.
+
+    A block that is not positive definite raises ``FPDValueError(message(j, lam))`` for the
+    first such block ``j``, whose smallest eigenvalue is ``lam``.
+    """
+    try:
+        return np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        for j in range(S.shape[0]):
+            if scipy.linalg.lapack.dpotrf(S[j], lower=1)[1] != 0:
+                lam = np.linalg.eigvalsh(S[j]).min()
+                raise FPDValueError(message(j, lam)) from None
+        raise  # pragma: no cover
+
+
 def check_memory(nbytes, what, memory_limit=None):
     """Refuse a request whose memory estimate ``nbytes`` exceeds the budget.
 

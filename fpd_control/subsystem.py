@@ -14,9 +14,8 @@ import dataclasses
 import numbers
 
 import numpy as np
-import scipy.linalg.lapack
 
-from ._validation import as_matrix, as_real_array, spd_inverse
+from ._validation import as_matrix, as_real_array, spd_inverse, stacked_cholesky
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = ["Subsystem", "SubsystemTable", "ragged_arange", "offsets"]
@@ -411,15 +410,8 @@ def _stack_spd_inverse(S, name):
     if bad.size:
         raise FPDValueError(f"{name}[{int(bad[0])}] must be symmetric")
     S = (S + np.swapaxes(S, 1, 2)) / 2
-    try:
-        L = np.linalg.cholesky(S)
-    except np.linalg.LinAlgError:
-        for j in range(S.shape[0]):
-            if scipy.linalg.lapack.dpotrf(S[j], lower=1)[1] != 0:
-                lam = np.linalg.eigvalsh(S[j]).min()
-                raise FPDValueError(f"{name}[{j}] must be positive definite, got smallest "
-                                    f"eigenvalue {lam:.3g}") from None
-        raise  # pragma: no cover
+    L = stacked_cholesky(S, lambda j, lam: f"{name}[{j}] must be positive definite, got "
+                         f"smallest eigenvalue {lam:.3g}")
     eye = np.broadcast_to(np.eye(S.shape[1]), S.shape)
     Linv = np.linalg.solve(L, eye)
     inv = np.swapaxes(Linv, 1, 2) @ Linv
