@@ -72,11 +72,14 @@ SOLVERS = ("auto", "dare", "batched")
 #: Default weight of the external nodes in each local ideal (see ``external_weight``).
 DEFAULT_EXTERNAL_WEIGHT = 0.5
 # solver='auto' stacks the local DAREs of every group whose windows have at most this many
-# nodes (larger windows, e.g. around the hubs of a scale-free graph, go one by one to
-# control.dare, a structured solver).
-_BATCH_MAX_SIZE = 256
+# nodes. The stacked doubling / Newton solver is also the faster one for large windows (a
+# 656-node hub window of a scale-free graph: 0.7 s cold, 0.6 s warm, against 4-11 s for
+# control.dare); above this size a single problem goes to control.dare.
+_BATCH_MAX_SIZE = 4096
 _DARE_CHUNK = 16        # local DAREs per executor task (solver 'dare')
-_BATCH_CHUNK = 8192     # local DAREs per executor task (solver 'batched')
+_BATCH_CHUNK = 8192     # most local DAREs per executor task (solver 'batched')
+# memory of one batched task: about 24 (s, s) float64 work arrays per problem
+_BATCH_MEMORY = 2**29
 # Safeguards of the message passing (fit(adaptive=True)): a residual this many times the
 # best so far means divergence, this many rounds without a new best a stall; either halves
 # the damping and restarts from the best iterate, down to _MIN_ADAPTIVE_DAMPING.
@@ -692,8 +695,9 @@ class DistributedFPD:
         solver : {'auto', 'dare', 'batched'}
             Local DAREs by :func:`fpd_control.riccati.solve_riccati` one at a time
             (``'dare'``), stacked by :func:`fpd_control.riccati.solve_riccati_batched`
-            (``'batched'``, warm-started from the previous round), or batched for windows of
-            at most 256 nodes and one by one above (``'auto'``).
+            (``'batched'``, warm-started from the previous round, in tasks of bounded
+            memory), or batched for windows of at most 4096 nodes and one by one above
+            (``'auto'``).
         adaptive : bool, default True
             The safeguards of the class Notes (back-off of failed local designs, damping
             halved on divergence or stall, restart from the best iterate, early stop).
@@ -850,7 +854,8 @@ class DistributedFPD:
         for g, grp in enumerate(self._layout.groups):
             N, s = grp.subsystems.size, grp.size
             batched = solver == "batched" or (solver == "auto" and s <= _BATCH_MAX_SIZE)
-            chunk = _BATCH_CHUNK if batched else _DARE_CHUNK
+            chunk = (max(1, min(_BATCH_CHUNK, _BATCH_MEMORY // (24 * 8 * s * s))) if batched
+                     else _DARE_CHUNK)
             Ast = models[grp.model_index].reshape(N, s, s)
             Q, R = self._ideals[g]
             for lo in range(0, N, chunk):
