@@ -5,6 +5,7 @@ shrinking stays cheap and every example is reproducible from its printed seed.
 """
 
 import numpy as np
+import scipy.linalg
 from hypothesis import strategies as st
 
 __all__ = [
@@ -15,6 +16,7 @@ __all__ = [
     "bad_matrices",
     "bad_matrix_list",
     "random_spd",
+    "logpdf0",
     "random_schur_stable",
     "random_stabilizable",
     "is_stabilizable",
@@ -217,3 +219,12 @@ def network_problems(draw, max_n=12, max_parts=4):
     A = random_sparse_network(rng, n, density, radius)
     Sigma = rng.uniform(0.1, 2.0, n)
     return A, Sigma, random_partition(rng, n, k)
+
+
+def logpdf0(x, cov):
+    """ln N(x; 0, cov) for x of shape (dim, ...)."""
+    L = np.linalg.cholesky(cov)
+    z = scipy.linalg.solve_triangular(L, x.reshape(x.shape[0], -1), lower=True)
+    out = -0.5 * (np.sum(z * z, axis=0) + 2 * np.sum(np.log(np.diag(L)))
+                  + x.shape[0] * np.log(2 * np.pi))
+    return out.reshape(x.shape[1:])

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse
-from strategies import random_spd, random_stabilizable
+from strategies import logpdf0, random_spd, random_stabilizable
 
 import fpd_control as fpd
 from fpd_control import networks
@@ -42,15 +42,6 @@ def hidden_mode_design():
                   [0.0, 0.0, 0.2, 0.9]])
     subs = [fpd.Subsystem([0, 1], np.eye(2), 0.1), fpd.Subsystem([2, 3], np.eye(2), 0.1)]
     return fpd.DistributedFPD(A, 1e-3, subs).fit()
-
-
-def logpdf0(x, cov):
-    """ln N(x; 0, cov) for x of shape (dim, ...)."""
-    L = np.linalg.cholesky(cov)
-    z = scipy.linalg.solve_triangular(L, x.reshape(x.shape[0], -1), lower=True)
-    out = -0.5 * (np.sum(z * z, axis=0) + 2 * np.sum(np.log(np.diag(L)))
-                  + x.shape[0] * np.log(2 * np.pi))
-    return out.reshape(x.shape[1:])
 
 
 def independent_loop(res):

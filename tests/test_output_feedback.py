@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from strategies import random_spd, random_stabilizable
+from strategies import logpdf0, random_spd, random_stabilizable
 
 import fpd_control as fpd
 
@@ -50,15 +50,6 @@ def with_design(d, **changes):
 def spd_perturb(G, X, size):
     L = np.linalg.cholesky(G)
     return L @ scipy.linalg.expm(size * (X + X.T) / 2) @ L.T
-
-
-def logpdf0(x, cov):
-    """ln N(x; 0, cov) for x of shape (dim, ...)."""
-    L = np.linalg.cholesky(cov)
-    z = scipy.linalg.solve_triangular(L, x.reshape(x.shape[0], -1), lower=True)
-    out = -0.5 * (np.sum(z * z, axis=0) + 2 * np.sum(np.log(np.diag(L)))
-                  + x.shape[0] * np.log(2 * np.pi))
-    return out.reshape(x.shape[1:])
 
 
 # ---------------------------------------------------------------------------------------------
