@@ -128,10 +128,18 @@ def test_a_slow_executor_times_out():
 def _worker_pids():
     import psutil
 
-    # a worker's command line, or the title dask gives it when setproctitle is installed
-    return [c.pid for c in psutil.Process().children(recursive=True)
-            if any("spawn_main" in part or "forkserver" in part or part.startswith("dask worker")
-                   for part in c.cmdline())]
+    # a worker's command line, or the title dask gives it when setproctitle is installed;
+    # a child may exit between the listing and the reading of its command line
+    pids = []
+    for c in psutil.Process().children(recursive=True):
+        try:
+            cmdline = c.cmdline()
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            continue
+        if any("spawn_main" in part or "forkserver" in part or part.startswith("dask worker")
+               for part in cmdline):
+            pids.append(c.pid)
+    return pids
 
 
 def _fit_while_killing(kills, timeout, every=0.5, at_once=1):
