@@ -532,3 +532,148 @@ def test_memory_split_sub_blocks_count_max_terms_from_the_first_term():
     assert got == pytest.approx(dense, abs=1e-9 * n)
     with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {J} terms"):
         network_kl_rate(Acl, B, K, 1.0, max_terms=J, **kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# Mutation run 3 (evlay): the time-limit message, the stopping rules and what the series drops
+
+
+def test_time_limit_refusal_of_a_memory_split_block_names_the_term_and_the_columns():
+    """A dense noise covariance gives a dense noise factor, so the block is dense from the
+    first term and, with memory_limit = 32 n 5 bytes, is split into sub-blocks of 5 columns.
+    A time limit that cannot be met is refused there too, as a SizeLimitError whose message
+    says which term and how many of the noise columns were reached (the first sub-block:
+    term 0, 5 of 20), not as a TypeError of the estimate."""
+    n = 20
+    Acl = scipy.sparse.csr_matrix(np.full((n, n), 0.5 / n))
+    B, K = scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n))
+    noise = 0.5 * np.eye(n) + 0.5 * np.ones((n, n)) / n
+    kw = dict(Sigma=1.0, Gamma=1.0, noise_cov=noise, memory_limit=32 * n * 5)
+    with pytest.raises(fpd.SizeLimitError, match=r"^network_kl_rate would take about \d+ s "
+                       r"\(term 0, 5 of 20 noise columns in \d+ s\), more than time_limit = "
+                       r"1e-09 s"):
+        network_kl_rate(Acl, B, K, 1.0, time_limit=1e-9, **kw)
+    dense = fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
+                        Sigma=np.eye(n), Gamma=np.eye(1), noise_cov=noise)
+    assert network_kl_rate(Acl, B, K, 1.0, **kw) == pytest.approx(dense, abs=1e-9 * n)
+
+
+def test_a_lossless_ring_is_refused_after_max_terms():
+    """A ring that passes its state on unchanged (a cyclic permutation, spectral radius 1)
+    has constant terms, every ratio exactly 1: the series does not converge and the
+    documented FPDValueError is raised after max_terms terms."""
+    n = 5
+    Acl = scipy.sparse.csr_matrix(np.roll(np.eye(n), 1, axis=0))
+    with pytest.raises(fpd.FPDValueError, match=r"did not converge within max_terms = 50 "
+                       r"terms: the loop is not \(robustly\) stable"):
+        network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n)),
+                        1.0, Sigma=1.0, Gamma=1.0, max_terms=50)
+
+
+def _dense_terms(Acl, noise, count):
+    """``t_j = tr(Acl^j Σn Acl^j')`` (Σ = I, K = 0), computed densely."""
+    A, P, out = Acl.toarray(), np.eye(Acl.shape[0]), []
+    for _ in range(count):
+        out.append(float(np.trace(P @ np.diag(noise) @ P.T)))
+        P = A @ P
+    return out
+
+
+def _estimated_stop(t, tol):
+    """The first term J at which the documented ratio estimate stops: the last three ratios
+    of the terms are all in [0, 1) and ``t_J r/(1 - r) <= tol sum_{j<=J} t_j`` (r the
+    largest of them)."""
+    for J in range(3, len(t)):
+        r = [t[J - k + 1] / t[J - k] for k in (1, 2, 3)]
+        if all(0 <= x < 1 for x in r) and t[J] * max(r) / (1 - max(r)) <= tol * sum(t[:J + 1]):
+            return J
+    raise AssertionError("no stop")
+
+
+def _rate_of(Acl, noise):
+    """The rate with K = 0, B = 0, G = Γ = 1, Σ = I by the dense Lyapunov path."""
+    n = Acl.shape[0]
+    return fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
+                       Sigma=np.eye(n), Gamma=np.eye(1), noise_cov=np.diag(noise))
+
+
+def test_ratio_estimate_stops_at_the_first_term_its_documented_rule_allows():
+    """Without a power bound below 1 (a non-normal chain with negligible noise next to the
+    loop makes every bound exceed 1) the series stops at the first term where the last three
+    ratios are below 1 and extrapolate the remainder below tol. A geometric series (0.5 I)
+    with tol = 0.01 stops at its fourth term, the first with three ratios; a pulse through a
+    delay line (one growing term among decaying ones) keeps it going until the pulse has left
+    all three ratios. The accuracy tol is relative to tr(Qt Px), also when that is 1e-6 of
+    the rate (noise far below the ideal spread): the error is at rounding level, not 1e-6."""
+    sp = scipy.sparse
+    chain = _chain(5, 0.85)                          # ||chain^p|| > 1 for every p <= 64
+    delay = sp.csr_matrix(np.diag([1.0, 1.0, 10.0], -1))      # node 0 -> 1 -> 2 -> 3 (x10)
+    loops = {"geometric": (sp.block_diag([0.5 * sp.eye(4), chain]).tocsr(),
+                           np.r_[1e-6 * np.ones(4), 1e-20 * np.ones(5)], 0.01),
+             "pulse": (sp.block_diag([0.3 * sp.eye(1), delay, chain]).tocsr(),
+                       np.r_[1.0, 1e-4, 1e-14 * np.ones(8)], 2e-3)}
+    for name, (Acl, noise, tol) in loops.items():
+        n = Acl.shape[0]
+        args = (Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0)
+        t = _dense_terms(Acl, noise, 400)
+        J = _estimated_stop(t, tol)
+        assert J == {"geometric": 3, "pulse": 6}[name]
+        got = network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol,
+                              max_terms=J + 1)
+        assert abs(got - _rate_of(Acl, noise)) <= tol * 0.5 * sum(t), name
+        with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {J} terms"):
+            network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol,
+                            max_terms=J)
+    Acl, noise, _ = loops["geometric"]
+    n = Acl.shape[0]
+    trace = sum(_dense_terms(Acl, noise, 400))                       # 5.3e-6
+    got = network_kl_rate(Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0, Sigma=1.0,
+                          Gamma=1.0, noise_cov=noise, tol=1e-10)
+    assert abs(got - _rate_of(Acl, noise)) <= 1e-10 * 0.5 * trace + 1e-12     # rounding
+
+
+def test_what_the_sparse_series_drops_is_relative_and_only_with_a_power_bound():
+    """Entries of a sparse iterate below 1e-17 of its largest are dropped only with a power
+    bound below 1, and relative to the largest entry: a diagonal contraction with every
+    covariance scaled by 1e-30 has the rate of the unscaled loop (the closed form
+    ½[ln|Σ| - ln|Σn| - n] + ½ sum Σn_i / (σ_i (1 - a_i²))). Jordan blocks
+    [[0.6, 1e17], [0, 0.6]] have no such bound: the 0.6 in a column's second row is 1e-17
+    of its first, and the next term multiplies it by 1e17, so it must be kept; their trace
+    is sum (s1 + s2)/(1 - x) + s2 w² (1 + x)/(1 - x)³ (x = d², per block)."""
+    sp = scipy.sparse
+    a = np.linspace(0.3, 0.9, 10)
+    noise, sigma = np.linspace(0.5, 1.5, 10), np.linspace(1.0, 2.0, 10)
+    closed = 0.5 * (np.sum(np.log(sigma)) - np.sum(np.log(noise)) - 10) + 0.5 * np.sum(
+        noise / (sigma * (1 - a * a)))
+    c = 1e-30
+    got = network_kl_rate(sp.diags(a).tocsr(), sp.csr_matrix((10, 1)), sp.csr_matrix((1, 10)),
+                          c, Sigma=c * sigma, Gamma=c, noise_cov=c * noise)
+    assert got == pytest.approx(closed, rel=1e-9)
+    d, w, blocks = 0.6, 1e17, 10
+    Acl = sp.block_diag([np.array([[d, w], [0.0, d]])] * blocks).tocsr()
+    x = d * d
+    trace = blocks * (2 / (1 - x) + w * w * (1 + x) / (1 - x) ** 3)
+    n = 2 * blocks
+    got = network_kl_rate(Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0, Sigma=1.0,
+                          Gamma=1.0)
+    assert got == pytest.approx(0.5 * (-n) + 0.5 * trace, rel=1e-9)
+
+
+def test_power_norm_bound_squares_only_within_the_fill_budget():
+    """The bound squares ``Acl^p`` only while the estimated fill of the square, nnz²/n, is
+    within ``fill_budget``, and keeps a square only if its actual fill is: a 6-node loop
+    [[0, X], [0, 0]] (X a full 3 x 3 block, 9 entries, estimate 13.5) is not squared with
+    a budget of 10, although its square is 0 (which the default budget finds, c = 0 at
+    p = 2); an arrow (diagonal, first row and column: 34 entries, estimate 96) is squared
+    with a budget of 100, but the square is full (144 > 100), so the bound stays at p = 1."""
+    from fpd_control.evaluation import _power_norm_bound
+
+    M = scipy.sparse.csr_matrix(np.block([[np.zeros((3, 3)), 0.3 * np.ones((3, 3))],
+                                          [np.zeros((3, 6))]]))
+    assert _power_norm_bound(M, fill_budget=10) == (1, pytest.approx(0.9, rel=1e-12))
+    assert _power_norm_bound(M) == (2, 0.0)
+    arrow = np.eye(12)
+    arrow[0, :] = arrow[:, 0] = 1.0
+    arrow = scipy.sparse.csr_matrix(0.1 * arrow)
+    assert _power_norm_bound(arrow, fill_budget=100) == (1, pytest.approx(1.2, rel=1e-12))
+    assert _power_norm_bound(arrow)[0] > 1
