@@ -71,6 +71,16 @@ def test_stationary_covariance_solves_lyapunov():
     assert np.linalg.norm(Acl @ X @ Acl.T + W - X) <= 1e-12 * np.linalg.norm(X)
 
 
+def test_stationary_covariance_without_noise_or_without_states():
+    """A noise-free loop stays at its mean: the stationary covariance is exactly 0 (W is
+    scaled by max|W| before the solve only when that is positive, so there is no 0/0), and a
+    loop without states has an empty covariance."""
+    Acl = np.array([[0.5, 0.2], [0.0, -0.3]])
+    X = stationary_covariance(Acl, np.zeros((2, 2)))
+    assert X.shape == (2, 2) and np.all(X == 0)
+    assert stationary_covariance(np.zeros((0, 0)), np.zeros((0, 0))).shape == (0, 0)
+
+
 # ---------------------------------------------------------------------------------------------
 # The optimum minimises the KL rate
 
