@@ -44,15 +44,37 @@ def gaussian_kl_constant(Sigma_inv, Sigma, noise_cov):
 def stationary_covariance(Acl, W):
     """Stationary covariance ``X = Acl X Acl' + W`` of a Schur-stable loop (dense).
 
-    The equation is solved for ``W / max|W|`` and the solution scaled back (``X`` is linear
-    in ``W``): for ``n >= 10`` scipy's solver (bilinear method, LAPACK ``trsyl``) returns a
-    solution wrongly scaled down, not an overflow, when ``W`` is near the float maximum. An
-    ``X`` that overflows is returned with ``inf`` entries.
+    Smith's doubling ``X_{k+1} = X_k + A_k X_k A_k'``, ``A_{k+1} = A_k^2`` from ``X_0 = W``
+    (``X_k`` sums the first ``2^k`` terms of ``sum_j Acl^j W Acl'^j``): a sum of positive
+    semidefinite terms, O(n^3) per doubling, about 30 doublings at the stability margin.
+    scipy's ``solve_discrete_lyapunov`` is not used: its bilinear method (n >= 10) loses all
+    accuracy on strongly non-normal loops (the chain ``0.99 I + 10 S`` of 10 nodes: a trace
+    ten orders of magnitude too small) and near eigenvalues -1 (63 % off at
+    ``rho = 1 - 1e-8``), silently. The equation is solved for ``W / max|W|`` and the solution
+    scaled back (``X`` is linear in ``W``). An ``X`` that overflows is returned with ``inf``
+    entries.
     """
     s = np.max(np.abs(W)) if np.size(W) else 0.0
     if not (np.isfinite(s) and s > 0):
         return symmetrize(scipy.linalg.solve_discrete_lyapunov(Acl, W))
-    return symmetrize(s * scipy.linalg.solve_discrete_lyapunov(Acl, W / s))
+    return symmetrize(s * _doubling_lyapunov(Acl, W / s))
+
+
+def _doubling_lyapunov(Acl, W, max_doublings=64):
+    """``X = Acl X Acl' + W`` by Smith's doubling (see :func:`stationary_covariance`); sizes in
+    the max norm, which overflows only with ``X`` itself (``inf`` entries then)."""
+    X, Ak = np.array(W, dtype=np.result_type(Acl, W, float)), Acl
+    with np.errstate(all="ignore"):
+        for _ in range(max_doublings):
+            term = Ak @ X @ Ak.conj().T
+            X = X + term
+            size = np.max(np.abs(X))
+            if not np.isfinite(size):
+                break
+            if np.max(np.abs(term)) <= 1e-16 * size:
+                return X
+            Ak = Ak @ Ak
+    return np.full(X.shape, np.inf)
 
 
 def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
@@ -95,7 +117,7 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     + ½[tr(Γ⁻¹G) - m + ln|Γ| - ln|G| + tr(Γ⁻¹ K Px K') + (μu-u_r)'Γ⁻¹(μu-u_r)]``.
 
     For dense arguments the Lyapunov equation is solved densely
-    (``scipy.linalg.solve_discrete_lyapunov``), O(n³) time and O(n²) memory. If ``A``, ``B``
+    (:func:`stationary_covariance`), O(n³) time and O(n²) memory. If ``A``, ``B``
     or ``K`` is ``scipy.sparse``, the rate is computed by :func:`network_kl_rate` (regulation
     only: no ``k0`` or ideal means), after a sparse stability certificate
     (:func:`fpd_control.stability.spectral_radius`): ``inf`` when the loop is not certified.
@@ -189,7 +211,8 @@ def _power_norm_bound(Acl, fill_budget=2e7, max_power=64):
     best_p, best_c, p = 1, np.inf, 1
     while True:
         absM = abs(M)
-        c = float(np.sqrt(absM.sum(axis=0).max() * absM.sum(axis=1).max())) if M.nnz else 0.0
+        with np.errstate(over="ignore"):            # norms beyond 1e308: c = inf, no bound
+            c = float(np.sqrt(absM.sum(axis=0).max() * absM.sum(axis=1).max())) if M.nnz else 0.0
         if c ** (1.0 / p) < best_c ** (1.0 / best_p) or not np.isfinite(best_c):
             best_p, best_c = p, c
         if p >= max_power or M.nnz ** 2 / max(M.shape[0], 1) > fill_budget or c == 0:

@@ -338,3 +338,45 @@ def test_kl_rate_with_noise_near_the_float_maximum_is_exact_or_an_overflow_error
         with pytest.raises(fpd.FPDValueError, match=r"stationary state covariance overflows"):
             fpd.kl_rate(0.999 * np.eye(n), B, K, 1.0, Sigma=np.eye(n), Gamma=1.0,
                         noise_cov=1e306 * T)
+
+
+def _chain_trace(n, d, w):
+    """``tr Px = sum_j ||A^j||_F^2`` of ``A = d I + w S`` (S the shift) with ``W = I``:
+    ``A^j = sum_k C(j, k) d^(j-k) w^k S^k``, so ``||A^j||_F^2 = sum_k (n - k) (C(j, k)
+    d^(j-k) w^k)^2``; summed term by term (positive terms) until they are below 1e-18."""
+    import math
+    total, j = 0.0, 0
+    while True:
+        t = sum((n - k) * (math.comb(j, k) * d ** (j - k) * w**k) ** 2
+                for k in range(min(j, n - 1) + 1))
+        total += t
+        if j > n and t < 1e-18 * total:
+            return total
+        j += 1
+
+
+def test_kl_rate_of_non_normal_loops_and_of_eigenvalues_near_minus_one_is_accurate():
+    """The dense rate of a Schur-stable loop is exact also where scipy's Lyapunov solver
+    (bilinear method) is not: strongly non-normal chains d I + w S (scipy's trace was ten
+    orders of magnitude too small for the 10-node chain 0.99 I + 10 S, 5e-6 off for
+    0.5 I + 3 S on 20 nodes, and negative KL rates for larger w), and a symmetric loop with
+    eigenvalues near -1 (scipy: 3.5e-5 off). A covariance that overflows is the documented
+    FPDValueError, not a scipy ValueError or LinAlgError, and no warning is emitted."""
+    zeros = dict(B=lambda n: np.zeros((n, 1)), K=lambda n: np.zeros((1, n)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for n, d, w in [(10, 0.99, 10.0), (20, 0.5, 3.0), (12, 0.5, 1e10)]:
+            A = d * np.eye(n) + w * np.eye(n, k=1)
+            D = fpd.kl_rate(A, zeros["B"](n), zeros["K"](n), 1.0, Sigma=np.eye(n), Gamma=1.0)
+            assert D == pytest.approx(0.5 * (_chain_trace(n, d, w) - n), rel=1e-10), (n, d, w)
+        n = 12
+        lam = (1 - 1e-6) * np.linspace(-1.0, 1.0, n)
+        Q = np.linalg.qr(np.random.default_rng(1).standard_normal((n, n)))[0]
+        D = fpd.kl_rate(Q @ np.diag(lam) @ Q.T, zeros["B"](n), zeros["K"](n), 1.0,
+                        Sigma=np.eye(n), Gamma=1.0)
+        assert D == pytest.approx(0.5 * (np.sum(1 / (1 - lam**2)) - n), rel=1e-9)
+        for n, w in [(12, 1e15), (2, 1e155)]:               # Px ~ w^(2n-2): overflows
+            with pytest.raises(fpd.FPDValueError, match=r"the stationary state covariance "
+                               r"overflows"):
+                fpd.kl_rate(0.5 * np.eye(n) + w * np.eye(n, k=1), zeros["B"](n),
+                            zeros["K"](n), 1.0, Sigma=np.eye(n), Gamma=1.0)

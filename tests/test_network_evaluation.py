@@ -677,3 +677,16 @@ def test_power_norm_bound_squares_only_within_the_fill_budget():
     arrow = scipy.sparse.csr_matrix(0.1 * arrow)
     assert _power_norm_bound(arrow, fill_budget=100) == (1, pytest.approx(1.2, rel=1e-12))
     assert _power_norm_bound(arrow)[0] > 1
+
+
+def test_series_of_a_loop_whose_norms_overflow_is_an_error_without_numpy_warnings():
+    """The chain 0.5 I + 1e6 S of 30 nodes: ||Acl^p||_1 ||Acl^p||_inf overflows (the power
+    bound is then c = inf, no bound) and so does the covariance (~1e6^58): the documented
+    FPDValueError, with no numpy overflow warning from the power bound on the way."""
+    n = 30
+    Acl = scipy.sparse.diags([0.5 * np.ones(n), 1e6 * np.ones(n - 1)], [0, 1]).tocsr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.FPDValueError, match=r"^the stationary covariance overflows"):
+            network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)),
+                            scipy.sparse.csr_matrix((1, n)), 1.0, Sigma=1.0, Gamma=1.0)
