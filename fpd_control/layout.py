@@ -279,7 +279,12 @@ class WindowLayout:
         ``examples`` lists up to ``limit`` tuples ``(subsystem, node, outside nodes)``.
         """
         sparse = scipy.sparse.issparse(A)
-        row_nnz = np.diff(A.indptr) if sparse else np.count_nonzero(A, axis=1)
+        if sparse:                          # nonzeros per row: a stored 0 is no coupling
+            A = A.tocsr()
+            stored_row = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
+            row_nnz = np.bincount(stored_row[A.data != 0], minlength=A.shape[0])
+        else:
+            row_nnz = np.count_nonzero(A, axis=1)
         s = self.size
         sub2 = np.repeat(np.arange(self.count), s * s)
         p = (np.arange(self.open_loop.size) - self.model_ptr[sub2]) // s[sub2]
@@ -308,6 +313,8 @@ def _entries(A, rows, cols):
         return A[rows, cols]
     # CSR lookup: the position of each (row, col) among the sorted column indices of its row
     A = A.tocsr()
+    if A.nnz == 0:                          # no stored entry (A = 0): nothing to look up
+        return np.zeros(rows.size)
     A.sort_indices()
     lo, hi = A.indptr[rows], A.indptr[rows + 1]
     keys = A.indices.astype(np.int64) + np.repeat(np.arange(A.shape[0], dtype=np.int64),
