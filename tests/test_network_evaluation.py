@@ -690,3 +690,24 @@ def test_series_of_a_loop_whose_norms_overflow_is_an_error_without_numpy_warning
         with pytest.raises(fpd.FPDValueError, match=r"^the stationary covariance overflows"):
             network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)),
                             scipy.sparse.csr_matrix((1, n)), 1.0, Sigma=1.0, Gamma=1.0)
+
+
+def test_series_with_a_power_bound_emits_no_warnings_also_at_tol_zero():
+    """The rigorous series (a power bound below 1) runs without numpy warnings: a diagonal
+    contraction at the default tol (its value the closed form sum Σn_i / (1 - a_i²)), and
+    the weighted shift x'_{i+1} = 0.5 x_i at tol = 0, which has a bound (||Acl^p|| = 0.5^p)
+    and a finite series, tr Px = sum_{j<n} (n - j) 0.25^j, summed to its end."""
+    sp = scipy.sparse
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        a, noise = np.linspace(0.2, 0.9, 8), np.linspace(0.5, 1.5, 8)
+        got = network_kl_rate(sp.diags(a).tocsr(), sp.csr_matrix((8, 1)), sp.csr_matrix((1, 8)),
+                              1.0, Sigma=1.0, Gamma=1.0, noise_cov=noise)
+        closed = 0.5 * (-np.sum(np.log(noise)) - 8) + 0.5 * np.sum(noise / (1 - a * a))
+        assert got == pytest.approx(closed, rel=1e-9)
+        n = 80
+        shift = sp.diags([0.5 * np.ones(n - 1)], [-1]).tocsr()
+        got = network_kl_rate(shift, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0,
+                              Sigma=1.0, Gamma=1.0, tol=0)
+        assert got == pytest.approx(0.5 * (-n) + 0.5 * sum((n - j) * 0.25**j for j in range(n)),
+                                    rel=1e-13)
