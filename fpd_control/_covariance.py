@@ -103,16 +103,23 @@ class NodeCovariance:
                 f"{self.name} must be positive definite, got smallest eigenvalue {lam:.3g} "
                 f"in the block of node {int(idx[g, 0])}"))
             d = np.diagonal(L, axis1=1, axis2=2)
-            cond = (d.max(axis=1) / d.min(axis=1)) ** 2
+            eye = np.broadcast_to(np.eye(size), blocks.shape)
+            Linv = np.linalg.solve(L, eye)
+            inv = np.swapaxes(Linv, 1, 2) @ Linv
+            # 1-norm condition number ||S|| ||inv(S)|| of each block, as pocon estimates it
+            # for a dense covariance (the ratio of the factor's diagonal can be 1 for a
+            # numerically singular block, e.g. L L' with L = I - 1e4 * (subdiagonal)); on
+            # blocks scaled to a unit diagonal maximum, so that the norms cannot overflow
+            s = np.max(np.abs(np.diagonal(blocks, axis1=1, axis2=2)), axis=1)[:, None, None]
+            with np.errstate(all="ignore"):
+                cond = (np.abs(blocks / s).sum(axis=1).max(axis=1)
+                        * np.abs(inv * s).sum(axis=1).max(axis=1))
             if not np.all(cond <= COND_LIMIT):
-                g = int(np.argmax(cond))
+                g = int(np.argmax(np.nan_to_num(cond, nan=np.inf)))
                 raise FPDValueError(
                     f"{self.name} is numerically singular: condition number about "
                     f"{cond[g]:.3g} in the block of node {int(idx[g, 0])} exceeds 1/eps")
             logdet += 2.0 * np.log(d).sum()
-            eye = np.broadcast_to(np.eye(size), blocks.shape)
-            Linv = np.linalg.solve(L, eye)
-            inv = np.swapaxes(Linv, 1, 2) @ Linv
             r = np.repeat(idx, size, axis=1).reshape(-1)
             c = np.tile(idx, (1, size)).reshape(-1)
             inv_rows.append(r), inv_cols.append(c), inv_vals.append(inv.reshape(-1))

@@ -1207,6 +1207,35 @@ def test_an_unactuated_own_node_coupled_to_a_neighbour_is_diagnosed_as_an_own_mo
         fpd.DistributedFPD(A, 1.0, subs).fit(init="open-loop")
 
 
+# ---------------------------------------------------------------------------------------------
+# Mutation-testing pass 2 (branch mut-dist)
+
+
+def test_a_numerically_singular_sparse_sigma_is_refused_as_the_dense_one():
+    """Sigma = L L' with L = I - 3e4 (subdiagonal) has an exact Cholesky factor with a unit
+    diagonal but a condition number of 7e26: refused as numerically singular given dense or
+    sparse. (The sparse check read the factor's diagonal only and accepted it; a window that
+    lists the nodes in reverse order then failed with numpy's LinAlgError.) A well-conditioned
+    sparse block passes."""
+    Lf = np.eye(3) - 3e4 * np.eye(3, k=-1)
+    bad = Lf @ Lf.T
+    subs = [fpd.Subsystem([2, 1, 0], np.ones((3, 1)), 1.0),
+            fpd.Subsystem([5, 4, 3], np.ones((3, 1)), 1.0)]
+    with pytest.raises(fpd.FPDValueError, match=r"^Sigma is numerically singular: condition "
+                       r"number about 7\.\d+e\+26 in the block of node 3 exceeds 1/eps$"):
+        fpd.DistributedFPD(0.5 * np.eye(6), scipy.sparse.block_diag([np.eye(3), bad]).tocsr(),
+                           subs, halo=0)
+    with pytest.raises(fpd.FPDValueError, match=r"^Sigma is numerically singular: condition "
+                       r"number 7\.\d+e\+26 \(of the matrix\)"):
+        fpd.DistributedFPD(0.5 * np.eye(6), scipy.linalg.block_diag(np.eye(3), bad), subs,
+                           halo=0)
+    good = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 1.0], [0.0, 1.0, 2.0]])
+    d = fpd.DistributedFPD(0.5 * np.eye(6), scipy.sparse.block_diag([np.eye(3), good]).tocsr(),
+                           subs, halo=0)
+    np.testing.assert_allclose(d.local_problem(1)[2], np.linalg.inv(good[::-1, ::-1]),
+                               rtol=1e-12)
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
