@@ -931,8 +931,11 @@ class DistributedFPD:
             why = ("; its actuators B cannot reach it (in the local model, where the external "
                    "nodes are not yet regulated): add or move actuators")
         else:
+            # with a zero or random start the rows of owned external nodes do not depend on
+            # the own nodes: the mode is made by the open-loop rows of unowned external nodes
             source = ("the open-loop start truncates the neighbours' rows (try init='zero')"
-                      if init == "open-loop" else "they come from the initialisation")
+                      if init == "open-loop" else "external nodes owned by no subsystem keep "
+                      "their open-loop rows, truncated to the window (give them an owner)")
             why = (f" and external nodes {ext_nodes.tolist()}: an unstable external mode it "
                    f"cannot influence, made by its model of the external rows; {source}, or "
                    f"use a larger halo or more actuators")

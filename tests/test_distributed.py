@@ -1211,6 +1211,30 @@ def test_an_unactuated_own_node_coupled_to_a_neighbour_is_diagnosed_as_an_own_mo
 # Mutation-testing pass 2 (branch mut-dist)
 
 
+def test_an_unstable_unowned_external_node_is_diagnosed_as_such():
+    """Node 1 (unstable, a = 2) is owned by nobody: in the window of subsystem 0 it keeps its
+    open-loop row, which depends on the own node 2 but not on the actuated node 0. With a zero
+    or random start the owned external rows do not depend on the own nodes, so such a mode is
+    made by the unowned nodes' rows: the error says so (not "the initialisation", and not an
+    own mode: the own eigenvalues are 0.5), and giving node 1 an owner, whose actuator reaches
+    it through node 3, gives a stable design."""
+    A = np.diag([0.5, 2.0, 0.5, 0.4])
+    A[1, 2], A[1, 3] = 0.3, 1.0
+    subs = [fpd.Subsystem([0, 2], [[1.0], [0.0]], 1.0), fpd.Subsystem([3], [[1.0]], 1.0)]
+    for init in ("zero", "random"):
+        with pytest.raises(fpd.NotStabilizableError) as info:
+            fpd.DistributedFPD(A, 1.0, subs).fit(init=init, rng=0)
+        assert info.value.eigenvalue == pytest.approx(2.0)
+        assert str(info.value).endswith(
+            "; the mode lives on own nodes [2] and external nodes [1]: an unstable external "
+            "mode it cannot influence, made by its model of the external rows; external nodes "
+            "owned by no subsystem keep their open-loop rows, truncated to the window (give "
+            "them an owner), or use a larger halo or more actuators")
+    owned = [subs[0], fpd.Subsystem([3, 1], [[1.0], [0.0]], 1.0)]
+    d = fpd.DistributedFPD(A, 1.0, owned).fit()
+    assert d.converged_ and d.stable_
+
+
 def test_a_numerically_singular_sparse_sigma_is_refused_as_the_dense_one():
     """Sigma = L L' with L = I - 3e4 (subdiagonal) has an exact Cholesky factor with a unit
     diagonal but a condition number of 7e26: refused as numerically singular given dense or
