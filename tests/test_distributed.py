@@ -1260,6 +1260,35 @@ def test_a_numerically_singular_sparse_sigma_is_refused_as_the_dense_one():
                                rtol=1e-12)
 
 
+def test_the_method_of_the_dense_centralised_design_reaches_fpd_design():
+    """centralised_design(method=...) is fpd_design with that Riccati solver (slycot is a
+    dependency): the same gain, and the design records the method."""
+    d = small_ring_design()
+    A, B = fpd.cml_jacobian(12, 3.0, 0.33), d.input_matrix()
+    for method in ("scipy", "slycot"):
+        got = d.centralised_design(method=method)
+        ref = fpd.fpd_design(A, B, Sigma=1e-3 * np.eye(12), Gamma=0.1 * np.eye(6), method=method)
+        assert got.method == method
+        np.testing.assert_array_equal(got.K, ref.K)
+
+
+def test_spectral_radius_without_an_arpack_estimate_respects_the_callers_bound_budget():
+    """When ARPACK finds no eigenvalue, the value returned is the upper bound computed within
+    the caller's budget (here a fill budget that stops the power bound at A_cl^1), the one
+    certificate=True reports; the default budget would square up to A_cl^64 (tighter, and more
+    work than the caller allowed)."""
+    n = 2002
+    A = scipy.sparse.diags([np.full(n, 0.5), np.full(n - 1, 0.9)], [0, 1]).tocsr()
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(n) // 2, Gamma=0.1).fit()
+    opts = dict(maxiter=1, tol=1e-14, fill_budget=1e4)
+    with pytest.warns(fpd.FPDWarning, match="returning its rigorous upper bound"):
+        value = d.spectral_radius(**opts)
+    cert = d.spectral_radius(certificate=True, **opts)
+    assert cert.method == "bound(k=1)+arpack" and np.isnan(cert.radius)
+    assert value == cert.upper
+    assert d.spectral_radius("bound") < value < 1
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
