@@ -1289,6 +1289,22 @@ def test_spectral_radius_without_an_arpack_estimate_respects_the_callers_bound_b
     assert d.spectral_radius("bound") < value < 1
 
 
+def test_a_failed_refit_leaves_the_design_unfitted():
+    """A re-fit that raises leaves none of the fitted attributes of the class docstring, and
+    local_problem(i) is again the open-loop window model A[W_i, W_i] (not the failed fit's
+    predecessor's model)."""
+    A = ring(30, 3.9)
+    d = fpd.DistributedFPD(A, 1e-3, blocks(30, 2)).fit()
+    W = d.window(0)
+    assert not np.array_equal(d.local_problem(0)[0], A[np.ix_(W, W)])   # the fitted model
+    with pytest.raises(fpd.NotStabilizableError):
+        d.fit(init="open-loop")
+    for name in ("gains_", "windows_", "controller_covs_", "local_models_", "n_iter_",
+                 "converged_", "stable_", "certificate_", "history_"):
+        assert not hasattr(d, name), name
+    np.testing.assert_array_equal(d.local_problem(0)[0], A[np.ix_(W, W)])
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
