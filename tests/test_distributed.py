@@ -2,6 +2,7 @@
 
 import concurrent.futures
 import contextlib
+import re
 import threading
 import time
 import warnings
@@ -1303,6 +1304,66 @@ def test_a_failed_refit_leaves_the_design_unfitted():
                  "converged_", "stable_", "certificate_", "history_"):
         assert not hasattr(d, name), name
     np.testing.assert_array_equal(d.local_problem(0)[0], A[np.ix_(W, W)])
+
+
+def _fit_warnings(design, **kw):
+    """``design.fit(**kw)`` and its warning messages by category."""
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        design.fit(**kw)
+    return {w.category: str(w.message) for w in record}
+
+
+_TRY = ("Try a larger halo, more or other actuators (e.g. one per node), another init, a "
+        "smaller damping or more rounds")
+
+
+def test_the_convergence_warning_says_why_the_fit_stopped():
+    """Rounds exhausted: the last residual against tol * damping (damping 0.5 here), the
+    subsystems that moved most, the certificate, what to try. A local design that failed in a
+    later round (reported by a task, adaptive=False): that failure instead, nothing about moved
+    gains, and the round-1 design is kept."""
+    d = small_ring_design()
+    got = _fit_warnings(d, max_iter=3, damping=0.5, adaptive=False)
+    assert set(got) == {fpd.ConvergenceWarning}
+    last = d.history_["residual"][-1]
+    assert last != d.history_["residual"][-2]
+    assert re.fullmatch(
+        re.escape(f"DistributedFPD did not converge: max |dK| = {last:.3g} >= tol * damping = "
+                  f"5e-09 after 3 rounds; the gains of subsystems ") + r"\[\d(, \d){4}\]"
+        + re.escape(f" moved most in the last round; the design keeps the best iterate "
+                    f"({d.certificate_}). {_TRY}"), got[fpd.ConvergenceWarning])
+    msg = "the Riccati equation of subsystem 0 in round 2 could not be solved"
+
+    def fail_in_round_2(fn, job):
+        K, G, P, _ = fn(job)
+        return (K, G, P, [(0, "DesignError", msg, None)] if job[2] == 2 else [])
+
+    d = executor_design()
+    got = _fit_warnings(d, executor=MapTo(fail_in_round_2), adaptive=False)
+    assert got == {fpd.ConvergenceWarning: (
+        f"DistributedFPD did not converge: a local design failed in round 2: {msg}; the design "
+        f"keeps the best iterate ({d.certificate_}). {_TRY}")}
+    one = quiet_fit(executor_design(), max_iter=1)
+    assert d.n_iter_ == 1 and not d.converged_
+    np.testing.assert_array_equal(d.global_gain(), one.global_gain())
+
+
+def test_the_stability_warning_says_whether_the_local_designs_converged():
+    """An unstable global loop after 3 rounds of a fit that did not converge, and after a
+    converged fit (blocks of three on the chaotic ring: stable only in the local models)."""
+    d = fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 3))
+    got = _fit_warnings(d, max_iter=3)
+    assert set(got) == {fpd.ConvergenceWarning, fpd.StabilityWarning} and not d.converged_
+    unstable = ("the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not "
+                f"certified Schur stable ({d.certificate_}): stable_ = False")
+    assert got[fpd.StabilityWarning] == unstable
+    d = fpd.DistributedFPD(ring(33, 3.9), 1e-3, blocks(33, 3))
+    got = _fit_warnings(d)
+    assert d.converged_ and got == {fpd.StabilityWarning: (
+        "the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not certified "
+        f"Schur stable ({d.certificate_}): stable_ = False; the local designs converged, but "
+        "they are stable only in their own models")}
 
 
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
