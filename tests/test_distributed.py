@@ -1366,6 +1366,27 @@ def test_the_stability_warning_says_whether_the_local_designs_converged():
         "they are stable only in their own models")}
 
 
+def test_the_dropped_couplings_warning_names_five_own_nodes_and_counts_the_rest():
+    """halo=0 on a ring in blocks of two: each of the 24 own nodes is coupled to a node of
+    the next block, outside its window. The warning names the first five (subsystem, own node,
+    the nodes outside) and counts the other 19; with one such node it names just that one."""
+    with pytest.warns(UserWarning) as record:
+        fpd.DistributedFPD(ring(24, 3.0), 1e-3, blocks(24, 2), halo=0)
+    fix = ". Increase halo or list the nodes in Subsystem(external=...)."
+    head = ("A couples own nodes to nodes outside their windows, and these couplings are missing "
+            "from the local models: ")
+    assert [str(w.message) for w in record] == [
+        head + "subsystem 0: own node 0 to nodes [23]; subsystem 0: own node 1 to nodes [2]; "
+        "subsystem 1: own node 2 to nodes [1]; subsystem 1: own node 3 to nodes [4]; "
+        "subsystem 2: own node 4 to nodes [3] (and 19 more own nodes)" + fix]
+    subs = [fpd.Subsystem([0, 1], np.ones((2, 1)), 0.1, external=[2]),
+            fpd.Subsystem(range(2, 8), np.ones((6, 1)), 0.1)]
+    with pytest.warns(UserWarning) as record:
+        fpd.DistributedFPD(ring(8, 3.0), 1e-3, subs)
+    assert [str(w.message) for w in record] == [
+        head + "subsystem 0: own node 0 to nodes [7]" + fix]
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
