@@ -5,6 +5,7 @@ import time
 import numpy as np
 import pytest
 import scipy.sparse
+import scipy.sparse.linalg
 
 import fpd_control as fpd
 from fpd_control.stability import StabilityCertificate, spectral_radius
@@ -84,3 +85,28 @@ def test_budgets_are_respected():
         spectral_radius(A, method="qr")
     with pytest.raises(fpd.FPDArgumentError, match="'dense' needs O"):
         spectral_radius(scipy.sparse.identity(30000, format="csr"), method="dense")
+
+
+def test_the_fit_certifies_large_networks_by_the_bound_and_adds_arpack_only_when_needed():
+    """Above 2000 nodes the fit's certificate is the rigorous bound alone when the bound
+    certifies stability (no estimate: radius NaN; history_'s last value is the bound). When it
+    does not (blocks of three on the chaotic ring, globally unstable), ARPACK's estimate is
+    added, checked against scipy's eigs of A - B K, and history_ and spectral_radius() report
+    it. spectral_radius() returns these certificates, not recomputed ones."""
+    A = fpd.cml_jacobian(2002, 3.9, 0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2002) // 2, Gamma=0.1).fit()
+    cert = d.certificate_
+    assert d.stable_ and cert.method.startswith("bound(k=") and "arpack" not in cert.method
+    assert np.isnan(cert.radius) and d.history_["spectral_radius"][-1] == cert.upper < 1
+    assert d.spectral_radius("bound", certificate=True) is cert
+    A = fpd.cml_jacobian(2001, 3.9, 0.33, sparse=True)
+    with pytest.warns(fpd.StabilityWarning):
+        d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2001) // 3, Gamma=0.1).fit()
+    cert = d.certificate_
+    assert d.converged_ and not d.stable_ and cert.method.endswith("+arpack")
+    Acl = (A - d.input_matrix() @ d.global_gain()).tocsc()
+    rho = np.max(np.abs(scipy.sparse.linalg.eigs(Acl, k=6, which="LM", tol=1e-10,
+                                                 return_eigenvectors=False)))
+    assert cert.radius == pytest.approx(rho, rel=1e-6) and rho < cert.upper
+    assert d.history_["spectral_radius"][-1] == cert.radius
+    assert d.spectral_radius(certificate=True) is cert and d.spectral_radius() == cert.radius
