@@ -1387,6 +1387,36 @@ def test_the_dropped_couplings_warning_names_five_own_nodes_and_counts_the_rest(
         head + "subsystem 0: own node 0 to nodes [7]" + fix]
 
 
+def test_argument_errors_read_exactly():
+    """The messages a user sees for a system instead of a matrix, a sparse A with NaN, an
+    unfitted design, and fit's real-valued arguments (open or closed lower ends, non-finite
+    and non-numeric values)."""
+    sub = [fpd.Subsystem([0], [[1.0]], 1.0)]
+    cases = [
+        (lambda: fpd.DistributedFPD(control.tf([1], [1, 2]), 1.0, sub), fpd.FPDArgumentError,
+         "A must be a matrix (array or scipy.sparse), got TransferFunction; pass sys.A"),
+        (lambda: fpd.DistributedFPD(scipy.sparse.csr_matrix(np.diag([1.0, np.nan])), 1.0, sub),
+         fpd.FPDValueError, "A must be finite, got NaN or Inf entries"),
+        (lambda: fpd.DistributedFPD(np.eye(2), 1.0, sub, external_weight=2e6),
+         fpd.FPDValueError, "external_weight must be in [0, 1e+06], got 2000000.0"),
+        (lambda: fpd.DistributedFPD(np.eye(2), 1.0, sub).global_gain(), fpd.FPDValueError,
+         "this DistributedFPD is not fitted yet; call fit() first"),
+    ]
+    for kwargs, exc, message in [
+            (dict(tol=0.0), fpd.FPDValueError, "tol must be in (0, 1e+300], got 0.0"),
+            (dict(timeout=-1.0), fpd.FPDValueError, "timeout must be in (0, 1e+12], got -1.0"),
+            (dict(damping=2.0), fpd.FPDValueError, "damping must be in [1e-06, 1], got 2.0"),
+            (dict(tol=float("nan")), fpd.FPDArgumentError, "tol must be a real number, got nan"),
+            (dict(damping="0.5"), fpd.FPDArgumentError,
+             "damping must be a real number, got '0.5'")]:
+        cases.append((lambda kw=kwargs: fpd.DistributedFPD(np.eye(2), 1.0, sub).fit(**kw), exc,
+                      message))
+    for call, exc, message in cases:
+        with pytest.raises(exc) as info:
+            call()
+        assert str(info.value) == message
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
