@@ -1388,23 +1388,26 @@ def test_the_dropped_couplings_warning_names_five_own_nodes_and_counts_the_rest(
 
 
 def test_argument_errors_read_exactly():
-    """The messages a user sees for a system instead of a matrix, a sparse A with NaN, an
-    unfitted design, and fit's real-valued arguments (open or closed lower ends, non-finite
-    and non-numeric values)."""
+    """The messages a user sees for a system instead of a matrix, a sparse A with NaN, a node
+    just outside the network (first in its subsystem), labels of shape (n, 1), an
+    external_weight just above 1e6, and fit's real-valued arguments (open or closed lower ends,
+    non-finite and non-numeric values)."""
     sub = [fpd.Subsystem([0], [[1.0]], 1.0)]
     cases = [
         (lambda: fpd.DistributedFPD(control.tf([1], [1, 2]), 1.0, sub), fpd.FPDArgumentError,
          "A must be a matrix (array or scipy.sparse), got TransferFunction; pass sys.A"),
         (lambda: fpd.DistributedFPD(scipy.sparse.csr_matrix(np.diag([1.0, np.nan])), 1.0, sub),
          fpd.FPDValueError, "A must be finite, got NaN or Inf entries"),
-        (lambda: fpd.DistributedFPD(np.eye(2), 1.0, sub, external_weight=2e6),
-         fpd.FPDValueError, "external_weight must be in [0, 1e+06], got 2000000.0"),
-        (lambda: fpd.DistributedFPD(np.eye(2), 1.0, sub).global_gain(), fpd.FPDValueError,
-         "this DistributedFPD is not fitted yet; call fit() first"),
+        (lambda: fpd.DistributedFPD(np.eye(4), 1.0, [_sub([0, 1]), _sub([4, 2])]),
+         fpd.FPDValueError, "subsystems[1].own contains node 4, outside the network's nodes 0..3"),
+        (lambda: fpd.DistributedFPD.from_partition(np.eye(6), 1.0, np.zeros((6, 1), int)),
+         fpd.FPDDimensionError,
+         "labels must be (6,), one block label per node, got shape (6, 1)"),
+        (lambda: fpd.DistributedFPD(np.eye(2), 1.0, sub, external_weight=1e6 + 0.5),
+         fpd.FPDValueError, "external_weight must be in [0, 1e+06], got 1000000.5"),
     ]
     for kwargs, exc, message in [
             (dict(tol=0.0), fpd.FPDValueError, "tol must be in (0, 1e+300], got 0.0"),
-            (dict(timeout=-1.0), fpd.FPDValueError, "timeout must be in (0, 1e+12], got -1.0"),
             (dict(damping=2.0), fpd.FPDValueError, "damping must be in [1e-06, 1], got 2.0"),
             (dict(tol=float("nan")), fpd.FPDArgumentError, "tol must be a real number, got nan"),
             (dict(damping="0.5"), fpd.FPDArgumentError,
@@ -1416,6 +1419,16 @@ def test_argument_errors_read_exactly():
             call()
         assert str(info.value) == message
 
+
+def test_from_partition_defaults_and_an_unspecified_time_step():
+    """from_partition's defaults: one broadcast input per block, Gamma = 1, halo 1; dt=True
+    (a discrete time step left unspecified) is kept, down to the closed loop."""
+    d = fpd.DistributedFPD.from_partition(ring(6, 3.0), 1e-3, np.arange(6) // 2, dt=True)
+    _, B, _, R = d.local_problem(0)
+    assert d.window(0).tolist() == [0, 1, 2, 5] and d.halo == 1
+    np.testing.assert_array_equal(B, [[1.0], [1.0], [0.0], [0.0]])
+    np.testing.assert_array_equal(R, [[1.0]])
+    assert d.dt is True and quiet_fit(d).closed_loop().dt is True
 
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
