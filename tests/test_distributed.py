@@ -247,6 +247,19 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     assert np.all(np.diff(h["damping"]) <= 0)
     assert h["time"].dtype == float and np.all(h["time"] >= 0) and h["time"].size == d.n_iter_
     assert np.max(np.abs(d.centralised_design().E)) < 1
+    # the damping halves, and the fit stops when it would fall below 1/64; the message says
+    # whether the residual grew tenfold over the best one (diverged) or did not (stalled)
+    assert set(np.log2(h["damping"])) <= set(range(-6, 1)) and h["damping"][-1] == 1 / 64
+    best = np.min(h["residual"][1:])
+    why = "diverged" if h["residual"][-1] > 10 * best else "stalled"
+    assert re.search(rf"did not converge: the message passing {why} \(max \|dK\| = "
+                     rf"{h['residual'][-1]:.3g}, best {best:.3g} in round \d+\) at damping "
+                     r"0\.015625; the gains of subsystems \[(\d+, ){4}\d+\] moved most", message)
+    # the design kept is the best iterate: its certificate is the radius tracked in that round
+    best_round = 2 + int(np.argmin(h["residual"][1:]))
+    assert best_round < d.n_iter_
+    assert d.certificate_.radius == pytest.approx(h["spectral_radius"][best_round - 1],
+                                                  rel=1e-12)
 
 
 def test_fixed_damping_without_safeguards_stops_at_a_later_failure():
