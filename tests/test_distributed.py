@@ -1403,8 +1403,9 @@ def test_the_dropped_couplings_warning_names_five_own_nodes_and_counts_the_rest(
 def test_argument_errors_read_exactly():
     """The messages a user sees for a system instead of a matrix, a sparse A with NaN, a node
     just outside the network (first in its subsystem), labels of shape (n, 1), an
-    external_weight just above 1e6, and fit's real-valued arguments (open or closed lower ends,
-    non-finite and non-numeric values)."""
+    external_weight just above 1e6, fit's real-valued arguments (open or closed lower ends,
+    non-finite and non-numeric values, a timeout just above 1e12), track_radius and an object
+    that is no executor."""
     sub = [fpd.Subsystem([0], [[1.0]], 1.0)]
     cases = [
         (lambda: fpd.DistributedFPD(control.tf([1], [1, 2]), 1.0, sub), fpd.FPDArgumentError,
@@ -1424,7 +1425,13 @@ def test_argument_errors_read_exactly():
             (dict(damping=2.0), fpd.FPDValueError, "damping must be in [1e-06, 1], got 2.0"),
             (dict(tol=float("nan")), fpd.FPDArgumentError, "tol must be a real number, got nan"),
             (dict(damping="0.5"), fpd.FPDArgumentError,
-             "damping must be a real number, got '0.5'")]:
+             "damping must be a real number, got '0.5'"),
+            (dict(timeout=1e12 + 0.5), fpd.FPDValueError,
+             "timeout must be in (0, 1e+12], got 1000000000000.5"),
+            (dict(track_radius=-1), fpd.FPDValueError,
+             "track_radius must be a non-negative integer (largest n tracked), got -1"),
+            (dict(executor=object()), fpd.FPDArgumentError,
+             "executor must have a submit(fn, *args) or map(fn, iterable) method, got object")]:
         cases.append((lambda kw=kwargs: fpd.DistributedFPD(np.eye(2), 1.0, sub).fit(**kw), exc,
                       message))
     for call, exc, message in cases:
@@ -1442,6 +1449,47 @@ def test_from_partition_defaults_and_an_unspecified_time_step():
     np.testing.assert_array_equal(B, [[1.0], [1.0], [0.0], [0.0]])
     np.testing.assert_array_equal(R, [[1.0]])
     assert d.dt is True and quiet_fit(d).closed_loop().dt is True
+
+def test_the_progress_bar_names_the_rounds_and_says_how_the_fit_ended(capsys):
+    """progress=False (the default) prints nothing. progress=True draws 'DistributedFPD
+    rounds [bar] k/max_iter  time' on stderr: at the last round with that round's residual,
+    at the end with whether the fit converged and the last residual."""
+    d = small_ring_design().fit()
+    assert capsys.readouterr() == ("", "")
+    d.fit(progress=True)
+    last = d.history_["residual"][-1]
+    draws = capsys.readouterr().err.split("\r")
+    assert d.n_iter_ == 4 and re.fullmatch(
+        r"DistributedFPD rounds \[#\.{29}\] 4/100 +\d+\.\ds  converged: max\|dK\| "
+        + re.escape(f"{last:.2e}") + "\n", draws[-1])
+    with pytest.warns(fpd.ConvergenceWarning):
+        d.fit(max_iter=2, progress=True)
+    second = d.history_["residual"][1]
+    assert second != last
+    draws = capsys.readouterr().err.split("\r")
+    bar = r"DistributedFPD rounds \[#{30}\] 2/2 +\d+\.\ds  "
+    assert re.fullmatch(bar + re.escape(f"max|dK| {second:.2e}"), draws[-2])
+    assert re.fullmatch(bar + re.escape(f"not converged: max|dK| {second:.2e}") + "\n",
+                        draws[-1])
+
+
+def test_fit_defaults_and_the_damped_stopping_rule():
+    """max_iter defaults to 100 rounds; the spectral radius is tracked every round up to 200
+    nodes by default; a damped fit stops at the first round whose residual is below
+    tol * damping (here 5e-9), not before."""
+    with pytest.warns(fpd.ConvergenceWarning, match=r"after 100 rounds"):
+        crawl = fpd.DistributedFPD(ring(5, 3.0), 1e-3, paper_subsystems()).fit(damping=1e-6,
+                                                                               adaptive=False)
+    assert crawl.n_iter_ == 100
+    for n in (200, 201):
+        d = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.0, 0.33, sparse=True), 1e-3,
+                                              np.arange(n) // 2, Gamma=0.1).fit()
+        rho = d.history_["spectral_radius"]
+        assert d.n_iter_ > 2 and np.all(np.isfinite(rho[:-1]) == (n <= 200))
+    d = small_ring_design().fit(damping=0.5)
+    h = d.history_["residual"]
+    assert d.converged_ and h[-1] < 1e-8 * 0.5 <= h[-2]
+
 
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
