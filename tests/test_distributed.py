@@ -1491,6 +1491,40 @@ def test_fit_defaults_and_the_damped_stopping_rule():
     assert d.converged_ and h[-1] < 1e-8 * 0.5 <= h[-2]
 
 
+class _RaisingMap:
+    """An executor whose ``map`` raises ``error``."""
+
+    def __init__(self, error):
+        self.error = error
+
+    def map(self, fn, jobs):
+        raise self.error
+
+
+class GetTimeout(Exception):
+    """A third-party timeout that is not a TimeoutError (named like one)."""
+
+
+class Expired(TimeoutError):
+    """A TimeoutError not named like one."""
+
+
+def test_executor_timeouts_are_recognised_by_class_or_name():
+    """An executor failure is reported as a timeout when it is a TimeoutError or its class
+    name says Timeout (third-party executors' own timeout classes); anything else as a failure
+    with its class and message."""
+    what = "the executor (_RaisingMap) running round 1's local designs"
+    for error, message in [
+            (GetTimeout("late"), f"{what} did not finish within timeout = 5 s (are its workers "
+                                 "alive?)"),
+            (Expired("late"), f"{what} did not finish within timeout = 5 s (are its workers "
+                              "alive?)"),
+            (RuntimeError("boom"), f"{what} failed: RuntimeError: boom")]:
+        with pytest.raises(fpd.ExecutorError) as info:
+            executor_design().fit(executor=_RaisingMap(error), timeout=5.0)
+        assert str(info.value) == message and info.value.__cause__ is error
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
