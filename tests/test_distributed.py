@@ -1525,6 +1525,21 @@ def test_executor_timeouts_are_recognised_by_class_or_name():
         assert str(info.value) == message and info.value.__cause__ is error
 
 
+def test_a_later_failure_of_the_one_by_one_solver_names_the_subsystem_and_round():
+    """solver='dare' (control.dare one problem at a time) reports a failed local DARE as the
+    stacked solver does: the subsystem and the round, then why."""
+    S = networks.scale_free_graph(60, 2, rng=0)
+    A = networks.coupled_map_network(S, 3.9, 0.4)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.StabilityWarning)
+        with pytest.warns(fpd.ConvergenceWarning, match=r"did not converge: a local design "
+                          r"failed in round 3: the Riccati equation of subsystem \d+ in round 3 "
+                          r"could not be solved: slycot: "):
+            d.fit(adaptive=False, solver="dare")
+    assert d.n_iter_ == 2 and not d.converged_
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
