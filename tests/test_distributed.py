@@ -1540,6 +1540,24 @@ def test_a_later_failure_of_the_one_by_one_solver_names_the_subsystem_and_round(
     assert d.n_iter_ == 2 and not d.converged_
 
 
+def test_a_fit_whose_residual_grows_tenfold_at_the_smallest_damping_says_it_diverged():
+    """A 20-node scale-free graph in pairs: at damping 1/64 the residual jumps more than ten
+    times above the best one, and the fit stops saying it diverged."""
+    S = networks.scale_free_graph(20, 2, rng=2)
+    A = networks.coupled_map_network(S, 3.9, 0.4)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.StabilityWarning)
+        with pytest.warns(fpd.ConvergenceWarning) as record:
+            d.fit()
+    h = d.history_
+    best = np.min(h["residual"][1:])
+    assert h["residual"][-1] > 10 * best and h["damping"][-1] == 1 / 64
+    assert re.search(rf"did not converge: the message passing diverged \(max \|dK\| = "
+                     rf"{h['residual'][-1]:.3g}, best {best:.3g} in round \d+\) at damping "
+                     r"0\.015625;", str(record[0].message))
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
