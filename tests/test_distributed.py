@@ -252,9 +252,10 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     assert set(np.log2(h["damping"])) <= set(range(-6, 1)) and h["damping"][-1] == 1 / 64
     best = np.min(h["residual"][1:])
     why = "diverged" if h["residual"][-1] > 10 * best else "stalled"
-    assert re.search(rf"did not converge: the message passing {why} \(max \|dK\| = "
-                     rf"{h['residual'][-1]:.3g}, best {best:.3g} in round \d+\) at damping "
+    stop = re.search(rf"did not converge: the message passing {why} \(max \|dK\| = "
+                     rf"{h['residual'][-1]:.3g}, best {best:.3g} in round (\d+)\) at damping "
                      r"0\.015625; the gains of subsystems \[(\d+, ){4}\d+\] moved most", message)
+    assert stop and (why == "diverged" or d.n_iter_ - int(stop[1]) == 15)   # patience 15
     # the design kept is the best iterate: its certificate is the radius tracked in that round
     best_round = 2 + int(np.argmin(h["residual"][1:]))
     assert best_round < d.n_iter_
