@@ -1559,6 +1559,30 @@ def test_a_fit_whose_residual_grows_tenfold_at_the_smallest_damping_says_it_dive
                      r"0\.015625;", str(record[0].message))
 
 
+def test_batched_tasks_carry_the_previous_riccati_solutions_as_warm_starts():
+    """The stacked solver is warm-started: each round's task carries the previous round's
+    Riccati solutions (None in round 1, and always None for solver='dare'); a local design
+    reported failed in round 2 keeps its round-1 solution as its warm start for round 3."""
+    seen = []
+    msg = "the Riccati equation of subsystem 0 in round 2 could not be solved"
+
+    def record(fn, job):
+        out = fn(job)
+        seen.append((job, out))
+        return (*out[:3], [(0, "DesignError", msg, None)] if job[2] == 2 else [])
+
+    quiet_fit(executor_design(), executor=MapTo(record), solver="batched", max_iter=3)
+    (job1, out1), (job2, out2), (job3, _) = seen                 # one task per round
+    assert [job[2] for job in (job1, job2, job3)] == [1, 2, 3] and job1[7] is None
+    np.testing.assert_array_equal(job2[7], out1[2])
+    kept = out2[2].copy()
+    kept[0] = out1[2][0]
+    np.testing.assert_array_equal(job3[7], kept)
+    seen.clear()
+    quiet_fit(executor_design(), executor=MapTo(record), solver="dare", max_iter=3)
+    assert len(seen) == 3 and all(job[7] is None for job, _ in seen)
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
