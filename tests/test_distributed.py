@@ -1583,6 +1583,27 @@ def test_batched_tasks_carry_the_previous_riccati_solutions_as_warm_starts():
     assert len(seen) == 3 and all(job[7] is None for job, _ in seen)
 
 
+def test_non_finite_gains_from_a_task_are_an_infinite_residual_not_a_crash():
+    """A task that returns NaN gains without reporting a failure (e.g. a worker's broken
+    numerics): the round's residual and tracked spectral radius are inf, the subsystem is
+    named first among those that moved most, and the design is not certified stable."""
+    def nan_gains(fn, job):
+        K, G, P, fails = fn(job)
+        if job[2] == 2:
+            K = K.copy()
+            K[0] = np.nan                                  # subsystem 0's whole gain
+        return K, G, P, fails
+
+    d = executor_design()
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        d.fit(executor=MapTo(nan_gains), max_iter=2, adaptive=False)
+    h = d.history_
+    assert h["residual"][-1] == np.inf and h["spectral_radius"][-1] == np.inf and not d.stable_
+    message = next(str(w.message) for w in record if w.category is fpd.ConvergenceWarning)
+    assert "max |dK| = inf >= " in message and "the gains of subsystems [0, " in message
+
+
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
 # (mutation-testing pass, branch mut-b)
 
