@@ -993,6 +993,9 @@ def test_an_executor_returning_other_things_is_an_executor_error():
                        r"local designs returned 1 results of kinds \['str'\] for 1 tasks: it "
                        r"must return one \(K, G, P, failures\) tuple per task$"):
         executor_design().fit(solver="dare", executor=MapTo(lambda fn, job: "x"))
+    with pytest.raises(fpd.ExecutorError, match=r"returned 1 results of kinds \['tuple'\] for 1 "
+                       r"tasks"):
+        executor_design().fit(solver="dare", executor=MapTo(lambda fn, job: fn(job)[:3]))
 
 
 @pytest.mark.parametrize("kind", ["threads", "dask", "deferred"])
@@ -1574,13 +1577,14 @@ def test_batched_tasks_carry_the_previous_riccati_solutions_as_warm_starts():
     quiet_fit(executor_design(), executor=MapTo(record), solver="batched", max_iter=3)
     (job1, out1), (job2, out2), (job3, _) = seen                 # one task per round
     assert [job[2] for job in (job1, job2, job3)] == [1, 2, 3] and job1[7] is None
+    assert {job[0] for job, _ in seen} == {"batched"}
     np.testing.assert_array_equal(job2[7], out1[2])
     kept = out2[2].copy()
     kept[0] = out1[2][0]
     np.testing.assert_array_equal(job3[7], kept)
     seen.clear()
     quiet_fit(executor_design(), executor=MapTo(record), solver="dare", max_iter=3)
-    assert len(seen) == 3 and all(job[7] is None for job, _ in seen)
+    assert len(seen) == 3 and all(job[0] == "dare" and job[7] is None for job, _ in seen)
 
 
 def test_non_finite_gains_from_a_task_are_an_infinite_residual_not_a_crash():
