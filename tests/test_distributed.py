@@ -2,6 +2,7 @@
 
 import concurrent.futures
 import contextlib
+import re
 import threading
 import time
 import warnings
@@ -246,6 +247,20 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     assert np.all(np.diff(h["damping"]) <= 0)
     assert h["time"].dtype == float and np.all(h["time"] >= 0) and h["time"].size == d.n_iter_
     assert np.max(np.abs(d.centralised_design().E)) < 1
+    # the damping halves, and the fit stops when it would fall below 1/64; the message says
+    # whether the residual grew tenfold over the best one (diverged) or did not (stalled)
+    assert set(np.log2(h["damping"])) <= set(range(-6, 1)) and h["damping"][-1] == 1 / 64
+    best = np.min(h["residual"][1:])
+    why = "diverged" if h["residual"][-1] > 10 * best else "stalled"
+    stop = re.search(rf"did not converge: the message passing {why} \(max \|dK\| = "
+                     rf"{h['residual'][-1]:.3g}, best {best:.3g} in round (\d+)\) at damping "
+                     r"0\.015625; the gains of subsystems \[(\d+, ){4}\d+\] moved most", message)
+    assert stop and (why == "diverged" or d.n_iter_ - int(stop[1]) == 15)   # patience 15
+    # the design kept is the best iterate: its certificate is the radius tracked in that round
+    best_round = 2 + int(np.argmin(h["residual"][1:]))
+    assert best_round < d.n_iter_
+    assert d.certificate_.radius == pytest.approx(h["spectral_radius"][best_round - 1],
+                                                  rel=1e-12)
 
 
 def test_fixed_damping_without_safeguards_stops_at_a_later_failure():
@@ -978,6 +993,9 @@ def test_an_executor_returning_other_things_is_an_executor_error():
                        r"local designs returned 1 results of kinds \['str'\] for 1 tasks: it "
                        r"must return one \(K, G, P, failures\) tuple per task$"):
         executor_design().fit(solver="dare", executor=MapTo(lambda fn, job: "x"))
+    with pytest.raises(fpd.ExecutorError, match=r"returned 1 results of kinds \['tuple'\] for 1 "
+                       r"tasks"):
+        executor_design().fit(solver="dare", executor=MapTo(lambda fn, job: fn(job)[:3]))
 
 
 @pytest.mark.parametrize("kind", ["threads", "dask", "deferred"])
@@ -1205,6 +1223,389 @@ def test_an_unactuated_own_node_coupled_to_a_neighbour_is_diagnosed_as_an_own_mo
     with pytest.raises(fpd.NotStabilizableError, match=r"own nodes \[1\] and external nodes "
                        r"\[2\]: an unstable external mode .*try init='zero'"):
         fpd.DistributedFPD(A, 1.0, subs).fit(init="open-loop")
+
+
+# ---------------------------------------------------------------------------------------------
+# Mutation-testing pass 2 (branch mut-dist)
+
+
+def test_an_unstable_unowned_external_node_is_diagnosed_as_such():
+    """Node 1 (unstable, a = 2) is owned by nobody: in the window of subsystem 0 it keeps its
+    open-loop row, which depends on the own node 2 but not on the actuated node 0. With a zero
+    or random start the owned external rows do not depend on the own nodes, so such a mode is
+    made by the unowned nodes' rows: the error says so (not "the initialisation", and not an
+    own mode: the own eigenvalues are 0.5), and giving node 1 an owner, whose actuator reaches
+    it through node 3, gives a stable design."""
+    A = np.diag([0.5, 2.0, 0.5, 0.4])
+    A[1, 2], A[1, 3] = 0.3, 1.0
+    subs = [fpd.Subsystem([0, 2], [[1.0], [0.0]], 1.0), fpd.Subsystem([3], [[1.0]], 1.0)]
+    for init in ("zero", "random"):
+        with pytest.raises(fpd.NotStabilizableError) as info:
+            fpd.DistributedFPD(A, 1.0, subs).fit(init=init, rng=0)
+        assert info.value.eigenvalue == pytest.approx(2.0)
+        assert str(info.value).endswith(
+            "; the mode lives on own nodes [2] and external nodes [1]: an unstable external "
+            "mode it cannot influence, made by its model of the external rows; external nodes "
+            "owned by no subsystem keep their open-loop rows, truncated to the window (give "
+            "them an owner), or use a larger halo or more actuators")
+    owned = [subs[0], fpd.Subsystem([3, 1], [[1.0], [0.0]], 1.0)]
+    d = fpd.DistributedFPD(A, 1.0, owned).fit()
+    assert d.converged_ and d.stable_
+
+
+def test_a_numerically_singular_sparse_sigma_is_refused_as_the_dense_one():
+    """Sigma = L L' with L = I - 3e4 (subdiagonal) has an exact Cholesky factor with a unit
+    diagonal but a condition number of 7e26: refused as numerically singular given dense or
+    sparse. (The sparse check read the factor's diagonal only and accepted it; a window that
+    lists the nodes in reverse order then failed with numpy's LinAlgError.) A well-conditioned
+    sparse block passes."""
+    Lf = np.eye(3) - 3e4 * np.eye(3, k=-1)
+    bad = Lf @ Lf.T
+    subs = [fpd.Subsystem([2, 1, 0], np.ones((3, 1)), 1.0),
+            fpd.Subsystem([5, 4, 3], np.ones((3, 1)), 1.0)]
+    with pytest.raises(fpd.FPDValueError, match=r"^Sigma is numerically singular: condition "
+                       r"number about 7\.\d+e\+26 in the block of node 3 exceeds 1/eps$"):
+        fpd.DistributedFPD(0.5 * np.eye(6), scipy.sparse.block_diag([np.eye(3), bad]).tocsr(),
+                           subs, halo=0)
+    with pytest.raises(fpd.FPDValueError, match=r"^Sigma is numerically singular: condition "
+                       r"number 7\.\d+e\+26 \(of the matrix\)"):
+        fpd.DistributedFPD(0.5 * np.eye(6), scipy.linalg.block_diag(np.eye(3), bad), subs,
+                           halo=0)
+    good = np.array([[2.0, 1.0, 0.0], [1.0, 2.0, 1.0], [0.0, 1.0, 2.0]])
+    d = fpd.DistributedFPD(0.5 * np.eye(6), scipy.sparse.block_diag([np.eye(3), good]).tocsr(),
+                           subs, halo=0)
+    np.testing.assert_allclose(d.local_problem(1)[2], np.linalg.inv(good[::-1, ::-1]),
+                               rtol=1e-12)
+
+
+def test_the_method_of_the_dense_centralised_design_reaches_fpd_design():
+    """centralised_design(method=...) is fpd_design with that Riccati solver (slycot is a
+    dependency): the same gain, and the design records the method."""
+    d = small_ring_design()
+    A, B = fpd.cml_jacobian(12, 3.0, 0.33), d.input_matrix()
+    for method in ("scipy", "slycot"):
+        got = d.centralised_design(method=method)
+        ref = fpd.fpd_design(A, B, Sigma=1e-3 * np.eye(12), Gamma=0.1 * np.eye(6), method=method)
+        assert got.method == method
+        np.testing.assert_array_equal(got.K, ref.K)
+
+
+def test_spectral_radius_without_an_arpack_estimate_respects_the_callers_bound_budget():
+    """When ARPACK finds no eigenvalue, the value returned is the upper bound computed within
+    the caller's budget (here a fill budget that stops the power bound at A_cl^1), the one
+    certificate=True reports; the default budget would square up to A_cl^64 (tighter, and more
+    work than the caller allowed)."""
+    n = 2002
+    A = scipy.sparse.diags([np.full(n, 0.5), np.full(n - 1, 0.9)], [0, 1]).tocsr()
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(n) // 2, Gamma=0.1).fit()
+    opts = dict(maxiter=1, tol=1e-14, fill_budget=1e4)
+    with pytest.warns(fpd.FPDWarning, match="returning its rigorous upper bound"):
+        value = d.spectral_radius(**opts)
+    cert = d.spectral_radius(certificate=True, **opts)
+    assert cert.method == "bound(k=1)+arpack" and np.isnan(cert.radius)
+    assert value == cert.upper
+    assert d.spectral_radius("bound") < value < 1
+
+
+def test_a_failed_refit_leaves_the_design_unfitted():
+    """A re-fit that raises leaves none of the fitted attributes of the class docstring, and
+    local_problem(i) is again the open-loop window model A[W_i, W_i] (not the failed fit's
+    predecessor's model)."""
+    A = ring(30, 3.9)
+    d = fpd.DistributedFPD(A, 1e-3, blocks(30, 2)).fit()
+    W = d.window(0)
+    assert not np.array_equal(d.local_problem(0)[0], A[np.ix_(W, W)])   # the fitted model
+    with pytest.raises(fpd.NotStabilizableError):
+        d.fit(init="open-loop")
+    for name in ("gains_", "windows_", "controller_covs_", "local_models_", "n_iter_",
+                 "converged_", "stable_", "certificate_", "history_"):
+        assert not hasattr(d, name), name
+    np.testing.assert_array_equal(d.local_problem(0)[0], A[np.ix_(W, W)])
+
+
+def _fit_warnings(design, **kw):
+    """``design.fit(**kw)`` and its warning messages by category."""
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        design.fit(**kw)
+    return {w.category: str(w.message) for w in record}
+
+
+_TRY = ("Try a larger halo, more or other actuators (e.g. one per node), another init, a "
+        "smaller damping or more rounds")
+
+
+def test_the_convergence_warning_says_why_the_fit_stopped():
+    """Rounds exhausted: the last residual against tol * damping (damping 0.5 here), the
+    subsystems that moved most, the certificate, what to try. A local design that failed in a
+    later round (reported by a task, adaptive=False): that failure instead, nothing about moved
+    gains, and the round-1 design is kept."""
+    d = small_ring_design()
+    got = _fit_warnings(d, max_iter=3, damping=0.5, adaptive=False)
+    assert set(got) == {fpd.ConvergenceWarning}
+    last = d.history_["residual"][-1]
+    assert last != d.history_["residual"][-2]
+    assert re.fullmatch(
+        re.escape(f"DistributedFPD did not converge: max |dK| = {last:.3g} >= tol * damping = "
+                  f"5e-09 after 3 rounds; the gains of subsystems ") + r"\[\d(, \d){4}\]"
+        + re.escape(f" moved most in the last round; the design keeps the best iterate "
+                    f"({d.certificate_}). {_TRY}"), got[fpd.ConvergenceWarning])
+    msg = "the Riccati equation of subsystem 0 in round 2 could not be solved"
+
+    def fail_in_round_2(fn, job):
+        K, G, P, _ = fn(job)
+        return (K, G, P, [(0, "DesignError", msg, None)] if job[2] == 2 else [])
+
+    d = executor_design()
+    got = _fit_warnings(d, executor=MapTo(fail_in_round_2), adaptive=False)
+    assert got == {fpd.ConvergenceWarning: (
+        f"DistributedFPD did not converge: a local design failed in round 2: {msg}; the design "
+        f"keeps the best iterate ({d.certificate_}). {_TRY}")}
+    one = quiet_fit(executor_design(), max_iter=1)
+    assert d.n_iter_ == 1 and not d.converged_
+    np.testing.assert_array_equal(d.global_gain(), one.global_gain())
+
+
+def test_the_stability_warning_says_whether_the_local_designs_converged():
+    """An unstable global loop after 3 rounds of a fit that did not converge, and after a
+    converged fit (blocks of three on the chaotic ring: stable only in the local models)."""
+    d = fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 3))
+    got = _fit_warnings(d, max_iter=3)
+    assert set(got) == {fpd.ConvergenceWarning, fpd.StabilityWarning} and not d.converged_
+    unstable = ("the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not "
+                f"certified Schur stable ({d.certificate_}): stable_ = False")
+    assert got[fpd.StabilityWarning] == unstable
+    d = fpd.DistributedFPD(ring(33, 3.9), 1e-3, blocks(33, 3))
+    got = _fit_warnings(d)
+    assert d.converged_ and got == {fpd.StabilityWarning: (
+        "the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not certified "
+        f"Schur stable ({d.certificate_}): stable_ = False; the local designs converged, but "
+        "they are stable only in their own models")}
+
+
+def test_the_dropped_couplings_warning_names_five_own_nodes_and_counts_the_rest():
+    """halo=0 on a ring in blocks of two: each of the 24 own nodes is coupled to a node of
+    the next block, outside its window. The warning names the first five (subsystem, own node,
+    the nodes outside) and counts the other 19; with one such node it names just that one."""
+    with pytest.warns(UserWarning) as record:
+        fpd.DistributedFPD(ring(24, 3.0), 1e-3, blocks(24, 2), halo=0)
+    fix = ". Increase halo or list the nodes in Subsystem(external=...)."
+    head = ("A couples own nodes to nodes outside their windows, and these couplings are missing "
+            "from the local models: ")
+    assert [str(w.message) for w in record] == [
+        head + "subsystem 0: own node 0 to nodes [23]; subsystem 0: own node 1 to nodes [2]; "
+        "subsystem 1: own node 2 to nodes [1]; subsystem 1: own node 3 to nodes [4]; "
+        "subsystem 2: own node 4 to nodes [3] (and 19 more own nodes)" + fix]
+    subs = [fpd.Subsystem([0, 1], np.ones((2, 1)), 0.1, external=[2]),
+            fpd.Subsystem(range(2, 8), np.ones((6, 1)), 0.1)]
+    with pytest.warns(UserWarning) as record:
+        fpd.DistributedFPD(ring(8, 3.0), 1e-3, subs)
+    assert [str(w.message) for w in record] == [
+        head + "subsystem 0: own node 0 to nodes [7]" + fix]
+
+
+def test_argument_errors_read_exactly():
+    """The messages a user sees for a system instead of a matrix, a sparse A with NaN, a node
+    just outside the network (first in its subsystem), labels of shape (n, 1), an
+    external_weight just above 1e6, fit's real-valued arguments (open or closed lower ends,
+    non-finite and non-numeric values, a timeout just above 1e12), track_radius and an object
+    that is no executor."""
+    sub = [fpd.Subsystem([0], [[1.0]], 1.0)]
+    cases = [
+        (lambda: fpd.DistributedFPD(control.tf([1], [1, 2]), 1.0, sub), fpd.FPDArgumentError,
+         "A must be a matrix (array or scipy.sparse), got TransferFunction; pass sys.A"),
+        (lambda: fpd.DistributedFPD(scipy.sparse.csr_matrix(np.diag([1.0, np.nan])), 1.0, sub),
+         fpd.FPDValueError, "A must be finite, got NaN or Inf entries"),
+        (lambda: fpd.DistributedFPD(np.eye(4), 1.0, [_sub([0, 1]), _sub([4, 2])]),
+         fpd.FPDValueError, "subsystems[1].own contains node 4, outside the network's nodes 0..3"),
+        (lambda: fpd.DistributedFPD.from_partition(np.eye(6), 1.0, np.zeros((6, 1), int)),
+         fpd.FPDDimensionError,
+         "labels must be (6,), one block label per node, got shape (6, 1)"),
+        (lambda: fpd.DistributedFPD(np.eye(2), 1.0, sub, external_weight=1e6 + 0.5),
+         fpd.FPDValueError, "external_weight must be in [0, 1e+06], got 1000000.5"),
+    ]
+    for kwargs, exc, message in [
+            (dict(tol=0.0), fpd.FPDValueError, "tol must be in (0, 1e+300], got 0.0"),
+            (dict(damping=2.0), fpd.FPDValueError, "damping must be in [1e-06, 1], got 2.0"),
+            (dict(tol=float("nan")), fpd.FPDArgumentError, "tol must be a real number, got nan"),
+            (dict(damping="0.5"), fpd.FPDArgumentError,
+             "damping must be a real number, got '0.5'"),
+            (dict(timeout=1e12 + 0.5), fpd.FPDValueError,
+             "timeout must be in (0, 1e+12], got 1000000000000.5"),
+            (dict(track_radius=-1), fpd.FPDValueError,
+             "track_radius must be a non-negative integer (largest n tracked), got -1"),
+            (dict(executor=object()), fpd.FPDArgumentError,
+             "executor must have a submit(fn, *args) or map(fn, iterable) method, got object")]:
+        cases.append((lambda kw=kwargs: fpd.DistributedFPD(np.eye(2), 1.0, sub).fit(**kw), exc,
+                      message))
+    for call, exc, message in cases:
+        with pytest.raises(exc) as info:
+            call()
+        assert str(info.value) == message
+
+
+def test_from_partition_defaults_and_an_unspecified_time_step():
+    """from_partition's defaults: one broadcast input per block, Gamma = 1, halo 1; dt=True
+    (a discrete time step left unspecified) is kept, down to the closed loop."""
+    d = fpd.DistributedFPD.from_partition(ring(6, 3.0), 1e-3, np.arange(6) // 2, dt=True)
+    _, B, _, R = d.local_problem(0)
+    assert d.window(0).tolist() == [0, 1, 2, 5] and d.halo == 1
+    np.testing.assert_array_equal(B, [[1.0], [1.0], [0.0], [0.0]])
+    np.testing.assert_array_equal(R, [[1.0]])
+    assert d.dt is True and quiet_fit(d).closed_loop().dt is True
+
+def test_the_progress_bar_names_the_rounds_and_says_how_the_fit_ended(capsys):
+    """progress=False (the default) prints nothing. progress=True draws 'DistributedFPD
+    rounds [bar] k/max_iter  time' on stderr: at the last round with that round's residual,
+    at the end with whether the fit converged and the last residual."""
+    d = small_ring_design().fit()
+    assert capsys.readouterr() == ("", "")
+    d.fit(progress=True)
+    last = d.history_["residual"][-1]
+    draws = capsys.readouterr().err.split("\r")
+    assert d.n_iter_ == 4 and re.fullmatch(
+        r"DistributedFPD rounds \[#\.{29}\] 4/100 +\d+\.\ds  converged: max\|dK\| "
+        + re.escape(f"{last:.2e}") + "\n", draws[-1])
+    with pytest.warns(fpd.ConvergenceWarning):
+        d.fit(max_iter=2, progress=True)
+    second = d.history_["residual"][1]
+    assert second != last
+    draws = capsys.readouterr().err.split("\r")
+    bar = r"DistributedFPD rounds \[#{30}\] 2/2 +\d+\.\ds  "
+    assert re.fullmatch(bar + re.escape(f"max|dK| {second:.2e}"), draws[-2])
+    assert re.fullmatch(bar + re.escape(f"not converged: max|dK| {second:.2e}") + "\n",
+                        draws[-1])
+
+
+def test_fit_defaults_and_the_damped_stopping_rule():
+    """max_iter defaults to 100 rounds; the spectral radius is tracked every round up to 200
+    nodes by default; a damped fit stops at the first round whose residual is below
+    tol * damping (here 5e-9), not before."""
+    with pytest.warns(fpd.ConvergenceWarning, match=r"after 100 rounds"):
+        crawl = fpd.DistributedFPD(ring(5, 3.0), 1e-3, paper_subsystems()).fit(damping=1e-6,
+                                                                               adaptive=False)
+    assert crawl.n_iter_ == 100
+    for n in (200, 201):
+        d = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(n, 3.0, 0.33, sparse=True), 1e-3,
+                                              np.arange(n) // 2, Gamma=0.1).fit()
+        rho = d.history_["spectral_radius"]
+        assert d.n_iter_ > 2 and np.all(np.isfinite(rho[:-1]) == (n <= 200))
+    d = small_ring_design().fit(damping=0.5)
+    h = d.history_["residual"]
+    assert d.converged_ and h[-1] < 1e-8 * 0.5 <= h[-2]
+
+
+class _RaisingMap:
+    """An executor whose ``map`` raises ``error``."""
+
+    def __init__(self, error):
+        self.error = error
+
+    def map(self, fn, jobs):
+        raise self.error
+
+
+class GetTimeout(Exception):
+    """A third-party timeout that is not a TimeoutError (named like one)."""
+
+
+class Expired(TimeoutError):
+    """A TimeoutError not named like one."""
+
+
+def test_executor_timeouts_are_recognised_by_class_or_name():
+    """An executor failure is reported as a timeout when it is a TimeoutError or its class
+    name says Timeout (third-party executors' own timeout classes); anything else as a failure
+    with its class and message."""
+    what = "the executor (_RaisingMap) running round 1's local designs"
+    for error, message in [
+            (GetTimeout("late"), f"{what} did not finish within timeout = 5 s (are its workers "
+                                 "alive?)"),
+            (Expired("late"), f"{what} did not finish within timeout = 5 s (are its workers "
+                              "alive?)"),
+            (RuntimeError("boom"), f"{what} failed: RuntimeError: boom")]:
+        with pytest.raises(fpd.ExecutorError) as info:
+            executor_design().fit(executor=_RaisingMap(error), timeout=5.0)
+        assert str(info.value) == message and info.value.__cause__ is error
+
+
+def test_a_later_failure_of_the_one_by_one_solver_names_the_subsystem_and_round():
+    """solver='dare' (control.dare one problem at a time) reports a failed local DARE as the
+    stacked solver does: the subsystem and the round, then why."""
+    S = networks.scale_free_graph(60, 2, rng=0)
+    A = networks.coupled_map_network(S, 3.9, 0.4)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.StabilityWarning)
+        with pytest.warns(fpd.ConvergenceWarning, match=r"did not converge: a local design "
+                          r"failed in round 3: the Riccati equation of subsystem \d+ in round 3 "
+                          r"could not be solved: slycot: "):
+            d.fit(adaptive=False, solver="dare")
+    assert d.n_iter_ == 2 and not d.converged_
+
+
+def test_a_fit_whose_residual_grows_tenfold_at_the_smallest_damping_says_it_diverged():
+    """A 20-node scale-free graph in pairs: at damping 1/64 the residual jumps more than ten
+    times above the best one, and the fit stops saying it diverged."""
+    S = networks.scale_free_graph(20, 2, rng=2)
+    A = networks.coupled_map_network(S, 3.9, 0.4)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.StabilityWarning)
+        with pytest.warns(fpd.ConvergenceWarning) as record:
+            d.fit()
+    h = d.history_
+    best = np.min(h["residual"][1:])
+    assert h["residual"][-1] > 10 * best and h["damping"][-1] == 1 / 64
+    assert re.search(rf"did not converge: the message passing diverged \(max \|dK\| = "
+                     rf"{h['residual'][-1]:.3g}, best {best:.3g} in round \d+\) at damping "
+                     r"0\.015625;", str(record[0].message))
+
+
+def test_batched_tasks_carry_the_previous_riccati_solutions_as_warm_starts():
+    """The stacked solver is warm-started: each round's task carries the previous round's
+    Riccati solutions (None in round 1, and always None for solver='dare'); a local design
+    reported failed in round 2 keeps its round-1 solution as its warm start for round 3."""
+    seen = []
+    msg = "the Riccati equation of subsystem 0 in round 2 could not be solved"
+
+    def record(fn, job):
+        out = fn(job)
+        seen.append((job, out))
+        return (*out[:3], [(0, "DesignError", msg, None)] if job[2] == 2 else [])
+
+    quiet_fit(executor_design(), executor=MapTo(record), solver="batched", max_iter=3)
+    (job1, out1), (job2, out2), (job3, _) = seen                 # one task per round
+    assert [job[2] for job in (job1, job2, job3)] == [1, 2, 3] and job1[7] is None
+    assert {job[0] for job, _ in seen} == {"batched"}
+    np.testing.assert_array_equal(job2[7], out1[2])
+    kept = out2[2].copy()
+    kept[0] = out1[2][0]
+    np.testing.assert_array_equal(job3[7], kept)
+    seen.clear()
+    quiet_fit(executor_design(), executor=MapTo(record), solver="dare", max_iter=3)
+    assert len(seen) == 3 and all(job[0] == "dare" and job[7] is None for job, _ in seen)
+
+
+def test_non_finite_gains_from_a_task_are_an_infinite_residual_not_a_crash():
+    """A task that returns NaN gains without reporting a failure (e.g. a worker's broken
+    numerics): the round's residual and tracked spectral radius are inf, the subsystem is
+    named first among those that moved most, and the design is not certified stable."""
+    def nan_gains(fn, job):
+        K, G, P, fails = fn(job)
+        if job[2] == 2:
+            K = K.copy()
+            K[0] = np.nan                                  # subsystem 0's whole gain
+        return K, G, P, fails
+
+    d = executor_design()
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        d.fit(executor=MapTo(nan_gains), max_iter=2, adaptive=False)
+    h = d.history_
+    assert h["residual"][-1] == np.inf and h["spectral_radius"][-1] == np.inf and not d.stable_
+    message = next(str(w.message) for w in record if w.category is fpd.ConvergenceWarning)
+    assert "max |dK| = inf >= " in message and "the gains of subsystems [0, " in message
 
 
 # Subsystem and SubsystemTable (fpd_control.subsystem): forms, stored values, messages
