@@ -15,7 +15,15 @@ import numbers
 
 import numpy as np
 
-from ._validation import as_matrix, as_real_array, spd_inverse, stacked_cholesky
+from ._validation import (
+    COND_LIMIT,
+    _cholesky,
+    as_matrix,
+    as_real_array,
+    spd_inverse,
+    stacked_cholesky,
+    symmetrize,
+)
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
 
 __all__ = ["Subsystem", "SubsystemTable", "ragged_arange", "offsets"]
@@ -401,19 +409,40 @@ def _block_covariances(Gamma, m):
 
 
 def _stack_spd_inverse(S, name):
-    """Validated SPD stack (k, m, m) -> (entries, inverse entries); names the first bad one."""
+    """Validated SPD stack (k, m, m) -> (entries, inverse entries); names the first bad one.
+
+    Every block passes the checks of :func:`~fpd_control._validation.spd_inverse` (symmetric
+    to a relative 1e-10, positive definite, condition number at most ``COND_LIMIT``, a finite
+    inverse), so that a partition and the list of its Subsystem objects accept the same
+    covariances; entries near the float maximum or minimum neither overflow nor pass as Inf.
+    """
     if not np.all(np.isfinite(S)):
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
-    asym = np.abs(S - np.swapaxes(S, 1, 2)).sum(axis=(1, 2))
-    scale = np.maximum(np.abs(S).sum(axis=(1, 2)), np.finfo(float).tiny)
-    bad = np.flatnonzero(asym > 1e-10 * scale)
+    # the asymmetry relative to each block, on the block scaled by its largest entry (whose
+    # sums cannot overflow)
+    amax = np.maximum(np.abs(S).max(axis=(1, 2)), np.finfo(float).tiny)[:, None, None]
+    Sn = S / amax
+    asym = np.abs(Sn - np.swapaxes(Sn, 1, 2)).sum(axis=(1, 2))
+    bad = np.flatnonzero(asym > 1e-10 * np.abs(Sn).sum(axis=(1, 2)))
     if bad.size:
         raise FPDValueError(f"{name}[{int(bad[0])}] must be symmetric")
-    S = (S + np.swapaxes(S, 1, 2)) / 2
+    with np.errstate(over="ignore"):
+        S = symmetrize(S)
     L = stacked_cholesky(S, lambda j, lam: f"{name}[{j}] must be positive definite, got "
                          f"smallest eigenvalue {lam:.3g}")
     eye = np.broadcast_to(np.eye(S.shape[1]), S.shape)
-    Linv = np.linalg.solve(L, eye)
-    inv = np.swapaxes(Linv, 1, 2) @ Linv
-    inv = (inv + np.swapaxes(inv, 1, 2)) / 2
+    with np.errstate(over="ignore", invalid="ignore"):
+        Linv = np.linalg.solve(L, eye)
+        inv = symmetrize(np.swapaxes(Linv, 1, 2) @ Linv)
+        # the 1-norm condition number bounds LAPACK's estimate of it (pocon, which
+        # spd_inverse uses) from above; only blocks near the limit (a margin of 16 for the
+        # rounding of the computed inverse) need that estimate for the same verdict
+        cond = (np.abs(Sn).sum(axis=1).max(axis=1)
+                * (np.abs(inv).sum(axis=1).max(axis=1) * amax[:, 0, 0]))
+    for j in np.flatnonzero(~(cond <= COND_LIMIT / 16)):
+        _cholesky(S[j], f"{name}[{int(j)}]")         # raises the condition-number message
+    bad = np.flatnonzero(~np.isfinite(inv).all(axis=(1, 2)))
+    if bad.size:
+        raise FPDValueError(f"{name}[{int(bad[0])}] is too close to singular: its inverse "
+                            f"overflows")
     return S.reshape(-1).copy(), inv.reshape(-1)
