@@ -61,3 +61,15 @@ def test_gamma_stack_refuses_what_the_subsystem_refuses(G, match):
         warnings.simplefilter("ignore", RuntimeWarning)
         with pytest.raises(fpd.FPDValueError):
             fpd.Subsystem([2, 3], np.eye(2), G)
+
+
+@pytest.mark.parametrize(("own", "exc", "match"), [
+    ([[0, 1], [2]], fpd.FPDArgumentError,
+     r"^own must be a sequence of integer node indices$"),      # ragged: no array at all
+    ([[0, 1], [2, 3]], fpd.FPDDimensionError, r"^own must be 1-D, got shape \(2, 2\)$"),
+])
+def test_subsystem_names_a_malformed_node_list(own, exc, match):
+    """A node list that is not a flat sequence of indices is refused with a message that
+    names the argument and says what is wrong with it."""
+    with pytest.raises(exc, match=match):
+        fpd.Subsystem(own, np.ones((4, 1)), 1.0)
