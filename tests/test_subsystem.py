@@ -63,13 +63,42 @@ def test_gamma_stack_refuses_what_the_subsystem_refuses(G, match):
             fpd.Subsystem([2, 3], np.eye(2), G)
 
 
-@pytest.mark.parametrize(("own", "exc", "match"), [
-    ([[0, 1], [2]], fpd.FPDArgumentError,
+@pytest.mark.parametrize(("kwargs", "exc", "match"), [
+    (dict(own=[[0, 1], [2]]), fpd.FPDArgumentError,
      r"^own must be a sequence of integer node indices$"),      # ragged: no array at all
-    ([[0, 1], [2, 3]], fpd.FPDDimensionError, r"^own must be 1-D, got shape \(2, 2\)$"),
+    (dict(own=[[0, 1], [2, 3]]), fpd.FPDDimensionError, r"^own must be 1-D, got shape \(2, 2\)$"),
+    (dict(own=[], B=np.ones((0, 1))), fpd.FPDValueError,
+     r"^own must contain at least one node, got none$"),
+    (dict(own=[0, 1, 1, 2]), fpd.FPDValueError,
+     r"^own must not repeat nodes, got \[1\] more than once$"),  # only the repeated one
+    (dict(B=np.ones(2)), fpd.FPDDimensionError,
+     r"^B must be \(2, m\), got a 1-D array of shape \(2,\); use np.reshape\(B, \(-1, 1\)\) "
+     r"for one input$"),
+    (dict(external=[-1, 4]), fpd.FPDValueError,
+     r"^external must hold non-negative node indices, got -1$"),
 ])
-def test_subsystem_names_a_malformed_node_list(own, exc, match):
-    """A node list that is not a flat sequence of indices is refused with a message that
-    names the argument and says what is wrong with it."""
+def test_subsystem_validation_messages_are_exact(kwargs, exc, match):
+    """A malformed declaration is refused with a message that names the argument and says
+    exactly what is wrong with it (the offending value or shape)."""
+    kw = dict(own=[0, 1], B=np.ones((len(kwargs.get("own", [0, 1])), 1)), Gamma=1.0)
+    kw.update(kwargs)
     with pytest.raises(exc, match=match):
-        fpd.Subsystem(own, np.ones((4, 1)), 1.0)
+        fpd.Subsystem(**kw)
+
+
+def test_one_node_takes_a_one_entry_actuator_vector():
+    """With one own node, a 1-D B of one entry is that node's single actuator (1, 1): the
+    "use np.reshape" refusal is only for several nodes, where a 1-D B is ambiguous."""
+    sub = fpd.Subsystem([3], [2.0], 0.5)
+    np.testing.assert_array_equal(sub.B, [[2.0]])
+    assert sub.ninputs == 1
+
+
+def test_subsystem_arrays_are_read_only():
+    """A Subsystem is validated once, when it is made: its arrays cannot be changed later
+    (a design built from it relies on that)."""
+    sub = fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0, external=[3])
+    for arr in (sub.own, sub.B, sub.Gamma, sub._Gamma_inv, sub.external):
+        assert not arr.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            arr[0] = 7
