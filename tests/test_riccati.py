@@ -418,3 +418,13 @@ def test_warm_started_batch_without_eigenvalues_solves_by_newton_and_leaves_E_na
     for k in range(N):
         ref = scipy.linalg.solve_discrete_are(A[k], B[k], Q[k], R[k])
         np.testing.assert_allclose(P2[k], ref, rtol=1e-9, atol=1e-10)
+
+
+def test_schur_stability_margin_is_inclusive():
+    """``is_schur_stable`` is documented as ``max |eig| <= 1 - margin``: a loop whose
+    spectral radius is exactly ``1 - margin`` (a diagonal loop: its eigenvalues are exact)
+    counts as stable, as does the identity with no margin."""
+    edge = 1.0 - STABILITY_MARGIN
+    assert is_schur_stable(np.diag([0.5, -edge])) == (True, edge)
+    assert is_schur_stable(np.eye(2), margin=0.0) == (True, 1.0)
+    assert is_schur_stable(np.diag([0.5, np.nextafter(edge, 2.0)]))[0] is False
