@@ -428,3 +428,24 @@ def test_schur_stability_margin_is_inclusive():
     assert is_schur_stable(np.diag([0.5, -edge])) == (True, edge)
     assert is_schur_stable(np.eye(2), margin=0.0) == (True, 1.0)
     assert is_schur_stable(np.diag([0.5, np.nextafter(edge, 2.0)]))[0] is False
+
+
+def test_warm_started_complex_stack_matches_the_cold_start():
+    """A warm start of a complex (Hermitian) stack keeps it complex: the Newton steps from
+    the solutions of a nearby stack give the cold start's complex solutions, which solve the
+    DARE (the spatial-frequency problems of a circulant design are solved this way)."""
+    rng = np.random.default_rng(34)
+    N, n, m = 4, 3, 1
+    A = 0.7 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
+    B = rng.standard_normal((N, n, m)) + 1j * rng.standard_normal((N, n, m))
+    Q = np.broadcast_to(np.eye(n), (N, n, n)).astype(complex)
+    R = np.ones((N, m, m), complex)
+    _, P, _ = solve_riccati_batched(A, B, Q, R)
+    A2 = A * (1 + 1e-3)
+    _, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                      # no complex part dropped
+        _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=P)
+    assert np.iscomplexobj(P_warm) and np.abs(P_warm.imag).max() > 1e-3
+    assert np.all(riccati_residual(A2, B, Q, R, P_warm) < 1e-12)
+    np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10, atol=1e-12)
