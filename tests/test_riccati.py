@@ -449,3 +449,39 @@ def test_warm_started_complex_stack_matches_the_cold_start():
     assert np.iscomplexobj(P_warm) and np.abs(P_warm.imag).max() > 1e-3
     assert np.all(riccati_residual(A2, B, Q, R, P_warm) < 1e-12)
     np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_warm_start_with_a_singular_gain_falls_back_to_doubling_silently(m):
+    """A warm start ``P0`` for which ``R + B'P0 B`` is singular has no Newton gain (one input:
+    a division by zero; several: a singular solve): every problem is solved by doubling, as
+    from a cold start, without a warning or an error."""
+    rng = np.random.default_rng(35)
+    N, n = 3, 2
+    A = rng.standard_normal((N, n, n))
+    B = np.broadcast_to(np.eye(n)[:, :m], (N, n, m))
+    Q = np.broadcast_to(np.eye(n), (N, n, n))
+    R = np.broadcast_to(np.eye(m), (N, m, m))
+    P0 = -np.broadcast_to(B @ np.swapaxes(B, 1, 2), (N, n, n))      # B'P0 B = -R exactly
+    K_cold, P_cold, _ = solve_riccati_batched(A, B, Q, R)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        K, P, _ = solve_riccati_batched(A, B, Q, R, P0=P0)
+    np.testing.assert_allclose(P, P_cold, rtol=1e-12)
+    np.testing.assert_allclose(K, K_cold, rtol=1e-12, atol=1e-14)
+
+
+def test_one_warm_started_problem_is_solved_by_newton_steps():
+    """The warm start is used for a stack of one problem too: its solution comes from Newton
+    steps from ``P0`` (so it differs from the doubling's in the last bits) and is as
+    accurate."""
+    rng = np.random.default_rng(36)
+    A, B = random_stabilizable(rng, 4, 1)
+    A, B, Q, R = A[None], B[None], np.eye(4)[None], np.ones((1, 1, 1))
+    _, P, _ = solve_riccati_batched(A, B, Q, R)
+    A2 = A * (1 + 1e-3)
+    _, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
+    _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=P)
+    np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10)
+    assert riccati_residual(A2, B, Q, R, P_warm)[0] < 1e-12
+    assert not np.array_equal(P_warm, P_cold)               # Newton, not the doubling
