@@ -485,3 +485,39 @@ def test_one_warm_started_problem_is_solved_by_newton_steps():
     np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10)
     assert riccati_residual(A2, B, Q, R, P_warm)[0] < 1e-12
     assert not np.array_equal(P_warm, P_cold)               # Newton, not the doubling
+
+
+def test_newton_steps_converge_to_the_dare_solution():
+    """The Newton-Kleinman steps of a warm start, ``K = (R + B'PB)^-1 B'PA``,
+    ``P <- Stein(A - BK, Q + K'RK)``, converge from a nearby stabilising ``P0`` to the
+    stabilising solution (scipy's), and a problem they report converged is solved: the
+    batched solver's residual check would otherwise send it to the slow per-problem
+    fallback."""
+    rng = np.random.default_rng(37)
+    N, n, m = 6, 4, 2
+    pairs = [random_stabilizable(rng, n, m) for _ in range(N)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q = np.stack([random_spd(rng, n) for _ in range(N)])
+    R = np.stack([random_spd(rng, m) for _ in range(N)])
+    _, P0, _ = solve_riccati_batched(A, B, Q, R)
+    A2 = A * (1 + 1e-3)
+    P, done = riccati._newton_batched(A2, B, Q, R, P0, 1e-12, 8)
+    assert done.all()
+    for k in range(N):
+        ref = scipy.linalg.solve_discrete_are(A2[k], B[k], Q[k], R[k])
+        np.testing.assert_allclose(P[k], ref, rtol=1e-9, atol=1e-10)
+
+
+def test_a_newton_step_that_lands_on_the_solution_is_accepted_at_once():
+    """A step is accepted when its iterate satisfies the DARE even if the step itself was
+    large (up to 1e-3): ``P0 = P + c v v'`` with ``v`` orthogonal to ``B`` has the optimal
+    gain (``B'P0 = B'P``), so one Newton step gives ``P`` after a change of ``c``; with one
+    step allowed it is reported converged (the acceptance saves a step per problem)."""
+    A = np.array([[[1.1, 0.4], [-0.3, 0.9]]])
+    B = np.array([[[1.0], [0.0]]])                          # v = e2 is orthogonal to B
+    Q, R = np.eye(2)[None], np.ones((1, 1, 1))
+    P_star = scipy.linalg.solve_discrete_are(A[0], B[0], Q[0], R[0])
+    P0 = P_star + 1e-4 * np.abs(P_star).max() * np.diag([0.0, 1.0])
+    P, done = riccati._newton_batched(A, B, Q, R, P0[None], 1e-12, 1)
+    assert done.all()
+    np.testing.assert_allclose(P[0], P_star, rtol=1e-12)
