@@ -182,8 +182,14 @@ def test_stein_doubling_matches_scipy_and_flags_unstable_problems():
     A /= np.max(np.abs(np.linalg.eigvals(A)), axis=1)[:, None, None] * 1.25   # rho = 0.8
     A[7] *= 2.0                                                               # rho = 1.6
     W = np.stack([random_spd(rng, 4) for _ in range(40)])
-    X, ok = solve_stein_batched(A, W)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")              # the diverging problem overflows quietly
+        X, ok = solve_stein_batched(A, W)
+        # also when a tiny W lets the terms overflow before the sum's norm does
+        X_tiny, ok_tiny = solve_stein_batched(np.stack([1.6 * np.eye(2), 0.5 * np.eye(2)]),
+                                              1e-100 * np.stack([np.eye(2)] * 2))
     assert ok.sum() == 39 and not ok[7] and np.all(np.isnan(X[7]))
+    assert ok_tiny.tolist() == [False, True] and np.all(np.isnan(X_tiny[0]))
     for k in (0, 13, 39):
         ref = scipy.linalg.solve_discrete_lyapunov(A[k].T, W[k])
         np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
@@ -521,3 +527,40 @@ def test_a_newton_step_that_lands_on_the_solution_is_accepted_at_once():
     P, done = riccati._newton_batched(A, B, Q, R, P0[None], 1e-12, 1)
     assert done.all()
     np.testing.assert_allclose(P[0], P_star, rtol=1e-12)
+
+
+def test_stein_stack_stopping_rule_is_relative_to_the_solution():
+    """Doubling stops when the last term is small relative to the sum, so the solution scales
+    with ``W`` (a noise covariance of 1e-20 is not "converged" after one term), and ``W = 0``
+    has the solution 0, converged."""
+    rng = np.random.default_rng(38)
+    A = 0.9 * np.stack([rotation(t) for t in rng.uniform(0, np.pi, 5)])     # rho = 0.9
+    W = np.stack([random_spd(rng, 2) for _ in range(5)])
+    X, ok = solve_stein_batched(A, W)
+    for scale in (1e-20, 1e20):
+        Xs, oks = solve_stein_batched(A, scale * W)
+        assert oks.all()
+        np.testing.assert_allclose(Xs, scale * X, rtol=1e-13)
+    X0, ok0 = solve_stein_batched(A, np.zeros_like(W))
+    assert ok0.all() and not np.any(X0)
+
+
+def test_stein_stack_is_solved_in_double_precision_of_the_common_type():
+    """The solution's type is the common type of ``A``, ``W`` and float64: a complex Hermitian
+    ``W`` with a real ``A`` gives complex solutions, and single-precision or integer inputs are
+    solved in double precision (scipy's solution of the same values, to 1e-12)."""
+    rng = np.random.default_rng(39)
+    N, n = 3, 3
+    A = 0.3 * rng.standard_normal((N, n, n))
+    Z = rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n))
+    W = Z @ np.conj(np.swapaxes(Z, 1, 2)) + np.eye(n)               # complex Hermitian
+    nilpotent = np.stack([np.triu(np.ones((n, n), int), 1)] * N)
+    cases = [(A, W), (A.astype(np.float32), W.real.astype(np.float32)),
+             (nilpotent, np.stack([np.eye(n, dtype=int)] * N))]
+    for Ak, Wk in cases:
+        X, ok = solve_stein_batched(Ak, Wk)
+        assert ok.all() and X.dtype == np.result_type(Ak, Wk, float)
+        for k in range(N):
+            ref = scipy.linalg.solve_discrete_lyapunov(
+                np.conj(Ak[k].astype(X.dtype)).T, Wk[k].astype(X.dtype))
+            np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14)
