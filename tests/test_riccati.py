@@ -564,3 +564,64 @@ def test_stein_stack_is_solved_in_double_precision_of_the_common_type():
             ref = scipy.linalg.solve_discrete_lyapunov(
                 np.conj(Ak[k].astype(X.dtype)).T, Wk[k].astype(X.dtype))
             np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14)
+
+
+def test_stein_certificate_proves_stability_and_nothing_else():
+    """Stein's test, the certificate of ``eigenvalues=False``: ``P > 0`` and
+    ``P - Acl' P Acl > 0`` hold for some ``P`` exactly when ``rho(Acl) < 1``. It accepts a
+    stable loop whatever the scale of ``P``, and refuses an unstable loop (``P - Acl'P Acl``
+    indefinite), an anti-stable one with ``P < 0`` (``P - Acl'P Acl > 0`` alone is not
+    enough) and a marginal one (``P - Acl'P Acl`` singular)."""
+    I2 = np.eye(2)
+    stable = 0.5 * rotation(0.3)
+    cases = [                                   # (Acl, P, certified)
+        (stable, I2, True),
+        (stable, 1e-3 * I2, True),              # scale invariant
+        (2.0 * I2, I2, False),                  # unstable
+        (2.0 * I2, -I2, False),                 # P - Acl'P Acl = 3 I > 0, but P < 0
+        (np.diag([1.0, 0.5]), I2, False),       # marginal: P - Acl'P Acl = diag(0, 0.75)
+    ]
+    Acl = np.stack([c[0] for c in cases])
+    P = np.stack([c[1] for c in cases])
+    got = riccati._stein_certified(Acl, P)
+    assert got.tolist() == [c[2] for c in cases]
+
+
+@pytest.mark.parametrize(("shapes", "match"), [
+    (dict(A=(2, 2)), r"^A must be a stack \(N, n, n\), got shape \(2, 2\)$"),
+    (dict(A=(3, 2, 3)), r"^A must be a stack \(N, n, n\), got shape \(3, 2, 3\)$"),
+    (dict(B=(3, 2)), r"^B must be a stack \(3, 2, m\), got shape \(3, 2\)$"),
+    (dict(B=(4, 2, 1)), r"^B must be a stack \(3, 2, m\), got shape \(4, 2, 1\)$"),
+    (dict(Q=(3, 2, 3)), r"^Q must be a stack \(3, 2, 2\), got shape \(3, 2, 3\)$"),
+    (dict(R=(3, 2, 2)), r"^R must be a stack \(3, 1, 1\), got shape \(3, 2, 2\)$"),
+])
+def test_batched_riccati_names_the_stack_of_the_wrong_shape(shapes, match):
+    """Inconsistent stacks are refused with the shape each must have, not an IndexError or
+    a numpy broadcasting error from inside the solver."""
+    full = dict(A=(3, 2, 2), B=(3, 2, 1), Q=(3, 2, 2), R=(3, 1, 1))
+    full.update(shapes)
+    args = {k: np.ones(s) for k, s in full.items()}
+    with pytest.raises(fpd.FPDDimensionError, match=match):
+        solve_riccati_batched(args["A"], args["B"], args["Q"], args["R"])
+
+
+def test_batched_riccati_solves_in_the_common_type_of_all_four_stacks():
+    """The stack is solved in the common type of A, B, Q, R and float64: a problem whose only
+    complex matrix is B, Q or R is solved as complex, an integer problem in double precision;
+    each matches scipy's DARE."""
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])                       # double integrator
+    B1, B2 = np.array([[0.0], [1.0]]), np.eye(2)
+    Qc = np.array([[2.0, 1j], [-1j, 2.0]])                       # Hermitian positive definite
+    Rc = np.array([[2.0, 0.5j], [-0.5j, 1.0]])
+    cases = [(A, np.array([[0.5j], [1.0]]), np.eye(2), np.eye(1)),
+             (A, B1, Qc, np.eye(1)),
+             (A, B2, np.eye(2), Rc),
+             (A.astype(int), B1.astype(int), np.eye(2, dtype=int), np.ones((1, 1), int))]
+    for Ak, Bk, Qk, Rk in cases:
+        stacks = [np.stack([M] * 2) for M in (Ak, Bk, Qk, Rk)]
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                        # nothing cast away
+            K, P, E = solve_riccati_batched(*stacks)
+        assert P.dtype == np.result_type(Ak, Bk, Qk, Rk, float)
+        ref = scipy.linalg.solve_discrete_are(*(M.astype(P.dtype) for M in (Ak, Bk, Qk, Rk)))
+        np.testing.assert_allclose(P, np.stack([ref] * 2), rtol=1e-9, atol=1e-10)
