@@ -188,8 +188,11 @@ def test_stein_doubling_matches_scipy_and_flags_unstable_problems():
         # also when a tiny W lets the terms overflow before the sum's norm does
         X_tiny, ok_tiny = solve_stein_batched(np.stack([1.6 * np.eye(2), 0.5 * np.eye(2)]),
                                               1e-100 * np.stack([np.eye(2)] * 2))
+        # and when W does not excite the unstable mode, so that only the powers of A overflow
+        X_hid, ok_hid = solve_stein_batched(np.diag([0.5, 1e10])[None], np.diag([1.0, 0.0])[None])
     assert ok.sum() == 39 and not ok[7] and np.all(np.isnan(X[7]))
     assert ok_tiny.tolist() == [False, True] and np.all(np.isnan(X_tiny[0]))
+    assert not ok_hid[0] and np.all(np.isnan(X_hid))
     for k in (0, 13, 39):
         ref = scipy.linalg.solve_discrete_lyapunov(A[k].T, W[k])
         np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
