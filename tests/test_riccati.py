@@ -628,3 +628,35 @@ def test_batched_riccati_solves_in_the_common_type_of_all_four_stacks():
         assert P.dtype == np.result_type(Ak, Bk, Qk, Rk, float)
         ref = scipy.linalg.solve_discrete_are(*(M.astype(P.dtype) for M in (Ak, Bk, Qk, Rk)))
         np.testing.assert_allclose(P, np.stack([ref] * 2), rtol=1e-9, atol=1e-10)
+
+
+def test_non_stabilisable_problem_in_a_stack_is_reported_alone_and_quietly():
+    """With errors='return', a problem of the stack that has no stabilising solution (an
+    unstable mode B cannot reach) is reported as not stabilisable, with NaN results, without
+    a RuntimeWarning from its diverging doubling, and the other problems are solved."""
+    A = np.stack([np.diag([2.0, 0.5]), np.array([[1.2, 0.3], [0.0, 0.8]])])
+    B = np.stack([np.array([[0.0], [1.0]])] * 2)
+    Q, R = np.stack([np.eye(2)] * 2), np.ones((2, 1, 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        K, P, E, failed = solve_riccati_batched(A, B, Q, R, errors="return")
+    assert list(failed) == [0] and isinstance(failed[0], fpd.NotStabilizableError)
+    assert np.all(np.isnan(P[0])) and np.all(np.isnan(K[0]))
+    ref = scipy.linalg.solve_discrete_are(A[1], B[1], Q[1], R[1])
+    np.testing.assert_allclose(P[1], ref, rtol=1e-10)
+
+
+def test_doubling_solve_gives_nan_only_to_the_problems_with_a_singular_matrix():
+    """The doubling's stacked solve ``W^-1 Y``: when some ``W`` is singular (which the
+    doubling's PSD iterates avoid, but an indefinite weight would not), each problem is
+    solved on its own, the singular ones get NaN and the others numpy's solution (complex
+    stacks stay complex)."""
+    rng = np.random.default_rng(40)
+    N, n = 3, 2                                    # more problems than rows
+    W = rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n))
+    W[1] = [[1.0, 2.0], [2.0, 4.0]]                # singular
+    Y = rng.standard_normal((N, n, 3)) + 1j * rng.standard_normal((N, n, 3))
+    X = riccati._solve_stack(W, Y)
+    assert X.dtype == complex and np.all(np.isnan(X[1]))
+    for k in (0, 2):
+        np.testing.assert_allclose(X[k], np.linalg.solve(W[k], Y[k]), rtol=1e-14)
