@@ -610,8 +610,9 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
     method : {None, 'slycot', 'scipy'}, optional
         Solver of the fallback (``control.dare``).
     tol : float
-        Relative change of the doubling (or Newton) iterate at which a problem counts as
-        converged.
+        Relative change of the doubling iterate at which a problem counts as converged (the
+        Newton steps of a warm start stop at a relative change of 1e-8, or earlier once the
+        iterate's residual is at most 1e-13; ``tol`` does not change them).
     max_iter : int
         Maximal number of doubling steps (each squares the closed-loop contraction).
     errors : {'raise', 'return'}

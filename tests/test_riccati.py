@@ -452,12 +452,13 @@ def test_warm_started_complex_stack_matches_the_cold_start():
     _, P, _ = solve_riccati_batched(A, B, Q, R)
     A2 = A * (1 + 1e-3)
     _, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")                      # no complex part dropped
-        _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=P)
-    assert np.iscomplexobj(P_warm) and np.abs(P_warm.imag).max() > 1e-3
-    assert np.all(riccati_residual(A2, B, Q, R, P_warm) < 1e-12)
-    np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10, atol=1e-12)
+    for start in (P, P.real):                               # a real P0 too
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                  # no complex part dropped
+            _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=start)
+        assert np.iscomplexobj(P_warm) and np.abs(P_warm.imag).max() > 1e-3
+        assert np.all(riccati_residual(A2, B, Q, R, P_warm) < 1e-12)
+        np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("m", [1, 2])
@@ -660,3 +661,46 @@ def test_doubling_solve_gives_nan_only_to_the_problems_with_a_singular_matrix():
     assert X.dtype == complex and np.all(np.isnan(X[1]))
     for k in (0, 2):
         np.testing.assert_allclose(X[k], np.linalg.solve(W[k], Y[k]), rtol=1e-14)
+
+
+def test_batched_riccati_errors_argument_and_the_empty_stack():
+    """``errors`` is 'raise' (three results) or 'return' (a fourth, the failures); anything
+    else is refused by name. An empty stack returns empty results in the same form."""
+    with pytest.raises(ValueError, match=r"^errors must be 'raise' or 'return', got 'ignore'$"):
+        solve_riccati_batched(np.ones((1, 1, 1)), np.ones((1, 1, 1)), np.ones((1, 1, 1)),
+                              np.ones((1, 1, 1)), errors="ignore")
+    empty = (np.zeros((0, 2, 2)), np.zeros((0, 2, 1)), np.zeros((0, 2, 2)), np.zeros((0, 1, 1)))
+    K, P, E = solve_riccati_batched(*empty)
+    assert K.shape == (0, 1, 2) and P.shape == (0, 2, 2) and E.shape == (0, 2)
+    *_, failed = solve_riccati_batched(*empty, errors="return")
+    assert failed == {}
+
+
+def test_loose_doubling_tolerance_is_refined_to_full_accuracy():
+    """A doubling stopped at a relative change of 1e-4 is short of full accuracy (yet within
+    RESIDUAL_TOL): its results get Newton steps, so the stack is solved to rounding."""
+    rng = np.random.default_rng(41)
+    pairs = [random_stabilizable(rng, 4, 1) for _ in range(10)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q, R = np.stack([np.eye(4)] * 10), np.ones((10, 1, 1))
+    G0 = B @ np.swapaxes(B, 1, 2)
+    P_rough, _ = riccati._doubling(A, G0, Q.copy(), 1e-4, 100)
+    assert riccati_residual(A, B, Q, R, P_rough).max() > 1e-12          # precondition
+    _, P, _ = solve_riccati_batched(A, B, Q, R, tol=1e-4)
+    assert riccati_residual(A, B, Q, R, P).max() < 1e-13
+
+
+def test_batched_riccati_with_input_weights_near_the_float_minimum_is_quiet():
+    """An input weight ``R`` of 1e-308 (and a subnormal 1e-320) makes ``B R^-1 B'`` overflow
+    in the doubling: the problems are solved (by the rescaled fallback) without a
+    RuntimeWarning."""
+    A = np.stack([np.array([[1.2, 0.3], [0.0, 0.8]])] * 2)
+    B = np.stack([np.array([[0.0], [1.0]])] * 2)
+    Q = np.stack([np.eye(2)] * 2)
+    for r in (1e-308, 1e-320):
+        R = np.full((2, 1, 1), r)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            K, P, E = solve_riccati_batched(A, B, Q, R)
+        assert np.all(riccati_residual(A, B, Q, R, P) < 1e-12)
+        assert np.all(np.abs(E) <= 1 - STABILITY_MARGIN)
