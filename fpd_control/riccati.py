@@ -330,7 +330,11 @@ def _dare_attempt(A, B, Q, R, method):
     if rho > 1.0 - STABILITY_MARGIN:
         return None, ("the solution is not stabilising with margin "
                       f"(max |eig(A - B K)| = {rho:.17g} > 1 - {STABILITY_MARGIN:g})")
-    return (K, s * Ps, E), None
+    with np.errstate(over="ignore"):
+        P = s * Ps
+    if not np.all(np.isfinite(P)):      # P >= Q: weights near the float maximum
+        return None, "the solution overflows (its entries exceed the float range)"
+    return (K, P, E), None
 
 
 def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
@@ -707,10 +711,11 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
         newton = ok.copy()       # the last Stein series converged: A - BK is stable
     cold = np.flatnonzero(~ok)
     if cold.size:
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"):     # weights near the float range: the fallback
             Bc = B[cold]
             G0 = _herm(Bc @ np.linalg.solve(R[cold], _H(Bc)))          # G_0 = B R^-1 B'
-        Pc, okc = _doubling(A[cold], G0, _herm(Q[cold]), tol, max_iter)
+            H0 = _herm(Q[cold])
+        Pc, okc = _doubling(A[cold], G0, H0, tol, max_iter)
         P[cold], ok[cold] = Pc, okc
     idx = np.flatnonzero(ok)
     if idx.size:

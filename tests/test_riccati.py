@@ -704,3 +704,21 @@ def test_batched_riccati_with_input_weights_near_the_float_minimum_is_quiet():
             K, P, E = solve_riccati_batched(A, B, Q, R)
         assert np.all(riccati_residual(A, B, Q, R, P) < 1e-12)
         assert np.all(np.abs(E) <= 1 - STABILITY_MARGIN)
+
+
+def test_riccati_solution_beyond_the_float_range_is_refused():
+    """``P >= Q``: with a weight of 1e308 the stabilising solution has entries beyond the
+    float maximum. It is refused with a DesignError that says so, not returned as Inf with
+    an overflow warning (single problem and stack)."""
+    A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    Q, R = 1e308 * np.eye(2), np.eye(1)
+    match = r"could not be solved: .*the solution overflows \(its entries exceed the float range\)"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.DesignError, match=match):
+            solve_riccati(A, B, Q, R)
+        with pytest.raises(fpd.DesignError, match=r"^the Riccati equation of problem 0 of the "
+                           r"stack could not be solved: .*the solution overflows"):
+            solve_riccati_batched(A[None], B[None], Q[None], R[None])
+    K, P, _ = solve_riccati(A, B, 1e307 * np.eye(2), R)             # within range: solved
+    assert np.isfinite(P).all() and P[0, 0] > 1e308
