@@ -722,3 +722,21 @@ def test_riccati_solution_beyond_the_float_range_is_refused():
             solve_riccati_batched(A[None], B[None], Q[None], R[None])
     K, P, _ = solve_riccati(A, B, 1e307 * np.eye(2), R)             # within range: solved
     assert np.isfinite(P).all() and P[0, 0] > 1e308
+
+
+def test_a_problem_failing_the_margin_leaves_the_others_to_the_stacked_solver():
+    """Only the problems that fail a check go to the per-problem fallback: a stack with one
+    problem whose closed loop is stable but inside the stability margin (an unreachable mode
+    at 1 - 1e-9) reports that problem, and the others get bitwise the results of the stack
+    without it."""
+    rng = np.random.default_rng(42)
+    pairs = [random_stabilizable(rng, 2, 1) for _ in range(2)]
+    bad = (np.diag([1 - 1e-9, 1.2]), np.array([[0.0], [1.0]]))
+    A = np.stack([pairs[0][0], bad[0], pairs[1][0]])
+    B = np.stack([pairs[0][1], bad[1], pairs[1][1]])
+    Q, R = np.stack([np.eye(2)] * 3), np.ones((3, 1, 1))
+    K, P, E, failed = solve_riccati_batched(A, B, Q, R, errors="return")
+    assert list(failed) == [1] and isinstance(failed[1], fpd.NotStabilizableError)
+    K2, P2, E2 = solve_riccati_batched(A[[0, 2]], B[[0, 2]], Q[[0, 2]], R[[0, 2]])
+    np.testing.assert_array_equal(P[[0, 2]], P2)
+    np.testing.assert_array_equal(K[[0, 2]], K2)
