@@ -740,3 +740,18 @@ def test_a_problem_failing_the_margin_leaves_the_others_to_the_stacked_solver():
     K2, P2, E2 = solve_riccati_batched(A[[0, 2]], B[[0, 2]], Q[[0, 2]], R[[0, 2]])
     np.testing.assert_array_equal(P[[0, 2]], P2)
     np.testing.assert_array_equal(K[[0, 2]], K2)
+
+
+def test_cold_start_without_eigenvalues_is_certified_by_steins_test():
+    """With eigenvalues=False and no warm start, the doubling's solutions are certified by
+    Stein's test and returned as they are: E is NaN (none went to the per-problem fallback,
+    which computes eigenvalues) and P equals the solution with eigenvalues=True, bitwise."""
+    rng = np.random.default_rng(43)
+    pairs = [random_stabilizable(rng, 3, 1) for _ in range(4)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q, R = np.stack([np.eye(3)] * 4), np.ones((4, 1, 1))
+    K, P, E = solve_riccati_batched(A, B, Q, R, eigenvalues=False)
+    K1, P1, E1 = solve_riccati_batched(A, B, Q, R)
+    assert np.all(np.isnan(E)) and np.all(np.abs(E1) < 1)
+    np.testing.assert_array_equal(P, P1)
+    np.testing.assert_array_equal(K, K1)
