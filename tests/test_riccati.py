@@ -755,3 +755,33 @@ def test_cold_start_without_eigenvalues_is_certified_by_steins_test():
     assert np.all(np.isnan(E)) and np.all(np.abs(E1) < 1)
     np.testing.assert_array_equal(P, P1)
     np.testing.assert_array_equal(K, K1)
+
+
+def test_batched_fallback_raises_by_default_and_uses_the_chosen_method():
+    """A problem no solver solves raises (errors='raise', the default) naming it, and the
+    per-problem fallback uses the ``method`` asked for: its message lists only that solver's
+    failure (a nearly repeated unstable mode, 2 and 2 + 1e-6, with one actuator: the
+    doubling and control.dare both fail); an unreachable unstable mode raises
+    NotStabilizableError under the problem's name."""
+    rng = np.random.default_rng(44)
+    good = random_stabilizable(rng, 2, 1)
+    A = np.stack([good[0], np.diag([2.0, 2.0 + 1e-6])])
+    B = np.stack([good[1], np.array([[1.0], [1.0]])])
+    Q, R = np.stack([np.eye(2)] * 2), np.ones((2, 1, 1))
+    with pytest.raises(fpd.DesignError, match=r"^the Riccati equation of problem 1 of the "
+                       r"stack could not be solved: scipy: [^;]*$"):
+        solve_riccati_batched(A, B, Q, R, method="scipy")
+    A[1], B[1] = np.diag([2.0, 0.5]), [[0.0], [1.0]]             # 2 unreachable
+    with pytest.raises(fpd.NotStabilizableError, match=r"^window 7 is not stabilisable"):
+        solve_riccati_batched(A, B, Q, R, names=["window 3", "window 7"])
+
+
+def test_stein_stack_norm_is_the_frobenius_norm_of_complex_terms():
+    """The stopping rule measures complex Hermitian terms by their Frobenius norm
+    (``sum |x_ij|^2``): a term ``c v v^H`` with ``v = [1, i]``, whose entries' squares sum
+    to zero, is not mistaken for a converged series."""
+    v = np.array([[1.0], [1j]])
+    W = (v @ v.conj().T)[None]
+    X, ok = solve_stein_batched(0.5 * np.eye(2)[None], W)
+    assert ok.all()
+    np.testing.assert_allclose(X, W / (1 - 0.25), rtol=1e-14)       # sum 0.25^j W
