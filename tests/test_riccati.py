@@ -788,14 +788,16 @@ def test_stein_stack_norm_is_the_frobenius_norm_of_complex_terms():
 
 
 def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
-    """``riccati_residual`` returns inf, quietly, where the residual is not finite: an
-    overflowing candidate ``P`` (1e308 with ``A = 2 I``), or a singular ``R + B'PB``
-    (one problem, and the whole stack's entries when one problem of it is singular)."""
+    """``riccati_residual`` returns inf (a float for one problem), quietly, where the
+    residual is not finite: an overflowing candidate ``P`` (1e308 with ``A = 2 I``), or a
+    singular ``R + B'PB`` (one problem, and the whole stack's entries when one problem of it
+    is singular)."""
     A, B, Q, R = 2.0 * np.eye(2), np.eye(2), np.eye(2), np.eye(2)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert riccati_residual(A, B, Q, R, 1e308 * np.eye(2)) == np.inf
-        assert riccati_residual(A, B, Q, R, -np.eye(2)) == np.inf        # R + B'PB = 0
+        singular = riccati_residual(A, B, Q, R, -np.eye(2))               # R + B'PB = 0
+        assert type(singular) is float and singular == np.inf         # a float, as documented
         stack = riccati_residual(np.stack([A, A]), np.stack([B, B]), np.stack([Q, Q]),
                                  np.stack([R, R]), np.stack([np.eye(2), -np.eye(2)]))
     assert stack.shape == (2,) and np.all(stack == np.inf)
