@@ -801,3 +801,6 @@ def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
         stack = riccati_residual(np.stack([A, A]), np.stack([B, B]), np.stack([Q, Q]),
                                  np.stack([R, R]), np.stack([np.eye(2), -np.eye(2)]))
     assert stack.shape == (2,) and np.all(stack == np.inf)
+    P = scipy.linalg.solve_discrete_are(0.5 * A, B, Q, R)
+    finite = riccati_residual(0.5 * A, B, Q, R, P)
+    assert type(finite) is float and finite < 1e-14                   # the finite case too
