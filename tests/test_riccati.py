@@ -182,8 +182,17 @@ def test_stein_doubling_matches_scipy_and_flags_unstable_problems():
     A /= np.max(np.abs(np.linalg.eigvals(A)), axis=1)[:, None, None] * 1.25   # rho = 0.8
     A[7] *= 2.0                                                               # rho = 1.6
     W = np.stack([random_spd(rng, 4) for _ in range(40)])
-    X, ok = solve_stein_batched(A, W)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")              # the diverging problem overflows quietly
+        X, ok = solve_stein_batched(A, W)
+        # also when a tiny W lets the terms overflow before the sum's norm does
+        X_tiny, ok_tiny = solve_stein_batched(np.stack([1.6 * np.eye(2), 0.5 * np.eye(2)]),
+                                              1e-100 * np.stack([np.eye(2)] * 2))
+        # and when W does not excite the unstable mode, so that only the powers of A overflow
+        X_hid, ok_hid = solve_stein_batched(np.diag([0.5, 1e10])[None], np.diag([1.0, 0.0])[None])
     assert ok.sum() == 39 and not ok[7] and np.all(np.isnan(X[7]))
+    assert ok_tiny.tolist() == [False, True] and np.all(np.isnan(X_tiny[0]))
+    assert not ok_hid[0] and np.all(np.isnan(X_hid))
     for k in (0, 13, 39):
         ref = scipy.linalg.solve_discrete_lyapunov(A[k].T, W[k])
         np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
@@ -418,3 +427,380 @@ def test_warm_started_batch_without_eigenvalues_solves_by_newton_and_leaves_E_na
     for k in range(N):
         ref = scipy.linalg.solve_discrete_are(A[k], B[k], Q[k], R[k])
         np.testing.assert_allclose(P2[k], ref, rtol=1e-9, atol=1e-10)
+
+
+def test_schur_stability_margin_is_inclusive():
+    """``is_schur_stable`` is documented as ``max |eig| <= 1 - margin``: a loop whose
+    spectral radius is exactly ``1 - margin`` (a diagonal loop: its eigenvalues are exact)
+    counts as stable, as does the identity with no margin."""
+    edge = 1.0 - STABILITY_MARGIN
+    assert is_schur_stable(np.diag([0.5, -edge])) == (True, edge)
+    assert is_schur_stable(np.eye(2), margin=0.0) == (True, 1.0)
+    assert is_schur_stable(np.diag([0.5, np.nextafter(edge, 2.0)]))[0] is False
+
+
+def test_warm_started_complex_stack_matches_the_cold_start():
+    """A warm start of a complex (Hermitian) stack keeps it complex: the Newton steps from
+    the solutions of a nearby stack give the cold start's complex solutions, which solve the
+    DARE (the spatial-frequency problems of a circulant design are solved this way)."""
+    rng = np.random.default_rng(34)
+    N, n, m = 4, 3, 1
+    A = 0.7 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
+    B = rng.standard_normal((N, n, m)) + 1j * rng.standard_normal((N, n, m))
+    Q = np.broadcast_to(np.eye(n), (N, n, n)).astype(complex)
+    R = np.ones((N, m, m), complex)
+    _, P, _ = solve_riccati_batched(A, B, Q, R)
+    A2 = A * (1 + 1e-3)
+    _, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
+    for start in (P, P.real):                               # a real P0 too
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                  # no complex part dropped
+            _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=start)
+        assert np.iscomplexobj(P_warm) and np.abs(P_warm.imag).max() > 1e-3
+        assert np.all(riccati_residual(A2, B, Q, R, P_warm) < 1e-12)
+        np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_warm_start_with_a_singular_gain_falls_back_to_doubling_silently(m):
+    """A warm start ``P0`` for which ``R + B'P0 B`` is singular has no Newton gain (one input:
+    a division by zero; several: a singular solve): every problem is solved by doubling, as
+    from a cold start, without a warning or an error."""
+    rng = np.random.default_rng(35)
+    N, n = 3, 2
+    A = rng.standard_normal((N, n, n))
+    B = np.broadcast_to(np.eye(n)[:, :m], (N, n, m))
+    Q = np.broadcast_to(np.eye(n), (N, n, n))
+    R = np.broadcast_to(np.eye(m), (N, m, m))
+    P0 = -np.broadcast_to(B @ np.swapaxes(B, 1, 2), (N, n, n))      # B'P0 B = -R exactly
+    K_cold, P_cold, _ = solve_riccati_batched(A, B, Q, R)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        K, P, _ = solve_riccati_batched(A, B, Q, R, P0=P0)
+    np.testing.assert_allclose(P, P_cold, rtol=1e-12)
+    np.testing.assert_allclose(K, K_cold, rtol=1e-12, atol=1e-14)
+
+
+def test_one_warm_started_problem_is_solved_by_newton_steps():
+    """The warm start is used for a stack of one problem too: its solution comes from Newton
+    steps from ``P0`` (so it differs from the doubling's in the last bits) and is as
+    accurate."""
+    rng = np.random.default_rng(36)
+    A, B = random_stabilizable(rng, 4, 1)
+    A, B, Q, R = A[None], B[None], np.eye(4)[None], np.ones((1, 1, 1))
+    _, P, _ = solve_riccati_batched(A, B, Q, R)
+    A2 = A * (1 + 1e-3)
+    _, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
+    _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=P)
+    np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10)
+    assert riccati_residual(A2, B, Q, R, P_warm)[0] < 1e-12
+    assert not np.array_equal(P_warm, P_cold)               # Newton, not the doubling
+
+
+def test_newton_steps_converge_to_the_dare_solution():
+    """The Newton-Kleinman steps of a warm start, ``K = (R + B'PB)^-1 B'PA``,
+    ``P <- Stein(A - BK, Q + K'RK)``, converge from a nearby stabilising ``P0`` to the
+    stabilising solution (scipy's), and a problem they report converged is solved: the
+    batched solver's residual check would otherwise send it to the slow per-problem
+    fallback."""
+    rng = np.random.default_rng(37)
+    N, n, m = 6, 4, 2
+    pairs = [random_stabilizable(rng, n, m) for _ in range(N)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q = np.stack([random_spd(rng, n) for _ in range(N)])
+    R = np.stack([random_spd(rng, m) for _ in range(N)])
+    _, P0, _ = solve_riccati_batched(A, B, Q, R)
+    A2 = A * (1 + 1e-3)
+    P, done = riccati._newton_batched(A2, B, Q, R, P0, 1e-12, 8)
+    assert done.all()
+    for k in range(N):
+        ref = scipy.linalg.solve_discrete_are(A2[k], B[k], Q[k], R[k])
+        np.testing.assert_allclose(P[k], ref, rtol=1e-9, atol=1e-10)
+
+
+def test_a_newton_step_that_lands_on_the_solution_is_accepted_at_once():
+    """A step is accepted when its iterate satisfies the DARE even if the step itself was
+    large (up to 1e-3): ``P0 = P + c v v'`` with ``v`` orthogonal to ``B`` has the optimal
+    gain (``B'P0 = B'P``), so one Newton step gives ``P`` after a change of ``c``; with one
+    step allowed it is reported converged (the acceptance saves a step per problem)."""
+    A = np.array([[[1.1, 0.4], [-0.3, 0.9]]])
+    B = np.array([[[1.0], [0.0]]])                          # v = e2 is orthogonal to B
+    Q, R = np.eye(2)[None], np.ones((1, 1, 1))
+    P_star = scipy.linalg.solve_discrete_are(A[0], B[0], Q[0], R[0])
+    P0 = P_star + 1e-4 * np.abs(P_star).max() * np.diag([0.0, 1.0])
+    P, done = riccati._newton_batched(A, B, Q, R, P0[None], 1e-12, 1)
+    assert done.all()
+    np.testing.assert_allclose(P[0], P_star, rtol=1e-12)
+
+
+def test_stein_stack_stopping_rule_is_relative_to_the_solution():
+    """Doubling stops when the last term is small relative to the sum, so the solution scales
+    with ``W`` (a noise covariance of 1e-20 is not "converged" after one term), and ``W = 0``
+    has the solution 0, converged."""
+    rng = np.random.default_rng(38)
+    A = 0.9 * np.stack([rotation(t) for t in rng.uniform(0, np.pi, 5)])     # rho = 0.9
+    W = np.stack([random_spd(rng, 2) for _ in range(5)])
+    X, ok = solve_stein_batched(A, W)
+    for scale in (1e-20, 1e20):
+        Xs, oks = solve_stein_batched(A, scale * W)
+        assert oks.all()
+        np.testing.assert_allclose(Xs, scale * X, rtol=1e-13)
+    X0, ok0 = solve_stein_batched(A, np.zeros_like(W))
+    assert ok0.all() and not np.any(X0)
+
+
+def test_stein_stack_is_solved_in_double_precision_of_the_common_type():
+    """The solution's type is the common type of ``A``, ``W`` and float64: a complex Hermitian
+    ``W`` with a real ``A`` gives complex solutions, and single-precision or integer inputs are
+    solved in double precision (scipy's solution of the same values, to 1e-12)."""
+    rng = np.random.default_rng(39)
+    N, n = 3, 3
+    A = 0.3 * rng.standard_normal((N, n, n))
+    Z = rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n))
+    W = Z @ np.conj(np.swapaxes(Z, 1, 2)) + np.eye(n)               # complex Hermitian
+    nilpotent = np.stack([np.triu(np.ones((n, n), int), 1)] * N)
+    cases = [(A, W), (A.astype(np.float32), W.real.astype(np.float32)),
+             (nilpotent, np.stack([np.eye(n, dtype=int)] * N))]
+    for Ak, Wk in cases:
+        X, ok = solve_stein_batched(Ak, Wk)
+        assert ok.all() and X.dtype == np.result_type(Ak, Wk, float)
+        for k in range(N):
+            ref = scipy.linalg.solve_discrete_lyapunov(
+                np.conj(Ak[k].astype(X.dtype)).T, Wk[k].astype(X.dtype))
+            np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14)
+
+
+def test_stein_certificate_proves_stability_and_nothing_else():
+    """Stein's test, the certificate of ``eigenvalues=False``: ``P > 0`` and
+    ``P - Acl' P Acl > 0`` hold for some ``P`` exactly when ``rho(Acl) < 1``. It accepts a
+    stable loop whatever the scale of ``P``, and refuses an unstable loop (``P - Acl'P Acl``
+    indefinite), an anti-stable one with ``P < 0`` (``P - Acl'P Acl > 0`` alone is not
+    enough) and a marginal one (``P - Acl'P Acl`` singular)."""
+    I2 = np.eye(2)
+    stable = 0.5 * rotation(0.3)
+    cases = [                                   # (Acl, P, certified)
+        (stable, I2, True),
+        (stable, 1e-3 * I2, True),              # scale invariant
+        (2.0 * I2, I2, False),                  # unstable
+        (2.0 * I2, -I2, False),                 # P - Acl'P Acl = 3 I > 0, but P < 0
+        (np.diag([1.0, 0.5]), I2, False),       # marginal: P - Acl'P Acl = diag(0, 0.75)
+    ]
+    Acl = np.stack([c[0] for c in cases])
+    P = np.stack([c[1] for c in cases])
+    got = riccati._stein_certified(Acl, P)
+    assert got.tolist() == [c[2] for c in cases]
+
+
+@pytest.mark.parametrize(("shapes", "match"), [
+    (dict(A=(2, 2)), r"^A must be a stack \(N, n, n\), got shape \(2, 2\)$"),
+    (dict(A=(3, 2, 3)), r"^A must be a stack \(N, n, n\), got shape \(3, 2, 3\)$"),
+    (dict(B=(3, 2)), r"^B must be a stack \(3, 2, m\), got shape \(3, 2\)$"),
+    (dict(B=(4, 2, 1)), r"^B must be a stack \(3, 2, m\), got shape \(4, 2, 1\)$"),
+    (dict(Q=(3, 2, 3)), r"^Q must be a stack \(3, 2, 2\), got shape \(3, 2, 3\)$"),
+    (dict(R=(3, 2, 2)), r"^R must be a stack \(3, 1, 1\), got shape \(3, 2, 2\)$"),
+])
+def test_batched_riccati_names_the_stack_of_the_wrong_shape(shapes, match):
+    """Inconsistent stacks are refused with the shape each must have, not an IndexError or
+    a numpy broadcasting error from inside the solver."""
+    full = dict(A=(3, 2, 2), B=(3, 2, 1), Q=(3, 2, 2), R=(3, 1, 1))
+    full.update(shapes)
+    args = {k: np.ones(s) for k, s in full.items()}
+    with pytest.raises(fpd.FPDDimensionError, match=match):
+        solve_riccati_batched(args["A"], args["B"], args["Q"], args["R"])
+
+
+def test_batched_riccati_solves_in_the_common_type_of_all_four_stacks():
+    """The stack is solved in the common type of A, B, Q, R and float64: a problem whose only
+    complex matrix is B, Q or R is solved as complex, an integer problem in double precision;
+    each matches scipy's DARE."""
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])                       # double integrator
+    B1, B2 = np.array([[0.0], [1.0]]), np.eye(2)
+    Qc = np.array([[2.0, 1j], [-1j, 2.0]])                       # Hermitian positive definite
+    Rc = np.array([[2.0, 0.5j], [-0.5j, 1.0]])
+    cases = [(A, np.array([[0.5j], [1.0]]), np.eye(2), np.eye(1)),
+             (A, B1, Qc, np.eye(1)),
+             (A, B2, np.eye(2), Rc),
+             (A.astype(int), B1.astype(int), np.eye(2, dtype=int), np.ones((1, 1), int))]
+    for Ak, Bk, Qk, Rk in cases:
+        stacks = [np.stack([M] * 2) for M in (Ak, Bk, Qk, Rk)]
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                        # nothing cast away
+            K, P, E = solve_riccati_batched(*stacks)
+        assert P.dtype == np.result_type(Ak, Bk, Qk, Rk, float)
+        ref = scipy.linalg.solve_discrete_are(*(M.astype(P.dtype) for M in (Ak, Bk, Qk, Rk)))
+        np.testing.assert_allclose(P, np.stack([ref] * 2), rtol=1e-9, atol=1e-10)
+
+
+def test_non_stabilisable_problem_in_a_stack_is_reported_alone_and_quietly():
+    """With errors='return', a problem of the stack that has no stabilising solution (an
+    unstable mode B cannot reach) is reported as not stabilisable, with NaN results, without
+    a RuntimeWarning from its diverging doubling, and the other problems are solved."""
+    A = np.stack([np.diag([2.0, 0.5]), np.array([[1.2, 0.3], [0.0, 0.8]])])
+    B = np.stack([np.array([[0.0], [1.0]])] * 2)
+    Q, R = np.stack([np.eye(2)] * 2), np.ones((2, 1, 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        K, P, E, failed = solve_riccati_batched(A, B, Q, R, errors="return")
+    assert list(failed) == [0] and isinstance(failed[0], fpd.NotStabilizableError)
+    assert np.all(np.isnan(P[0])) and np.all(np.isnan(K[0]))
+    ref = scipy.linalg.solve_discrete_are(A[1], B[1], Q[1], R[1])
+    np.testing.assert_allclose(P[1], ref, rtol=1e-10)
+
+
+def test_doubling_solve_gives_nan_only_to_the_problems_with_a_singular_matrix():
+    """The doubling's stacked solve ``W^-1 Y``: when some ``W`` is singular (which the
+    doubling's PSD iterates avoid, but an indefinite weight would not), each problem is
+    solved on its own, the singular ones get NaN and the others numpy's solution (complex
+    stacks stay complex)."""
+    rng = np.random.default_rng(40)
+    N, n = 3, 2                                    # more problems than rows
+    W = rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n))
+    W[1] = [[1.0, 2.0], [2.0, 4.0]]                # singular
+    Y = rng.standard_normal((N, n, 3)) + 1j * rng.standard_normal((N, n, 3))
+    X = riccati._solve_stack(W, Y)
+    assert X.dtype == complex and np.all(np.isnan(X[1]))
+    for k in (0, 2):
+        np.testing.assert_allclose(X[k], np.linalg.solve(W[k], Y[k]), rtol=1e-14)
+
+
+def test_batched_riccati_errors_argument_and_the_empty_stack():
+    """``errors`` is 'raise' (three results) or 'return' (a fourth, the failures); anything
+    else is refused by name. An empty stack returns empty results in the same form."""
+    with pytest.raises(ValueError, match=r"^errors must be 'raise' or 'return', got 'ignore'$"):
+        solve_riccati_batched(np.ones((1, 1, 1)), np.ones((1, 1, 1)), np.ones((1, 1, 1)),
+                              np.ones((1, 1, 1)), errors="ignore")
+    empty = (np.zeros((0, 2, 2)), np.zeros((0, 2, 1)), np.zeros((0, 2, 2)), np.zeros((0, 1, 1)))
+    K, P, E = solve_riccati_batched(*empty)
+    assert K.shape == (0, 1, 2) and P.shape == (0, 2, 2) and E.shape == (0, 2)
+    *_, failed = solve_riccati_batched(*empty, errors="return")
+    assert failed == {}
+
+
+def test_loose_doubling_tolerance_is_refined_to_full_accuracy():
+    """A doubling stopped at a relative change of 1e-4 is short of full accuracy (yet within
+    RESIDUAL_TOL): its results get Newton steps, so the stack is solved to rounding."""
+    rng = np.random.default_rng(41)
+    pairs = [random_stabilizable(rng, 4, 1) for _ in range(10)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q, R = np.stack([np.eye(4)] * 10), np.ones((10, 1, 1))
+    G0 = B @ np.swapaxes(B, 1, 2)
+    P_rough, _ = riccati._doubling(A, G0, Q.copy(), 1e-4, 100)
+    assert riccati_residual(A, B, Q, R, P_rough).max() > 1e-12          # precondition
+    _, P, _ = solve_riccati_batched(A, B, Q, R, tol=1e-4)
+    assert riccati_residual(A, B, Q, R, P).max() < 1e-13
+
+
+def test_batched_riccati_with_input_weights_near_the_float_minimum_is_quiet():
+    """An input weight ``R`` of 1e-308 (and a subnormal 1e-320) makes ``B R^-1 B'`` overflow
+    in the doubling: the problems are solved (by the rescaled fallback) without a
+    RuntimeWarning."""
+    A = np.stack([np.array([[1.2, 0.3], [0.0, 0.8]])] * 2)
+    B = np.stack([np.array([[0.0], [1.0]])] * 2)
+    Q = np.stack([np.eye(2)] * 2)
+    for r in (1e-308, 1e-320):
+        R = np.full((2, 1, 1), r)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            K, P, E = solve_riccati_batched(A, B, Q, R)
+        assert np.all(riccati_residual(A, B, Q, R, P) < 1e-12)
+        assert np.all(np.abs(E) <= 1 - STABILITY_MARGIN)
+
+
+def test_riccati_solution_beyond_the_float_range_is_refused():
+    """``P >= Q``: with a weight of 1e308 the stabilising solution has entries beyond the
+    float maximum. It is refused with a DesignError that says so, not returned as Inf with
+    an overflow warning (single problem and stack)."""
+    A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    Q, R = 1e308 * np.eye(2), np.eye(1)
+    match = r"could not be solved: .*the solution overflows \(its entries exceed the float range\)"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.DesignError, match=match):
+            solve_riccati(A, B, Q, R)
+        with pytest.raises(fpd.DesignError, match=r"^the Riccati equation of problem 0 of the "
+                           r"stack could not be solved: .*the solution overflows"):
+            solve_riccati_batched(A[None], B[None], Q[None], R[None])
+    K, P, _ = solve_riccati(A, B, 1e307 * np.eye(2), R)             # within range: solved
+    assert np.isfinite(P).all() and P[0, 0] > 1e308
+
+
+def test_a_problem_failing_the_margin_leaves_the_others_to_the_stacked_solver():
+    """Only the problems that fail a check go to the per-problem fallback: a stack with one
+    problem whose closed loop is stable but inside the stability margin (an unreachable mode
+    at 1 - 1e-9) reports that problem, and the others get bitwise the results of the stack
+    without it."""
+    rng = np.random.default_rng(42)
+    pairs = [random_stabilizable(rng, 2, 1) for _ in range(2)]
+    bad = (np.diag([1 - 1e-9, 1.2]), np.array([[0.0], [1.0]]))
+    A = np.stack([pairs[0][0], bad[0], pairs[1][0]])
+    B = np.stack([pairs[0][1], bad[1], pairs[1][1]])
+    Q, R = np.stack([np.eye(2)] * 3), np.ones((3, 1, 1))
+    K, P, E, failed = solve_riccati_batched(A, B, Q, R, errors="return")
+    assert list(failed) == [1] and isinstance(failed[1], fpd.NotStabilizableError)
+    K2, P2, E2 = solve_riccati_batched(A[[0, 2]], B[[0, 2]], Q[[0, 2]], R[[0, 2]])
+    np.testing.assert_array_equal(P[[0, 2]], P2)
+    np.testing.assert_array_equal(K[[0, 2]], K2)
+
+
+def test_cold_start_without_eigenvalues_is_certified_by_steins_test():
+    """With eigenvalues=False and no warm start, the doubling's solutions are certified by
+    Stein's test and returned as they are: E is NaN (none went to the per-problem fallback,
+    which computes eigenvalues) and P equals the solution with eigenvalues=True, bitwise."""
+    rng = np.random.default_rng(43)
+    pairs = [random_stabilizable(rng, 3, 1) for _ in range(4)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q, R = np.stack([np.eye(3)] * 4), np.ones((4, 1, 1))
+    K, P, E = solve_riccati_batched(A, B, Q, R, eigenvalues=False)
+    K1, P1, E1 = solve_riccati_batched(A, B, Q, R)
+    assert np.all(np.isnan(E)) and np.all(np.abs(E1) < 1)
+    np.testing.assert_array_equal(P, P1)
+    np.testing.assert_array_equal(K, K1)
+
+
+def test_batched_fallback_raises_by_default_and_uses_the_chosen_method():
+    """A problem no solver solves raises (errors='raise', the default) naming it, and the
+    per-problem fallback uses the ``method`` asked for: its message lists only that solver's
+    failure (a nearly repeated unstable mode, 2 and 2 + 1e-6, with one actuator: the
+    doubling and control.dare both fail); an unreachable unstable mode raises
+    NotStabilizableError under the problem's name."""
+    rng = np.random.default_rng(44)
+    good = random_stabilizable(rng, 2, 1)
+    A = np.stack([good[0], np.diag([2.0, 2.0 + 1e-6])])
+    B = np.stack([good[1], np.array([[1.0], [1.0]])])
+    Q, R = np.stack([np.eye(2)] * 2), np.ones((2, 1, 1))
+    with pytest.raises(fpd.DesignError, match=r"^the Riccati equation of problem 1 of the "
+                       r"stack could not be solved: scipy: [^;]*$"):
+        solve_riccati_batched(A, B, Q, R, method="scipy")
+    A[1], B[1] = np.diag([2.0, 0.5]), [[0.0], [1.0]]             # 2 unreachable
+    with pytest.raises(fpd.NotStabilizableError, match=r"^window 7 is not stabilisable"):
+        solve_riccati_batched(A, B, Q, R, names=["window 3", "window 7"])
+
+
+def test_stein_stack_norm_is_the_frobenius_norm_of_complex_terms():
+    """The stopping rule measures complex Hermitian terms by their Frobenius norm
+    (``sum |x_ij|^2``): a term ``c v v^H`` with ``v = [1, i]``, whose entries' squares sum
+    to zero, is not mistaken for a converged series."""
+    v = np.array([[1.0], [1j]])
+    W = (v @ v.conj().T)[None]
+    X, ok = solve_stein_batched(0.5 * np.eye(2)[None], W)
+    assert ok.all()
+    np.testing.assert_allclose(X, W / (1 - 0.25), rtol=1e-14)       # sum 0.25^j W
+
+
+def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
+    """``riccati_residual`` returns inf (a float for one problem), quietly, where the
+    residual is not finite: an overflowing candidate ``P`` (1e308 with ``A = 2 I``), or a
+    singular ``R + B'PB`` (one problem, and the whole stack's entries when one problem of it
+    is singular)."""
+    A, B, Q, R = 2.0 * np.eye(2), np.eye(2), np.eye(2), np.eye(2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert riccati_residual(A, B, Q, R, 1e308 * np.eye(2)) == np.inf
+        singular = riccati_residual(A, B, Q, R, -np.eye(2))               # R + B'PB = 0
+        assert type(singular) is float and singular == np.inf         # a float, as documented
+        stack = riccati_residual(np.stack([A, A]), np.stack([B, B]), np.stack([Q, Q]),
+                                 np.stack([R, R]), np.stack([np.eye(2), -np.eye(2)]))
+    assert stack.shape == (2,) and np.all(stack == np.inf)
+    P = scipy.linalg.solve_discrete_are(0.5 * A, B, Q, R)
+    finite = riccati_residual(0.5 * A, B, Q, R, P)
+    assert type(finite) is float and finite < 1e-14                   # the finite case too
