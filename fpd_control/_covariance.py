@@ -104,8 +104,9 @@ class NodeCovariance:
                 f"in the block of node {int(idx[g, 0])}"))
             d = np.diagonal(L, axis1=1, axis2=2)
             eye = np.broadcast_to(np.eye(size), blocks.shape)
-            Linv = np.linalg.solve(L, eye)
-            inv = np.swapaxes(Linv, 1, 2) @ Linv
+            with np.errstate(all="ignore"):     # an inverse beyond the float range: cond inf
+                Linv = np.linalg.solve(L, eye)
+                inv = np.swapaxes(Linv, 1, 2) @ Linv
             # 1-norm condition number ||S|| ||inv(S)|| of each block, as pocon estimates it
             # for a dense covariance (the ratio of the factor's diagonal can be 1 for a
             # numerically singular block, e.g. L L' with L = I - 1e4 * (subdiagonal)); on

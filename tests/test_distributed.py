@@ -1278,6 +1278,23 @@ def test_a_numerically_singular_sparse_sigma_is_refused_as_the_dense_one():
                                rtol=1e-12)
 
 
+def test_a_sparse_sigma_block_whose_inverse_overflows_is_refused_as_the_dense_one():
+    """A block of subnormal scale (6e-309 [[1, .5], [.5, 1]]) has an inverse beyond the float
+    range: refused as numerically singular given dense or sparse, with no numpy warning (the
+    sparse path stored Inf entries in the inverse with an overflow RuntimeWarning)."""
+    S = np.eye(4)
+    S[:2, :2] = 6e-309 * np.array([[1.0, 0.5], [0.5, 1.0]])
+    subs = [fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0),
+            fpd.Subsystem([2, 3], np.ones((2, 1)), 1.0)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(fpd.FPDValueError, match=r"^Sigma is numerically singular: condition "
+                           r"number about inf in the block of node 0 exceeds 1/eps$"):
+            fpd.DistributedFPD(0.5 * np.eye(4), scipy.sparse.csr_matrix(S), subs, halo=0)
+        with pytest.raises(fpd.FPDValueError, match=r"^Sigma is numerically singular"):
+            fpd.DistributedFPD(0.5 * np.eye(4), S, subs, halo=0)
+
+
 def test_the_method_of_the_dense_centralised_design_reaches_fpd_design():
     """centralised_design(method=...) is fpd_design with that Riccati solver (slycot is a
     dependency): the same gain, and the design records the method."""
