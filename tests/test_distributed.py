@@ -185,17 +185,23 @@ def test_damping_reaches_the_same_fixed_point():
 
 def test_random_start_draws_the_papers_random_diagonal():
     """init='random': the external rows start as a random diagonal in (-1, 1) (the paper's
-    a_{1;44}, a_{1;55}), different for different seeds, zero elsewhere in those rows."""
+    a_{1;44}, a_{1;55}), different for different seeds, zero elsewhere in those rows, in every
+    subsystem's model, each entry its own draw; the own rows are the open-loop ones."""
     A = ring(5, 3.0)
     firsts = []
     for seed in (0, 1):
         d = quiet_fit(fpd.DistributedFPD(A, 1e-3, paper_subsystems()), init="random", rng=seed,
                       max_iter=1)
-        ext = d.local_models_[0][3:]                    # the models of round 1
-        diag = np.diag(ext[:, 3:])
-        assert np.all((diag != 0) & (np.abs(diag) < 1))
-        assert not np.any(ext[:, :3]) and ext[0, 4] == ext[1, 3] == 0
-        firsts.append(diag)
+        diags = []
+        for i, w in enumerate(d.windows_):              # the models of round 1
+            ext = d.local_models_[i][3:]
+            diag = np.diag(ext[:, 3:])
+            assert np.all((diag != 0) & (np.abs(diag) < 1))
+            assert not np.any(ext[:, :3]) and ext[0, 4] == ext[1, 3] == 0
+            np.testing.assert_array_equal(d.local_models_[i][:3], A[np.ix_(w[:3], w)])
+            diags.extend(diag)
+        assert len(set(diags)) == 4                     # four independent draws
+        firsts.append(diags)
     assert not np.array_equal(*firsts)
     zero = quiet_fit(fpd.DistributedFPD(A, 1e-3, paper_subsystems()), max_iter=1)
     assert not np.any(zero.local_models_[0][3:])        # init='zero'
