@@ -183,6 +183,23 @@ def test_damping_reaches_the_same_fixed_point():
         np.testing.assert_allclose(K1, K2, atol=1e-8)
 
 
+def test_exact_first_messages_stop_the_fit_in_round_two():
+    """Unactuated external nodes keep their open-loop rows in the closed loop, so
+    init='open-loop' starts at the fixed point: round 2 repeats round 1's gains and the fit
+    stops there, the first round whose gain change exists (init='zero' needs one round more).
+    Both starts give the design of the untruncated open-loop windows."""
+    A = ring(6, 3.0)
+    B = np.array([[0.0], [1.0], [0.0]])        # each block actuates its middle node only
+    subs = [fpd.Subsystem([0, 1, 2], B, 0.1), fpd.Subsystem([3, 4, 5], B, 0.1)]
+    d = fpd.DistributedFPD(A, 1e-3, subs).fit(init="open-loop")
+    assert d.converged_ and d.n_iter_ == 2 and d.history_["residual"][1] < 1e-12
+    z = fpd.DistributedFPD(A, 1e-3, subs).fit()
+    assert z.converged_ and z.n_iter_ == 3
+    for i, w in enumerate(d.windows_):
+        np.testing.assert_array_equal(d.local_models_[i], A[np.ix_(w, w)])
+        np.testing.assert_allclose(z.gains_[i], d.gains_[i], rtol=0, atol=1e-12)
+
+
 def test_random_start_draws_the_papers_random_diagonal():
     """init='random': the external rows start as a random diagonal in (-1, 1) (the paper's
     a_{1;44}, a_{1;55}), different for different seeds, zero elsewhere in those rows, in every
