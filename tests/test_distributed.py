@@ -259,10 +259,13 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fpd.StabilityWarning)
         with pytest.warns(fpd.ConvergenceWarning) as record:
+            t0 = time.perf_counter()
             d.fit(max_iter=100)
+            elapsed = time.perf_counter() - t0
     message = str(next(w.message for w in record if w.category is fpd.ConvergenceWarning))
     assert "diverged" in message or "stalled" in message
     assert "moved most" in message and "Try a larger halo" in message
+    assert d.history_["time"].sum() <= elapsed         # the durations of the rounds, also the last
     h = d.history_
     assert d.n_iter_ < 40 and not d.converged_ and not d.stable_
     assert h["failed"].sum() > 0                             # designs kept their previous model
