@@ -166,11 +166,15 @@ def test_blocks_of_three_converge_locally_but_are_reported_globally_unstable():
 
 
 def test_ring_with_one_actuator_per_block_of_three_converged_flag_and_history():
+    t0 = time.perf_counter()
     d = quiet_fit(fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 3)), max_iter=3)
+    elapsed = time.perf_counter() - t0
     assert not d.converged_ and d.n_iter_ == 3
     h = d.history_
     assert all(len(h[k]) == 3 for k in ("residual", "spectral_radius", "damping", "failed",
                                          "time"))
+    # the rounds' durations in seconds, also of the last round (stopped by max_iter)
+    assert h["time"].dtype == float and np.all(h["time"] >= 0) and h["time"].sum() <= elapsed
     assert h["spectral_radius"][-1] > 1
 
 
