@@ -204,6 +204,21 @@ def test_exact_first_messages_stop_the_fit_in_round_two():
         np.testing.assert_allclose(z.gains_[i], d.gains_[i], rtol=0, atol=1e-12)
 
 
+def test_external_rows_of_nodes_with_two_owners_are_the_true_closed_loop_rows():
+    """Nodes 0 and 1 are owned (and actuated) by two subsystems and external to the third: at
+    the fixed point its model's external rows are the global closed loop's rows (eq 35 adds
+    the second owner's control term -B K, not +B K)."""
+    A = ring(6, 3.0)
+    subs = [fpd.Subsystem([0, 1], np.ones((2, 1)), 0.1), fpd.Subsystem([1, 0], np.eye(2), 0.1),
+            fpd.Subsystem([2, 3, 4, 5], np.ones((4, 1)), 0.1)]
+    d = fpd.DistributedFPD(A, 1e-3, subs).fit(tol=1e-12)
+    assert d.converged_
+    w = d.windows_[2]
+    np.testing.assert_array_equal(w[4:], [0, 1])
+    np.testing.assert_allclose(d.local_models_[2][4:], d.closed_loop().A[np.ix_(w[4:], w)],
+                               rtol=0, atol=1e-12)
+
+
 def test_random_start_draws_the_papers_random_diagonal():
     """init='random': the external rows start as a random diagonal in (-1, 1) (the paper's
     a_{1;44}, a_{1;55}), different for different seeds, zero elsewhere in those rows, in every
