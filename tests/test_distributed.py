@@ -166,11 +166,15 @@ def test_blocks_of_three_converge_locally_but_are_reported_globally_unstable():
 
 
 def test_ring_with_one_actuator_per_block_of_three_converged_flag_and_history():
+    t0 = time.perf_counter()
     d = quiet_fit(fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 3)), max_iter=3)
+    elapsed = time.perf_counter() - t0
     assert not d.converged_ and d.n_iter_ == 3
     h = d.history_
     assert all(len(h[k]) == 3 for k in ("residual", "spectral_radius", "damping", "failed",
                                          "time"))
+    # the rounds' durations in seconds, also of the last round (stopped by max_iter)
+    assert h["time"].dtype == float and np.all(h["time"] >= 0) and h["time"].sum() <= elapsed
     assert h["spectral_radius"][-1] > 1
 
 
@@ -183,19 +187,57 @@ def test_damping_reaches_the_same_fixed_point():
         np.testing.assert_allclose(K1, K2, atol=1e-8)
 
 
+def test_exact_first_messages_stop_the_fit_in_round_two():
+    """Unactuated external nodes keep their open-loop rows in the closed loop, so
+    init='open-loop' starts at the fixed point: round 2 repeats round 1's gains and the fit
+    stops there, the first round whose gain change exists (init='zero' needs one round more).
+    Both starts give the design of the untruncated open-loop windows."""
+    A = ring(6, 3.0)
+    B = np.array([[0.0], [1.0], [0.0]])        # each block actuates its middle node only
+    subs = [fpd.Subsystem([0, 1, 2], B, 0.1), fpd.Subsystem([3, 4, 5], B, 0.1)]
+    d = fpd.DistributedFPD(A, 1e-3, subs).fit(init="open-loop")
+    assert d.converged_ and d.n_iter_ == 2 and d.history_["residual"][1] < 1e-12
+    z = fpd.DistributedFPD(A, 1e-3, subs).fit()
+    assert z.converged_ and z.n_iter_ == 3
+    for i, w in enumerate(d.windows_):
+        np.testing.assert_array_equal(d.local_models_[i], A[np.ix_(w, w)])
+        np.testing.assert_allclose(z.gains_[i], d.gains_[i], rtol=0, atol=1e-12)
+
+
+def test_external_rows_of_nodes_with_two_owners_are_the_true_closed_loop_rows():
+    """Nodes 0 and 1 are owned (and actuated) by two subsystems and external to the third: at
+    the fixed point its model's external rows are the global closed loop's rows (eq 35 adds
+    the second owner's control term -B K, not +B K)."""
+    A = ring(6, 3.0)
+    subs = [fpd.Subsystem([0, 1], np.ones((2, 1)), 0.1), fpd.Subsystem([1, 0], np.eye(2), 0.1),
+            fpd.Subsystem([2, 3, 4, 5], np.ones((4, 1)), 0.1)]
+    d = fpd.DistributedFPD(A, 1e-3, subs).fit(tol=1e-12)
+    assert d.converged_
+    w = d.windows_[2]
+    np.testing.assert_array_equal(w[4:], [0, 1])
+    np.testing.assert_allclose(d.local_models_[2][4:], d.closed_loop().A[np.ix_(w[4:], w)],
+                               rtol=0, atol=1e-12)
+
+
 def test_random_start_draws_the_papers_random_diagonal():
     """init='random': the external rows start as a random diagonal in (-1, 1) (the paper's
-    a_{1;44}, a_{1;55}), different for different seeds, zero elsewhere in those rows."""
+    a_{1;44}, a_{1;55}), different for different seeds, zero elsewhere in those rows, in every
+    subsystem's model, each entry its own draw; the own rows are the open-loop ones."""
     A = ring(5, 3.0)
     firsts = []
     for seed in (0, 1):
         d = quiet_fit(fpd.DistributedFPD(A, 1e-3, paper_subsystems()), init="random", rng=seed,
                       max_iter=1)
-        ext = d.local_models_[0][3:]                    # the models of round 1
-        diag = np.diag(ext[:, 3:])
-        assert np.all((diag != 0) & (np.abs(diag) < 1))
-        assert not np.any(ext[:, :3]) and ext[0, 4] == ext[1, 3] == 0
-        firsts.append(diag)
+        diags = []
+        for i, w in enumerate(d.windows_):              # the models of round 1
+            ext = d.local_models_[i][3:]
+            diag = np.diag(ext[:, 3:])
+            assert np.all((diag != 0) & (np.abs(diag) < 1))
+            assert not np.any(ext[:, :3]) and ext[0, 4] == ext[1, 3] == 0
+            np.testing.assert_array_equal(d.local_models_[i][:3], A[np.ix_(w[:3], w)])
+            diags.extend(diag)
+        assert len(set(diags)) == 4                     # four independent draws
+        firsts.append(diags)
     assert not np.array_equal(*firsts)
     zero = quiet_fit(fpd.DistributedFPD(A, 1e-3, paper_subsystems()), max_iter=1)
     assert not np.any(zero.local_models_[0][3:])        # init='zero'
@@ -236,10 +278,13 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fpd.StabilityWarning)
         with pytest.warns(fpd.ConvergenceWarning) as record:
+            t0 = time.perf_counter()
             d.fit(max_iter=100)
+            elapsed = time.perf_counter() - t0
     message = str(next(w.message for w in record if w.category is fpd.ConvergenceWarning))
     assert "diverged" in message or "stalled" in message
     assert "moved most" in message and "Try a larger halo" in message
+    assert d.history_["time"].sum() <= elapsed         # the durations of the rounds, also the last
     h = d.history_
     assert d.n_iter_ < 40 and not d.converged_ and not d.stable_
     assert h["failed"].sum() > 0                             # designs kept their previous model
