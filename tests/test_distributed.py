@@ -1826,3 +1826,17 @@ def test_subsystem_table_from_subsystems_messages(subsystems, exc, match):
     from fpd_control.subsystem import SubsystemTable
     with pytest.raises(exc, match=match):
         SubsystemTable.from_subsystems(subsystems)
+
+
+def test_halo_zero_on_decoupled_blocks_is_the_centralised_design():
+    """``halo=0`` (documented: a non-negative integer) gives windows of the own nodes only; on
+    a network of uncoupled blocks that loses nothing, so the fit converges at once to the
+    centralised design's gains."""
+    blk = np.array([[1.2, 0.3], [0.0, 0.9]])
+    A = scipy.linalg.block_diag(blk, 0.5 * blk)
+    subs = [fpd.Subsystem([0, 1], [[1.0], [0.5]], 0.3), fpd.Subsystem([2, 3], [[0.0], [1.0]], 0.3)]
+    d = fpd.DistributedFPD(A, 0.1, subs, halo=0).fit(solver="dare")
+    assert d.halo == 0 and [list(w) for w in d.windows_] == [[0, 1], [2, 3]]
+    assert d.converged_ and d.stable_
+    K = d.centralised_design().K
+    np.testing.assert_allclose(d.global_gain(), K, rtol=1e-9, atol=1e-12)
