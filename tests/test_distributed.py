@@ -267,14 +267,20 @@ def test_unreachable_own_mode_is_diagnosed_as_such(solver):
     assert info.value.eigenvalue == pytest.approx(2.0)
 
 
+def divergent_scale_free_design():
+    """A 60-node scale-free lattice (a = 3.9) in blocks of 2 whose undamped fit meets a local
+    DARE that cannot be solved in round 3."""
+    S = networks.scale_free_graph(60, 2, rng=0)
+    A = networks.coupled_map_network(S, 3.9, 0.4)
+    return fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+
+
 def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     """A scale-free graph with one broadcast actuator per pair of nodes: local designs fail in
     later rounds (they keep their previous model), the damping backs off, and the fit stops
     long before max_iter with a ConvergenceWarning that says what diverged and what to try;
     the centralised design with the same actuators is stable."""
-    S = networks.scale_free_graph(60, 2, rng=0)
-    A = networks.coupled_map_network(S, 3.9, 0.4)
-    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    d = divergent_scale_free_design()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fpd.StabilityWarning)
         with pytest.warns(fpd.ConvergenceWarning) as record:
@@ -309,9 +315,7 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
 
 
 def test_fixed_damping_without_safeguards_stops_at_a_later_failure():
-    S = networks.scale_free_graph(60, 2, rng=0)
-    A = networks.coupled_map_network(S, 3.9, 0.4)
-    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    d = divergent_scale_free_design()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fpd.StabilityWarning)
         with pytest.warns(fpd.ConvergenceWarning, match=r"a local design failed in round 3: the "
@@ -1594,9 +1598,7 @@ def test_executor_timeouts_are_recognised_by_class_or_name():
 def test_a_later_failure_of_the_one_by_one_solver_names_the_subsystem_and_round():
     """solver='dare' (control.dare one problem at a time) reports a failed local DARE as the
     stacked solver does: the subsystem and the round, then why."""
-    S = networks.scale_free_graph(60, 2, rng=0)
-    A = networks.coupled_map_network(S, 3.9, 0.4)
-    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
+    d = divergent_scale_free_design()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fpd.StabilityWarning)
         with pytest.warns(fpd.ConvergenceWarning, match=r"did not converge: a local design "

@@ -219,13 +219,17 @@ def test_warm_started_batch_matches_cold_start():
         solve_riccati_batched(A2, B, Q, R, P0=P[:3])
 
 
-def test_complex_hermitian_stack_matches_its_real_embedding():
-    rng = np.random.default_rng(8)
-    N, n, m = 6, 3, 1
+def complex_stack(rng, N, n=3, m=1):
+    """``N`` random complex DARE problems ``(A, B, I, 1)`` (Hermitian weights)."""
     A = 0.7 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
     B = rng.standard_normal((N, n, m)) + 1j * rng.standard_normal((N, n, m))
-    Q = np.broadcast_to(np.eye(n), (N, n, n)).astype(complex)
-    R = np.ones((N, m, m), complex)
+    return A, B, np.broadcast_to(np.eye(n), (N, n, n)).astype(complex), np.ones((N, m, m), complex)
+
+
+def test_complex_hermitian_stack_matches_its_real_embedding():
+    rng = np.random.default_rng(8)
+    N, n = 6, 3
+    A, B, Q, R = complex_stack(rng, N, n)
     K, P, E = solve_riccati_batched(A, B, Q, R)
     assert np.all(riccati_residual(A, B, Q, R, P) < 1e-12)
     np.testing.assert_allclose(P, np.conj(np.swapaxes(P, 1, 2)), atol=1e-12)
@@ -444,11 +448,7 @@ def test_warm_started_complex_stack_matches_the_cold_start():
     the solutions of a nearby stack give the cold start's complex solutions, which solve the
     DARE (the spatial-frequency problems of a circulant design are solved this way)."""
     rng = np.random.default_rng(34)
-    N, n, m = 4, 3, 1
-    A = 0.7 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
-    B = rng.standard_normal((N, n, m)) + 1j * rng.standard_normal((N, n, m))
-    Q = np.broadcast_to(np.eye(n), (N, n, n)).astype(complex)
-    R = np.ones((N, m, m), complex)
+    A, B, Q, R = complex_stack(rng, 4)
     _, P, _ = solve_riccati_batched(A, B, Q, R)
     A2 = A * (1 + 1e-3)
     _, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
