@@ -104,15 +104,15 @@ class NodeCovariance:
                 f"in the block of node {int(idx[g, 0])}"))
             d = np.diagonal(L, axis1=1, axis2=2)
             eye = np.broadcast_to(np.eye(size), blocks.shape)
-            with np.errstate(all="ignore"):     # an inverse beyond the float range: cond inf
-                Linv = np.linalg.solve(L, eye)
-                inv = np.swapaxes(Linv, 1, 2) @ Linv
             # 1-norm condition number ||S|| ||inv(S)|| of each block, as pocon estimates it
             # for a dense covariance (the ratio of the factor's diagonal can be 1 for a
             # numerically singular block, e.g. L L' with L = I - 1e4 * (subdiagonal)); on
             # blocks scaled to a unit diagonal maximum, so that the norms cannot overflow
+            # (an inverse beyond the float range gives cond = inf)
             s = np.max(np.abs(np.diagonal(blocks, axis1=1, axis2=2)), axis=1)[:, None, None]
             with np.errstate(all="ignore"):
+                Linv = np.linalg.solve(L, eye)
+                inv = np.swapaxes(Linv, 1, 2) @ Linv
                 cond = (np.abs(blocks / s).sum(axis=1).max(axis=1)
                         * np.abs(inv * s).sum(axis=1).max(axis=1))
             if not np.all(cond <= COND_LIMIT):
