@@ -8,8 +8,8 @@ dense certificate of the distributed loop are computable:
 
 - the ring of paper eq (39), ``a = 3.9``, ``eps = 0.33``, blocks of 2 nodes with one broadcast
   actuator ``[1, 1]'``, ``Gamma = 0.1``;
-- a 2-D torus (:func:`fpd_control.networks.grid_graph`,
-  :func:`fpd_control.networks.coupled_map_network`, ``a = 3.9``, ``eps = 0.4``), blocks of
+- a 2-D torus (:func:`fpd_control.lattice.networks.grid_graph`,
+  :func:`fpd_control.lattice.networks.coupled_map_network`, ``a = 3.9``, ``eps = 0.4``), blocks of
   2 x 2 nodes with one actuator per node, ``Gamma = 1e-3``;
 
 with ``Sigma = QN = 1e-3 I`` and sensors of noise variance ``RN = 1e-3``: one per node, read
@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 import fpd_control as fpd
-from fpd_control import networks
+from fpd_control.lattice import networks
 
 SIGMA = QN = RN = 1e-3
 

@@ -38,7 +38,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import fpd_control as fpd
-from fpd_control.evaluation import stationary_covariance
+from fpd_control.numerics.kl import stationary_covariance
 
 L_NODES, A_LOGISTIC, EPS = 5, 3.0, 0.33
 PINS = (0, 4)            # actuators at nodes 1 and 5 (0-based), as in the paper

@@ -10,12 +10,14 @@ passing (:class:`DistributedFPD`), with local Kalman filters
 The conventional import is ``import fpd_control as fpd``.
 """
 
-from .circulant import CirculantDesign, circulant_design
-from .closed_loop import LatticeSimulation, simulate_lattice
-from .controller import FPDController, create_fpd_iosystem, fpd_controller
-from .design import FPDDesign, dfpd, fpd_design, ideal_from_lqr
-from .distributed import DistributedFPD
-from .distributed_output import DistributedOutputDesign, LocalFilter, distributed_output_design
+from .design.controller import FPDController, create_fpd_iosystem, fpd_controller
+from .design.fpd import FPDDesign, dfpd, fpd_design, ideal_from_lqr
+from .design.simulation import SimulationResult, simulate
+from .distributed.circulant import CirculantDesign, circulant_design
+from .distributed.estimator import DistributedFPD
+from .distributed.output import DistributedOutputDesign, LocalFilter, distributed_output_design
+from .distributed.partition import partition
+from .distributed.subsystem import Subsystem
 from .errors import (
     ConvergenceWarning,
     DesignError,
@@ -33,9 +35,10 @@ from .errors import (
     StabilityWarning,
     UnsupportedOptionError,
 )
-from .evaluation import kl_rate
-from .lattice import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
-from .output_feedback import (
+from .lattice.closed_loop import LatticeSimulation, simulate_lattice
+from .lattice.cml import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
+from .numerics.kl import kl_rate
+from .output.feedback import (
     OutputFeedbackEvaluation,
     OutputFPDDesign,
     create_fpd_output_iosystem,
@@ -46,9 +49,6 @@ from .output_feedback import (
     output_feedback_loop,
     simulate_output_feedback,
 )
-from .partition import partition
-from .simulation import SimulationResult, simulate
-from .subsystem import Subsystem
 
 __version__ = "0.1.0"
 

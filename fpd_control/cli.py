@@ -263,10 +263,10 @@ class _PaperDesign:
 def _paper_designs(seed_init):
     """The global pinning design (pins 1, 5), the distributed design (broadcast [1,1,1]' on
     nodes 1-3 and 3-5) and the global design with the distributed design's actuators."""
-    from .design import fpd_design
-    from .distributed import DistributedFPD
-    from .lattice import cml_jacobian, pinning_matrix
-    from .subsystem import Subsystem
+    from .design.fpd import fpd_design
+    from .distributed.estimator import DistributedFPD
+    from .distributed.subsystem import Subsystem
+    from .lattice.cml import cml_jacobian, pinning_matrix
 
     L = PAPER_L
     A = cml_jacobian(L, PAPER_A, PAPER_EPS)              # eq (39); its values print after eq (42)
@@ -373,9 +373,9 @@ def run_paper(out="figures", seed=0, steps=40, model="linear", runs=500,
     R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
     Systems", §IV-B, §IV-C and Fig. 1.
     """
-    from . import closed_loop
-    from .evaluation import kl_rate
-    from .lattice import coupled_map_lattice
+    from .lattice import closed_loop
+    from .lattice.cml import coupled_map_lattice
+    from .numerics.kl import kl_rate
 
     for value, name, choices in ((model, "model", MODELS), (controller_noise,
                                  "controller_noise", CONTROLLER_NOISE), (fmt, "fmt", FORMATS)):
@@ -581,7 +581,7 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
     saturation : float
         Actuator limit (0: none).
     capture_radius : float, optional
-        Local OGY-style switching radius (see :func:`fpd_control.closed_loop.simulate_lattice`).
+        Local OGY-style switching radius (see :func:`fpd_control.lattice.closed_loop.simulate_lattice`).
     progress : bool
         Progress bar of the message passing.
     stream : file, optional
@@ -610,9 +610,9 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
     near ``z*`` at once, which practically never happens for many sites; the local one of
     ``capture_radius`` works per subsystem window.
     """
-    from . import closed_loop
-    from .distributed import DistributedFPD
-    from .lattice import cml_jacobian, coupled_map_lattice
+    from .distributed.estimator import DistributedFPD
+    from .lattice import closed_loop
+    from .lattice.cml import cml_jacobian, coupled_map_lattice
 
     stream = sys.stdout if stream is None else stream
     N = nodes

@@ -13,8 +13,8 @@ import numbers
 
 import numpy as np
 
-from ._validation import as_real_array, check_real
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
+from .numerics.validation import as_real_array, check_real
 
 __all__ = ["plot_trajectories", "plot_spacetime", "plot_convergence"]
 

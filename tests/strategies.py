@@ -170,7 +170,7 @@ def bad_matrices(draw, n=2, m=2, square_spd=False):
 
 
 # ---------------------------------------------------------------------------
-# Network strategies (distributed design, tests/test_distributed.py)
+# Network strategies (distributed design, tests/distributed/test_distributed.py)
 # ---------------------------------------------------------------------------
 
 __all__ += ["random_sparse_network", "random_partition", "network_problems"]

@@ -35,7 +35,6 @@ def test_readme_sample_of_the_paper_table_is_current(tmp_path):
     import re as re_
 
     from fpd_control import cli
-
     (sample,) = [b for b in re.findall(r"```text\n(.*?)```", README, flags=re.S)
                  if "settling [steps]" in b]
     out = io.StringIO()

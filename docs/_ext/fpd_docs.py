@@ -19,8 +19,8 @@ import inspect
 import os
 
 #: Modules whose public names are used as ``fpd_control.<module>.<name>``.
-EXTRA_MODULES = ("fpd_control.plotting", "fpd_control.cli", "fpd_control.riccati",
-                 "fpd_control.stability", "fpd_control.networks")
+EXTRA_MODULES = ("fpd_control.plotting", "fpd_control.cli", "fpd_control.numerics.riccati",
+                 "fpd_control.numerics.stability", "fpd_control.lattice.networks")
 
 
 def _summary(module):
@@ -70,7 +70,6 @@ def _command_figures(out):
     import io
 
     from fpd_control import cli
-
     os.makedirs(out, exist_ok=True)
     text = io.StringIO()
     cli.run_paper(out=out, dpi=110, stream=text)

@@ -1,0 +1,823 @@
+"""The optimal randomised FPD controller as a python-control system.
+
+The fully probabilistic design (:func:`~fpd_control.fpd_design`) of the plant
+``x' = A x + B u + w`` is the Gaussian randomised controller
+
+``c*(u | x) = N(-K x + k0, controller_cov)``.
+
+:class:`FPDController` writes it as a ``control.StateSpace`` whose inputs are the plant
+states followed by standard-normal noise inputs ``v``:
+
+``u = -K x + k0 + L v``,   ``v ~ N(0, I_m)``,   ``L L' = controller_cov``,
+
+so it can be connected, interconnected and simulated with python-control like any other
+system, and it also evaluates the controller pdf (:meth:`FPDController.mean`,
+:meth:`FPDController.draw`, :meth:`FPDController.logpdf`).
+:func:`create_fpd_iosystem` builds it with :func:`control.create_statefbk_iosystem`'s
+conventions (reference inputs ``xd``, ``ud``, signals named after the plant's, an
+estimator, integral action) together with the closed loop.
+"""
+
+import warnings
+
+import control
+import numpy as np
+import scipy.linalg
+
+from ..errors import (
+    FPDArgumentError,
+    FPDDimensionError,
+    FPDValueError,
+    GainShapeError,
+    UnsupportedOptionError,
+)
+from ..numerics.validation import (
+    as_dt,
+    as_integral_action,
+    as_labels,
+    as_matrix,
+    as_name,
+    as_rng,
+    as_signal_indices,
+    as_vector,
+    check_keywords,
+    check_option,
+    split_system,
+)
+from .fpd import FPDDesign, fpd_design
+
+__all__ = ["FPDController", "fpd_controller", "create_fpd_iosystem", "OFFSET_INPUT"]
+
+#: Label of the constant input (held at 1) that carries a non-zero offset ``k0``.
+OFFSET_INPUT = "one"
+
+
+def as_points(x, name, size):
+    """Return ``x`` as a float array of shape ``(size,)`` or ``(..., size)``.
+
+    A 0-d ``x`` is accepted when ``size == 1``. Raises :class:`FPDDimensionError` (naming
+    ``name``) for a wrong last dimension and :class:`FPDValueError` for NaN/Inf.
+    """
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise FPDArgumentError(
+            f"{name} must be an array of real numbers of shape ({size},) or (..., {size}), "
+            f"got {type(x).__name__}") from None
+    if arr.ndim == 0 and size == 1:
+        arr = arr.reshape(1)
+    if arr.ndim == 0 or arr.shape[-1] != size:
+        raise FPDDimensionError(
+            f"{name} must have shape ({size},) or (..., {size}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    return arr
+
+
+class FPDController(control.StateSpace):
+    """The optimal randomised FPD state feedback as a ``control.StateSpace``.
+
+    ``u = -K x + k0 + L v`` with ``v ~ N(0, I_m)`` and ``L L' = controller_cov``: a
+    sample of the optimal controller pdf ``c*(u | x) = N(-K x + k0, controller_cov)``.
+
+    Parameters
+    ----------
+    design : FPDDesign
+        A stationary design from :func:`~fpd_control.fpd_design` (``horizon=None``).
+    dt : float or True, optional
+        Sampling time; default ``design.dt`` (``True``, discrete with unspecified
+        sampling time, when the design was made from bare matrices).
+    name : str, optional
+        System name (python-control's default ``sys[k]`` when omitted).
+    offset_input : bool, optional
+        Whether to add a last input ``'one'``, to be held at 1, whose column of ``D`` is
+        ``k0``. Default: exactly when ``k0 != 0``. ``False`` with ``k0 != 0`` is an error,
+        because a linear system without it cannot represent the offset.
+    reference : bool, optional
+        Add python-control's trajectory-generation inputs: the controller becomes
+        ``u = ud - K (x - xd) + k0 + L v`` with inputs ``xd`` (desired state) and ``ud``
+        (desired input) in front, as :func:`control.create_statefbk_iosystem`'s.
+    inputs : list of str or str, optional
+        Labels of the python-control part of the inputs: ``[xd, ud]`` (with ``reference``)
+        then the measured state (default ``xd[i]``, ``ud[j]``, ``x[i]``; a format string uses
+        ``{i}``). The noise inputs are always ``v[j]`` and the offset input ``'one'``.
+    outputs : list of str or str, optional
+        Labels of the outputs (default ``u[j]``).
+    states : list of str or str, optional
+        Labels of the integrator states (default ``z[k]``; only with integral action).
+
+    Attributes
+    ----------
+    design : FPDDesign or None
+        The design the controller implements (``None`` when built by :meth:`from_gain`).
+    gain : (m, n) ndarray
+        Mean gain ``K`` (``E[u | x] = -K x + k0``; the paper's ``C = -K``); with integral
+        action its last ``k`` columns act on the integrator states.
+    offset : (m,) ndarray
+        Feedforward offset ``k0`` (zero for regulation).
+    cov : (m, m) ndarray
+        Controller covariance ``controller_cov = inv(inv(Gamma) + B' S B)``.
+    noise_gain : (m, m) ndarray
+        Lower Cholesky factor ``L`` of ``cov``.
+    integral_action : (k, n - k) ndarray
+        The integrated combinations of the measured state (``k = 0``: none).
+    offset_input : bool
+        True when the system has the constant input ``'one'``.
+    reference : bool
+        True when the system has the reference inputs ``xd``, ``ud``.
+    nstates_plant : int
+        Number of states ``n`` of the design (the measured plant states and the integrator
+        states); ``mean``, ``draw`` and ``logpdf`` take states of this size.
+
+    Without integral action the ``control.StateSpace`` part has no states, inputs
+    ``x[0..n-1]`` then ``v[0..m-1]`` (then ``'one'`` if ``offset_input``), outputs
+    ``u[0..m-1]`` and ``D = [-K, L]`` (``[-K, L, k0]`` with the offset input). With integral
+    action ``C`` (``k`` rows) it has the states ``z`` of the discrete integrators
+    ``z_{t+1} = z_t + C (x_t - xd_t)`` (python-control's) and ``u = ud - Kp (x - xd) -
+    Ki z + k0 + L v`` with ``K = [Kp, Ki]``.
+
+    Raises
+    ------
+    FPDArgumentError
+        ``design`` is not an :class:`FPDDesign` (for instance four matrices: use
+        :func:`fpd_controller` or ``control.ss``), is a finite-horizon design, ``dt`` is not
+        a positive sampling time or ``True``, ``name`` not a string, or
+        ``offset_input=False`` with ``k0 != 0``.
+
+    Notes
+    -----
+    Paper eq (21) writes the optimal controller as ``u = C x + eps`` with
+    ``eps ~ N(0, Gamma)``; the exact optimum has covariance ``controller_cov`` (strictly
+    smaller than ``Gamma``), which is what this class samples.
+
+    The offset is never dropped: with ``k0 != 0`` the system carries the constant input
+    ``'one'``, and ``control.forced_response`` needs that input row set to 1 (a row of
+    the wrong length is an error, not a silent omission). :func:`~fpd_control.simulate`
+    holds it at 1 itself.
+
+    The system composes with python-control: ``control.forced_response``,
+    ``control.interconnect`` (signals by name: ``x[i]``, ``v[j]``, ``u[j]``) and
+    ``control.feedback(ctrl, plant, sign=1)`` with ``plant = ss(A, B, [I; 0], 0)``, which
+    leaves ``v`` as the closed loop's external input and has dynamics ``A - B K``
+    (``sign=1`` because ``-K`` is already inside ``D``). Operations that build new systems
+    (``feedback``, ``series``, ``ctrl * sys``, indexing) return plain
+    ``control.StateSpace`` objects. ``sample`` is python-control's
+    ``StateSpace.sample`` (continuous-to-discrete conversion, which refuses a discrete
+    system); random controls are drawn with :meth:`draw`.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> import fpd_control as fpd
+    >>> sys = control.ss([[1.1, 0.2], [0.0, 0.9]], [[0.0], [1.0]], np.eye(2), 0, dt=1)
+    >>> ctrl = fpd.fpd_controller(sys, 0.1 * np.eye(2), [[0.5]])
+    >>> ctrl.input_labels
+    ['x[0]', 'x[1]', 'v[0]']
+    >>> x, v = np.array([1.0, -2.0]), np.array([0.3])
+    >>> u = ctrl.D @ np.concatenate([x, v])          # the system's output
+    >>> bool(np.allclose(u, ctrl.mean(x) + ctrl.noise_gain @ v))
+    True
+    """
+
+    def __init__(self, design, *args, dt=None, name=None, offset_input=None, reference=False,
+                 inputs=None, outputs=None, states=None):
+        if isinstance(design, FPDController):  # copy constructor
+            if offset_input is None:
+                offset_input = design.offset_input
+            dt = design.dt if dt is None and not args else dt
+            design = design.design
+        if not isinstance(design, FPDDesign):
+            hint = (" FPDController(A, B, C, D) is not a generic state-space constructor: "
+                    "build the controller with fpd.fpd_controller(sys, Sigma, Gamma) (or "
+                    "FPDController(fpd.fpd_design(...))), and a plain system with "
+                    "control.ss(A, B, C, D)") if args or isinstance(
+                        design, (np.ndarray, list, control.StateSpace)) else ""
+            raise FPDArgumentError(
+                f"design must be an FPDDesign (from fpd_design), got "
+                f"{type(design).__name__}.{hint}")
+        if len(args) > 2:
+            raise FPDArgumentError(
+                f"FPDController(design, dt=None, name=None) takes at most 3 positional "
+                f"arguments, got {1 + len(args)}; for a controller from matrices use "
+                f"fpd.fpd_controller(sys, Sigma, Gamma)")
+        if args:
+            dt = args[0] if dt is None else dt
+            name = args[1] if len(args) > 1 and name is None else name
+        if not design.stationary:
+            raise FPDArgumentError(
+                f"design must be a stationary design (horizon=None); got a finite-horizon "
+                f"design (horizon={design.horizon}) whose gains vary with time, which a "
+                f"time-invariant FPDController cannot represent")
+        self._build(design.K, design.k0, design.controller_cov, design.integral_action,
+                    as_dt(dt, default=design.dt), name, offset_input, reference, inputs,
+                    outputs, states)
+        self.design = design
+
+    @classmethod
+    def from_gain(cls, gain, controller_cov, *, offset=None, integral_action=None, dt=True,
+                  name=None, offset_input=None, reference=False, inputs=None, outputs=None,
+                  states=None):
+        """A randomised state feedback ``u = -K x + k0 + L v`` from its gain and covariance.
+
+        For gains that do not come from :func:`~fpd_control.fpd_design` (e.g. the message
+        passing of :class:`~fpd_control.DistributedFPD`, or a hand-tuned one); ``design`` is
+        then ``None``. Arguments as for the constructor.
+
+        Parameters
+        ----------
+        gain : (m, n) array_like
+            Mean gain ``K`` (with integral action, ``n`` counts the integrator states).
+        controller_cov : (m, m) array_like
+            Covariance of the controls given the state (SPD).
+        offset : (m,) array_like, optional
+            ``k0``; default 0.
+        integral_action : (k, n - k) array_like, optional
+            The integrated combinations of the measured state.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> c = fpd.FPDController.from_gain([[0.5, 0.1]], [[0.2]])
+        >>> c.design is None and c.input_labels == ['x[0]', 'x[1]', 'v[0]']
+        True
+        """
+        self = cls.__new__(cls)
+        K = as_matrix(gain, "gain")
+        m, n = K.shape
+        cov = as_matrix(controller_cov, "controller_cov", (m, m), spd=True)
+        k0 = as_vector(offset, "offset", m)
+        C_int = as_integral_action(integral_action, ntotal=n)
+        self._build(K, k0, cov, C_int, as_dt(dt), name, offset_input, reference, inputs,
+                    outputs, states)
+        self.design = None
+        return self
+
+    def _build(self, K, k0, cov, C_int, dt, name, offset_input, reference, inputs, outputs,
+               states):
+        """Assemble the state-space realisation (see the class docstring)."""
+        m, n = K.shape
+        ni = C_int.shape[0]
+        n0 = n - ni                                    # measured (plant) states
+        has_offset = bool(np.any(k0 != 0))
+        if offset_input is None:
+            offset_input = has_offset
+        elif not isinstance(offset_input, (bool, np.bool_)):
+            raise FPDArgumentError(f"offset_input must be None, True or False, got "
+                                   f"{offset_input!r}")
+        elif has_offset and not offset_input:
+            raise FPDArgumentError(
+                "offset_input=False is impossible with a non-zero offset k0 "
+                f"(max |k0| = {np.max(np.abs(k0)):.3g}): a linear system cannot represent it "
+                "without the constant input")
+        if not isinstance(reference, (bool, np.bool_)):
+            raise FPDArgumentError(f"reference must be True or False, got {reference!r}")
+        name = as_name(name)
+        # L L' = controller_cov (lower Cholesky; SPD by construction or validation)
+        L = np.linalg.cholesky(cov)
+        Kp, Ki = K[:, :n0], K[:, n0:]
+        # u = ud - Kp (x - xd) - Ki z + L v (+ k0 * 1); z' = z + C (x - xd)
+        ref_cols = [Kp, np.eye(m)] if reference else []
+        D = np.hstack(ref_cols + [-Kp, L] + ([k0.reshape(m, 1)] if offset_input else []))
+        nin = D.shape[1]
+        Bz = np.zeros((ni, nin))
+        off = n0 + m if reference else 0
+        if reference:
+            Bz[:, :n0] = -C_int
+        Bz[:, off:off + n0] = C_int
+        if inputs is None:
+            labels = ([f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)]
+                      if reference else []) + [f"x[{i}]" for i in range(n0)]
+        else:
+            labels = as_labels(inputs, "inputs", n0 + (n0 + m if reference else 0), None)
+        labels = labels + [f"v[{j}]" for j in range(m)] + (
+            [OFFSET_INPUT] if offset_input else [])
+        out_labels = as_labels(outputs, "outputs", m, "u[{i}]")
+        st_labels = as_labels(states, "states", ni, "z[{i}]") if ni else None
+        if len(set(labels)) != len(labels):
+            raise FPDValueError(f"the controller's input labels repeat: {labels}")
+        super().__init__(np.eye(ni), Bz, -Ki, D, dt, inputs=labels, outputs=out_labels,
+                         states=st_labels if ni else 0, name=name)
+        self.gain = _readonly(K)
+        self.offset = _readonly(k0)
+        self.cov = _readonly(cov)
+        self.noise_gain = _readonly(L)
+        self.integral_action = _readonly(C_int)
+        self.offset_input = bool(offset_input)
+        self.reference = bool(reference)
+        self.nstates_plant = n
+
+    # -- the controller pdf -----------------------------------------------------------------
+
+    def mean(self, x):
+        """Mean control ``E[u | x] = -K x + k0``.
+
+        Parameters
+        ----------
+        x : (n,) or (..., n) array_like
+            State(s) of the design (plant states, then integrator states if any); leading
+            axes are a batch.
+
+        Returns
+        -------
+        (m,) or (..., m) ndarray
+
+        Raises
+        ------
+        FPDDimensionError
+            ``x`` does not end in ``n``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
+        >>> ctrl.mean(np.ones((4, 1))).shape
+        (4, 1)
+        """
+        x = as_points(x, "x", self.nstates_plant)
+        return x @ (-self.gain.T) + self.offset
+
+    def draw(self, x, rng=None):
+        """Draw ``u ~ N(-K x + k0, cov)`` for each state in ``x``.
+
+        Parameters
+        ----------
+        x : (n,) or (..., n) array_like
+            State(s); one independent draw per state.
+        rng : None, int or numpy.random.Generator, optional
+            Random source (``numpy.random.default_rng(rng)``; never the global RNG).
+
+        Returns
+        -------
+        (m,) or (..., m) ndarray
+            ``mean(x) + z @ L.T`` with ``z`` standard normal of the same shape.
+
+        Raises
+        ------
+        FPDDimensionError
+            ``x`` does not end in ``n``.
+        FPDArgumentError
+            ``rng`` is not ``None``, an int or a Generator.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
+        >>> u = ctrl.draw(np.zeros((20000, 1)), rng=0)
+        >>> bool(abs(u.var() - ctrl.cov[0, 0]) < 0.05 * ctrl.cov[0, 0])
+        True
+        """
+        rng = as_rng(rng)
+        mu = self.mean(x)
+        z = rng.standard_normal(mu.shape)
+        return mu + z @ self.noise_gain.T
+
+    def sample(self, Ts, *args, **kwargs):
+        """python-control's :meth:`control.StateSpace.sample` (continuous to discrete).
+
+        Kept with its python-control meaning (the controller is discrete-time, so
+        python-control refuses it). Random controls are drawn with :meth:`draw`; a call in
+        the old form ``sample(x, rng=...)`` or with an array says so.
+        """
+        if "rng" in kwargs or np.ndim(Ts) > 0:
+            raise FPDArgumentError(
+                "FPDController.sample is python-control's StateSpace.sample (continuous-to-"
+                "discrete conversion); draw random controls with ctrl.draw(x, rng=None)")
+        return super().sample(Ts, *args, **kwargs)
+
+    def logpdf(self, u, x):
+        """Log density ``ln N(u; -K x + k0, cov)`` of the controller pdf.
+
+        Parameters
+        ----------
+        u : (m,) or (..., m) array_like
+            Control value(s).
+        x : (n,) or (..., n) array_like
+            State(s); the batch axes of ``u`` and ``x`` broadcast against each other.
+
+        Returns
+        -------
+        float or ndarray
+            A float for unbatched arguments, else an array of the broadcast batch shape.
+
+        Raises
+        ------
+        FPDDimensionError
+            ``u`` does not end in ``m``, ``x`` does not end in ``n``, or their batch
+            shapes do not broadcast.
+
+        Notes
+        -----
+        ``ln c(u|x) = -½[m ln 2π + ln|G| + |L⁻¹(u - μ(x))|²]``, ``G = L L'``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
+        >>> x = np.array([0.5]); mu = ctrl.mean(x)
+        >>> bool(ctrl.logpdf(mu, x) > ctrl.logpdf(mu + 0.1, x))
+        True
+        """
+        m = self.ninputs_plant
+        u = as_points(u, "u", m)
+        mu = self.mean(x)
+        try:
+            r = np.broadcast_arrays(u, mu)
+        except ValueError:
+            raise FPDDimensionError(
+                f"the batch shapes of u {u.shape[:-1]} and x {mu.shape[:-1]} do not "
+                f"broadcast") from None
+        resid = r[0] - r[1]
+        batch = resid.shape[:-1]
+        # z = L⁻¹ (u - μ), one triangular solve for the whole batch
+        z = scipy.linalg.solve_triangular(self.noise_gain, resid.reshape(-1, m).T,
+                                          lower=True, check_finite=False)
+        logdet = 2.0 * np.sum(np.log(np.diag(self.noise_gain)))
+        out = -0.5 * (m * np.log(2 * np.pi) + logdet + np.sum(z * z, axis=0))
+        out = out.reshape(batch)
+        return float(out) if out.ndim == 0 else out
+
+    @property
+    def ninputs_plant(self):
+        """Number of plant inputs ``m`` (the controller's outputs)."""
+        return self.gain.shape[0]
+
+    def __repr__(self):
+        return (f"FPDController(n={self.nstates_plant}, m={self.ninputs_plant}, "
+                f"dt={self.dt!r}, offset_input={self.offset_input}, name={self.name!r})")
+
+
+def _readonly(x):
+    x = np.array(x, dtype=float)
+    x.flags.writeable = False
+    return x
+
+
+def fpd_controller(*args, name=None, dt=None, **design_options):
+    """Design the optimal randomised controller and return it as an :class:`FPDController`.
+
+    ``fpd_controller(sys, Sigma, Gamma, **design_options)`` or
+    ``fpd_controller(A, B, Sigma, Gamma, **design_options)``.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Discrete-time plant (only ``A`` and ``B`` are used). Alternatively ``A, B``.
+    Sigma : (n, n) array_like
+        Covariance of the ideal state pdf (SPD).
+    Gamma : (m, m) array_like
+        Covariance of the ideal controller pdf (SPD).
+    name : str, optional
+        Name of the controller system.
+    dt : float or True, optional
+        Sampling time; default the plant's.
+    **design_options
+        ``Sigma``, ``Gamma``, ``noise_cov``, ``ideal_state``, ``ideal_input``,
+        ``ideal_gain``, ``integral_action``, ``method``: passed to
+        :func:`~fpd_control.fpd_design` (``horizon`` is rejected: the controller is
+        time-invariant).
+
+    Returns
+    -------
+    FPDController
+
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError, NotStabilizableError
+        As :func:`~fpd_control.fpd_design`; ``FPDArgumentError`` for a finite horizon, an
+        unknown keyword or a non-string ``name``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> A = np.array([[1.1, 0.2], [0.0, 0.9]]); B = np.array([[0.0], [1.0]])
+    >>> ctrl = fpd.fpd_controller(A, B, 0.1 * np.eye(2), [[0.5]])
+    >>> K, S, E = fpd.dfpd(A, B, 0.1 * np.eye(2), [[0.5]])
+    >>> bool(np.allclose(ctrl.gain, K) and ctrl.isdtime())
+    True
+    """
+    name = as_name(name)
+    return FPDController(fpd_design(*args, **design_options), dt=dt, name=name)
+
+
+_UNSUPPORTED = {  # create_statefbk_iosystem options with no FPD meaning here, and why
+    "feedfwd_gain": "the reference-gain pattern is not implemented; use xd/ud inputs",
+    "gainsched_indices": "gain scheduling is not implemented (one linear FPD design)",
+    "gainsched_method": "gain scheduling is not implemented (one linear FPD design)",
+    "ref_labels": "the reference-gain pattern is not implemented; use xd_labels/ud_labels",
+    "params": "the FPD controller is linear and has no parameters",
+}
+
+
+def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=None,
+                        integral_action=None, xd_labels=None, ud_labels=None,
+                        control_indices=None, state_indices=None, name=None, inputs=None,
+                        outputs=None, states=None, controller_type=None,
+                        feedfwd_pattern="trajgen", ctrl_name=None, **options):
+    """Create the randomised FPD controller and its closed loop with the plant.
+
+    Mirrors :func:`control.create_statefbk_iosystem` (trajectory-generation pattern)::
+
+        ctrl, clsys = create_fpd_iosystem(sys, Sigma, Gamma, **design_options)
+        ctrl, clsys = create_fpd_iosystem(sys, design)                # an FPDDesign
+        ctrl, clsys = create_fpd_iosystem(sys, gain=K, controller_cov=G)
+        ctrl, clsys = create_fpd_iosystem(A, B, Sigma, Gamma, **design_options)
+
+    The controller is ``u = ud - K (x - xd) + k0 + L v`` with ``L L' = controller_cov``
+    and ``v ~ N(0, I)``.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Discrete-time plant ``x' = A x + B u + w``. Without an ``estimator`` its outputs at
+        ``state_indices`` must be its states (``C = I``, ``D = 0`` there). Alternatively the
+        matrices ``A, B`` (then the plant has outputs ``x[i]`` and inputs ``u[j]``).
+    Sigma, Gamma : array_like
+        The ideal covariances, designed with :func:`~fpd_control.fpd_design`.
+    design : FPDDesign
+        A stationary design of ``sys`` instead.
+    gain : (m, n) array_like, optional
+        A gain instead of a design (with ``controller_cov``): any randomised linear state
+        feedback ``N(-K x, controller_cov)``.
+    controller_cov : (m, m) array_like, optional
+        Its covariance (required with ``gain``).
+    estimator : control.InputOutputSystem, optional
+        A system whose outputs (at ``state_indices``) are the state estimate the controller
+        uses, e.g. :func:`control.create_estimator_iosystem`'s; its inputs connect by name to
+        the plant's outputs and inputs. The closed loop then contains it. Needed when the
+        plant's outputs are not its states.
+    integral_action : (k, n) array_like, optional
+        Integrators ``z_{t+1} = z_t + C (x_t - xd_t)``, as in
+        :func:`control.create_statefbk_iosystem`; the design must have been made with the
+        same ``integral_action`` (``fpd_design(..., integral_action=C)``), or a ``gain``
+        must have ``n + k`` columns.
+    xd_labels, ud_labels : str or list of str, optional
+        Labels of the desired state and input (default ``'xd[{i}]'``, ``'ud[{i}]'``).
+    control_indices : int, slice or list of int or str, optional
+        The plant inputs the controller drives (default all); the others stay inputs of
+        the closed loop.
+    state_indices : int, slice or list of int or str, optional
+        The plant (or estimator) outputs that carry the state, in order (default the first
+        ``n``).
+    name : str, optional
+        Name of the controller (python-control's meaning); the closed loop is named
+        ``sys.name + '_' + name``.
+    inputs, outputs, states : list of str or str, optional
+        Labels of the controller's ``[xd, ud, measured state]`` inputs (default: ``xd``,
+        ``ud``, then the plant's or estimator's output labels, so ``control.interconnect``
+        connects by name), outputs (default: the plant's input labels) and integrator states.
+    controller_type : {None, 'linear'}, optional
+        Only the linear controller exists.
+    feedfwd_pattern : {'trajgen'}, optional
+        Only python-control's trajectory-generation pattern.
+    ctrl_name : str, optional
+        Deprecated alias of ``name``.
+    **options
+        ``noise_cov`` (the process-noise covariance carried by ``clsys``; default the
+        design's) and, with ``(Sigma, Gamma)``, the options of
+        :func:`~fpd_control.fpd_design`.
+
+    Returns
+    -------
+    ctrl : FPDController
+        The controller, inputs ``[xd, ud, measured state, v, ('one')]``, outputs the plant's
+        control inputs.
+    clsys : control.StateSpace (or control.InterconnectedSystem with a nonlinear estimator)
+        The closed loop, discrete with the plant's ``dt``: inputs ``xd``, ``ud``,
+        ``w[0..n-1]`` (process noise, added to the plant state), ``v[0..m-1]``
+        (standard-normal controller noise), ``'one'`` when ``k0 != 0`` (hold at 1), then
+        the plant inputs the controller does not drive; outputs the plant's outputs then the
+        controls. Its attribute ``noise_cov`` (the design's, over the plant states) is the
+        covariance ``w`` should have; :func:`~fpd_control.simulate` uses it.
+
+    Raises
+    ------
+    FPDArgumentError
+        ``sys`` not a discrete ``control.StateSpace``; outputs not the full state without
+        an estimator; an estimator with too few outputs; a finite-horizon design; unknown
+        keywords; a non-string ``name`` (all ``control.ControlArgument`` s, as in
+        python-control).
+    UnsupportedOptionError
+        A python-control option with no FPD implementation (the message says which and
+        why); also a ``NotImplementedError``, as python-control raises for an unknown
+        pattern.
+    GainShapeError
+        ``gain`` of the wrong size (a ``control.ControlArgument`` too).
+    FPDDimensionError, FPDValueError, NotStabilizableError
+        As :func:`~fpd_control.fpd_design`; bad labels or indices.
+
+    Notes
+    -----
+    With ``u = ud - K (x - xd) + k0 + L v`` the closed loop without an estimator is
+
+    ``x' = (A - B K) x + B K xd + B ud + w + B L v + B k0``,  ``[y; u] = [C x; u]``,
+
+    so ``control.forced_response(clsys, T, U)`` with ``U`` holding ``xd``, ``ud``, sampled
+    ``w ~ N(0, noise_cov)``, ``v ~ N(0, I)`` (and 1 for ``'one'``) is one run of the
+    randomised loop. ``xd``, ``ud`` = 0 give the FPD regulator.
+
+    Supported python-control options: ``xd_labels``, ``ud_labels``, ``control_indices``,
+    ``state_indices``, ``estimator``, ``integral_action``, ``name``, ``inputs``,
+    ``outputs``, ``states``, ``controller_type='linear'``, ``feedfwd_pattern='trajgen'``.
+    Not supported (an error says so): ``feedfwd_gain``/``'refgain'``, gain scheduling
+    (a tuple gain, ``gainsched_indices``, ``gainsched_method``), ``ref_labels``,
+    ``controller_type='nonlinear'``/``'iosystem'``, ``params``.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> import fpd_control as fpd
+    >>> A = np.array([[1.1, 0.2], [0.0, 0.9]]); B = np.array([[0.0], [1.0]])
+    >>> ctrl, clsys = fpd.create_fpd_iosystem(A, B, 0.1 * np.eye(2), [[0.5]])
+    >>> clsys.input_labels
+    ['xd[0]', 'xd[1]', 'ud[0]', 'w[0]', 'w[1]', 'v[0]']
+    >>> bool(np.allclose(clsys.A, A - B @ ctrl.gain) and clsys.noise_cov.shape == (2, 2))
+    True
+    >>> plant = control.ss(A, B, np.eye(2), 0, dt=1)         # outputs y[0], y[1]
+    >>> ctrl, _ = fpd.create_fpd_iosystem(plant, 0.1, 0.5)
+    >>> loop = control.interconnect([plant, ctrl], inplist=ctrl.input_labels[:3] + ["v[0]"],
+    ...                             outlist=plant.output_labels)
+    >>> bool(np.allclose(np.sort(loop.poles()), np.sort(np.linalg.eigvals(A - B @ ctrl.gain))))
+    True
+    """
+    noise_cov = options.pop("noise_cov", None)
+    for key in _UNSUPPORTED:
+        if key in options and options[key] is not None:
+            raise UnsupportedOptionError(f"create_fpd_iosystem does not support {key}: "
+                                         f"{_UNSUPPORTED[key]}")
+        options.pop(key, None)
+    if ctrl_name is not None:
+        warnings.warn("create_fpd_iosystem(ctrl_name=...) is deprecated: name names the "
+                      "controller, as in control.create_statefbk_iosystem", FutureWarning,
+                      stacklevel=2)
+        if name is None:
+            name = ctrl_name
+    name = as_name(name)
+    if controller_type in ("nonlinear", "iosystem"):
+        raise UnsupportedOptionError(f"create_fpd_iosystem does not support controller_type="
+                                     f"{controller_type!r}: the FPD controller is linear")
+    check_option(controller_type, "controller_type", (None, "linear"))
+    if feedfwd_pattern == "refgain":
+        raise UnsupportedOptionError("create_fpd_iosystem does not support feedfwd_pattern="
+                                     "'refgain'; use the xd/ud inputs of 'trajgen'")
+    if feedfwd_pattern != "trajgen":
+        raise UnsupportedOptionError(f"unknown pattern {feedfwd_pattern!r}: feedfwd_pattern "
+                                     f"must be 'trajgen'")
+
+    plant, args = _plant(sys, args)
+    n0, m_all = plant.nstates, plant.ninputs
+    ctrl_idx = as_signal_indices(control_indices, "control_indices", plant.input_labels, m_all)
+    Bu = np.asarray(plant.B)[:, ctrl_idx]
+
+    # -- the controller: a design, a gain, or (Sigma, Gamma) to design ------------------
+    if gain is not None or controller_cov is not None:
+        check_keywords(options, "create_fpd_iosystem(sys, gain=K, controller_cov=G)")
+        if args:
+            raise FPDArgumentError("create_fpd_iosystem(sys, gain=K, controller_cov=G) takes "
+                                   f"no design arguments; got {len(args)} positional")
+        if gain is None or controller_cov is None:
+            raise FPDArgumentError("gain and controller_cov go together (the controller is "
+                                   "N(-K x, controller_cov))")
+        if isinstance(gain, tuple):
+            raise UnsupportedOptionError("create_fpd_iosystem does not support gain "
+                                         "scheduling (a tuple gain)")
+        C_int = as_integral_action(integral_action, nmeasured=n0)
+        K = as_matrix(gain, "gain")
+        if K.shape != (len(ctrl_idx), n0 + C_int.shape[0]):
+            raise GainShapeError(f"gain must be ({len(ctrl_idx)}, {n0 + C_int.shape[0]}) "
+                                 f"(controlled inputs, states + integrators), got {K.shape}")
+        spec = dict(K=K, k0=np.zeros(K.shape[0]),
+                    cov=as_matrix(controller_cov, "controller_cov", (K.shape[0],) * 2,
+                                  spd=True), C_int=C_int, design=None)
+        if noise_cov is not None:
+            noise_cov = as_matrix(noise_cov, "noise_cov", (n0, n0), spd=True)
+    else:
+        if len(args) == 1 and isinstance(args[0], FPDDesign):
+            design = args[0]
+            if options:
+                check_keywords(options, "create_fpd_iosystem(sys, design)")
+            if integral_action is not None and not np.array_equal(
+                    as_integral_action(integral_action, nmeasured=n0), design.integral_action):
+                raise FPDArgumentError("integral_action differs from the design's; design with "
+                                       "fpd_design(..., integral_action=...) instead")
+        else:
+            if len(args) == 1 and isinstance(args[0], tuple):
+                raise UnsupportedOptionError("create_fpd_iosystem does not support gain "
+                                             "scheduling (a tuple gain)")
+            design = fpd_design(control.ss(plant.A, Bu, np.eye(n0), 0, plant.dt), *args,
+                                integral_action=integral_action, noise_cov=noise_cov,
+                                **options)
+            noise_cov = None
+        if not isinstance(design, FPDDesign) or not design.stationary:
+            raise FPDArgumentError("create_fpd_iosystem needs a stationary FPDDesign "
+                                   "(horizon=None)")
+        ni = design.nintegrators
+        if design.B.shape != (n0 + ni, len(ctrl_idx)) or not np.allclose(
+                design.A[:n0, :n0], plant.A, rtol=1e-12, atol=1e-12 * max(
+                    1.0, np.abs(plant.A).max())) or not np.allclose(
+                design.B[:n0], Bu, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Bu).max())):
+            raise FPDDimensionError(
+                f"design (A {design.A.shape}, B {design.B.shape}) is not a design of sys's "
+                f"A ({n0}, {n0}) and controlled inputs B {Bu.shape}")
+        spec = dict(K=design.K, k0=design.k0, cov=design.controller_cov,
+                    C_int=design.integral_action, design=design)
+        if noise_cov is None:
+            noise_cov = design.noise_cov[:n0, :n0]
+        else:
+            noise_cov = as_matrix(noise_cov, "noise_cov", (n0, n0), spd=True)
+
+    # -- which signals carry the state ----------------------------------------------------
+    source = plant if estimator is None else _estimator(estimator, plant)
+    if source.noutputs < n0:
+        raise FPDArgumentError(
+            f"system output must include the full state: sys has {plant.noutputs} outputs for "
+            f"{n0} states; give an estimator= whose outputs are the state estimate, e.g. "
+            f"control.create_estimator_iosystem(sys, QN, RN)")
+    st_idx = as_signal_indices(state_indices, "state_indices", source.output_labels, n0)
+    if len(st_idx) != n0:
+        raise FPDArgumentError(
+            f"{'system' if estimator is None else 'estimator'} output must include the full "
+            f"state: state_indices selects {len(st_idx)} of {n0} states")
+    if estimator is None:
+        C, D = np.asarray(plant.C), np.asarray(plant.D)
+        if not (np.array_equal(C[st_idx], np.eye(n0)) and not np.any(D[st_idx])):
+            raise FPDArgumentError(
+                "system output must include the full state: the outputs "
+                f"{[plant.output_labels[i] for i in st_idx]} are not the states (C = I, D = 0 "
+                "there); give an estimator= whose outputs are the state estimate, e.g. "
+                "control.create_estimator_iosystem(sys, QN, RN)")
+    measured = [source.output_labels[i] for i in st_idx]
+    m = len(ctrl_idx)
+    xd = as_labels(xd_labels, "xd_labels", n0, "xd[{i}]")
+    ud = as_labels(ud_labels, "ud_labels", m, "ud[{i}]")
+    ctrl_inputs = xd + ud + measured if inputs is None else as_labels(
+        inputs, "inputs", 2 * n0 + m, None)
+    ctrl_outputs = [plant.input_labels[i] for i in ctrl_idx] if outputs is None else outputs
+    kw = dict(dt=plant.dt, name=name, reference=True, inputs=ctrl_inputs,
+              outputs=ctrl_outputs, states=states)
+    if spec["design"] is not None:
+        ctrl = FPDController(spec["design"], **kw)
+    else:
+        ctrl = FPDController.from_gain(spec["K"], spec["cov"], offset=spec["k0"],
+                                       integral_action=spec["C_int"], **kw)
+
+    # -- the closed loop --------------------------------------------------------------------
+    w = [f"w[{i}]" for i in range(n0)]
+    clash = set(w) & (set(plant.input_labels) | set(ctrl.input_labels))
+    if clash:
+        raise FPDValueError(f"the plant or controller already has inputs named {sorted(clash)},"
+                            f" the closed loop's process-noise labels")
+    plant_w = control.ss(plant.A, np.hstack([plant.B, np.eye(n0)]), plant.C,
+                         np.hstack([plant.D, np.zeros((plant.noutputs, n0))]), plant.dt,
+                         inputs=list(plant.input_labels) + w, outputs=plant.output_labels,
+                         states=plant.state_labels, name=plant.name)
+    others = [plant.input_labels[i] for i in range(m_all) if i not in ctrl_idx]
+    cl_inputs = ctrl.input_labels[:n0 + m] + w + ctrl.input_labels[2 * n0 + m:] + others
+    cl_outputs = list(plant.output_labels) + list(ctrl.output_labels)
+    syslist = [plant_w, ctrl] + ([source] if estimator is not None else [])
+    state_labels = [s for sysk in syslist for s in sysk.state_labels]
+    clsys = control.interconnect(
+        syslist, inplist=cl_inputs, inputs=cl_inputs, outlist=cl_outputs,
+        outputs=cl_outputs, add_unused=True, name=f"{plant.name}_{ctrl.name}",
+        states=state_labels if len(set(state_labels)) == len(state_labels) else None)
+    clsys.noise_cov = noise_cov
+    return ctrl, clsys
+
+
+def _plant(sys, args):
+    """The plant as a discrete ``control.StateSpace`` and the remaining arguments."""
+    if isinstance(sys, control.StateSpace):
+        if control.isctime(sys, strict=True):
+            raise FPDArgumentError("sys must be a discrete-time system (dt != 0), got a "
+                                   "continuous-time one; discretise it first, e.g. "
+                                   "control.c2d(sys, Ts)")
+        return sys, args
+    if isinstance(sys, control.InputOutputSystem) or isinstance(sys, control.LTI):
+        raise FPDArgumentError(f"sys must be a control.StateSpace, got {type(sys).__name__}; "
+                               f"convert it with control.ss(sys)")
+    if not args:
+        raise FPDArgumentError("create_fpd_iosystem() needs a system sys or the matrices A, B")
+    A, B, dt, _ = split_system((sys, args[0]), "create_fpd_iosystem")
+    n, m = B.shape
+    plant = control.ss(A, B, np.eye(n), np.zeros((n, m)), dt,
+                       inputs=[f"u[{j}]" for j in range(m)],
+                       outputs=[f"x[{i}]" for i in range(n)],
+                       states=[f"x[{i}]" for i in range(n)], name="plant")
+    return plant, args[1:]
+
+
+def _estimator(estimator, plant):
+    """Check that ``estimator`` is a discrete I/O system compatible with ``plant``."""
+    if not isinstance(estimator, control.InputOutputSystem):
+        raise FPDArgumentError(f"estimator must be a control.StateSpace or NonlinearIOSystem, "
+                               f"got {type(estimator).__name__}")
+    if control.isctime(estimator, strict=True):
+        raise FPDArgumentError("estimator must be discrete-time, like the plant")
+    if estimator.noutputs < plant.nstates:
+        raise FPDArgumentError(f"estimator output must include the full state: it has "
+                               f"{estimator.noutputs} outputs for {plant.nstates} states")
+    return estimator

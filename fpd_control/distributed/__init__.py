@@ -1,0 +1,12 @@
+"""Distributed fully probabilistic design by message passing (paper §III-B).
+
+Subsystems and their vectorised table (:mod:`~fpd_control.distributed.subsystem`), windows
+and the message operator of eq (35) (:mod:`~fpd_control.distributed.layout`), partitions of a
+network into blocks (:mod:`~fpd_control.distributed.partition`), the estimator
+``DistributedFPD`` (:mod:`~fpd_control.distributed.estimator`), the exact design of spatially
+invariant networks (:mod:`~fpd_control.distributed.circulant`) and local Kalman filters on top
+of a fit (:mod:`~fpd_control.distributed.output`).
+
+Layer: may import :mod:`fpd_control.output`, :mod:`fpd_control.design`,
+:mod:`fpd_control.numerics` and :mod:`fpd_control.errors`.
+"""

@@ -1,0 +1,267 @@
+"""The exact centralised FPD design of a spatially invariant network, at any size.
+
+A network of ``N`` identical blocks of ``b`` nodes on a ring (the homogeneous coupled map
+lattice in blocks, for one) has a block-circulant ``A``: the coupling of block ``i`` to block
+``j`` depends only on ``(j - i) mod N``. With identical actuators ``B`` (b, m) and ideals per
+block, the discrete Fourier transform over the blocks decouples the centralised design into
+``N`` independent ``b``-state DAREs, one per spatial frequency (Bamieh, Paganini and Dahleh
+2002), solved here in one complex stack: O(N b^3) work instead of O((N b)^3).
+"""
+
+import dataclasses
+
+import numpy as np
+import scipy.sparse
+
+from ..errors import FPDDimensionError, FPDValueError
+from ..numerics.riccati import solve_riccati_batched
+from ..numerics.validation import as_int, as_matrix, as_node_covariance, check_option, spd_inverse
+
+__all__ = ["circulant_design", "CirculantDesign", "circulant_structure"]
+
+
+def _circulant_kernel(A, b):
+    """``a (N, b, b)`` with ``A[i b + p, j b + q] = a[(j - i) mod N, p, q]``, or ``None`` if
+    ``A`` is not block circulant with blocks of ``b``."""
+    n = A.shape[0]
+    if n % b:
+        return None
+    N = n // b
+    coo = scipy.sparse.coo_matrix(A)
+    keep = coo.data != 0
+    r, c, v = coo.row[keep], coo.col[keep], coo.data[keep]
+    d = (c // b - r // b) % N
+    key = (d * b + r % b) * b + c % b
+    order = np.argsort(key, kind="stable")
+    key, v = key[order], v[order]
+    uniq, start, count = np.unique(key, return_index=True, return_counts=True)
+    if np.any(count != N):
+        return None
+    first = v[start]
+    if np.any(v != np.repeat(first, count)):
+        return None
+    kernel = np.zeros(N * b * b)
+    kernel[uniq] = first
+    return kernel.reshape(N, b, b)
+
+
+def circulant_structure(dist):
+    """``(block size, kernel, B, Gamma, Sigma variances per block position)`` of a
+    :class:`~fpd_control.DistributedFPD` whose centralised design is spatially invariant,
+    else ``None``: every node is owned once, by blocks ``[i b, ..., i b + b - 1]`` in order,
+    with identical ``B_i`` and ``Gamma_i``, per-node ideal variances periodic in the block
+    and a block-circulant ``A``."""
+    t = dist._table
+    n_own = t.n_own
+    b = int(n_own[0])
+    if np.any(n_own != b) or t.own_nodes.size != dist.n or np.any(
+            t.own_nodes != np.arange(dist.n)) or dist._Sigma.kind != "diag":
+        return None
+    m = int(t.inputs[0])
+    if np.any(t.inputs != m):
+        return None
+    Bb = t.B_flat.reshape(-1, b * m)
+    Gb = t.Gamma_flat.reshape(-1, m * m)
+    var = dist._Sigma.diagonal.reshape(-1, b)
+    if np.any(Bb != Bb[0]) or np.any(Gb != Gb[0]) or np.any(var != var[0]):
+        return None
+    kernel = _circulant_kernel(dist.A, b)
+    if kernel is None:
+        return None
+    return b, kernel, Bb[0].reshape(b, m), Gb[0].reshape(m, m), var[0]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CirculantDesign:
+    """The centralised FPD design of a spatially invariant network (:func:`circulant_design`).
+
+    Attributes
+    ----------
+    block : int
+        Nodes per block ``b``; the network has ``N`` blocks, ``n = N b`` nodes.
+    kernel : (N, m, b) ndarray
+        The block-circulant mean gain: ``K[i, block j] = kernel[(j - i) mod N]``, with
+        ``u_i = -sum_j K[i, block j] x_j`` the input of block ``i``.
+    riccati : (N, b, b) complex ndarray
+        The Riccati solutions per spatial frequency ``P_k`` (Hermitian).
+    E : (N b,) complex ndarray
+        Closed-loop eigenvalues (those of every frequency's ``A_k - B K_k``).
+    controller_cov : (m, m) ndarray
+        Covariance of each block's optimal controller (block-diagonal part of
+        ``inv(inv(Gamma) + B' S B)`` is not what is returned: see Notes).
+    kl_rate : float
+        Stationary KL rate of the centralised optimum (the D_central of the distributed
+        design's ratio).
+
+    Notes
+    -----
+    The optimal controller covariance of the centralised design is
+    ``inv(I ⊗ inv(Gamma) + B_g' S B_g)``, block circulant; ``controller_cov`` is its
+    diagonal block (the covariance of one block's input), for reference.
+    """
+
+    block: int
+    kernel: np.ndarray
+    riccati: np.ndarray
+    E: np.ndarray
+    controller_cov: np.ndarray
+    kl_rate: float
+
+    @property
+    def nstates(self):
+        """Number of nodes ``n = N b``."""
+        return self.kernel.shape[0] * self.block
+
+    @property
+    def spectral_radius(self):
+        """``max |E|``."""
+        return float(np.max(np.abs(self.E)))
+
+    def global_gain(self):
+        """The dense (N m, N b) global gain (for small networks: O(n^2) memory)."""
+        N, m, b = self.kernel.shape
+        idx = (np.arange(N)[None, :] - np.arange(N)[:, None]) % N
+        return self.kernel[idx].transpose(0, 2, 1, 3).reshape(N * m, N * b)
+
+    @classmethod
+    def from_distributed(cls, dist, structure, *, noise_cov=None, method=None):
+        """The centralised design of a :class:`~fpd_control.DistributedFPD` with
+        :func:`circulant_structure` ``structure``."""
+        b, kernel, B, Gamma, var = structure
+        noise = None
+        if noise_cov is not None:
+            kind, vals = as_node_covariance(noise_cov, "noise_cov", dist.n, spd=True,
+                                            keep_sparse=False)
+            if kind != "diag" or np.any(vals.reshape(-1, b) != vals[:b]):
+                raise FPDValueError("noise_cov must be per-node variances periodic in the "
+                                    "block for the spatially invariant design")
+            noise = vals[:b]
+        return _design(kernel, B, var, Gamma, noise, method)
+
+
+def _design(kernel, B, var, Gamma, noise_var, method):
+    N, b, _ = kernel.shape
+    m = B.shape[1]
+    # Fourier transform over the blocks: A_k = sum_d a_d exp(2 pi i d k / N)
+    Ahat = np.fft.ifft(kernel, axis=0) * N             # A_k = sum_d a_d exp(+2 pi i d k / N)
+    Bst = np.broadcast_to(B.astype(complex), (N, b, m))
+    Sigma_inv = np.diag(1.0 / var)
+    Gamma_inv = spd_inverse(Gamma, "Gamma", m)[1]
+    Q = np.broadcast_to(Sigma_inv.astype(complex), (N, b, b))
+    R = np.broadcast_to(Gamma_inv.astype(complex), (N, m, m))
+    Khat, P, E = solve_riccati_batched(Ahat, Bst, Q, R, method=method,
+                                       names=[f"spatial frequency {k}" for k in range(N)])
+    # kernel of the gain: K[i, block j] = k[(j - i) mod N], k_d = (1/N) sum_k Khat_k w^{-dk}
+    gain_kernel = np.fft.fft(Khat, axis=0).real / N
+    # KL rate (math of fpd_design, frequency by frequency): the constant part, tr(M Sn), and
+    # ln|I + Gamma B'P B| summed over the frequencies
+    noise = var if noise_var is None else noise_var
+    n_total = N * b
+    const = 0.5 * (N * np.sum(noise / var) - n_total + N * np.sum(np.log(var))
+                   - N * np.sum(np.log(noise)))
+    M = P - Sigma_inv                                   # M_k = P_k - Sigma^-1
+    trace = float(np.real(np.einsum("kpp,p->", M, noise)))
+    H = np.eye(m) + Gamma @ (np.conj(np.swapaxes(Bst, 1, 2)) @ P @ Bst)
+    logdet = float(np.sum(np.log(np.abs(np.linalg.det(H)))))
+    kl = const + 0.5 * trace + 0.5 * logdet
+    # one block's controller covariance: the diagonal block of the inverse of the
+    # block-circulant precision, (1/N) sum_k inv(Gamma^-1 + B' P_k B)
+    Hk = R + np.conj(np.swapaxes(Bst, 1, 2)) @ P @ Bst
+    cov = np.real(np.linalg.inv(Hk).mean(axis=0))
+    return CirculantDesign(block=b, kernel=gain_kernel, riccati=P, E=E.reshape(-1),
+                           controller_cov=(cov + cov.T) / 2, kl_rate=float(kl))
+
+
+def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
+    """Centralised FPD of a spatially invariant network: one small DARE per spatial frequency.
+
+    Parameters
+    ----------
+    A : (n, n) array_like or scipy.sparse matrix
+        Block circulant with blocks of ``block`` nodes: ``A[i b + p, j b + q]`` depends only
+        on ``(j - i) mod N``, ``p``, ``q`` (``N = n / b`` blocks on a ring).
+    block : int
+        Nodes per block ``b``.
+    B : (b, m) array_like
+        Actuators of every block (its inputs enter only its own nodes).
+    Sigma : float or (b,) array_like
+        Ideal state variance of every node, or per position in the block.
+    Gamma : float or (m, m) array_like
+        Ideal controller covariance of every block.
+    noise_cov : float or (b,) array_like, optional
+        Plant noise variances (default ``Sigma``), for the KL rate.
+    method : {None, 'slycot', 'scipy'}
+        Solver of the fallback of the stacked DAREs.
+
+    Returns
+    -------
+    CirculantDesign
+
+    Raises
+    ------
+    FPDDimensionError
+        ``n`` not a multiple of ``b``, ``B`` or ``Sigma`` of the wrong shape.
+    FPDValueError
+        ``A`` not block circulant (the message says so), covariances not SPD.
+    NotStabilizableError
+        A spatial frequency is not stabilisable (named in the message).
+
+    Notes
+    -----
+    With the unitary block DFT ``x_hat_k = N^-1/2 sum_i exp(-2 pi i k i' / N) x_i``, the
+    block-circulant ``A`` becomes block diagonal with ``A_k = sum_d a_d exp(2 pi i d k / N)``,
+    while ``B``, ``Sigma`` and ``Gamma`` (identical per block) stay as they are. The DARE of
+    the whole network therefore splits into the Hermitian DAREs of ``(A_k, B, inv(Sigma),
+    inv(Gamma))``, and the KL rate of the optimum (:func:`fpd_control.fpd_design`) into a sum
+    over frequencies, since traces and determinants are invariant under the transform.
+
+    References
+    ----------
+    B. Bamieh, F. Paganini and M. A. Dahleh, "Distributed control of spatially invariant
+    systems", IEEE Trans. Automat. Control 47 (2002) 1091-1107.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> A = fpd.cml_jacobian(40, a=3.9, eps=0.33)          # the chaotic ring: 20 blocks of 2
+    >>> c = fpd.circulant_design(A, 2, np.ones((2, 1)), 1e-3, 0.1)
+    >>> B = np.kron(np.eye(20), np.ones((2, 1)))
+    >>> d = fpd.fpd_design(A, B, Sigma=1e-3 * np.eye(40), Gamma=0.1 * np.eye(20))
+    >>> bool(np.isclose(c.kl_rate, d.kl_rate, rtol=1e-10)
+    ...      and np.allclose(c.global_gain(), d.K, rtol=1e-8, atol=1e-10))
+    True
+    """
+    check_option(method, "method", (None, "slycot", "scipy"))
+    b = as_int(block, "block", minimum=1, expected="a positive integer (nodes per block)")
+    if scipy.sparse.issparse(A):
+        A = scipy.sparse.csr_matrix(A, dtype=float)
+    else:
+        A = as_matrix(A, "A")
+    if A.shape[0] != A.shape[1]:
+        raise FPDDimensionError(f"A must be square, got {A.shape}")
+    if A.shape[0] % b:
+        raise FPDDimensionError(f"A has {A.shape[0]} nodes, not a multiple of block = {b}")
+    B = as_matrix(B, "B", (b, None))
+    m = B.shape[1]
+    var = _block_variances(Sigma, "Sigma", b)
+    noise = None if noise_cov is None else _block_variances(noise_cov, "noise_cov", b)
+    Gamma = spd_inverse(Gamma, "Gamma", m)[0]
+    kernel = _circulant_kernel(A, b)
+    if kernel is None:
+        raise FPDValueError(f"A is not block circulant with blocks of {b} nodes: the coupling "
+                            "of block i to block j must depend only on (j - i) mod N")
+    return _design(kernel, B, var, Gamma, noise, method)
+
+
+def _block_variances(v, name, b):
+    arr = np.asarray(v, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(b, float(arr))
+    if arr.shape != (b,):
+        raise FPDDimensionError(f"{name} must be a variance or ({b},) variances per position "
+                                f"in the block, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr) & (arr > 0)):
+        raise FPDValueError(f"{name} must be positive finite variances")
+    return arr
+

@@ -1,0 +1,772 @@
+"""Riccati and Stein solvers, the stabilisability test and the stability certificate.
+
+The numerical layer below the designs, as python-control keeps ``mateqn`` below ``statefbk``:
+this module imports no design code; :mod:`fpd_control.design.fpd` and
+:mod:`fpd_control.distributed.estimator` import it.
+
+- :func:`solve_riccati`: one discrete algebraic Riccati equation (DARE) by
+  :func:`control.dare`, with scaling, a fallback solver, Newton refinement and a residual check,
+  so that a returned solution is accurate and stabilising, or a clear error says why not.
+- :func:`solve_riccati_batched`: many small DAREs at once (stacks ``(N, n, n)``), by
+  structure-preserving doubling or, from a previous solution, by Newton-Kleinman steps.
+- :func:`solve_stein_batched`: stacked Stein equations ``X = A' X A + W`` by doubling.
+- :func:`check_stabilisable`: the PBH test on a balanced pair.
+- :func:`riccati_residual`, :func:`is_schur_stable` and :data:`STABILITY_MARGIN`: the
+  acceptance tests every solution passes.
+
+Every stack function also accepts complex (Hermitian) problems, which the spatially invariant
+design of :func:`fpd_control.circulant_design` solves one per spatial frequency.
+"""
+
+import threading
+import warnings
+
+import control
+import numpy as np
+import scipy.linalg
+
+from ..errors import DesignError, FPDDimensionError, NotStabilizableError
+
+__all__ = [
+    "solve_riccati",
+    "solve_riccati_batched",
+    "solve_stein_batched",
+    "check_stabilisable",
+    "riccati_residual",
+    "is_schur_stable",
+    "STABILITY_MARGIN",
+    "RESIDUAL_TOL",
+]
+
+try:  # slycot is a dependency; keep the error translation importable without it
+    from slycot.exceptions import SlycotError, SlycotWarning
+except ImportError:  # pragma: no cover
+    SlycotError = SlycotWarning = None
+
+#: A closed loop counts as Schur stable when its spectral radius is at most
+#: ``1 - STABILITY_MARGIN``. A mode with ``|lambda| = 1 - delta`` has a stationary variance
+#: ``1 / (1 - |lambda|^2) ~ 1 / (2 delta)`` times its noise, 5e7 at the margin: loops closer
+#: to the unit circle than that are numerically marginal (rounding in the eigenvalues of a
+#: defective matrix alone is of order ``sqrt(eps) ~ 1.5e-8``), and are not accepted as stable.
+STABILITY_MARGIN = 1e-8
+
+#: A Riccati solution is accepted when its relative residual (:func:`riccati_residual`) is at
+#: most this.
+RESIDUAL_TOL = 1e-8
+
+# Newton refinement aims at a residual far below RESIDUAL_TOL; doubling stops at a relative
+# change below _SDA_TOL (quadratic convergence: the error is then far below rounding).
+_REFINE_TARGET = 1e-13
+_REFINE_STEPS = 8
+_SDA_TOL = 1e-12
+_NEWTON_ACCEPT = 1e-8
+
+# python-control's dare() (and our own code around it) changes the process-wide warning
+# filters with warnings.catch_warnings(), which is not thread-safe: two threads interleaving
+# their enter/exit leave filters changed for good. Every such region of this package holds
+# this lock, so a threaded executor cannot corrupt the filters.
+WARNINGS_LOCK = threading.RLock()
+
+_SOLVER_ERRORS = tuple(e for e in (SlycotError, SlycotWarning, ArithmeticError,
+                                   np.linalg.LinAlgError, ValueError, control.ControlArgument)
+                       if e is not None)
+
+
+# ---------------------------------------------------------------------------------------------
+# Small helpers on single matrices and stacks
+
+
+def _H(M):
+    """Conjugate transpose of a matrix or of each matrix of a stack."""
+    return np.conj(np.swapaxes(M, -1, -2))
+
+
+def _herm(M):
+    """``(M + M^H) / 2``: the Hermitian (symmetric) part, of a matrix or a stack."""
+    return (M + _H(M)) / 2
+
+
+def _norm1(M):
+    """Entrywise 1-norm ``sum |M_ij|`` of a matrix, or of each matrix of a stack."""
+    return np.abs(M).sum(axis=(-2, -1))
+
+
+def _sqnorm(M):
+    """Squared Frobenius norm of each matrix of a stack (one pass, no temporaries)."""
+    if np.iscomplexobj(M):
+        return np.einsum("nij,nij->n", M.conj(), M).real
+    return np.einsum("nij,nij->n", M, M)
+
+
+def _Hc(M):
+    """Contiguous conjugate transpose of a stack: batched products with it are ~3x faster."""
+    return np.ascontiguousarray(_H(M))
+
+
+def _fmt_eig(lam):
+    lam = complex(lam)
+    return f"{lam.real:.6g}" if abs(lam.imag) < 1e-12 else f"{lam:.6g}"
+
+
+def riccati_residual(A, B, Q, R, P):
+    """Relative residual of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
+
+    Parameters
+    ----------
+    A, B, Q, R, P : ndarray
+        One problem ``(n, n), (n, m), (n, n), (m, m), (n, n)`` or stacks with a leading axis.
+
+    Returns
+    -------
+    float or (N,) ndarray
+        ``||Q + A'PA - A'PB (R + B'PB)^-1 B'PA - P||_1 / max(||P||_1, ||Q||_1)`` (entrywise
+        1-norms); ``inf`` where it is not finite.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> from fpd_control.numerics.riccati import riccati_residual
+    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    >>> P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
+    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12)
+    True
+    """
+    with np.errstate(all="ignore"):
+        BtP = _H(B) @ P
+        try:
+            G = np.linalg.solve(R + BtP @ B, BtP @ A)
+        except np.linalg.LinAlgError:
+            return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
+        res = Q + _H(A) @ P @ A - _H(BtP @ A) @ G - P
+        rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
+    rel = np.where(np.isfinite(rel), rel, np.inf)
+    return float(rel) if np.ndim(rel) == 0 else rel
+
+
+def _gain(A, B, R, P):
+    """``K = (R + B'PB)^-1 B'PA`` (single or stacked; one input: a division)."""
+    BtP = (_Hc(B) if np.ndim(B) == 3 else _H(B)) @ P
+    H = _herm(R + BtP @ B)
+    if H.shape[-1] == 1:
+        return (BtP @ A) / H
+    return np.linalg.solve(H, BtP @ A)
+
+
+def is_schur_stable(Acl, margin=STABILITY_MARGIN):
+    """Whether ``max |eig(Acl)| <= 1 - margin``, and the spectral radius.
+
+    Parameters
+    ----------
+    Acl : (n, n) ndarray
+        Closed-loop matrix (dense).
+    margin : float
+        Distance from the unit circle required (default :data:`STABILITY_MARGIN`).
+
+    Returns
+    -------
+    stable : bool
+    rho : float
+        ``max |eig(Acl)|`` (``inf`` for non-finite entries).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fpd_control.numerics.riccati import is_schur_stable
+    >>> th = 0.3
+    >>> rotation = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    >>> is_schur_stable(rotation)[0], is_schur_stable(0.5 * rotation)[0]
+    (False, True)
+    """
+    Acl = np.asarray(Acl)
+    if not np.all(np.isfinite(Acl)):
+        return False, float("inf")
+    rho = float(np.max(np.abs(np.linalg.eigvals(Acl)))) if Acl.size else 0.0
+    return rho <= 1.0 - margin, rho
+
+
+# ---------------------------------------------------------------------------------------------
+# Stabilisability
+
+
+def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
+    """An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` that fails the
+    PBH test ``rank [A - lam I, B] = n`` on the balanced pair, or ``None``."""
+    n, m = B.shape
+    try:
+        with np.errstate(all="ignore"):
+            # Balance [[A, B], [0, 0]]: a diagonal scaling of the states and the inputs (a
+            # similarity that leaves controllability unchanged) evens out badly scaled B
+            # such as [1e6, 0.1]', whose small entry would otherwise count as rounding.
+            M = np.zeros((n + m, n + m), dtype=np.result_type(A, B, float))
+            M[:n, :n], M[:n, n:] = A, B
+            Mb = scipy.linalg.matrix_balance(M, permute=False)[0]
+            Ab, Bb = Mb[:n, :n], Mb[:n, n:]
+            lam = np.linalg.eigvals(Ab)
+            scale = max(1.0, np.linalg.norm(np.hstack([Ab, Bb]), 2))
+            if not np.isfinite(scale):  # entries near overflow: undecidable
+                return None
+            for lam_k in sorted(lam[np.abs(lam) >= 1 - STABILITY_MARGIN], key=abs,
+                                reverse=True):
+                smin = scipy.linalg.svdvals(np.hstack([Ab - lam_k * np.eye(n), Bb]))[-1]
+                if smin <= tol * scale:
+                    return lam_k
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    return None
+
+
+def check_stabilisable(A, B, what="(A, B)"):
+    """Raise :class:`~fpd_control.NotStabilizableError` if ``(A, B)`` fails the PBH test.
+
+    An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` (on or outside the
+    unit circle, up to the stability margin) is uncontrollable when
+    ``rank [A - lam I, B] < n``, decided by the smallest singular value against a relative
+    tolerance of 1e-8 on the balanced pair (see Notes).
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    what : str
+        How the message names the pair, e.g. ``"subsystem 3 in round 2"``.
+
+    Raises
+    ------
+    NotStabilizableError
+        Naming the uncontrollable unstable eigenvalue (also its ``eigenvalue`` attribute).
+
+    Notes
+    -----
+    The test runs on ``D^-1 [[A, B], [0, 0]] D`` balanced by
+    :func:`scipy.linalg.matrix_balance` (``D`` diagonal: a scaling of states and inputs, which
+    leaves controllability unchanged), so that a badly scaled ``B`` such as ``[1e6, 0.1]'`` is
+    not mistaken for a rank-deficient one. ``control.dare`` can return a "stabilising" gain of
+    enormous norm for a mode that is uncontrollable up to rounding (e.g. the antisymmetric mode
+    of a mirror-symmetric window with a symmetric actuator); this check rejects such problems.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import fpd_control as fpd
+    >>> from fpd_control.numerics.riccati import check_stabilisable
+    >>> check_stabilisable(np.diag([2.0, 0.5]), np.array([[1.0], [0.0]]))   # stabilisable
+    >>> check_stabilisable(np.diag([0.5, 2.0]), np.array([[1e6], [0.1]]))   # badly scaled
+    >>> try:
+    ...     check_stabilisable(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]))
+    ... except fpd.NotStabilizableError as exc:
+    ...     print(exc.eigenvalue == 2.0)
+    True
+    """
+    lam = _uncontrollable_unstable_eigenvalue(A, B)
+    if lam is not None:
+        raise NotStabilizableError(
+            f"{what} is not stabilisable: the eigenvalue {_fmt_eig(lam)} of A "
+            f"(|lambda| = {abs(lam):.6g} >= 1 - {STABILITY_MARGIN:g}) is uncontrollable "
+            f"from B", eigenvalue=lam)
+
+
+# ---------------------------------------------------------------------------------------------
+# One DARE
+
+
+def _stein(Acl, W):
+    """Dense ``X = Acl' X Acl + W`` (Hermitian part)."""
+    return _herm(scipy.linalg.solve_discrete_lyapunov(_H(Acl), W))
+
+
+def _newton_refine(A, B, Q, R, P, steps=_REFINE_STEPS):
+    """Newton-Kleinman steps from ``P`` while the residual falls; the best ``P`` and its
+    residual. Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``."""
+    best, best_res = P, riccati_residual(A, B, Q, R, P)
+    for _ in range(steps):
+        if best_res <= _REFINE_TARGET:
+            break
+        with np.errstate(all="ignore"):
+            try:
+                K = _gain(A, B, R, best)
+                Acl = A - B @ K
+                if not is_schur_stable(Acl, 0.0)[0]:
+                    break
+                with WARNINGS_LOCK, warnings.catch_warnings():
+                    warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+                    P_new = _stein(Acl, Q + _H(K) @ R @ K)
+            except (np.linalg.LinAlgError, ValueError):
+                break
+        res = riccati_residual(A, B, Q, R, P_new)
+        if not res < best_res:
+            break
+        best, best_res = P_new, res
+    return best, best_res
+
+
+def _dare_attempt(A, B, Q, R, method):
+    """``control.dare`` on the scaled problem, refined; ``(K, P, E)`` or a failure text."""
+    n, m = B.shape
+    # P(Q/s, R/s) = P(Q, R)/s with the same gain: solve at unit scale, so that weights of
+    # 1e100 (covariances of 1e-100) do not overflow the solver.
+    s = max(float(np.max(np.abs(Q))), float(np.max(np.abs(R))), np.finfo(float).tiny)
+    Qs, Rs = Q / s, R / s
+    try:
+        with WARNINGS_LOCK, warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            if SlycotWarning is not None:
+                warnings.simplefilter("error", SlycotWarning)   # an inaccurate slycot result
+            Ps, _, _ = control.dare(A, B, Qs, Rs, np.zeros((n, m)), method=method, _Ss="N")
+    except _SOLVER_ERRORS as exc:  # inputs are validated: any failure is the solver's
+        text = " ".join(str(exc).split())
+        return None, f"{type(exc).__name__}: {text}"
+    if not np.all(np.isfinite(Ps)):
+        return None, "the solution is not finite"
+    Ps, res = _newton_refine(A, B, Qs, Rs, _herm(Ps))
+    if not res <= RESIDUAL_TOL:
+        return None, (f"the solution is inaccurate (relative residual {res:.2g} > "
+                      f"{RESIDUAL_TOL:g} after Newton refinement)")
+    with np.errstate(all="ignore"):
+        K = _gain(A, B, Rs, Ps)
+        E = np.linalg.eigvals(A - B @ K)
+    if not np.all(np.isfinite(K)):
+        return None, "the gain is not finite"
+    rho = float(np.max(np.abs(E)))
+    if rho > 1.0 - STABILITY_MARGIN:
+        return None, ("the solution is not stabilising with margin "
+                      f"(max |eig(A - B K)| = {rho:.17g} > 1 - {STABILITY_MARGIN:g})")
+    with np.errstate(over="ignore"):
+        P = s * Ps
+    if not np.all(np.isfinite(P)):      # P >= Q: weights near the float maximum
+        return None, "the solution overflows (its entries exceed the float range)"
+    return (K, P, E), None
+
+
+def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
+    """Stabilising solution of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
+
+    The one single-problem Riccati solver of the package: :func:`control.dare`, with the
+    safeguards listed in Notes, so that what it returns is accurate and stabilising.
+    Arguments are assumed validated: ``Q`` symmetric positive semi-definite, ``R`` symmetric
+    positive definite (both exactly symmetric).
+
+    Parameters
+    ----------
+    A : (n, n) ndarray
+    B : (n, m) ndarray
+    Q : (n, n) ndarray
+    R : (m, m) ndarray
+    method : {None, 'slycot', 'scipy'}
+        Passed to :func:`control.dare`. ``None`` tries slycot, then scipy.
+    what : str
+        How messages name the pair, e.g. ``"subsystem 3 in round 2"``.
+
+    Returns
+    -------
+    K : (m, n) ndarray
+        Gain, ``K = (R + B'PB)^-1 B'PA``.
+    P : (n, n) ndarray
+        Stabilising Riccati solution, exactly symmetric.
+    E : (n,) ndarray
+        Eigenvalues of ``A - B K``, all of modulus at most ``1 - STABILITY_MARGIN``.
+
+    Raises
+    ------
+    NotStabilizableError
+        No solver succeeded and ``(A, B)`` fails :func:`check_stabilisable`.
+    DesignError
+        No solver succeeded for another reason; the message gives each solver's.
+
+    Notes
+    -----
+    1. ``Q`` and ``R`` are divided by ``s = max(max|Q|, max|R|)`` (which scales ``P`` by
+       ``1/s`` and leaves the gain unchanged), so that tiny or huge covariances do not
+       overflow the solver.
+    2. Slycot's "the computed solution may be inaccurate" warning counts as a failure, and
+       with ``method=None`` a failed slycot solve is retried with scipy.
+    3. Up to 8 Newton-Kleinman steps refine the solution while its residual falls
+       (weak actuators, ``B ~ 1e-6``, leave ``control.dare`` with residuals of 0.1; two
+       Newton steps bring them to 1e-13).
+    4. The result is accepted only if its relative residual (:func:`riccati_residual`) is at
+       most :data:`RESIDUAL_TOL` and ``max |eig(A - B K)| <= 1 - STABILITY_MARGIN``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fpd_control.numerics.riccati import riccati_residual, solve_riccati
+    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    >>> K, P, E = solve_riccati(A, B, np.eye(2), np.eye(1))
+    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12 and max(abs(E)) < 1)
+    True
+    """
+    if any(np.iscomplexobj(X) for X in (A, B, Q, R)):
+        # a Hermitian problem as its real embedding M -> [[Re M, -Im M], [Im M, Re M]]
+        def emb(M):
+            M = np.asarray(M, dtype=complex)
+            return np.block([[M.real, -M.imag], [M.imag, M.real]])
+
+        n, m = B.shape
+        Kr, Pr, Er = solve_riccati(emb(A), emb(B), _herm(emb(Q)), _herm(emb(R)),
+                                   method=method, what=what)
+        E = np.linalg.eigvals(A - B @ (Kr[:m, :n] + 1j * Kr[m:, :n]))
+        return Kr[:m, :n] + 1j * Kr[m:, :n], Pr[:n, :n] + 1j * Pr[n:, :n], E
+    methods = [method] if method is not None else (
+        ["slycot", "scipy"] if SlycotError is not None else ["scipy"])
+    failures = []
+    for meth in methods:  # the first accurate, stabilising solution wins
+        result, failure = _dare_attempt(A, B, Q, R, meth)
+        if result is not None:
+            return result
+        failures.append(f"{meth}: {failure}")
+    check_stabilisable(A, B, what)
+    raise DesignError(f"the Riccati equation of {what} could not be solved: "
+                      + "; ".join(failures))
+
+
+# ---------------------------------------------------------------------------------------------
+# Stacks of DAREs and Stein equations
+
+
+def _check_stacks(A, B, Q, R):
+    A, B, Q, R = (np.asarray(X) for X in (A, B, Q, R))
+    dtype = np.result_type(A, B, Q, R, float)
+    A, B, Q, R = (X.astype(dtype, copy=False) for X in (A, B, Q, R))
+    if A.ndim != 3 or A.shape[1] != A.shape[2]:
+        raise FPDDimensionError(f"A must be a stack (N, n, n), got shape {A.shape}")
+    N, n = A.shape[:2]
+    if B.ndim != 3 or B.shape[:2] != (N, n):
+        raise FPDDimensionError(f"B must be a stack ({N}, {n}, m), got shape {B.shape}")
+    m = B.shape[2]
+    if Q.shape != (N, n, n):
+        raise FPDDimensionError(f"Q must be a stack ({N}, {n}, {n}), got shape {Q.shape}")
+    if R.shape != (N, m, m):
+        raise FPDDimensionError(f"R must be a stack ({N}, {m}, {m}), got shape {R.shape}")
+    return A, B, Q, R
+
+
+def _rel_change(new, old):
+    """Relative change ``||new - old||_F / ||new||_F`` of each matrix of a stack."""
+    return np.sqrt(_sqnorm(new - old) / np.maximum(_sqnorm(new), np.finfo(float).tiny))
+
+
+def _solve_stack(W, Y):
+    """``W^-1 Y`` for each problem; problems with a singular ``W`` get NaN."""
+    try:
+        return np.linalg.solve(W, Y)
+    except np.linalg.LinAlgError:
+        out = np.full(Y.shape, np.nan, dtype=np.result_type(W, Y))
+        for k in range(W.shape[0]):
+            try:
+                out[k] = np.linalg.solve(W[k], Y[k])
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
+def _doubling(A, G, H, tol, max_iter):
+    """Structure-preserving doubling iterates ``(A_k, G_k, H_k)``; returns ``H`` (-> P) and a
+    converged mask. Problems leave the iteration as they converge."""
+    N, n, _ = A.shape
+    P = np.array(H, copy=True)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Ak, Gk, Hk = A.copy(), G.copy(), H.copy()
+    eye = np.eye(n)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            # W = I + G_k H_k;  Z = W^-1 [A_k, G_k]
+            Z = _solve_stack(eye + Gk @ Hk, np.concatenate([Ak, Gk], axis=2))
+            ZA, ZG = Z[:, :, :n], Z[:, :, n:]
+            AkH = _Hc(Ak)
+            A_new = Ak @ ZA                                  # A_{k+1} = A_k W^-1 A_k
+            G_new = _herm(Gk + Ak @ ZG @ AkH)                # G_{k+1} = G_k + A_k W^-1 G_k A_k'
+            H_new = _herm(Hk + AkH @ Hk @ ZA)                # H_{k+1} = H_k + A_k' H_k W^-1 A_k
+            change = _rel_change(H_new, Hk)
+        finite = np.isfinite(change)
+        conv = finite & (change <= tol)
+        P[active[conv]] = H_new[conv]
+        done[active[conv]] = True
+        keep = finite & ~conv
+        active = active[keep]
+        Ak, Gk, Hk = A_new[keep], G_new[keep], H_new[keep]
+    return P, done
+
+
+def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
+    """Solutions of the stacked Stein (discrete Lyapunov) equations ``X = A' X A + W``.
+
+    Parameters
+    ----------
+    A : (N, n, n) array_like
+        Schur-stable matrices (real or complex).
+    W : (N, n, n) array_like
+        Hermitian right-hand sides.
+    tol : float
+        Stop a problem when the relative size of the last doubling term is below ``tol``.
+    max_iter : int
+        Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
+
+    Returns
+    -------
+    X : (N, n, n) ndarray
+        Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
+    converged : (N,) ndarray of bool
+
+    Notes
+    -----
+    Smith's doubling: ``X_{k+1} = X_k + A_k' X_k A_k``, ``A_{k+1} = A_k A_k``, from
+    ``X_0 = W``, ``A_0 = A``; ``X_k`` sums the first ``2^k`` terms of
+    ``sum_j (A')^j W A^j``. Only batched products: no solves.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.linalg
+    >>> from fpd_control.numerics.riccati import solve_stein_batched
+    >>> rng = np.random.default_rng(0)
+    >>> A = 0.2 * rng.standard_normal((50, 3, 3)); W = np.broadcast_to(np.eye(3), (50, 3, 3))
+    >>> X, ok = solve_stein_batched(A, W)
+    >>> ref = scipy.linalg.solve_discrete_lyapunov(A[4].T, np.eye(3))
+    >>> bool(ok.all() and np.allclose(X[4], ref, rtol=1e-12, atol=0))
+    True
+    """
+    A = np.asarray(A)
+    W = np.asarray(W)
+    dtype = np.result_type(A, W, float)
+    N = A.shape[0]
+    X = np.array(W, dtype=dtype, copy=True)
+    out = np.full(X.shape, np.nan, dtype=dtype)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Ak = np.array(A, dtype=dtype, copy=True)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            term = _Hc(Ak) @ (X @ Ak)
+            X = X + term
+            nX = _sqnorm(X)
+            small = _sqnorm(term) <= tol * tol * nX
+        finite = np.isfinite(nX)
+        conv = finite & small
+        out[active[conv]] = _herm(X[conv])
+        done[active[conv]] = True
+        keep = finite & ~small
+        active, X = active[keep], X[keep]
+        with np.errstate(all="ignore"):
+            Ak = Ak[keep] @ Ak[keep]
+    return out, done
+
+
+def _newton_batched(A, B, Q, R, P0, tol, max_steps):
+    """Newton-Kleinman from ``P0`` for each problem; ``(P, converged mask)``."""
+    N = A.shape[0]
+    P = np.array(P0, copy=True)
+    out = np.full(P.shape, np.nan, dtype=P.dtype)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Aa, Ba, Qa, Ra = A, B, Q, R
+    for _ in range(max_steps):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            try:
+                K = _gain(Aa, Ba, Ra, P)                     # K = (R + B'PB)^-1 B'PA
+            except np.linalg.LinAlgError:
+                break
+            Acl = Aa - Ba @ K
+            P_new, ok = solve_stein_batched(Acl, _herm(Qa + _Hc(K) @ (Ra @ K)))
+            change = _rel_change(P_new, P)
+        # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;
+        # a larger change is accepted when the new iterate already satisfies the DARE
+        conv = ok & (change <= _NEWTON_ACCEPT)
+        check = ok & ~conv & (change <= 1e-3)
+        if check.any():
+            res = riccati_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
+            conv[np.flatnonzero(check)[res <= _REFINE_TARGET]] = True
+        out[active[conv]] = P_new[conv]
+        done[active[conv]] = True
+        keep = ok & ~conv
+        active = active[keep]
+        P = P_new[keep]
+        Aa, Ba, Qa, Ra = Aa[keep], Ba[keep], Qa[keep], Ra[keep]
+    return out, done
+
+
+def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_SDA_TOL,
+                          max_iter=100, errors="raise", eigenvalues=True):
+    """Stabilising solutions of a stack of DAREs ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
+
+    The batched counterpart of :func:`solve_riccati`: problem ``k`` is
+    ``(A[k], B[k], Q[k], R[k])``. Arguments are assumed validated as there (``Q[k]``
+    Hermitian positive semi-definite, ``R[k]`` Hermitian positive definite).
+
+    Parameters
+    ----------
+    A : (N, n, n) array_like
+    B : (N, n, m) array_like
+    Q : (N, n, n) array_like
+    R : (N, m, m) array_like
+        Real, or complex for Hermitian problems.
+    P0 : (N, n, n) array_like, optional
+        Warm start, e.g. the solutions of a nearby stack (the previous round of a distributed
+        design): problems whose gain from ``P0`` stabilises ``A[k]`` are solved by
+        Newton-Kleinman steps from it, the others (and those it does not solve) by doubling.
+    names : sequence of str, optional
+        How error messages name each problem (``what`` of :func:`solve_riccati`), e.g.
+        ``"subsystem 3 in round 2"``; default ``"problem k of the stack"``.
+    method : {None, 'slycot', 'scipy'}, optional
+        Solver of the fallback (``control.dare``).
+    tol : float
+        Relative change of the doubling iterate at which a problem counts as converged (the
+        Newton steps of a warm start stop at a relative change of 1e-8, or earlier once the
+        iterate's residual is at most 1e-13; ``tol`` does not change them).
+    max_iter : int
+        Maximal number of doubling steps (each squares the closed-loop contraction).
+    errors : {'raise', 'return'}
+        What a problem that no solver solves does: raise (the default), or leave its
+        ``K``, ``P``, ``E`` as NaN and report it in a fourth return value.
+    eigenvalues : bool
+        Compute ``E`` and check ``max |E| <= 1 - STABILITY_MARGIN``. With ``False``, ``E`` is
+        NaN and stability is certified instead by Stein's test (``P`` and ``P - Acl' P Acl``
+        positive definite), which proves ``max |E| < 1`` without the margin, or, for problems
+        solved by Newton steps, by the convergence of the last step's Stein series.
+
+    Returns
+    -------
+    K : (N, m, n) ndarray
+        Gains ``K[k] = (R[k] + B[k]'P[k]B[k])^-1 B[k]'P[k]A[k]``.
+    P : (N, n, n) ndarray
+        Stabilising Riccati solutions.
+    E : (N, n) ndarray
+        Eigenvalues of ``A[k] - B[k] K[k]``.
+    failed : dict of int to FPDError
+        Only with ``errors='return'``: the problems that could not be solved, and why.
+
+    Raises
+    ------
+    FPDDimensionError
+        Stacks of inconsistent shapes.
+    NotStabilizableError, DesignError
+        Raised by :func:`solve_riccati` for the first problem that the stacked solvers did not
+        solve and the fallback could not solve either; the message names it.
+
+    Notes
+    -----
+    Structure-preserving doubling (Chu, Fan and Lin 2005) with ``A_0 = A``,
+    ``G_0 = B R^-1 B'``, ``H_0 = Q``:
+
+    ``A_{k+1} = A_k (I + G_k H_k)^-1 A_k``,
+    ``G_{k+1} = G_k + A_k (I + G_k H_k)^-1 G_k A_k'``,
+    ``H_{k+1} = H_k + A_k' H_k (I + G_k H_k)^-1 A_k``.
+
+    ``H_k`` converges quadratically to the stabilising solution ``P`` whenever it exists
+    and no closed-loop eigenvalue lies on the unit circle. With ``P0``, Newton-Kleinman steps
+    ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``
+    (:func:`solve_stein_batched`) converge quadratically from any stabilising gain, monotonically
+    from above. Every stacked result is accepted only if it is finite, its residual
+    (:func:`riccati_residual`) is at most :data:`RESIDUAL_TOL` and
+    ``max |eig(A - B K)| <= 1 - STABILITY_MARGIN``; problems failing a check go one by one
+    to :func:`check_stabilisable` and :func:`solve_riccati`, which either solves them or
+    raises naming them. Problems that converge early leave the iteration, so a few slow
+    problems do not slow the rest.
+
+    References
+    ----------
+    E. K.-W. Chu, H.-Y. Fan and W.-W. Lin, "A structure-preserving doubling algorithm for
+    continuous-time algebraic Riccati equations", Linear Algebra Appl. 396 (2005) 55-80
+    (and the discrete-time SDA therein). D. L. Kleinman, "Stabilizing a discrete, constant,
+    linear system with application to iterative methods for solving the Riccati equation",
+    IEEE Trans. Automat. Control 19 (1974) 252-254.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from fpd_control.numerics.riccati import riccati_residual, solve_riccati, solve_riccati_batched
+    >>> rng = np.random.default_rng(0)
+    >>> A = rng.standard_normal((200, 4, 4)); B = rng.standard_normal((200, 4, 1))
+    >>> Q = np.broadcast_to(np.eye(4), (200, 4, 4)); R = np.ones((200, 1, 1))
+    >>> K, P, E = solve_riccati_batched(A, B, Q, R)
+    >>> K7, P7, E7 = solve_riccati(A[7], B[7], np.eye(4), np.ones((1, 1)))
+    >>> bool(np.allclose(P[7], P7, rtol=1e-10, atol=0) and np.all(np.abs(E) < 1))
+    True
+    >>> K2, P2, E2 = solve_riccati_batched(A, B, Q, R, P0=P)       # warm start: Newton
+    >>> bool(np.all(riccati_residual(A, B, Q, R, P2) <= 1e-8) and np.allclose(P2, P, rtol=1e-8))
+    True
+    """
+    if errors not in ("raise", "return"):
+        raise ValueError(f"errors must be 'raise' or 'return', got {errors!r}")
+    A, B, Q, R = _check_stacks(A, B, Q, R)
+    N, n, m = B.shape
+    dtype = A.dtype
+    K = np.zeros((N, m, n), dtype=dtype)
+    P = np.zeros((N, n, n), dtype=dtype)
+    E = np.zeros((N, n), dtype=complex)
+    failed = {}
+    if N == 0:
+        return (K, P, E, failed) if errors == "return" else (K, P, E)
+    ok = np.zeros(N, dtype=bool)
+    newton = np.zeros(N, dtype=bool)
+    if P0 is not None:
+        P0 = np.asarray(P0, dtype=dtype)
+        if P0.shape != (N, n, n):
+            raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
+        P, ok = _newton_batched(A, B, Q, R, _herm(P0), tol, _REFINE_STEPS)
+        newton = ok.copy()       # the last Stein series converged: A - BK is stable
+    cold = np.flatnonzero(~ok)
+    if cold.size:
+        with np.errstate(all="ignore"):     # weights near the float range: the fallback
+            Bc = B[cold]
+            G0 = _herm(Bc @ np.linalg.solve(R[cold], _H(Bc)))          # G_0 = B R^-1 B'
+            H0 = _herm(Q[cold])
+        Pc, okc = _doubling(A[cold], G0, H0, tol, max_iter)
+        P[cold], ok[cold] = Pc, okc
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        # doubling results short of full accuracy get Newton steps from where they are
+        sda = idx[~newton[idx]]
+        rough = sda[riccati_residual(A[sda], B[sda], Q[sda], R[sda], P[sda]) > _REFINE_TARGET] \
+            if sda.size else sda
+        if rough.size:
+            Pr, okr = _newton_batched(A[rough], B[rough], Q[rough], R[rough], P[rough], tol, 2)
+            P[rough[okr]] = Pr[okr]
+    if idx.size:
+        with np.errstate(all="ignore"):
+            Pk, Ak, Bk = P[idx], A[idx], B[idx]
+            try:
+                Kk = _gain(Ak, Bk, R[idx], Pk)                          # K = (R + B'PB)^-1 B'PA
+            except np.linalg.LinAlgError:
+                Kk = np.full((idx.size, m, n), np.nan, dtype=dtype)
+            rel = riccati_residual(Ak, Bk, Q[idx], R[idx], Pk)
+            good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk),
+                                                                      axis=(1, 2))
+            Ek = np.full((idx.size, n), np.nan, dtype=complex)
+            if np.any(good):
+                Acl = Ak[good] - Bk[good] @ Kk[good]
+                if eigenvalues:
+                    Ek[good] = np.linalg.eigvals(Acl)
+                    stable = np.max(np.abs(Ek[good]), axis=1) <= 1.0 - STABILITY_MARGIN
+                else:
+                    stable = newton[idx[good]].copy()
+                    check = ~stable
+                    if check.any():
+                        stable[check] = _stein_certified(Acl[check], Pk[good][check])
+                good[np.flatnonzero(good)[~stable]] = False
+        K[idx[good]], E[idx[good]] = Kk[good], Ek[good]
+        P[idx[good]] = Pk[good]
+        ok[idx[~good]] = False
+    for k in np.flatnonzero(~ok):
+        what = names[k] if names is not None else f"problem {k} of the stack"
+        try:
+            check_stabilisable(A[k], B[k], what)
+            K[k], P[k], E[k] = solve_riccati(A[k], B[k], Q[k], R[k], method=method, what=what)
+        except (NotStabilizableError, DesignError) as exc:
+            if errors == "raise":
+                raise
+            failed[int(k)] = exc
+            K[k], P[k], E[k] = np.nan, np.nan, np.nan
+    return (K, P, E, failed) if errors == "return" else (K, P, E)
+
+
+def _stein_certified(Acl, P):
+    """Stein's test per problem: ``P > 0`` and ``P - Acl' P Acl > 0`` (so ``rho(Acl) < 1``)."""
+    with np.errstate(all="ignore"):
+        lam_P = np.linalg.eigvalsh(_herm(P))[:, 0]
+        lam_W = np.linalg.eigvalsh(_herm(P - _H(Acl) @ P @ Acl))[:, 0]
+    return (lam_P > 0) & (lam_W > 0)
