@@ -51,7 +51,7 @@ def _random_problem(n, seed):
     m = max(1, n // 5)
     A = rng.standard_normal((n, n))
     A *= 1.2 / np.max(np.abs(np.linalg.eigvals(A)))
-    B = rng.standard_normal((n, m))   # generic B: (A, B) controllable with probability 1
+    B = rng.standard_normal((n, m))  # generic B: (A, B) controllable with probability 1
 
     def spd(k):
         Q, _ = np.linalg.qr(rng.standard_normal((k, k)))
@@ -85,18 +85,20 @@ def run_size(n, repeats, seed=0):
         return np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
 
     funcs = {"dfpd": f_dfpd, "dlqr": f_dlqr, "dlqr+inv": f_dlqr_inv, "scipy": f_scipy}
-    gains = {name: f() for name, f in funcs.items()}     # warm-up and correctness
+    gains = {name: f() for name, f in funcs.items()}  # warm-up and correctness
     ref = np.linalg.norm(gains["dlqr"])
     agree = max(np.linalg.norm(K - gains["dlqr"]) / ref for K in gains.values())
     times = {name: [] for name in funcs}
-    for _ in range(repeats):                            # interleaved rounds
+    for _ in range(repeats):  # interleaved rounds
         for name, f in funcs.items():
             t0 = time.perf_counter()
             f()
             times[name].append(time.perf_counter() - t0)
     t = {name: np.array(v) for name, v in times.items()}
     return {
-        "n": n, "m": B.shape[1], "repeats": repeats,
+        "n": n,
+        "m": B.shape[1],
+        "repeats": repeats,
         **{f"t_{name}": float(np.median(v)) for name, v in t.items()},
         "dfpd/dlqr": float(np.median(t["dfpd"] / t["dlqr"])),
         "dfpd/dlqr+inv": float(np.median(t["dfpd"] / t["dlqr+inv"])),
@@ -106,23 +108,27 @@ def run_size(n, repeats, seed=0):
 
 
 def format_table(rows):
-    head = (f"{'n':>5} {'m':>4} {'reps':>5} {'dfpd [ms]':>10} {'dlqr [ms]':>10} "
-            f"{'dlqr+inv':>10} {'scipy [ms]':>10} {'dfpd/dlqr':>10} {'/dlqr+inv':>10} "
-            f"{'dfpd/scipy':>10} {'max dK':>8}")
+    head = (
+        f"{'n':>5} {'m':>4} {'reps':>5} {'dfpd [ms]':>10} {'dlqr [ms]':>10} "
+        f"{'dlqr+inv':>10} {'scipy [ms]':>10} {'dfpd/dlqr':>10} {'/dlqr+inv':>10} "
+        f"{'dfpd/scipy':>10} {'max dK':>8}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(
             f"{r['n']:>5} {r['m']:>4} {r['repeats']:>5} {1e3 * r['t_dfpd']:>10.3f} "
             f"{1e3 * r['t_dlqr']:>10.3f} {1e3 * r['t_dlqr+inv']:>10.3f} "
             f"{1e3 * r['t_scipy']:>10.3f} {r['dfpd/dlqr']:>10.3f} {r['dfpd/dlqr+inv']:>10.3f} "
-            f"{r['dfpd/scipy']:>10.3f} {r['max rel. gain difference']:>8.1e}")
+            f"{r['dfpd/scipy']:>10.3f} {r['max rel. gain difference']:>8.1e}"
+        )
     return "\n".join(lines)
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="smoke run: n = 10, 50 with 3 rounds each")
+    parser.add_argument(
+        "--quick", action="store_true", help="smoke run: n = 10, 50 with 3 rounds each"
+    )
     parser.add_argument("--sizes", type=int, nargs="+", help="state dimensions to run")
     parser.add_argument("--repeats", type=int, help="rounds per size (default: by size)")
     parser.add_argument("--seed", type=int, default=0)
@@ -132,9 +138,11 @@ def main(argv=None):
     for n in sizes:
         repeats = args.repeats or (3 if args.quick else default_repeats(n))
         rows.append(run_size(n, repeats, seed=args.seed))
-    print(f"fpd.dfpd vs control.dlqr vs scipy DARE; OPENBLAS_NUM_THREADS="
-          f"{os.environ.get('OPENBLAS_NUM_THREADS')}, control {control.__version__}, "
-          f"numpy {np.__version__}; medians over interleaved rounds")
+    print(
+        f"fpd.dfpd vs control.dlqr vs scipy DARE; OPENBLAS_NUM_THREADS="
+        f"{os.environ.get('OPENBLAS_NUM_THREADS')}, control {control.__version__}, "
+        f"numpy {np.__version__}; medians over interleaved rounds"
+    )
     print(format_table(rows))
     return rows
 

@@ -61,9 +61,13 @@ from fpd_control import networks  # noqa: E402
 
 SIGMA = 1e-3
 NETWORKS = ("ring", "het-ring", "grid", "geometric", "scale-free")
-SIZES = {"ring": (10**3, 10**4, 10**5, 10**6), "het-ring": (10**3, 10**4, 10**5, 10**6),
-         "grid": (10**3, 10**4, 10**5), "geometric": (10**3, 10**4, 10**5),
-         "scale-free": (10**3, 10**4)}     # 10**5: hub windows of ~2000 nodes (see below)
+SIZES = {
+    "ring": (10**3, 10**4, 10**5, 10**6),
+    "het-ring": (10**3, 10**4, 10**5, 10**6),
+    "grid": (10**3, 10**4, 10**5),
+    "geometric": (10**3, 10**4, 10**5),
+    "scale-free": (10**3, 10**4),
+}  # 10**5: hub windows of ~2000 nodes (see below)
 QUICK_SIZES = (400,)
 
 
@@ -73,20 +77,26 @@ def build(net, n, external_weight=None, halo=1):
     if net in ("ring", "het-ring"):
         a = 3.9 if net == "ring" else np.random.default_rng(0).uniform(3.6, 4.0, n)
         A = fpd.cml_jacobian(n, a, 0.33, sparse=True)
-        return fpd.DistributedFPD.from_partition(A, SIGMA, np.arange(n) // 2, B="broadcast",
-                                                 Gamma=0.1, halo=halo, **kw)
+        return fpd.DistributedFPD.from_partition(
+            A, SIGMA, np.arange(n) // 2, B="broadcast", Gamma=0.1, halo=halo, **kw
+        )
     if net == "grid":
         side = int(round(np.sqrt(n) / 2)) * 2
         A = networks.coupled_map_network(networks.grid_graph(side, side), 3.9, 0.4)
         idx = np.arange(side * side).reshape(side, side)
         labels = (((idx // side) // 2) * (side // 2) + (idx % side) // 2).ravel()
-        return fpd.DistributedFPD.from_partition(A, SIGMA, labels, B="node", Gamma=1e-3,
-                                                 halo=halo, **kw)
-    adj = (networks.random_geometric_graph(n, 6, rng=0) if net == "geometric"
-           else networks.scale_free_graph(n, 2, rng=0))
+        return fpd.DistributedFPD.from_partition(
+            A, SIGMA, labels, B="node", Gamma=1e-3, halo=halo, **kw
+        )
+    adj = (
+        networks.random_geometric_graph(n, 6, rng=0)
+        if net == "geometric"
+        else networks.scale_free_graph(n, 2, rng=0)
+    )
     A = networks.coupled_map_network(adj, 3.9, 0.4)
-    return fpd.DistributedFPD.from_partition(A, SIGMA, fpd.partition(adj, block_size=4),
-                                             B="node", Gamma=1e-3, halo=halo, **kw)
+    return fpd.DistributedFPD.from_partition(
+        A, SIGMA, fpd.partition(adj, block_size=4), B="node", Gamma=1e-3, halo=halo, **kw
+    )
 
 
 def run_case(net, n):
@@ -100,12 +110,20 @@ def run_case(net, n):
         d.fit()
         t_fit = time.perf_counter() - t0
     cert = d.certificate_
-    row = dict(net=net, n=d.n, subsystems=len(d.subsystems), build=t_build, rounds=d.n_iter_,
-               fit=t_fit, per_round=float(np.median(d.history_["time"])),
-               converged=d.converged_, stable=d.stable_,
-               rho=cert.radius if np.isfinite(cert.radius) else cert.upper,
-               rho_is_bound=not np.isfinite(cert.radius),
-               warnings=sorted({w.category.__name__ for w in caught}))
+    row = dict(
+        net=net,
+        n=d.n,
+        subsystems=len(d.subsystems),
+        build=t_build,
+        rounds=d.n_iter_,
+        fit=t_fit,
+        per_round=float(np.median(d.history_["time"])),
+        converged=d.converged_,
+        stable=d.stable_,
+        rho=cert.radius if np.isfinite(cert.radius) else cert.upper,
+        rho_is_bound=not np.isfinite(cert.radius),
+        warnings=sorted({w.category.__name__ for w in caught}),
+    )
     t0 = time.perf_counter()
     row["kl"] = d.kl_rate()
     row["kl_time"] = time.perf_counter() - t0
@@ -124,9 +142,11 @@ def run_case(net, n):
 
 
 def table(rows):
-    head = (f"{'network':>10} {'n':>8} {'build [s]':>9} {'rounds':>6} {'fit [s]':>8} "
-            f"{'per round':>9} {'RSS [GB]':>8} {'rho':>9} {'KL':>11} {'KL [s]':>7} "
-            f"{'Dd/Dc':>8} {'rho_c':>6}  notes")
+    head = (
+        f"{'network':>10} {'n':>8} {'build [s]':>9} {'rounds':>6} {'fit [s]':>8} "
+        f"{'per round':>9} {'RSS [GB]':>8} {'rho':>9} {'KL':>11} {'KL [s]':>7} "
+        f"{'Dd/Dc':>8} {'rho_c':>6}  notes"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         if "error" in r:
@@ -138,10 +158,12 @@ def table(rows):
         notes = [] if r["converged"] else ["not converged"]
         notes += [] if r["stable"] else ["NOT STABLE"]
         notes += r["warnings"]
-        lines.append(f"{r['net']:>10} {r['n']:>8} {r['build']:9.2f} {r['rounds']:>6} "
-                     f"{r['fit']:8.2f} {r['per_round']:9.3f} {r['peak_rss_gb']:8.2f} {rho:>9} "
-                     f"{r['kl']:11.5g} {r['kl_time']:7.2f} {ratio:>8} {rho_c:>6}  "
-                     f"{', '.join(notes)}")
+        lines.append(
+            f"{r['net']:>10} {r['n']:>8} {r['build']:9.2f} {r['rounds']:>6} "
+            f"{r['fit']:8.2f} {r['per_round']:9.3f} {r['peak_rss_gb']:8.2f} {rho:>9} "
+            f"{r['kl']:11.5g} {r['kl_time']:7.2f} {ratio:>8} {rho_c:>6}  "
+            f"{', '.join(notes)}"
+        )
     return "\n".join(lines)
 
 
@@ -161,8 +183,10 @@ def scale_table(sizes_of, nets):
 
 def anchor(sizes, repeats):
     """control.dlqr (centralised) against the distributed design on the ring, interleaved."""
-    print(f"\n{'n':>6} {'dist [s]':>9} {'dlqr [s]':>9} {'dlqr/dist':>10} {'rho_dist':>8} "
-          f"{'rho_dlqr':>8}")
+    print(
+        f"\n{'n':>6} {'dist [s]':>9} {'dlqr [s]':>9} {'dlqr/dist':>10} {'rho_dist':>8} "
+        f"{'rho_dlqr':>8}"
+    )
     for n in sizes:
         A = fpd.cml_jacobian(n, 3.9, 0.33, sparse=True)
         A_dense = A.toarray()
@@ -178,9 +202,12 @@ def anchor(sizes, repeats):
             _, _, E = control.dlqr(A_dense, Bg, Q, R)
             t_c.append(time.perf_counter() - start)
             ratios.append(t_c[-1] / t_d[-1])
-        print(f"{n:6d} {statistics.median(t_d):9.4f} {statistics.median(t_c):9.4f} "
-              f"{statistics.median(ratios):10.1f} {d.spectral_radius():8.4f} "
-              f"{np.max(np.abs(E)):8.4f}", flush=True)
+        print(
+            f"{n:6d} {statistics.median(t_d):9.4f} {statistics.median(t_c):9.4f} "
+            f"{statistics.median(ratios):10.1f} {d.spectral_radius():8.4f} "
+            f"{np.max(np.abs(E)):8.4f}",
+            flush=True,
+        )
 
 
 def sigma_forms_table(n, repeats):
@@ -191,9 +218,12 @@ def sigma_forms_table(n, repeats):
     a = np.random.default_rng(0).uniform(3.6, 4.0, n)
     A = fpd.cml_jacobian(n, a, 0.33, sparse=True)
     block = scipy.sparse.block_diag([np.array([[1.0, 0.2], [0.2, 1.0]]) * SIGMA] * (n // 2))
-    forms = {"scalar": SIGMA, "per node (n,)": np.full(n, SIGMA),
-             "sparse diagonal": scipy.sparse.identity(n, format="csr") * SIGMA,
-             "sparse 2x2 blocks": block.tocsr()}
+    forms = {
+        "scalar": SIGMA,
+        "per node (n,)": np.full(n, SIGMA),
+        "sparse diagonal": scipy.sparse.identity(n, format="csr") * SIGMA,
+        "sparse 2x2 blocks": block.tocsr(),
+    }
     times = {k: [] for k in forms}
     for _ in range(repeats):
         for name, Sig in forms.items():
@@ -210,8 +240,7 @@ def sigma_forms_table(n, repeats):
 def weights_table(quick):
     """D_dist / D_central against external_weight and halo (the cooperative ideal)."""
     ws = (0.0, 0.25, 0.5, 1.0)
-    print(f"\n{'network':>10} {'n':>5} {'halo':>4} " + " ".join(f"{'w=' + str(w):>16}"
-                                                         for w in ws))
+    print(f"\n{'network':>10} {'n':>5} {'halo':>4} " + " ".join(f"{'w=' + str(w):>16}" for w in ws))
     cases = [("ring", 30, h) for h in (1, 2, 3)]
     if not quick:
         cases += [("het-ring", 400, 1)]
@@ -225,8 +254,7 @@ def weights_table(quick):
                 d.fit()
             ratio = d.kl_rate() / d.centralised_design().kl_rate if d.stable_ else np.inf
             cells.append(f"{ratio:.5f} ({d.n_iter_:2d} it)")
-        print(f"{net:>10} {d.n:>5} {halo:>4} " + " ".join(f"{c:>16}" for c in cells),
-              flush=True)
+        print(f"{net:>10} {d.n:>5} {halo:>4} " + " ".join(f"{c:>16}" for c in cells), flush=True)
 
 
 def main(argv=None):
@@ -240,14 +268,16 @@ def main(argv=None):
     if args.case:
         print(json.dumps(run_case(args.case, args.n)))
         return 0
-    print(f"DistributedFPD defaults (fit() without arguments), Sigma = {SIGMA}; "
-          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, control "
-          f"{control.__version__}, numpy {np.__version__}; one process per row")
+    print(
+        f"DistributedFPD defaults (fit() without arguments), Sigma = {SIGMA}; "
+        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, control "
+        f"{control.__version__}, numpy {np.__version__}; one process per row"
+    )
     print(table([]))
-    scale_table((lambda net: QUICK_SIZES) if args.quick else (lambda net: SIZES[net]),
-                args.networks)
-    anchor((100, 200) if args.quick else (100, 200, 400, 800),
-           1 if args.quick else args.repeats)
+    scale_table(
+        (lambda net: QUICK_SIZES) if args.quick else (lambda net: SIZES[net]), args.networks
+    )
+    anchor((100, 200) if args.quick else (100, 200, 400, 800), 1 if args.quick else args.repeats)
     sigma_forms_table(10**4 if args.quick else 10**5, 1 if args.quick else args.repeats)
     weights_table(args.quick)
     return 0

@@ -55,7 +55,7 @@ def run(n=50, runs=1000, steps=1000, repeats=3, seed=0):
     def ours():
         return fpd.simulate(clsys, x0, steps, n_runs=runs, rng=seed)
 
-    res = ours()                                            # warm-up, and the inputs
+    res = ours()  # warm-up, and the inputs
     noise = (res.w, res.v)
     U = res.u
     del res
@@ -69,19 +69,22 @@ def run(n=50, runs=1000, steps=1000, repeats=3, seed=0):
     funcs = {"simulate": ours, "simulate(noise)": ours_noise, "forced_response": peer}
     times = {k: [] for k in funcs}
     diff = 0.0
-    for _ in range(repeats):                                # interleaved rounds
+    for _ in range(repeats):  # interleaved rounds
         for name, f in funcs.items():
             t0 = time.perf_counter()
             out = f()
             times[name].append(time.perf_counter() - t0)
             if name == "simulate(noise)":
                 ours_states = out.x
-            elif name == "forced_response":                 # (n, runs, T), as ours
+            elif name == "forced_response":  # (n, runs, T), as ours
                 diff = max(diff, float(np.max(np.abs(np.stack(out, axis=1) - ours_states))))
             del out
     t = {k: np.array(v) for k, v in times.items()}
     return {
-        "n": n, "runs": runs, "steps": steps, "repeats": repeats,
+        "n": n,
+        "runs": runs,
+        "steps": steps,
+        "repeats": repeats,
         **{f"t_{k}": float(np.median(v)) for k, v in t.items()},
         "ratio": float(np.median(t["forced_response"] / t["simulate"])),
         "ratio(noise)": float(np.median(t["forced_response"] / t["simulate(noise)"])),
@@ -90,13 +93,17 @@ def run(n=50, runs=1000, steps=1000, repeats=3, seed=0):
 
 
 def format_row(r):
-    head = (f"{'n':>4} {'runs':>6} {'steps':>6} {'reps':>4} {'simulate [s]':>13} "
-            f"{'(noise) [s]':>12} {'forced_resp. [s]':>17} {'peer/ours':>10} "
-            f"{'peer/(noise)':>13} {'max |dx|':>9}")
-    line = (f"{r['n']:>4} {r['runs']:>6} {r['steps']:>6} {r['repeats']:>4} "
-            f"{r['t_simulate']:>13.3f} {r['t_simulate(noise)']:>12.3f} "
-            f"{r['t_forced_response']:>17.3f} {r['ratio']:>10.1f} {r['ratio(noise)']:>13.1f} "
-            f"{r['max |dx|']:>9.1e}")
+    head = (
+        f"{'n':>4} {'runs':>6} {'steps':>6} {'reps':>4} {'simulate [s]':>13} "
+        f"{'(noise) [s]':>12} {'forced_resp. [s]':>17} {'peer/ours':>10} "
+        f"{'peer/(noise)':>13} {'max |dx|':>9}"
+    )
+    line = (
+        f"{r['n']:>4} {r['runs']:>6} {r['steps']:>6} {r['repeats']:>4} "
+        f"{r['t_simulate']:>13.3f} {r['t_simulate(noise)']:>12.3f} "
+        f"{r['t_forced_response']:>17.3f} {r['ratio']:>10.1f} {r['ratio(noise)']:>13.1f} "
+        f"{r['max |dx|']:>9.1e}"
+    )
     return "\n".join([head, "-" * len(head), line])
 
 
@@ -111,8 +118,10 @@ def main(argv=None):
     if args.quick:
         args.runs, args.steps, args.repeats = 20, 50, 1
     row = run(args.n, args.runs, args.steps, args.repeats)
-    print(f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; medians of "
-          f"{row['repeats']} interleaved rounds")
+    print(
+        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; medians of "
+        f"{row['repeats']} interleaved rounds"
+    )
     print(format_row(row))
     return row
 

@@ -29,8 +29,9 @@ def main(argv=None):
     off = fpd.simulate_lattice(lat, dist, x0, 100, rng=1, n_runs=runs, t_on=100)
     print(f"{'tolerance':>9} {'controlled':>10} {'uncontrolled':>12}   ({runs} runs)")
     for tol in (0.3, 0.2, 0.15):
-        print(f"{tol:9.2f} {sim.captured(tol=tol).mean():10.3f} "
-              f"{off.captured(tol=tol).mean():12.3f}")
+        print(
+            f"{tol:9.2f} {sim.captured(tol=tol).mean():10.3f} {off.captured(tol=tol).mean():12.3f}"
+        )
 
 
 if __name__ == "__main__":

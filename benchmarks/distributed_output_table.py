@@ -36,15 +36,15 @@ SIGMA = QN = RN = 1e-3
 
 def ring(n):
     A = fpd.cml_jacobian(n, 3.9, 0.33, sparse=True)
-    return fpd.DistributedFPD.from_partition(A, SIGMA, np.arange(n) // 2, B="broadcast",
-                                             Gamma=0.1)
+    return fpd.DistributedFPD.from_partition(A, SIGMA, np.arange(n) // 2, B="broadcast", Gamma=0.1)
 
 
 def lattice(side):
     A = networks.coupled_map_network(networks.grid_graph(side, side), 3.9, 0.4)
     row, col = np.divmod(np.arange(side * side), side)
-    return fpd.DistributedFPD.from_partition(A, SIGMA, (row // 2) * (side // 2) + col // 2,
-                                             B="node", Gamma=1e-3)
+    return fpd.DistributedFPD.from_partition(
+        A, SIGMA, (row // 2) * (side // 2) + col // 2, B="node", Gamma=1e-3
+    )
 
 
 def sensor_layouts(kind, n):
@@ -68,43 +68,59 @@ def rows(kind, size, external_noise):
         t_fit = time.perf_counter() - t0
     n = dist.n
     D_fs = dist.kl_rate(noise_cov=QN)
-    fs = (f"{dist.stable_} | {fmt(dist.spectral_radius())} | {fmt(D_fs, 2)}")
+    fs = f"{dist.stable_} | {fmt(dist.spectral_radius())} | {fmt(D_fs, 2)}"
     name = f"ring {n}" if kind == "ring" else f"torus {size}x{size}"
     for label, C, sensors in sensor_layouts(kind, n):
         with warnings.catch_warnings(record=True) as more:
             warnings.simplefilter("always", fpd.FPDWarning)
             t0 = time.perf_counter()
-            res = fpd.distributed_output_design(dist, C, RN, sensors=sensors, QN=QN,
-                                                external_noise=external_noise)
+            res = fpd.distributed_output_design(
+                dist, C, RN, sensors=sensors, QN=QN, external_noise=external_noise
+            )
             t_of = time.perf_counter() - t0
         central = res.central.design
         rho_c = float(np.max(np.abs(central.E)))
         rho_co = float(np.max(np.abs(res.central.poles)))
         notes = sorted({w.category.__name__ for w in caught + more})
-        yield (f"| {name} | {label} | {dist.n_iter_} | {fs} | {res.stable} | "
-               f"{fmt(res.spectral_radius)} | {fmt(res.kl_rate, 2)} | {res.n_iter} | "
-               f"{fmt(rho_c)} | {fmt(central.kl_rate, 2)} | {fmt(rho_co)} | "
-               f"{fmt(res.central_kl_rate, 2)} | {fmt(D_fs / central.kl_rate)} | "
-               f"{fmt(res.kl_ratio)} | {', '.join(notes) or '-'} |"), (t_fit, t_of)
+        yield (
+            (
+                f"| {name} | {label} | {dist.n_iter_} | {fs} | {res.stable} | "
+                f"{fmt(res.spectral_radius)} | {fmt(res.kl_rate, 2)} | {res.n_iter} | "
+                f"{fmt(rho_c)} | {fmt(central.kl_rate, 2)} | {fmt(rho_co)} | "
+                f"{fmt(res.central_kl_rate, 2)} | {fmt(D_fs / central.kl_rate)} | "
+                f"{fmt(res.kl_ratio)} | {', '.join(notes) or '-'} |"
+            ),
+            (t_fit, t_of),
+        )
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="small networks only")
-    parser.add_argument("--external-noise", default="estimation",
-                        choices=["estimation", "controller", "none"],
-                        help="noise model of the local filters (default: estimation)")
+    parser.add_argument(
+        "--external-noise",
+        default="estimation",
+        choices=["estimation", "controller", "none"],
+        help="noise model of the local filters (default: estimation)",
+    )
     args = parser.parse_args(argv)
-    cases = ([("ring", 12), ("lattice", 4)] if args.quick else
-             [("ring", 100), ("ring", 300), ("lattice", 10), ("lattice", 16)])
-    print(f"Sigma = QN = {SIGMA:g} I, RN = {RN:g} I; local filters: external_noise = "
-          f"'{args.external_noise}'. FS = full state, OF = output feedback (local Kalman "
-          f"filters); dist = distributed, central = centralised (same actuators, sensors).")
+    cases = (
+        [("ring", 12), ("lattice", 4)]
+        if args.quick
+        else [("ring", 100), ("ring", 300), ("lattice", 10), ("lattice", 16)]
+    )
+    print(
+        f"Sigma = QN = {SIGMA:g} I, RN = {RN:g} I; local filters: external_noise = "
+        f"'{args.external_noise}'. FS = full state, OF = output feedback (local Kalman "
+        f"filters); dist = distributed, central = centralised (same actuators, sensors)."
+    )
     print()
-    print("| network | sensors | rounds | FS dist stable | FS dist rho | FS dist D "
-          "| OF dist stable | OF dist rho | OF dist D | passes | FS central rho "
-          "| FS central D | OF central rho | OF central D | FS D_dist/D_central "
-          "| OF D_dist/D_central | warnings |")
+    print(
+        "| network | sensors | rounds | FS dist stable | FS dist rho | FS dist D "
+        "| OF dist stable | OF dist rho | OF dist D | passes | FS central rho "
+        "| FS central D | OF central rho | OF central D | FS D_dist/D_central "
+        "| OF D_dist/D_central | warnings |"
+    )
     print("|" + "---|" * 17)
     times = []
     for kind, size in cases:

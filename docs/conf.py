@@ -25,16 +25,24 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
-    "sphinx-mathjax-offline",          # MathJax shipped with the site: equations render offline
+    "sphinx-mathjax-offline",  # MathJax shipped with the site: equations render offline
     "numpydoc",
     "sphinx_gallery.gen_gallery",
     "fpd_docs",
 ]
 
 templates_path = ["_templates"]
-exclude_patterns = ["_build", "_generated", "api_sections.rst", "auto_examples/*.ipynb",
-                    "auto_examples/*.py", "auto_examples/*.zip", "auto_examples/*.json",
-                    "auto_examples/*.md5", "auto_examples/_out"]
+exclude_patterns = [
+    "_build",
+    "_generated",
+    "api_sections.rst",
+    "auto_examples/*.ipynb",
+    "auto_examples/*.py",
+    "auto_examples/*.zip",
+    "auto_examples/*.json",
+    "auto_examples/*.md5",
+    "auto_examples/_out",
+]
 default_role = "code"
 
 # API reference: autosummary pages of every public name, numpydoc docstrings
@@ -79,9 +87,20 @@ html_theme_options = {
     "footer_end": ["sphinx-version"],
 }
 # the section navigation only where a section has pages (the API and the gallery)
-html_sidebars = {page: [] for page in ("index", "getting_started", "from_dlqr", "mathematics",
-                                       "distributed", "dask", "command_line", "benchmarks",
-                                       "changelog")}
+html_sidebars = {
+    page: []
+    for page in (
+        "index",
+        "getting_started",
+        "from_dlqr",
+        "mathematics",
+        "distributed",
+        "dask",
+        "command_line",
+        "benchmarks",
+        "changelog",
+    )
+}
 html_show_sourcelink = False
 math_number_all = False
 

@@ -34,10 +34,13 @@ T_ON, STEPS, RUNS = 40, 120, 40
 # -------------------------------------------
 
 A = fpd.cml_jacobian(L, A_LOG, EPS, sparse=True)
-dist = fpd.DistributedFPD.from_partition(A, NOISE, np.arange(L) // 2, B="broadcast",
-                                         Gamma=GAMMA).fit()      # blocks of 2, the defaults
-print(f"DistributedFPD: {dist.n_iter_} rounds, converged {dist.converged_}, "
-      f"spectral radius {dist.spectral_radius():.3f}")
+dist = fpd.DistributedFPD.from_partition(
+    A, NOISE, np.arange(L) // 2, B="broadcast", Gamma=GAMMA
+).fit()  # blocks of 2, the defaults
+print(
+    f"DistributedFPD: {dist.n_iter_} rounds, converged {dist.converged_}, "
+    f"spectral radius {dist.spectral_radius():.3f}"
+)
 
 # %%
 # Three ways of switching the feedback on
@@ -52,14 +55,16 @@ x0 = np.random.default_rng(1).uniform(-0.05, 0.05, (RUNS, L))
 strategies = {
     "always on, unlimited": {},
     "always on, |u| <= 0.2": {"saturation": 0.2},
-    "local capture r = 0.5, |u| <= 0.2": {"saturation": 0.2, "capture_radius": 0.5,
-                                          "capture": "local"},
+    "local capture r = 0.5, |u| <= 0.2": {
+        "saturation": 0.2,
+        "capture_radius": 0.5,
+        "capture": "local",
+    },
 }
 print(f"{'switch-on strategy':36s} captured  median capture time")
 results = {}
 for name, options in strategies.items():
-    sim = fpd.simulate_lattice(lat, dist, x0, STEPS, rng=2, n_runs=RUNS, t_on=T_ON,
-                               **options)
+    sim = fpd.simulate_lattice(lat, dist, x0, STEPS, rng=2, n_runs=RUNS, t_on=T_ON, **options)
     results[name] = sim
     ok = sim.captured(tol=0.2)
     settle = sim.settling_time(0.2)[ok] - T_ON
@@ -75,9 +80,15 @@ for name, options in strategies.items():
 
 sim = results["always on, |u| <= 0.2"]
 fig, ax = plt.subplots(figsize=(9, 4.5), layout="constrained")
-plot_spacetime(sim.x[0], ax=ax, t_on=T_ON, norm="symlog", label="deviation $z - z^*$",
-               title=f"a = {A_LOG}, eps = {EPS}, L = {L}: chaos, then distributed FPD "
-                     f"(|u| <= 0.2) from t = {T_ON}")
+plot_spacetime(
+    sim.x[0],
+    ax=ax,
+    t_on=T_ON,
+    norm="symlog",
+    label="deviation $z - z^*$",
+    title=f"a = {A_LOG}, eps = {EPS}, L = {L}: chaos, then distributed FPD "
+    f"(|u| <= 0.2) from t = {T_ON}",
+)
 os.makedirs(args.out, exist_ok=True)
 path = os.path.join(args.out, "chaotic_lattice_spacetime.png")
 fig.savefig(path, dpi=150)

@@ -30,8 +30,12 @@ from fpd_control.plotting import plot_convergence
 
 parser = argparse.ArgumentParser(description="Distributed against centralised FPD on a ring")
 parser.add_argument("--out", default="figures", help="output directory (default ./figures)")
-parser.add_argument("--weight", type=float, default=0.5,
-                    help="weight of the external nodes in the local ideals (default 0.5)")
+parser.add_argument(
+    "--weight",
+    type=float,
+    default=0.5,
+    help="weight of the external nodes in the local ideals (default 0.5)",
+)
 parser.add_argument("--a", type=float, default=3.9, help="logistic parameter (default 3.9)")
 args = parser.parse_args()
 
@@ -45,8 +49,10 @@ L_NODES, EPS, BLOCK = 30, 0.33, 2
 # until the gains agree.
 
 A = fpd.cml_jacobian(L_NODES, args.a, EPS)
-subsystems = [fpd.Subsystem(own=range(k, k + BLOCK), B=np.ones((BLOCK, 1)), Gamma=0.1)
-              for k in range(0, L_NODES, BLOCK)]
+subsystems = [
+    fpd.Subsystem(own=range(k, k + BLOCK), B=np.ones((BLOCK, 1)), Gamma=0.1)
+    for k in range(0, L_NODES, BLOCK)
+]
 dist = fpd.DistributedFPD(A, 1e-3, subsystems, halo=1, external_weight=args.weight)
 
 start = time.perf_counter()
@@ -65,10 +71,14 @@ t_central = time.perf_counter() - start
 
 D_dist, D_central = dist.kl_rate(), central.kl_rate
 rho_central = float(np.max(np.abs(central.E)))
-print(f"ring L={L_NODES}, a={args.a}, eps={EPS}: {len(subsystems)} subsystems of "
-      f"{BLOCK} nodes, one broadcast actuator each, halo 1")
-print(f"message passing: {dist.n_iter_} rounds, converged = {dist.converged_}, global loop "
-      f"certified stable = {dist.stable_}")
+print(
+    f"ring L={L_NODES}, a={args.a}, eps={EPS}: {len(subsystems)} subsystems of "
+    f"{BLOCK} nodes, one broadcast actuator each, halo 1"
+)
+print(
+    f"message passing: {dist.n_iter_} rounds, converged = {dist.converged_}, global loop "
+    f"certified stable = {dist.stable_}"
+)
 print(f"{'':14s}{'spectral radius':>17s}{'KL rate':>12s}{'design time':>14s}")
 print(f"{'distributed':14s}{dist.spectral_radius():17.4f}{D_dist:12.4f}{t_dist:13.4f}s")
 print(f"{'centralised':14s}{rho_central:17.4f}{D_central:12.4f}{t_central:13.4f}s")

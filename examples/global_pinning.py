@@ -32,12 +32,13 @@ parser = argparse.ArgumentParser(description="Global FPD pinning control of the 
 parser.add_argument("--out", default="figures", help="output directory (default ./figures)")
 parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 parser.add_argument("--steps", type=int, default=30, help="time steps (default 30)")
-parser.add_argument("--runs", type=int, default=500,
-                    help="Monte-Carlo runs for the band (default 500)")
+parser.add_argument(
+    "--runs", type=int, default=500, help="Monte-Carlo runs for the band (default 500)"
+)
 args = parser.parse_args()
 
 L_NODES, A_LOGISTIC, EPS, X0 = 5, 3.0, 0.33, 0.25
-PINS = (0, 4)                       # nodes 1 and 5 of the paper (0-based)
+PINS = (0, 4)  # nodes 1 and 5 of the paper (0-based)
 
 # %%
 # The design: a drop-in for ``control.dlqr``
@@ -70,19 +71,23 @@ Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
 M = np.zeros_like(A)
 for _ in range(500):
     H = B.T @ M @ B + B.T @ Si @ B + Gi
-    C = -np.linalg.solve(H, B.T @ M @ A + B.T @ Si @ A)                              # eq (22)
-    M_next = A.T @ Si @ A + A.T @ M @ A + (A.T @ M @ B + A.T @ Si @ B) @ C             # eq (23)
+    C = -np.linalg.solve(H, B.T @ M @ A + B.T @ Si @ A)  # eq (22)
+    M_next = A.T @ Si @ A + A.T @ M @ A + (A.T @ M @ B + A.T @ Si @ B) @ C  # eq (23)
     if np.max(np.abs(M_next - M)) <= 1e-13 * np.max(np.abs(M_next)):
         break
     M = M_next
 matches = np.allclose(C, -K, rtol=0, atol=1e-10)
 print(f"gain of eqs (22)-(23) iterated by hand equals dfpd's: {matches}")
 print(f"spectral radius of A - B K: {np.max(np.abs(design.E)):.4f}")
-print(f"optimal controller covariance inv(inv(Gamma) + B'SB), diagonal: "
-      f"{np.diag(design.controller_cov)} (Gamma = 0.1 I is the ideal's)")
-print(f"stationary KL rate per step: {design.kl_rate:.4f} "
-      f"(with Gamma as the controller covariance: "
-      f"{fpd.kl_rate(A, B, K, Gamma, Sigma=Sigma, Gamma=Gamma):.4f})")
+print(
+    f"optimal controller covariance inv(inv(Gamma) + B'SB), diagonal: "
+    f"{np.diag(design.controller_cov)} (Gamma = 0.1 I is the ideal's)"
+)
+print(
+    f"stationary KL rate per step: {design.kl_rate:.4f} "
+    f"(with Gamma as the controller covariance: "
+    f"{fpd.kl_rate(A, B, K, Gamma, Sigma=Sigma, Gamma=Gamma):.4f})"
+)
 if not matches:
     raise SystemExit(1)
 
@@ -93,8 +98,9 @@ if not matches:
 # and the noise-free response: it settles (stays within 2 % of ``x0``) at the step marked.
 
 lattice = fpd.coupled_map_lattice(L_NODES, A_LOGISTIC, EPS, noise_cov=1e-3, actuators=B)
-runs = fpd.simulate_lattice(lattice, design, X0, args.steps, model="linear",
-                            n_runs=args.runs, rng=args.seed)
+runs = fpd.simulate_lattice(
+    lattice, design, X0, args.steps, model="linear", n_runs=args.runs, rng=args.seed
+)
 mean = fpd.simulate_lattice(lattice, design, X0, args.steps, model="linear", noise=False)
 settle = int(mean.settling_time(0.02 * X0)[0])
 print(f"noise-free response within 2 % of x0 from step {settle} on")
@@ -102,11 +108,19 @@ spread = runs.x[:, :, -1].std(axis=0)
 print(f"state std over {args.runs} runs at step {args.steps}: {spread.round(4)}")
 
 fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, layout="constrained")
-plot_trajectories(runs.t, mean.x[0], mean.u[0], state_runs=runs.x, input_runs=runs.u,
-                  ax=axes, state_labels=[f"node {j + 1}" for j in range(L_NODES)],
-                  input_labels=[f"pin at node {j + 1}" for j in PINS],
-                  state_ylabel=r"$x_t = z_t - z^*$", input_ylabel=r"$u_t$",
-                  title="Global FPD, pins at nodes 1 and 5 (bold: noise-free; band: 5-95 %)")
+plot_trajectories(
+    runs.t,
+    mean.x[0],
+    mean.u[0],
+    state_runs=runs.x,
+    input_runs=runs.u,
+    ax=axes,
+    state_labels=[f"node {j + 1}" for j in range(L_NODES)],
+    input_labels=[f"pin at node {j + 1}" for j in PINS],
+    state_ylabel=r"$x_t = z_t - z^*$",
+    input_ylabel=r"$u_t$",
+    title="Global FPD, pins at nodes 1 and 5 (bold: noise-free; band: 5-95 %)",
+)
 axes[0].axvline(settle, color="0.2", linestyle=":", label=f"settled at t = {settle}")
 os.makedirs(args.out, exist_ok=True)
 path = os.path.join(args.out, "global_pinning.png")

@@ -41,20 +41,25 @@ import fpd_control as fpd
 from fpd_control.numerics.kl import stationary_covariance
 
 L_NODES, A_LOGISTIC, EPS = 5, 3.0, 0.33
-PINS = (0, 4)            # actuators at nodes 1 and 5 (0-based), as in the paper
-SENSORS = (1, 3)         # measurements at nodes 2 and 4
-UNMEASURED = (0, 2)      # nodes 1 and 3: known only through the estimator
+PINS = (0, 4)  # actuators at nodes 1 and 5 (0-based), as in the paper
+SENSORS = (1, 3)  # measurements at nodes 2 and 4
+UNMEASURED = (0, 2)  # nodes 1 and 3: known only through the estimator
 X0 = 0.25
 
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(
-        description="FPD from measured outputs on the paper's 5-node lattice")
+        description="FPD from measured outputs on the paper's 5-node lattice"
+    )
     parser.add_argument("--out", default="figures", help="output directory (default ./figures)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--steps", type=int, default=40, help="time steps (default 40)")
-    parser.add_argument("--runs", type=int, default=500,
-                        help="Monte-Carlo runs for the estimation error (default 500)")
+    parser.add_argument(
+        "--runs",
+        type=int,
+        default=500,
+        help="Monte-Carlo runs for the estimation error (default 500)",
+    )
     return parser.parse_args(argv)
 
 
@@ -77,20 +82,31 @@ def pc_lqg_loop(sys, K, QN, RN, P):
     w, e = [f"w[{i}]" for i in range(n)], [f"e[{k}]" for k in range(p)]
     y, x = [f"y[{k}]" for k in range(p)], [f"x[{i}]" for i in range(n)]
     # the estimator's model: x' = A x + B u + w, y = C x (w enters the state directly)
-    model = control.ss(sys.A, np.hstack([sys.B, np.eye(n)]), sys.C, 0, dt=1, inputs=u + w,
-                       outputs=y, name="model")
+    model = control.ss(
+        sys.A, np.hstack([sys.B, np.eye(n)]), sys.C, 0, dt=1, inputs=u + w, outputs=y, name="model"
+    )
     # P0 is passed explicitly: python-control 0.10.2 defaults it to control.lqe's solution,
     # the continuous-time Riccati equation, even for a discrete-time model.
-    est = control.create_estimator_iosystem(model, QN, RN, P0=P, control_indices=list(range(m)),
-                                            disturbance_indices=list(range(m, m + n)),
-                                            name="est")
-    ctrl, _ = control.create_statefbk_iosystem(model, K, estimator=est,
-                                               control_indices=list(range(m)), name="lqg")
+    est = control.create_estimator_iosystem(
+        model,
+        QN,
+        RN,
+        P0=P,
+        control_indices=list(range(m)),
+        disturbance_indices=list(range(m, m + n)),
+        name="est",
+    )
+    ctrl, _ = control.create_statefbk_iosystem(
+        model, K, estimator=est, control_indices=list(range(m)), name="lqg"
+    )
     xhat = list(est.output_labels)
-    return control.interconnect([noisy_plant(sys), est, ctrl], inplist=w + e,
-                                outlist=x + xhat + u,
-                                ignore_inputs=[f"xd[{i}]" for i in range(n)]
-                                + [f"ud[{j}]" for j in range(m)], name="pc_lqg")
+    return control.interconnect(
+        [noisy_plant(sys), est, ctrl],
+        inplist=w + e,
+        outlist=x + xhat + u,
+        ignore_inputs=[f"xd[{i}]" for i in range(n)] + [f"ud[{j}]" for j in range(m)],
+        name="pc_lqg",
+    )
 
 
 def main(argv=None):
@@ -106,15 +122,20 @@ def main(argv=None):
     d = fpd.fpd_output_design(sys_, Sigma, Gamma, QN, RN)
     ctrl, clsys = fpd.create_fpd_output_iosystem(sys_, d)
     pred_ctrl, pred_clsys = fpd.create_fpd_output_iosystem(
-        sys_, d, estimator=fpd.kalman_estimator(d, form="predictor"))
+        sys_, d, estimator=fpd.kalman_estimator(d, form="predictor")
+    )
     K_lqr, _, _ = control.dlqr(sys_, Q, R)
     L_lqe, P_lqe, _ = control.dlqe(A, np.eye(n), C, QN, RN)
     print("Every number below is computed here with the paper's data (lattice, Sigma, Gamma);")
     print("the paper has no output-feedback results.")
-    print(f"sensors at nodes {[s + 1 for s in SENSORS]}, actuators at nodes "
-          f"{[s + 1 for s in PINS]}, RN = 1e-3 I")
-    print(f"LQG gain (control.dlqr) equals the FPD gain: {np.allclose(K_lqr, d.K)}; "
-          f"Kalman gain equals control.dlqe's: {np.allclose(L_lqe, d.predictor_gain)}")
+    print(
+        f"sensors at nodes {[s + 1 for s in SENSORS]}, actuators at nodes "
+        f"{[s + 1 for s in PINS]}, RN = 1e-3 I"
+    )
+    print(
+        f"LQG gain (control.dlqr) equals the FPD gain: {np.allclose(K_lqr, d.K)}; "
+        f"Kalman gain equals control.dlqe's: {np.allclose(L_lqe, d.predictor_gain)}"
+    )
 
     # python-control's LQG at its steady state: the one-step predictor with dlqe's gain and
     # the deterministic law u = -K xhat (controller covariance 0), as one linear controller
@@ -122,22 +143,40 @@ def main(argv=None):
     lqg_ctrl, lqg_clsys = fpd.output_feedback_loop(sys_, K_lqr, np.zeros((m, m)), predictor)
     rows = [
         ("full-state FPD", "x (exact)", full_state_stats(d), 0.0),
-        ("output-feedback FPD", "xhat[k|k]", fpd.evaluate_output_feedback(sys_, ctrl, **kl),
-         np.trace(d.posterior_cov)),
-        ("FPD on prediction", "xhat[k|k-1]", fpd.evaluate_output_feedback(sys_, pred_ctrl, **kl),
-         np.trace(d.prior_cov)),
-        ("python-control LQG", "xhat[k|k-1]", fpd.evaluate_output_feedback(
-            sys_, lqg_ctrl, **kl), np.trace(P_lqe)),
+        (
+            "output-feedback FPD",
+            "xhat[k|k]",
+            fpd.evaluate_output_feedback(sys_, ctrl, **kl),
+            np.trace(d.posterior_cov),
+        ),
+        (
+            "FPD on prediction",
+            "xhat[k|k-1]",
+            fpd.evaluate_output_feedback(sys_, pred_ctrl, **kl),
+            np.trace(d.prior_cov),
+        ),
+        (
+            "python-control LQG",
+            "xhat[k|k-1]",
+            fpd.evaluate_output_feedback(sys_, lqg_ctrl, **kl),
+            np.trace(P_lqe),
+        ),
     ]
     print()
-    print(f"{'controller':22s} {'acts on':12s} {'KL rate':>10s} {'E[xQx+uRu]':>11s} "
-          f"{'rms x':>8s} {'rms x-xhat':>10s}")
+    print(
+        f"{'controller':22s} {'acts on':12s} {'KL rate':>10s} {'E[xQx+uRu]':>11s} "
+        f"{'rms x':>8s} {'rms x-xhat':>10s}"
+    )
     for label, acts_on, ev, err in rows:
-        print(f"{label:22s} {acts_on:12s} {ev.kl_rate:10.4f} {quadratic_cost(ev, Q, R):11.4f} "
-              f"{np.sqrt(np.trace(ev.state_cov) / n):8.4f} {np.sqrt(err / n):10.4f}")
-    print(f"closed forms: full state {d.kl_rate_full_state:.4f}, output feedback "
-          f"{d.kl_rate:.4f} = full state + ½ tr(H K P_f K') "
-          f"(joint-covariance route: {rows[1][2].kl_rate:.4f})")
+        print(
+            f"{label:22s} {acts_on:12s} {ev.kl_rate:10.4f} {quadratic_cost(ev, Q, R):11.4f} "
+            f"{np.sqrt(np.trace(ev.state_cov) / n):8.4f} {np.sqrt(err / n):10.4f}"
+        )
+    print(
+        f"closed forms: full state {d.kl_rate_full_state:.4f}, output feedback "
+        f"{d.kl_rate:.4f} = full state + ½ tr(H K P_f K') "
+        f"(joint-covariance route: {rows[1][2].kl_rate:.4f})"
+    )
 
     # One run of each loop on the same noise; every estimator starts at 0 (the prior mean).
     rng = np.random.default_rng(args.seed)
@@ -147,32 +186,45 @@ def main(argv=None):
     v = rng.standard_normal((m, T + 1))
     x0 = np.full(n, X0)
     t = np.arange(T + 1)
-    of = fpd.simulate_output_feedback(clsys, np.r_[x0, np.zeros(n)], T,
-                                      noise=np.vstack([w, e, v]))
+    of = fpd.simulate_output_feedback(clsys, np.r_[x0, np.zeros(n)], T, noise=np.vstack([w, e, v]))
     fs = full_state_run(A, B, Sigma, Gamma, x0, t, w, v)
-    lqg = control.input_output_response(pc_lqg_loop(sys_, K_lqr, QN, RN, P_lqe), t,
-                                        np.vstack([w, e]), np.r_[x0, np.zeros(n), P_lqe.ravel()])
+    lqg = control.input_output_response(
+        pc_lqg_loop(sys_, K_lqr, QN, RN, P_lqe),
+        t,
+        np.vstack([w, e]),
+        np.r_[x0, np.zeros(n), P_lqe.ravel()],
+    )
     # python-control's nonlinear LQG loop is the linear controller evaluated above
-    check = fpd.simulate_output_feedback(lqg_clsys, np.r_[x0, np.zeros(n)], T,
-                                         noise=np.vstack([w, e, v]), noise_cov=clsys.noise_cov)
-    gap = np.max(np.abs(check.outputs[:2 * n, 0] - lqg.outputs[:2 * n]))
-    print(f"python-control's LQG loop vs the steady-state controller evaluated above: "
-          f"max |d(x, xhat)| = {gap:.1e}")
+    check = fpd.simulate_output_feedback(
+        lqg_clsys, np.r_[x0, np.zeros(n)], T, noise=np.vstack([w, e, v]), noise_cov=clsys.noise_cov
+    )
+    gap = np.max(np.abs(check.outputs[: 2 * n, 0] - lqg.outputs[: 2 * n]))
+    print(
+        f"python-control's LQG loop vs the steady-state controller evaluated above: "
+        f"max |d(x, xhat)| = {gap:.1e}"
+    )
 
     # Estimation error over many runs, from the prior mean 0 while x0 = 0.25
     err = {}
-    for label, loop, cov in (("filter xhat[k|k]", clsys, d.posterior_cov),
-                             ("prediction xhat[k|k-1]", pred_clsys, d.prior_cov)):
-        mc = fpd.simulate_output_feedback(loop, np.r_[x0, np.zeros(n)], T, n_runs=args.runs,
-                                          rng=args.seed + 1)
-        rms = np.sqrt(np.mean((mc.outputs[:n] - mc.outputs[n:2 * n]) ** 2, axis=(0, 1)))
+    for label, loop, cov in (
+        ("filter xhat[k|k]", clsys, d.posterior_cov),
+        ("prediction xhat[k|k-1]", pred_clsys, d.prior_cov),
+    ):
+        mc = fpd.simulate_output_feedback(
+            loop, np.r_[x0, np.zeros(n)], T, n_runs=args.runs, rng=args.seed + 1
+        )
+        rms = np.sqrt(np.mean((mc.outputs[:n] - mc.outputs[n : 2 * n]) ** 2, axis=(0, 1)))
         err[label] = (rms, np.sqrt(np.trace(cov) / n))
-        print(f"rms x - {label:22s} over {args.runs} runs at step {T}: {rms[-1]:.4f} "
-              f"(stationary {err[label][1]:.4f})")
+        print(
+            f"rms x - {label:22s} over {args.runs} runs at step {T}: {rms[-1]:.4f} "
+            f"(stationary {err[label][1]:.4f})"
+        )
 
-    runs = [("(a) full-state FPD", fs, None),
-            ("(b) output-feedback FPD, Kalman filter", of.outputs[:n, 0], of.outputs[n:2 * n, 0]),
-            ("(c) python-control LQG, dlqr + dlqe", lqg.outputs[:n], lqg.outputs[n:2 * n])]
+    runs = [
+        ("(a) full-state FPD", fs, None),
+        ("(b) output-feedback FPD, Kalman filter", of.outputs[:n, 0], of.outputs[n : 2 * n, 0]),
+        ("(c) python-control LQG, dlqr + dlqe", lqg.outputs[:n], lqg.outputs[n : 2 * n]),
+    ]
     path = save_figure(t, runs, err, args.out)
     print(f"figure: {path}")
     return 0
@@ -182,21 +234,28 @@ def full_state_stats(d):
     """The full-state loop's KL rate and stationary covariances, as the table needs them."""
     Acl = d.A - d.B @ d.K
     Px = stationary_covariance(Acl, d.B @ d.controller_cov @ d.B.T + d.QN)
-    return SimpleNamespace(kl_rate=d.kl_rate_full_state, state_cov=Px,
-                           control_cov=d.K @ Px @ d.K.T + d.controller_cov)
+    return SimpleNamespace(
+        kl_rate=d.kl_rate_full_state, state_cov=Px, control_cov=d.K @ Px @ d.K.T + d.controller_cov
+    )
 
 
 def noisy_plant(sys_):
     """The plant with inputs [u; w; e] and outputs [y = C x + e; x]."""
     n, m, p = sys_.nstates, sys_.ninputs, sys_.noutputs
     D = np.zeros((p + n, m + n + p))
-    D[:p, m + n:] = np.eye(p)
-    return control.ss(sys_.A, np.hstack([sys_.B, np.eye(n), np.zeros((n, p))]),
-                      np.vstack([sys_.C, np.eye(n)]), D, dt=1,
-                      inputs=[f"u[{j}]" for j in range(m)] + [f"w[{i}]" for i in range(n)]
-                      + [f"e[{k}]" for k in range(p)],
-                      outputs=[f"y[{k}]" for k in range(p)] + [f"x[{i}]" for i in range(n)],
-                      name="plant")
+    D[:p, m + n :] = np.eye(p)
+    return control.ss(
+        sys_.A,
+        np.hstack([sys_.B, np.eye(n), np.zeros((n, p))]),
+        np.vstack([sys_.C, np.eye(n)]),
+        D,
+        dt=1,
+        inputs=[f"u[{j}]" for j in range(m)]
+        + [f"w[{i}]" for i in range(n)]
+        + [f"e[{k}]" for k in range(p)],
+        outputs=[f"y[{k}]" for k in range(p)] + [f"x[{i}]" for i in range(n)],
+        name="plant",
+    )
 
 
 def full_state_run(A, B, Sigma, Gamma, x0, t, w, v):
@@ -213,7 +272,7 @@ def full_state_run(A, B, Sigma, Gamma, x0, t, w, v):
 def save_figure(t, runs, err, out):
     """Top: states of one run; bottom: estimation errors over runs and two estimated nodes."""
     os.makedirs(out, exist_ok=True)
-    fig = plt.figure(figsize=(13, 7), layout="constrained")   # pyplot: the gallery shows it
+    fig = plt.figure(figsize=(13, 7), layout="constrained")  # pyplot: the gallery shows it
     axes = fig.subplots(2, 3, sharex=True)
     for ax, (title, x, _) in zip(axes[0], runs, strict=True):
         for i in range(x.shape[0]):
@@ -225,15 +284,18 @@ def save_figure(t, runs, err, out):
     for label, (rms, stationary), color in zip(err, err.values(), ("C0", "C3"), strict=True):
         ax.plot(t, rms, color=color, label=label)
         ax.axhline(stationary, color=color, ls=":", lw=1)
-    ax.set(title="(d) rms estimation error over runs (dotted: stationary)",
-           ylabel=r"rms $x - \hat x$")
+    ax.set(
+        title="(d) rms estimation error over runs (dotted: stationary)", ylabel=r"rms $x - \hat x$"
+    )
     ax.legend(fontsize="small")
     for ax, letter, (title, x, xhat) in zip(axes[1, 1:], "ef", runs[1:], strict=True):
         for i, color in zip(UNMEASURED, ("C0", "C2"), strict=True):
             ax.plot(t, x[i], color=color, lw=1.1, label=f"node {i + 1}: state")
             ax.plot(t, xhat[i], color=color, ls="--", lw=1.1, label=f"node {i + 1}: estimate")
-        ax.set(title=f"({letter}) {title[4:].split(',')[0]}: unmeasured nodes",
-               ylabel="state and estimate")
+        ax.set(
+            title=f"({letter}) {title[4:].split(',')[0]}: unmeasured nodes",
+            ylabel="state and estimate",
+        )
         ax.legend(fontsize="small", ncol=2)
     for ax in axes.flat:
         ax.axhline(0, color="0.6", lw=0.8)

@@ -10,14 +10,28 @@ passing (:class:`DistributedFPD`), with local Kalman filters
 The conventional import is ``import fpd_control as fpd``.
 """
 
-from .design.controller import FPDController, create_fpd_iosystem, fpd_controller
-from .design.fpd import FPDDesign, dfpd, fpd_design, ideal_from_lqr
-from .design.simulation import SimulationResult, simulate
-from .distributed.circulant import CirculantDesign, circulant_design
-from .distributed.estimator import DistributedFPD
-from .distributed.output import DistributedOutputDesign, LocalFilter, distributed_output_design
-from .distributed.partition import partition
-from .distributed.subsystem import Subsystem
+from . import _compat
+from .design import (
+    FPDController,
+    FPDDesign,
+    SimulationResult,
+    create_fpd_iosystem,
+    dfpd,
+    fpd_controller,
+    fpd_design,
+    ideal_from_lqr,
+    simulate,
+)
+from .distributed import (
+    CirculantDesign,
+    DistributedFPD,
+    DistributedOutputDesign,
+    LocalFilter,
+    Subsystem,
+    circulant_design,
+    distributed_output_design,
+    partition,
+)
 from .errors import (
     ConvergenceWarning,
     DesignError,
@@ -35,10 +49,16 @@ from .errors import (
     StabilityWarning,
     UnsupportedOptionError,
 )
-from .lattice.closed_loop import LatticeSimulation, simulate_lattice
-from .lattice.cml import cml_fixed_point, cml_jacobian, coupled_map_lattice, pinning_matrix
-from .numerics.kl import kl_rate
-from .output.feedback import (
+from .lattice import (
+    LatticeSimulation,
+    cml_fixed_point,
+    cml_jacobian,
+    coupled_map_lattice,
+    pinning_matrix,
+    simulate_lattice,
+)
+from .numerics import kl_rate
+from .output import (
     OutputFeedbackEvaluation,
     OutputFPDDesign,
     create_fpd_output_iosystem,
@@ -51,6 +71,8 @@ from .output.feedback import (
 )
 
 __version__ = "0.1.0"
+
+_compat.install()  # the module paths of the flat layout, with a DeprecationWarning
 
 __all__ = [
     # global design

@@ -45,8 +45,8 @@ PROG = "fpd-control"
 # The paper's example (§IV-B, §IV-C, Fig. 1)
 PAPER_L, PAPER_A, PAPER_EPS = 5, 3.0, 0.33
 PAPER_SIGMA, PAPER_GAMMA, PAPER_X0 = 1e-3, 0.1, 0.25
-PAPER_PINS = (0, 4)                                 # the paper's nodes 1 and 5
-PAPER_OWN = ((0, 1, 2), (2, 3, 4))                  # nodes {1, 2, 3} and {3, 4, 5}
+PAPER_PINS = (0, 4)  # the paper's nodes 1 and 5
+PAPER_OWN = ((0, 1, 2), (2, 3, 4))  # nodes {1, 2, 3} and {3, 4, 5}
 #: Settling band, relative to max |x0|: the classic 2 % criterion on the mean response.
 SETTLING_FRACTION = 0.02
 #: Largest sites x time steps of one simulated trajectory (8 bytes each, several arrays).
@@ -124,83 +124,177 @@ def build_parser():
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Fully probabilistic design (FPD) of stochastic controllers: reproduce "
-                    "the paper's Fig. 1, or control a large chaotic coupled map lattice with "
-                    "distributed FPD.")
+        "the paper's Fig. 1, or control a large chaotic coupled map lattice with "
+        "distributed FPD.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="{paper,lattice}")
     sub.required = True
 
     p = sub.add_parser(
-        "paper", help="reproduce Fig. 1 of the paper (global vs distributed FPD, L = 5)",
+        "paper",
+        help="reproduce Fig. 1 of the paper (global vs distributed FPD, L = 5)",
         description="The setting of the paper's Fig. 1: states and control efforts of the 5-node "
-                    "lattice (a = 3, eps = 0.33) under the global FPD pinning controller and "
-                    "the two distributed FPD controllers, and a table comparing them.")
-    p.add_argument("--out", default="figures", metavar="DIR",
-                   help="folder for the figures (default: ./figures)")
-    p.add_argument("--seed", type=_nonneg_int, default=0, metavar="N",
-                   help="seed of the noise and of the random initialisation (default 0)")
-    p.add_argument("--steps", type=_positive_int, default=40, metavar="T",
-                   help="number of time steps (default 40)")
-    p.add_argument("--runs", type=lambda s: _positive_int(s, 2), default=PAPER_RUNS,
-                   metavar="R", help=f"Monte-Carlo runs behind the 5-95 %% bands (default "
-                                     f"{PAPER_RUNS})")
-    p.add_argument("--model", choices=MODELS, default="linear",
-                   help="simulate the linearised lattice, eq (42), as the paper does "
-                        "(default), or the nonlinear lattice in deviation coordinates")
-    p.add_argument("--controller-noise", choices=CONTROLLER_NOISE, default="optimal",
-                   help="covariance of the simulated randomised controllers: the optimal "
-                        "inv(inv(Gamma) + B'SB) (default), or Gamma as the paper writes it; "
-                        "the table gives the KL rate of both")
+        "lattice (a = 3, eps = 0.33) under the global FPD pinning controller and "
+        "the two distributed FPD controllers, and a table comparing them.",
+    )
+    p.add_argument(
+        "--out",
+        default="figures",
+        metavar="DIR",
+        help="folder for the figures (default: ./figures)",
+    )
+    p.add_argument(
+        "--seed",
+        type=_nonneg_int,
+        default=0,
+        metavar="N",
+        help="seed of the noise and of the random initialisation (default 0)",
+    )
+    p.add_argument(
+        "--steps",
+        type=_positive_int,
+        default=40,
+        metavar="T",
+        help="number of time steps (default 40)",
+    )
+    p.add_argument(
+        "--runs",
+        type=lambda s: _positive_int(s, 2),
+        default=PAPER_RUNS,
+        metavar="R",
+        help=f"Monte-Carlo runs behind the 5-95 %% bands (default {PAPER_RUNS})",
+    )
+    p.add_argument(
+        "--model",
+        choices=MODELS,
+        default="linear",
+        help="simulate the linearised lattice, eq (42), as the paper does "
+        "(default), or the nonlinear lattice in deviation coordinates",
+    )
+    p.add_argument(
+        "--controller-noise",
+        choices=CONTROLLER_NOISE,
+        default="optimal",
+        help="covariance of the simulated randomised controllers: the optimal "
+        "inv(inv(Gamma) + B'SB) (default), or Gamma as the paper writes it; "
+        "the table gives the KL rate of both",
+    )
     _add_format(p)
 
     q = sub.add_parser(
-        "lattice", help="control a large (chaotic) ring with distributed FPD",
+        "lattice",
+        help="control a large (chaotic) ring with distributed FPD",
         description="Distributed FPD of a large coupled map lattice: blocks of B nodes with one "
-                    "broadcast actuator each, halo 1. The nonlinear lattice starts within "
-                    "+-0.05 of z*, runs uncontrolled for a third of the steps, then the "
-                    "saturated feedback is switched on.")
-    q.add_argument("--nodes", type=lambda s: _positive_int(s, 3), required=True, metavar="N",
-                   help="number of sites (>= 3)")
+        "broadcast actuator each, halo 1. The nonlinear lattice starts within "
+        "+-0.05 of z*, runs uncontrolled for a third of the steps, then the "
+        "saturated feedback is switched on.",
+    )
+    q.add_argument(
+        "--nodes",
+        type=lambda s: _positive_int(s, 3),
+        required=True,
+        metavar="N",
+        help="number of sites (>= 3)",
+    )
     group = q.add_mutually_exclusive_group()
-    group.add_argument("--a", type=_a_value, default=None, metavar="A",
-                       help="logistic parameter of every site, in (0, 4] (default 3.9, "
-                            "chaotic)")
-    group.add_argument("--a-range", type=_a_range, default=None, metavar="LO:HI",
-                       help="heterogeneous lattice: per-site a drawn uniformly from [LO, HI] "
-                            "(seeded); linearised at the lattice's own fixed point")
-    q.add_argument("--eps", type=_finite, default=0.33, metavar="E",
-                   help="coupling strength (default 0.33)")
-    q.add_argument("--block", type=_positive_int, default=2, metavar="B",
-                   help="nodes per subsystem, one broadcast actuator each (default 2)")
-    q.add_argument("--steps", type=lambda s: _positive_int(s, 3), default=None, metavar="T",
-                   help="number of time steps; control is switched on at T // 3 (default 150, "
-                        f"fewer above {MAX_CELLS // 150} sites: at most {MAX_CELLS:.0e} "
-                        "site-steps)")
-    q.add_argument("--seed", type=_nonneg_int, default=0, metavar="S",
-                   help="seed of a-range, initial state, noise and initialisation (default 0)")
-    q.add_argument("--out", default="figures", metavar="DIR",
-                   help="folder for the figures, whose names carry the run's parameters "
-                        "(default: ./figures)")
-    q.add_argument("--noise", type=_positive, default=1e-4, metavar="VAR",
-                   help="process noise variance per site, also the ideal Sigma (default 1e-4; "
-                        "at 1e-3 the uncontrolled noisy logistic lattice escapes to infinity "
-                        "in some runs)")
-    q.add_argument("--gamma", type=_positive, default=0.1, metavar="G",
-                   help="ideal controller variance Gamma_i of every subsystem (default 0.1)")
-    q.add_argument("--saturation", type=_nonnegative, default=0.2, metavar="UMAX",
-                   help="actuator limit |u| <= UMAX (default 0.2; 0 = unlimited)")
-    q.add_argument("--capture-radius", type=_positive, default=None, metavar="R",
-                   help="switch each subsystem's feedback on only while its window is within "
-                        "R of z* (local OGY-style capture; default: always on)")
+    group.add_argument(
+        "--a",
+        type=_a_value,
+        default=None,
+        metavar="A",
+        help="logistic parameter of every site, in (0, 4] (default 3.9, chaotic)",
+    )
+    group.add_argument(
+        "--a-range",
+        type=_a_range,
+        default=None,
+        metavar="LO:HI",
+        help="heterogeneous lattice: per-site a drawn uniformly from [LO, HI] "
+        "(seeded); linearised at the lattice's own fixed point",
+    )
+    q.add_argument(
+        "--eps", type=_finite, default=0.33, metavar="E", help="coupling strength (default 0.33)"
+    )
+    q.add_argument(
+        "--block",
+        type=_positive_int,
+        default=2,
+        metavar="B",
+        help="nodes per subsystem, one broadcast actuator each (default 2)",
+    )
+    q.add_argument(
+        "--steps",
+        type=lambda s: _positive_int(s, 3),
+        default=None,
+        metavar="T",
+        help="number of time steps; control is switched on at T // 3 (default 150, "
+        f"fewer above {MAX_CELLS // 150} sites: at most {MAX_CELLS:.0e} "
+        "site-steps)",
+    )
+    q.add_argument(
+        "--seed",
+        type=_nonneg_int,
+        default=0,
+        metavar="S",
+        help="seed of a-range, initial state, noise and initialisation (default 0)",
+    )
+    q.add_argument(
+        "--out",
+        default="figures",
+        metavar="DIR",
+        help="folder for the figures, whose names carry the run's parameters (default: ./figures)",
+    )
+    q.add_argument(
+        "--noise",
+        type=_positive,
+        default=1e-4,
+        metavar="VAR",
+        help="process noise variance per site, also the ideal Sigma (default 1e-4; "
+        "at 1e-3 the uncontrolled noisy logistic lattice escapes to infinity "
+        "in some runs)",
+    )
+    q.add_argument(
+        "--gamma",
+        type=_positive,
+        default=0.1,
+        metavar="G",
+        help="ideal controller variance Gamma_i of every subsystem (default 0.1)",
+    )
+    q.add_argument(
+        "--saturation",
+        type=_nonnegative,
+        default=0.2,
+        metavar="UMAX",
+        help="actuator limit |u| <= UMAX (default 0.2; 0 = unlimited)",
+    )
+    q.add_argument(
+        "--capture-radius",
+        type=_positive,
+        default=None,
+        metavar="R",
+        help="switch each subsystem's feedback on only while its window is within "
+        "R of z* (local OGY-style capture; default: always on)",
+    )
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_format(q)
     return parser
 
 
 def _add_format(parser):
-    parser.add_argument("--format", choices=FORMATS, default="png", dest="fmt",
-                        help="file format of the figures (default png)")
-    parser.add_argument("--dpi", type=_positive_int, default=300, metavar="DPI",
-                        help="resolution of PNG figures (default 300)")
+    parser.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="png",
+        dest="fmt",
+        help="file format of the figures (default png)",
+    )
+    parser.add_argument(
+        "--dpi",
+        type=_positive_int,
+        default=300,
+        metavar="DPI",
+        help="resolution of PNG figures (default 300)",
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -229,8 +323,13 @@ def _print_table(rows, header, stream):
     print("  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)), file=stream)
     print(line, file=stream)
     for r in rows:
-        print("  ".join(c.ljust(w) if k == 0 else c.rjust(w)
-                        for k, (c, w) in enumerate(zip(r, widths, strict=True))), file=stream)
+        print(
+            "  ".join(
+                c.ljust(w) if k == 0 else c.rjust(w)
+                for k, (c, w) in enumerate(zip(r, widths, strict=True))
+            ),
+            file=stream,
+        )
 
 
 def _fmt_time(seconds):
@@ -269,7 +368,7 @@ def _paper_designs(seed_init):
     from .lattice.cml import cml_jacobian, pinning_matrix
 
     L = PAPER_L
-    A = cml_jacobian(L, PAPER_A, PAPER_EPS)              # eq (39); its values print after eq (42)
+    A = cml_jacobian(L, PAPER_A, PAPER_EPS)  # eq (39); its values print after eq (42)
     Sigma = PAPER_SIGMA * np.eye(L)
 
     t0 = time.perf_counter()
@@ -281,7 +380,8 @@ def _paper_designs(seed_init):
     subs = [Subsystem(own, np.ones((len(own), 1)), PAPER_GAMMA) for own in PAPER_OWN]
     # the paper's method as written: its ideal (eq 27, external weight 0), random start
     dist = DistributedFPD(A, PAPER_SIGMA, subs, external_weight=0.0).fit(
-        init="random", rng=np.random.default_rng(seed_init))
+        init="random", rng=np.random.default_rng(seed_init)
+    )
     t_dist = time.perf_counter() - t0
     Bd = np.asarray(dist.input_matrix(), float)
 
@@ -298,20 +398,64 @@ def _paper_designs(seed_init):
     Kd = Kd.toarray() if hasattr(Kd, "toarray") else np.asarray(Kd, float)
     import scipy.linalg
 
-    return A, Sigma, [
-        _PaperDesign("global", "global FPD, pins 1, 5", "pins at nodes 1 and 5", glob, B,
-                     glob.K, glob.controller_cov, glob.kl_rate, "—", t_global, rho(glob)),
-        _PaperDesign("distributed", "distributed FPD", f"broadcast {broadcast}", dist, Bd, Kd,
-                     scipy.linalg.block_diag(*dist.controller_covs_), dist.kl_rate(), rounds,
-                     t_dist, dist.spectral_radius()),
-        _PaperDesign("same-actuators", "global FPD, distributed's actuators",
-                     f"broadcast {broadcast}", same, Bd, same.K, same.controller_cov,
-                     same.kl_rate, "—", t_same, rho(same)),
-    ]
+    return (
+        A,
+        Sigma,
+        [
+            _PaperDesign(
+                "global",
+                "global FPD, pins 1, 5",
+                "pins at nodes 1 and 5",
+                glob,
+                B,
+                glob.K,
+                glob.controller_cov,
+                glob.kl_rate,
+                "—",
+                t_global,
+                rho(glob),
+            ),
+            _PaperDesign(
+                "distributed",
+                "distributed FPD",
+                f"broadcast {broadcast}",
+                dist,
+                Bd,
+                Kd,
+                scipy.linalg.block_diag(*dist.controller_covs_),
+                dist.kl_rate(),
+                rounds,
+                t_dist,
+                dist.spectral_radius(),
+            ),
+            _PaperDesign(
+                "same-actuators",
+                "global FPD, distributed's actuators",
+                f"broadcast {broadcast}",
+                same,
+                Bd,
+                same.K,
+                same.controller_cov,
+                same.kl_rate,
+                "—",
+                t_same,
+                rho(same),
+            ),
+        ],
+    )
 
 
-def run_paper(out="figures", seed=0, steps=40, model="linear", runs=500,
-              controller_noise="optimal", fmt="png", dpi=300, stream=None):
+def run_paper(
+    out="figures",
+    seed=0,
+    steps=40,
+    model="linear",
+    runs=500,
+    controller_noise="optimal",
+    fmt="png",
+    dpi=300,
+    stream=None,
+):
     """Reproduce the setting of the paper's Fig. 1 and print a table of the designs.
 
     The paper's example (Herzallah, §IV-B and §IV-C): the 5-node logistic lattice at
@@ -377,18 +521,22 @@ def run_paper(out="figures", seed=0, steps=40, model="linear", runs=500,
     from .lattice.cml import coupled_map_lattice
     from .numerics.kl import kl_rate
 
-    for value, name, choices in ((model, "model", MODELS), (controller_noise,
-                                 "controller_noise", CONTROLLER_NOISE), (fmt, "fmt", FORMATS)):
+    for value, name, choices in (
+        (model, "model", MODELS),
+        (controller_noise, "controller_noise", CONTROLLER_NOISE),
+        (fmt, "fmt", FORMATS),
+    ):
         if value not in choices:
-            raise FPDArgumentError(f"{name} must be one of {', '.join(map(repr, choices))}, "
-                                   f"got {value!r}")
+            raise FPDArgumentError(
+                f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}"
+            )
     for value, name, low in ((runs, "runs", 2), (dpi, "dpi", 1), (steps, "steps", 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise FPDArgumentError(f"{name} must be an integer >= {low}, got {value!r}")
     stream = sys.stdout if stream is None else stream
     os.makedirs(out, exist_ok=True)
     L = PAPER_L
-    seeds = np.random.SeedSequence(seed).spawn(2)        # [distributed init, noise]
+    seeds = np.random.SeedSequence(seed).spawn(2)  # [distributed init, noise]
     A, Sigma, designs = _paper_designs(seeds[0])
     band_tol = SETTLING_FRACTION * PAPER_X0
 
@@ -399,11 +547,16 @@ def run_paper(out="figures", seed=0, steps=40, model="linear", runs=500,
         d.kl_paper = kl_rate(A, d.B, d.K, Gamma, Sigma=Sigma, Gamma=Gamma)
         lat = coupled_map_lattice(L, PAPER_A, PAPER_EPS, noise_cov=PAPER_SIGMA, actuators=d.B)
         mc = closed_loop.simulate_lattice(
-            lat, d.ctrl, PAPER_X0, steps, model=model, n_runs=runs,
+            lat,
+            d.ctrl,
+            PAPER_X0,
+            steps,
+            model=model,
+            n_runs=runs,
             rng=np.random.default_rng(seeds[1]),
-            controller_cov=Gamma if controller_noise == "paper" else None)
-        mean = closed_loop.simulate_lattice(lat, d.ctrl, PAPER_X0, steps, model=model,
-                                            noise=False)
+            controller_cov=Gamma if controller_noise == "paper" else None,
+        )
+        mean = closed_loop.simulate_lattice(lat, d.ctrl, PAPER_X0, steps, model=model, noise=False)
         ts = mean.settling_time(band_tol)[0]
         d.settling = None if np.isnan(ts) else int(ts)
         finite = np.all(np.isfinite(mc.x), axis=(1, 2))
@@ -411,56 +564,109 @@ def run_paper(out="figures", seed=0, steps=40, model="linear", runs=500,
         d.mean_u = float(np.mean(np.abs(mc.u[finite]))) if finite.any() else float("nan")
         sims[d.key] = (mc, mean)
 
-    print(textwrap.fill(
-        f"The setting of the paper's Fig. 1 (§IV-B, §IV-C): L = {L}, a = {PAPER_A:g}, "
-        f"eps = {PAPER_EPS:g}, Sigma = {PAPER_SIGMA:g} I, Gamma = {PAPER_GAMMA:g} I, "
-        f"x0 = {PAPER_X0:g}; {steps} steps of the {model} lattice model, {runs} Monte-Carlo "
-        f"runs (seed {seed}), controller covariance: "
-        + ("Gamma (as the paper writes it)" if controller_noise == "paper"
-           else "the optimal inv(inv(Gamma) + B'SB)") + ". The paper prints none of these "
-        "numbers: they are this package's, computed from its data.", width=100), file=stream)
-    rows = [[d.name, "never" if d.settling is None else f"{d.settling}", f"{d.kl_opt:.4f}",
-             f"{d.kl_paper:.4f}", f"{d.mean_u:.4f}", d.rounds, _fmt_time(d.secs),
-             f"{d.rho:.4f}"] for d in designs]
-    _print_table(rows, ["design", "settling [steps]", "KL rate", "KL, Gamma as cov.",
-                        "mean |u|", "rounds", "design time", "rho(A_cl)"], stream)
+    print(
+        textwrap.fill(
+            f"The setting of the paper's Fig. 1 (§IV-B, §IV-C): L = {L}, a = {PAPER_A:g}, "
+            f"eps = {PAPER_EPS:g}, Sigma = {PAPER_SIGMA:g} I, Gamma = {PAPER_GAMMA:g} I, "
+            f"x0 = {PAPER_X0:g}; {steps} steps of the {model} lattice model, {runs} Monte-Carlo "
+            f"runs (seed {seed}), controller covariance: "
+            + (
+                "Gamma (as the paper writes it)"
+                if controller_noise == "paper"
+                else "the optimal inv(inv(Gamma) + B'SB)"
+            )
+            + ". The paper prints none of these "
+            "numbers: they are this package's, computed from its data.",
+            width=100,
+        ),
+        file=stream,
+    )
+    rows = [
+        [
+            d.name,
+            "never" if d.settling is None else f"{d.settling}",
+            f"{d.kl_opt:.4f}",
+            f"{d.kl_paper:.4f}",
+            f"{d.mean_u:.4f}",
+            d.rounds,
+            _fmt_time(d.secs),
+            f"{d.rho:.4f}",
+        ]
+        for d in designs
+    ]
+    _print_table(
+        rows,
+        [
+            "design",
+            "settling [steps]",
+            "KL rate",
+            "KL, Gamma as cov.",
+            "mean |u|",
+            "rounds",
+            "design time",
+            "rho(A_cl)",
+        ],
+        stream,
+    )
     for line in (
-            "actuators: " + "; ".join(f"{d.name}: {d.actuators}" for d in designs[:2])
-            + "; the last row is the global design with the distributed design's actuators "
-              "(like for like)",
-            f"settling: first step after which the noise-free response stays within "
-            f"max|x| < {band_tol:g} (2 % of x0)",
-            "KL rate: stationary KL divergence per step from the ideal, with the optimal "
-            "controller covariance; KL, Gamma as cov.: the same mean gains with Gamma",
-            f"mean |u|: over the {runs} runs, the steps and the actuators; rounds: message "
-            "passing; rho(A_cl): spectral radius of the global closed loop"):
+        "actuators: "
+        + "; ".join(f"{d.name}: {d.actuators}" for d in designs[:2])
+        + "; the last row is the global design with the distributed design's actuators "
+        "(like for like)",
+        f"settling: first step after which the noise-free response stays within "
+        f"max|x| < {band_tol:g} (2 % of x0)",
+        "KL rate: stationary KL divergence per step from the ideal, with the optimal "
+        "controller covariance; KL, Gamma as cov.: the same mean gains with Gamma",
+        f"mean |u|: over the {runs} runs, the steps and the actuators; rounds: message "
+        "passing; rho(A_cl): spectral radius of the global closed loop",
+    ):
         print(textwrap.fill(line, width=100, subsequent_indent="  "), file=stream)
     for d in designs:
         if d.diverged:
-            print(f"warning: {d.diverged} of {runs} runs of '{d.name}' diverged (left out of "
-                  "the bands and of mean |u|)", file=stream)
+            print(
+                f"warning: {d.diverged} of {runs} runs of '{d.name}' diverged (left out of "
+                "the bands and of mean |u|)",
+                file=stream,
+            )
 
-    written, figure = _paper_figures(designs[:2], sims, out, fmt, dpi, steps, model, runs,
-                                     controller_noise, seed, band_tol)
+    written, figure = _paper_figures(
+        designs[:2], sims, out, fmt, dpi, steps, model, runs, controller_noise, seed, band_tol
+    )
     print("wrote " + ", ".join(written), file=stream)
-    rows = [{"name": d.name, "actuators": d.actuators, "settling": d.settling,
-             "kl_rate": d.kl_opt, "kl_rate_gamma": d.kl_paper, "mean_abs_u": d.mean_u,
-             "rounds": d.rounds, "spectral_radius": d.rho} for d in designs]
+    rows = [
+        {
+            "name": d.name,
+            "actuators": d.actuators,
+            "settling": d.settling,
+            "kl_rate": d.kl_opt,
+            "kl_rate_gamma": d.kl_paper,
+            "mean_abs_u": d.mean_u,
+            "rounds": d.rounds,
+            "spectral_radius": d.rho,
+        }
+        for d in designs
+    ]
     return PaperRun(files=written, rows=rows, figure=figure)
 
 
-def _paper_figures(designs, sims, out, fmt, dpi, steps, model, runs, controller_noise, seed,
-                   band_tol):
+def _paper_figures(
+    designs, sims, out, fmt, dpi, steps, model, runs, controller_noise, seed, band_tol
+):
     """Fig. 1: states (top row) and control efforts (bottom row), global left, distributed
     right, shared y-limits per row; one file per panel and the combined figure."""
     from . import plotting
 
     L = PAPER_L
     suffix = "" if controller_noise == "optimal" else "_paper-noise"
-    noise_text = ("controller covariance Gamma, as in the paper" if controller_noise == "paper"
-                  else "optimal controller covariance")
-    caption = (f"bold: noise-free response; band: 5-95 % of {runs} runs ({noise_text})\n"
-               "by the example's mirror symmetry x5 lies on x1, x4 on x2 and u2 on u1")
+    noise_text = (
+        "controller covariance Gamma, as in the paper"
+        if controller_noise == "paper"
+        else "optimal controller covariance"
+    )
+    caption = (
+        f"bold: noise-free response; band: 5-95 % of {runs} runs ({noise_text})\n"
+        "by the example's mirror symmetry x5 lies on x1, x4 on x2 and u2 on u1"
+    )
     big, axes = _figure(2, 2, figsize=(12.5, 7.8))
     letters = {"global": ("a", "b"), "distributed": ("c", "d")}
     panels = []
@@ -472,28 +678,50 @@ def _paper_figures(designs, sims, out, fmt, dpi, steps, model, runs, controller_
         ulabels = [f"$u_{k + 1}$" for k in range(nu)]
         what = "global FPD" if d.key == "global" else "distributed FPD"
         finite = np.all(np.isfinite(mc.x), axis=(1, 2))
-        state = dict(t=mc.t, states=mean.x[0], state_runs=mc.x[finite],
-                     state_labels=slabels, state_ylabel="state $x = z - z^*$",
-                     title=f"({ls}) states, {what}\n{d.actuators}")
-        inputs = dict(t=mc.t[:-1], states=mean.u[0], state_runs=mc.u[finite],
-                      state_labels=ulabels, state_ylabel="control effort $u$",
-                      title=f"({lu}) control efforts, {what}\n{d.actuators}")
+        state = dict(
+            t=mc.t,
+            states=mean.x[0],
+            state_runs=mc.x[finite],
+            state_labels=slabels,
+            state_ylabel="state $x = z - z^*$",
+            title=f"({ls}) states, {what}\n{d.actuators}",
+        )
+        inputs = dict(
+            t=mc.t[:-1],
+            states=mean.u[0],
+            state_runs=mc.u[finite],
+            state_labels=ulabels,
+            state_ylabel="control effort $u$",
+            title=f"({lu}) control efforts, {what}\n{d.actuators}",
+        )
         for row, kw in ((0, state), (1, inputs)):
             kw = dict(kw)
             if np.sum(finite) < 2:
                 kw.pop("state_runs")
             plotting.plot_trajectories(kw.pop("t"), kw.pop("states"), ax=axes[row, col], **kw)
-            panels.append((row, col, kw, d, mc, mean, f"fig1{ls if row == 0 else lu}_{d.key}_"
-                           f"{'states' if row == 0 else 'inputs'}{suffix}.{fmt}"))
+            panels.append(
+                (
+                    row,
+                    col,
+                    kw,
+                    d,
+                    mc,
+                    mean,
+                    f"fig1{ls if row == 0 else lu}_{d.key}_"
+                    f"{'states' if row == 0 else 'inputs'}{suffix}.{fmt}",
+                )
+            )
         _mark_settling(axes[0, col], d.settling, band_tol, mc.t, mean.x[0])
-    for row in range(2):                                  # global and distributed comparable
+    for row in range(2):  # global and distributed comparable
         lo = min(axes[row, c].get_ylim()[0] for c in range(2))
         hi = max(axes[row, c].get_ylim()[1] for c in range(2))
         for c in range(2):
             axes[row, c].set_ylim(lo, hi)
-    big.suptitle(f"States and control efforts of the non-chaotic coupled map lattice of the "
-                 f"paper's Fig. 1: L = {L}, a = {PAPER_A:g}, eps = {PAPER_EPS:g} "
-                 f"({model} model, seed {seed})\n{caption}")
+    big.suptitle(
+        f"States and control efforts of the non-chaotic coupled map lattice of the "
+        f"paper's Fig. 1: L = {L}, a = {PAPER_A:g}, eps = {PAPER_EPS:g} "
+        f"({model} model, seed {seed})\n{caption}"
+    )
     written = []
     for row, col, kw, d, mc, mean, name in panels:
         fig, ax = _figure(figsize=(6.6, 4.2))
@@ -512,13 +740,20 @@ def _paper_figures(designs, sims, out, fmt, dpi, steps, model, runs, controller_
 def _mark_settling(ax, settling, tol, t, mean):
     """The +-tol band and the settling step of the noise-free response ``mean`` (n, T), with
     an inset that zooms into the band so that the step the table reports can be read off."""
-    ax.axhspan(-tol, tol, color="0.5", alpha=0.25, linewidth=0, zorder=0,
-               label=f"|x| < {tol:g} (2 % of x0)")
+    ax.axhspan(
+        -tol,
+        tol,
+        color="0.5",
+        alpha=0.25,
+        linewidth=0,
+        zorder=0,
+        label=f"|x| < {tol:g} (2 % of x0)",
+    )
     if settling is not None:
-        ax.axvline(settling, color="0.2", linestyle=":", linewidth=1.4,
-                   label=f"settled at t = {settling}")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
-              borderaxespad=0.0)
+        ax.axvline(
+            settling, color="0.2", linestyle=":", linewidth=1.4, label=f"settled at t = {settling}"
+        )
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
     inset = ax.inset_axes([0.42, 0.6, 0.56, 0.3])
     for k in range(mean.shape[0]):
         inset.plot(t, mean[k], linewidth=1.2, color=f"C{k}")
@@ -547,9 +782,24 @@ def default_lattice_steps(nodes):
     return int(max(30, min(150, MAX_CELLS // nodes - 1)))
 
 
-def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed=0,
-                out="figures", noise=1e-4, gamma=0.1, saturation=0.2, capture_radius=None,
-                progress=True, stream=None, fmt="png", dpi=300):
+def run_lattice(
+    nodes,
+    a=None,
+    a_range=None,
+    eps=0.33,
+    block=2,
+    steps=None,
+    seed=0,
+    out="figures",
+    noise=1e-4,
+    gamma=0.1,
+    saturation=0.2,
+    capture_radius=None,
+    progress=True,
+    stream=None,
+    fmt="png",
+    dpi=300,
+):
     """Distributed FPD of a large coupled map lattice and its nonlinear closed loop.
 
     Parameters
@@ -581,7 +831,8 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
     saturation : float
         Actuator limit (0: none).
     capture_radius : float, optional
-        Local OGY-style switching radius (see :func:`fpd_control.lattice.closed_loop.simulate_lattice`).
+        Local OGY-style switching radius (see
+        :func:`fpd_control.lattice.closed_loop.simulate_lattice`).
     progress : bool
         Progress bar of the message passing.
     stream : file, optional
@@ -621,10 +872,9 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
     for value in ([] if a is None else [a]) + ([] if a_range is None else list(a_range)):
         _check_logistic(value)
     if fmt not in FORMATS:
-        raise argparse.ArgumentTypeError(f"format must be one of {', '.join(FORMATS)}, got "
-                                         f"{fmt!r}")
+        raise argparse.ArgumentTypeError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     os.makedirs(out, exist_ok=True)
-    seeds = np.random.SeedSequence(seed).spawn(4)      # [a, x0, noise, init]
+    seeds = np.random.SeedSequence(seed).spawn(4)  # [a, x0, noise, init]
     if a_range is not None:
         a_sites = np.random.default_rng(seeds[0]).uniform(a_range[0], a_range[1], N)
         a_text = f"a ~ U({a_range[0]:g}, {a_range[1]:g}) per site"
@@ -632,20 +882,22 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
         a_sites = 3.9 if a is None else a
         a_text = f"a = {a_sites:g}"
     steps = default_lattice_steps(N) if steps is None else steps
-    lat0 = coupled_map_lattice(N, a_sites, eps)                   # the fixed point, validated
+    lat0 = coupled_map_lattice(N, a_sites, eps)  # the fixed point, validated
     A = cml_jacobian(N, a_sites, eps, at=lat0.fixed_point, sparse=True)
-    labels = np.arange(N) // block                                # blocks of `block` sites
+    labels = np.arange(N) // block  # blocks of `block` sites
     n_sub = int(labels[-1]) + 1
 
     sizes = f"{block}" if N % block == 0 else f"{block} (the last of {N % block})"
-    print(f"lattice: N = {N}, {a_text}, eps = {eps:g}, {n_sub} subsystems of {sizes} "
-          f"node(s), one broadcast actuator each, halo 1, noise variance {noise:g}",
-          file=stream)
+    print(
+        f"lattice: N = {N}, {a_text}, eps = {eps:g}, {n_sub} subsystems of {sizes} "
+        f"node(s), one broadcast actuator each, halo 1, noise variance {noise:g}",
+        file=stream,
+    )
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         dist = DistributedFPD.from_partition(A, noise, labels, B="broadcast", Gamma=gamma)
-        dist.fit(progress=progress)                                # the defaults
+        dist.fit(progress=progress)  # the defaults
     t_design = time.perf_counter() - t0
     for w in caught:
         if issubclass(w.category, UserWarning):
@@ -657,9 +909,9 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
     t_kl = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
-        try:      # the exact circulant design of a homogeneous ring, at any size (fast)
+        try:  # the exact circulant design of a homogeneous ring, at any size (fast)
             central = dist.centralised_design(max_n=1)
-        except SizeLimitError:                       # otherwise dense, up to 1500 sites
+        except SizeLimitError:  # otherwise dense, up to 1500 sites
             central = dist.centralised_design()
         ratio, central_note = kl / central.kl_rate, ""
     except FPDError as exc:
@@ -671,44 +923,84 @@ def run_lattice(nodes, a=None, a_range=None, eps=0.33, block=2, steps=None, seed
     x0 = np.random.default_rng(seeds[1]).uniform(-0.05, 0.05, N)
     t0 = time.perf_counter()
     sim = closed_loop.simulate_lattice(
-        lat, dist, x0, steps, rng=np.random.default_rng(seeds[2]), t_on=t_on,
-        saturation=saturation if saturation > 0 else None, capture_radius=capture_radius,
-        capture="local")
+        lat,
+        dist,
+        x0,
+        steps,
+        rng=np.random.default_rng(seeds[2]),
+        t_on=t_on,
+        saturation=saturation if saturation > 0 else None,
+        capture_radius=capture_radius,
+        capture="local",
+    )
     t_sim = time.perf_counter() - t0
-    x = sim.x[0]                                        # (N, steps + 1), time last
+    x = sim.x[0]  # (N, steps + 1), time last
     final = float(np.max(np.abs(x[:, -1]))) if np.all(np.isfinite(x[:, -1])) else float("inf")
     captured = bool(sim.captured(tol=CAPTURE_TOL, last=min(10, steps - t_on))[0])
-    chaos = float(np.nanmax(np.abs(x[:, max(t_on - 10, 0):t_on + 1])))
+    chaos = float(np.nanmax(np.abs(x[:, max(t_on - 10, 0) : t_on + 1])))
 
-    written, figures = _lattice_figures(x, dist, out, fmt, dpi, lattice_run_name(
-        N, a=a, a_range=a_range, eps=eps, block=block, seed=seed), a_text, eps, N, block,
-        t_on, saturation)
+    written, figures = _lattice_figures(
+        x,
+        dist,
+        out,
+        fmt,
+        dpi,
+        lattice_run_name(N, a=a, a_range=a_range, eps=eps, block=block, seed=seed),
+        a_text,
+        eps,
+        N,
+        block,
+        t_on,
+        saturation,
+    )
 
-    rho_what = "spectral radius rho(A_cl)" if np.isfinite(cert.radius) else \
-        "spectral radius rho(A_cl), upper bound"
+    rho_what = (
+        "spectral radius rho(A_cl)"
+        if np.isfinite(cert.radius)
+        else "spectral radius rho(A_cl), upper bound"
+    )
     rows = [
-        ["message-passing rounds", f"{dist.n_iter_}" + ("" if dist.converged_
-                                                         else " (not converged)")],
+        [
+            "message-passing rounds",
+            f"{dist.n_iter_}" + ("" if dist.converged_ else " (not converged)"),
+        ],
         [rho_what, f"{rho:.4f}" + ("" if dist.stable_ else " (NOT CERTIFIED STABLE)")],
         ["KL rate D_dist (nats/step)", f"{kl:.4f}"],
-        ["D_dist / D_central", f"{ratio:.5f}" if np.isfinite(ratio) else
-         f"not computed ({central_note or 'unstable'}: heterogeneous lattices above "
-         f"1500 sites have no exact centralised reference)"],
+        [
+            "D_dist / D_central",
+            f"{ratio:.5f}"
+            if np.isfinite(ratio)
+            else f"not computed ({central_note or 'unstable'}: heterogeneous lattices above "
+            f"1500 sites have no exact centralised reference)",
+        ],
         ["design time (construction, fit, certificate)", _fmt_time(t_design)],
         ["KL rate time", _fmt_time(t_kl)],
         ["centralised design time", _fmt_time(t_central)],
         ["simulation time", _fmt_time(t_sim)],
         [f"max |z - z*| before switch-on (t = {max(t_on - 10, 0)}..{t_on})", f"{chaos:.3f}"],
         [f"final max |z - z*| (t = {steps})", f"{final:.4f}"],
-        [f"captured (max |z - z*| < {CAPTURE_TOL:g} over the last 10 steps)",
-         "yes" if captured else "no"],
+        [
+            f"captured (max |z - z*| < {CAPTURE_TOL:g} over the last 10 steps)",
+            "yes" if captured else "no",
+        ],
     ]
     _print_table(rows, ["quantity", "value"], stream)
     print("wrote " + ", ".join(written), file=stream)
-    return {"rounds": dist.n_iter_, "converged": dist.converged_, "stable": dist.stable_,
-            "spectral_radius": rho, "kl_rate": kl, "ratio": ratio, "design_time": t_design,
-            "kl_time": t_kl, "central_time": t_central, "final_deviation": final,
-            "captured": captured, "files": written, "figures": figures}
+    return {
+        "rounds": dist.n_iter_,
+        "converged": dist.converged_,
+        "stable": dist.stable_,
+        "spectral_radius": rho,
+        "kl_rate": kl,
+        "ratio": ratio,
+        "design_time": t_design,
+        "kl_time": t_kl,
+        "central_time": t_central,
+        "final_deviation": final,
+        "captured": captured,
+        "files": written,
+        "figures": figures,
+    }
 
 
 def lattice_run_name(nodes, *, a=None, a_range=None, eps=0.33, block=2, seed=0):
@@ -722,8 +1014,11 @@ def lattice_run_name(nodes, *, a=None, a_range=None, eps=0.33, block=2, seed=0):
     >>> lattice_run_name(20, a_range=(3.8, 3.95), seed=4)
     'lattice_N20_a3.8-3.95_eps0.33_block2_seed4'
     """
-    a_tag = (f"a{a_range[0]:g}-{a_range[1]:g}" if a_range is not None
-             else f"a{3.9 if a is None else a:g}")
+    a_tag = (
+        f"a{a_range[0]:g}-{a_range[1]:g}"
+        if a_range is not None
+        else f"a{3.9 if a is None else a:g}"
+    )
     return f"lattice_N{nodes}_{a_tag}_eps{eps:g}_block{block}_seed{seed}"
 
 
@@ -739,14 +1034,22 @@ def _lattice_figures(x, dist, out, fmt, dpi, stem, a_text, eps, N, block, t_on, 
     with np.errstate(invalid="ignore"):
         shown_x = np.where(np.isfinite(x[:shown]), x[:shown], np.nan)
     plotting.plot_spacetime(
-        shown_x, ax=ax[0, 0], t_on=t_on, norm="symlog", label="deviation $z - z^*$",
-        title=(f"{a_text}, eps = {eps:g}, N = {N}" + (f" (sites 0-{shown - 1} shown)"
-                                                       if shown < N else "")
-               + f": uncontrolled, then distributed FPD{limit} from t = {t_on}"))
+        shown_x,
+        ax=ax[0, 0],
+        t_on=t_on,
+        norm="symlog",
+        label="deviation $z - z^*$",
+        title=(
+            f"{a_text}, eps = {eps:g}, N = {N}"
+            + (f" (sites 0-{shown - 1} shown)" if shown < N else "")
+            + f": uncontrolled, then distributed FPD{limit} from t = {t_on}"
+        ),
+    )
     _save(fig, out, f"{stem}_spacetime.{fmt}", written, dpi)
     conv, ax = _figure(2, 1, figsize=(7.5, 5.6), sharex=True)
-    plotting.plot_convergence(dist, ax=list(ax[:, 0]),
-                              title=f"message passing, N = {N}, blocks of {block}")
+    plotting.plot_convergence(
+        dist, ax=list(ax[:, 0]), title=f"message passing, N = {N}, blocks of {block}"
+    )
     _save(conv, out, f"{stem}_convergence.{fmt}", written, dpi)
     return written, [fig, conv]
 
@@ -757,7 +1060,8 @@ def _check_logistic(a):
         raise argparse.ArgumentTypeError(
             f"a must be in (0, 4], got {a:g}: the logistic map f(z) = a z (1 - z) keeps "
             "[0, 1] invariant only for 0 <= a <= 4 (for a > 4 it sends part of [0, 1] outside "
-            "and the lattice diverges), and a = 0 has no fixed point 1 - 1/a")
+            "and the lattice diverges), and a = 0 has no fixed point 1 - 1/a"
+        )
     return a
 
 
@@ -782,39 +1086,67 @@ def main(argv=None):
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-    except SystemExit as exc:                      # argparse: --help (0) or bad arguments (2)
+    except SystemExit as exc:  # argparse: --help (0) or bad arguments (2)
         return int(exc.code or 0)
     sites = args.nodes if args.command == "lattice" else PAPER_L
     if args.command == "lattice" and args.steps is None:
         args.steps = default_lattice_steps(args.nodes)
     if sites * (args.steps + 1) > MAX_CELLS:
-        print(f"{PROG} {args.command}: error: {sites} sites x {args.steps} steps is too large "
-              f"to simulate (limit {MAX_CELLS:.0e} site-steps); choose fewer --steps"
-              + (" or --nodes" if args.command == "lattice" else ""), file=sys.stderr)
+        print(
+            f"{PROG} {args.command}: error: {sites} sites x {args.steps} steps is too large "
+            f"to simulate (limit {MAX_CELLS:.0e} site-steps); choose fewer --steps"
+            + (" or --nodes" if args.command == "lattice" else ""),
+            file=sys.stderr,
+        )
         return 2
     try:
         if args.command == "paper":
-            run_paper(out=args.out, seed=args.seed, steps=args.steps, model=args.model,
-                      runs=args.runs, controller_noise=args.controller_noise, fmt=args.fmt,
-                      dpi=args.dpi)
+            run_paper(
+                out=args.out,
+                seed=args.seed,
+                steps=args.steps,
+                model=args.model,
+                runs=args.runs,
+                controller_noise=args.controller_noise,
+                fmt=args.fmt,
+                dpi=args.dpi,
+            )
         else:
-            summary = run_lattice(args.nodes, a=args.a, a_range=args.a_range, eps=args.eps,
-                        block=args.block, steps=args.steps, seed=args.seed, out=args.out,
-                        noise=args.noise, gamma=args.gamma, saturation=args.saturation,
-                        capture_radius=args.capture_radius, progress=not args.no_progress,
-                        fmt=args.fmt, dpi=args.dpi)
+            summary = run_lattice(
+                args.nodes,
+                a=args.a,
+                a_range=args.a_range,
+                eps=args.eps,
+                block=args.block,
+                steps=args.steps,
+                seed=args.seed,
+                out=args.out,
+                noise=args.noise,
+                gamma=args.gamma,
+                saturation=args.saturation,
+                capture_radius=args.capture_radius,
+                progress=not args.no_progress,
+                fmt=args.fmt,
+                dpi=args.dpi,
+            )
             if not (summary["converged"] and summary["stable"]):
-                print(f"{PROG} lattice: the distributed design did not give a stable global "
-                      "loop (see the summary)", file=sys.stderr)
+                print(
+                    f"{PROG} lattice: the distributed design did not give a stable global "
+                    "loop (see the summary)",
+                    file=sys.stderr,
+                )
                 return 1
     except (FPDError, argparse.ArgumentTypeError) as exc:
         print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except MemoryError:
-        print(f"{PROG} {args.command}: error: not enough memory for this problem size; "
-              "choose fewer --steps or --nodes", file=sys.stderr)
+        print(
+            f"{PROG} {args.command}: error: not enough memory for this problem size; "
+            "choose fewer --steps or --nodes",
+            file=sys.stderr,
+        )
         return 2
-    except BrokenPipeError:            # e.g. `fpd-control paper | head`: the reader has gone
+    except BrokenPipeError:  # e.g. `fpd-control paper | head`: the reader has gone
         try:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         except (OSError, ValueError, AttributeError):

@@ -59,8 +59,10 @@ def _as_cmap(cmap):
         return cmap
     if isinstance(cmap, str) and cmap in matplotlib.colormaps:
         return cmap
-    raise FPDArgumentError(f"cmap must be a matplotlib colour map or the name of a registered "
-                           f"one (e.g. 'viridis', see matplotlib.colormaps), got {cmap!r}")
+    raise FPDArgumentError(
+        f"cmap must be a matplotlib colour map or the name of a registered "
+        f"one (e.g. 'viridis', see matplotlib.colormaps), got {cmap!r}"
+    )
 
 
 def _as_series(v, name, lengths=None):
@@ -69,12 +71,12 @@ def _as_series(v, name, lengths=None):
     if arr.ndim == 1:
         arr = arr[None, :]
     if arr.ndim != 2:
-        raise FPDDimensionError(f"{name} must be (T,) or (k, T) (time last), got shape "
-                                f"{arr.shape}")
+        raise FPDDimensionError(f"{name} must be (T,) or (k, T) (time last), got shape {arr.shape}")
     if lengths is not None and arr.shape[1] not in lengths:
         allowed = " or ".join(str(n) for n in lengths)
-        raise FPDDimensionError(f"{name} must have {allowed} columns (time points, time last), "
-                                f"got shape {arr.shape}")
+        raise FPDDimensionError(
+            f"{name} must have {allowed} columns (time points, time last), got shape {arr.shape}"
+        )
     return arr
 
 
@@ -84,8 +86,9 @@ def _as_runs(v, name, k, T):
     if arr.ndim == 2 and k == 1:
         arr = arr[:, None, :]
     if arr.ndim != 3 or arr.shape[1:] != (k, T):
-        raise FPDDimensionError(f"{name} must be (n_runs, {k}, {T}) (runs, signals, time), got "
-                                f"shape {arr.shape}")
+        raise FPDDimensionError(
+            f"{name} must be (n_runs, {k}, {T}) (runs, signals, time), got shape {arr.shape}"
+        )
     if arr.shape[0] < 2:
         raise FPDValueError(f"{name} needs at least 2 runs for a band, got {arr.shape[0]}")
     return arr
@@ -96,8 +99,9 @@ def _as_band(band):
     try:
         lo, hi = (float(b) for b in band)
     except (TypeError, ValueError):
-        raise FPDArgumentError(f"band must be two percentiles (lo, hi), e.g. (5, 95), got "
-                               f"{band!r}") from None
+        raise FPDArgumentError(
+            f"band must be two percentiles (lo, hi), e.g. (5, 95), got {band!r}"
+        ) from None
     if not (0 <= lo < hi <= 100):
         raise FPDValueError(f"band must satisfy 0 <= lo < hi <= 100, got {band!r}")
     return lo, hi
@@ -107,13 +111,16 @@ def _labels(labels, k, name, default):
     if labels is None:
         return [default.format(i) for i in range(k)]
     if isinstance(labels, (str, bytes)):
-        raise FPDArgumentError(f"{name} must be a sequence of {k} str, got the single string "
-                               f"{labels!r}; use [{labels!r}] for one series")
+        raise FPDArgumentError(
+            f"{name} must be a sequence of {k} str, got the single string "
+            f"{labels!r}; use [{labels!r}] for one series"
+        )
     try:
         labels = list(labels)
     except TypeError:
-        raise FPDArgumentError(f"{name} must be a sequence of {k} str, got "
-                               f"{type(labels).__name__}") from None
+        raise FPDArgumentError(
+            f"{name} must be a sequence of {k} str, got {type(labels).__name__}"
+        ) from None
     if len(labels) != k:
         raise FPDDimensionError(f"{name} must have {k} entries, got {len(labels)}")
     return [str(s) for s in labels]
@@ -123,24 +130,37 @@ def _axes_list(ax, count):
     """``ax`` None | Axes | sequence of Axes -> (figure, list of ``count`` Axes)."""
     if ax is None:
         plt = _pyplot()
-        fig, axes = plt.subplots(count, 1, sharex=True, squeeze=False,
-                                 figsize=(6.4, 2.6 + 2.2 * count))
+        fig, axes = plt.subplots(
+            count, 1, sharex=True, squeeze=False, figsize=(6.4, 2.6 + 2.2 * count)
+        )
         return fig, list(axes[:, 0])
     expected = "an Axes" if count == 1 else f"{count} Axes"
     axes = list(ax) if isinstance(ax, (list, tuple, np.ndarray)) else [ax]
     try:
         axes = list(np.ravel(np.array(axes, dtype=object)))
-    except ValueError:                                   # ragged nesting
+    except ValueError:  # ragged nesting
         raise FPDArgumentError(f"ax must be {expected} for this plot, got {ax!r}") from None
     if len(axes) != count or not all(hasattr(a, "plot") for a in axes):
         raise FPDArgumentError(f"ax must be {expected} for this plot, got {ax!r}")
     return axes[0].figure, axes
 
 
-def plot_trajectories(t, states, inputs=None, *, state_runs=None, input_runs=None,
-                      band=(5, 95), ax=None, title=None, state_labels=None, input_labels=None,
-                      xlabel="time step t", state_ylabel="state x",
-                      input_ylabel="control effort u"):
+def plot_trajectories(
+    t,
+    states,
+    inputs=None,
+    *,
+    state_runs=None,
+    input_runs=None,
+    band=(5, 95),
+    ax=None,
+    title=None,
+    state_labels=None,
+    input_labels=None,
+    xlabel="time step t",
+    state_ylabel="state x",
+    input_ylabel="control effort u",
+):
     """Plot state trajectories and, below them, control inputs against time.
 
     Parameters
@@ -199,36 +219,62 @@ def plot_trajectories(t, states, inputs=None, *, state_runs=None, input_runs=Non
     if input_runs is not None and U is None:
         raise FPDArgumentError("input_runs needs inputs (the trajectory drawn over the band)")
     lo, hi = _as_band(band)
-    bands = [None if state_runs is None else
-             _as_runs(state_runs, "state_runs", X.shape[0], X.shape[1])]
+    bands = [
+        None if state_runs is None else _as_runs(state_runs, "state_runs", X.shape[0], X.shape[1])
+    ]
     if U is not None:
-        bands.append(None if input_runs is None else
-                     _as_runs(input_runs, "input_runs", U.shape[0], U.shape[1]))
+        bands.append(
+            None
+            if input_runs is None
+            else _as_runs(input_runs, "input_runs", U.shape[0], U.shape[1])
+        )
     fig, axes = _axes_list(ax, 1 if U is None else 2)
-    series = [(axes[0], X, _labels(state_labels, X.shape[0], "state_labels", "x{}"),
-               state_ylabel, bands[0])]
+    series = [
+        (
+            axes[0],
+            X,
+            _labels(state_labels, X.shape[0], "state_labels", "x{}"),
+            state_ylabel,
+            bands[0],
+        )
+    ]
     if U is not None:
-        series.append((axes[1], U, _labels(input_labels, U.shape[0], "input_labels", "u{}"),
-                       input_ylabel, bands[1]))
+        series.append(
+            (
+                axes[1],
+                U,
+                _labels(input_labels, U.shape[0], "input_labels", "u{}"),
+                input_ylabel,
+                bands[1],
+            )
+        )
     for a, Y, labels, ylabel, runs in series:
-        tt = t[:Y.shape[1]]
+        tt = t[: Y.shape[1]]
         marker = "." if Y.shape[1] <= 80 and runs is None else None
         if runs is not None:
             with np.errstate(invalid="ignore"):
                 q_lo, q_hi = np.nanpercentile(runs, [lo, hi], axis=0)
         for k in range(Y.shape[0]):
-            (line,) = a.plot(tt, Y[k], marker=marker, markersize=4,
-                             linewidth=2.2 if runs is not None else 1.2, label=labels[k],
-                             zorder=3)
+            (line,) = a.plot(
+                tt,
+                Y[k],
+                marker=marker,
+                markersize=4,
+                linewidth=2.2 if runs is not None else 1.2,
+                label=labels[k],
+                zorder=3,
+            )
             if runs is not None:
-                a.fill_between(tt, q_lo[k], q_hi[k], color=line.get_color(), alpha=0.1,
-                               linewidth=0, zorder=1)
+                a.fill_between(
+                    tt, q_lo[k], q_hi[k], color=line.get_color(), alpha=0.1, linewidth=0, zorder=1
+                )
         a.axhline(0.0, color="0.6", linewidth=0.6, zorder=0)
         a.set_ylabel(ylabel)
         a.grid(True, alpha=0.3)
         if Y.shape[0] <= _MAX_LEGEND:
-            a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
-                     borderaxespad=0.0)
+            a.legend(
+                loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0
+            )
     axes[-1].set_xlabel(xlabel)
     if title is not None:
         axes[0].set_title(title)
@@ -241,14 +287,18 @@ def _as_norm(norm, vmin, vmax, linthresh, finite):
 
     if isinstance(norm, colors.Normalize):
         if vmin is not None or vmax is not None or linthresh is not None:
-            raise FPDArgumentError("vmin, vmax and linthresh must be None when norm is a "
-                                   "matplotlib Normalize (it carries its own limits)")
+            raise FPDArgumentError(
+                "vmin, vmax and linthresh must be None when norm is a "
+                "matplotlib Normalize (it carries its own limits)"
+            )
         return norm, False
     if norm is None:
         norm = "linear"
     if not isinstance(norm, str) or norm not in NORMS:
-        raise FPDArgumentError(f"norm must be one of {', '.join(map(repr, NORMS))} or a "
-                               f"matplotlib.colors.Normalize, got {norm!r}")
+        raise FPDArgumentError(
+            f"norm must be one of {', '.join(map(repr, NORMS))} or a "
+            f"matplotlib.colors.Normalize, got {norm!r}"
+        )
     if norm != "symlog" and linthresh is not None:
         raise FPDArgumentError(f"linthresh is only used with norm='symlog', got norm={norm!r}")
     if norm == "linear":
@@ -263,11 +313,13 @@ def _as_norm(norm, vmin, vmax, linthresh, finite):
         return colors.Normalize(vmin=vmin, vmax=vmax), False
     # diverging scales, centred at zero: the limit is +-vmax (default max |z|)
     if vmin is not None and vmax is not None and vmin != -vmax:
-        raise FPDValueError(f"norm={norm!r} is centred at 0: give vmax (the scale is "
-                            f"-vmax .. vmax), got vmin = {vmin:g}, vmax = {vmax:g}")
+        raise FPDValueError(
+            f"norm={norm!r} is centred at 0: give vmax (the scale is "
+            f"-vmax .. vmax), got vmin = {vmin:g}, vmax = {vmax:g}"
+        )
     if vmax is None and vmin is not None:
         vmax = -vmin
-    elif vmax is None:                                   # max |z|, or 1 for all-zero data
+    elif vmax is None:  # max |z|, or 1 for all-zero data
         vmax = float(np.max(np.abs(finite), initial=0.0)) or 1.0
     if vmax <= 0:
         raise FPDValueError(f"vmax must be positive for norm={norm!r}, got {vmax:g}")
@@ -278,12 +330,26 @@ def _as_norm(norm, vmin, vmax, linthresh, finite):
     linthresh = _as_limit(linthresh, "linthresh")
     if not 0 < linthresh < vmax:
         raise FPDValueError(f"linthresh must be in (0, vmax = {vmax:g}), got {linthresh:g}")
-    return colors.SymLogNorm(linthresh=linthresh, linscale=0.5, vmin=-vmax, vmax=vmax,
-                             base=10), True
+    return colors.SymLogNorm(
+        linthresh=linthresh, linscale=0.5, vmin=-vmax, vmax=vmax, base=10
+    ), True
 
 
-def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap=None, norm=None,
-                   vmin=None, vmax=None, linthresh=None, colorbar=True, label="z"):
+def plot_spacetime(
+    z,
+    *,
+    t=None,
+    ax=None,
+    title=None,
+    t_on=None,
+    cmap=None,
+    norm=None,
+    vmin=None,
+    vmax=None,
+    linthresh=None,
+    colorbar=True,
+    label="z",
+):
     """Space-time image of a lattice: site on the vertical axis, time on the horizontal.
 
     Parameters
@@ -346,8 +412,9 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap=None, norm
     """
     Z = as_real_array(z, "z", "an (L, T) array of real numbers")
     if Z.ndim != 2 or Z.size == 0:
-        raise FPDDimensionError(f"z must be a non-empty (L, T) array (sites, time), got shape "
-                                f"{Z.shape}")
+        raise FPDDimensionError(
+            f"z must be a non-empty (L, T) array (sites, time), got shape {Z.shape}"
+        )
     L, T = Z.shape
     t = np.arange(T, dtype=float) if t is None else _as_times(t)
     if t.size != T:
@@ -365,14 +432,28 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap=None, norm
         cmap = "RdBu_r" if diverging else "viridis"
     dt = (t[-1] - t[0]) / (T - 1) if T > 1 else 1.0
     fig, (a,) = _axes_list(ax, 1)
-    im = a.imshow(Z, origin="lower", aspect="auto", interpolation="nearest", cmap=cmap,
-                  norm=cnorm, extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, L - 0.5))
+    im = a.imshow(
+        Z,
+        origin="lower",
+        aspect="auto",
+        interpolation="nearest",
+        cmap=cmap,
+        norm=cnorm,
+        extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, L - 0.5),
+    )
     if t_on is not None:
-        a.axvline(float(t_on), color="black", linestyle="--", linewidth=1.5,
-                  label="control on")
-        a.annotate("control on", xy=(float(t_on), 1.0), xycoords=("data", "axes fraction"),
-                   xytext=(3, 2), textcoords="offset points", ha="left", va="bottom",
-                   fontsize="small", annotation_clip=False)
+        a.axvline(float(t_on), color="black", linestyle="--", linewidth=1.5, label="control on")
+        a.annotate(
+            "control on",
+            xy=(float(t_on), 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(3, 2),
+            textcoords="offset points",
+            ha="left",
+            va="bottom",
+            fontsize="small",
+            annotation_clip=False,
+        )
     a.set_xlabel("time step t")
     a.set_ylabel("site j")
     if colorbar:
@@ -382,9 +463,10 @@ def plot_spacetime(z, *, t=None, ax=None, title=None, t_on=None, cmap=None, norm
         bar = fig.colorbar(im, ax=a, label=label)
         if isinstance(cnorm, SymLogNorm):
             # 0 and the decades outside the linear range: no crowded labels at +-linthresh
-            k = np.arange(np.floor(np.log10(cnorm.linthresh)) + 1,
-                          np.floor(np.log10(cnorm.vmax)) + 1)
-            pos = 10.0 ** k
+            k = np.arange(
+                np.floor(np.log10(cnorm.linthresh)) + 1, np.floor(np.log10(cnorm.vmax)) + 1
+            )
+            pos = 10.0**k
             pos = pos[pos > cnorm.linthresh * 1.01]
             bar.set_ticks(np.concatenate([-pos[::-1], [0.0], pos]))
             bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
@@ -412,11 +494,14 @@ def _history_arrays(history):
     elif isinstance(history, (list, tuple)) and history and isinstance(history[0], dict):
         for i, h in enumerate(history):
             if not isinstance(h, dict):
-                raise FPDArgumentError(f"history[{i}] must be a dict of the round's values "
-                                       f"like history[0], got {type(h).__name__}")
+                raise FPDArgumentError(
+                    f"history[{i}] must be a dict of the round's values "
+                    f"like history[0], got {type(h).__name__}"
+                )
             if pick(h, keys_res) is None:
-                raise FPDArgumentError(f"history[{i}] has no 'residual' (keys: "
-                                       f"{sorted(map(str, h))})")
+                raise FPDArgumentError(
+                    f"history[{i}] has no 'residual' (keys: {sorted(map(str, h))})"
+                )
         res = [pick(h, keys_res) for h in history]
         rho = [pick(h, keys_rho) for h in history]
         rho = None if all(r is None for r in rho) else [np.nan if r is None else r for r in rho]
@@ -426,8 +511,10 @@ def _history_arrays(history):
     else:
         res, rho = history, None
     if res is None:
-        raise FPDArgumentError("history must hold per-round residuals ('residual') and "
-                               "optionally 'spectral_radius', e.g. DistributedFPD.history_")
+        raise FPDArgumentError(
+            "history must hold per-round residuals ('residual') and "
+            "optionally 'spectral_radius', e.g. DistributedFPD.history_"
+        )
     check_real(res, "history (residuals)", "numbers, one per round")
     if rho is not None:
         check_real(rho, "history (spectral radii)", "numbers, one per round")
@@ -437,8 +524,7 @@ def _history_arrays(history):
     except (TypeError, ValueError):
         raise FPDArgumentError("history must hold numbers per round") from None
     if rho is not None and rho.size != res.size:
-        raise FPDDimensionError(f"history has {res.size} residuals but {rho.size} spectral "
-                                "radii")
+        raise FPDDimensionError(f"history has {res.size} residuals but {rho.size} spectral radii")
     return res, rho
 
 
@@ -494,9 +580,15 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     count = 1 if rho is None else 2
     if ax is None:
         plt = _pyplot()
-        fig, axes = plt.subplots(count, 1, sharex=True, squeeze=False, layout="constrained",
-                                 figsize=(6.4, 3.2 if count == 1 else 5.2),
-                                 height_ratios=None if count == 1 else [3, 2])
+        fig, axes = plt.subplots(
+            count,
+            1,
+            sharex=True,
+            squeeze=False,
+            layout="constrained",
+            figsize=(6.4, 3.2 if count == 1 else 5.2),
+            height_ratios=None if count == 1 else [3, 2],
+        )
         axes = list(axes[:, 0])
     else:
         fig, axes = _axes_list(ax, count)
@@ -511,22 +603,25 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     if rho is not None:
         b = axes[1]
         known = np.isfinite(rho)
-        b.plot(rounds[known], rho[known], "s-", color="C3", markersize=5,
-               label="ρ(A_cl), global loop")
+        b.plot(
+            rounds[known], rho[known], "s-", color="C3", markersize=5, label="ρ(A_cl), global loop"
+        )
         b.axhline(1.0, color="0.3", linewidth=1.0, linestyle=":", label="ρ = 1 (stability limit)")
         b.set_ylabel("spectral radius ρ")
         b.grid(True, alpha=0.3)
         top = max(1.1, float(np.max(rho[known], initial=0.0)) * 1.1)
         b.set_ylim(0.0, top)
         if known.sum() < res.size:
-            b.set_title(f"ρ computed in {int(known.sum())} of {res.size} rounds",
-                        fontsize="small", loc="left")
-        b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
-                 borderaxespad=0.0)
+            b.set_title(
+                f"ρ computed in {int(known.sum())} of {res.size} rounds",
+                fontsize="small",
+                loc="left",
+            )
+        b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
     from matplotlib.ticker import MaxNLocator
 
     axes[-1].set_xlabel("message-passing round")
-    for each in axes:                                    # rounds are whole numbers
+    for each in axes:  # rounds are whole numbers
         each.xaxis.set_major_locator(MaxNLocator(integer=True))
         if res.size <= 20:
             each.set_xticks(rounds)

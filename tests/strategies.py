@@ -29,6 +29,7 @@ _SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
 # Plain numpy generators (also used directly by seeded loops and benchmarks)
 # ---------------------------------------------------------------------------
 
+
 def random_spd(rng, n, cond=10.0):
     """Random SPD (n, n) matrix with 2-norm condition number exactly ``cond``."""
     Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
@@ -81,6 +82,7 @@ def random_stabilizable(rng, n, m, radius=None):
 # Hypothesis strategies
 # ---------------------------------------------------------------------------
 
+
 @st.composite
 def spd_matrices(draw, n=None, max_n=5, max_cond=1e3):
     """SPD matrices of size ``n`` (or 1..max_n) with condition number <= ``max_cond``."""
@@ -131,10 +133,10 @@ def _bad_for(n, m):
         np.ones((n + 1, m)),
         np.ones((n, m + 1)),
         np.ones((n, m, 2)),
-        [[1.0, 2.0], [3.0]],            # ragged
-        np.eye(n, m) * (1 + 1j),        # complex
+        [[1.0, 2.0], [3.0]],  # ragged
+        np.eye(n, m) * (1 + 1j),  # complex
         [[1.0 + 0j * k for k in range(m)] for _ in range(n)] if n > 0 else [],  # complex dtype
-        np.full((n, m), "1.0"),         # numeric strings (numpy would parse them)
+        np.full((n, m), "1.0"),  # numeric strings (numpy would parse them)
         np.full((n, m), np.datetime64("2020-01-01")),
         nan,
         inf,
@@ -225,6 +227,7 @@ def logpdf0(x, cov):
     """ln N(x; 0, cov) for x of shape (dim, ...)."""
     L = np.linalg.cholesky(cov)
     z = scipy.linalg.solve_triangular(L, x.reshape(x.shape[0], -1), lower=True)
-    out = -0.5 * (np.sum(z * z, axis=0) + 2 * np.sum(np.log(np.diag(L)))
-                  + x.shape[0] * np.log(2 * np.pi))
+    out = -0.5 * (
+        np.sum(z * z, axis=0) + 2 * np.sum(np.log(np.diag(L))) + x.shape[0] * np.log(2 * np.pi)
+    )
     return out.reshape(x.shape[1:])

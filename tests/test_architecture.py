@@ -24,6 +24,7 @@ LAYERS = {
     "fpd_control.plotting": 6,
     "fpd_control.cli": 7,
     "fpd_control.__main__": 8,
+    "fpd_control._compat": 7,
     "fpd_control": 8,
 }
 
@@ -60,22 +61,23 @@ def imports(mod):
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split(".")
-                base = base[:len(base) - node.level + 1]
+                base = base[: len(base) - node.level + 1]
                 target = ".".join(base + ([node.module] if node.module else []))
             else:
                 target = node.module or ""
             if not target.startswith("fpd_control"):
                 continue
             names = [a.name for a in node.names]
-            for name in names:                 # "from . import cli" imports a module
+            for name in names:  # "from . import cli" imports a module
                 if f"{target}.{name}" in MODULES:
                     out.append((f"{target}.{name}", [], node.lineno))
             rest = [n for n in names if f"{target}.{n}" not in MODULES]
             if rest or not names:
                 out.append((target, rest, node.lineno))
         elif isinstance(node, ast.Import):
-            out += [(a.name, [], node.lineno) for a in node.names
-                    if a.name.startswith("fpd_control")]
+            out += [
+                (a.name, [], node.lineno) for a in node.names if a.name.startswith("fpd_control")
+            ]
     return out
 
 
@@ -86,14 +88,17 @@ def test_imports_point_down_the_layers(mod):
             continue
         assert layer(target) < layer(mod), (
             f"{mod}:{line} imports {target}: layer {layer(mod)} may import only lower layers "
-            f"(or its own subpackage), and {target} is layer {layer(target)}")
+            f"(or its own subpackage), and {target} is layer {layer(target)}"
+        )
 
 
 def test_no_import_cycle():
     graph = {m: {t for t, _, _ in imports(m) if t in MODULES and t != m} for m in MODULES}
     # a subpackage's __init__ is imported with any of its modules: not an edge to follow
-    graph = {m: {t for t in ts if MODULES[t].name != "__init__.py" or t == "fpd_control"}
-             for m, ts in graph.items()}
+    graph = {
+        m: {t for t in ts if MODULES[t].name != "__init__.py" or t == "fpd_control"}
+        for m, ts in graph.items()
+    }
     state, stack = {}, []
 
     def visit(m):
@@ -101,7 +106,7 @@ def test_no_import_cycle():
         stack.append(m)
         for t in sorted(graph[m]):
             if state.get(t) == "open":
-                cycle = stack[stack.index(t):] + [t]
+                cycle = stack[stack.index(t) :] + [t]
                 raise AssertionError("import cycle: " + " -> ".join(cycle))
             if t not in state:
                 visit(t)
@@ -117,8 +122,10 @@ def test_no_import_cycle():
 def test_no_module_imports_another_modules_private_names(mod):
     for target, names, line in imports(mod):
         private = [n for n in names if n.startswith("_") and not n.startswith("__")]
-        assert not private, (f"{mod}:{line} imports the private {private} of {target}: "
-                             "promote what is shared to a public helper")
+        assert not private, (
+            f"{mod}:{line} imports the private {private} of {target}: "
+            "promote what is shared to a public helper"
+        )
 
 
 def test_every_module_is_in_a_layer_and_the_subpackages_say_what_they_own():

@@ -15,8 +15,13 @@ from fpd_control import cli
 from fpd_control.cli import main
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-FIG1 = ["fig1a_global_states.png", "fig1b_global_inputs.png", "fig1c_distributed_states.png",
-        "fig1d_distributed_inputs.png", "fig1.png"]
+FIG1 = [
+    "fig1a_global_states.png",
+    "fig1b_global_inputs.png",
+    "fig1c_distributed_states.png",
+    "fig1d_distributed_inputs.png",
+    "fig1.png",
+]
 LATTICE_30 = "lattice_N30_a3.9_eps0.33_block2_seed3"
 
 
@@ -37,8 +42,11 @@ def png_size(path):
 def table_cells(out):
     """Cells of the three design rows of the paper table: design, settling, KL rate, KL with
     Gamma, mean |u|, rounds, design time, rho."""
-    rows = [re.split(r"\s{2,}", line.strip()) for line in out.splitlines()
-            if line.startswith(("global FPD", "distributed FPD"))]
+    rows = [
+        re.split(r"\s{2,}", line.strip())
+        for line in out.splitlines()
+        if line.startswith(("global FPD", "distributed FPD"))
+    ]
     assert len(rows) == 3 and all(len(r) == 8 for r in rows), out
     return rows
 
@@ -64,8 +72,9 @@ def paper_run(tmp_path_factory):
 def paper_result(tmp_path_factory):
     import io
 
-    return cli.run_paper(out=str(tmp_path_factory.mktemp("paper_result")), runs=50, dpi=40,
-                         stream=io.StringIO())
+    return cli.run_paper(
+        out=str(tmp_path_factory.mktemp("paper_result")), runs=50, dpi=40, stream=io.StringIO()
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,7 +91,7 @@ def test_paper_writes_fig1(paper_run):
 
 def test_paper_png_is_300_dpi_by_default(paper_run):
     _, out, _ = paper_run
-    assert png_size(out / "fig1.png") == (3750, 2340)           # 12.5 x 7.8 in at 300 dpi
+    assert png_size(out / "fig1.png") == (3750, 2340)  # 12.5 x 7.8 in at 300 dpi
 
 
 def test_paper_table_has_the_designs(paper_run):
@@ -104,7 +113,7 @@ def test_paper_table_has_the_designs(paper_run):
     for row in (glob, dist, same):
         assert float(row[2]) < float(row[3])
     for row in (glob, dist, same):
-        assert 0.0 < float(row[4]) < 0.2                         # mean |u|
+        assert 0.0 < float(row[4]) < 0.2  # mean |u|
     words = " ".join(text.split())
     assert "pins at nodes 1 and 5" in words and "[1,1,1]' on nodes 1-3 and 3-5" in words
 
@@ -118,7 +127,8 @@ def test_paper_kl_rates_are_the_librarys(paper_result):
     glob = paper_result.rows[0]
     assert glob["kl_rate"] == pytest.approx(design.kl_rate, rel=1e-12)
     assert glob["kl_rate_gamma"] == pytest.approx(
-        fpd.kl_rate(A, B, design.K, Gamma, Sigma=Sigma, Gamma=Gamma), rel=1e-12)
+        fpd.kl_rate(A, B, design.K, Gamma, Sigma=Sigma, Gamma=Gamma), rel=1e-12
+    )
     assert glob["kl_rate_gamma"] > 10 * glob["kl_rate"]
     assert [r["settling"] for r in paper_result.rows] == [14, 6, 6]
 
@@ -143,32 +153,50 @@ def test_paper_figure_shows_the_table(paper_result):
 
 
 def test_paper_formats(tmp_path, capsys):
-    assert main(["paper", "--out", str(tmp_path), "--runs", "10", "--format", "pdf",
-                 "--dpi", "50"]) == 0
+    assert (
+        main(["paper", "--out", str(tmp_path), "--runs", "10", "--format", "pdf", "--dpi", "50"])
+        == 0
+    )
     assert (tmp_path / "fig1.pdf").read_bytes().startswith(b"%PDF")
-    assert main(["paper", "--out", str(tmp_path), "--runs", "10", "--format", "svg",
-                 "--dpi", "50"]) == 0
+    assert (
+        main(["paper", "--out", str(tmp_path), "--runs", "10", "--format", "svg", "--dpi", "50"])
+        == 0
+    )
     assert b"<svg" in (tmp_path / "fig1c_distributed_states.svg").read_bytes()[:2000]
     capsys.readouterr()
 
 
 def test_paper_dpi(paper_result):
     png = [f for f in paper_result.files if f.endswith("fig1.png")][0]
-    assert png_size(png) == (500, 312)                          # 12.5 x 7.8 in at 40 dpi
+    assert png_size(png) == (500, 312)  # 12.5 x 7.8 in at 40 dpi
 
 
 def test_paper_controller_noise_as_in_the_paper(paper_run, tmp_path, capsys):
     _, _, optimal = paper_run
-    assert main(["paper", "--out", str(tmp_path), "--controller-noise", "paper", "--runs",
-                 "100", "--dpi", "40"]) == 0
+    assert (
+        main(
+            [
+                "paper",
+                "--out",
+                str(tmp_path),
+                "--controller-noise",
+                "paper",
+                "--runs",
+                "100",
+                "--dpi",
+                "40",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "controller covariance: Gamma (as the paper writes it)" in " ".join(text.split())
     for name in FIG1:
         assert (tmp_path / name.replace(".png", "_paper-noise.png")).is_file()
     opt_rows, paper_rows = table_cells(optimal), table_cells(text)
     for o, g in zip(opt_rows, paper_rows, strict=True):
-        assert o[:4] == g[:4]                       # designs and both KL rates unchanged
-        assert float(g[4]) > 3 * float(o[4])         # Gamma spreads the inputs far more
+        assert o[:4] == g[:4]  # designs and both KL rates unchanged
+        assert float(g[4]) > 3 * float(o[4])  # Gamma spreads the inputs far more
 
 
 def test_paper_is_deterministic_for_a_seed(paper_run, tmp_path, capsys):
@@ -178,26 +206,45 @@ def test_paper_is_deterministic_for_a_seed(paper_run, tmp_path, capsys):
     assert table_rows(capsys.readouterr().out) == table_rows(text)
     assert main(["paper", "--out", str(tmp_path), "--seed", "1", *fast]) == 0
     other = table_rows(capsys.readouterr().out)
-    assert other != table_rows(text)                       # the noise (mean |u|) differs
+    assert other != table_rows(text)  # the noise (mean |u|) differs
     # the designs do not: settling, KL rates, rounds, rho
     assert [r[:4] + r[5:] for r in other] == [r[:4] + r[5:] for r in table_rows(text)]
 
 
 def test_paper_nonlinear_model(tmp_path, capsys):
-    assert main(["paper", "--out", str(tmp_path), "--model", "nonlinear", "--steps", "20",
-                 "--runs", "20", "--dpi", "100"]) == 0
+    assert (
+        main(
+            [
+                "paper",
+                "--out",
+                str(tmp_path),
+                "--model",
+                "nonlinear",
+                "--steps",
+                "20",
+                "--runs",
+                "20",
+                "--dpi",
+                "100",
+            ]
+        )
+        == 0
+    )
     assert "nonlinear lattice model" in capsys.readouterr().out
     assert_pngs(tmp_path, FIG1)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(model="cubic"), "model must be one of 'linear', 'nonlinear'"),
-    (dict(controller_noise="ideal"), "controller_noise must be one of 'optimal', 'paper'"),
-    (dict(fmt="jpg"), "fmt must be one of 'png', 'pdf', 'svg'"),
-    (dict(runs=1), "runs must be an integer >= 2"),
-    (dict(dpi=0), "dpi must be an integer >= 1"),
-    (dict(steps=True), "steps must be an integer >= 1"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(model="cubic"), "model must be one of 'linear', 'nonlinear'"),
+        (dict(controller_noise="ideal"), "controller_noise must be one of 'optimal', 'paper'"),
+        (dict(fmt="jpg"), "fmt must be one of 'png', 'pdf', 'svg'"),
+        (dict(runs=1), "runs must be an integer >= 2"),
+        (dict(dpi=0), "dpi must be an integer >= 1"),
+        (dict(steps=True), "steps must be an integer >= 1"),
+    ],
+)
 def test_run_paper_validates(kwargs, match, tmp_path):
     with pytest.raises(fpd.FPDArgumentError, match=match):
         cli.run_paper(out=str(tmp_path), **kwargs)
@@ -205,17 +252,35 @@ def test_run_paper_validates(kwargs, match, tmp_path):
 
 def test_python_dash_m_paper(tmp_path):
     env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run([sys.executable, "-m", "fpd_control", "paper", "--out", str(tmp_path),
-                           "--runs", "20", "--dpi", "100"], capture_output=True, text=True,
-                          env=env, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fpd_control",
+            "paper",
+            "--out",
+            str(tmp_path),
+            "--runs",
+            "20",
+            "--dpi",
+            "100",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "global FPD" in proc.stdout and "distributed FPD" in proc.stdout
     assert_pngs(tmp_path, FIG1)
 
 
 def test_console_script_is_registered():
-    (ep,) = [e for e in importlib.metadata.entry_points(group="console_scripts")
-             if e.name == "fpd-control"]
+    (ep,) = [
+        e
+        for e in importlib.metadata.entry_points(group="console_scripts")
+        if e.name == "fpd-control"
+    ]
     assert ep.value == "fpd_control.cli:main"
 
 
@@ -224,14 +289,20 @@ def test_console_script_is_registered():
 
 
 def test_lattice_small(tmp_path, capsys):
-    code = main(["lattice", "--nodes", "30", "--steps", "45", "--out", str(tmp_path),
-                 "--seed", "3"])
+    code = main(
+        ["lattice", "--nodes", "30", "--steps", "45", "--out", str(tmp_path), "--seed", "3"]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
-    assert "DistributedFPD rounds" in captured.err            # the progress bar
+    assert "DistributedFPD rounds" in captured.err  # the progress bar
     out = captured.out
-    for key in ("message-passing rounds", "spectral radius", "KL rate", "design time",
-                "final max |z - z*|"):
+    for key in (
+        "message-passing rounds",
+        "spectral radius",
+        "KL rate",
+        "design time",
+        "final max |z - z*|",
+    ):
         assert key in out
     assert "captured (max |z - z*| < 0.3 over the last 10 steps)" in out
     assert out.rstrip().splitlines()[-2].split()[-1] == "yes"
@@ -242,14 +313,31 @@ def test_lattice_small(tmp_path, capsys):
 
 def test_lattice_runs_do_not_overwrite_each_other(tmp_path, capsys):
     for args in (["--a", "3.8"], ["--a-range", "3.7:3.9"]):
-        assert main(["lattice", "--nodes", "12", "--steps", "12", "--no-progress",
-                     "--out", str(tmp_path), "--format", "svg", *args]) == 0
+        assert (
+            main(
+                [
+                    "lattice",
+                    "--nodes",
+                    "12",
+                    "--steps",
+                    "12",
+                    "--no-progress",
+                    "--out",
+                    str(tmp_path),
+                    "--format",
+                    "svg",
+                    *args,
+                ]
+            )
+            == 0
+        )
     capsys.readouterr()
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "lattice_N12_a3.7-3.9_eps0.33_block2_seed0_convergence.svg",
         "lattice_N12_a3.7-3.9_eps0.33_block2_seed0_spacetime.svg",
         "lattice_N12_a3.8_eps0.33_block2_seed0_convergence.svg",
-        "lattice_N12_a3.8_eps0.33_block2_seed0_spacetime.svg"]
+        "lattice_N12_a3.8_eps0.33_block2_seed0_spacetime.svg",
+    ]
 
 
 def test_lattice_figures_show_deviation_on_a_centred_scale(tmp_path):
@@ -257,8 +345,9 @@ def test_lattice_figures_show_deviation_on_a_centred_scale(tmp_path):
 
     from matplotlib.colors import SymLogNorm
 
-    summary = cli.run_lattice(30, steps=45, seed=3, out=str(tmp_path), progress=False,
-                              stream=io.StringIO(), dpi=50)
+    summary = cli.run_lattice(
+        30, steps=45, seed=3, out=str(tmp_path), progress=False, stream=io.StringIO(), dpi=50
+    )
     spacetime, convergence = summary["figures"]
     ax = spacetime.axes[0]
     (im,) = ax.images
@@ -267,18 +356,33 @@ def test_lattice_figures_show_deviation_on_a_centred_scale(tmp_path):
     x = np.asarray(im.get_array())
     assert x.shape == (30, 46)
     before, after = np.abs(x[:, 5:15]).max(), np.abs(x[:, -10:]).max()
-    assert before > 0.4 and after < 0.1                  # chaos, then the controlled residual
-    assert im.norm(after) - im.norm(0.0) > 0.2            # the residual is visibly coloured
-    assert ax.get_legend() is None                        # "control on" is labelled above
+    assert before > 0.4 and after < 0.1  # chaos, then the controlled residual
+    assert im.norm(after) - im.norm(0.0) > 0.2  # the residual is visibly coloured
+    assert ax.get_legend() is None  # "control on" is labelled above
     # residual and spectral radius in two panels, one per quantity
     top, bottom = convergence.axes
     assert top.get_yscale() == "log" and bottom.get_ylabel() == "spectral radius ρ"
 
 
 def test_lattice_heterogeneous_with_capture_radius(tmp_path, capsys):
-    code = main(["lattice", "--nodes", "20", "--a-range", "3.8:3.95", "--steps", "30",
-                 "--capture-radius", "0.5", "--saturation", "0", "--no-progress",
-                 "--out", str(tmp_path)])
+    code = main(
+        [
+            "lattice",
+            "--nodes",
+            "20",
+            "--a-range",
+            "3.8:3.95",
+            "--steps",
+            "30",
+            "--capture-radius",
+            "0.5",
+            "--saturation",
+            "0",
+            "--no-progress",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0 and captured.err == ""
     assert "a ~ U(3.8, 3.95) per site" in captured.out
@@ -287,8 +391,23 @@ def test_lattice_heterogeneous_with_capture_radius(tmp_path, capsys):
 def test_lattice_unstable_design_exits_1(tmp_path, capsys):
     """One symmetric actuator per block of 3 on a ring of 10 blocks: the local designs
     converge, the global loop is not stable; the summary is printed and the exit code is 1."""
-    assert main(["lattice", "--nodes", "30", "--block", "3", "--steps", "30", "--no-progress",
-                 "--out", str(tmp_path)]) == 1
+    assert (
+        main(
+            [
+                "lattice",
+                "--nodes",
+                "30",
+                "--block",
+                "3",
+                "--steps",
+                "30",
+                "--no-progress",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 1
+    )
     captured = capsys.readouterr()
     assert "NOT CERTIFIED STABLE" in captured.out
     assert "did not give a stable global loop" in captured.err
@@ -298,37 +417,40 @@ def test_lattice_unstable_design_exits_1(tmp_path, capsys):
 # errors: exit code 2, a message, no traceback
 
 
-@pytest.mark.parametrize("argv, message", [
-    ([], "required"),
-    (["bogus"], "invalid choice"),
-    (["lattice"], "--nodes"),
-    (["lattice", "--nodes", "x"], "expected an integer"),
-    (["lattice", "--nodes", "2"], "expected an integer >= 3"),
-    (["lattice", "--nodes", "10", "--a", "3", "--a-range", "3:4"], "not allowed with"),
-    (["lattice", "--nodes", "10", "--a-range", "4:3"], "LO < HI"),
-    (["lattice", "--nodes", "10", "--a-range", "3"], "LO:HI"),
-    (["lattice", "--nodes", "10", "--a-range=-1:1"], "a must be in (0, 4], got -1"),
-    (["lattice", "--nodes", "10", "--a", "0"], "a must be in (0, 4], got 0"),
-    (["lattice", "--nodes", "10", "--a", "5"], "a must be in (0, 4], got 5: the logistic map"),
-    (["lattice", "--nodes", "10", "--a", "4.0001"], "a must be in (0, 4]"),
-    (["lattice", "--nodes", "10", "--a-range", "3.5:4.2"], "a must be in (0, 4], got 4.2"),
-    (["lattice", "--nodes", "10", "--format", "gif"], "invalid choice"),
-    (["lattice", "--nodes", "10", "--dpi", "0"], ">= 1"),
-    (["paper", "--format", "jpg"], "invalid choice"),
-    (["paper", "--controller-noise", "ideal"], "invalid choice"),
-    (["paper", "--runs", "1"], ">= 2"),
-    (["lattice", "--nodes", "10", "--eps", "nan"], "finite"),
-    (["lattice", "--nodes", "10", "--noise", "0"], "positive"),
-    (["lattice", "--nodes", "10", "--saturation", "-1"], ">= 0"),
-    (["lattice", "--nodes", "10", "--block", "11"], "--block must be at most"),
-    (["lattice", "--nodes", "20", "--a-range", "0.1:2.5", "--eps", "0.4"], "no fixed point"),
-    (["paper", "--seed", "-1"], ">= 0"),
-    (["paper", "--steps", "0"], ">= 1"),
-    (["paper", "--model", "cubic"], "invalid choice"),
-    (["paper", "--steps", "10000000000000"], "too large to simulate"),
-    (["lattice", "--nodes", "10", "--steps", "10000000000000"], "too large to simulate"),
-    (["lattice", "--nodes", "1000000000000"], "too large to simulate"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        ([], "required"),
+        (["bogus"], "invalid choice"),
+        (["lattice"], "--nodes"),
+        (["lattice", "--nodes", "x"], "expected an integer"),
+        (["lattice", "--nodes", "2"], "expected an integer >= 3"),
+        (["lattice", "--nodes", "10", "--a", "3", "--a-range", "3:4"], "not allowed with"),
+        (["lattice", "--nodes", "10", "--a-range", "4:3"], "LO < HI"),
+        (["lattice", "--nodes", "10", "--a-range", "3"], "LO:HI"),
+        (["lattice", "--nodes", "10", "--a-range=-1:1"], "a must be in (0, 4], got -1"),
+        (["lattice", "--nodes", "10", "--a", "0"], "a must be in (0, 4], got 0"),
+        (["lattice", "--nodes", "10", "--a", "5"], "a must be in (0, 4], got 5: the logistic map"),
+        (["lattice", "--nodes", "10", "--a", "4.0001"], "a must be in (0, 4]"),
+        (["lattice", "--nodes", "10", "--a-range", "3.5:4.2"], "a must be in (0, 4], got 4.2"),
+        (["lattice", "--nodes", "10", "--format", "gif"], "invalid choice"),
+        (["lattice", "--nodes", "10", "--dpi", "0"], ">= 1"),
+        (["paper", "--format", "jpg"], "invalid choice"),
+        (["paper", "--controller-noise", "ideal"], "invalid choice"),
+        (["paper", "--runs", "1"], ">= 2"),
+        (["lattice", "--nodes", "10", "--eps", "nan"], "finite"),
+        (["lattice", "--nodes", "10", "--noise", "0"], "positive"),
+        (["lattice", "--nodes", "10", "--saturation", "-1"], ">= 0"),
+        (["lattice", "--nodes", "10", "--block", "11"], "--block must be at most"),
+        (["lattice", "--nodes", "20", "--a-range", "0.1:2.5", "--eps", "0.4"], "no fixed point"),
+        (["paper", "--seed", "-1"], ">= 0"),
+        (["paper", "--steps", "0"], ">= 1"),
+        (["paper", "--model", "cubic"], "invalid choice"),
+        (["paper", "--steps", "10000000000000"], "too large to simulate"),
+        (["lattice", "--nodes", "10", "--steps", "10000000000000"], "too large to simulate"),
+        (["lattice", "--nodes", "1000000000000"], "too large to simulate"),
+    ],
+)
 def test_bad_arguments_exit_2(argv, message, tmp_path, capsys):
     if argv[:1] == ["lattice"] and "--nodes" in argv:
         argv = argv + ["--out", str(tmp_path), "--no-progress"]
@@ -340,8 +462,23 @@ def test_bad_arguments_exit_2(argv, message, tmp_path, capsys):
 def test_library_errors_are_reported_not_raised(tmp_path, capsys):
     """An error of the library (here a numerically singular ideal covariance) is a message
     and exit code 2, not a traceback."""
-    assert main(["lattice", "--nodes", "30", "--noise", "1e-320", "--steps", "30",
-                 "--no-progress", "--out", str(tmp_path)]) == 2
+    assert (
+        main(
+            [
+                "lattice",
+                "--nodes",
+                "30",
+                "--noise",
+                "1e-320",
+                "--steps",
+                "30",
+                "--no-progress",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.startswith("fpd-control lattice: error: Sigma ") and "Traceback" not in err
 

@@ -23,8 +23,10 @@ DOCS_MODULES = ("sphinx", "numpydoc", "sphinx_gallery", "pydata_sphinx_theme")
 def require_docs_extra():
     missing = [m for m in DOCS_MODULES if importlib.util.find_spec(m) is None]
     if missing:
-        pytest.fail(f"the docs extra is not installed (missing {', '.join(missing)}): run "
-                    "python -m pip install -e \".[test,docs]\", the README's test command")
+        pytest.fail(
+            f"the docs extra is not installed (missing {', '.join(missing)}): run "
+            'python -m pip install -e ".[test,docs]", the README\'s test command'
+        )
 
 
 @pytest.fixture(scope="module")
@@ -33,17 +35,42 @@ def html(tmp_path_factory):
     require_docs_extra()
     out = tmp_path_factory.mktemp("html")
     env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-b", "html",
-                           "-q", str(DOCS), str(out)], capture_output=True, text=True,
-                          env=env, cwd=ROOT, timeout=900)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sphinx",
+            "-W",
+            "--keep-going",
+            "-b",
+            "html",
+            "-q",
+            str(DOCS),
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=900,
+    )
     assert proc.returncode == 0, f"sphinx-build -W failed:\n{proc.stdout}\n{proc.stderr}"
     return out
 
 
 def test_docs_build_with_warnings_as_errors(html):
     assert (html / "index.html").is_file()
-    for page in ("getting_started", "from_dlqr", "mathematics", "distributed", "dask",
-                 "command_line", "benchmarks", "api", "changelog"):
+    for page in (
+        "getting_started",
+        "from_dlqr",
+        "mathematics",
+        "distributed",
+        "dask",
+        "command_line",
+        "benchmarks",
+        "api",
+        "changelog",
+    ):
         assert (html / f"{page}.html").is_file(), page
 
 
@@ -54,7 +81,7 @@ def test_every_public_name_has_an_api_page(html):
         assert page.is_file(), f"no API page for fpd_control.{name}"
         assert f"generated/fpd_control.{name}.html" in api
     text = (html / "generated" / "fpd_control.fpd_design.html").read_text()
-    assert "Parameters" in text and "Returns" in text and "Examples" in text   # numpydoc
+    assert "Parameters" in text and "Returns" in text and "Examples" in text  # numpydoc
 
 
 def test_gallery_shows_every_example_with_figures_and_output(html):
@@ -62,8 +89,9 @@ def test_gallery_shows_every_example_with_figures_and_output(html):
         page = html / "auto_examples" / f"{script.stem}.html"
         assert page.is_file(), f"{script.name} is not in the gallery"
         text = page.read_text()
-        assert re.search(r'<img[^>]+src="[^"]*sphx_glr_' + script.stem, text), \
+        assert re.search(r'<img[^>]+src="[^"]*sphx_glr_' + script.stem, text), (
             f"{script.name}: no figure on its gallery page"
+        )
         assert "sphx-glr-script-out" in text, f"{script.name}: no printed output"
 
 
@@ -101,12 +129,16 @@ def test_getting_started_has_the_readme_commands():
 
 def test_nothing_points_outside_the_repository():
     texts = {"README.md": README}
-    generated = {"api_sections.rst", "sg_execution_times.rst"}       # written by the build
+    generated = {"api_sections.rst", "sg_execution_times.rst"}  # written by the build
     sources = [p for p in DOCS.glob("*.rst") if p.name not in generated]
-    for path in sources + list((ROOT / "fpd_control").glob("*.py")) \
-            + EXAMPLES + list((ROOT / "benchmarks").glob("*.py")):
+    for path in (
+        sources
+        + list((ROOT / "fpd_control").glob("*.py"))
+        + EXAMPLES
+        + list((ROOT / "benchmarks").glob("*.py"))
+    ):
         texts[str(path.relative_to(ROOT))] = path.read_text()
     for name, text in texts.items():
         assert "math.md" not in text and "shared/" not in text, name
         assert "../" not in re.sub(r"literalinclude:: \.\./CHANGELOG\.md", "", text), name
-    assert not re.findall(r"\]\((?:https?:|\.\./)", README)        # links stay in the repo
+    assert not re.findall(r"\]\((?:https?:|\.\./)", README)  # links stay in the repo

@@ -11,20 +11,28 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def run(script, *args):
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args],
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr
     return proc.stdout
 
 
 def test_distributed_figures():
     out = run("distributed_figures.py")
-    ratios = [float(line.rsplit("|", 2)[-2]) for line in out.splitlines()
-              if line.startswith("| a=") and "| True | True |" in line]
+    ratios = [
+        float(line.rsplit("|", 2)[-2])
+        for line in out.splitlines()
+        if line.startswith("| a=") and "| True | True |" in line
+    ]
     assert len(ratios) == 3 and all(1.0 <= r < 1.05 for r in ratios)
     (blocks3,) = [line for line in out.splitlines() if "blocks of 3" in line]
-    assert "| False |" in blocks3                  # not certified stable, and says so
-    assert out.count("rho 0.56540") == 3          # seed-independent L=5 fixed point
+    assert "| False |" in blocks3  # not certified stable, and says so
+    assert out.count("rho 0.56540") == 3  # seed-independent L=5 fixed point
 
 
 @pytest.mark.parametrize("runs", ["40"])

@@ -44,7 +44,7 @@ def outside_right(fig, ax, legend):
 
 def test_trajectories_states_and_inputs():
     t = np.arange(11)
-    X = 0.25 * 0.5 ** t * np.ones((5, 1))           # (5, 11)
+    X = 0.25 * 0.5**t * np.ones((5, 1))  # (5, 11)
     U = np.ones((2, 10))
     fig = plot_trajectories(t, X, U, title="(a) states")
     assert isinstance(fig, Figure)
@@ -56,7 +56,7 @@ def test_trajectories_states_and_inputs():
     assert [t.get_text() for t in top.get_legend().get_texts()] == [f"x{k}" for k in range(5)]
     assert bottom.get_xlabel() == "time step t"
     assert outside_right(fig, top, top.get_legend())
-    assert not top.collections                       # no band without runs
+    assert not top.collections  # no band without runs
 
 
 def test_trajectories_band_of_runs():
@@ -65,9 +65,9 @@ def test_trajectories_band_of_runs():
     runs = mean + np.random.default_rng(0).normal(0, 0.1, (200, 2, 6))
     fig = plot_trajectories(t, mean, state_runs=runs, band=(10, 90))
     (ax,) = fig.axes
-    assert len(ax.collections) == 2                  # one band per state
+    assert len(ax.collections) == 2  # one band per state
     lines = data_lines(ax)
-    assert all(line.get_linewidth() > 2 for line in lines)        # the response drawn bold
+    assert all(line.get_linewidth() > 2 for line in lines)  # the response drawn bold
     assert all(line.get_zorder() > c.get_zorder() for line in lines for c in ax.collections)
     # the shaded band spans the 10th to 90th percentile of the runs at every time point
     verts = ax.collections[0].get_paths()[0].vertices
@@ -79,16 +79,21 @@ def test_trajectories_band_of_runs():
 
 def test_trajectories_input_band():
     t = np.arange(5)
-    fig = plot_trajectories(t, np.zeros((1, 5)), np.zeros((1, 4)),
-                            input_runs=np.random.default_rng(1).normal(size=(20, 1, 4)))
+    fig = plot_trajectories(
+        t,
+        np.zeros((1, 5)),
+        np.zeros((1, 4)),
+        input_runs=np.random.default_rng(1).normal(size=(20, 1, 4)),
+    )
     top, bottom = fig.axes
     assert not top.collections and len(bottom.collections) == 1
 
 
 def test_trajectories_into_given_axes_and_labels():
     fig, ax = plt.subplots()
-    out = plot_trajectories(np.arange(4), np.arange(4.0), ax=ax, state_labels=["z"],
-                            state_ylabel="value")
+    out = plot_trajectories(
+        np.arange(4), np.arange(4.0), ax=ax, state_labels=["z"], state_ylabel="value"
+    )
     assert out is fig and len(fig.axes) == 1
     assert ax.get_ylabel() == "value"
     assert ax.get_legend().get_texts()[0].get_text() == "z"
@@ -102,37 +107,53 @@ def test_trajectories_many_series_no_legend():
     assert fig.axes[0].get_legend() is None and len(data_lines(fig.axes[0])) == 30
 
 
-@pytest.mark.parametrize("kwargs, exc, match", [
-    (dict(states=np.zeros((2, 4))), fpd.FPDDimensionError, "5 columns"),
-    (dict(states=np.zeros((5, 2))), fpd.FPDDimensionError, r"time last\), got shape \(5, 2\)"),
-    (dict(inputs=np.zeros((1, 3))), fpd.FPDDimensionError, "inputs must have 5 or 4 columns"),
-    (dict(states=np.zeros((2, 2, 5))), fpd.FPDDimensionError, r"\(T,\) or \(k, T\)"),
-    (dict(states=[["a"] * 5] * 2), fpd.FPDArgumentError, "real numbers"),
-    (dict(state_labels=["a"]), fpd.FPDDimensionError, "state_labels must have 2"),
-    (dict(ax="axes"), fpd.FPDArgumentError, "ax must be"),
-    (dict(ax=[[object()], [object(), object()]]), fpd.FPDArgumentError, "ax must be an Axes"),
-    (dict(t="abc"), fpd.FPDArgumentError, "t must be a 1-D array of real time points"),
-    (dict(t=[str(k) for k in range(5)]), fpd.FPDArgumentError, "t must be .*real time points"),
-    (dict(t=None), fpd.FPDArgumentError, "t must be .* got None"),
-    (dict(t=[0.0, 1.0, np.nan, 3.0, 4.0]), fpd.FPDValueError, "t must be finite"),
-    (dict(state_labels=5), fpd.FPDArgumentError, "state_labels must be a sequence of 2 str"),
-    (dict(state_labels="ab"), fpd.FPDArgumentError, "state_labels .* single string 'ab'"),
-    (dict(inputs=np.zeros((1, 4)), input_labels=5), fpd.FPDArgumentError,
-     "input_labels must be a sequence of 1 str"),
-    (dict(states=[["1"] * 5, ["2"] * 5]), fpd.FPDArgumentError, "states must be .*real numbers"),
-    (dict(states=None), fpd.FPDArgumentError, "states must be an array of real numbers"),
-    (dict(states=[[0.0] * 5, [0.0] * 4]), fpd.FPDArgumentError, "states must be an array"),
-    (dict(state_runs=np.zeros((3, 2, 4))), fpd.FPDDimensionError,
-     r"state_runs must be \(n_runs, 2, 5\)"),
-    (dict(state_runs=np.zeros((1, 2, 5))), fpd.FPDValueError, "at least 2 runs"),
-    (dict(state_runs="x"), fpd.FPDArgumentError, "state_runs must be"),
-    (dict(input_runs=np.zeros((3, 1, 4))), fpd.FPDArgumentError, "input_runs needs inputs"),
-    (dict(inputs=np.zeros((1, 4)), input_runs=np.zeros((3, 2, 4))), fpd.FPDDimensionError,
-     r"input_runs must be \(n_runs, 1, 4\)"),
-    (dict(band=(95, 5)), fpd.FPDValueError, "0 <= lo < hi <= 100"),
-    (dict(band=(0, 101)), fpd.FPDValueError, "0 <= lo < hi <= 100"),
-    (dict(band=5), fpd.FPDArgumentError, "band must be two percentiles"),
-])
+@pytest.mark.parametrize(
+    "kwargs, exc, match",
+    [
+        (dict(states=np.zeros((2, 4))), fpd.FPDDimensionError, "5 columns"),
+        (dict(states=np.zeros((5, 2))), fpd.FPDDimensionError, r"time last\), got shape \(5, 2\)"),
+        (dict(inputs=np.zeros((1, 3))), fpd.FPDDimensionError, "inputs must have 5 or 4 columns"),
+        (dict(states=np.zeros((2, 2, 5))), fpd.FPDDimensionError, r"\(T,\) or \(k, T\)"),
+        (dict(states=[["a"] * 5] * 2), fpd.FPDArgumentError, "real numbers"),
+        (dict(state_labels=["a"]), fpd.FPDDimensionError, "state_labels must have 2"),
+        (dict(ax="axes"), fpd.FPDArgumentError, "ax must be"),
+        (dict(ax=[[object()], [object(), object()]]), fpd.FPDArgumentError, "ax must be an Axes"),
+        (dict(t="abc"), fpd.FPDArgumentError, "t must be a 1-D array of real time points"),
+        (dict(t=[str(k) for k in range(5)]), fpd.FPDArgumentError, "t must be .*real time points"),
+        (dict(t=None), fpd.FPDArgumentError, "t must be .* got None"),
+        (dict(t=[0.0, 1.0, np.nan, 3.0, 4.0]), fpd.FPDValueError, "t must be finite"),
+        (dict(state_labels=5), fpd.FPDArgumentError, "state_labels must be a sequence of 2 str"),
+        (dict(state_labels="ab"), fpd.FPDArgumentError, "state_labels .* single string 'ab'"),
+        (
+            dict(inputs=np.zeros((1, 4)), input_labels=5),
+            fpd.FPDArgumentError,
+            "input_labels must be a sequence of 1 str",
+        ),
+        (
+            dict(states=[["1"] * 5, ["2"] * 5]),
+            fpd.FPDArgumentError,
+            "states must be .*real numbers",
+        ),
+        (dict(states=None), fpd.FPDArgumentError, "states must be an array of real numbers"),
+        (dict(states=[[0.0] * 5, [0.0] * 4]), fpd.FPDArgumentError, "states must be an array"),
+        (
+            dict(state_runs=np.zeros((3, 2, 4))),
+            fpd.FPDDimensionError,
+            r"state_runs must be \(n_runs, 2, 5\)",
+        ),
+        (dict(state_runs=np.zeros((1, 2, 5))), fpd.FPDValueError, "at least 2 runs"),
+        (dict(state_runs="x"), fpd.FPDArgumentError, "state_runs must be"),
+        (dict(input_runs=np.zeros((3, 1, 4))), fpd.FPDArgumentError, "input_runs needs inputs"),
+        (
+            dict(inputs=np.zeros((1, 4)), input_runs=np.zeros((3, 2, 4))),
+            fpd.FPDDimensionError,
+            r"input_runs must be \(n_runs, 1, 4\)",
+        ),
+        (dict(band=(95, 5)), fpd.FPDValueError, "0 <= lo < hi <= 100"),
+        (dict(band=(0, 101)), fpd.FPDValueError, "0 <= lo < hi <= 100"),
+        (dict(band=5), fpd.FPDArgumentError, "band must be two percentiles"),
+    ],
+)
 def test_trajectories_errors(kwargs, exc, match):
     args = dict(t=np.arange(5), states=np.zeros((2, 5)))
     args.update(kwargs)
@@ -154,9 +175,9 @@ def test_spacetime_image_colorbar_and_switch_line():
     z = np.random.default_rng(0).uniform(size=(12, 40))
     fig = plot_spacetime(z, t_on=20, title="chaos", vmin=0, vmax=1)
     ax = fig.axes[0]
-    assert len(fig.axes) == 2                                   # image + colour bar
+    assert len(fig.axes) == 2  # image + colour bar
     (im,) = ax.images
-    np.testing.assert_array_equal(im.get_array(), z)            # sites vertical, time across
+    np.testing.assert_array_equal(im.get_array(), z)  # sites vertical, time across
     assert im.get_extent() == [-0.5, 39.5, -0.5, 11.5]
     assert im.get_clim() == (0, 1) and im.get_cmap().name == "viridis"
     vlines = [line for line in ax.get_lines() if line.get_label() == "control on"]
@@ -175,14 +196,14 @@ def test_spacetime_symlog_shows_chaos_and_residual():
     x[0, 60], x[1, 60], x[2, 10] = 0.05, -0.05, 0.7
     fig = plot_spacetime(x, t_on=50, norm="symlog", label="z - z*")
     im = fig.axes[0].images[0]
-    assert im.get_cmap().name == "RdBu_r"                       # diverging, white at zero
+    assert im.get_cmap().name == "RdBu_r"  # diverging, white at zero
     norm = im.norm
     assert np.isclose(norm.vmin, -norm.vmax) and np.isclose(norm(0.0), 0.5)
     assert np.isclose(norm.vmax, np.max(np.abs(x)))
     # the residual is far from the zero colour, and the chaos further still
     assert norm(0.05) > 0.75 and norm(-0.05) < 0.25 and norm(0.7) > norm(0.05) + 0.1
     linear = plot_spacetime(x + 0.74, vmin=0, vmax=1).axes[0].images[0].norm
-    assert abs(linear(0.79) - linear(0.74)) < 0.06               # what 0-1 z scales showed
+    assert abs(linear(0.79) - linear(0.74)) < 0.06  # what 0-1 z scales showed
 
 
 def test_spacetime_centered_and_explicit_norms():
@@ -217,36 +238,45 @@ def test_spacetime_time_axis_no_colorbar_and_nan():
     assert ax.images[0].get_extent() == [9.0, 19.0, -0.5, 2.5]
 
 
-@pytest.mark.parametrize("kwargs, exc, match", [
-    (dict(z=np.zeros(5)), fpd.FPDDimensionError, r"\(L, T\)"),
-    (dict(z=np.zeros((3, 0))), fpd.FPDDimensionError, "non-empty"),
-    (dict(z=[["x"]]), fpd.FPDArgumentError, "real numbers"),
-    (dict(t=np.arange(3)), fpd.FPDDimensionError, "t must have 4"),
-    (dict(t_on="now"), fpd.FPDArgumentError, "t_on"),
-    (dict(t_on=np.nan), fpd.FPDValueError, "t_on must be finite"),
-    (dict(t="abcd"), fpd.FPDArgumentError, "t must be a 1-D array of real time points"),
-    (dict(t=[0.0, np.nan, 2.0, 3.0]), fpd.FPDValueError, "t must be finite"),
-    (dict(z=None), fpd.FPDArgumentError, "z must be an .* got None"),
-    (dict(z=[["1", "2"], ["3", "4"]]), fpd.FPDArgumentError, "z must be .*real numbers"),
-    (dict(z=[[1.0, 2.0], [3.0]]), fpd.FPDArgumentError, "z must be .*real numbers"),
-    (dict(cmap="nonexistent"), fpd.FPDArgumentError, "cmap must be a matplotlib colour map"),
-    (dict(cmap=5), fpd.FPDArgumentError, "cmap must be .* got 5"),
-    (dict(vmin="x"), fpd.FPDArgumentError, "vmin must be None or a real number, got 'x'"),
-    (dict(vmax=[1.0]), fpd.FPDArgumentError, "vmax must be None or a real number"),
-    (dict(vmax=np.nan), fpd.FPDValueError, "vmax must be finite"),
-    (dict(vmin=2.0, vmax=1.0), fpd.FPDValueError, "vmin must be <= vmax: vmin = 2 > vmax = 1"),
-    (dict(vmin=2.0), fpd.FPDValueError, r"vmin = 2 > the data's maximum \(default vmax\) = 0"),
-    (dict(norm="log"), fpd.FPDArgumentError, "norm must be one of 'linear', 'centered', "
-                                             "'symlog'"),
-    (dict(norm=3), fpd.FPDArgumentError, "norm must be one of"),
-    (dict(linthresh=0.1), fpd.FPDArgumentError, "linthresh is only used with norm='symlog'"),
-    (dict(norm="symlog", linthresh=2.0), fpd.FPDValueError, r"linthresh must be in \(0, vmax"),
-    (dict(norm="symlog", linthresh="a"), fpd.FPDArgumentError, "linthresh must be None or"),
-    (dict(norm="centered", vmin=-1.0, vmax=2.0), fpd.FPDValueError, "centred at 0"),
-    (dict(norm="centered", vmax=-1.0), fpd.FPDValueError, "vmax must be positive"),
-    (dict(norm=matplotlib.colors.Normalize(0, 1), vmax=2.0), fpd.FPDArgumentError,
-     "must be None when norm is a matplotlib Normalize"),
-])
+@pytest.mark.parametrize(
+    "kwargs, exc, match",
+    [
+        (dict(z=np.zeros(5)), fpd.FPDDimensionError, r"\(L, T\)"),
+        (dict(z=np.zeros((3, 0))), fpd.FPDDimensionError, "non-empty"),
+        (dict(z=[["x"]]), fpd.FPDArgumentError, "real numbers"),
+        (dict(t=np.arange(3)), fpd.FPDDimensionError, "t must have 4"),
+        (dict(t_on="now"), fpd.FPDArgumentError, "t_on"),
+        (dict(t_on=np.nan), fpd.FPDValueError, "t_on must be finite"),
+        (dict(t="abcd"), fpd.FPDArgumentError, "t must be a 1-D array of real time points"),
+        (dict(t=[0.0, np.nan, 2.0, 3.0]), fpd.FPDValueError, "t must be finite"),
+        (dict(z=None), fpd.FPDArgumentError, "z must be an .* got None"),
+        (dict(z=[["1", "2"], ["3", "4"]]), fpd.FPDArgumentError, "z must be .*real numbers"),
+        (dict(z=[[1.0, 2.0], [3.0]]), fpd.FPDArgumentError, "z must be .*real numbers"),
+        (dict(cmap="nonexistent"), fpd.FPDArgumentError, "cmap must be a matplotlib colour map"),
+        (dict(cmap=5), fpd.FPDArgumentError, "cmap must be .* got 5"),
+        (dict(vmin="x"), fpd.FPDArgumentError, "vmin must be None or a real number, got 'x'"),
+        (dict(vmax=[1.0]), fpd.FPDArgumentError, "vmax must be None or a real number"),
+        (dict(vmax=np.nan), fpd.FPDValueError, "vmax must be finite"),
+        (dict(vmin=2.0, vmax=1.0), fpd.FPDValueError, "vmin must be <= vmax: vmin = 2 > vmax = 1"),
+        (dict(vmin=2.0), fpd.FPDValueError, r"vmin = 2 > the data's maximum \(default vmax\) = 0"),
+        (
+            dict(norm="log"),
+            fpd.FPDArgumentError,
+            "norm must be one of 'linear', 'centered', 'symlog'",
+        ),
+        (dict(norm=3), fpd.FPDArgumentError, "norm must be one of"),
+        (dict(linthresh=0.1), fpd.FPDArgumentError, "linthresh is only used with norm='symlog'"),
+        (dict(norm="symlog", linthresh=2.0), fpd.FPDValueError, r"linthresh must be in \(0, vmax"),
+        (dict(norm="symlog", linthresh="a"), fpd.FPDArgumentError, "linthresh must be None or"),
+        (dict(norm="centered", vmin=-1.0, vmax=2.0), fpd.FPDValueError, "centred at 0"),
+        (dict(norm="centered", vmax=-1.0), fpd.FPDValueError, "vmax must be positive"),
+        (
+            dict(norm=matplotlib.colors.Normalize(0, 1), vmax=2.0),
+            fpd.FPDArgumentError,
+            "must be None when norm is a matplotlib Normalize",
+        ),
+    ],
+)
 def test_spacetime_errors(kwargs, exc, match):
     args = dict(z=np.zeros((3, 4)))
     args.update(kwargs)
@@ -261,13 +291,13 @@ def test_spacetime_errors(kwargs, exc, match):
 def test_convergence_dict():
     hist = {"residual": [1.0, 1e-2, 1e-5, 0.0], "spectral_radius": [1.2, 0.7, 0.65, 0.65]}
     fig = plot_convergence(hist, title="rounds")
-    ax, bottom = fig.axes                                         # two panels, one x axis
+    ax, bottom = fig.axes  # two panels, one x axis
     assert ax.get_yscale() == "log" and bottom.get_yscale() == "linear"
     assert ax.get_shared_x_axes().joined(ax, bottom)
     (res,) = data_lines(ax)
     np.testing.assert_array_equal(res.get_xdata(), [1, 2, 3, 4])
     np.testing.assert_array_equal(res.get_ydata()[:3], [1.0, 1e-2, 1e-5])
-    assert np.isnan(res.get_ydata()[3])                          # zero cannot be drawn on log
+    assert np.isnan(res.get_ydata()[3])  # zero cannot be drawn on log
     rho, limit = data_lines(bottom)
     np.testing.assert_array_equal(rho.get_ydata(), hist["spectral_radius"])
     assert np.all(np.asarray(limit.get_ydata()) == 1.0)
@@ -308,8 +338,10 @@ def test_convergence_into_given_axes():
 
 def test_convergence_of_a_fitted_distributed_design():
     A = fpd.cml_jacobian(5, 3.0, 0.33)
-    subs = [fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
-            fpd.Subsystem([2, 3, 4], np.ones((3, 1)), 0.1)]
+    subs = [
+        fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
+        fpd.Subsystem([2, 3, 4], np.ones((3, 1)), 0.1),
+    ]
     dist = fpd.DistributedFPD(A, 1e-3, subs).fit(init="random", rng=0)
     fig = plot_convergence(dist)
     (res,) = data_lines(fig.axes[0])
@@ -319,19 +351,28 @@ def test_convergence_of_a_fitted_distributed_design():
     assert rho.get_ydata()[-1] == pytest.approx(dist.spectral_radius())
 
 
-@pytest.mark.parametrize("history, exc, match", [
-    ({"spectral_radius": [1.0]}, fpd.FPDArgumentError, "residual"),
-    ({"residual": [1.0, 0.1], "spectral_radius": [1.0]}, fpd.FPDDimensionError, "2 residuals"),
-    ({"residual": ["a"]}, fpd.FPDArgumentError, "numbers"),
-    ({"residual": ["1", "2"]}, fpd.FPDArgumentError, r"history \(residuals\) must be numbers"),
-    ({"residual": [1.0], "spectral_radius": ["1"]}, fpd.FPDArgumentError,
-     r"history \(spectral radii\) must be numbers"),
-    ({"residual": [[1.0, 2.0], [3.0]]}, fpd.FPDArgumentError, "numbers per round"),
-    ([{"residual": [1, 2]}, 5], fpd.FPDArgumentError, r"history\[1\] must be a dict"),
-    ([{"residual": 1.0}, {"rho": 0.5}], fpd.FPDArgumentError,
-     r"history\[1\] has no 'residual' \(keys: \['rho'\]\)"),
-    (None, fpd.FPDArgumentError, "per-round residuals"),
-])
+@pytest.mark.parametrize(
+    "history, exc, match",
+    [
+        ({"spectral_radius": [1.0]}, fpd.FPDArgumentError, "residual"),
+        ({"residual": [1.0, 0.1], "spectral_radius": [1.0]}, fpd.FPDDimensionError, "2 residuals"),
+        ({"residual": ["a"]}, fpd.FPDArgumentError, "numbers"),
+        ({"residual": ["1", "2"]}, fpd.FPDArgumentError, r"history \(residuals\) must be numbers"),
+        (
+            {"residual": [1.0], "spectral_radius": ["1"]},
+            fpd.FPDArgumentError,
+            r"history \(spectral radii\) must be numbers",
+        ),
+        ({"residual": [[1.0, 2.0], [3.0]]}, fpd.FPDArgumentError, "numbers per round"),
+        ([{"residual": [1, 2]}, 5], fpd.FPDArgumentError, r"history\[1\] must be a dict"),
+        (
+            [{"residual": 1.0}, {"rho": 0.5}],
+            fpd.FPDArgumentError,
+            r"history\[1\] has no 'residual' \(keys: \['rho'\]\)",
+        ),
+        (None, fpd.FPDArgumentError, "per-round residuals"),
+    ],
+)
 def test_convergence_errors(history, exc, match):
     with pytest.raises(exc, match=match):
         plot_convergence(history)

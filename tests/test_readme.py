@@ -35,14 +35,19 @@ def test_readme_sample_of_the_paper_table_is_current(tmp_path):
     import re as re_
 
     from fpd_control import cli
-    (sample,) = [b for b in re.findall(r"```text\n(.*?)```", README, flags=re.S)
-                 if "settling [steps]" in b]
+
+    (sample,) = [
+        b for b in re.findall(r"```text\n(.*?)```", README, flags=re.S) if "settling [steps]" in b
+    ]
     out = io.StringIO()
     cli.run_paper(out=str(tmp_path), dpi=20, stream=out)
 
     def rows(text):
-        cells = [re_.split(r"\s{2,}", line.strip()) for line in text.splitlines()
-                 if line.startswith(("global FPD", "distributed FPD"))]
+        cells = [
+            re_.split(r"\s{2,}", line.strip())
+            for line in text.splitlines()
+            if line.startswith(("global FPD", "distributed FPD"))
+        ]
         return [r[:6] + r[7:] for r in cells]
 
     assert len(rows(sample)) == 3

@@ -19,8 +19,13 @@ import inspect
 import os
 
 #: Modules whose public names are used as ``fpd_control.<module>.<name>``.
-EXTRA_MODULES = ("fpd_control.plotting", "fpd_control.cli", "fpd_control.numerics.riccati",
-                 "fpd_control.numerics.stability", "fpd_control.lattice.networks")
+EXTRA_MODULES = (
+    "fpd_control.plotting",
+    "fpd_control.cli",
+    "fpd_control.numerics.riccati",
+    "fpd_control.numerics.stability",
+    "fpd_control.lattice.networks",
+)
 
 
 def _summary(module):
@@ -29,8 +34,17 @@ def _summary(module):
 
 
 def _section(title, text, names):
-    lines = [title, "-" * len(title), "", text, "", ".. autosummary::",
-             "   :toctree: generated/", "   :nosignatures:", ""]
+    lines = [
+        title,
+        "-" * len(title),
+        "",
+        text,
+        "",
+        ".. autosummary::",
+        "   :toctree: generated/",
+        "   :nosignatures:",
+        "",
+    ]
     lines += [f"   {name}" for name in names]
     return lines + [""]
 
@@ -48,8 +62,13 @@ def api_sections():
     for module, names in groups.items():
         mod = importlib.import_module(module)
         lines += _section(f"``{module}``", _summary(mod) + ".", names)
-    lines += ["Modules used by name", "====================", "",
-              "These modules are imported as ``from fpd_control.<module> import <name>``.", ""]
+    lines += [
+        "Modules used by name",
+        "====================",
+        "",
+        "These modules are imported as ``from fpd_control.<module> import <name>``.",
+        "",
+    ]
     for module in EXTRA_MODULES:
         mod = importlib.import_module(module)
         names = [f"{module}.{n}" for n in getattr(mod, "__all__", [])]
@@ -60,7 +79,7 @@ def api_sections():
 def _write(path, text):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     old = open(path, encoding="utf-8").read() if os.path.exists(path) else None
-    if old != text:                       # unchanged files keep their time stamps
+    if old != text:  # unchanged files keep their time stamps
         with open(path, "w", encoding="utf-8") as fh:
             fh.write(text)
 
@@ -70,6 +89,7 @@ def _command_figures(out):
     import io
 
     from fpd_control import cli
+
     os.makedirs(out, exist_ok=True)
     text = io.StringIO()
     cli.run_paper(out=out, dpi=110, stream=text)
@@ -80,7 +100,7 @@ def _command_figures(out):
     printed = [line for line in text.getvalue().splitlines() if not line.startswith("wrote")]
     _write(os.path.join(out, "lattice_output.txt"), "\n".join(printed) + "\n")
     for path in summary["files"]:
-        kind = path.rsplit("_", 1)[1]                      # spacetime.png, convergence.png
+        kind = path.rsplit("_", 1)[1]  # spacetime.png, convergence.png
         os.replace(path, os.path.join(out, f"lattice_{kind}"))
 
 

@@ -8,3 +8,24 @@ of randomised loops (:mod:`~fpd_control.design.simulation`).
 Layer: may import :mod:`fpd_control.numerics` and :mod:`fpd_control.errors`; output feedback,
 distributed design and the lattices build on it.
 """
+
+from .controller import FPDController, create_fpd_iosystem, fpd_controller
+from .fpd import (
+    FPDDesign,
+    dfpd,
+    fpd_design,
+    ideal_from_lqr,
+)
+from .simulation import SimulationResult, simulate
+
+__all__ = [
+    "FPDController",
+    "create_fpd_iosystem",
+    "fpd_controller",
+    "FPDDesign",
+    "dfpd",
+    "fpd_design",
+    "ideal_from_lqr",
+    "SimulationResult",
+    "simulate",
+]

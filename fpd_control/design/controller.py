@@ -31,6 +31,7 @@ from ..errors import (
     GainShapeError,
     UnsupportedOptionError,
 )
+from ..numerics.linalg import readonly
 from ..numerics.validation import (
     as_dt,
     as_integral_action,
@@ -63,12 +64,14 @@ def as_points(x, name, size):
     except (TypeError, ValueError):
         raise FPDArgumentError(
             f"{name} must be an array of real numbers of shape ({size},) or (..., {size}), "
-            f"got {type(x).__name__}") from None
+            f"got {type(x).__name__}"
+        ) from None
     if arr.ndim == 0 and size == 1:
         arr = arr.reshape(1)
     if arr.ndim == 0 or arr.shape[-1] != size:
         raise FPDDimensionError(
-            f"{name} must have shape ({size},) or (..., {size}), got {arr.shape}")
+            f"{name} must have shape ({size},) or (..., {size}), got {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     return arr
@@ -179,27 +182,43 @@ class FPDController(control.StateSpace):
     True
     """
 
-    def __init__(self, design, *args, dt=None, name=None, offset_input=None, reference=False,
-                 inputs=None, outputs=None, states=None):
+    def __init__(
+        self,
+        design,
+        *args,
+        dt=None,
+        name=None,
+        offset_input=None,
+        reference=False,
+        inputs=None,
+        outputs=None,
+        states=None,
+    ):
         if isinstance(design, FPDController):  # copy constructor
             if offset_input is None:
                 offset_input = design.offset_input
             dt = design.dt if dt is None and not args else dt
             design = design.design
         if not isinstance(design, FPDDesign):
-            hint = (" FPDController(A, B, C, D) is not a generic state-space constructor: "
+            hint = (
+                (
+                    " FPDController(A, B, C, D) is not a generic state-space constructor: "
                     "build the controller with fpd.fpd_controller(sys, Sigma, Gamma) (or "
                     "FPDController(fpd.fpd_design(...))), and a plain system with "
-                    "control.ss(A, B, C, D)") if args or isinstance(
-                        design, (np.ndarray, list, control.StateSpace)) else ""
+                    "control.ss(A, B, C, D)"
+                )
+                if args or isinstance(design, (np.ndarray, list, control.StateSpace))
+                else ""
+            )
             raise FPDArgumentError(
-                f"design must be an FPDDesign (from fpd_design), got "
-                f"{type(design).__name__}.{hint}")
+                f"design must be an FPDDesign (from fpd_design), got {type(design).__name__}.{hint}"
+            )
         if len(args) > 2:
             raise FPDArgumentError(
                 f"FPDController(design, dt=None, name=None) takes at most 3 positional "
                 f"arguments, got {1 + len(args)}; for a controller from matrices use "
-                f"fpd.fpd_controller(sys, Sigma, Gamma)")
+                f"fpd.fpd_controller(sys, Sigma, Gamma)"
+            )
         if args:
             dt = args[0] if dt is None else dt
             name = args[1] if len(args) > 1 and name is None else name
@@ -207,16 +226,39 @@ class FPDController(control.StateSpace):
             raise FPDArgumentError(
                 f"design must be a stationary design (horizon=None); got a finite-horizon "
                 f"design (horizon={design.horizon}) whose gains vary with time, which a "
-                f"time-invariant FPDController cannot represent")
-        self._build(design.K, design.k0, design.controller_cov, design.integral_action,
-                    as_dt(dt, default=design.dt), name, offset_input, reference, inputs,
-                    outputs, states)
+                f"time-invariant FPDController cannot represent"
+            )
+        self._build(
+            design.K,
+            design.k0,
+            design.controller_cov,
+            design.integral_action,
+            as_dt(dt, default=design.dt),
+            name,
+            offset_input,
+            reference,
+            inputs,
+            outputs,
+            states,
+        )
         self.design = design
 
     @classmethod
-    def from_gain(cls, gain, controller_cov, *, offset=None, integral_action=None, dt=True,
-                  name=None, offset_input=None, reference=False, inputs=None, outputs=None,
-                  states=None):
+    def from_gain(
+        cls,
+        gain,
+        controller_cov,
+        *,
+        offset=None,
+        integral_action=None,
+        dt=True,
+        name=None,
+        offset_input=None,
+        reference=False,
+        inputs=None,
+        outputs=None,
+        states=None,
+    ):
         """A randomised state feedback ``u = -K x + k0 + L v`` from its gain and covariance.
 
         For gains that do not come from :func:`~fpd_control.fpd_design` (e.g. the message
@@ -248,28 +290,30 @@ class FPDController(control.StateSpace):
         cov = as_matrix(controller_cov, "controller_cov", (m, m), spd=True)
         k0 = as_vector(offset, "offset", m)
         C_int = as_integral_action(integral_action, ntotal=n)
-        self._build(K, k0, cov, C_int, as_dt(dt), name, offset_input, reference, inputs,
-                    outputs, states)
+        self._build(
+            K, k0, cov, C_int, as_dt(dt), name, offset_input, reference, inputs, outputs, states
+        )
         self.design = None
         return self
 
-    def _build(self, K, k0, cov, C_int, dt, name, offset_input, reference, inputs, outputs,
-               states):
+    def _build(self, K, k0, cov, C_int, dt, name, offset_input, reference, inputs, outputs, states):
         """Assemble the state-space realisation (see the class docstring)."""
         m, n = K.shape
         ni = C_int.shape[0]
-        n0 = n - ni                                    # measured (plant) states
+        n0 = n - ni  # measured (plant) states
         has_offset = bool(np.any(k0 != 0))
         if offset_input is None:
             offset_input = has_offset
         elif not isinstance(offset_input, (bool, np.bool_)):
-            raise FPDArgumentError(f"offset_input must be None, True or False, got "
-                                   f"{offset_input!r}")
+            raise FPDArgumentError(
+                f"offset_input must be None, True or False, got {offset_input!r}"
+            )
         elif has_offset and not offset_input:
             raise FPDArgumentError(
                 "offset_input=False is impossible with a non-zero offset k0 "
                 f"(max |k0| = {np.max(np.abs(k0)):.3g}): a linear system cannot represent it "
-                "without the constant input")
+                "without the constant input"
+            )
         if not isinstance(reference, (bool, np.bool_)):
             raise FPDArgumentError(f"reference must be True or False, got {reference!r}")
         name = as_name(name)
@@ -284,25 +328,36 @@ class FPDController(control.StateSpace):
         off = n0 + m if reference else 0
         if reference:
             Bz[:, :n0] = -C_int
-        Bz[:, off:off + n0] = C_int
+        Bz[:, off : off + n0] = C_int
         if inputs is None:
-            labels = ([f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)]
-                      if reference else []) + [f"x[{i}]" for i in range(n0)]
+            labels = (
+                [f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)]
+                if reference
+                else []
+            ) + [f"x[{i}]" for i in range(n0)]
         else:
             labels = as_labels(inputs, "inputs", n0 + (n0 + m if reference else 0), None)
-        labels = labels + [f"v[{j}]" for j in range(m)] + (
-            [OFFSET_INPUT] if offset_input else [])
+        labels = labels + [f"v[{j}]" for j in range(m)] + ([OFFSET_INPUT] if offset_input else [])
         out_labels = as_labels(outputs, "outputs", m, "u[{i}]")
         st_labels = as_labels(states, "states", ni, "z[{i}]") if ni else None
         if len(set(labels)) != len(labels):
             raise FPDValueError(f"the controller's input labels repeat: {labels}")
-        super().__init__(np.eye(ni), Bz, -Ki, D, dt, inputs=labels, outputs=out_labels,
-                         states=st_labels if ni else 0, name=name)
-        self.gain = _readonly(K)
-        self.offset = _readonly(k0)
-        self.cov = _readonly(cov)
-        self.noise_gain = _readonly(L)
-        self.integral_action = _readonly(C_int)
+        super().__init__(
+            np.eye(ni),
+            Bz,
+            -Ki,
+            D,
+            dt,
+            inputs=labels,
+            outputs=out_labels,
+            states=st_labels if ni else 0,
+            name=name,
+        )
+        self.gain = readonly(K)
+        self.offset = readonly(k0)
+        self.cov = readonly(cov)
+        self.noise_gain = readonly(L)
+        self.integral_action = readonly(C_int)
         self.offset_input = bool(offset_input)
         self.reference = bool(reference)
         self.nstates_plant = n
@@ -384,7 +439,8 @@ class FPDController(control.StateSpace):
         if "rng" in kwargs or np.ndim(Ts) > 0:
             raise FPDArgumentError(
                 "FPDController.sample is python-control's StateSpace.sample (continuous-to-"
-                "discrete conversion); draw random controls with ctrl.draw(x, rng=None)")
+                "discrete conversion); draw random controls with ctrl.draw(x, rng=None)"
+            )
         return super().sample(Ts, *args, **kwargs)
 
     def logpdf(self, u, x):
@@ -428,13 +484,14 @@ class FPDController(control.StateSpace):
             r = np.broadcast_arrays(u, mu)
         except ValueError:
             raise FPDDimensionError(
-                f"the batch shapes of u {u.shape[:-1]} and x {mu.shape[:-1]} do not "
-                f"broadcast") from None
+                f"the batch shapes of u {u.shape[:-1]} and x {mu.shape[:-1]} do not broadcast"
+            ) from None
         resid = r[0] - r[1]
         batch = resid.shape[:-1]
         # z = L⁻¹ (u - μ), one triangular solve for the whole batch
-        z = scipy.linalg.solve_triangular(self.noise_gain, resid.reshape(-1, m).T,
-                                          lower=True, check_finite=False)
+        z = scipy.linalg.solve_triangular(
+            self.noise_gain, resid.reshape(-1, m).T, lower=True, check_finite=False
+        )
         logdet = 2.0 * np.sum(np.log(np.diag(self.noise_gain)))
         out = -0.5 * (m * np.log(2 * np.pi) + logdet + np.sum(z * z, axis=0))
         out = out.reshape(batch)
@@ -446,14 +503,10 @@ class FPDController(control.StateSpace):
         return self.gain.shape[0]
 
     def __repr__(self):
-        return (f"FPDController(n={self.nstates_plant}, m={self.ninputs_plant}, "
-                f"dt={self.dt!r}, offset_input={self.offset_input}, name={self.name!r})")
-
-
-def _readonly(x):
-    x = np.array(x, dtype=float)
-    x.flags.writeable = False
-    return x
+        return (
+            f"FPDController(n={self.nstates_plant}, m={self.ninputs_plant}, "
+            f"dt={self.dt!r}, offset_input={self.offset_input}, name={self.name!r})"
+        )
 
 
 def fpd_controller(*args, name=None, dt=None, **design_options):
@@ -513,11 +566,26 @@ _UNSUPPORTED = {  # create_statefbk_iosystem options with no FPD meaning here, a
 }
 
 
-def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=None,
-                        integral_action=None, xd_labels=None, ud_labels=None,
-                        control_indices=None, state_indices=None, name=None, inputs=None,
-                        outputs=None, states=None, controller_type=None,
-                        feedfwd_pattern="trajgen", ctrl_name=None, **options):
+def create_fpd_iosystem(
+    sys,
+    *args,
+    gain=None,
+    controller_cov=None,
+    estimator=None,
+    integral_action=None,
+    xd_labels=None,
+    ud_labels=None,
+    control_indices=None,
+    state_indices=None,
+    name=None,
+    inputs=None,
+    outputs=None,
+    states=None,
+    controller_type=None,
+    feedfwd_pattern="trajgen",
+    ctrl_name=None,
+    **options,
+):
     """Create the randomised FPD controller and its closed loop with the plant.
 
     Mirrors :func:`control.create_statefbk_iosystem` (trajectory-generation pattern)::
@@ -647,26 +715,35 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
     noise_cov = options.pop("noise_cov", None)
     for key in _UNSUPPORTED:
         if key in options and options[key] is not None:
-            raise UnsupportedOptionError(f"create_fpd_iosystem does not support {key}: "
-                                         f"{_UNSUPPORTED[key]}")
+            raise UnsupportedOptionError(
+                f"create_fpd_iosystem does not support {key}: {_UNSUPPORTED[key]}"
+            )
         options.pop(key, None)
     if ctrl_name is not None:
-        warnings.warn("create_fpd_iosystem(ctrl_name=...) is deprecated: name names the "
-                      "controller, as in control.create_statefbk_iosystem", FutureWarning,
-                      stacklevel=2)
+        warnings.warn(
+            "create_fpd_iosystem(ctrl_name=...) is deprecated: name names the "
+            "controller, as in control.create_statefbk_iosystem",
+            FutureWarning,
+            stacklevel=2,
+        )
         if name is None:
             name = ctrl_name
     name = as_name(name)
     if controller_type in ("nonlinear", "iosystem"):
-        raise UnsupportedOptionError(f"create_fpd_iosystem does not support controller_type="
-                                     f"{controller_type!r}: the FPD controller is linear")
+        raise UnsupportedOptionError(
+            f"create_fpd_iosystem does not support controller_type="
+            f"{controller_type!r}: the FPD controller is linear"
+        )
     check_option(controller_type, "controller_type", (None, "linear"))
     if feedfwd_pattern == "refgain":
-        raise UnsupportedOptionError("create_fpd_iosystem does not support feedfwd_pattern="
-                                     "'refgain'; use the xd/ud inputs of 'trajgen'")
+        raise UnsupportedOptionError(
+            "create_fpd_iosystem does not support feedfwd_pattern="
+            "'refgain'; use the xd/ud inputs of 'trajgen'"
+        )
     if feedfwd_pattern != "trajgen":
-        raise UnsupportedOptionError(f"unknown pattern {feedfwd_pattern!r}: feedfwd_pattern "
-                                     f"must be 'trajgen'")
+        raise UnsupportedOptionError(
+            f"unknown pattern {feedfwd_pattern!r}: feedfwd_pattern must be 'trajgen'"
+        )
 
     plant, args = _plant(sys, args)
     n0, m_all = plant.nstates, plant.ninputs
@@ -677,22 +754,32 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
     if gain is not None or controller_cov is not None:
         check_keywords(options, "create_fpd_iosystem(sys, gain=K, controller_cov=G)")
         if args:
-            raise FPDArgumentError("create_fpd_iosystem(sys, gain=K, controller_cov=G) takes "
-                                   f"no design arguments; got {len(args)} positional")
+            raise FPDArgumentError(
+                "create_fpd_iosystem(sys, gain=K, controller_cov=G) takes "
+                f"no design arguments; got {len(args)} positional"
+            )
         if gain is None or controller_cov is None:
-            raise FPDArgumentError("gain and controller_cov go together (the controller is "
-                                   "N(-K x, controller_cov))")
+            raise FPDArgumentError(
+                "gain and controller_cov go together (the controller is N(-K x, controller_cov))"
+            )
         if isinstance(gain, tuple):
-            raise UnsupportedOptionError("create_fpd_iosystem does not support gain "
-                                         "scheduling (a tuple gain)")
+            raise UnsupportedOptionError(
+                "create_fpd_iosystem does not support gain scheduling (a tuple gain)"
+            )
         C_int = as_integral_action(integral_action, nmeasured=n0)
         K = as_matrix(gain, "gain")
         if K.shape != (len(ctrl_idx), n0 + C_int.shape[0]):
-            raise GainShapeError(f"gain must be ({len(ctrl_idx)}, {n0 + C_int.shape[0]}) "
-                                 f"(controlled inputs, states + integrators), got {K.shape}")
-        spec = dict(K=K, k0=np.zeros(K.shape[0]),
-                    cov=as_matrix(controller_cov, "controller_cov", (K.shape[0],) * 2,
-                                  spd=True), C_int=C_int, design=None)
+            raise GainShapeError(
+                f"gain must be ({len(ctrl_idx)}, {n0 + C_int.shape[0]}) "
+                f"(controlled inputs, states + integrators), got {K.shape}"
+            )
+        spec = dict(
+            K=K,
+            k0=np.zeros(K.shape[0]),
+            cov=as_matrix(controller_cov, "controller_cov", (K.shape[0],) * 2, spd=True),
+            C_int=C_int,
+            design=None,
+        )
         if noise_cov is not None:
             noise_cov = as_matrix(noise_cov, "noise_cov", (n0, n0), spd=True)
     else:
@@ -701,30 +788,53 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
             if options:
                 check_keywords(options, "create_fpd_iosystem(sys, design)")
             if integral_action is not None and not np.array_equal(
-                    as_integral_action(integral_action, nmeasured=n0), design.integral_action):
-                raise FPDArgumentError("integral_action differs from the design's; design with "
-                                       "fpd_design(..., integral_action=...) instead")
+                as_integral_action(integral_action, nmeasured=n0), design.integral_action
+            ):
+                raise FPDArgumentError(
+                    "integral_action differs from the design's; design with "
+                    "fpd_design(..., integral_action=...) instead"
+                )
         else:
             if len(args) == 1 and isinstance(args[0], tuple):
-                raise UnsupportedOptionError("create_fpd_iosystem does not support gain "
-                                             "scheduling (a tuple gain)")
-            design = fpd_design(control.ss(plant.A, Bu, np.eye(n0), 0, plant.dt), *args,
-                                integral_action=integral_action, noise_cov=noise_cov,
-                                **options)
+                raise UnsupportedOptionError(
+                    "create_fpd_iosystem does not support gain scheduling (a tuple gain)"
+                )
+            design = fpd_design(
+                control.ss(plant.A, Bu, np.eye(n0), 0, plant.dt),
+                *args,
+                integral_action=integral_action,
+                noise_cov=noise_cov,
+                **options,
+            )
             noise_cov = None
         if not isinstance(design, FPDDesign) or not design.stationary:
-            raise FPDArgumentError("create_fpd_iosystem needs a stationary FPDDesign "
-                                   "(horizon=None)")
+            raise FPDArgumentError(
+                "create_fpd_iosystem needs a stationary FPDDesign (horizon=None)"
+            )
         ni = design.nintegrators
-        if design.B.shape != (n0 + ni, len(ctrl_idx)) or not np.allclose(
-                design.A[:n0, :n0], plant.A, rtol=1e-12, atol=1e-12 * max(
-                    1.0, np.abs(plant.A).max())) or not np.allclose(
-                design.B[:n0], Bu, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Bu).max())):
+        if (
+            design.B.shape != (n0 + ni, len(ctrl_idx))
+            or not np.allclose(
+                design.A[:n0, :n0],
+                plant.A,
+                rtol=1e-12,
+                atol=1e-12 * max(1.0, np.abs(plant.A).max()),
+            )
+            or not np.allclose(
+                design.B[:n0], Bu, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Bu).max())
+            )
+        ):
             raise FPDDimensionError(
                 f"design (A {design.A.shape}, B {design.B.shape}) is not a design of sys's "
-                f"A ({n0}, {n0}) and controlled inputs B {Bu.shape}")
-        spec = dict(K=design.K, k0=design.k0, cov=design.controller_cov,
-                    C_int=design.integral_action, design=design)
+                f"A ({n0}, {n0}) and controlled inputs B {Bu.shape}"
+            )
+        spec = dict(
+            K=design.K,
+            k0=design.k0,
+            cov=design.controller_cov,
+            C_int=design.integral_action,
+            design=design,
+        )
         if noise_cov is None:
             noise_cov = design.noise_cov[:n0, :n0]
         else:
@@ -736,12 +846,14 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
         raise FPDArgumentError(
             f"system output must include the full state: sys has {plant.noutputs} outputs for "
             f"{n0} states; give an estimator= whose outputs are the state estimate, e.g. "
-            f"control.create_estimator_iosystem(sys, QN, RN)")
+            f"control.create_estimator_iosystem(sys, QN, RN)"
+        )
     st_idx = as_signal_indices(state_indices, "state_indices", source.output_labels, n0)
     if len(st_idx) != n0:
         raise FPDArgumentError(
             f"{'system' if estimator is None else 'estimator'} output must include the full "
-            f"state: state_indices selects {len(st_idx)} of {n0} states")
+            f"state: state_indices selects {len(st_idx)} of {n0} states"
+        )
     if estimator is None:
         C, D = np.asarray(plant.C), np.asarray(plant.D)
         if not (np.array_equal(C[st_idx], np.eye(n0)) and not np.any(D[st_idx])):
@@ -749,41 +861,65 @@ def create_fpd_iosystem(sys, *args, gain=None, controller_cov=None, estimator=No
                 "system output must include the full state: the outputs "
                 f"{[plant.output_labels[i] for i in st_idx]} are not the states (C = I, D = 0 "
                 "there); give an estimator= whose outputs are the state estimate, e.g. "
-                "control.create_estimator_iosystem(sys, QN, RN)")
+                "control.create_estimator_iosystem(sys, QN, RN)"
+            )
     measured = [source.output_labels[i] for i in st_idx]
     m = len(ctrl_idx)
     xd = as_labels(xd_labels, "xd_labels", n0, "xd[{i}]")
     ud = as_labels(ud_labels, "ud_labels", m, "ud[{i}]")
-    ctrl_inputs = xd + ud + measured if inputs is None else as_labels(
-        inputs, "inputs", 2 * n0 + m, None)
+    ctrl_inputs = (
+        xd + ud + measured if inputs is None else as_labels(inputs, "inputs", 2 * n0 + m, None)
+    )
     ctrl_outputs = [plant.input_labels[i] for i in ctrl_idx] if outputs is None else outputs
-    kw = dict(dt=plant.dt, name=name, reference=True, inputs=ctrl_inputs,
-              outputs=ctrl_outputs, states=states)
+    kw = dict(
+        dt=plant.dt,
+        name=name,
+        reference=True,
+        inputs=ctrl_inputs,
+        outputs=ctrl_outputs,
+        states=states,
+    )
     if spec["design"] is not None:
         ctrl = FPDController(spec["design"], **kw)
     else:
-        ctrl = FPDController.from_gain(spec["K"], spec["cov"], offset=spec["k0"],
-                                       integral_action=spec["C_int"], **kw)
+        ctrl = FPDController.from_gain(
+            spec["K"], spec["cov"], offset=spec["k0"], integral_action=spec["C_int"], **kw
+        )
 
     # -- the closed loop --------------------------------------------------------------------
     w = [f"w[{i}]" for i in range(n0)]
     clash = set(w) & (set(plant.input_labels) | set(ctrl.input_labels))
     if clash:
-        raise FPDValueError(f"the plant or controller already has inputs named {sorted(clash)},"
-                            f" the closed loop's process-noise labels")
-    plant_w = control.ss(plant.A, np.hstack([plant.B, np.eye(n0)]), plant.C,
-                         np.hstack([plant.D, np.zeros((plant.noutputs, n0))]), plant.dt,
-                         inputs=list(plant.input_labels) + w, outputs=plant.output_labels,
-                         states=plant.state_labels, name=plant.name)
+        raise FPDValueError(
+            f"the plant or controller already has inputs named {sorted(clash)},"
+            f" the closed loop's process-noise labels"
+        )
+    plant_w = control.ss(
+        plant.A,
+        np.hstack([plant.B, np.eye(n0)]),
+        plant.C,
+        np.hstack([plant.D, np.zeros((plant.noutputs, n0))]),
+        plant.dt,
+        inputs=list(plant.input_labels) + w,
+        outputs=plant.output_labels,
+        states=plant.state_labels,
+        name=plant.name,
+    )
     others = [plant.input_labels[i] for i in range(m_all) if i not in ctrl_idx]
-    cl_inputs = ctrl.input_labels[:n0 + m] + w + ctrl.input_labels[2 * n0 + m:] + others
+    cl_inputs = ctrl.input_labels[: n0 + m] + w + ctrl.input_labels[2 * n0 + m :] + others
     cl_outputs = list(plant.output_labels) + list(ctrl.output_labels)
     syslist = [plant_w, ctrl] + ([source] if estimator is not None else [])
     state_labels = [s for sysk in syslist for s in sysk.state_labels]
     clsys = control.interconnect(
-        syslist, inplist=cl_inputs, inputs=cl_inputs, outlist=cl_outputs,
-        outputs=cl_outputs, add_unused=True, name=f"{plant.name}_{ctrl.name}",
-        states=state_labels if len(set(state_labels)) == len(state_labels) else None)
+        syslist,
+        inplist=cl_inputs,
+        inputs=cl_inputs,
+        outlist=cl_outputs,
+        outputs=cl_outputs,
+        add_unused=True,
+        name=f"{plant.name}_{ctrl.name}",
+        states=state_labels if len(set(state_labels)) == len(state_labels) else None,
+    )
     clsys.noise_cov = noise_cov
     return ctrl, clsys
 
@@ -792,32 +928,47 @@ def _plant(sys, args):
     """The plant as a discrete ``control.StateSpace`` and the remaining arguments."""
     if isinstance(sys, control.StateSpace):
         if control.isctime(sys, strict=True):
-            raise FPDArgumentError("sys must be a discrete-time system (dt != 0), got a "
-                                   "continuous-time one; discretise it first, e.g. "
-                                   "control.c2d(sys, Ts)")
+            raise FPDArgumentError(
+                "sys must be a discrete-time system (dt != 0), got a "
+                "continuous-time one; discretise it first, e.g. "
+                "control.c2d(sys, Ts)"
+            )
         return sys, args
     if isinstance(sys, control.InputOutputSystem) or isinstance(sys, control.LTI):
-        raise FPDArgumentError(f"sys must be a control.StateSpace, got {type(sys).__name__}; "
-                               f"convert it with control.ss(sys)")
+        raise FPDArgumentError(
+            f"sys must be a control.StateSpace, got {type(sys).__name__}; "
+            f"convert it with control.ss(sys)"
+        )
     if not args:
         raise FPDArgumentError("create_fpd_iosystem() needs a system sys or the matrices A, B")
     A, B, dt, _ = split_system((sys, args[0]), "create_fpd_iosystem")
     n, m = B.shape
-    plant = control.ss(A, B, np.eye(n), np.zeros((n, m)), dt,
-                       inputs=[f"u[{j}]" for j in range(m)],
-                       outputs=[f"x[{i}]" for i in range(n)],
-                       states=[f"x[{i}]" for i in range(n)], name="plant")
+    plant = control.ss(
+        A,
+        B,
+        np.eye(n),
+        np.zeros((n, m)),
+        dt,
+        inputs=[f"u[{j}]" for j in range(m)],
+        outputs=[f"x[{i}]" for i in range(n)],
+        states=[f"x[{i}]" for i in range(n)],
+        name="plant",
+    )
     return plant, args[1:]
 
 
 def _estimator(estimator, plant):
     """Check that ``estimator`` is a discrete I/O system compatible with ``plant``."""
     if not isinstance(estimator, control.InputOutputSystem):
-        raise FPDArgumentError(f"estimator must be a control.StateSpace or NonlinearIOSystem, "
-                               f"got {type(estimator).__name__}")
+        raise FPDArgumentError(
+            f"estimator must be a control.StateSpace or NonlinearIOSystem, "
+            f"got {type(estimator).__name__}"
+        )
     if control.isctime(estimator, strict=True):
         raise FPDArgumentError("estimator must be discrete-time, like the plant")
     if estimator.noutputs < plant.nstates:
-        raise FPDArgumentError(f"estimator output must include the full state: it has "
-                               f"{estimator.noutputs} outputs for {plant.nstates} states")
+        raise FPDArgumentError(
+            f"estimator output must include the full state: it has "
+            f"{estimator.noutputs} outputs for {plant.nstates} states"
+        )
     return estimator

@@ -25,7 +25,8 @@ from ..errors import (
     FPDFileError,
     FPDValueError,
 )
-from ..numerics.kl import gaussian_kl_constant, logdet_spd
+from ..numerics.kl import gaussian_kl_constant
+from ..numerics.linalg import logdet_spd, readonly, symmetrize
 from ..numerics.riccati import check_stabilisable, solve_riccati  # noqa: F401 (check_stabilisable: kept importable from here)
 from ..numerics.validation import (
     as_integral_action,
@@ -37,7 +38,6 @@ from ..numerics.validation import (
     nbytes_of,
     spd_inverse,
     split_system,
-    symmetrize,
 )
 
 __all__ = ["dfpd", "fpd_design", "FPDDesign", "ideal_from_lqr", "controller_covariance"]
@@ -86,12 +86,13 @@ def controller_covariance(R, B, P):
     True
     """
     R, B, P = (np.asarray(X, dtype=float) for X in (R, B, P))
-    H = symmetrize(R + np.swapaxes(B, -1, -2) @ P @ B)        # Γ*⁻¹ = Γ⁻¹ + BᵀPB
+    H = symmetrize(R + np.swapaxes(B, -1, -2) @ P @ B)  # Γ*⁻¹ = Γ⁻¹ + BᵀPB
     return symmetrize(np.linalg.inv(H))
 
 
 _Problem = collections.namedtuple(
-    "_Problem", "A B dt Sigma Sigma_inv Gamma Gamma_inv ideal_gain integral_action")
+    "_Problem", "A B dt Sigma Sigma_inv Gamma Gamma_inv ideal_gain integral_action"
+)
 _Problem.__doc__ = """A validated design problem: the plant (augmented with integrators when
 ``integral_action`` has rows), the ideal covariances and their inverses, the ideal gain."""
 
@@ -109,15 +110,18 @@ def _system_and_weights(func, args, Sigma, Gamma):
             f"{func}() takes (sys, Sigma, Gamma) or (A, B, Sigma, Gamma); got {len(args)} "
             f"positional arguments. FPD has no cross weight N: a dlqr(sys, Q, R, N) design is "
             f"Sigma, Gamma, F = fpd.ideal_from_lqr(Q, R, N) and {func}(sys, Sigma, Gamma, "
-            f"ideal_gain=F)")
+            f"ideal_gain=F)"
+        )
     for name, value in zip(("Sigma", "Gamma"), rest, strict=False):
         if slots[name] is not None:
             raise FPDArgumentError(f"{func}() got {name} both positionally and by keyword")
         slots[name] = value
     missing = [k for k, v in slots.items() if v is None]
     if missing:
-        raise FPDArgumentError(f"{func}() needs Sigma and Gamma (the ideal covariances); "
-                               f"missing {' and '.join(missing)}")
+        raise FPDArgumentError(
+            f"{func}() needs Sigma and Gamma (the ideal covariances); "
+            f"missing {' and '.join(missing)}"
+        )
     return A, B, dt, slots["Sigma"], slots["Gamma"]
 
 
@@ -212,20 +216,22 @@ def ideal_from_lqr(Q, R, N=None):
         Q_eff, F = Q, np.zeros((m, n))
     else:
         N = as_matrix(N, "N", (n, m))
-        F = R_inv @ N.T                                        # F = R⁻¹ Nᵀ
-        Q_eff = symmetrize(Q - N @ F)                          # Q - N R⁻¹ Nᵀ
+        F = R_inv @ N.T  # F = R⁻¹ Nᵀ
+        Q_eff = symmetrize(Q - N @ F)  # Q - N R⁻¹ Nᵀ
     try:
         Sigma_inv, Sigma = spd_inverse(Q_eff, "Q - N R^-1 N'" if N is not None else "Q", n)
     except FPDValueError as exc:
         raise FPDValueError(
             f"no FPD ideal has these LQR weights: {exc}. FPD needs a proper ideal state pdf "
             f"N(0, Sigma) with Sigma = inv(Q - N R^-1 N'), so Q - N R^-1 N' must be positive "
-            f"definite and well conditioned (LQR also accepts semi-definite weights)") from None
+            f"definite and well conditioned (LQR also accepts semi-definite weights)"
+        ) from None
     return Sigma, symmetrize(R_inv), F
 
 
-def dfpd(*args, Sigma=None, Gamma=None, ideal_gain=None, integral_action=None, method=None,
-         **kwargs):
+def dfpd(
+    *args, Sigma=None, Gamma=None, ideal_gain=None, integral_action=None, method=None, **kwargs
+):
     """Fully probabilistic design of a discrete-time linear Gaussian regulator.
 
     A drop-in for :func:`control.dlqr`: ``K, S, E = dfpd(sys, Sigma, Gamma)`` or
@@ -333,17 +339,24 @@ def _stationary_gain(prob, method):
 # The full design
 
 
-def _readonly(x):
-    if isinstance(x, np.ndarray):
-        x = x.copy()
-        x.flags.writeable = False
-        x = x.view()  # a view of a read-only base: its WRITEABLE flag cannot be set back
-    return x
-
-
-_ARRAY_FIELDS = ("A", "B", "Sigma", "Gamma", "noise_cov", "ideal_state", "ideal_input",
-                 "K", "k0", "S", "M", "E", "controller_cov", "ideal_gain", "integral_action")
-_V1_ARRAY_FIELDS = _ARRAY_FIELDS[:13]       # files of version 1 lack the last two
+_ARRAY_FIELDS = (
+    "A",
+    "B",
+    "Sigma",
+    "Gamma",
+    "noise_cov",
+    "ideal_state",
+    "ideal_input",
+    "K",
+    "k0",
+    "S",
+    "M",
+    "E",
+    "controller_cov",
+    "ideal_gain",
+    "integral_action",
+)
+_V1_ARRAY_FIELDS = _ARRAY_FIELDS[:13]  # files of version 1 lack the last two
 _SCALAR_FIELDS = ("kl_rate", "horizon", "method", "dt")
 _FILE_TAG = "fpd_control.FPDDesign"
 _FILE_VERSION = 2
@@ -423,7 +436,8 @@ class FPDDesign:
         if self.integral_action is None:
             object.__setattr__(self, "integral_action", np.zeros((0, n)))
         for name in _ARRAY_FIELDS:
-            object.__setattr__(self, name, _readonly(np.asarray(getattr(self, name))))
+            value = np.asarray(getattr(self, name))
+            object.__setattr__(self, name, readonly(value, dtype=value.dtype))
 
     @property
     def nstates(self):
@@ -448,16 +462,16 @@ class FPDDesign:
     def __eq__(self, other):
         if not isinstance(other, FPDDesign):
             return NotImplemented
-        return all(np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True)
-                   for f in _ARRAY_FIELDS) and all(
-            _scalar_equal(getattr(self, f), getattr(other, f)) for f in _SCALAR_FIELDS)
+        return all(
+            np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True)
+            for f in _ARRAY_FIELDS
+        ) and all(_scalar_equal(getattr(self, f), getattr(other, f)) for f in _SCALAR_FIELDS)
 
     __hash__ = None
 
     def __repr__(self):
         kind = "stationary" if self.stationary else f"horizon={self.horizon}"
-        return (f"FPDDesign(n={self.nstates}, m={self.ninputs}, {kind}, "
-                f"kl_rate={self.kl_rate:.6g})")
+        return f"FPDDesign(n={self.nstates}, m={self.ninputs}, {kind}, kl_rate={self.kl_rate:.6g})"
 
     def save(self, path):
         """Write the design to a ``.npz`` file (plain arrays, no pickle).
@@ -497,8 +511,10 @@ class FPDDesign:
             return
         path = _as_path(path, "save")
         if os.path.isdir(path):
-            raise FPDFileError(f"path {path!r} is a directory; give a file name, e.g. "
-                               f"{os.path.join(path, 'design.npz')!r}")
+            raise FPDFileError(
+                f"path {path!r} is a directory; give a file name, e.g. "
+                f"{os.path.join(path, 'design.npz')!r}"
+            )
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder):
             raise FPDFileError(f"cannot write {path!r}: the folder {folder!r} does not exist")
@@ -506,8 +522,9 @@ class FPDDesign:
             with open(path, "wb") as f:  # np.savez(path) would append ".npz" to other names
                 np.savez(f, **data)
         except OSError as exc:
-            raise FPDFileError(f"cannot write FPDDesign file {path!r}: "
-                               f"{type(exc).__name__}: {exc}") from None
+            raise FPDFileError(
+                f"cannot write FPDDesign file {path!r}: {type(exc).__name__}: {exc}"
+            ) from None
 
     @classmethod
     def load(cls, path):
@@ -544,19 +561,20 @@ class FPDDesign:
         try:
             f = np.load(path, allow_pickle=False)
             if not isinstance(f, np.lib.npyio.NpzFile):
-                raise FPDFileError(f"{where} holds a single array (.npy format), not an "
-                                   f"FPDDesign archive (.npz)")
+                raise FPDFileError(
+                    f"{where} holds a single array (.npy format), not an FPDDesign archive (.npz)"
+                )
             with f:
                 data = {k: f[k] for k in f.files}
         except FPDFileError:
             raise
         except Exception as exc:  # noqa: BLE001 - any failure to parse is an unreadable file
             # (zipfile, zlib, numpy's format parser and the OS each raise their own classes)
-            raise FPDFileError(f"{where} is not a readable FPDDesign file "
-                               f"({type(exc).__name__}: {exc})") from None
+            raise FPDFileError(
+                f"{where} is not a readable FPDDesign file ({type(exc).__name__}: {exc})"
+            ) from None
         if str(data.get("__tag__", "")) != _FILE_TAG:
-            raise FPDFileError(f"{where} is not an FPDDesign file (no "
-                               f"{_FILE_TAG!r} tag)")
+            raise FPDFileError(f"{where} is not an FPDDesign file (no {_FILE_TAG!r} tag)")
         try:
             return cls(**_checked_fields(data))
         except (_Inconsistent, FPDError) as exc:
@@ -573,8 +591,10 @@ def _as_path(path, what):
             return os.fspath(path)
         except TypeError:
             pass
-    raise FPDArgumentError(f"FPDDesign.{what}() needs path as a str, an os.PathLike or a binary "
-                           f"file object, got {type(path).__name__} {path!r:.40}")
+    raise FPDArgumentError(
+        f"FPDDesign.{what}() needs path as a str, an os.PathLike or a binary "
+        f"file object, got {type(path).__name__} {path!r:.40}"
+    )
 
 
 def _checked_fields(data):
@@ -584,10 +604,15 @@ def _checked_fields(data):
     :meth:`FPDDesign.save` could not contain.
     """
     version = data.get("__version__")
-    if not (isinstance(version, np.ndarray) and version.shape == ()
-            and version.dtype.kind in "iu" and int(version) in (1, _FILE_VERSION)):
-        raise _Inconsistent(f"unsupported file version {version!r} (this version reads 1 and "
-                            f"{_FILE_VERSION})")
+    if not (
+        isinstance(version, np.ndarray)
+        and version.shape == ()
+        and version.dtype.kind in "iu"
+        and int(version) in (1, _FILE_VERSION)
+    ):
+        raise _Inconsistent(
+            f"unsupported file version {version!r} (this version reads 1 and {_FILE_VERSION})"
+        )
     fields = _V1_ARRAY_FIELDS if int(version) == 1 else _ARRAY_FIELDS
     expected = set(fields) | set(_SCALAR_FIELDS) | set(_FILE_KEYS_META)
     missing, extra = sorted(expected - set(data)), sorted(set(data) - expected)
@@ -595,9 +620,8 @@ def _checked_fields(data):
         raise _Inconsistent(f"it lacks fields {missing}")
     if extra:
         raise _Inconsistent(f"it has unexpected fields {extra}")
-    for k in fields + _SCALAR_FIELDS:       # numpy dtype kinds each field may have
-        kinds = {"kl_rate": "f", "dt": "f", "horizon": "iu", "method": "U", "E": "fc"}.get(
-            k, "fiu")
+    for k in fields + _SCALAR_FIELDS:  # numpy dtype kinds each field may have
+        kinds = {"kl_rate": "f", "dt": "f", "horizon": "iu", "method": "U", "E": "fc"}.get(k, "fiu")
         if data[k].dtype.kind not in kinds:
             raise _Inconsistent(f"{k} has entries of type {data[k].dtype}")
     for k in _SCALAR_FIELDS:
@@ -627,22 +651,33 @@ def _checked_fields(data):
     as_vector(data["ideal_state"], "ideal_state", n)
     as_vector(data["ideal_input"], "ideal_input", m)
     lead = () if stationary else (horizon,)
-    shapes = {"K": lead + (m, n), "k0": lead + (m,), "S": lead + (n, n), "M": lead + (n, n),
-              "E": lead + (n,), "controller_cov": lead + (m, m)}
+    shapes = {
+        "K": lead + (m, n),
+        "k0": lead + (m,),
+        "S": lead + (n, n),
+        "M": lead + (n, n),
+        "E": lead + (n,),
+        "controller_cov": lead + (m, m),
+    }
     if int(version) > 1:
         ni = data["integral_action"].shape[0] if data["integral_action"].ndim == 2 else -1
         shapes.update(ideal_gain=(m, n), integral_action=(max(ni, 0), n - max(ni, 0)))
     for k, shape in shapes.items():
         if data[k].shape != shape:
-            raise _Inconsistent(f"{k} must be {shape} for n = {n}, m = {m}, horizon "
-                                f"{horizon}, got {data[k].shape}")
+            raise _Inconsistent(
+                f"{k} must be {shape} for n = {n}, m = {m}, horizon {horizon}, got {data[k].shape}"
+            )
         if not np.all(np.isfinite(data[k])):
             raise _Inconsistent(f"{k} has NaN or Inf entries")
     for G in data["controller_cov"].reshape(-1, m, m):
         as_matrix(G, "controller_cov", (m, m), spd=True)
     out.update({k: data[k] for k in fields[2:]})
-    out.update(kl_rate=kl, horizon=None if stationary else horizon, method=method or None,
-               dt=True if np.isnan(dt) else dt)
+    out.update(
+        kl_rate=kl,
+        horizon=None if stationary else horizon,
+        method=method or None,
+        dt=True if np.isnan(dt) else dt,
+    )
     return out
 
 
@@ -652,9 +687,22 @@ def _scalar_equal(a, b):
     return (a is True) == (b is True) and a == b
 
 
-def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, ideal_state=None,
-               ideal_input=None, ideal_gain=None, integral_action=None, horizon=None,
-               method=None, memory_limit=None, **kwargs):
+def fpd_design(
+    sys_or_A,
+    B=None,
+    Sigma=None,
+    Gamma=None,
+    *,
+    noise_cov=None,
+    ideal_state=None,
+    ideal_input=None,
+    ideal_gain=None,
+    integral_action=None,
+    horizon=None,
+    method=None,
+    memory_limit=None,
+    **kwargs,
+):
     """Fully probabilistic design of the optimal randomised controller.
 
     Parameters
@@ -773,7 +821,8 @@ def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, idea
             if Sigma is not None and Gamma is not None:
                 raise FPDArgumentError(
                     "fpd_design(sys, ...) got three matrices: with a system sys, B is sys.B; "
-                    "call fpd_design(sys, Sigma, Gamma)")
+                    "call fpd_design(sys, Sigma, Gamma)"
+                )
             Sigma, Gamma = (B, Sigma) if Gamma is None else (B, Gamma)
         positional = (sys_or_A,)
     else:
@@ -789,61 +838,104 @@ def fpd_design(sys_or_A, B=None, Sigma=None, Gamma=None, *, noise_cov=None, idea
         noise_cov = as_matrix(noise_cov, "noise_cov", (n, n), spd=True)
     x_r = as_vector(ideal_state, "ideal_state", n)
     u_r = as_vector(ideal_input, "ideal_input", m)
-    common = dict(A=A, B=B, Sigma=prob.Sigma, Gamma=prob.Gamma, noise_cov=noise_cov,
-                  ideal_state=x_r, ideal_input=u_r, method=method, dt=dt,
-                  ideal_gain=prob.ideal_gain, integral_action=prob.integral_action)
+    common = dict(
+        A=A,
+        B=B,
+        Sigma=prob.Sigma,
+        Gamma=prob.Gamma,
+        noise_cov=noise_cov,
+        ideal_state=x_r,
+        ideal_input=u_r,
+        method=method,
+        dt=dt,
+        ideal_gain=prob.ideal_gain,
+        integral_action=prob.integral_action,
+    )
     if horizon is not None:
         return _finite_horizon(horizon, prob, common, memory_limit)
 
     K, P, E = _stationary_gain(prob, method)
     F, Sigma_inv, Gamma_inv = prob.ideal_gain, prob.Sigma_inv, prob.Gamma_inv
-    controller_cov = controller_covariance(Gamma_inv, B, P)    # Γ* = H⁻¹
-    M = P - Sigma_inv                                          # eq (24): M = P - Σ⁻¹
+    controller_cov = controller_covariance(Gamma_inv, B, P)  # Γ* = H⁻¹
+    M = P - Sigma_inv  # eq (24): M = P - Σ⁻¹
     # Offsets for non-zero ideal means (Notes above, in u~ = u + F x: K~ = K - F); both
     # vanish for regulation.
     if np.any(x_r) or np.any(u_r):
-        Acl = A - B @ K                                        # = (A - BF) - B K~
+        Acl = A - B @ K  # = (A - BF) - B K~
         Kt = K - F
         h = np.linalg.solve(np.eye(n) - Acl.T, Acl.T @ (Sigma_inv @ x_r) - Kt.T @ (Gamma_inv @ u_r))
-        Hk0 = Gamma_inv @ u_r + B.T @ (Sigma_inv @ x_r + h)   # H k0
+        Hk0 = Gamma_inv @ u_r + B.T @ (Sigma_inv @ x_r + h)  # H k0
         k0 = controller_cov @ Hk0
     else:
         Hk0 = k0 = np.zeros(m)
-    kl = (gaussian_kl_constant(Sigma_inv, prob.Sigma, noise_cov)
-          + 0.5 * np.sum(M * noise_cov)
-          + 0.5 * (logdet_spd(prob.Gamma) - logdet_spd(controller_cov))  # ½ ln|I + Γ BᵀPB|
-          + 0.5 * x_r @ Sigma_inv @ x_r + 0.5 * u_r @ Gamma_inv @ u_r - 0.5 * k0 @ Hk0)
-    return FPDDesign(K=K, k0=k0, S=P, M=M, E=E, controller_cov=controller_cov,
-                     kl_rate=float(kl), horizon=None, **common)
+    kl = (
+        gaussian_kl_constant(Sigma_inv, prob.Sigma, noise_cov)
+        + 0.5 * np.sum(M * noise_cov)
+        + 0.5 * (logdet_spd(prob.Gamma) - logdet_spd(controller_cov))  # ½ ln|I + Γ BᵀPB|
+        + 0.5 * x_r @ Sigma_inv @ x_r
+        + 0.5 * u_r @ Gamma_inv @ u_r
+        - 0.5 * k0 @ Hk0
+    )
+    return FPDDesign(
+        K=K,
+        k0=k0,
+        S=P,
+        M=M,
+        E=E,
+        controller_cov=controller_cov,
+        kl_rate=float(kl),
+        horizon=None,
+        **common,
+    )
 
 
 def _finite_horizon(horizon, prob, common, memory_limit):
     """The finite-horizon recursion for ``t = H-1, ..., 0`` with ``M_H = 0, h_H = 0``,
     in ``u~ = u + F x`` (plant ``A - B F``, see :func:`fpd_design`), then ``K_t = K~_t + F``."""
-    if horizon is None or isinstance(horizon, (bool, np.bool_)) or not isinstance(
-            horizon, (int, np.integer)) or horizon < 1:
+    if (
+        horizon is None
+        or isinstance(horizon, (bool, np.bool_))
+        or not isinstance(horizon, (int, np.integer))
+        or horizon < 1
+    ):
         raise FPDArgumentError(f"horizon must be a positive integer or None, got {horizon!r}")
     H_ = int(horizon)
     A, B, x_r, u_r = common["A"], common["B"], common["ideal_state"], common["ideal_input"]
     F, Sigma_inv, Gamma_inv = prob.ideal_gain, prob.Sigma_inv, prob.Gamma_inv
     n, m = B.shape
-    check_memory(nbytes_of((H_, m, n), (H_, m), (H_, n, n), (H_, n, n), (H_, 2 * n),
-                           (H_, m, m)), f"fpd_design(horizon={H_}) with n = {n}, m = {m}",
-                 memory_limit)
+    check_memory(
+        nbytes_of((H_, m, n), (H_, m), (H_, n, n), (H_, n, n), (H_, 2 * n), (H_, m, m)),
+        f"fpd_design(horizon={H_}) with n = {n}, m = {m}",
+        memory_limit,
+    )
     A_F = A - B @ F
-    Ks, k0s, Ps, Ms, Es, covs = (np.empty((H_, m, n)), np.empty((H_, m)), np.empty((H_, n, n)),
-                                 np.empty((H_, n, n)), np.empty((H_, n), complex),
-                                 np.empty((H_, m, m)))
+    Ks, k0s, Ps, Ms, Es, covs = (
+        np.empty((H_, m, n)),
+        np.empty((H_, m)),
+        np.empty((H_, n, n)),
+        np.empty((H_, n, n)),
+        np.empty((H_, n), complex),
+        np.empty((H_, m, m)),
+    )
     M_next, h_next = np.zeros((n, n)), np.zeros(n)
     for t in range(H_ - 1, -1, -1):
-        P = M_next + Sigma_inv                                 # P_t = M_{t+1} + Σ⁻¹
-        cov = controller_covariance(Gamma_inv, B, P)           # H_t⁻¹, H_t = Γ⁻¹ + BᵀP_tB
-        g = Sigma_inv @ x_r + h_next                           # g_t = Σ⁻¹x_r + h_{t+1}
-        K = cov @ (B.T @ P @ A_F)                              # K~_t = H_t⁻¹BᵀP_t(A - BF)
-        k0 = cov @ (Gamma_inv @ u_r + B.T @ g)                 # k0_t = H_t⁻¹(Γ⁻¹u_r + Bᵀg_t)
+        P = M_next + Sigma_inv  # P_t = M_{t+1} + Σ⁻¹
+        cov = controller_covariance(Gamma_inv, B, P)  # H_t⁻¹, H_t = Γ⁻¹ + BᵀP_tB
+        g = Sigma_inv @ x_r + h_next  # g_t = Σ⁻¹x_r + h_{t+1}
+        K = cov @ (B.T @ P @ A_F)  # K~_t = H_t⁻¹BᵀP_t(A - BF)
+        k0 = cov @ (Gamma_inv @ u_r + B.T @ g)  # k0_t = H_t⁻¹(Γ⁻¹u_r + Bᵀg_t)
         Ks[t], k0s[t], Ps[t], Ms[t], covs[t] = K + F, k0, P, M_next, cov
         Es[t] = np.linalg.eigvals(A_F - B @ K)
-        M_next = symmetrize(A_F.T @ P @ A_F - A_F.T @ P @ B @ K)   # M_t = A'PA - A'PB H⁻¹B'PA
-        h_next = A_F.T @ g - K.T @ (Gamma_inv @ u_r + B.T @ g)     # h_t
-    return FPDDesign(K=Ks, k0=k0s, S=Ps, M=Ms, E=Es, controller_cov=covs, kl_rate=float("nan"),
-                     horizon=H_, **common)
+        M_next = symmetrize(A_F.T @ P @ A_F - A_F.T @ P @ B @ K)  # M_t = A'PA - A'PB H⁻¹B'PA
+        h_next = A_F.T @ g - K.T @ (Gamma_inv @ u_r + B.T @ g)  # h_t
+    return FPDDesign(
+        K=Ks,
+        k0=k0s,
+        S=Ps,
+        M=Ms,
+        E=Es,
+        controller_cov=covs,
+        kl_rate=float("nan"),
+        horizon=H_,
+        **common,
+    )

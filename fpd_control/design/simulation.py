@@ -33,7 +33,7 @@ __all__ = ["simulate", "SimulationResult"]
 
 _W_LABEL = re.compile(r"w\[\d+\]\Z")
 _V_LABEL = re.compile(r"v\[\d+\]\Z")
-_TIME_CHUNK = 64          # time steps whose input drive B u is formed in one product
+_TIME_CHUNK = 64  # time steps whose input drive B u is formed in one product
 
 
 class SimulationResult(control.TimeResponseData):
@@ -55,19 +55,41 @@ class SimulationResult(control.TimeResponseData):
         The standard-normal controller noise used (the inputs labelled ``v[j]``).
     """
 
-    def __init__(self, time, outputs, states, inputs, *, output_labels, state_labels,
-                 input_labels, w_index, v_index, sysname=None):
+    def __init__(
+        self,
+        time,
+        outputs,
+        states,
+        inputs,
+        *,
+        output_labels,
+        state_labels,
+        input_labels,
+        w_index,
+        v_index,
+        sysname=None,
+    ):
         ntraces = np.shape(states)[1]
         # TimeResponseData copies the arrays it is given; a large Monte Carlo would need
         # twice its memory for a moment. It is built on the first time point (which checks
         # shapes and labels) and then given the whole arrays, its documented attributes t,
         # y, x and u, without a copy.
         super().__init__(
-            time[:1], outputs[..., :1], states[..., :1], inputs[..., :1], issiso=False,
-            output_labels=output_labels, state_labels=state_labels, input_labels=input_labels,
-            multi_trace=True, trace_labels=[f"run {r}" for r in range(ntraces)],
-            trace_types=[None] * ntraces, plot_inputs=False, sysname=sysname,
-            title=f"Monte Carlo of {sysname} ({ntraces} runs)")
+            time[:1],
+            outputs[..., :1],
+            states[..., :1],
+            inputs[..., :1],
+            issiso=False,
+            output_labels=output_labels,
+            state_labels=state_labels,
+            input_labels=input_labels,
+            multi_trace=True,
+            trace_labels=[f"run {r}" for r in range(ntraces)],
+            trace_types=[None] * ntraces,
+            plot_inputs=False,
+            sysname=sysname,
+            title=f"Monte Carlo of {sysname} ({ntraces} runs)",
+        )
         self.t, self.y, self.x, self.u = time, outputs, states, inputs
         self._w_index, self._v_index = list(w_index), list(v_index)
 
@@ -140,8 +162,10 @@ class SimulationResult(control.TimeResponseData):
             raise FPDArgumentError(f"step must be an integer time index, got {step!r}")
         npoints = self.x.shape[2]
         if not -npoints <= step < npoints:
-            raise FPDDimensionError(f"step must be in {-npoints}..{npoints - 1} (the result "
-                                    f"has {npoints} time points), got {step}")
+            raise FPDDimensionError(
+                f"step must be in {-npoints}..{npoints - 1} (the result "
+                f"has {npoints} time points), got {step}"
+            )
         if self.n_runs < 2:
             raise FPDValueError("state_covariance needs n_runs >= 2")
         X = self.x[:, :, int(step)]
@@ -213,7 +237,7 @@ def settled_from(inside):
     """
     inside = np.asarray(inside, dtype=bool)
     T = inside.shape[-1]
-    trailing = np.argmin(inside[..., ::-1], axis=-1)         # steps inside at the end
+    trailing = np.argmin(inside[..., ::-1], axis=-1)  # steps inside at the end
     trailing = np.where(inside.all(axis=-1), T, trailing)
     return np.where(inside[..., -1], T - trailing, -1)
 
@@ -223,12 +247,17 @@ def _signal_array(a, name, rows, runs, T):
     arr = as_real_array(a, name, "an array of real numbers")
     if arr.ndim == 2 and arr.shape == (rows, T):
         arr = arr[:, np.newaxis, :]
-    if arr.ndim != 3 or arr.shape[0] != rows or arr.shape[2] != T or (
-            runs is not None and arr.shape[1] not in (runs, 1)):
+    if (
+        arr.ndim != 3
+        or arr.shape[0] != rows
+        or arr.shape[2] != T
+        or (runs is not None and arr.shape[1] not in (runs, 1))
+    ):
         shown = "n_runs" if runs is None else runs
         raise FPDDimensionError(
             f"{name} must be ({rows}, {shown}, {T}) or ({rows}, {T}) (signals, runs, steps + 1 "
-            f"time points), got {arr.shape}")
+            f"time points), got {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     return arr
@@ -237,14 +266,17 @@ def _signal_array(a, name, rows, runs, T):
 def _closed_loop_from(plant, controller):
     """Form (b): the loop ``x' = (A - BK) x + w + B (L v + k0)``, ``[x; u]`` as outputs."""
     if isinstance(controller, FPDDesign):
-        controller = FPDController(controller)      # rejects finite-horizon designs
+        controller = FPDController(controller)  # rejects finite-horizon designs
     if not isinstance(controller, FPDController):
         raise FPDArgumentError(
             f"controller must be an FPDController or a stationary FPDDesign, got "
-            f"{type(controller).__name__}")
+            f"{type(controller).__name__}"
+        )
     if controller.nstates:
-        raise FPDArgumentError("controller has integrator states; simulate the closed loop "
-                               "of create_fpd_iosystem(sys, design) instead (form (a))")
+        raise FPDArgumentError(
+            "controller has integrator states; simulate the closed loop "
+            "of create_fpd_iosystem(sys, design) instead (form (a))"
+        )
     if isinstance(plant, control.StateSpace):
         if control.isctime(plant, strict=True):
             raise FPDArgumentError("system must be discrete-time, got a continuous-time one")
@@ -253,33 +285,43 @@ def _closed_loop_from(plant, controller):
         A = as_square(plant[0], "A")
         B, dt = as_matrix(plant[1], "B", (A.shape[0], None)), None
     else:
-        raise FPDArgumentError(f"system must be a control.StateSpace or a pair (A, B), got "
-                               f"{type(plant).__name__}")
+        raise FPDArgumentError(
+            f"system must be a control.StateSpace or a pair (A, B), got {type(plant).__name__}"
+        )
     n, m = A.shape[0], controller.ninputs_plant
     if B.shape != (n, m) or controller.nstates_plant != n:
         raise FPDDimensionError(
             f"system has A {A.shape} and B {B.shape}, but controller has gain "
-            f"{controller.gain.shape} (expected B ({n}, {m}) and gain (m, {n}))")
+            f"{controller.gain.shape} (expected B ({n}, {m}) and gain (m, {n}))"
+        )
     if dt is None or dt is True:
         dt = controller.dt
     elif controller.dt is not True and not np.isclose(dt, controller.dt):
-        raise FPDArgumentError(f"system has dt = {dt} but controller has dt = "
-                               f"{controller.dt}")
+        raise FPDArgumentError(f"system has dt = {dt} but controller has dt = {controller.dt}")
     K, k0, L = controller.gain, controller.offset, controller.noise_gain
     one = controller.offset_input
     # x' = (A - BK) x + [I, B L, (B k0)] [w; v; (1)];  [x; u] = [I; -K] x + [0; [0, L, (k0)]]
     Bcl = np.hstack([np.eye(n), B @ L] + ([B @ k0.reshape(m, 1)] if one else []))
     Dcl = np.zeros((n + m, Bcl.shape[1]))
-    Dcl[n:, n:n + m] = L
+    Dcl[n:, n : n + m] = L
     if one:
         Dcl[n:, -1] = k0
-    inputs = [f"w[{i}]" for i in range(n)] + [f"v[{j}]" for j in range(m)] + (
-        [OFFSET_INPUT] if one else [])
-    loop = control.StateSpace(A - B @ K, Bcl, np.vstack([np.eye(n), -K]), Dcl, dt,
-                              inputs=inputs, states=[f"x[{i}]" for i in range(n)],
-                              outputs=[f"x[{i}]" for i in range(n)] + [f"u[{j}]"
-                                                                      for j in range(m)],
-                              name="fpd_closed_loop")
+    inputs = (
+        [f"w[{i}]" for i in range(n)]
+        + [f"v[{j}]" for j in range(m)]
+        + ([OFFSET_INPUT] if one else [])
+    )
+    loop = control.StateSpace(
+        A - B @ K,
+        Bcl,
+        np.vstack([np.eye(n), -K]),
+        Dcl,
+        dt,
+        inputs=inputs,
+        states=[f"x[{i}]" for i in range(n)],
+        outputs=[f"x[{i}]" for i in range(n)] + [f"u[{j}]" for j in range(m)],
+        name="fpd_closed_loop",
+    )
     noise_cov = getattr(plant, "noise_cov", None)
     if noise_cov is None and controller.design is not None:
         noise_cov = controller.design.noise_cov
@@ -321,18 +363,19 @@ def _recursion(loop, x0, T, runs, fill, zero_inputs, progress):
     C, D = np.asarray(loop.C, float), np.asarray(loop.D, float)
     N, nin, p = A.shape[0], B.shape[1], C.shape[0]
     live = np.setdiff1d(np.arange(nin), zero_inputs)
-    add_j, add_i = _unit_vectors(B[:, live], 0)          # B[:, j] = e_i: add u_j to x_i
-    _, first = np.unique(add_i, return_index=True)       # one input per state
+    add_j, add_i = _unit_vectors(B[:, live], 0)  # B[:, j] = e_i: add u_j to x_i
+    _, first = np.unique(add_i, return_index=True)  # one input per state
     add_j, add_i = live[add_j[np.sort(first)]], add_i[np.sort(first)]
     mul = np.setdiff1d(live, add_j)
-    copy_r, copy_i = _unit_vectors(C, 1)                 # C[r] = e_i and D[r] = 0: copy x_i
+    copy_r, copy_i = _unit_vectors(C, 1)  # C[r] = e_i and D[r] = 0: copy x_i
     keep = ~np.any(D[copy_r], axis=1)
     copy_r, copy_i = copy_r[keep], copy_i[keep]
     rest = np.setdiff1d(np.arange(p), copy_r)
     d_cols = live[np.any(D[np.ix_(rest, live)], axis=0)] if rest.size else live[:0]
     Bm, Cr, Dr = B[:, mul], C[rest], D[np.ix_(rest, d_cols)]
     add_j, add_i, mul, copy_r, copy_i, rest_, d_cols_ = (
-        _index(i) for i in (add_j, add_i, mul, copy_r, copy_i, rest, d_cols))
+        _index(i) for i in (add_j, add_i, mul, copy_r, copy_i, rest, d_cols)
+    )
 
     X, Y, U = np.empty((T, N, runs)), np.empty((T, p, runs)), np.zeros((T, nin, runs))
     X[0] = x0
@@ -341,9 +384,9 @@ def _recursion(loop, x0, T, runs, fill, zero_inputs, progress):
     with Progress(T - 1, "simulate", enabled=progress) as bar:
         for k0 in range(0, T, _TIME_CHUNK):
             k1 = min(k0 + _TIME_CHUNK, T)
-            Ub, F = U[k0:k1], Fb[:k1 - k0]
+            Ub, F = U[k0:k1], Fb[: k1 - k0]
             fill(k0, k1, Ub)
-            np.matmul(Bm, Ub[:, mul], out=F)                 # B u_k for the block
+            np.matmul(Bm, Ub[:, mul], out=F)  # B u_k for the block
             F[:, add_i] += Ub[:, add_j]
             for k in range(k0, min(k1, T - 1)):
                 # x_{k+1} = A x_k + B u_k   (all runs at once)
@@ -353,15 +396,27 @@ def _recursion(loop, x0, T, runs, fill, zero_inputs, progress):
             # y_k = C x_k + D u_k
             Y[k0:k1, copy_r] = X[k0:k1, copy_i]
             if rest.size:
-                Yr, Dr_u = Yb[:k1 - k0], Db[:k1 - k0]
+                Yr, Dr_u = Yb[: k1 - k0], Db[: k1 - k0]
                 np.matmul(Cr, X[k0:k1], out=Yr)
                 np.matmul(Dr, Ub[:, d_cols_], out=Dr_u)
                 np.add(Yr, Dr_u, out=Y[k0:k1, rest_])
     return X, Y, U
 
 
-def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None, rng=None,
-             noise=None, U=None, memory_limit=None, progress=False):
+def simulate(
+    system,
+    x0,
+    steps,
+    *,
+    controller=None,
+    noise_cov=None,
+    n_runs=None,
+    rng=None,
+    noise=None,
+    U=None,
+    memory_limit=None,
+    progress=False,
+):
     """Monte-Carlo simulation of the randomised closed loop, all runs at once.
 
     Two forms:
@@ -463,13 +518,16 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
         n_runs = as_int(n_runs, "n_runs", minimum=1)
     if controller is None:
         if isinstance(system, FPDController):
-            raise FPDArgumentError("system is an FPDController; pass the plant as system and "
-                                   "the controller as controller=")
+            raise FPDArgumentError(
+                "system is an FPDController; pass the plant as system and "
+                "the controller as controller="
+            )
         if not isinstance(system, control.StateSpace):
             raise FPDArgumentError(
                 f"system must be a linear closed loop (control.StateSpace), or a plant with "
                 f"controller=, got {type(system).__name__}; a loop with a nonlinear "
-                f"estimator is simulated with control.input_output_response")
+                f"estimator is simulated with control.input_output_response"
+            )
         if control.isctime(system, strict=True):
             raise FPDArgumentError("system must be discrete-time, got a continuous-time one")
         loop, default_cov = system, getattr(system, "noise_cov", None)
@@ -484,7 +542,8 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
         raise FPDArgumentError(
             f"system has no noise inputs (labels 'w[i]' for process noise, 'v[j]' for "
             f"controller noise), got inputs {labels[:8]}{'...' if len(labels) > 8 else ''}; "
-            f"label them as create_fpd_iosystem does, or use control.forced_response")
+            f"label them as create_fpd_iosystem does, or use control.forced_response"
+        )
     N, nin, p, T = loop.nstates, loop.ninputs, loop.noutputs, steps + 1
 
     x0 = as_initial_state(x0, "x0", N)
@@ -501,8 +560,9 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
         U_arr = as_real_array(U, "U", "an array of real numbers")
         if U_arr.ndim == 1 and U_arr.shape == (len(u_idx),):
             U_arr = np.repeat(U_arr[:, None, None], T, axis=2)
-        U_arr = _signal_array(U_arr, f"U (inputs {[labels[i] for i in u_idx][:6]})",
-                              len(u_idx), None, T)
+        U_arr = _signal_array(
+            U_arr, f"U (inputs {[labels[i] for i in u_idx][:6]})", len(u_idx), None, T
+        )
         if U_arr.shape[1] > 1:
             sources.append(("U", U_arr.shape[1]))
     given = [(k, r) for k, r in sources if r is not None]
@@ -510,9 +570,12 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
     for k, r in given:
         if r != runs:
             raise FPDDimensionError(f"{k} implies {r} runs but {given[0][0]} implies {runs}")
-    check_memory(nbytes_of((T, runs, N + nin + p), (_TIME_CHUNK, runs, 2 * N + 2 * p + nin)),
-                 f"simulate(steps={steps}, n_runs={runs}) of a loop with {N} states, {nin} "
-                 f"inputs and {p} outputs", memory_limit)
+    check_memory(
+        nbytes_of((T, runs, N + nin + p), (_TIME_CHUNK, runs, 2 * N + 2 * p + nin)),
+        f"simulate(steps={steps}, n_runs={runs}) of a loop with {N} states, {nin} "
+        f"inputs and {p} outputs",
+        memory_limit,
+    )
 
     if noise is None:
         if w_idx:
@@ -520,7 +583,8 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
             if noise_cov is None:
                 raise FPDArgumentError(
                     "noise_cov is needed: the system carries no noise_cov attribute; pass "
-                    "noise_cov=(n_w, n_w) covariance of the process noise w, or noise=(w, v)")
+                    "noise_cov=(n_w, n_w) covariance of the process noise w, or noise=(w, v)"
+                )
             noise_cov = as_matrix(noise_cov, "noise_cov", (len(w_idx),) * 2, spd=True)
             chol = np.linalg.cholesky(noise_cov)
         rng = as_rng(rng)
@@ -531,30 +595,41 @@ def simulate(system, x0, steps, *, controller=None, noise_cov=None, n_runs=None,
 
     def fill(k0, k1, Ub):
         """The inputs of time points k0..k1-1 into the block Ub (k1 - k0, nin, runs)."""
-        if noise is None:   # per block: w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
+        if noise is None:  # per block: w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
             if w_idx:
-                z = rng.standard_normal(out=zb[:k1 - k0])
+                z = rng.standard_normal(out=zb[: k1 - k0])
                 if diagonal:
                     np.multiply(z, np.diag(chol)[:, None], out=Ub[:, w_at])
                 else:
                     np.matmul(chol, z, out=Ub[:, w_at])
             if v_idx:
-                Ub[:, v_at] = rng.standard_normal(out=vb[:k1 - k0])
-        else:   # (signals, runs, T) -> (T, signals, runs)
-            Ub[:, w_at] = np.broadcast_to(w[:, :, k0:k1], (len(w_idx), runs, k1 - k0)
-                                          ).transpose(2, 0, 1)
-            Ub[:, v_at] = np.broadcast_to(v[:, :, k0:k1], (len(v_idx), runs, k1 - k0)
-                                          ).transpose(2, 0, 1)
+                Ub[:, v_at] = rng.standard_normal(out=vb[: k1 - k0])
+        else:  # (signals, runs, T) -> (T, signals, runs)
+            Ub[:, w_at] = np.broadcast_to(w[:, :, k0:k1], (len(w_idx), runs, k1 - k0)).transpose(
+                2, 0, 1
+            )
+            Ub[:, v_at] = np.broadcast_to(v[:, :, k0:k1], (len(v_idx), runs, k1 - k0)).transpose(
+                2, 0, 1
+            )
         Ub[:, one_at] = 1.0
         if U is not None:
-            Ub[:, u_at] = np.broadcast_to(U_arr[:, :, k0:k1], (len(u_idx), runs, k1 - k0)
-                                          ).transpose(2, 0, 1)
+            Ub[:, u_at] = np.broadcast_to(
+                U_arr[:, :, k0:k1], (len(u_idx), runs, k1 - k0)
+            ).transpose(2, 0, 1)
 
     x0 = x0[:, None] if x0.ndim == 1 else x0
     X, Y, Uall = _recursion(loop, x0, T, runs, fill, u_idx if U is None else [], progress)
     dt = loop.dt
     t = np.arange(T) * (1.0 if dt is None or dt is True else float(dt))
-    return SimulationResult(   # (T, signal, run) -> python-control's (signal, run, T)
-        t, Y.transpose(1, 2, 0), X.transpose(1, 2, 0), Uall.transpose(1, 2, 0),
-        output_labels=list(loop.output_labels), state_labels=list(loop.state_labels),
-        input_labels=labels, w_index=w_idx, v_index=v_idx, sysname=loop.name)
+    return SimulationResult(  # (T, signal, run) -> python-control's (signal, run, T)
+        t,
+        Y.transpose(1, 2, 0),
+        X.transpose(1, 2, 0),
+        Uall.transpose(1, 2, 0),
+        output_labels=list(loop.output_labels),
+        state_labels=list(loop.state_labels),
+        input_labels=labels,
+        w_index=w_idx,
+        v_index=v_idx,
+        sysname=loop.name,
+    )

@@ -10,3 +10,20 @@ of a fit (:mod:`~fpd_control.distributed.output`).
 Layer: may import :mod:`fpd_control.output`, :mod:`fpd_control.design`,
 :mod:`fpd_control.numerics` and :mod:`fpd_control.errors`.
 """
+
+from .circulant import CirculantDesign, circulant_design
+from .estimator import DistributedFPD
+from .output import DistributedOutputDesign, LocalFilter, distributed_output_design
+from .partition import partition
+from .subsystem import Subsystem
+
+__all__ = [
+    "CirculantDesign",
+    "circulant_design",
+    "DistributedFPD",
+    "DistributedOutputDesign",
+    "LocalFilter",
+    "distributed_output_design",
+    "partition",
+    "Subsystem",
+]

@@ -54,8 +54,12 @@ def circulant_structure(dist):
     t = dist._table
     n_own = t.n_own
     b = int(n_own[0])
-    if np.any(n_own != b) or t.own_nodes.size != dist.n or np.any(
-            t.own_nodes != np.arange(dist.n)) or dist._Sigma.kind != "diag":
+    if (
+        np.any(n_own != b)
+        or t.own_nodes.size != dist.n
+        or np.any(t.own_nodes != np.arange(dist.n))
+        or dist._Sigma.kind != "diag"
+    ):
         return None
     m = int(t.inputs[0])
     if np.any(t.inputs != m):
@@ -130,11 +134,14 @@ class CirculantDesign:
         b, kernel, B, Gamma, var = structure
         noise = None
         if noise_cov is not None:
-            kind, vals = as_node_covariance(noise_cov, "noise_cov", dist.n, spd=True,
-                                            keep_sparse=False)
+            kind, vals = as_node_covariance(
+                noise_cov, "noise_cov", dist.n, spd=True, keep_sparse=False
+            )
             if kind != "diag" or np.any(vals.reshape(-1, b) != vals[:b]):
-                raise FPDValueError("noise_cov must be per-node variances periodic in the "
-                                    "block for the spatially invariant design")
+                raise FPDValueError(
+                    "noise_cov must be per-node variances periodic in the "
+                    "block for the spatially invariant design"
+                )
             noise = vals[:b]
         return _design(kernel, B, var, Gamma, noise, method)
 
@@ -143,23 +150,25 @@ def _design(kernel, B, var, Gamma, noise_var, method):
     N, b, _ = kernel.shape
     m = B.shape[1]
     # Fourier transform over the blocks: A_k = sum_d a_d exp(2 pi i d k / N)
-    Ahat = np.fft.ifft(kernel, axis=0) * N             # A_k = sum_d a_d exp(+2 pi i d k / N)
+    Ahat = np.fft.ifft(kernel, axis=0) * N  # A_k = sum_d a_d exp(+2 pi i d k / N)
     Bst = np.broadcast_to(B.astype(complex), (N, b, m))
     Sigma_inv = np.diag(1.0 / var)
     Gamma_inv = spd_inverse(Gamma, "Gamma", m)[1]
     Q = np.broadcast_to(Sigma_inv.astype(complex), (N, b, b))
     R = np.broadcast_to(Gamma_inv.astype(complex), (N, m, m))
-    Khat, P, E = solve_riccati_batched(Ahat, Bst, Q, R, method=method,
-                                       names=[f"spatial frequency {k}" for k in range(N)])
+    Khat, P, E = solve_riccati_batched(
+        Ahat, Bst, Q, R, method=method, names=[f"spatial frequency {k}" for k in range(N)]
+    )
     # kernel of the gain: K[i, block j] = k[(j - i) mod N], k_d = (1/N) sum_k Khat_k w^{-dk}
     gain_kernel = np.fft.fft(Khat, axis=0).real / N
     # KL rate (math of fpd_design, frequency by frequency): the constant part, tr(M Sn), and
     # ln|I + Gamma B'P B| summed over the frequencies
     noise = var if noise_var is None else noise_var
     n_total = N * b
-    const = 0.5 * (N * np.sum(noise / var) - n_total + N * np.sum(np.log(var))
-                   - N * np.sum(np.log(noise)))
-    M = P - Sigma_inv                                   # M_k = P_k - Sigma^-1
+    const = 0.5 * (
+        N * np.sum(noise / var) - n_total + N * np.sum(np.log(var)) - N * np.sum(np.log(noise))
+    )
+    M = P - Sigma_inv  # M_k = P_k - Sigma^-1
     trace = float(np.real(np.einsum("kpp,p->", M, noise)))
     H = np.eye(m) + Gamma @ (np.conj(np.swapaxes(Bst, 1, 2)) @ P @ Bst)
     logdet = float(np.sum(np.log(np.abs(np.linalg.det(H)))))
@@ -168,8 +177,14 @@ def _design(kernel, B, var, Gamma, noise_var, method):
     # block-circulant precision, (1/N) sum_k inv(Gamma^-1 + B' P_k B)
     Hk = R + np.conj(np.swapaxes(Bst, 1, 2)) @ P @ Bst
     cov = np.real(np.linalg.inv(Hk).mean(axis=0))
-    return CirculantDesign(block=b, kernel=gain_kernel, riccati=P, E=E.reshape(-1),
-                           controller_cov=(cov + cov.T) / 2, kl_rate=float(kl))
+    return CirculantDesign(
+        block=b,
+        kernel=gain_kernel,
+        riccati=P,
+        E=E.reshape(-1),
+        controller_cov=(cov + cov.T) / 2,
+        kl_rate=float(kl),
+    )
 
 
 def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
@@ -249,8 +264,10 @@ def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
     Gamma = spd_inverse(Gamma, "Gamma", m)[0]
     kernel = _circulant_kernel(A, b)
     if kernel is None:
-        raise FPDValueError(f"A is not block circulant with blocks of {b} nodes: the coupling "
-                            "of block i to block j must depend only on (j - i) mod N")
+        raise FPDValueError(
+            f"A is not block circulant with blocks of {b} nodes: the coupling "
+            "of block i to block j must depend only on (j - i) mod N"
+        )
     return _design(kernel, B, var, Gamma, noise, method)
 
 
@@ -259,9 +276,10 @@ def _block_variances(v, name, b):
     if arr.ndim == 0:
         arr = np.full(b, float(arr))
     if arr.shape != (b,):
-        raise FPDDimensionError(f"{name} must be a variance or ({b},) variances per position "
-                                f"in the block, got shape {arr.shape}")
+        raise FPDDimensionError(
+            f"{name} must be a variance or ({b},) variances per position "
+            f"in the block, got shape {arr.shape}"
+        )
     if not np.all(np.isfinite(arr) & (arr > 0)):
         raise FPDValueError(f"{name} must be positive finite variances")
     return arr
-

@@ -12,10 +12,11 @@ designs agree. A round reads as the paper:
 3. damped messages: each external row moves towards its owner's closed-loop row (eq 35).
 
 The windows and the message exchange are index arithmetic done once
-(:class:`fpd_control.distributed.layout.WindowLayout`); the local Riccati equations are solved in stacks
-(:func:`fpd_control.numerics.riccati.solve_riccati_batched`, warm-started by Newton-Kleinman steps from
-the previous round) or one by one (:func:`fpd_control.numerics.riccati.solve_riccati`), optionally on an
-executor (e.g. a Dask cluster).
+(:class:`fpd_control.distributed.layout.WindowLayout`); the local Riccati equations are solved
+in stacks (:func:`fpd_control.numerics.riccati.solve_riccati_batched`, warm-started by
+Newton-Kleinman steps from the previous round) or one by one
+(:func:`fpd_control.numerics.riccati.solve_riccati`), optionally on an executor (e.g. a Dask
+cluster).
 
 References
 ----------
@@ -56,6 +57,7 @@ from ..numerics.stability import spectral_radius as _certificate
 from ..numerics.validation import (
     as_int,
     as_matrix,
+    as_real,
     as_rng,
     as_sparse_matrix,
     check_memory,
@@ -77,8 +79,8 @@ DEFAULT_EXTERNAL_WEIGHT = 0.5
 # 656-node hub window of a scale-free graph: 0.7 s cold, 0.6 s warm, against 4-11 s for
 # control.dare); above this size a single problem goes to control.dare.
 _BATCH_MAX_SIZE = 4096
-_DARE_CHUNK = 16        # local DAREs per executor task (solver 'dare')
-_BATCH_CHUNK = 8192     # most local DAREs per executor task (solver 'batched')
+_DARE_CHUNK = 16  # local DAREs per executor task (solver 'dare')
+_BATCH_CHUNK = 8192  # most local DAREs per executor task (solver 'batched')
 # memory of one batched task: about 24 (s, s) float64 work arrays per problem
 _BATCH_MEMORY = 2**29
 # Safeguards of the message passing (fit(adaptive=True)): a residual this many times the
@@ -101,23 +103,14 @@ _CENTRAL_MAX_N = 1500
 def _parse_A(A):
     """``A`` as (dense ndarray | csr) and whether it is sparse."""
     if isinstance(A, (control.LTI, control.InputOutputSystem)):
-        raise FPDArgumentError(f"A must be a matrix (array or scipy.sparse), got "
-                               f"{type(A).__name__}; pass sys.A")
+        raise FPDArgumentError(
+            f"A must be a matrix (array or scipy.sparse), got {type(A).__name__}; pass sys.A"
+        )
     sparse = scipy.sparse.issparse(A)
     A = as_sparse_matrix(A, "A") if sparse else as_matrix(A, "A")
     if A.shape[0] != A.shape[1]:
         raise FPDDimensionError(f"A must be square, got {A.shape}")
     return A, sparse
-
-
-def _as_real(v, name, lo, hi, lo_open=False):
-    """A real number in [lo, hi] ((lo, hi] with ``lo_open``); booleans refused."""
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not np.isfinite(v):
-        raise FPDArgumentError(f"{name} must be a real number, got {v!r}")
-    if (v <= lo if lo_open else v < lo) or v > hi:
-        interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
-        raise FPDValueError(f"{name} must be in {interval}, got {v!r}")
-    return float(v)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -138,8 +131,9 @@ def _design_job(job):
     N, s, m = B.shape
     names = [f"subsystem {j} in round {rnd}" for j in subs]
     if solver == "batched":
-        K, P, _, failed = solve_riccati_batched(A, B, Q, R, P0=P0, names=names,
-                                                errors="return", eigenvalues=False)
+        K, P, _, failed = solve_riccati_batched(
+            A, B, Q, R, P0=P0, names=names, errors="return", eigenvalues=False
+        )
     else:
         K, P, failed = np.empty((N, m, s)), np.empty((N, s, s)), {}
         for k in range(N):
@@ -150,7 +144,7 @@ def _design_job(job):
                 failed[k] = exc
                 K[k], P[k] = np.nan, np.nan
     with np.errstate(all="ignore"):
-        G = controller_covariance(R, B, np.nan_to_num(P))       # Γ*_i = inv(Γ_i⁻¹ + B_iᵀP_iB_i)
+        G = controller_covariance(R, B, np.nan_to_num(P))  # Γ*_i = inv(Γ_i⁻¹ + B_iᵀP_iB_i)
     failures = []
     for k, exc in sorted(failed.items()):
         G[k] = np.nan
@@ -181,7 +175,7 @@ def _wait_first_exception(futures, timeout, executor=None):
     ``RuntimeError``."""
     first = futures[0] if futures else None
     module = type(first).__module__ if first is not None else ""
-    if module.startswith("distributed"):                 # dask.distributed futures
+    if module.startswith("distributed"):  # dask.distributed futures
         import distributed
 
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -192,26 +186,31 @@ def _wait_first_exception(futures, timeout, executor=None):
                 raise TimeoutError(f"{len(pending)} of {len(futures)} tasks not done")
             try:
                 done, not_done = distributed.wait(
-                    pending, timeout=5.0 if left is None else min(5.0, left),
-                    return_when="FIRST_COMPLETED")
+                    pending,
+                    timeout=5.0 if left is None else min(5.0, left),
+                    return_when="FIRST_COMPLETED",
+                )
             except TimeoutError:
                 done, not_done = set(), set(pending)
             for f in done:
                 if f.status != "finished":
-                    f.result()                           # raises the task's error
+                    f.result()  # raises the task's error
             pending = list(not_done)
             if pending and executor is not None and _worker_count(executor) == 0:
                 no_workers_since = no_workers_since or time.monotonic()
                 if time.monotonic() - no_workers_since > NO_WORKERS_GRACE:
-                    raise RuntimeError(f"the dask cluster has had no workers for "
-                                       f"{NO_WORKERS_GRACE:g} s with {len(pending)} tasks "
-                                       "pending")
+                    raise RuntimeError(
+                        f"the dask cluster has had no workers for "
+                        f"{NO_WORKERS_GRACE:g} s with {len(pending)} tasks "
+                        "pending"
+                    )
             else:
                 no_workers_since = None
     elif isinstance(first, concurrent.futures.Future):
-        done, pending = concurrent.futures.wait(futures, timeout=timeout,
-                                                return_when=concurrent.futures.FIRST_EXCEPTION)
-        for f in futures:                # a failure raises now, not after the earlier tasks
+        done, pending = concurrent.futures.wait(
+            futures, timeout=timeout, return_when=concurrent.futures.FIRST_EXCEPTION
+        )
+        for f in futures:  # a failure raises now, not after the earlier tasks
             if f in done and not f.cancelled() and f.exception() is not None:
                 f.result()
         if pending:
@@ -251,8 +250,7 @@ def _run_jobs(executor, jobs, timeout, rnd):
     what = f"the executor ({type(executor).__name__}) running round {rnd}'s local designs"
     try:
         if callable(getattr(executor, "submit", None)):
-            out = _collect([executor.submit(_design_job, job) for job in jobs], timeout,
-                           executor)
+            out = _collect([executor.submit(_design_job, job) for job in jobs], timeout, executor)
         else:
             out = list(executor.map(_design_job, jobs))
             if out and _is_future(out[0]):
@@ -262,13 +260,16 @@ def _run_jobs(executor, jobs, timeout, rnd):
     except Exception as exc:  # noqa: BLE001 - any failure of someone else's executor
         name = type(exc).__name__
         if "Timeout" in name or isinstance(exc, TimeoutError):
-            raise ExecutorError(f"{what} did not finish within timeout = {timeout:g} s "
-                                "(are its workers alive?)") from exc
+            raise ExecutorError(
+                f"{what} did not finish within timeout = {timeout:g} s (are its workers alive?)"
+            ) from exc
         raise ExecutorError(f"{what} failed: {name}: {exc}") from exc
     if len(out) != len(jobs) or not all(isinstance(r, tuple) and len(r) == 4 for r in out):
-        raise ExecutorError(f"{what} returned {len(out)} results of kinds "
-                            f"{sorted({type(r).__name__ for r in out})} for {len(jobs)} "
-                            "tasks: it must return one (K, G, P, failures) tuple per task")
+        raise ExecutorError(
+            f"{what} returned {len(out)} results of kinds "
+            f"{sorted({type(r).__name__ for r in out})} for {len(jobs)} "
+            "tasks: it must return one (K, G, P, failures) tuple per task"
+        )
     return out
 
 
@@ -289,7 +290,7 @@ class _Blocks:
         if isinstance(i, slice):
             return [self[j] for j in range(*i.indices(len(self)))]
         i = range(len(self))[i]
-        view = self._flat[self._ptr[i]:self._ptr[i + 1]].reshape(self._shapes(i))
+        view = self._flat[self._ptr[i] : self._ptr[i + 1]].reshape(self._shapes(i))
         view.flags.writeable = False
         return view
 
@@ -449,8 +450,9 @@ class DistributedFPD:
     True
     """
 
-    def __init__(self, A, Sigma, subsystems, *, halo=1, external_weight=DEFAULT_EXTERNAL_WEIGHT,
-                 dt=1):
+    def __init__(
+        self, A, Sigma, subsystems, *, halo=1, external_weight=DEFAULT_EXTERNAL_WEIGHT, dt=1
+    ):
         if isinstance(subsystems, Subsystem):
             subsystems = [subsystems]
         table = SubsystemTable.from_subsystems(subsystems)
@@ -458,8 +460,18 @@ class DistributedFPD:
         self._setup(A, Sigma, table, halo, external_weight, dt)
 
     @classmethod
-    def from_partition(cls, A, Sigma, labels, *, B="broadcast", Gamma=1.0, halo=1,
-                       external_weight=DEFAULT_EXTERNAL_WEIGHT, dt=1):
+    def from_partition(
+        cls,
+        A,
+        Sigma,
+        labels,
+        *,
+        B="broadcast",
+        Gamma=1.0,
+        halo=1,
+        external_weight=DEFAULT_EXTERNAL_WEIGHT,
+        dt=1,
+    ):
         """A distributed design with one subsystem per block of a partition, vectorised.
 
         The same design as ``DistributedFPD(A, Sigma, [Subsystem(own_b, B_b, Gamma_b) for
@@ -504,8 +516,9 @@ class DistributedFPD:
         n = A_parsed.shape[0]
         lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
         if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
-            raise FPDDimensionError(f"labels must be ({n},), one block label per node, got "
-                                    f"shape {np.shape(lab)}")
+            raise FPDDimensionError(
+                f"labels must be ({n},), one block label per node, got shape {np.shape(lab)}"
+            )
         table = SubsystemTable.from_partition(lab, B=B, Gamma=Gamma)
         obj._subsystem_objects = None
         obj._setup(A_parsed, Sigma, table, halo, external_weight, dt)
@@ -515,16 +528,19 @@ class DistributedFPD:
         self.A, self._sparse = _parse_A(A)
         n = self.n = self.A.shape[0]
         self._Sigma = NodeCovariance(Sigma, "Sigma", n)
-        for name, nodes, ptr in (("own", table.own_nodes, table.own_ptr),
-                                 ("external", table.external_nodes, table.external_ptr)):
+        for name, nodes, ptr in (
+            ("own", table.own_nodes, table.own_ptr),
+            ("external", table.external_nodes, table.external_ptr),
+        ):
             if nodes.size and nodes.max() >= n:
                 j = int(np.searchsorted(ptr, int(np.argmax(nodes)), side="right") - 1)
                 raise FPDValueError(
                     f"subsystems[{j}].{name} contains node {int(nodes.max())}, outside the "
-                    f"network's nodes 0..{n - 1}")
+                    f"network's nodes 0..{n - 1}"
+                )
         self._table = table
         self.halo = as_int(halo, "halo", minimum=0, expected="a non-negative integer")
-        self.external_weight = _as_real(external_weight, "external_weight", 0.0, 1e6)
+        self.external_weight = as_real(external_weight, "external_weight", 0.0, 1e6)
         if dt is True:
             self.dt = True
         else:
@@ -566,20 +582,28 @@ class DistributedFPD:
     def _warn_dropped_couplings(self):
         count, examples = self._layout.dropped_couplings(self.A)
         if count:
-            parts = [f"subsystem {j}: own node {node} to nodes {outside}"
-                     for j, node, outside in examples]
+            parts = [
+                f"subsystem {j}: own node {node} to nodes {outside}"
+                for j, node, outside in examples
+            ]
             more = f" (and {count - len(examples)} more own nodes)" if count > len(examples) else ""
-            warnings.warn("A couples own nodes to nodes outside their windows, and these "
-                          "couplings are missing from the local models: " + "; ".join(parts)
-                          + more + ". Increase halo or list the nodes in "
-                          "Subsystem(external=...).", UserWarning, stacklevel=4)
+            warnings.warn(
+                "A couples own nodes to nodes outside their windows, and these "
+                "couplings are missing from the local models: "
+                + "; ".join(parts)
+                + more
+                + ". Increase halo or list the nodes in "
+                "Subsystem(external=...).",
+                UserWarning,
+                stacklevel=4,
+            )
 
     def _local_ideal(self, grp):
         """``Q_i = blockdiag(inv(Sigma[own, own]), w inv(Sigma[ext, ext]))`` and
         ``R_i = inv(Gamma_i)`` for the stack of one group (eq 27 with the weight ``w``)."""
         L, t = self._layout, self._table
         J, s, no, m = grp.subsystems, grp.size, grp.n_own, grp.inputs
-        nodes = L.window_nodes[L.window_ptr[J][:, None] + np.arange(s)]       # (N, s)
+        nodes = L.window_nodes[L.window_ptr[J][:, None] + np.arange(s)]  # (N, s)
         Q = np.zeros((J.size, s, s))
         w = self.external_weight
         if self._Sigma.kind == "diag":
@@ -605,7 +629,8 @@ class DistributedFPD:
                     raise FPDValueError(
                         f"Sigma[{which}, {which}] of subsystem {int(J[k])} must be positive "
                         f"definite, got smallest eigenvalue "
-                        f"{np.linalg.eigvalsh(blocks[k]).min():.3g}") from None
+                        f"{np.linalg.eigvalsh(blocks[k]).min():.3g}"
+                    ) from None
             raise  # pragma: no cover
         eye = np.broadcast_to(np.eye(nodes.shape[1]), blocks.shape)
         Linv = np.linalg.solve(L, eye)
@@ -613,10 +638,14 @@ class DistributedFPD:
         return (inv + np.swapaxes(inv, 1, 2)) / 2
 
     def _index(self, i):
-        if (isinstance(i, (bool, np.bool_)) or not isinstance(i, numbers.Integral)
-                or not 0 <= i < self._table.count):
-            raise FPDArgumentError(f"i must be a subsystem index 0..{self._table.count - 1}, "
-                                   f"got {i!r}")
+        if (
+            isinstance(i, (bool, np.bool_))
+            or not isinstance(i, numbers.Integral)
+            or not 0 <= i < self._table.count
+        ):
+            raise FPDArgumentError(
+                f"i must be a subsystem index 0..{self._table.count - 1}, got {i!r}"
+            )
         return int(i)
 
     def window(self, i):
@@ -667,8 +696,21 @@ class DistributedFPD:
 
     # -- fitting ----------------------------------------------------------------------------
 
-    def fit(self, *, max_iter=100, tol=1e-8, damping=1.0, init="zero", rng=None, executor=None,
-            progress=False, solver="auto", adaptive=True, timeout=600.0, track_radius=200):
+    def fit(
+        self,
+        *,
+        max_iter=100,
+        tol=1e-8,
+        damping=1.0,
+        init="zero",
+        rng=None,
+        executor=None,
+        progress=False,
+        solver="auto",
+        adaptive=True,
+        timeout=600.0,
+        track_radius=200,
+    ):
         """Run the message passing until the local gains agree; returns ``self``.
 
         Parameters
@@ -743,18 +785,25 @@ class DistributedFPD:
         check_option(init, "init", INITS)
         check_option(solver, "solver", SOLVERS)
         max_iter = as_int(max_iter, "max_iter", minimum=1, expected="a positive integer")
-        tol = _as_real(tol, "tol", 0.0, 1e300, lo_open=True)
-        damping = _as_real(damping, "damping", MIN_DAMPING, 1.0)
+        tol = as_real(tol, "tol", 0.0, 1e300, lo_open=True)
+        damping = as_real(damping, "damping", MIN_DAMPING, 1.0)
         if not isinstance(adaptive, (bool, np.bool_)):
             raise FPDArgumentError(f"adaptive must be True or False, got {adaptive!r}")
         if timeout is not None:
-            timeout = _as_real(timeout, "timeout", 0.0, 1e12, lo_open=True)
-        track_radius = as_int(track_radius, "track_radius", minimum=0,
-                              expected="a non-negative integer (largest n tracked)")
-        if executor is not None and not (callable(getattr(executor, "map", None))
-                                         or callable(getattr(executor, "submit", None))):
-            raise FPDArgumentError("executor must have a submit(fn, *args) or map(fn, "
-                                   f"iterable) method, got {type(executor).__name__}")
+            timeout = as_real(timeout, "timeout", 0.0, 1e12, lo_open=True)
+        track_radius = as_int(
+            track_radius,
+            "track_radius",
+            minimum=0,
+            expected="a non-negative integer (largest n tracked)",
+        )
+        if executor is not None and not (
+            callable(getattr(executor, "map", None)) or callable(getattr(executor, "submit", None))
+        ):
+            raise FPDArgumentError(
+                "executor must have a submit(fn, *args) or map(fn, "
+                f"iterable) method, got {type(executor).__name__}"
+            )
         gen = as_rng(rng)
         self._reset()
         L = self._layout
@@ -763,8 +812,8 @@ class DistributedFPD:
         if init == "zero":
             models[rows] = 0.0
         elif init == "random":
-            s_of = np.repeat(L.size, L.size ** 2)
-            t = np.arange(models.size) - np.repeat(L.model_ptr[:-1], L.size ** 2)
+            s_of = np.repeat(L.size, L.size**2)
+            t = np.arange(models.size) - np.repeat(L.model_ptr[:-1], L.size**2)
             diag = rows[(t % (s_of + 1) == 0)[rows]]
             models[rows] = 0.0
             models[diag] = gen.uniform(-1.0, 1.0, diag.size)
@@ -772,16 +821,17 @@ class DistributedFPD:
         beta = damping
         K_prev = np.zeros(L.gain_ptr[-1])
         G_prev, models_prev = None, models.copy()
-        P = [None] * len(L.groups)            # warm starts of the batched solver
+        P = [None] * len(L.groups)  # warm starts of the batched solver
         history = {k: [] for k in ("residual", "spectral_radius", "damping", "failed", "time")}
-        best = None                           # (residual, round, models, K, G, P)
+        best = None  # (residual, round, models, K, G, P)
         converged, stop = False, None
         worst = np.zeros(0, dtype=np.int64)
         with Progress(max_iter, "DistributedFPD rounds", enabled=progress) as bar:
             for rnd in range(1, max_iter + 1):
                 t0 = time.perf_counter()
-                K, G, P_new, failures = self._local_designs(models, P, rnd, solver, executor,
-                                                            timeout)           # eqs (31)-(32)
+                K, G, P_new, failures = self._local_designs(
+                    models, P, rnd, solver, executor, timeout
+                )  # eqs (31)-(32)
                 if failures and (rnd == 1 or not adaptive):
                     if rnd == 1:
                         self._raise_local_failure(models, failures[0], init)
@@ -789,10 +839,11 @@ class DistributedFPD:
                     K, G, P_new, models = K_prev, G_prev, P, models_prev
                     rnd -= 1
                     break
-                if failures:                  # keep the previous model and design of these
+                if failures:  # keep the previous model and design of these
                     bad = np.array([f[0] for f in failures])
-                    K, G, P_new, models = self._keep_previous(bad, K, G, P_new, K_prev, G_prev,
-                                                              P, models, models_prev)
+                    K, G, P_new, models = self._keep_previous(
+                        bad, K, G, P_new, K_prev, G_prev, P, models, models_prev
+                    )
                 resid = float(np.max(np.abs(K - K_prev))) if K.size else 0.0
                 if not np.isfinite(resid):
                     resid = np.inf
@@ -800,8 +851,8 @@ class DistributedFPD:
                 history["damping"].append(beta)
                 history["failed"].append(len(failures))
                 history["spectral_radius"].append(
-                    _dense_radius(self._closed_loop_matrix(K)) if self.n <= track_radius
-                    else np.nan)
+                    _dense_radius(self._closed_loop_matrix(K)) if self.n <= track_radius else np.nan
+                )
                 bar.update(postfix=f"max|dK| {resid:.2e}")
                 moved = np.abs(K - K_prev)
                 K_prev, G_prev, P, models_prev = K, G, P_new, models.copy()
@@ -815,16 +866,18 @@ class DistributedFPD:
                     elif resid > _GROWTH * best[0] or rnd - best[1] >= _PATIENCE:
                         why = "diverged" if resid > _GROWTH * best[0] else "stalled"
                         if beta / 2 < _MIN_ADAPTIVE_DAMPING:
-                            stop = (f"the message passing {why} (max |dK| = {resid:.3g}, best "
-                                    f"{best[0]:.3g} in round {best[1]}) at damping {beta:g}")
+                            stop = (
+                                f"the message passing {why} (max |dK| = {resid:.3g}, best "
+                                f"{best[0]:.3g} in round {best[1]}) at damping {beta:g}"
+                            )
                             worst = _worst_subsystems(moved, L)
                             history["time"].append(time.perf_counter() - t0)
                             break
-                        beta /= 2                          # back off, restart from the best
+                        beta /= 2  # back off, restart from the best
                         _, best_rnd, models, K, G, P = best
                         models = models.copy()
                         K_prev, G_prev, models_prev = K, G, models.copy()
-                        best = (best[0], rnd, *best[2:])   # patience counts from here
+                        best = (best[0], rnd, *best[2:])  # patience counts from here
                 if rnd == max_iter:
                     history["time"].append(time.perf_counter() - t0)
                     worst = _worst_subsystems(moved, L)
@@ -835,19 +888,32 @@ class DistributedFPD:
                 messages = L.messages(closed, -BK)
                 models[rows] = (1.0 - beta) * models[rows] + beta * messages
                 history["time"].append(time.perf_counter() - t0)
-            bar.postfix = ("converged" if converged else "not converged") + \
-                f": max|dK| {history['residual'][-1]:.2e}"
+            bar.postfix = (
+                "converged" if converged else "not converged"
+            ) + f": max|dK| {history['residual'][-1]:.2e}"
         if not converged and best is not None and best[0] < history["residual"][-1]:
-            _, _, models_prev, K_prev, G_prev, P = best      # keep the best iterate
+            _, _, models_prev, K_prev, G_prev, P = best  # keep the best iterate
         self._store(models_prev, K_prev, G_prev, rnd, converged, history)
         self._report(converged, stop, worst, rnd, tol, beta)
         return self
 
     def _reset(self):
         """Forget a previous fit, so that a failed re-fit leaves no stale results."""
-        for name in ("gains_", "windows_", "controller_covs_", "local_models_", "n_iter_",
-                     "converged_", "stable_", "certificate_", "history_", "_models", "_K_flat",
-                     "_G_flat", "_certificates"):
+        for name in (
+            "gains_",
+            "windows_",
+            "controller_covs_",
+            "local_models_",
+            "n_iter_",
+            "converged_",
+            "stable_",
+            "certificate_",
+            "history_",
+            "_models",
+            "_K_flat",
+            "_G_flat",
+            "_certificates",
+        ):
             self.__dict__.pop(name, None)
 
     def _jobs(self, models, P, rnd, solver):
@@ -855,15 +921,28 @@ class DistributedFPD:
         for g, grp in enumerate(self._layout.groups):
             N, s = grp.subsystems.size, grp.size
             batched = solver == "batched" or (solver == "auto" and s <= _BATCH_MAX_SIZE)
-            chunk = (max(1, min(_BATCH_CHUNK, _BATCH_MEMORY // (24 * 8 * s * s))) if batched
-                     else _DARE_CHUNK)
+            chunk = (
+                max(1, min(_BATCH_CHUNK, _BATCH_MEMORY // (24 * 8 * s * s)))
+                if batched
+                else _DARE_CHUNK
+            )
             Ast = models[grp.model_index].reshape(N, s, s)
             Q, R = self._ideals[g]
             for lo in range(0, N, chunk):
                 sl = slice(lo, min(lo + chunk, N))
                 P0 = None if (P[g] is None or not batched) else P[g][sl]
-                jobs.append(("batched" if batched else "dare", grp.subsystems[sl].tolist(), rnd,
-                             Ast[sl], grp.B[sl], Q[sl], R[sl], P0))
+                jobs.append(
+                    (
+                        "batched" if batched else "dare",
+                        grp.subsystems[sl].tolist(),
+                        rnd,
+                        Ast[sl],
+                        grp.B[sl],
+                        Q[sl],
+                        R[sl],
+                        P0,
+                    )
+                )
                 where.append((g, sl))
         return jobs, where
 
@@ -882,7 +961,7 @@ class DistributedFPD:
             grp = L.groups[g]
             J = grp.subsystems[sl]
             K[grp.gain_index[sl]] = Kj.reshape(J.size, -1)
-            G[Gptr[J][:, None] + np.arange(grp.inputs ** 2)] = Gj.reshape(J.size, -1)
+            G[Gptr[J][:, None] + np.arange(grp.inputs**2)] = Gj.reshape(J.size, -1)
             P_new[g][sl] = Pj
             failures += [(int(J[k]), cls, msg, eig) for k, cls, msg, eig in fails]
         return K, G, P_new, failures
@@ -893,10 +972,11 @@ class DistributedFPD:
         K, G, models = K.copy(), G.copy(), models.copy()
         for j in bad:
             g, k = self._where[j]
-            K[L.gain_ptr[j]:L.gain_ptr[j + 1]] = K_prev[L.gain_ptr[j]:L.gain_ptr[j + 1]]
-            G[t.Gamma_ptr[j]:t.Gamma_ptr[j + 1]] = G_prev[t.Gamma_ptr[j]:t.Gamma_ptr[j + 1]]
-            models[L.model_ptr[j]:L.model_ptr[j + 1]] = \
-                models_prev[L.model_ptr[j]:L.model_ptr[j + 1]]
+            K[L.gain_ptr[j] : L.gain_ptr[j + 1]] = K_prev[L.gain_ptr[j] : L.gain_ptr[j + 1]]
+            G[t.Gamma_ptr[j] : t.Gamma_ptr[j + 1]] = G_prev[t.Gamma_ptr[j] : t.Gamma_ptr[j + 1]]
+            models[L.model_ptr[j] : L.model_ptr[j + 1]] = models_prev[
+                L.model_ptr[j] : L.model_ptr[j + 1]
+            ]
             P_new[g][k] = P[g][k]
         return K, G, P_new, models
 
@@ -917,7 +997,7 @@ class DistributedFPD:
         window, n_own = L.window(j), int(L.n_own[j])
         if cls_name != "NotStabilizableError" or eig is None:
             raise DesignError(f"{message} (local window {window.tolist()})")
-        lam, W = np.linalg.eig(model.T)                      # left eigenvectors of the model
+        lam, W = np.linalg.eig(model.T)  # left eigenvectors of the model
         w = np.abs(W[:, np.argmin(np.abs(lam - eig))])
         on = w >= 0.1 * w.max()
         own_nodes, ext_nodes = window[:n_own][on[:n_own]], window[n_own:][on[n_own:]]
@@ -927,19 +1007,27 @@ class DistributedFPD:
         # mode of the own nodes (its left eigenvector still reaches the external nodes)
         own_eigs = np.linalg.eigvals(model[:n_own, :n_own])
         own_mode = init != "open-loop" and bool(
-            np.min(np.abs(own_eigs - eig)) <= 1e-8 * max(1.0, abs(eig)))
+            np.min(np.abs(own_eigs - eig)) <= 1e-8 * max(1.0, abs(eig))
+        )
         if ext_nodes.size == 0 or own_mode:
-            why = ("; its actuators B cannot reach it (in the local model, where the external "
-                   "nodes are not yet regulated): add or move actuators")
+            why = (
+                "; its actuators B cannot reach it (in the local model, where the external "
+                "nodes are not yet regulated): add or move actuators"
+            )
         else:
             # with a zero or random start the rows of owned external nodes do not depend on
             # the own nodes: the mode is made by the open-loop rows of unowned external nodes
-            source = ("the open-loop start truncates the neighbours' rows (try init='zero')"
-                      if init == "open-loop" else "external nodes owned by no subsystem keep "
-                      "their open-loop rows, truncated to the window (give them an owner)")
-            why = (f" and external nodes {ext_nodes.tolist()}: an unstable external mode it "
-                   f"cannot influence, made by its model of the external rows; {source}, or "
-                   f"use a larger halo or more actuators")
+            source = (
+                "the open-loop start truncates the neighbours' rows (try init='zero')"
+                if init == "open-loop"
+                else "external nodes owned by no subsystem keep "
+                "their open-loop rows, truncated to the window (give them an owner)"
+            )
+            why = (
+                f" and external nodes {ext_nodes.tolist()}: an unstable external mode it "
+                f"cannot influence, made by its model of the external rows; {source}, or "
+                f"use a larger halo or more actuators"
+            )
         raise NotStabilizableError(f"{message}; {where}{why}", eigenvalue=eig)
 
     def _store(self, models, K, G, rnd, converged, history):
@@ -965,27 +1053,40 @@ class DistributedFPD:
         self.certificate_ = cert
         self.stable_ = cert.stable
         rho = history["spectral_radius"]
-        if rho:                                      # the last round: the certificate's value
+        if rho:  # the last round: the certificate's value
             rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper
         self.history_ = {k: np.array(v) for k, v in history.items()}
 
     def _report(self, converged, stop, worst, rnd, tol, beta):
         if not converged:
-            why = stop or (f"max |dK| = {self.history_['residual'][-1]:.3g} >= tol * damping = "
-                           f"{tol * beta:.3g} after {rnd} rounds")
-            moved = (f"; the gains of subsystems {worst.tolist()} moved most in the last round"
-                     if worst.size else "")
+            why = stop or (
+                f"max |dK| = {self.history_['residual'][-1]:.3g} >= tol * damping = "
+                f"{tol * beta:.3g} after {rnd} rounds"
+            )
+            moved = (
+                f"; the gains of subsystems {worst.tolist()} moved most in the last round"
+                if worst.size
+                else ""
+            )
             warnings.warn(
                 f"DistributedFPD did not converge: {why}{moved}; the design keeps the best "
                 f"iterate ({self.certificate_}). Try a larger halo, more or other actuators "
                 "(e.g. one per node), another init, a smaller damping or more rounds",
-                ConvergenceWarning, stacklevel=3)
+                ConvergenceWarning,
+                stacklevel=3,
+            )
         if not self.stable_:
             warnings.warn(
                 f"the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not "
                 f"certified Schur stable ({self.certificate_}): stable_ = False"
-                + ("; the local designs converged, but they are stable only in their own models"
-                   if converged else ""), StabilityWarning, stacklevel=3)
+                + (
+                    "; the local designs converged, but they are stable only in their own models"
+                    if converged
+                    else ""
+                ),
+                StabilityWarning,
+                stacklevel=3,
+            )
 
     # -- global views -----------------------------------------------------------------------
 
@@ -1000,8 +1101,9 @@ class DistributedFPD:
 
     def _input_matrix_sparse(self):
         rows, cols, vals = self._layout.input_entries
-        return scipy.sparse.csr_matrix((vals, (rows, cols)),
-                                       shape=(self.n, int(self._layout.input_ptr[-1])))
+        return scipy.sparse.csr_matrix(
+            (vals, (rows, cols)), shape=(self.n, int(self._layout.input_ptr[-1]))
+        )
 
     def _closed_loop_matrix(self, K_flat):
         BK = self._input_matrix_sparse() @ self._global_gain(K_flat)
@@ -1054,8 +1156,10 @@ class DistributedFPD:
     def _controller_cov_blocks(self, G_flat):
         t = self._table
         m = t.inputs
-        return [G_flat[t.Gamma_ptr[i]:t.Gamma_ptr[i + 1]].reshape(int(m[i]), int(m[i]))
-                for i in range(t.count)]
+        return [
+            G_flat[t.Gamma_ptr[i] : t.Gamma_ptr[i + 1]].reshape(int(m[i]), int(m[i]))
+            for i in range(t.count)
+        ]
 
     def _block_diag(self, flat):
         """Sparse block-diagonal matrix of the per-subsystem (m_i, m_i) blocks of ``flat``."""
@@ -1109,8 +1213,11 @@ class DistributedFPD:
         """
         self._check_fitted()
         n, mt = self.n, int(self._layout.input_ptr[-1])
-        check_memory(3 * nbytes_of((n + mt, n + mt)), f"DistributedFPD.closed_loop() (dense, "
-                     f"n = {n}, inputs {mt})", memory_limit)
+        check_memory(
+            3 * nbytes_of((n + mt, n + mt)),
+            f"DistributedFPD.closed_loop() (dense, n = {n}, inputs {mt})",
+            memory_limit,
+        )
         Bg = self._input_matrix_sparse().toarray()
         Kg = self._global_gain(self._K_flat).toarray()
         blocks = self._controller_cov_blocks(self._G_flat)
@@ -1121,10 +1228,16 @@ class DistributedFPD:
         C = np.vstack([np.eye(n), -Kg])
         D = np.block([[np.zeros((n, n)), np.zeros((n, mt))], [np.zeros((mt, n)), L]])
         sys = control.StateSpace(
-            Acl, Bcl, C, D, self.dt,
+            Acl,
+            Bcl,
+            C,
+            D,
+            self.dt,
             inputs=[f"w[{k}]" for k in range(n)] + [f"v[{k}]" for k in range(mt)],
             outputs=[f"x[{k}]" for k in range(n)] + [f"u[{k}]" for k in range(mt)],
-            states=[f"x[{k}]" for k in range(n)], name="distributed_fpd_closed_loop")
+            states=[f"x[{k}]" for k in range(n)],
+            name="distributed_fpd_closed_loop",
+        )
         sys.noise_cov = self._Sigma.toarray()
         return sys
 
@@ -1134,11 +1247,11 @@ class DistributedFPD:
         Parameters
         ----------
         method : {'auto', 'dense', 'arpack', 'bound'}
-            How (see :func:`fpd_control.numerics.stability.spectral_radius`): ``'dense'`` eigenvalues
-            (exact up to rounding; 'auto' up to 2000 nodes); ``'arpack'``, an estimate with the
-            residual of its eigenpair; ``'bound'``, a rigorous upper bound (Gelfand and
-            Collatz-Wielandt on sparse powers of ``A_cl``). ``'auto'`` above 2000 nodes: the
-            bound and ARPACK, each within a budget (seconds at 10**5 nodes), never a hang.
+            How (see :func:`fpd_control.numerics.stability.spectral_radius`): ``'dense'``
+            eigenvalues (exact up to rounding; 'auto' up to 2000 nodes); ``'arpack'``, an estimate
+            with the residual of its eigenpair; ``'bound'``, a rigorous upper bound (Gelfand and
+            Collatz-Wielandt on sparse powers of ``A_cl``). ``'auto'`` above 2000 nodes: the bound
+            and ARPACK, each within a budget (seconds at 10**5 nodes), never a hang.
         certificate : bool
             Return the :class:`~fpd_control.numerics.stability.StabilityCertificate` (value, bound,
             residual, method, time) instead of the number.
@@ -1169,12 +1282,11 @@ class DistributedFPD:
         if not isinstance(certificate, (bool, np.bool_)):
             raise FPDArgumentError(f"certificate must be True or False, got {certificate!r}")
         if method == "auto" and not options and self.n <= DENSE_MAX_N:
-            method = "dense"                     # what 'auto' computes: the fit's certificate
+            method = "dense"  # what 'auto' computes: the fit's certificate
         key = (method, tuple(sorted(options.items())))
         cert = self._certificates.get(key)
         if cert is None:
-            cert = _certificate(self._closed_loop_matrix(self._K_flat), method=method,
-                                **options)
+            cert = _certificate(self._closed_loop_matrix(self._K_flat), method=method, **options)
             self._certificates[key] = cert
         if certificate:
             return cert
@@ -1183,15 +1295,19 @@ class DistributedFPD:
         if not np.isfinite(cert.radius):
             # ARPACK found no eigenvalue within its budget: the rigorous bound, never a NaN
             upper = cert.upper if np.isfinite(cert.upper) else self.spectral_radius("bound")
-            warnings.warn(f"the spectral radius could not be estimated within the budget "
-                          f"({cert.note or cert.method}); returning its rigorous upper bound "
-                          f"{upper:.6g} (certificate=True gives the details)",
-                          FPDWarning, stacklevel=2)
+            warnings.warn(
+                f"the spectral radius could not be estimated within the budget "
+                f"({cert.note or cert.method}); returning its rigorous upper bound "
+                f"{upper:.6g} (certificate=True gives the details)",
+                FPDWarning,
+                stacklevel=2,
+            )
             return upper
         return cert.radius
 
-    def kl_rate(self, noise_cov=None, *, tol=1e-10, max_terms=10000, memory_limit=None,
-                time_limit=300.0):
+    def kl_rate(
+        self, noise_cov=None, *, tol=1e-10, max_terms=10000, memory_limit=None, time_limit=300.0
+    ):
         """Stationary KL rate of the global randomised loop against the global ideal.
 
         The controller is ``u = -K x + eps`` with ``eps ~ N(0, blockdiag(Gamma*_i))``
@@ -1237,13 +1353,20 @@ class DistributedFPD:
         if not self.stable_:
             return float("inf")
         t = self._table
-        noise = self._Sigma if noise_cov is None else NodeCovariance(noise_cov, "noise_cov",
-                                                                     self.n)
+        noise = self._Sigma if noise_cov is None else NodeCovariance(noise_cov, "noise_cov", self.n)
         return network_kl_rate(
-            self._closed_loop_matrix(self._K_flat), self._input_matrix_sparse(),
-            self._global_gain(self._K_flat), self._block_diag(self._G_flat),
-            Sigma=self._Sigma, Gamma=self._block_diag(t.Gamma_flat), noise_cov=noise,
-            tol=tol, max_terms=max_terms, memory_limit=memory_limit, time_limit=time_limit)
+            self._closed_loop_matrix(self._K_flat),
+            self._input_matrix_sparse(),
+            self._global_gain(self._K_flat),
+            self._block_diag(self._G_flat),
+            Sigma=self._Sigma,
+            Gamma=self._block_diag(t.Gamma_flat),
+            noise_cov=noise,
+            tol=tol,
+            max_terms=max_terms,
+            memory_limit=memory_limit,
+            time_limit=time_limit,
+        )
 
     def centralised_design(self, *, noise_cov=None, method=None, max_n=_CENTRAL_MAX_N):
         """The centralised FPD design with the same actuators, for comparison.
@@ -1281,20 +1404,30 @@ class DistributedFPD:
         if self.n > max_n:
             structure = circulant_structure(self)
             if structure is not None:
-                return CirculantDesign.from_distributed(self, structure, noise_cov=noise_cov,
-                                                        method=method)
+                return CirculantDesign.from_distributed(
+                    self, structure, noise_cov=noise_cov, method=method
+                )
             raise SizeLimitError(
                 f"centralised_design() is dense (O(n^3) time, O(n^2) memory): n = {self.n} "
                 f"exceeds max_n = {max_n} (about {23 * (self.n / 800) ** 3:.0f} s estimated), "
                 "and the network is not spatially invariant (block-circulant with identical "
                 "blocks), for which fpd.circulant_design is exact at any size",
-                nbytes=nbytes_of((self.n, self.n)) * 10, limit=nbytes_of((max_n, max_n)) * 10)
+                nbytes=nbytes_of((self.n, self.n)) * 10,
+                limit=nbytes_of((max_n, max_n)) * 10,
+            )
         A = self.A.toarray() if self._sparse else self.A
         Gamma = self._block_diag(self._table.Gamma_flat).toarray()
-        noise = None if noise_cov is None else NodeCovariance(noise_cov, "noise_cov",
-                                                              self.n).toarray()
-        return fpd_design(A, self._input_matrix_sparse().toarray(), Sigma=self._Sigma.toarray(),
-                          Gamma=Gamma, noise_cov=noise, method=method)
+        noise = (
+            None if noise_cov is None else NodeCovariance(noise_cov, "noise_cov", self.n).toarray()
+        )
+        return fpd_design(
+            A,
+            self._input_matrix_sparse().toarray(),
+            Sigma=self._Sigma.toarray(),
+            Gamma=Gamma,
+            noise_cov=noise,
+            method=method,
+        )
 
     def output_feedback(self, C, RN, **options):
         """Output-feedback design on top of this fit: one Kalman filter per subsystem.
@@ -1312,10 +1445,14 @@ class DistributedFPD:
         return distributed_output_design(self, C, RN, **options)
 
     def __repr__(self):
-        fitted = (f", n_iter_={self.n_iter_}, converged_={self.converged_}, "
-                  f"stable_={self.stable_}" if hasattr(self, "gains_") else "")
-        return (f"DistributedFPD(n={self.n}, subsystems={self._table.count}, halo={self.halo}"
-                f"{fitted})")
+        fitted = (
+            f", n_iter_={self.n_iter_}, converged_={self.converged_}, stable_={self.stable_}"
+            if hasattr(self, "gains_")
+            else ""
+        )
+        return (
+            f"DistributedFPD(n={self.n}, subsystems={self._table.count}, halo={self.halo}{fitted})"
+        )
 
 
 def _dense_radius(Acl):
@@ -1334,4 +1471,3 @@ def _worst_subsystems(moved, layout, count=5):
     np.maximum.at(per, sub, np.nan_to_num(moved, nan=np.inf))
     order = np.argsort(per)[::-1][:count]
     return order[per[order] > 0]
-

@@ -47,8 +47,7 @@ def graph_adjacency(A):
         r, c = np.nonzero(A)
     off = r != c
     r, c = r[off], c[off]
-    adj = scipy.sparse.csr_matrix((np.ones(2 * r.size), (np.r_[r, c], np.r_[c, r])),
-                                  shape=(n, n))
+    adj = scipy.sparse.csr_matrix((np.ones(2 * r.size), (np.r_[r, c], np.r_[c, r])), shape=(n, n))
     adj.sum_duplicates()
     adj.data[:] = 1.0
     return adj
@@ -175,17 +174,18 @@ class WindowLayout:
 
     def window(self, j):
         """Window ``W_j``: own nodes (given order), then external nodes (sorted)."""
-        return self.window_nodes[self.window_ptr[j]:self.window_ptr[j + 1]]
+        return self.window_nodes[self.window_ptr[j] : self.window_ptr[j + 1]]
 
     def model(self, flat, j):
         """Window model ``A_j`` (size_j, size_j) as a view of the flat model vector."""
         s = int(self.size[j])
-        return flat[self.model_ptr[j]:self.model_ptr[j + 1]].reshape(s, s)
+        return flat[self.model_ptr[j] : self.model_ptr[j + 1]].reshape(s, s)
 
     def gain(self, flat, j):
         """Gain ``K_j`` (m_j, size_j) as a view of the flat gain vector."""
-        return flat[self.gain_ptr[j]:self.gain_ptr[j + 1]].reshape(int(self.inputs[j]),
-                                                                    int(self.size[j]))
+        return flat[self.gain_ptr[j] : self.gain_ptr[j + 1]].reshape(
+            int(self.inputs[j]), int(self.size[j])
+        )
 
     # -- construction -----------------------------------------------------------------------
 
@@ -225,8 +225,7 @@ class WindowLayout:
         own_row, own_column = is_own[row_slot], is_own[col_slot]
         del row_slot, col_slot, p, q
 
-        messages = _message_operator(win_nodes, win_sub, win_ptr, win_pos, is_own, s,
-                                     model_ptr, n)
+        messages = _message_operator(win_nodes, win_sub, win_ptr, win_pos, is_own, s, model_ptr, n)
 
         # Gains: entry (j, a, q) of K_j at gain_ptr[j] + a s_j + q.
         input_ptr = offsets(m)
@@ -249,7 +248,7 @@ class WindowLayout:
         members = np.argsort(inverse, kind="stable")
         bounds = offsets(np.bincount(inverse, minlength=keys.size))
         for g in range(keys.size):
-            J = members[bounds[g]:bounds[g + 1]]
+            J = members[bounds[g] : bounds[g + 1]]
             sg, ng, mg = int(s[J[0]]), int(n_own[J[0]]), int(m[J[0]])
             local = np.full(ns, -1)
             local[J] = np.arange(J.size)
@@ -257,16 +256,40 @@ class WindowLayout:
             Bst = np.zeros((J.size, sg, mg))
             Bst[local[subB][inJ], rB[inJ], aB[inJ]] = table.B_flat[inJ]
             Bst.flags.writeable = False
-            groups.append(WindowGroup(
-                subsystems=J, size=sg, n_own=ng, inputs=mg, B=Bst,
-                model_index=model_ptr[J][:, None] + np.arange(sg * sg),
-                gain_index=gain_ptr[J][:, None] + np.arange(mg * sg)))
-        layout = cls(n=n, n_own=n_own, n_external=n_ext, size=s, inputs=m, window_ptr=win_ptr,
-                     window_nodes=win_nodes, window_subsystem=win_sub, window_position=win_pos,
-                     is_own=is_own, model_ptr=model_ptr, gain_ptr=gain_ptr,
-                     input_ptr=input_ptr, open_loop=open_loop, own_row=own_row,
-                     own_column=own_column, gain_rows=gain_rows, gain_columns=gain_cols,
-                     input_entries=input_entries, groups=tuple(groups), messages=messages)
+            groups.append(
+                WindowGroup(
+                    subsystems=J,
+                    size=sg,
+                    n_own=ng,
+                    inputs=mg,
+                    B=Bst,
+                    model_index=model_ptr[J][:, None] + np.arange(sg * sg),
+                    gain_index=gain_ptr[J][:, None] + np.arange(mg * sg),
+                )
+            )
+        layout = cls(
+            n=n,
+            n_own=n_own,
+            n_external=n_ext,
+            size=s,
+            inputs=m,
+            window_ptr=win_ptr,
+            window_nodes=win_nodes,
+            window_subsystem=win_sub,
+            window_position=win_pos,
+            is_own=is_own,
+            model_ptr=model_ptr,
+            gain_ptr=gain_ptr,
+            input_ptr=input_ptr,
+            open_loop=open_loop,
+            own_row=own_row,
+            own_column=own_column,
+            gain_rows=gain_rows,
+            gain_columns=gain_cols,
+            input_entries=input_entries,
+            groups=tuple(groups),
+            messages=messages,
+        )
         for f in dataclasses.fields(layout):
             value = getattr(layout, f.name)
             if isinstance(value, np.ndarray):
@@ -279,7 +302,7 @@ class WindowLayout:
         ``examples`` lists up to ``limit`` tuples ``(subsystem, node, outside nodes)``.
         """
         sparse = scipy.sparse.issparse(A)
-        if sparse:                          # nonzeros per row: a stored 0 is no coupling
+        if sparse:  # nonzeros per row: a stored 0 is no coupling
             A = A.tocsr()
             stored_row = np.repeat(np.arange(A.shape[0]), np.diff(A.indptr))
             row_nnz = np.bincount(stored_row[A.data != 0], minlength=A.shape[0])
@@ -289,16 +312,17 @@ class WindowLayout:
         sub2 = np.repeat(np.arange(self.count), s * s)
         p = (np.arange(self.open_loop.size) - self.model_ptr[sub2]) // s[sub2]
         row_slot = self.window_ptr[sub2] + p
-        captured = np.bincount(row_slot[(self.open_loop != 0) & self.own_row],
-                               minlength=self.window_nodes.size)
+        captured = np.bincount(
+            row_slot[(self.open_loop != 0) & self.own_row], minlength=self.window_nodes.size
+        )
         own_slots = np.flatnonzero(self.is_own)
         bad = own_slots[captured[own_slots] < row_nnz[self.window_nodes[own_slots]]]
         examples = []
         for slot in bad[:limit]:
             j, node = int(self.window_subsystem[slot]), int(self.window_nodes[slot])
             if sparse:
-                nbrs = A.indices[A.indptr[node]:A.indptr[node + 1]]
-                nbrs = nbrs[A.data[A.indptr[node]:A.indptr[node + 1]] != 0]
+                nbrs = A.indices[A.indptr[node] : A.indptr[node + 1]]
+                nbrs = nbrs[A.data[A.indptr[node] : A.indptr[node + 1]] != 0]
             else:
                 nbrs = np.flatnonzero(A[node])
             examples.append((j, node, np.setdiff1d(nbrs, self.window(j)).tolist()))
@@ -313,12 +337,14 @@ def _entries(A, rows, cols):
         return A[rows, cols]
     # CSR lookup: the position of each (row, col) among the sorted column indices of its row
     A = A.tocsr()
-    if A.nnz == 0:                          # no stored entry (A = 0): nothing to look up
+    if A.nnz == 0:  # no stored entry (A = 0): nothing to look up
         return np.zeros(rows.size)
     A.sort_indices()
     lo, hi = A.indptr[rows], A.indptr[rows + 1]
-    keys = A.indices.astype(np.int64) + np.repeat(np.arange(A.shape[0], dtype=np.int64),
-                                                  np.diff(A.indptr)) * A.shape[1]
+    keys = (
+        A.indices.astype(np.int64)
+        + np.repeat(np.arange(A.shape[0], dtype=np.int64), np.diff(A.indptr)) * A.shape[1]
+    )
     want = rows.astype(np.int64) * A.shape[1] + cols
     pos = np.searchsorted(keys, want)
     pos = np.minimum(pos, max(keys.size - 1, 0))
@@ -336,10 +362,10 @@ def _external_nodes(A, own_sub, own_cat, ns, halo, table):
     S = S_own
     if halo > 0:
         adj = graph_adjacency(A)
-        for _ in range(halo):                   # one graph step per unit of halo
+        for _ in range(halo):  # one graph step per unit of halo
             grown = S + S @ adj
             grown.data[:] = 1.0
-            if grown.nnz == S.nnz:              # the windows stopped growing: done
+            if grown.nnz == S.nnz:  # the windows stopped growing: done
                 break
             S = grown
     D = (S - S_own).tocsr()
@@ -354,8 +380,9 @@ def _external_nodes(A, own_sub, own_cat, ns, halo, table):
         idx = np.flatnonzero(explicit)
         counts = np.diff(table.external_ptr)[idx]
         given_sub = np.repeat(idx, counts)
-        given = np.concatenate([table.external_nodes[table.external_ptr[j]:
-                                                     table.external_ptr[j + 1]] for j in idx])
+        given = np.concatenate(
+            [table.external_nodes[table.external_ptr[j] : table.external_ptr[j + 1]] for j in idx]
+        )
         ext_sub = np.concatenate([ext_sub[keep], given_sub])
         ext_cat = np.concatenate([ext_cat[keep], given])
         order = np.lexsort((ext_cat, ext_sub))
@@ -377,8 +404,7 @@ def _message_operator(win_nodes, win_sub, win_ptr, win_pos, is_own, s, model_ptr
     # Receiving entries: every column of every external row that somebody owns.
     owned_ext = ext_slots[n_owners > 0]
     rj = win_sub[owned_ext]
-    rows = (np.repeat(model_ptr[rj] + win_pos[owned_ext] * s[rj], s[rj])
-            + ragged_arange(s[rj]))
+    rows = np.repeat(model_ptr[rj] + win_pos[owned_ext] * s[rj], s[rj]) + ragged_arange(s[rj])
     # (receiver's external slot, sender's own slot) pairs; the first owner is primary.
     pair_ext = np.repeat(ext_slots, n_owners)
     k = ragged_arange(n_owners)
@@ -397,10 +423,11 @@ def _message_operator(win_nodes, win_sub, win_ptr, win_pos, is_own, s, model_ptr
     loc = np.minimum(np.searchsorted(skeys, want), skeys.size - 1)
     found = skeys[loc] == want
     pos_j = win_pos[korder[loc]]
-    src = model_ptr[i_sub] + win_pos[po] * s[i_sub] + q       # sender's closed-loop entry
-    src = np.where(primary, src, src + M)                     # other owners: control term
+    src = model_ptr[i_sub] + win_pos[po] * s[i_sub] + q  # sender's closed-loop entry
+    src = np.where(primary, src, src + M)  # other owners: control term
     dst = model_ptr[j_sub] + win_pos[pe] * s[j_sub] + pos_j
     src, dst = src[found], dst[found]
-    matrix = scipy.sparse.csr_matrix((np.ones(src.size), (np.searchsorted(rows, dst), src)),
-                                     shape=(rows.size, 2 * M))
+    matrix = scipy.sparse.csr_matrix(
+        (np.ones(src.size), (np.searchsorted(rows, dst), src)), shape=(rows.size, 2 * M)
+    )
     return MessageOperator(rows=rows, matrix=matrix)

@@ -55,8 +55,9 @@ from ..errors import (
     StabilityWarning,
 )
 from ..numerics.kl import stationary_covariance
+from ..numerics.linalg import readonly, symmetrize
 from ..numerics.riccati import STABILITY_MARGIN, is_schur_stable, solve_riccati_batched
-from ..numerics.validation import as_index_array, as_int, as_matrix, check_option, symmetrize
+from ..numerics.validation import as_index_array, as_int, as_matrix, check_option
 from ..output.feedback import (
     MAX_ORDER,
     KalmanGains,
@@ -74,18 +75,6 @@ EXTERNAL_NOISES = ("estimation", "controller", "none")
 #: Choices of ``sensors`` by rule: the sensors whose nodes lie in the window, or in the own
 #: nodes.
 SENSOR_RULES = ("window", "own")
-
-
-def _readonly(x):
-    x = np.array(x, dtype=np.result_type(x, float))
-    x.flags.writeable = False
-    return x
-
-
-def _readonly_index(x):
-    x = np.array(x, dtype=np.int64)
-    x.flags.writeable = False
-    return x
 
 
 # ---------------------------------------------------------------------------------------------
@@ -152,14 +141,28 @@ class LocalFilter:
 
     def __post_init__(self):
         for f in ("window", "sensors"):
-            object.__setattr__(self, f, _readonly_index(getattr(self, f)))
-        for f in ("model", "B", "K", "controller_cov", "C", "QN", "RN", "kalman_gain",
-                  "predictor_gain", "prior_cov", "posterior_cov", "poles"):
-            object.__setattr__(self, f, _readonly(getattr(self, f)))
+            object.__setattr__(self, f, readonly(getattr(self, f), dtype=np.int64))
+        for f in (
+            "model",
+            "B",
+            "K",
+            "controller_cov",
+            "C",
+            "QN",
+            "RN",
+            "kalman_gain",
+            "predictor_gain",
+            "prior_cov",
+            "posterior_cov",
+            "poles",
+        ):
+            object.__setattr__(self, f, readonly(getattr(self, f)))
 
     def __repr__(self):
-        return (f"LocalFilter(subsystem={self.subsystem}, window={self.window.tolist()}, "
-                f"sensors={self.sensors.tolist()})")
+        return (
+            f"LocalFilter(subsystem={self.subsystem}, window={self.window.tolist()}, "
+            f"sensors={self.sensors.tolist()})"
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -229,7 +232,7 @@ class DistributedOutputDesign:
 
     def __post_init__(self):
         for f in ("A", "B", "C", "Sigma", "Gamma", "QN", "RN"):
-            object.__setattr__(self, f, _readonly(getattr(self, f)))
+            object.__setattr__(self, f, readonly(getattr(self, f)))
         object.__setattr__(self, "filters", tuple(self.filters))
 
     @property
@@ -308,19 +311,29 @@ class DistributedOutputDesign:
         Ccl = np.block([[np.eye(n), np.zeros((n, nc))], [Dy @ C, H]])
         Dcl = np.block([[np.zeros((n, n + p + m))], [np.zeros((m, n)), Dy, Dv]])
         states = [f"x[{k}]" for k in range(n)] + list(ctrl.state_labels)
-        sys = control.ss(Acl, Bcl, Ccl, Dcl, ctrl.dt,
-                         inputs=[f"w[{k}]" for k in range(n)] + [f"e[{k}]" for k in range(p)]
-                         + [f"v[{j}]" for j in range(m)],
-                         outputs=[f"x[{k}]" for k in range(n)] + [f"u[{j}]" for j in range(m)],
-                         states=states, name="distributed_output_fpd_closed_loop")
+        sys = control.ss(
+            Acl,
+            Bcl,
+            Ccl,
+            Dcl,
+            ctrl.dt,
+            inputs=[f"w[{k}]" for k in range(n)]
+            + [f"e[{k}]" for k in range(p)]
+            + [f"v[{j}]" for j in range(m)],
+            outputs=[f"x[{k}]" for k in range(n)] + [f"u[{j}]" for j in range(m)],
+            states=states,
+            name="distributed_output_fpd_closed_loop",
+        )
         sys.noise_cov = scipy.linalg.block_diag(self.QN, self.RN, np.eye(m))
         return sys
 
     def __repr__(self):
         ratio = "None" if self.kl_ratio is None else f"{self.kl_ratio:.6g}"
-        return (f"DistributedOutputDesign(subsystems={len(self.filters)}, "
-                f"stable={self.stable}, spectral_radius={self.spectral_radius:.6g}, "
-                f"kl_rate={self.kl_rate:.6g}, kl_ratio={ratio})")
+        return (
+            f"DistributedOutputDesign(subsystems={len(self.filters)}, "
+            f"stable={self.stable}, spectral_radius={self.spectral_radius:.6g}, "
+            f"kl_rate={self.kl_rate:.6g}, kl_ratio={ratio})"
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -360,12 +373,16 @@ def _sensor_sets(sensors, nz, windows, n_owns):
     try:
         given = list(sensors)
     except TypeError:
-        raise FPDArgumentError(f"sensors must be 'window', 'own' or a sequence of {count} "
-                               f"sequences of rows of C (one per subsystem), got "
-                               f"{type(sensors).__name__}") from None
+        raise FPDArgumentError(
+            f"sensors must be 'window', 'own' or a sequence of {count} "
+            f"sequences of rows of C (one per subsystem), got "
+            f"{type(sensors).__name__}"
+        ) from None
     if len(given) != count:
-        raise FPDDimensionError(f"sensors must list the rows of C of each of the {count} "
-                                f"subsystems, got {len(given)} entries")
+        raise FPDDimensionError(
+            f"sensors must list the rows of C of each of the {count} "
+            f"subsystems, got {len(given)} entries"
+        )
     out = []
     for i, (S, W) in enumerate(zip(given, windows, strict=True)):
         S = np.sort(as_index_array(S, f"sensors[{i}]", p, allow_empty=True))
@@ -378,7 +395,8 @@ def _sensor_sets(sensors, nz, windows, n_owns):
             raise FPDValueError(
                 f"sensors[{i}] lists row {k} of C, which measures nodes {nodes} outside the "
                 f"window {W.tolist()} of subsystem {i}: its filter models only its window; "
-                f"add the nodes to its Subsystem(external=...) or drop the row")
+                f"add the nodes to its Subsystem(external=...) or drop the row"
+            )
         out.append(S)
     return out
 
@@ -399,7 +417,7 @@ def _mode_nodes(model, lam, window, n_own):
 def _local_filter(i, model, Ci, QNi, RNi, window, n_own, sensors, method):
     """(L3): the steady-state Kalman filter of subsystem ``i``'s window model (L1)."""
     s = model.shape[0]
-    if Ci.shape[0] == 0:                          # no sensors: the filter is the model
+    if Ci.shape[0] == 0:  # no sensors: the filter is the model
         stable, _ = is_schur_stable(model)
         if not stable:
             vals = np.linalg.eigvals(model)
@@ -409,19 +427,23 @@ def _local_filter(i, model, Ci, QNi, RNi, window, n_own, sensors, method):
                 f"model has the eigenvalue {lam:.6g} (|lambda| = {abs(lam):.6g} >= 1 - "
                 f"{STABILITY_MARGIN:g}): no estimator can track that mode; "
                 f"{_mode_nodes(model, lam, window, n_own)}; give it a sensor of its window",
-                eigenvalue=lam)
+                eigenvalue=lam,
+            )
         P = symmetrize(stationary_covariance(model, QNi))
         Z = np.zeros((s, 0))
         return KalmanGains(Z, Z, P, P, np.linalg.eigvals(model))
     try:
-        return kalman_gains(model, Ci, QNi, RNi, method=method,
-                            what=f"subsystem {i} (its window model and sensors)")
+        return kalman_gains(
+            model, Ci, QNi, RNi, method=method, what=f"subsystem {i} (its window model and sensors)"
+        )
     except NotStabilizableError as exc:
         lam = exc.eigenvalue
         raise NotStabilizableError(
             f"{exc}; {_mode_nodes(model, lam, window, n_own)} of the window "
             f"{window.tolist()}; its sensors are rows {sensors.tolist()} of C: give it a "
-            f"sensor of its window that sees this mode", eigenvalue=lam) from None
+            f"sensor of its window that sees this mode",
+            eigenvalue=lam,
+        ) from None
 
 
 def _filters(problems, P0, method):
@@ -450,9 +472,16 @@ def _filters(problems, P0, method):
         R = np.stack([problems[i][3] for i in idx])
         warm = None if P0 is None else np.stack([P0[i] for i in idx])
         Kd, P, E, failed = solve_riccati_batched(
-            At, Ct, Q, R, P0=warm, names=[f"subsystem {i}" for i in idx], method=method,
-            errors="return")
-        for k in failed:                       # solved one by one, or the named error
+            At,
+            Ct,
+            Q,
+            R,
+            P0=warm,
+            names=[f"subsystem {i}" for i in idx],
+            method=method,
+            errors="return",
+        )
+        for k in failed:  # solved one by one, or the named error
             g = _local_filter(idx[k], *problems[idx[k]], method)
             Kd[k], P[k], E[k] = g.predictor_gain.T, g.prior_cov, g.poles
         P = symmetrize(P)
@@ -460,8 +489,9 @@ def _filters(problems, P0, method):
         CP = C @ P
         M = np.swapaxes(np.linalg.solve(symmetrize(CP @ Ct + R), CP), 1, 2)  # M = PC'(CPC'+R)^-1
         IMC = np.eye(s) - M @ C
-        P_f = symmetrize(IMC @ P @ np.swapaxes(IMC, 1, 2)
-                         + M @ R @ np.swapaxes(M, 1, 2))                   # Joseph form
+        P_f = symmetrize(
+            IMC @ P @ np.swapaxes(IMC, 1, 2) + M @ R @ np.swapaxes(M, 1, 2)
+        )  # Joseph form
         for k, i in enumerate(idx):
             out[i] = KalmanGains(M[k], Kd[k].T, P[k], P_f[k], E[k])
     return out
@@ -481,9 +511,20 @@ def _neighbour_noise(Bg, X):
 _DESIGN_INTERFACE = ("local_problem", "input_matrix", "sigma_matrix", "kl_rate", "fit")
 
 
-def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
-                              external_noise="estimation", max_iter=100, tol=1e-10,
-                              method=None, compare=True, max_order=MAX_ORDER):
+def distributed_output_design(
+    dist,
+    C,
+    RN,
+    *,
+    sensors=None,
+    QN=None,
+    external_noise="estimation",
+    max_iter=100,
+    tol=1e-10,
+    method=None,
+    compare=True,
+    max_order=MAX_ORDER,
+):
     """Distributed output-feedback FPD: local Kalman filters on the window models, certified.
 
     Every subsystem of a fitted :class:`~fpd_control.DistributedFPD` reads the sensors of its
@@ -654,8 +695,7 @@ def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
     """
     # the estimator's interface, not its class: the estimator imports this module
     if not all(callable(getattr(dist, name, None)) for name in _DESIGN_INTERFACE):
-        raise FPDArgumentError(f"dist must be a fitted DistributedFPD, got "
-                               f"{type(dist).__name__}")
+        raise FPDArgumentError(f"dist must be a fitted DistributedFPD, got {type(dist).__name__}")
     if not hasattr(dist, "gains_"):
         raise FPDValueError("dist is not fitted yet: call dist.fit() first")
     check_option(external_noise, "external_noise", EXTERNAL_NOISES)
@@ -673,7 +713,8 @@ def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
             f"the global loop has n + sum |W_i| = {n} + {sum(sizes)} = {order} states (plant "
             f"and filters), above max_order = {max_order}: its certificate is dense, O(N^3) "
             f"time and about {11 * order * order * 8 / 2**30:.3g} GiB of memory; pass "
-            f"max_order={order} to compute it anyway")
+            f"max_order={order} to compute it anyway"
+        )
 
     C = as_matrix(C, "C", (None, n))
     p = C.shape[0]
@@ -684,7 +725,7 @@ def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
     Bg = scipy.sparse.csr_matrix(dist.input_matrix())
     Gamma = scipy.linalg.block_diag(*[np.atleast_2d(sub.Gamma) for sub in dist.subsystems])
 
-    local = [dist.local_problem(i)[:2] for i in range(count)]         # (A_i, B_i)
+    local = [dist.local_problem(i)[:2] for i in range(count)]  # (A_i, B_i)
     n_owns = [len(dist.subsystems[i].own) for i in range(count)]
     S = _sensor_sets(sensors, C != 0, windows, n_owns)
     gains = [np.asarray(dist.gains_[i]) for i in range(count)]
@@ -702,20 +743,38 @@ def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
             Ai, Bi = local[i]
             # (L2) QN_i = QN[W, W] + sum_{j != i} (B_j X_j B_j')[W, W]
             QNi = symmetrize(QN[np.ix_(W, W)] + noise[W][:, W].toarray() - Bi @ X[i] @ Bi.T)
-            problems.append((Ai, C[np.ix_(S[i], W)], QNi, RN[np.ix_(S[i], S[i])], W,
-                             n_owns[i], S[i]))
-        kalman = _filters(problems, prior, method)                          # (L3)
+            problems.append(
+                (Ai, C[np.ix_(S[i], W)], QNi, RN[np.ix_(S[i], S[i])], W, n_owns[i], S[i])
+            )
+        kalman = _filters(problems, prior, method)  # (L3)
         prior = [g.prior_cov for g in kalman]
-        filters = [LocalFilter(
-            subsystem=i, window=W, n_own=n_owns[i], sensors=S[i], model=prob[0],
-            B=local[i][1], K=gains[i], controller_cov=covs[i], C=prob[1], QN=prob[2],
-            RN=prob[3], kalman_gain=g.kalman_gain, predictor_gain=g.predictor_gain,
-            prior_cov=g.prior_cov, posterior_cov=g.posterior_cov, poles=g.poles)
-            for i, (W, prob, g) in enumerate(zip(windows, problems, kalman, strict=True))]
+        filters = [
+            LocalFilter(
+                subsystem=i,
+                window=W,
+                n_own=n_owns[i],
+                sensors=S[i],
+                model=prob[0],
+                B=local[i][1],
+                K=gains[i],
+                controller_cov=covs[i],
+                C=prob[1],
+                QN=prob[2],
+                RN=prob[3],
+                kalman_gain=g.kalman_gain,
+                predictor_gain=g.predictor_gain,
+                prior_cov=g.prior_cov,
+                posterior_cov=g.posterior_cov,
+                poles=g.poles,
+            )
+            for i, (W, prob, g) in enumerate(zip(windows, problems, kalman, strict=True))
+        ]
         if external_noise != "estimation":
             break
-        new = [symmetrize(covs[j] + gains[j] @ f.posterior_cov @ gains[j].T)
-               for j, f in enumerate(filters)]
+        new = [
+            symmetrize(covs[j] + gains[j] @ f.posterior_cov @ gains[j].T)
+            for j, f in enumerate(filters)
+        ]
         scale = max(float(np.abs(Xj).max()) for Xj in new)
         residual = max(float(np.abs(a - b).max()) for a, b in zip(new, X, strict=True)) / scale
         if not np.isfinite(residual):
@@ -727,10 +786,11 @@ def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
         converged = False
         X = new
 
-    controller = _global_controller(filters, p, dist.dt)                # (L5)
+    controller = _global_controller(filters, p, dist.dt)  # (L5)
     Bd = Bg.toarray()
-    evaluation = evaluate_output_feedback((A, Bd, C), controller, Sigma=Sigma, Gamma=Gamma,
-                                          QN=QN, RN=RN, max_order=max_order)    # (L6)
+    evaluation = evaluate_output_feedback(
+        (A, Bd, C), controller, Sigma=Sigma, Gamma=Gamma, QN=QN, RN=RN, max_order=max_order
+    )  # (L6)
     kl_full = dist.kl_rate(noise_cov=QN)
     central, why = None, "not requested (compare=False)"
     if compare:
@@ -739,34 +799,56 @@ def distributed_output_design(dist, C, RN, *, sensors=None, QN=None,
             why = "no subsystem reads a sensor"
         else:
             try:
-                central = fpd_output_design(A, Bd, C[used], Sigma, Gamma, QN,
-                                            RN[np.ix_(used, used)], method=method)
+                central = fpd_output_design(
+                    A, Bd, C[used], Sigma, Gamma, QN, RN[np.ix_(used, used)], method=method
+                )
                 why = None
             except (NotStabilizableError, DesignError) as exc:
                 why = f"the centralised design failed: {exc}"
     result = DistributedOutputDesign(
-        filters=tuple(filters), controller=controller, evaluation=evaluation, A=A, B=Bd, C=C,
-        Sigma=Sigma, Gamma=Gamma, QN=QN, RN=RN, external_noise=external_noise,
-        n_iter=n_iter, converged=converged, residual=residual, kl_rate_full_state=kl_full,
-        central=central, central_failure=why)
+        filters=tuple(filters),
+        controller=controller,
+        evaluation=evaluation,
+        A=A,
+        B=Bd,
+        C=C,
+        Sigma=Sigma,
+        Gamma=Gamma,
+        QN=QN,
+        RN=RN,
+        external_noise=external_noise,
+        n_iter=n_iter,
+        converged=converged,
+        residual=residual,
+        kl_rate_full_state=kl_full,
+        central=central,
+        central_failure=why,
+    )
     if not converged:
         warnings.warn(
             f"the covariance fixed point of external_noise='estimation' did not converge in "
             f"{n_iter} passes (relative change {residual:.3g} > tol = {tol:g}): the "
             f"neighbours' estimation errors may grow without bound; the design uses the last "
             f"pass (converged = False). Try external_noise='controller', more sensors or "
-            f"less measurement noise", ConvergenceWarning, stacklevel=2)
+            f"less measurement noise",
+            ConvergenceWarning,
+            stacklevel=2,
+        )
     if not result.stable:
-        full = ("the full-state distributed loop is not stable either (dist.stable_ = False)"
-                if not dist.stable_ else
-                "the full-state distributed loop is stable: the estimation errors destabilise "
-                "it; try more sensors per window (sensors='window'), less measurement noise "
-                "or external_noise='estimation'")
+        full = (
+            "the full-state distributed loop is not stable either (dist.stable_ = False)"
+            if not dist.stable_
+            else "the full-state distributed loop is stable: the estimation errors destabilise "
+            "it; try more sensors per window (sensors='window'), less measurement noise "
+            "or external_noise='estimation'"
+        )
         warnings.warn(
             f"the global output-feedback loop (plant, {count} local filters and controllers) "
             f"is not certified Schur stable: spectral radius {result.spectral_radius:.6g} > "
             f"1 - {STABILITY_MARGIN:g}, so stable = False and kl_rate = inf; {full}",
-            StabilityWarning, stacklevel=2)
+            StabilityWarning,
+            stacklevel=2,
+        )
     return result
 
 
@@ -774,23 +856,35 @@ def _global_controller(filters, p, dt):
     """(L5): the block-diagonal controller of all local filters and laws, inputs [y; v]."""
     nc = sum(f.window.size for f in filters)
     m = sum(f.K.shape[0] for f in filters)
-    F, G, H, D = (np.zeros((nc, nc)), np.zeros((nc, p + m)), np.zeros((m, nc)),
-                  np.zeros((m, p + m)))
+    F, G, H, D = (
+        np.zeros((nc, nc)),
+        np.zeros((nc, p + m)),
+        np.zeros((m, nc)),
+        np.zeros((m, p + m)),
+    )
     labels = []
-    r = c = 0                                  # offsets of the filter state and the inputs
+    r = c = 0  # offsets of the filter state and the inputs
     for f in filters:
         s, mi = f.window.size, f.K.shape[0]
         Lc = np.linalg.cholesky(f.controller_cov)
-        closed = f.model - f.B @ f.K                          # A_i - B_i K_i
-        post = np.eye(s) - f.kalman_gain @ f.C                # xhat[k|k] = post xi + M y
-        F[r:r + s, r:r + s] = closed @ post
-        G[r:r + s, f.sensors] = closed @ f.kalman_gain
-        G[r:r + s, p + c:p + c + mi] = f.B @ Lc
-        H[c:c + mi, r:r + s] = -f.K @ post
-        D[c:c + mi, f.sensors] = -f.K @ f.kalman_gain
-        D[c:c + mi, p + c:p + c + mi] = Lc
+        closed = f.model - f.B @ f.K  # A_i - B_i K_i
+        post = np.eye(s) - f.kalman_gain @ f.C  # xhat[k|k] = post xi + M y
+        F[r : r + s, r : r + s] = closed @ post
+        G[r : r + s, f.sensors] = closed @ f.kalman_gain
+        G[r : r + s, p + c : p + c + mi] = f.B @ Lc
+        H[c : c + mi, r : r + s] = -f.K @ post
+        D[c : c + mi, f.sensors] = -f.K @ f.kalman_gain
+        D[c : c + mi, p + c : p + c + mi] = Lc
         labels += [f"xhat{f.subsystem}[{node}]" for node in f.window]
         r, c = r + s, c + mi
-    return control.ss(F, G, H, D, dt, inputs=[f"y[{k}]" for k in range(p)]
-                      + [f"v[{j}]" for j in range(m)], outputs=[f"u[{j}]" for j in range(m)],
-                      states=labels, name="distributed_output_fpd_controller")
+    return control.ss(
+        F,
+        G,
+        H,
+        D,
+        dt,
+        inputs=[f"y[{k}]" for k in range(p)] + [f"v[{j}]" for j in range(m)],
+        outputs=[f"u[{j}]" for j in range(m)],
+        states=labels,
+        name="distributed_output_fpd_controller",
+    )

@@ -88,11 +88,17 @@ def partition(A, n_parts=None, *, block_size=None, method="auto"):
     if (n_parts is None) == (block_size is None):
         raise FPDArgumentError("give exactly one of n_parts and block_size")
     if n_parts is not None:
-        n_parts = as_int(n_parts, "n_parts", minimum=1, maximum=n,
-                         expected=f"an integer in 1..{n} (number of blocks)")
+        n_parts = as_int(
+            n_parts,
+            "n_parts",
+            minimum=1,
+            maximum=n,
+            expected=f"an integer in 1..{n} (number of blocks)",
+        )
         block_size = -(-n // n_parts)
-    block_size = as_int(block_size, "block_size", minimum=1,
-                        expected="a positive integer (nodes per block)")
+    block_size = as_int(
+        block_size, "block_size", minimum=1, expected="a positive integer (nodes per block)"
+    )
     adj = graph_adjacency(A)
     if method == "metis":
         labels = _metis(adj, n_parts if n_parts is not None else -(-n // block_size))
@@ -110,8 +116,14 @@ def _bfs_blocks(adj, size):
     ncomp, comp = scipy.sparse.csgraph.connected_components(adj, directed=False)
     first = np.full(ncomp, n)
     np.minimum.at(first, comp, np.arange(n))
-    order = np.concatenate([scipy.sparse.csgraph.breadth_first_order(
-        adj, int(s), directed=False, return_predecessors=False) for s in np.sort(first)])
+    order = np.concatenate(
+        [
+            scipy.sparse.csgraph.breadth_first_order(
+                adj, int(s), directed=False, return_predecessors=False
+            )
+            for s in np.sort(first)
+        ]
+    )
     label_list = label.tolist()
     ip, ind = indptr.tolist(), indices.tolist()
     block = 0
@@ -122,7 +134,7 @@ def _bfs_blocks(adj, size):
         count, queue = 1, collections.deque([seed])
         while queue and count < size:
             v = queue.popleft()
-            for w in ind[ip[v]:ip[v + 1]]:
+            for w in ind[ip[v] : ip[v + 1]]:
                 if label_list[w] < 0:
                     label_list[w] = block
                     count += 1
@@ -142,8 +154,10 @@ def _merge_fragments(adj, labels, size):
         return labels
     # block adjacency: blocks joined by at least one edge
     coo = adj.tocoo()
-    bl = scipy.sparse.csr_matrix((np.ones(coo.row.size), (labels[coo.row], labels[coo.col])),
-                                 shape=(counts.size, counts.size))
+    bl = scipy.sparse.csr_matrix(
+        (np.ones(coo.row.size), (labels[coo.row], labels[coo.col])),
+        shape=(counts.size, counts.size),
+    )
     bl.setdiag(0)
     bl.eliminate_zeros()
     parent = np.arange(counts.size)
@@ -158,7 +172,7 @@ def _merge_fragments(adj, labels, size):
         root = find(b)
         if counts[root] >= size / 2:
             continue
-        nbrs = {find(c) for c in bl.indices[bl.indptr[b]:bl.indptr[b + 1]].tolist()} - {root}
+        nbrs = {find(c) for c in bl.indices[bl.indptr[b] : bl.indptr[b + 1]].tolist()} - {root}
         fits = [c for c in nbrs if counts[c] + counts[root] <= size]
         if fits:
             target = min(fits, key=lambda c: (counts[c], c))
@@ -172,8 +186,10 @@ def _metis(adj, n_parts):
     try:
         import pymetis
     except ImportError:
-        raise FPDArgumentError("method='metis' needs the optional package pymetis: "
-                               'pip install "fpd_control[partition]"') from None
+        raise FPDArgumentError(
+            "method='metis' needs the optional package pymetis: "
+            'pip install "fpd_control[partition]"'
+        ) from None
     if n_parts == 1:
         return np.zeros(adj.shape[0], dtype=np.int64)
     graph = pymetis.CSRAdjacency(adj.indptr, adj.indices)
@@ -185,8 +201,9 @@ def _split_disconnected(adj, labels):
     """Split every block into its connected pieces (edges inside blocks only)."""
     coo = adj.tocoo()
     same = labels[coo.row] == labels[coo.col]
-    inner = scipy.sparse.csr_matrix((np.ones(int(same.sum())), (coo.row[same], coo.col[same])),
-                                    shape=adj.shape)
+    inner = scipy.sparse.csr_matrix(
+        (np.ones(int(same.sum())), (coo.row[same], coo.col[same])), shape=adj.shape
+    )
     return scipy.sparse.csgraph.connected_components(inner, directed=False)[1]
 
 

@@ -16,15 +16,8 @@ import numbers
 import numpy as np
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
-from ..numerics.validation import (
-    COND_LIMIT,
-    as_matrix,
-    as_real_array,
-    checked_cholesky,
-    spd_inverse,
-    stacked_cholesky,
-    symmetrize,
-)
+from ..numerics.linalg import COND_LIMIT, checked_cholesky, freeze, stacked_cholesky, symmetrize
+from ..numerics.validation import as_matrix, as_real_array, spd_inverse
 
 __all__ = ["Subsystem", "SubsystemTable", "ragged_arange", "offsets"]
 
@@ -71,15 +64,15 @@ def _as_index_array(x, name):
         if arr.size == 0 and arr.dtype.kind == "f":
             arr = arr.astype(np.int64)
         else:
-            raise FPDArgumentError(
-                f"{name} must be integer node indices, got dtype {arr.dtype}")
+            raise FPDArgumentError(f"{name} must be integer node indices, got dtype {arr.dtype}")
     if arr.ndim != 1:
         raise FPDDimensionError(f"{name} must be 1-D, got shape {arr.shape}")
     arr = arr.astype(np.int64)
     if np.unique(arr).size != arr.size:
         values, counts = np.unique(arr, return_counts=True)
-        raise FPDValueError(f"{name} must not repeat nodes, got {values[counts > 1].tolist()} "
-                            f"more than once")
+        raise FPDValueError(
+            f"{name} must not repeat nodes, got {values[counts > 1].tolist()} more than once"
+        )
     return arr
 
 
@@ -137,18 +130,21 @@ class Subsystem:
         if np.ndim(B) == 1 and np.shape(B)[0] == own.size and own.size > 1:
             raise FPDDimensionError(
                 f"B must be ({own.size}, m), got a 1-D array of shape {np.shape(B)}; "
-                f"use np.reshape(B, (-1, 1)) for one input")
+                f"use np.reshape(B, (-1, 1)) for one input"
+            )
         B = as_matrix(B, "B", (own.size, None))
         Gamma, Gamma_inv = spd_inverse(Gamma, "Gamma", B.shape[1])
         if external is not None:
             external = _as_index_array(external, "external")
             if external.size and external.min() < 0:
                 raise FPDValueError(
-                    f"external must hold non-negative node indices, got {external.min()}")
+                    f"external must hold non-negative node indices, got {external.min()}"
+                )
             both = np.intersect1d(own, external)
             if both.size:
                 raise FPDValueError(
-                    f"external must not contain own nodes, got {both.tolist()} in both")
+                    f"external must not contain own nodes, got {both.tolist()} in both"
+                )
             external = np.sort(external)
         for arr in (own, B, Gamma, Gamma_inv):
             arr.flags.writeable = False
@@ -169,11 +165,6 @@ class Subsystem:
 
 # ---------------------------------------------------------------------------------------------
 # Many subsystems in flat arrays
-
-
-def _readonly(*arrays):
-    for a in arrays:
-        a.flags.writeable = False
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -222,15 +213,18 @@ class SubsystemTable:
 
     def own(self, i):
         """Own nodes of subsystem ``i``."""
-        return self.own_nodes[self.own_ptr[i]:self.own_ptr[i + 1]]
+        return self.own_nodes[self.own_ptr[i] : self.own_ptr[i + 1]]
 
     def subsystem(self, i):
         """Subsystem ``i`` as a :class:`Subsystem` (built on request)."""
         n_i, m_i = int(self.own_ptr[i + 1] - self.own_ptr[i]), int(self.inputs[i])
-        B = self.B_flat[self.B_ptr[i]:self.B_ptr[i + 1]].reshape(n_i, m_i)
-        G = self.Gamma_flat[self.Gamma_ptr[i]:self.Gamma_ptr[i + 1]].reshape(m_i, m_i)
-        ext = (self.external_nodes[self.external_ptr[i]:self.external_ptr[i + 1]]
-               if self.explicit[i] else None)
+        B = self.B_flat[self.B_ptr[i] : self.B_ptr[i + 1]].reshape(n_i, m_i)
+        G = self.Gamma_flat[self.Gamma_ptr[i] : self.Gamma_ptr[i + 1]].reshape(m_i, m_i)
+        ext = (
+            self.external_nodes[self.external_ptr[i] : self.external_ptr[i + 1]]
+            if self.explicit[i]
+            else None
+        )
         return Subsystem(self.own(i), B, G, external=ext)
 
     @classmethod
@@ -243,29 +237,34 @@ class SubsystemTable:
         try:
             subsystems = list(subsystems)
         except TypeError:
-            raise FPDArgumentError("subsystems must be a sequence of fpd.Subsystem, got "
-                                   f"{type(subsystems).__name__}") from None
+            raise FPDArgumentError(
+                f"subsystems must be a sequence of fpd.Subsystem, got {type(subsystems).__name__}"
+            ) from None
         if not subsystems:
             raise FPDValueError("subsystems must contain at least one Subsystem, got none")
         for j, sub in enumerate(subsystems):
             if not isinstance(sub, Subsystem):
-                raise FPDArgumentError(f"subsystems[{j}] must be an fpd.Subsystem, got "
-                                       f"{type(sub).__name__}")
+                raise FPDArgumentError(
+                    f"subsystems[{j}] must be an fpd.Subsystem, got {type(sub).__name__}"
+                )
         m = np.array([s.ninputs for s in subsystems], dtype=np.int64)
         n_own = np.array([s.own.size for s in subsystems], dtype=np.int64)
         explicit = np.array([s.external is not None for s in subsystems])
-        ext = [s.external if s.external is not None else np.zeros(0, np.int64)
-               for s in subsystems]
-        table = cls(own_ptr=offsets(n_own),
-                    own_nodes=np.concatenate([s.own for s in subsystems]),
-                    inputs=m, B_ptr=offsets(n_own * m),
-                    B_flat=np.concatenate([s.B.ravel() for s in subsystems]),
-                    Gamma_ptr=offsets(m * m),
-                    Gamma_flat=np.concatenate([s.Gamma.ravel() for s in subsystems]),
-                    Gamma_inv_flat=np.concatenate([s._Gamma_inv.ravel() for s in subsystems]),
-                    explicit=explicit, external_ptr=offsets([e.size for e in ext]),
-                    external_nodes=np.concatenate(ext).astype(np.int64))
-        _readonly(*(getattr(table, f.name) for f in dataclasses.fields(table)))
+        ext = [s.external if s.external is not None else np.zeros(0, np.int64) for s in subsystems]
+        table = cls(
+            own_ptr=offsets(n_own),
+            own_nodes=np.concatenate([s.own for s in subsystems]),
+            inputs=m,
+            B_ptr=offsets(n_own * m),
+            B_flat=np.concatenate([s.B.ravel() for s in subsystems]),
+            Gamma_ptr=offsets(m * m),
+            Gamma_flat=np.concatenate([s.Gamma.ravel() for s in subsystems]),
+            Gamma_inv_flat=np.concatenate([s._Gamma_inv.ravel() for s in subsystems]),
+            explicit=explicit,
+            external_ptr=offsets([e.size for e in ext]),
+            external_nodes=np.concatenate(ext).astype(np.int64),
+        )
+        freeze(*(getattr(table, f.name) for f in dataclasses.fields(table)))
         return table
 
     @classmethod
@@ -300,34 +299,45 @@ class SubsystemTable:
         """
         lab = as_real_array(labels, "labels", "a 1-D array of integer block labels")
         if lab.ndim != 1 or lab.size == 0:
-            raise FPDDimensionError(f"labels must be a non-empty 1-D array, got shape "
-                                    f"{lab.shape}")
-        if not np.all(np.isfinite(lab)) or np.any(lab != np.round(lab)) or np.asarray(
-                labels).dtype == bool:
+            raise FPDDimensionError(f"labels must be a non-empty 1-D array, got shape {lab.shape}")
+        if (
+            not np.all(np.isfinite(lab))
+            or np.any(lab != np.round(lab))
+            or np.asarray(labels).dtype == bool
+        ):
             raise FPDArgumentError("labels must be integers (the block of each node)")
         lab = lab.astype(np.int64)
         nodes = np.flatnonzero(lab >= 0)
         if nodes.size == 0:
-            raise FPDValueError("labels must assign at least one node to a block, got none "
-                                "(all negative)")
+            raise FPDValueError(
+                "labels must assign at least one node to a block, got none (all negative)"
+            )
         order = nodes[np.argsort(lab[nodes], kind="stable")]
         blocks, n_own = np.unique(lab[order], return_counts=True)
         k = blocks.size
         B_flat, m = _block_actuators(B, n_own)
         G_flat, Ginv_flat = _block_covariances(Gamma, m)
-        table = cls(own_ptr=offsets(n_own), own_nodes=order.astype(np.int64), inputs=m,
-                    B_ptr=offsets(n_own * m), B_flat=B_flat, Gamma_ptr=offsets(m * m),
-                    Gamma_flat=G_flat, Gamma_inv_flat=Ginv_flat,
-                    explicit=np.zeros(k, dtype=bool), external_ptr=np.zeros(k + 1, np.int64),
-                    external_nodes=np.zeros(0, np.int64))
-        _readonly(*(getattr(table, f.name) for f in dataclasses.fields(table)))
+        table = cls(
+            own_ptr=offsets(n_own),
+            own_nodes=order.astype(np.int64),
+            inputs=m,
+            B_ptr=offsets(n_own * m),
+            B_flat=B_flat,
+            Gamma_ptr=offsets(m * m),
+            Gamma_flat=G_flat,
+            Gamma_inv_flat=Ginv_flat,
+            explicit=np.zeros(k, dtype=bool),
+            external_ptr=np.zeros(k + 1, np.int64),
+            external_nodes=np.zeros(0, np.int64),
+        )
+        freeze(*(getattr(table, f.name) for f in dataclasses.fields(table)))
         return table
 
 
 def _ndim(x):
     try:
         return np.ndim(x)
-    except (TypeError, ValueError):      # ragged
+    except (TypeError, ValueError):  # ragged
         return -1
 
 
@@ -346,26 +356,32 @@ def _block_actuators(B, n_own):
         raise FPDArgumentError(f"B must be 'broadcast', 'node' or an array, got {B!r}")
     if isinstance(B, (list, tuple)) and len(B) == k and all(_ndim(Bi) == 2 for Bi in B):
         mats = [as_matrix(Bi, f"B[{i}]", (int(n_own[i]), None)) for i, Bi in enumerate(B)]
-        return (np.concatenate([Bi.ravel() for Bi in mats]),
-                np.array([Bi.shape[1] for Bi in mats], dtype=np.int64))
+        return (
+            np.concatenate([Bi.ravel() for Bi in mats]),
+            np.array([Bi.shape[1] for Bi in mats], dtype=np.int64),
+        )
     arr = as_real_array(B, "B", "'broadcast', 'node', a (b, m) array or one array per block")
     if arr.ndim == 3:
         if arr.shape[0] != k or np.any(n_own != arr.shape[1]):
             raise FPDDimensionError(
                 f"B as a stack must be ({k}, b, m) for {k} blocks of b nodes, got shape "
-                f"{arr.shape} (block sizes {np.unique(n_own).tolist()})")
+                f"{arr.shape} (block sizes {np.unique(n_own).tolist()})"
+            )
         if not np.all(np.isfinite(arr)):
             raise FPDValueError("B must be finite, got NaN or Inf entries")
         return arr.reshape(-1).copy(), np.full(k, arr.shape[2], dtype=np.int64)
     if arr.ndim == 1 and np.all(n_own == arr.size):
         arr = arr.reshape(-1, 1)
     if arr.ndim != 2:
-        raise FPDDimensionError(f"B must be a (b, m) array, a (k, b, m) stack, 'broadcast' "
-                                f"or 'node', got shape {arr.shape}")
+        raise FPDDimensionError(
+            f"B must be a (b, m) array, a (k, b, m) stack, 'broadcast' "
+            f"or 'node', got shape {arr.shape}"
+        )
     if np.any(n_own != arr.shape[0]):
         raise FPDDimensionError(
             f"B of shape {arr.shape} fits blocks of {arr.shape[0]} nodes, but the partition "
-            f"has blocks of {np.unique(n_own).tolist()} nodes; give one B per block")
+            f"has blocks of {np.unique(n_own).tolist()} nodes; give one B per block"
+        )
     if not np.all(np.isfinite(arr)):
         raise FPDValueError("B must be finite, got NaN or Inf entries")
     return np.tile(arr.ravel(), k), np.full(k, arr.shape[1], dtype=np.int64)
@@ -375,8 +391,7 @@ def _block_covariances(Gamma, m):
     """``Gamma`` of :meth:`SubsystemTable.from_partition` -> (entries, inverse entries)."""
     k = m.size
     if isinstance(Gamma, (bool, np.bool_)):
-        raise FPDArgumentError(f"Gamma must be a positive variance or SPD matrices, got "
-                               f"{Gamma!r}")
+        raise FPDArgumentError(f"Gamma must be a positive variance or SPD matrices, got {Gamma!r}")
     if isinstance(Gamma, numbers.Real):
         g = float(Gamma)
         if not (np.isfinite(g) and g > 0):
@@ -396,16 +411,17 @@ def _block_covariances(Gamma, m):
         if np.any(m != arr.shape[0]):
             raise FPDDimensionError(
                 f"Gamma of shape {arr.shape} fits blocks of {arr.shape[0]} inputs, but the "
-                f"blocks have {np.unique(m).tolist()} inputs; give one Gamma per block")
+                f"blocks have {np.unique(m).tolist()} inputs; give one Gamma per block"
+            )
         G, Ginv = spd_inverse(arr, "Gamma", int(m[0]))
         return np.tile(G.ravel(), k), np.tile(Ginv.ravel(), k)
     if arr.ndim == 3:
         if arr.shape[0] != k or np.any(m != arr.shape[1]) or arr.shape[1] != arr.shape[2]:
-            raise FPDDimensionError(f"Gamma as a stack must be ({k}, m, m), got shape "
-                                    f"{arr.shape}")
+            raise FPDDimensionError(f"Gamma as a stack must be ({k}, m, m), got shape {arr.shape}")
         return _stack_spd_inverse(arr, "Gamma")
-    raise FPDDimensionError(f"Gamma must be a scalar, an (m, m) matrix or a (k, m, m) stack, "
-                            f"got shape {arr.shape}")
+    raise FPDDimensionError(
+        f"Gamma must be a scalar, an (m, m) matrix or a (k, m, m) stack, got shape {arr.shape}"
+    )
 
 
 def _stack_spd_inverse(S, name):
@@ -428,8 +444,10 @@ def _stack_spd_inverse(S, name):
         raise FPDValueError(f"{name}[{int(bad[0])}] must be symmetric")
     with np.errstate(over="ignore"):
         S = symmetrize(S)
-    L = stacked_cholesky(S, lambda j, lam: f"{name}[{j}] must be positive definite, got "
-                         f"smallest eigenvalue {lam:.3g}")
+    L = stacked_cholesky(
+        S,
+        lambda j, lam: f"{name}[{j}] must be positive definite, got smallest eigenvalue {lam:.3g}",
+    )
     eye = np.broadcast_to(np.eye(S.shape[1]), S.shape)
     with np.errstate(over="ignore", invalid="ignore"):
         Linv = np.linalg.solve(L, eye)
@@ -437,12 +455,14 @@ def _stack_spd_inverse(S, name):
         # the 1-norm condition number bounds LAPACK's estimate of it (pocon, which
         # spd_inverse uses) from above; only blocks near the limit (a margin of 16 for the
         # rounding of the computed inverse) need that estimate for the same verdict
-        cond = (np.abs(Sn).sum(axis=1).max(axis=1)
-                * (np.abs(inv).sum(axis=1).max(axis=1) * amax[:, 0, 0]))
+        cond = np.abs(Sn).sum(axis=1).max(axis=1) * (
+            np.abs(inv).sum(axis=1).max(axis=1) * amax[:, 0, 0]
+        )
     for j in np.flatnonzero(~(cond <= COND_LIMIT / 16)):
-        checked_cholesky(S[j], f"{name}[{int(j)}]")         # raises the condition-number message
+        checked_cholesky(S[j], f"{name}[{int(j)}]")  # raises the condition-number message
     bad = np.flatnonzero(~np.isfinite(inv).all(axis=(1, 2)))
     if bad.size:
-        raise FPDValueError(f"{name}[{int(bad[0])}] is too close to singular: its inverse "
-                            f"overflows")
+        raise FPDValueError(
+            f"{name}[{int(bad[0])}] is too close to singular: its inverse overflows"
+        )
     return S.reshape(-1).copy(), inv.reshape(-1)

@@ -149,7 +149,7 @@ class LatticeSimulation:
         """
         tol = as_positive(tol, "tol")
         last = _count(last, "last", minimum=1)
-        tail = self.x[:, :, -min(last, self.x.shape[2]):]
+        tail = self.x[:, :, -min(last, self.x.shape[2]) :]
         return np.all(np.max(np.abs(tail), axis=1) < tol, axis=1)
 
 
@@ -170,8 +170,9 @@ def _initial_states(x0, L, n_runs):
     if X0.ndim < 2 and X0.size in (1, L):
         X0 = np.broadcast_to(X0.reshape(-1), (n_runs, L)).copy()
     if X0.shape != (n_runs, L):
-        raise FPDDimensionError(f"x0 must be a scalar, ({L},) or ({n_runs}, {L}), got "
-                                f"{np.shape(x0)}")
+        raise FPDDimensionError(
+            f"x0 must be a scalar, ({L},) or ({n_runs}, {L}), got {np.shape(x0)}"
+        )
     if not np.all(np.isfinite(X0)):
         raise FPDValueError("x0 must be finite, got NaN or Inf entries")
     return X0
@@ -185,24 +186,35 @@ def _chol(G, name):
 def _feedback(controller, L):
     """Controller -> ``(K (m, L), k0 (m,), Lv (m, p), B_controller (L, m) or None)``."""
     if isinstance(getattr(controller, "design", None), FPDDesign):
-        controller = controller.design                  # FPDController
+        controller = controller.design  # FPDController
     if isinstance(controller, FPDDesign):
         if getattr(controller, "horizon", None) is not None:
-            raise FPDArgumentError("controller must be a stationary design (horizon=None); "
-                                   f"got a finite-horizon design (horizon={controller.horizon})")
+            raise FPDArgumentError(
+                "controller must be a stationary design (horizon=None); "
+                f"got a finite-horizon design (horizon={controller.horizon})"
+            )
         K = as_matrix(controller.K, "controller.K", (None, L))
-        return (K, np.asarray(controller.k0, float), _chol(controller.controller_cov,
-                                                           "controller.controller_cov"),
-                np.asarray(controller.B, float))
+        return (
+            K,
+            np.asarray(controller.k0, float),
+            _chol(controller.controller_cov, "controller.controller_cov"),
+            np.asarray(controller.B, float),
+        )
     if hasattr(controller, "global_gain") and hasattr(controller, "controller_covs_"):
         K = controller.global_gain()
         if K.shape[1] != L:
-            raise FPDDimensionError(f"controller (DistributedFPD) has {K.shape[1]} nodes, "
-                                    f"the lattice has L = {L}")
-        blocks = [_chol(G, f"controller.controller_covs_[{i}]")
-                  for i, G in enumerate(controller.controller_covs_)]
-        Lv = scipy.sparse.block_diag(blocks, format="csr") if scipy.sparse.issparse(K) else (
-            scipy.linalg.block_diag(*blocks))
+            raise FPDDimensionError(
+                f"controller (DistributedFPD) has {K.shape[1]} nodes, the lattice has L = {L}"
+            )
+        blocks = [
+            _chol(G, f"controller.controller_covs_[{i}]")
+            for i, G in enumerate(controller.controller_covs_)
+        ]
+        Lv = (
+            scipy.sparse.block_diag(blocks, format="csr")
+            if scipy.sparse.issparse(K)
+            else (scipy.linalg.block_diag(*blocks))
+        )
         return K, np.zeros(K.shape[0]), Lv, controller.input_matrix()
     if isinstance(controller, control.StateSpace):
         # a static randomised controller with inputs (x, v), e.g. FPDController: u = D [x; v]
@@ -210,25 +222,36 @@ def _feedback(controller, L):
             raise FPDArgumentError(
                 "controller as a StateSpace must be static (no states) with inputs the "
                 f"{L} lattice deviations then noise inputs, got {controller.nstates} states "
-                f"and {controller.ninputs} inputs")
+                f"and {controller.ninputs} inputs"
+            )
         D = np.asarray(controller.D, float)
         k0 = np.asarray(getattr(controller, "k0", np.zeros(D.shape[0])), float).reshape(-1)
         return -D[:, :L], k0, D[:, L:], None
     if isinstance(controller, tuple) and len(controller) == 2:
         K = as_matrix(controller[0], "controller[0] (K)", (None, L))
         m = K.shape[0]
-        return K, np.zeros(m), _chol(as_matrix(controller[1], "controller[1] (controller_cov)",
-                                               (m, m)), "controller[1] (controller_cov)"), None
+        return (
+            K,
+            np.zeros(m),
+            _chol(
+                as_matrix(controller[1], "controller[1] (controller_cov)", (m, m)),
+                "controller[1] (controller_cov)",
+            ),
+            None,
+        )
     raise FPDArgumentError(
         "controller must be an FPDDesign, an FPDController (static StateSpace), a fitted "
-        f"DistributedFPD or a (K, controller_cov) pair, got {type(controller).__name__}")
+        f"DistributedFPD or a (K, controller_cov) pair, got {type(controller).__name__}"
+    )
 
 
 def _cov_factor(cov, m):
     """``controller_cov`` (scalar, (m,) or (m, m)) -> a factor ``L_v`` with ``L_v L_v' = cov``."""
     if isinstance(cov, (bool, np.bool_)):
-        raise FPDArgumentError(f"controller_cov must be a variance, ({m},) variances or an "
-                               f"({m}, {m}) SPD matrix, got {cov!r}")
+        raise FPDArgumentError(
+            f"controller_cov must be a variance, ({m},) variances or an "
+            f"({m}, {m}) SPD matrix, got {cov!r}"
+        )
     kind, value = as_node_covariance(cov, "controller_cov", m, spd=True, keep_sparse=False)
     if kind == "diag":
         return np.diag(np.sqrt(value))
@@ -285,9 +308,23 @@ class _Law:
         return U, on
 
 
-def simulate_lattice(lattice, controller, x0, steps, *, rng=None, n_runs=1, saturation=None,
-                     capture_radius=None, capture="global", t_on=0, model="nonlinear",
-                     noise=True, method="fast", controller_cov=None):
+def simulate_lattice(
+    lattice,
+    controller,
+    x0,
+    steps,
+    *,
+    rng=None,
+    n_runs=1,
+    saturation=None,
+    capture_radius=None,
+    capture="global",
+    t_on=0,
+    model="nonlinear",
+    noise=True,
+    method="fast",
+    controller_cov=None,
+):
     """Simulate a stochastic coupled map lattice under linear randomised FPD feedback.
 
     Parameters
@@ -398,11 +435,15 @@ def simulate_lattice(lattice, controller, x0, steps, *, rng=None, n_runs=1, satu
         raise FPDArgumentError(f"noise must be True or False, got {noise!r}")
     for attr in ("nsites", "actuators", "fixed_point", "eps", "a"):
         if not hasattr(lattice, attr):
-            raise FPDArgumentError("lattice must be a system made by coupled_map_lattice(), "
-                                   f"got {type(lattice).__name__} without '{attr}'")
+            raise FPDArgumentError(
+                "lattice must be a system made by coupled_map_lattice(), "
+                f"got {type(lattice).__name__} without '{attr}'"
+            )
     if lattice.fixed_point is None:
-        raise FPDValueError("lattice.fixed_point is None: this heterogeneous lattice has no "
-                            "fixed point to linearise about (see cml_fixed_point)")
+        raise FPDValueError(
+            "lattice.fixed_point is None: this heterogeneous lattice has no "
+            "fixed point to linearise about (see cml_fixed_point)"
+        )
     L = lattice.nsites
     B = lattice.actuators
     m = B.shape[1]
@@ -413,19 +454,25 @@ def simulate_lattice(lattice, controller, x0, steps, *, rng=None, n_runs=1, satu
     if controller_cov is not None:
         Lv = _cov_factor(controller_cov, K.shape[0])
     if K.shape[0] != m:
-        raise FPDDimensionError(f"controller has {K.shape[0]} inputs, the lattice has m = {m} "
-                                "actuators")
+        raise FPDDimensionError(
+            f"controller has {K.shape[0]} inputs, the lattice has m = {m} actuators"
+        )
     if B_ctrl is not None:
         if B_ctrl.shape != B.shape:
-            raise FPDDimensionError(f"the controller's input matrix is {B_ctrl.shape}, the "
-                                    f"lattice's actuators are {B.shape}")
+            raise FPDDimensionError(
+                f"the controller's input matrix is {B_ctrl.shape}, the "
+                f"lattice's actuators are {B.shape}"
+            )
         if _max_abs_diff(B_ctrl, B) > 1e-12:
-            raise FPDValueError("the controller was designed for other actuators than the "
-                                "lattice's: build the lattice with actuators=<its B>")
+            raise FPDValueError(
+                "the controller was designed for other actuators than the "
+                "lattice's: build the lattice with actuators=<its B>"
+            )
     k0 = as_vector(k0, "controller k0", m)
     if isinstance(saturation, (bool, np.bool_)):
-        raise FPDArgumentError(f"saturation must be a positive number or ({m},) array, got "
-                               f"{saturation!r}")
+        raise FPDArgumentError(
+            f"saturation must be a positive number or ({m},) array, got {saturation!r}"
+        )
     umax = None if saturation is None else as_vector(saturation, "saturation", m)
     if umax is not None and np.any(umax <= 0):
         raise FPDValueError("saturation must be positive")
@@ -441,15 +488,26 @@ def simulate_lattice(lattice, controller, x0, steps, *, rng=None, n_runs=1, satu
     else:
         kappa, V = np.zeros((n_runs, steps, L)), np.zeros((n_runs, steps, p))
     law = _Law(K, k0, Lv, t_on, radius, capture, umax)
-    A = cml_jacobian(L, lattice.a, lattice.eps, at=zstar, sparse=True) if model == "linear" \
+    A = (
+        cml_jacobian(L, lattice.a, lattice.eps, at=zstar, sparse=True)
+        if model == "linear"
         else None
+    )
     run = _fast if method == "fast" else _iosys
     x, u, active = run(lattice, law, A, X0, kappa, V, zstar)
     # computed run-major (one (n_runs, L) slab per step); returned time-last, as views
     x, u, active, kappa, V = (np.moveaxis(arr, 1, 2) for arr in (x, u, active, kappa, V))
-    return LatticeSimulation(t=np.arange(steps + 1), x=x, u=u, active=active,
-                             fixed_point=zstar, process_noise=kappa, controller_noise=V,
-                             model=model, method=method)
+    return LatticeSimulation(
+        t=np.arange(steps + 1),
+        x=x,
+        u=u,
+        active=active,
+        fixed_point=zstar,
+        process_noise=kappa,
+        controller_noise=V,
+        model=model,
+        method=method,
+    )
 
 
 def _fast(lattice, law, A, X0, kappa, V, zstar):
@@ -493,9 +551,17 @@ def _iosys(lattice, law, A, X0, kappa, V, zstar):
         plant, offset = lattice, zstar
     else:  # the linearised lattice in deviation coordinates, as a StateSpace
         Bd = B.toarray() if scipy.sparse.issparse(B) else np.asarray(B)
-        plant = control.ss(A.toarray(), np.hstack([Bd, np.eye(L)]), np.eye(L),
-                           np.zeros((L, m + L)), dt=1, inputs=us + ks, states=zs,
-                           outputs=zs, name="linearised_lattice")
+        plant = control.ss(
+            A.toarray(),
+            np.hstack([Bd, np.eye(L)]),
+            np.eye(L),
+            np.zeros((L, m + L)),
+            dt=1,
+            inputs=us + ks,
+            states=zs,
+            outputs=zs,
+            name="linearised_lattice",
+        )
         offset = np.zeros(L)
 
     def output(t, _, w, params):
@@ -503,8 +569,9 @@ def _iosys(lattice, law, A, X0, kappa, V, zstar):
         return U[0]
 
     ctrl = control.nlsys(None, output, inputs=zs + vs, outputs=us, dt=1, name="fpd_feedback")
-    clsys = control.interconnect([plant, ctrl], inplist=ks + vs, outlist=zs + us,
-                                 inputs=ks + vs, outputs=zs + us, dt=1)
+    clsys = control.interconnect(
+        [plant, ctrl], inplist=ks + vs, outlist=zs + us, inputs=ks + vs, outputs=zs + us, dt=1
+    )
     T = np.arange(steps + 1)
     x = np.empty((n_runs, steps + 1, L))
     u = np.empty((n_runs, steps, m))

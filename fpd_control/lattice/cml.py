@@ -77,15 +77,20 @@ def _as_a(a, L):
         raise FPDArgumentError(f"a must be a real number or an array of one per site, got {a!r}")
     ndim = _ndim(a)
     if ndim is None:
-        raise FPDArgumentError(f"a must be a real number or a 1-D array of one per site, got "
-                               f"a ragged {type(a).__name__}")
+        raise FPDArgumentError(
+            f"a must be a real number or a 1-D array of one per site, got "
+            f"a ragged {type(a).__name__}"
+        )
     if ndim > 1:
-        raise FPDDimensionError(f"a must be a scalar or 1-D ({L},) (one value per site), got "
-                                f"shape {np.shape(a)}")
+        raise FPDDimensionError(
+            f"a must be a scalar or 1-D ({L},) (one value per site), got shape {np.shape(a)}"
+        )
     a = as_vector(a, "a", L)
     if np.any(a == 0):
-        raise FPDValueError("a must be non-zero (the fixed point is 1 - 1/a), got a = 0 at "
-                            f"site(s) {np.flatnonzero(a == 0).tolist()[:10]}")
+        raise FPDValueError(
+            "a must be non-zero (the fixed point is 1 - 1/a), got a = 0 at "
+            f"site(s) {np.flatnonzero(a == 0).tolist()[:10]}"
+        )
     return a
 
 
@@ -173,12 +178,15 @@ def cml_fixed_point(a, eps=None):
     """
     ndim = _ndim(a)
     if ndim is None:
-        raise FPDArgumentError(f"a must be a real number or a 1-D array of one per site, got "
-                               f"a ragged {type(a).__name__}")
+        raise FPDArgumentError(
+            f"a must be a real number or a 1-D array of one per site, got "
+            f"a ragged {type(a).__name__}"
+        )
     scalar = ndim == 0
     if not scalar and ndim != 1:
-        raise FPDDimensionError(f"a must be a scalar or 1-D (one value per site), got shape "
-                                f"{np.shape(a)}")
+        raise FPDDimensionError(
+            f"a must be a scalar or 1-D (one value per site), got shape {np.shape(a)}"
+        )
     L = 1 if scalar else len(a)
     if L == 0:
         raise FPDDimensionError("a must not be empty")
@@ -195,6 +203,7 @@ def cml_fixed_point(a, eps=None):
 
 def _newton(a, C, eye, z, tol, max_iter):
     """Damped Newton for ``f(C z) = z`` from ``z``; the solution or ``None``."""
+
     def residual(v):
         y = C @ v
         return a * y * (1.0 - y) - v, y
@@ -206,14 +215,14 @@ def _newton(a, C, eye, z, tol, max_iter):
             return z
         J = (scipy.sparse.diags(a * (1.0 - 2.0 * y)) @ C - eye).tocsc()
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")          # MatrixRankWarning: checked below
+            warnings.simplefilter("ignore")  # MatrixRankWarning: checked below
             try:
                 step = scipy.sparse.linalg.spsolve(J, g)
-            except (RuntimeError, ValueError):       # pragma: no cover - singular factor
+            except (RuntimeError, ValueError):  # pragma: no cover - singular factor
                 return None
         if not np.all(np.isfinite(step)):
             return None
-        lam = 1.0                                    # backtracking on ||g||
+        lam = 1.0  # backtracking on ||g||
         while lam >= 1.0 / 64:
             z_new = z - lam * step
             g_new, y_new = residual(z_new)
@@ -247,7 +256,8 @@ def _lattice_fixed_point(a, eps, z0, tol=1e-13, max_iter=30):
                 "a: no fixed point of the heterogeneous lattice could be continued from the "
                 f"per-site fixed points 1 - 1/a (coupling 0) to eps = {eps}: the branch ends "
                 f"near eps = {s * eps:.4g} (a Jacobian eigenvalue reaches 1); the per-site "
-                "values of a differ too much for this coupling")
+                "values of a differ too much for this coupling"
+            )
     return z
 
 
@@ -318,19 +328,22 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
     True
     """
     L = _as_size(L)
-    check_memory(L * (120 + (0 if sparse else 8 * L)),              # CSR + work, or dense
-                 f"cml_jacobian(L={L}, sparse={bool(sparse)})", memory_limit)
+    check_memory(
+        L * (120 + (0 if sparse else 8 * L)),  # CSR + work, or dense
+        f"cml_jacobian(L={L}, sparse={bool(sparse)})",
+        memory_limit,
+    )
     a = _as_a(a, L)
     eps = _as_real(eps, "eps")
     if at is None:
         if np.all(a == a[0]):
-            d = 2.0 - a                                  # f'(1 - 1/a) = 2 - a, exactly
+            d = 2.0 - a  # f'(1 - 1/a) = 2 - a, exactly
         else:
             y = diffusive_coupling(_lattice_fixed_point(a, eps, 1.0 - 1.0 / a), eps)
             d = a * (1.0 - 2.0 * y)
     else:
         y = diffusive_coupling(as_vector(at, "at", L), eps)
-        d = a * (1.0 - 2.0 * y)                         # f_j'(y_j) = a_j (1 - 2 y_j)
+        d = a * (1.0 - 2.0 * y)  # f_j'(y_j) = a_j (1 - 2 y_j)
     return _coupling(L, eps, d, bool(sparse))
 
 
@@ -378,8 +391,11 @@ def pinning_matrix(L, sites, *, sparse=False, memory_limit=None):
     """
     L = _as_size(L)
     idx = _site_indices(sites, L)
-    check_memory(8 * (L + 1) if sparse else 8 * L * idx.size,     # CSR row pointers | dense
-                 f"pinning_matrix(L={L}, sparse={bool(sparse)})", memory_limit)
+    check_memory(
+        8 * (L + 1) if sparse else 8 * L * idx.size,  # CSR row pointers | dense
+        f"pinning_matrix(L={L}, sparse={bool(sparse)})",
+        memory_limit,
+    )
     k = np.arange(idx.size)
     if sparse:
         return scipy.sparse.csr_matrix((np.ones(idx.size), (idx, k)), shape=(L, idx.size))
@@ -396,8 +412,10 @@ def _actuator_matrix(actuators, L):
         return as_sparse_matrix(actuators, "actuators", (L, None))
     ndim = _ndim(actuators)
     if ndim is None:
-        raise FPDArgumentError("actuators must be a sequence of site indices or an (L, m) "
-                               f"matrix, got a ragged {type(actuators).__name__}")
+        raise FPDArgumentError(
+            "actuators must be a sequence of site indices or an (L, m) "
+            f"matrix, got a ragged {type(actuators).__name__}"
+        )
     if ndim <= 1:
         sites = actuators if ndim == 1 else [actuators]
         idx = _site_indices(sites, L, "actuators (pinned sites)")
@@ -410,12 +428,12 @@ def _noise_cov(noise_cov, L):
     (L, L) ndarray; zero variances switch the noise off, a sparse diagonal gives variances."""
     if noise_cov is None:
         return None
-    return as_node_covariance(noise_cov, "noise_cov", L, allow_zero=True, spd=True,
-                              keep_sparse=False)[1]
+    return as_node_covariance(
+        noise_cov, "noise_cov", L, allow_zero=True, spd=True, keep_sparse=False
+    )[1]
 
 
-def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None,
-                        memory_limit=None):
+def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None, memory_limit=None):
     """The stochastic logistic coupled map lattice as a ``control.NonlinearIOSystem``.
 
     Parameters
@@ -493,7 +511,7 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None,
     nc = _noise_cov(noise_cov, L)
     try:
         zstar = cml_fixed_point(a, eps)
-    except FPDValueError:      # heterogeneous a without a fixed point: still a valid model
+    except FPDValueError:  # heterogeneous a without a fixed point: still a valid model
         zstar = None
 
     def update(t, z, w, params):
@@ -506,10 +524,15 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None,
         return znext
 
     sys = control.nlsys(
-        update, None, dt=1, name=name,
+        update,
+        None,
+        dt=1,
+        name=name,
         inputs=[f"u[{k}]" for k in range(m)] + [f"kappa[{j}]" for j in range(L)],
-        states=[f"z[{j}]" for j in range(L)], outputs=[f"z[{j}]" for j in range(L)],
-        params={"a": a, "eps": eps})
+        states=[f"z[{j}]" for j in range(L)],
+        outputs=[f"z[{j}]" for j in range(L)],
+        params={"a": a, "eps": eps},
+    )
     sys.a, sys.eps, sys.nsites = a, eps, L
     sys.actuators, sys.noise_cov, sys.fixed_point = B, nc, zstar
     return sys

@@ -27,8 +27,9 @@ __all__ = ["grid_graph", "random_geometric_graph", "scale_free_graph", "coupled_
 
 
 def _symmetric_adjacency(rows, cols, n):
-    adj = scipy.sparse.csr_matrix((np.ones(2 * len(rows)), (np.r_[rows, cols], np.r_[cols, rows])),
-                                  shape=(n, n))
+    adj = scipy.sparse.csr_matrix(
+        (np.ones(2 * len(rows)), (np.r_[rows, cols], np.r_[cols, rows])), shape=(n, n)
+    )
     adj.sum_duplicates()
     adj.data[:] = 1.0
     adj.setdiag(0)
@@ -113,7 +114,7 @@ def scale_free_graph(n, m=2, *, rng=None):
     first = np.arange(m)
     rows.append(np.full(m, m))
     cols.append(first)
-    ends[:2 * m] = np.r_[first, np.full(m, m)]
+    ends[: 2 * m] = np.r_[first, np.full(m, m)]
     count = 2 * m
     for v in range(m + 1, n):
         targets = set()
@@ -122,7 +123,7 @@ def scale_free_graph(n, m=2, *, rng=None):
         t = np.fromiter(targets, dtype=np.int64, count=m)
         rows.append(np.full(m, v))
         cols.append(t)
-        ends[count:count + 2 * m] = np.r_[t, np.full(m, v)]
+        ends[count : count + 2 * m] = np.r_[t, np.full(m, v)]
         count += 2 * m
     return _symmetric_adjacency(np.concatenate(rows), np.concatenate(cols), n)
 

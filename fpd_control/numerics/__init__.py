@@ -10,3 +10,33 @@ stationary covariances and Kullback-Leibler rates, dense and sparse
 Layer: imports only :mod:`fpd_control.errors` from the package (and numpy, scipy,
 python-control, slycot); no design code. Everything else may import it.
 """
+
+from .kl import kl_rate, network_kl_rate, stationary_covariance
+from .riccati import (
+    RESIDUAL_TOL,
+    STABILITY_MARGIN,
+    check_stabilisable,
+    is_schur_stable,
+    riccati_residual,
+    solve_riccati,
+    solve_riccati_batched,
+    solve_stein_batched,
+)
+from .stability import DENSE_MAX_N, StabilityCertificate, spectral_radius
+
+__all__ = [
+    "kl_rate",
+    "network_kl_rate",
+    "stationary_covariance",
+    "RESIDUAL_TOL",
+    "STABILITY_MARGIN",
+    "check_stabilisable",
+    "is_schur_stable",
+    "riccati_residual",
+    "solve_riccati",
+    "solve_riccati_batched",
+    "solve_stein_batched",
+    "DENSE_MAX_N",
+    "StabilityCertificate",
+    "spectral_radius",
+]

@@ -12,6 +12,7 @@ import scipy.linalg
 import scipy.sparse
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError, SizeLimitError
+from .linalg import logdet_spd, symmetrize
 from .node_covariance import NodeCovariance
 from .riccati import is_schur_stable
 from .validation import (
@@ -23,16 +24,14 @@ from .validation import (
     as_vector,
     check_memory,
     spd_inverse,
-    symmetrize,
 )
 
-__all__ = ["kl_rate", "network_kl_rate", "stationary_covariance", "gaussian_kl_constant",
-           "logdet_spd"]
-
-
-def logdet_spd(M):
-    """``ln |M|`` of a symmetric positive definite matrix, from its Cholesky factor."""
-    return 2.0 * np.sum(np.log(np.diag(scipy.linalg.cholesky(M, lower=True))))
+__all__ = [
+    "kl_rate",
+    "network_kl_rate",
+    "stationary_covariance",
+    "gaussian_kl_constant",
+]
 
 
 def gaussian_kl_constant(Sigma_inv, Sigma, noise_cov):
@@ -77,8 +76,19 @@ def _doubling_lyapunov(Acl, W, max_doublings=64):
     return np.full(X.shape, np.inf)
 
 
-def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
-            ideal_state=None, ideal_input=None):
+def kl_rate(
+    A,
+    B,
+    K,
+    controller_cov,
+    *,
+    Sigma,
+    Gamma,
+    noise_cov=None,
+    k0=None,
+    ideal_state=None,
+    ideal_input=None,
+):
     """Stationary KL-divergence rate of a randomised linear feedback against the FPD ideal.
 
     The closed loop is ``x' = A x + B u + eta``, ``u ~ N(-K x + k0, controller_cov)``,
@@ -120,7 +130,8 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     (:func:`stationary_covariance`), O(n³) time and O(n²) memory. If ``A``, ``B``
     or ``K`` is ``scipy.sparse``, the rate is computed by :func:`network_kl_rate` (regulation
     only: no ``k0`` or ideal means), after a sparse stability certificate
-    (:func:`fpd_control.numerics.stability.spectral_radius`): ``inf`` when the loop is not certified.
+    (:func:`fpd_control.numerics.stability.spectral_radius`): ``inf`` when the loop is not
+    certified.
 
     Examples
     --------
@@ -136,10 +147,13 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
     inf
     """
     if any(scipy.sparse.issparse(X) for X in (A, B, K)):
-        if any(x is not None and np.any(np.asarray(x) != 0) for x in (k0, ideal_state,
-                                                                      ideal_input)):
-            raise FPDArgumentError("kl_rate of a sparse closed loop is for regulation: k0, "
-                                   "ideal_state and ideal_input must be None or zero")
+        if any(
+            x is not None and np.any(np.asarray(x) != 0) for x in (k0, ideal_state, ideal_input)
+        ):
+            raise FPDArgumentError(
+                "kl_rate of a sparse closed loop is for regulation: k0, "
+                "ideal_state and ideal_input must be None or zero"
+            )
         A = as_sparse_matrix(A, "A")
         if A.shape[0] != A.shape[1]:
             raise FPDDimensionError(f"A must be square, got {A.shape}")
@@ -154,8 +168,9 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
 
         if not spectral_radius(Acl).stable:
             return float("inf")
-        return network_kl_rate(Acl, B, K, controller_cov, Sigma=Sigma, Gamma=Gamma,
-                               noise_cov=noise_cov)
+        return network_kl_rate(
+            Acl, B, K, controller_cov, Sigma=Sigma, Gamma=Gamma, noise_cov=noise_cov
+        )
     A = as_matrix(A, "A")
     if A.shape[0] != A.shape[1]:
         raise FPDDimensionError(f"A must be square, got {A.shape}")
@@ -175,22 +190,35 @@ def kl_rate(A, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, k0=None,
         Acl = A - B @ K
         W = B @ G @ B.T + noise_cov
     if not (np.all(np.isfinite(Acl)) and np.all(np.isfinite(W))):
-        raise FPDValueError("A - B K or B controller_cov B' + noise_cov overflows: "
-                            "A, B, K or controller_cov is too large")
-    if not is_schur_stable(Acl)[0]:         # spectral radius above 1 - STABILITY_MARGIN
+        raise FPDValueError(
+            "A - B K or B controller_cov B' + noise_cov overflows: "
+            "A, B, K or controller_cov is too large"
+        )
+    if not is_schur_stable(Acl)[0]:  # spectral radius above 1 - STABILITY_MARGIN
         return float("inf")
     with np.errstate(over="ignore", invalid="ignore"):
         Px = stationary_covariance(Acl, W)
     if not np.all(np.isfinite(Px)):
-        raise FPDValueError("the stationary state covariance overflows: the closed loop "
-                            "A - B K is too close to instability or the noise too large")
+        raise FPDValueError(
+            "the stationary state covariance overflows: the closed loop "
+            "A - B K is too close to instability or the noise too large"
+        )
     mu_x = np.linalg.solve(np.eye(n) - Acl, B @ k0)
     mu_u = -K @ mu_x + k0
     dx, du = mu_x - x_r, mu_u - u_r
-    state = (gaussian_kl_constant(Sigma_inv, Sigma, noise_cov)
-             + 0.5 * np.sum(Sigma_inv * (Px - noise_cov)) + 0.5 * dx @ Sigma_inv @ dx)
-    control_part = 0.5 * (np.sum(Gamma_inv * G) - m + logdet_spd(Gamma) - logdet_spd(G)
-                          + np.sum(Gamma_inv * (K @ Px @ K.T)) + du @ Gamma_inv @ du)
+    state = (
+        gaussian_kl_constant(Sigma_inv, Sigma, noise_cov)
+        + 0.5 * np.sum(Sigma_inv * (Px - noise_cov))
+        + 0.5 * dx @ Sigma_inv @ dx
+    )
+    control_part = 0.5 * (
+        np.sum(Gamma_inv * G)
+        - m
+        + logdet_spd(Gamma)
+        - logdet_spd(G)
+        + np.sum(Gamma_inv * (K @ Px @ K.T))
+        + du @ Gamma_inv @ du
+    )
     return float(state + control_part)
 
 
@@ -211,11 +239,11 @@ def _power_norm_bound(Acl, fill_budget=2e7, max_power=64):
     best_p, best_c, p = 1, np.inf, 1
     while True:
         absM = abs(M)
-        with np.errstate(over="ignore"):            # norms beyond 1e308: c = inf, no bound
+        with np.errstate(over="ignore"):  # norms beyond 1e308: c = inf, no bound
             c = float(np.sqrt(absM.sum(axis=0).max() * absM.sum(axis=1).max())) if M.nnz else 0.0
         if c ** (1.0 / p) < best_c ** (1.0 / best_p) or not np.isfinite(best_c):
             best_p, best_c = p, c
-        if p >= max_power or M.nnz ** 2 / max(M.shape[0], 1) > fill_budget or c == 0:
+        if p >= max_power or M.nnz**2 / max(M.shape[0], 1) > fill_budget or c == 0:
             break
         M = M @ M
         p *= 2
@@ -224,8 +252,20 @@ def _power_norm_bound(Acl, fill_budget=2e7, max_power=64):
     return best_p, best_c
 
 
-def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, tol=1e-10,
-                    max_terms=10000, memory_limit=None, time_limit=300.0):
+def network_kl_rate(
+    Acl,
+    B,
+    K,
+    controller_cov,
+    *,
+    Sigma,
+    Gamma,
+    noise_cov=None,
+    tol=1e-10,
+    max_terms=10000,
+    memory_limit=None,
+    time_limit=300.0,
+):
     """Stationary KL rate of a sparse stable closed loop, without dense n x n arrays.
 
     The loop is ``x' = Acl x + B eps + eta`` with the controller ``u = -K x + eps``,
@@ -324,17 +364,20 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
     G = _as_node_covariance(controller_cov, "controller_cov", m)
     Sigma_inv = scipy.sparse.csr_matrix(Sigma.inverse())
     Gamma_inv = scipy.sparse.csr_matrix(Gamma.inverse())
-    Qt = (Sigma_inv + K.T @ Gamma_inv @ K).tocsr()                      # Σ⁻¹ + K'Γ⁻¹K
-    lam_Q = float(abs(Qt).sum(axis=1).max())                           # >= lambda_max(Qt)
+    Qt = (Sigma_inv + K.T @ Gamma_inv @ K).tocsr()  # Σ⁻¹ + K'Γ⁻¹K
+    lam_Q = float(abs(Qt).sum(axis=1).max())  # >= lambda_max(Qt)
     # W = B G B' + Σn = F F': one column per node (a grouped Cholesky factor of W)
-    W = (B @ scipy.sparse.csr_matrix(G.matrix()) @ B.T
-         + scipy.sparse.csr_matrix(noise.matrix())).tocsr()
+    W = (
+        B @ scipy.sparse.csr_matrix(G.matrix()) @ B.T + scipy.sparse.csr_matrix(noise.matrix())
+    ).tocsr()
     try:
-        F = scipy.sparse.csr_matrix(NodeCovariance(W, "B controller_cov B' + noise_cov",
-                                                   n).factor())
-    except SizeLimitError:     # groups chained by shared actuators: one column per noise
-        F = scipy.sparse.hstack([B @ scipy.sparse.csr_matrix(G.factor()),
-                                 scipy.sparse.csr_matrix(noise.factor())]).tocsr()
+        F = scipy.sparse.csr_matrix(
+            NodeCovariance(W, "B controller_cov B' + noise_cov", n).factor()
+        )
+    except SizeLimitError:  # groups chained by shared actuators: one column per noise
+        F = scipy.sparse.hstack(
+            [B @ scipy.sparse.csr_matrix(G.factor()), scipy.sparse.csr_matrix(noise.factor())]
+        ).tocsr()
     # tr(Z' Qt Z) = tr(Z' Σ⁻¹ Z) + tr((KZ)' Γ⁻¹ (KZ)); with a diagonal Σ the first term is a
     # weighted sum of squares of Z's entries
     diag_inv = 1.0 / Sigma.diagonal if Sigma.kind == "diag" else None
@@ -346,6 +389,7 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
             rows = np.repeat(np.arange(n), np.diff(Z.indptr))
             return t + float(np.dot(Z.data * Z.data, diag_inv[rows]))
         return t + float(Z.multiply(Sigma_inv @ Z).sum())
+
     p, c = _power_norm_bound(Acl)
     rigorous = c < 1
 
@@ -365,7 +409,7 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
         if time_limit is None:
             return
         elapsed = time.perf_counter() - start
-        if elapsed < min(1.0, time_limit / 10):         # too early to extrapolate
+        if elapsed < min(1.0, time_limit / 10):  # too early to extrapolate
             return
         estimate = elapsed * n_cols / max(done + width * fraction, 1)
         if estimate > time_limit or elapsed > time_limit:
@@ -374,7 +418,8 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                 f"of {n_cols} noise columns in {elapsed:.0f} s), more than time_limit = "
                 f"{time_limit:g} s: the iterates Acl^j F have filled in (a small-world or "
                 f"scale-free graph, whose stationary covariance is dense); raise time_limit or "
-                f"use the dense kl_rate for n up to a few thousand")
+                f"use the dense kl_rate for n up to a few thousand"
+            )
 
     def series(Z, done, j0=0):
         """``sum_{j >= j0} tr(Z_j' Qt Z_j)`` for one block of columns (``Z = Z_j0``), to the
@@ -392,17 +437,21 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                     Zc = Z.tocsc()
                     # each sub-block's tail is bounded against its own terms from j on, which
                     # only makes the stopping test stricter
-                    return total + sum(series(Zc[:, lo:lo + sub].toarray(), done + lo, j)
-                                       for lo in range(0, width, sub))
+                    return total + sum(
+                        series(Zc[:, lo : lo + sub].toarray(), done + lo, j)
+                        for lo in range(0, width, sub)
+                    )
                 Z, dense = Z.toarray(), True
             if dense:
-                check_memory(32 * Z.size, f"network_kl_rate (dense block of {width} columns)",
-                             memory_limit)
-                t_j = trace_dense(Z)                                   # tr(Z_j' Qt Z_j)
-                u_j = float(np.vdot(Z, Z))                             # ||Z_j||_F^2
+                check_memory(
+                    32 * Z.size, f"network_kl_rate (dense block of {width} columns)", memory_limit
+                )
+                t_j = trace_dense(Z)  # tr(Z_j' Qt Z_j)
+                u_j = float(np.vdot(Z, Z))  # ||Z_j||_F^2
             else:
-                check_memory(16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored "
-                             f"entries)", memory_limit)
+                check_memory(
+                    16 * Z.nnz, f"network_kl_rate (term {j}: {Z.nnz} stored entries)", memory_limit
+                )
                 t_j = trace_Qt(Z)
                 u_j = float(np.dot(Z.data, Z.data))
             total += t_j
@@ -413,8 +462,10 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                 if tail <= tol * total:
                     return total
             elif not rigorous and len(t_recent) >= 4:
-                r = [t_recent[-k] / t_recent[-k - 1] if t_recent[-k - 1] > 0 else 0.0
-                     for k in (1, 2, 3)]
+                r = [
+                    t_recent[-k] / t_recent[-k - 1] if t_recent[-k - 1] > 0 else 0.0
+                    for k in (1, 2, 3)
+                ]
                 if all(0 <= x < 1 for x in r) and t_j * max(r) / (1 - max(r)) <= tol * total:
                     return total
             if not np.isfinite(total):
@@ -427,7 +478,7 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                 if 0 < ratio < 1:
                     fraction = k / (k + p * np.log(ratio) / np.log(c * c))
             check_time(j, done, width, fraction)
-            Z = Acl @ Z                                                # Z_{j+1} = Acl Z_j
+            Z = Acl @ Z  # Z_{j+1} = Acl Z_j
             if not dense:
                 Z = Z.tocsr()
                 if rigorous and Z.nnz:
@@ -435,18 +486,22 @@ def network_kl_rate(Acl, B, K, controller_cov, *, Sigma, Gamma, noise_cov=None, 
                     # non-normal loop amplifies the dropped entries in later terms
                     Z.data[np.abs(Z.data) < 1e-17 * np.abs(Z.data).max()] = 0.0
                     Z.eliminate_zeros()
-        raise FPDValueError(f"the stationary covariance series did not converge within "
-                            f"max_terms = {max_terms} terms: the loop is not (robustly) "
-                            f"stable")
+        raise FPDValueError(
+            f"the stationary covariance series did not converge within "
+            f"max_terms = {max_terms} terms: the loop is not (robustly) "
+            f"stable"
+        )
 
     # the columns are independent: blocks of them bound the memory of the iterates
     Fc = F.tocsc()
     total = 0.0
     for lo in range(0, Fc.shape[1], _COLUMN_BLOCK):
-        total += series(Fc[:, lo:lo + _COLUMN_BLOCK].tocsr(), lo)
+        total += series(Fc[:, lo : lo + _COLUMN_BLOCK].tocsr(), lo)
     if not np.isfinite(total):
-        raise FPDValueError("the stationary covariance overflows: the closed loop is too close "
-                            "to instability or the noise too large")
+        raise FPDValueError(
+            "the stationary covariance overflows: the closed loop is too close "
+            "to instability or the noise too large"
+        )
     tr_GammaG = float(Gamma_inv.multiply(scipy.sparse.csr_matrix(G.matrix())).sum())
-    const = (Sigma.logdet() - noise.logdet() - n + tr_GammaG - m + Gamma.logdet() - G.logdet())
+    const = Sigma.logdet() - noise.logdet() - n + tr_GammaG - m + Gamma.logdet() - G.logdet()
     return float(0.5 * const + 0.5 * total)

@@ -13,7 +13,8 @@ import scipy.sparse
 import scipy.sparse.csgraph
 
 from ..errors import FPDValueError, SizeLimitError
-from .validation import COND_LIMIT, as_node_covariance, stacked_cholesky
+from .linalg import COND_LIMIT, stacked_cholesky
+from .validation import as_node_covariance
 
 __all__ = ["NodeCovariance"]
 
@@ -65,12 +66,14 @@ class NodeCovariance:
                 bad = ~(np.isfinite(value) & (value > 0))
                 if bad.any():
                     k = int(np.flatnonzero(bad)[0])
-                    raise FPDValueError(f"{name} must have positive variances, got "
-                                        f"{value[k]:.3g} at node {k}")
+                    raise FPDValueError(
+                        f"{name} must have positive variances, got {value[k]:.3g} at node {k}"
+                    )
                 if value.min() < np.finfo(float).tiny or value.max() / value.min() > COND_LIMIT:
                     raise FPDValueError(
                         f"{name} is numerically singular: condition number "
-                        f"{value.max() / value.min():.3g} exceeds 1/eps = {COND_LIMIT:.2g}")
+                        f"{value.max() / value.min():.3g} exceeds 1/eps = {COND_LIMIT:.2g}"
+                    )
         self.kind, self._value = kind, value
         if kind == "sparse":
             self._groups()
@@ -89,19 +92,27 @@ class NodeCovariance:
                 f"{self.name} correlates {int(sizes.max())} nodes (e.g. node "
                 f"{int(order[np.searchsorted(label[order], big)])}) in one group; at most "
                 f"{MAX_GROUP} are factorised densely: use a block-diagonal covariance with "
-                "smaller blocks", nbytes=int(sizes.max()) ** 2 * 8, limit=MAX_GROUP ** 2 * 8)
+                "smaller blocks",
+                nbytes=int(sizes.max()) ** 2 * 8,
+                limit=MAX_GROUP**2 * 8,
+            )
         ptr = np.concatenate([[0], np.cumsum(sizes)])
         self._perm, self._ptr = order, ptr
         chol, logdet, inv_rows, inv_cols, inv_vals = [], 0.0, [], [], []
         fac_rows, fac_cols, fac_vals = [], [], []
-        for size in np.unique(sizes):          # groups of equal size, batched
+        for size in np.unique(sizes):  # groups of equal size, batched
             comps = np.flatnonzero(sizes == size)
-            idx = order[ptr[comps][:, None] + np.arange(size)]        # (g, size)
-            blocks = np.asarray(S[idx.reshape(-1).repeat(size),
-                                  np.tile(idx, size).reshape(-1)]).reshape(-1, size, size)
-            L = stacked_cholesky(blocks, lambda g, lam, idx=idx: (
-                f"{self.name} must be positive definite, got smallest eigenvalue {lam:.3g} "
-                f"in the block of node {int(idx[g, 0])}"))
+            idx = order[ptr[comps][:, None] + np.arange(size)]  # (g, size)
+            blocks = np.asarray(
+                S[idx.reshape(-1).repeat(size), np.tile(idx, size).reshape(-1)]
+            ).reshape(-1, size, size)
+            L = stacked_cholesky(
+                blocks,
+                lambda g, lam, idx=idx: (
+                    f"{self.name} must be positive definite, got smallest eigenvalue {lam:.3g} "
+                    f"in the block of node {int(idx[g, 0])}"
+                ),
+            )
             d = np.diagonal(L, axis1=1, axis2=2)
             eye = np.broadcast_to(np.eye(size), blocks.shape)
             # 1-norm condition number ||S|| ||inv(S)|| of each block, as pocon estimates it
@@ -113,13 +124,15 @@ class NodeCovariance:
             with np.errstate(all="ignore"):
                 Linv = np.linalg.solve(L, eye)
                 inv = np.swapaxes(Linv, 1, 2) @ Linv
-                cond = (np.abs(blocks / s).sum(axis=1).max(axis=1)
-                        * np.abs(inv * s).sum(axis=1).max(axis=1))
+                cond = np.abs(blocks / s).sum(axis=1).max(axis=1) * np.abs(inv * s).sum(axis=1).max(
+                    axis=1
+                )
             if not np.all(cond <= COND_LIMIT):
                 g = int(np.argmax(np.nan_to_num(cond, nan=np.inf)))
                 raise FPDValueError(
                     f"{self.name} is numerically singular: condition number about "
-                    f"{cond[g]:.3g} in the block of node {int(idx[g, 0])} exceeds 1/eps")
+                    f"{cond[g]:.3g} in the block of node {int(idx[g, 0])} exceeds 1/eps"
+                )
             logdet += 2.0 * np.log(d).sum()
             r = np.repeat(idx, size, axis=1).reshape(-1)
             c = np.tile(idx, (1, size)).reshape(-1)
@@ -130,11 +143,13 @@ class NodeCovariance:
         self._logdet = float(logdet)
         self._inverse = scipy.sparse.csr_matrix(
             (np.concatenate(inv_vals), (np.concatenate(inv_rows), np.concatenate(inv_cols))),
-            shape=(n, n))
+            shape=(n, n),
+        )
         self._inverse = (self._inverse + self._inverse.T) / 2
         self._factor = scipy.sparse.csr_matrix(
             (np.concatenate(fac_vals), (np.concatenate(fac_rows), np.concatenate(fac_cols))),
-            shape=(n, n))
+            shape=(n, n),
+        )
         self._factor.eliminate_zeros()
 
     # -- what designs need --------------------------------------------------------------------

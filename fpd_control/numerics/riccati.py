@@ -67,9 +67,18 @@ _NEWTON_ACCEPT = 1e-8
 # this lock, so a threaded executor cannot corrupt the filters.
 WARNINGS_LOCK = threading.RLock()
 
-_SOLVER_ERRORS = tuple(e for e in (SlycotError, SlycotWarning, ArithmeticError,
-                                   np.linalg.LinAlgError, ValueError, control.ControlArgument)
-                       if e is not None)
+_SOLVER_ERRORS = tuple(
+    e
+    for e in (
+        SlycotError,
+        SlycotWarning,
+        ArithmeticError,
+        np.linalg.LinAlgError,
+        ValueError,
+        control.ControlArgument,
+    )
+    if e is not None
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -205,8 +214,7 @@ def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
             scale = max(1.0, np.linalg.norm(np.hstack([Ab, Bb]), 2))
             if not np.isfinite(scale):  # entries near overflow: undecidable
                 return None
-            for lam_k in sorted(lam[np.abs(lam) >= 1 - STABILITY_MARGIN], key=abs,
-                                reverse=True):
+            for lam_k in sorted(lam[np.abs(lam) >= 1 - STABILITY_MARGIN], key=abs, reverse=True):
                 smin = scipy.linalg.svdvals(np.hstack([Ab - lam_k * np.eye(n), Bb]))[-1]
                 if smin <= tol * scale:
                     return lam_k
@@ -262,7 +270,9 @@ def check_stabilisable(A, B, what="(A, B)"):
         raise NotStabilizableError(
             f"{what} is not stabilisable: the eigenvalue {_fmt_eig(lam)} of A "
             f"(|lambda| = {abs(lam):.6g} >= 1 - {STABILITY_MARGIN:g}) is uncontrollable "
-            f"from B", eigenvalue=lam)
+            f"from B",
+            eigenvalue=lam,
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -310,7 +320,7 @@ def _dare_attempt(A, B, Q, R, method):
         with WARNINGS_LOCK, warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             if SlycotWarning is not None:
-                warnings.simplefilter("error", SlycotWarning)   # an inaccurate slycot result
+                warnings.simplefilter("error", SlycotWarning)  # an inaccurate slycot result
             Ps, _, _ = control.dare(A, B, Qs, Rs, np.zeros((n, m)), method=method, _Ss="N")
     except _SOLVER_ERRORS as exc:  # inputs are validated: any failure is the solver's
         text = " ".join(str(exc).split())
@@ -319,8 +329,10 @@ def _dare_attempt(A, B, Q, R, method):
         return None, "the solution is not finite"
     Ps, res = _newton_refine(A, B, Qs, Rs, _herm(Ps))
     if not res <= RESIDUAL_TOL:
-        return None, (f"the solution is inaccurate (relative residual {res:.2g} > "
-                      f"{RESIDUAL_TOL:g} after Newton refinement)")
+        return None, (
+            f"the solution is inaccurate (relative residual {res:.2g} > "
+            f"{RESIDUAL_TOL:g} after Newton refinement)"
+        )
     with np.errstate(all="ignore"):
         K = _gain(A, B, Rs, Ps)
         E = np.linalg.eigvals(A - B @ K)
@@ -328,11 +340,13 @@ def _dare_attempt(A, B, Q, R, method):
         return None, "the gain is not finite"
     rho = float(np.max(np.abs(E)))
     if rho > 1.0 - STABILITY_MARGIN:
-        return None, ("the solution is not stabilising with margin "
-                      f"(max |eig(A - B K)| = {rho:.17g} > 1 - {STABILITY_MARGIN:g})")
+        return None, (
+            "the solution is not stabilising with margin "
+            f"(max |eig(A - B K)| = {rho:.17g} > 1 - {STABILITY_MARGIN:g})"
+        )
     with np.errstate(over="ignore"):
         P = s * Ps
-    if not np.all(np.isfinite(P)):      # P >= Q: weights near the float maximum
+    if not np.all(np.isfinite(P)):  # P >= Q: weights near the float maximum
         return None, "the solution overflows (its entries exceed the float range)"
     return (K, P, E), None
 
@@ -401,12 +415,16 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
             return np.block([[M.real, -M.imag], [M.imag, M.real]])
 
         n, m = B.shape
-        Kr, Pr, Er = solve_riccati(emb(A), emb(B), _herm(emb(Q)), _herm(emb(R)),
-                                   method=method, what=what)
+        Kr, Pr, Er = solve_riccati(
+            emb(A), emb(B), _herm(emb(Q)), _herm(emb(R)), method=method, what=what
+        )
         E = np.linalg.eigvals(A - B @ (Kr[:m, :n] + 1j * Kr[m:, :n]))
         return Kr[:m, :n] + 1j * Kr[m:, :n], Pr[:n, :n] + 1j * Pr[n:, :n], E
-    methods = [method] if method is not None else (
-        ["slycot", "scipy"] if SlycotError is not None else ["scipy"])
+    methods = (
+        [method]
+        if method is not None
+        else (["slycot", "scipy"] if SlycotError is not None else ["scipy"])
+    )
     failures = []
     for meth in methods:  # the first accurate, stabilising solution wins
         result, failure = _dare_attempt(A, B, Q, R, meth)
@@ -414,8 +432,7 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
             return result
         failures.append(f"{meth}: {failure}")
     check_stabilisable(A, B, what)
-    raise DesignError(f"the Riccati equation of {what} could not be solved: "
-                      + "; ".join(failures))
+    raise DesignError(f"the Riccati equation of {what} could not be solved: " + "; ".join(failures))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -475,9 +492,9 @@ def _doubling(A, G, H, tol, max_iter):
             Z = _solve_stack(eye + Gk @ Hk, np.concatenate([Ak, Gk], axis=2))
             ZA, ZG = Z[:, :, :n], Z[:, :, n:]
             AkH = _Hc(Ak)
-            A_new = Ak @ ZA                                  # A_{k+1} = A_k W^-1 A_k
-            G_new = _herm(Gk + Ak @ ZG @ AkH)                # G_{k+1} = G_k + A_k W^-1 G_k A_k'
-            H_new = _herm(Hk + AkH @ Hk @ ZA)                # H_{k+1} = H_k + A_k' H_k W^-1 A_k
+            A_new = Ak @ ZA  # A_{k+1} = A_k W^-1 A_k
+            G_new = _herm(Gk + Ak @ ZG @ AkH)  # G_{k+1} = G_k + A_k W^-1 G_k A_k'
+            H_new = _herm(Hk + AkH @ Hk @ ZA)  # H_{k+1} = H_k + A_k' H_k W^-1 A_k
             change = _rel_change(H_new, Hk)
         finite = np.isfinite(change)
         conv = finite & (change <= tol)
@@ -567,7 +584,7 @@ def _newton_batched(A, B, Q, R, P0, tol, max_steps):
             break
         with np.errstate(all="ignore"):
             try:
-                K = _gain(Aa, Ba, Ra, P)                     # K = (R + B'PB)^-1 B'PA
+                K = _gain(Aa, Ba, Ra, P)  # K = (R + B'PB)^-1 B'PA
             except np.linalg.LinAlgError:
                 break
             Acl = Aa - Ba @ K
@@ -589,8 +606,20 @@ def _newton_batched(A, B, Q, R, P0, tol, max_steps):
     return out, done
 
 
-def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_SDA_TOL,
-                          max_iter=100, errors="raise", eigenvalues=True):
+def solve_riccati_batched(
+    A,
+    B,
+    Q,
+    R,
+    *,
+    P0=None,
+    names=None,
+    method=None,
+    tol=_SDA_TOL,
+    max_iter=100,
+    errors="raise",
+    eigenvalues=True,
+):
     """Stabilising solutions of a stack of DAREs ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
 
     The batched counterpart of :func:`solve_riccati`: problem ``k`` is
@@ -678,7 +707,8 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
     Examples
     --------
     >>> import numpy as np
-    >>> from fpd_control.numerics.riccati import riccati_residual, solve_riccati, solve_riccati_batched
+    >>> from fpd_control.numerics.riccati import (riccati_residual, solve_riccati,
+    ...                                           solve_riccati_batched)
     >>> rng = np.random.default_rng(0)
     >>> A = rng.standard_normal((200, 4, 4)); B = rng.standard_normal((200, 4, 1))
     >>> Q = np.broadcast_to(np.eye(4), (200, 4, 4)); R = np.ones((200, 1, 1))
@@ -708,12 +738,12 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
         if P0.shape != (N, n, n):
             raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
         P, ok = _newton_batched(A, B, Q, R, _herm(P0), tol, _REFINE_STEPS)
-        newton = ok.copy()       # the last Stein series converged: A - BK is stable
+        newton = ok.copy()  # the last Stein series converged: A - BK is stable
     cold = np.flatnonzero(~ok)
     if cold.size:
-        with np.errstate(all="ignore"):     # weights near the float range: the fallback
+        with np.errstate(all="ignore"):  # weights near the float range: the fallback
             Bc = B[cold]
-            G0 = _herm(Bc @ np.linalg.solve(R[cold], _H(Bc)))          # G_0 = B R^-1 B'
+            G0 = _herm(Bc @ np.linalg.solve(R[cold], _H(Bc)))  # G_0 = B R^-1 B'
             H0 = _herm(Q[cold])
         Pc, okc = _doubling(A[cold], G0, H0, tol, max_iter)
         P[cold], ok[cold] = Pc, okc
@@ -721,8 +751,11 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
     if idx.size:
         # doubling results short of full accuracy get Newton steps from where they are
         sda = idx[~newton[idx]]
-        rough = sda[riccati_residual(A[sda], B[sda], Q[sda], R[sda], P[sda]) > _REFINE_TARGET] \
-            if sda.size else sda
+        rough = (
+            sda[riccati_residual(A[sda], B[sda], Q[sda], R[sda], P[sda]) > _REFINE_TARGET]
+            if sda.size
+            else sda
+        )
         if rough.size:
             Pr, okr = _newton_batched(A[rough], B[rough], Q[rough], R[rough], P[rough], tol, 2)
             P[rough[okr]] = Pr[okr]
@@ -730,12 +763,11 @@ def solve_riccati_batched(A, B, Q, R, *, P0=None, names=None, method=None, tol=_
         with np.errstate(all="ignore"):
             Pk, Ak, Bk = P[idx], A[idx], B[idx]
             try:
-                Kk = _gain(Ak, Bk, R[idx], Pk)                          # K = (R + B'PB)^-1 B'PA
+                Kk = _gain(Ak, Bk, R[idx], Pk)  # K = (R + B'PB)^-1 B'PA
             except np.linalg.LinAlgError:
                 Kk = np.full((idx.size, m, n), np.nan, dtype=dtype)
             rel = riccati_residual(Ak, Bk, Q[idx], R[idx], Pk)
-            good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk),
-                                                                      axis=(1, 2))
+            good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
             Ek = np.full((idx.size, n), np.nan, dtype=complex)
             if np.any(good):
                 Acl = Ak[good] - Bk[good] @ Kk[good]

@@ -80,8 +80,11 @@ class StabilityCertificate:
         return bool(self.upper <= 1.0 - self.margin)
 
     def __str__(self):
-        parts = [f"spectral radius {self.radius:.6g}" if np.isfinite(self.radius)
-                 else "spectral radius not estimated"]
+        parts = [
+            f"spectral radius {self.radius:.6g}"
+            if np.isfinite(self.radius)
+            else "spectral radius not estimated"
+        ]
         if np.isfinite(self.upper) and self.method != "dense":
             parts.append(f"upper bound {self.upper:.6g}")
         parts.append(f"by {self.method}")
@@ -102,7 +105,7 @@ def _collatz_wielandt(M, steps=30):
         nw = np.max(w)
         if not np.isfinite(nw) or nw == 0:
             return 0.0 if nw == 0 else best
-        v = np.maximum(w / nw, 1e-12)          # positive: the bound holds for any v > 0
+        v = np.maximum(w / nw, 1e-12)  # positive: the bound holds for any v > 0
     return best
 
 
@@ -134,8 +137,16 @@ def _power_bound(A, fill_budget, deadline):
     return best * (1.0 + _ROUNDING), best_k
 
 
-def spectral_radius(A, *, method="auto", margin=STABILITY_MARGIN, tol=1e-6, maxiter=300,
-                    fill_budget=2e7, time_budget=60.0):
+def spectral_radius(
+    A,
+    *,
+    method="auto",
+    margin=STABILITY_MARGIN,
+    tol=1e-6,
+    maxiter=300,
+    fill_budget=2e7,
+    time_budget=60.0,
+):
     """Spectral radius of a (sparse) matrix with a stability certificate.
 
     Parameters
@@ -182,18 +193,34 @@ def spectral_radius(A, *, method="auto", margin=STABILITY_MARGIN, tol=1e-6, maxi
         method = "dense" if n <= DENSE_MAX_N else "sparse"
     if method == "dense":
         if n > 10 * DENSE_MAX_N:
-            raise FPDArgumentError(f"method='dense' needs O(n^2) memory and O(n^3) time; n = "
-                                   f"{n} is above {10 * DENSE_MAX_N}: use 'bound' or 'arpack'")
+            raise FPDArgumentError(
+                f"method='dense' needs O(n^2) memory and O(n^3) time; n = "
+                f"{n} is above {10 * DENSE_MAX_N}: use 'bound' or 'arpack'"
+            )
         dense = A.toarray() if scipy.sparse.issparse(A) else np.asarray(A)
         if not np.all(np.isfinite(dense)):
-            return StabilityCertificate(np.inf, np.inf, np.nan, "dense", margin,
-                                        time.perf_counter() - start, "non-finite entries")
+            return StabilityCertificate(
+                np.inf,
+                np.inf,
+                np.nan,
+                "dense",
+                margin,
+                time.perf_counter() - start,
+                "non-finite entries",
+            )
         rho = float(np.max(np.abs(np.linalg.eigvals(dense)))) if n else 0.0
         return StabilityCertificate(rho, rho, 0.0, "dense", margin, time.perf_counter() - start)
     A = scipy.sparse.csr_matrix(A)
     if not np.all(np.isfinite(A.data)):
-        return StabilityCertificate(np.inf, np.inf, np.nan, method, margin,
-                                    time.perf_counter() - start, "non-finite entries")
+        return StabilityCertificate(
+            np.inf,
+            np.inf,
+            np.nan,
+            method,
+            margin,
+            time.perf_counter() - start,
+            "non-finite entries",
+        )
     upper, k, radius, residual, notes, used = np.inf, 0, np.nan, np.nan, [], []
     if method in ("sparse", "bound"):
         upper, k = _power_bound(A, fill_budget, start + time_budget)
@@ -204,9 +231,16 @@ def spectral_radius(A, *, method="auto", margin=STABILITY_MARGIN, tol=1e-6, maxi
         if note:
             notes.append(note)
     if method == "bound":
-        radius = np.nan                          # an upper bound, not an estimate of the value
-    return StabilityCertificate(float(radius), float(upper), float(residual), "+".join(used),
-                                margin, time.perf_counter() - start, "; ".join(notes))
+        radius = np.nan  # an upper bound, not an estimate of the value
+    return StabilityCertificate(
+        float(radius),
+        float(upper),
+        float(residual),
+        "+".join(used),
+        margin,
+        time.perf_counter() - start,
+        "; ".join(notes),
+    )
 
 
 def _arpack(A, tol, maxiter):
@@ -217,24 +251,27 @@ def _arpack(A, tol, maxiter):
     if n < 4:
         lam = np.linalg.eigvals(A.toarray())
         return float(np.max(np.abs(lam))), 0.0, ""
-    v0 = np.random.default_rng(0).standard_normal(n)       # fixed start: deterministic
+    v0 = np.random.default_rng(0).standard_normal(n)  # fixed start: deterministic
     note = ""
     for tol_k in (tol, max(tol, 1e-3)):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                vals, vecs = scipy.sparse.linalg.eigs(A, k=2, which="LM", ncv=min(n - 1, 30),
-                                                      tol=tol_k, maxiter=maxiter, v0=v0)
+                vals, vecs = scipy.sparse.linalg.eigs(
+                    A, k=2, which="LM", ncv=min(n - 1, 30), tol=tol_k, maxiter=maxiter, v0=v0
+                )
             if tol_k != tol:
                 note = f"ARPACK converged only to a relative tolerance of {tol_k:g}"
             break
         except scipy.sparse.linalg.ArpackNoConvergence as exc:
             vals, vecs = exc.eigenvalues, exc.eigenvectors
             if len(vals):
-                note = ("ARPACK did not converge within its budget: the radius is the largest "
-                        "converged Ritz value")
+                note = (
+                    "ARPACK did not converge within its budget: the radius is the largest "
+                    "converged Ritz value"
+                )
                 break
-        except (ValueError, RuntimeError) as exc:      # ARPACK error codes
+        except (ValueError, RuntimeError) as exc:  # ARPACK error codes
             return np.nan, np.nan, f"ARPACK failed ({exc})"
     else:
         return np.nan, np.nan, "ARPACK found no eigenvalue within its budget"

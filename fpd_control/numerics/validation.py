@@ -20,9 +20,14 @@ from ..errors import (
     NotSymmetricError,
     SizeLimitError,
 )
+from .linalg import (
+    check_condition,
+    checked_cholesky,
+    one_norm,
+    symmetrize,
+)
 
 __all__ = [
-    "COND_LIMIT",
     "DEFAULT_MEMORY_LIMIT",
     "as_matrix",
     "as_square",
@@ -34,9 +39,9 @@ __all__ = [
     "split_system",
     "check_option",
     "as_rng",
-    "symmetrize",
     "check_real",
     "as_positive",
+    "as_real",
     "as_real_array",
     "as_int",
     "as_dt",
@@ -55,10 +60,6 @@ __all__ = [
 # symmetric matrix is asymmetric at ~1e-16 relative, user typos are far larger.
 _SYM_RTOL = 1e-10
 
-#: A covariance is refused as numerically singular when its condition number exceeds this,
-#: ``1 / eps`` (about 4.5e15): a relative perturbation of one rounding error can then make it
-#: singular, so double precision does not resolve its inverse (the precision of the pdf).
-COND_LIMIT = 1.0 / np.finfo(float).eps
 
 #: Memory budget, in bytes, of a request that allocates arrays whose size the caller chooses
 #: (simulation length, finite horizon, lattice size): 4 GiB unless ``memory_limit=`` says
@@ -119,8 +120,7 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False, covariance=Non
     check_real(M, name, "a 2-D array of real numbers")
     if symmetric or spd:
         _reject_bool(M, name)
-    square = shape is not None and len(shape) == 2 and None not in shape \
-        and shape[0] == shape[1]
+    square = shape is not None and len(shape) == 2 and None not in shape and shape[0] == shape[1]
     if (spd if covariance is None else covariance) and square:
         M = _covariance_form(M, name, shape[0])
     try:
@@ -135,11 +135,13 @@ def as_matrix(M, name, shape=None, *, symmetric=False, spd=False, covariance=Non
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
         raise FPDDimensionError(
-            f"{name} must be a 2-D array, got {arr.ndim}-D of shape {arr.shape}")
+            f"{name} must be a 2-D array, got {arr.ndim}-D of shape {arr.shape}"
+        )
     if (symmetric or spd) and arr.shape[0] != arr.shape[1]:
         raise FPDDimensionError(f"{name} must be square, got {arr.shape}")
     if shape is not None and any(
-            s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)):
+        s is not None and s != a for s, a in zip(shape, arr.shape, strict=True)
+    ):
         raise FPDDimensionError(f"{name} must be {_shape_str(shape)}, got {arr.shape}")
     if arr.size == 0:
         raise FPDDimensionError(f"{name} must not be empty, got shape {arr.shape}")
@@ -202,7 +204,8 @@ def _covariance_form(M, name, n):
         if v.shape != (n,):
             raise FPDDimensionError(
                 f"{name} must be a scalar, ({n},) variances or a ({n}, {n}) matrix, got "
-                f"shape {v.shape}")
+                f"shape {v.shape}"
+            )
         return np.diag(v)
     return M
 
@@ -249,18 +252,21 @@ def as_sparse_matrix(M, name, shape=None, *, symmetric=False):
     try:
         S = scipy.sparse.csr_matrix(M, copy=True)
     except (TypeError, ValueError) as exc:
-        raise FPDArgumentError(f"{name} must be a sparse matrix of real numbers, got "
-                               f"{type(M).__name__} ({exc})") from None
+        raise FPDArgumentError(
+            f"{name} must be a sparse matrix of real numbers, got {type(M).__name__} ({exc})"
+        ) from None
     if np.iscomplexobj(S.data):
         raise FPDValueError(f"{name} must be real, got complex entries")
     if S.dtype.kind not in "biuf":
-        raise FPDArgumentError(f"{name} must be a sparse matrix of real numbers, got entries "
-                               f"of type {S.dtype}")
+        raise FPDArgumentError(
+            f"{name} must be a sparse matrix of real numbers, got entries of type {S.dtype}"
+        )
     S = S.astype(float, copy=False)
     if symmetric and S.shape[0] != S.shape[1]:
         raise FPDDimensionError(f"{name} must be square, got {S.shape}")
     if shape is not None and any(
-            s is not None and s != a for s, a in zip(shape, S.shape, strict=True)):
+        s is not None and s != a for s, a in zip(shape, S.shape, strict=True)
+    ):
         raise FPDDimensionError(f"{name} must be {_shape_str(shape)}, got {S.shape}")
     if 0 in S.shape:
         raise FPDDimensionError(f"{name} must not be empty, got shape {S.shape}")
@@ -324,8 +330,9 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
     True
     """
     if C is None:
-        raise FPDArgumentError(f"{name} must be a scalar, a 1-D array of variances or an (n, n) "
-                               "matrix, got None")
+        raise FPDArgumentError(
+            f"{name} must be a scalar, a 1-D array of variances or an (n, n) matrix, got None"
+        )
     if scipy.sparse.issparse(C):
         S = as_sparse_matrix(C, name, (n, n), symmetric=True)
         if keep_sparse:
@@ -343,13 +350,13 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
         try:
             v = float(C)
         except (TypeError, ValueError):
-            raise FPDArgumentError(f"{name} must be a real number or an array, got "
-                                   f"{C!r}") from None
+            raise FPDArgumentError(f"{name} must be a real number or an array, got {C!r}") from None
         if not (np.isfinite(v) and (v > 0 or (allow_zero and v == 0))):
             raise FPDValueError(f"{name} must be a {pos} variance, got {v}")
         if v < np.finfo(float).tiny and not allow_zero:
-            raise FPDValueError(f"{name} is too close to singular: its inverse overflows "
-                                f"(variance {v:.3g})")
+            raise FPDValueError(
+                f"{name} is too close to singular: its inverse overflows (variance {v:.3g})"
+            )
         return "diag", np.full(n, v)
     if ndim == 1:
         try:
@@ -357,15 +364,17 @@ def as_node_covariance(C, name, n, *, allow_zero=False, spd=False, keep_sparse=T
         except (TypeError, ValueError):
             raise FPDArgumentError(f"{name} must be a 1-D array of real variances") from None
         if d.shape != (n,):
-            raise FPDDimensionError(f"{name} must be ({n},) per-node variances or ({n}, {n}), "
-                                    f"got shape {d.shape}")
+            raise FPDDimensionError(
+                f"{name} must be ({n},) per-node variances or ({n}, {n}), got shape {d.shape}"
+            )
         bad = ~(np.isfinite(d) & ((d > 0) | (allow_zero & (d == 0))))
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise FPDValueError(f"{name} (per-node variances) must be finite and {pos}, got "
-                                f"{d[k]:.3g} at node {k}")
+            raise FPDValueError(
+                f"{name} (per-node variances) must be finite and {pos}, got {d[k]:.3g} at node {k}"
+            )
         if not allow_zero:
-            _check_condition(float(d.max() / d.min()), name, "variances")
+            check_condition(float(d.max() / d.min()), name, "variances")
         return "diag", d
     return "dense", as_matrix(C, name, (n, n), symmetric=True, spd=spd)
 
@@ -375,15 +384,18 @@ def check_real(M, name, expected):
     silently convert (dropping imaginary parts, parsing strings), and masked arrays with
     masked entries, whose mask it would drop."""
     if np.ma.isMaskedArray(M) and np.ma.getmaskarray(M).any():
-        raise FPDValueError(f"{name} has {int(np.ma.getmaskarray(M).sum())} masked entries, "
-                            f"which would be read as their hidden values; fill them "
-                            f"({name}.filled(value)) or pass a plain array")
+        raise FPDValueError(
+            f"{name} has {int(np.ma.getmaskarray(M).sum())} masked entries, "
+            f"which would be read as their hidden values; fill them "
+            f"({name}.filled(value)) or pass a plain array"
+        )
     kind = _dtype_kind(M)
     if kind == "c":
         raise FPDValueError(f"{name} must be real, got complex entries")
     if kind is not None and kind in "USMmV":
-        raise FPDArgumentError(f"{name} must be {expected}, got entries of type "
-                               f"{np.asarray(M).dtype}")
+        raise FPDArgumentError(
+            f"{name} must be {expected}, got entries of type {np.asarray(M).dtype}"
+        )
 
 
 def as_real_array(x, name, expected):
@@ -399,8 +411,9 @@ def as_real_array(x, name, expected):
     try:
         return np.array(x, dtype=float)
     except (TypeError, ValueError):
-        raise FPDArgumentError(f"{name} must be {expected} (not ragged), got "
-                               f"{type(x).__name__}") from None
+        raise FPDArgumentError(
+            f"{name} must be {expected} (not ragged), got {type(x).__name__}"
+        ) from None
 
 
 def _has_complex(M):
@@ -410,70 +423,19 @@ def _has_complex(M):
         return False
 
 
-def _one_norm(M):
-    """``||M||_1`` (largest column sum of ``|M|``) of a dense or sparse matrix."""
-    return float(abs(M).sum(axis=0).max())
-
-
 def _symmetric(M, name):
     """``symmetrize(M)`` of a dense or sparse ``M``, or an error when
     ``||M - M^T||_1 > _SYM_RTOL ||M||_1``."""
     diff = M - M.T
-    err, scale = _one_norm(diff), _one_norm(M)
+    err, scale = one_norm(diff), one_norm(M)
     if not (np.isfinite(err) and np.isfinite(scale)):  # entries near the float maximum
         amax = abs(M).max()
-        err, scale = _one_norm(diff / amax), _one_norm(M / amax)
+        err, scale = one_norm(diff / amax), one_norm(M / amax)
     if err > _SYM_RTOL * max(scale, np.finfo(float).tiny):
-        raise NotSymmetricError(f"{name} must be symmetric, got max |{name} - {name}.T| = "
-                                f"{abs(diff).max():.3g}")
+        raise NotSymmetricError(
+            f"{name} must be symmetric, got max |{name} - {name}.T| = {abs(diff).max():.3g}"
+        )
     return symmetrize(M)
-
-
-def checked_cholesky(arr, name):
-    """Lower Cholesky factor of the symmetric ``arr`` (LAPACK potrf, upper part untouched),
-    or a clear error when ``arr`` is not positive definite or is numerically singular
-    (condition number above :data:`COND_LIMIT`, estimated by LAPACK pocon from the factor)."""
-    c, info = scipy.linalg.lapack.dpotrf(arr, lower=1, clean=0)
-    if info != 0:
-        lam = np.linalg.eigvalsh(arr).min()
-        raise FPDValueError(
-            f"{name} must be positive definite, got smallest eigenvalue {lam:.3g}")
-    # rcond is scale invariant: estimate it on arr / s (whose 1-norm cannot overflow)
-    s = float(np.max(np.abs(np.diag(arr))))
-    with np.errstate(all="ignore"):
-        cs = np.tril(c) / np.sqrt(s)
-        anorm = _one_norm(arr / s)
-        rcond, info = scipy.linalg.lapack.dpocon(cs, anorm, uplo="L")
-    cond = float("inf") if info != 0 or not rcond > 0 else 1.0 / float(rcond)
-    _check_condition(cond, name, "matrix")
-    return c
-
-
-def _check_condition(cond, name, what):
-    """Refuse a covariance whose condition number exceeds :data:`COND_LIMIT`."""
-    if not cond <= COND_LIMIT:
-        raise FPDValueError(
-            f"{name} is numerically singular: condition number {cond:.3g} (of the {what}) "
-            f"exceeds 1/eps = {COND_LIMIT:.2g}, beyond what double precision resolves, so its "
-            f"inverse is not determined; a covariance must be a proper (non-degenerate) "
-            f"Gaussian spread (e.g. inv(Q) of a singular weight Q is not one)")
-
-
-def symmetrize(M):
-    """Return ``(M + M.T) / 2`` (without overflow for entries near the float maximum).
-
-    ``M`` is a dense (n, n) array, a stack (..., n, n) of them (each is symmetrised) or a
-    ``scipy.sparse`` matrix.
-    """
-    Mt = M.T if scipy.sparse.issparse(M) or np.ndim(M) < 3 else np.swapaxes(M, -1, -2)
-    S = (M + Mt) / 2
-    if not _all_finite(S) and _all_finite(M):
-        S = M / 2 + Mt / 2
-    return S
-
-
-def _all_finite(M):
-    return bool(np.isfinite(M.data if scipy.sparse.issparse(M) else M).all())
 
 
 def spd_inverse(M, name, n=None):
@@ -491,9 +453,12 @@ def spd_inverse(M, name, n=None):
     >>> bool(np.allclose(S_inv, 2 * np.eye(2), rtol=1e-15, atol=0))
     True
     """
-    arr = as_matrix(M, name, None if n is None else (n, n), symmetric=True,
-                    covariance=n is not None)
-    inv, info = scipy.linalg.lapack.dpotrs(checked_cholesky(arr, name), np.eye(arr.shape[0]), lower=1)
+    arr = as_matrix(
+        M, name, None if n is None else (n, n), symmetric=True, covariance=n is not None
+    )
+    inv, info = scipy.linalg.lapack.dpotrs(
+        checked_cholesky(arr, name), np.eye(arr.shape[0]), lower=1
+    )
     if info != 0 or not np.isfinite(inv).all():
         raise FPDValueError(f"{name} is too close to singular: its inverse overflows")
     return arr, symmetrize(inv)
@@ -520,6 +485,29 @@ def as_positive(v, name):
         raise FPDArgumentError(f"{name} must be a positive real number, got {v!r}")
     if not (np.isfinite(v) and v > 0):
         raise FPDValueError(f"{name} must be a positive finite number, got {v!r}")
+    return float(v)
+
+
+def as_real(v, name, lo=-np.inf, hi=np.inf, *, lo_open=False):
+    """``v`` as a finite float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``).
+
+    Raises
+    ------
+    FPDArgumentError
+        Not a real number (booleans, strings, complex and NaN/Inf included).
+    FPDValueError
+        Outside the interval; the message gives it.
+
+    Examples
+    --------
+    >>> as_real(0.5, "damping", 0.0, 1.0, lo_open=True)
+    0.5
+    """
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) or not np.isfinite(v):
+        raise FPDArgumentError(f"{name} must be a real number, got {v!r}")
+    if (v <= lo if lo_open else v < lo) or v > hi:
+        interval = f"{'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise FPDValueError(f"{name} must be in {interval}, got {v!r}")
     return float(v)
 
 
@@ -558,7 +546,8 @@ def parse_system(args, nmore, func):
     if len(rest) != nmore:
         raise FPDArgumentError(
             f"{func}() takes (sys, {nmore} matrices) or (A, B, {nmore} matrices); "
-            f"got {len(args)} positional arguments")
+            f"got {len(args)} positional arguments"
+        )
     return A, B, dt, rest
 
 
@@ -598,13 +587,15 @@ def split_system(args, func):
         if control.isctime(first, strict=True):
             raise FPDArgumentError(
                 "sys must be a discrete-time system (dt != 0), got a continuous-time one; "
-                "discretise it first, e.g. control.c2d(sys, Ts)")
+                "discretise it first, e.g. control.c2d(sys, Ts)"
+            )
         A, B, dt, rest = first.A, first.B, first.dt, args[1:]
         names = ("sys.A", "sys.B")
     elif isinstance(first, control.LTI) or isinstance(first, control.InputOutputSystem):
         raise FPDArgumentError(
             f"sys must be a control.StateSpace, got {type(first).__name__}; "
-            f"convert it with control.ss(sys)")
+            f"convert it with control.ss(sys)"
+        )
     else:
         if len(args) < 2:
             raise FPDArgumentError(f"{func}() needs B after A")
@@ -617,8 +608,10 @@ def split_system(args, func):
     except (TypeError, ValueError):
         Bshape = None  # as_matrix reports it
     if Bshape is not None and len(Bshape) == 1 and Bshape[0] == n and n > 1:
-        raise FPDDimensionError(f"{names[1]} must be ({n}, m), got a 1-D array of shape {Bshape};"
-                                f" use B.reshape(-1, 1) for one input")
+        raise FPDDimensionError(
+            f"{names[1]} must be ({n}, m), got a 1-D array of shape {Bshape};"
+            f" use B.reshape(-1, 1) for one input"
+        )
     B = as_matrix(B, names[1], (n, None))
     dt = True if dt is None or dt is True else dt
     return A, B, dt, tuple(rest)
@@ -680,11 +673,16 @@ def as_dt(dt, name="dt", default=None):
     dt = default if dt is None else dt
     if dt is None or dt is True:
         return True
-    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, numbers.Real) \
-            or not np.isfinite(dt) or dt <= 0:
+    if (
+        isinstance(dt, (bool, np.bool_))
+        or not isinstance(dt, numbers.Real)
+        or not np.isfinite(dt)
+        or dt <= 0
+    ):
         raise FPDArgumentError(
             f"{name} must be a positive sampling time or True (discrete, unspecified), got "
-            f"{dt!r}; FPD controllers are discrete-time")
+            f"{dt!r}; FPD controllers are discrete-time"
+        )
     return dt
 
 
@@ -736,8 +734,9 @@ def as_index_array(x, name, size, *, unique=True, allow_empty=False):
     if unique:
         uniq, counts = np.unique(idx, return_counts=True)
         if np.any(counts > 1):
-            raise FPDValueError(f"{name} must be unique, got repeated "
-                                f"{uniq[counts > 1].tolist()[:10]}")
+            raise FPDValueError(
+                f"{name} must be unique, got repeated {uniq[counts > 1].tolist()[:10]}"
+            )
     return idx
 
 
@@ -772,8 +771,11 @@ def as_initial_state(x0, name, n, *, runs=None):
     arr = as_real_array(x0, name, "an array of real numbers")
     if arr.ndim == 0 and n == 1:
         arr = arr.reshape(1)
-    if arr.ndim not in (1, 2) or arr.shape[0] != n or (
-            runs is not None and arr.ndim == 2 and arr.shape[1] != runs):
+    if (
+        arr.ndim not in (1, 2)
+        or arr.shape[0] != n
+        or (runs is not None and arr.ndim == 2 and arr.shape[1] != runs)
+    ):
         expected = f"({n},) or ({n}, {'n_runs' if runs is None else runs})"
         raise FPDDimensionError(f"{name} must be {expected}, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -804,13 +806,17 @@ def as_integral_action(integral_action, *, nmeasured=None, ntotal=None):
     """
     if integral_action is None or np.size(integral_action) == 0:
         return np.zeros((0, ntotal if nmeasured is None else nmeasured))
-    C = as_matrix(np.atleast_2d(integral_action) if np.ndim(integral_action) == 1
-                  else integral_action, "integral_action")
+    C = as_matrix(
+        np.atleast_2d(integral_action) if np.ndim(integral_action) == 1 else integral_action,
+        "integral_action",
+    )
     expected = ntotal - C.shape[0] if nmeasured is None else nmeasured
     if C.shape[1] != expected:
-        raise GainShapeError(f"integral_action must be (k, {expected}) (one row per "
-                             f"integrated combination of the {expected} measured states), got "
-                             f"{C.shape}")
+        raise GainShapeError(
+            f"integral_action must be (k, {expected}) (one row per "
+            f"integrated combination of the {expected} measured states), got "
+            f"{C.shape}"
+        )
     return C
 
 
@@ -823,8 +829,7 @@ def as_name(name, what="name"):
     True
     """
     if name is not None and not isinstance(name, str):
-        raise FPDArgumentError(f"{what} must be None or a str, got {type(name).__name__} "
-                               f"{name!r}")
+        raise FPDArgumentError(f"{what} must be None or a str, got {type(name).__name__} {name!r}")
     return name
 
 
@@ -843,14 +848,17 @@ def as_labels(labels, name, count, default):
         try:
             return [labels.format(i=i) for i in range(count)]
         except (KeyError, IndexError, ValueError) as exc:
-            raise FPDValueError(f"{name} must be a format string using {{i}} or a list of "
-                                f"{count} strings, got {labels!r} ({exc})") from None
+            raise FPDValueError(
+                f"{name} must be a format string using {{i}} or a list of "
+                f"{count} strings, got {labels!r} ({exc})"
+            ) from None
     if isinstance(labels, (list, tuple)) and all(isinstance(s, str) for s in labels):
         if len(labels) != count:
             raise FPDDimensionError(f"{name} must list {count} labels, got {len(labels)}")
         return list(labels)
-    raise FPDArgumentError(f"{name} must be a format string or a list of {count} strings, "
-                           f"got {labels!r}")
+    raise FPDArgumentError(
+        f"{name} must be a format string or a list of {count} strings, got {labels!r}"
+    )
 
 
 def as_signal_indices(arg, name, labels, length):
@@ -879,10 +887,9 @@ def as_signal_indices(arg, name, labels, length):
     if arg is None:
         arg = length
     if isinstance(arg, (numbers.Integral)) and not isinstance(arg, (bool, np.bool_)):
-        idx = list(range(int(arg))) if arg > 0 else list(range(size))[int(arg):]
+        idx = list(range(int(arg))) if arg > 0 else list(range(size))[int(arg) :]
         if arg > size:
-            raise FPDValueError(f"{name} = {arg} asks for more than the {size} signals "
-                                f"{labels}")
+            raise FPDValueError(f"{name} = {arg} asks for more than the {size} signals {labels}")
     elif isinstance(arg, slice):
         idx = list(range(size))[arg]
     elif isinstance(arg, (list, tuple, np.ndarray)):
@@ -897,11 +904,14 @@ def as_signal_indices(arg, name, labels, length):
                     raise FPDValueError(f"{name}: offset {item} is not in 0..{size - 1}")
                 idx.append(int(item))
             else:
-                raise FPDArgumentError(f"{name} must list signal names or integer offsets, "
-                                       f"got {item!r}")
+                raise FPDArgumentError(
+                    f"{name} must list signal names or integer offsets, got {item!r}"
+                )
     else:
-        raise FPDArgumentError(f"{name} must be None, an int, a slice or a list of signal "
-                               f"names or offsets, got {arg!r}")
+        raise FPDArgumentError(
+            f"{name} must be None, an int, a slice or a list of signal "
+            f"names or offsets, got {arg!r}"
+        )
     if not idx:
         raise FPDValueError(f"{name} selects no signal")
     if len(set(idx)) != len(idx):
@@ -913,8 +923,9 @@ def check_keywords(kwargs, func):
     """Refuse unknown keyword arguments as python-control does (its ``TypeError``, here an
     :class:`~fpd_control.FPDArgumentError`, which is one), naming them."""
     if kwargs:
-        raise FPDArgumentError(f"{func}() got unrecognized keyword(s): "
-                               f"{', '.join(sorted(map(str, kwargs)))}")
+        raise FPDArgumentError(
+            f"{func}() got unrecognized keyword(s): {', '.join(sorted(map(str, kwargs)))}"
+        )
 
 
 def nbytes_of(*shapes, itemsize=8):
@@ -926,22 +937,6 @@ def nbytes_of(*shapes, itemsize=8):
             count *= int(s)
         total += count
     return total * itemsize
-
-
-def stacked_cholesky(S, message):
-    """Lower Cholesky factors of a ``(k, s, s)`` stack of SPD blocks, in one LAPACK sweep.
-
-    A block that is not positive definite raises ``FPDValueError(message(j, lam))`` for the
-    first such block ``j``, whose smallest eigenvalue is ``lam``.
-    """
-    try:
-        return np.linalg.cholesky(S)
-    except np.linalg.LinAlgError:
-        for j in range(S.shape[0]):
-            if scipy.linalg.lapack.dpotrf(S[j], lower=1)[1] != 0:
-                lam = np.linalg.eigvalsh(S[j]).min()
-                raise FPDValueError(message(j, lam)) from None
-        raise  # pragma: no cover
 
 
 def check_memory(nbytes, what, memory_limit=None):
@@ -972,11 +967,17 @@ def check_memory(nbytes, what, memory_limit=None):
     ...     print(exc.nbytes, "bytes" in str(exc), isinstance(exc, MemoryError))
     8000000000000 True True
     """
-    limit = DEFAULT_MEMORY_LIMIT if memory_limit is None else as_int(
-        memory_limit, "memory_limit", minimum=1)
+    limit = (
+        DEFAULT_MEMORY_LIMIT
+        if memory_limit is None
+        else as_int(memory_limit, "memory_limit", minimum=1)
+    )
     if nbytes > limit:
         raise SizeLimitError(
             f"{what} needs about {float(nbytes):.2g} bytes ({nbytes / 2**30:.2g} GiB), more "
             f"than the memory budget of {limit / 2**30:.3g} GiB; reduce the size or raise "
-            f"memory_limit (bytes)", nbytes=int(nbytes), limit=int(limit))
+            f"memory_limit (bytes)",
+            nbytes=int(nbytes),
+            limit=int(limit),
+        )
     return int(nbytes)

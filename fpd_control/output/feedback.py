@@ -49,7 +49,8 @@ import scipy.linalg
 from .._progress import Progress
 from ..design.fpd import FPDDesign, fpd_design
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError, NotStabilizableError
-from ..numerics.kl import gaussian_kl_constant, logdet_spd, stationary_covariance
+from ..numerics.kl import gaussian_kl_constant, stationary_covariance
+from ..numerics.linalg import logdet_spd, readonly, symmetrize
 from ..numerics.riccati import STABILITY_MARGIN, is_schur_stable, solve_riccati
 from ..numerics.validation import (
     as_matrix,
@@ -58,7 +59,6 @@ from ..numerics.validation import (
     as_vector,
     check_option,
     spd_inverse,
-    symmetrize,
 )
 
 __all__ = [
@@ -116,34 +116,47 @@ def _parse_plant(sys, name="sys"):
     """``sys`` (a discrete ``control.StateSpace`` with ``D = 0``) or ``(A, B, C)``."""
     if isinstance(sys, control.StateSpace):
         if control.isctime(sys, strict=True):
-            raise FPDArgumentError(f"{name} must be a discrete-time system (dt != 0), got a "
-                                   f"continuous-time one; discretise it first, e.g. "
-                                   f"control.c2d({name}, Ts)")
+            raise FPDArgumentError(
+                f"{name} must be a discrete-time system (dt != 0), got a "
+                f"continuous-time one; discretise it first, e.g. "
+                f"control.c2d({name}, Ts)"
+            )
         A, B, C, dt = sys.A, sys.B, sys.C, sys.dt
         names = (f"{name}.A", f"{name}.B", f"{name}.C")
         if np.any(np.asarray(sys.D) != 0):
             raise FPDValueError(
                 f"{name}.D must be zero, got max |{name}.D| = {np.max(np.abs(sys.D)):.3g}: a "
                 f"measurement y[k] = C x[k] + D u[k] with u[k] computed from y[k] is an "
-                f"algebraic loop")
+                f"algebraic loop"
+            )
         sysname = sys.name
     elif isinstance(sys, (control.LTI, control.InputOutputSystem)):
-        raise FPDArgumentError(f"{name} must be a control.StateSpace or a tuple (A, B, C), got "
-                               f"{type(sys).__name__}; convert it with control.ss({name})")
+        raise FPDArgumentError(
+            f"{name} must be a control.StateSpace or a tuple (A, B, C), got "
+            f"{type(sys).__name__}; convert it with control.ss({name})"
+        )
     elif isinstance(sys, (tuple, list)) and len(sys) == 3:
         (A, B, C), dt, names, sysname = sys, True, ("A", "B", "C"), "plant"
     else:
-        raise FPDArgumentError(f"{name} must be a control.StateSpace or a tuple (A, B, C), got "
-                               f"{type(sys).__name__}")
+        raise FPDArgumentError(
+            f"{name} must be a control.StateSpace or a tuple (A, B, C), got {type(sys).__name__}"
+        )
     A = as_matrix(A, names[0])
     if A.shape[0] != A.shape[1]:
         raise FPDDimensionError(f"{names[0]} must be square, got {A.shape}")
     n = A.shape[0]
     B = as_matrix(B, names[1], (n, None))
     C = as_matrix(C, names[2], (None, n))
-    return _Plant(A, B, C, True if dt is None else dt, _labels(sys, "state_labels", "x", n),
-                  _labels(sys, "input_labels", "u", B.shape[1]),
-                  _labels(sys, "output_labels", "y", C.shape[0]), sysname)
+    return _Plant(
+        A,
+        B,
+        C,
+        True if dt is None else dt,
+        _labels(sys, "state_labels", "x", n),
+        _labels(sys, "input_labels", "u", B.shape[1]),
+        _labels(sys, "output_labels", "y", C.shape[0]),
+        sysname,
+    )
 
 
 def _check_dt(dt, other, name):
@@ -165,19 +178,14 @@ def _split_args(args, func):
     if isinstance(args[0], (control.LTI, control.InputOutputSystem)):
         return args[0], args[1:]
     if len(args) < 3:
-        raise FPDArgumentError(f"{func}() needs A, B and C (or a system sys), got "
-                               f"{len(args)} positional arguments")
+        raise FPDArgumentError(
+            f"{func}() needs A, B and C (or a system sys), got {len(args)} positional arguments"
+        )
     return tuple(args[:3]), args[3:]
 
 
 # ---------------------------------------------------------------------------------------------
 # The design
-
-
-def _readonly(x):
-    x = np.array(x, dtype=np.result_type(x, float))
-    x.flags.writeable = False
-    return x
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -222,9 +230,17 @@ class OutputFPDDesign:
     kl_rate: float
 
     def __post_init__(self):
-        for f in ("C", "QN", "RN", "kalman_gain", "predictor_gain", "prior_cov",
-                  "posterior_cov", "estimator_poles"):
-            object.__setattr__(self, f, _readonly(getattr(self, f)))
+        for f in (
+            "C",
+            "QN",
+            "RN",
+            "kalman_gain",
+            "predictor_gain",
+            "prior_cov",
+            "posterior_cov",
+            "estimator_poles",
+        ):
+            object.__setattr__(self, f, readonly(getattr(self, f)))
 
     # The full-state design's fields, for python-control-like access.
     A = property(lambda self: self.design.A, doc="(n, n) ndarray: plant matrix.")
@@ -234,8 +250,9 @@ class OutputFPDDesign:
     S = property(lambda self: self.design.S, doc="(n, n) ndarray: control Riccati solution.")
     Sigma = property(lambda self: self.design.Sigma, doc="(n, n) ndarray: ideal state cov.")
     Gamma = property(lambda self: self.design.Gamma, doc="(m, m) ndarray: ideal control cov.")
-    controller_cov = property(lambda self: self.design.controller_cov,
-                              doc="(m, m) ndarray: ``inv(inv(Gamma) + B' S B)``.")
+    controller_cov = property(
+        lambda self: self.design.controller_cov, doc="(m, m) ndarray: ``inv(inv(Gamma) + B' S B)``."
+    )
     dt = property(lambda self: self.design.dt, doc="float or True: time step.")
 
     @property
@@ -264,8 +281,10 @@ class OutputFPDDesign:
         return self.C.shape[0]
 
     def __repr__(self):
-        return (f"OutputFPDDesign(n={self.nstates}, m={self.ninputs}, p={self.noutputs}, "
-                f"kl_rate={self.kl_rate:.6g}, kl_rate_full_state={self.kl_rate_full_state:.6g})")
+        return (
+            f"OutputFPDDesign(n={self.nstates}, m={self.ninputs}, p={self.noutputs}, "
+            f"kl_rate={self.kl_rate:.6g}, kl_rate_full_state={self.kl_rate_full_state:.6g})"
+        )
 
 
 class KalmanGains(NamedTuple):
@@ -328,23 +347,32 @@ def kalman_gains(A, C, QN, RN, *, method=None, what="the plant"):
     n = A.shape[0]
     try:
         # control.dlqe's own equation: the DARE of the dual pair (A', C') with weights QN, RN
-        Kd, P, E = solve_riccati(A.T, C.T, QN, RN, method=method,
-                                 what=f"the Kalman filter's dual pair (A', C') of {what}")
+        Kd, P, E = solve_riccati(
+            A.T,
+            C.T,
+            QN,
+            RN,
+            method=method,
+            what=f"the Kalman filter's dual pair (A', C') of {what}",
+        )
     except NotStabilizableError as exc:
         lam = exc.eigenvalue
         raise NotStabilizableError(
             f"(A, C) of {what} is not detectable: the eigenvalue {complex(lam):.6g} of A "
             f"(|lambda| = {abs(lam):.6g} >= 1 - {STABILITY_MARGIN:g}) is unobservable from C, "
-            f"so no estimator can track that mode", eigenvalue=lam) from None
-    L = Kd.T                                                   # L = A P C' (C P C' + RN)^-1
+            f"so no estimator can track that mode",
+            eigenvalue=lam,
+        ) from None
+    L = Kd.T  # L = A P C' (C P C' + RN)^-1
     M = np.linalg.solve(symmetrize(C @ P @ C.T + RN), C @ P).T  # (K1) M = P C' (CPC'+RN)^-1
     IMC = np.eye(n) - M @ C
-    P_f = symmetrize(IMC @ P @ IMC.T + M @ RN @ M.T)           # (K2) Joseph form, PSD
+    P_f = symmetrize(IMC @ P @ IMC.T + M @ RN @ M.T)  # (K2) Joseph form, PSD
     return KalmanGains(M, L, symmetrize(P), P_f, E)
 
 
-def fpd_output_design(*args, Sigma=None, Gamma=None, QN=None, RN=None, ideal_state=None,
-                      ideal_input=None, method=None):
+def fpd_output_design(
+    *args, Sigma=None, Gamma=None, QN=None, RN=None, ideal_state=None, ideal_input=None, method=None
+):
     """Fully probabilistic design of the optimal randomised controller from measured outputs.
 
     ``fpd_output_design(sys, Sigma, Gamma, QN, RN)`` or
@@ -465,13 +493,16 @@ def fpd_output_design(*args, Sigma=None, Gamma=None, QN=None, RN=None, ideal_sta
     plant = _parse_plant(plant_arg)
     values = dict(Sigma=Sigma, Gamma=Gamma, QN=QN, RN=RN)
     if len(rest) > 4:
-        raise FPDArgumentError(f"fpd_output_design() takes (sys, Sigma, Gamma, QN, RN) or "
-                               f"(A, B, C, Sigma, Gamma, QN, RN); got {len(args)} positional "
-                               f"arguments")
+        raise FPDArgumentError(
+            f"fpd_output_design() takes (sys, Sigma, Gamma, QN, RN) or "
+            f"(A, B, C, Sigma, Gamma, QN, RN); got {len(args)} positional "
+            f"arguments"
+        )
     for key, value in zip(values, rest, strict=False):
         if values[key] is not None:
-            raise FPDArgumentError(f"fpd_output_design() got {key} both positionally and by "
-                                   f"keyword")
+            raise FPDArgumentError(
+                f"fpd_output_design() got {key} both positionally and by keyword"
+            )
         values[key] = value
     missing = [k for k, v in values.items() if v is None]
     if missing:
@@ -480,25 +511,49 @@ def fpd_output_design(*args, Sigma=None, Gamma=None, QN=None, RN=None, ideal_sta
     n, p = A.shape[0], C.shape[0]
     QN_ = as_matrix(values["QN"], "QN", (n, n), spd=True)
     RN_ = as_matrix(values["RN"], "RN", (p, p), spd=True)
-    design = fpd_design(A, B, values["Sigma"], values["Gamma"], noise_cov=QN_,
-                        ideal_state=ideal_state, ideal_input=ideal_input, method=method)
-    if plant.dt is not True:                     # fpd_design(A, B, ...) cannot know the step
+    design = fpd_design(
+        A,
+        B,
+        values["Sigma"],
+        values["Gamma"],
+        noise_cov=QN_,
+        ideal_state=ideal_state,
+        ideal_input=ideal_input,
+        method=method,
+    )
+    if plant.dt is not True:  # fpd_design(A, B, ...) cannot know the step
         design = dataclasses.replace(design, dt=float(plant.dt))
     M, L, P, P_f, E = kalman_gains(A, C, QN_, RN_, method=method)
     # (D1) D = D_fs + ½ tr(H K P_f K'), H = Γ⁻¹ + B'SB (the optimal controller's precision)
     H = symmetrize(spd_inverse(design.Gamma, "Gamma")[1] + B.T @ design.S @ B)
     kl = design.kl_rate + 0.5 * float(np.sum(H * (design.K @ P_f @ design.K.T)))
-    return OutputFPDDesign(design=design, C=C, QN=QN_, RN=RN_, kalman_gain=M,
-                           predictor_gain=L, prior_cov=P, posterior_cov=P_f,
-                           estimator_poles=E, kl_rate=float(kl))
+    return OutputFPDDesign(
+        design=design,
+        C=C,
+        QN=QN_,
+        RN=RN_,
+        kalman_gain=M,
+        predictor_gain=L,
+        prior_cov=P,
+        posterior_cov=P_f,
+        estimator_poles=E,
+        kl_rate=float(kl),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
 # python-control systems
 
 
-def kalman_estimator(design, *, form="filter", name=None, measurement_labels=None,
-                     control_labels=None, estimate_labels="xhat[{i}]"):
+def kalman_estimator(
+    design,
+    *,
+    form="filter",
+    name=None,
+    measurement_labels=None,
+    control_labels=None,
+    estimate_labels="xhat[{i}]",
+):
     """The steady-state Kalman estimator of a design as a ``control.StateSpace``.
 
     python-control's estimator conventions (:func:`control.create_estimator_iosystem`):
@@ -549,8 +604,10 @@ def kalman_estimator(design, *, form="filter", name=None, measurement_labels=Non
     True
     """
     if not isinstance(design, OutputFPDDesign):
-        raise FPDArgumentError(f"design must be an OutputFPDDesign (from fpd_output_design), "
-                               f"got {type(design).__name__}")
+        raise FPDArgumentError(
+            f"design must be an OutputFPDDesign (from fpd_output_design), "
+            f"got {type(design).__name__}"
+        )
     check_option(form, "form", ESTIMATOR_FORMS)
     A, B, C = design.A, design.B, design.C
     (n, m), p = B.shape, C.shape[0]
@@ -558,15 +615,23 @@ def kalman_estimator(design, *, form="filter", name=None, measurement_labels=Non
     y_labels = _label_list(measurement_labels, "measurement_labels", "y[{i}]", p)
     u_labels = _label_list(control_labels, "control_labels", "u[{i}]", m)
     xhat_labels = _label_list(estimate_labels, "estimate_labels", "xhat[{i}]", n)
-    Ae = A - L @ C                                         # (K2)
+    Ae = A - L @ C  # (K2)
     Be = np.hstack([L, B])
     if form == "filter":
-        Ce, De = np.eye(n) - M @ C, np.hstack([M, np.zeros((n, m))])    # (K1)
+        Ce, De = np.eye(n) - M @ C, np.hstack([M, np.zeros((n, m))])  # (K1)
     else:
         Ce, De = np.eye(n), np.zeros((n, p + m))
-    return control.ss(Ae, Be, Ce, De, design.dt, inputs=y_labels + u_labels,
-                      outputs=xhat_labels, states=[f"xhat_prior[{i}]" for i in range(n)],
-                      name=name)
+    return control.ss(
+        Ae,
+        Be,
+        Ce,
+        De,
+        design.dt,
+        inputs=y_labels + u_labels,
+        outputs=xhat_labels,
+        states=[f"xhat_prior[{i}]" for i in range(n)],
+        name=name,
+    )
 
 
 def _psd_factor(G, name):
@@ -577,8 +642,9 @@ def _psd_factor(G, name):
     except np.linalg.LinAlgError:
         lam, V = np.linalg.eigh(G)
         if lam.min() < -1e-12 * max(1.0, abs(lam).max()):
-            raise FPDValueError(f"{name} must be positive semi-definite, got smallest "
-                                f"eigenvalue {lam.min():.3g}") from None
+            raise FPDValueError(
+                f"{name} must be positive semi-definite, got smallest eigenvalue {lam.min():.3g}"
+            ) from None
         return V * np.sqrt(np.clip(lam, 0, None))
 
 
@@ -588,8 +654,9 @@ def _label_list(labels, name, default, count):
         return [labels.format(i=i) for i in range(count)]
     labels = list(labels)
     if len(labels) != count or not all(isinstance(s, str) for s in labels):
-        raise FPDDimensionError(f"{name} must be a format string or {count} strings, got "
-                                f"{labels!r}")
+        raise FPDDimensionError(
+            f"{name} must be a format string or {count} strings, got {labels!r}"
+        )
     return labels
 
 
@@ -601,13 +668,12 @@ def _loop_matrices(A, B, C, F, Gc, H, Dc, q):
     ``u = T z + Du [r; w; e; v]``, ``z = [x; xi]``.
     """
     (n, m), p, nc = B.shape, C.shape[0], F.shape[0]
-    Gr, Gy, Gv = Gc[:, :q], Gc[:, q:q + p], Gc[:, q + p:]
-    Dr, Dy, Dv = Dc[:, :q], Dc[:, q:q + p], Dc[:, q + p:]
+    Gr, Gy, Gv = Gc[:, :q], Gc[:, q : q + p], Gc[:, q + p :]
+    Dr, Dy, Dv = Dc[:, :q], Dc[:, q : q + p], Dc[:, q + p :]
     # y = C x + e,  u = H xi + D_r r + D_y y + D_v v,  x' = A x + B u + w,
     # xi' = F xi + G_r r + G_y y + G_v v
     Acl = np.block([[A + B @ Dy @ C, B @ H], [Gy @ C, F]])
-    Bcl = np.block([[B @ Dr, np.eye(n), B @ Dy, B @ Dv],
-                    [Gr, np.zeros((nc, n)), Gy, Gv]])
+    Bcl = np.block([[B @ Dr, np.eye(n), B @ Dy, B @ Dv], [Gr, np.zeros((nc, n)), Gy, Gv]])
     T = np.hstack([Dy @ C, H])
     Du = np.hstack([Dr, np.zeros((m, n)), Dy, Dv])
     return Acl, Bcl, T, Du
@@ -672,25 +738,32 @@ def output_feedback_loop(sys, K, controller_cov, estimator, *, name=None, ctrl_n
     A, B, C = plant.A, plant.B, plant.C
     (n, m), p = B.shape, C.shape[0]
     K = as_matrix(K, "K", (m, n))
-    noise_gain = _psd_factor(as_matrix(controller_cov, "controller_cov", (m, m),
-                                       symmetric=True), "controller_cov")
+    noise_gain = _psd_factor(
+        as_matrix(controller_cov, "controller_cov", (m, m), symmetric=True), "controller_cov"
+    )
     if not isinstance(estimator, control.StateSpace):
         raise FPDArgumentError(
             f"estimator must be a linear control.StateSpace with inputs [y ({p}); u ({m})] and "
             f"outputs xhat ({n}), got {type(estimator).__name__} (python-control's "
             f"create_estimator_iosystem is a time-varying NonlinearIOSystem: use "
-            f"kalman_estimator(design, form='predictor') for its steady-state form)")
+            f"kalman_estimator(design, form='predictor') for its steady-state form)"
+        )
     if estimator.ninputs != p + m or estimator.noutputs != n:
-        raise FPDDimensionError(f"estimator must have {p + m} inputs [y; u] and {n} outputs "
-                                f"xhat, got {estimator.ninputs} inputs and "
-                                f"{estimator.noutputs} outputs")
+        raise FPDDimensionError(
+            f"estimator must have {p + m} inputs [y; u] and {n} outputs "
+            f"xhat, got {estimator.ninputs} inputs and "
+            f"{estimator.noutputs} outputs"
+        )
     dt = _check_dt(plant.dt, estimator, "estimator")
     if np.any(np.asarray(estimator.D)[:, p:] != 0):
-        raise FPDValueError("estimator's output must not depend directly on u (D[:, p:] != 0): "
-                            "u is computed from it, an algebraic loop")
+        raise FPDValueError(
+            "estimator's output must not depend directly on u (D[:, p:] != 0): "
+            "u is computed from it, an algebraic loop"
+        )
 
-    Ae, Be, Ce, De = (np.asarray(X, float) for X in (estimator.A, estimator.B, estimator.C,
-                                                     estimator.D))
+    Ae, Be, Ce, De = (
+        np.asarray(X, float) for X in (estimator.A, estimator.B, estimator.C, estimator.D)
+    )
     ne = Ae.shape[0]
     Be, Ce = Be.reshape(ne, p + m), Ce.reshape(n, ne)
     Be_y, Be_u, De_y = Be[:, :p], Be[:, p:], De[:, :p]
@@ -704,20 +777,39 @@ def output_feedback_loop(sys, K, controller_cov, estimator, *, name=None, ctrl_n
     v = [f"v[{j}]" for j in range(m)]
     est_states = list(estimator.state_labels)
     if set(est_states) & set(plant.states) or len(set(est_states)) < len(est_states):
-        est_states = [f"xi[{i}]" for i in range(ne)]          # e.g. default 'x[i]'
-    ctrl = control.ss(F, Gc, H, Dc, dt, inputs=xd + ud + plant.outputs + v,
-                      outputs=plant.inputs, states=est_states, name=ctrl_name)
+        est_states = [f"xi[{i}]" for i in range(ne)]  # e.g. default 'x[i]'
+    ctrl = control.ss(
+        F,
+        Gc,
+        H,
+        Dc,
+        dt,
+        inputs=xd + ud + plant.outputs + v,
+        outputs=plant.inputs,
+        states=est_states,
+        name=ctrl_name,
+    )
     # (D2) closed loop, states [x; xi], outputs [x; xhat; u]
     Acl, Bcl, T, Du = _loop_matrices(A, B, C, F, Gc, H, Dc, n + m)
-    Ccl = np.vstack([np.hstack([np.eye(n), np.zeros((n, ne))]),
-                     np.hstack([De_y @ C, Ce]), T])
-    Dcl = np.vstack([np.zeros((n, Bcl.shape[1])),
-                     np.hstack([np.zeros((n, 2 * n + m)), De_y, np.zeros((n, m))]), Du])
+    Ccl = np.vstack([np.hstack([np.eye(n), np.zeros((n, ne))]), np.hstack([De_y @ C, Ce]), T])
+    Dcl = np.vstack(
+        [
+            np.zeros((n, Bcl.shape[1])),
+            np.hstack([np.zeros((n, 2 * n + m)), De_y, np.zeros((n, m))]),
+            Du,
+        ]
+    )
     clsys = control.ss(
-        Acl, Bcl, Ccl, Dcl, dt,
+        Acl,
+        Bcl,
+        Ccl,
+        Dcl,
+        dt,
         inputs=xd + ud + [f"w[{i}]" for i in range(n)] + [f"e[{k}]" for k in range(p)] + v,
         outputs=plant.states + list(estimator.output_labels) + plant.inputs,
-        states=plant.states + est_states, name=name)
+        states=plant.states + est_states,
+        name=name,
+    )
     return ctrl, clsys
 
 
@@ -784,21 +876,28 @@ def create_fpd_output_iosystem(sys, design, *, estimator=None, name=None, ctrl_n
     True
     """
     if not isinstance(design, OutputFPDDesign):
-        raise FPDArgumentError(f"design must be an OutputFPDDesign (from fpd_output_design), "
-                               f"got {type(design).__name__}")
+        raise FPDArgumentError(
+            f"design must be an OutputFPDDesign (from fpd_output_design), "
+            f"got {type(design).__name__}"
+        )
     plant = _parse_plant(sys)
-    for label, X, Y in (("A", plant.A, design.A), ("B", plant.B, design.B),
-                        ("C", plant.C, design.C)):
+    for label, X, Y in (
+        ("A", plant.A, design.A),
+        ("B", plant.B, design.B),
+        ("C", plant.C, design.C),
+    ):
         if X.shape != Y.shape or not np.allclose(X, Y, rtol=1e-12, atol=0):
-            raise FPDValueError(f"sys is not the plant of design: its {label} differs from "
-                                f"design.{label}")
+            raise FPDValueError(
+                f"sys is not the plant of design: its {label} differs from design.{label}"
+            )
     plant_arg = sys
-    if plant.dt is True and design.dt is not True:       # bare matrices: the design's step
+    if plant.dt is True and design.dt is not True:  # bare matrices: the design's step
         plant_arg = control.ss(plant.A, plant.B, plant.C, 0, design.dt)
     if estimator is None:
         estimator = kalman_estimator(design)
-    ctrl, clsys = output_feedback_loop(plant_arg, design.K, design.controller_cov, estimator,
-                                       name=name, ctrl_name=ctrl_name)
+    ctrl, clsys = output_feedback_loop(
+        plant_arg, design.K, design.controller_cov, estimator, name=name, ctrl_name=ctrl_name
+    )
     clsys.noise_cov = scipy.linalg.block_diag(design.QN, design.RN, np.eye(design.ninputs))
     return ctrl, clsys
 
@@ -847,14 +946,24 @@ class OutputFeedbackEvaluation:
 
 
 def _as_order_limit(max_order):
-    if isinstance(max_order, bool) or not isinstance(max_order, (int, np.integer)) \
-            or max_order < 1:
+    if isinstance(max_order, bool) or not isinstance(max_order, (int, np.integer)) or max_order < 1:
         raise FPDArgumentError(f"max_order must be a positive integer, got {max_order!r}")
     return int(max_order)
 
 
-def evaluate_output_feedback(sys, controller, *, Sigma, Gamma, QN, RN, reference=None,
-                             ideal_state=None, ideal_input=None, max_order=MAX_ORDER):
+def evaluate_output_feedback(
+    sys,
+    controller,
+    *,
+    Sigma,
+    Gamma,
+    QN,
+    RN,
+    reference=None,
+    ideal_state=None,
+    ideal_input=None,
+    max_order=MAX_ORDER,
+):
     """Stationary covariances and KL rate of a linear dynamic output-feedback controller.
 
     The loop is ``x' = A x + B u + w``, ``y = C x + e`` with the controller
@@ -952,15 +1061,18 @@ def evaluate_output_feedback(sys, controller, *, Sigma, Gamma, QN, RN, reference
     A, B, C = plant.A, plant.B, plant.C
     (n, m), p = B.shape, C.shape[0]
     if not isinstance(controller, control.StateSpace):
-        raise FPDArgumentError(f"controller must be a control.StateSpace with inputs [r; y "
-                               f"({p}); v ({m})] and {m} outputs u, got "
-                               f"{type(controller).__name__}")
+        raise FPDArgumentError(
+            f"controller must be a control.StateSpace with inputs [r; y "
+            f"({p}); v ({m})] and {m} outputs u, got "
+            f"{type(controller).__name__}"
+        )
     _check_dt(plant.dt, controller, "controller")
     q = controller.ninputs - p - m
     if q < 0 or controller.noutputs != m:
         raise FPDDimensionError(
             f"controller must have inputs [r (q >= 0); y ({p}); v ({m})] and {m} outputs u, "
-            f"got {controller.ninputs} inputs and {controller.noutputs} outputs")
+            f"got {controller.ninputs} inputs and {controller.noutputs} outputs"
+        )
     nc = controller.nstates
     N = n + nc
     if N > max_order:
@@ -969,7 +1081,8 @@ def evaluate_output_feedback(sys, controller, *, Sigma, Gamma, QN, RN, reference
             f"the closed loop has n + nc = {n} + {nc} = {N} states, above max_order = "
             f"{max_order}: its dense stationary covariance needs about {gib:.3g} GiB of memory "
             f"({_WORK_ARRAYS} arrays of {N} x {N} doubles) and O(N^3) time; pass "
-            f"max_order={N} to compute it anyway")
+            f"max_order={N} to compute it anyway"
+        )
     Sigma, Sigma_inv = spd_inverse(Sigma, "Sigma", n)
     Gamma, Gamma_inv = spd_inverse(Gamma, "Gamma", m)
     QN = as_matrix(QN, "QN", (n, n), spd=True)
@@ -984,47 +1097,70 @@ def evaluate_output_feedback(sys, controller, *, Sigma, Gamma, QN, RN, reference
     Dc = as_matrix(controller.D, "controller.D", (m, q + p + m))
     if not (np.all(np.isfinite(Bc)) and np.all(np.isfinite(Cc))):
         raise FPDValueError("controller.B and controller.C must be finite, got NaN or Inf")
-    Dr, Dy, Dv = Dc[:, :q], Dc[:, q:q + p], Dc[:, q + p:]
+    Dr, Dy, Dv = Dc[:, :q], Dc[:, q : q + p], Dc[:, q + p :]
 
     with np.errstate(over="ignore", invalid="ignore"):
         # (D2) z = [x; xi]:  z' = Acl z + Bcl [r; w; e; v],  u = T z + Du [r; w; e; v]
         Acl, Bcl, T, _ = _loop_matrices(A, B, C, F, Bc, Cc, Dc, q)
-        Bn = Bcl[:, q:]                                      # the noise [w; e; v]
+        Bn = Bcl[:, q:]  # the noise [w; e; v]
         W = Bn @ scipy.linalg.block_diag(QN, RN, np.eye(m)) @ Bn.T
     if not (np.all(np.isfinite(Acl)) and np.all(np.isfinite(W))):
-        raise FPDValueError("the closed loop overflows: the plant or controller matrices are "
-                            "too large")
+        raise FPDValueError(
+            "the closed loop overflows: the plant or controller matrices are too large"
+        )
     G = symmetrize(Dv @ Dv.T)
     stable, rho = is_schur_stable(Acl)
     if not stable:
-        return OutputFeedbackEvaluation(float("inf"), False, rho, Acl, None, None, None, G,
-                                        None, None)
+        return OutputFeedbackEvaluation(
+            float("inf"), False, rho, Acl, None, None, None, G, None, None
+        )
     with np.errstate(over="ignore", invalid="ignore"):
         Z = stationary_covariance(Acl, symmetrize(W))
     if not np.all(np.isfinite(Z)):
-        raise FPDValueError("the stationary covariance overflows: the closed loop is too "
-                            "close to instability or the noise too large")
-    P_x = Z[:n, :n]                                          # mu = T z + D_r r + D_y e
+        raise FPDValueError(
+            "the stationary covariance overflows: the closed loop is too "
+            "close to instability or the noise too large"
+        )
+    P_x = Z[:n, :n]  # mu = T z + D_r r + D_y e
     P_mu = symmetrize(T @ Z @ T.T + Dy @ RN @ Dy.T)
     zbar = np.linalg.solve(np.eye(N) - Acl, Bcl[:, :q] @ r)
     xbar, ubar = zbar[:n], T @ zbar + Dr @ r
     dx, du = xbar - x_r, ubar - u_r
     try:
         logdet_G = logdet_spd(G)
-    except np.linalg.LinAlgError:                            # deterministic in some direction
+    except np.linalg.LinAlgError:  # deterministic in some direction
         kl = float("inf")
     else:
-        state = (gaussian_kl_constant(Sigma_inv, Sigma, QN)
-                 + 0.5 * np.sum(Sigma_inv * (P_x - QN)) + 0.5 * dx @ Sigma_inv @ dx)
-        ctrl = 0.5 * (np.sum(Gamma_inv * G) - m + logdet_spd(Gamma) - logdet_G
-                      + np.sum(Gamma_inv * P_mu) + du @ Gamma_inv @ du)
+        state = (
+            gaussian_kl_constant(Sigma_inv, Sigma, QN)
+            + 0.5 * np.sum(Sigma_inv * (P_x - QN))
+            + 0.5 * dx @ Sigma_inv @ dx
+        )
+        ctrl = 0.5 * (
+            np.sum(Gamma_inv * G)
+            - m
+            + logdet_spd(Gamma)
+            - logdet_G
+            + np.sum(Gamma_inv * P_mu)
+            + du @ Gamma_inv @ du
+        )
         kl = float(state + ctrl)
-    return OutputFeedbackEvaluation(kl, True, rho, Acl, Z, P_x, symmetrize(P_mu + G), G,
-                                    xbar, ubar)
+    return OutputFeedbackEvaluation(kl, True, rho, Acl, Z, P_x, symmetrize(P_mu + G), G, xbar, ubar)
 
 
-def output_feedback_kl_rate(sys, controller, *, Sigma, Gamma, QN, RN, reference=None,
-                            ideal_state=None, ideal_input=None, max_order=MAX_ORDER):
+def output_feedback_kl_rate(
+    sys,
+    controller,
+    *,
+    Sigma,
+    Gamma,
+    QN,
+    RN,
+    reference=None,
+    ideal_state=None,
+    ideal_input=None,
+    max_order=MAX_ORDER,
+):
     """Stationary KL rate of a linear output-feedback controller (``inf`` if unstable).
 
     ``evaluate_output_feedback(...).kl_rate``; see :func:`evaluate_output_feedback` for the
@@ -1045,9 +1181,18 @@ def output_feedback_kl_rate(sys, controller, *, Sigma, Gamma, QN, RN, reference=
     >>> fpd.output_feedback_kl_rate(sys, silent, **kw)
     inf
     """
-    return evaluate_output_feedback(sys, controller, Sigma=Sigma, Gamma=Gamma, QN=QN, RN=RN,
-                                    reference=reference, ideal_state=ideal_state,
-                                    ideal_input=ideal_input, max_order=max_order).kl_rate
+    return evaluate_output_feedback(
+        sys,
+        controller,
+        Sigma=Sigma,
+        Gamma=Gamma,
+        QN=QN,
+        RN=RN,
+        reference=reference,
+        ideal_state=ideal_state,
+        ideal_input=ideal_input,
+        max_order=max_order,
+    ).kl_rate
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1060,8 +1205,18 @@ def _positive_int(v, name):
     return int(v)
 
 
-def simulate_output_feedback(clsys, x0, steps, *, noise_cov=None, reference=None,
-                             n_runs=None, rng=None, noise=None, progress=False):
+def simulate_output_feedback(
+    clsys,
+    x0,
+    steps,
+    *,
+    noise_cov=None,
+    reference=None,
+    n_runs=None,
+    rng=None,
+    noise=None,
+    progress=False,
+):
     """Seeded, vectorised Monte Carlo of a stochastic closed loop, all runs at once.
 
     The last ``nw`` inputs of ``clsys`` are white Gaussian noise of covariance ``noise_cov``
@@ -1127,8 +1282,9 @@ def simulate_output_feedback(clsys, x0, steps, *, noise_cov=None, reference=None
     True
     """
     if not isinstance(clsys, control.StateSpace):
-        raise FPDArgumentError(f"clsys must be a closed-loop control.StateSpace, got "
-                               f"{type(clsys).__name__}")
+        raise FPDArgumentError(
+            f"clsys must be a closed-loop control.StateSpace, got {type(clsys).__name__}"
+        )
     if control.isctime(clsys, strict=True):
         raise FPDArgumentError("clsys must be discrete-time, got a continuous-time system")
     steps = _positive_int(steps, "steps")
@@ -1138,21 +1294,24 @@ def simulate_output_feedback(clsys, x0, steps, *, noise_cov=None, reference=None
     if noise_cov is None:
         noise_cov = getattr(clsys, "noise_cov", None)
         if noise_cov is None:
-            raise FPDArgumentError("noise_cov is needed: clsys carries no noise_cov attribute; "
-                                   "pass the covariance of its noise inputs")
+            raise FPDArgumentError(
+                "noise_cov is needed: clsys carries no noise_cov attribute; "
+                "pass the covariance of its noise inputs"
+            )
     noise_cov = as_matrix(noise_cov, "noise_cov", spd=True)
     nw = noise_cov.shape[0]
     q = nin - nw
     if q < 0:
-        raise FPDDimensionError(f"noise_cov is {noise_cov.shape} but clsys has only {nin} "
-                                f"inputs")
+        raise FPDDimensionError(f"noise_cov is {noise_cov.shape} but clsys has only {nin} inputs")
     npts = steps + 1
 
     x0 = as_real_array(x0, "x0", "an array of real numbers")
     if x0.ndim not in (1, 2) or x0.shape[-1] != nz:
         states = ", ".join(clsys.state_labels)
-        raise FPDDimensionError(f"x0 must be ({nz},) or (n_runs, {nz}), the closed loop's "
-                                f"states [{states}], got {x0.shape}")
+        raise FPDDimensionError(
+            f"x0 must be ({nz},) or (n_runs, {nz}), the closed loop's "
+            f"states [{states}], got {x0.shape}"
+        )
     if not np.all(np.isfinite(x0)):
         raise FPDValueError("x0 must be finite, got NaN or Inf entries")
     implied = [("n_runs", n_runs)] + ([("x0", x0.shape[0])] if x0.ndim == 2 else [])
@@ -1180,26 +1339,35 @@ def simulate_output_feedback(clsys, x0, steps, *, noise_cov=None, reference=None
         if ref.ndim == 1 and ref.shape == (q,):
             ref = np.repeat(ref[:, None], npts, axis=1)
         if ref.shape != (q, npts) or not np.all(np.isfinite(ref)):
-            raise FPDDimensionError(f"reference must be finite, ({q},) or ({q}, {npts}), got "
-                                    f"{np.shape(reference)}")
+            raise FPDDimensionError(
+                f"reference must be finite, ({q},) or ({q}, {npts}), got {np.shape(reference)}"
+            )
     U = np.concatenate([np.broadcast_to(ref[:, None], (q, runs, npts)), noise], axis=0)
 
     A, B = np.asarray(clsys.A, float), np.asarray(clsys.B, float)
     Cs, Ds = np.asarray(clsys.C, float), np.asarray(clsys.D, float)
-    Ut = U.transpose(2, 1, 0)                             # (time, runs, inputs)
+    Ut = U.transpose(2, 1, 0)  # (time, runs, inputs)
     X = np.empty((npts, runs, nz))
     X[0] = np.broadcast_to(x0, (runs, nz))
     drive = Ut @ B.T
     with Progress(steps, "simulate", enabled=progress) as bar:
         for k in range(steps):
-            np.matmul(X[k], A.T, out=X[k + 1])            # z[k+1] = A z[k] + B u[k]
+            np.matmul(X[k], A.T, out=X[k + 1])  # z[k+1] = A z[k] + B u[k]
             X[k + 1] += drive[k]
             bar.update()
-    Y = X @ Cs.T + Ut @ Ds.T                              # y[k] = C z[k] + D u[k]
+    Y = X @ Cs.T + Ut @ Ds.T  # y[k] = C z[k] + D u[k]
     dt = clsys.dt
     t = np.arange(npts) * (1.0 if dt is True or dt is None else float(dt))
     return control.TimeResponseData(
-        t, Y.transpose(2, 1, 0), X.transpose(2, 1, 0), U, multi_trace=True, issiso=False,
-        output_labels=list(clsys.output_labels), state_labels=list(clsys.state_labels),
-        input_labels=list(clsys.input_labels), sysname=clsys.name,
-        title=f"Monte Carlo of {clsys.name} ({runs} runs)")
+        t,
+        Y.transpose(2, 1, 0),
+        X.transpose(2, 1, 0),
+        U,
+        multi_trace=True,
+        issiso=False,
+        output_labels=list(clsys.output_labels),
+        state_labels=list(clsys.state_labels),
+        input_labels=list(clsys.input_labels),
+        sysname=clsys.name,
+        title=f"Monte Carlo of {clsys.name} ({runs} runs)",
+    )

@@ -31,11 +31,20 @@ def ctrl3():
 
 @pytest.fixture(scope="module")
 def plant3():
-    return control.ss(A3, B3, np.eye(3), 0, dt=0.5, inputs=["u[0]", "u[1]"],
-                      outputs=["x[0]", "x[1]", "x[2]"], name="plant")
+    return control.ss(
+        A3,
+        B3,
+        np.eye(3),
+        0,
+        dt=0.5,
+        inputs=["u[0]", "u[1]"],
+        outputs=["x[0]", "x[1]", "x[2]"],
+        name="plant",
+    )
 
 
 # --- structure ---------------------------------------------------------------------------------
+
 
 def test_structure_and_attributes(ctrl3):
     d = fpd.fpd_design(A3, B3, Sigma=SIGMA3, Gamma=GAMMA3)
@@ -49,7 +58,7 @@ def test_structure_and_attributes(ctrl3):
     np.testing.assert_array_equal(ctrl3.offset, np.zeros(2))
     assert ctrl3.design == d
     L = ctrl3.noise_gain
-    np.testing.assert_array_equal(L, np.tril(L))             # lower triangular
+    np.testing.assert_array_equal(L, np.tril(L))  # lower triangular
     np.testing.assert_allclose(L @ L.T, ctrl3.cov, rtol=1e-12, atol=1e-15)
     np.testing.assert_array_equal(ctrl3.D, np.hstack([-d.K, L]))
     assert "FPDController(n=3, m=2" in repr(ctrl3)
@@ -80,6 +89,7 @@ def test_fpd_controller_forms_agree(plant3, ctrl3):
 
 # --- the pdf: mean, sample, logpdf -----------------------------------------------------------
 
+
 @pytest.mark.parametrize("batch", [(), (7,), (2, 4)])
 def test_shapes_and_batching(ctrl3, batch):
     rng = np.random.default_rng(1)
@@ -92,8 +102,9 @@ def test_shapes_and_batching(ctrl3, batch):
         assert isinstance(lp, np.ndarray) and lp.shape == batch
         # batched results equal the point-by-point ones
         flat_x, flat_u = x.reshape(-1, 3), u.reshape(-1, 2)
-        np.testing.assert_allclose(ctrl3.mean(x).reshape(-1, 2),
-                                   [ctrl3.mean(xi) for xi in flat_x], rtol=1e-13)
+        np.testing.assert_allclose(
+            ctrl3.mean(x).reshape(-1, 2), [ctrl3.mean(xi) for xi in flat_x], rtol=1e-13
+        )
         pointwise = [ctrl3.logpdf(ui, xi) for ui, xi in zip(flat_u, flat_x, strict=True)]
         np.testing.assert_allclose(lp.reshape(-1), pointwise, rtol=1e-13)
     else:
@@ -112,8 +123,10 @@ def test_logpdf_matches_scipy(ctrl3):
     rng = np.random.default_rng(4)
     x = rng.standard_normal((50, 3))
     u = ctrl3.draw(x, rng=5)
-    ref = [scipy.stats.multivariate_normal(ctrl3.mean(xi), ctrl3.cov).logpdf(ui)
-           for ui, xi in zip(u, x, strict=True)]
+    ref = [
+        scipy.stats.multivariate_normal(ctrl3.mean(xi), ctrl3.cov).logpdf(ui)
+        for ui, xi in zip(u, x, strict=True)
+    ]
     np.testing.assert_allclose(ctrl3.logpdf(u, x), ref, rtol=1e-10)
 
 
@@ -147,6 +160,7 @@ def test_scalar_state_for_one_state_plant():
 
 # --- python-control interoperability ---------------------------------------------------------
 
+
 def test_forced_response_of_controller(ctrl3):
     rng = np.random.default_rng(10)
     T = np.arange(20)
@@ -159,22 +173,32 @@ def test_forced_response_of_controller(ctrl3):
 def test_feedback_gives_mean_closed_loop(ctrl3):
     # plant with outputs [x; 0]: the controller's v inputs stay open as external inputs
     plant = control.ss(A3, B3, np.vstack([np.eye(3), np.zeros((2, 3))]), 0, dt=True)
-    cl = control.feedback(ctrl3, plant, sign=1)     # sign=1: -K is already inside D
+    cl = control.feedback(ctrl3, plant, sign=1)  # sign=1: -K is already inside D
     np.testing.assert_allclose(cl.A, A3 - B3 @ ctrl3.gain, rtol=1e-12, atol=1e-14)
     # the v columns of the closed loop's B are B L
     np.testing.assert_allclose(cl.B[:, 3:], B3 @ ctrl3.noise_gain, rtol=1e-12, atol=1e-14)
     assert type(cl) is control.StateSpace
-    np.testing.assert_allclose(np.sort_complex(cl.poles()), np.sort_complex(ctrl3.design.E),
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        np.sort_complex(cl.poles()), np.sort_complex(ctrl3.design.E), rtol=1e-9, atol=1e-12
+    )
 
 
 def test_interconnect_equals_create_fpd_iosystem(ctrl3):
-    plant = control.ss(A3, np.hstack([np.eye(3), B3]), np.eye(3), 0, dt=True,
-                       inputs=["w[0]", "w[1]", "w[2]", "u[0]", "u[1]"],
-                       outputs=["x[0]", "x[1]", "x[2]"], name="plant")
+    plant = control.ss(
+        A3,
+        np.hstack([np.eye(3), B3]),
+        np.eye(3),
+        0,
+        dt=True,
+        inputs=["w[0]", "w[1]", "w[2]", "u[0]", "u[1]"],
+        outputs=["x[0]", "x[1]", "x[2]"],
+        name="plant",
+    )
     ic = control.interconnect(
-        [plant, ctrl3], inplist=["w[0]", "w[1]", "w[2]", "v[0]", "v[1]"],
-        outlist=["x[0]", "x[1]", "x[2]", "u[0]", "u[1]"])
+        [plant, ctrl3],
+        inplist=["w[0]", "w[1]", "w[2]", "v[0]", "v[1]"],
+        outlist=["x[0]", "x[1]", "x[2]", "u[0]", "u[1]"],
+    )
     _, clsys = fpd.create_fpd_iosystem(A3, B3, SIGMA3, GAMMA3)
     noise = [clsys.input_labels.index(s) for s in ["w[0]", "w[1]", "w[2]", "v[0]", "v[1]"]]
     np.testing.assert_allclose(ic.A, clsys.A, rtol=1e-12, atol=1e-14)
@@ -190,10 +214,16 @@ def test_copy_and_construction_from_matrices_is_refused(ctrl3):
         assert isinstance(c, fpd.FPDController)
         np.testing.assert_array_equal(c.D, ctrl3.D)
         np.testing.assert_array_equal(c.gain, ctrl3.gain)
-    for args in [(A3, B3, SIGMA3, GAMMA3), (ctrl3.A, ctrl3.B, ctrl3.C, ctrl3.D, True),
-                 (control.ss(A3, B3, np.eye(3), 0, True),)]:
-        with pytest.raises(fpd.FPDArgumentError, match=r"design must be an FPDDesign.*"
-                           r"fpd_controller\(sys, Sigma, Gamma\).*control.ss"):
+    for args in [
+        (A3, B3, SIGMA3, GAMMA3),
+        (ctrl3.A, ctrl3.B, ctrl3.C, ctrl3.D, True),
+        (control.ss(A3, B3, np.eye(3), 0, True),),
+    ]:
+        with pytest.raises(
+            fpd.FPDArgumentError,
+            match=r"design must be an FPDDesign.*"
+            r"fpd_controller\(sys, Sigma, Gamma\).*control.ss",
+        ):
             fpd.FPDController(*args)
     with pytest.raises(fpd.FPDArgumentError, match="at most 3 positional"):
         fpd.FPDController(ctrl3.design, 1.0, "c", "extra")
@@ -209,7 +239,7 @@ def test_sample_keeps_its_python_control_meaning():
     ctrl.sample(0.1) silently returned a random draw. Now sample is python-control's (which
     refuses a discrete system) and the draw is ctrl.draw."""
     ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
-    with pytest.raises(ValueError, match="continuous-time"):   # python-control's own error
+    with pytest.raises(ValueError, match="continuous-time"):  # python-control's own error
         ctrl.sample(0.1)
     with pytest.raises(ValueError, match="continuous-time") as info:
         control.StateSpace.sample(ctrl, 0.1)
@@ -220,6 +250,7 @@ def test_sample_keeps_its_python_control_meaning():
 
 
 # --- create_fpd_iosystem ---------------------------------------------------------------------
+
 
 def test_create_fpd_iosystem_closed_loop(plant3):
     ctrl, clsys = fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3, name="ctrl")
@@ -235,19 +266,21 @@ def test_create_fpd_iosystem_closed_loop(plant3):
     assert clsys.state_labels == plant3.state_labels
     np.testing.assert_allclose(clsys.A, A3 - B3 @ K, rtol=1e-14)
     # x' = (A - BK) x + BK xd + B ud + w + B L v;  u = -K x + K xd + ud + L v
-    np.testing.assert_allclose(clsys.B, np.hstack([B3 @ K, B3, np.eye(3), B3 @ L]),
-                               rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(
+        clsys.B, np.hstack([B3 @ K, B3, np.eye(3), B3 @ L]), rtol=1e-14, atol=1e-15
+    )
     np.testing.assert_allclose(clsys.C, np.vstack([np.eye(3), -K]), rtol=1e-14)
-    np.testing.assert_allclose(clsys.D[3:], np.hstack([K, np.eye(2), np.zeros((2, 3)), L]),
-                               rtol=1e-14)
+    np.testing.assert_allclose(
+        clsys.D[3:], np.hstack([K, np.eye(2), np.zeros((2, 3)), L]), rtol=1e-14
+    )
     np.testing.assert_array_equal(clsys.D[:3], 0)
-    np.testing.assert_array_equal(clsys.noise_cov, SIGMA3)      # default noise_cov = Sigma
+    np.testing.assert_array_equal(clsys.noise_cov, SIGMA3)  # default noise_cov = Sigma
 
 
 def test_default_named_plant_closes_the_loop_by_name():
     """Issue 10 item 4: controller inputs were called x[i], so interconnect with a
     default-named plant (outputs y[i]) silently built an open loop."""
-    plant = control.ss(A3, B3, np.eye(3), 0, dt=True)          # outputs y[i], inputs u[j]
+    plant = control.ss(A3, B3, np.eye(3), 0, dt=True)  # outputs y[i], inputs u[j]
     assert plant.output_labels == ["y[0]", "y[1]", "y[2]"]
     ctrl, _ = fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3)
     assert ctrl.input_labels[5:8] == plant.output_labels
@@ -256,7 +289,7 @@ def test_default_named_plant_closes_the_loop_by_name():
     loop = control.interconnect([plant, ctrl], inplist=ext, outlist=plant.output_labels)
     want = np.sort_complex(np.linalg.eigvals(A3 - B3 @ ctrl.gain))
     np.testing.assert_allclose(np.sort_complex(loop.poles()), want, rtol=1e-10, atol=1e-12)
-    assert np.max(np.abs(want)) < 1 < np.max(np.abs(np.linalg.eigvals(A3)))   # closed, stable
+    assert np.max(np.abs(want)) < 1 < np.max(np.abs(np.linalg.eigvals(A3)))  # closed, stable
 
 
 def test_trajectory_generation_tracks_xd_ud():
@@ -264,8 +297,8 @@ def test_trajectory_generation_tracks_xd_ud():
     the closed loop converges to xd."""
     A, B = np.array([[1.1, 0.2], [0.0, 0.9]]), np.array([[0.0], [1.0]])
     ctrl, clsys = fpd.create_fpd_iosystem(A, B, 0.1, 0.5)
-    xd = np.array([1.0, -0.5])                    # (I - A) xd = [0, -0.05] is in range(B)
-    ud = np.linalg.lstsq(B, xd - A @ xd, rcond=None)[0]         # A xd + B ud = xd
+    xd = np.array([1.0, -0.5])  # (I - A) xd = [0, -0.05] is in range(B)
+    ud = np.linalg.lstsq(B, xd - A @ xd, rcond=None)[0]  # A xd + B ud = xd
     np.testing.assert_allclose(A @ xd + B @ ud, xd, atol=1e-12)
     T = np.arange(200)
     U = np.zeros((clsys.ninputs, T.size))
@@ -279,8 +312,9 @@ def test_design_and_gain_forms_agree_with_the_one_shot_form(plant3):
     d = fpd.fpd_design(plant3, SIGMA3, GAMMA3)
     c1, l1 = fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3)
     c2, l2 = fpd.create_fpd_iosystem(plant3, d)
-    c3, l3 = fpd.create_fpd_iosystem(plant3, gain=d.K, controller_cov=d.controller_cov,
-                                     noise_cov=SIGMA3)
+    c3, l3 = fpd.create_fpd_iosystem(
+        plant3, gain=d.K, controller_cov=d.controller_cov, noise_cov=SIGMA3
+    )
     assert c2.design == d and c3.design is None
     for c, loop in ((c2, l2), (c3, l3)):
         np.testing.assert_array_equal(c.D, c1.D)
@@ -289,10 +323,10 @@ def test_design_and_gain_forms_agree_with_the_one_shot_form(plant3):
         assert loop.input_labels == l1.input_labels
     np.testing.assert_array_equal(l3.noise_cov, SIGMA3)
     _, l4 = fpd.create_fpd_iosystem(plant3, gain=d.K, controller_cov=d.controller_cov)
-    assert l4.noise_cov is None                 # no design: simulate then needs noise_cov=
+    assert l4.noise_cov is None  # no design: simulate then needs noise_cov=
     with pytest.raises(fpd.GainShapeError, match=r"gain must be \(2, 3\)") as info:
         fpd.create_fpd_iosystem(plant3, gain=d.K.T, controller_cov=d.controller_cov)
-    assert isinstance(info.value, control.ControlArgument)      # python-control's class
+    assert isinstance(info.value, control.ControlArgument)  # python-control's class
     with pytest.raises(fpd.FPDArgumentError, match="gain and controller_cov go together"):
         fpd.create_fpd_iosystem(plant3, gain=d.K)
     other = fpd.fpd_design(2 * A3, B3, SIGMA3, GAMMA3)
@@ -303,21 +337,35 @@ def test_design_and_gain_forms_agree_with_the_one_shot_form(plant3):
 def test_plant_labels_control_indices_and_disturbance_inputs():
     # a plant with a disturbance input d between the two control inputs
     Bfull = np.hstack([B3[:, :1], np.ones((3, 1)), B3[:, 1:]])
-    plant = control.ss(A3, Bfull, np.eye(3), 0, dt=True, inputs=["F", "d", "tau"],
-                       outputs=["p", "q", "r"], states=["sp", "sq", "sr"], name="cart")
-    ctrl, clsys = fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3, control_indices=["F", "tau"],
-                                          xd_labels="ref[{i}]", ud_labels=["F0", "tau0"])
+    plant = control.ss(
+        A3,
+        Bfull,
+        np.eye(3),
+        0,
+        dt=True,
+        inputs=["F", "d", "tau"],
+        outputs=["p", "q", "r"],
+        states=["sp", "sq", "sr"],
+        name="cart",
+    )
+    ctrl, clsys = fpd.create_fpd_iosystem(
+        plant,
+        SIGMA3,
+        GAMMA3,
+        control_indices=["F", "tau"],
+        xd_labels="ref[{i}]",
+        ud_labels=["F0", "tau0"],
+    )
     np.testing.assert_allclose(ctrl.gain, fpd.dfpd(A3, B3, SIGMA3, GAMMA3)[0], rtol=1e-12)
     assert ctrl.output_labels == ["F", "tau"]
     assert ctrl.input_labels[:8] == ["ref[0]", "ref[1]", "ref[2]", "F0", "tau0", "p", "q", "r"]
     assert clsys.input_labels[-1] == "d" and clsys.output_labels == ["p", "q", "r", "F", "tau"]
     assert clsys.state_labels == ["sp", "sq", "sr"]
-    np.testing.assert_allclose(clsys.B[:, -1], 1.0)              # d still drives the plant
+    np.testing.assert_allclose(clsys.B[:, -1], 1.0)  # d still drives the plant
     np.testing.assert_allclose(clsys.A, A3 - B3 @ ctrl.gain, rtol=1e-13)
     # state_indices picks the outputs carrying the state, in order
-    perm = control.ss(A3, B3, np.eye(3)[[2, 0, 1]], 0, dt=True)   # outputs are (x2, x0, x1)
-    with pytest.raises(fpd.FPDArgumentError, match="system output must include the full "
-                       "state"):
+    perm = control.ss(A3, B3, np.eye(3)[[2, 0, 1]], 0, dt=True)  # outputs are (x2, x0, x1)
+    with pytest.raises(fpd.FPDArgumentError, match="system output must include the full state"):
         fpd.create_fpd_iosystem(perm, SIGMA3, GAMMA3)
     ctrl_p, cl_p = fpd.create_fpd_iosystem(perm, SIGMA3, GAMMA3, state_indices=[1, 2, 0])
     assert ctrl_p.input_labels[5:8] == ["y[1]", "y[2]", "y[0]"]
@@ -329,29 +377,40 @@ def test_outputs_not_the_state_need_an_estimator():
     given, and with one the loop has the separation-principle poles."""
     C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     plant = control.ss(A3, B3, C, 0, dt=True)
-    with pytest.raises(fpd.FPDArgumentError, match="system output must include the full "
-                       "state.*estimator=") as info:
+    with pytest.raises(
+        fpd.FPDArgumentError, match="system output must include the full state.*estimator="
+    ) as info:
         fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3)
     assert isinstance(info.value, control.ControlArgument)
-    scaled = control.ss(A3, B3, np.diag([1.0, 2.0, 1.0]), 0, dt=True)   # 3 outputs, not x
-    with pytest.raises(fpd.FPDArgumentError, match=r"the outputs \['y\[0\]', 'y\[1\]', "
-                       r"'y\[2\]'\] are not the states"):
+    scaled = control.ss(A3, B3, np.diag([1.0, 2.0, 1.0]), 0, dt=True)  # 3 outputs, not x
+    with pytest.raises(
+        fpd.FPDArgumentError,
+        match=r"the outputs \['y\[0\]', 'y\[1\]', "
+        r"'y\[2\]'\] are not the states",
+    ):
         fpd.create_fpd_iosystem(scaled, SIGMA3, GAMMA3)
-    feedthrough = control.ss(A3, B3, np.eye(3), np.ones((3, 2)), dt=True)   # D != 0
+    feedthrough = control.ss(A3, B3, np.eye(3), np.ones((3, 2)), dt=True)  # D != 0
     with pytest.raises(fpd.FPDArgumentError, match="are not the states"):
         fpd.create_fpd_iosystem(feedthrough, SIGMA3, GAMMA3)
     # a linear observer x^' = A x^ + B u + Lo (y - C x^), outputs the estimate
     Lo, _, _ = control.dlqe(A3, np.eye(3), C, np.eye(3), np.eye(2))
-    est = control.ss(A3 - Lo @ C, np.hstack([Lo, B3]), np.eye(3), 0, dt=True,
-                     inputs=plant.output_labels + plant.input_labels,
-                     outputs=[f"xhat[{i}]" for i in range(3)], name="est")
+    est = control.ss(
+        A3 - Lo @ C,
+        np.hstack([Lo, B3]),
+        np.eye(3),
+        0,
+        dt=True,
+        inputs=plant.output_labels + plant.input_labels,
+        outputs=[f"xhat[{i}]" for i in range(3)],
+        name="est",
+    )
     ctrl, clsys = fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3, estimator=est)
     assert ctrl.input_labels[5:8] == est.output_labels
     assert isinstance(clsys, control.StateSpace) and clsys.nstates == 6
-    want = np.concatenate([np.linalg.eigvals(A3 - B3 @ ctrl.gain),
-                           np.linalg.eigvals(A3 - Lo @ C)])
-    np.testing.assert_allclose(np.sort_complex(clsys.poles()), np.sort_complex(want),
-                               rtol=1e-8, atol=1e-10)
+    want = np.concatenate([np.linalg.eigvals(A3 - B3 @ ctrl.gain), np.linalg.eigvals(A3 - Lo @ C)])
+    np.testing.assert_allclose(
+        np.sort_complex(clsys.poles()), np.sort_complex(want), rtol=1e-8, atol=1e-10
+    )
     with pytest.raises(fpd.FPDArgumentError, match="estimator output must include the full"):
         fpd.create_fpd_iosystem(plant, SIGMA3, GAMMA3, estimator=est[:2, :])
     # python-control's own estimator (a NonlinearIOSystem) gives an interconnected system
@@ -381,8 +440,12 @@ def test_integral_action_controller_and_loop_equal_python_controls():
     np.testing.assert_allclose(clsys.A, ref_cl.A, rtol=1e-12, atol=1e-14)
     ref_in = [clsys.input_labels.index(s) for s in ref_cl.input_labels]
     np.testing.assert_allclose(clsys.B[:, ref_in], ref_cl.B, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(np.sort_complex(clsys.poles()), np.sort_complex(
-        np.linalg.eigvals(ctrl.design.A - ctrl.design.B @ K)), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        np.sort_complex(clsys.poles()),
+        np.sort_complex(np.linalg.eigvals(ctrl.design.A - ctrl.design.B @ K)),
+        rtol=1e-9,
+        atol=1e-12,
+    )
     with pytest.raises(fpd.GainShapeError, match=r"integral_action must be \(k, 4\)"):
         fpd.create_fpd_iosystem(plant, np.eye(6), np.eye(2), integral_action=np.eye(2, 3))
     with pytest.raises(fpd.FPDArgumentError, match="integral_action differs from the design"):
@@ -396,8 +459,13 @@ def test_create_fpd_iosystem_noise_cov_option():
 
 
 def test_unsupported_options_say_so(plant3):
-    for kw in (dict(feedfwd_pattern="refgain"), dict(controller_type="nonlinear"),
-               dict(gainsched_indices=[0]), dict(params={"a": 1}), dict(feedfwd_gain=1)):
+    for kw in (
+        dict(feedfwd_pattern="refgain"),
+        dict(controller_type="nonlinear"),
+        dict(gainsched_indices=[0]),
+        dict(params={"a": 1}),
+        dict(feedfwd_gain=1),
+    ):
         with pytest.raises(fpd.FPDArgumentError):
             fpd.create_fpd_iosystem(plant3, SIGMA3, GAMMA3, **kw)
     with pytest.raises(fpd.FPDArgumentError, match="gain scheduling"):
@@ -410,19 +478,24 @@ def test_unsupported_options_say_so(plant3):
 def test_names_and_keywords_raise_project_errors(plant3):
     """U6: name=3 and unknown keywords raised raw TypeErrors."""
     d = fpd.fpd_design(plant3, SIGMA3, GAMMA3)
-    for call in (lambda: fpd.FPDController(d, name=3),
-                 lambda: fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, name=5),
-                 lambda: fpd.fpd_controller(A2, B2, SIGMA2, GAMMA2, name=1.5)):
+    for call in (
+        lambda: fpd.FPDController(d, name=3),
+        lambda: fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, name=5),
+        lambda: fpd.fpd_controller(A2, B2, SIGMA2, GAMMA2, name=1.5),
+    ):
         with pytest.raises(fpd.FPDArgumentError, match="name must be None or a str"):
             call()
-    for call in (lambda: fpd.fpd_controller(A2, B2, SIGMA2, GAMMA2, foo=1),
-                 lambda: fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, foo=1),
-                 lambda: fpd.dfpd(A2, B2, SIGMA2, GAMMA2, integrator=None)):
+    for call in (
+        lambda: fpd.fpd_controller(A2, B2, SIGMA2, GAMMA2, foo=1),
+        lambda: fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, foo=1),
+        lambda: fpd.dfpd(A2, B2, SIGMA2, GAMMA2, integrator=None),
+    ):
         with pytest.raises(fpd.FPDArgumentError, match="unrecognized keyword.*(foo|integrator)"):
             call()
 
 
 # --- the offset k0 ---------------------------------------------------------------------------
+
 
 def test_offset_is_a_constant_input_never_dropped():
     ctrl, clsys = fpd.create_fpd_iosystem(A2, B2, SIGMA2, GAMMA2, ideal_state=[0.5, 0.0])
@@ -431,7 +504,7 @@ def test_offset_is_a_constant_input_never_dropped():
     assert ctrl.input_labels[-1] == OFFSET_INPUT and clsys.input_labels[-1] == OFFSET_INPUT
     np.testing.assert_array_equal(ctrl.D[:, -1], k0)
     x, v = np.array([0.2, -0.4]), np.array([0.7])
-    u = ctrl.D @ np.concatenate([np.zeros(3), x, v, [1.0]])       # xd = 0, ud = 0
+    u = ctrl.D @ np.concatenate([np.zeros(3), x, v, [1.0]])  # xd = 0, ud = 0
     np.testing.assert_allclose(u, ctrl.mean(x) + ctrl.noise_gain @ v, rtol=1e-13)
     np.testing.assert_allclose(ctrl.mean(x), -ctrl.gain @ x + k0, rtol=1e-13)
     # the closed loop's constant column is B k0
@@ -455,6 +528,7 @@ def test_offset_input_option():
 
 
 # --- errors ----------------------------------------------------------------------------------
+
 
 def test_errors_design_argument():
     with pytest.raises(fpd.FPDArgumentError, match="design must be an FPDDesign"):
@@ -493,6 +567,7 @@ def test_errors_shapes_and_values(ctrl3):
 
 # --- property: output = mean + L v for random designs ----------------------------------------
 
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 4), m=st.integers(1, 3))
 def test_output_equals_pdf_for_random_designs(seed, n, m):
@@ -504,10 +579,14 @@ def test_output_equals_pdf_for_random_designs(seed, n, m):
     Sigma, Gamma = S @ S.T + 0.1 * np.eye(n), G @ G.T + 0.1 * np.eye(m)
     try:
         ctrl = fpd.fpd_controller(A, B, Sigma, Gamma)
-    except fpd.NotStabilizableError:   # a random B may miss an unstable mode
+    except fpd.NotStabilizableError:  # a random B may miss an unstable mode
         return
     x, v = rng.standard_normal((6, n)), rng.standard_normal((6, m))
     u = np.concatenate([x, v], axis=1) @ ctrl.D.T
     np.testing.assert_allclose(u, ctrl.mean(x) + v @ ctrl.noise_gain.T, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(ctrl.noise_gain @ ctrl.noise_gain.T, ctrl.cov,
-                               rtol=1e-9, atol=1e-12 * np.abs(ctrl.cov).max())
+    np.testing.assert_allclose(
+        ctrl.noise_gain @ ctrl.noise_gain.T,
+        ctrl.cov,
+        rtol=1e-9,
+        atol=1e-12 * np.abs(ctrl.cov).max(),
+    )

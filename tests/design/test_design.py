@@ -54,9 +54,9 @@ def paper_recursion(A, B, Sigma, Gamma, tol=1e-14, maxiter=20000):
     Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
     M = np.zeros_like(A)
     for iterations in range(1, maxiter + 1):  # noqa: B007 - used after the loop
-        W = B.T @ M @ B + B.T @ Si @ B + Gi                       # (B'MB + B'Σ⁻¹B + Γ⁻¹)
-        V = B.T @ M @ A + B.T @ Si @ A                            # (B'MA + B'Σ⁻¹A)
-        M_new = A.T @ Si @ A + A.T @ M @ A - V.T @ np.linalg.solve(W, V)   # eq (23)
+        W = B.T @ M @ B + B.T @ Si @ B + Gi  # (B'MB + B'Σ⁻¹B + Γ⁻¹)
+        V = B.T @ M @ A + B.T @ Si @ A  # (B'MA + B'Σ⁻¹A)
+        M_new = A.T @ Si @ A + A.T @ M @ A - V.T @ np.linalg.solve(W, V)  # eq (23)
         M_new = (M_new + M_new.T) / 2
         done = np.linalg.norm(M_new - M) <= tol * np.linalg.norm(M_new)
         M = M_new
@@ -65,7 +65,7 @@ def paper_recursion(A, B, Sigma, Gamma, tol=1e-14, maxiter=20000):
     else:  # pragma: no cover - a test failure, not a code path
         raise AssertionError("paper recursion did not converge")
     W = B.T @ M @ B + B.T @ Si @ B + Gi
-    C = -np.linalg.solve(W, B.T @ M @ A + B.T @ Si @ A)            # eq (22)
+    C = -np.linalg.solve(W, B.T @ M @ A + B.T @ Si @ A)  # eq (22)
     return C, M, iterations
 
 
@@ -172,7 +172,7 @@ def test_expensive_control_limit():
     B = rng.standard_normal((n, m))
     Sigma = random_spd(rng, n, 5.0)
     P0 = scipy.linalg.solve_discrete_lyapunov(A.T, np.linalg.inv(Sigma))
-    K1 = B.T @ P0 @ A                       # first-order coefficient dK/dg at g = 0
+    K1 = B.T @ P0 @ A  # first-order coefficient dK/dg at g = 0
     gs = [1e-2, 1e-3, 1e-4, 1e-5]
     norms, errors = [], []
     for g in gs:
@@ -193,9 +193,9 @@ def test_cheap_control_deadbeat_limit(method):
     """Gamma = g I, g -> inf, B invertible: K -> inv(B) A (x' = noise), S -> inv(Sigma)."""
     rng = np.random.default_rng(12)
     n = 3
-    A = random_schur_stable(rng, n, 1.4)     # unstable open loop
+    A = random_schur_stable(rng, n, 1.4)  # unstable open loop
     U, _ = np.linalg.qr(rng.standard_normal((n, n)))
-    B = U * np.array([1.0, 1.5, 2.0])        # invertible, condition number 2
+    B = U * np.array([1.0, 1.5, 2.0])  # invertible, condition number 2
     Sigma = random_spd(rng, n, 5.0)
     K_db = np.linalg.solve(B, A)
     gs = [1e4, 1e6, 1e8, 1e10]
@@ -211,7 +211,7 @@ def test_cheap_control_deadbeat_limit(method):
         assert np.max(np.abs(E)) <= 10 / g
         assert_close(S, np.linalg.inv(Sigma), 10 / g, "S -> inv(Sigma)")
     for e_big, e_small in zip(errors[:-1], errors[1:], strict=True):
-        assert 50 <= e_big / e_small <= 200, errors     # O(1/g)
+        assert 50 <= e_big / e_small <= 200, errors  # O(1/g)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -224,8 +224,8 @@ def test_riccati_solution_properties(seed):
     d = fpd.fpd_design(A, B, Sigma, Gamma)
     Q, R = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
     assert riccati_residual(A, B, Q, R, d.S) <= 1e-12
-    assert np.linalg.norm(d.S - d.S.T) <= 1e-14 * np.linalg.norm(d.S)   # symmetric
-    assert np.linalg.eigvalsh(d.S).min() > 0                             # S >= inv(Sigma) > 0
+    assert np.linalg.norm(d.S - d.S.T) <= 1e-14 * np.linalg.norm(d.S)  # symmetric
+    assert np.linalg.eigvalsh(d.S).min() > 0  # S >= inv(Sigma) > 0
     assert np.linalg.eigvalsh(d.M).min() >= -1e-12 * np.linalg.norm(d.S)  # M PSD
     assert np.max(np.abs(d.E)) < 1
     assert_close(np.sort_complex(d.E), np.sort_complex(np.linalg.eigvals(A - B @ d.K)), 1e-10)
@@ -249,11 +249,11 @@ def test_noise_cov_changes_kl_rate_not_gain():
     d0 = fpd.fpd_design(A, B, Sigma, Gamma)
     d1 = fpd.fpd_design(A, B, Sigma, Gamma, noise_cov=Sigma)
     d2 = fpd.fpd_design(A, B, Sigma, Gamma, noise_cov=3.0 * Sigma)
-    assert d0 == d1                           # default noise_cov is Sigma
+    assert d0 == d1  # default noise_cov is Sigma
     assert np.array_equal(d0.noise_cov, Sigma)
     assert np.array_equal(d2.K, d0.K) and np.array_equal(d2.controller_cov, d0.controller_cov)
     assert np.array_equal(d2.S, d0.S)
-    assert d2.kl_rate > d0.kl_rate + 0.1       # more plant noise, further from the ideal
+    assert d2.kl_rate > d0.kl_rate + 0.1  # more plant noise, further from the ideal
     assert np.array_equal(d2.noise_cov, 3.0 * Sigma)
 
 
@@ -278,7 +278,7 @@ def test_tracking_offset_matches_finite_horizon_limit(seed):
     x_r, u_r = rng.standard_normal(3), rng.standard_normal(2)
     d = fpd.fpd_design(A, B, Sigma, Gamma, ideal_state=x_r, ideal_input=u_r)
     assert np.array_equal(d.ideal_state, x_r) and np.array_equal(d.ideal_input, u_r)
-    assert np.linalg.norm(d.k0) > 1e-3                         # the test has something to see
+    assert np.linalg.norm(d.k0) > 1e-3  # the test has something to see
     # Independent: the hand-written time-varying recursion, run 400 steps back, has converged.
     K, k0, cov, _, _ = hand_finite_horizon(A, B, Sigma, Gamma, x_r, u_r, 400)
     assert_close(d.K, K[0], 1e-9, "K")
@@ -298,12 +298,31 @@ def test_tracking_kl_rate_matches_general_formula():
     x_r, u_r = rng.standard_normal(3), rng.standard_normal(2)
     Sn = random_spd(rng, 3, 4.0)
     d = fpd.fpd_design(A, B, Sigma, Gamma, ideal_state=x_r, ideal_input=u_r, noise_cov=Sn)
-    D = fpd.kl_rate(A, B, d.K, d.controller_cov, Sigma=Sigma, Gamma=Gamma, noise_cov=Sn,
-                    k0=d.k0, ideal_state=x_r, ideal_input=u_r)
+    D = fpd.kl_rate(
+        A,
+        B,
+        d.K,
+        d.controller_cov,
+        Sigma=Sigma,
+        Gamma=Gamma,
+        noise_cov=Sn,
+        k0=d.k0,
+        ideal_state=x_r,
+        ideal_input=u_r,
+    )
     assert abs(D - d.kl_rate) <= 1e-10 * abs(D)
     # The regulation design evaluated against the tracking ideal is worse.
-    D_reg = fpd.kl_rate(A, B, d.K, d.controller_cov, Sigma=Sigma, Gamma=Gamma, noise_cov=Sn,
-                        ideal_state=x_r, ideal_input=u_r)
+    D_reg = fpd.kl_rate(
+        A,
+        B,
+        d.K,
+        d.controller_cov,
+        Sigma=Sigma,
+        Gamma=Gamma,
+        noise_cov=Sn,
+        ideal_state=x_r,
+        ideal_input=u_r,
+    )
     assert D_reg > d.kl_rate + 1e-6
 
 
@@ -322,7 +341,7 @@ def test_tracking_offset_minimises_kl_rate(seed):
             D = fpd.kl_rate(A, B, d.K, d.controller_cov, k0=d.k0 + delta, **kw)
             assert D >= D0 - 1e-12 * abs(D0)
             if size >= 1e-2:
-                assert D > D0                  # strictly: the quadratic is non-degenerate
+                assert D > D0  # strictly: the quadratic is non-degenerate
 
 
 # ---------------------------------------------------------------------------------------------
@@ -345,10 +364,14 @@ def test_finite_horizon_matches_hand_recursion():
         assert_close(d.controller_cov[t], cov[t], 1e-10, f"cov[{t}]")
         assert_close(d.S[t], P[t], 1e-10, f"S[{t}]")
         assert_close(d.S[t] - d.M[t], np.linalg.inv(Sigma), 1e-10, f"M[{t}]")
-        assert_close(np.sort_complex(d.E[t]),
-                     np.sort_complex(np.linalg.eigvals(A - B @ K[t])), 1e-9, f"E[{t}]")
+        assert_close(
+            np.sort_complex(d.E[t]),
+            np.sort_complex(np.linalg.eigvals(A - B @ K[t])),
+            1e-9,
+            f"E[{t}]",
+        )
     assert np.array_equal(d.M[H - 1], np.zeros((3, 3)))
-    assert not np.allclose(d.K[0], d.K[H - 1])       # genuinely time-varying
+    assert not np.allclose(d.K[0], d.K[H - 1])  # genuinely time-varying
 
 
 def test_finite_horizon_converges_to_stationary():
@@ -390,8 +413,12 @@ def test_paper_L5_example_gain():
     assert np.isclose(A[0, 0], -0.34) and np.isclose(A[0, 1], -0.33) and np.isclose(A[0, 4], -0.33)
     B = np.zeros((5, 2))
     B[0, 0] = B[4, 1] = 1.0
-    printed = np.array([[0.39672, 0.45474, 0.15075, 0.08997, 0.35023],
-                        [0.35023, 0.08997, 0.15075, 0.45474, 0.39672]])
+    printed = np.array(
+        [
+            [0.39672, 0.45474, 0.15075, 0.08997, 0.35023],
+            [0.35023, 0.08997, 0.15075, 0.45474, 0.39672],
+        ]
+    )
     for method in METHODS:
         K, S, E = fpd.dfpd(A, B, 1e-3 * np.eye(5), 0.1 * np.eye(2), method=method)
         C = -K
@@ -412,15 +439,29 @@ def test_design_is_immutable():
         d.K = np.zeros((2, 3))
     with pytest.raises(dataclasses.FrozenInstanceError):
         d.kl_rate = 0.0
-    for name in ("A", "B", "Sigma", "Gamma", "noise_cov", "ideal_state", "ideal_input",
-                 "K", "k0", "S", "M", "E", "controller_cov", "ideal_gain"):
+    for name in (
+        "A",
+        "B",
+        "Sigma",
+        "Gamma",
+        "noise_cov",
+        "ideal_state",
+        "ideal_input",
+        "K",
+        "k0",
+        "S",
+        "M",
+        "E",
+        "controller_cov",
+        "ideal_gain",
+    ):
         arr = getattr(d, name)
         assert not arr.flags.writeable, name
         with pytest.raises(ValueError, match="read-only"):
             arr[(0,) * arr.ndim] = 1.0
         with pytest.raises(ValueError):
-            arr.flags.writeable = True           # cannot be switched back on
-    A_user[0, 0] = 99.0                          # the design holds its own copy
+            arr.flags.writeable = True  # cannot be switched back on
+    A_user[0, 0] = 99.0  # the design holds its own copy
     assert d.A[0, 0] == A[0, 0]
     with pytest.raises(TypeError):
         hash(d)
@@ -433,12 +474,21 @@ def _design_variants():
     return {
         "stationary": fpd.fpd_design(A, B, Sigma, Gamma),
         "method-scipy-dt": fpd.fpd_design(sys, Sigma, Gamma, method="scipy"),
-        "tracking-noise": fpd.fpd_design(A, B, Sigma, Gamma, ideal_state=x_r, ideal_input=u_r,
-                                         noise_cov=2 * Sigma, method="slycot"),
+        "tracking-noise": fpd.fpd_design(
+            A,
+            B,
+            Sigma,
+            Gamma,
+            ideal_state=x_r,
+            ideal_input=u_r,
+            noise_cov=2 * Sigma,
+            method="slycot",
+        ),
         "horizon": fpd.fpd_design(sys, Sigma, Gamma, horizon=4, ideal_state=x_r),
         "horizon-1": fpd.fpd_design(A, B, Sigma, Gamma, horizon=1),
-        "ideal-gain": fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=[[0.1, 0, 0], [0, 0.2, 0]],
-                                     ideal_input=u_r),
+        "ideal-gain": fpd.fpd_design(
+            A, B, Sigma, Gamma, ideal_gain=[[0.1, 0, 0], [0, 0.2, 0]], ideal_input=u_r
+        ),
         "integral": fpd.fpd_design(sys, np.eye(4), Gamma, integral_action=[[1.0, 0, 0]]),
     }
 
@@ -477,7 +527,7 @@ def test_save_path_without_extension(tmp_path):
 def test_design_equality_detects_differences():
     v = _design_variants()
     assert v["stationary"] != v["tracking-noise"]
-    assert v["stationary"] != v["method-scipy-dt"]      # differs in method and dt only
+    assert v["stationary"] != v["method-scipy-dt"]  # differs in method and dt only
     assert v["horizon"] != v["horizon-1"]
     assert v["stationary"] != "not a design"
 
@@ -564,8 +614,10 @@ def test_benchmark_smoke(monkeypatch, capsys):
     import importlib.util
 
     for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
-        monkeypatch.setenv(var, os.environ.get(var, "1"))   # restored after the test
-    path = os.path.join(os.path.dirname(__file__), os.pardir, os.pardir, "benchmarks", "bench_design.py")
+        monkeypatch.setenv(var, os.environ.get(var, "1"))  # restored after the test
+    path = os.path.join(
+        os.path.dirname(__file__), os.pardir, os.pardir, "benchmarks", "bench_design.py"
+    )
     spec = importlib.util.spec_from_file_location("bench_design", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
@@ -602,9 +654,12 @@ def test_sigma_and_gamma_by_keyword():
     A, B, Sigma, Gamma = problem(20)
     sys = control.ss(A, B, np.eye(3), 0, True)
     K0 = fpd.dfpd(A, B, Sigma, Gamma)[0]
-    for K in (fpd.dfpd(A, B, Sigma=Sigma, Gamma=Gamma)[0], fpd.dfpd(sys, Sigma=Sigma,
-              Gamma=Gamma)[0], fpd.dfpd(sys, Sigma, Gamma=Gamma)[0],
-              fpd.dfpd(A, B, Sigma, Gamma=Gamma)[0]):
+    for K in (
+        fpd.dfpd(A, B, Sigma=Sigma, Gamma=Gamma)[0],
+        fpd.dfpd(sys, Sigma=Sigma, Gamma=Gamma)[0],
+        fpd.dfpd(sys, Sigma, Gamma=Gamma)[0],
+        fpd.dfpd(A, B, Sigma, Gamma=Gamma)[0],
+    ):
         np.testing.assert_array_equal(K, K0)
 
 
@@ -625,9 +680,10 @@ def _kl_rate_with_ideal_gain(A, B, K, G, Sigma, Gamma, F, noise_cov):
     Acl = A - B @ K
     Px = scipy.linalg.solve_discrete_lyapunov(Acl, B @ G @ B.T + noise_cov)
     Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
-    ld = lambda X: np.linalg.slogdet(X)[1]                               # noqa: E731
-    state = 0.5 * (np.trace(Si @ noise_cov) - n + ld(Sigma) - ld(noise_cov)
-                   + np.trace(Si @ (Px - noise_cov)))
+    ld = lambda X: np.linalg.slogdet(X)[1]  # noqa: E731
+    state = 0.5 * (
+        np.trace(Si @ noise_cov) - n + ld(Sigma) - ld(noise_cov) + np.trace(Si @ (Px - noise_cov))
+    )
     KF = K - F
     ctrl = 0.5 * (np.trace(Gi @ G) - m + ld(Gamma) - ld(G) + np.trace(Gi @ KF @ Px @ KF.T))
     return state + ctrl
@@ -641,11 +697,12 @@ def test_ideal_from_lqr_reproduces_dlqr_with_cross_weight(method, seed):
     A, B = random_stabilizable(rng, n, m)
     R = random_spd(rng, m, 5.0)
     N = 0.3 * rng.standard_normal((n, m))
-    Q = random_spd(rng, n, 5.0) + N @ np.linalg.solve(R, N.T)       # Q - N R^-1 N' > 0
+    Q = random_spd(rng, n, 5.0) + N @ np.linalg.solve(R, N.T)  # Q - N R^-1 N' > 0
     Q = (Q + Q.T) / 2
     Sigma, Gamma, F = fpd.ideal_from_lqr(Q, R, N)
-    np.testing.assert_allclose(np.linalg.inv(Sigma), Q - N @ np.linalg.solve(R, N.T),
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.linalg.inv(Sigma), Q - N @ np.linalg.solve(R, N.T), rtol=1e-12, atol=1e-12
+    )
     np.testing.assert_allclose(F, np.linalg.solve(R, N.T), rtol=1e-12)
     K, S, E = fpd.dfpd(A, B, Sigma, Gamma, ideal_gain=F, method=method)
     K0, S0, E0 = control.dlqr(A, B, Q, R, N, method=method)
@@ -662,10 +719,14 @@ def test_ideal_from_lqr_reproduces_dlqr_with_cross_weight(method, seed):
     assert abs(D - d.kl_rate) <= 1e-9 * abs(D)
     # ... and it is the optimum: perturbing the gain or the covariance raises it
     for dK in (1e-3 * rng.standard_normal(d.K.shape), -1e-3 * rng.standard_normal(d.K.shape)):
-        assert _kl_rate_with_ideal_gain(A, B, d.K + dK, d.controller_cov, Sigma, Gamma, F,
-                                        Sigma) > d.kl_rate
-    assert _kl_rate_with_ideal_gain(A, B, d.K, 1.01 * d.controller_cov, Sigma, Gamma, F,
-                                    Sigma) > d.kl_rate
+        assert (
+            _kl_rate_with_ideal_gain(A, B, d.K + dK, d.controller_cov, Sigma, Gamma, F, Sigma)
+            > d.kl_rate
+        )
+    assert (
+        _kl_rate_with_ideal_gain(A, B, d.K, 1.01 * d.controller_cov, Sigma, Gamma, F, Sigma)
+        > d.kl_rate
+    )
     # the evaluation module's kl_rate gives it in u + F x coordinates (plant A - B F)
     D_ev = fpd.kl_rate(A - B @ F, B, d.K - F, d.controller_cov, Sigma=Sigma, Gamma=Gamma)
     assert abs(D_ev - d.kl_rate) <= 1e-9 * abs(D)
@@ -677,7 +738,7 @@ def test_ideal_from_lqr_without_cross_weight_is_the_inverse():
     np.testing.assert_allclose(Sigma, np.diag([0.5, 0.25]), rtol=1e-15)
     np.testing.assert_allclose(Gamma, [[2.0]], rtol=1e-15)
     assert F.shape == (1, 2) and not F.any()
-    Sigma0, Gamma0, F0 = fpd.ideal_from_lqr(Q, R, np.zeros((2, 1)))   # N = 0 is accepted
+    Sigma0, Gamma0, F0 = fpd.ideal_from_lqr(Q, R, np.zeros((2, 1)))  # N = 0 is accepted
     np.testing.assert_array_equal(Sigma0, Sigma)
     assert not F0.any()
 
@@ -690,8 +751,9 @@ def test_finite_horizon_with_ideal_gain_matches_direct_recursion():
     rng = np.random.default_rng(30)
     F, x_r, u_r = 0.2 * rng.standard_normal((2, 3)), rng.standard_normal(3), np.array([0.3, -1])
     H = 6
-    d = fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r,
-                       horizon=H)
+    d = fpd.fpd_design(
+        A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r, horizon=H
+    )
     Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
     M, h = np.zeros((3, 3)), np.zeros(3)
     for t in reversed(range(H)):
@@ -706,21 +768,29 @@ def test_finite_horizon_with_ideal_gain_matches_direct_recursion():
         M = A.T @ P @ A + F.T @ Gi @ F - K.T @ Hm @ K
         h = A.T @ g + F.T @ Gi @ u_r - K.T @ (Gi @ u_r + B.T @ g)
     # and the long horizon converges to the stationary ideal-gain design
-    long = fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r,
-                          horizon=400)
+    long = fpd.fpd_design(
+        A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r, horizon=400
+    )
     stat = fpd.fpd_design(A, B, Sigma, Gamma, ideal_gain=F, ideal_state=x_r, ideal_input=u_r)
     np.testing.assert_allclose(long.K[0], stat.K, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(long.k0[0], stat.k0, rtol=1e-8, atol=1e-10)
 
 
-@pytest.mark.parametrize("Q, R, N, match", [
-    # python-control's testDLQR_warning case: [Q N; N' R] is not positive semi-definite
-    (np.eye(3), np.eye(1), np.array([[1.0], [1.0], [2.0]]),
-     r"Q - N R\^-1 N' must be positive definite, got smallest eigenvalue -5"),
-    # the issue's silent wrong answer: Q of rank 2 in three states
-    (np.diag([1.0, 1.0, 0.0]), np.eye(1), None, r"Q must be positive definite"),
-    (np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), np.eye(1), None, r"Q "),
-])
+@pytest.mark.parametrize(
+    "Q, R, N, match",
+    [
+        # python-control's testDLQR_warning case: [Q N; N' R] is not positive semi-definite
+        (
+            np.eye(3),
+            np.eye(1),
+            np.array([[1.0], [1.0], [2.0]]),
+            r"Q - N R\^-1 N' must be positive definite, got smallest eigenvalue -5",
+        ),
+        # the issue's silent wrong answer: Q of rank 2 in three states
+        (np.diag([1.0, 1.0, 0.0]), np.eye(1), None, r"Q must be positive definite"),
+        (np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), np.eye(1), None, r"Q "),
+    ],
+)
 def test_ideal_from_lqr_refuses_weights_without_a_proper_ideal(Q, R, N, match):
     with pytest.raises(fpd.FPDValueError, match=match) as info:
         fpd.ideal_from_lqr(Q, R, N)
@@ -730,7 +800,7 @@ def test_ideal_from_lqr_refuses_weights_without_a_proper_ideal(Q, R, N, match):
 def test_ideal_from_lqr_argument_errors():
     with pytest.raises(fpd.NotSymmetricError, match="Q must be symmetric") as info:
         fpd.ideal_from_lqr([[1.0, 0.5], [0.0, 1.0]], [[1.0]])
-    assert isinstance(info.value, control.ControlArgument)       # python-control's class
+    assert isinstance(info.value, control.ControlArgument)  # python-control's class
     with pytest.raises(fpd.FPDValueError, match="R must be positive definite"):
         fpd.ideal_from_lqr(np.eye(2), [[-1.0]])
     with pytest.raises(fpd.FPDDimensionError, match=r"N must be \(2, 1\), got \(1, 2\)"):
@@ -742,14 +812,17 @@ def test_inverse_of_a_singular_weight_is_refused_with_its_condition_number():
     test and gave a gain unrelated to dlqr's. It is refused, naming Sigma and the number."""
     rng = np.random.default_rng(0)
     V = rng.standard_normal((3, 2))
-    Q = V @ V.T                                                  # rank 2
+    Q = V @ V.T  # rank 2
     Sigma = np.linalg.inv(Q)
     Sigma = (Sigma + Sigma.T) / 2
     assert np.linalg.cond(Sigma) > 1e16
-    np.linalg.cholesky(Sigma)                                    # it does pass Cholesky
+    np.linalg.cholesky(Sigma)  # it does pass Cholesky
     A, B = np.diag([1.2, 0.5, 0.3]), np.ones((3, 1))
-    with pytest.raises(fpd.FPDValueError, match=r"Sigma is numerically singular: condition "
-                       r"number \d\.\d+e\+1[6-9] .* exceeds 1/eps = 4.5e\+15"):
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"Sigma is numerically singular: condition "
+        r"number \d\.\d+e\+1[6-9] .* exceeds 1/eps = 4.5e\+15",
+    ):
         fpd.dfpd(A, B, Sigma, [[1.0]])
 
 
@@ -757,13 +830,19 @@ def test_inverse_of_a_singular_weight_is_refused_with_its_condition_number():
 def test_integral_action_matches_dlqr(method):
     """As python-control's test_lqr_integral_discrete: dlqr's augmented problem."""
     rng = np.random.default_rng(40)
-    sys = control.ss(0.9 * np.linalg.qr(rng.standard_normal((4, 4)))[0],
-                     rng.standard_normal((4, 2)), np.eye(4), 0, dt=True)
+    sys = control.ss(
+        0.9 * np.linalg.qr(rng.standard_normal((4, 4)))[0],
+        rng.standard_normal((4, 2)),
+        np.eye(4),
+        0,
+        dt=True,
+    )
     C_int = np.eye(2, 4)
     Q, R = np.diag([1.0, 2.0, 3.0, 4.0, 0.5, 0.25]), np.diag([1.0, 3.0])
     K0, S0, E0 = control.dlqr(sys, Q, R, integral_action=C_int, method=method)
-    K, S, E = fpd.dfpd(sys, np.linalg.inv(Q), np.linalg.inv(R), integral_action=C_int,
-                       method=method)
+    K, S, E = fpd.dfpd(
+        sys, np.linalg.inv(Q), np.linalg.inv(R), integral_action=C_int, method=method
+    )
     assert K.shape == (2, 6)
     assert_close(K, K0, 1e-10, "K")
     assert_close(S, S0, 1e-10, "S")
@@ -780,19 +859,24 @@ def test_integral_action_matches_dlqr(method):
 
 def test_integral_action_errors():
     sys = control.ss(np.diag([0.5, 0.4, 0.3, 0.2]), np.ones((4, 2)), np.eye(4), 0, dt=True)
-    with pytest.raises(control.ControlArgument, match="integral_action must be a 2-D array "
-                       "of real numbers"):
+    with pytest.raises(
+        control.ControlArgument, match="integral_action must be a 2-D array of real numbers"
+    ):
         fpd.dfpd(sys, np.eye(4), np.eye(2), integral_action="invalid argument")
     with pytest.raises(fpd.GainShapeError, match=r"integral_action must be \(k, 4\)") as info:
         fpd.dfpd(sys, np.eye(6), np.eye(2), integral_action=np.eye(2, 3))
     assert isinstance(info.value, control.ControlArgument)
-    with pytest.raises(fpd.FPDDimensionError, match=r"Sigma must be \(6, 6\), got \(4, 4\) "
-                       r"\(the 4 plant states and 2 integrator states\)"):
+    with pytest.raises(
+        fpd.FPDDimensionError,
+        match=r"Sigma must be \(6, 6\), got \(4, 4\) "
+        r"\(the 4 plant states and 2 integrator states\)",
+    ):
         fpd.dfpd(sys, np.eye(4), np.eye(2), integral_action=np.eye(2, 4))
     with pytest.raises(fpd.NotStabilizableError, match="eigenvalue 1 of A"):
         # an integrator of a state no input reaches (first two rows of B zero)
-        fpd.dfpd(np.diag([0.5, 0.4]), [[0.0], [1.0]], np.eye(3), [[1.0]],
-                 integral_action=[[1.0, 0.0]])
+        fpd.dfpd(
+            np.diag([0.5, 0.4]), [[0.0], [1.0]], np.eye(3), [[1.0]], integral_action=[[1.0, 0.0]]
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -816,7 +900,7 @@ def test_load_refuses_npy_none_and_byte_flips(tmp_path):
     blob = good.read_bytes()
     flipped = tmp_path / "flipped.npz"
     refused = 0
-    for pos in range(0, len(blob), 7):                  # every 7th byte of the archive
+    for pos in range(0, len(blob), 7):  # every 7th byte of the archive
         b = bytearray(blob)
         b[pos] ^= 0xFF
         flipped.write_bytes(bytes(b))
@@ -831,19 +915,22 @@ def test_load_refuses_npy_none_and_byte_flips(tmp_path):
     assert refused > len(blob) // 7 // 2
 
 
-@pytest.mark.parametrize("change, match", [
-    ({"K": np.ones((5, 7))}, r"K must be \(2, 3\) for n = 3, m = 2"),
-    ({"controller_cov": -np.eye(2)}, r"controller_cov must be positive definite"),
-    ({"Sigma": -np.eye(3)}, r"Sigma must be positive definite"),
-    ({"noise_cov": np.diag([1.0, 1.0, -1e-3])}, r"noise_cov must be positive definite"),
-    ({"__version__": np.int64(99)}, r"unsupported file version"),
-    ({"K": np.array([["a", "b"]])}, r"K has entries of type <U1"),
-    ({"E": np.full(3, np.nan)}, r"E has NaN"),
-    ({"horizon": np.int64(5)}, r"kl_rate .* does not fit horizon 5"),
-    ({"method": np.str_("foo")}, r"method 'foo'"),
-    ({"dt": np.float64(-5.0)}, r"dt must be positive"),
-    ({"zzz": np.ones(1)}, r"unexpected fields \['zzz'\]"),
-])
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"K": np.ones((5, 7))}, r"K must be \(2, 3\) for n = 3, m = 2"),
+        ({"controller_cov": -np.eye(2)}, r"controller_cov must be positive definite"),
+        ({"Sigma": -np.eye(3)}, r"Sigma must be positive definite"),
+        ({"noise_cov": np.diag([1.0, 1.0, -1e-3])}, r"noise_cov must be positive definite"),
+        ({"__version__": np.int64(99)}, r"unsupported file version"),
+        ({"K": np.array([["a", "b"]])}, r"K has entries of type <U1"),
+        ({"E": np.full(3, np.nan)}, r"E has NaN"),
+        ({"horizon": np.int64(5)}, r"kl_rate .* does not fit horizon 5"),
+        ({"method": np.str_("foo")}, r"method 'foo'"),
+        ({"dt": np.float64(-5.0)}, r"dt must be positive"),
+        ({"zzz": np.ones(1)}, r"unexpected fields \['zzz'\]"),
+    ],
+)
 def test_load_refuses_forged_files(tmp_path, change, match):
     """U2: a forged file with the right tag but inconsistent shapes or a negative covariance
     loaded silently (and failed later with LinAlgError)."""
@@ -867,7 +954,7 @@ def test_version_1_files_still_load(tmp_path):
     data["__version__"] = np.int64(1)
     old = tmp_path / "v1.npz"
     np.savez(old, **data)
-    assert fpd.FPDDesign.load(old) == d                 # ideal_gain 0, no integrators
+    assert fpd.FPDDesign.load(old) == d  # ideal_gain 0, no integrators
 
 
 def test_save_refuses_directories_and_missing_folders(tmp_path):
@@ -892,8 +979,11 @@ def test_save_refuses_directories_and_missing_folders(tmp_path):
 def test_huge_horizon_is_refused_against_the_memory_budget():
     """U6: horizon=10**12 raised numpy's raw MemoryError (or ValueError)."""
     A, B, Sigma, Gamma = problem(50)
-    with pytest.raises(fpd.SizeLimitError, match=r"fpd_design\(horizon=1000000000000\) with "
-                       r"n = 3, m = 2 needs about .* GiB\), more than the memory budget of 4 GiB"):
+    with pytest.raises(
+        fpd.SizeLimitError,
+        match=r"fpd_design\(horizon=1000000000000\) with "
+        r"n = 3, m = 2 needs about .* GiB\), more than the memory budget of 4 GiB",
+    ):
         fpd.fpd_design(A, B, Sigma, Gamma, horizon=10**12)
     with pytest.raises(fpd.SizeLimitError, match="budget of"):
         fpd.fpd_design(A, B, Sigma, Gamma, horizon=1000, memory_limit=10_000)

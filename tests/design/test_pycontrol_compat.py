@@ -57,32 +57,35 @@ def check_DLQR(K, S, poles, Q, R):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_DLQR_3args(method):
-    dsys = control.ss(0., 1., 1., 0., .1)
-    Q, R = (np.array([[X]]) for X in [10., 2.])
+    dsys = control.ss(0.0, 1.0, 1.0, 0.0, 0.1)
+    Q, R = (np.array([[X]]) for X in [10.0, 2.0])
     K, S, poles = fpd.dfpd(dsys, sym_inv(Q), sym_inv(R), method=method)
     check_DLQR(K, S, poles, Q, R)
 
 
 def test_DLQR_4args():
-    A, B, Q, R = (np.array([[X]]) for X in [0., 1., 10., 2.])
+    A, B, Q, R = (np.array([[X]]) for X in [0.0, 1.0, 10.0, 2.0])
     K, S, poles = fpd.dfpd(A, B, sym_inv(Q), sym_inv(R))
     check_DLQR(K, S, poles, Q, R)
-    K, S, poles = fpd.dfpd(A, B, Sigma=0.1, Gamma=0.5)          # keywords, scalars
+    K, S, poles = fpd.dfpd(A, B, Sigma=0.1, Gamma=0.5)  # keywords, scalars
     check_DLQR(K, S, poles, Q, R)
 
 
 def test_lqr_badmethod():
     A, B, Q, R = 0, 1, 10, 2
-    with pytest.raises(control.ControlArgument, match="method must be one of None, 'slycot', "
-                       "'scipy'; got 'nosuchmethod'"):
-        fpd.dfpd(A, B, 1 / Q, 1 / R, method='nosuchmethod')
+    with pytest.raises(
+        control.ControlArgument,
+        match="method must be one of None, 'slycot', 'scipy'; got 'nosuchmethod'",
+    ):
+        fpd.dfpd(A, B, 1 / Q, 1 / R, method="nosuchmethod")
 
 
-@pytest.mark.skipif(control.slycot_check(), reason="only meaningful without slycot (as in "
-                    "python-control)")
-def test_lqr_slycot_not_installed():                              # pragma: no cover
+@pytest.mark.skipif(
+    control.slycot_check(), reason="only meaningful without slycot (as in python-control)"
+)
+def test_lqr_slycot_not_installed():  # pragma: no cover
     with pytest.raises(control.ControlSlycot, match="Can't find slycot"):
-        fpd.dfpd(0, 1, 0.1, 0.5, method='slycot')
+        fpd.dfpd(0, 1, 0.1, 0.5, method="slycot")
 
 
 def test_difference_DLQR_warning():
@@ -94,16 +97,22 @@ def test_difference_DLQR_warning():
     B = np.array([[-1, 0, 0]]).T
     Q, R, N = np.eye(3), np.eye(1), np.array([[1, 1, 2]]).T
     assert any(np.linalg.eigvals(np.block([[Q, N], [N.T, R]])) < 0)
-    with pytest.raises(fpd.FPDValueError, match="no FPD ideal has these LQR weights.*proper "
-                       "ideal state pdf"):
+    with pytest.raises(
+        fpd.FPDValueError, match="no FPD ideal has these LQR weights.*proper ideal state pdf"
+    ):
         Sigma, Gamma, F = fpd.ideal_from_lqr(Q, R, N)
     assert A.shape == (3, 3) and B.shape == (3, 1)
 
 
 def test_lqr_call_format():
     rng = np.random.default_rng(1)
-    sys = control.ss(rng.standard_normal((2, 2)), rng.standard_normal((2, 2)),
-                     rng.standard_normal((3, 2)), 0, dt=None)      # rss(2, 3, 2), dt=None
+    sys = control.ss(
+        rng.standard_normal((2, 2)),
+        rng.standard_normal((2, 2)),
+        rng.standard_normal((3, 2)),
+        0,
+        dt=None,
+    )  # rss(2, 3, 2), dt=None
     Q = np.eye(sys.nstates)
     R = np.eye(sys.ninputs)
     N = np.zeros((sys.nstates, sys.ninputs))
@@ -176,8 +185,9 @@ def test_difference_dare_antistabilizing():
 def test_lqr_discrete():
     """Calling dfpd with a continuous-time system is an error (as dlqr)."""
     rng = np.random.default_rng(2)
-    csys = control.ss(-np.eye(2) + 0.1 * rng.standard_normal((2, 2)), rng.standard_normal((2, 1)),
-                      np.eye(2), 0)
+    csys = control.ss(
+        -np.eye(2) + 0.1 * rng.standard_normal((2, 2)), rng.standard_normal((2, 1)), np.eye(2), 0
+    )
     dsys = rss(rng, 2, 1, 1)
     Q, R = np.eye(2), np.eye(1)
     K_dlqr, S_dlqr, E_dlqr = control.dlqr(dsys, Q, R)
@@ -190,9 +200,17 @@ def test_lqr_discrete():
 
 
 @pytest.mark.parametrize(
-    'nstates, noutputs, ninputs, nintegrators',
-    [(2, 0, 1, 0), (2, 1, 1, 0), (4, 0, 2, 0), (4, 3, 2, 0), (2, 0, 1, 1), (4, 0, 2, 2),
-     (4, 3, 2, 2)])
+    "nstates, noutputs, ninputs, nintegrators",
+    [
+        (2, 0, 1, 0),
+        (2, 1, 1, 0),
+        (4, 0, 2, 0),
+        (4, 3, 2, 0),
+        (2, 0, 1, 1),
+        (4, 0, 2, 2),
+        (4, 3, 2, 2),
+    ],
+)
 def test_statefbk_iosys(nstates, ninputs, noutputs, nintegrators):
     """statefbk_test.test_statefbk_iosys (linear controllers; 'nonlinear'/'iosystem' are a
     difference below): the closed loop has python-control's matrices on the xd, ud inputs,
@@ -205,17 +223,27 @@ def test_statefbk_iosys(nstates, ninputs, noutputs, nintegrators):
         sys = rss(rng, nstates, noutputs, ninputs)
         L, _, _ = control.dlqe(sys.A, sys.B, sys.C, np.eye(ninputs), np.eye(noutputs))
         est = control.ss(
-            sys.A - L @ sys.C, np.hstack([L, sys.B]), np.eye(nstates), 0, dt=True,
+            sys.A - L @ sys.C,
+            np.hstack([L, sys.B]),
+            np.eye(nstates),
+            0,
+            dt=True,
             inputs=sys.output_labels + sys.input_labels,
-            outputs=[f'xhat[{i}]' for i in range(nstates)])
+            outputs=[f"xhat[{i}]" for i in range(nstates)],
+        )
     C_int = np.eye(nintegrators, nstates) if nintegrators else None
     K = rng.standard_normal((ninputs, nstates + nintegrators))
     G = np.diag(rng.uniform(0.5, 1.5, ninputs))
-    ctrl, clsys = fpd.create_fpd_iosystem(sys, gain=K, controller_cov=G, integral_action=C_int,
-                                          estimator=est, name="linear")
+    ctrl, clsys = fpd.create_fpd_iosystem(
+        sys, gain=K, controller_cov=G, integral_action=C_int, estimator=est, name="linear"
+    )
     ref_ctrl, ref_cl = control.create_statefbk_iosystem(
-        sys, K, integral_action=np.zeros((0, nstates)) if C_int is None else C_int,
-        estimator=est, name="linear")
+        sys,
+        K,
+        integral_action=np.zeros((0, nstates)) if C_int is None else C_int,
+        estimator=est,
+        name="linear",
+    )
     assert ctrl.name == "linear"
     ref_in = [clsys.input_labels.index(s) for s in ref_cl.input_labels]
     np.testing.assert_array_almost_equal(clsys.A, ref_cl.A)
@@ -236,8 +264,9 @@ def test_difference_statefbk_iosys_nonlinear_types():
     sys = rss(np.random.default_rng(3), 2, 2, 1, full_state=True)
     for ctype in ("nonlinear", "iosystem"):
         with pytest.raises(NotImplementedError, match=f"controller_type='{ctype}'") as info:
-            fpd.create_fpd_iosystem(sys, gain=np.ones((1, 2)), controller_cov=1.0,
-                                    controller_type=ctype)
+            fpd.create_fpd_iosystem(
+                sys, gain=np.ones((1, 2)), controller_cov=1.0, controller_type=ctype
+            )
         assert isinstance(info.value, control.ControlArgument)
 
 
@@ -245,24 +274,36 @@ def test_statefbk_iosys_unused():
     rng = np.random.default_rng(4)
     sys = rss(rng, 2, 1, 1)
     # Create a system with extra input
-    aug = control.ss(sys.A, np.hstack([sys.B, rng.standard_normal((2, 1))]), sys.C, 0,
-                     dt=True, inputs=[sys.input_labels[0], 'd'], outputs=sys.output_labels)
+    aug = control.ss(
+        sys.A,
+        np.hstack([sys.B, rng.standard_normal((2, 1))]),
+        sys.C,
+        0,
+        dt=True,
+        inputs=[sys.input_labels[0], "d"],
+        outputs=sys.output_labels,
+    )
     est = control.create_estimator_iosystem(sys, np.eye(sys.ninputs), np.eye(sys.noutputs))
     Sigma, Gamma = np.eye(sys.nstates), np.eye(sys.ninputs)
     ctrl0, clsys0 = fpd.create_fpd_iosystem(sys, Sigma, Gamma, estimator=est)
     clsys0_lin = clsys0.linearize(0, 0)
-    ctrl1, clsys1 = fpd.create_fpd_iosystem(aug, Sigma, Gamma, estimator=est,
-                                            control_indices=[0])
+    ctrl1, clsys1 = fpd.create_fpd_iosystem(aug, Sigma, Gamma, estimator=est, control_indices=[0])
     clsys1_lin = clsys1.linearize(0, 0)
     assert aug.input_labels[1] not in clsys0.input_labels
     assert aug.input_labels[1] in clsys1.input_labels
     np.testing.assert_allclose(clsys0_lin.A, clsys1_lin.A)
 
     # Switch around which input we use
-    aug = control.ss(sys.A, np.hstack([rng.standard_normal((2, 1)), sys.B]), sys.C, 0,
-                     dt=True, inputs=['d', sys.input_labels[0]], outputs=sys.output_labels)
-    ctrl2, clsys2 = fpd.create_fpd_iosystem(aug, Sigma, Gamma, estimator=est,
-                                            control_indices=[1])
+    aug = control.ss(
+        sys.A,
+        np.hstack([rng.standard_normal((2, 1)), sys.B]),
+        sys.C,
+        0,
+        dt=True,
+        inputs=["d", sys.input_labels[0]],
+        outputs=sys.output_labels,
+    )
+    ctrl2, clsys2 = fpd.create_fpd_iosystem(aug, Sigma, Gamma, estimator=est, control_indices=[1])
     clsys2_lin = clsys2.linearize(0, 0)
     assert aug.input_labels[0] in clsys2.input_labels
     np.testing.assert_allclose(clsys0_lin.A, clsys2_lin.A)
@@ -270,17 +311,19 @@ def test_statefbk_iosys_unused():
 
 def test_lqr_integral_discrete():
     rng = np.random.default_rng(5)
-    sys = rss(rng, 4, 4, 2, full_state=True)            # drss(4, 4, 2), C reset to I
+    sys = rss(rng, 4, 4, 2, full_state=True)  # drss(4, 4, 2), C reset to I
     C_int = np.eye(2, 4)
     nintegrators = C_int.shape[0]
 
     # Generate a controller with integral action
-    K, _, _ = fpd.dfpd(sys, np.eye(sys.nstates + nintegrators), np.eye(sys.ninputs),
-                       integral_action=C_int)
-    K_ref, _, _ = control.dlqr(sys, np.eye(sys.nstates + nintegrators), np.eye(sys.ninputs),
-                               integral_action=C_int)
+    K, _, _ = fpd.dfpd(
+        sys, np.eye(sys.nstates + nintegrators), np.eye(sys.ninputs), integral_action=C_int
+    )
+    K_ref, _, _ = control.dlqr(
+        sys, np.eye(sys.nstates + nintegrators), np.eye(sys.ninputs), integral_action=C_int
+    )
     np.testing.assert_array_almost_equal(K, K_ref)
-    Kp, _Ki = K[:, :sys.nstates], K[:, sys.nstates:]
+    Kp, _Ki = K[:, : sys.nstates], K[:, sys.nstates :]
 
     # Create an I/O system for the controller (the design made with the same C_int)
     design = fpd.fpd_design(sys, np.eye(6), np.eye(2), integral_action=C_int)
@@ -289,7 +332,7 @@ def test_lqr_integral_discrete():
     # Construct the state space matrices by hand (plus the noise column L v)
     A_ctrl = np.eye(nintegrators)
     B_ctrl = np.block([[-C_int, np.zeros((nintegrators, sys.ninputs)), C_int]])
-    C_ctrl = -K[:, sys.nstates:]
+    C_ctrl = -K[:, sys.nstates :]
     D_ctrl = np.block([[Kp, np.eye(nintegrators), -Kp]])
 
     assert control.isdtime(clsys)
@@ -303,8 +346,7 @@ def test_lqr_integral_discrete():
 def test_lqr_errors():
     sys = rss(np.random.default_rng(6), 4, 4, 2, full_state=True)
     with pytest.raises(control.ControlArgument, match="integral_action must be a 2-D array"):
-        fpd.dfpd(sys, np.eye(sys.nstates), np.eye(sys.ninputs),
-                 integral_action="invalid argument")
+        fpd.dfpd(sys, np.eye(sys.nstates), np.eye(sys.ninputs), integral_action="invalid argument")
     with pytest.raises(control.ControlArgument, match=r"integral_action must be \(k, 4\)"):
         C_int = np.eye(2, 3)
         fpd.dfpd(sys, np.eye(sys.nstates), np.eye(sys.ninputs), integral_action=C_int)
@@ -319,11 +361,10 @@ def test_statefbk_errors():
 
     # python-control warns "cannot verify system output"; FPD refuses (see the difference
     # test below)
-    with pytest.raises(control.ControlArgument, match="system output must include the full "
-                       "state"):
+    with pytest.raises(control.ControlArgument, match="system output must include the full state"):
         fpd.create_fpd_iosystem(sys, gain=K, controller_cov=np.eye(2))
 
-    sys.C = np.eye(sys.nstates)                 # reset the system output
+    sys.C = np.eye(sys.nstates)  # reset the system output
 
     with pytest.raises(control.ControlArgument, match="sys must be a control.StateSpace"):
         sys_tf = control.tf([1], [1, 1], True)
@@ -333,8 +374,7 @@ def test_statefbk_errors():
         est = control.ss(np.zeros((3, 3)), np.zeros((3, 6)), np.eye(3), 0, dt=True)
         fpd.create_fpd_iosystem(sys, gain=K, controller_cov=np.eye(2), estimator=est)
 
-    with pytest.raises(control.ControlArgument, match="system output must include the full "
-                       "state"):
+    with pytest.raises(control.ControlArgument, match="system output must include the full state"):
         sys_nf = rss(rng, 4, 3, 2)
         fpd.create_fpd_iosystem(sys_nf, gain=K, controller_cov=np.eye(2))
 
@@ -342,19 +382,21 @@ def test_statefbk_errors():
         fpd.create_fpd_iosystem(sys, gain="bad argument", controller_cov=np.eye(2))
 
     with pytest.raises(TypeError, match="unrecognized keyword"):
-        fpd.create_fpd_iosystem(sys, gain=K, controller_cov=np.eye(2), typo='nonlinear')
+        fpd.create_fpd_iosystem(sys, gain=K, controller_cov=np.eye(2), typo="nonlinear")
 
     with pytest.raises(control.ControlArgument, match="controller_type must be one of"):
         fpd.create_fpd_iosystem(sys, gain=K, controller_cov=np.eye(2), controller_type=1)
 
     # Errors involving integral action
     C_int = np.eye(2, 4)
-    K_int, _, _ = fpd.dfpd(sys, np.eye(sys.nstates + C_int.shape[0]), np.eye(sys.ninputs),
-                           integral_action=C_int)
+    K_int, _, _ = fpd.dfpd(
+        sys, np.eye(sys.nstates + C_int.shape[0]), np.eye(sys.ninputs), integral_action=C_int
+    )
 
     with pytest.raises(control.ControlArgument, match="integral_action must be a 2-D array"):
-        fpd.create_fpd_iosystem(sys, gain=K_int, controller_cov=np.eye(2),
-                                integral_action="bad argument")
+        fpd.create_fpd_iosystem(
+            sys, gain=K_int, controller_cov=np.eye(2), integral_action="bad argument"
+        )
 
     with pytest.raises(control.ControlArgument, match=r"gain must be \(2, 6\)"):
         fpd.create_fpd_iosystem(sys, gain=K, controller_cov=np.eye(2), integral_action=C_int)
@@ -394,9 +436,9 @@ def test_difference_refgain_pattern():
     an unknown pattern), which is also a ControlArgument."""
     sys = control.ss([[0.5, 0.1], [0, 0.4]], [[0], [1]], np.eye(2), 0, dt=True)
     with pytest.raises(NotImplementedError, match="refgain"):
-        fpd.create_fpd_iosystem(sys, np.eye(2), 1.0, feedfwd_pattern='refgain')
+        fpd.create_fpd_iosystem(sys, np.eye(2), 1.0, feedfwd_pattern="refgain")
     with pytest.raises(NotImplementedError, match="unknown pattern"):
-        fpd.create_fpd_iosystem(sys, np.eye(2), 1.0, feedfwd_pattern='mypattern')
+        fpd.create_fpd_iosystem(sys, np.eye(2), 1.0, feedfwd_pattern="mypattern")
     with pytest.raises(control.ControlArgument, match="feedfwd_gain"):
         fpd.create_fpd_iosystem(sys, np.eye(2), 1.0, feedfwd_gain=1)
 
@@ -406,7 +448,7 @@ def test_difference_create_statefbk_params():
     parameters, so params= is refused."""
     sys = control.ss([[0.5, 0.1], [0, 0.4]], [[0], [1]], np.eye(2), 0, dt=True)
     with pytest.raises(NotImplementedError, match="params"):
-        fpd.create_fpd_iosystem(sys, np.eye(2), 1.0, params={'a': 2})
+        fpd.create_fpd_iosystem(sys, np.eye(2), 1.0, params={"a": 2})
 
 
 # =============================================================================================
@@ -458,8 +500,8 @@ def test_dare_compare_methods():
     Q = np.array([[2, 1], [1, 1]])
     B = np.array([[2, 1], [0, 1]])
     R = np.array([[1, 0], [0, 1]])
-    G_scipy, X_scipy, L_scipy = fpd.dfpd(A, B, inv(Q), inv(R), method='scipy')
-    G_slycot, X_slycot, L_slycot = fpd.dfpd(A, B, inv(Q), inv(R), method='slycot')
+    G_scipy, X_scipy, L_scipy = fpd.dfpd(A, B, inv(Q), inv(R), method="scipy")
+    G_slycot, X_slycot, L_slycot = fpd.dfpd(A, B, inv(Q), inv(R), method="slycot")
     np.testing.assert_almost_equal(X_scipy, X_slycot)
     np.testing.assert_almost_equal(np.sort_complex(L_scipy), np.sort_complex(L_slycot))
     np.testing.assert_almost_equal(G_scipy, G_slycot)
@@ -476,7 +518,7 @@ def test_dare_descriptor_form_by_transformation():
     R = np.array([[1, 0], [0, 1]])
     E = np.array([[2, 1], [1, 2]])
     G, P, _ = fpd.dfpd(solve(E, A), solve(E, B), inv(Q), inv(R))
-    X = solve(E.T, solve(E.T, P.T).T)                   # E^-T P E^-1
+    X = solve(E.T, solve(E.T, P.T).T)  # E^-T P E^-1
     Gref = solve(B.T @ X @ B + R, B.T @ X @ A)
     assert_array_almost_equal(Gref, G)
     assert_array_almost_equal(E.T @ X @ E, A.T @ X @ A - (A.T @ X @ B) @ Gref + Q)
@@ -484,10 +526,13 @@ def test_dare_descriptor_form_by_transformation():
     assert_array_less(abs(lam), 1.0)
 
 
-@pytest.mark.parametrize("B, R, S", [
-    (np.array([[1, 5], [2, 4]]), np.eye(2), np.array([[1, 0], [2, 0]])),
-    (np.array([[1], [2]]), np.eye(1), np.array([[1], [2]])),
-])
+@pytest.mark.parametrize(
+    "B, R, S",
+    [
+        (np.array([[1, 5], [2, 4]]), np.eye(2), np.array([[1, 0], [2, 0]])),
+        (np.array([[1], [2]]), np.eye(1), np.array([[1], [2]])),
+    ],
+)
 def test_difference_dare_generalised_cross_weight(B, R, S):
     """FPD difference (mateqn_test.test_dare_g, test_dare_g2): their cross weights S make
     Q - S R^-1 S' = [[1, -1], [-1, -1]] indefinite, so no FPD ideal has these weights; and
@@ -520,8 +565,11 @@ def test_raise():
         fpd.dfpd(A, Bf, inv(Q), inv(R))
     with pytest.raises(control.ControlDimension, match="Gamma must be square"):
         fpd.dfpd(A, B, inv(Q), Rfq)
-    with pytest.raises(control.ControlDimension, match=r"ideal_gain must be \(2, 2\), got "
-                       r"\(2, 3\)"):
+    with pytest.raises(
+        control.ControlDimension,
+        match=r"ideal_gain must be \(2, 2\), got "
+        r"\(2, 3\)",
+    ):
         fpd.dfpd(A, B, inv(Q), inv(R), ideal_gain=Sf)
     with pytest.raises(control.ControlArgument, match="Sigma must be symmetric"):
         fpd.dfpd(A, B, Qfs, inv(R))
@@ -552,8 +600,13 @@ def test_unrecognized_kwargs_dfpd():
 def test_estimator_iosys():
     """stochsys_test.test_estimator_iosys: an FPD controller on a Kalman estimator."""
     rng = np.random.default_rng(9)
-    sys = control.ss(random_schur_stable(rng, 4, 0.9), rng.standard_normal((4, 2)),
-                     rng.standard_normal((2, 4)), 0, dt=True)       # drss(4, 2, 2)
+    sys = control.ss(
+        random_schur_stable(rng, 4, 0.9),
+        rng.standard_normal((4, 2)),
+        rng.standard_normal((2, 4)),
+        0,
+        dt=True,
+    )  # drss(4, 2, 2)
     Q, R = np.eye(sys.nstates), np.eye(sys.ninputs)
     K, _, _ = control.dlqr(sys, Q, R)
 
@@ -567,31 +620,23 @@ def test_estimator_iosys():
 
     # Extract the elements of the estimator
     est = estim.linearize(0, 0)
-    Be1 = est.B[:sys.nstates, :sys.noutputs]
-    Be2 = est.B[:sys.nstates, sys.noutputs:]
-    A_clchk = np.block([
-        [sys.A, -sys.B @ K],
-        [Be1 @ sys.C, est.A[:sys.nstates, :sys.nstates] - Be2 @ K]
-    ])
-    B_clchk = np.block([
-        [sys.B @ K, sys.B],
-        [Be2 @ K, Be2]
-    ])
-    C_clchk = np.block([
-        [sys.C, np.zeros((sys.noutputs, sys.nstates))],
-        [np.zeros_like(K), -K]
-    ])
-    D_clchk = np.block([
-        [np.zeros((sys.noutputs, sys.nstates + sys.ninputs))],
-        [K, np.eye(sys.ninputs)]
-    ])
+    Be1 = est.B[: sys.nstates, : sys.noutputs]
+    Be2 = est.B[: sys.nstates, sys.noutputs :]
+    A_clchk = np.block(
+        [[sys.A, -sys.B @ K], [Be1 @ sys.C, est.A[: sys.nstates, : sys.nstates] - Be2 @ K]]
+    )
+    B_clchk = np.block([[sys.B @ K, sys.B], [Be2 @ K, Be2]])
+    C_clchk = np.block([[sys.C, np.zeros((sys.noutputs, sys.nstates))], [np.zeros_like(K), -K]])
+    D_clchk = np.block(
+        [[np.zeros((sys.noutputs, sys.nstates + sys.ninputs))], [K, np.eye(sys.ninputs)]]
+    )
 
     cls = clsys.linearize(0, 0)
     nstates = sys.nstates
-    ref = list(range(nstates + sys.ninputs))             # the xd, ud inputs come first
-    np.testing.assert_almost_equal(cls.A[:2 * nstates, :2 * nstates], A_clchk)
-    np.testing.assert_almost_equal(cls.B[:2 * nstates, ref], B_clchk)
-    np.testing.assert_almost_equal(cls.C[:, :2 * nstates], C_clchk)
+    ref = list(range(nstates + sys.ninputs))  # the xd, ud inputs come first
+    np.testing.assert_almost_equal(cls.A[: 2 * nstates, : 2 * nstates], A_clchk)
+    np.testing.assert_almost_equal(cls.B[: 2 * nstates, ref], B_clchk)
+    np.testing.assert_almost_equal(cls.C[:, : 2 * nstates], C_clchk)
     np.testing.assert_almost_equal(cls.D[:, ref], D_clchk)
 
 
@@ -616,9 +661,10 @@ def test_discrete_lqr():
     time = np.arange(0, 5, 1)
     x0 = np.array([1, 1])
     _, _, lqr_x = control.input_output_response(lqr_sys, time, 0, x0, return_x=True)
-    lqr_u = np.array(-K @ lqr_x[0:time.size])
-    optctrl = opt.OptimalControlProblem(sys, time, integral_cost, terminal_cost=terminal_cost,
-                                        initial_guess=lqr_u)
+    lqr_u = np.array(-K @ lqr_x[0 : time.size])
+    optctrl = opt.OptimalControlProblem(
+        sys, time, integral_cost, terminal_cost=terminal_cost, initial_guess=lqr_u
+    )
     res1 = optctrl.compute_trajectory(x0, return_states=True)
     np.testing.assert_almost_equal(res1.inputs, lqr_u[0])
     np.testing.assert_almost_equal(res1.states, lqr_x)

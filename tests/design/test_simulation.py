@@ -38,6 +38,7 @@ def _forced(res, clsys, x0, r):
 
 # --- the result is python-control's ----------------------------------------------------------
 
+
 def test_result_is_a_time_response_with_one_trace_per_run(loop):
     """Issue 10 item 6: simulate returned its own SimulationResult whose .inputs were the
     controls with `steps` columns; now a TimeResponseData with python-control's meanings."""
@@ -50,10 +51,10 @@ def test_result_is_a_time_response_with_one_trace_per_run(loop):
     assert res.input_labels == clsys.input_labels and res.output_labels == clsys.output_labels
     assert res.state_labels == clsys.state_labels
     np.testing.assert_array_equal(res.time, np.arange(31))
-    assert res.outputs["u[1]"].shape == (4, 31)                  # names index the signals
-    np.testing.assert_array_equal(res.w, res.inputs[5:8])        # w[0..2] follow xd, ud
+    assert res.outputs["u[1]"].shape == (4, 31)  # names index the signals
+    np.testing.assert_array_equal(res.w, res.inputs[5:8])  # w[0..2] follow xd, ud
     np.testing.assert_array_equal(res.v, res.inputs[8:10])
-    np.testing.assert_array_equal(res.inputs[:5], 0)             # xd, ud = 0 by default
+    np.testing.assert_array_equal(res.inputs[:5], 0)  # xd, ud = 0 by default
     assert res.to_pandas is not None
 
 
@@ -64,11 +65,11 @@ def test_plot_works_with_many_runs(loop):
     _, clsys = loop
     res = fpd.simulate(clsys, X0, 20, n_runs=40, rng=1)
     cplt = res.plot()
-    assert cplt.axes.shape == (5, 1)                            # one axes per output
+    assert cplt.axes.shape == (5, 1)  # one axes per output
     lines = cplt.axes[0, 0].get_lines()
-    assert len(lines) == 40                                     # the runs overlaid
+    assert len(lines) == 40  # the runs overlaid
     np.testing.assert_array_equal(lines[7].get_ydata(), res.states[0, 7])
-    assert cplt.axes[0, 0].get_legend() is None                 # no 40-entry legend
+    assert cplt.axes[0, 0].get_legend() is None  # no 40-entry legend
     cplt2 = fpd.simulate(clsys, X0, 20, n_runs=2, rng=1).plot(plot_inputs=True)
     assert cplt2.axes.shape[0] == 5 + clsys.ninputs
     plt.close("all")
@@ -76,11 +77,12 @@ def test_plot_works_with_many_runs(loop):
 
 # --- agreement with python-control and between the two forms ---------------------------------
 
+
 @pytest.mark.parametrize("which", ["loop", "offset_loop"])
 def test_matches_forced_response_on_same_noise(which, request):
     """Pre-sampled noise: simulate and control.forced_response give the same trajectories."""
     _, clsys = request.getfixturevalue(which)
-    steps, runs = 150, 4                # three blocks of 64 steps in the recursion
+    steps, runs = 150, 4  # three blocks of 64 steps in the recursion
     res = fpd.simulate(clsys, X0, steps, n_runs=runs, rng=0)
     again = fpd.simulate(clsys, X0, steps, noise=(res.w, res.v))
     np.testing.assert_array_equal(again.states, res.states)
@@ -111,8 +113,7 @@ def test_general_closed_loop_with_more_noise_inputs():
     Bcl = np.hstack([np.eye(2), rng.standard_normal((2, 3))])
     Ccl = np.vstack([np.eye(2), rng.standard_normal((1, 2))])
     Dcl = np.vstack([np.zeros((2, 5)), np.hstack([np.zeros((1, 2)), rng.standard_normal((1, 3))])])
-    sys = control.ss(Acl, Bcl, Ccl, Dcl, dt=0.1,
-                     inputs=["w[0]", "w[1]", "v[0]", "v[1]", "v[2]"])
+    sys = control.ss(Acl, Bcl, Ccl, Dcl, dt=0.1, inputs=["w[0]", "w[1]", "v[0]", "v[1]", "v[2]"])
     res = fpd.simulate(sys, [1.0, 2.0], 15, noise_cov=0.1 * np.eye(2), n_runs=2, rng=3)
     assert res.v.shape == (3, 2, 16) and res.outputs.shape == (3, 2, 16)
     np.testing.assert_allclose(res.time, 0.1 * np.arange(16), rtol=1e-14)
@@ -127,17 +128,25 @@ def test_reference_and_disturbance_inputs_through_U():
     """xd, ud and plant disturbances are the deterministic inputs, given by U."""
     A2, B2 = np.array([[1.1, 0.2], [0.0, 0.9]]), np.array([[0.0], [1.0]])
     ctrl, clsys = fpd.create_fpd_iosystem(A2, B2, 1e-6, 0.5)
-    xd, ud = np.array([1.0, -0.5]), np.array([-0.05])           # an equilibrium of the plant
-    res = fpd.simulate(clsys, [0.0, 0.0], 200, U=np.concatenate([xd, ud]),
-                       noise=(np.zeros((2, 201)), np.zeros((1, 201))))
+    xd, ud = np.array([1.0, -0.5]), np.array([-0.05])  # an equilibrium of the plant
+    res = fpd.simulate(
+        clsys,
+        [0.0, 0.0],
+        200,
+        U=np.concatenate([xd, ud]),
+        noise=(np.zeros((2, 201)), np.zeros((1, 201))),
+    )
     np.testing.assert_allclose(res.states[:, 0, -1], xd, atol=1e-10)
-    Ut = np.random.default_rng(4).standard_normal((3, 2, 11))   # per run and time
+    Ut = np.random.default_rng(4).standard_normal((3, 2, 11))  # per run and time
     res2 = fpd.simulate(clsys, [0.1, 0.2], 10, U=Ut, rng=5)
     fr = _forced(res2, clsys, [0.1, 0.2], 1)
     np.testing.assert_array_equal(res2.inputs[:3], Ut)
     np.testing.assert_allclose(res2.states[:, 1], fr.states, rtol=0, atol=1e-12)
-    with pytest.raises(fpd.FPDDimensionError, match=r"U \(inputs \['xd\[0\]', 'xd\[1\]', "
-                       r"'ud\[0\]'\]\) must be \(3, n_runs, 11\)"):
+    with pytest.raises(
+        fpd.FPDDimensionError,
+        match=r"U \(inputs \['xd\[0\]', 'xd\[1\]', "
+        r"'ud\[0\]'\]\) must be \(3, n_runs, 11\)",
+    ):
         fpd.simulate(clsys, [0.1, 0.2], 10, U=np.zeros((2, 11)))
 
 
@@ -145,11 +154,17 @@ def test_loop_with_an_estimator_simulates_plant_and_estimate():
     C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     plant = control.ss(A, B, C, 0, dt=True)
     Lo, _, _ = control.dlqe(A, np.eye(3), C, np.eye(3), np.eye(2))
-    est = control.ss(A - Lo @ C, np.hstack([Lo, B]), np.eye(3), 0, dt=True,
-                     inputs=plant.output_labels + plant.input_labels,
-                     outputs=[f"xhat[{i}]" for i in range(3)])
+    est = control.ss(
+        A - Lo @ C,
+        np.hstack([Lo, B]),
+        np.eye(3),
+        0,
+        dt=True,
+        inputs=plant.output_labels + plant.input_labels,
+        outputs=[f"xhat[{i}]" for i in range(3)],
+    )
     _, clsys = fpd.create_fpd_iosystem(plant, SIGMA, GAMMA, estimator=est)
-    x0 = np.concatenate([X0, np.zeros(3)])                       # plant, then estimate
+    x0 = np.concatenate([X0, np.zeros(3)])  # plant, then estimate
     res = fpd.simulate(clsys, x0, 40, n_runs=3, rng=6)
     assert res.states.shape == (6, 3, 41) and res.w.shape == (3, 3, 41)
     fr = _forced(res, clsys, x0, 2)
@@ -158,8 +173,8 @@ def test_loop_with_an_estimator_simulates_plant_and_estimate():
 
 def test_per_run_initial_states(loop):
     _, clsys = loop
-    x0 = np.random.default_rng(4).standard_normal((3, 5))       # one column per run
-    res = fpd.simulate(clsys, x0, 10, rng=5)                    # n_runs taken from x0
+    x0 = np.random.default_rng(4).standard_normal((3, 5))  # one column per run
+    res = fpd.simulate(clsys, x0, 10, rng=5)  # n_runs taken from x0
     assert res.n_runs == 5
     np.testing.assert_array_equal(res.states[:, :, 0], x0)
     for r in range(5):
@@ -168,6 +183,7 @@ def test_per_run_initial_states(loop):
 
 
 # --- statistics ------------------------------------------------------------------------------
+
 
 def test_stationary_covariance_matches_lyapunov(loop):
     # 20000 independent runs from x0 = 0; after 80 steps the transient is < rho^80 ~ 1e-20.
@@ -192,7 +208,7 @@ def test_mean_trajectory_follows_mean_dynamics(offset_loop):
     N, steps = 5000, 12
     res = fpd.simulate(clsys, X0, steps, n_runs=N, rng=7)
     Acl = A - B @ ctrl.gain
-    W_ = B @ ctrl.cov @ B.T + SIGMA          # default noise_cov = Sigma
+    W_ = B @ ctrl.cov @ B.T + SIGMA  # default noise_cov = Sigma
     mu, P = X0.copy(), np.zeros((3, 3))
     for k in range(steps + 1):
         se = np.sqrt(np.diag(P) / N)
@@ -201,6 +217,7 @@ def test_mean_trajectory_follows_mean_dynamics(offset_loop):
 
 
 # --- noise covariance defaults ---------------------------------------------------------------
+
 
 def test_noise_cov_defaults(loop):
     ctrl, clsys = loop
@@ -216,13 +233,13 @@ def test_noise_cov_defaults(loop):
     # w really is drawn with chol(noise_cov): standard normals (T, n, runs), scaled, then v
     rng = np.random.default_rng(8)
     z, zv = rng.standard_normal((6, 3, 3)), rng.standard_normal((6, 2, 3))
-    np.testing.assert_allclose(r1.w, (np.linalg.cholesky(NOISE) @ z).transpose(1, 2, 0),
-                               rtol=1e-13)
+    np.testing.assert_allclose(r1.w, (np.linalg.cholesky(NOISE) @ z).transpose(1, 2, 0), rtol=1e-13)
     np.testing.assert_array_equal(r1.v, zv.transpose(1, 2, 0))
     # a diagonal noise_cov scales the same normals (the cheaper path, the same numbers)
     r7 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=np.diag([0.05, 0.08, 0.02]))
     np.testing.assert_array_equal(
-        r7.w, (np.sqrt([0.05, 0.08, 0.02])[:, None] * z).transpose(1, 2, 0))
+        r7.w, (np.sqrt([0.05, 0.08, 0.02])[:, None] * z).transpose(1, 2, 0)
+    )
     # scalar and per-state variances mean s I and diag(v)
     r5 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=[0.05, 0.08, 0.02])
     r6 = fpd.simulate(clsys, X0, 5, n_runs=3, rng=8, noise_cov=np.diag([0.05, 0.08, 0.02]))
@@ -231,7 +248,7 @@ def test_noise_cov_defaults(loop):
 
 def test_missing_noise_cov_is_an_error(loop):
     _, clsys = loop
-    bare = control.ss(clsys)                # a copy without the noise_cov attribute
+    bare = control.ss(clsys)  # a copy without the noise_cov attribute
     assert not hasattr(bare, "noise_cov")
     with pytest.raises(fpd.FPDArgumentError, match="noise_cov is needed"):
         fpd.simulate(bare, X0, 5)
@@ -240,6 +257,7 @@ def test_missing_noise_cov_is_an_error(loop):
 
 
 # --- seeding, progress, result object ---------------------------------------------------------
+
 
 def test_seeding_reproduces(loop):
     _, clsys = loop
@@ -267,10 +285,9 @@ def test_result_helpers(loop):
     assert (res.n_runs, res.nstates, res.ninputs, res.noutputs) == (50, 3, clsys.ninputs, 5)
     assert res.mean_states().shape == (3, 41)
     np.testing.assert_allclose(res.mean_states(), res.states.mean(axis=1), rtol=1e-15)
-    np.testing.assert_allclose(res.state_covariance(10), np.cov(res.states[:, :, 10]),
-                               rtol=1e-13)
+    np.testing.assert_allclose(res.state_covariance(10), np.cov(res.states[:, :, 10]), rtol=1e-13)
     single = fpd.simulate(clsys, X0, 3, rng=0)
-    assert single.states.shape == (3, 1, 4)                     # traces even for one run
+    assert single.states.shape == (3, 1, 4)  # traces even for one run
     with pytest.raises(fpd.FPDValueError, match="n_runs >= 2"):
         single.state_covariance()
 
@@ -290,14 +307,14 @@ def test_state_covariance_step(loop):
 
 def test_settling_step():
     A1, B1 = np.array([[0.5]]), np.array([[1.0]])
-    _, clsys = fpd.create_fpd_iosystem(A1, B1, 1e-4, 1e-8)     # a nearly open loop
+    _, clsys = fpd.create_fpd_iosystem(A1, B1, 1e-4, 1e-8)  # a nearly open loop
     res = fpd.simulate(clsys, [1.0], 5, noise=(np.zeros((1, 6)), np.zeros((1, 6))))
     # mean state 0.5**k times the (tiny) closed-loop shrinkage: inside 2 % from k = 6
     traj = res.states[0, 0]
     k = res.settling_step(0.1)
     assert abs(traj[k]) <= 0.1 < abs(traj[k - 1])
-    assert res.settling_step(0.02) is None                     # 0.5**5 = 0.03 > 0.02
-    assert res.settling_step(0.02, reference=np.float64(2.0)) == 5    # band 0.04
+    assert res.settling_step(0.02) is None  # 0.5**5 = 0.03 > 0.02
+    assert res.settling_step(0.02, reference=np.float64(2.0)) == 5  # band 0.04
     for bad in ("a", None, True, [0.1]):
         with pytest.raises(fpd.FPDArgumentError, match="tol must be a positive real number"):
             res.settling_step(bad)
@@ -312,6 +329,7 @@ def test_settling_step():
 
 # --- validation ------------------------------------------------------------------------------
 
+
 def test_validation_errors(loop):
     ctrl, clsys = loop
     with pytest.raises(fpd.FPDDimensionError, match=r"x0 must be \(3,\) or \(3, n_runs\)"):
@@ -323,7 +341,7 @@ def test_validation_errors(loop):
     with pytest.raises(fpd.FPDValueError, match="x0 must be finite"):
         fpd.simulate(clsys, [0.0, np.inf, 0.0], 5)
     with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
-        fpd.simulate(clsys, ["1", "2", "3"], 5)                  # strings are not parsed
+        fpd.simulate(clsys, ["1", "2", "3"], 5)  # strings are not parsed
     with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
         fpd.simulate(clsys, None, 5)
     with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
@@ -366,8 +384,11 @@ def test_validation_errors(loop):
 def test_huge_requests_are_refused_against_the_memory_budget(loop):
     """U6: simulate(steps=10**12) raised numpy's raw MemoryError after trying to allocate."""
     _, clsys = loop
-    with pytest.raises(fpd.SizeLimitError, match=r"simulate\(steps=1000000000000, n_runs=1\).*"
-                       r"needs about .* bytes .* memory budget of 4 GiB") as info:
+    with pytest.raises(
+        fpd.SizeLimitError,
+        match=r"simulate\(steps=1000000000000, n_runs=1\).*"
+        r"needs about .* bytes .* memory budget of 4 GiB",
+    ) as info:
         fpd.simulate(clsys, X0, 10**12)
     assert isinstance(info.value, MemoryError) and info.value.limit == 4 * 2**30
     with pytest.raises(fpd.SizeLimitError, match="budget of 0.000977 GiB"):
@@ -408,7 +429,9 @@ def test_benchmark_smoke(capsys):
     import importlib.util
     import os
 
-    path = os.path.join(os.path.dirname(__file__), os.pardir, os.pardir, "benchmarks", "bench_simulate.py")
+    path = os.path.join(
+        os.path.dirname(__file__), os.pardir, os.pardir, "benchmarks", "bench_simulate.py"
+    )
     spec = importlib.util.spec_from_file_location("bench_simulate", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)

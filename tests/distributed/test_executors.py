@@ -32,9 +32,13 @@ def assert_same_fit(d1, d2):
 def start_cluster():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                           dashboard_address=None,
-                                           silence_logs=logging.CRITICAL)
+        cluster = distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+        )
     return cluster, distributed.Client(cluster)
 
 
@@ -91,7 +95,7 @@ def test_every_task_goes_to_the_executor_and_results_equal_serial():
     with concurrent.futures.ThreadPoolExecutor(2) as pool:
         ex = Counting(pool)
         par = ring_design().fit(solver="dare", executor=ex)
-        assert ex.calls == par.n_iter_ * 2           # 30 subsystems in tasks of 16
+        assert ex.calls == par.n_iter_ * 2  # 30 subsystems in tasks of 16
         assert_same_fit(serial, par)
         assert_same_fit(serial, ring_design().fit(solver="dare", executor=MapOnly()))
         assert_same_fit(serial, ring_design().fit(solver="dare", executor=pool))
@@ -99,11 +103,14 @@ def test_every_task_goes_to_the_executor_and_results_equal_serial():
         assert_same_fit(ring_design().fit(), ring_design().fit(executor=pool))
 
 
-@pytest.mark.parametrize(("executor", "match"), [
-    (MapOnly(results=[]), r"returned 0 results of kinds \[\] for \d+ tasks"),
-    (MapOnly(results=["x", "y", "z", "w", "v", "u"]), "returned"),
-    (Failing(), "failed: RuntimeError: the pool is broken"),
-])
+@pytest.mark.parametrize(
+    ("executor", "match"),
+    [
+        (MapOnly(results=[]), r"returned 0 results of kinds \[\] for \d+ tasks"),
+        (MapOnly(results=["x", "y", "z", "w", "v", "u"]), "returned"),
+        (Failing(), "failed: RuntimeError: the pool is broken"),
+    ],
+)
 def test_misbehaving_executors_raise_project_errors(executor, match):
     """U5: a map returning [] gave a raw ValueError from zip()."""
     with pytest.raises(fpd.ExecutorError, match=match):
@@ -136,8 +143,10 @@ def _worker_pids():
             cmdline = c.cmdline()
         except (psutil.NoSuchProcess, psutil.AccessDenied):
             continue
-        if any("spawn_main" in part or "forkserver" in part or part.startswith("dask worker")
-               for part in cmdline):
+        if any(
+            "spawn_main" in part or "forkserver" in part or part.startswith("dask worker")
+            for part in cmdline
+        ):
             pids.append(c.pid)
     return pids
 
@@ -198,7 +207,10 @@ def test_repeatedly_killed_workers_raise_a_project_error_within_the_timeout():
     assert elapsed < 15 + 10
     if isinstance(result, fpd.FPDError):
         assert isinstance(result, fpd.ExecutorError), result
-        assert "KilledWorker" in str(result) or "within timeout" in str(result) \
+        assert (
+            "KilledWorker" in str(result)
+            or "within timeout" in str(result)
             or "no workers" in str(result)
-    else:                      # every task outlived its workers' deaths: the same design
+        )
+    else:  # every task outlived its workers' deaths: the same design
         assert_same_fit(ring_design(2000).fit(solver="dare"), result)

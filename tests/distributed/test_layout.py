@@ -1,5 +1,5 @@
-"""Tests of fpd_control.distributed.layout (windows, flat models, the message operator of eq 35) and of
-fpd_control.distributed.subsystem.SubsystemTable."""
+"""Tests of fpd_control.distributed.layout (windows, flat models, the message operator of eq 35)
+and of fpd_control.distributed.subsystem.SubsystemTable."""
 
 import numpy as np
 import pytest
@@ -12,7 +12,7 @@ from fpd_control.distributed.subsystem import SubsystemTable, offsets, ragged_ar
 
 def line(n, a=0.5, c=0.2):
     """A path graph: a on the diagonal, c on the off-diagonals."""
-    return (a * np.eye(n) + c * np.eye(n, k=1) + c * np.eye(n, k=-1))
+    return a * np.eye(n) + c * np.eye(n, k=1) + c * np.eye(n, k=-1)
 
 
 def test_index_helpers():
@@ -25,9 +25,10 @@ def test_index_helpers():
 def test_windows_and_flat_models_of_a_path():
     A = line(6)
     table = SubsystemTable.from_subsystems(
-        [fpd.Subsystem([2, 1], np.ones((2, 1)), 1.0), fpd.Subsystem([4], [[1.0]], 1.0)])
+        [fpd.Subsystem([2, 1], np.ones((2, 1)), 1.0), fpd.Subsystem([4], [[1.0]], 1.0)]
+    )
     L = WindowLayout.build(A, table, halo=1)
-    assert L.window(0).tolist() == [2, 1, 0, 3]          # own (given order), then sorted
+    assert L.window(0).tolist() == [2, 1, 0, 3]  # own (given order), then sorted
     assert L.window(1).tolist() == [4, 3, 5]
     assert L.size.tolist() == [4, 3] and L.n_external.tolist() == [2, 2]
     W = L.window(0)
@@ -60,9 +61,11 @@ def test_message_operator_sends_true_closed_loop_rows_when_windows_nest():
     owned external node. Sending the whole row from the second owner counts A twice."""
     n = 7
     A = line(n) + 0.05 * np.eye(n, k=2) + 0.05 * np.eye(n, k=-2)
-    subs = [fpd.Subsystem([0, 1, 2], np.array([[1.0], [0.5], [0.2]]), 1.0),
-            fpd.Subsystem([2, 3], np.array([[0.3, 1.0], [1.0, 0.0]]), np.eye(2)),
-            fpd.Subsystem([6], [[1.0]], 1.0, external=[0, 1, 2, 3, 4, 5])]
+    subs = [
+        fpd.Subsystem([0, 1, 2], np.array([[1.0], [0.5], [0.2]]), 1.0),
+        fpd.Subsystem([2, 3], np.array([[0.3, 1.0], [1.0, 0.0]]), np.eye(2)),
+        fpd.Subsystem([6], [[1.0]], 1.0, external=[0, 1, 2, 3, 4, 5]),
+    ]
     L = WindowLayout.build(A, SubsystemTable.from_subsystems(subs), halo=2)
     rng = np.random.default_rng(0)
     K = rng.standard_normal(L.gain_ptr[-1])
@@ -79,8 +82,8 @@ def test_message_operator_sends_true_closed_loop_rows_when_windows_nest():
     got = L.model(received, 2)
     for p, node in enumerate(W2):
         if p == 0:
-            continue                                      # own row of subsystem 2
-        if node in (4, 5):                                # owned by nobody: no message
+            continue  # own row of subsystem 2
+        if node in (4, 5):  # owned by nobody: no message
             assert np.all(np.isnan(got[p]))
             continue
         np.testing.assert_allclose(got[p], Acl[node, W2], rtol=0, atol=1e-15)
@@ -94,8 +97,9 @@ def test_message_operator_sends_true_closed_loop_rows_when_windows_nest():
 
 def test_external_nodes_nobody_owns_receive_no_message():
     A = line(5)
-    L = WindowLayout.build(A, SubsystemTable.from_subsystems(
-        [fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0)]), halo=1)
+    L = WindowLayout.build(
+        A, SubsystemTable.from_subsystems([fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0)]), halo=1
+    )
     assert L.window(0).tolist() == [0, 1, 2] and L.messages.rows.size == 0
 
 
@@ -109,8 +113,10 @@ def test_halo_expansion_stops_when_windows_stop_growing():
 
 
 def test_subsystem_table_round_trips_subsystems():
-    subs = [fpd.Subsystem([3, 1], np.array([[1.0, 2.0], [0.5, 0.0]]), np.diag([0.1, 0.2])),
-            fpd.Subsystem([0], [[2.0]], 0.3, external=[2, 1])]
+    subs = [
+        fpd.Subsystem([3, 1], np.array([[1.0, 2.0], [0.5, 0.0]]), np.diag([0.1, 0.2])),
+        fpd.Subsystem([0], [[2.0]], 0.3, external=[2, 1]),
+    ]
     t = SubsystemTable.from_subsystems(subs)
     assert t.count == 2 and t.n_own.tolist() == [2, 1] and t.inputs.tolist() == [2, 1]
     for i, sub in enumerate(subs):
@@ -121,7 +127,7 @@ def test_subsystem_table_round_trips_subsystems():
         assert (back.external is None) == (sub.external is None)
     assert t.subsystem(1).external.tolist() == [1, 2]
     with pytest.raises(ValueError):
-        t.own_nodes[0] = 5                                 # read-only
+        t.own_nodes[0] = 5  # read-only
 
 
 def test_partition_table_matches_the_list_form():
@@ -129,10 +135,21 @@ def test_partition_table_matches_the_list_form():
     t = SubsystemTable.from_partition(labels, B="node", Gamma=0.5)
     assert t.count == 3 and [t.own(i).tolist() for i in range(3)] == [[2, 3, 4], [0, 1], [5]]
     ref = SubsystemTable.from_subsystems(
-        [fpd.Subsystem(t.own(i), np.eye(t.own(i).size), 0.5 * np.eye(t.own(i).size))
-         for i in range(3)])
-    for f in ("own_ptr", "own_nodes", "inputs", "B_ptr", "B_flat", "Gamma_ptr", "Gamma_flat",
-              "Gamma_inv_flat"):
+        [
+            fpd.Subsystem(t.own(i), np.eye(t.own(i).size), 0.5 * np.eye(t.own(i).size))
+            for i in range(3)
+        ]
+    )
+    for f in (
+        "own_ptr",
+        "own_nodes",
+        "inputs",
+        "B_ptr",
+        "B_flat",
+        "Gamma_ptr",
+        "Gamma_flat",
+        "Gamma_inv_flat",
+    ):
         np.testing.assert_array_equal(getattr(t, f), getattr(ref, f), err_msg=f)
 
 
@@ -142,9 +159,11 @@ def test_gain_is_the_documented_view_of_the_flat_gain():
     ``gain_rows, gain_columns`` (``K = sum_j K_j E_j``): input ``input_ptr[j] + a``, node
     ``window(j)[q]``."""
     A = line(7) + 0.05 * np.eye(7, k=2) + 0.05 * np.eye(7, k=-2)
-    subs = [fpd.Subsystem([0, 1, 2], np.array([[1.0], [0.5], [0.2]]), 1.0),
-            fpd.Subsystem([2, 3], np.array([[0.3, 1.0], [1.0, 0.0]]), np.eye(2)),
-            fpd.Subsystem([6], [[1.0]], 1.0, external=[0, 1, 2, 3, 4, 5])]
+    subs = [
+        fpd.Subsystem([0, 1, 2], np.array([[1.0], [0.5], [0.2]]), 1.0),
+        fpd.Subsystem([2, 3], np.array([[0.3, 1.0], [1.0, 0.0]]), np.eye(2)),
+        fpd.Subsystem([6], [[1.0]], 1.0, external=[0, 1, 2, 3, 4, 5]),
+    ]
     L = WindowLayout.build(A, SubsystemTable.from_subsystems(subs), halo=2)
     K = np.random.default_rng(1).standard_normal(L.gain_ptr[-1])
     K_global = np.zeros((4, 7))
@@ -155,20 +174,24 @@ def test_gain_is_the_documented_view_of_the_flat_gain():
         for a in range(Kj.shape[0]):
             for q in range(s):
                 assert Kj[a, q] == K[L.gain_ptr[j] + a * s + q]
-        rows = slice(int(L.input_ptr[j]), int(L.input_ptr[j + 1]))   # inputs of j only
+        rows = slice(int(L.input_ptr[j]), int(L.input_ptr[j + 1]))  # inputs of j only
         np.testing.assert_array_equal(K_global[rows][:, W], Kj)
 
 
 def test_explicit_zeros_and_a_single_stored_entry_of_a_sparse_network():
     """The graph of a sparse A is that of its nonzeros (a stored 0 is no edge), and window
     models read from CSR equal the dense ones, also for a network with one stored entry."""
-    A = scipy.sparse.csr_matrix((np.array([0.5, 0.0, 0.7]),
-                                 (np.array([0, 1, 2]), np.array([1, 2, 2]))), shape=(3, 3))
+    A = scipy.sparse.csr_matrix(
+        (np.array([0.5, 0.0, 0.7]), (np.array([0, 1, 2]), np.array([1, 2, 2]))), shape=(3, 3)
+    )
     assert graph_adjacency(A).toarray().tolist() == [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
-    one = scipy.sparse.csr_matrix((np.array([0.5]), (np.array([0]), np.array([1]))),
-                                  shape=(3, 3))
-    table = SubsystemTable.from_subsystems([fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0),
-                                            fpd.Subsystem([2], [[1.0]], 1.0, external=[0, 1])])
+    one = scipy.sparse.csr_matrix((np.array([0.5]), (np.array([0]), np.array([1]))), shape=(3, 3))
+    table = SubsystemTable.from_subsystems(
+        [
+            fpd.Subsystem([0, 1], np.ones((2, 1)), 1.0),
+            fpd.Subsystem([2], [[1.0]], 1.0, external=[0, 1]),
+        ]
+    )
     L, Ld = WindowLayout.build(one, table, halo=1), WindowLayout.build(one.toarray(), table, 1)
     np.testing.assert_array_equal(L.open_loop, Ld.open_loop)
     W = L.window(1)
@@ -187,7 +210,7 @@ def _network(n=12):
     A[2, 7], A[8, 1] = 1.0, 0.3
     A[n - 1, :] = 0.0
     coo = scipy.sparse.coo_matrix(A)
-    rows, cols = np.r_[coo.row, 3, n - 1], np.r_[coo.col, 9, 5]          # two stored zeros
+    rows, cols = np.r_[coo.row, 3, n - 1], np.r_[coo.col, 9, 5]  # two stored zeros
     S = scipy.sparse.csr_matrix((np.r_[coo.data, 0.0, 0.0], (rows, cols)), shape=(n, n))
     assert S.nnz == coo.nnz + 2
     return A, S
@@ -196,12 +219,16 @@ def _network(n=12):
 def _subsystems(n=12):
     """Singles, pairs, a subsystem owning two non-adjacent nodes, one with 2 inputs, one
     with explicit external nodes that miss two of its neighbours."""
-    return [fpd.Subsystem([0, 2], np.ones((2, 1)), 1.0), fpd.Subsystem([1], [[1.0]], 1.0),
-            fpd.Subsystem([3, 4], np.array([[1.0, 0.0], [0.5, 1.0]]), np.eye(2)),
-            fpd.Subsystem([5], [[1.0]], 1.0), fpd.Subsystem([6, 7], np.ones((2, 1)), 1.0),
-            fpd.Subsystem([8], [[1.0]], 1.0, external=[9]),
-            fpd.Subsystem([9, 10], np.ones((2, 1)), 1.0),
-            fpd.Subsystem([n - 1], [[1.0]], 1.0)]
+    return [
+        fpd.Subsystem([0, 2], np.ones((2, 1)), 1.0),
+        fpd.Subsystem([1], [[1.0]], 1.0),
+        fpd.Subsystem([3, 4], np.array([[1.0, 0.0], [0.5, 1.0]]), np.eye(2)),
+        fpd.Subsystem([5], [[1.0]], 1.0),
+        fpd.Subsystem([6, 7], np.ones((2, 1)), 1.0),
+        fpd.Subsystem([8], [[1.0]], 1.0, external=[9]),
+        fpd.Subsystem([9, 10], np.ones((2, 1)), 1.0),
+        fpd.Subsystem([n - 1], [[1.0]], 1.0),
+    ]
 
 
 def _brute_force_dropped(A, L):
@@ -210,7 +237,7 @@ def _brute_force_dropped(A, L):
     bad = []
     for j in range(L.count):
         W = L.window(j)
-        for node in W[:L.n_own[j]]:
+        for node in W[: L.n_own[j]]:
             outside = sorted(set(np.flatnonzero(A[node]).tolist()) - set(W.tolist()))
             if outside:
                 bad.append((j, int(node), outside))
@@ -229,7 +256,7 @@ def test_sparse_window_models_equal_the_dense_ones():
             W = L.window(j)
             np.testing.assert_array_equal(L.model(L.open_loop, j), A[np.ix_(W, W)])
         np.testing.assert_array_equal(L.open_loop, WindowLayout.build(A, table, halo).open_loop)
-    P = line(7, a=0.9)                                   # the last stored entry, (6, 6), is read
+    P = line(7, a=0.9)  # the last stored entry, (6, 6), is read
     pairs = SubsystemTable.from_partition(np.arange(7) // 2, B="node", Gamma=1.0)
     L = WindowLayout.build(scipy.sparse.csr_matrix(P), pairs, 1)
     np.testing.assert_array_equal(L.open_loop, WindowLayout.build(P, pairs, 1).open_loop)
@@ -241,8 +268,9 @@ def test_a_sparse_network_without_couplings_is_designed_like_the_dense_one():
     """A = 0 given as a CSR matrix without stored entries (a network without dynamics) was an
     IndexError in the window-model lookup; its window models are zero and it is designed as
     the dense A = 0 is."""
-    table3 = SubsystemTable.from_subsystems([fpd.Subsystem([0], [[1.0]], 1.0),
-                                             fpd.Subsystem([1, 2], np.ones((2, 1)), 1.0)])
+    table3 = SubsystemTable.from_subsystems(
+        [fpd.Subsystem([0], [[1.0]], 1.0), fpd.Subsystem([1, 2], np.ones((2, 1)), 1.0)]
+    )
     L0 = WindowLayout.build(scipy.sparse.csr_matrix((3, 3)), table3, 1)
     assert L0.open_loop.tolist() == [0.0] * 5
     kw = dict(Sigma=1e-3, labels=np.arange(4) // 2, Gamma=0.1)
@@ -282,12 +310,15 @@ def test_groups_stack_every_subsystem_once_with_its_own_shape():
         size = [1, 2, 1, 2, 3][k % 5]
         own = list(range(node, min(node + size, n)))
         m = 2 if k % 5 == 3 else 1
-        subs.append(fpd.Subsystem(own, np.arange(1.0, 1.0 + len(own) * m).reshape(-1, m),
-                                  np.eye(m)))
+        subs.append(
+            fpd.Subsystem(own, np.arange(1.0, 1.0 + len(own) * m).reshape(-1, m), np.eye(m))
+        )
         node, k = node + size, k + 1
     # (size 5, 1 own node) and (size 4, 3 own nodes): shapes an encoding can confuse
-    subs += [fpd.Subsystem([10], [[1.0]], 1.0, external=[8, 9, 11, 12]),
-             fpd.Subsystem([20, 21, 22], np.ones((3, 1)), 1.0, external=[23])]
+    subs += [
+        fpd.Subsystem([10], [[1.0]], 1.0, external=[8, 9, 11, 12]),
+        fpd.Subsystem([20, 21, 22], np.ones((3, 1)), 1.0, external=[23]),
+    ]
     table = SubsystemTable.from_subsystems(subs)
     L = WindowLayout.build(A, table, halo=1)
     members = np.concatenate([g.subsystems for g in L.groups])
@@ -296,12 +327,14 @@ def test_groups_stack_every_subsystem_once_with_its_own_shape():
         assert np.all(np.diff(g.subsystems) > 0)
         for r, j in enumerate(g.subsystems):
             assert (g.size, g.n_own, g.inputs) == (L.size[j], L.n_own[j], L.inputs[j])
-            np.testing.assert_array_equal(g.B[r, :g.n_own], subs[j].B)
-            assert np.all(g.B[r, g.n_own:] == 0)
-            np.testing.assert_array_equal(g.model_index[r],
-                                          np.arange(L.model_ptr[j], L.model_ptr[j + 1]))
-            np.testing.assert_array_equal(g.gain_index[r],
-                                          np.arange(L.gain_ptr[j], L.gain_ptr[j + 1]))
+            np.testing.assert_array_equal(g.B[r, : g.n_own], subs[j].B)
+            assert np.all(g.B[r, g.n_own :] == 0)
+            np.testing.assert_array_equal(
+                g.model_index[r], np.arange(L.model_ptr[j], L.model_ptr[j + 1])
+            )
+            np.testing.assert_array_equal(
+                g.gain_index[r], np.arange(L.gain_ptr[j], L.gain_ptr[j + 1])
+            )
     assert len({(g.size, g.n_own, g.inputs) for g in L.groups}) == len(L.groups)
 
 
@@ -353,11 +386,16 @@ def test_messages_of_overlapping_windows_take_the_open_loop_row_from_the_first_o
     n = 41
     A = line(n) + 0.05 * np.eye(n, k=2) + 0.05 * np.eye(n, k=-2)
     order = np.random.default_rng(3).permutation(20)
-    subs = [fpd.Subsystem([2 * b, 2 * b + 1, 2 * b + 2], np.array([[1.0], [0.5], [0.2]]), 1.0)
-            for b in order]
-    subs += [fpd.Subsystem([2 * b + 1], [[1.0]], 1.0, external=[2 * b - 1, 2 * b, 2 * b + 2,
-                                                                2 * b + 3, 2 * b + 4])
-             for b in (3, 8, 12)]
+    subs = [
+        fpd.Subsystem([2 * b, 2 * b + 1, 2 * b + 2], np.array([[1.0], [0.5], [0.2]]), 1.0)
+        for b in order
+    ]
+    subs += [
+        fpd.Subsystem(
+            [2 * b + 1], [[1.0]], 1.0, external=[2 * b - 1, 2 * b, 2 * b + 2, 2 * b + 3, 2 * b + 4]
+        )
+        for b in (3, 8, 12)
+    ]
     L = WindowLayout.build(A, SubsystemTable.from_subsystems(subs), halo=0)
     K = np.random.default_rng(4).standard_normal(L.gain_ptr[-1])
     BK = np.zeros_like(L.open_loop)
@@ -368,7 +406,7 @@ def test_messages_of_overlapping_windows_take_the_open_loop_row_from_the_first_o
     received[L.messages.rows] = L.messages(L.open_loop - BK, -BK)
     owners = {}
     for i in range(L.count):
-        for node in L.window(i)[:L.n_own[i]]:
+        for node in L.window(i)[: L.n_own[i]]:
             owners.setdefault(int(node), []).append(i)
     checked = 0
     for j in range(L.count):
@@ -387,4 +425,4 @@ def test_messages_of_overlapping_windows_take_the_open_loop_row_from_the_first_o
                             expected[q] += A[node, c]
             np.testing.assert_allclose(got[p], expected, rtol=0, atol=1e-14)
             checked += 1
-    assert checked == int(L.n_external.sum()) == 15       # every node is owned: all receive
+    assert checked == int(L.n_external.sum()) == 15  # every node is owned: all receive

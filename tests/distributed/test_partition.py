@@ -1,4 +1,5 @@
-"""Tests of fpd_control.distributed.partition and the test networks of fpd_control.lattice.networks."""
+"""Tests of fpd_control.distributed.partition and the test networks of
+fpd_control.lattice.networks."""
 
 import importlib.util
 
@@ -15,53 +16,59 @@ def assert_connected_blocks(adj, labels, max_size=None):
     n = adj.shape[0]
     assert labels.shape == (n,) and labels.min() == 0
     k = labels.max() + 1
-    assert np.array_equal(np.unique(labels), np.arange(k))            # consecutive labels
+    assert np.array_equal(np.unique(labels), np.arange(k))  # consecutive labels
     coo = adj.tocoo()
     same = labels[coo.row] == labels[coo.col]
-    inner = scipy.sparse.csr_matrix((np.ones(int(same.sum())), (coo.row[same], coo.col[same])),
-                                    shape=adj.shape)
+    inner = scipy.sparse.csr_matrix(
+        (np.ones(int(same.sum())), (coo.row[same], coo.col[same])), shape=adj.shape
+    )
     ncomp, comp = scipy.sparse.csgraph.connected_components(inner, directed=False)
-    assert ncomp == k                              # each block is one connected component
+    assert ncomp == k  # each block is one connected component
     sizes = np.bincount(labels)
     if max_size is not None:
         assert sizes.max() <= max_size
     _, first = np.unique(labels, return_index=True)
-    assert np.all(np.diff(first) > 0)              # numbered by their smallest node
+    assert np.all(np.diff(first) > 0)  # numbered by their smallest node
     return sizes
 
 
 @pytest.mark.parametrize("graph", ["ring", "grid", "geometric", "scale-free"])
 @pytest.mark.parametrize("size", [2, 5])
 def test_bfs_blocks_are_connected_and_bounded(graph, size):
-    adj = {"ring": networks.grid_graph(1, 60),
-           "grid": networks.grid_graph(9, 11),
-           "geometric": networks.random_geometric_graph(400, 6, rng=3),
-           "scale-free": networks.scale_free_graph(400, 2, rng=3)}[graph]
+    adj = {
+        "ring": networks.grid_graph(1, 60),
+        "grid": networks.grid_graph(9, 11),
+        "geometric": networks.random_geometric_graph(400, 6, rng=3),
+        "scale-free": networks.scale_free_graph(400, 2, rng=3),
+    }[graph]
     labels = fpd.partition(adj, block_size=size)
     sizes = assert_connected_blocks(adj, labels, size)
-    assert np.array_equal(labels, fpd.partition(adj, block_size=size))   # deterministic
+    assert np.array_equal(labels, fpd.partition(adj, block_size=size))  # deterministic
     if graph == "ring":
         assert np.all(sizes == size)
-    elif graph != "scale-free":            # (leaves of full hubs' blocks must stay alone)
-        assert np.mean(sizes) > 0.6 * size             # mostly full blocks
+    elif graph != "scale-free":  # (leaves of full hubs' blocks must stay alone)
+        assert np.mean(sizes) > 0.6 * size  # mostly full blocks
 
 
 def test_partition_of_disconnected_graphs_and_the_numbers_of_parts():
     adj = scipy.sparse.block_diag([networks.grid_graph(3, 3), networks.grid_graph(1, 4)]).tocsr()
-    labels = fpd.partition(adj, n_parts=4)                # block_size = ceil(13 / 4) = 4
+    labels = fpd.partition(adj, n_parts=4)  # block_size = ceil(13 / 4) = 4
     assert_connected_blocks(adj, labels, 4)
-    assert fpd.partition(adj, block_size=100).max() == 1   # one block per component
-    A = fpd.cml_jacobian(12, 3.9, 0.33)                    # a matrix works as the graph
+    assert fpd.partition(adj, block_size=100).max() == 1  # one block per component
+    A = fpd.cml_jacobian(12, 3.9, 0.33)  # a matrix works as the graph
     assert fpd.partition(A, block_size=3).tolist() == [0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3, 0]
 
 
-@pytest.mark.parametrize(("kwargs", "exc", "match"), [
-    (dict(), fpd.FPDArgumentError, "exactly one of n_parts and block_size"),
-    (dict(n_parts=2, block_size=3), fpd.FPDArgumentError, "exactly one"),
-    (dict(block_size=0), fpd.FPDValueError, "block_size"),
-    (dict(n_parts=100), fpd.FPDValueError, "n_parts"),
-    (dict(block_size=2, method="spectral"), fpd.FPDArgumentError, "method must be one of"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "exc", "match"),
+    [
+        (dict(), fpd.FPDArgumentError, "exactly one of n_parts and block_size"),
+        (dict(n_parts=2, block_size=3), fpd.FPDArgumentError, "exactly one"),
+        (dict(block_size=0), fpd.FPDValueError, "block_size"),
+        (dict(n_parts=100), fpd.FPDValueError, "n_parts"),
+        (dict(block_size=2, method="spectral"), fpd.FPDArgumentError, "method must be one of"),
+    ],
+)
 def test_partition_validation(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         fpd.partition(networks.grid_graph(3, 3), **kwargs)
@@ -69,8 +76,10 @@ def test_partition_validation(kwargs, exc, match):
         fpd.partition(np.ones((2, 3)), block_size=2)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("pymetis") is None,
-                    reason="the optional partition extra (pymetis) is not installed")
+@pytest.mark.skipif(
+    importlib.util.find_spec("pymetis") is None,
+    reason="the optional partition extra (pymetis) is not installed",
+)
 def test_metis_parts_are_balanced_and_split_into_connected_blocks():
     adj = networks.random_geometric_graph(2000, 6, rng=4)
     labels = fpd.partition(adj, n_parts=100, method="metis")
@@ -84,11 +93,11 @@ def test_networks_are_what_they_say():
     t = networks.grid_graph(4, 6)
     assert np.all(np.asarray(t.sum(axis=1)).ravel() == 4) and (t != t.T).nnz == 0
     rgg1 = networks.random_geometric_graph(800, 6, rng=5)
-    assert (networks.random_geometric_graph(800, 6, rng=5) != rgg1).nnz == 0      # seeded
+    assert (networks.random_geometric_graph(800, 6, rng=5) != rgg1).nnz == 0  # seeded
     assert scipy.sparse.csgraph.connected_components(rgg1, directed=False)[0] == 1
     ba = networks.scale_free_graph(3000, 3, rng=6)
     deg = np.asarray(ba.sum(axis=1)).ravel()
-    assert deg.min() >= 3 and deg.max() > 10 * np.median(deg)                  # hubs
+    assert deg.min() >= 3 and deg.max() > 10 * np.median(deg)  # hubs
     assert abs(deg.mean() - 6) < 0.1
     A = networks.coupled_map_network(t, np.full(24, 3.9), 0.4)
     np.testing.assert_allclose(A.diagonal(), (2 - 3.9) * 0.6)

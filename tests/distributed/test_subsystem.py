@@ -1,8 +1,10 @@
-"""Tests of fpd_control.distributed.subsystem: Subsystem and SubsystemTable (their validation and layout).
+"""Tests of fpd_control.distributed.subsystem: Subsystem and SubsystemTable (their validation
+and layout).
 
-The bulk of the subsystem tests live with the distributed design (tests/distributed/test_distributed.py);
-this file holds the checks that a vectorised declaration accepts and refuses the same
-covariances as the list of Subsystem objects it stands for.
+The bulk of the subsystem tests live with the distributed design
+(tests/distributed/test_distributed.py); this file holds the checks that a vectorised
+declaration accepts and refuses the same covariances as the list of Subsystem objects it
+stands for.
 """
 
 import warnings
@@ -13,7 +15,7 @@ import pytest
 import fpd_control as fpd
 from fpd_control.distributed.subsystem import SubsystemTable
 
-LABELS = np.arange(4) // 2                      # two blocks of two nodes, one input per node
+LABELS = np.arange(4) // 2  # two blocks of two nodes, one input per node
 
 
 def _stack(G):
@@ -21,12 +23,15 @@ def _stack(G):
     return np.stack([np.eye(2), G])
 
 
-@pytest.mark.parametrize("G", [
-    1e308 * np.array([[1.0, 0.5], [0.5, 1.0]]),  # sums of entries overflow
-    1e-308 * np.eye(2),                           # inverse entries near the float maximum
-    6e-309 * np.eye(2),
-    np.diag([1.0, 1e-15]),                        # condition number just below 1/eps
-])
+@pytest.mark.parametrize(
+    "G",
+    [
+        1e308 * np.array([[1.0, 0.5], [0.5, 1.0]]),  # sums of entries overflow
+        1e-308 * np.eye(2),  # inverse entries near the float maximum
+        6e-309 * np.eye(2),
+        np.diag([1.0, 1e-15]),  # condition number just below 1/eps
+    ],
+)
 def test_gamma_stack_near_the_float_range_equals_the_subsystem(G):
     """A Gamma stack of blocks at the edges of the float range gives the Gamma and inverse
     of fpd.Subsystem for the same block: finite, exactly symmetric, no overflow warning
@@ -35,7 +40,7 @@ def test_gamma_stack_near_the_float_range_equals_the_subsystem(G):
         warnings.simplefilter("error")
         t = SubsystemTable.from_partition(LABELS, B="node", Gamma=_stack(G))
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)    # spd_inverse's own fallback
+        warnings.simplefilter("ignore", RuntimeWarning)  # spd_inverse's own fallback
         sub = fpd.Subsystem([2, 3], np.eye(2), G)
     G_t, Ginv_t = t.Gamma_flat[4:].reshape(2, 2), t.Gamma_inv_flat[4:].reshape(2, 2)
     assert np.isfinite(G_t).all() and np.isfinite(Ginv_t).all()
@@ -44,13 +49,18 @@ def test_gamma_stack_near_the_float_range_equals_the_subsystem(G):
     np.testing.assert_array_equal(Ginv_t, Ginv_t.T)
 
 
-@pytest.mark.parametrize(("G", "match"), [
-    (np.diag([1.0, 1e-17]),
-     r"^Gamma\[1\] is numerically singular: condition number 1e\+17 \(of the matrix\) "
-     r"exceeds 1/eps"),
-    (5e-324 * np.eye(2), r"^Gamma\[1\] is too close to singular: its inverse overflows$"),
-    (np.array([[1e308, 1e308], [-1e308, 1e308]]), r"^Gamma\[1\] must be symmetric$"),
-])
+@pytest.mark.parametrize(
+    ("G", "match"),
+    [
+        (
+            np.diag([1.0, 1e-17]),
+            r"^Gamma\[1\] is numerically singular: condition number 1e\+17 \(of the matrix\) "
+            r"exceeds 1/eps",
+        ),
+        (5e-324 * np.eye(2), r"^Gamma\[1\] is too close to singular: its inverse overflows$"),
+        (np.array([[1e308, 1e308], [-1e308, 1e308]]), r"^Gamma\[1\] must be symmetric$"),
+    ],
+)
 def test_gamma_stack_refuses_what_the_subsystem_refuses(G, match):
     """A numerically singular block, one whose inverse overflows and a grossly asymmetric one
     of entries near the float maximum are refused, naming the block, as fpd.Subsystem
@@ -63,20 +73,42 @@ def test_gamma_stack_refuses_what_the_subsystem_refuses(G, match):
             fpd.Subsystem([2, 3], np.eye(2), G)
 
 
-@pytest.mark.parametrize(("kwargs", "exc", "match"), [
-    (dict(own=[[0, 1], [2]]), fpd.FPDArgumentError,
-     r"^own must be a sequence of integer node indices$"),      # ragged: no array at all
-    (dict(own=[[0, 1], [2, 3]]), fpd.FPDDimensionError, r"^own must be 1-D, got shape \(2, 2\)$"),
-    (dict(own=[], B=np.ones((0, 1))), fpd.FPDValueError,
-     r"^own must contain at least one node, got none$"),
-    (dict(own=[0, 1, 1, 2]), fpd.FPDValueError,
-     r"^own must not repeat nodes, got \[1\] more than once$"),  # only the repeated one
-    (dict(B=np.ones(2)), fpd.FPDDimensionError,
-     r"^B must be \(2, m\), got a 1-D array of shape \(2,\); use np.reshape\(B, \(-1, 1\)\) "
-     r"for one input$"),
-    (dict(external=[-1, 4]), fpd.FPDValueError,
-     r"^external must hold non-negative node indices, got -1$"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "exc", "match"),
+    [
+        (
+            dict(own=[[0, 1], [2]]),
+            fpd.FPDArgumentError,
+            r"^own must be a sequence of integer node indices$",
+        ),  # ragged: no array at all
+        (
+            dict(own=[[0, 1], [2, 3]]),
+            fpd.FPDDimensionError,
+            r"^own must be 1-D, got shape \(2, 2\)$",
+        ),
+        (
+            dict(own=[], B=np.ones((0, 1))),
+            fpd.FPDValueError,
+            r"^own must contain at least one node, got none$",
+        ),
+        (
+            dict(own=[0, 1, 1, 2]),
+            fpd.FPDValueError,
+            r"^own must not repeat nodes, got \[1\] more than once$",
+        ),  # only the repeated one
+        (
+            dict(B=np.ones(2)),
+            fpd.FPDDimensionError,
+            r"^B must be \(2, m\), got a 1-D array of shape \(2,\); use np.reshape\(B, \(-1, 1\)\) "
+            r"for one input$",
+        ),
+        (
+            dict(external=[-1, 4]),
+            fpd.FPDValueError,
+            r"^external must hold non-negative node indices, got -1$",
+        ),
+    ],
+)
 def test_subsystem_validation_messages_are_exact(kwargs, exc, match):
     """A malformed declaration is refused with a message that names the argument and says
     exactly what is wrong with it (the offending value or shape)."""

@@ -38,13 +38,16 @@ def ring():
 # the two paths agree
 
 
-@pytest.mark.parametrize("options", [
-    {},
-    {"saturation": 0.05},
-    {"capture_radius": 0.1, "t_on": 3},
-    {"model": "linear"},
-    {"model": "linear", "saturation": [0.1, 0.02]},
-])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"saturation": 0.05},
+        {"capture_radius": 0.1, "t_on": 3},
+        {"model": "linear"},
+        {"model": "linear", "saturation": [0.1, 0.02]},
+    ],
+)
 def test_fast_equals_iosys_global(options):
     lat, design = global_pinning()
     x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (2, 5))
@@ -58,8 +61,9 @@ def test_fast_equals_iosys_global(options):
     assert fast.method == "fast" and slow.method == "iosys"
 
 
-@pytest.mark.parametrize("options", [{}, {"capture_radius": 0.3, "capture": "local",
-                                          "saturation": 0.2, "t_on": 5}])
+@pytest.mark.parametrize(
+    "options", [{}, {"capture_radius": 0.3, "capture": "local", "saturation": 0.2, "t_on": 5}]
+)
 def test_fast_equals_iosys_distributed(ring, options):
     lat, dist = ring
     x0 = np.random.default_rng(1).uniform(-0.05, 0.05, 30)
@@ -76,8 +80,7 @@ def test_iosys_path_is_state_feedback_through_python_control():
     a = simulate_lattice(lat, design, 0.1, 5, rng=0, method="iosys")
     b = simulate_lattice(lat, design, 0.2, 5, rng=0, method="iosys")
     np.testing.assert_array_equal(a.controller_noise, b.controller_noise)
-    np.testing.assert_allclose(b.u[0, :, 0] - a.u[0, :, 0], -design.K @ np.full(5, 0.1),
-                               atol=1e-14)
+    np.testing.assert_allclose(b.u[0, :, 0] - a.u[0, :, 0], -design.K @ np.full(5, 0.1), atol=1e-14)
 
 
 def test_controller_forms_agree():
@@ -93,7 +96,7 @@ def test_controller_forms_agree():
 def test_distributed_noise_is_per_subsystem(ring):
     lat, dist = ring
     sim = simulate_lattice(lat, dist, 0.0, 3, rng=0, model="linear")
-    assert sim.controller_noise.shape == (1, 15, 3)     # one standard normal per subsystem
+    assert sim.controller_noise.shape == (1, 15, 3)  # one standard normal per subsystem
     K = dist.global_gain()
     Lv = np.diag([np.sqrt(G[0, 0]) for G in dist.controller_covs_])
     u0 = -K @ sim.x[0, :, 0] + Lv @ sim.controller_noise[0, :, 0]
@@ -141,7 +144,7 @@ def test_full_noise_covariance():
     d = fpd.fpd_design(A, lat.actuators, Sigma=S, Gamma=[[0.1]])
     sim = simulate_lattice(lat, d, 0.0, 500, rng=0, n_runs=20, model="linear")
     C = np.cov(np.moveaxis(sim.process_noise, 1, 2).reshape(-1, L).T)
-    np.testing.assert_allclose(C, S, atol=1e-4)     # 10000 samples: std error ~1.5e-5
+    np.testing.assert_allclose(C, S, atol=1e-4)  # 10000 samples: std error ~1.5e-5
 
 
 def test_deterministic_for_a_seed():
@@ -161,7 +164,7 @@ def test_saturation_bounds_the_input():
     lat, design = global_pinning()
     sim = simulate_lattice(lat, design, 0.2, 30, rng=0, saturation=0.03)
     assert np.max(np.abs(sim.u)) <= 0.03
-    assert np.isclose(np.max(np.abs(sim.u)), 0.03)      # the limit is reached
+    assert np.isclose(np.max(np.abs(sim.u)), 0.03)  # the limit is reached
 
 
 def test_t_on_and_capture_radius_switch_the_input_off():
@@ -177,7 +180,7 @@ def test_t_on_and_capture_radius_switch_the_input_off():
 def test_local_capture_watches_each_window(ring):
     lat, dist = ring
     x0 = np.zeros(30)
-    x0[10] = 0.5                       # far from z* at one site only
+    x0[10] = 0.5  # far from z* at one site only
     sim = simulate_lattice(lat, dist, x0, 1, noise=False, capture_radius=0.2, capture="local")
     K = dist.global_gain()
     watching = K[:, 10] != 0
@@ -210,7 +213,7 @@ def test_chaotic_ring_is_captured_from_near_the_fixed_point(ring):
     assert fraction >= 0.9
     # and without the feedback none are: the fixed point is unstable, the lattice chaotic
     with warnings.catch_warnings():
-        warnings.simplefilter("error")            # diverging runs must not warn
+        warnings.simplefilter("error")  # diverging runs must not warn
         uncontrolled = simulate_lattice(lat, dist, x0, 100, rng=1, n_runs=50, t_on=100)
     assert not np.any(uncontrolled.u)
     assert uncontrolled.captured().mean() == 0.0
@@ -222,7 +225,7 @@ def test_chaos_is_captured_by_saturated_feedback(ring):
     x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (20, 30))
     lat4 = fpd.coupled_map_lattice(30, 3.9, EPS, noise_cov=1e-4, actuators=lat.actuators)
     sim = simulate_lattice(lat4, dist, x0, 100, rng=1, n_runs=20, t_on=40, saturation=0.2)
-    assert np.all(np.max(np.abs(sim.x[:, :, 30:41]), axis=(1, 2)) > 0.4)   # chaotic before
+    assert np.all(np.max(np.abs(sim.x[:, :, 30:41]), axis=(1, 2)) > 0.4)  # chaotic before
     assert sim.captured().mean() >= 0.9
 
 
@@ -231,18 +234,24 @@ def test_chaos_is_captured_by_saturated_feedback(ring):
 
 
 def test_result_helpers():
-    x = np.zeros((2, 3, 6))        # (runs, sites, time points): time last
-    x[0, :, :3] = 0.5              # settles at step 3
-    x[1, :, -1] = 1.0              # leaves the band at the end: never settles
-    res = LatticeSimulation(t=np.arange(6), x=x, u=np.zeros((2, 1, 5)),
-                            active=np.ones((2, 1, 5), bool), fixed_point=np.full(3, 0.7),
-                            process_noise=np.zeros((2, 3, 5)),
-                            controller_noise=np.zeros((2, 1, 5)), model="nonlinear",
-                            method="fast")
+    x = np.zeros((2, 3, 6))  # (runs, sites, time points): time last
+    x[0, :, :3] = 0.5  # settles at step 3
+    x[1, :, -1] = 1.0  # leaves the band at the end: never settles
+    res = LatticeSimulation(
+        t=np.arange(6),
+        x=x,
+        u=np.zeros((2, 1, 5)),
+        active=np.ones((2, 1, 5), bool),
+        fixed_point=np.full(3, 0.7),
+        process_noise=np.zeros((2, 3, 5)),
+        controller_noise=np.zeros((2, 1, 5)),
+        model="nonlinear",
+        method="fast",
+    )
     np.testing.assert_array_equal(res.settling_time(0.05), [3.0, np.nan])
     np.testing.assert_array_equal(res.captured(tol=0.3, last=2), [True, False])
     np.testing.assert_array_equal(res.z[0, :, -1], [0.7, 0.7, 0.7])
-    x[0, 1, 4] = 0.1               # one site leaves the band late: settles at step 5
+    x[0, 1, 4] = 0.1  # one site leaves the band late: settles at step 5
     np.testing.assert_array_equal(res.settling_time(0.05), [5.0, np.nan])
     assert res.n_runs == 2
     x[0, 0, -1] = np.nan
@@ -265,18 +274,32 @@ def test_errors():
     lat, design = global_pinning()
     other = fpd.coupled_map_lattice(5, 3.9, EPS, actuators=[1, 3])
     cases = [
-        (dict(lattice=control.ss(1, 1, 1, 0, dt=1)), fpd.FPDArgumentError,
-         "coupled_map_lattice"),
+        (dict(lattice=control.ss(1, 1, 1, 0, dt=1)), fpd.FPDArgumentError, "coupled_map_lattice"),
         (dict(lattice=other), fpd.FPDValueError, "other actuators"),
-        (dict(lattice=fpd.coupled_map_lattice(5, 3.9, EPS, actuators=[1])),
-         fpd.FPDDimensionError, "controller has 2 inputs"),
-        (dict(lattice=fpd.coupled_map_lattice(5, 3.9, EPS, actuators=np.ones((5, 2)),
-                                              noise_cov=None)), fpd.FPDValueError,
-         "other actuators"),
+        (
+            dict(lattice=fpd.coupled_map_lattice(5, 3.9, EPS, actuators=[1])),
+            fpd.FPDDimensionError,
+            "controller has 2 inputs",
+        ),
+        (
+            dict(
+                lattice=fpd.coupled_map_lattice(
+                    5, 3.9, EPS, actuators=np.ones((5, 2)), noise_cov=None
+                )
+            ),
+            fpd.FPDValueError,
+            "other actuators",
+        ),
         (dict(controller="K"), fpd.FPDArgumentError, "controller must be"),
-        (dict(controller=fpd.fpd_design(design.A, design.B, Sigma=design.Sigma,
-                                        Gamma=design.Gamma, horizon=3)),
-         fpd.FPDArgumentError, "stationary"),
+        (
+            dict(
+                controller=fpd.fpd_design(
+                    design.A, design.B, Sigma=design.Sigma, Gamma=design.Gamma, horizon=3
+                )
+            ),
+            fpd.FPDArgumentError,
+            "stationary",
+        ),
         (dict(controller=(np.ones((2, 4)), np.eye(2))), fpd.FPDDimensionError, "K"),
         (dict(x0=np.zeros(4)), fpd.FPDDimensionError, "x0"),
         (dict(x0=np.zeros((1, 1, 5))), fpd.FPDArgumentError, "x0"),
@@ -284,8 +307,11 @@ def test_errors():
         (dict(x0="ab"), fpd.FPDArgumentError, r"x0 must be a scalar, a \(5,\) or a \(1, 5\)"),
         (dict(x0="0.1"), fpd.FPDArgumentError, "x0 must be .*real numbers"),
         (dict(x0=["a"] * 5), fpd.FPDArgumentError, "x0 must be .*real numbers"),
-        (dict(x0=[[0.0] * 5, [0.0] * 4], n_runs=2), fpd.FPDArgumentError,
-         r"x0 must be .*\(2, 5\) array of real numbers \(not ragged\)"),
+        (
+            dict(x0=[[0.0] * 5, [0.0] * 4], n_runs=2),
+            fpd.FPDArgumentError,
+            r"x0 must be .*\(2, 5\) array of real numbers \(not ragged\)",
+        ),
         (dict(x0=None), fpd.FPDArgumentError, "x0 must be .* got None"),
         (dict(x0=True), fpd.FPDArgumentError, "x0 must be .* got True"),
         (dict(x0=1j), fpd.FPDValueError, "x0 must be real"),
@@ -309,8 +335,13 @@ def test_errors():
         args = dict(lattice=lat, controller=design, x0=0.0, steps=5)
         args.update(kwargs)
         with pytest.raises(exc, match=match):
-            simulate_lattice(args.pop("lattice"), args.pop("controller"), args.pop("x0"),
-                             args.pop("steps"), **args)
+            simulate_lattice(
+                args.pop("lattice"),
+                args.pop("controller"),
+                args.pop("x0"),
+                args.pop("steps"),
+                **args,
+            )
 
 
 def test_lattice_without_fixed_point():
@@ -340,43 +371,52 @@ def test_arrays_are_time_last():
     # x_{k+1} = A x_k + B u_k + kappa_k along the last axis (linear model)
     lin = simulate_lattice(lat, design, 0.25, 7, rng=0, model="linear")
     k = 3
-    np.testing.assert_allclose(lin.x[0, :, k + 1], design.A @ lin.x[0, :, k]
-                               + design.B @ lin.u[0, :, k] + lin.process_noise[0, :, k],
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        lin.x[0, :, k + 1],
+        design.A @ lin.x[0, :, k] + design.B @ lin.u[0, :, k] + lin.process_noise[0, :, k],
+        atol=1e-15,
+    )
 
 
 def test_controller_cov_override():
     lat, design = global_pinning(a=3.0)
     ref = simulate_lattice(lat, design, 0.1, 20, rng=4, n_runs=2)
-    same = simulate_lattice(lat, design, 0.1, 20, rng=4, n_runs=2,
-                            controller_cov=design.controller_cov)
+    same = simulate_lattice(
+        lat, design, 0.1, 20, rng=4, n_runs=2, controller_cov=design.controller_cov
+    )
     np.testing.assert_allclose(same.x, ref.x, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(same.controller_noise, ref.controller_noise)
     # the ideal's Gamma = 0.1 I: the same v, scaled by sqrt(0.1) instead of the optimum's
     # smaller factor; scalar, per-input and matrix forms agree
     forms = [0.1, [0.1, 0.1], 0.1 * np.eye(2)]
-    runs = [simulate_lattice(lat, design, 0.0, 1, rng=4, controller_cov=c, noise=True)
-            for c in forms]
+    runs = [
+        simulate_lattice(lat, design, 0.0, 1, rng=4, controller_cov=c, noise=True) for c in forms
+    ]
     for r in runs:
-        np.testing.assert_allclose(r.u[0, :, 0], np.sqrt(0.1) * r.controller_noise[0, :, 0],
-                                   atol=1e-15)
+        np.testing.assert_allclose(
+            r.u[0, :, 0], np.sqrt(0.1) * r.controller_noise[0, :, 0], atol=1e-15
+        )
     assert np.all(np.diag(design.controller_cov) < 0.1)
 
 
 def test_controller_cov_override_distributed(ring):
     lat, dist = ring
     sim = simulate_lattice(lat, dist, 0.0, 1, rng=0, model="linear", controller_cov=0.1)
-    np.testing.assert_allclose(sim.u[0, :, 0], np.sqrt(0.1) * sim.controller_noise[0, :, 0],
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        sim.u[0, :, 0], np.sqrt(0.1) * sim.controller_noise[0, :, 0], atol=1e-15
+    )
 
 
-@pytest.mark.parametrize("cov, exc, match", [
-    (True, fpd.FPDArgumentError, "controller_cov must be a variance"),
-    (np.eye(3), fpd.FPDDimensionError, "controller_cov"),
-    ([[1.0, 2.0], [2.0, 1.0]], fpd.FPDValueError, "controller_cov"),
-    (-0.1, fpd.FPDValueError, "controller_cov"),
-    ("0.1", fpd.FPDArgumentError, "controller_cov"),
-])
+@pytest.mark.parametrize(
+    "cov, exc, match",
+    [
+        (True, fpd.FPDArgumentError, "controller_cov must be a variance"),
+        (np.eye(3), fpd.FPDDimensionError, "controller_cov"),
+        ([[1.0, 2.0], [2.0, 1.0]], fpd.FPDValueError, "controller_cov"),
+        (-0.1, fpd.FPDValueError, "controller_cov"),
+        ("0.1", fpd.FPDArgumentError, "controller_cov"),
+    ],
+)
 def test_controller_cov_errors(cov, exc, match):
     lat, design = global_pinning(a=3.0)
     with pytest.raises(exc, match=match):

@@ -10,11 +10,15 @@ from hypothesis import strategies as st
 import fpd_control as fpd
 
 # The paper's printed Jacobian (eq 42): a = 3, eps = 0.33, L = 5.
-PAPER_A = np.array([[-0.34, -0.33, 0.0, 0.0, -0.33],
-                    [-0.33, -0.34, -0.33, 0.0, 0.0],
-                    [0.0, -0.33, -0.34, -0.33, 0.0],
-                    [0.0, 0.0, -0.33, -0.34, -0.33],
-                    [-0.33, 0.0, 0.0, -0.33, -0.34]])
+PAPER_A = np.array(
+    [
+        [-0.34, -0.33, 0.0, 0.0, -0.33],
+        [-0.33, -0.34, -0.33, 0.0, 0.0],
+        [0.0, -0.33, -0.34, -0.33, 0.0],
+        [0.0, 0.0, -0.33, -0.34, -0.33],
+        [-0.33, 0.0, 0.0, -0.33, -0.34],
+    ]
+)
 
 
 def lattice_map(z, a, eps, Bu=0.0, kappa=0.0):
@@ -43,8 +47,9 @@ def test_jacobian_is_the_papers_matrix():
     np.testing.assert_allclose(A, PAPER_A, rtol=0, atol=1e-15)
     assert np.array_equal(np.round(A, 2), PAPER_A)
     # docs/mathematics.rst: eigenvalues -1 (uniform mode), -0.544 (twice), 0.194 (twice)
-    np.testing.assert_allclose(np.sort(np.linalg.eigvalsh(A)),
-                               [-1.0, -0.5439, -0.5439, 0.1939, 0.1939], atol=1e-4)
+    np.testing.assert_allclose(
+        np.sort(np.linalg.eigvalsh(A)), [-1.0, -0.5439, -0.5439, 0.1939, 0.1939], atol=1e-4
+    )
 
 
 @settings(max_examples=40, deadline=None)
@@ -107,11 +112,12 @@ def test_heterogeneous_fixed_point_is_fixed():
     a = np.random.default_rng(0).uniform(3.8, 3.95, 50)
     z = fpd.cml_fixed_point(a, eps=0.33)
     np.testing.assert_allclose(lattice_map(z, a, 0.33), z, rtol=0, atol=1e-13)
-    assert np.max(np.abs(z - (1 - 1 / a))) > 1e-3          # not the per-site 1 - 1/a
+    assert np.max(np.abs(z - (1 - 1 / a))) > 1e-3  # not the per-site 1 - 1/a
     # without eps the per-site values; with homogeneous a the same point either way
     np.testing.assert_array_equal(fpd.cml_fixed_point(a), 1 - 1 / a)
-    np.testing.assert_array_equal(fpd.cml_fixed_point(np.full(4, 3.9), 0.33),
-                                  np.full(4, 1 - 1 / 3.9))
+    np.testing.assert_array_equal(
+        fpd.cml_fixed_point(np.full(4, 3.9), 0.33), np.full(4, 1 - 1 / 3.9)
+    )
 
 
 def test_heterogeneous_jacobian_at_the_lattice_fixed_point():
@@ -124,12 +130,12 @@ def test_heterogeneous_jacobian_at_the_lattice_fixed_point():
 
 
 def test_fixed_point_failure_is_reported():
-    a = np.array([0.2, 2.1, 2.5, 0.1, 2.2])      # the branch from eps = 0 folds near 0.011
+    a = np.array([0.2, 2.1, 2.5, 0.1, 2.2])  # the branch from eps = 0 folds near 0.011
     with pytest.raises(fpd.FPDValueError, match=r"no fixed point.*branch ends near eps"):
         fpd.cml_fixed_point(a, 0.4)
     with pytest.raises(fpd.FPDValueError, match="no fixed point"):
         fpd.cml_jacobian(5, a, 0.4)
-    sys = fpd.coupled_map_lattice(5, a, 0.4)     # the model itself exists
+    sys = fpd.coupled_map_lattice(5, a, 0.4)  # the model itself exists
     assert sys.fixed_point is None
 
 
@@ -142,19 +148,22 @@ def test_continued_fixed_point_is_fixed(seed):
     try:
         z = fpd.cml_fixed_point(a, eps)
     except fpd.FPDValueError:
-        return                                   # a fold before eps: reported, fine
+        return  # a fold before eps: reported, fine
     np.testing.assert_allclose(lattice_map(z, a, eps), z, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("a, exc, match", [
-    (0.0, fpd.FPDValueError, "non-zero"),
-    (np.nan, fpd.FPDValueError, "finite"),
-    (np.ones((2, 2)), fpd.FPDDimensionError, "1-D"),
-    ("x", fpd.FPDArgumentError, "real"),
-    (np.array([]), fpd.FPDDimensionError, "empty"),
-    ([[1.0, 2.0], [3.0]], fpd.FPDArgumentError, "a must be .* got a ragged list"),
-    (None, fpd.FPDArgumentError, "a must be a real number .* got None"),
-])
+@pytest.mark.parametrize(
+    "a, exc, match",
+    [
+        (0.0, fpd.FPDValueError, "non-zero"),
+        (np.nan, fpd.FPDValueError, "finite"),
+        (np.ones((2, 2)), fpd.FPDDimensionError, "1-D"),
+        ("x", fpd.FPDArgumentError, "real"),
+        (np.array([]), fpd.FPDDimensionError, "empty"),
+        ([[1.0, 2.0], [3.0]], fpd.FPDArgumentError, "a must be .* got a ragged list"),
+        (None, fpd.FPDArgumentError, "a must be a real number .* got None"),
+    ],
+)
 def test_fixed_point_errors(a, exc, match):
     with pytest.raises(exc, match=match):
         fpd.cml_fixed_point(a)
@@ -188,8 +197,7 @@ def test_update_is_the_map(seed, hetero):
     sys = fpd.coupled_map_lattice(L, a, eps, actuators=Bmat)
     z, u, kappa = rng.uniform(0, 1, L), rng.standard_normal(2), 0.01 * rng.standard_normal(L)
     got = sys.updfcn(0, z, np.concatenate([u, kappa]), sys.params)
-    np.testing.assert_allclose(got, lattice_map(z, a, eps, Bmat @ u, kappa), rtol=0,
-                               atol=1e-14)
+    np.testing.assert_allclose(got, lattice_map(z, a, eps, Bmat @ u, kappa), rtol=0, atol=1e-14)
     # outputs are the states
     np.testing.assert_array_equal(sys.output(0, z, np.zeros(sys.ninputs)), z)
 
@@ -244,50 +252,57 @@ def test_actuators_forms():
     none = fpd.coupled_map_lattice(6, 3.9, 0.33)
     assert none.actuators.shape == (6, 0) and none.ninputs == 6
     z, w = np.linspace(0.1, 0.9, 6), np.r_[0.3, -0.2, np.zeros(6)]
-    np.testing.assert_allclose(dense.updfcn(0, z, w, dense.params),
-                               sparse.updfcn(0, z, w, sparse.params), atol=1e-15)
+    np.testing.assert_allclose(
+        dense.updfcn(0, z, w, dense.params), sparse.updfcn(0, z, w, sparse.params), atol=1e-15
+    )
 
 
 def test_noise_cov_forms():
     L = 4
     assert fpd.coupled_map_lattice(L, 3.9, 0.33).noise_cov is None
     np.testing.assert_array_equal(
-        fpd.coupled_map_lattice(L, 3.9, 0.33, noise_cov=[1, 2, 3, 4]).noise_cov, [1, 2, 3, 4])
+        fpd.coupled_map_lattice(L, 3.9, 0.33, noise_cov=[1, 2, 3, 4]).noise_cov, [1, 2, 3, 4]
+    )
     S = np.eye(L) + 0.1
-    np.testing.assert_array_equal(fpd.coupled_map_lattice(L, 3.9, 0.33, noise_cov=S).noise_cov,
-                                  S)
+    np.testing.assert_array_equal(fpd.coupled_map_lattice(L, 3.9, 0.33, noise_cov=S).noise_cov, S)
     diag = fpd.coupled_map_lattice(L, 3.9, 0.33, noise_cov=scipy.sparse.identity(L) * 2.0)
     np.testing.assert_array_equal(diag.noise_cov, np.full(L, 2.0))
 
 
-@pytest.mark.parametrize("kwargs, exc, match", [
-    (dict(L=0), fpd.FPDValueError, "positive integer"),
-    (dict(L=2.5), fpd.FPDArgumentError, "positive integer"),
-    (dict(L=True), fpd.FPDArgumentError, "positive integer"),
-    (dict(a=[3.0, 3.9]), fpd.FPDDimensionError, r"a must be \(5,\)"),
-    (dict(a=0.0), fpd.FPDValueError, "non-zero"),
-    (dict(a=True), fpd.FPDArgumentError, "a must be"),
-    (dict(eps=np.inf), fpd.FPDValueError, "eps must be finite"),
-    (dict(eps=[0.1, 0.2]), fpd.FPDDimensionError, "eps must be a scalar"),
-    (dict(eps="x"), fpd.FPDArgumentError, "eps must be a real"),
-    (dict(noise_cov=-1.0), fpd.FPDValueError, "non-negative"),
-    (dict(noise_cov=np.ones((5, 5))), fpd.FPDValueError, "positive definite"),
-    (dict(noise_cov=np.eye(4)), fpd.FPDDimensionError, r"noise_cov must be \(5, 5\)"),
-    (dict(noise_cov=scipy.sparse.identity(4)), fpd.FPDDimensionError, "noise_cov"),
-    (dict(actuators=[0, 5]), fpd.FPDValueError, r"actuators \(pinned sites\) must be in 0..4"),
-    (dict(actuators=[[0, 1], [2]]), fpd.FPDArgumentError, "actuators must be .* got a ragged"),
-    (dict(actuators="ab"), fpd.FPDArgumentError, r"actuators \(pinned sites\) must be integer"),
-    (dict(name=5), fpd.FPDArgumentError, "name must be None or a str, got int"),
-    (dict(a=None), fpd.FPDArgumentError, "a must be a real number"),
-    (dict(a=[[3.0, 3.9], [3.0]]), fpd.FPDArgumentError, "a must be .* got a ragged list"),
-    (dict(a=np.full((5, 1), 3.0)), fpd.FPDDimensionError, r"a must be a scalar or 1-D \(5,\)"),
-    (dict(eps="0.3"), fpd.FPDArgumentError, "eps must be a real number"),
-    (dict(eps=None), fpd.FPDArgumentError, "eps must be a real number, got None"),
-    (dict(actuators=np.ones((4, 1))), fpd.FPDDimensionError, r"actuators must be \(5, \?\)"),
-    (dict(actuators=scipy.sparse.csr_matrix(np.ones((4, 1)))), fpd.FPDDimensionError,
-     "actuators"),
-    (dict(actuators=np.full((5, 1), np.nan)), fpd.FPDValueError, "finite"),
-])
+@pytest.mark.parametrize(
+    "kwargs, exc, match",
+    [
+        (dict(L=0), fpd.FPDValueError, "positive integer"),
+        (dict(L=2.5), fpd.FPDArgumentError, "positive integer"),
+        (dict(L=True), fpd.FPDArgumentError, "positive integer"),
+        (dict(a=[3.0, 3.9]), fpd.FPDDimensionError, r"a must be \(5,\)"),
+        (dict(a=0.0), fpd.FPDValueError, "non-zero"),
+        (dict(a=True), fpd.FPDArgumentError, "a must be"),
+        (dict(eps=np.inf), fpd.FPDValueError, "eps must be finite"),
+        (dict(eps=[0.1, 0.2]), fpd.FPDDimensionError, "eps must be a scalar"),
+        (dict(eps="x"), fpd.FPDArgumentError, "eps must be a real"),
+        (dict(noise_cov=-1.0), fpd.FPDValueError, "non-negative"),
+        (dict(noise_cov=np.ones((5, 5))), fpd.FPDValueError, "positive definite"),
+        (dict(noise_cov=np.eye(4)), fpd.FPDDimensionError, r"noise_cov must be \(5, 5\)"),
+        (dict(noise_cov=scipy.sparse.identity(4)), fpd.FPDDimensionError, "noise_cov"),
+        (dict(actuators=[0, 5]), fpd.FPDValueError, r"actuators \(pinned sites\) must be in 0..4"),
+        (dict(actuators=[[0, 1], [2]]), fpd.FPDArgumentError, "actuators must be .* got a ragged"),
+        (dict(actuators="ab"), fpd.FPDArgumentError, r"actuators \(pinned sites\) must be integer"),
+        (dict(name=5), fpd.FPDArgumentError, "name must be None or a str, got int"),
+        (dict(a=None), fpd.FPDArgumentError, "a must be a real number"),
+        (dict(a=[[3.0, 3.9], [3.0]]), fpd.FPDArgumentError, "a must be .* got a ragged list"),
+        (dict(a=np.full((5, 1), 3.0)), fpd.FPDDimensionError, r"a must be a scalar or 1-D \(5,\)"),
+        (dict(eps="0.3"), fpd.FPDArgumentError, "eps must be a real number"),
+        (dict(eps=None), fpd.FPDArgumentError, "eps must be a real number, got None"),
+        (dict(actuators=np.ones((4, 1))), fpd.FPDDimensionError, r"actuators must be \(5, \?\)"),
+        (
+            dict(actuators=scipy.sparse.csr_matrix(np.ones((4, 1)))),
+            fpd.FPDDimensionError,
+            "actuators",
+        ),
+        (dict(actuators=np.full((5, 1), np.nan)), fpd.FPDValueError, "finite"),
+    ],
+)
 def test_lattice_errors(kwargs, exc, match):
     args = dict(L=5, a=3.9, eps=0.33)
     args.update(kwargs)
@@ -301,7 +316,7 @@ def test_jacobian_errors():
         fpd.cml_jacobian(5, 3.9, 0.33, at=np.zeros(4))
     with pytest.raises(fpd.FPDArgumentError, match="positive integer"):
         fpd.cml_jacobian("5", 3.9, 0.33)
-    for a in (np.full((5, 1), 3.0), np.full((1, 5), 3.0)):      # only a scalar or (L,)
+    for a in (np.full((5, 1), 3.0), np.full((1, 5), 3.0)):  # only a scalar or (L,)
         with pytest.raises(fpd.FPDDimensionError, match=r"a must be a scalar or 1-D \(5,\)"):
             fpd.cml_jacobian(5, a, 0.33)
     with pytest.raises(fpd.FPDArgumentError, match="at must be a vector of real numbers"):
@@ -324,16 +339,19 @@ def test_pinning_matrix():
     np.testing.assert_array_equal(Bs.toarray(), expected[:, ::-1])
 
 
-@pytest.mark.parametrize("sites, exc, match", [
-    ([0, 0], fpd.FPDValueError, r"unique.*\[0\]"),
-    ([5], fpd.FPDValueError, r"in 0..4"),
-    ([-1], fpd.FPDValueError, r"in 0..4"),
-    ([], fpd.FPDValueError, "at least one"),
-    ([0.5], fpd.FPDArgumentError, "integer"),
-    ([True], fpd.FPDArgumentError, "integer"),
-    ([[0, 1]], fpd.FPDArgumentError, "1-D"),
-    (["a"], fpd.FPDArgumentError, "integer"),
-])
+@pytest.mark.parametrize(
+    "sites, exc, match",
+    [
+        ([0, 0], fpd.FPDValueError, r"unique.*\[0\]"),
+        ([5], fpd.FPDValueError, r"in 0..4"),
+        ([-1], fpd.FPDValueError, r"in 0..4"),
+        ([], fpd.FPDValueError, "at least one"),
+        ([0.5], fpd.FPDArgumentError, "integer"),
+        ([True], fpd.FPDArgumentError, "integer"),
+        ([[0, 1]], fpd.FPDArgumentError, "1-D"),
+        (["a"], fpd.FPDArgumentError, "integer"),
+    ],
+)
 def test_pinning_errors(sites, exc, match):
     with pytest.raises(exc, match=match):
         fpd.pinning_matrix(5, sites)

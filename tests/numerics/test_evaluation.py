@@ -31,8 +31,7 @@ def spd_perturb(G, X, size):
 
 
 @settings(max_examples=40, deadline=None)
-@given(design_problems(max_n=5, max_m=3), st.integers(0, 2**32 - 1), st.booleans(),
-       st.booleans())
+@given(design_problems(max_n=5, max_m=3), st.integers(0, 2**32 - 1), st.booleans(), st.booleans())
 def test_closed_form_equals_general_formula(prob, seed, other_noise, tracking):
     A, B, Sigma, Gamma = prob
     n, m = B.shape
@@ -47,15 +46,25 @@ def test_closed_form_equals_general_formula(prob, seed, other_noise, tracking):
     D = fpd.kl_rate(A, B, d.K, d.controller_cov, Sigma=Sigma, Gamma=Gamma, k0=d.k0, **kw)
     # Two routes (Riccati closed form vs Lyapunov solve): 1e-10 relative (|D| >= 1e-3 floor).
     assert abs(D - d.kl_rate) <= 1e-10 * max(abs(D), 1e-3), (D, d.kl_rate)
-    assert D >= 0                                   # a KL divergence rate
+    assert D >= 0  # a KL divergence rate
 
 
 def test_kl_rate_regulation_defaults():
     A, B, Sigma, Gamma = problem(0)
     d = fpd.fpd_design(A, B, Sigma, Gamma)
     D1 = fpd.kl_rate(A, B, d.K, d.controller_cov, Sigma=Sigma, Gamma=Gamma)
-    D2 = fpd.kl_rate(A, B, d.K, d.controller_cov, Sigma=Sigma, Gamma=Gamma, noise_cov=Sigma,
-                     k0=np.zeros(2), ideal_state=np.zeros(3), ideal_input=0.0)
+    D2 = fpd.kl_rate(
+        A,
+        B,
+        d.K,
+        d.controller_cov,
+        Sigma=Sigma,
+        Gamma=Gamma,
+        noise_cov=Sigma,
+        k0=np.zeros(2),
+        ideal_state=np.zeros(3),
+        ideal_input=0.0,
+    )
     assert isinstance(D1, float) and D1 == D2
     assert abs(D1 - d.kl_rate) <= 1e-10 * D1
 
@@ -91,7 +100,7 @@ def test_optimum_minimises_kl_rate(prob, seed):
     A, B, Sigma, Gamma = prob
     n, m = B.shape
     rng = np.random.default_rng(seed)
-    Sn = random_spd(rng, n, 10.0)     # the optimum does not depend on the plant noise
+    Sn = random_spd(rng, n, 10.0)  # the optimum does not depend on the plant noise
     d = fpd.fpd_design(A, B, Sigma, Gamma, noise_cov=Sn)
     kw = dict(Sigma=Sigma, Gamma=Gamma, noise_cov=Sn)
     D0 = fpd.kl_rate(A, B, d.K, d.controller_cov, **kw)
@@ -110,7 +119,7 @@ def test_optimum_minimises_kl_rate(prob, seed):
             assert DG >= D0 - slack, ("G", size, DG - D0)
             assert DKG >= D0 - slack, ("K and G", size, DKG - D0)
             if size >= 1e-1:
-                assert DG > D0 and DK > D0        # strict for visible steps
+                assert DG > D0 and DK > D0  # strict for visible steps
 
 
 def test_ideal_covariance_is_not_optimal():
@@ -136,6 +145,7 @@ def _logpdf_factory(cov):
     def logpdf(X, mean):
         Z = (X - mean) @ Linv.T
         return const - 0.5 * np.sum(Z * Z, axis=-1)
+
     return logpdf
 
 
@@ -154,8 +164,8 @@ def monte_carlo_kl(A, B, K, G, Sigma, Gamma, Sn, k0, x_r, u_r, *, runs, steps, b
     LG, LS = np.linalg.cholesky(G), np.linalg.cholesky(Sn)
     # Closed loop, all runs at once; keep the states after burn-in: X[t] = x_t, (steps+1, runs, n).
     X = np.empty((steps + 1, runs, n))
-    V = rng.standard_normal((burn + steps, runs, m)) @ LG.T     # controller noise
-    W = rng.standard_normal((burn + steps, runs, n)) @ LS.T     # plant noise
+    V = rng.standard_normal((burn + steps, runs, m)) @ LG.T  # controller noise
+    W = rng.standard_normal((burn + steps, runs, n)) @ LS.T  # plant noise
     U = np.empty((steps, runs, m))
     x = np.zeros((runs, n))
     for t in range(burn + steps):
@@ -170,19 +180,28 @@ def monte_carlo_kl(A, B, K, G, Sigma, Gamma, Sn, k0, x_r, u_r, *, runs, steps, b
     mu_u = Xt @ (-K.T) + k0
     # Conditional KL given x_t.
     const_c = 0.5 * (np.trace(Gi @ G) - m + np.linalg.slogdet(Gamma)[1] - np.linalg.slogdet(G)[1])
-    const_s = 0.5 * (np.trace(Si @ Sn) - n + np.linalg.slogdet(Sigma)[1]
-                     - np.linalg.slogdet(Sn)[1] + np.trace(Si @ B @ G @ B.T))
+    const_s = 0.5 * (
+        np.trace(Si @ Sn)
+        - n
+        + np.linalg.slogdet(Sigma)[1]
+        - np.linalg.slogdet(Sn)[1]
+        + np.trace(Si @ B @ G @ B.T)
+    )
     du = mu_u - u_r
     dx = Xt @ A.T + mu_u @ B.T - x_r
-    cond = (const_c + const_s + 0.5 * np.sum((du @ Gi) * du, axis=-1)
-            + 0.5 * np.sum((dx @ Si) * dx, axis=-1))
+    cond = (
+        const_c
+        + const_s
+        + 0.5 * np.sum((du @ Gi) * du, axis=-1)
+        + 0.5 * np.sum((dx @ Si) * dx, axis=-1)
+    )
     # Raw log-likelihood ratio of the samples.
     lc, lic = _logpdf_factory(G), _logpdf_factory(Gamma)
     ls, lis = _logpdf_factory(Sn), _logpdf_factory(Sigma)
-    ratio = (lc(U, mu_u) - lic(U, u_r) + ls(Xn, Xt @ A.T + U @ B.T) - lis(Xn, x_r))
+    ratio = lc(U, mu_u) - lic(U, u_r) + ls(Xn, Xt @ A.T + U @ B.T) - lis(Xn, x_r)
     out = []
     for s in (cond, ratio):
-        batch = s.mean(axis=0)                          # per-run time averages
+        batch = s.mean(axis=0)  # per-run time averages
         out.append((batch.mean(), batch.std(ddof=1) / np.sqrt(runs)))
     return out
 
@@ -190,11 +209,23 @@ def monte_carlo_kl(A, B, K, G, Sigma, Gamma, Sn, k0, x_r, u_r, *, runs, steps, b
 def test_kl_rate_agrees_with_monte_carlo_at_optimum():
     A, B, Sigma, Gamma = problem(21, n=3, m=2, radius=1.1)
     d = fpd.fpd_design(A, B, Sigma, Gamma)
-    assert np.max(np.abs(d.E)) < 0.9                 # burn-in of 200 steps is ample
+    assert np.max(np.abs(d.E)) < 0.9  # burn-in of 200 steps is ample
     zeros = (np.zeros(2), np.zeros(3), np.zeros(2))
-    (mc, se), (mc2, se2) = monte_carlo_kl(A, B, d.K, d.controller_cov, Sigma, Gamma, Sigma,
-                                          *zeros, runs=400, steps=1000, burn=200, seed=1)
-    assert se < 0.01 * d.kl_rate and se2 < 0.02 * d.kl_rate   # the check has power
+    (mc, se), (mc2, se2) = monte_carlo_kl(
+        A,
+        B,
+        d.K,
+        d.controller_cov,
+        Sigma,
+        Gamma,
+        Sigma,
+        *zeros,
+        runs=400,
+        steps=1000,
+        burn=200,
+        seed=1,
+    )
+    assert se < 0.01 * d.kl_rate and se2 < 0.02 * d.kl_rate  # the check has power
     assert abs(mc - d.kl_rate) <= 4 * se, (mc, se, d.kl_rate)
     assert abs(mc2 - d.kl_rate) <= 4 * se2, (mc2, se2, d.kl_rate)
     # Power: the paper's covariance Gamma gives a KL rate the estimate clearly rejects.
@@ -212,10 +243,12 @@ def test_kl_rate_agrees_with_monte_carlo_general_controller():
     G = random_spd(rng, 2, 3.0)
     Sn = random_spd(rng, 3, 3.0)
     k0, x_r, u_r = rng.standard_normal(2), rng.standard_normal(3), rng.standard_normal(2)
-    D = fpd.kl_rate(A, B, K, G, Sigma=Sigma, Gamma=Gamma, noise_cov=Sn, k0=k0,
-                    ideal_state=x_r, ideal_input=u_r)
-    (mc, se), (mc2, se2) = monte_carlo_kl(A, B, K, G, Sigma, Gamma, Sn, k0, x_r, u_r,
-                                          runs=400, steps=1000, burn=200, seed=2)
+    D = fpd.kl_rate(
+        A, B, K, G, Sigma=Sigma, Gamma=Gamma, noise_cov=Sn, k0=k0, ideal_state=x_r, ideal_input=u_r
+    )
+    (mc, se), (mc2, se2) = monte_carlo_kl(
+        A, B, K, G, Sigma, Gamma, Sn, k0, x_r, u_r, runs=400, steps=1000, burn=200, seed=2
+    )
     assert se < 0.01 * D and se2 < 0.02 * D
     assert abs(mc - D) <= 4 * se, (mc, se, D)
     assert abs(mc2 - D) <= 4 * se2, (mc2, se2, D)
@@ -245,34 +278,57 @@ def _kl_args():
     return dict(A=A, B=B, K=d.K, controller_cov=d.controller_cov, Sigma=Sigma, Gamma=Gamma)
 
 
-@pytest.mark.parametrize("arg, value, exc, match", [
-    ("A", np.ones((3, 2)), fpd.FPDDimensionError, r"A must be square"),
-    ("A", np.full((3, 3), np.nan), fpd.FPDValueError, r"A must be finite"),
-    ("B", np.ones((2, 2)), fpd.FPDDimensionError, r"B must be \(3, \?\), got \(2, 2\)"),
-    ("K", np.ones((3, 2)), fpd.FPDDimensionError, r"K must be \(2, 3\), got \(3, 2\)"),
-    ("K", np.ones(6), fpd.FPDDimensionError, r"K must be a 2-D array"),
-    ("K", "gain", fpd.FPDArgumentError, r"K must be a 2-D array of real numbers"),
-    ("controller_cov", np.ones((3, 3)), fpd.FPDDimensionError,
-     r"controller_cov must be \(2, 2\), got \(3, 3\)"),
-    ("controller_cov", [[1.0, 0.5], [0.0, 1.0]], fpd.FPDValueError,
-     r"controller_cov must be symmetric"),
-    ("controller_cov", [[1.0, 0.0], [0.0, -1.0]], fpd.FPDValueError,
-     r"controller_cov must be positive definite, got smallest eigenvalue -1"),
-    ("controller_cov", np.zeros((2, 2)), fpd.FPDValueError,
-     r"controller_cov must be positive definite"),
-    ("Sigma", np.eye(2), fpd.FPDDimensionError, r"Sigma must be \(3, 3\), got \(2, 2\)"),
-    ("Sigma", -np.eye(3), fpd.FPDValueError, r"Sigma must be positive definite"),
-    ("Gamma", [[1.0, np.inf], [np.inf, 1.0]], fpd.FPDValueError, r"Gamma must be finite"),
-    ("Gamma", [[1.0, 2.0], [0.0, 1.0]], fpd.FPDValueError, r"Gamma must be symmetric"),
-    ("Gamma", np.eye(3), fpd.FPDDimensionError, r"Gamma must be \(2, 2\), got \(3, 3\)"),
-    ("noise_cov", np.diag([1.0, 1.0, -1.0]), fpd.FPDValueError,
-     r"noise_cov must be positive definite"),
-    ("noise_cov", np.eye(2), fpd.FPDDimensionError, r"noise_cov must be \(3, 3\)"),
-    ("k0", np.ones(3), fpd.FPDDimensionError, r"k0 must be \(2,\), got \(3,\)"),
-    ("k0", [np.nan, 0.0], fpd.FPDValueError, r"k0 must be finite"),
-    ("ideal_state", np.ones(2), fpd.FPDDimensionError, r"ideal_state must be \(3,\)"),
-    ("ideal_input", "zero", fpd.FPDArgumentError, r"ideal_input must be a vector"),
-])
+@pytest.mark.parametrize(
+    "arg, value, exc, match",
+    [
+        ("A", np.ones((3, 2)), fpd.FPDDimensionError, r"A must be square"),
+        ("A", np.full((3, 3), np.nan), fpd.FPDValueError, r"A must be finite"),
+        ("B", np.ones((2, 2)), fpd.FPDDimensionError, r"B must be \(3, \?\), got \(2, 2\)"),
+        ("K", np.ones((3, 2)), fpd.FPDDimensionError, r"K must be \(2, 3\), got \(3, 2\)"),
+        ("K", np.ones(6), fpd.FPDDimensionError, r"K must be a 2-D array"),
+        ("K", "gain", fpd.FPDArgumentError, r"K must be a 2-D array of real numbers"),
+        (
+            "controller_cov",
+            np.ones((3, 3)),
+            fpd.FPDDimensionError,
+            r"controller_cov must be \(2, 2\), got \(3, 3\)",
+        ),
+        (
+            "controller_cov",
+            [[1.0, 0.5], [0.0, 1.0]],
+            fpd.FPDValueError,
+            r"controller_cov must be symmetric",
+        ),
+        (
+            "controller_cov",
+            [[1.0, 0.0], [0.0, -1.0]],
+            fpd.FPDValueError,
+            r"controller_cov must be positive definite, got smallest eigenvalue -1",
+        ),
+        (
+            "controller_cov",
+            np.zeros((2, 2)),
+            fpd.FPDValueError,
+            r"controller_cov must be positive definite",
+        ),
+        ("Sigma", np.eye(2), fpd.FPDDimensionError, r"Sigma must be \(3, 3\), got \(2, 2\)"),
+        ("Sigma", -np.eye(3), fpd.FPDValueError, r"Sigma must be positive definite"),
+        ("Gamma", [[1.0, np.inf], [np.inf, 1.0]], fpd.FPDValueError, r"Gamma must be finite"),
+        ("Gamma", [[1.0, 2.0], [0.0, 1.0]], fpd.FPDValueError, r"Gamma must be symmetric"),
+        ("Gamma", np.eye(3), fpd.FPDDimensionError, r"Gamma must be \(2, 2\), got \(3, 3\)"),
+        (
+            "noise_cov",
+            np.diag([1.0, 1.0, -1.0]),
+            fpd.FPDValueError,
+            r"noise_cov must be positive definite",
+        ),
+        ("noise_cov", np.eye(2), fpd.FPDDimensionError, r"noise_cov must be \(3, 3\)"),
+        ("k0", np.ones(3), fpd.FPDDimensionError, r"k0 must be \(2,\), got \(3,\)"),
+        ("k0", [np.nan, 0.0], fpd.FPDValueError, r"k0 must be finite"),
+        ("ideal_state", np.ones(2), fpd.FPDDimensionError, r"ideal_state must be \(3,\)"),
+        ("ideal_input", "zero", fpd.FPDArgumentError, r"ideal_input must be a vector"),
+    ],
+)
 def test_kl_rate_bad_inputs(arg, value, exc, match):
     kw = _kl_args()
     kw[arg] = value
@@ -287,20 +343,32 @@ def test_overflow_is_a_project_error_without_numpy_warnings():
     FPDValueError saying what overflowed, with no numpy RuntimeWarning on the way."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(fpd.FPDValueError, match=r"A - B K or B controller_cov B' \+ "
-                           r"noise_cov overflows: A, B, K or controller_cov is too large"):
-            fpd.kl_rate([[0.5]], [[2.0, 2.0]], [[1e308], [-1e308]], np.eye(2), Sigma=1.0,
-                        Gamma=np.eye(2))
+        with pytest.raises(
+            fpd.FPDValueError,
+            match=r"A - B K or B controller_cov B' \+ "
+            r"noise_cov overflows: A, B, K or controller_cov is too large",
+        ):
+            fpd.kl_rate(
+                [[0.5]], [[2.0, 2.0]], [[1e308], [-1e308]], np.eye(2), Sigma=1.0, Gamma=np.eye(2)
+            )
         with pytest.raises(fpd.FPDValueError, match=r"B controller_cov B' \+ noise_cov"):
             fpd.kl_rate([[0.5]], [[1e200]], [[0.0]], 1.0, Sigma=1.0, Gamma=1.0)
-        with pytest.raises(fpd.FPDValueError, match=r"the stationary state covariance "
-                           r"overflows: the closed loop A - B K is too close to instability"):
-            fpd.kl_rate([[0.999]], [[1.0]], [[0.0]], 1.0, Sigma=1.0, Gamma=1.0,
-                        noise_cov=1e307)
+        with pytest.raises(
+            fpd.FPDValueError,
+            match=r"the stationary state covariance "
+            r"overflows: the closed loop A - B K is too close to instability",
+        ):
+            fpd.kl_rate([[0.999]], [[1.0]], [[0.0]], 1.0, Sigma=1.0, Gamma=1.0, noise_cov=1e307)
         # an overflowing noise whose entries are inf - inf (nan), not only inf
         with pytest.raises(fpd.FPDValueError, match=r"B controller_cov B' \+ noise_cov"):
-            fpd.kl_rate(0.5 * np.eye(2), [[1e300, 1e300], [1e300, -1e300]], np.zeros((2, 2)),
-                        1e10 * np.eye(2), Sigma=np.eye(2), Gamma=np.eye(2))
+            fpd.kl_rate(
+                0.5 * np.eye(2),
+                [[1e300, 1e300], [1e300, -1e300]],
+                np.zeros((2, 2)),
+                1e10 * np.eye(2),
+                Sigma=np.eye(2),
+                Gamma=np.eye(2),
+            )
 
 
 def test_sparse_closed_loop_errors_name_the_argument_and_the_overflow():
@@ -312,11 +380,19 @@ def test_sparse_closed_loop_errors_name_the_argument_and_the_overflow():
         fpd.kl_rate(sp.csr_matrix([[np.nan]]), sp.csr_matrix([[1.0]]), [[0.1]], 1.0, **kw)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(fpd.FPDValueError, match=r"^A - B K overflows: A, B or K is too "
-                           r"large$"):
-            fpd.kl_rate(sp.csr_matrix([[0.5]]), sp.csr_matrix([[2.0, 2.0]]),
-                        sp.csr_matrix([[1e308], [-1e308]]), np.eye(2), Sigma=1.0,
-                        Gamma=np.eye(2))
+        with pytest.raises(
+            fpd.FPDValueError,
+            match=r"^A - B K overflows: A, B or K is too "
+            r"large$",
+        ):
+            fpd.kl_rate(
+                sp.csr_matrix([[0.5]]),
+                sp.csr_matrix([[2.0, 2.0]]),
+                sp.csr_matrix([[1e308], [-1e308]]),
+                np.eye(2),
+                Sigma=1.0,
+                Gamma=np.eye(2),
+            )
 
 
 @pytest.mark.parametrize("n", [3, 12])
@@ -325,19 +401,21 @@ def test_kl_rate_with_noise_near_the_float_maximum_is_exact_or_an_overflow_error
     + ½ tr Σn a² / (1 - a²). scipy's Lyapunov solver for n >= 10 returned a solution scaled
     down by LAPACK's overflow guard (D = 0.0 here); the rate must be exact while Px is finite,
     and an overflow error when it is not."""
-    T = np.eye(n) - 0.4 * np.eye(n, k=1) - 0.4 * np.eye(n, k=-1)        # SPD
+    T = np.eye(n) - 0.4 * np.eye(n, k=1) - 0.4 * np.eye(n, k=-1)  # SPD
     B, K = np.zeros((n, 1)), np.zeros((1, n))
     for a, c in [(0.5, 1e300), (0.9, 1e306)]:
         S = c * T
-        D_ref = (0.5 * (np.trace(S) - n - np.linalg.slogdet(S)[1])
-                 + 0.5 * np.trace(S) * a**2 / (1 - a**2))
+        D_ref = 0.5 * (np.trace(S) - n - np.linalg.slogdet(S)[1]) + 0.5 * np.trace(S) * a**2 / (
+            1 - a**2
+        )
         D = fpd.kl_rate(a * np.eye(n), B, K, 1.0, Sigma=np.eye(n), Gamma=1.0, noise_cov=S)
         assert D == pytest.approx(D_ref, rel=1e-12)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(fpd.FPDValueError, match=r"stationary state covariance overflows"):
-            fpd.kl_rate(0.999 * np.eye(n), B, K, 1.0, Sigma=np.eye(n), Gamma=1.0,
-                        noise_cov=1e306 * T)
+            fpd.kl_rate(
+                0.999 * np.eye(n), B, K, 1.0, Sigma=np.eye(n), Gamma=1.0, noise_cov=1e306 * T
+            )
 
 
 def _chain_trace(n, d, w):
@@ -345,10 +423,12 @@ def _chain_trace(n, d, w):
     ``A^j = sum_k C(j, k) d^(j-k) w^k S^k``, so ``||A^j||_F^2 = sum_k (n - k) (C(j, k)
     d^(j-k) w^k)^2``; summed term by term (positive terms) until they are below 1e-18."""
     import math
+
     total, j = 0.0, 0
     while True:
-        t = sum((n - k) * (math.comb(j, k) * d ** (j - k) * w**k) ** 2
-                for k in range(min(j, n - 1) + 1))
+        t = sum(
+            (n - k) * (math.comb(j, k) * d ** (j - k) * w**k) ** 2 for k in range(min(j, n - 1) + 1)
+        )
         total += t
         if j > n and t < 1e-18 * total:
             return total
@@ -372,11 +452,21 @@ def test_kl_rate_of_non_normal_loops_and_of_eigenvalues_near_minus_one_is_accura
         n = 12
         lam = (1 - 1e-6) * np.linspace(-1.0, 1.0, n)
         Q = np.linalg.qr(np.random.default_rng(1).standard_normal((n, n)))[0]
-        D = fpd.kl_rate(Q @ np.diag(lam) @ Q.T, zeros["B"](n), zeros["K"](n), 1.0,
-                        Sigma=np.eye(n), Gamma=1.0)
+        D = fpd.kl_rate(
+            Q @ np.diag(lam) @ Q.T, zeros["B"](n), zeros["K"](n), 1.0, Sigma=np.eye(n), Gamma=1.0
+        )
         assert D == pytest.approx(0.5 * (np.sum(1 / (1 - lam**2)) - n), rel=1e-9)
-        for n, w in [(12, 1e15), (2, 1e155)]:               # Px ~ w^(2n-2): overflows
-            with pytest.raises(fpd.FPDValueError, match=r"the stationary state covariance "
-                               r"overflows"):
-                fpd.kl_rate(0.5 * np.eye(n) + w * np.eye(n, k=1), zeros["B"](n),
-                            zeros["K"](n), 1.0, Sigma=np.eye(n), Gamma=1.0)
+        for n, w in [(12, 1e15), (2, 1e155)]:  # Px ~ w^(2n-2): overflows
+            with pytest.raises(
+                fpd.FPDValueError,
+                match=r"the stationary state covariance "
+                r"overflows",
+            ):
+                fpd.kl_rate(
+                    0.5 * np.eye(n) + w * np.eye(n, k=1),
+                    zeros["B"](n),
+                    zeros["K"](n),
+                    1.0,
+                    Sigma=np.eye(n),
+                    Gamma=1.0,
+                )

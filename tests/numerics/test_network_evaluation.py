@@ -30,29 +30,43 @@ def _grid_labels(side):
     return (((idx // side) // 2) * (side // 2) + (idx % side) // 2).ravel()
 
 
-@pytest.mark.parametrize("net", ["ring", "heterogeneous ring", "grid", "geometric",
-                                 "scale-free", "overlapping"])
+@pytest.mark.parametrize(
+    "net", ["ring", "heterogeneous ring", "grid", "geometric", "scale-free", "overlapping"]
+)
 def test_sparse_kl_rate_equals_the_dense_lyapunov_value(net):
     if net in ("ring", "heterogeneous ring"):
         a = 3.9 if net == "ring" else np.random.default_rng(1).uniform(3.6, 4.0, 600)
-        d = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(600, a, 0.33, sparse=True),
-                                              1e-3, np.arange(600) // 2, Gamma=0.1)
+        d = fpd.DistributedFPD.from_partition(
+            fpd.cml_jacobian(600, a, 0.33, sparse=True), 1e-3, np.arange(600) // 2, Gamma=0.1
+        )
     elif net == "grid":
         d = fpd.DistributedFPD.from_partition(
             networks.coupled_map_network(networks.grid_graph(20, 20), 3.9, 0.4),
-            np.random.default_rng(2).uniform(5e-4, 2e-3, 400), _grid_labels(20), B="node",
-            Gamma=1e-3)
-    elif net == "overlapping":          # blocks of 3 sharing a node, as the paper's example
+            np.random.default_rng(2).uniform(5e-4, 2e-3, 400),
+            _grid_labels(20),
+            B="node",
+            Gamma=1e-3,
+        )
+    elif net == "overlapping":  # blocks of 3 sharing a node, as the paper's example
         A = fpd.cml_jacobian(60, 3.5, 0.33, sparse=True)
-        subs = [fpd.Subsystem([k % 60 for k in range(j, j + 3)], np.ones((3, 1)), 0.1)
-                for j in range(0, 60, 2)]
+        subs = [
+            fpd.Subsystem([k % 60 for k in range(j, j + 3)], np.ones((3, 1)), 0.1)
+            for j in range(0, 60, 2)
+        ]
         d = fpd.DistributedFPD(A, 1e-3, subs)
     else:
-        S = (networks.random_geometric_graph(500, 6, rng=0) if net == "geometric"
-             else networks.scale_free_graph(500, 2, rng=0))
-        d = fpd.DistributedFPD.from_partition(networks.coupled_map_network(S, 3.9, 0.4), 1e-3,
-                                              fpd.partition(S, block_size=4), B="node",
-                                              Gamma=1e-3)
+        S = (
+            networks.random_geometric_graph(500, 6, rng=0)
+            if net == "geometric"
+            else networks.scale_free_graph(500, 2, rng=0)
+        )
+        d = fpd.DistributedFPD.from_partition(
+            networks.coupled_map_network(S, 3.9, 0.4),
+            1e-3,
+            fpd.partition(S, block_size=4),
+            B="node",
+            Gamma=1e-3,
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fpd.FPDWarning)
         d.fit()
@@ -68,25 +82,30 @@ def test_public_kl_rate_takes_sparse_loops_and_says_inf_when_not_certified():
     A = fpd.cml_jacobian(300, 3.9, 0.33, sparse=True)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(300) // 2, Gamma=0.1).fit()
     G = scipy.sparse.block_diag(list(d.controller_covs_)).tocsr()
-    D = fpd.kl_rate(A, d.input_matrix(), d.global_gain(), G, Sigma=1e-3,
-                    Gamma=0.1 * scipy.sparse.identity(150))
+    D = fpd.kl_rate(
+        A, d.input_matrix(), d.global_gain(), G, Sigma=1e-3, Gamma=0.1 * scipy.sparse.identity(150)
+    )
     assert D == pytest.approx(dense_rate(d), rel=1e-8)
-    assert fpd.kl_rate(A, d.input_matrix(), 0 * d.global_gain(), G, Sigma=1e-3,
-                       Gamma=0.1) == np.inf
+    assert fpd.kl_rate(A, d.input_matrix(), 0 * d.global_gain(), G, Sigma=1e-3, Gamma=0.1) == np.inf
     with pytest.raises(fpd.FPDArgumentError, match="regulation"):
-        fpd.kl_rate(A, d.input_matrix(), d.global_gain(), G, Sigma=1e-3, Gamma=0.1,
-                    ideal_state=np.ones(300))
+        fpd.kl_rate(
+            A, d.input_matrix(), d.global_gain(), G, Sigma=1e-3, Gamma=0.1, ideal_state=np.ones(300)
+        )
 
 
 def test_series_budget_and_accuracy_options():
     A = fpd.cml_jacobian(200, 3.9, 0.33, sparse=True)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(200) // 2, Gamma=0.1).fit()
     Acl = d._closed_loop_matrix(d._K_flat)
-    args = (Acl, d.input_matrix(), d.global_gain(), scipy.sparse.block_diag(
-        list(d.controller_covs_)))
+    args = (
+        Acl,
+        d.input_matrix(),
+        d.global_gain(),
+        scipy.sparse.block_diag(list(d.controller_covs_)),
+    )
     exact = network_kl_rate(*args, Sigma=1e-3, Gamma=0.1, tol=1e-14)
     rough = network_kl_rate(*args, Sigma=1e-3, Gamma=0.1, tol=1e-3)
-    assert 0 < exact - rough <= 1e-3 * exact               # the bound holds: truncated below
+    assert 0 < exact - rough <= 1e-3 * exact  # the bound holds: truncated below
     with pytest.raises(fpd.FPDValueError, match="did not converge within max_terms = 3"):
         network_kl_rate(*args, Sigma=1e-3, Gamma=0.1, max_terms=3)
     with pytest.raises(fpd.SizeLimitError, match="network_kl_rate"):
@@ -106,14 +125,19 @@ def test_circulant_design_equals_the_dense_centralised_design(L, b, a):
     Gam = np.diag(rng.uniform(0.05, 0.2, Bb.shape[1]))
     c = fpd.circulant_design(A, b, Bb, var, Gam)
     N = L // b
-    dense = fpd.fpd_design(A.toarray(), np.kron(np.eye(N), Bb), Sigma=np.diag(np.tile(var, N)),
-                           Gamma=np.kron(np.eye(N), Gam))
+    dense = fpd.fpd_design(
+        A.toarray(),
+        np.kron(np.eye(N), Bb),
+        Sigma=np.diag(np.tile(var, N)),
+        Gamma=np.kron(np.eye(N), Gam),
+    )
     assert c.kl_rate == pytest.approx(dense.kl_rate, rel=1e-10)
     np.testing.assert_allclose(c.global_gain(), dense.K, rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(np.sort(np.abs(c.E)), np.sort(np.abs(dense.E)), atol=1e-10)
     assert c.spectral_radius == pytest.approx(np.max(np.abs(dense.E)), rel=1e-10)
-    np.testing.assert_allclose(c.controller_cov, dense.controller_cov[:Bb.shape[1],
-                                                                      :Bb.shape[1]], rtol=1e-9)
+    np.testing.assert_allclose(
+        c.controller_cov, dense.controller_cov[: Bb.shape[1], : Bb.shape[1]], rtol=1e-9
+    )
 
 
 def test_distributed_ratio_at_scale_uses_the_circulant_reference():
@@ -123,10 +147,11 @@ def test_distributed_ratio_at_scale_uses_the_circulant_reference():
     central = d.centralised_design()
     assert isinstance(central, fpd.CirculantDesign)
     ratio = d.kl_rate() / central.kl_rate
-    small = fpd.DistributedFPD.from_partition(fpd.cml_jacobian(400, 3.9, 0.33, sparse=True),
-                                              1e-3, np.arange(400) // 2, Gamma=0.1).fit()
-    ratio_small = small.kl_rate() / small.centralised_design().kl_rate   # dense reference
-    assert ratio == pytest.approx(ratio_small, rel=1e-6)     # a per-node quantity on a ring
+    small = fpd.DistributedFPD.from_partition(
+        fpd.cml_jacobian(400, 3.9, 0.33, sparse=True), 1e-3, np.arange(400) // 2, Gamma=0.1
+    ).fit()
+    ratio_small = small.kl_rate() / small.centralised_design().kl_rate  # dense reference
+    assert ratio == pytest.approx(ratio_small, rel=1e-6)  # a per-node quantity on a ring
     assert 1 < ratio < 1.01
 
 
@@ -137,12 +162,15 @@ def test_circulant_structure_is_detected_only_where_it_holds():
     ok = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(40) // 2, Gamma=0.1)
     assert circulant_structure(ok) is not None
     het = fpd.cml_jacobian(40, np.linspace(3.6, 4.0, 40), 0.33, sparse=True)
-    for d in (fpd.DistributedFPD.from_partition(het, 1e-3, np.arange(40) // 2, Gamma=0.1),
-              fpd.DistributedFPD.from_partition(A, np.linspace(1e-3, 2e-3, 40),
-                                                np.arange(40) // 2, Gamma=0.1),
-              fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(40) // 2,
-                                                B=[np.ones((2, 1))] * 19 + [2 * np.ones((2, 1))],
-                                                Gamma=0.1)):
+    for d in (
+        fpd.DistributedFPD.from_partition(het, 1e-3, np.arange(40) // 2, Gamma=0.1),
+        fpd.DistributedFPD.from_partition(
+            A, np.linspace(1e-3, 2e-3, 40), np.arange(40) // 2, Gamma=0.1
+        ),
+        fpd.DistributedFPD.from_partition(
+            A, 1e-3, np.arange(40) // 2, B=[np.ones((2, 1))] * 19 + [2 * np.ones((2, 1))], Gamma=0.1
+        ),
+    ):
         assert circulant_structure(d) is None
     with pytest.raises(fpd.FPDValueError, match="not block circulant"):
         fpd.circulant_design(het, 2, np.ones((2, 1)), 1e-3, 0.1)
@@ -161,21 +189,22 @@ def _small_loop(kind):
     B = (scipy.sparse.random(n, 3, density=0.3, random_state=1) + scipy.sparse.eye(n, 3)).tocsr()
     G = np.diag([0.1, 0.2, 0.3])
     Sigma, noise = np.linspace(1.0, 2.0, n), rng.uniform(0.5, 2.0, n)
-    if kind in ("slow", "tiny noise"):              # a contraction (p = 1) with rho = 0.98
+    if kind in ("slow", "tiny noise"):  # a contraction (p = 1) with rho = 0.98
         Acl = scipy.sparse.diags(np.linspace(0.5, 0.98, n))
-        if kind == "tiny noise":                    # noise far below the ideal spread
+        if kind == "tiny noise":  # noise far below the ideal spread
             G, noise = 1e-8 * G, 1e-8 * noise
-    elif kind == "non-normal":                      # ||Acl^p|| > 1 for every p <= 64
+    elif kind == "non-normal":  # ||Acl^p|| > 1 for every p <= 64
         Acl = scipy.sparse.diags([0.8 * np.ones(n), np.ones(n - 1)], [0, 1])
-    elif kind == "nilpotent shift":                 # Acl^n = 0, but ||Acl^64|| = 1
+    elif kind == "nilpotent shift":  # Acl^n = 0, but ||Acl^64|| = 1
         Acl = scipy.sparse.diags([np.ones(n - 1)], [1])
-    else:                                           # dead-beat: Acl = 0
+    else:  # dead-beat: Acl = 0
         Acl = scipy.sparse.csr_matrix((n, n))
     return Acl.tocsr(), B, G, Sigma, noise
 
 
-@pytest.mark.parametrize("kind", ["slow", "tiny noise", "non-normal", "nilpotent shift",
-                                  "dead-beat"])
+@pytest.mark.parametrize(
+    "kind", ["slow", "tiny noise", "non-normal", "nilpotent shift", "dead-beat"]
+)
 def test_series_equals_the_dense_lyapunov_value_on_hard_small_loops(kind):
     """network_kl_rate meets its relative accuracy on loops that stress the series: a slow
     contraction (rho = 0.98, the rigorous tail bound), the same with noise 1e-8 times the
@@ -186,10 +215,17 @@ def test_series_equals_the_dense_lyapunov_value_on_hard_small_loops(kind):
     n, m = B.shape
     kw = dict(Sigma=Sigma, Gamma=0.5, noise_cov=noise)
     if kind == "dead-beat":
-        kw["max_terms"] = 1                         # the only nonzero term is the first
+        kw["max_terms"] = 1  # the only nonzero term is the first
     got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((m, n)), G, **kw)
-    ref = fpd.kl_rate(Acl.toarray(), B.toarray(), np.zeros((m, n)), G, Sigma=np.diag(Sigma),
-                      Gamma=0.5 * np.eye(m), noise_cov=np.diag(noise))
+    ref = fpd.kl_rate(
+        Acl.toarray(),
+        B.toarray(),
+        np.zeros((m, n)),
+        G,
+        Sigma=np.diag(Sigma),
+        Gamma=0.5 * np.eye(m),
+        noise_cov=np.diag(noise),
+    )
     assert got == pytest.approx(ref, rel=1e-9)
 
 
@@ -201,10 +237,12 @@ def test_power_norm_bound_is_the_best_bound_over_powers_of_two():
     from fpd_control.numerics.kl import _power_norm_bound
 
     n = 12
-    loops = {"contraction": scipy.sparse.diags(np.linspace(0.1, 0.9, n)),
-             "transient": scipy.sparse.diags([0.3 * np.ones(n), 1.0 * np.ones(n - 1)], [0, 1]),
-             "rectangular": scipy.sparse.random(n, n, density=0.3, random_state=0) * 0.4,
-             "nilpotent": scipy.sparse.diags([np.ones(n - 1)], [1])}
+    loops = {
+        "contraction": scipy.sparse.diags(np.linspace(0.1, 0.9, n)),
+        "transient": scipy.sparse.diags([0.3 * np.ones(n), 1.0 * np.ones(n - 1)], [0, 1]),
+        "rectangular": scipy.sparse.random(n, n, density=0.3, random_state=0) * 0.4,
+        "nilpotent": scipy.sparse.diags([np.ones(n - 1)], [1]),
+    }
     for name, A in loops.items():
         p, c = _power_norm_bound(A.tocsr())
         Ad = A.toarray()
@@ -219,8 +257,8 @@ def test_power_norm_bound_is_the_best_bound_over_powers_of_two():
         assert (c ** (1 / p), p) == pytest.approx(best, rel=1e-12), name
         assert np.linalg.norm(np.linalg.matrix_power(Ad, p), 2) <= c * (1 + 1e-12)
     assert _power_norm_bound(loops["transient"].tocsr())[0] > 1
-    assert _power_norm_bound(loops["nilpotent"].tocsr()) == (16, 0.0)      # A^16 = 0 (n = 12)
-    assert _power_norm_bound(loops["transient"].tocsr(), fill_budget=1)[0] == 1   # no squaring
+    assert _power_norm_bound(loops["nilpotent"].tocsr()) == (16, 0.0)  # A^16 = 0 (n = 12)
+    assert _power_norm_bound(loops["transient"].tocsr(), fill_budget=1)[0] == 1  # no squaring
 
 
 def _sparse_loop_args(n=6, m=2):
@@ -238,42 +276,86 @@ def test_sparse_kl_rate_matches_dense_with_any_noise_and_zero_offsets():
     kw = dict(Sigma=np.linspace(1.0, 2.0, 6), Gamma=np.diag([0.5, 0.7]))
     dense_kw = dict(Sigma=np.diag(kw["Sigma"]), Gamma=kw["Gamma"])
     for noise_cov in (None, noise):
-        got = fpd.kl_rate(A, B, K, G, noise_cov=noise_cov, k0=np.zeros(2),
-                          ideal_state=np.zeros(6), ideal_input=None, **kw)
-        ref = fpd.kl_rate(A.toarray(), B.toarray(), K.toarray(), G, **dense_kw,
-                          noise_cov=None if noise_cov is None else np.diag(noise_cov))
+        got = fpd.kl_rate(
+            A,
+            B,
+            K,
+            G,
+            noise_cov=noise_cov,
+            k0=np.zeros(2),
+            ideal_state=np.zeros(6),
+            ideal_input=None,
+            **kw,
+        )
+        ref = fpd.kl_rate(
+            A.toarray(),
+            B.toarray(),
+            K.toarray(),
+            G,
+            **dense_kw,
+            noise_cov=None if noise_cov is None else np.diag(noise_cov),
+        )
         assert got == pytest.approx(ref, rel=1e-9)
 
 
-@pytest.mark.parametrize(("change", "exc", "match"), [
-    (dict(A=scipy.sparse.csr_matrix(np.ones((6, 5)))), fpd.FPDDimensionError,
-     r"A must be square, got \(6, 5\)"),
-    (dict(B=scipy.sparse.csr_matrix(np.ones((5, 2)))), fpd.FPDDimensionError,
-     r"B must be \(6, \?\), got \(5, 2\)"),
-    (dict(K=scipy.sparse.csr_matrix(np.ones((3, 6)))), fpd.FPDDimensionError,
-     r"K must be \(2, 6\), got \(3, 6\)"),
-    (dict(k0=np.ones(2)), fpd.FPDArgumentError, r"kl_rate of a sparse closed loop is for "
-     r"regulation: k0, ideal_state and ideal_input must be None or zero"),
-    (dict(K=scipy.sparse.csr_matrix(np.full((2, 6), 1.5e308))), fpd.FPDValueError,
-     r"A - B K overflows: A, B or K is too large"),
-])
+@pytest.mark.parametrize(
+    ("change", "exc", "match"),
+    [
+        (
+            dict(A=scipy.sparse.csr_matrix(np.ones((6, 5)))),
+            fpd.FPDDimensionError,
+            r"A must be square, got \(6, 5\)",
+        ),
+        (
+            dict(B=scipy.sparse.csr_matrix(np.ones((5, 2)))),
+            fpd.FPDDimensionError,
+            r"B must be \(6, \?\), got \(5, 2\)",
+        ),
+        (
+            dict(K=scipy.sparse.csr_matrix(np.ones((3, 6)))),
+            fpd.FPDDimensionError,
+            r"K must be \(2, 6\), got \(3, 6\)",
+        ),
+        (
+            dict(k0=np.ones(2)),
+            fpd.FPDArgumentError,
+            r"kl_rate of a sparse closed loop is for "
+            r"regulation: k0, ideal_state and ideal_input must be None or zero",
+        ),
+        (
+            dict(K=scipy.sparse.csr_matrix(np.full((2, 6), 1.5e308))),
+            fpd.FPDValueError,
+            r"A - B K overflows: A, B or K is too large",
+        ),
+    ],
+)
 def test_sparse_kl_rate_validation(change, exc, match):
     """The sparse route of fpd.kl_rate validates its arguments with messages naming them."""
     A, B, K = _sparse_loop_args()
     args = dict(A=A, B=B, K=K)
     args.update({k: v for k, v in change.items() if k in args})
     with pytest.raises(exc, match=match):
-        fpd.kl_rate(args["A"], args["B"], args["K"], np.eye(2), Sigma=1.0, Gamma=np.eye(2),
-                    k0=change.get("k0"))
+        fpd.kl_rate(
+            args["A"],
+            args["B"],
+            args["K"],
+            np.eye(2),
+            Sigma=1.0,
+            Gamma=np.eye(2),
+            k0=change.get("k0"),
+        )
 
 
-@pytest.mark.parametrize(("change", "match"), [
-    (dict(Sigma=np.ones(5)), r"Sigma must be \(6,\) per-node variances or \(6, 6\)"),
-    (dict(noise_cov=np.ones(4)), r"noise_cov must be \(6,\) per-node variances or \(6, 6\)"),
-    (dict(Gamma=np.ones(3)), r"Gamma must be \(2,\) per-node variances or \(2, 2\)"),
-    (dict(controller_cov=np.ones(3)), r"controller_cov must be \(2,\) per-node variances"),
-    (dict(max_terms=0), r"max_terms must be >= 1, got 0"),
-])
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (dict(Sigma=np.ones(5)), r"Sigma must be \(6,\) per-node variances or \(6, 6\)"),
+        (dict(noise_cov=np.ones(4)), r"noise_cov must be \(6,\) per-node variances or \(6, 6\)"),
+        (dict(Gamma=np.ones(3)), r"Gamma must be \(2,\) per-node variances or \(2, 2\)"),
+        (dict(controller_cov=np.ones(3)), r"controller_cov must be \(2,\) per-node variances"),
+        (dict(max_terms=0), r"max_terms must be >= 1, got 0"),
+    ],
+)
 def test_network_kl_rate_names_the_bad_argument(change, match):
     A, B, K = _sparse_loop_args()
     kw = dict(Sigma=1.0, Gamma=1.0, controller_cov=1.0)
@@ -290,11 +372,18 @@ def test_network_kl_rate_names_the_bad_argument(change, match):
 def _scale_free_design(n=300):
     adj = networks.scale_free_graph(n, 2, rng=0)
     A = networks.coupled_map_network(adj, 3.9, 0.4)
-    d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(adj, block_size=4), B="node",
-                                          Gamma=1e-3).fit()
+    d = fpd.DistributedFPD.from_partition(
+        A, 1e-3, fpd.partition(adj, block_size=4), B="node", Gamma=1e-3
+    ).fit()
     G = scipy.linalg.block_diag(*d.controller_covs_)
-    dense = fpd.kl_rate(A.toarray(), d.input_matrix().toarray(), d.global_gain().toarray(), G,
-                        Sigma=1e-3 * np.eye(n), Gamma=1e-3 * np.eye(G.shape[0]))
+    dense = fpd.kl_rate(
+        A.toarray(),
+        d.input_matrix().toarray(),
+        d.global_gain().toarray(),
+        G,
+        Sigma=1e-3 * np.eye(n),
+        Gamma=1e-3 * np.eye(G.shape[0]),
+    )
     return d, dense
 
 
@@ -307,13 +396,16 @@ def test_series_that_fills_in_continues_dense_in_blocks_within_the_memory_budget
     assert d.kl_rate() == pytest.approx(dense, rel=1e-9)
     assert d.kl_rate(memory_limit=600_000) == pytest.approx(dense, rel=1e-9)
     with pytest.raises(fpd.SizeLimitError, match="network_kl_rate"):
-        d.kl_rate(memory_limit=50_000)       # not even one dense column block of 4 n doubles
+        d.kl_rate(memory_limit=50_000)  # not even one dense column block of 4 n doubles
 
 
 def test_series_over_its_time_limit_is_refused_with_the_estimate():
     d, _ = _scale_free_design()
-    with pytest.raises(fpd.SizeLimitError, match=r"network_kl_rate would take about \d+ s "
-                       r".*more than time_limit = 1e-05 s: the iterates Acl\^j F have filled"):
+    with pytest.raises(
+        fpd.SizeLimitError,
+        match=r"network_kl_rate would take about \d+ s "
+        r".*more than time_limit = 1e-05 s: the iterates Acl\^j F have filled",
+    ):
         d.kl_rate(time_limit=1e-5)
     with pytest.raises(fpd.FPDValueError, match="time_limit must be a positive finite"):
         d.kl_rate(time_limit=-1.0)
@@ -325,7 +417,7 @@ def test_unknown_riccati_method_is_refused_on_the_circulant_path():
         fpd.circulant_design(A, 2, np.ones((2, 1)), 1e-3, 0.1, method="bogus")
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(40) // 2, Gamma=0.1).fit()
     with pytest.raises(fpd.FPDArgumentError, match=r"method must be one of None, 'slycot'"):
-        d.centralised_design(method="bogus", max_n=10)           # the circulant path
+        d.centralised_design(method="bogus", max_n=10)  # the circulant path
 
 
 # The stopping rules of the series, on loops built to fool them
@@ -344,10 +436,18 @@ def test_ratio_estimate_is_not_fooled_by_a_late_transient():
     Acl = scipy.sparse.block_diag([0.3 * scipy.sparse.eye(5), _chain(5, 0.9)]).tocsr()
     B = scipy.sparse.csr_matrix(np.r_[np.ones(5), np.zeros(5)][:, None])
     noise = np.r_[np.ones(5), 1e-12 * np.ones(5)]
-    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, 10)), 0.1, Sigma=1.0,
-                          Gamma=0.5, noise_cov=noise)
-    ref = fpd.kl_rate(Acl.toarray(), B.toarray(), np.zeros((1, 10)), [[0.1]], Sigma=np.eye(10),
-                      Gamma=[[0.5]], noise_cov=np.diag(noise))
+    got = network_kl_rate(
+        Acl, B, scipy.sparse.csr_matrix((1, 10)), 0.1, Sigma=1.0, Gamma=0.5, noise_cov=noise
+    )
+    ref = fpd.kl_rate(
+        Acl.toarray(),
+        B.toarray(),
+        np.zeros((1, 10)),
+        [[0.1]],
+        Sigma=np.eye(10),
+        Gamma=[[0.5]],
+        noise_cov=np.diag(noise),
+    )
     assert got == pytest.approx(ref, rel=1e-9)
 
 
@@ -359,12 +459,13 @@ def test_weighted_nilpotent_shift_is_summed_exactly():
     Acl = scipy.sparse.diags([2.0 * np.ones(n - 1)], [-1]).tocsr()
     B = scipy.sparse.csr_matrix(np.eye(n, 1))
     got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, n)), 0.1, Sigma=1.0, Gamma=0.5)
-    tr_Px = sum((n - j + 0.1) * 4.0**j for j in range(n))       # Σn = I, B G B' = 0.1 e0 e0'
-    const = -n + 0.1 / 0.5 - 1 + np.log(0.5) - np.log(0.1)       # ln|Σ| = ln|Σn| = 0
+    tr_Px = sum((n - j + 0.1) * 4.0**j for j in range(n))  # Σn = I, B G B' = 0.1 e0 e0'
+    const = -n + 0.1 / 0.5 - 1 + np.log(0.5) - np.log(0.1)  # ln|Σ| = ln|Σn| = 0
     assert got == pytest.approx(0.5 * const + 0.5 * tr_Px, rel=1e-12)
     # a finite series is summed to the end even with tol = 0
-    exact = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((1, n)), 0.1, Sigma=1.0,
-                            Gamma=0.5, tol=0)
+    exact = network_kl_rate(
+        Acl, B, scipy.sparse.csr_matrix((1, n)), 0.1, Sigma=1.0, Gamma=0.5, tol=0
+    )
     assert exact == pytest.approx(0.5 * const + 0.5 * tr_Px, rel=1e-12)
 
 
@@ -375,12 +476,20 @@ def test_tail_bound_counts_the_feedback_cost_and_a_finite_series_stops_at_tol_ze
     n = 20
     Acl, I = 0.98 * scipy.sparse.eye(n).tocsr(), scipy.sparse.eye(n).tocsr()
     got = network_kl_rate(Acl, I, I, 1.0, Sigma=1.0, Gamma=1.0)
-    ref = fpd.kl_rate(1.98 * np.eye(n), np.eye(n), np.eye(n), np.eye(n),
-                      Sigma=np.eye(n), Gamma=np.eye(n))                  # A - B K = 0.98 I
+    ref = fpd.kl_rate(
+        1.98 * np.eye(n), np.eye(n), np.eye(n), np.eye(n), Sigma=np.eye(n), Gamma=np.eye(n)
+    )  # A - B K = 0.98 I
     assert got == pytest.approx(ref, rel=1e-9)
     B = scipy.sparse.csr_matrix(np.eye(n, 1))
-    got = network_kl_rate(scipy.sparse.csr_matrix((n, n)), B, scipy.sparse.csr_matrix((1, n)),
-                          0.1, Sigma=1.0, Gamma=1.0, tol=0)
+    got = network_kl_rate(
+        scipy.sparse.csr_matrix((n, n)),
+        B,
+        scipy.sparse.csr_matrix((1, n)),
+        0.1,
+        Sigma=1.0,
+        Gamma=1.0,
+        tol=0,
+    )
     assert got == pytest.approx(0.5 * (0.1 - 1 - np.log(0.1)) + 0.5 * 0.1, rel=1e-14)
 
 
@@ -402,15 +511,25 @@ def test_chained_noise_groups_fall_back_to_one_column_per_noise():
     B = scipy.sparse.diags([np.ones(n - 1), np.ones(n - 1)], [0, -1], shape=(n, n - 1)).tocsr()
     G, noise = np.linspace(0.1, 0.3, n - 1), np.linspace(0.5, 1.5, n)
     Acl = 0.5 * scipy.sparse.identity(n, format="csr")
-    got = network_kl_rate(Acl, B, scipy.sparse.csr_matrix((n - 1, n)), G, Sigma=1.0,
-                          Gamma=0.5, noise_cov=noise)
+    got = network_kl_rate(
+        Acl, B, scipy.sparse.csr_matrix((n - 1, n)), G, Sigma=1.0, Gamma=0.5, noise_cov=noise
+    )
     assert got == pytest.approx(_closed_form_rate(0.5, B, G, noise), rel=1e-9)
     m = 12
-    with pytest.raises(fpd.FPDValueError, match=r"^B controller_cov B' \+ noise_cov is "
-                       r"numerically singular: condition number"):
-        network_kl_rate(_chain(m, 0.5).tocsr(), scipy.sparse.csr_matrix(np.eye(m, 1)),
-                        scipy.sparse.csr_matrix((1, m)), 1e20, Sigma=1.0, Gamma=0.5,
-                        noise_cov=noise[:m])
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"^B controller_cov B' \+ noise_cov is "
+        r"numerically singular: condition number",
+    ):
+        network_kl_rate(
+            _chain(m, 0.5).tocsr(),
+            scipy.sparse.csr_matrix(np.eye(m, 1)),
+            scipy.sparse.csr_matrix((1, m)),
+            1e20,
+            Sigma=1.0,
+            Gamma=0.5,
+            noise_cov=noise[:m],
+        )
 
 
 def test_rate_is_invariant_under_a_common_scale_and_the_column_blocks_add_up():
@@ -418,35 +537,56 @@ def test_rate_is_invariant_under_a_common_scale_and_the_column_blocks_add_up():
     its stopping rule and what it drops are relative); a loop with more noise columns than one
     block of the series (2**16) sums its blocks to the closed form."""
     n = 12
-    Acl = _chain(n, 0.3).tocsr() * 0.5 + 0.4 * scipy.sparse.eye(n)       # rho = 0.55
+    Acl = _chain(n, 0.3).tocsr() * 0.5 + 0.4 * scipy.sparse.eye(n)  # rho = 0.55
     B = scipy.sparse.csr_matrix(np.eye(n, 2) + 0.1)
     K = scipy.sparse.csr_matrix(0.2 * np.ones((2, n)))
     Sigma, noise, G = np.linspace(1.0, 2.0, n), np.linspace(0.5, 1.5, n), np.diag([0.2, 0.3])
     ref = network_kl_rate(Acl, B, K, G, Sigma=Sigma, Gamma=0.5, noise_cov=noise)
-    dense = fpd.kl_rate(Acl.toarray() + (B @ K).toarray(), B.toarray(), K.toarray(), G,
-                        Sigma=np.diag(Sigma), Gamma=0.5 * np.eye(2), noise_cov=np.diag(noise))
+    dense = fpd.kl_rate(
+        Acl.toarray() + (B @ K).toarray(),
+        B.toarray(),
+        K.toarray(),
+        G,
+        Sigma=np.diag(Sigma),
+        Gamma=0.5 * np.eye(2),
+        noise_cov=np.diag(noise),
+    )
     assert ref == pytest.approx(dense, rel=1e-9)
     c = 1e-30
-    scaled = network_kl_rate(Acl, B, K, c * G, Sigma=c * Sigma, Gamma=c * 0.5,
-                             noise_cov=c * noise)
+    scaled = network_kl_rate(Acl, B, K, c * G, Sigma=c * Sigma, Gamma=c * 0.5, noise_cov=c * noise)
     assert scaled == pytest.approx(ref, rel=1e-12)
-    big = 70_000                                           # two blocks of noise columns
+    big = 70_000  # two blocks of noise columns
     Bb = scipy.sparse.csr_matrix((big, 1))
     noise_b = np.linspace(0.5, 1.5, big)
-    got = network_kl_rate(0.5 * scipy.sparse.identity(big, format="csr"), Bb,
-                          scipy.sparse.csr_matrix((1, big)), np.array([0.2]), Sigma=1.0,
-                          Gamma=0.5, noise_cov=noise_b)
-    assert got == pytest.approx(_closed_form_rate(0.5, Bb, np.array([0.2]), noise_b),
-                                rel=1e-9)
+    got = network_kl_rate(
+        0.5 * scipy.sparse.identity(big, format="csr"),
+        Bb,
+        scipy.sparse.csr_matrix((1, big)),
+        np.array([0.2]),
+        Sigma=1.0,
+        Gamma=0.5,
+        noise_cov=noise_b,
+    )
+    assert got == pytest.approx(_closed_form_rate(0.5, Bb, np.array([0.2]), noise_b), rel=1e-9)
 
 
 def test_series_that_overflows_is_an_error_in_words():
     n = 4
     Acl = 0.999 * scipy.sparse.eye(n).tocsr()
-    with pytest.raises(fpd.FPDValueError, match=r"^the stationary covariance overflows: the "
-                       r"closed loop is too close to instability or the noise too large$"):
-        network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n)),
-                        1.0, Sigma=1.0, Gamma=1.0, noise_cov=1e306)
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"^the stationary covariance overflows: the "
+        r"closed loop is too close to instability or the noise too large$",
+    ):
+        network_kl_rate(
+            Acl,
+            scipy.sparse.csr_matrix((n, 1)),
+            scipy.sparse.csr_matrix((1, n)),
+            1.0,
+            Sigma=1.0,
+            Gamma=1.0,
+            noise_cov=1e306,
+        )
 
 
 def test_power_norm_bound_squares_large_sparse_loops_within_the_fill_budget():
@@ -454,13 +594,15 @@ def test_power_norm_bound_squares_large_sparse_loops_within_the_fill_budget():
     ||A^64|| < 1; the fill budget (nnz^2 / n = 9000 << 2e7) allows every squaring, so the
     bound found is a contraction and the series is certified (rigorous)."""
     from fpd_control.numerics.kl import _power_norm_bound
+
     J = np.array([[0.5, 2.0], [0.0, 0.5]])
     A = scipy.sparse.block_diag([J] * 2000).tocsr()
     p, c = _power_norm_bound(A)
     Jp = np.linalg.matrix_power(J, p)
     assert p > 1 and c < 1
-    assert c == pytest.approx(np.sqrt(np.abs(Jp).sum(axis=0).max() * np.abs(Jp).sum(axis=1).max()),
-                              rel=1e-12)
+    assert c == pytest.approx(
+        np.sqrt(np.abs(Jp).sum(axis=0).max() * np.abs(Jp).sum(axis=1).max()), rel=1e-12
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -475,10 +617,16 @@ def test_rigorous_series_stops_at_the_first_term_the_documented_bound_allows():
     n, a, tol = 50, 0.9, 1e-10
     Acl = a * scipy.sparse.identity(n, format="csr")
     B, K = scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n))
-    terms = int(np.ceil(np.log(tol / (1 + tol)) / np.log(a * a)))          # 110
+    terms = int(np.ceil(np.log(tol / (1 + tol)) / np.log(a * a)))  # 110
     got = network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, tol=tol, max_terms=terms)
-    dense = fpd.kl_rate(a * np.eye(n), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
-                        Sigma=np.eye(n), Gamma=np.eye(1))
+    dense = fpd.kl_rate(
+        a * np.eye(n),
+        np.zeros((n, 1)),
+        np.zeros((1, n)),
+        np.eye(1),
+        Sigma=np.eye(n),
+        Gamma=np.eye(1),
+    )
     assert got == pytest.approx(dense, rel=1e-9)
     with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {terms - 1} terms"):
         network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, tol=tol, max_terms=terms - 1)
@@ -491,11 +639,11 @@ def test_estimated_stop_of_a_non_normal_loop_is_within_tol_of_the_dense_rate():
     remainder and the rate is within tol of the dense Lyapunov value."""
     J = np.array([[0.9, 100.0], [0.0, 0.9]])
     B, K = scipy.sparse.csr_matrix((2, 1)), scipy.sparse.csr_matrix((1, 2))
-    dense = fpd.kl_rate(J, np.zeros((2, 1)), np.zeros((1, 2)), np.eye(1), Sigma=np.eye(2),
-                        Gamma=np.eye(1))
+    dense = fpd.kl_rate(
+        J, np.zeros((2, 1)), np.zeros((1, 2)), np.eye(1), Sigma=np.eye(2), Gamma=np.eye(1)
+    )
     for tol in (1e-6, 1e-8):
-        got = network_kl_rate(scipy.sparse.csr_matrix(J), B, K, 1.0, Sigma=1.0, Gamma=1.0,
-                              tol=tol)
+        got = network_kl_rate(scipy.sparse.csr_matrix(J), B, K, 1.0, Sigma=1.0, Gamma=1.0, tol=tol)
         assert abs(got - dense) <= tol * dense
 
 
@@ -509,8 +657,14 @@ def test_dense_block_over_the_memory_limit_is_refused_naming_it():
     with pytest.raises(fpd.SizeLimitError, match=r"dense block of 1 columns"):
         network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, memory_limit=24 * n)
     got = network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0)
-    dense = fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
-                        Sigma=np.eye(n), Gamma=np.eye(1))
+    dense = fpd.kl_rate(
+        Acl.toarray(),
+        np.zeros((n, 1)),
+        np.zeros((1, n)),
+        np.eye(1),
+        Sigma=np.eye(n),
+        Gamma=np.eye(1),
+    )
     # tol is relative to tr(Qt Px) ~ n, which the constant -n/2 nearly cancels in the rate
     assert got == pytest.approx(dense, abs=1e-9 * n)
 
@@ -524,11 +678,17 @@ def test_memory_split_sub_blocks_count_max_terms_from_the_first_term():
     n, a, tol = 20, 0.9, 1e-10
     Acl = scipy.sparse.csr_matrix(np.full((n, n), a / n))
     B, K = scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n))
-    J = int(np.ceil(np.log(tol / (1 + tol)) / np.log(a * a)))              # 110
+    J = int(np.ceil(np.log(tol / (1 + tol)) / np.log(a * a)))  # 110
     kw = dict(Sigma=1.0, Gamma=1.0, tol=tol, memory_limit=32 * n * 5)
     got = network_kl_rate(Acl, B, K, 1.0, max_terms=J + 1, **kw)
-    dense = fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
-                        Sigma=np.eye(n), Gamma=np.eye(1))
+    dense = fpd.kl_rate(
+        Acl.toarray(),
+        np.zeros((n, 1)),
+        np.zeros((1, n)),
+        np.eye(1),
+        Sigma=np.eye(n),
+        Gamma=np.eye(1),
+    )
     assert got == pytest.approx(dense, abs=1e-9 * n)
     with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {J} terms"):
         network_kl_rate(Acl, B, K, 1.0, max_terms=J, **kw)
@@ -549,12 +709,22 @@ def test_time_limit_refusal_of_a_memory_split_block_names_the_term_and_the_colum
     B, K = scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n))
     noise = 0.5 * np.eye(n) + 0.5 * np.ones((n, n)) / n
     kw = dict(Sigma=1.0, Gamma=1.0, noise_cov=noise, memory_limit=32 * n * 5)
-    with pytest.raises(fpd.SizeLimitError, match=r"^network_kl_rate would take about \d+ s "
-                       r"\(term 0, 5 of 20 noise columns in \d+ s\), more than time_limit = "
-                       r"1e-09 s"):
+    with pytest.raises(
+        fpd.SizeLimitError,
+        match=r"^network_kl_rate would take about \d+ s "
+        r"\(term 0, 5 of 20 noise columns in \d+ s\), more than time_limit = "
+        r"1e-09 s",
+    ):
         network_kl_rate(Acl, B, K, 1.0, time_limit=1e-9, **kw)
-    dense = fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
-                        Sigma=np.eye(n), Gamma=np.eye(1), noise_cov=noise)
+    dense = fpd.kl_rate(
+        Acl.toarray(),
+        np.zeros((n, 1)),
+        np.zeros((1, n)),
+        np.eye(1),
+        Sigma=np.eye(n),
+        Gamma=np.eye(1),
+        noise_cov=noise,
+    )
     assert network_kl_rate(Acl, B, K, 1.0, **kw) == pytest.approx(dense, abs=1e-9 * n)
 
 
@@ -564,10 +734,20 @@ def test_a_lossless_ring_is_refused_after_max_terms():
     documented FPDValueError is raised after max_terms terms."""
     n = 5
     Acl = scipy.sparse.csr_matrix(np.roll(np.eye(n), 1, axis=0))
-    with pytest.raises(fpd.FPDValueError, match=r"did not converge within max_terms = 50 "
-                       r"terms: the loop is not \(robustly\) stable"):
-        network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)), scipy.sparse.csr_matrix((1, n)),
-                        1.0, Sigma=1.0, Gamma=1.0, max_terms=50)
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"did not converge within max_terms = 50 "
+        r"terms: the loop is not \(robustly\) stable",
+    ):
+        network_kl_rate(
+            Acl,
+            scipy.sparse.csr_matrix((n, 1)),
+            scipy.sparse.csr_matrix((1, n)),
+            1.0,
+            Sigma=1.0,
+            Gamma=1.0,
+            max_terms=50,
+        )
 
 
 def _dense_terms(Acl, noise, count):
@@ -585,7 +765,7 @@ def _estimated_stop(t, tol):
     largest of them)."""
     for J in range(3, len(t)):
         r = [t[J - k + 1] / t[J - k] for k in (1, 2, 3)]
-        if all(0 <= x < 1 for x in r) and t[J] * max(r) / (1 - max(r)) <= tol * sum(t[:J + 1]):
+        if all(0 <= x < 1 for x in r) and t[J] * max(r) / (1 - max(r)) <= tol * sum(t[: J + 1]):
             return J
     raise AssertionError("no stop")
 
@@ -593,8 +773,15 @@ def _estimated_stop(t, tol):
 def _rate_of(Acl, noise):
     """The rate with K = 0, B = 0, G = Γ = 1, Σ = I by the dense Lyapunov path."""
     n = Acl.shape[0]
-    return fpd.kl_rate(Acl.toarray(), np.zeros((n, 1)), np.zeros((1, n)), np.eye(1),
-                       Sigma=np.eye(n), Gamma=np.eye(1), noise_cov=np.diag(noise))
+    return fpd.kl_rate(
+        Acl.toarray(),
+        np.zeros((n, 1)),
+        np.zeros((1, n)),
+        np.eye(1),
+        Sigma=np.eye(n),
+        Gamma=np.eye(1),
+        noise_cov=np.diag(noise),
+    )
 
 
 def test_ratio_estimate_stops_at_the_first_term_its_documented_rule_allows():
@@ -606,30 +793,46 @@ def test_ratio_estimate_stops_at_the_first_term_its_documented_rule_allows():
     all three ratios. The accuracy tol is relative to tr(Qt Px), also when that is 1e-6 of
     the rate (noise far below the ideal spread): the error is at rounding level, not 1e-6."""
     sp = scipy.sparse
-    chain = _chain(5, 0.85)                          # ||chain^p|| > 1 for every p <= 64
-    delay = sp.csr_matrix(np.diag([1.0, 1.0, 10.0], -1))      # node 0 -> 1 -> 2 -> 3 (x10)
-    loops = {"geometric": (sp.block_diag([0.5 * sp.eye(4), chain]).tocsr(),
-                           np.r_[1e-6 * np.ones(4), 1e-20 * np.ones(5)], 0.01),
-             "pulse": (sp.block_diag([0.3 * sp.eye(1), delay, chain]).tocsr(),
-                       np.r_[1.0, 1e-4, 1e-14 * np.ones(8)], 2e-3)}
+    chain = _chain(5, 0.85)  # ||chain^p|| > 1 for every p <= 64
+    delay = sp.csr_matrix(np.diag([1.0, 1.0, 10.0], -1))  # node 0 -> 1 -> 2 -> 3 (x10)
+    loops = {
+        "geometric": (
+            sp.block_diag([0.5 * sp.eye(4), chain]).tocsr(),
+            np.r_[1e-6 * np.ones(4), 1e-20 * np.ones(5)],
+            0.01,
+        ),
+        "pulse": (
+            sp.block_diag([0.3 * sp.eye(1), delay, chain]).tocsr(),
+            np.r_[1.0, 1e-4, 1e-14 * np.ones(8)],
+            2e-3,
+        ),
+    }
     for name, (Acl, noise, tol) in loops.items():
         n = Acl.shape[0]
         args = (Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0)
         t = _dense_terms(Acl, noise, 400)
         J = _estimated_stop(t, tol)
         assert J == {"geometric": 3, "pulse": 6}[name]
-        got = network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol,
-                              max_terms=J + 1)
+        got = network_kl_rate(
+            *args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol, max_terms=J + 1
+        )
         assert abs(got - _rate_of(Acl, noise)) <= tol * 0.5 * sum(t), name
         with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {J} terms"):
-            network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol,
-                            max_terms=J)
+            network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol, max_terms=J)
     Acl, noise, _ = loops["geometric"]
     n = Acl.shape[0]
-    trace = sum(_dense_terms(Acl, noise, 400))                       # 5.3e-6
-    got = network_kl_rate(Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0, Sigma=1.0,
-                          Gamma=1.0, noise_cov=noise, tol=1e-10)
-    assert abs(got - _rate_of(Acl, noise)) <= 1e-10 * 0.5 * trace + 1e-12     # rounding
+    trace = sum(_dense_terms(Acl, noise, 400))  # 5.3e-6
+    got = network_kl_rate(
+        Acl,
+        sp.csr_matrix((n, 1)),
+        sp.csr_matrix((1, n)),
+        1.0,
+        Sigma=1.0,
+        Gamma=1.0,
+        noise_cov=noise,
+        tol=1e-10,
+    )
+    assert abs(got - _rate_of(Acl, noise)) <= 1e-10 * 0.5 * trace + 1e-12  # rounding
 
 
 def test_what_the_sparse_series_drops_is_relative_and_only_with_a_power_bound():
@@ -644,18 +847,27 @@ def test_what_the_sparse_series_drops_is_relative_and_only_with_a_power_bound():
     a = np.linspace(0.3, 0.9, 10)
     noise, sigma = np.linspace(0.5, 1.5, 10), np.linspace(1.0, 2.0, 10)
     closed = 0.5 * (np.sum(np.log(sigma)) - np.sum(np.log(noise)) - 10) + 0.5 * np.sum(
-        noise / (sigma * (1 - a * a)))
+        noise / (sigma * (1 - a * a))
+    )
     c = 1e-30
-    got = network_kl_rate(sp.diags(a).tocsr(), sp.csr_matrix((10, 1)), sp.csr_matrix((1, 10)),
-                          c, Sigma=c * sigma, Gamma=c, noise_cov=c * noise)
+    got = network_kl_rate(
+        sp.diags(a).tocsr(),
+        sp.csr_matrix((10, 1)),
+        sp.csr_matrix((1, 10)),
+        c,
+        Sigma=c * sigma,
+        Gamma=c,
+        noise_cov=c * noise,
+    )
     assert got == pytest.approx(closed, rel=1e-9)
     d, w, blocks = 0.6, 1e17, 10
     Acl = sp.block_diag([np.array([[d, w], [0.0, d]])] * blocks).tocsr()
     x = d * d
     trace = blocks * (2 / (1 - x) + w * w * (1 + x) / (1 - x) ** 3)
     n = 2 * blocks
-    got = network_kl_rate(Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0, Sigma=1.0,
-                          Gamma=1.0)
+    got = network_kl_rate(
+        Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0, Sigma=1.0, Gamma=1.0
+    )
     assert got == pytest.approx(0.5 * (-n) + 0.5 * trace, rel=1e-9)
 
 
@@ -668,8 +880,9 @@ def test_power_norm_bound_squares_only_within_the_fill_budget():
     with a budget of 100, but the square is full (144 > 100), so the bound stays at p = 1."""
     from fpd_control.numerics.kl import _power_norm_bound
 
-    M = scipy.sparse.csr_matrix(np.block([[np.zeros((3, 3)), 0.3 * np.ones((3, 3))],
-                                          [np.zeros((3, 6))]]))
+    M = scipy.sparse.csr_matrix(
+        np.block([[np.zeros((3, 3)), 0.3 * np.ones((3, 3))], [np.zeros((3, 6))]])
+    )
     assert _power_norm_bound(M, fill_budget=10) == (1, pytest.approx(0.9, rel=1e-12))
     assert _power_norm_bound(M) == (2, 0.0)
     arrow = np.eye(12)
@@ -688,8 +901,14 @@ def test_series_of_a_loop_whose_norms_overflow_is_an_error_without_numpy_warning
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(fpd.FPDValueError, match=r"^the stationary covariance overflows"):
-            network_kl_rate(Acl, scipy.sparse.csr_matrix((n, 1)),
-                            scipy.sparse.csr_matrix((1, n)), 1.0, Sigma=1.0, Gamma=1.0)
+            network_kl_rate(
+                Acl,
+                scipy.sparse.csr_matrix((n, 1)),
+                scipy.sparse.csr_matrix((1, n)),
+                1.0,
+                Sigma=1.0,
+                Gamma=1.0,
+            )
 
 
 def test_series_with_a_power_bound_emits_no_warnings_also_at_tol_zero():
@@ -701,13 +920,22 @@ def test_series_with_a_power_bound_emits_no_warnings_also_at_tol_zero():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         a, noise = np.linspace(0.2, 0.9, 8), np.linspace(0.5, 1.5, 8)
-        got = network_kl_rate(sp.diags(a).tocsr(), sp.csr_matrix((8, 1)), sp.csr_matrix((1, 8)),
-                              1.0, Sigma=1.0, Gamma=1.0, noise_cov=noise)
+        got = network_kl_rate(
+            sp.diags(a).tocsr(),
+            sp.csr_matrix((8, 1)),
+            sp.csr_matrix((1, 8)),
+            1.0,
+            Sigma=1.0,
+            Gamma=1.0,
+            noise_cov=noise,
+        )
         closed = 0.5 * (-np.sum(np.log(noise)) - 8) + 0.5 * np.sum(noise / (1 - a * a))
         assert got == pytest.approx(closed, rel=1e-9)
         n = 80
         shift = sp.diags([0.5 * np.ones(n - 1)], [-1]).tocsr()
-        got = network_kl_rate(shift, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0,
-                              Sigma=1.0, Gamma=1.0, tol=0)
-        assert got == pytest.approx(0.5 * (-n) + 0.5 * sum((n - j) * 0.25**j for j in range(n)),
-                                    rel=1e-13)
+        got = network_kl_rate(
+            shift, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0, Sigma=1.0, Gamma=1.0, tol=0
+        )
+        assert got == pytest.approx(
+            0.5 * (-n) + 0.5 * sum((n - j) * 0.25**j for j in range(n)), rel=1e-13
+        )

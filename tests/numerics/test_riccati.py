@@ -46,7 +46,7 @@ def test_weak_actuator_solution_is_refined_to_full_accuracy(method):
     brings it to rounding, and the closed-form KL rate then equals the KL of the controller."""
     A, B = weak_actuator_plant()
     P_raw, _, _ = control.dare(A, B, np.eye(4), np.eye(1))
-    assert riccati_residual(A, B, np.eye(4), np.eye(1), P_raw) > 1e-3      # the finding
+    assert riccati_residual(A, B, np.eye(4), np.eye(1), P_raw) > 1e-3  # the finding
     K, P, E = solve_riccati(A, B, np.eye(4), np.eye(1), method=method)
     assert riccati_residual(A, B, np.eye(4), np.eye(1), P) < 1e-12
     d = fpd.fpd_design(A, B, Sigma=np.eye(4), Gamma=np.eye(1), method=method)
@@ -61,12 +61,15 @@ def test_solver_results_are_refined_or_refused(monkeypatch):
     P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
     returned = {}
     monkeypatch.setattr(control, "dare", lambda *a, **k: (returned["P"], None, None))
-    returned["P"] = P * (1 + 1e-6)                      # 1e-6 off: refined
+    returned["P"] = P * (1 + 1e-6)  # 1e-6 off: refined
     K, P2, _ = solve_riccati(A, B, np.eye(2), np.eye(1))
     assert riccati_residual(A, B, np.eye(2), np.eye(1), P2) < 1e-13
-    returned["P"] = 0 * P                               # gain 0 does not stabilise: refused
-    with pytest.raises(fpd.DesignError, match=r"slycot: the solution is inaccurate \(relative "
-                       r"residual 1 > 1e-08 after Newton refinement\); scipy: "):
+    returned["P"] = 0 * P  # gain 0 does not stabilise: refused
+    with pytest.raises(
+        fpd.DesignError,
+        match=r"slycot: the solution is inaccurate \(relative "
+        r"residual 1 > 1e-08 after Newton refinement\); scipy: ",
+    ):
         solve_riccati(A, B, np.eye(2), np.eye(1))
 
 
@@ -80,7 +83,7 @@ def test_batched_residual_acceptance_refines_what_the_doubling_left_inaccurate()
     Q, R = np.stack([np.eye(4)] * 20), np.ones((20, 1, 1))
     G0 = B @ np.swapaxes(B, 1, 2)
     P_rough, done = riccati._doubling(A, G0, Q.copy(), 0.1, 100)
-    assert done.all() and riccati_residual(A, B, Q, R, P_rough).max() > 1e-3   # precondition
+    assert done.all() and riccati_residual(A, B, Q, R, P_rough).max() > 1e-3  # precondition
     K, P, E = solve_riccati_batched(A, B, Q, R, tol=0.1)
     assert riccati_residual(A, B, Q, R, P).max() <= RESIDUAL_TOL
     assert np.max(np.abs(E)) <= 1 - STABILITY_MARGIN
@@ -109,7 +112,7 @@ def test_default_solver_falls_back_to_scipy_and_says_what_failed(monkeypatch):
     np.testing.assert_allclose(K2, K, rtol=1e-8)
     calls.clear()
     with pytest.raises(fpd.DesignError, match="slycot: LinAlgError: slycot refuses"):
-        solve_riccati(A, B, Q, np.eye(1), method="slycot")      # an explicit method: no retry
+        solve_riccati(A, B, Q, np.eye(1), method="slycot")  # an explicit method: no retry
     assert calls == ["slycot"]
 
 
@@ -119,13 +122,15 @@ def test_slycot_warning_never_escapes():
     A = scipy.linalg.block_diag(0.5, rotation(0.3), rotation(1.1))
     B = np.array([[1.0], [0.0], [0.0], [0.0], [0.0]])
     sys = control.ss(A, B, np.eye(5), 0, dt=1)
-    calls = [lambda: fpd.dfpd(sys, np.eye(5), [[1.0]]),
-             lambda: fpd.fpd_design(sys, np.eye(5), [[1.0]]),
-             lambda: fpd.fpd_controller(sys, np.eye(5), [[1.0]]),
-             lambda: fpd.create_fpd_iosystem(sys, np.eye(5), [[1.0]])]
+    calls = [
+        lambda: fpd.dfpd(sys, np.eye(5), [[1.0]]),
+        lambda: fpd.fpd_design(sys, np.eye(5), [[1.0]]),
+        lambda: fpd.fpd_controller(sys, np.eye(5), [[1.0]]),
+        lambda: fpd.create_fpd_iosystem(sys, np.eye(5), [[1.0]]),
+    ]
     for call in calls:
         with warnings.catch_warnings():
-            warnings.simplefilter("error")                     # nothing may warn either
+            warnings.simplefilter("error")  # nothing may warn either
             with pytest.raises(fpd.NotStabilizableError, match="uncontrollable"):
                 call()
 
@@ -179,15 +184,16 @@ def test_badly_scaled_actuator_is_stabilisable():
 def test_stein_doubling_matches_scipy_and_flags_unstable_problems():
     rng = np.random.default_rng(3)
     A = rng.standard_normal((40, 4, 4))
-    A /= np.max(np.abs(np.linalg.eigvals(A)), axis=1)[:, None, None] * 1.25   # rho = 0.8
-    A[7] *= 2.0                                                               # rho = 1.6
+    A /= np.max(np.abs(np.linalg.eigvals(A)), axis=1)[:, None, None] * 1.25  # rho = 0.8
+    A[7] *= 2.0  # rho = 1.6
     W = np.stack([random_spd(rng, 4) for _ in range(40)])
     with warnings.catch_warnings():
-        warnings.simplefilter("error")              # the diverging problem overflows quietly
+        warnings.simplefilter("error")  # the diverging problem overflows quietly
         X, ok = solve_stein_batched(A, W)
         # also when a tiny W lets the terms overflow before the sum's norm does
-        X_tiny, ok_tiny = solve_stein_batched(np.stack([1.6 * np.eye(2), 0.5 * np.eye(2)]),
-                                              1e-100 * np.stack([np.eye(2)] * 2))
+        X_tiny, ok_tiny = solve_stein_batched(
+            np.stack([1.6 * np.eye(2), 0.5 * np.eye(2)]), 1e-100 * np.stack([np.eye(2)] * 2)
+        )
         # and when W does not excite the unstable mode, so that only the powers of A overflow
         X_hid, ok_hid = solve_stein_batched(np.diag([0.5, 1e10])[None], np.diag([1.0, 0.0])[None])
     assert ok.sum() == 39 and not ok[7] and np.all(np.isnan(X[7]))
@@ -206,12 +212,12 @@ def test_warm_started_batch_matches_cold_start():
     Q = np.stack([random_spd(rng, 5) for _ in range(30)])
     R = np.stack([random_spd(rng, 2) for _ in range(30)])
     K, P, E = solve_riccati_batched(A, B, Q, R)
-    A2 = A * (1 + 1e-3)                                     # a nearby stack
+    A2 = A * (1 + 1e-3)  # a nearby stack
     K_cold, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
     K_warm, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=P)
     np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(K_warm, K_cold, rtol=1e-9, atol=1e-11)
-    assert not np.array_equal(P_warm, P_cold)               # a different path (Newton)
+    assert not np.array_equal(P_warm, P_cold)  # a different path (Newton)
     # a warm start that does not stabilise (P0 = 0: K = 0) falls back to doubling
     K_zero, _, _ = solve_riccati_batched(A2, B, Q, R, P0=np.zeros_like(P))
     np.testing.assert_allclose(K_zero, K_cold, rtol=1e-9, atol=1e-11)
@@ -233,9 +239,11 @@ def test_complex_hermitian_stack_matches_its_real_embedding():
     K, P, E = solve_riccati_batched(A, B, Q, R)
     assert np.all(riccati_residual(A, B, Q, R, P) < 1e-12)
     np.testing.assert_allclose(P, np.conj(np.swapaxes(P, 1, 2)), atol=1e-12)
-    for k in range(N):                 # the real embedding [[Re, -Im], [Im, Re]] solves the same
+    for k in range(N):  # the real embedding [[Re, -Im], [Im, Re]] solves the same
+
         def emb(M):
             return np.block([[M.real, -M.imag], [M.imag, M.real]])
+
         Kr, Pr, _ = solve_riccati(emb(A[k]), emb(B[k]), emb(Q[k]), emb(R[k]))
         np.testing.assert_allclose(Pr[:n, :n] + 1j * Pr[n:, :n], P[k], rtol=1e-9, atol=1e-10)
 
@@ -274,22 +282,27 @@ def test_not_stabilisable_message_names_the_unreachable_mode():
     """A symmetric actuator on a mirror-symmetric pair cannot reach the antisymmetric mode:
     the error names that eigenvalue (real ones as a real number, complex ones in full) and,
     by default, the pair as "(A, B)"."""
-    A = np.array([[-0.75, 1.25], [1.25, -0.75]])    # modes 0.5 on [1, 1], -2 on [1, -1]
-    B = np.array([[1.0], [1.0]])                    # symmetric: reaches only [1, 1]
+    A = np.array([[-0.75, 1.25], [1.25, -0.75]])  # modes 0.5 on [1, 1], -2 on [1, -1]
+    B = np.array([[1.0], [1.0]])  # symmetric: reaches only [1, 1]
     with pytest.raises(fpd.NotStabilizableError) as info:
         check_stabilisable(A, B)
-    assert str(info.value) == ("(A, B) is not stabilisable: the eigenvalue -2 of A "
-                               "(|lambda| = 2 >= 1 - 1e-08) is uncontrollable from B")
+    assert str(info.value) == (
+        "(A, B) is not stabilisable: the eigenvalue -2 of A "
+        "(|lambda| = 2 >= 1 - 1e-08) is uncontrollable from B"
+    )
     assert info.value.eigenvalue == pytest.approx(-2.0, abs=1e-12)
-    check_stabilisable(A, np.array([[1.0], [0.0]]))             # an asymmetric one reaches both
+    check_stabilisable(A, np.array([[1.0], [0.0]]))  # an asymmetric one reaches both
     # an unreachable rotation: a complex pair, printed with its imaginary part
     A = scipy.linalg.block_diag(0.5, rotation(0.3))
-    with pytest.raises(fpd.NotStabilizableError,
-                       match=r"the eigenvalue 0\.955336[+-]0\.29552j of A") as info:
+    with pytest.raises(
+        fpd.NotStabilizableError, match=r"the eigenvalue 0\.955336[+-]0\.29552j of A"
+    ) as info:
         check_stabilisable(A, np.array([[1.0], [0.0], [0.0]]), "window 7")
     assert str(info.value).startswith("window 7 is not stabilisable")
-    assert abs(info.value.eigenvalue - np.exp(0.3j)) < 1e-12 or \
-        abs(info.value.eigenvalue - np.exp(-0.3j)) < 1e-12
+    assert (
+        abs(info.value.eigenvalue - np.exp(0.3j)) < 1e-12
+        or abs(info.value.eigenvalue - np.exp(-0.3j)) < 1e-12
+    )
 
 
 def test_the_most_unstable_unreachable_mode_is_named():
@@ -308,8 +321,9 @@ def test_pbh_tolerance_is_relative_to_the_norm_of_the_pair(lam):
     A = np.diag([lam, 0.5])
     for factor, expected in [(0.8, False), (1.2, True)]:
         B = np.diag([factor * 1e-8 * lam, 1.0])
-        assert scipy.linalg.svdvals(np.hstack([A - lam * np.eye(2), B]))[-1] == \
-            pytest.approx(factor * 1e-8 * lam, rel=1e-12)
+        assert scipy.linalg.svdvals(np.hstack([A - lam * np.eye(2), B]))[-1] == pytest.approx(
+            factor * 1e-8 * lam, rel=1e-12
+        )
         if expected:
             check_stabilisable(A, B)
         else:
@@ -330,11 +344,11 @@ def test_pbh_test_on_complex_and_single_precision_pairs():
     is dropped; single-precision inputs are judged as their double-precision values."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(fpd.NotStabilizableError) as info:       # 1.5j: no input
+        with pytest.raises(fpd.NotStabilizableError) as info:  # 1.5j: no input
             check_stabilisable(np.diag([1.5j, 0.5]), np.array([[0.0], [1.0]]))
         assert info.value.eigenvalue == 1.5j
-        check_stabilisable(np.diag([2.0, 0.5]), np.array([[1j], [0.0]]))   # reached by 1j
-    for seed in range(40):   # mode 2 unreachable, up to the rounding of A, B to float32
+        check_stabilisable(np.diag([2.0, 0.5]), np.array([[1j], [0.0]]))  # reached by 1j
+    for seed in range(40):  # mode 2 unreachable, up to the rounding of A, B to float32
         rng = np.random.default_rng(seed)
         T = rng.standard_normal((3, 3))
         A = (T @ np.diag([2.0, 0.5, -0.3]) @ np.linalg.inv(T)).astype(np.float32)
@@ -366,8 +380,9 @@ def test_single_complex_problem_is_solved_through_its_real_embedding():
     K, P, E = solve_riccati(A, B, Q, R)
     assert riccati_residual(A, B, Q, R, P) < 1e-12
     np.testing.assert_allclose(P, P.conj().T, atol=1e-12)
-    np.testing.assert_allclose(np.sort_complex(E), np.sort_complex(np.linalg.eigvals(A - B @ K)),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        np.sort_complex(E), np.sort_complex(np.linalg.eigvals(A - B @ K)), atol=1e-12
+    )
     assert np.max(np.abs(E)) < 1
     Kb, Pb, _ = solve_riccati_batched(A[None], B[None], Q[None], R[None])
     np.testing.assert_allclose(P, Pb[0], rtol=1e-9, atol=1e-10)
@@ -405,8 +420,10 @@ def test_stein_stack_with_complex_A_and_real_or_integer_W_matches_scipy():
     rng = np.random.default_rng(32)
     N, n = 4, 3
     A = 0.3 * (rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n)))
-    for W in (np.broadcast_to(2.0 * np.eye(n), (N, n, n)),
-              np.broadcast_to(np.diag([1, 2, 3]), (N, n, n))):
+    for W in (
+        np.broadcast_to(2.0 * np.eye(n), (N, n, n)),
+        np.broadcast_to(np.diag([1, 2, 3]), (N, n, n)),
+    ):
         W_before = np.array(W)
         X, ok = solve_stein_batched(A, W)
         assert ok.all() and np.iscomplexobj(X)
@@ -452,9 +469,9 @@ def test_warm_started_complex_stack_matches_the_cold_start():
     _, P, _ = solve_riccati_batched(A, B, Q, R)
     A2 = A * (1 + 1e-3)
     _, P_cold, _ = solve_riccati_batched(A2, B, Q, R)
-    for start in (P, P.real):                               # a real P0 too
+    for start in (P, P.real):  # a real P0 too
         with warnings.catch_warnings():
-            warnings.simplefilter("error")                  # no complex part dropped
+            warnings.simplefilter("error")  # no complex part dropped
             _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=start)
         assert np.iscomplexobj(P_warm) and np.abs(P_warm.imag).max() > 1e-3
         assert np.all(riccati_residual(A2, B, Q, R, P_warm) < 1e-12)
@@ -472,7 +489,7 @@ def test_warm_start_with_a_singular_gain_falls_back_to_doubling_silently(m):
     B = np.broadcast_to(np.eye(n)[:, :m], (N, n, m))
     Q = np.broadcast_to(np.eye(n), (N, n, n))
     R = np.broadcast_to(np.eye(m), (N, m, m))
-    P0 = -np.broadcast_to(B @ np.swapaxes(B, 1, 2), (N, n, n))      # B'P0 B = -R exactly
+    P0 = -np.broadcast_to(B @ np.swapaxes(B, 1, 2), (N, n, n))  # B'P0 B = -R exactly
     K_cold, P_cold, _ = solve_riccati_batched(A, B, Q, R)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -494,7 +511,7 @@ def test_one_warm_started_problem_is_solved_by_newton_steps():
     _, P_warm, _ = solve_riccati_batched(A2, B, Q, R, P0=P)
     np.testing.assert_allclose(P_warm, P_cold, rtol=1e-10)
     assert riccati_residual(A2, B, Q, R, P_warm)[0] < 1e-12
-    assert not np.array_equal(P_warm, P_cold)               # Newton, not the doubling
+    assert not np.array_equal(P_warm, P_cold)  # Newton, not the doubling
 
 
 def test_newton_steps_converge_to_the_dare_solution():
@@ -524,7 +541,7 @@ def test_a_newton_step_that_lands_on_the_solution_is_accepted_at_once():
     gain (``B'P0 = B'P``), so one Newton step gives ``P`` after a change of ``c``; with one
     step allowed it is reported converged (the acceptance saves a step per problem)."""
     A = np.array([[[1.1, 0.4], [-0.3, 0.9]]])
-    B = np.array([[[1.0], [0.0]]])                          # v = e2 is orthogonal to B
+    B = np.array([[[1.0], [0.0]]])  # v = e2 is orthogonal to B
     Q, R = np.eye(2)[None], np.ones((1, 1, 1))
     P_star = scipy.linalg.solve_discrete_are(A[0], B[0], Q[0], R[0])
     P0 = P_star + 1e-4 * np.abs(P_star).max() * np.diag([0.0, 1.0])
@@ -538,7 +555,7 @@ def test_stein_stack_stopping_rule_is_relative_to_the_solution():
     with ``W`` (a noise covariance of 1e-20 is not "converged" after one term), and ``W = 0``
     has the solution 0, converged."""
     rng = np.random.default_rng(38)
-    A = 0.9 * np.stack([rotation(t) for t in rng.uniform(0, np.pi, 5)])     # rho = 0.9
+    A = 0.9 * np.stack([rotation(t) for t in rng.uniform(0, np.pi, 5)])  # rho = 0.9
     W = np.stack([random_spd(rng, 2) for _ in range(5)])
     X, ok = solve_stein_batched(A, W)
     for scale in (1e-20, 1e20):
@@ -557,16 +574,20 @@ def test_stein_stack_is_solved_in_double_precision_of_the_common_type():
     N, n = 3, 3
     A = 0.3 * rng.standard_normal((N, n, n))
     Z = rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n))
-    W = Z @ np.conj(np.swapaxes(Z, 1, 2)) + np.eye(n)               # complex Hermitian
+    W = Z @ np.conj(np.swapaxes(Z, 1, 2)) + np.eye(n)  # complex Hermitian
     nilpotent = np.stack([np.triu(np.ones((n, n), int), 1)] * N)
-    cases = [(A, W), (A.astype(np.float32), W.real.astype(np.float32)),
-             (nilpotent, np.stack([np.eye(n, dtype=int)] * N))]
+    cases = [
+        (A, W),
+        (A.astype(np.float32), W.real.astype(np.float32)),
+        (nilpotent, np.stack([np.eye(n, dtype=int)] * N)),
+    ]
     for Ak, Wk in cases:
         X, ok = solve_stein_batched(Ak, Wk)
         assert ok.all() and X.dtype == np.result_type(Ak, Wk, float)
         for k in range(N):
             ref = scipy.linalg.solve_discrete_lyapunov(
-                np.conj(Ak[k].astype(X.dtype)).T, Wk[k].astype(X.dtype))
+                np.conj(Ak[k].astype(X.dtype)).T, Wk[k].astype(X.dtype)
+            )
             np.testing.assert_allclose(X[k], ref, rtol=1e-12, atol=1e-14)
 
 
@@ -578,12 +599,12 @@ def test_stein_certificate_proves_stability_and_nothing_else():
     enough) and a marginal one (``P - Acl'P Acl`` singular)."""
     I2 = np.eye(2)
     stable = 0.5 * rotation(0.3)
-    cases = [                                   # (Acl, P, certified)
+    cases = [  # (Acl, P, certified)
         (stable, I2, True),
-        (stable, 1e-3 * I2, True),              # scale invariant
-        (2.0 * I2, I2, False),                  # unstable
-        (2.0 * I2, -I2, False),                 # P - Acl'P Acl = 3 I > 0, but P < 0
-        (np.diag([1.0, 0.5]), I2, False),       # marginal: P - Acl'P Acl = diag(0, 0.75)
+        (stable, 1e-3 * I2, True),  # scale invariant
+        (2.0 * I2, I2, False),  # unstable
+        (2.0 * I2, -I2, False),  # P - Acl'P Acl = 3 I > 0, but P < 0
+        (np.diag([1.0, 0.5]), I2, False),  # marginal: P - Acl'P Acl = diag(0, 0.75)
     ]
     Acl = np.stack([c[0] for c in cases])
     P = np.stack([c[1] for c in cases])
@@ -591,14 +612,17 @@ def test_stein_certificate_proves_stability_and_nothing_else():
     assert got.tolist() == [c[2] for c in cases]
 
 
-@pytest.mark.parametrize(("shapes", "match"), [
-    (dict(A=(2, 2)), r"^A must be a stack \(N, n, n\), got shape \(2, 2\)$"),
-    (dict(A=(3, 2, 3)), r"^A must be a stack \(N, n, n\), got shape \(3, 2, 3\)$"),
-    (dict(B=(3, 2)), r"^B must be a stack \(3, 2, m\), got shape \(3, 2\)$"),
-    (dict(B=(4, 2, 1)), r"^B must be a stack \(3, 2, m\), got shape \(4, 2, 1\)$"),
-    (dict(Q=(3, 2, 3)), r"^Q must be a stack \(3, 2, 2\), got shape \(3, 2, 3\)$"),
-    (dict(R=(3, 2, 2)), r"^R must be a stack \(3, 1, 1\), got shape \(3, 2, 2\)$"),
-])
+@pytest.mark.parametrize(
+    ("shapes", "match"),
+    [
+        (dict(A=(2, 2)), r"^A must be a stack \(N, n, n\), got shape \(2, 2\)$"),
+        (dict(A=(3, 2, 3)), r"^A must be a stack \(N, n, n\), got shape \(3, 2, 3\)$"),
+        (dict(B=(3, 2)), r"^B must be a stack \(3, 2, m\), got shape \(3, 2\)$"),
+        (dict(B=(4, 2, 1)), r"^B must be a stack \(3, 2, m\), got shape \(4, 2, 1\)$"),
+        (dict(Q=(3, 2, 3)), r"^Q must be a stack \(3, 2, 2\), got shape \(3, 2, 3\)$"),
+        (dict(R=(3, 2, 2)), r"^R must be a stack \(3, 1, 1\), got shape \(3, 2, 2\)$"),
+    ],
+)
 def test_batched_riccati_names_the_stack_of_the_wrong_shape(shapes, match):
     """Inconsistent stacks are refused with the shape each must have, not an IndexError or
     a numpy broadcasting error from inside the solver."""
@@ -613,18 +637,20 @@ def test_batched_riccati_solves_in_the_common_type_of_all_four_stacks():
     """The stack is solved in the common type of A, B, Q, R and float64: a problem whose only
     complex matrix is B, Q or R is solved as complex, an integer problem in double precision;
     each matches scipy's DARE."""
-    A = np.array([[1.0, 1.0], [0.0, 1.0]])                       # double integrator
+    A = np.array([[1.0, 1.0], [0.0, 1.0]])  # double integrator
     B1, B2 = np.array([[0.0], [1.0]]), np.eye(2)
-    Qc = np.array([[2.0, 1j], [-1j, 2.0]])                       # Hermitian positive definite
+    Qc = np.array([[2.0, 1j], [-1j, 2.0]])  # Hermitian positive definite
     Rc = np.array([[2.0, 0.5j], [-0.5j, 1.0]])
-    cases = [(A, np.array([[0.5j], [1.0]]), np.eye(2), np.eye(1)),
-             (A, B1, Qc, np.eye(1)),
-             (A, B2, np.eye(2), Rc),
-             (A.astype(int), B1.astype(int), np.eye(2, dtype=int), np.ones((1, 1), int))]
+    cases = [
+        (A, np.array([[0.5j], [1.0]]), np.eye(2), np.eye(1)),
+        (A, B1, Qc, np.eye(1)),
+        (A, B2, np.eye(2), Rc),
+        (A.astype(int), B1.astype(int), np.eye(2, dtype=int), np.ones((1, 1), int)),
+    ]
     for Ak, Bk, Qk, Rk in cases:
         stacks = [np.stack([M] * 2) for M in (Ak, Bk, Qk, Rk)]
         with warnings.catch_warnings():
-            warnings.simplefilter("error")                        # nothing cast away
+            warnings.simplefilter("error")  # nothing cast away
             K, P, E = solve_riccati_batched(*stacks)
         assert P.dtype == np.result_type(Ak, Bk, Qk, Rk, float)
         ref = scipy.linalg.solve_discrete_are(*(M.astype(P.dtype) for M in (Ak, Bk, Qk, Rk)))
@@ -653,9 +679,9 @@ def test_doubling_solve_gives_nan_only_to_the_problems_with_a_singular_matrix():
     solved on its own, the singular ones get NaN and the others numpy's solution (complex
     stacks stay complex)."""
     rng = np.random.default_rng(40)
-    N, n = 3, 2                                    # more problems than rows
+    N, n = 3, 2  # more problems than rows
     W = rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n))
-    W[1] = [[1.0, 2.0], [2.0, 4.0]]                # singular
+    W[1] = [[1.0, 2.0], [2.0, 4.0]]  # singular
     Y = rng.standard_normal((N, n, 3)) + 1j * rng.standard_normal((N, n, 3))
     X = riccati._solve_stack(W, Y)
     assert X.dtype == complex and np.all(np.isnan(X[1]))
@@ -667,8 +693,13 @@ def test_batched_riccati_errors_argument_and_the_empty_stack():
     """``errors`` is 'raise' (three results) or 'return' (a fourth, the failures); anything
     else is refused by name. An empty stack returns empty results in the same form."""
     with pytest.raises(ValueError, match=r"^errors must be 'raise' or 'return', got 'ignore'$"):
-        solve_riccati_batched(np.ones((1, 1, 1)), np.ones((1, 1, 1)), np.ones((1, 1, 1)),
-                              np.ones((1, 1, 1)), errors="ignore")
+        solve_riccati_batched(
+            np.ones((1, 1, 1)),
+            np.ones((1, 1, 1)),
+            np.ones((1, 1, 1)),
+            np.ones((1, 1, 1)),
+            errors="ignore",
+        )
     empty = (np.zeros((0, 2, 2)), np.zeros((0, 2, 1)), np.zeros((0, 2, 2)), np.zeros((0, 1, 1)))
     K, P, E = solve_riccati_batched(*empty)
     assert K.shape == (0, 1, 2) and P.shape == (0, 2, 2) and E.shape == (0, 2)
@@ -685,7 +716,7 @@ def test_loose_doubling_tolerance_is_refined_to_full_accuracy():
     Q, R = np.stack([np.eye(4)] * 10), np.ones((10, 1, 1))
     G0 = B @ np.swapaxes(B, 1, 2)
     P_rough, _ = riccati._doubling(A, G0, Q.copy(), 1e-4, 100)
-    assert riccati_residual(A, B, Q, R, P_rough).max() > 1e-12          # precondition
+    assert riccati_residual(A, B, Q, R, P_rough).max() > 1e-12  # precondition
     _, P, _ = solve_riccati_batched(A, B, Q, R, tol=1e-4)
     assert riccati_residual(A, B, Q, R, P).max() < 1e-13
 
@@ -717,10 +748,13 @@ def test_riccati_solution_beyond_the_float_range_is_refused():
         warnings.simplefilter("error")
         with pytest.raises(fpd.DesignError, match=match):
             solve_riccati(A, B, Q, R)
-        with pytest.raises(fpd.DesignError, match=r"^the Riccati equation of problem 0 of the "
-                           r"stack could not be solved: .*the solution overflows"):
+        with pytest.raises(
+            fpd.DesignError,
+            match=r"^the Riccati equation of problem 0 of the "
+            r"stack could not be solved: .*the solution overflows",
+        ):
             solve_riccati_batched(A[None], B[None], Q[None], R[None])
-    K, P, _ = solve_riccati(A, B, 1e307 * np.eye(2), R)             # within range: solved
+    K, P, _ = solve_riccati(A, B, 1e307 * np.eye(2), R)  # within range: solved
     assert np.isfinite(P).all() and P[0, 0] > 1e308
 
 
@@ -768,10 +802,13 @@ def test_batched_fallback_raises_by_default_and_uses_the_chosen_method():
     A = np.stack([good[0], np.diag([2.0, 2.0 + 1e-6])])
     B = np.stack([good[1], np.array([[1.0], [1.0]])])
     Q, R = np.stack([np.eye(2)] * 2), np.ones((2, 1, 1))
-    with pytest.raises(fpd.DesignError, match=r"^the Riccati equation of problem 1 of the "
-                       r"stack could not be solved: scipy: [^;]*$"):
+    with pytest.raises(
+        fpd.DesignError,
+        match=r"^the Riccati equation of problem 1 of the "
+        r"stack could not be solved: scipy: [^;]*$",
+    ):
         solve_riccati_batched(A, B, Q, R, method="scipy")
-    A[1], B[1] = np.diag([2.0, 0.5]), [[0.0], [1.0]]             # 2 unreachable
+    A[1], B[1] = np.diag([2.0, 0.5]), [[0.0], [1.0]]  # 2 unreachable
     with pytest.raises(fpd.NotStabilizableError, match=r"^window 7 is not stabilisable"):
         solve_riccati_batched(A, B, Q, R, names=["window 3", "window 7"])
 
@@ -784,7 +821,7 @@ def test_stein_stack_norm_is_the_frobenius_norm_of_complex_terms():
     W = (v @ v.conj().T)[None]
     X, ok = solve_stein_batched(0.5 * np.eye(2)[None], W)
     assert ok.all()
-    np.testing.assert_allclose(X, W / (1 - 0.25), rtol=1e-14)       # sum 0.25^j W
+    np.testing.assert_allclose(X, W / (1 - 0.25), rtol=1e-14)  # sum 0.25^j W
 
 
 def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
@@ -796,11 +833,16 @@ def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert riccati_residual(A, B, Q, R, 1e308 * np.eye(2)) == np.inf
-        singular = riccati_residual(A, B, Q, R, -np.eye(2))               # R + B'PB = 0
-        assert type(singular) is float and singular == np.inf         # a float, as documented
-        stack = riccati_residual(np.stack([A, A]), np.stack([B, B]), np.stack([Q, Q]),
-                                 np.stack([R, R]), np.stack([np.eye(2), -np.eye(2)]))
+        singular = riccati_residual(A, B, Q, R, -np.eye(2))  # R + B'PB = 0
+        assert type(singular) is float and singular == np.inf  # a float, as documented
+        stack = riccati_residual(
+            np.stack([A, A]),
+            np.stack([B, B]),
+            np.stack([Q, Q]),
+            np.stack([R, R]),
+            np.stack([np.eye(2), -np.eye(2)]),
+        )
     assert stack.shape == (2,) and np.all(stack == np.inf)
     P = scipy.linalg.solve_discrete_are(0.5 * A, B, Q, R)
     finite = riccati_residual(0.5 * A, B, Q, R, P)
-    assert type(finite) is float and finite < 1e-14                   # the finite case too
+    assert type(finite) is float and finite < 1e-14  # the finite case too

@@ -25,19 +25,20 @@ def test_sparse_methods_agree_with_dense_eigenvalues(make):
         A = closed_ring(400)
     elif make == "random":
         M = scipy.sparse.random(300, 300, density=0.02, random_state=2) - 0.4 * scipy.sparse.eye(
-            300)
+            300
+        )
         A = (M / (1.3 * np.max(np.abs(np.linalg.eigvals(M.toarray()))))).tocsr()
-    else:       # a non-normal Jordan-like chain: rho = 0.8 but ||A|| = 1.8
+    else:  # a non-normal Jordan-like chain: rho = 0.8 but ||A|| = 1.8
         A = scipy.sparse.diags([0.8 * np.ones(200), np.ones(199)], [0, 1]).tocsr()
     rho = np.max(np.abs(np.linalg.eigvals(A.toarray())))
     dense = spectral_radius(A, method="dense")
     bound = spectral_radius(A, method="bound")
     arp = spectral_radius(A, method="arpack")
     assert dense.radius == pytest.approx(rho, rel=1e-12) and dense.stable
-    assert rho <= bound.upper                               # rigorous
+    assert rho <= bound.upper  # rigorous
     assert np.isnan(bound.radius) and "bound(k=" in bound.method
     if make != "defective":
-        assert bound.upper <= rho * 1.05                    # and tight here
+        assert bound.upper <= rho * 1.05  # and tight here
         assert arp.radius == pytest.approx(rho, rel=1e-5)
         assert arp.residual < 1e-5
     del rng
@@ -47,10 +48,11 @@ def test_the_certificate_decides_stability_with_the_margin():
     A = scipy.sparse.diags(0.5 * np.ones(3000)).tocsr()
     c = spectral_radius(A)
     assert c.stable and c.upper == pytest.approx(0.5, rel=1e-11)
-    rot = scipy.sparse.block_diag([np.array([[np.cos(0.3), -np.sin(0.3)],
-                                             [np.sin(0.3), np.cos(0.3)]])] * 1500).tocsr()
+    rot = scipy.sparse.block_diag(
+        [np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])] * 1500
+    ).tocsr()
     for method in ("bound", "auto"):
-        assert not spectral_radius(rot, method=method).stable   # |lambda| = 1: not certified
+        assert not spectral_radius(rot, method=method).stable  # |lambda| = 1: not certified
     assert not spectral_radius(rot.toarray(), method="dense").stable
     bad = A.copy()
     bad.data[3] = np.nan
@@ -79,7 +81,7 @@ def test_arpack_on_a_clustered_spectrum_returns_within_its_budget():
 def test_budgets_are_respected():
     A = closed_ring(4000)
     start = time.perf_counter()
-    c = spectral_radius(A, method="bound", fill_budget=1e4)     # no squaring affordable
+    c = spectral_radius(A, method="bound", fill_budget=1e4)  # no squaring affordable
     assert c.method == "bound(k=1)" and time.perf_counter() - start < 5
     with pytest.raises(fpd.FPDArgumentError, match="method must be one of"):
         spectral_radius(A, method="qr")
@@ -105,8 +107,9 @@ def test_the_fit_certifies_large_networks_by_the_bound_and_adds_arpack_only_when
     cert = d.certificate_
     assert d.converged_ and not d.stable_ and cert.method.endswith("+arpack")
     Acl = (A - d.input_matrix() @ d.global_gain()).tocsc()
-    rho = np.max(np.abs(scipy.sparse.linalg.eigs(Acl, k=6, which="LM", tol=1e-10,
-                                                 return_eigenvectors=False)))
+    rho = np.max(
+        np.abs(scipy.sparse.linalg.eigs(Acl, k=6, which="LM", tol=1e-10, return_eigenvectors=False))
+    )
     assert cert.radius == pytest.approx(rho, rel=1e-6) and rho < cert.upper
     assert d.history_["spectral_radius"][-1] == cert.radius
     assert d.spectral_radius(certificate=True) is cert and d.spectral_radius() == cert.radius

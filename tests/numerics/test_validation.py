@@ -31,15 +31,20 @@ def designers():
     """The three ways to make a design from (A, B, Sigma, Gamma), as (name, callable)."""
     return [
         ("dfpd", lambda A, B, S, G, **kw: fpd.dfpd(A, B, S, G, **kw)),
-        ("dfpd-sys", lambda A, B, S, G, **kw: fpd.dfpd(
-            control.ss(A, B, np.eye(len(A)), 0, True), S, G, **kw)),
+        (
+            "dfpd-sys",
+            lambda A, B, S, G, **kw: fpd.dfpd(
+                control.ss(A, B, np.eye(len(A)), 0, True), S, G, **kw
+            ),
+        ),
         ("fpd_design", lambda A, B, S, G, **kw: fpd.fpd_design(A, B, S, G, **kw)),
     ]
 
 
 ALL = pytest.mark.parametrize("name, design", designers(), ids=[d[0] for d in designers()])
-MATRIX_FORMS = pytest.mark.parametrize("name, design", [designers()[0], designers()[2]],
-                                       ids=["dfpd", "fpd_design"])
+MATRIX_FORMS = pytest.mark.parametrize(
+    "name, design", [designers()[0], designers()[2]], ids=["dfpd", "fpd_design"]
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -54,8 +59,13 @@ def test_exception_hierarchy():
     assert issubclass(fpd.FPDValueError, ValueError)
     assert issubclass(fpd.NotStabilizableError, fpd.FPDValueError)
     assert issubclass(fpd.DesignError, ValueError)
-    for exc in (fpd.FPDArgumentError, fpd.FPDDimensionError, fpd.FPDValueError,
-                fpd.NotStabilizableError, fpd.DesignError):
+    for exc in (
+        fpd.FPDArgumentError,
+        fpd.FPDDimensionError,
+        fpd.FPDValueError,
+        fpd.NotStabilizableError,
+        fpd.DesignError,
+    ):
         assert issubclass(exc, fpd.FPDError)
     assert issubclass(fpd.ConvergenceWarning, UserWarning)
     assert not issubclass(fpd.FPDValueError, TypeError)
@@ -68,7 +78,7 @@ def test_raised_errors_are_catchable_as_python_control_errors():
         fpd.dfpd(A2, B2, np.eye(3), G1)
     with pytest.raises(ValueError):
         fpd.dfpd(A2, B2, -S2, G1)
-    with pytest.raises(TypeError):      # ControlArgument is a TypeError
+    with pytest.raises(TypeError):  # ControlArgument is a TypeError
         fpd.dfpd(control.ss(A2, B2, np.eye(2), 0), S2, G1)
 
 
@@ -77,17 +87,28 @@ def test_raised_errors_are_catchable_as_python_control_errors():
 
 
 @ALL
-@pytest.mark.parametrize("slot, value, match", [
-    ("Sigma", np.eye(3), r"Sigma must be \(2, 2\), got \(3, 3\)"),
-    ("Sigma", np.ones((2, 3)), r"Sigma must be square, got \(2, 3\)"),
-    ("Sigma", np.eye(2)[None], r"Sigma must be a 2-D array, got 3-D"),
-    ("Sigma", np.zeros((0, 0)), r"Sigma must be \(2, 2\), got \(0, 0\)"),
-    ("Gamma", np.eye(2), r"Gamma must be \(1, 1\), got \(2, 2\)"),
-    ("Gamma", np.ones(3), r"Gamma must be a scalar, \(1,\) variances or a \(1, 1\) matrix, "
-     r"got shape \(3,\)"),
-    ("Sigma", np.ones(3), r"Sigma must be a scalar, \(2,\) variances or a \(2, 2\) matrix, "
-     r"got shape \(3,\)"),
-])
+@pytest.mark.parametrize(
+    "slot, value, match",
+    [
+        ("Sigma", np.eye(3), r"Sigma must be \(2, 2\), got \(3, 3\)"),
+        ("Sigma", np.ones((2, 3)), r"Sigma must be square, got \(2, 3\)"),
+        ("Sigma", np.eye(2)[None], r"Sigma must be a 2-D array, got 3-D"),
+        ("Sigma", np.zeros((0, 0)), r"Sigma must be \(2, 2\), got \(0, 0\)"),
+        ("Gamma", np.eye(2), r"Gamma must be \(1, 1\), got \(2, 2\)"),
+        (
+            "Gamma",
+            np.ones(3),
+            r"Gamma must be a scalar, \(1,\) variances or a \(1, 1\) matrix, "
+            r"got shape \(3,\)",
+        ),
+        (
+            "Sigma",
+            np.ones(3),
+            r"Sigma must be a scalar, \(2,\) variances or a \(2, 2\) matrix, "
+            r"got shape \(3,\)",
+        ),
+    ],
+)
 def test_covariance_shapes(name, design, slot, value, match):
     args = dict(A=A2, B=B2, S=S2, G=G1)
     args["S" if slot == "Sigma" else "G"] = value
@@ -96,16 +117,19 @@ def test_covariance_shapes(name, design, slot, value, match):
 
 
 @MATRIX_FORMS
-@pytest.mark.parametrize("A, B, match", [
-    (np.ones((2, 3)), B2, r"A must be square, got \(2, 3\)"),
-    (np.ones((2, 2, 2)), B2, r"A must be a 2-D array, got 3-D"),
-    (np.zeros((0, 0)), np.zeros((0, 1)), r"A must not be empty"),
-    (A2, np.ones((3, 1)), r"B must be \(2, \?\), got \(3, 1\)"),
-    (A2, np.ones(2), r"B must be \(2, m\), got a 1-D array.*reshape"),
-    (A2, np.zeros((2, 0)), r"B must not be empty"),
-    (None, B2, r"A must be a 2-D array, got None"),
-    (A2, None, r"B must be a 2-D array, got None"),
-])
+@pytest.mark.parametrize(
+    "A, B, match",
+    [
+        (np.ones((2, 3)), B2, r"A must be square, got \(2, 3\)"),
+        (np.ones((2, 2, 2)), B2, r"A must be a 2-D array, got 3-D"),
+        (np.zeros((0, 0)), np.zeros((0, 1)), r"A must not be empty"),
+        (A2, np.ones((3, 1)), r"B must be \(2, \?\), got \(3, 1\)"),
+        (A2, np.ones(2), r"B must be \(2, m\), got a 1-D array.*reshape"),
+        (A2, np.zeros((2, 0)), r"B must not be empty"),
+        (None, B2, r"A must be a 2-D array, got None"),
+        (A2, None, r"B must be a 2-D array, got None"),
+    ],
+)
 def test_system_shapes(name, design, A, B, match):
     with pytest.raises(fpd.FPDError, match=match) as info:
         design(A, B, S2, G1)
@@ -117,11 +141,17 @@ def test_call_forms():
         fpd.dfpd()
     with pytest.raises(fpd.FPDArgumentError, match=r"dfpd\(\) needs B after A"):
         fpd.dfpd(A2)
-    with pytest.raises(fpd.FPDArgumentError, match=r"dfpd\(\) needs Sigma and Gamma.*missing "
-                       r"Gamma"):
+    with pytest.raises(
+        fpd.FPDArgumentError,
+        match=r"dfpd\(\) needs Sigma and Gamma.*missing "
+        r"Gamma",
+    ):
         fpd.dfpd(A2, B2, S2)
-    with pytest.raises(fpd.FPDArgumentError, match=r"got 5 positional.*no cross weight N.*"
-                       r"ideal_from_lqr"):
+    with pytest.raises(
+        fpd.FPDArgumentError,
+        match=r"got 5 positional.*no cross weight N.*"
+        r"ideal_from_lqr",
+    ):
         fpd.dfpd(A2, B2, S2, G1, G1)
     sys = control.ss(A2, B2, np.eye(2), 0, True)
     with pytest.raises(fpd.FPDArgumentError, match=r"missing Gamma"):
@@ -130,8 +160,7 @@ def test_call_forms():
         fpd.dfpd(sys)
     with pytest.raises(fpd.FPDArgumentError, match=r"Sigma both positionally and by keyword"):
         fpd.dfpd(sys, S2, Sigma=S2)
-    with pytest.raises(fpd.FPDArgumentError, match="three matrices: with a system sys, B is "
-                       "sys.B"):
+    with pytest.raises(fpd.FPDArgumentError, match="three matrices: with a system sys, B is sys.B"):
         fpd.fpd_design(sys, B2, Sigma=S2, Gamma=G1)
     with pytest.raises(fpd.FPDArgumentError, match=r"fpd_design\(\) needs Sigma and Gamma"):
         fpd.fpd_design(A2, B2, Sigma=S2)
@@ -144,23 +173,30 @@ def test_call_forms():
 
 
 @ALL
-@pytest.mark.parametrize("slot, value, exc, match", [
-    ("Sigma", [[1.0, 0.5], [0.0, 1.0]], fpd.FPDValueError, r"Sigma must be symmetric"),
-    ("Sigma", [[1.0, 0.0], [0.0, -2.0]], fpd.FPDValueError,
-     r"Sigma must be positive definite, got smallest eigenvalue -2"),
-    ("Sigma", np.zeros((2, 2)), fpd.FPDValueError, r"Sigma must be positive definite"),
-    ("Sigma", [[1.0, 1.0], [1.0, 1.0]], fpd.FPDValueError, r"Sigma must be positive definite"),
-    ("Sigma", [[1.0, np.nan], [np.nan, 1.0]], fpd.FPDValueError, r"Sigma must be finite"),
-    ("Sigma", [[np.inf, 0.0], [0.0, 1.0]], fpd.FPDValueError, r"Sigma must be finite"),
-    ("Sigma", np.eye(2) * (1 + 1j), fpd.FPDValueError, r"Sigma must be real"),
-    ("Sigma", "eye", fpd.FPDArgumentError, r"Sigma must be a 2-D array of real numbers"),
-    ("Sigma", [[1.0, 0.0], [0.0]], fpd.FPDArgumentError, r"Sigma must be a 2-D array of real"),
-    ("Sigma", 1e-320 * np.eye(2), fpd.FPDValueError, r"Sigma is too close to singular"),
-    ("Gamma", [[-0.5]], fpd.FPDValueError, r"Gamma must be positive definite"),
-    ("Gamma", [[np.nan]], fpd.FPDValueError, r"Gamma must be finite"),
-    ("Gamma", {"Gamma": 1}, fpd.FPDArgumentError, r"Gamma must be a 2-D array of real"),
-    ("Gamma", [[1j]], fpd.FPDValueError, r"Gamma must be real"),
-])
+@pytest.mark.parametrize(
+    "slot, value, exc, match",
+    [
+        ("Sigma", [[1.0, 0.5], [0.0, 1.0]], fpd.FPDValueError, r"Sigma must be symmetric"),
+        (
+            "Sigma",
+            [[1.0, 0.0], [0.0, -2.0]],
+            fpd.FPDValueError,
+            r"Sigma must be positive definite, got smallest eigenvalue -2",
+        ),
+        ("Sigma", np.zeros((2, 2)), fpd.FPDValueError, r"Sigma must be positive definite"),
+        ("Sigma", [[1.0, 1.0], [1.0, 1.0]], fpd.FPDValueError, r"Sigma must be positive definite"),
+        ("Sigma", [[1.0, np.nan], [np.nan, 1.0]], fpd.FPDValueError, r"Sigma must be finite"),
+        ("Sigma", [[np.inf, 0.0], [0.0, 1.0]], fpd.FPDValueError, r"Sigma must be finite"),
+        ("Sigma", np.eye(2) * (1 + 1j), fpd.FPDValueError, r"Sigma must be real"),
+        ("Sigma", "eye", fpd.FPDArgumentError, r"Sigma must be a 2-D array of real numbers"),
+        ("Sigma", [[1.0, 0.0], [0.0]], fpd.FPDArgumentError, r"Sigma must be a 2-D array of real"),
+        ("Sigma", 1e-320 * np.eye(2), fpd.FPDValueError, r"Sigma is too close to singular"),
+        ("Gamma", [[-0.5]], fpd.FPDValueError, r"Gamma must be positive definite"),
+        ("Gamma", [[np.nan]], fpd.FPDValueError, r"Gamma must be finite"),
+        ("Gamma", {"Gamma": 1}, fpd.FPDArgumentError, r"Gamma must be a 2-D array of real"),
+        ("Gamma", [[1j]], fpd.FPDValueError, r"Gamma must be real"),
+    ],
+)
 def test_covariance_values(name, design, slot, value, exc, match):
     S, G = (value, G1) if slot == "Sigma" else (S2, value)
     with pytest.raises(exc, match=match):
@@ -168,14 +204,17 @@ def test_covariance_values(name, design, slot, value, exc, match):
 
 
 @MATRIX_FORMS
-@pytest.mark.parametrize("A, B, exc, match", [
-    ([[np.nan, 0.0], [0.0, 1.0]], B2, fpd.FPDValueError, r"A must be finite"),
-    (A2, [[np.inf], [0.0]], fpd.FPDValueError, r"B must be finite"),
-    (A2 * 1j, B2, fpd.FPDValueError, r"A must be real"),
-    (A2, [[1.0], ["x"]], fpd.FPDArgumentError, r"B must be a 2-D array of real numbers"),
-    (np.array([["1", "2"], ["3", "4"]]), B2, fpd.FPDArgumentError, r"A must be .*real numbers"),
-    ([[1.0, 2.0], [3.0]], B2, fpd.FPDArgumentError, r"A must be a 2-D array of real numbers"),
-])
+@pytest.mark.parametrize(
+    "A, B, exc, match",
+    [
+        ([[np.nan, 0.0], [0.0, 1.0]], B2, fpd.FPDValueError, r"A must be finite"),
+        (A2, [[np.inf], [0.0]], fpd.FPDValueError, r"B must be finite"),
+        (A2 * 1j, B2, fpd.FPDValueError, r"A must be real"),
+        (A2, [[1.0], ["x"]], fpd.FPDArgumentError, r"B must be a 2-D array of real numbers"),
+        (np.array([["1", "2"], ["3", "4"]]), B2, fpd.FPDArgumentError, r"A must be .*real numbers"),
+        ([[1.0, 2.0], [3.0]], B2, fpd.FPDArgumentError, r"A must be a 2-D array of real numbers"),
+    ],
+)
 def test_system_values(name, design, A, B, exc, match):
     with pytest.raises(exc, match=match):
         design(A, B, S2, G1)
@@ -188,8 +227,9 @@ def test_continuous_time_and_non_state_space_systems():
             call()
     tf = control.tf([1.0], [1.0, 0.5], 0.1)
     for call in (lambda: fpd.dfpd(tf, [[1.0]], G1), lambda: fpd.fpd_design(tf, [[1.0]], G1)):
-        with pytest.raises(fpd.FPDArgumentError,
-                           match=r"sys must be a control.StateSpace, got TransferFunction"):
+        with pytest.raises(
+            fpd.FPDArgumentError, match=r"sys must be a control.StateSpace, got TransferFunction"
+        ):
             call()
     nl = control.nlsys(lambda t, x, u, p: x, None, states=1, inputs=1, outputs=1, dt=True)
     with pytest.raises(fpd.FPDArgumentError, match=r"got NonlinearIOSystem"):
@@ -199,8 +239,9 @@ def test_continuous_time_and_non_state_space_systems():
 @ALL
 @pytest.mark.parametrize("method", ["foo", "SLYCOT", 1, ["scipy"], "lapack"])
 def test_unknown_method(name, design, method):
-    with pytest.raises(fpd.FPDArgumentError,
-                       match=r"method must be one of None, 'slycot', 'scipy'; got"):
+    with pytest.raises(
+        fpd.FPDArgumentError, match=r"method must be one of None, 'slycot', 'scipy'; got"
+    ):
         design(A2, B2, S2, G1, method=method)
 
 
@@ -210,15 +251,18 @@ def test_unknown_method(name, design, method):
 
 @ALL
 @pytest.mark.parametrize("method", [None, "slycot", "scipy"])
-@pytest.mark.parametrize("A, B, eig, shown", [
-    (np.diag([2.0, 0.5]), [[0.0], [1.0]], 2.0, "eigenvalue 2 of A"),
-    (np.diag([0.5, -3.0]), [[1.0], [0.0]], -3.0, "eigenvalue -3 of A"),
-    (np.diag([1.0, 0.5]), [[0.0], [1.0]], 1.0, "eigenvalue 1 of A"),            # marginal
-    (np.array([[0.0, 1.2], [-1.2, 0.0]]), [[0.0], [0.0]], 1.2j, r"eigenvalue 0\+1.2j of A"),
-    # A repeated unstable eigenvalue with one input: slycot returns a non-stabilising
-    # "solution" whose reported closed-loop eigenvalues are stable; it must not slip through.
-    (2.0 * np.eye(2), [[1.0], [0.5]], 2.0, "eigenvalue 2 of A"),
-])
+@pytest.mark.parametrize(
+    "A, B, eig, shown",
+    [
+        (np.diag([2.0, 0.5]), [[0.0], [1.0]], 2.0, "eigenvalue 2 of A"),
+        (np.diag([0.5, -3.0]), [[1.0], [0.0]], -3.0, "eigenvalue -3 of A"),
+        (np.diag([1.0, 0.5]), [[0.0], [1.0]], 1.0, "eigenvalue 1 of A"),  # marginal
+        (np.array([[0.0, 1.2], [-1.2, 0.0]]), [[0.0], [0.0]], 1.2j, r"eigenvalue 0\+1.2j of A"),
+        # A repeated unstable eigenvalue with one input: slycot returns a non-stabilising
+        # "solution" whose reported closed-loop eigenvalues are stable; it must not slip through.
+        (2.0 * np.eye(2), [[1.0], [0.5]], 2.0, "eigenvalue 2 of A"),
+    ],
+)
 def test_unstabilisable_pair_names_eigenvalue(name, design, method, A, B, eig, shown):
     with pytest.raises(fpd.NotStabilizableError, match=shown) as info:
         design(A, np.asarray(B), np.eye(2), G1, method=method)
@@ -240,8 +284,11 @@ def test_design_error_is_clear(monkeypatch):
         raise np.linalg.LinAlgError("no luck")
 
     monkeypatch.setattr(control, "dare", failing)
-    with pytest.raises(fpd.DesignError, match=r"Riccati equation of \(A, B\) could not be solved"
-                       r": slycot: LinAlgError: no luck; scipy: LinAlgError: no luck"):
+    with pytest.raises(
+        fpd.DesignError,
+        match=r"Riccati equation of \(A, B\) could not be solved"
+        r": slycot: LinAlgError: no luck; scipy: LinAlgError: no luck",
+    ):
         fpd.dfpd(0.5 * np.eye(2), [[1.0], [0.5]], np.eye(2), G1)
 
 
@@ -249,8 +296,9 @@ def test_tiny_covariances_scaled_together_leave_the_gain_unchanged():
     """U1: Sigma and Gamma of 1e-300 overflowed the solvers; the gain depends on their ratio."""
     K_ref, _, _ = fpd.dfpd(0.5 * np.eye(2), [[1.0], [0.5]], np.eye(2), G1)
     for method in (None, "scipy"):
-        K, S, _ = fpd.dfpd(0.5 * np.eye(2), [[1.0], [0.5]], 1e-300 * np.eye(2), 1e-300 * G1,
-                           method=method)
+        K, S, _ = fpd.dfpd(
+            0.5 * np.eye(2), [[1.0], [0.5]], 1e-300 * np.eye(2), 1e-300 * G1, method=method
+        )
         np.testing.assert_allclose(K, K_ref, rtol=1e-10)
 
 
@@ -258,33 +306,44 @@ def test_tiny_covariances_scaled_together_leave_the_gain_unchanged():
 # fpd_design options
 
 
-@pytest.mark.parametrize("kw, exc, match", [
-    (dict(noise_cov=-np.eye(2)), fpd.FPDValueError, r"noise_cov must be positive definite"),
-    (dict(noise_cov=np.eye(3)), fpd.FPDDimensionError, r"noise_cov must be \(2, 2\)"),
-    (dict(noise_cov=[[1.0, 0.3], [0.0, 1.0]]), fpd.FPDValueError, r"noise_cov must be symmetric"),
-    (dict(noise_cov=[[np.nan, 0], [0, 1]]), fpd.FPDValueError, r"noise_cov must be finite"),
-    (dict(ideal_state=[1.0, 2.0, 3.0]), fpd.FPDDimensionError,
-     r"ideal_state must be \(2,\), got \(3,\)"),
-    (dict(ideal_state=[np.nan, 0.0]), fpd.FPDValueError, r"ideal_state must be finite"),
-    (dict(ideal_state="up"), fpd.FPDArgumentError, r"ideal_state must be a vector of real"),
-    (dict(ideal_state=[1j, 0.0]), fpd.FPDValueError, r"ideal_state must be real"),
-    (dict(ideal_input=[1.0, 2.0]), fpd.FPDDimensionError, r"ideal_input must be \(1,\)"),
-    (dict(ideal_input=[[1.0, 2.0]]), fpd.FPDDimensionError, r"ideal_input must be \(1,\)"),
-    (dict(horizon=0), fpd.FPDArgumentError, r"horizon must be a positive integer or None"),
-    (dict(horizon=-3), fpd.FPDArgumentError, r"horizon must be a positive integer"),
-    (dict(horizon=2.5), fpd.FPDArgumentError, r"horizon must be a positive integer"),
-    (dict(horizon=True), fpd.FPDArgumentError, r"horizon must be a positive integer"),
-    (dict(horizon="10"), fpd.FPDArgumentError, r"horizon must be a positive integer"),
-    (dict(method="nope"), fpd.FPDArgumentError, r"method must be one of"),
-])
+@pytest.mark.parametrize(
+    "kw, exc, match",
+    [
+        (dict(noise_cov=-np.eye(2)), fpd.FPDValueError, r"noise_cov must be positive definite"),
+        (dict(noise_cov=np.eye(3)), fpd.FPDDimensionError, r"noise_cov must be \(2, 2\)"),
+        (
+            dict(noise_cov=[[1.0, 0.3], [0.0, 1.0]]),
+            fpd.FPDValueError,
+            r"noise_cov must be symmetric",
+        ),
+        (dict(noise_cov=[[np.nan, 0], [0, 1]]), fpd.FPDValueError, r"noise_cov must be finite"),
+        (
+            dict(ideal_state=[1.0, 2.0, 3.0]),
+            fpd.FPDDimensionError,
+            r"ideal_state must be \(2,\), got \(3,\)",
+        ),
+        (dict(ideal_state=[np.nan, 0.0]), fpd.FPDValueError, r"ideal_state must be finite"),
+        (dict(ideal_state="up"), fpd.FPDArgumentError, r"ideal_state must be a vector of real"),
+        (dict(ideal_state=[1j, 0.0]), fpd.FPDValueError, r"ideal_state must be real"),
+        (dict(ideal_input=[1.0, 2.0]), fpd.FPDDimensionError, r"ideal_input must be \(1,\)"),
+        (dict(ideal_input=[[1.0, 2.0]]), fpd.FPDDimensionError, r"ideal_input must be \(1,\)"),
+        (dict(horizon=0), fpd.FPDArgumentError, r"horizon must be a positive integer or None"),
+        (dict(horizon=-3), fpd.FPDArgumentError, r"horizon must be a positive integer"),
+        (dict(horizon=2.5), fpd.FPDArgumentError, r"horizon must be a positive integer"),
+        (dict(horizon=True), fpd.FPDArgumentError, r"horizon must be a positive integer"),
+        (dict(horizon="10"), fpd.FPDArgumentError, r"horizon must be a positive integer"),
+        (dict(method="nope"), fpd.FPDArgumentError, r"method must be one of"),
+    ],
+)
 def test_fpd_design_option_errors(kw, exc, match):
     with pytest.raises(exc, match=match):
         fpd.fpd_design(A2, B2, S2, G1, **kw)
 
 
 def test_fpd_design_accepts_good_options():
-    d = fpd.fpd_design(A2, B2, S2, G1, horizon=np.int64(3), ideal_state=1.0, ideal_input=[0.5],
-                       noise_cov=2 * S2)
+    d = fpd.fpd_design(
+        A2, B2, S2, G1, horizon=np.int64(3), ideal_state=1.0, ideal_input=[0.5], noise_cov=2 * S2
+    )
     assert d.horizon == 3 and type(d.horizon) is int
     assert np.array_equal(d.ideal_state, [1.0, 1.0]) and np.array_equal(d.ideal_input, [0.5])
 
@@ -308,7 +367,7 @@ def test_inverse_asymmetric_at_roundoff_is_accepted():
         K0, _, _ = control.dlqr(A, B, (Q + Q.T) / 2, np.linalg.inv((Gamma + Gamma.T) / 2))
         assert np.allclose(K, K0, rtol=1e-8, atol=1e-10)
         d = fpd.fpd_design(A, B, Sigma, Gamma)
-        assert np.array_equal(d.Sigma, d.Sigma.T)          # stored symmetrised
+        assert np.array_equal(d.Sigma, d.Sigma.T)  # stored symmetrised
         assert np.abs(d.Sigma - Sigma).max() <= 1e-12 * np.abs(Sigma).max()
         break
     else:  # pragma: no cover
@@ -331,13 +390,17 @@ def test_symmetry_tolerance_boundary():
 # Good input in other forms passes
 
 
-@pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")   # np.matrix
-@pytest.mark.parametrize("convert", [
-    lambda M: np.asarray(M).tolist(),
-    lambda M: np.asfortranarray(M),
-    lambda M: scipy.sparse.csr_matrix(M),
-    lambda M: np.asmatrix(M),
-], ids=["list", "fortran", "sparse", "matrix"])
+@pytest.mark.filterwarnings("ignore::PendingDeprecationWarning")  # np.matrix
+@pytest.mark.parametrize(
+    "convert",
+    [
+        lambda M: np.asarray(M).tolist(),
+        lambda M: np.asfortranarray(M),
+        lambda M: scipy.sparse.csr_matrix(M),
+        lambda M: np.asmatrix(M),
+    ],
+    ids=["list", "fortran", "sparse", "matrix"],
+)
 def test_good_input_forms(convert):
     K0, S0, _ = fpd.dfpd(A2, B2, S2, G1)
     K, S, _ = fpd.dfpd(convert(A2), convert(B2), convert(S2), convert(G1))
@@ -353,32 +416,39 @@ def test_integer_and_bool_input():
     K0, _, _ = fpd.dfpd(A.astype(float), B.astype(float), np.eye(2), [[1.0]])
     K, _, _ = fpd.dfpd(A, B, np.eye(2, dtype=int), [[1]])
     assert np.array_equal(K, K0)
-    K, _, _ = fpd.dfpd(A, B.astype(bool), np.eye(2), [[1.0]])   # a 0/1 actuator pattern
+    K, _, _ = fpd.dfpd(A, B.astype(bool), np.eye(2), [[1.0]])  # a 0/1 actuator pattern
     assert np.array_equal(K, K0)
 
 
-@pytest.mark.parametrize("slot, value", [
-    ("Sigma", np.eye(2, dtype=bool)), ("Gamma", [[True]]), ("Gamma", True),
-    ("Sigma", [True, True]), ("noise_cov", np.eye(2, dtype=bool)),
-])
+@pytest.mark.parametrize(
+    "slot, value",
+    [
+        ("Sigma", np.eye(2, dtype=bool)),
+        ("Gamma", [[True]]),
+        ("Gamma", True),
+        ("Sigma", [True, True]),
+        ("noise_cov", np.eye(2, dtype=bool)),
+    ],
+)
 def test_booleans_are_not_covariances(slot, value):
     """L2: booleans were accepted as Sigma/Gamma (True read as 1)."""
     kw = dict(Sigma=S2, Gamma=G1)
     kw[slot] = value
-    with pytest.raises(fpd.FPDArgumentError, match=f"{slot} must be real numbers, got "
-                       "booleans"):
+    with pytest.raises(fpd.FPDArgumentError, match=f"{slot} must be real numbers, got booleans"):
         fpd.fpd_design(A2, B2, **kw)
 
 
 def test_masked_arrays_are_not_silently_unmasked():
     """L2: a masked array's mask was dropped (the hidden value used)."""
     S = np.ma.masked_array(S2, mask=[[False, True], [True, False]])
-    for call in (lambda: fpd.dfpd(A2, B2, S, G1),
-                 lambda: fpd.dfpd(np.ma.masked_array(A2, mask=A2 > 1), B2, S2, G1),
-                 lambda: fpd.kl_rate(A2, B2, [[0.5, 0.1]], G1, Sigma=S, Gamma=G1)):
+    for call in (
+        lambda: fpd.dfpd(A2, B2, S, G1),
+        lambda: fpd.dfpd(np.ma.masked_array(A2, mask=A2 > 1), B2, S2, G1),
+        lambda: fpd.kl_rate(A2, B2, [[0.5, 0.1]], G1, Sigma=S, Gamma=G1),
+    ):
         with pytest.raises(fpd.FPDValueError, match=r"masked entries.*filled"):
             call()
-    unmasked = np.ma.masked_array(S2, mask=False)       # nothing hidden: accepted
+    unmasked = np.ma.masked_array(S2, mask=False)  # nothing hidden: accepted
     assert np.array_equal(fpd.dfpd(A2, B2, unmasked, G1)[0], fpd.dfpd(A2, B2, S2, G1)[0])
 
 
@@ -413,9 +483,20 @@ def test_validation_helpers_directly():
 
 
 def _bad_vectors(length):
-    return [np.ones(length + 1), np.full(length, np.nan), np.full(length, -np.inf), "x",
-            np.ones(length) * 1j, np.ones((length, 2)), np.ones((length, 1, 1)),
-            [[1.0], [2.0, 3.0]], {"a": 1}, object(), np.array(["1"] * length), [None, "a"]]
+    return [
+        np.ones(length + 1),
+        np.full(length, np.nan),
+        np.full(length, -np.inf),
+        "x",
+        np.ones(length) * 1j,
+        np.ones((length, 2)),
+        np.ones((length, 1, 1)),
+        [[1.0], [2.0, 3.0]],
+        {"a": 1},
+        object(),
+        np.array(["1"] * length),
+        [None, "a"],
+    ]
 
 
 BAD_OPTIONS = {
@@ -423,21 +504,45 @@ BAD_OPTIONS = {
     "method": ["foo", 1, ["scipy"], "Scipy", object()],
 }
 
-SLOT_SHAPES = {   # slot -> (rows, cols, spd) in terms of (n, m); None: a vector slot
-    "A": ("n", "n", False), "B": ("n", "m", False), "K": ("m", "n", False),
-    "Sigma": ("n", "n", True), "Gamma": ("m", "m", True), "noise_cov": ("n", "n", True),
+SLOT_SHAPES = {  # slot -> (rows, cols, spd) in terms of (n, m); None: a vector slot
+    "A": ("n", "n", False),
+    "B": ("n", "m", False),
+    "K": ("m", "n", False),
+    "Sigma": ("n", "n", True),
+    "Gamma": ("m", "m", True),
+    "noise_cov": ("n", "n", True),
     "controller_cov": ("m", "m", True),
-    "ideal_state": ("n", None, False), "ideal_input": ("m", None, False),
+    "ideal_state": ("n", None, False),
+    "ideal_input": ("m", None, False),
     "k0": ("m", None, False),
 }
 
 FUNCTION_SLOTS = {
     "dfpd": ["A", "B", "Sigma", "Gamma", "method"],
     "dfpd-sys": ["Sigma", "Gamma", "method"],
-    "fpd_design": ["A", "B", "Sigma", "Gamma", "noise_cov", "ideal_state", "ideal_input",
-                   "horizon", "method"],
-    "kl_rate": ["A", "B", "K", "controller_cov", "Sigma", "Gamma", "noise_cov", "k0",
-                "ideal_state", "ideal_input"],
+    "fpd_design": [
+        "A",
+        "B",
+        "Sigma",
+        "Gamma",
+        "noise_cov",
+        "ideal_state",
+        "ideal_input",
+        "horizon",
+        "method",
+    ],
+    "kl_rate": [
+        "A",
+        "B",
+        "K",
+        "controller_cov",
+        "Sigma",
+        "Gamma",
+        "noise_cov",
+        "k0",
+        "ideal_state",
+        "ideal_input",
+    ],
 }
 
 
@@ -448,22 +553,49 @@ def _call(func, a):
         sys = control.ss(a["A"], a["B"], np.eye(a["A"].shape[0]), 0, True)
         return fpd.dfpd(sys, a["Sigma"], a["Gamma"], method=a["method"])
     if func == "fpd_design":
-        return fpd.fpd_design(a["A"], a["B"], a["Sigma"], a["Gamma"], noise_cov=a["noise_cov"],
-                              ideal_state=a["ideal_state"], ideal_input=a["ideal_input"],
-                              horizon=a["horizon"], method=a["method"])
-    return fpd.kl_rate(a["A"], a["B"], a["K"], a["controller_cov"], Sigma=a["Sigma"],
-                       Gamma=a["Gamma"], noise_cov=a["noise_cov"], k0=a["k0"],
-                       ideal_state=a["ideal_state"], ideal_input=a["ideal_input"])
+        return fpd.fpd_design(
+            a["A"],
+            a["B"],
+            a["Sigma"],
+            a["Gamma"],
+            noise_cov=a["noise_cov"],
+            ideal_state=a["ideal_state"],
+            ideal_input=a["ideal_input"],
+            horizon=a["horizon"],
+            method=a["method"],
+        )
+    return fpd.kl_rate(
+        a["A"],
+        a["B"],
+        a["K"],
+        a["controller_cov"],
+        Sigma=a["Sigma"],
+        Gamma=a["Gamma"],
+        noise_cov=a["noise_cov"],
+        k0=a["k0"],
+        ideal_state=a["ideal_state"],
+        ideal_input=a["ideal_input"],
+    )
 
 
 def _good_args(prob, rng):
     A, B, Sigma, Gamma = prob
     n, m = B.shape
     d = fpd.fpd_design(A, B, Sigma, Gamma)
-    return dict(A=A, B=B, Sigma=Sigma, Gamma=Gamma, K=d.K, controller_cov=d.controller_cov,
-                noise_cov=random_spd(rng, n, 10.0), ideal_state=rng.standard_normal(n),
-                ideal_input=rng.standard_normal(m), k0=rng.standard_normal(m), horizon=None,
-                method=None)
+    return dict(
+        A=A,
+        B=B,
+        Sigma=Sigma,
+        Gamma=Gamma,
+        K=d.K,
+        controller_cov=d.controller_cov,
+        noise_cov=random_spd(rng, n, 10.0),
+        ideal_state=rng.standard_normal(n),
+        ideal_input=rng.standard_normal(m),
+        k0=rng.standard_normal(m),
+        horizon=None,
+        method=None,
+    )
 
 
 @st.composite
@@ -482,7 +614,7 @@ def bad_calls(draw):
         else:
             value = draw(bad_matrices(size[rows], size[cols], square_spd=spd))
             if value is None and slot == "noise_cov":
-                value = "none"      # None is the (valid) default there
+                value = "none"  # None is the (valid) default there
     return prob, func, slot, value, draw(st.integers(0, 2**32 - 1))
 
 
@@ -494,7 +626,7 @@ def test_fuzz_bad_input_raises_only_fpd_errors(call):
     args[slot] = value
     try:
         _call(func, args)
-    except Exception as exc:        # noqa: BLE001 - the point of the test
+    except Exception as exc:  # noqa: BLE001 - the point of the test
         assert isinstance(exc, fpd.FPDError), f"{func}({slot}={value!r}) raised {exc!r}"
         assert isinstance(exc, (control.ControlArgument, control.ControlDimension, ValueError))
         if slot not in ("method", "horizon"):
@@ -523,7 +655,7 @@ def test_fuzz_extreme_magnitudes_raise_only_fpd_errors(call):
         args[slot] = args[slot] * scale
         try:
             _call(func, args)
-        except Exception as exc:    # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001
             assert isinstance(exc, fpd.FPDError), f"{func}({slot} * {scale}) raised {exc!r}"
 
 
@@ -594,13 +726,14 @@ def test_as_node_covariance_forms():
     assert kind == "diag" and d.tolist() == [1.0, 2.0, 3.0]
     kind, S = as_node_covariance(scipy.sparse.diags([1.0, 2.0, 3.0]), "Sigma", 3)
     assert kind == "sparse" and scipy.sparse.issparse(S)
-    kind, d = as_node_covariance(scipy.sparse.diags([1.0, 0.0, 3.0]), "C", 3, allow_zero=True,
-                                 keep_sparse=False)
+    kind, d = as_node_covariance(
+        scipy.sparse.diags([1.0, 0.0, 3.0]), "C", 3, allow_zero=True, keep_sparse=False
+    )
     assert kind == "diag" and d.tolist() == [1.0, 0.0, 3.0]
     kind, S = as_node_covariance(np.eye(3), "Sigma", 3, spd=True)
     assert kind == "dense" and S.shape == (3, 3)
     with pytest.raises(fpd.FPDValueError, match="Sigma"):
-        as_node_covariance([1.0, 0.0, 3.0], "Sigma", 3)          # zero variance not allowed
+        as_node_covariance([1.0, 0.0, 3.0], "Sigma", 3)  # zero variance not allowed
     with pytest.raises(fpd.FPDValueError, match="C"):
         as_node_covariance(-1.0, "C", 3, allow_zero=True)
     with pytest.raises(fpd.FPDDimensionError, match="Sigma"):
@@ -634,25 +767,40 @@ def test_condition_number_refusal_everywhere():
         "Sigma": lambda: fpd.fpd_design(A3, B3, bad3, [[1.0]]),
         "Gamma": lambda: fpd.dfpd(A3, np.ones((3, 2)), np.eye(3), bad2),
         "noise_cov": lambda: fpd.fpd_design(A3, B3, np.eye(3), [[1.0]], noise_cov=bad3),
-        "controller_cov": lambda: fpd.kl_rate(A3, np.ones((3, 2)), np.zeros((2, 3)), bad2,
-                                              Sigma=np.eye(3), Gamma=np.eye(2)),
+        "controller_cov": lambda: fpd.kl_rate(
+            A3, np.ones((3, 2)), np.zeros((2, 3)), bad2, Sigma=np.eye(3), Gamma=np.eye(2)
+        ),
         "Sigma ": lambda: fpd.kl_rate(A3, B3, d.K, d.controller_cov, Sigma=bad3, Gamma=1.0),
         "noise_cov ": lambda: fpd.simulate(clsys, np.zeros(3), 3, noise_cov=bad3),
         "Gamma  ": lambda: fpd.Subsystem([0, 1], np.ones((2, 2)), bad2),
-        "Sigma  ": lambda: fpd.DistributedFPD(ring, np.kron(np.eye(2), bad3), [
-            fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
-            fpd.Subsystem([3, 4, 5], np.ones((3, 1)), 0.1)]).fit(),
-        "Sigma   ": lambda: fpd.DistributedFPD(ring, [1.0, 1.0, 1e-17, 1.0, 1.0, 1.0], [
-            fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1)]),
+        "Sigma  ": lambda: fpd.DistributedFPD(
+            ring,
+            np.kron(np.eye(2), bad3),
+            [
+                fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1),
+                fpd.Subsystem([3, 4, 5], np.ones((3, 1)), 0.1),
+            ],
+        ).fit(),
+        "Sigma   ": lambda: fpd.DistributedFPD(
+            ring, [1.0, 1.0, 1e-17, 1.0, 1.0, 1.0], [fpd.Subsystem([0, 1, 2], np.ones((3, 1)), 0.1)]
+        ),
     }
     for name, call in calls.items():
-        with pytest.raises(fpd.FPDValueError, match=rf"{name.strip()}.* is numerically singular:"
-                           r" condition number .* exceeds 1/eps") as info:
+        with pytest.raises(
+            fpd.FPDValueError,
+            match=rf"{name.strip()}.* is numerically singular:"
+            r" condition number .* exceeds 1/eps",
+        ) as info:
             call()
         assert "beyond what double precision resolves" in str(info.value)
     # well-conditioned (even badly scaled) covariances pass: diag(1e-8, 1) has cond 1e8
-    fpd.dfpd(np.array([[1.1, 0.2], [0.0, 0.9]]), [[0.0], [1.0]], np.diag([1e-8, 1.0]), [[0.5]],
-             method="scipy")
+    fpd.dfpd(
+        np.array([[1.1, 0.2], [0.0, 0.9]]),
+        [[0.0], [1.0]],
+        np.diag([1e-8, 1.0]),
+        [[0.5]],
+        method="scipy",
+    )
     v.spd_inverse(_near_singular(3, 1e14), "X", 3)
 
 
@@ -667,18 +815,31 @@ def test_scalar_and_vector_covariances_mean_sI_and_diag():
     K_full = fpd.dfpd(A3, B3, 0.2 * np.eye(3), [[0.5]])[0]
     np.testing.assert_array_equal(fpd.dfpd(A3, B3, 0.2, 0.5)[0], K_full)
     np.testing.assert_array_equal(fpd.dfpd(A3, B3, [0.2, 0.2, 0.2], [0.5])[0], K_full)
-    d_full = fpd.fpd_design(A3, B3, np.diag([0.1, 0.2, 0.3]), [[0.5]],
-                            noise_cov=np.diag([0.3, 0.2, 0.1]))
+    d_full = fpd.fpd_design(
+        A3, B3, np.diag([0.1, 0.2, 0.3]), [[0.5]], noise_cov=np.diag([0.3, 0.2, 0.1])
+    )
     d_vec = fpd.fpd_design(A3, B3, [0.1, 0.2, 0.3], 0.5, noise_cov=[0.3, 0.2, 0.1])
     assert d_vec == d_full
-    D = fpd.kl_rate(A3, B3, d_full.K, d_full.controller_cov[0, 0], Sigma=[0.1, 0.2, 0.3],
-                    Gamma=0.5, noise_cov=[0.3, 0.2, 0.1])
+    D = fpd.kl_rate(
+        A3,
+        B3,
+        d_full.K,
+        d_full.controller_cov[0, 0],
+        Sigma=[0.1, 0.2, 0.3],
+        Gamma=0.5,
+        noise_cov=[0.3, 0.2, 0.1],
+    )
     assert np.isclose(D, d_full.kl_rate, rtol=1e-12)
-    sub_vec, sub_full = fpd.Subsystem([0, 1], np.eye(2), [0.1, 0.2]), \
-        fpd.Subsystem([0, 1], np.eye(2), np.diag([0.1, 0.2]))
+    sub_vec, sub_full = (
+        fpd.Subsystem([0, 1], np.eye(2), [0.1, 0.2]),
+        fpd.Subsystem([0, 1], np.eye(2), np.diag([0.1, 0.2])),
+    )
     np.testing.assert_array_equal(sub_vec.Gamma, sub_full.Gamma)
-    with pytest.raises(fpd.FPDDimensionError, match=r"Sigma must be a scalar, \(3,\) variances "
-                       r"or a \(3, 3\) matrix, got shape \(2,\)"):
+    with pytest.raises(
+        fpd.FPDDimensionError,
+        match=r"Sigma must be a scalar, \(3,\) variances "
+        r"or a \(3, 3\) matrix, got shape \(2,\)",
+    ):
         fpd.dfpd(A3, B3, [0.1, 0.2], 0.5)
     with pytest.raises(fpd.FPDValueError, match="Sigma must be positive definite"):
         fpd.dfpd(A3, B3, [0.1, -0.2, 0.3], 0.5)
@@ -702,19 +863,24 @@ def test_shared_parsers():
         with pytest.raises(fpd.FPDArgumentError, match="dt must be a positive sampling time"):
             v.as_dt(bad)
     np.testing.assert_array_equal(v.as_index_array(np.int64(2), "i", 3), [2])
-    for bad, exc, match in [([0.0, 1.0], fpd.FPDArgumentError, "integer indices"),
-                            ([True], fpd.FPDArgumentError, "integer indices"),
-                            ([[0, 1]], fpd.FPDArgumentError, "1-D sequence"),
-                            ([3], fpd.FPDValueError, r"must be in 0..2, got \[3\]"),
-                            ([-1], fpd.FPDValueError, r"must be in 0..2, got \[-1\]"),
-                            ([1, 1], fpd.FPDValueError, r"unique, got repeated \[1\]"),
-                            ([], fpd.FPDValueError, "at least one index")]:
+    for bad, exc, match in [
+        ([0.0, 1.0], fpd.FPDArgumentError, "integer indices"),
+        ([True], fpd.FPDArgumentError, "integer indices"),
+        ([[0, 1]], fpd.FPDArgumentError, "1-D sequence"),
+        ([3], fpd.FPDValueError, r"must be in 0..2, got \[3\]"),
+        ([-1], fpd.FPDValueError, r"must be in 0..2, got \[-1\]"),
+        ([1, 1], fpd.FPDValueError, r"unique, got repeated \[1\]"),
+        ([], fpd.FPDValueError, "at least one index"),
+    ]:
         with pytest.raises(exc, match=match):
             v.as_index_array(bad, "i", 3)
     assert v.as_index_array([], "i", 3, allow_empty=True).size == 0
     assert v.as_initial_state([1, 2], "x0", 2).shape == (2,)
-    with pytest.raises(fpd.FPDDimensionError, match=r"x0 must be \(2,\) or \(2, 5\), got shape "
-                       r"\(5, 2\)"):
+    with pytest.raises(
+        fpd.FPDDimensionError,
+        match=r"x0 must be \(2,\) or \(2, 5\), got shape "
+        r"\(5, 2\)",
+    ):
         v.as_initial_state(np.zeros((5, 2)), "x0", 2, runs=5)
     with pytest.raises(fpd.FPDArgumentError, match="x0 must be an array of real numbers"):
         v.as_initial_state(True, "x0", 1)
@@ -729,12 +895,14 @@ def test_shared_parsers():
     assert v.as_signal_indices(-1, "ci", labels, 3) == [2]
     assert v.as_signal_indices(slice(0, 3, 2), "ci", labels, 3) == [0, 2]
     assert v.as_signal_indices(["u[1]", 0], "ci", labels, 3) == [2, 0]
-    for bad, exc, match in [(["nope"], fpd.FPDValueError, "no signal named 'nope'"),
-                            ([5], fpd.FPDValueError, "offset 5 is not in 0..2"),
-                            ([0, "u[0]"], fpd.FPDValueError, "selects a signal twice"),
-                            (4, fpd.FPDValueError, "asks for more than the 3 signals"),
-                            ([1.5], fpd.FPDArgumentError, "signal names or integer offsets"),
-                            ({"a"}, fpd.FPDArgumentError, "None, an int, a slice")]:
+    for bad, exc, match in [
+        (["nope"], fpd.FPDValueError, "no signal named 'nope'"),
+        ([5], fpd.FPDValueError, "offset 5 is not in 0..2"),
+        ([0, "u[0]"], fpd.FPDValueError, "selects a signal twice"),
+        (4, fpd.FPDValueError, "asks for more than the 3 signals"),
+        ([1.5], fpd.FPDArgumentError, "signal names or integer offsets"),
+        ({"a"}, fpd.FPDArgumentError, "None, an int, a slice"),
+    ]:
         with pytest.raises(exc, match=match):
             v.as_signal_indices(bad, "ci", labels, 3)
     with pytest.raises(fpd.FPDArgumentError, match=r"f\(\) got unrecognized keyword\(s\): a, b"):
@@ -747,18 +915,32 @@ def test_shared_parsers():
 # U6: sizes whose memory would exceed the budget are refused with the estimate
 
 
-@pytest.mark.parametrize("call, match", [
-    (lambda: fpd.cml_jacobian(10**10, 3.0, 0.33, sparse=True),
-     r"cml_jacobian\(L=10000000000, sparse=True\) needs about 1.2e\+12 bytes"),
-    (lambda: fpd.cml_jacobian(10**5, 3.0, 0.33), r"cml_jacobian\(L=100000, sparse=False\)"),
-    (lambda: fpd.coupled_map_lattice(10**10, 3.9, 0.33), r"coupled_map_lattice with L = "
-     r"10000000000 sites"),
-    (lambda: fpd.pinning_matrix(10**9, [0, 1]), r"pinning_matrix\(L=1000000000, "
-     r"sparse=False\)"),
-    (lambda: fpd.pinning_matrix(10**10, [0, 1], sparse=True), r"pinning_matrix\(L=10000000000, "
-     r"sparse=True\)"),
-    (lambda: fpd.cml_jacobian(10**4, 3.0, 0.33, memory_limit=10**6), r"budget of 0.000931"),
-])
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (
+            lambda: fpd.cml_jacobian(10**10, 3.0, 0.33, sparse=True),
+            r"cml_jacobian\(L=10000000000, sparse=True\) needs about 1.2e\+12 bytes",
+        ),
+        (lambda: fpd.cml_jacobian(10**5, 3.0, 0.33), r"cml_jacobian\(L=100000, sparse=False\)"),
+        (
+            lambda: fpd.coupled_map_lattice(10**10, 3.9, 0.33),
+            r"coupled_map_lattice with L = "
+            r"10000000000 sites",
+        ),
+        (
+            lambda: fpd.pinning_matrix(10**9, [0, 1]),
+            r"pinning_matrix\(L=1000000000, "
+            r"sparse=False\)",
+        ),
+        (
+            lambda: fpd.pinning_matrix(10**10, [0, 1], sparse=True),
+            r"pinning_matrix\(L=10000000000, "
+            r"sparse=True\)",
+        ),
+        (lambda: fpd.cml_jacobian(10**4, 3.0, 0.33, memory_limit=10**6), r"budget of 0.000931"),
+    ],
+)
 def test_lattice_sizes_are_bounded(call, match):
     """U6: cml_jacobian(10**10, sparse=True) raised numpy's raw MemoryError."""
     with pytest.raises(fpd.SizeLimitError, match=match) as info:

@@ -24,8 +24,12 @@ def problem(seed, n=3, m=1, p=2, radius=None, tracking=False):
         # detectable with margin: the dual pair (A', C') is stabilisable
         if _pbh_margin(A.T, C.T) > 1e-3:
             break
-    kw = dict(Sigma=random_spd(rng, n), Gamma=random_spd(rng, m), QN=random_spd(rng, n),
-              RN=random_spd(rng, p))
+    kw = dict(
+        Sigma=random_spd(rng, n),
+        Gamma=random_spd(rng, m),
+        QN=random_spd(rng, n),
+        RN=random_spd(rng, p),
+    )
     if tracking:
         kw["ideal_state"], kw["ideal_input"] = rng.standard_normal(n), rng.standard_normal(m)
     return control.ss(A, B, C, 0, dt=1), kw
@@ -34,8 +38,10 @@ def problem(seed, n=3, m=1, p=2, radius=None, tracking=False):
 def _pbh_margin(A, B):
     n = A.shape[0]
     lams = [lam for lam in np.linalg.eigvals(A) if abs(lam) >= 1 - 1e-9]
-    return min((np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)[-1]
-                for lam in lams), default=np.inf)
+    return min(
+        (np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)[-1] for lam in lams),
+        default=np.inf,
+    )
 
 
 def kl_args(d):
@@ -75,8 +81,7 @@ def test_kalman_gains_equal_dlqe(seed, method):
     # the control half is the full-state design, with the plant noise QN
     K, S, _ = fpd.dfpd(sys.A, sys.B, kw["Sigma"], kw["Gamma"])
     assert np.allclose(d.K, K) and np.allclose(d.S, S)
-    full = fpd.fpd_design(sys.A, sys.B, kw["Sigma"], kw["Gamma"], noise_cov=kw["QN"],
-                          method=method)
+    full = fpd.fpd_design(sys.A, sys.B, kw["Sigma"], kw["Gamma"], noise_cov=kw["QN"], method=method)
     assert d.kl_rate_full_state == full.kl_rate
 
 
@@ -90,8 +95,9 @@ def test_design_is_immutable_and_keeps_the_time_step():
     with pytest.raises(ValueError, match="read-only"):
         d.kalman_gain[0, 0] = 1.0
     assert "OutputFPDDesign(n=3, m=1, p=2" in repr(d)
-    same = fpd.fpd_output_design(sys.A, sys.B, sys.C, kw["Sigma"], kw["Gamma"], QN=kw["QN"],
-                                 RN=kw["RN"])
+    same = fpd.fpd_output_design(
+        sys.A, sys.B, sys.C, kw["Sigma"], kw["Gamma"], QN=kw["QN"], RN=kw["RN"]
+    )
     assert np.array_equal(same.kalman_gain, d.kalman_gain) and same.kl_rate == d.kl_rate
     assert same.dt is True
     # bare matrices as the plant: the loop takes the design's time step
@@ -106,8 +112,10 @@ def test_optimal_covariance_is_the_full_state_one_not_gamma():
     assert np.allclose(d.controller_cov, G)
     ctrl_gamma, _ = fpd.create_fpd_output_iosystem(sys, with_design(d, controller_cov=d.Gamma))
     ctrl, _ = fpd.create_fpd_output_iosystem(sys, d)
-    assert (fpd.output_feedback_kl_rate(sys, ctrl_gamma, **kl_args(d))
-            > fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d)) + 1e-3)
+    assert (
+        fpd.output_feedback_kl_rate(sys, ctrl_gamma, **kl_args(d))
+        > fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d)) + 1e-3
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -121,8 +129,13 @@ def test_closed_form_rate_equals_joint_covariance_rate(seed, n, m, p, tracking):
     d = fpd.fpd_output_design(sys, **kw)
     ctrl, _ = fpd.create_fpd_output_iosystem(sys, d)
     ev = fpd.evaluate_output_feedback(
-        sys, ctrl, **kl_args(d), reference=np.concatenate([np.zeros(n), d.k0]),
-        ideal_state=kw.get("ideal_state"), ideal_input=kw.get("ideal_input"))
+        sys,
+        ctrl,
+        **kl_args(d),
+        reference=np.concatenate([np.zeros(n), d.k0]),
+        ideal_state=kw.get("ideal_state"),
+        ideal_input=kw.get("ideal_input"),
+    )
     assert ev.stable
     assert abs(ev.kl_rate - d.kl_rate) <= 1e-9 * max(1.0, abs(d.kl_rate))
     assert d.kl_rate >= d.kl_rate_full_state - 1e-12 * abs(d.kl_rate_full_state)
@@ -141,8 +154,9 @@ def test_closed_form_rate_equals_joint_covariance_rate(seed, n, m, p, tracking):
 def test_predictor_form_rate_is_larger_by_the_prediction_error(seed):
     sys, kw = problem(seed, n=3, m=2, p=2)
     d = fpd.fpd_output_design(sys, **kw)
-    pred, _ = fpd.create_fpd_output_iosystem(sys, d,
-                                             estimator=fpd.kalman_estimator(d, form="predictor"))
+    pred, _ = fpd.create_fpd_output_iosystem(
+        sys, d, estimator=fpd.kalman_estimator(d, form="predictor")
+    )
     H = np.linalg.inv(d.controller_cov)
     expected = d.kl_rate_full_state + 0.5 * np.trace(H @ d.K @ d.prior_cov @ d.K.T)
     D = fpd.output_feedback_kl_rate(sys, pred, **kl_args(d))
@@ -157,21 +171,24 @@ def test_kl_rate_agrees_with_monte_carlo():
     and ``u - mu = L_c v``: only densities of sampled values, no closed-form expectation.
     Runs are independent, so the standard error comes from the per-run time averages.
     """
-    sys, kw = problem(0, n=3, m=1, p=2)       # unstable plant, D_fs < D < D_pred
+    sys, kw = problem(0, n=3, m=1, p=2)  # unstable plant, D_fs < D < D_pred
     d = fpd.fpd_output_design(sys, **kw)
     n, m = 3, 1
     ctrl, clsys = fpd.create_fpd_output_iosystem(sys, d)
     runs, steps, burn = 2000, 140, 40
     res = fpd.simulate_output_feedback(clsys, np.zeros(2 * n), steps, n_runs=runs, rng=5)
     q = n + m
-    x_next = res.outputs[:n, :, burn + 1:]
-    u = res.outputs[2 * n:, :, burn:-1]
-    w = res.inputs[q:q + n, :, burn:-1]
+    x_next = res.outputs[:n, :, burn + 1 :]
+    u = res.outputs[2 * n :, :, burn:-1]
+    w = res.inputs[q : q + n, :, burn:-1]
     v = res.inputs[-m:, :, burn:-1]
     G = d.controller_cov
-    ell = (logpdf0(w, d.QN) - logpdf0(x_next, d.Sigma)
-           + logpdf0(np.linalg.cholesky(G) @ v.reshape(m, -1), G).reshape(v.shape[1:])
-           - logpdf0(u, d.Gamma))
+    ell = (
+        logpdf0(w, d.QN)
+        - logpdf0(x_next, d.Sigma)
+        + logpdf0(np.linalg.cholesky(G) @ v.reshape(m, -1), G).reshape(v.shape[1:])
+        - logpdf0(u, d.Gamma)
+    )
     per_run = ell.mean(axis=1)
     mc, se = per_run.mean(), per_run.std(ddof=1) / np.sqrt(runs)
     assert abs(mc - d.kl_rate) <= 4 * se, (mc, se, d.kl_rate)
@@ -199,15 +216,16 @@ def test_limit_full_measurement_converges_at_first_order():
     for eps in epss:
         d = fpd.fpd_output_design(sys, Sigma, Gamma, QN, eps * np.eye(n))
         ctrl, _ = fpd.create_fpd_output_iosystem(sys, d)
-        D = fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d))         # route (D2)
+        D = fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d))  # route (D2)
         assert abs(D - d.kl_rate) <= 1e-10 * abs(D)
         gaps.append(D - full.kl_rate)
         # the static controller u = -K y + L_c v on y = x + e (no states: nc = 0)
         Lc = np.linalg.cholesky(full.controller_cov)
         static = control.ss([], [], [], np.hstack([-full.K, Lc]), dt=1)
-        gaps_static.append(fpd.output_feedback_kl_rate(sys, static, **kl_args(d))
-                           - fpd.kl_rate(A, B, full.K, full.controller_cov, Sigma=Sigma,
-                                         Gamma=Gamma, noise_cov=QN))
+        gaps_static.append(
+            fpd.output_feedback_kl_rate(sys, static, **kl_args(d))
+            - fpd.kl_rate(A, B, full.K, full.controller_cov, Sigma=Sigma, Gamma=Gamma, noise_cov=QN)
+        )
     gaps, gaps_static = np.array(gaps), np.array(gaps_static)
     assert np.all(gaps > 0) and np.all(gaps_static > 0)
     slopes = np.diff(np.log(gaps)) / np.diff(np.log(epss))
@@ -238,15 +256,23 @@ def test_perturbing_the_controller_never_lowers_the_rate(seed, pseed, what):
         elif what == "filter":
             M = d.kalman_gain + h * rng_dir["X"]
             c, _ = fpd.create_fpd_output_iosystem(
-                sys, dataclasses.replace(d, kalman_gain=M, predictor_gain=sys.A @ M))
+                sys, dataclasses.replace(d, kalman_gain=M, predictor_gain=sys.A @ M)
+            )
         else:
-            c = control.ss(*(np.asarray(Y) + h * dY for Y, dY in
-                             zip((ctrl.A, ctrl.B, ctrl.C, ctrl.D), rng_dir["all"], strict=True)),
-                           dt=1)
+            c = control.ss(
+                *(
+                    np.asarray(Y) + h * dY
+                    for Y, dY in zip((ctrl.A, ctrl.B, ctrl.C, ctrl.D), rng_dir["all"], strict=True)
+                ),
+                dt=1,
+            )
         return fpd.output_feedback_kl_rate(sys, c, **kl_args(d))
 
-    shapes = {"gain": d.K.shape, "covariance": d.controller_cov.shape,
-              "filter": d.kalman_gain.shape}
+    shapes = {
+        "gain": d.K.shape,
+        "covariance": d.controller_cov.shape,
+        "filter": d.kalman_gain.shape,
+    }
     rng_dir = {"X": rng.standard_normal(shapes.get(what, (1, 1)))}
     rng_dir["all"] = [rng.standard_normal(np.shape(Y)) for Y in (ctrl.A, ctrl.B, ctrl.C, ctrl.D)]
     tol = 1e-11 * max(1.0, abs(D0))
@@ -272,8 +298,13 @@ def test_unstable_and_deterministic_controllers_have_infinite_rate():
     # python-control's LQG (dlqr + dlqe, predictor form, no randomisation): stable, KL inf
     K, _, _ = control.dlqr(sys, np.linalg.inv(kw["Sigma"]), np.linalg.inv(kw["Gamma"]))
     Lp, _, _ = control.dlqe(sys.A, np.eye(n), sys.C, kw["QN"], kw["RN"])
-    lqg = control.ss(sys.A - sys.B @ K - Lp @ sys.C, np.hstack([Lp, np.zeros((n, m))]), -K,
-                     np.zeros((m, p + m)), dt=1)
+    lqg = control.ss(
+        sys.A - sys.B @ K - Lp @ sys.C,
+        np.hstack([Lp, np.zeros((n, m))]),
+        -K,
+        np.zeros((m, p + m)),
+        dt=1,
+    )
     ev = fpd.evaluate_output_feedback(sys, lqg, **kl_args(d))
     assert ev.stable and ev.kl_rate == np.inf and np.all(np.isfinite(ev.state_cov))
 
@@ -282,8 +313,11 @@ def test_size_guard_names_the_memory():
     sys, kw = problem(5)
     d = fpd.fpd_output_design(sys, **kw)
     ctrl, _ = fpd.create_fpd_output_iosystem(sys, d)
-    with pytest.raises(fpd.FPDDimensionError, match=r"3 \+ 3 = 6 states, above max_order = 5.*"
-                                                    r"GiB of memory.*max_order=6"):
+    with pytest.raises(
+        fpd.FPDDimensionError,
+        match=r"3 \+ 3 = 6 states, above max_order = 5.*"
+        r"GiB of memory.*max_order=6",
+    ):
         fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d), max_order=5)
     assert np.isfinite(fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d), max_order=6))
     with pytest.raises(fpd.FPDArgumentError, match="max_order must be a positive integer"):
@@ -312,15 +346,13 @@ def test_closed_loop_is_the_filter_equations():
     x, xp = x0.copy(), xp0.copy()
     for k in range(T + 1):
         y = C @ x + e[:, k]
-        xf = xp + M @ (y - C @ xp)                         # (K1)
-        u = ud - K @ (xf - xd) + Lc @ v[:, k]              # (F1)
+        xf = xp + M @ (y - C @ xp)  # (K1)
+        u = ud - K @ (xf - xd) + Lc @ v[:, k]  # (F1)
         np.testing.assert_allclose(resp.outputs[:, k], np.r_[x, xf, u], atol=1e-11)
-        x, xp = A @ x + B @ u + w[:, k], A @ xf + B @ u    # plant, (K2)
-    assert clsys.input_labels[:n + m] == [f"xd[{i}]" for i in range(n)] + ["ud[0]", "ud[1]"]
-    assert clsys.input_labels[n + m:] == (["w[0]", "w[1]", "w[2]", "e[0]", "e[1]", "v[0]",
-                                           "v[1]"])
-    assert clsys.state_labels == ["x[0]", "x[1]", "x[2]"] + [f"xhat_prior[{i}]"
-                                                             for i in range(n)]
+        x, xp = A @ x + B @ u + w[:, k], A @ xf + B @ u  # plant, (K2)
+    assert clsys.input_labels[: n + m] == [f"xd[{i}]" for i in range(n)] + ["ud[0]", "ud[1]"]
+    assert clsys.input_labels[n + m :] == (["w[0]", "w[1]", "w[2]", "e[0]", "e[1]", "v[0]", "v[1]"])
+    assert clsys.state_labels == ["x[0]", "x[1]", "x[2]"] + [f"xhat_prior[{i}]" for i in range(n)]
     assert np.array_equal(clsys.noise_cov, scipy.linalg.block_diag(d.QN, d.RN, np.eye(m)))
 
 
@@ -328,23 +360,53 @@ def interconnected(sys, K, Lc, estimator):
     """The same controller and loop built by control.interconnect from three blocks: plant
     with noise inputs, estimator and the static law (F1) (the python-control route)."""
     n, m, p = sys.nstates, sys.ninputs, sys.noutputs
-    lab = {k: [f"{k}[{i}]" for i in range(c)] for k, c in
-           dict(u=m, w=n, e=p, y=p, x=n, xhat=n, xd=n, ud=m, v=m).items()}
+    lab = {
+        k: [f"{k}[{i}]" for i in range(c)]
+        for k, c in dict(u=m, w=n, e=p, y=p, x=n, xhat=n, xd=n, ud=m, v=m).items()
+    }
     D = np.zeros((p + n, m + n + p))
-    D[:p, m + n:] = np.eye(p)
-    plant = control.ss(sys.A, np.hstack([sys.B, np.eye(n), np.zeros((n, p))]),
-                       np.vstack([sys.C, np.eye(n)]), D, dt=1, inputs=lab["u"] + lab["w"]
-                       + lab["e"], outputs=lab["y"] + lab["x"], name="p")
-    est = control.ss(estimator.A, estimator.B, estimator.C, estimator.D, dt=1,
-                     inputs=lab["y"] + lab["u"], outputs=lab["xhat"], name="est")
-    law = control.ss([], [], [], np.hstack([K, np.eye(m), -K, Lc]), dt=1,
-                     inputs=lab["xd"] + lab["ud"] + lab["xhat"] + lab["v"], outputs=lab["u"],
-                     name="law")
-    ctrl = control.interconnect([est, law], inplist=lab["xd"] + lab["ud"] + lab["y"] + lab["v"],
-                                outlist=lab["u"], check_unused=False)
-    clsys = control.interconnect([plant, est, law], inplist=lab["xd"] + lab["ud"] + lab["w"]
-                                 + lab["e"] + lab["v"], outlist=lab["x"] + lab["xhat"]
-                                 + lab["u"])
+    D[:p, m + n :] = np.eye(p)
+    plant = control.ss(
+        sys.A,
+        np.hstack([sys.B, np.eye(n), np.zeros((n, p))]),
+        np.vstack([sys.C, np.eye(n)]),
+        D,
+        dt=1,
+        inputs=lab["u"] + lab["w"] + lab["e"],
+        outputs=lab["y"] + lab["x"],
+        name="p",
+    )
+    est = control.ss(
+        estimator.A,
+        estimator.B,
+        estimator.C,
+        estimator.D,
+        dt=1,
+        inputs=lab["y"] + lab["u"],
+        outputs=lab["xhat"],
+        name="est",
+    )
+    law = control.ss(
+        [],
+        [],
+        [],
+        np.hstack([K, np.eye(m), -K, Lc]),
+        dt=1,
+        inputs=lab["xd"] + lab["ud"] + lab["xhat"] + lab["v"],
+        outputs=lab["u"],
+        name="law",
+    )
+    ctrl = control.interconnect(
+        [est, law],
+        inplist=lab["xd"] + lab["ud"] + lab["y"] + lab["v"],
+        outlist=lab["u"],
+        check_unused=False,
+    )
+    clsys = control.interconnect(
+        [plant, est, law],
+        inplist=lab["xd"] + lab["ud"] + lab["w"] + lab["e"] + lab["v"],
+        outlist=lab["x"] + lab["xhat"] + lab["u"],
+    )
     return ctrl, clsys
 
 
@@ -356,8 +418,9 @@ def test_loop_matrices_equal_interconnect(form):
     ctrl, clsys = fpd.create_fpd_output_iosystem(sys, d, estimator=est)
     ref_ctrl, ref_clsys = interconnected(sys, d.K, np.linalg.cholesky(d.controller_cov), est)
     for ours, ref in ((ctrl, ref_ctrl), (clsys, ref_clsys)):
-        for X, Y in zip((ours.A, ours.B, ours.C, ours.D), (ref.A, ref.B, ref.C, ref.D),
-                        strict=True):
+        for X, Y in zip(
+            (ours.A, ours.B, ours.C, ours.D), (ref.A, ref.B, ref.C, ref.D), strict=True
+        ):
             np.testing.assert_allclose(X, Y, rtol=0, atol=1e-12)
 
 
@@ -366,8 +429,9 @@ def test_controller_closes_the_loop_by_name_with_a_default_named_plant():
     d = fpd.fpd_output_design(sys, **kw)
     ctrl, clsys = fpd.create_fpd_output_iosystem(sys, d)
     assert ctrl.output_labels == sys.input_labels and ctrl.nstates == 3
-    loop = control.interconnect([sys, ctrl], inplist=ctrl.input_labels[:5] + ["v[0]", "v[1]"],
-                                outlist=sys.output_labels)
+    loop = control.interconnect(
+        [sys, ctrl], inplist=ctrl.input_labels[:5] + ["v[0]", "v[1]"], outlist=sys.output_labels
+    )
     assert np.allclose(np.sort_complex(loop.poles()), np.sort_complex(d.poles))
     # python-control's own constructor takes the Kalman filter as its estimator
     _, pc_loop = control.create_statefbk_iosystem(sys, d.K, estimator=fpd.kalman_estimator(d))
@@ -382,13 +446,13 @@ def test_any_gain_covariance_and_estimator_make_a_loop():
     L, P, _ = control.dlqe(sys.A, np.eye(n), sys.C, kw["QN"], kw["RN"])
     predictor = control.ss(sys.A - L @ sys.C, np.hstack([L, sys.B]), np.eye(n), 0, dt=1)
     ctrl, clsys = fpd.output_feedback_loop(sys, K, np.zeros((m, m)), predictor)
-    assert clsys.state_labels[n:] == ["xi[0]", "xi[1]", "xi[2]"]   # 'x[i]' taken by the plant
+    assert clsys.state_labels[n:] == ["xi[0]", "xi[1]", "xi[2]"]  # 'x[i]' taken by the plant
     poles = np.r_[np.linalg.eigvals(sys.A - sys.B @ K), np.linalg.eigvals(sys.A - L @ sys.C)]
     assert np.allclose(np.sort_complex(clsys.poles()), np.sort_complex(poles))
     ev = fpd.evaluate_output_feedback(sys, ctrl, **kw)
-    assert ev.stable and ev.kl_rate == np.inf                 # deterministic: infinite KL
+    assert ev.stable and ev.kl_rate == np.inf  # deterministic: infinite KL
     E = np.hstack([np.eye(n), -np.eye(n)])
-    assert np.allclose(E @ ev.joint_cov @ E.T, P)             # error covariance = dlqe's P
+    assert np.allclose(E @ ev.joint_cov @ E.T, P)  # error covariance = dlqe's P
     with pytest.raises(fpd.FPDValueError, match="controller_cov must be positive semi-definite"):
         fpd.output_feedback_loop(sys, K, -np.eye(m), predictor)
 
@@ -400,18 +464,25 @@ def test_estimator_forms_match_python_controls_estimator():
     d = fpd.fpd_output_design(sys, **kw)
     n, m, p = 3, 1, 2
     model = control.ss(sys.A, np.hstack([sys.B, np.eye(n)]), sys.C, 0, dt=1)
-    est_pc = control.create_estimator_iosystem(model, kw["QN"], kw["RN"], P0=d.prior_cov,
-                                               control_indices=[0],
-                                               disturbance_indices=[1, 2, 3])
+    est_pc = control.create_estimator_iosystem(
+        model,
+        kw["QN"],
+        kw["RN"],
+        P0=d.prior_cov,
+        control_indices=[0],
+        disturbance_indices=[1, 2, 3],
+    )
     rng = np.random.default_rng(1)
     T = 30
     Y, U = rng.standard_normal((p, T)), rng.standard_normal((m, T))
     xhat0 = rng.standard_normal(n)
     t = np.arange(T)
-    pc = control.input_output_response(est_pc, t, np.vstack([Y, U]),
-                                       np.r_[xhat0, d.prior_cov.ravel()])
-    pred = control.forced_response(fpd.kalman_estimator(d, form="predictor"), t,
-                                   np.vstack([Y, U]), xhat0)
+    pc = control.input_output_response(
+        est_pc, t, np.vstack([Y, U]), np.r_[xhat0, d.prior_cov.ravel()]
+    )
+    pred = control.forced_response(
+        fpd.kalman_estimator(d, form="predictor"), t, np.vstack([Y, U]), xhat0
+    )
     filt = control.forced_response(fpd.kalman_estimator(d), t, np.vstack([Y, U]), xhat0)
     assert np.allclose(pred.outputs, pc.outputs[:n], atol=1e-9)
     corrected = pred.outputs + d.kalman_gain @ (Y - sys.C @ pred.outputs)
@@ -423,7 +494,7 @@ def test_simulation_equals_forced_response_on_the_same_noise():
     d = fpd.fpd_output_design(sys, **kw)
     _, clsys = fpd.create_fpd_output_iosystem(sys, d)
     rng = np.random.default_rng(2)
-    x0 = rng.standard_normal((6, 6))                      # one initial state per run
+    x0 = rng.standard_normal((6, 6))  # one initial state per run
     ref = np.r_[np.zeros(3), d.k0]
     res = fpd.simulate_output_feedback(clsys, x0, 30, reference=ref, rng=3)
     assert res.ntraces == 6 and res.outputs.shape == (8, 6, 31)
@@ -453,10 +524,18 @@ def test_simulation_equals_forced_response_on_the_same_noise():
 def test_errors_name_the_argument():
     sys, kw = problem(10)
     d = fpd.fpd_output_design(sys, **kw)
-    with pytest.raises(fpd.NotStabilizableError, match=r"\(A, C\) of the plant is not "
-                                                       r"detectable: the eigenvalue 1\.5"):
-        fpd.fpd_output_design(control.ss(np.diag([0.5, 1.5]), [[1.0], [1.0]], [[1.0, 0.0]], 0,
-                                         dt=1), np.eye(2), 1.0, np.eye(2), 1.0)
+    with pytest.raises(
+        fpd.NotStabilizableError,
+        match=r"\(A, C\) of the plant is not "
+        r"detectable: the eigenvalue 1\.5",
+    ):
+        fpd.fpd_output_design(
+            control.ss(np.diag([0.5, 1.5]), [[1.0], [1.0]], [[1.0, 0.0]], 0, dt=1),
+            np.eye(2),
+            1.0,
+            np.eye(2),
+            1.0,
+        )
     with pytest.raises(fpd.FPDValueError, match=r"sys\.D must be zero"):
         fpd.fpd_output_design(control.ss(sys.A, sys.B, sys.C, [[1.0], [0.0]], dt=1), **kw)
     with pytest.raises(fpd.FPDArgumentError, match="discrete-time"):
@@ -464,8 +543,9 @@ def test_errors_name_the_argument():
     with pytest.raises(fpd.FPDArgumentError, match="needs QN, RN"):
         fpd.fpd_output_design(sys, kw["Sigma"], kw["Gamma"])
     with pytest.raises(fpd.FPDArgumentError, match="got Sigma both positionally and by keyword"):
-        fpd.fpd_output_design(sys, kw["Sigma"], Sigma=kw["Sigma"], Gamma=kw["Gamma"],
-                              QN=kw["QN"], RN=kw["RN"])
+        fpd.fpd_output_design(
+            sys, kw["Sigma"], Sigma=kw["Sigma"], Gamma=kw["Gamma"], QN=kw["QN"], RN=kw["RN"]
+        )
     with pytest.raises(fpd.FPDDimensionError, match=r"RN must be \(2, 2\), got \(3, 3\)"):
         fpd.fpd_output_design(sys, **dict(kw, RN=np.eye(3)))
     with pytest.raises(fpd.FPDValueError, match="QN must be positive definite"):
@@ -488,13 +568,18 @@ def test_errors_name_the_argument():
     with pytest.raises(fpd.FPDDimensionError, match=r"controller must have inputs \[r"):
         fpd.output_feedback_kl_rate(sys, ctrl[:, :2], **kl_args(d))
     with pytest.raises(fpd.FPDArgumentError, match="controller has dt = 0.5"):
-        fpd.output_feedback_kl_rate(control.ss(sys.A, sys.B, sys.C, 0, dt=1),
-                                    control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, dt=0.5),
-                                    **kl_args(d))
+        fpd.output_feedback_kl_rate(
+            control.ss(sys.A, sys.B, sys.C, 0, dt=1),
+            control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, dt=0.5),
+            **kl_args(d),
+        )
     with pytest.raises(fpd.FPDDimensionError, match=r"reference must be \(4,\)"):
         fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d), reference=np.zeros(3))
-    with pytest.raises(fpd.FPDDimensionError, match=r"x0 must be \(6,\) or \(n_runs, 6\), "
-                                                    r"the closed loop's states \[x\[0\]"):
+    with pytest.raises(
+        fpd.FPDDimensionError,
+        match=r"x0 must be \(6,\) or \(n_runs, 6\), "
+        r"the closed loop's states \[x\[0\]",
+    ):
         fpd.simulate_output_feedback(clsys, np.zeros(3), 5)
     with pytest.raises(fpd.FPDValueError, match="x0 must be finite"):
         fpd.simulate_output_feedback(clsys, np.full(6, np.nan), 5)
@@ -503,11 +588,11 @@ def test_errors_name_the_argument():
     with pytest.raises(fpd.FPDDimensionError, match=r"noise must be \(6, n_runs, 6\)"):
         fpd.simulate_output_feedback(clsys, np.zeros(6), 5, noise=np.zeros((6, 2, 5)))
     with pytest.raises(fpd.FPDDimensionError, match="noise implies 2 runs but n_runs implies 3"):
-        fpd.simulate_output_feedback(clsys, np.zeros(6), 5, n_runs=3,
-                                     noise=np.zeros((6, 2, 6)))
+        fpd.simulate_output_feedback(clsys, np.zeros(6), 5, n_runs=3, noise=np.zeros((6, 2, 6)))
     with pytest.raises(fpd.FPDArgumentError, match="noise_cov is needed"):
-        fpd.simulate_output_feedback(control.ss(clsys.A, clsys.B, clsys.C, clsys.D, dt=1),
-                                     np.zeros(6), 5)
+        fpd.simulate_output_feedback(
+            control.ss(clsys.A, clsys.B, clsys.C, clsys.D, dt=1), np.zeros(6), 5
+        )
     with pytest.raises(fpd.FPDArgumentError, match="steps must be a positive integer"):
         fpd.simulate_output_feedback(clsys, np.zeros(6), 0)
     with pytest.raises(fpd.FPDArgumentError, match="rng must be None, an int"):
