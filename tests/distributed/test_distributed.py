@@ -325,9 +325,11 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
     assert set(np.log2(h["damping"])) <= set(range(-6, 1)) and h["damping"][-1] == 1 / 64
     best = np.min(h["residual"][1:])
     why = "diverged" if h["residual"][-1] > 10 * best else "stalled"
+    # the numbers as the message formats them, escaped: "1.14e+03" has a regex "+"
+    last, least = re.escape(f"{h['residual'][-1]:.3g}"), re.escape(f"{best:.3g}")
     stop = re.search(
         rf"did not converge: the message passing {why} \(max \|dK\| = "
-        rf"{h['residual'][-1]:.3g}, best {best:.3g} in round (\d+)\) at damping "
+        rf"{last}, best {least} in round (\d+)\) at damping "
         r"0\.015625; the gains of subsystems \[(\d+, ){4}\d+\] moved most",
         message,
     )
