@@ -1,0 +1,279 @@
+"""The fit loop of a distributed design: rounds of message passing and their safeguards.
+
+:func:`message_passing` runs the rounds of :mod:`~fpd_control.distributed.rounds` (local
+designs, closed-loop rows, damped messages) from the initial external rows until the local
+gains agree (``max |K^(k) - K^(k-1)| < tol * damping``), with the safeguards of
+``fit(adaptive=True)``:
+
+- a local design that fails in a later round keeps its previous model and design;
+- a residual ten times the best so far (divergence, ``_GROWTH``), or fifteen rounds without
+  a new best (stall, ``_PATIENCE``), halves the damping and restarts from the best iterate;
+- below a damping of 1/64 (``_MIN_ADAPTIVE_DAMPING``) the fit stops, as after ``max_iter``
+  rounds; a fit that does not converge keeps the best iterate.
+
+Its state is a :class:`FitState`; the options, validated, a :class:`FitOptions`.
+"""
+
+import dataclasses
+import time
+
+import numpy as np
+import scipy.sparse
+
+from .._progress import Progress
+from ..errors import FPDArgumentError
+from ..numerics.validation import as_int, as_real, as_rng, check_option
+from .diagnosis import raise_local_failure, worst_subsystems
+from .executors import check_executor
+from .rounds import SOLVERS, Iterate, damped_messages, keep_previous, local_designs
+
+__all__ = ["INITS", "MIN_DAMPING", "FitOptions", "FitState", "BestIterate", "message_passing"]
+
+#: Choices of ``fit(init=...)``: the initial external rows.
+INITS = ("zero", "random", "open-loop")
+#: Smallest ``damping`` accepted: below it a damped update moves the models by less than
+#: their rounding error, and unmoved models would look converged.
+MIN_DAMPING = 1e-6
+# Safeguards of the message passing (fit(adaptive=True)): a residual this many times the
+# best so far means divergence, this many rounds without a new best a stall; either halves
+# the damping and restarts from the best iterate, down to _MIN_ADAPTIVE_DAMPING.
+_GROWTH = 10.0
+_PATIENCE = 15
+_MIN_ADAPTIVE_DAMPING = 1.0 / 64
+_HISTORY = ("residual", "spectral_radius", "damping", "failed", "time")
+
+
+@dataclasses.dataclass
+class FitOptions:
+    """The arguments of :meth:`fpd_control.DistributedFPD.fit`, validated when made (see its
+    Raises); ``rng`` becomes a ``numpy.random.Generator``."""
+
+    max_iter: int
+    tol: float
+    damping: float
+    init: str
+    rng: np.random.Generator
+    executor: object
+    progress: bool
+    solver: str
+    adaptive: bool
+    timeout: float | None
+    track_radius: int
+
+    def __post_init__(self):
+        check_option(self.init, "init", INITS)
+        check_option(self.solver, "solver", SOLVERS)
+        self.max_iter = as_int(self.max_iter, "max_iter", minimum=1, expected="a positive integer")
+        self.tol = as_real(self.tol, "tol", 0.0, 1e300, lo_open=True)
+        self.damping = as_real(self.damping, "damping", MIN_DAMPING, 1.0)
+        if not isinstance(self.adaptive, (bool, np.bool_)):
+            raise FPDArgumentError(f"adaptive must be True or False, got {self.adaptive!r}")
+        if self.timeout is not None:
+            self.timeout = as_real(self.timeout, "timeout", 0.0, 1e12, lo_open=True)
+        self.track_radius = as_int(
+            self.track_radius,
+            "track_radius",
+            minimum=0,
+            expected="a non-negative integer (largest n tracked)",
+        )
+        self.executor = check_executor(self.executor)
+        self.rng = as_rng(self.rng)
+
+
+@dataclasses.dataclass
+class BestIterate:
+    """The iterate of the smallest residual so far (the safeguards restart from it)."""
+
+    residual: float
+    round: int  # the round it was found in, or of the last restart (patience counts from it)
+    iterate: Iterate
+
+
+@dataclasses.dataclass
+class FitState:
+    """Where the message passing is, and, once it stopped, how it ended.
+
+    Attributes
+    ----------
+    models : (M,) ndarray
+        The flat window models the next round designs from.
+    previous : Iterate
+        The last round's designs (after the back-off of failed ones): what the fit keeps.
+    damping : float
+        The weight of the messages now.
+    history : dict of list
+        Per round (the keys of ``DistributedFPD.history_``).
+    best : BestIterate or None
+        The best iterate so far (``adaptive`` fits, from round 2).
+    rounds : int
+        Rounds performed.
+    converged : bool
+    stop : str or None
+        Why the fit stopped early (divergence, stall, a failed local design), if it did.
+    worst : ndarray of int
+        The subsystems whose gains moved most in the last round, for a fit that stopped
+        without converging.
+    """
+
+    models: np.ndarray
+    previous: Iterate
+    damping: float
+    history: dict = dataclasses.field(default_factory=lambda: {k: [] for k in _HISTORY})
+    best: BestIterate | None = None
+    rounds: int = 0
+    converged: bool = False
+    stop: str | None = None
+    worst: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+def message_passing(problems, options, closed_loop_matrix):
+    """Run the rounds until the local gains agree, or a safeguard or ``max_iter`` stops them.
+
+    Parameters
+    ----------
+    problems : LocalProblems
+    options : FitOptions
+    closed_loop_matrix : callable
+        The true global loop ``A - sum_i B_i K_i E_i`` of flat gains ``K`` (dense or sparse),
+        for the spectral radius recorded per round.
+
+    Returns
+    -------
+    FitState
+        Its ``previous`` is the design to keep (the best iterate of a fit that did not
+        converge).
+
+    Raises
+    ------
+    NotStabilizableError, DesignError
+        A local design of the first round could not be made (named by the message).
+    ExecutorError
+        The executor failed or timed out.
+    """
+    L = problems.layout
+    models = _initial_models(L, options.init, options.rng)
+    previous = Iterate(models.copy(), np.zeros(L.gain_ptr[-1]), None, [None] * len(L.groups))
+    state = FitState(models=models, previous=previous, damping=options.damping)
+    with Progress(options.max_iter, "DistributedFPD rounds", enabled=options.progress) as bar:
+        for rnd in range(1, options.max_iter + 1):
+            state.rounds = rnd
+            if _round(problems, options, state, bar, closed_loop_matrix):
+                break
+        bar.postfix = (
+            "converged" if state.converged else "not converged"
+        ) + f": max|dK| {state.history['residual'][-1]:.2e}"
+    best = state.best
+    if not state.converged and best is not None and best.residual < state.history["residual"][-1]:
+        state.previous = best.iterate  # keep the best iterate
+    return state
+
+
+def _initial_models(layout, init, rng):
+    """The flat window models of round 1: own rows from ``A``, external rows as ``init``."""
+    rows = layout.messages.rows
+    models = layout.open_loop.copy()
+    if init == "zero":
+        models[rows] = 0.0
+    elif init == "random":  # the paper's random diagonal a_ee ~ U(-1, 1)
+        s_of = np.repeat(layout.size, layout.size**2)
+        t = np.arange(models.size) - np.repeat(layout.model_ptr[:-1], layout.size**2)
+        diag = rows[(t % (s_of + 1) == 0)[rows]]
+        models[rows] = 0.0
+        models[diag] = rng.uniform(-1.0, 1.0, diag.size)
+    return models
+
+
+def _round(problems, options, state, bar, closed_loop_matrix):
+    """One round: local designs (eqs 31-32), the residual and the safeguards, then the damped
+    messages (eqs 34-35) unless the fit stops. Returns whether it stops."""
+    t0 = time.perf_counter()
+    rnd, L = state.rounds, problems.layout
+    new, failures = local_designs(
+        problems,
+        state.models,
+        state.previous.P,
+        rnd,
+        solver=options.solver,
+        executor=options.executor,
+        timeout=options.timeout,
+    )  # eqs (31)-(32)
+    if failures and (rnd == 1 or not options.adaptive):
+        if rnd == 1:
+            raise_local_failure(L, state.models, failures[0], options.init)
+        state.stop = f"a local design failed in round {rnd}: {failures[0].message}"
+        state.rounds = rnd - 1  # the designs of the round before are kept
+        return True
+    if failures:  # keep the previous model and design of these
+        new = keep_previous(problems, failures, new, state.previous)
+    moved = np.abs(new.K - state.previous.K)
+    track = L.n <= options.track_radius
+    resid = _record(state, new, len(failures), track, closed_loop_matrix)
+    bar.update(postfix=f"max|dK| {resid:.2e}")
+    state.models = new.models
+    state.previous = dataclasses.replace(new, models=new.models.copy())
+    stop = _stops(problems, options, state, resid, moved, failures)
+    if not stop:  # closed-loop rows (eq 34) and damped messages (eq 35)
+        damped_messages(L, state.models, state.previous.K, state.damping)
+    state.history["time"].append(time.perf_counter() - t0)
+    return stop
+
+
+def _record(state, new, failed, track, closed_loop_matrix):
+    """Append the round to the history (the global loop's spectral radius if ``track``);
+    returns its residual ``max |K^(k) - K^(k-1)|``."""
+    resid = float(np.max(np.abs(new.K - state.previous.K))) if new.K.size else 0.0
+    if not np.isfinite(resid):
+        resid = np.inf
+    h = state.history
+    h["residual"].append(resid)
+    h["damping"].append(state.damping)
+    h["failed"].append(failed)
+    h["spectral_radius"].append(_dense_radius(closed_loop_matrix(new.K)) if track else np.nan)
+    return resid
+
+
+def _stops(problems, options, state, resid, moved, failures):
+    """Whether the fit stops after this round: converged, a safeguard's end, or ``max_iter``."""
+    rnd = state.rounds
+    has_messages = problems.layout.messages.rows.size > 0
+    if (not has_messages) or (rnd > 1 and resid < options.tol * state.damping and not failures):
+        state.converged = True
+        return True
+    if options.adaptive and rnd > 1 and _safeguard(problems, state, resid, moved):
+        return True
+    if rnd == options.max_iter:
+        state.worst = worst_subsystems(moved, problems.layout)
+        return True
+    return False
+
+
+def _safeguard(problems, state, resid, moved):
+    """A new best iterate is kept; divergence or a stall halves the damping and restarts from
+    the best, or stops the fit below the smallest damping. Returns whether it stops."""
+    best, rnd = state.best, state.rounds
+    if best is None or resid < best.residual:
+        state.best = BestIterate(resid, rnd, state.previous)
+        return False
+    diverged = resid > _GROWTH * best.residual
+    if not diverged and rnd - best.round < _PATIENCE:
+        return False
+    why = "diverged" if diverged else "stalled"
+    if state.damping / 2 < _MIN_ADAPTIVE_DAMPING:
+        state.stop = (
+            f"the message passing {why} (max |dK| = {resid:.3g}, best "
+            f"{best.residual:.3g} in round {best.round}) at damping {state.damping:g}"
+        )
+        state.worst = worst_subsystems(moved, problems.layout)
+        return True
+    state.damping /= 2  # back off, restart from the best
+    state.models = best.iterate.models.copy()
+    state.previous = dataclasses.replace(best.iterate, models=state.models.copy())
+    best.round = rnd  # patience counts from here
+    return False
+
+
+def _dense_radius(Acl):
+    dense = Acl.toarray() if scipy.sparse.issparse(Acl) else Acl
+    if not np.all(np.isfinite(dense)):
+        return float("inf")
+    return float(np.max(np.abs(np.linalg.eigvals(dense))))
