@@ -196,88 +196,43 @@ class WindowLayout:
         Default external nodes are those within graph distance ``halo`` of the own nodes;
         subsystems with explicit external nodes keep theirs.
         """
-        n = A.shape[0]
-        ns = table.count
+        n, ns = A.shape[0], table.count
         n_own, m = table.n_own, table.inputs
-        own_cat = table.own_nodes
         own_sub = np.repeat(np.arange(ns), n_own)
-        ext_sub, ext_cat = _external_nodes(A, own_sub, own_cat, ns, halo, table)
-        n_ext = np.bincount(ext_sub, minlength=ns).astype(np.int64)
-        s = n_own + n_ext
-        # Windows: own nodes (given order) then external nodes (sorted), flattened.
-        part = np.r_[np.zeros(own_cat.size, np.int64), np.ones(ext_cat.size, np.int64)]
-        subj = np.r_[own_sub, ext_sub]
-        order = np.lexsort((np.arange(part.size), part, subj))
-        win_nodes, win_sub = np.r_[own_cat, ext_cat][order], subj[order]
-        is_own = part[order] == 0
-        win_ptr = offsets(s)
-        win_pos = np.arange(win_nodes.size) - win_ptr[win_sub]
-
-        # Flat storage of all window models: entry (j, p, q) at model_ptr[j] + p s_j + q.
+        ext_sub, ext_cat = _external_nodes(A, own_sub, table.own_nodes, ns, halo, table)
+        win = _windows(table.own_nodes, own_sub, ext_cat, ext_sub, n_own)
+        s = win.size
         model_ptr = offsets(s * s)
-        sub2 = np.repeat(np.arange(ns), s * s)
-        t = np.arange(model_ptr[-1]) - model_ptr[sub2]
-        s2 = s[sub2]
-        p, q = t // s2, t % s2
-        row_slot, col_slot = win_ptr[sub2] + p, win_ptr[sub2] + q
-        del sub2, t, s2
-        open_loop = _entries(A, win_nodes[row_slot], win_nodes[col_slot])
-        own_row, own_column = is_own[row_slot], is_own[col_slot]
-        del row_slot, col_slot, p, q
-
-        messages = _message_operator(win_nodes, win_sub, win_ptr, win_pos, is_own, s, model_ptr, n)
-
+        open_loop, own_row, own_column = _flat_models(A, win, model_ptr)
+        messages = _message_operator(
+            win.nodes, win.subsystem, win.ptr, win.position, win.is_own, s, model_ptr, n
+        )
         # Gains: entry (j, a, q) of K_j at gain_ptr[j] + a s_j + q.
-        input_ptr = offsets(m)
-        gain_ptr = offsets(m * s)
+        input_ptr, gain_ptr = offsets(m), offsets(m * s)
         subK = np.repeat(np.arange(ns), m * s)
         tK = np.arange(gain_ptr[-1]) - gain_ptr[subK]
         gain_rows = input_ptr[subK] + tK // s[subK]
-        gain_cols = win_nodes[win_ptr[subK] + tK % s[subK]]
+        gain_cols = win.nodes[win.ptr[subK] + tK % s[subK]]
         del subK, tK
         # Global input matrix entries (own node, input column, value).
-        subB = np.repeat(np.arange(ns), n_own * m)
-        tB = np.arange(table.B_flat.size) - table.B_ptr[subB]
-        rB, aB = tB // m[subB], tB % m[subB]
-        own_ptr = table.own_ptr
-        input_entries = (own_cat[own_ptr[subB] + rB], input_ptr[subB] + aB, table.B_flat)
-
-        groups = []
-        key = (s * (n_own.max() + 1) + n_own) * (m.max() + 1) + m
-        keys, inverse = np.unique(key, return_inverse=True)
-        members = np.argsort(inverse, kind="stable")
-        bounds = offsets(np.bincount(inverse, minlength=keys.size))
-        for g in range(keys.size):
-            J = members[bounds[g] : bounds[g + 1]]
-            sg, ng, mg = int(s[J[0]]), int(n_own[J[0]]), int(m[J[0]])
-            local = np.full(ns, -1)
-            local[J] = np.arange(J.size)
-            inJ = local[subB] >= 0
-            Bst = np.zeros((J.size, sg, mg))
-            Bst[local[subB][inJ], rB[inJ], aB[inJ]] = table.B_flat[inJ]
-            Bst.flags.writeable = False
-            groups.append(
-                WindowGroup(
-                    subsystems=J,
-                    size=sg,
-                    n_own=ng,
-                    inputs=mg,
-                    B=Bst,
-                    model_index=model_ptr[J][:, None] + np.arange(sg * sg),
-                    gain_index=gain_ptr[J][:, None] + np.arange(mg * sg),
-                )
-            )
+        b = _input_entry_positions(table)
+        input_entries = (
+            table.own_nodes[table.own_ptr[b.subsystem] + b.row],
+            input_ptr[b.subsystem] + b.column,
+            table.B_flat,
+        )
+        groups = _groups(table, b, s, model_ptr, gain_ptr)
         layout = cls(
             n=n,
             n_own=n_own,
-            n_external=n_ext,
+            n_external=win.n_external,
             size=s,
             inputs=m,
-            window_ptr=win_ptr,
-            window_nodes=win_nodes,
-            window_subsystem=win_sub,
-            window_position=win_pos,
-            is_own=is_own,
+            window_ptr=win.ptr,
+            window_nodes=win.nodes,
+            window_subsystem=win.subsystem,
+            window_position=win.position,
+            is_own=win.is_own,
             model_ptr=model_ptr,
             gain_ptr=gain_ptr,
             input_ptr=input_ptr,
@@ -287,7 +242,7 @@ class WindowLayout:
             gain_rows=gain_rows,
             gain_columns=gain_cols,
             input_entries=input_entries,
-            groups=tuple(groups),
+            groups=groups,
             messages=messages,
         )
         for f in dataclasses.fields(layout):
@@ -327,6 +282,104 @@ class WindowLayout:
                 nbrs = np.flatnonzero(A[node])
             examples.append((j, node, np.setdiff1d(nbrs, self.window(j)).tolist()))
         return int(bad.size), examples
+
+
+class _Windows(typing.NamedTuple):
+    """The windows, concatenated: own nodes (given order) then external nodes (sorted).
+
+    ``nodes``, ``subsystem``, ``position`` and ``is_own`` per window slot; per subsystem,
+    ``ptr`` the offset of its window, ``size`` its length and ``n_external`` its external
+    nodes.
+    """
+
+    nodes: np.ndarray
+    subsystem: np.ndarray
+    ptr: np.ndarray
+    position: np.ndarray
+    is_own: np.ndarray
+    size: np.ndarray
+    n_external: np.ndarray
+
+
+def _windows(own_cat, own_sub, ext_cat, ext_sub, n_own):
+    """The :class:`_Windows` of the own and external nodes (each with its subsystem)."""
+    n_ext = np.bincount(ext_sub, minlength=n_own.size).astype(np.int64)
+    s = n_own + n_ext
+    part = np.r_[np.zeros(own_cat.size, np.int64), np.ones(ext_cat.size, np.int64)]
+    subj = np.r_[own_sub, ext_sub]
+    order = np.lexsort((np.arange(part.size), part, subj))
+    nodes, sub = np.r_[own_cat, ext_cat][order], subj[order]
+    ptr = offsets(s)
+    return _Windows(
+        nodes=nodes,
+        subsystem=sub,
+        ptr=ptr,
+        position=np.arange(nodes.size) - ptr[sub],
+        is_own=part[order] == 0,
+        size=s,
+        n_external=n_ext,
+    )
+
+
+def _flat_models(A, win, model_ptr):
+    """The open-loop window models ``A[W_j, W_j]``, flat (entry ``(j, p, q)`` at
+    ``model_ptr[j] + p s_j + q``), and whether each entry is in an own row / column."""
+    s = win.size
+    sub2 = np.repeat(np.arange(s.size), s * s)
+    t = np.arange(model_ptr[-1]) - model_ptr[sub2]
+    s2 = s[sub2]
+    row_slot, col_slot = win.ptr[sub2] + t // s2, win.ptr[sub2] + t % s2
+    del sub2, t, s2
+    open_loop = _entries(A, win.nodes[row_slot], win.nodes[col_slot])
+    return open_loop, win.is_own[row_slot], win.is_own[col_slot]
+
+
+class _InputEntries(typing.NamedTuple):
+    """Per entry of ``SubsystemTable.B_flat``: its subsystem, own-node row and input column."""
+
+    subsystem: np.ndarray
+    row: np.ndarray
+    column: np.ndarray
+
+
+def _input_entry_positions(table):
+    """The :class:`_InputEntries` of ``table``."""
+    n_own, m = table.n_own, table.inputs
+    sub = np.repeat(np.arange(table.count), n_own * m)
+    t = np.arange(table.B_flat.size) - table.B_ptr[sub]
+    return _InputEntries(subsystem=sub, row=t // m[sub], column=t % m[sub])
+
+
+def _groups(table, b, s, model_ptr, gain_ptr):
+    """The :class:`WindowGroup` of every (window size, own nodes, inputs), with stacked
+    ``B_i`` built from the input entries ``b``."""
+    n_own, m, ns = table.n_own, table.inputs, table.count
+    key = (s * (n_own.max() + 1) + n_own) * (m.max() + 1) + m
+    keys, inverse = np.unique(key, return_inverse=True)
+    members = np.argsort(inverse, kind="stable")
+    bounds = offsets(np.bincount(inverse, minlength=keys.size))
+    groups = []
+    for g in range(keys.size):
+        J = members[bounds[g] : bounds[g + 1]]
+        sg, ng, mg = int(s[J[0]]), int(n_own[J[0]]), int(m[J[0]])
+        local = np.full(ns, -1)
+        local[J] = np.arange(J.size)
+        inJ = local[b.subsystem] >= 0
+        Bst = np.zeros((J.size, sg, mg))
+        Bst[local[b.subsystem][inJ], b.row[inJ], b.column[inJ]] = table.B_flat[inJ]
+        Bst.flags.writeable = False
+        groups.append(
+            WindowGroup(
+                subsystems=J,
+                size=sg,
+                n_own=ng,
+                inputs=mg,
+                B=Bst,
+                model_index=model_ptr[J][:, None] + np.arange(sg * sg),
+                gain_index=gain_ptr[J][:, None] + np.arange(mg * sg),
+            )
+        )
+    return tuple(groups)
 
 
 def _entries(A, rows, cols):
