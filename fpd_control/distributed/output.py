@@ -38,6 +38,7 @@ Systems", §III-B, eqs (25)-(35).
 
 import dataclasses
 import numbers
+import typing
 import warnings
 
 import control
@@ -67,6 +68,8 @@ from ..output.feedback import (
     fpd_output_design,
     kalman_gains,
 )
+from .diagnosis import mode_nodes
+from .views import GlobalViews
 
 __all__ = ["distributed_output_design", "DistributedOutputDesign", "LocalFilter"]
 
@@ -407,10 +410,7 @@ def _sensor_sets(sensors, nz, windows, n_owns):
 
 def _mode_nodes(model, lam, window, n_own):
     """Where the mode of ``model`` at eigenvalue ``lam`` lives: own and external nodes."""
-    vals, vecs = np.linalg.eig(model)
-    v = np.abs(vecs[:, np.argmin(np.abs(vals - lam))])
-    on = v >= 0.1 * v.max()
-    own, ext = window[:n_own][on[:n_own]].tolist(), window[n_own:][on[n_own:]].tolist()
+    own, ext = (nodes.tolist() for nodes in mode_nodes(model, lam, window, n_own))
     return f"the mode lives on own nodes {own}" + (f" and external nodes {ext}" if ext else "")
 
 
@@ -505,10 +505,6 @@ def _neighbour_noise(Bg, X):
 
 # ---------------------------------------------------------------------------------------------
 # The design
-
-
-#: What :func:`distributed_output_design` uses of a :class:`~fpd_control.DistributedFPD`.
-_DESIGN_INTERFACE = ("local_problem", "input_matrix", "sigma_matrix", "kl_rate", "fit")
 
 
 def distributed_output_design(
@@ -693,29 +689,94 @@ def distributed_output_design(
     >>> bool(np.isclose(exact.kl_rate, dist.kl_rate(), rtol=1e-5))      # full-state limit
     True
     """
-    # the estimator's interface, not its class: the estimator imports this module
-    if not all(callable(getattr(dist, name, None)) for name in _DESIGN_INTERFACE):
-        raise FPDArgumentError(f"dist must be a fitted DistributedFPD, got {type(dist).__name__}")
-    if not hasattr(dist, "gains_"):
-        raise FPDValueError("dist is not fitted yet: call dist.fit() first")
+    _check_design(dist)
     check_option(external_noise, "external_noise", EXTERNAL_NOISES)
     max_iter = as_int(max_iter, "max_iter", minimum=1, expected="a positive integer")
     tol = _as_tol(tol)
     compare = _as_bool(compare, "compare")
     max_order = as_int(max_order, "max_order", minimum=1, expected="a positive integer")
+    net = _network(dist, C, RN, QN, sensors, max_order)  # (L1)
+    fixed = _fixed_point(net, external_noise, max_iter, tol, method)  # (L2)-(L3)
+    controller = _global_controller(fixed.filters, net.C.shape[0], dist.dt)  # (L5)
+    evaluation = evaluate_output_feedback(
+        (net.A, net.B, net.C),
+        controller,
+        Sigma=net.Sigma,
+        Gamma=net.Gamma,
+        QN=net.QN,
+        RN=net.RN,
+        max_order=max_order,
+    )  # (L6)
+    kl_full = dist.kl_rate(noise_cov=net.QN)
+    central, why = _central_design(net, compare, method)
+    result = DistributedOutputDesign(
+        filters=tuple(fixed.filters),
+        controller=controller,
+        evaluation=evaluation,
+        A=net.A,
+        B=net.B,
+        C=net.C,
+        Sigma=net.Sigma,
+        Gamma=net.Gamma,
+        QN=net.QN,
+        RN=net.RN,
+        external_noise=external_noise,
+        n_iter=fixed.n_iter,
+        converged=fixed.converged,
+        residual=fixed.residual,
+        kl_rate_full_state=kl_full,
+        central=central,
+        central_failure=why,
+    )
+    _warn_design(result, dist, tol, stacklevel=2)
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# Its steps
+
+
+def _check_design(dist):
+    """Refuse anything but a fitted :class:`~fpd_control.DistributedFPD`."""
+    # its base class, not the estimator itself: the estimator imports this module
+    if not isinstance(dist, GlobalViews):
+        raise FPDArgumentError(f"dist must be a fitted DistributedFPD, got {type(dist).__name__}")
+    if not hasattr(dist, "gains_"):
+        raise FPDValueError("dist is not fitted yet: call dist.fit() first")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Network:
+    """The plant, the global ideal and what each subsystem has (L1), validated.
+
+    ``A (n, n)``, ``B (n, m)`` dense and ``Bg`` sparse, ``C (p, n)``, ``RN (p, p)``,
+    ``QN, Sigma (n, n)``, ``Gamma (m, m)``; per subsystem ``i``: its window, own-node count,
+    window model and input matrix ``(A_i, B_i)``, sensor rows ``S_i``, gain ``K_i`` and
+    controller covariance ``Gamma*_i``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Bg: scipy.sparse.csr_matrix
+    C: np.ndarray
+    RN: np.ndarray
+    QN: np.ndarray
+    Sigma: np.ndarray
+    Gamma: np.ndarray
+    windows: list
+    n_owns: list
+    local: list
+    sensors: list
+    gains: list
+    covs: list
+
+
+def _network(dist, C, RN, QN, sensors, max_order):
+    """The :class:`_Network` of ``dist`` measured by ``C`` with noises ``RN``, ``QN``."""
     n = dist.n
     count = len(dist.gains_)
     windows = [np.asarray(dist.windows_[i]) for i in range(count)]
-    sizes = [W.size for W in windows]
-    order = n + sum(sizes)
-    if order > max_order:
-        raise FPDDimensionError(
-            f"the global loop has n + sum |W_i| = {n} + {sum(sizes)} = {order} states (plant "
-            f"and filters), above max_order = {max_order}: its certificate is dense, O(N^3) "
-            f"time and about {11 * order * order * 8 / 2**30:.3g} GiB of memory; pass "
-            f"max_order={order} to compute it anyway"
-        )
-
+    _check_order(n, sum(W.size for W in windows), max_order)
     C = as_matrix(C, "C", (None, n))
     p = C.shape[0]
     RN = as_matrix(RN, "RN", (p, p), spd=True)
@@ -724,51 +785,57 @@ def distributed_output_design(
     A = dist.A.toarray() if scipy.sparse.issparse(dist.A) else np.asarray(dist.A, float)
     Bg = scipy.sparse.csr_matrix(dist.input_matrix())
     Gamma = scipy.linalg.block_diag(*[np.atleast_2d(sub.Gamma) for sub in dist.subsystems])
-
-    local = [dist.local_problem(i)[:2] for i in range(count)]  # (A_i, B_i)
     n_owns = [len(dist.subsystems[i].own) for i in range(count)]
-    S = _sensor_sets(sensors, C != 0, windows, n_owns)
-    gains = [np.asarray(dist.gains_[i]) for i in range(count)]
-    covs = [np.asarray(dist.controller_covs_[i]) for i in range(count)]
+    return _Network(
+        A=A,
+        B=Bg.toarray(),
+        Bg=Bg,
+        C=C,
+        RN=RN,
+        QN=QN,
+        Sigma=Sigma,
+        Gamma=Gamma,
+        windows=windows,
+        n_owns=n_owns,
+        local=[dist.local_problem(i)[:2] for i in range(count)],  # (A_i, B_i)
+        sensors=_sensor_sets(sensors, C != 0, windows, n_owns),
+        gains=[np.asarray(dist.gains_[i]) for i in range(count)],
+        covs=[np.asarray(dist.controller_covs_[i]) for i in range(count)],
+    )
 
-    # (L2) the noise of the neighbours' inputs, X_j; for 'estimation' a monotone fixed point
+
+def _check_order(n, filter_states, max_order):
+    """Refuse a global loop of more than ``max_order`` states (its certificate is dense)."""
+    order = n + filter_states
+    if order > max_order:
+        raise FPDDimensionError(
+            f"the global loop has n + sum |W_i| = {n} + {filter_states} = {order} states (plant "
+            f"and filters), above max_order = {max_order}: its certificate is dense, O(N^3) "
+            f"time and about {11 * order * order * 8 / 2**30:.3g} GiB of memory; pass "
+            f"max_order={order} to compute it anyway"
+        )
+
+
+class _FixedPoint(typing.NamedTuple):
+    """The local filters of the last pass of (L2)-(L3), and how the passes ended."""
+
+    filters: list
+    n_iter: int
+    converged: bool
+    residual: float
+
+
+def _fixed_point(net, external_noise, max_iter, tol, method):
+    """(L2)-(L3): the local filters; for ``'estimation'`` at the monotone fixed point of the
+    neighbours' input noise ``X_j = Gamma*_j + K_j P_f,j K_j'``."""
+    covs, gains = net.covs, net.gains
     X = [np.zeros_like(G) for G in covs] if external_noise == "none" else list(covs)
     passes = max_iter if external_noise == "estimation" else 1
     converged, residual, n_iter, prior = True, 0.0, 0, None
     for _ in range(passes):
         n_iter += 1
-        noise = _neighbour_noise(Bg, X)
-        problems = []
-        for i, W in enumerate(windows):
-            Ai, Bi = local[i]
-            # (L2) QN_i = QN[W, W] + sum_{j != i} (B_j X_j B_j')[W, W]
-            QNi = symmetrize(QN[np.ix_(W, W)] + noise[W][:, W].toarray() - Bi @ X[i] @ Bi.T)
-            problems.append(
-                (Ai, C[np.ix_(S[i], W)], QNi, RN[np.ix_(S[i], S[i])], W, n_owns[i], S[i])
-            )
-        kalman = _filters(problems, prior, method)  # (L3)
-        prior = [g.prior_cov for g in kalman]
-        filters = [
-            LocalFilter(
-                subsystem=i,
-                window=W,
-                n_own=n_owns[i],
-                sensors=S[i],
-                model=prob[0],
-                B=local[i][1],
-                K=gains[i],
-                controller_cov=covs[i],
-                C=prob[1],
-                QN=prob[2],
-                RN=prob[3],
-                kalman_gain=g.kalman_gain,
-                predictor_gain=g.predictor_gain,
-                prior_cov=g.prior_cov,
-                posterior_cov=g.posterior_cov,
-                poles=g.poles,
-            )
-            for i, (W, prob, g) in enumerate(zip(windows, problems, kalman, strict=True))
-        ]
+        filters = _filter_pass(net, X, prior, method)
+        prior = [f.prior_cov for f in filters]
         if external_noise != "estimation":
             break
         new = [
@@ -785,54 +852,81 @@ def distributed_output_design(
             break
         converged = False
         X = new
+    return _FixedPoint(filters, n_iter, converged, residual)
 
-    controller = _global_controller(filters, p, dist.dt)  # (L5)
-    Bd = Bg.toarray()
-    evaluation = evaluate_output_feedback(
-        (A, Bd, C), controller, Sigma=Sigma, Gamma=Gamma, QN=QN, RN=RN, max_order=max_order
-    )  # (L6)
-    kl_full = dist.kl_rate(noise_cov=QN)
-    central, why = None, "not requested (compare=False)"
-    if compare:
-        used = np.unique(np.concatenate(S)) if count else np.zeros(0, np.int64)
-        if used.size == 0:
-            why = "no subsystem reads a sensor"
-        else:
-            try:
-                central = fpd_output_design(
-                    A, Bd, C[used], Sigma, Gamma, QN, RN[np.ix_(used, used)], method=method
-                )
-                why = None
-            except (NotStabilizableError, DesignError) as exc:
-                why = f"the centralised design failed: {exc}"
-    result = DistributedOutputDesign(
-        filters=tuple(filters),
-        controller=controller,
-        evaluation=evaluation,
-        A=A,
-        B=Bd,
-        C=C,
-        Sigma=Sigma,
-        Gamma=Gamma,
-        QN=QN,
-        RN=RN,
-        external_noise=external_noise,
-        n_iter=n_iter,
-        converged=converged,
-        residual=residual,
-        kl_rate_full_state=kl_full,
-        central=central,
-        central_failure=why,
-    )
-    if not converged:
+
+def _filter_pass(net, X, prior, method):
+    """One pass: every subsystem's local filter (L3) on its model with the noise (L2) of the
+    neighbours' inputs ``X``, warm started from the ``prior`` covariances of the last pass."""
+    noise = _neighbour_noise(net.Bg, X)
+    problems = []
+    for i, W in enumerate(net.windows):
+        Ai, Bi = net.local[i]
+        S = net.sensors[i]
+        # (L2) QN_i = QN[W, W] + sum_{j != i} (B_j X_j B_j')[W, W]
+        QNi = symmetrize(net.QN[np.ix_(W, W)] + noise[W][:, W].toarray() - Bi @ X[i] @ Bi.T)
+        problems.append((Ai, net.C[np.ix_(S, W)], QNi, net.RN[np.ix_(S, S)], W, net.n_owns[i], S))
+    kalman = _filters(problems, prior, method)  # (L3)
+    return [
+        LocalFilter(
+            subsystem=i,
+            window=W,
+            n_own=n_own,
+            sensors=S,
+            model=model,
+            B=net.local[i][1],
+            K=net.gains[i],
+            controller_cov=net.covs[i],
+            C=Ci,
+            QN=QNi,
+            RN=RNi,
+            kalman_gain=g.kalman_gain,
+            predictor_gain=g.predictor_gain,
+            prior_cov=g.prior_cov,
+            posterior_cov=g.posterior_cov,
+            poles=g.poles,
+        )
+        for i, ((model, Ci, QNi, RNi, W, n_own, S), g) in enumerate(
+            zip(problems, kalman, strict=True)
+        )
+    ]
+
+
+def _central_design(net, compare, method):
+    """The centralised output-feedback design on the sensors used, or why there is none."""
+    if not compare:
+        return None, "not requested (compare=False)"
+    used = np.unique(np.concatenate(net.sensors)) if net.sensors else np.zeros(0, np.int64)
+    if used.size == 0:
+        return None, "no subsystem reads a sensor"
+    try:
+        central = fpd_output_design(
+            net.A,
+            net.B,
+            net.C[used],
+            net.Sigma,
+            net.Gamma,
+            net.QN,
+            net.RN[np.ix_(used, used)],
+            method=method,
+        )
+    except (NotStabilizableError, DesignError) as exc:
+        return None, f"the centralised design failed: {exc}"
+    return central, None
+
+
+def _warn_design(result, dist, tol, stacklevel):
+    """Warn of a fixed point that did not converge and of a global loop not certified stable
+    (``stacklevel`` is the caller's own)."""
+    if not result.converged:
         warnings.warn(
             f"the covariance fixed point of external_noise='estimation' did not converge in "
-            f"{n_iter} passes (relative change {residual:.3g} > tol = {tol:g}): the "
+            f"{result.n_iter} passes (relative change {result.residual:.3g} > tol = {tol:g}): the "
             f"neighbours' estimation errors may grow without bound; the design uses the last "
             f"pass (converged = False). Try external_noise='controller', more sensors or "
             f"less measurement noise",
             ConvergenceWarning,
-            stacklevel=2,
+            stacklevel=stacklevel + 1,
         )
     if not result.stable:
         full = (
@@ -843,13 +937,13 @@ def distributed_output_design(
             "or external_noise='estimation'"
         )
         warnings.warn(
-            f"the global output-feedback loop (plant, {count} local filters and controllers) "
-            f"is not certified Schur stable: spectral radius {result.spectral_radius:.6g} > "
-            f"1 - {STABILITY_MARGIN:g}, so stable = False and kl_rate = inf; {full}",
+            f"the global output-feedback loop (plant, {len(result.filters)} local filters and "
+            f"controllers) is not certified Schur stable: spectral radius "
+            f"{result.spectral_radius:.6g} > 1 - {STABILITY_MARGIN:g}, so stable = False and "
+            f"kl_rate = inf; {full}",
             StabilityWarning,
-            stacklevel=2,
+            stacklevel=stacklevel + 1,
         )
-    return result
 
 
 def _global_controller(filters, p, dt):
