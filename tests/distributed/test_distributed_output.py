@@ -349,6 +349,22 @@ def test_sparse_and_dense_networks_give_the_same_design():
 # Errors name the argument
 
 
+def test_dist_must_be_a_distributed_design_not_an_object_with_its_methods():
+    """The check was by duck typing (five method names): an object with them and a gains_
+    attribute passed it and failed later with a raw AttributeError; only a DistributedFPD
+    (whose base class the check names) is accepted."""
+    dist = ring_design(6)
+
+    class Impostor:
+        gains_ = dist.gains_
+        local_problem = input_matrix = sigma_matrix = kl_rate = fit = staticmethod(print)
+
+    with pytest.raises(
+        fpd.FPDArgumentError, match="^dist must be a fitted DistributedFPD, got Impostor$"
+    ):
+        fpd.distributed_output_design(Impostor(), np.eye(6), 1e-3)
+
+
 def test_errors_name_the_argument():
     dist = ring_design(6)
     I6 = np.eye(6)
