@@ -81,6 +81,7 @@ def paper_result(tmp_path_factory):
 # paper
 
 
+@pytest.mark.slow
 def test_paper_writes_fig1(paper_run):
     code, out, text = paper_run
     assert code == 0
@@ -89,11 +90,13 @@ def test_paper_writes_fig1(paper_run):
     assert "The paper prints none of these numbers" in " ".join(text.split())
 
 
+@pytest.mark.slow
 def test_paper_png_is_300_dpi_by_default(paper_run):
     _, out, _ = paper_run
     assert png_size(out / "fig1.png") == (3750, 2340)  # 12.5 x 7.8 in at 300 dpi
 
 
+@pytest.mark.slow
 def test_paper_table_has_the_designs(paper_run):
     _, _, text = paper_run
     glob, dist, same = table_cells(text)
@@ -118,6 +121,7 @@ def test_paper_table_has_the_designs(paper_run):
     assert "pins at nodes 1 and 5" in words and "[1,1,1]' on nodes 1-3 and 3-5" in words
 
 
+@pytest.mark.slow
 def test_paper_kl_rates_are_the_librarys(paper_result):
     # the table's numbers are those of the library calls, not copies
     A = fpd.cml_jacobian(5, 3.0, 0.33)
@@ -133,6 +137,7 @@ def test_paper_kl_rates_are_the_librarys(paper_result):
     assert [r["settling"] for r in paper_result.rows] == [14, 6, 6]
 
 
+@pytest.mark.slow
 def test_paper_figure_shows_the_table(paper_result):
     fig = paper_result.figure
     (a, c), (b, d) = np.array(fig.axes[:4]).reshape(2, 2)  # the four panels, row by row
@@ -152,6 +157,7 @@ def test_paper_figure_shows_the_table(paper_result):
         assert marks[0].get_label() == f"settled at t = {row['settling']}"
 
 
+@pytest.mark.slow
 def test_paper_formats(tmp_path, capsys):
     assert (
         main(["paper", "--out", str(tmp_path), "--runs", "10", "--format", "pdf", "--dpi", "50"])
@@ -166,11 +172,13 @@ def test_paper_formats(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_paper_dpi(paper_result):
     png = [f for f in paper_result.files if f.endswith("fig1.png")][0]
     assert png_size(png) == (500, 312)  # 12.5 x 7.8 in at 40 dpi
 
 
+@pytest.mark.slow
 def test_paper_controller_noise_as_in_the_paper(paper_run, tmp_path, capsys):
     _, _, optimal = paper_run
     assert (
@@ -199,6 +207,7 @@ def test_paper_controller_noise_as_in_the_paper(paper_run, tmp_path, capsys):
         assert float(g[4]) > 3 * float(o[4])  # Gamma spreads the inputs far more
 
 
+@pytest.mark.slow
 def test_paper_is_deterministic_for_a_seed(paper_run, tmp_path, capsys):
     _, _, text = paper_run
     fast = ["--runs", "100", "--dpi", "20"]
@@ -211,6 +220,7 @@ def test_paper_is_deterministic_for_a_seed(paper_run, tmp_path, capsys):
     assert [r[:4] + r[5:] for r in other] == [r[:4] + r[5:] for r in table_rows(text)]
 
 
+@pytest.mark.slow
 def test_paper_nonlinear_model(tmp_path, capsys):
     assert (
         main(
@@ -250,6 +260,7 @@ def test_run_paper_validates(kwargs, match, tmp_path):
         cli.run_paper(out=str(tmp_path), **kwargs)
 
 
+@pytest.mark.slow
 def test_python_dash_m_paper(tmp_path):
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.run(
@@ -288,6 +299,7 @@ def test_console_script_is_registered():
 # lattice
 
 
+@pytest.mark.slow
 def test_lattice_small(tmp_path, capsys):
     code = main(
         ["lattice", "--nodes", "30", "--steps", "45", "--out", str(tmp_path), "--seed", "3"]
@@ -311,6 +323,7 @@ def test_lattice_small(tmp_path, capsys):
     assert f"wrote {tmp_path / names[0]}, {tmp_path / names[1]}" in out
 
 
+@pytest.mark.slow
 def test_lattice_runs_do_not_overwrite_each_other(tmp_path, capsys):
     for args in (["--a", "3.8"], ["--a-range", "3.7:3.9"]):
         assert (
@@ -340,6 +353,7 @@ def test_lattice_runs_do_not_overwrite_each_other(tmp_path, capsys):
     ]
 
 
+@pytest.mark.slow
 def test_lattice_figures_show_deviation_on_a_centred_scale(tmp_path):
     import io
 
@@ -364,6 +378,7 @@ def test_lattice_figures_show_deviation_on_a_centred_scale(tmp_path):
     assert top.get_yscale() == "log" and bottom.get_ylabel() == "spectral radius ρ"
 
 
+@pytest.mark.slow
 def test_lattice_heterogeneous_with_capture_radius(tmp_path, capsys):
     code = main(
         [
@@ -388,6 +403,7 @@ def test_lattice_heterogeneous_with_capture_radius(tmp_path, capsys):
     assert "a ~ U(3.8, 3.95) per site" in captured.out
 
 
+@pytest.mark.slow
 def test_lattice_unstable_design_exits_1(tmp_path, capsys):
     """One symmetric actuator per block of 3 on a ring of 10 blocks: the local designs
     converge, the global loop is not stable; the summary is printed and the exit code is 1."""

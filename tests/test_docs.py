@@ -58,6 +58,8 @@ def html(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
+@pytest.mark.docs
 def test_docs_build_with_warnings_as_errors(html):
     assert (html / "index.html").is_file()
     for page in (
@@ -74,6 +76,8 @@ def test_docs_build_with_warnings_as_errors(html):
         assert (html / f"{page}.html").is_file(), page
 
 
+@pytest.mark.slow
+@pytest.mark.docs
 def test_every_public_name_has_an_api_page(html):
     api = (html / "api.html").read_text()
     for name in fpd_control.__all__:
@@ -84,6 +88,8 @@ def test_every_public_name_has_an_api_page(html):
     assert "Parameters" in text and "Returns" in text and "Examples" in text  # numpydoc
 
 
+@pytest.mark.slow
+@pytest.mark.docs
 def test_gallery_shows_every_example_with_figures_and_output(html):
     for script in EXAMPLES:
         page = html / "auto_examples" / f"{script.stem}.html"
@@ -95,6 +101,8 @@ def test_gallery_shows_every_example_with_figures_and_output(html):
         assert "sphx-glr-script-out" in text, f"{script.name}: no printed output"
 
 
+@pytest.mark.slow
+@pytest.mark.docs
 def test_maths_is_typeset_offline(html):
     text = (html / "mathematics.html").read_text()
     assert r"\Gamma^*" in text and 'class="math' in text
@@ -104,6 +112,8 @@ def test_maths_is_typeset_offline(html):
     assert (html / "_static" / "mathjax" / "tex-chtml.js").is_file()
 
 
+@pytest.mark.slow
+@pytest.mark.docs
 def test_command_line_page_shows_fig1_and_the_table(html):
     text = (html / "command_line.html").read_text()
     assert "fig1.png" in text and "lattice_spacetime.png" in text

@@ -16,6 +16,7 @@ def test_there_are_examples():
     assert any(p.name == "chaotic_lattice.py" for p in EXAMPLES)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_example_runs(script, tmp_path):
     env = dict(os.environ, MPLBACKEND="Agg")

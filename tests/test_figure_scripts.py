@@ -22,6 +22,7 @@ def run(script, *args):
     return proc.stdout
 
 
+@pytest.mark.slow
 def test_distributed_figures():
     out = run("distributed_figures.py")
     ratios = [
@@ -35,6 +36,7 @@ def test_distributed_figures():
     assert out.count("rho 0.56540") == 3  # seed-independent L=5 fixed point
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("runs", ["40"])
 def test_capture_fraction(runs):
     out = run("capture_fraction.py", "--runs", runs)

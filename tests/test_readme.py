@@ -28,6 +28,7 @@ def test_ci_runs_the_readme_test_command():
     assert test_cmd in (ROOT / ".ci" / "run").read_text()
 
 
+@pytest.mark.slow
 def test_readme_sample_of_the_paper_table_is_current(tmp_path):
     """The README's sample of `python -m fpd_control paper` is what the command prints
     (all columns but the design time, which varies)."""

@@ -378,6 +378,7 @@ def test_failed_refit_leaves_no_stale_results():
         d.global_gain()
 
 
+@pytest.mark.slow
 def test_large_networks_are_certified_by_the_bound():
     """For n > 2000 the certificate is the rigorous sparse bound (not a cached or made-up
     number): it is at least the dense spectral radius and certifies the stable ring."""
@@ -592,6 +593,7 @@ def _grid_blocks(side):
     return (((idx // side) // 2) * (side // 2) + (idx % side) // 2).ravel()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("net", ["ring", "heterogeneous ring", "grid", "geometric", "scale-free"])
 def test_defaults_converge_on_the_networks_of_the_scale_benchmark(net):
     if net in ("ring", "heterogeneous ring"):
@@ -679,6 +681,7 @@ def test_closed_loop_refuses_dense_views_beyond_the_memory_budget():
         d.closed_loop(memory_limit=10**6)
 
 
+@pytest.mark.slow
 def test_centralised_design_at_scale_is_exact_or_refused():
     """C6: the dense centralised design is refused above its budget with an estimate; a
     spatially invariant network gets the exact circulant design instead."""

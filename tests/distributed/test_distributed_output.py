@@ -418,6 +418,7 @@ def test_errors_name_the_argument():
 # The comparison table of the closing note
 
 
+@pytest.mark.slow
 def test_the_comparison_table_script_runs_and_orders_the_designs():
     root = pathlib.Path(__file__).resolve().parents[2]
     proc = subprocess.run(

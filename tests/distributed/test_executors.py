@@ -76,6 +76,7 @@ class Failing:
         raise RuntimeError("the pool is broken")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", ["dare", "batched"])
 def test_dask_executor_equals_serial(client, solver):
     serial = ring_design().fit(solver=solver)
@@ -83,6 +84,7 @@ def test_dask_executor_equals_serial(client, solver):
     assert_same_fit(serial, par)
 
 
+@pytest.mark.slow
 def test_dask_executor_reports_local_failures_as_project_errors(client):
     with pytest.raises(fpd.NotStabilizableError, match="subsystem 0 in round 1"):
         ring_design(30).fit(init="open-loop", executor=client)
@@ -187,6 +189,7 @@ def _fit_while_killing(kills, timeout, every=0.5, at_once=1):
         cluster.close()
 
 
+@pytest.mark.slow
 def test_one_killed_worker_is_survived_with_identical_gains():
     """C3: one killed worker is retried by dask: the same design as the serial fit (or, if the
     retry could not finish in time, a project error within the timeout)."""
@@ -198,6 +201,7 @@ def test_one_killed_worker_is_survived_with_identical_gains():
         assert_same_fit(ring_design(2000).fit(solver="dare"), result)
 
 
+@pytest.mark.slow
 def test_repeatedly_killed_workers_raise_a_project_error_within_the_timeout():
     """C3: repeated kills left the cluster without workers and fit() waited forever in
     gather (or a raw KilledWorker reached the caller); now a task that dies on every worker

@@ -30,6 +30,7 @@ def _grid_labels(side):
     return (((idx // side) // 2) * (side // 2) + (idx % side) // 2).ravel()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "net", ["ring", "heterogeneous ring", "grid", "geometric", "scale-free", "overlapping"]
 )
@@ -140,6 +141,7 @@ def test_circulant_design_equals_the_dense_centralised_design(L, b, a):
     )
 
 
+@pytest.mark.slow
 def test_distributed_ratio_at_scale_uses_the_circulant_reference():
     n = 20_000
     A = fpd.cml_jacobian(n, 3.9, 0.33, sparse=True)

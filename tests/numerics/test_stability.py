@@ -44,6 +44,7 @@ def test_sparse_methods_agree_with_dense_eigenvalues(make):
     del rng
 
 
+@pytest.mark.slow
 def test_the_certificate_decides_stability_with_the_margin():
     A = scipy.sparse.diags(0.5 * np.ones(3000)).tocsr()
     c = spectral_radius(A)
@@ -61,6 +62,7 @@ def test_the_certificate_decides_stability_with_the_margin():
     assert isinstance(cert, StabilityCertificate) and "spectral radius" in str(c)
 
 
+@pytest.mark.slow
 def test_arpack_on_a_clustered_spectrum_returns_within_its_budget():
     """C1: ARPACK did not converge on rings of > 2000 nodes (pairs of eigenvalues of equal
     modulus) and raised, or ran for minutes; now it reports within its budget, and the bound
@@ -89,6 +91,7 @@ def test_budgets_are_respected():
         spectral_radius(scipy.sparse.identity(30000, format="csr"), method="dense")
 
 
+@pytest.mark.slow
 def test_the_fit_certifies_large_networks_by_the_bound_and_adds_arpack_only_when_needed():
     """Above 2000 nodes the fit's certificate is the rigorous bound alone when the bound
     certifies stability (no estimate: radius NaN; history_'s last value is the bound). When it
