@@ -46,6 +46,7 @@ import dataclasses
 import functools
 import importlib
 import inspect
+import pathlib
 import re
 import typing
 
@@ -54,6 +55,8 @@ import pytest
 from numpydoc.docscrape import get_doc_object
 
 pytestmark = pytest.mark.lint
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 PACKAGES = (
     "fpd_control",
@@ -142,6 +145,11 @@ def documented_names(entries):
     return [n.strip().replace("\\", "") for entry in entries for n in entry.name.split(",")]
 
 
+def as_set(names):
+    """``{'a', 'b'}`` in the given order (numpydoc prints a set, in no fixed order)."""
+    return "{" + ", ".join(map(repr, names)) + "}"
+
+
 class Validator(numpydoc.validate.Validator):
     """numpydoc's validator with the corrections listed in the module docstring."""
 
@@ -180,9 +188,9 @@ class Validator(numpydoc.validate.Validator):
             missing += [p for p in catch_alls if p not in documented]
         errors = []
         if missing:
-            errors.append(numpydoc.validate.error("PR01", missing_params=str(set(missing))))
+            errors.append(numpydoc.validate.error("PR01", missing_params=as_set(missing)))
         if extra and not catch_alls:
-            errors.append(numpydoc.validate.error("PR02", unknown_params=str(set(extra))))
+            errors.append(numpydoc.validate.error("PR02", unknown_params=as_set(extra)))
         order = [p for p in documented if p in named]
         record = inspect.isclass(self.obj) and is_record(self.obj)
         if not missing and not record and order != named:
@@ -215,7 +223,8 @@ def where(obj):
         line = inspect.getsourcelines(target)[1]
     except (OSError, TypeError):
         return "?"
-    return f"{path.split('site-packages/')[-1].rsplit('/fpd_control/', 1)[-1]}:{line}"
+    path = pathlib.Path(path)
+    return f"{path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}:{line}"
 
 
 def report(failures):
