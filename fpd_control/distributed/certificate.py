@@ -1,10 +1,15 @@
-"""The stability certificate of a fitted distributed design (paper §III-B).
+"""The stability verdict of a fitted distributed design (paper §III-B).
 
 A design can be stable in every local model while the true global loop
 ``A_cl = A - sum_i B_i K_i E_i`` is not; :class:`CertificateMixin` decides ``stable_`` from
-``A_cl`` itself (:func:`fpd_control.numerics.stability.spectral_radius`: dense eigenvalues up to
-2000 nodes, a rigorous upper bound, ARPACK), once per fit, and caches every certificate it
-computes so that :meth:`~CertificateMixin.spectral_radius` does not pay for one twice.
+``A_cl`` itself, once per fit, at a cost bounded by the fit's own message-passing rounds:
+dense eigenvalues up to 2000 nodes; above, ARPACK's estimate of the radius (with its
+residual) and the rigorous proofs of :func:`fpd_control.numerics.stability.spectral_radius`
+that fit in ``max(seconds of the rounds, 1 s)``. ``certificate_`` says how the verdict was
+reached (:attr:`~fpd_control.numerics.stability.StabilityCertificate.proved`); a proof that
+did not fit is :meth:`~CertificateMixin.certify`'s, with a budget of its own. Every
+certificate computed is cached, so :meth:`~CertificateMixin.spectral_radius` after ``fit``
+costs nothing.
 """
 
 import warnings
@@ -13,35 +18,84 @@ import numpy as np
 
 from ..errors import FPDArgumentError, FPDWarning
 from ..numerics.stability import DENSE_MAX_N
+from ..numerics.stability import certify as _prove
 from ..numerics.stability import spectral_radius as _certificate
+from ..numerics.validation import as_positive
 
 __all__ = ["CertificateMixin"]
+
+#: Smallest budget, in seconds, of the fit's verdict (the rounds of a small network take less).
+MIN_VERDICT_SECONDS = 1.0
 
 
 class CertificateMixin:
     """The certificate of :class:`~fpd_control.DistributedFPD`: ``stable_``,
-    ``certificate_`` and :meth:`spectral_radius`.
+    ``certificate_``, :meth:`spectral_radius` and :meth:`certify`.
 
     A mixin: the class using it provides ``n``, ``_check_fitted()``, ``_closed_loop_matrix(K)``
     and the flat gains ``_K_flat`` of a fit; it keeps the certificates computed in
     ``_certificates`` (a dict by ``(method, options)``).
     """
 
-    def _certify(self, K):
-        """Certify the global loop of the flat gains ``K``: sets ``_certificates``,
-        ``certificate_`` and ``stable_``; returns the certificate."""
-        # the certificate: dense eigenvalues up to 2000 nodes, else the rigorous bound
-        # (ARPACK's estimate only when the bound does not certify stability)
+    def _certify(self, K, rounds_seconds=0.0):
+        """The verdict on the global loop of the flat gains ``K``, within
+        ``max(rounds_seconds, 1 s)``: sets ``_certificates``, ``certificate_`` and ``stable_``;
+        returns the certificate."""
         Acl = self._closed_loop_matrix(K)
-        self._certificates = {}
         if self.n <= DENSE_MAX_N:
-            cert = self._certificates[("dense", ())] = _certificate(Acl, method="dense")
+            cert = _certificate(Acl, method="dense")
         else:
-            cert = self._certificates[("bound", ())] = _certificate(Acl, method="bound")
-            if not cert.stable:
-                cert = self._certificates[("auto", ())] = _certificate(Acl, method="auto")
+            budget = max(float(rounds_seconds), MIN_VERDICT_SECONDS)
+            cert = _certificate(Acl, method="auto", time_budget=budget)
+        self._certificates = {("auto", ()): cert, (cert.method.split("+")[0], ()): cert}
         self.certificate_ = cert
         self.stable_ = cert.stable
+        return cert
+
+    def certify(self, timeout=60.0):
+        """Prove the Schur stability of the true global loop, or say why it was not proved.
+
+        The fit's verdict (``certificate_``) may be an estimate (ARPACK's radius with its
+        residual) when no proof fitted in the time of the message-passing rounds. This runs
+        the proofs of :func:`fpd_control.numerics.stability.certify` with a budget of their
+        own: the norm proof (one sparse factorisation with the pattern of ``A_cl' A_cl``,
+        about 0.3 s at 10**4 nodes of a 2-D lattice and 8 s at 10**5; under a second for
+        10**6 nodes of a ring), then the power bound with the time left. A proof replaces
+        ``certificate_`` (keeping its estimate of the radius); without one the fitted
+        attributes are unchanged.
+
+        Parameters
+        ----------
+        timeout : float, default 60
+            Seconds the proofs may take (a factorisation predicted to take longer is not
+            started).
+
+        Returns
+        -------
+        fpd_control.numerics.stability.StabilityCertificate
+            ``certificate_`` itself when it is already a proof.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> A = fpd.cml_jacobian(3000, a=3.9, eps=0.33, sparse=True)
+        >>> dist = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(3000) // 2,
+        ...                                           Gamma=0.1).fit()
+        >>> cert = dist.certify()
+        >>> bool(cert.proved and cert.radius <= cert.upper < 1 and dist.certificate_ is cert)
+        True
+        """
+        self._check_fitted()
+        timeout = as_positive(timeout, "timeout")
+        if self.certificate_.proved:
+            return self.certificate_
+        cert = _prove(
+            self._closed_loop_matrix(self._K_flat), timeout=timeout, estimate=self.certificate_
+        )
+        if cert.proved:
+            self._certificates[("auto", ())] = self.certificate_ = cert
+            self.stable_ = True
         return cert
 
     def spectral_radius(self, method="auto", *, certificate=False, **options):
@@ -49,12 +103,14 @@ class CertificateMixin:
 
         Parameters
         ----------
-        method : {'auto', 'dense', 'arpack', 'bound'}
-            How (see :func:`fpd_control.numerics.stability.spectral_radius`): ``'dense'``
-            eigenvalues (exact up to rounding; 'auto' up to 2000 nodes); ``'arpack'``, an estimate
-            with the residual of its eigenpair; ``'bound'``, a rigorous upper bound (Gelfand and
-            Collatz-Wielandt on sparse powers of ``A_cl``). ``'auto'`` above 2000 nodes: the bound
-            and ARPACK, each within a budget (seconds at 10**5 nodes), never a hang.
+        method : {'auto', 'dense', 'arpack', 'bound', 'norm'}
+            ``'auto'``: the fit's verdict, cached (dense eigenvalues up to 2000 nodes; above,
+            ARPACK's estimate and the proofs that fitted in the time of the rounds). Others,
+            computed once and cached (see :func:`fpd_control.numerics.stability.spectral_radius`):
+            ``'dense'`` eigenvalues; ``'arpack'``, an estimate with the residual of its
+            eigenpair; ``'bound'``, a rigorous upper bound (Gelfand and Collatz-Wielandt on
+            sparse powers of ``A_cl``); ``'norm'``, the rigorous bound ``||A_cl||_2`` proved by
+            a sparse factorisation.
         certificate : bool
             Return the :class:`~fpd_control.numerics.stability.StabilityCertificate` (value, bound,
             residual, method, time) instead of the number.

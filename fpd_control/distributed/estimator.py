@@ -490,7 +490,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
         self.n_iter_ = end.rounds
         self.converged_ = bool(end.converged)
-        cert = self._certify(K)
+        cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
         rho = end.history["spectral_radius"]
         if rho:  # the last round: the certificate's value
             rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper

@@ -22,7 +22,7 @@ from .riccati import (
     solve_riccati_batched,
     solve_stein_batched,
 )
-from .stability import DENSE_MAX_N, StabilityCertificate, spectral_radius
+from .stability import DENSE_MAX_N, StabilityCertificate, certify, spectral_radius
 
 __all__ = [
     "kl_rate",
@@ -38,5 +38,6 @@ __all__ = [
     "solve_stein_batched",
     "DENSE_MAX_N",
     "StabilityCertificate",
+    "certify",
     "spectral_radius",
 ]

@@ -1,23 +1,36 @@
-"""The stability certificate of a closed loop of any size: spectral radius and its bounds.
+"""The stability certificate of a closed loop of any size: what is proved, what is estimated.
 
 A distributed design is only a success if the true global loop ``A_cl`` is Schur stable.
-For a few thousand nodes its eigenvalues decide; above that, :func:`spectral_radius`
-combines two sparse methods with stated accuracy and a budget:
+For a few thousand nodes its eigenvalues decide. Above that, :func:`spectral_radius` keeps
+two things apart:
 
-- ``'bound'``: a rigorous upper bound. For any ``k >= 1``,
-  ``rho(A) <= rho(|A^k|)^(1/k) <= (max_i (|A^k| v)_i / v_i)^(1/k)`` for every positive
-  vector ``v`` (Gelfand's formula and the Collatz-Wielandt bound of the non-negative matrix
-  ``|A^k|``); the powers ``A^k``, ``k = 1, 2, 4, ...``, are formed by sparse squaring while
-  their fill stays within a budget, and ``v`` is refined by a few power steps on ``|A^k|``.
-  The bound tends to ``rho(A)`` as ``k`` grows; it is inflated by 1e-12 relative for the
-  rounding of its own sparse products.
-- ``'arpack'``: the eigenvalue of largest modulus by ARPACK (implicitly restarted Arnoldi,
-  :func:`scipy.sparse.linalg.eigs`), with its residual ``||A x - lambda x|| / ||x||``: the
-  returned ``lambda`` is an exact eigenvalue of a matrix within that distance of ``A``
-  (a backward error; an estimate of ``rho``, not a bound).
+- an **estimate** of the spectral radius: the eigenvalue of largest modulus by ARPACK
+  (implicitly restarted Arnoldi, :func:`scipy.sparse.linalg.eigs`) with its residual
+  ``||A x - lambda x|| / ||x||`` (``lambda`` is an exact eigenvalue of a matrix within that
+  distance of ``A``: a backward error, not a bound);
+- a **proof**: a rigorous upper bound ``upper`` of the spectral radius, by one of
+  - ``'norm'``: ``rho(A) <= ||A||_2 <= c``, with ``||A||_2 <= c`` proved by showing
+    ``c^2 I - A' A`` positive definite through a sparse factorisation whose rounding is
+    bounded (:func:`fpd_control.numerics.definiteness.prove_norm_bound`): ``x' x`` is a
+    Lyapunov function of the loop. It proves stability whenever the loop contracts the
+    Euclidean norm, as the near-normal loops of FPD designs on lattices and networks do
+    (their ``||A_cl||_2`` is within a few per cent of ``rho``); it costs one sparse
+    factorisation with the pattern of ``A' A`` (about 0.3 s at 10**4 nodes of a 2-D grid,
+    8 s at 10**5, well under a second on rings);
+  - ``'bound'``: for any ``k >= 1``, ``rho(A) <= rho(|A^k|)^(1/k) <= (max_i (|A^k| v)_i /
+    v_i)^(1/k)`` for every positive ``v`` (Gelfand's formula and the Collatz-Wielandt bound);
+    the powers ``A^k``, ``k = 1, 2, 4, ...``, are formed by sparse squaring while their fill
+    stays within a budget. It tends to ``rho`` as ``k`` grows, but on 2-D lattices near the
+    edge of stability the powers fill in (a minute at 3000 nodes for ``k = 32``). It is
+    inflated by 1e-12 relative for the rounding of its own products.
 
-``'auto'`` uses dense eigenvalues up to 2000 nodes, else the bound (which certifies
-stability when it is at most ``1 - STABILITY_MARGIN``) and ARPACK (which gives the value).
+``'auto'`` (above 2000 nodes) estimates by ARPACK, then tries the proofs that fit in
+``time_budget``: the bound with ``k = 1`` (one pass over ``A``), the norm proof when the
+estimated ``||A||_2`` is below one and its factorisation is predicted to fit, the bound's
+squarings with the time left. :func:`certify` tries the proofs only, with a budget of its
+own. :attr:`StabilityCertificate.proved` says whether stability is proved,
+:attr:`StabilityCertificate.stable` whether it is proved or estimated: an estimate counts
+only with its residual, ``radius + residual <= 1 - margin``.
 """
 
 import dataclasses
@@ -26,17 +39,27 @@ import warnings
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
 import scipy.sparse.linalg
 
 from ..errors import FPDArgumentError
+from .definiteness import prove_norm_bound
 from .riccati import STABILITY_MARGIN
-from .validation import check_option
+from .validation import as_positive, check_option
 
-__all__ = ["spectral_radius", "StabilityCertificate", "DENSE_MAX_N"]
+__all__ = ["spectral_radius", "certify", "StabilityCertificate", "DENSE_MAX_N"]
 
-METHODS = ("auto", "dense", "arpack", "bound")
+METHODS = ("auto", "dense", "arpack", "bound", "norm")
 #: ``method='auto'`` computes dense eigenvalues up to this many states (about 4 s at 2000).
 DENSE_MAX_N = 2000
+#: Default seconds that ``method='auto'`` may spend on proofs after its estimate.
+DEFAULT_TIME_BUDGET = 10.0
+# The norm proof runs without a prediction of its cost up to this many states; above, the
+# factorisation of a breadth-first ball of 1/16 of the nodes is timed and extrapolated.
+_PROBE_ABOVE = 20000
+_PROBE_FRACTION = 16
+#: The bound is inflated by this relative amount for the rounding of its own products.
+_ROUNDING = 1e-12
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,20 +70,21 @@ class StabilityCertificate:
     ----------
     radius : float
         The spectral radius (dense), or its best estimate (ARPACK's ``|lambda|``); ``nan`` when
-        no estimate was obtained within the budget.
+        no estimate was made or obtained within the budget.
     upper : float
-        A rigorous upper bound of the spectral radius (``inf`` when none was computed).
+        A rigorous upper bound of the spectral radius (``inf`` when none was proved).
     residual : float
         For ARPACK, ``||A x - lambda x|| / ||x||`` of the returned eigenpair; 0 for dense
         eigenvalues; ``nan`` otherwise.
     method : str
-        What produced ``radius`` and ``upper``, e.g. ``'dense'`` or ``'bound(k=8)+arpack'``.
+        What produced ``radius`` and ``upper``, e.g. ``'dense'``, ``'arpack+norm'`` or
+        ``'arpack+bound(k=8)'``.
     margin : float
-        The stability margin used by :attr:`stable`.
+        The stability margin used by :attr:`stable` and :attr:`proved`.
     seconds : float
         Time spent.
     note : str
-        Why an estimate is missing, if it is.
+        Why an estimate or a proof is missing, if one is.
     """
 
     radius: float
@@ -72,12 +96,29 @@ class StabilityCertificate:
     note: str = ""
 
     @property
-    def stable(self):
-        """True when the loop is certified Schur stable with the margin: the spectral radius
-        (dense) or its rigorous upper bound is at most ``1 - margin``."""
+    def proved(self):
+        """True when Schur stability with the margin is proved: by dense eigenvalues (exact up
+        to rounding) or by a rigorous upper bound at most ``1 - margin``."""
         if self.method == "dense":
             return bool(self.radius <= 1.0 - self.margin)
         return bool(self.upper <= 1.0 - self.margin)
+
+    @property
+    def stable(self):
+        """True when stability is proved, or, without a proof, estimated: ``radius + residual
+        <= 1 - margin`` for a finite estimate (never when the estimate is at least one)."""
+        if self.proved:
+            return True
+        if self.method == "dense" or not np.isfinite(self.radius):
+            return False
+        return bool(self.radius + self.residual <= 1.0 - self.margin)
+
+    @property
+    def verdict(self):
+        """``'proved stable'``, ``'estimated stable (not proved)'`` or ``'not stable'``."""
+        if self.proved:
+            return "proved stable"
+        return "estimated stable (not proved)" if self.stable else "not stable"
 
     def __str__(self):
         parts = [
@@ -88,7 +129,12 @@ class StabilityCertificate:
         if np.isfinite(self.upper) and self.method != "dense":
             parts.append(f"upper bound {self.upper:.6g}")
         parts.append(f"by {self.method}")
-        return ", ".join(parts) + ("; " + self.note if self.note else "")
+        text = ", ".join(parts) + f": {self.verdict}"
+        return text + ("; " + self.note if self.note else "")
+
+
+# ---------------------------------------------------------------------------------------------
+# Proofs
 
 
 def _collatz_wielandt(M, steps=30):
@@ -109,21 +155,16 @@ def _collatz_wielandt(M, steps=30):
     return best
 
 
-#: The bound is inflated by this relative amount for the rounding of its own products.
-_ROUNDING = 1e-12
-
-
-def _power_bound(A, fill_budget, deadline):
+def _power_bound(A, fill_budget, deadline, max_power=64):
     """Rigorous upper bound ``min_k (CW bound of |A^k|)^(1/k)`` over ``k = 1, 2, 4, ...``,
     inflated by :data:`_ROUNDING` for the rounding of the sparse products."""
     M = scipy.sparse.csr_matrix(A)
     best, k, best_k = np.inf, 1, 1
     while True:
-        Mk = abs(M)
-        b = _collatz_wielandt(Mk) ** (1.0 / k)
+        b = _collatz_wielandt(abs(M)) ** (1.0 / k)
         if b < best:
             best, best_k = b, k
-        if time.perf_counter() > deadline or k >= 64:
+        if time.perf_counter() > deadline or k >= max_power:
             break
         nnz_next = min(M.nnz * M.nnz / max(M.shape[0], 1), float(M.shape[0]) ** 2)
         if nnz_next > fill_budget:
@@ -137,6 +178,151 @@ def _power_bound(A, fill_budget, deadline):
     return best * (1.0 + _ROUNDING), best_k
 
 
+def _norm_estimate(A):
+    """``||A||_2`` estimated by Lanczos on ``A' A``: at a tolerance of 1e-8, else 1e-3, else
+    from 50 power steps (a lower estimate: the norm proof checks whatever it is given)."""
+    n = A.shape[0]
+    if n < 4:
+        return float(np.linalg.norm(A.toarray(), 2))
+    At = A.T.tocsr()
+    op = scipy.sparse.linalg.LinearOperator((n, n), matvec=lambda x: At @ (A @ x), dtype=float)
+    v0 = np.random.default_rng(1).standard_normal(n)  # fixed start: deterministic
+    for tol, maxiter in ((1e-8, 200), (1e-3, 100)):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                lam = scipy.sparse.linalg.eigsh(
+                    op,
+                    k=1,
+                    which="LA",
+                    ncv=min(n - 1, 20),
+                    tol=tol,
+                    maxiter=maxiter,
+                    v0=v0,
+                    return_eigenvectors=False,
+                )
+            return float(np.sqrt(max(float(lam[0]), 0.0)))
+        except scipy.sparse.linalg.ArpackNoConvergence as exc:
+            if len(exc.eigenvalues):
+                return float(np.sqrt(max(float(np.max(exc.eigenvalues)), 0.0)))
+        except (ValueError, RuntimeError):
+            break
+    v, sigma = v0 / np.linalg.norm(v0), np.nan
+    for _ in range(50):
+        w = op @ v
+        nw = np.linalg.norm(w)
+        if not (np.isfinite(nw) and nw > 0):
+            return 0.0 if nw == 0 else np.nan
+        sigma, v = np.sqrt(nw), w / nw
+    return float(sigma)
+
+
+def _ball(A, size):
+    """The first ``size`` nodes of a breadth-first sweep of ``A``'s graph from node 0 (more
+    components are swept in turn)."""
+    order = []
+    seen = np.zeros(A.shape[0], dtype=bool)
+    G = (abs(A) + abs(A.T)).tocsr()
+    start = 0
+    while len(order) < size and start < A.shape[0]:
+        nodes = scipy.sparse.csgraph.breadth_first_order(G, start, return_predecessors=False)
+        nodes = nodes[~seen[nodes]]
+        seen[nodes] = True
+        order.extend(nodes[: size - len(order)].tolist())
+        rest = np.flatnonzero(~seen)
+        start = int(rest[0]) if rest.size else A.shape[0]
+    return np.sort(np.asarray(order, dtype=np.int64))
+
+
+def _predict_norm_proof(A, c):
+    """Seconds the norm proof of ``A`` is predicted to take: measured on a breadth-first ball
+    of ``1/16`` of the nodes and extrapolated as ``n^1.5`` (the growth of a nested-dissection
+    factorisation on 2-D graphs; lattices in one dimension grow slower)."""
+    n = A.shape[0]
+    if n <= _PROBE_ABOVE:
+        return 0.0, 0.0
+    nodes = _ball(A, n // _PROBE_FRACTION)
+    start = time.perf_counter()
+    prove_norm_bound(A[nodes][:, nodes], c)
+    probe = time.perf_counter() - start
+    return probe * (n / nodes.size) ** 1.5, probe
+
+
+def _norm_proof(A, margin, deadline, estimate=None):
+    """Try to prove ``rho(A) <= ||A||_2 <= c < 1 - margin``; return ``(c or inf, note)``."""
+    sigma = _norm_estimate(A) if estimate is None else estimate
+    top = 1.0 - margin
+    if not sigma < top:
+        return np.inf, (
+            f"the norm proof does not apply: ||A_cl||_2 is about {sigma:.4g}"
+            if np.isfinite(sigma)
+            else "the norm of A_cl could not be estimated"
+        )
+    c = min(top, sigma * (1.0 + 1e-3) + 1e-12)
+    predicted, probe = _predict_norm_proof(A, c)
+    left = deadline - time.perf_counter() - probe
+    if predicted > left:
+        return np.inf, (
+            f"the norm proof was predicted to take {predicted:.3g} s, more than the "
+            f"{max(left, 0.0):.3g} s left of the budget (certify() runs it)"
+        )
+    for _ in range(2):  # the estimate may be low: once more halfway to 1 - margin
+        shift = 0.25 * (c * c - sigma * sigma)
+        proof = prove_norm_bound(A, c, shift=shift)
+        if proof.proved:
+            return c, ""
+        if time.perf_counter() > deadline or c >= top:
+            break
+        c = min(top, 0.5 * (c + top))
+    return np.inf, f"the norm proof failed ({proof.reason})"
+
+
+def _prove(A, margin, deadline, fill_budget, estimate=None):
+    """The proofs of ``'auto'``, cheapest first, until one certifies stability or the time is
+    up: ``(upper, methods used, notes)``."""
+    top = 1.0 - margin
+    upper, k = _power_bound(A, fill_budget, -np.inf, max_power=1)  # one pass over A
+    used, notes = [f"bound(k={k})"], []
+    if upper > top and time.perf_counter() < deadline:
+        c, note = _norm_proof(A, margin, deadline, estimate)
+        used.append("norm")
+        if c < upper:
+            upper = c
+        if note:
+            notes.append(note)
+    if upper > top and time.perf_counter() < deadline:
+        b, k = _power_bound(A, fill_budget, deadline)
+        used.append(f"bound(k={k})")
+        upper = min(upper, b)
+    return upper, used, notes
+
+
+# ---------------------------------------------------------------------------------------------
+# Public functions
+
+
+def _dense_certificate(A, margin, start):
+    n = A.shape[0]
+    if n > 10 * DENSE_MAX_N:
+        raise FPDArgumentError(
+            f"method='dense' needs O(n^2) memory and O(n^3) time; n = {n} is above "
+            f"{10 * DENSE_MAX_N}: use 'auto', 'norm', 'bound' or 'arpack'"
+        )
+    dense = A.toarray() if scipy.sparse.issparse(A) else np.asarray(A)
+    if not np.all(np.isfinite(dense)):
+        return StabilityCertificate(
+            np.inf,
+            np.inf,
+            np.nan,
+            "dense",
+            margin,
+            time.perf_counter() - start,
+            "non-finite entries",
+        )
+    rho = float(np.max(np.abs(np.linalg.eigvals(dense)))) if n else 0.0
+    return StabilityCertificate(rho, rho, 0.0, "dense", margin, time.perf_counter() - start)
+
+
 def spectral_radius(
     A,
     *,
@@ -145,15 +331,19 @@ def spectral_radius(
     tol=1e-6,
     maxiter=300,
     fill_budget=2e7,
-    time_budget=60.0,
+    time_budget=DEFAULT_TIME_BUDGET,
 ):
     """Spectral radius of a (sparse) matrix with a stability certificate.
 
     Parameters
     ----------
     A : (n, n) ndarray or scipy.sparse matrix
-    method : {'auto', 'dense', 'arpack', 'bound'}
-        See the module notes. ``'dense'`` needs O(n^2) memory and O(n^3) time.
+        The closed loop.
+    method : {'auto', 'dense', 'arpack', 'bound', 'norm'}
+        See the module notes: ``'dense'`` eigenvalues (O(n^2) memory, O(n^3) time;
+        ``'auto'`` up to 2000 states); ``'arpack'`` an estimate with its residual;
+        ``'bound'`` and ``'norm'`` rigorous upper bounds; ``'auto'`` above 2000 states the
+        estimate and the proofs that fit in ``time_budget``.
     margin : float
         Stability margin of :attr:`StabilityCertificate.stable`.
     tol : float
@@ -163,8 +353,10 @@ def spectral_radius(
     fill_budget : float
         Largest number of stored entries of a power ``A^k`` in ``'bound'`` (memory ~ 16 bytes
         per entry).
-    time_budget : float
-        Seconds after which the bound stops squaring (ARPACK is limited by ``maxiter``).
+    time_budget : float, default 10
+        Seconds the proofs may take (the bound stops squaring, the norm proof is not started
+        when its factorisation is predicted to take longer). ARPACK is limited by
+        ``maxiter``.
 
     Returns
     -------
@@ -175,6 +367,10 @@ def spectral_radius(
     FPDArgumentError
         Unknown ``method``; ``'dense'`` for a matrix above 20000 states.
 
+    See Also
+    --------
+    certify : the proofs alone, with a budget of their own.
+
     Examples
     --------
     >>> import numpy as np, scipy.sparse
@@ -183,33 +379,17 @@ def spectral_radius(
     >>> d = np.linspace(0.0, 0.5, n); d[17] = 0.9
     >>> A = scipy.sparse.diags([d, 0.3 * np.ones(n - 1)], [0, 1]).tocsr()
     >>> cert = spectral_radius(A)
-    >>> bool(cert.stable and abs(cert.radius - 0.9) < 1e-9 and 0.9 <= cert.upper < 0.99)
+    >>> bool(cert.proved and abs(cert.radius - 0.9) < 1e-9 and 0.9 <= cert.upper < 0.99)
     True
     """
     check_option(method, "method", METHODS)
+    time_budget = as_positive(time_budget, "time_budget")
     start = time.perf_counter()
     n = A.shape[0]
     if method == "auto":
         method = "dense" if n <= DENSE_MAX_N else "sparse"
     if method == "dense":
-        if n > 10 * DENSE_MAX_N:
-            raise FPDArgumentError(
-                f"method='dense' needs O(n^2) memory and O(n^3) time; n = "
-                f"{n} is above {10 * DENSE_MAX_N}: use 'bound' or 'arpack'"
-            )
-        dense = A.toarray() if scipy.sparse.issparse(A) else np.asarray(A)
-        if not np.all(np.isfinite(dense)):
-            return StabilityCertificate(
-                np.inf,
-                np.inf,
-                np.nan,
-                "dense",
-                margin,
-                time.perf_counter() - start,
-                "non-finite entries",
-            )
-        rho = float(np.max(np.abs(np.linalg.eigvals(dense)))) if n else 0.0
-        return StabilityCertificate(rho, rho, 0.0, "dense", margin, time.perf_counter() - start)
+        return _dense_certificate(A, margin, start)
     A = scipy.sparse.csr_matrix(A)
     if not np.all(np.isfinite(A.data)):
         return StabilityCertificate(
@@ -221,22 +401,105 @@ def spectral_radius(
             time.perf_counter() - start,
             "non-finite entries",
         )
-    upper, k, radius, residual, notes, used = np.inf, 0, np.nan, np.nan, [], []
-    if method in ("sparse", "bound"):
-        upper, k = _power_bound(A, fill_budget, start + time_budget)
-        used.append(f"bound(k={k})")
+    upper, radius, residual, notes, used = np.inf, np.nan, np.nan, [], []
     if method in ("sparse", "arpack"):
         radius, residual, note = _arpack(A, tol, maxiter)
         used.append("arpack")
-        if note:
-            notes.append(note)
-    if method == "bound":
-        radius = np.nan  # an upper bound, not an estimate of the value
+        notes += [note] if note else []
+    deadline = start + time_budget
+    if method == "sparse" and not (np.isfinite(radius) and radius >= 1.0 - margin):
+        upper, more, proof_notes = _prove(A, margin, deadline, fill_budget)
+        used += more
+        notes += proof_notes if upper > 1.0 - margin else []
+    elif method == "bound":
+        upper, k = _power_bound(A, fill_budget, deadline)
+        used.append(f"bound(k={k})")
+    elif method == "norm":
+        upper, note = _norm_proof(A, margin, np.inf)
+        used.append("norm")
+        notes += [note] if note else []
     return StabilityCertificate(
         float(radius),
         float(upper),
         float(residual),
         "+".join(used),
+        margin,
+        time.perf_counter() - start,
+        "; ".join(notes),
+    )
+
+
+def certify(A, *, timeout=60.0, margin=STABILITY_MARGIN, fill_budget=2e8, estimate=None):
+    """Prove the Schur stability of a (sparse) closed loop, or say why it was not proved.
+
+    The proofs of :func:`spectral_radius`, without its time limits: the norm proof
+    (``rho(A) <= ||A||_2 <= c``, one sparse factorisation with the pattern of ``A' A``:
+    about 0.3 s at 10**4 nodes of a 2-D lattice, 8 s at 10**5, under a second for 10**6
+    nodes of a ring; memory about 24 bytes per entry of the factor, 0.5 GB at 10**5 nodes of
+    a lattice), then the power bound with the time left (sparse powers ``A^k`` up to
+    ``fill_budget`` stored entries, about 16 bytes each: its cost grows with the fill of the
+    powers, a minute at 3000 nodes of a 2-D lattice near the edge of stability). Up to 2000
+    states, dense eigenvalues.
+
+    Parameters
+    ----------
+    A : (n, n) ndarray or scipy.sparse matrix
+        The closed loop.
+    timeout : float, default 60
+        Seconds the proofs may take: the norm proof is not started when its factorisation is
+        predicted (from a ball of 1/16 of the nodes, extrapolated) to take longer, and the
+        power bound stops squaring when the time is up.
+    margin : float
+        Stability margin.
+    fill_budget : float
+        Most stored entries of a power ``A^k``.
+    estimate : StabilityCertificate, optional
+        An earlier certificate of ``A`` whose radius estimate to keep in the result.
+
+    Returns
+    -------
+    StabilityCertificate
+        With :attr:`~StabilityCertificate.proved` true when a proof succeeded.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse
+    >>> from fpd_control.numerics.stability import certify
+    >>> n = 30000                       # a lattice loop: rho = ||A||_2 = 0.99
+    >>> A = scipy.sparse.diags([0.33, 0.33, 0.33], [-1, 0, 1], shape=(n, n)).tocsr()
+    >>> cert = certify(A)
+    >>> bool(cert.proved and 0.99 <= cert.upper < 0.9912)
+    True
+    """
+    timeout = as_positive(timeout, "timeout")
+    start = time.perf_counter()
+    if A.shape[0] <= DENSE_MAX_N:
+        return _dense_certificate(A, margin, start)
+    A = scipy.sparse.csr_matrix(A)
+    radius, residual = (
+        (np.nan, np.nan) if estimate is None else (estimate.radius, estimate.residual)
+    )
+    if not np.all(np.isfinite(A.data)):
+        return StabilityCertificate(
+            radius,
+            np.inf,
+            residual,
+            "certify",
+            margin,
+            time.perf_counter() - start,
+            "non-finite entries",
+        )
+    upper, used, notes = _prove(A, margin, start + timeout, fill_budget)
+    if upper <= 1.0 - margin:
+        notes = []
+    elif not notes:
+        notes = ["no proof succeeded within the budget"]
+    method = "+".join((["arpack"] if estimate is not None and np.isfinite(radius) else []) + used)
+    return StabilityCertificate(
+        float(radius),
+        float(upper),
+        float(residual),
+        method,
         margin,
         time.perf_counter() - start,
         "; ".join(notes),

@@ -380,16 +380,18 @@ def test_failed_refit_leaves_no_stale_results():
         d.global_gain()
 
 
-def test_large_networks_are_certified_by_the_bound():
-    """For n > 2000 the certificate is the rigorous sparse bound (not a cached or made-up
-    number): it is at least the dense spectral radius and certifies the stable ring."""
+def test_large_networks_are_proved_stable_within_the_time_of_the_rounds():
+    """For n > 2000 the verdict is ARPACK's estimate and a rigorous proof (not a cached or
+    made-up number): the bound is at least the dense spectral radius and certifies the stable
+    ring; it cost no more than the rounds (or 1 s); history_ ends with the estimate."""
     A = fpd.cml_jacobian(2100, 3.9, 0.33, sparse=True)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2100) // 2, Gamma=0.1).fit()
     cert = d.certificate_
-    assert "bound" in cert.method and d.stable_
+    assert "bound" in cert.method and cert.proved and d.stable_
     rho = np.max(np.abs(np.linalg.eigvals(d._closed_loop_matrix(d._K_flat).toarray())))
     assert rho <= cert.upper <= rho + 1e-3 and cert.upper <= 1 - STABILITY_MARGIN
-    assert d.history_["spectral_radius"][-1] == cert.upper
+    assert cert.radius == pytest.approx(rho, rel=1e-6)
+    assert d.history_["spectral_radius"][-1] == cert.radius
     assert np.all(np.isnan(d.history_["spectral_radius"][:-1]))  # n > track_radius
     assert d.spectral_radius(method="arpack") == pytest.approx(rho, rel=1e-6)
 
@@ -1618,8 +1620,8 @@ def test_spectral_radius_without_an_arpack_estimate_respects_the_callers_bound_b
     with pytest.warns(fpd.FPDWarning, match="returning its rigorous upper bound"):
         value = d.spectral_radius(**opts)
     cert = d.spectral_radius(certificate=True, **opts)
-    assert cert.method == "bound(k=1)+arpack" and np.isnan(cert.radius)
-    assert value == cert.upper
+    assert cert.method.startswith("arpack+bound(k=1)") and np.isnan(cert.radius) and cert.proved
+    assert value == cert.upper and "ARPACK found no eigenvalue" in cert.note
     assert d.spectral_radius("bound") < value < 1
 
 

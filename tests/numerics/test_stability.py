@@ -8,7 +8,10 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 import fpd_control as fpd
-from fpd_control.numerics.stability import StabilityCertificate, spectral_radius
+from fpd_control.lattice.networks import coupled_map_network, grid_graph
+from fpd_control.numerics.definiteness import prove_norm_bound, prove_positive_definite
+from fpd_control.numerics.riccati import STABILITY_MARGIN
+from fpd_control.numerics.stability import StabilityCertificate, certify, spectral_radius
 
 
 def closed_ring(n, a=3.9, seed=0):
@@ -89,27 +92,136 @@ def test_budgets_are_respected():
         spectral_radius(scipy.sparse.identity(30000, format="csr"), method="dense")
 
 
-def test_the_fit_certifies_large_networks_by_the_bound_and_adds_arpack_only_when_needed():
-    """Above 2000 nodes the fit's certificate is the rigorous bound alone when the bound
-    certifies stability (no estimate: radius NaN; history_'s last value is the bound). When it
-    does not (blocks of three on the chaotic ring, globally unstable), ARPACK's estimate is
-    added, checked against scipy's eigs of A - B K, and history_ and spectral_radius() report
-    it. spectral_radius() returns these certificates, not recomputed ones."""
+def test_the_fit_verdict_estimates_by_arpack_and_proves_what_fits_in_the_rounds_time():
+    """Above 2000 nodes the fit's verdict is ARPACK's estimate plus the proofs that fit in
+    the time of the rounds: on the chaotic ring in blocks of two, the one-pass bound (k = 1)
+    already proves it. Blocks of three leave the loop unstable: the estimate (checked against
+    scipy's eigs of A - B K) is above one, no proof is attempted, and history_ and
+    spectral_radius() report the estimate. spectral_radius() returns these certificates,
+    not recomputed ones."""
     A = fpd.cml_jacobian(2002, 3.9, 0.33, sparse=True)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2002) // 2, Gamma=0.1).fit()
     cert = d.certificate_
-    assert d.stable_ and cert.method.startswith("bound(k=") and "arpack" not in cert.method
-    assert np.isnan(cert.radius) and d.history_["spectral_radius"][-1] == cert.upper < 1
-    assert d.spectral_radius("bound", certificate=True) is cert
+    assert d.stable_ and cert.proved and cert.method == "arpack+bound(k=1)"
+    assert cert.radius <= cert.upper < 1 and d.history_["spectral_radius"][-1] == cert.radius
+    assert d.spectral_radius(certificate=True) is cert
+    assert d.spectral_radius("arpack", certificate=True) is cert
     A = fpd.cml_jacobian(2001, 3.9, 0.33, sparse=True)
     with pytest.warns(fpd.StabilityWarning):
         d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2001) // 3, Gamma=0.1).fit()
     cert = d.certificate_
-    assert d.converged_ and not d.stable_ and cert.method.endswith("+arpack")
+    assert d.converged_ and not d.stable_ and cert.method == "arpack" and cert.upper == np.inf
     Acl = (A - d.input_matrix() @ d.global_gain()).tocsc()
     rho = np.max(
         np.abs(scipy.sparse.linalg.eigs(Acl, k=6, which="LM", tol=1e-10, return_eigenvectors=False))
     )
-    assert cert.radius == pytest.approx(rho, rel=1e-6) and rho < cert.upper
+    assert cert.radius == pytest.approx(rho, rel=1e-6) and cert.verdict == "not stable"
     assert d.history_["spectral_radius"][-1] == cert.radius
     assert d.spectral_radius(certificate=True) is cert and d.spectral_radius() == cert.radius
+
+
+# ---------------------------------------------------------------------------------------------
+# Proofs: positive definiteness by a factorisation with its rounding bounded, the norm proof
+
+
+def toeplitz_tridiagonal(n, diag, off=-1.0):
+    """``diag I + off (S + S')``: eigenvalues ``diag + 2 off cos(k pi / (n + 1))``."""
+    return scipy.sparse.diags(
+        [off * np.ones(n - 1), diag * np.ones(n), off * np.ones(n - 1)], [-1, 0, 1]
+    ).tocsc()
+
+
+def test_positive_definiteness_is_proved_exactly_when_the_smallest_eigenvalue_is_positive():
+    n = 400
+    lam_min = 2.0 - 2.0 * np.cos(np.pi / (n + 1))  # of 2 I - (S + S'), about 6e-5
+    for gap, expected in ((1.0, True), (-0.5, True), (-1.5, False)):
+        lam = lam_min * (1.0 + gap)  # the smallest eigenvalue of T
+        T = toeplitz_tridiagonal(n, 2.0 + gap * lam_min)
+        proof = prove_positive_definite(T, 0.5 * lam if lam > 0 else 1e-7)
+        assert proof.proved is expected, (gap, proof)
+    # one negative eigenvalue hidden in a well-conditioned matrix, permuted
+    blocks = [np.array([[1.0, 2.0], [2.0, 1.0]])] + [np.eye(2) * 3] * 300
+    M = scipy.sparse.block_diag(blocks).tocsr()
+    perm = np.random.default_rng(3).permutation(M.shape[0])
+    proof = prove_positive_definite(M[perm][:, perm], 1e-3)
+    assert not proof.proved and "not positive" in proof.reason
+    # the rounding bound is not vacuous: a shift below it proves nothing
+    proof = prove_positive_definite(toeplitz_tridiagonal(n, 3.0), 1e-300)
+    assert not proof.proved and "rounding bound" in proof.reason and proof.slack < 0
+
+
+def test_the_norm_proof_brackets_the_two_norm():
+    rng = np.random.default_rng(4)
+    for n in (50, 300):
+        A = scipy.sparse.random(n, n, density=5 / n, random_state=rng).tocsr()
+        A.data -= 0.5
+        sigma = np.linalg.norm(A.toarray(), 2)
+        assert prove_norm_bound(A, 1.001 * sigma, shift=1e-4 * sigma**2).proved
+        assert not prove_norm_bound(A, 0.999 * sigma).proved
+        w = rng.uniform(0.5, 2.0, n)  # a weighted norm: W^(1/2) A W^(-1/2)
+        sw = np.linalg.norm(np.sqrt(w)[:, None] * A.toarray() / np.sqrt(w)[None, :], 2)
+        assert prove_norm_bound(A, 1.001 * sw, weights=w, shift=1e-4 * sw**2).proved
+        assert not prove_norm_bound(A, 0.999 * sw, weights=w).proved
+
+
+def grid_near_the_edge(side=54, a=3.15):
+    """The distributed design of a side x side grid of logistic maps near the edge of
+    stability (blocks of three, one broadcast actuator each): rho(A_cl) about 0.986."""
+    adj = grid_graph(side, side)
+    A = coupled_map_network(adj, a)
+    return fpd.DistributedFPD.from_partition(
+        A, 1e-3, fpd.partition(A, block_size=3), Gamma=0.1
+    ).fit(track_radius=0)
+
+
+def test_a_grid_near_the_edge_is_proved_stable_by_the_norm_not_estimated():
+    """On a 2-D lattice near the edge the power bound needs the 32nd power of A_cl (a dense
+    fill, a minute); the verdict is ARPACK's estimate and the norm proof, which the one-pass
+    bound cannot give. The proved bound lies between the dense radius and one."""
+    d = grid_near_the_edge()
+    cert = d.certificate_
+    Acl = d._closed_loop_matrix(d._K_flat)
+    dense = np.linalg.eigvals(Acl.toarray())
+    rho, sigma = np.max(np.abs(dense)), np.linalg.norm(Acl.toarray(), 2)
+    assert 0.98 < rho < sigma < 1
+    assert cert.proved and "norm" in cert.method and d.stable_
+    assert sigma <= cert.upper < 1 - STABILITY_MARGIN
+    assert cert.radius == pytest.approx(rho, rel=1e-6)
+    assert d.certify() is cert  # already a proof: nothing recomputed
+    assert d.spectral_radius(certificate=True) is cert
+
+
+def test_an_estimate_is_reported_as_such_and_certify_proves_it_later(monkeypatch):
+    """Without the time for a proof (no budget left after the estimate, a loop the one-pass
+    bound does not certify) the verdict is the estimate: stable_ but not proved, and says so;
+    certify() proves it with a budget of its own and replaces certificate_."""
+    import fpd_control.distributed.certificate as certificate
+
+    monkeypatch.setattr(
+        certificate,
+        "_certificate",
+        lambda A, **kw: spectral_radius(A, **{**kw, "time_budget": 1e-9}),
+    )
+    d = grid_near_the_edge(side=46)
+    monkeypatch.undo()
+    cert = d.certificate_
+    assert d.stable_ and not cert.proved and cert.stable and cert.upper > 1
+    assert "estimated stable (not proved)" in str(cert) and cert.method.startswith("arpack")
+    proved = d.certify(timeout=120)
+    assert proved.proved and d.certificate_ is proved and proved.radius == cert.radius
+    assert d.spectral_radius() == cert.radius and d.spectral_radius(certificate=True) is proved
+
+
+def test_certify_falls_back_to_the_power_bound_where_the_norm_is_above_one():
+    """Non-normal 2 x 2 Jordan blocks: rho = 0.6 but ||A||_2 about 1.3; the norm proof does
+    not apply, the power bound proves it (|A^k| row sums (0.6^k + k 0.6^(k-1))); and an
+    unstable loop is never proved."""
+    n = 3000
+    A = scipy.sparse.block_diag([np.array([[0.6, 1.0], [0.0, 0.6]])] * (n // 2)).tocsr()
+    cert = certify(A, timeout=30)
+    assert cert.proved and "bound(k=" in cert.method and 0.6 <= cert.upper < 0.7
+    assert "the norm proof does not apply" not in cert.note  # a proof: no notes
+    unstable = scipy.sparse.diags([1.01 * np.ones(n), 0.1 * np.ones(n - 1)], [0, 1]).tocsr()
+    cert = certify(unstable, timeout=5)
+    assert not cert.proved and not cert.stable and cert.upper >= 1.01
+    assert spectral_radius(unstable).verdict == "not stable"
