@@ -21,7 +21,7 @@ MOVED = {
     "fpd_control.evaluation": "fpd_control.numerics.kl",
     "fpd_control.controller": "fpd_control.design.controller",
     "fpd_control.simulation": "fpd_control.design.simulation",
-    "fpd_control.output_feedback": "fpd_control.output.feedback",
+    "fpd_control.output_feedback": "fpd_control.output",
     "fpd_control.distributed_output": "fpd_control.distributed.output",
     "fpd_control.subsystem": "fpd_control.distributed.subsystem",
     "fpd_control.layout": "fpd_control.distributed.layout",

@@ -58,7 +58,7 @@ from ..numerics.kl import stationary_covariance
 from ..numerics.linalg import readonly, symmetrize
 from ..numerics.riccati import STABILITY_MARGIN, is_schur_stable, solve_riccati_batched
 from ..numerics.validation import as_index_array, as_int, as_matrix, check_option
-from ..output.feedback import (
+from ..output import (
     MAX_ORDER,
     KalmanGains,
     OutputFeedbackEvaluation,

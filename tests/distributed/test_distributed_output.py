@@ -15,7 +15,7 @@ from strategies import logpdf0, random_spd, random_stabilizable
 
 import fpd_control as fpd
 from fpd_control.lattice import networks
-from fpd_control.output.feedback import kalman_gains
+from fpd_control.output import kalman_gains
 
 
 def ring_design(n, a=3.9, **fit):
