@@ -2,20 +2,22 @@
 
 The design itself, a DARE with the ideal's weights (:mod:`~fpd_control.design.fpd`: ``dfpd``,
 ``fpd_design``, ``FPDDesign``), the randomised controller as a ``control.StateSpace`` and the
-closed loop it makes (:mod:`~fpd_control.design.controller`), and the Monte-Carlo simulation
-of randomised loops (:mod:`~fpd_control.design.simulation`).
+the closed loops it makes, one builder for every loop of the package
+(:mod:`~fpd_control.design.controller`, :mod:`~fpd_control.design.loop`), and the one
+Monte-Carlo simulation core of randomised linear loops (:mod:`~fpd_control.design.simulation`).
 
 Layer: may import :mod:`fpd_control.numerics` and :mod:`fpd_control.errors`; output feedback,
 distributed design and the lattices build on it.
 """
 
-from .controller import FPDController, create_fpd_iosystem, fpd_controller
+from .controller import FPDController, fpd_controller
 from .fpd import (
     FPDDesign,
     dfpd,
     fpd_design,
     ideal_from_lqr,
 )
+from .loop import create_fpd_iosystem
 from .simulation import SimulationResult, simulate
 
 __all__ = [

@@ -13,6 +13,7 @@ import control
 import numpy as np
 import scipy.linalg
 
+from ..design.loop import check_discrete, common_dt
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.kl import gaussian_kl_constant, stationary_covariance
 from ..numerics.linalg import logdet_spd, symmetrize
@@ -22,7 +23,7 @@ from ..numerics.validation import (
     as_vector,
     spd_inverse,
 )
-from .kalman import check_dt, parse_plant
+from .kalman import parse_plant
 from .loop import closed_loop_matrices
 
 __all__ = [
@@ -203,7 +204,8 @@ def evaluate_output_feedback(
             f"({p}); v ({m})] and {m} outputs u, got "
             f"{type(controller).__name__}"
         )
-    check_dt(plant.dt, controller, "controller")
+    check_discrete(controller, "controller")
+    common_dt([("sys", plant.dt), ("controller", controller.dt)])
     q = controller.ninputs - p - m
     if q < 0 or controller.noutputs != m:
         raise FPDDimensionError(

@@ -97,18 +97,6 @@ def parse_plant(sys, name="sys"):
     )
 
 
-def check_dt(dt, other, name):
-    """The common discrete time step of the plant and ``name`` (``True``: unspecified)."""
-    if control.isctime(other, strict=True):
-        raise FPDArgumentError(f"{name} must be discrete-time, got a continuous-time system")
-    odt = other.dt
-    if dt is True or dt is None:
-        return odt if odt is not None else True
-    if odt is True or odt is None or np.isclose(odt, dt):
-        return dt
-    raise FPDArgumentError(f"{name} has dt = {odt} but the plant has dt = {dt}")
-
-
 def split_plant_args(args, func):
     """``(sys, *rest)`` or ``(A, B, C, *rest)`` -> (plant object, rest)."""
     if not args:

@@ -14,17 +14,28 @@ Equations: (F1) the FPD law ``u[k] = ud - K (xhat[k|k] - xd) + L_c v[k]``,
 22-23); (D2) the closed loop of plant and controller states, :func:`closed_loop_matrices`.
 """
 
+from typing import NamedTuple
+
 import control
 import numpy as np
 import scipy.linalg
 
+from ..design.loop import (
+    check_discrete,
+    check_signal_names,
+    common_dt,
+    controller_name,
+    loop_name,
+    noise_labels,
+)
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.validation import (
+    as_labels,
     as_matrix,
     check_option,
 )
 from .design import OutputFPDDesign
-from .kalman import check_dt, parse_plant
+from .kalman import parse_plant
 
 __all__ = ["kalman_estimator", "output_feedback_loop", "create_fpd_output_iosystem"]
 
@@ -99,9 +110,9 @@ def kalman_estimator(
     A, B, C = design.A, design.B, design.C
     (n, m), p = B.shape, C.shape[0]
     M, L = design.kalman_gain, design.predictor_gain
-    y_labels = _label_list(measurement_labels, "measurement_labels", "y[{i}]", p)
-    u_labels = _label_list(control_labels, "control_labels", "u[{i}]", m)
-    xhat_labels = _label_list(estimate_labels, "estimate_labels", "xhat[{i}]", n)
+    y_labels = as_labels(measurement_labels, "measurement_labels", p, "y[{i}]")
+    u_labels = as_labels(control_labels, "control_labels", m, "u[{i}]")
+    xhat_labels = as_labels(estimate_labels, "estimate_labels", n, "xhat[{i}]")
     Ae = A - L @ C  # (K2)
     Be = np.hstack([L, B])
     if form == "filter":
@@ -133,18 +144,6 @@ def _psd_factor(G, name):
                 f"{name} must be positive semi-definite, got smallest eigenvalue {lam.min():.3g}"
             ) from None
         return V * np.sqrt(np.clip(lam, 0, None))
-
-
-def _label_list(labels, name, default, count):
-    labels = default if labels is None else labels
-    if isinstance(labels, str):
-        return [labels.format(i=i) for i in range(count)]
-    labels = list(labels)
-    if len(labels) != count or not all(isinstance(s, str) for s in labels):
-        raise FPDDimensionError(
-            f"{name} must be a format string or {count} strings, got {labels!r}"
-        )
-    return labels
 
 
 def closed_loop_matrices(A, B, C, F, Gc, H, Dc, q):
@@ -186,8 +185,11 @@ def output_feedback_loop(sys, K, controller_cov, estimator, *, name=None, ctrl_n
     estimator : control.StateSpace
         Inputs ``[y (p); u (m)]``, outputs ``xhat (n)`` (python-control's convention), no
         direct feedthrough from ``u``.
-    name, ctrl_name : str, optional
-        Names of the closed loop and of the controller.
+    name : str, optional
+        Name of the controller (python-control's meaning); the closed loop is named
+        ``sys.name + '_' + name``.
+    ctrl_name : str, optional
+        Deprecated alias of ``name``.
 
     Returns
     -------
@@ -199,7 +201,8 @@ def output_feedback_loop(sys, K, controller_cov, estimator, *, name=None, ctrl_n
     ------
     FPDArgumentError, FPDDimensionError, FPDValueError
         Wrong kinds, shapes or values; ``controller_cov`` not PSD; an estimator with direct
-        feedthrough from ``u`` (an algebraic loop).
+        feedthrough from ``u`` (an algebraic loop); a plant label that names one of the
+        loop's own signals (:class:`FPDArgumentError`).
 
     Notes
     -----
@@ -221,13 +224,60 @@ def output_feedback_loop(sys, K, controller_cov, estimator, *, name=None, ctrl_n
     >>> fpd.output_feedback_kl_rate(sys, lqg, Sigma=d.Sigma, Gamma=d.Gamma, QN=d.QN, RN=d.RN)
     inf
     """
+    ctrl_name = controller_name(name, ctrl_name, "output_feedback_loop")
     plant = parse_plant(sys)
-    A, B, C = plant.A, plant.B, plant.C
-    (n, m), p = B.shape, C.shape[0]
+    (n, m), p = plant.B.shape, plant.C.shape[0]
     K = as_matrix(K, "K", (m, n))
     noise_gain = _psd_factor(
         as_matrix(controller_cov, "controller_cov", (m, m), symmetric=True), "controller_cov"
     )
+    dt = _check_estimator(estimator, plant)
+    law = _law_matrices(estimator, K, noise_gain, p)
+    labels = _loop_labels(plant, estimator)
+    ctrl = control.ss(
+        law.F,
+        law.G,
+        law.H,
+        law.D,
+        dt,
+        inputs=labels.xd + labels.ud + plant.outputs + labels.v,
+        outputs=plant.inputs,
+        states=labels.estimator_states,
+        name=ctrl_name,
+    )
+    # (D2) closed loop, states [x; xi], outputs [x; xhat; u]
+    Acl, Bcl, T, Du = closed_loop_matrices(
+        plant.A, plant.B, plant.C, law.F, law.G, law.H, law.D, n + m
+    )
+    ne = law.F.shape[0]
+    Ccl = np.vstack(
+        [np.hstack([np.eye(n), np.zeros((n, ne))]), np.hstack([law.De_y @ plant.C, law.Ce]), T]
+    )
+    Dcl = np.vstack(
+        [
+            np.zeros((n, Bcl.shape[1])),
+            np.hstack([np.zeros((n, 2 * n + m)), law.De_y, np.zeros((n, m))]),
+            Du,
+        ]
+    )
+    clsys = control.ss(
+        Acl,
+        Bcl,
+        Ccl,
+        Dcl,
+        dt,
+        inputs=labels.xd + labels.ud + labels.w + labels.e + labels.v,
+        outputs=plant.states + labels.xhat + plant.inputs,
+        states=plant.states + labels.estimator_states,
+        name=loop_name(plant.name, ctrl.name),
+    )
+    return ctrl, clsys
+
+
+def _check_estimator(estimator, plant):
+    """A linear discrete estimator with inputs ``[y; u]``, outputs ``xhat``, no direct
+    feedthrough from ``u``, on the plant's sampling time (returned)."""
+    (n, m), p = plant.B.shape, plant.C.shape[0]
     if not isinstance(estimator, control.StateSpace):
         raise FPDArgumentError(
             f"estimator must be a linear control.StateSpace with inputs [y ({p}); u ({m})] and "
@@ -241,63 +291,97 @@ def output_feedback_loop(sys, K, controller_cov, estimator, *, name=None, ctrl_n
             f"xhat, got {estimator.ninputs} inputs and "
             f"{estimator.noutputs} outputs"
         )
-    dt = check_dt(plant.dt, estimator, "estimator")
+    check_discrete(estimator, "estimator")
+    dt = common_dt([("sys", plant.dt), ("estimator", estimator.dt)])
     if np.any(np.asarray(estimator.D)[:, p:] != 0):
         raise FPDValueError(
             "estimator's output must not depend directly on u (D[:, p:] != 0): "
             "u is computed from it, an algebraic loop"
         )
+    return dt
 
+
+class _Law(NamedTuple):
+    """The controller ``(F, G, H, D)`` with inputs ``[xd; ud; y; v]`` of law (F1) on an
+    estimator ``(Ae, [Be_y, Be_u], Ce, [De_y, 0])``."""
+
+    F: np.ndarray
+    G: np.ndarray
+    H: np.ndarray
+    D: np.ndarray
+    Ce: np.ndarray
+    De_y: np.ndarray
+
+
+def _law_matrices(estimator, K, noise_gain, p):
+    """(F1) ``u = ud - K (xhat - xd) + L_c v`` with ``xhat = Ce xi + De_y y``, the estimator
+    driven by ``u``: one controller with inputs ``[xd; ud; y; v]``."""
+    m, n = K.shape
     Ae, Be, Ce, De = (
         np.asarray(X, float) for X in (estimator.A, estimator.B, estimator.C, estimator.D)
     )
     ne = Ae.shape[0]
     Be, Ce = Be.reshape(ne, p + m), Ce.reshape(n, ne)
     Be_y, Be_u, De_y = Be[:, :p], Be[:, p:], De[:, :p]
-    # (F1) u = ud - K (xhat - xd) + L_c v with xhat = Ce xi + De_y y, the estimator driven by
-    # u: one controller with inputs [xd; ud; y; v]
     F = Ae - Be_u @ K @ Ce
-    Gc = np.hstack([Be_u @ K, Be_u, Be_y - Be_u @ K @ De_y, Be_u @ noise_gain])
-    H = -K @ Ce
-    Dc = np.hstack([K, np.eye(m), -K @ De_y, noise_gain])
-    xd, ud = [f"xd[{i}]" for i in range(n)], [f"ud[{j}]" for j in range(m)]
-    v = [f"v[{j}]" for j in range(m)]
+    G = np.hstack([Be_u @ K, Be_u, Be_y - Be_u @ K @ De_y, Be_u @ noise_gain])
+    D = np.hstack([K, np.eye(m), -K @ De_y, noise_gain])
+    return _Law(F, G, -K @ Ce, D, Ce, De_y)
+
+
+class _LoopLabels(NamedTuple):
+    """The labels the output-feedback loop adds to the plant's."""
+
+    xd: list
+    ud: list
+    w: list
+    e: list
+    v: list
+    xhat: list
+    estimator_states: list
+
+
+def _loop_labels(plant, estimator):
+    """The loop's signal labels, checked: every label names one signal."""
+    (n, m), p = plant.B.shape, plant.C.shape[0]
     est_states = list(estimator.state_labels)
     if set(est_states) & set(plant.states) or len(set(est_states)) < len(est_states):
-        est_states = [f"xi[{i}]" for i in range(ne)]  # e.g. default 'x[i]'
-    ctrl = control.ss(
-        F,
-        Gc,
-        H,
-        Dc,
-        dt,
-        inputs=xd + ud + plant.outputs + v,
-        outputs=plant.inputs,
-        states=est_states,
-        name=ctrl_name,
+        est_states = noise_labels("xi", len(est_states))  # e.g. default 'x[i]'
+    labels = _LoopLabels(
+        noise_labels("xd", n),
+        noise_labels("ud", m),
+        noise_labels("w", n),
+        noise_labels("e", p),
+        noise_labels("v", m),
+        list(estimator.output_labels),
+        est_states,
     )
-    # (D2) closed loop, states [x; xi], outputs [x; xhat; u]
-    Acl, Bcl, T, Du = closed_loop_matrices(A, B, C, F, Gc, H, Dc, n + m)
-    Ccl = np.vstack([np.hstack([np.eye(n), np.zeros((n, ne))]), np.hstack([De_y @ C, Ce]), T])
-    Dcl = np.vstack(
+    check_signal_names(  # the signals of interconnect([sys, ctrl]) and of clsys's inputs
         [
-            np.zeros((n, Bcl.shape[1])),
-            np.hstack([np.zeros((n, 2 * n + m)), De_y, np.zeros((n, m))]),
-            Du,
-        ]
+            ("the reference inputs xd, ud", labels.xd + labels.ud),
+            ("the process noise w", labels.w),
+            ("the measurement noise e", labels.e),
+            ("the controller noise v", labels.v),
+            ("the plant's outputs (sys.output_labels)", plant.outputs),
+            ("the plant's inputs (sys.input_labels)", plant.inputs),
+        ],
+        hint=_RENAME,
     )
-    clsys = control.ss(
-        Acl,
-        Bcl,
-        Ccl,
-        Dcl,
-        dt,
-        inputs=xd + ud + [f"w[{i}]" for i in range(n)] + [f"e[{k}]" for k in range(p)] + v,
-        outputs=plant.states + list(estimator.output_labels) + plant.inputs,
-        states=plant.states + est_states,
-        name=name,
+    check_signal_names(  # clsys's outputs
+        [
+            ("the plant's states (sys.state_labels)", plant.states),
+            ("the estimator's outputs (the estimate xhat)", labels.xhat),
+            ("the plant's inputs (sys.input_labels)", plant.inputs),
+        ],
+        hint=_RENAME,
     )
-    return ctrl, clsys
+    return labels
+
+
+_RENAME = (
+    "give the plant other labels (control.ss(..., inputs=..., outputs=..., states=...)) or "
+    "the estimator other output labels (kalman_estimator(design, estimate_labels=...))"
+)
 
 
 def create_fpd_output_iosystem(sys, design, *, estimator=None, name=None, ctrl_name=None):
@@ -315,8 +399,11 @@ def create_fpd_output_iosystem(sys, design, *, estimator=None, name=None, ctrl_n
     estimator : control.StateSpace, optional
         A linear estimator with inputs ``[y; u]`` and outputs ``xhat`` (python-control's
         convention); default ``kalman_estimator(design)``, the filter form (K1).
-    name, ctrl_name : str, optional
-        Names of the closed loop and of the controller.
+    name : str, optional
+        Name of the controller (python-control's meaning); the closed loop is named
+        ``sys.name + '_' + name``.
+    ctrl_name : str, optional
+        Deprecated alias of ``name``.
 
     Returns
     -------
@@ -335,7 +422,8 @@ def create_fpd_output_iosystem(sys, design, *, estimator=None, name=None, ctrl_n
     Raises
     ------
     FPDArgumentError
-        Wrong kind of ``design`` or ``estimator``, mismatched time steps.
+        Wrong kind of ``design`` or ``estimator``, mismatched time steps (the message lists
+        every system's ``dt``), a plant label that names one of the loop's own signals.
     FPDDimensionError
         ``sys`` or ``estimator`` of the wrong size.
     FPDValueError
@@ -344,9 +432,11 @@ def create_fpd_output_iosystem(sys, design, *, estimator=None, name=None, ctrl_n
     Notes
     -----
     The FPD mean ``-K xhat + k0`` of a design with ideal means is the law with ``xd = 0``,
-    ``ud = design.k0`` (zero for regulation). Later, the same loop will be
-    ``create_fpd_iosystem(sys, design, estimator=...)``; this function builds it from the
-    design and the estimator with :func:`output_feedback_loop`.
+    ``ud = design.k0`` (zero for regulation). The loop is built by
+    :func:`output_feedback_loop` with the labels, names and checks of every loop of the
+    package (:mod:`fpd_control.design.loop`): a plant label that names one of the loop's own
+    signals (``xd``, ``ud``, ``w``, ``e``, ``v``, ``xhat``) is refused, since python-control
+    would connect or merge the two.
 
     Examples
     --------
@@ -377,13 +467,28 @@ def create_fpd_output_iosystem(sys, design, *, estimator=None, name=None, ctrl_n
             raise FPDValueError(
                 f"sys is not the plant of design: its {label} differs from design.{label}"
             )
-    plant_arg = sys
-    if plant.dt is True and design.dt is not True:  # bare matrices: the design's step
-        plant_arg = control.ss(plant.A, plant.B, plant.C, 0, design.dt)
+    name = controller_name(name, ctrl_name, "create_fpd_output_iosystem")
+    dt = common_dt(
+        [("sys", plant.dt), ("design", design.dt)],
+        hint="design from this plant (fpd_output_design(sys, ...)), or give sys the "
+        f"design's sampling time dt = {design.dt!r}",
+    )
+    # one sampling time, the plant's labels and name (bare matrices: 'plant')
+    plant_sys = control.ss(
+        plant.A,
+        plant.B,
+        plant.C,
+        0,
+        dt,
+        states=plant.states,
+        inputs=plant.inputs,
+        outputs=plant.outputs,
+        name=plant.name,
+    )
     if estimator is None:
         estimator = kalman_estimator(design)
     ctrl, clsys = output_feedback_loop(
-        plant_arg, design.K, design.controller_cov, estimator, name=name, ctrl_name=ctrl_name
+        plant_sys, design.K, design.controller_cov, estimator, name=name
     )
     clsys.noise_cov = scipy.linalg.block_diag(design.QN, design.RN, np.eye(design.ninputs))
     return ctrl, clsys

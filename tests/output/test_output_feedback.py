@@ -597,3 +597,15 @@ def test_errors_name_the_argument():
         fpd.simulate_output_feedback(clsys, np.zeros(6), 0)
     with pytest.raises(fpd.FPDArgumentError, match="rng must be None, an int"):
         fpd.simulate_output_feedback(clsys, np.zeros(6), 5, rng="seed")
+
+
+def test_the_old_module_path_gives_every_public_name():
+    """fpd_control.output_feedback (the flat layout) is the output package now."""
+    import importlib
+    import sys as _sys
+
+    _sys.modules.pop("fpd_control.output_feedback", None)
+    with pytest.warns(DeprecationWarning, match="moved to fpd_control.output"):
+        old = importlib.import_module("fpd_control.output_feedback")
+    for name in fpd.output.__all__:
+        assert getattr(old, name) is getattr(fpd, name, getattr(fpd.output, name))
