@@ -1,7 +1,11 @@
-"""Vectorised Monte-Carlo simulation of the stochastic closed loop.
+"""Vectorised Monte-Carlo simulation of the stochastic closed loop: the package's one core.
 
 All runs advance together: one batched matrix product per time step, no Python loop over
-runs. The result is a multi-trace :class:`control.TimeResponseData` (one trace per run) with
+runs. The conventions every simulation of the package follows live here: ``x0`` is
+``(N,)`` or ``(N, n_runs)``, one column per run (:func:`initial_states`); arrays are
+time-last; the noise is drawn by one seeding rule (:func:`noise_blocks`).
+
+The result is a multi-trace :class:`control.TimeResponseData` (one trace per run) with
 python-control's time-last layout (``states[i, r, k]`` is state ``i`` of run ``r`` at time
 ``k``) and python-control's meaning of ``inputs``: the external inputs of the simulated
 closed loop (noise included).
@@ -9,6 +13,7 @@ closed loop (noise included).
 
 import numbers
 import re
+from typing import NamedTuple
 
 import control
 import numpy as np
@@ -33,7 +38,9 @@ __all__ = ["simulate", "SimulationResult"]
 
 _W_LABEL = re.compile(r"w\[\d+\]\Z")
 _V_LABEL = re.compile(r"v\[\d+\]\Z")
-_TIME_CHUNK = 64  # time steps whose input drive B u is formed in one product
+#: Time points per block: the input drive ``B u`` of a block is formed in one product, and
+#: the noise of a block is drawn at once (:func:`noise_blocks`).
+NOISE_BLOCK = 64
 
 
 class SimulationResult(control.TimeResponseData):
@@ -242,27 +249,6 @@ def settled_from(inside):
     return np.where(inside[..., -1], T - trailing, -1)
 
 
-def _signal_array(a, name, rows, runs, T):
-    """A time-last signal: (rows, runs, T), or (rows, T) for one run / shared by all runs."""
-    arr = as_real_array(a, name, "an array of real numbers")
-    if arr.ndim == 2 and arr.shape == (rows, T):
-        arr = arr[:, np.newaxis, :]
-    if (
-        arr.ndim != 3
-        or arr.shape[0] != rows
-        or arr.shape[2] != T
-        or (runs is not None and arr.shape[1] not in (runs, 1))
-    ):
-        shown = "n_runs" if runs is None else runs
-        raise FPDDimensionError(
-            f"{name} must be ({rows}, {shown}, {T}) or ({rows}, {T}) (signals, runs, steps + 1 "
-            f"time points), got {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)):
-        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
-    return arr
-
-
 def _closed_loop_from(plant, controller):
     """Form (b): the loop ``x' = (A - BK) x + w + B (L v + k0)``, ``[x; u]`` as outputs."""
     if isinstance(controller, FPDDesign):
@@ -352,7 +338,7 @@ def _recursion(loop, x0, T, runs, fill, zero_inputs, progress):
 
     Arrays are (time, signal, run): ``X`` (T, N, runs), ``Y`` (T, p, runs) and the inputs
     ``U`` (T, nin, runs), which ``fill(k0, k1, U[k0:k1])`` writes block by block; a signal
-    of one time step is then a contiguous row over the runs. Blocks of ``_TIME_CHUNK`` steps
+    of one time step is then a contiguous row over the runs. Blocks of ``NOISE_BLOCK`` steps
     keep the work in cache: the block's inputs, its drive ``B u``, the recursion, then its
     outputs. The usual structure of a closed loop is used, not assumed: inputs known to be
     zero (``zero_inputs``) are skipped, inputs whose columns of ``B`` are distinct unit
@@ -380,10 +366,10 @@ def _recursion(loop, x0, T, runs, fill, zero_inputs, progress):
     X, Y, U = np.empty((T, N, runs)), np.empty((T, p, runs)), np.zeros((T, nin, runs))
     X[0] = x0
     # work buffers reused by every block: fresh large temporaries cost page faults each time
-    Fb, Yb, Db = (np.empty((_TIME_CHUNK, r, runs)) for r in (N, rest.size, rest.size))
+    Fb, Yb, Db = (np.empty((NOISE_BLOCK, r, runs)) for r in (N, rest.size, rest.size))
     with Progress(T - 1, "simulate", enabled=progress) as bar:
-        for k0 in range(0, T, _TIME_CHUNK):
-            k1 = min(k0 + _TIME_CHUNK, T)
+        for k0 in range(0, T, NOISE_BLOCK):
+            k1 = min(k0 + NOISE_BLOCK, T)
             Ub, F = U[k0:k1], Fb[: k1 - k0]
             fill(k0, k1, Ub)
             np.matmul(Bm, Ub[:, mul], out=F)  # B u_k for the block
@@ -401,6 +387,242 @@ def _recursion(loop, x0, T, runs, fill, zero_inputs, progress):
                 np.matmul(Dr, Ub[:, d_cols_], out=Dr_u)
                 np.add(Yr, Dr_u, out=Y[k0:k1, rest_])
     return X, Y, U
+
+
+# ---------------------------------------------------------------------------------------------
+# The simulation core: one x0 orientation, one time-last layout, one seeding rule
+
+
+def as_signal_array(a, name, rows, runs, T):
+    """A time-last signal: (rows, runs, T), or (rows, T) for one run / shared by all runs."""
+    arr = as_real_array(a, name, "an array of real numbers")
+    if arr.ndim == 2 and arr.shape == (rows, T):
+        arr = arr[:, np.newaxis, :]
+    if (
+        arr.ndim != 3
+        or arr.shape[0] != rows
+        or arr.shape[2] != T
+        or (runs is not None and arr.shape[1] not in (runs, 1))
+    ):
+        shown = "n_runs" if runs is None else runs
+        raise FPDDimensionError(
+            f"{name} must be ({rows}, {shown}, {T}) or ({rows}, {T}) (signals, runs, steps + 1 "
+            f"time points), got {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    return arr
+
+
+def initial_states(x0, name, n, *, runs=None):
+    """The package's one ``x0`` convention: ``(n,)`` shared by every run, or ``(n, n_runs)``,
+    one column per run, as python-control's ``X0`` and a multi-trace result's
+    ``states[:, :, 0]``.
+
+    A 2-D ``x0`` that only fits the other orientation (one row per run) is refused with a
+    message saying to transpose it; a square one (``n_runs == n``) is read by columns.
+
+    Examples
+    --------
+    >>> import fpd_control as fpd
+    >>> initial_states([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], "x0", 2).shape   # 3 runs
+    (2, 3)
+    >>> try:
+    ...     initial_states(np.zeros((3, 2)), "x0", 2)
+    ... except fpd.FPDDimensionError as exc:
+    ...     "pass x0.T" in str(exc)
+    True
+    """
+    shape = np.shape(x0) if isinstance(x0, np.ndarray) else None
+    if shape is not None and len(shape) == 2 and shape[0] != n and shape[1] == n:
+        raise FPDDimensionError(
+            f"{name} must be ({n},) or ({n}, n_runs): one column per run, as python-control's "
+            f"X0 and the result's states[:, :, 0]; got {shape}, which reads as one row per "
+            f"run: pass {name}.T"
+        )
+    return as_initial_state(x0, name, n, runs=runs)
+
+
+def resolve_runs(sources):
+    """The number of runs that every source implies.
+
+    Parameters
+    ----------
+    sources : list of (str, int or None)
+        What implies a number of runs (``"n_runs"``, ``"x0"``, ``"noise"``) and that number
+        (``None``: nothing implied).
+
+    Returns
+    -------
+    int
+        The common number, 1 when nothing implies one.
+
+    Raises
+    ------
+    FPDDimensionError
+        Two sources imply different numbers; the message names both.
+    """
+    given = [(k, r) for k, r in sources if r is not None]
+    runs = given[0][1] if given else 1
+    for k, r in given:
+        if r != runs:
+            raise FPDDimensionError(f"{k} implies {r} runs but {given[0][0]} implies {runs}")
+    return runs
+
+
+class NoiseGroup(NamedTuple):
+    """A group of Gaussian noise inputs of a linear loop, drawn together."""
+
+    #: Indices of the group's inputs among the loop's.
+    index: list
+    #: Lower factor ``F`` (``F F'`` the covariance), ``(k,)`` standard deviations, or ``None``
+    #: (standard normal).
+    factor: np.ndarray | None = None
+    #: Pre-sampled values ``(k, n_runs or 1, T)`` that replace the draws, or ``None``.
+    given: np.ndarray | None = None
+
+
+def noise_blocks(rng, sizes, runs, T, *, block=NOISE_BLOCK):
+    """The package's one seeding rule: standard normals, block by block of time points.
+
+    For each block of ``block`` consecutive time points ``k0 .. k1 - 1`` (the last one
+    shorter), one array ``(k1 - k0, size, runs)`` per group, in the order of ``sizes``, drawn
+    by ``rng.standard_normal``. :func:`simulate`, ``simulate_output_feedback`` and
+    ``simulate_lattice`` all draw their noise this way, so a seed gives the same sequence
+    whatever the number of steps: the first ``T`` time points of a longer run are the
+    shorter run's.
+
+    Yields
+    ------
+    k0, k1 : int
+    draws : list of (k1 - k0, size, runs) ndarray
+        Views of buffers reused for the next block: use them before the next one.
+
+    Examples
+    --------
+    >>> def draws(T):
+    ...     blocks = noise_blocks(np.random.default_rng(0), [2], 3, T)
+    ...     return np.concatenate([d[0].copy() for _, _, d in blocks])
+    >>> z, zl = draws(100), draws(130)
+    >>> z.shape, bool(np.array_equal(z, zl[:100]))
+    ((100, 2, 3), True)
+    """
+    buffers = [np.empty((block, size, runs)) for size in sizes]
+    for k0 in range(0, T, block):
+        k1 = min(k0 + block, T)
+        yield k0, k1, [rng.standard_normal(out=buf[: k1 - k0]) for buf in buffers]
+
+
+def _scale_into(Ub, idx, z, factor):
+    """``Ub[:, idx] = factor @ z`` over the signal axis of a (time, signal, run) block."""
+    if factor is None:
+        Ub[:, idx] = z
+    elif isinstance(idx, slice):  # in place
+        if factor.ndim == 1:
+            np.multiply(z, factor[:, None], out=Ub[:, idx])
+        else:
+            np.matmul(factor, z, out=Ub[:, idx])
+    else:
+        Ub[:, idx] = z * factor[:, None] if factor.ndim == 1 else factor @ z
+
+
+def _input_filler(groups, fixed, ones, runs, T, rng):
+    """``fill(k0, k1, Ub)``: the loop's inputs of time points ``k0 .. k1 - 1`` into the block
+    ``Ub`` (time, input, run): the noise groups (drawn by :func:`noise_blocks` or given),
+    the fixed inputs and the constant ones. Called once per block, in order."""
+    drawn = [g for g in groups if g.given is None and len(g.index)]
+    blocks = noise_blocks(rng, [len(g.index) for g in drawn], runs, T) if drawn else None
+    at = [_index(g.index) for g in groups]
+    ones_at = _index(ones)
+
+    def given(values, k0, k1):  # (signals, runs or 1, T) -> (k1 - k0, signals, runs)
+        return np.broadcast_to(values[:, :, k0:k1], (len(values), runs, k1 - k0)).transpose(2, 0, 1)
+
+    def fill(k0, k1, Ub):
+        draws = iter(next(blocks)[2]) if blocks is not None else None
+        for g, idx in zip(groups, at, strict=True):
+            if g.given is not None:
+                Ub[:, idx] = given(g.given, k0, k1)
+            elif len(g.index):
+                _scale_into(Ub, idx, next(draws), g.factor)
+        Ub[:, ones_at] = 1.0
+        if fixed is not None:
+            Ub[:, _index(fixed[0])] = given(fixed[1], k0, k1)
+
+    return fill
+
+
+def simulate_loop(
+    loop,
+    x0,
+    steps,
+    runs,
+    groups,
+    *,
+    fixed=None,
+    ones=(),
+    rng=None,
+    memory_limit=None,
+    progress=False,
+    what="simulate",
+):
+    """The one simulation core: ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k + D u_k`` of a
+    discrete linear loop for all runs at once, as a :class:`SimulationResult`.
+
+    Parameters
+    ----------
+    loop : control.StateSpace
+        The discrete linear loop (validated by the caller).
+    x0 : (N,) or (N, runs) ndarray
+        Initial state, from :func:`initial_states`.
+    steps : int
+        Number of steps; ``T = steps + 1`` time points ``0, dt, ..., steps * dt``.
+    runs : int
+        Number of runs, from :func:`resolve_runs`.
+    groups : list of NoiseGroup
+        The Gaussian noise inputs, drawn in this order by :func:`noise_blocks` (or given).
+    fixed : (index, (q, runs or 1, T) ndarray), optional
+        Deterministic inputs and their values; the other inputs are 0.
+    ones : list of int
+        Inputs held at 1.
+    rng : numpy.random.Generator
+    memory_limit : int, optional
+        Budget of :func:`~fpd_control.numerics.validation.check_memory`.
+    progress : bool
+    what : str
+        The caller, for the memory message.
+
+    Raises
+    ------
+    SizeLimitError
+        The result and its work arrays would exceed ``memory_limit``.
+    """
+    N, nin, p, T = loop.nstates, loop.ninputs, loop.noutputs, steps + 1
+    check_memory(
+        nbytes_of((T, runs, N + nin + p), (NOISE_BLOCK, runs, 2 * N + 2 * p + nin)),
+        f"{what}(steps={steps}, n_runs={runs}) of a loop with {N} states, {nin} "
+        f"inputs and {p} outputs",
+        memory_limit,
+    )
+    used = {i for g in groups for i in g.index} | set(ones) | set(fixed[0] if fixed else [])
+    zero = [i for i in range(nin) if i not in used]
+    fill = _input_filler(groups, fixed, ones, runs, T, rng)
+    x0 = x0[:, None] if x0.ndim == 1 else x0
+    X, Y, U = _recursion(loop, x0, T, runs, fill, zero, progress)
+    labels = list(loop.input_labels)
+    dt = loop.dt
+    return SimulationResult(  # (T, signal, run) -> python-control's (signal, run, T)
+        np.arange(T) * (1.0 if dt is None or dt is True else float(dt)),
+        Y.transpose(1, 2, 0),
+        X.transpose(1, 2, 0),
+        U.transpose(1, 2, 0),
+        output_labels=list(loop.output_labels),
+        state_labels=list(loop.state_labels),
+        input_labels=labels,
+        w_index=[i for i, s in enumerate(labels) if _W_LABEL.match(s)],
+        v_index=[i for i, s in enumerate(labels) if _V_LABEL.match(s)],
+        sysname=loop.name,
+    )
 
 
 def simulate(
@@ -439,7 +661,10 @@ def simulate(
     system : control.StateSpace or (A, B)
         The closed loop (form a) or the plant (form b).
     x0 : (N,) or (N, n_runs) array_like
-        Initial state of the closed loop, shared by all runs or one column per run.
+        Initial state of the closed loop, shared by all runs or one column per run: the
+        package's one convention (python-control's ``X0``, and ``result.states[:, :, 0]``).
+        An ``(n_runs, N)`` array (one row per run) is refused with a message to transpose
+        it; a square one is read by columns.
     steps : int
         Number of time steps (``>= 1``); the result has ``T = steps + 1`` time points.
     controller : FPDController or FPDDesign, optional
@@ -451,7 +676,10 @@ def simulate(
     n_runs : int, optional
         Number of runs; default 1, or the number of runs of ``noise``, ``U`` or a 2-D ``x0``.
     rng : None, int or numpy.random.Generator, optional
-        Random source; ``w`` is drawn first, then ``v``. Never the global RNG.
+        Random source (never the global RNG), drawn by the package's one seeding rule
+        (:func:`noise_blocks`): for each block of 64 time points, standard normals
+        ``(64, n_w, n_runs)`` for ``w`` (then multiplied by the Cholesky factor of
+        ``noise_cov``), then ``(64, n_v, n_runs)`` for ``v``.
     noise : tuple (w, v), optional
         Pre-sampled noise, ``w`` (n_w, n_runs, T) and ``v`` (n_v, n_runs, T) (2-D arrays
         (n_w, T) are one run); replaces sampling, e.g. to compare with
@@ -491,7 +719,10 @@ def simulate(
     ``T = dt * arange(steps + 1)`` with ``U_all`` the result's ``inputs`` of a run, for every
     run at once: each time step costs one ``(N, N) @ (N, n_runs)`` product, and the input
     drive ``B u`` and the outputs are formed for 64 steps per product. The random draws are
-    made block by block: for each block of 64 time points, ``w`` then ``v``.
+    made block by block: for each block of 64 time points, ``w`` then ``v``. The same core
+    (:func:`simulate_loop`: one ``x0`` orientation, time-last arrays, one seeding rule)
+    runs :func:`~fpd_control.simulate_output_feedback`, and
+    :func:`~fpd_control.simulate_lattice` shares its ``x0`` convention and seeding rule.
 
     Speed, measured by ``benchmarks/bench_simulate.py`` (1,000 runs x 1,000 steps of a
     50-state loop with 10 inputs, ``OPENBLAS_NUM_THREADS=1``, medians of 5 interleaved
@@ -516,120 +747,96 @@ def simulate(
     steps = as_int(steps, "steps", minimum=1)
     if n_runs is not None:
         n_runs = as_int(n_runs, "n_runs", minimum=1)
-    if controller is None:
-        if isinstance(system, FPDController):
-            raise FPDArgumentError(
-                "system is an FPDController; pass the plant as system and "
-                "the controller as controller="
-            )
-        if not isinstance(system, control.StateSpace):
-            raise FPDArgumentError(
-                f"system must be a linear closed loop (control.StateSpace), or a plant with "
-                f"controller=, got {type(system).__name__}; a loop with a nonlinear "
-                f"estimator is simulated with control.input_output_response"
-            )
-        if control.isctime(system, strict=True):
-            raise FPDArgumentError("system must be discrete-time, got a continuous-time one")
-        loop, default_cov = system, getattr(system, "noise_cov", None)
-    else:
-        loop, default_cov = _closed_loop_from(system, controller)
+    loop, default_cov = _loop_of(system, controller)
+    sig = _input_signals(loop)
+    T = steps + 1
+    x0 = initial_states(x0, "x0", loop.nstates)
+    sources = [("n_runs", n_runs)] + ([("x0", x0.shape[1])] if x0.ndim == 2 else [])
+    w = v = U_arr = None
+    if noise is not None:
+        if not (isinstance(noise, (tuple, list)) and len(noise) == 2):
+            raise FPDArgumentError("noise must be a pair (w, v) of arrays")
+        w = as_signal_array(noise[0], "noise[0] (w)", len(sig.w), None, T)
+        v = as_signal_array(noise[1], "noise[1] (v)", len(sig.v), None, T)
+        sources += [("noise[0] (w)", w.shape[1]), ("noise[1] (v)", v.shape[1])]
+    if U is not None:
+        U_arr = as_real_array(U, "U", "an array of real numbers")
+        if U_arr.ndim == 1 and U_arr.shape == (len(sig.u),):
+            U_arr = np.repeat(U_arr[:, None, None], T, axis=2)
+        inputs = [loop.input_labels[i] for i in sig.u][:6]
+        U_arr = as_signal_array(U_arr, f"U (inputs {inputs})", len(sig.u), None, T)
+        if U_arr.shape[1] > 1:
+            sources.append(("U", U_arr.shape[1]))
+    runs = resolve_runs(sources)
+    chol = None
+    if noise is None and sig.w:
+        chol = _noise_factor(default_cov if noise_cov is None else noise_cov, len(sig.w))
+    return simulate_loop(
+        loop,
+        x0,
+        steps,
+        runs,
+        [NoiseGroup(sig.w, chol, w), NoiseGroup(sig.v, None, v)],
+        fixed=None if U is None else (sig.u, U_arr),
+        ones=sig.one,
+        rng=as_rng(rng) if noise is None else None,
+        memory_limit=memory_limit,
+        progress=progress,
+        what="simulate",
+    )
+
+
+class _InputSignals(NamedTuple):
+    """The inputs of a closed loop by role, recognised by their labels."""
+
+    w: list  # process noise 'w[i]'
+    v: list  # standard-normal controller noise 'v[j]'
+    one: list  # the constant input 'one'
+    u: list  # any other input: deterministic
+
+
+def _input_signals(loop):
+    """The loop's inputs by label; a loop without noise inputs is refused."""
     labels = list(loop.input_labels)
-    w_idx = [i for i, s in enumerate(labels) if _W_LABEL.match(s)]
-    v_idx = [i for i, s in enumerate(labels) if _V_LABEL.match(s)]
-    one_idx = [i for i, s in enumerate(labels) if s == OFFSET_INPUT]
-    u_idx = [i for i in range(len(labels)) if i not in set(w_idx + v_idx + one_idx)]
-    if not (w_idx or v_idx):
+    w = [i for i, s in enumerate(labels) if _W_LABEL.match(s)]
+    v = [i for i, s in enumerate(labels) if _V_LABEL.match(s)]
+    one = [i for i, s in enumerate(labels) if s == OFFSET_INPUT]
+    if not (w or v):
         raise FPDArgumentError(
             f"system has no noise inputs (labels 'w[i]' for process noise, 'v[j]' for "
             f"controller noise), got inputs {labels[:8]}{'...' if len(labels) > 8 else ''}; "
             f"label them as create_fpd_iosystem does, or use control.forced_response"
         )
-    N, nin, p, T = loop.nstates, loop.ninputs, loop.noutputs, steps + 1
+    special = set(w + v + one)
+    return _InputSignals(w, v, one, [i for i in range(len(labels)) if i not in special])
 
-    x0 = as_initial_state(x0, "x0", N)
-    sources = [("n_runs", n_runs)]
-    if x0.ndim == 2:
-        sources.append(("x0", x0.shape[1]))
-    if noise is not None:
-        if not (isinstance(noise, (tuple, list)) and len(noise) == 2):
-            raise FPDArgumentError("noise must be a pair (w, v) of arrays")
-        w = _signal_array(noise[0], "noise[0] (w)", len(w_idx), None, T)
-        v = _signal_array(noise[1], "noise[1] (v)", len(v_idx), None, T)
-        sources += [("noise[0] (w)", w.shape[1]), ("noise[1] (v)", v.shape[1])]
-    if U is not None:
-        U_arr = as_real_array(U, "U", "an array of real numbers")
-        if U_arr.ndim == 1 and U_arr.shape == (len(u_idx),):
-            U_arr = np.repeat(U_arr[:, None, None], T, axis=2)
-        U_arr = _signal_array(
-            U_arr, f"U (inputs {[labels[i] for i in u_idx][:6]})", len(u_idx), None, T
+
+def _loop_of(system, controller):
+    """Form (a): the closed loop itself; form (b): the loop of a plant and a controller.
+    Returns the loop and the noise covariance it carries (or ``None``)."""
+    if controller is not None:
+        return _closed_loop_from(system, controller)
+    if isinstance(system, FPDController):
+        raise FPDArgumentError(
+            "system is an FPDController; pass the plant as system and the controller as controller="
         )
-        if U_arr.shape[1] > 1:
-            sources.append(("U", U_arr.shape[1]))
-    given = [(k, r) for k, r in sources if r is not None]
-    runs = given[0][1] if given else 1
-    for k, r in given:
-        if r != runs:
-            raise FPDDimensionError(f"{k} implies {r} runs but {given[0][0]} implies {runs}")
-    check_memory(
-        nbytes_of((T, runs, N + nin + p), (_TIME_CHUNK, runs, 2 * N + 2 * p + nin)),
-        f"simulate(steps={steps}, n_runs={runs}) of a loop with {N} states, {nin} "
-        f"inputs and {p} outputs",
-        memory_limit,
-    )
+    if not isinstance(system, control.StateSpace):
+        raise FPDArgumentError(
+            f"system must be a linear closed loop (control.StateSpace), or a plant with "
+            f"controller=, got {type(system).__name__}; a loop with a nonlinear "
+            f"estimator is simulated with control.input_output_response"
+        )
+    if control.isctime(system, strict=True):
+        raise FPDArgumentError("system must be discrete-time, got a continuous-time one")
+    return system, getattr(system, "noise_cov", None)
 
-    if noise is None:
-        if w_idx:
-            noise_cov = default_cov if noise_cov is None else noise_cov
-            if noise_cov is None:
-                raise FPDArgumentError(
-                    "noise_cov is needed: the system carries no noise_cov attribute; pass "
-                    "noise_cov=(n_w, n_w) covariance of the process noise w, or noise=(w, v)"
-                )
-            noise_cov = as_matrix(noise_cov, "noise_cov", (len(w_idx),) * 2, spd=True)
-            chol = np.linalg.cholesky(noise_cov)
-        rng = as_rng(rng)
 
-    w_at, v_at, one_at, u_at = (_index(i) for i in (w_idx, v_idx, one_idx, u_idx))
-    diagonal = noise is None and bool(w_idx) and not np.any(chol - np.diag(np.diag(chol)))
-    zb, vb = (np.empty((_TIME_CHUNK, len(i), runs)) for i in (w_idx, v_idx))
-
-    def fill(k0, k1, Ub):
-        """The inputs of time points k0..k1-1 into the block Ub (k1 - k0, nin, runs)."""
-        if noise is None:  # per block: w_k = chol(noise_cov) z_k, then v_k ~ N(0, I)
-            if w_idx:
-                z = rng.standard_normal(out=zb[: k1 - k0])
-                if diagonal:
-                    np.multiply(z, np.diag(chol)[:, None], out=Ub[:, w_at])
-                else:
-                    np.matmul(chol, z, out=Ub[:, w_at])
-            if v_idx:
-                Ub[:, v_at] = rng.standard_normal(out=vb[: k1 - k0])
-        else:  # (signals, runs, T) -> (T, signals, runs)
-            Ub[:, w_at] = np.broadcast_to(w[:, :, k0:k1], (len(w_idx), runs, k1 - k0)).transpose(
-                2, 0, 1
-            )
-            Ub[:, v_at] = np.broadcast_to(v[:, :, k0:k1], (len(v_idx), runs, k1 - k0)).transpose(
-                2, 0, 1
-            )
-        Ub[:, one_at] = 1.0
-        if U is not None:
-            Ub[:, u_at] = np.broadcast_to(
-                U_arr[:, :, k0:k1], (len(u_idx), runs, k1 - k0)
-            ).transpose(2, 0, 1)
-
-    x0 = x0[:, None] if x0.ndim == 1 else x0
-    X, Y, Uall = _recursion(loop, x0, T, runs, fill, u_idx if U is None else [], progress)
-    dt = loop.dt
-    t = np.arange(T) * (1.0 if dt is None or dt is True else float(dt))
-    return SimulationResult(  # (T, signal, run) -> python-control's (signal, run, T)
-        t,
-        Y.transpose(1, 2, 0),
-        X.transpose(1, 2, 0),
-        Uall.transpose(1, 2, 0),
-        output_labels=list(loop.output_labels),
-        state_labels=list(loop.state_labels),
-        input_labels=labels,
-        w_index=w_idx,
-        v_index=v_idx,
-        sysname=loop.name,
-    )
+def _noise_factor(noise_cov, nw):
+    """The lower Cholesky factor of the process-noise covariance (or a clear error)."""
+    if noise_cov is None:
+        raise FPDArgumentError(
+            "noise_cov is needed: the system carries no noise_cov attribute; pass "
+            "noise_cov=(n_w, n_w) covariance of the process noise w, or noise=(w, v)"
+        )
+    chol = np.linalg.cholesky(as_matrix(noise_cov, "noise_cov", (nw, nw), spd=True))
+    return np.diag(chol).copy() if not np.any(chol - np.diag(np.diag(chol))) else chol

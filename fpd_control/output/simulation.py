@@ -3,27 +3,25 @@
 :func:`simulate_output_feedback` runs the closed loop of
 :func:`~fpd_control.output.loop.create_fpd_output_iosystem` (or any discrete linear loop
 whose last inputs are Gaussian noise) on the package's one simulation core,
-:func:`fpd_control.design.simulation.simulate`'s.
+:func:`fpd_control.design.simulation.simulate_loop`: the same ``x0`` convention, time-last
+result (a :class:`~fpd_control.SimulationResult`, a python-control ``TimeResponseData``)
+and seeding rule as :func:`~fpd_control.simulate`.
 """
 
 import control
 import numpy as np
 
-from .._progress import Progress
-from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
-from ..numerics.validation import (
-    as_matrix,
-    as_real_array,
-    as_rng,
+from ..design.simulation import (
+    NoiseGroup,
+    as_signal_array,
+    initial_states,
+    resolve_runs,
+    simulate_loop,
 )
+from ..errors import FPDArgumentError, FPDDimensionError
+from ..numerics.validation import as_int, as_matrix, as_real_array, as_rng
 
 __all__ = ["simulate_output_feedback"]
-
-
-def _positive_int(v, name):
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-        raise FPDArgumentError(f"{name} must be a positive integer, got {v!r}")
-    return int(v)
 
 
 def simulate_output_feedback(
@@ -36,6 +34,7 @@ def simulate_output_feedback(
     n_runs=None,
     rng=None,
     noise=None,
+    memory_limit=None,
     progress=False,
 ):
     """Seeded, vectorised Monte Carlo of a stochastic closed loop, all runs at once.
@@ -43,49 +42,61 @@ def simulate_output_feedback(
     The last ``nw`` inputs of ``clsys`` are white Gaussian noise of covariance ``noise_cov``
     (``[w; e; v]`` for :func:`create_fpd_output_iosystem`'s loop); the ``q`` inputs before
     them are references held at ``reference``. Each run is exactly
-    ``control.forced_response(clsys, T, U[:, r], x0[r])`` on the same inputs.
+    ``control.forced_response(clsys, T, U[:, r], x0[:, r])`` on the same inputs.
 
     Parameters
     ----------
     clsys : control.StateSpace
         Discrete closed loop, e.g. the ``clsys`` of :func:`create_fpd_output_iosystem`.
-    x0 : (nstates,) or (n_runs, nstates) array_like
+    x0 : (nstates,) or (nstates, n_runs) array_like
         Initial state of the closed loop (plant states, then the estimator's: its initial
-        state is the prior mean of ``x[0]``).
+        state is the prior mean of ``x[0]``), shared by all runs or one column per run: the
+        convention of :func:`~fpd_control.simulate` and python-control (``x0`` is the
+        result's ``states[:, :, 0]``). An ``(n_runs, nstates)`` array is refused with a
+        message to transpose it; a square one is read by columns.
     steps : int
         Number of time steps; the result has ``steps + 1`` time points.
     noise_cov : (nw, nw) array_like, optional
         Covariance of the noise inputs (SPD); default ``clsys.noise_cov``.
-    reference : (q,) or (q, steps + 1) array_like, optional
-        Values of the reference inputs (``xd``, ``ud``), constant or per time point; default 0.
+    reference : (q,), (q, steps + 1) or (q, n_runs, steps + 1) array_like, optional
+        Values of the reference inputs (``xd``, ``ud``), constant, per time point, or per
+        run and time point; default 0.
     n_runs : int, optional
-        Number of runs; default 1, or that of ``noise`` or of a 2-D ``x0``.
+        Number of runs; default 1, or that of ``noise``, ``reference`` or a 2-D ``x0``.
     rng : None, int or numpy.random.Generator, optional
-        Random source (``numpy.random.default_rng``; never the global RNG): one standard
-        normal array ``(nw, n_runs, steps + 1)``, multiplied by the Cholesky factor of
+        Random source (never the global RNG), drawn by the package's one seeding rule
+        (:func:`fpd_control.design.simulation.noise_blocks`): for each block of 64 time
+        points, standard normals ``(64, nw, n_runs)``, multiplied by the Cholesky factor of
         ``noise_cov``.
     noise : (nw, n_runs, steps + 1) array_like, optional
         Pre-sampled noise inputs (a 2-D array is one run); replaces sampling.
+    memory_limit : int, optional
+        Budget in bytes for the result and its work arrays (default 4 GiB); a larger
+        request is refused before anything is allocated.
     progress : bool
         Show a progress bar on stderr.
 
     Returns
     -------
-    control.TimeResponseData
-        Multi-trace (one trace per run), python-control's layout: ``outputs``
-        ``(noutputs, n_runs, steps + 1)``, ``states`` ``(nstates, n_runs, steps + 1)``,
-        ``inputs`` ``(ninputs, n_runs, steps + 1)`` (references then the noise used), with
-        ``clsys``'s labels. The noise of the last time point enters only the outputs there.
+    SimulationResult
+        A multi-trace ``control.TimeResponseData`` (one trace per run; ``plot()``,
+        ``to_pandas()``), python-control's layout: ``outputs`` ``(noutputs, n_runs,
+        steps + 1)``, ``states`` ``(nstates, n_runs, steps + 1)``, ``inputs``
+        ``(ninputs, n_runs, steps + 1)`` (references then the noise used), with ``clsys``'s
+        labels. The noise of the last time point enters only the outputs there.
 
     Raises
     ------
     FPDArgumentError
-        Wrong kind of ``clsys``, continuous time, no noise covariance, bad ``steps`` or
-        ``n_runs``.
+        Wrong kind of ``clsys``, continuous time, no noise covariance, ``steps`` or
+        ``n_runs`` not an integer.
     FPDDimensionError
-        Shapes of ``x0``, ``noise``, ``reference`` or ``noise_cov`` that do not fit.
+        Shapes of ``x0`` (one row per run included), ``noise``, ``reference`` or
+        ``noise_cov`` that do not fit.
     FPDValueError
-        NaN/Inf, ``noise_cov`` not SPD.
+        NaN/Inf, ``noise_cov`` not SPD, ``steps`` or ``n_runs`` below 1.
+    SizeLimitError
+        The arrays would exceed ``memory_limit`` (the message gives the estimate).
 
     Examples
     --------
@@ -108,10 +119,42 @@ def simulate_output_feedback(
         )
     if control.isctime(clsys, strict=True):
         raise FPDArgumentError("clsys must be discrete-time, got a continuous-time system")
-    steps = _positive_int(steps, "steps")
+    steps = as_int(steps, "steps", minimum=1, expected="a positive integer")
     if n_runs is not None:
-        n_runs = _positive_int(n_runs, "n_runs")
-    nz, nin = clsys.nstates, clsys.ninputs
+        n_runs = as_int(n_runs, "n_runs", minimum=1, expected="a positive integer")
+    noise_cov = _noise_cov(clsys, noise_cov)
+    nw, nin, T = noise_cov.shape[0], clsys.ninputs, steps + 1
+    q = nin - nw
+    x0 = initial_states(x0, "x0", clsys.nstates)
+    sources = [("n_runs", n_runs)] + ([("x0", x0.shape[1])] if x0.ndim == 2 else [])
+    if noise is not None:
+        noise = as_signal_array(noise, "noise", nw, None, T)
+        sources.append(("noise", noise.shape[1]))
+    ref = None
+    if reference is not None:
+        ref = as_real_array(reference, "reference", "an array of real numbers")
+        if ref.shape == (q,):
+            ref = np.repeat(ref[:, None], T, axis=1)
+        ref = as_signal_array(ref, "reference", q, None, T)
+        if ref.shape[1] > 1:
+            sources.append(("reference", ref.shape[1]))
+    runs = resolve_runs(sources)
+    return simulate_loop(
+        clsys,
+        x0,
+        steps,
+        runs,
+        [NoiseGroup(list(range(q, nin)), np.linalg.cholesky(noise_cov), noise)],
+        fixed=None if ref is None else (list(range(q)), ref),
+        rng=as_rng(rng) if noise is None else None,
+        memory_limit=memory_limit,
+        progress=progress,
+        what="simulate_output_feedback",
+    )
+
+
+def _noise_cov(clsys, noise_cov):
+    """The covariance of the loop's noise inputs: given, or ``clsys.noise_cov``."""
     if noise_cov is None:
         noise_cov = getattr(clsys, "noise_cov", None)
         if noise_cov is None:
@@ -120,75 +163,8 @@ def simulate_output_feedback(
                 "pass the covariance of its noise inputs"
             )
     noise_cov = as_matrix(noise_cov, "noise_cov", spd=True)
-    nw = noise_cov.shape[0]
-    q = nin - nw
-    if q < 0:
-        raise FPDDimensionError(f"noise_cov is {noise_cov.shape} but clsys has only {nin} inputs")
-    npts = steps + 1
-
-    x0 = as_real_array(x0, "x0", "an array of real numbers")
-    if x0.ndim not in (1, 2) or x0.shape[-1] != nz:
-        states = ", ".join(clsys.state_labels)
+    if noise_cov.shape[0] > clsys.ninputs:
         raise FPDDimensionError(
-            f"x0 must be ({nz},) or (n_runs, {nz}), the closed loop's "
-            f"states [{states}], got {x0.shape}"
+            f"noise_cov is {noise_cov.shape} but clsys has only {clsys.ninputs} inputs"
         )
-    if not np.all(np.isfinite(x0)):
-        raise FPDValueError("x0 must be finite, got NaN or Inf entries")
-    implied = [("n_runs", n_runs)] + ([("x0", x0.shape[0])] if x0.ndim == 2 else [])
-    if noise is not None:
-        noise = as_real_array(noise, "noise", "an array of real numbers")
-        if noise.ndim == 2:
-            noise = noise[:, np.newaxis]
-        if noise.ndim != 3 or noise.shape[0] != nw or noise.shape[2] != npts:
-            raise FPDDimensionError(f"noise must be ({nw}, n_runs, {npts}), got {noise.shape}")
-        if not np.all(np.isfinite(noise)):
-            raise FPDValueError("noise must be finite, got NaN or Inf entries")
-        implied.append(("noise", noise.shape[1]))
-    given = [(k, r) for k, r in implied if r is not None]
-    runs = given[0][1] if given else 1
-    for k, r in given:
-        if r != runs:
-            raise FPDDimensionError(f"{k} implies {r} runs but {given[0][0]} implies {runs}")
-    if noise is None:
-        z = as_rng(rng).standard_normal((nw, runs, npts))
-        noise = np.einsum("ij,jrk->irk", np.linalg.cholesky(noise_cov), z)
-    if reference is None:
-        ref = np.zeros((q, npts))
-    else:
-        ref = as_real_array(reference, "reference", "an array of real numbers")
-        if ref.ndim == 1 and ref.shape == (q,):
-            ref = np.repeat(ref[:, None], npts, axis=1)
-        if ref.shape != (q, npts) or not np.all(np.isfinite(ref)):
-            raise FPDDimensionError(
-                f"reference must be finite, ({q},) or ({q}, {npts}), got {np.shape(reference)}"
-            )
-    U = np.concatenate([np.broadcast_to(ref[:, None], (q, runs, npts)), noise], axis=0)
-
-    A, B = np.asarray(clsys.A, float), np.asarray(clsys.B, float)
-    Cs, Ds = np.asarray(clsys.C, float), np.asarray(clsys.D, float)
-    Ut = U.transpose(2, 1, 0)  # (time, runs, inputs)
-    X = np.empty((npts, runs, nz))
-    X[0] = np.broadcast_to(x0, (runs, nz))
-    drive = Ut @ B.T
-    with Progress(steps, "simulate", enabled=progress) as bar:
-        for k in range(steps):
-            np.matmul(X[k], A.T, out=X[k + 1])  # z[k+1] = A z[k] + B u[k]
-            X[k + 1] += drive[k]
-            bar.update()
-    Y = X @ Cs.T + Ut @ Ds.T  # y[k] = C z[k] + D u[k]
-    dt = clsys.dt
-    t = np.arange(npts) * (1.0 if dt is True or dt is None else float(dt))
-    return control.TimeResponseData(
-        t,
-        Y.transpose(2, 1, 0),
-        X.transpose(2, 1, 0),
-        U,
-        multi_trace=True,
-        issiso=False,
-        output_labels=list(clsys.output_labels),
-        state_labels=list(clsys.state_labels),
-        input_labels=list(clsys.input_labels),
-        sysname=clsys.name,
-        title=f"Monte Carlo of {clsys.name} ({runs} runs)",
-    )
+    return noise_cov

@@ -494,14 +494,15 @@ def test_simulation_equals_forced_response_on_the_same_noise():
     d = fpd.fpd_output_design(sys, **kw)
     _, clsys = fpd.create_fpd_output_iosystem(sys, d)
     rng = np.random.default_rng(2)
-    x0 = rng.standard_normal((6, 6))  # one initial state per run
+    x0 = rng.standard_normal((6, 5))  # one initial state (column) per run
     ref = np.r_[np.zeros(3), d.k0]
     res = fpd.simulate_output_feedback(clsys, x0, 30, reference=ref, rng=3)
-    assert res.ntraces == 6 and res.outputs.shape == (8, 6, 31)
-    assert res.states.shape == (6, 6, 31) and res.inputs.shape == (12, 6, 31)
+    assert res.ntraces == 5 and res.outputs.shape == (8, 5, 31)
+    assert res.states.shape == (6, 5, 31) and res.inputs.shape == (12, 5, 31)
     assert res.output_labels == clsys.output_labels and res.time[-1] == 30
-    for r in range(6):
-        one = control.forced_response(clsys, res.time, res.inputs[:, r], x0[r])
+    assert np.array_equal(res.states[:, :, 0], x0)
+    for r in range(5):
+        one = control.forced_response(clsys, res.time, res.inputs[:, r], x0[:, r])
         np.testing.assert_allclose(res.outputs[:, r], one.outputs, rtol=0, atol=1e-12)
         np.testing.assert_allclose(res.states[:, r], one.states, rtol=0, atol=1e-12)
     # seeded: same seed, same runs; pre-sampled noise reproduces them; the noise is the
@@ -577,8 +578,7 @@ def test_errors_name_the_argument():
         fpd.output_feedback_kl_rate(sys, ctrl, **kl_args(d), reference=np.zeros(3))
     with pytest.raises(
         fpd.FPDDimensionError,
-        match=r"x0 must be \(6,\) or \(n_runs, 6\), "
-        r"the closed loop's states \[x\[0\]",
+        match=r"x0 must be \(6,\) or \(6, n_runs\)",
     ):
         fpd.simulate_output_feedback(clsys, np.zeros(3), 5)
     with pytest.raises(fpd.FPDValueError, match="x0 must be finite"):
@@ -593,8 +593,10 @@ def test_errors_name_the_argument():
         fpd.simulate_output_feedback(
             control.ss(clsys.A, clsys.B, clsys.C, clsys.D, dt=1), np.zeros(6), 5
         )
-    with pytest.raises(fpd.FPDArgumentError, match="steps must be a positive integer"):
+    with pytest.raises(fpd.FPDValueError, match="steps must be a positive integer, got 0"):
         fpd.simulate_output_feedback(clsys, np.zeros(6), 0)
+    with pytest.raises(fpd.FPDArgumentError, match="steps must be a positive integer, got 2.0"):
+        fpd.simulate_output_feedback(clsys, np.zeros(6), 2.0)
     with pytest.raises(fpd.FPDArgumentError, match="rng must be None, an int"):
         fpd.simulate_output_feedback(clsys, np.zeros(6), 5, rng="seed")
 
