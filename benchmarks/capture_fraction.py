@@ -24,7 +24,7 @@ def main(argv=None):
     subs = [fpd.Subsystem([k, k + 1], np.ones((2, 1)), 0.1) for k in range(0, L, 2)]
     dist = fpd.DistributedFPD(A, NOISE, subs).fit()
     lat = fpd.coupled_map_lattice(L, A_LOG, EPS, noise_cov=NOISE, actuators=dist.input_matrix())
-    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (runs, L))
+    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (runs, L)).T  # one column per run
     sim = fpd.simulate_lattice(lat, dist, x0, 100, rng=1, n_runs=runs)
     off = fpd.simulate_lattice(lat, dist, x0, 100, rng=1, n_runs=runs, t_on=100)
     print(f"{'tolerance':>9} {'controlled':>10} {'uncontrolled':>12}   ({runs} runs)")

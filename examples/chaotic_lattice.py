@@ -51,7 +51,7 @@ print(
 # enough to be captured.
 
 lat = fpd.coupled_map_lattice(L, A_LOG, EPS, noise_cov=NOISE, actuators=dist.input_matrix())
-x0 = np.random.default_rng(1).uniform(-0.05, 0.05, (RUNS, L))
+x0 = np.random.default_rng(1).uniform(-0.05, 0.05, (RUNS, L)).T  # one column per run
 strategies = {
     "always on, unlimited": {},
     "always on, |u| <= 0.2": {"saturation": 0.2},

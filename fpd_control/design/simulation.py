@@ -433,7 +433,10 @@ def initial_states(x0, name, n, *, runs=None):
     ...     "pass x0.T" in str(exc)
     True
     """
-    shape = np.shape(x0) if isinstance(x0, np.ndarray) else None
+    try:
+        shape = None if isinstance(x0, str) else np.shape(x0)
+    except ValueError:  # ragged: as_initial_state says so
+        shape = None
     if shape is not None and len(shape) == 2 and shape[0] != n and shape[1] == n:
         raise FPDDimensionError(
             f"{name} must be ({n},) or ({n}, n_runs): one column per run, as python-control's "
@@ -488,9 +491,9 @@ def noise_blocks(rng, sizes, runs, T, *, block=NOISE_BLOCK):
     For each block of ``block`` consecutive time points ``k0 .. k1 - 1`` (the last one
     shorter), one array ``(k1 - k0, size, runs)`` per group, in the order of ``sizes``, drawn
     by ``rng.standard_normal``. :func:`simulate`, ``simulate_output_feedback`` and
-    ``simulate_lattice`` all draw their noise this way, so a seed gives the same sequence
-    whatever the number of steps: the first ``T`` time points of a longer run are the
-    shorter run's.
+    ``simulate_lattice`` all draw their noise this way (a seed means the same thing to
+    each), and the draws of a block do not depend on how many blocks follow: with one group,
+    a longer run starts with the shorter run's noise.
 
     Yields
     ------

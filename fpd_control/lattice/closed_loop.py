@@ -8,8 +8,13 @@ compute the same trajectories from the same pre-sampled noise: ``method='iosys'`
 :func:`control.input_output_response` on the interconnection of the lattice with a static
 controller system, ``method='fast'`` is a vectorised numpy loop over all runs at once.
 
-Arrays are time-last, as python-control's ``TimeResponseData`` and :func:`fpd_control.simulate`:
-``x[r, j, k]`` is site ``j`` of run ``r`` at step ``k``.
+The conventions are the package's one simulation core's (:mod:`fpd_control.design.simulation`):
+``x0`` is ``(L,)`` or ``(L, n_runs)``, one column per run, and is
+:attr:`LatticeSimulation.states` ``[:, :, 0]``; arrays are time-last; the noise is drawn by
+the one seeding rule (:func:`~fpd_control.design.simulation.noise_blocks`). The result keeps
+its run-major arrays ``x[r, j, k]`` (site ``j`` of run ``r`` at step ``k``: ``x[r]`` is one
+run's space-time picture), and gives python-control's ``(signal, run, time)`` layout as
+:attr:`LatticeSimulation.states`.
 
 References
 ----------
@@ -26,9 +31,10 @@ import scipy.linalg
 import scipy.sparse
 
 from ..design.fpd import FPDDesign
-from ..design.simulation import settled_from
+from ..design.simulation import initial_states, noise_blocks, settled_from
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.validation import (
+    as_int,
     as_matrix,
     as_node_covariance,
     as_positive,
@@ -56,7 +62,8 @@ class LatticeSimulation:
     t : (T + 1,) ndarray
         Time steps ``0 .. T``.
     x : (n_runs, L, T + 1) ndarray
-        States in deviation coordinates ``x = z - z*`` (time last: ``x[r, j, k]``).
+        States in deviation coordinates ``x = z - z*`` (time last, run-major: ``x[r, j, k]``;
+        :attr:`states` is the same array in python-control's layout).
     u : (n_runs, m, T) ndarray
         Applied control inputs (after switching and saturation).
     active : (n_runs, m, T) ndarray of bool
@@ -85,6 +92,8 @@ class LatticeSimulation:
     >>> sim = fpd.simulate_lattice(lat, d, 0.25, 30, rng=0, n_runs=4)
     >>> sim.x.shape, sim.u.shape                   # (runs, sites, T + 1), (runs, inputs, T)
     ((4, 5, 31), (4, 2, 30))
+    >>> sim.states.shape, bool(np.all(sim.states[:, :, 0] == 0.25))   # python-control's layout
+    ((5, 4, 31), True)
     >>> bool(np.all(sim.captured()))
     True
     """
@@ -108,6 +117,12 @@ class LatticeSimulation:
     def n_runs(self):
         """Number of simulated runs."""
         return self.x.shape[0]
+
+    @property
+    def states(self):
+        """(L, n_runs, T + 1) ndarray: the deviations in python-control's layout (a view of
+        ``x``), as a multi-trace ``TimeResponseData.states``; ``states[:, :, 0]`` is ``x0``."""
+        return np.moveaxis(self.x, 0, 1)
 
     def settling_time(self, tol=0.05):
         """First step after which ``max_j |x_j| < tol`` for the rest of the run.
@@ -154,28 +169,24 @@ class LatticeSimulation:
 
 
 def _count(v, name, minimum=0):
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < minimum:
-        raise FPDArgumentError(f"{name} must be an integer >= {minimum}, got {v!r}")
-    return int(v)
+    """``as_int`` with the lattice's wording: ``"{name} must be an integer >= {minimum}"``."""
+    return as_int(v, name, minimum=minimum, expected=f"an integer >= {minimum}")
 
 
 def _initial_states(x0, L, n_runs):
-    """``x0``: scalar, (L,) or (n_runs, L) real -> (n_runs, L) float array, or a clear error."""
-    expected = f"a scalar, a ({L},) or a ({n_runs}, {L}) array of real numbers"
+    """``x0``: a scalar (every site), ``(L,)`` or ``(L, n_runs)`` (the package's one
+    convention, :func:`~fpd_control.design.simulation.initial_states`) -> the ``(n_runs, L)``
+    rows the recursion advances."""
     if x0 is None or isinstance(x0, (bool, np.bool_)):
-        raise FPDArgumentError(f"x0 must be {expected}, got {x0!r}")
-    X0 = as_real_array(x0, "x0", expected)
-    if X0.ndim > 2:
-        raise FPDArgumentError(f"x0 must be {expected}, got shape {X0.shape}")
-    if X0.ndim < 2 and X0.size in (1, L):
-        X0 = np.broadcast_to(X0.reshape(-1), (n_runs, L)).copy()
-    if X0.shape != (n_runs, L):
-        raise FPDDimensionError(
-            f"x0 must be a scalar, ({L},) or ({n_runs}, {L}), got {np.shape(x0)}"
-        )
-    if not np.all(np.isfinite(X0)):
-        raise FPDValueError("x0 must be finite, got NaN or Inf entries")
-    return X0
+        raise FPDArgumentError(f"x0 must be a scalar or an array of real numbers, got {x0!r}")
+    if isinstance(x0, (numbers.Number, str, np.generic)):
+        expected = f"a scalar, a ({L},) or a ({L}, {n_runs}) array of real numbers"
+        value = as_real_array(x0, "x0", expected)
+        if not np.isfinite(value):
+            raise FPDValueError("x0 must be finite, got NaN or Inf entries")
+        return np.full((n_runs, L), float(value))
+    X0 = initial_states(x0, "x0", L, runs=n_runs)
+    return np.array(np.broadcast_to(X0.T if X0.ndim == 2 else X0, (n_runs, L)))
 
 
 def _chol(G, name):
@@ -265,15 +276,30 @@ def _max_abs_diff(P, Q):
     return float(np.max(np.abs(np.asarray(P) - np.asarray(Q)), initial=0.0))
 
 
-def _sample(noise_cov, shape, rng):
-    """Samples of N(0, noise_cov), ``shape = (n_runs, T, L)`` (the order they are drawn in,
-    kept so that a seed gives the same noise as before); zeros for ``None``."""
-    if noise_cov is None:
-        return np.zeros(shape)
-    e = rng.standard_normal(shape)
-    if noise_cov.ndim == 1:
-        return e * np.sqrt(noise_cov)
-    return e @ scipy.linalg.cholesky(noise_cov, lower=True).T
+def _noise(noise_cov, L, p, n_runs, steps, rng):
+    """The process noise ``kappa`` (n_runs, steps, L) and the controller noise ``v``
+    (n_runs, steps, p), drawn by the package's one seeding rule
+    (:func:`~fpd_control.design.simulation.noise_blocks`): for each block of 64 steps,
+    standard normals ``(64, L, n_runs)`` for ``kappa`` (times a factor of ``noise_cov``; none
+    without process noise), then ``(64, p, n_runs)`` for ``v``. Zeros when ``rng`` is
+    ``None`` (no noise)."""
+    kappa, V = np.zeros((steps, L, n_runs)), np.zeros((steps, p, n_runs))
+    if rng is not None:
+        factor = None
+        if noise_cov is not None:
+            factor = (
+                np.sqrt(noise_cov)[:, None]
+                if noise_cov.ndim == 1
+                else scipy.linalg.cholesky(noise_cov, lower=True)
+            )
+        sizes = ([L] if factor is not None else []) + [p]
+        for k0, k1, draws in noise_blocks(rng, sizes, n_runs, steps):
+            if factor is not None:
+                z = draws[0]
+                kappa[k0:k1] = z * factor if factor.shape[1] == 1 else factor @ z
+            V[k0:k1] = draws[-1]
+    # computed run-major: one (n_runs, L) slab per step
+    return kappa.transpose(2, 0, 1), V.transpose(2, 0, 1)
 
 
 class _Law:
@@ -338,12 +364,19 @@ def simulate_lattice(
         design (``K`` (m, L), ``L_v L_v' = controller_cov``), the static ``FPDController``
         (``u = D [x; v]``), a fitted ``DistributedFPD`` (``K = global_gain()``, ``L_v`` block
         diagonal from ``controller_covs_``: every subsystem draws its own standard-normal noise).
-    x0 : float, (L,) or (n_runs, L) array_like
-        Initial deviation ``x_0 = z_0 - z*``.
+    x0 : float, (L,) or (L, n_runs) array_like
+        Initial deviation ``x_0 = z_0 - z*``: one value for every site, one state shared by
+        all runs, or one column per run (the package's one convention, as
+        :func:`~fpd_control.simulate` and python-control's ``X0``: ``x0`` is the result's
+        ``states[:, :, 0]``). An ``(n_runs, L)`` array is refused with a message to
+        transpose it; a square one is read by columns.
     steps : int
         Number of steps ``T``.
     rng : None, int or numpy.random.Generator
-        Source of the process noise (drawn first) and of the controller noise (then).
+        Random source, drawn by the package's one seeding rule
+        (:func:`~fpd_control.design.simulation.noise_blocks`): for each block of 64 steps,
+        standard normals ``(64, L, n_runs)`` for the process noise (when the lattice has
+        one), then ``(64, p, n_runs)`` for the controller noise.
     n_runs : int
         Number of independent runs (the noise differs, ``x0`` may too).
     saturation : float or (m,) array_like, optional
@@ -393,7 +426,7 @@ def simulate_lattice(
     Linear feedback from a linearisation captures the chaotic lattice only near ``z*``. At
     ``a = 3.9``, ``eps = 0.33``, pins at sites 1 and 5 of the 5-site lattice, noise variance
     ``1e-3`` and always-on feedback, 69 % of 1000 runs started within 0.05 of ``z*`` are
-    captured (:meth:`LatticeSimulation.captured` after 100 steps), against 4.9 % of 1000 runs
+    captured (:meth:`LatticeSimulation.captured` after 100 steps), against 5.1 % of 1000 runs
     started uniformly in ``[0, 1]`` (measured with this function, seeds 0 and 1). Hence
     ``capture_radius`` (OGY-style switching) and ``saturation``. Non-finite states of a
     diverged run stay non-finite (no warning).
@@ -433,6 +466,40 @@ def simulate_lattice(
     check_option(capture, "capture", CAPTURE)
     if not isinstance(noise, (bool, np.bool_)):
         raise FPDArgumentError(f"noise must be True or False, got {noise!r}")
+    _check_lattice(lattice)
+    L = lattice.nsites
+    steps = _count(steps, "steps")
+    n_runs = _count(n_runs, "n_runs", minimum=1)
+    t_on = _count(t_on, "t_on")
+    law = _law(lattice, controller, controller_cov, t_on, saturation, capture_radius, capture)
+    zstar = np.asarray(lattice.fixed_point, float)
+    X0 = _initial_states(x0, L, n_runs)
+    rng = as_rng(rng)
+    kappa, V = _noise(lattice.noise_cov, L, law.Lv.shape[1], n_runs, steps, rng if noise else None)
+    A = (
+        cml_jacobian(L, lattice.a, lattice.eps, at=zstar, sparse=True)
+        if model == "linear"
+        else None
+    )
+    run = _fast if method == "fast" else _iosys
+    x, u, active = run(lattice, law, A, X0, kappa, V, zstar)
+    # computed run-major (one (n_runs, L) slab per step); returned time-last, as views
+    x, u, active, kappa, V = (np.moveaxis(arr, 1, 2) for arr in (x, u, active, kappa, V))
+    return LatticeSimulation(
+        t=np.arange(steps + 1),
+        x=x,
+        u=u,
+        active=active,
+        fixed_point=zstar,
+        process_noise=kappa,
+        controller_noise=V,
+        model=model,
+        method=method,
+    )
+
+
+def _check_lattice(lattice):
+    """A lattice of :func:`~fpd_control.coupled_map_lattice` with a fixed point."""
     for attr in ("nsites", "actuators", "fixed_point", "eps", "a"):
         if not hasattr(lattice, attr):
             raise FPDArgumentError(
@@ -444,13 +511,13 @@ def simulate_lattice(
             "lattice.fixed_point is None: this heterogeneous lattice has no "
             "fixed point to linearise about (see cml_fixed_point)"
         )
-    L = lattice.nsites
+
+
+def _law(lattice, controller, controller_cov, t_on, saturation, capture_radius, capture):
+    """The switched, saturated feedback of ``controller`` on the lattice's actuators."""
     B = lattice.actuators
     m = B.shape[1]
-    steps = _count(steps, "steps")
-    n_runs = _count(n_runs, "n_runs", minimum=1)
-    t_on = _count(t_on, "t_on")
-    K, k0, Lv, B_ctrl = _feedback(controller, L)
+    K, k0, Lv, B_ctrl = _feedback(controller, lattice.nsites)
     if controller_cov is not None:
         Lv = _cov_factor(controller_cov, K.shape[0])
     if K.shape[0] != m:
@@ -477,37 +544,7 @@ def simulate_lattice(
     if umax is not None and np.any(umax <= 0):
         raise FPDValueError("saturation must be positive")
     radius = None if capture_radius is None else as_positive(capture_radius, "capture_radius")
-    zstar = np.asarray(lattice.fixed_point, float)
-    X0 = _initial_states(x0, L, n_runs)
-
-    rng = as_rng(rng)
-    p = Lv.shape[1]
-    if noise:
-        kappa = _sample(lattice.noise_cov, (n_runs, steps, L), rng)
-        V = rng.standard_normal((n_runs, steps, p))
-    else:
-        kappa, V = np.zeros((n_runs, steps, L)), np.zeros((n_runs, steps, p))
-    law = _Law(K, k0, Lv, t_on, radius, capture, umax)
-    A = (
-        cml_jacobian(L, lattice.a, lattice.eps, at=zstar, sparse=True)
-        if model == "linear"
-        else None
-    )
-    run = _fast if method == "fast" else _iosys
-    x, u, active = run(lattice, law, A, X0, kappa, V, zstar)
-    # computed run-major (one (n_runs, L) slab per step); returned time-last, as views
-    x, u, active, kappa, V = (np.moveaxis(arr, 1, 2) for arr in (x, u, active, kappa, V))
-    return LatticeSimulation(
-        t=np.arange(steps + 1),
-        x=x,
-        u=u,
-        active=active,
-        fixed_point=zstar,
-        process_noise=kappa,
-        controller_noise=V,
-        model=model,
-        method=method,
-    )
+    return _Law(K, k0, Lv, t_on, radius, capture, umax)
 
 
 def _fast(lattice, law, A, X0, kappa, V, zstar):

@@ -30,7 +30,7 @@ from ..numerics.validation import (
     as_int,
     as_matrix,
     as_node_covariance,
-    as_real_array,
+    as_real,
     as_sparse_matrix,
     as_vector,
     check_memory,
@@ -50,17 +50,6 @@ def _as_size(L, name="L", *, bytes_per_site=None, what=None, memory_limit=None):
     if bytes_per_site is not None:
         check_memory(L * bytes_per_site, f"{what} with L = {L} sites", memory_limit)
     return L
-
-
-def _as_real(x, name):
-    if x is None or isinstance(x, (bool, np.bool_)):
-        raise FPDArgumentError(f"{name} must be a real number, got {x!r}")
-    arr = as_real_array(x, name, "a real number")
-    if arr.ndim != 0:
-        raise FPDDimensionError(f"{name} must be a scalar, got shape {arr.shape}")
-    if not np.isfinite(arr):
-        raise FPDValueError(f"{name} must be finite, got {x!r}")
-    return float(arr)
 
 
 def _ndim(x):
@@ -196,9 +185,9 @@ def cml_fixed_point(a, eps=None):
         return float(zstar[0])
     if eps is None or np.all(a_vec == a_vec[0]):
         if eps is not None:
-            _as_real(eps, "eps")
+            as_real(eps, "eps")
         return zstar
-    return _lattice_fixed_point(a_vec, _as_real(eps, "eps"), zstar)
+    return _lattice_fixed_point(a_vec, as_real(eps, "eps"), zstar)
 
 
 def _newton(a, C, eye, z, tol, max_iter):
@@ -334,7 +323,7 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
         memory_limit,
     )
     a = _as_a(a, L)
-    eps = _as_real(eps, "eps")
+    eps = as_real(eps, "eps")
     if at is None:
         if np.all(a == a[0]):
             d = 2.0 - a  # f'(1 - 1/a) = 2 - a, exactly
@@ -505,7 +494,7 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None,
         raise FPDArgumentError(f"name must be None or a str, got {type(name).__name__}")
     L = _as_size(L, bytes_per_site=250, what="coupled_map_lattice", memory_limit=memory_limit)
     a = _as_a(a, L)
-    eps = _as_real(eps, "eps")
+    eps = as_real(eps, "eps")
     B = _actuator_matrix(actuators, L)
     m = B.shape[1]
     nc = _noise_cov(noise_cov, L)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import fpd_control as fpd
+from fpd_control.design.simulation import noise_blocks
 from fpd_control.lattice.closed_loop import LatticeSimulation, simulate_lattice
 
 EPS = 0.33
@@ -39,23 +40,26 @@ def ring():
 
 
 @pytest.mark.parametrize(
-    "options",
+    "options, atol",
     [
-        {},
-        {"saturation": 0.05},
-        {"capture_radius": 0.1, "t_on": 3},
-        {"model": "linear"},
-        {"model": "linear", "saturation": [0.1, 0.02]},
+        ({}, 1e-12),
+        # |u| <= 0.05 does not capture the chaotic lattice: the two paths' rounding
+        # differences grow with the chaos (about 10^0.2 per step, measured), to 2e-12 at
+        # step 25
+        ({"saturation": 0.05}, 1e-11),
+        ({"capture_radius": 0.1, "t_on": 3}, 1e-12),
+        ({"model": "linear"}, 1e-12),
+        ({"model": "linear", "saturation": [0.1, 0.02]}, 1e-12),
     ],
 )
-def test_fast_equals_iosys_global(options):
+def test_fast_equals_iosys_global(options, atol):
     lat, design = global_pinning()
-    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (2, 5))
+    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (5, 2))  # one column per run
     fast = simulate_lattice(lat, design, x0, 25, rng=3, n_runs=2, **options)
     slow = simulate_lattice(lat, design, x0, 25, rng=3, n_runs=2, method="iosys", **options)
-    # agreement to 1e-12 absolute, or relative where a saturated linear run grows large
-    np.testing.assert_allclose(slow.x, fast.x, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(slow.u, fast.u, rtol=1e-12, atol=1e-12)
+    # agreement to atol absolute, or relative where a saturated linear run grows large
+    np.testing.assert_allclose(slow.x, fast.x, rtol=1e-12, atol=atol)
+    np.testing.assert_allclose(slow.u, fast.u, rtol=1e-12, atol=atol)
     np.testing.assert_array_equal(slow.active, fast.active)
     assert np.all(np.isfinite(fast.x))
     assert fast.method == "fast" and slow.method == "iosys"
@@ -192,9 +196,9 @@ def test_local_capture_watches_each_window(ring):
 
 def test_always_on_linear_control_fails_from_random_starts():
     # at a = 3.9, pins 1 and 5, always-on linear control from uniform random
-    # starts captures (almost) nothing; measured 4.9 % of 1000 runs; saturation helps (82 %)
+    # starts captures (almost) nothing; measured 5.1 % of 1000 runs; saturation helps (82 %)
     lat, design = global_pinning()
-    x0 = np.random.default_rng(0).uniform(0, 1, (200, 5)) - lat.fixed_point
+    x0 = (np.random.default_rng(0).uniform(0, 1, (200, 5)) - lat.fixed_point).T
     always = simulate_lattice(lat, design, x0, 100, rng=1, n_runs=200)
     saturated = simulate_lattice(lat, design, x0, 100, rng=1, n_runs=200, saturation=0.2)
     assert always.captured().mean() < 0.15
@@ -207,7 +211,7 @@ def test_chaotic_ring_is_captured_from_near_the_fixed_point(ring):
     # always-on feedback. Measured: 50/50 captured (max |x| < 0.3 over the last 10 of 100
     # steps; the noise band is max |x| ~ 0.14 median, 0.19 worst).
     lat, dist = ring
-    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (50, 30))
+    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (50, 30)).T
     sim = simulate_lattice(lat, dist, x0, 100, rng=1, n_runs=50)
     fraction = sim.captured().mean()
     assert fraction >= 0.9
@@ -222,11 +226,45 @@ def test_chaotic_ring_is_captured_from_near_the_fixed_point(ring):
 def test_chaos_is_captured_by_saturated_feedback(ring):
     # from developed chaos (uncontrolled for 40 steps) the saturated feedback captures
     lat, dist = ring
-    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (20, 30))
+    x0 = np.random.default_rng(0).uniform(-0.05, 0.05, (20, 30)).T
     lat4 = fpd.coupled_map_lattice(30, 3.9, EPS, noise_cov=1e-4, actuators=lat.actuators)
     sim = simulate_lattice(lat4, dist, x0, 100, rng=1, n_runs=20, t_on=40, saturation=0.2)
     assert np.all(np.max(np.abs(sim.x[:, :, 30:41]), axis=(1, 2)) > 0.4)  # chaotic before
     assert sim.captured().mean() >= 0.9
+
+
+# ---------------------------------------------------------------------------------------------
+# the package's simulation conventions
+
+
+def test_x0_has_one_column_per_run_as_in_simulate():
+    """x0 is (L, n_runs), the result's states[:, :, 0], as simulate's and python-control's
+    X0 (it was (n_runs, L)); the other orientation is refused, saying to transpose."""
+    lat, design = global_pinning(a=3.0, L=6, pins=(1, 4))
+    x0 = np.random.default_rng(5).uniform(-0.05, 0.05, (6, 3))
+    sim = simulate_lattice(lat, design, x0, 4, rng=0, n_runs=3)
+    assert sim.states.shape == (6, 3, 5) and np.array_equal(sim.states[:, :, 0], x0)
+    assert np.shares_memory(sim.states, sim.x) and np.array_equal(sim.x[2, :, 0], x0[:, 2])
+    with pytest.raises(fpd.FPDDimensionError, match=r"got \(3, 6\), which reads as one row"):
+        simulate_lattice(lat, design, x0.T, 4, rng=0, n_runs=3)
+
+
+def test_the_noise_follows_the_one_seeding_rule():
+    """The process noise then the controller noise, block by block of 64 steps, as simulate
+    draws w then v (it was one draw of each whole array, in another order)."""
+    lat, design = global_pinning(a=3.0, L=6, pins=(1, 4))
+    sim = simulate_lattice(lat, design, 0.02, 90, rng=9, n_runs=3, model="linear")
+    blocks = [
+        [z.copy() for z in d] for _, _, d in noise_blocks(np.random.default_rng(9), [6, 2], 3, 90)
+    ]
+    zk, zv = (np.concatenate([blk[g] for blk in blocks]) for g in (0, 1))  # (time, signal, run)
+    np.testing.assert_allclose(sim.process_noise, np.sqrt(1e-3) * zk.transpose(2, 1, 0))
+    np.testing.assert_array_equal(sim.controller_noise, zv.transpose(2, 1, 0))
+    quiet = fpd.coupled_map_lattice(6, 3.0, EPS, noise_cov=None, actuators=lat.actuators)
+    alone = simulate_lattice(quiet, design, 0.02, 90, rng=9, n_runs=3, model="linear")
+    _, _, (z0,) = next(noise_blocks(np.random.default_rng(9), [2], 3, 90))  # only v drawn
+    np.testing.assert_array_equal(alone.controller_noise[:, :, :64], z0.transpose(2, 1, 0))
+    assert not np.any(alone.process_noise)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -262,8 +300,10 @@ def test_result_helpers():
         res.settling_time("a")
     with pytest.raises(fpd.FPDArgumentError, match="tol must be a positive real number"):
         res.captured(tol=None)
-    with pytest.raises(fpd.FPDArgumentError, match="last must be an integer"):
+    with pytest.raises(fpd.FPDValueError, match="last must be an integer >= 1, got 0"):
         res.captured(last=0)
+    with pytest.raises(fpd.FPDArgumentError, match="last must be an integer >= 1, got 2.0"):
+        res.captured(last=2.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -302,27 +342,32 @@ def test_errors():
         ),
         (dict(controller=(np.ones((2, 4)), np.eye(2))), fpd.FPDDimensionError, "K"),
         (dict(x0=np.zeros(4)), fpd.FPDDimensionError, "x0"),
-        (dict(x0=np.zeros((1, 1, 5))), fpd.FPDArgumentError, "x0"),
+        (dict(x0=np.zeros((1, 1, 5))), fpd.FPDDimensionError, "x0"),
         (dict(x0=np.nan), fpd.FPDValueError, "x0 must be finite"),
-        (dict(x0="ab"), fpd.FPDArgumentError, r"x0 must be a scalar, a \(5,\) or a \(1, 5\)"),
+        (dict(x0="ab"), fpd.FPDArgumentError, r"x0 must be a scalar, a \(5,\) or a \(5, 1\)"),
         (dict(x0="0.1"), fpd.FPDArgumentError, "x0 must be .*real numbers"),
         (dict(x0=["a"] * 5), fpd.FPDArgumentError, "x0 must be .*real numbers"),
         (
             dict(x0=[[0.0] * 5, [0.0] * 4], n_runs=2),
             fpd.FPDArgumentError,
-            r"x0 must be .*\(2, 5\) array of real numbers \(not ragged\)",
+            r"x0 must be an array of real numbers \(not ragged\)",
         ),
         (dict(x0=None), fpd.FPDArgumentError, "x0 must be .* got None"),
         (dict(x0=True), fpd.FPDArgumentError, "x0 must be .* got True"),
         (dict(x0=1j), fpd.FPDValueError, "x0 must be real"),
-        (dict(x0=np.zeros((3, 5)), n_runs=2), fpd.FPDDimensionError, r"\(2, 5\), got \(3, 5\)"),
+        (
+            dict(x0=np.zeros((5, 3)), n_runs=2),
+            fpd.FPDDimensionError,
+            r"\(5, 2\), got shape \(5, 3\)",
+        ),
+        (dict(x0=np.zeros((2, 5)), n_runs=2), fpd.FPDDimensionError, r"one row per run: pass x0.T"),
         (dict(noise="no"), fpd.FPDArgumentError, "noise must be True or False"),
         (dict(saturation=True), fpd.FPDArgumentError, "saturation must be a positive number"),
         (dict(saturation="1"), fpd.FPDArgumentError, "saturation must be"),
         (dict(capture_radius="x"), fpd.FPDArgumentError, "capture_radius must be a positive"),
-        (dict(steps=-1), fpd.FPDArgumentError, "steps"),
+        (dict(steps=-1), fpd.FPDValueError, "steps must be an integer >= 0, got -1"),
         (dict(steps=2.5), fpd.FPDArgumentError, "steps"),
-        (dict(n_runs=0), fpd.FPDArgumentError, "n_runs"),
+        (dict(n_runs=0), fpd.FPDValueError, "n_runs must be an integer >= 1, got 0"),
         (dict(method="slow"), fpd.FPDArgumentError, "method must be one of"),
         (dict(model="quadratic"), fpd.FPDArgumentError, "model must be one of"),
         (dict(capture="somewhere"), fpd.FPDArgumentError, "capture must be one of"),

@@ -82,6 +82,6 @@ def test_the_noise_follows_the_one_seeding_rule(loop):
     long = fpd.simulate_output_feedback(loop, np.zeros(6), 100, n_runs=3, rng=7)
     assert np.array_equal(long.inputs[:, :, :51], short.inputs)
     assert np.array_equal(long.states[:, :, :51], short.states)
-    (_, _, (z,)), *_ = noise_blocks(np.random.default_rng(7), [6], 3, 51)
+    _, _, (z,) = next(noise_blocks(np.random.default_rng(7), [6], 3, 51))
     F = np.linalg.cholesky(loop.noise_cov)
     np.testing.assert_allclose(short.inputs[4:], np.einsum("ij,kjr->irk", F, z), atol=0)
