@@ -192,26 +192,7 @@ class FPDController(control.StateSpace):
                 offset_input = design.offset_input
             dt = design.dt if dt is None and not args else dt
             design = design.design
-        if not isinstance(design, FPDDesign):
-            hint = (
-                (
-                    " FPDController(A, B, C, D) is not a generic state-space constructor: "
-                    "build the controller with fpd.fpd_controller(sys, Sigma, Gamma) (or "
-                    "FPDController(fpd.fpd_design(...))), and a plain system with "
-                    "control.ss(A, B, C, D)"
-                )
-                if args or isinstance(design, (np.ndarray, list, control.StateSpace))
-                else ""
-            )
-            raise FPDArgumentError(
-                f"design must be an FPDDesign (from fpd_design), got {type(design).__name__}.{hint}"
-            )
-        if len(args) > 2:
-            raise FPDArgumentError(
-                f"FPDController(design, dt=None, name=None) takes at most 3 positional "
-                f"arguments, got {1 + len(args)}; for a controller from matrices use "
-                f"fpd.fpd_controller(sys, Sigma, Gamma)"
-            )
+        _check_design_argument(design, args)
         if args:
             dt = args[0] if dt is None else dt
             name = args[1] if len(args) > 1 and name is None else name
@@ -294,19 +275,7 @@ class FPDController(control.StateSpace):
         m, n = K.shape
         ni = C_int.shape[0]
         n0 = n - ni  # measured (plant) states
-        has_offset = bool(np.any(k0 != 0))
-        if offset_input is None:
-            offset_input = has_offset
-        elif not isinstance(offset_input, (bool, np.bool_)):
-            raise FPDArgumentError(
-                f"offset_input must be None, True or False, got {offset_input!r}"
-            )
-        elif has_offset and not offset_input:
-            raise FPDArgumentError(
-                "offset_input=False is impossible with a non-zero offset k0 "
-                f"(max |k0| = {np.max(np.abs(k0)):.3g}): a linear system cannot represent it "
-                "without the constant input"
-            )
+        offset_input = _offset_flag(offset_input, k0)
         if not isinstance(reference, (bool, np.bool_)):
             raise FPDArgumentError(f"reference must be True or False, got {reference!r}")
         name = as_name(name)
@@ -316,25 +285,14 @@ class FPDController(control.StateSpace):
         # u = ud - Kp (x - xd) - Ki z + L v (+ k0 * 1); z' = z + C (x - xd)
         ref_cols = [Kp, np.eye(m)] if reference else []
         D = np.hstack(ref_cols + [-Kp, L] + ([k0.reshape(m, 1)] if offset_input else []))
-        nin = D.shape[1]
-        Bz = np.zeros((ni, nin))
+        Bz = np.zeros((ni, D.shape[1]))
         off = n0 + m if reference else 0
         if reference:
             Bz[:, :n0] = -C_int
         Bz[:, off : off + n0] = C_int
-        if inputs is None:
-            labels = (
-                [f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)]
-                if reference
-                else []
-            ) + [f"x[{i}]" for i in range(n0)]
-        else:
-            labels = as_labels(inputs, "inputs", n0 + (n0 + m if reference else 0), None)
-        labels = labels + [f"v[{j}]" for j in range(m)] + ([OFFSET_INPUT] if offset_input else [])
+        labels = _input_labels(inputs, n0, m, reference, offset_input)
         out_labels = as_labels(outputs, "outputs", m, "u[{i}]")
         st_labels = as_labels(states, "states", ni, "z[{i}]") if ni else None
-        if len(set(labels)) != len(labels):
-            raise FPDValueError(f"the controller's input labels repeat: {labels}")
         super().__init__(
             np.eye(ni),
             Bz,
@@ -500,6 +458,62 @@ class FPDController(control.StateSpace):
             f"FPDController(n={self.nstates_plant}, m={self.ninputs_plant}, "
             f"dt={self.dt!r}, offset_input={self.offset_input}, name={self.name!r})"
         )
+
+
+def _check_design_argument(design, args):
+    """``FPDController(design, dt=None, name=None)``: a design, and at most two more
+    positional arguments; a hint for the matrices of a generic state-space constructor."""
+    if not isinstance(design, FPDDesign):
+        hint = (
+            (
+                " FPDController(A, B, C, D) is not a generic state-space constructor: "
+                "build the controller with fpd.fpd_controller(sys, Sigma, Gamma) (or "
+                "FPDController(fpd.fpd_design(...))), and a plain system with "
+                "control.ss(A, B, C, D)"
+            )
+            if args or isinstance(design, (np.ndarray, list, control.StateSpace))
+            else ""
+        )
+        raise FPDArgumentError(
+            f"design must be an FPDDesign (from fpd_design), got {type(design).__name__}.{hint}"
+        )
+    if len(args) > 2:
+        raise FPDArgumentError(
+            f"FPDController(design, dt=None, name=None) takes at most 3 positional "
+            f"arguments, got {1 + len(args)}; for a controller from matrices use "
+            f"fpd.fpd_controller(sys, Sigma, Gamma)"
+        )
+
+
+def _offset_flag(offset_input, k0):
+    """Whether the controller has the constant input ``'one'``: by default exactly when
+    ``k0 != 0``; ``False`` with ``k0 != 0`` is refused (no linear system represents it)."""
+    has_offset = bool(np.any(k0 != 0))
+    if offset_input is None:
+        return has_offset
+    if not isinstance(offset_input, (bool, np.bool_)):
+        raise FPDArgumentError(f"offset_input must be None, True or False, got {offset_input!r}")
+    if has_offset and not offset_input:
+        raise FPDArgumentError(
+            "offset_input=False is impossible with a non-zero offset k0 "
+            f"(max |k0| = {np.max(np.abs(k0)):.3g}): a linear system cannot represent it "
+            "without the constant input"
+        )
+    return bool(offset_input)
+
+
+def _input_labels(inputs, n0, m, reference, offset_input):
+    """``[xd, ud,] x`` (or the given ``inputs``), then ``v`` and ``'one'``; all distinct."""
+    if inputs is None:
+        labels = (
+            [f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)] if reference else []
+        ) + [f"x[{i}]" for i in range(n0)]
+    else:
+        labels = as_labels(inputs, "inputs", n0 + (n0 + m if reference else 0), None)
+    labels = labels + [f"v[{j}]" for j in range(m)] + ([OFFSET_INPUT] if offset_input else [])
+    if len(set(labels)) != len(labels):
+        raise FPDValueError(f"the controller's input labels repeat: {labels}")
+    return labels
 
 
 def fpd_controller(*args, name=None, dt=None, **design_options):

@@ -19,6 +19,7 @@ from ..numerics.kl import gaussian_kl_constant, stationary_covariance
 from ..numerics.linalg import logdet_spd, symmetrize
 from ..numerics.riccati import is_schur_stable
 from ..numerics.validation import (
+    as_int,
     as_matrix,
     as_vector,
     spd_inverse,
@@ -81,12 +82,6 @@ class OutputFeedbackEvaluation:
     controller_cov: np.ndarray
     state_mean: np.ndarray | None
     control_mean: np.ndarray | None
-
-
-def _as_order_limit(max_order):
-    if isinstance(max_order, bool) or not isinstance(max_order, (int, np.integer)) or max_order < 1:
-        raise FPDArgumentError(f"max_order must be a positive integer, got {max_order!r}")
-    return int(max_order)
 
 
 def evaluate_output_feedback(
@@ -194,34 +189,11 @@ def evaluate_output_feedback(
     >>> bool(np.allclose(Z[:2, :2] - Z[:2, 2:] - Z[2:, :2] + Z[2:, 2:], d.prior_cov))
     True
     """
-    max_order = _as_order_limit(max_order)
     plant = parse_plant(sys)
     A, B, C = plant.A, plant.B, plant.C
     (n, m), p = B.shape, C.shape[0]
-    if not isinstance(controller, control.StateSpace):
-        raise FPDArgumentError(
-            f"controller must be a control.StateSpace with inputs [r; y "
-            f"({p}); v ({m})] and {m} outputs u, got "
-            f"{type(controller).__name__}"
-        )
-    check_discrete(controller, "controller")
-    common_dt([("sys", plant.dt), ("controller", controller.dt)])
-    q = controller.ninputs - p - m
-    if q < 0 or controller.noutputs != m:
-        raise FPDDimensionError(
-            f"controller must have inputs [r (q >= 0); y ({p}); v ({m})] and {m} outputs u, "
-            f"got {controller.ninputs} inputs and {controller.noutputs} outputs"
-        )
-    nc = controller.nstates
-    N = n + nc
-    if N > max_order:
-        gib = _WORK_ARRAYS * N * N * 8 / 2**30
-        raise FPDDimensionError(
-            f"the closed loop has n + nc = {n} + {nc} = {N} states, above max_order = "
-            f"{max_order}: its dense stationary covariance needs about {gib:.3g} GiB of memory "
-            f"({_WORK_ARRAYS} arrays of {N} x {N} doubles) and O(N^3) time; pass "
-            f"max_order={N} to compute it anyway"
-        )
+    F, Bc, Cc, Dc = _controller_matrices(controller, plant, max_order)
+    q, N = Dc.shape[1] - p - m, n + F.shape[0]
     Sigma, Sigma_inv = spd_inverse(Sigma, "Sigma", n)
     Gamma, Gamma_inv = spd_inverse(Gamma, "Gamma", m)
     QN = as_matrix(QN, "QN", (n, n), spd=True)
@@ -229,13 +201,6 @@ def evaluate_output_feedback(
     r = as_vector(reference, "reference", q)
     x_r = as_vector(ideal_state, "ideal_state", n)
     u_r = as_vector(ideal_input, "ideal_input", m)
-
-    F = as_matrix(controller.A, "controller.A") if nc else np.zeros((0, 0))
-    Bc = np.asarray(controller.B, float).reshape(nc, q + p + m)
-    Cc = np.asarray(controller.C, float).reshape(m, nc)
-    Dc = as_matrix(controller.D, "controller.D", (m, q + p + m))
-    if not (np.all(np.isfinite(Bc)) and np.all(np.isfinite(Cc))):
-        raise FPDValueError("controller.B and controller.C must be finite, got NaN or Inf")
     Dr, Dy, Dv = Dc[:, :q], Dc[:, q : q + p], Dc[:, q + p :]
 
     with np.errstate(over="ignore", invalid="ignore"):
@@ -287,22 +252,51 @@ def evaluate_output_feedback(
     return OutputFeedbackEvaluation(kl, True, rho, Acl, Z, P_x, symmetrize(P_mu + G), G, xbar, ubar)
 
 
-def output_feedback_kl_rate(
-    sys,
-    controller,
-    *,
-    Sigma,
-    Gamma,
-    QN,
-    RN,
-    reference=None,
-    ideal_state=None,
-    ideal_input=None,
-    max_order=MAX_ORDER,
-):
+def _controller_matrices(controller, plant, max_order):
+    """The controller's ``(F, [G_r, G_y, G_v], H, [D_r, D_y, D_v])``, checked: a discrete
+    ``control.StateSpace`` on the plant's sampling time with inputs ``[r; y; v]``, ``m``
+    outputs, finite matrices and a loop no larger than ``max_order``."""
+    max_order = as_int(max_order, "max_order", minimum=1, expected="a positive integer")
+    (n, m), p = plant.B.shape, plant.C.shape[0]
+    if not isinstance(controller, control.StateSpace):
+        raise FPDArgumentError(
+            f"controller must be a control.StateSpace with inputs [r; y "
+            f"({p}); v ({m})] and {m} outputs u, got "
+            f"{type(controller).__name__}"
+        )
+    check_discrete(controller, "controller")
+    common_dt([("sys", plant.dt), ("controller", controller.dt)])
+    q = controller.ninputs - p - m
+    if q < 0 or controller.noutputs != m:
+        raise FPDDimensionError(
+            f"controller must have inputs [r (q >= 0); y ({p}); v ({m})] and {m} outputs u, "
+            f"got {controller.ninputs} inputs and {controller.noutputs} outputs"
+        )
+    nc = controller.nstates
+    N = n + nc
+    if N > max_order:
+        gib = _WORK_ARRAYS * N * N * 8 / 2**30
+        raise FPDDimensionError(
+            f"the closed loop has n + nc = {n} + {nc} = {N} states, above max_order = "
+            f"{max_order}: its dense stationary covariance needs about {gib:.3g} GiB of memory "
+            f"({_WORK_ARRAYS} arrays of {N} x {N} doubles) and O(N^3) time; pass "
+            f"max_order={N} to compute it anyway"
+        )
+    F = as_matrix(controller.A, "controller.A") if nc else np.zeros((0, 0))
+    Bc = np.asarray(controller.B, float).reshape(nc, q + p + m)
+    Cc = np.asarray(controller.C, float).reshape(m, nc)
+    Dc = as_matrix(controller.D, "controller.D", (m, q + p + m))
+    if not (np.all(np.isfinite(Bc)) and np.all(np.isfinite(Cc))):
+        raise FPDValueError("controller.B and controller.C must be finite, got NaN or Inf")
+    return F, Bc, Cc, Dc
+
+
+def output_feedback_kl_rate(sys, controller, **options):
     """Stationary KL rate of a linear output-feedback controller (``inf`` if unstable).
 
-    ``evaluate_output_feedback(...).kl_rate``; see :func:`evaluate_output_feedback` for the
+    ``evaluate_output_feedback(sys, controller, **options).kl_rate``: the same keyword
+    arguments (``Sigma``, ``Gamma``, ``QN``, ``RN``, ``reference``, ``ideal_state``,
+    ``ideal_input``, ``max_order``); see :func:`evaluate_output_feedback` for the
     controller's form, the divergence computed (D2) and the cost.
 
     Examples
@@ -320,15 +314,4 @@ def output_feedback_kl_rate(
     >>> fpd.output_feedback_kl_rate(sys, silent, **kw)
     inf
     """
-    return evaluate_output_feedback(
-        sys,
-        controller,
-        Sigma=Sigma,
-        Gamma=Gamma,
-        QN=QN,
-        RN=RN,
-        reference=reference,
-        ideal_state=ideal_state,
-        ideal_input=ideal_input,
-        max_order=max_order,
-    ).kl_rate
+    return evaluate_output_feedback(sys, controller, **options).kl_rate
