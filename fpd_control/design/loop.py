@@ -51,7 +51,7 @@ __all__ = [
     "common_dt",
     "controller_name",
     "loop_name",
-    "noise_labels",
+    "signal_labels",
 ]
 
 
@@ -59,12 +59,12 @@ __all__ = [
 # The shared mechanism: labels, names, checks
 
 
-def noise_labels(prefix, count):
+def signal_labels(prefix, count):
     """Labels ``prefix[0] .. prefix[count - 1]`` of a group of loop signals.
 
     Examples
     --------
-    >>> noise_labels("w", 2)
+    >>> signal_labels("w", 2)
     ['w[0]', 'w[1]']
     """
     return [f"{prefix}[{i}]" for i in range(count)]
@@ -544,7 +544,7 @@ def _closed_loop(plant, ctrl, ctrl_idx, estimator):
     """``control.interconnect`` of the plant (with process-noise inputs ``w``), the
     controller and the estimator, after checking that every signal has one source."""
     n0, m = plant.nstates, len(ctrl_idx)
-    w = noise_labels("w", n0)
+    w = signal_labels("w", n0)
     reference = ctrl.input_labels[: n0 + m]
     noise = ctrl.input_labels[2 * n0 + m :]  # v, then 'one' with an offset
     others = [s for i, s in enumerate(plant.input_labels) if i not in ctrl_idx]
@@ -611,9 +611,9 @@ def _plant(sys, args):
         np.eye(n),
         np.zeros((n, m)),
         dt,
-        inputs=noise_labels("u", m),
-        outputs=noise_labels("x", n),
-        states=noise_labels("x", n),
+        inputs=signal_labels("u", m),
+        outputs=signal_labels("x", n),
+        states=signal_labels("x", n),
         name="plant",
     )
     return plant, args[1:]

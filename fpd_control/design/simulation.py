@@ -33,6 +33,7 @@ from ..numerics.validation import (
 )
 from .controller import OFFSET_INPUT, FPDController
 from .fpd import FPDDesign
+from .loop import signal_labels
 
 __all__ = ["simulate", "SimulationResult"]
 
@@ -292,11 +293,7 @@ def _closed_loop_from(plant, controller):
     Dcl[n:, n : n + m] = L
     if one:
         Dcl[n:, -1] = k0
-    inputs = (
-        [f"w[{i}]" for i in range(n)]
-        + [f"v[{j}]" for j in range(m)]
-        + ([OFFSET_INPUT] if one else [])
-    )
+    inputs = signal_labels("w", n) + signal_labels("v", m) + ([OFFSET_INPUT] if one else [])
     loop = control.StateSpace(
         A - B @ K,
         Bcl,
@@ -304,8 +301,8 @@ def _closed_loop_from(plant, controller):
         Dcl,
         dt,
         inputs=inputs,
-        states=[f"x[{i}]" for i in range(n)],
-        outputs=[f"x[{i}]" for i in range(n)] + [f"u[{j}]" for j in range(m)],
+        states=signal_labels("x", n),
+        outputs=signal_labels("x", n) + signal_labels("u", m),
         name="fpd_closed_loop",
     )
     noise_cov = getattr(plant, "noise_cov", None)

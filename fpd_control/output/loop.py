@@ -26,7 +26,7 @@ from ..design.loop import (
     common_dt,
     controller_name,
     loop_name,
-    noise_labels,
+    signal_labels,
 )
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.validation import (
@@ -346,13 +346,13 @@ def _loop_labels(plant, estimator):
     (n, m), p = plant.B.shape, plant.C.shape[0]
     est_states = list(estimator.state_labels)
     if set(est_states) & set(plant.states) or len(set(est_states)) < len(est_states):
-        est_states = noise_labels("xi", len(est_states))  # e.g. default 'x[i]'
+        est_states = signal_labels("xi", len(est_states))  # e.g. default 'x[i]'
     labels = _LoopLabels(
-        noise_labels("xd", n),
-        noise_labels("ud", m),
-        noise_labels("w", n),
-        noise_labels("e", p),
-        noise_labels("v", m),
+        signal_labels("xd", n),
+        signal_labels("ud", m),
+        signal_labels("w", n),
+        signal_labels("e", p),
+        signal_labels("v", m),
         list(estimator.output_labels),
         est_states,
     )
