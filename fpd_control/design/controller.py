@@ -13,12 +13,11 @@ states followed by standard-normal noise inputs ``v``:
 so it can be connected, interconnected and simulated with python-control like any other
 system, and it also evaluates the controller pdf (:meth:`FPDController.mean`,
 :meth:`FPDController.draw`, :meth:`FPDController.logpdf`).
-:func:`create_fpd_iosystem` builds it with :func:`control.create_statefbk_iosystem`'s
-conventions (reference inputs ``xd``, ``ud``, signals named after the plant's, an
-estimator, integral action) together with the closed loop.
+:func:`~fpd_control.design.loop.create_fpd_iosystem` builds it with
+:func:`control.create_statefbk_iosystem`'s conventions (reference inputs ``xd``, ``ud``,
+signals named after the plant's, an estimator, integral action) together with the closed
+loop.
 """
-
-import warnings
 
 import control
 import numpy as np
@@ -28,8 +27,6 @@ from ..errors import (
     FPDArgumentError,
     FPDDimensionError,
     FPDValueError,
-    GainShapeError,
-    UnsupportedOptionError,
 )
 from ..numerics.linalg import readonly
 from ..numerics.validation import (
@@ -39,15 +36,11 @@ from ..numerics.validation import (
     as_matrix,
     as_name,
     as_rng,
-    as_signal_indices,
     as_vector,
-    check_keywords,
-    check_option,
-    split_system,
 )
 from .fpd import FPDDesign, fpd_design
 
-__all__ = ["FPDController", "fpd_controller", "create_fpd_iosystem", "OFFSET_INPUT"]
+__all__ = ["FPDController", "fpd_controller", "OFFSET_INPUT"]
 
 #: Label of the constant input (held at 1) that carries a non-zero offset ``k0``.
 OFFSET_INPUT = "one"
@@ -199,26 +192,7 @@ class FPDController(control.StateSpace):
                 offset_input = design.offset_input
             dt = design.dt if dt is None and not args else dt
             design = design.design
-        if not isinstance(design, FPDDesign):
-            hint = (
-                (
-                    " FPDController(A, B, C, D) is not a generic state-space constructor: "
-                    "build the controller with fpd.fpd_controller(sys, Sigma, Gamma) (or "
-                    "FPDController(fpd.fpd_design(...))), and a plain system with "
-                    "control.ss(A, B, C, D)"
-                )
-                if args or isinstance(design, (np.ndarray, list, control.StateSpace))
-                else ""
-            )
-            raise FPDArgumentError(
-                f"design must be an FPDDesign (from fpd_design), got {type(design).__name__}.{hint}"
-            )
-        if len(args) > 2:
-            raise FPDArgumentError(
-                f"FPDController(design, dt=None, name=None) takes at most 3 positional "
-                f"arguments, got {1 + len(args)}; for a controller from matrices use "
-                f"fpd.fpd_controller(sys, Sigma, Gamma)"
-            )
+        _check_design_argument(design, args)
         if args:
             dt = args[0] if dt is None else dt
             name = args[1] if len(args) > 1 and name is None else name
@@ -301,19 +275,7 @@ class FPDController(control.StateSpace):
         m, n = K.shape
         ni = C_int.shape[0]
         n0 = n - ni  # measured (plant) states
-        has_offset = bool(np.any(k0 != 0))
-        if offset_input is None:
-            offset_input = has_offset
-        elif not isinstance(offset_input, (bool, np.bool_)):
-            raise FPDArgumentError(
-                f"offset_input must be None, True or False, got {offset_input!r}"
-            )
-        elif has_offset and not offset_input:
-            raise FPDArgumentError(
-                "offset_input=False is impossible with a non-zero offset k0 "
-                f"(max |k0| = {np.max(np.abs(k0)):.3g}): a linear system cannot represent it "
-                "without the constant input"
-            )
+        offset_input = _offset_flag(offset_input, k0)
         if not isinstance(reference, (bool, np.bool_)):
             raise FPDArgumentError(f"reference must be True or False, got {reference!r}")
         name = as_name(name)
@@ -323,25 +285,14 @@ class FPDController(control.StateSpace):
         # u = ud - Kp (x - xd) - Ki z + L v (+ k0 * 1); z' = z + C (x - xd)
         ref_cols = [Kp, np.eye(m)] if reference else []
         D = np.hstack(ref_cols + [-Kp, L] + ([k0.reshape(m, 1)] if offset_input else []))
-        nin = D.shape[1]
-        Bz = np.zeros((ni, nin))
+        Bz = np.zeros((ni, D.shape[1]))
         off = n0 + m if reference else 0
         if reference:
             Bz[:, :n0] = -C_int
         Bz[:, off : off + n0] = C_int
-        if inputs is None:
-            labels = (
-                [f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)]
-                if reference
-                else []
-            ) + [f"x[{i}]" for i in range(n0)]
-        else:
-            labels = as_labels(inputs, "inputs", n0 + (n0 + m if reference else 0), None)
-        labels = labels + [f"v[{j}]" for j in range(m)] + ([OFFSET_INPUT] if offset_input else [])
+        labels = _input_labels(inputs, n0, m, reference, offset_input)
         out_labels = as_labels(outputs, "outputs", m, "u[{i}]")
         st_labels = as_labels(states, "states", ni, "z[{i}]") if ni else None
-        if len(set(labels)) != len(labels):
-            raise FPDValueError(f"the controller's input labels repeat: {labels}")
         super().__init__(
             np.eye(ni),
             Bz,
@@ -509,6 +460,62 @@ class FPDController(control.StateSpace):
         )
 
 
+def _check_design_argument(design, args):
+    """``FPDController(design, dt=None, name=None)``: a design, and at most two more
+    positional arguments; a hint for the matrices of a generic state-space constructor."""
+    if not isinstance(design, FPDDesign):
+        hint = (
+            (
+                " FPDController(A, B, C, D) is not a generic state-space constructor: "
+                "build the controller with fpd.fpd_controller(sys, Sigma, Gamma) (or "
+                "FPDController(fpd.fpd_design(...))), and a plain system with "
+                "control.ss(A, B, C, D)"
+            )
+            if args or isinstance(design, (np.ndarray, list, control.StateSpace))
+            else ""
+        )
+        raise FPDArgumentError(
+            f"design must be an FPDDesign (from fpd_design), got {type(design).__name__}.{hint}"
+        )
+    if len(args) > 2:
+        raise FPDArgumentError(
+            f"FPDController(design, dt=None, name=None) takes at most 3 positional "
+            f"arguments, got {1 + len(args)}; for a controller from matrices use "
+            f"fpd.fpd_controller(sys, Sigma, Gamma)"
+        )
+
+
+def _offset_flag(offset_input, k0):
+    """Whether the controller has the constant input ``'one'``: by default exactly when
+    ``k0 != 0``; ``False`` with ``k0 != 0`` is refused (no linear system represents it)."""
+    has_offset = bool(np.any(k0 != 0))
+    if offset_input is None:
+        return has_offset
+    if not isinstance(offset_input, (bool, np.bool_)):
+        raise FPDArgumentError(f"offset_input must be None, True or False, got {offset_input!r}")
+    if has_offset and not offset_input:
+        raise FPDArgumentError(
+            "offset_input=False is impossible with a non-zero offset k0 "
+            f"(max |k0| = {np.max(np.abs(k0)):.3g}): a linear system cannot represent it "
+            "without the constant input"
+        )
+    return bool(offset_input)
+
+
+def _input_labels(inputs, n0, m, reference, offset_input):
+    """``[xd, ud,] x`` (or the given ``inputs``), then ``v`` and ``'one'``; all distinct."""
+    if inputs is None:
+        labels = (
+            [f"xd[{i}]" for i in range(n0)] + [f"ud[{j}]" for j in range(m)] if reference else []
+        ) + [f"x[{i}]" for i in range(n0)]
+    else:
+        labels = as_labels(inputs, "inputs", n0 + (n0 + m if reference else 0), None)
+    labels = labels + [f"v[{j}]" for j in range(m)] + ([OFFSET_INPUT] if offset_input else [])
+    if len(set(labels)) != len(labels):
+        raise FPDValueError(f"the controller's input labels repeat: {labels}")
+    return labels
+
+
 def fpd_controller(*args, name=None, dt=None, **design_options):
     """Design the optimal randomised controller and return it as an :class:`FPDController`.
 
@@ -555,420 +562,3 @@ def fpd_controller(*args, name=None, dt=None, **design_options):
     """
     name = as_name(name)
     return FPDController(fpd_design(*args, **design_options), dt=dt, name=name)
-
-
-_UNSUPPORTED = {  # create_statefbk_iosystem options with no FPD meaning here, and why
-    "feedfwd_gain": "the reference-gain pattern is not implemented; use xd/ud inputs",
-    "gainsched_indices": "gain scheduling is not implemented (one linear FPD design)",
-    "gainsched_method": "gain scheduling is not implemented (one linear FPD design)",
-    "ref_labels": "the reference-gain pattern is not implemented; use xd_labels/ud_labels",
-    "params": "the FPD controller is linear and has no parameters",
-}
-
-
-def create_fpd_iosystem(
-    sys,
-    *args,
-    gain=None,
-    controller_cov=None,
-    estimator=None,
-    integral_action=None,
-    xd_labels=None,
-    ud_labels=None,
-    control_indices=None,
-    state_indices=None,
-    name=None,
-    inputs=None,
-    outputs=None,
-    states=None,
-    controller_type=None,
-    feedfwd_pattern="trajgen",
-    ctrl_name=None,
-    **options,
-):
-    """Create the randomised FPD controller and its closed loop with the plant.
-
-    Mirrors :func:`control.create_statefbk_iosystem` (trajectory-generation pattern)::
-
-        ctrl, clsys = create_fpd_iosystem(sys, Sigma, Gamma, **design_options)
-        ctrl, clsys = create_fpd_iosystem(sys, design)                # an FPDDesign
-        ctrl, clsys = create_fpd_iosystem(sys, gain=K, controller_cov=G)
-        ctrl, clsys = create_fpd_iosystem(A, B, Sigma, Gamma, **design_options)
-
-    The controller is ``u = ud - K (x - xd) + k0 + L v`` with ``L L' = controller_cov``
-    and ``v ~ N(0, I)``.
-
-    Parameters
-    ----------
-    sys : control.StateSpace
-        Discrete-time plant ``x' = A x + B u + w``. Without an ``estimator`` its outputs at
-        ``state_indices`` must be its states (``C = I``, ``D = 0`` there). Alternatively the
-        matrices ``A, B`` (then the plant has outputs ``x[i]`` and inputs ``u[j]``).
-    Sigma, Gamma : array_like
-        The ideal covariances, designed with :func:`~fpd_control.fpd_design`.
-    design : FPDDesign
-        A stationary design of ``sys`` instead.
-    gain : (m, n) array_like, optional
-        A gain instead of a design (with ``controller_cov``): any randomised linear state
-        feedback ``N(-K x, controller_cov)``.
-    controller_cov : (m, m) array_like, optional
-        Its covariance (required with ``gain``).
-    estimator : control.InputOutputSystem, optional
-        A system whose outputs (at ``state_indices``) are the state estimate the controller
-        uses, e.g. :func:`control.create_estimator_iosystem`'s; its inputs connect by name to
-        the plant's outputs and inputs. The closed loop then contains it. Needed when the
-        plant's outputs are not its states.
-    integral_action : (k, n) array_like, optional
-        Integrators ``z_{t+1} = z_t + C (x_t - xd_t)``, as in
-        :func:`control.create_statefbk_iosystem`; the design must have been made with the
-        same ``integral_action`` (``fpd_design(..., integral_action=C)``), or a ``gain``
-        must have ``n + k`` columns.
-    xd_labels, ud_labels : str or list of str, optional
-        Labels of the desired state and input (default ``'xd[{i}]'``, ``'ud[{i}]'``).
-    control_indices : int, slice or list of int or str, optional
-        The plant inputs the controller drives (default all); the others stay inputs of
-        the closed loop.
-    state_indices : int, slice or list of int or str, optional
-        The plant (or estimator) outputs that carry the state, in order (default the first
-        ``n``).
-    name : str, optional
-        Name of the controller (python-control's meaning); the closed loop is named
-        ``sys.name + '_' + name``.
-    inputs, outputs, states : list of str or str, optional
-        Labels of the controller's ``[xd, ud, measured state]`` inputs (default: ``xd``,
-        ``ud``, then the plant's or estimator's output labels, so ``control.interconnect``
-        connects by name), outputs (default: the plant's input labels) and integrator states.
-    controller_type : {None, 'linear'}, optional
-        Only the linear controller exists.
-    feedfwd_pattern : {'trajgen'}, optional
-        Only python-control's trajectory-generation pattern.
-    ctrl_name : str, optional
-        Deprecated alias of ``name``.
-    **options
-        ``noise_cov`` (the process-noise covariance carried by ``clsys``; default the
-        design's) and, with ``(Sigma, Gamma)``, the options of
-        :func:`~fpd_control.fpd_design`.
-
-    Returns
-    -------
-    ctrl : FPDController
-        The controller, inputs ``[xd, ud, measured state, v, ('one')]``, outputs the plant's
-        control inputs.
-    clsys : control.StateSpace (or control.InterconnectedSystem with a nonlinear estimator)
-        The closed loop, discrete with the plant's ``dt``: inputs ``xd``, ``ud``,
-        ``w[0..n-1]`` (process noise, added to the plant state), ``v[0..m-1]``
-        (standard-normal controller noise), ``'one'`` when ``k0 != 0`` (hold at 1), then
-        the plant inputs the controller does not drive; outputs the plant's outputs then the
-        controls. Its attribute ``noise_cov`` (the design's, over the plant states) is the
-        covariance ``w`` should have; :func:`~fpd_control.simulate` uses it.
-
-    Raises
-    ------
-    FPDArgumentError
-        ``sys`` not a discrete ``control.StateSpace``; outputs not the full state without
-        an estimator; an estimator with too few outputs; a finite-horizon design; unknown
-        keywords; a non-string ``name`` (all ``control.ControlArgument`` s, as in
-        python-control).
-    UnsupportedOptionError
-        A python-control option with no FPD implementation (the message says which and
-        why); also a ``NotImplementedError``, as python-control raises for an unknown
-        pattern.
-    GainShapeError
-        ``gain`` of the wrong size (a ``control.ControlArgument`` too).
-    FPDDimensionError, FPDValueError, NotStabilizableError
-        As :func:`~fpd_control.fpd_design`; bad labels or indices.
-
-    Notes
-    -----
-    With ``u = ud - K (x - xd) + k0 + L v`` the closed loop without an estimator is
-
-    ``x' = (A - B K) x + B K xd + B ud + w + B L v + B k0``,  ``[y; u] = [C x; u]``,
-
-    so ``control.forced_response(clsys, T, U)`` with ``U`` holding ``xd``, ``ud``, sampled
-    ``w ~ N(0, noise_cov)``, ``v ~ N(0, I)`` (and 1 for ``'one'``) is one run of the
-    randomised loop. ``xd``, ``ud`` = 0 give the FPD regulator.
-
-    Supported python-control options: ``xd_labels``, ``ud_labels``, ``control_indices``,
-    ``state_indices``, ``estimator``, ``integral_action``, ``name``, ``inputs``,
-    ``outputs``, ``states``, ``controller_type='linear'``, ``feedfwd_pattern='trajgen'``.
-    Not supported (an error says so): ``feedfwd_gain``/``'refgain'``, gain scheduling
-    (a tuple gain, ``gainsched_indices``, ``gainsched_method``), ``ref_labels``,
-    ``controller_type='nonlinear'``/``'iosystem'``, ``params``.
-
-    Examples
-    --------
-    >>> import numpy as np, control
-    >>> import fpd_control as fpd
-    >>> A = np.array([[1.1, 0.2], [0.0, 0.9]]); B = np.array([[0.0], [1.0]])
-    >>> ctrl, clsys = fpd.create_fpd_iosystem(A, B, 0.1 * np.eye(2), [[0.5]])
-    >>> clsys.input_labels
-    ['xd[0]', 'xd[1]', 'ud[0]', 'w[0]', 'w[1]', 'v[0]']
-    >>> bool(np.allclose(clsys.A, A - B @ ctrl.gain) and clsys.noise_cov.shape == (2, 2))
-    True
-    >>> plant = control.ss(A, B, np.eye(2), 0, dt=1)         # outputs y[0], y[1]
-    >>> ctrl, _ = fpd.create_fpd_iosystem(plant, 0.1, 0.5)
-    >>> loop = control.interconnect([plant, ctrl], inplist=ctrl.input_labels[:3] + ["v[0]"],
-    ...                             outlist=plant.output_labels)
-    >>> bool(np.allclose(np.sort(loop.poles()), np.sort(np.linalg.eigvals(A - B @ ctrl.gain))))
-    True
-    """
-    noise_cov = options.pop("noise_cov", None)
-    for key in _UNSUPPORTED:
-        if key in options and options[key] is not None:
-            raise UnsupportedOptionError(
-                f"create_fpd_iosystem does not support {key}: {_UNSUPPORTED[key]}"
-            )
-        options.pop(key, None)
-    if ctrl_name is not None:
-        warnings.warn(
-            "create_fpd_iosystem(ctrl_name=...) is deprecated: name names the "
-            "controller, as in control.create_statefbk_iosystem",
-            FutureWarning,
-            stacklevel=2,
-        )
-        if name is None:
-            name = ctrl_name
-    name = as_name(name)
-    if controller_type in ("nonlinear", "iosystem"):
-        raise UnsupportedOptionError(
-            f"create_fpd_iosystem does not support controller_type="
-            f"{controller_type!r}: the FPD controller is linear"
-        )
-    check_option(controller_type, "controller_type", (None, "linear"))
-    if feedfwd_pattern == "refgain":
-        raise UnsupportedOptionError(
-            "create_fpd_iosystem does not support feedfwd_pattern="
-            "'refgain'; use the xd/ud inputs of 'trajgen'"
-        )
-    if feedfwd_pattern != "trajgen":
-        raise UnsupportedOptionError(
-            f"unknown pattern {feedfwd_pattern!r}: feedfwd_pattern must be 'trajgen'"
-        )
-
-    plant, args = _plant(sys, args)
-    n0, m_all = plant.nstates, plant.ninputs
-    ctrl_idx = as_signal_indices(control_indices, "control_indices", plant.input_labels, m_all)
-    Bu = np.asarray(plant.B)[:, ctrl_idx]
-
-    # -- the controller: a design, a gain, or (Sigma, Gamma) to design ------------------
-    if gain is not None or controller_cov is not None:
-        check_keywords(options, "create_fpd_iosystem(sys, gain=K, controller_cov=G)")
-        if args:
-            raise FPDArgumentError(
-                "create_fpd_iosystem(sys, gain=K, controller_cov=G) takes "
-                f"no design arguments; got {len(args)} positional"
-            )
-        if gain is None or controller_cov is None:
-            raise FPDArgumentError(
-                "gain and controller_cov go together (the controller is N(-K x, controller_cov))"
-            )
-        if isinstance(gain, tuple):
-            raise UnsupportedOptionError(
-                "create_fpd_iosystem does not support gain scheduling (a tuple gain)"
-            )
-        C_int = as_integral_action(integral_action, nmeasured=n0)
-        K = as_matrix(gain, "gain")
-        if K.shape != (len(ctrl_idx), n0 + C_int.shape[0]):
-            raise GainShapeError(
-                f"gain must be ({len(ctrl_idx)}, {n0 + C_int.shape[0]}) "
-                f"(controlled inputs, states + integrators), got {K.shape}"
-            )
-        spec = dict(
-            K=K,
-            k0=np.zeros(K.shape[0]),
-            cov=as_matrix(controller_cov, "controller_cov", (K.shape[0],) * 2, spd=True),
-            C_int=C_int,
-            design=None,
-        )
-        if noise_cov is not None:
-            noise_cov = as_matrix(noise_cov, "noise_cov", (n0, n0), spd=True)
-    else:
-        if len(args) == 1 and isinstance(args[0], FPDDesign):
-            design = args[0]
-            if options:
-                check_keywords(options, "create_fpd_iosystem(sys, design)")
-            if integral_action is not None and not np.array_equal(
-                as_integral_action(integral_action, nmeasured=n0), design.integral_action
-            ):
-                raise FPDArgumentError(
-                    "integral_action differs from the design's; design with "
-                    "fpd_design(..., integral_action=...) instead"
-                )
-        else:
-            if len(args) == 1 and isinstance(args[0], tuple):
-                raise UnsupportedOptionError(
-                    "create_fpd_iosystem does not support gain scheduling (a tuple gain)"
-                )
-            design = fpd_design(
-                control.ss(plant.A, Bu, np.eye(n0), 0, plant.dt),
-                *args,
-                integral_action=integral_action,
-                noise_cov=noise_cov,
-                **options,
-            )
-            noise_cov = None
-        if not isinstance(design, FPDDesign) or not design.stationary:
-            raise FPDArgumentError(
-                "create_fpd_iosystem needs a stationary FPDDesign (horizon=None)"
-            )
-        ni = design.nintegrators
-        if (
-            design.B.shape != (n0 + ni, len(ctrl_idx))
-            or not np.allclose(
-                design.A[:n0, :n0],
-                plant.A,
-                rtol=1e-12,
-                atol=1e-12 * max(1.0, np.abs(plant.A).max()),
-            )
-            or not np.allclose(
-                design.B[:n0], Bu, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(Bu).max())
-            )
-        ):
-            raise FPDDimensionError(
-                f"design (A {design.A.shape}, B {design.B.shape}) is not a design of sys's "
-                f"A ({n0}, {n0}) and controlled inputs B {Bu.shape}"
-            )
-        spec = dict(
-            K=design.K,
-            k0=design.k0,
-            cov=design.controller_cov,
-            C_int=design.integral_action,
-            design=design,
-        )
-        if noise_cov is None:
-            noise_cov = design.noise_cov[:n0, :n0]
-        else:
-            noise_cov = as_matrix(noise_cov, "noise_cov", (n0, n0), spd=True)
-
-    # -- which signals carry the state ----------------------------------------------------
-    source = plant if estimator is None else _estimator(estimator, plant)
-    if source.noutputs < n0:
-        raise FPDArgumentError(
-            f"system output must include the full state: sys has {plant.noutputs} outputs for "
-            f"{n0} states; give an estimator= whose outputs are the state estimate, e.g. "
-            f"control.create_estimator_iosystem(sys, QN, RN)"
-        )
-    st_idx = as_signal_indices(state_indices, "state_indices", source.output_labels, n0)
-    if len(st_idx) != n0:
-        raise FPDArgumentError(
-            f"{'system' if estimator is None else 'estimator'} output must include the full "
-            f"state: state_indices selects {len(st_idx)} of {n0} states"
-        )
-    if estimator is None:
-        C, D = np.asarray(plant.C), np.asarray(plant.D)
-        if not (np.array_equal(C[st_idx], np.eye(n0)) and not np.any(D[st_idx])):
-            raise FPDArgumentError(
-                "system output must include the full state: the outputs "
-                f"{[plant.output_labels[i] for i in st_idx]} are not the states (C = I, D = 0 "
-                "there); give an estimator= whose outputs are the state estimate, e.g. "
-                "control.create_estimator_iosystem(sys, QN, RN)"
-            )
-    measured = [source.output_labels[i] for i in st_idx]
-    m = len(ctrl_idx)
-    xd = as_labels(xd_labels, "xd_labels", n0, "xd[{i}]")
-    ud = as_labels(ud_labels, "ud_labels", m, "ud[{i}]")
-    ctrl_inputs = (
-        xd + ud + measured if inputs is None else as_labels(inputs, "inputs", 2 * n0 + m, None)
-    )
-    ctrl_outputs = [plant.input_labels[i] for i in ctrl_idx] if outputs is None else outputs
-    kw = dict(
-        dt=plant.dt,
-        name=name,
-        reference=True,
-        inputs=ctrl_inputs,
-        outputs=ctrl_outputs,
-        states=states,
-    )
-    if spec["design"] is not None:
-        ctrl = FPDController(spec["design"], **kw)
-    else:
-        ctrl = FPDController.from_gain(
-            spec["K"], spec["cov"], offset=spec["k0"], integral_action=spec["C_int"], **kw
-        )
-
-    # -- the closed loop --------------------------------------------------------------------
-    w = [f"w[{i}]" for i in range(n0)]
-    clash = set(w) & (set(plant.input_labels) | set(ctrl.input_labels))
-    if clash:
-        raise FPDValueError(
-            f"the plant or controller already has inputs named {sorted(clash)},"
-            f" the closed loop's process-noise labels"
-        )
-    plant_w = control.ss(
-        plant.A,
-        np.hstack([plant.B, np.eye(n0)]),
-        plant.C,
-        np.hstack([plant.D, np.zeros((plant.noutputs, n0))]),
-        plant.dt,
-        inputs=list(plant.input_labels) + w,
-        outputs=plant.output_labels,
-        states=plant.state_labels,
-        name=plant.name,
-    )
-    others = [plant.input_labels[i] for i in range(m_all) if i not in ctrl_idx]
-    cl_inputs = ctrl.input_labels[: n0 + m] + w + ctrl.input_labels[2 * n0 + m :] + others
-    cl_outputs = list(plant.output_labels) + list(ctrl.output_labels)
-    syslist = [plant_w, ctrl] + ([source] if estimator is not None else [])
-    state_labels = [s for sysk in syslist for s in sysk.state_labels]
-    clsys = control.interconnect(
-        syslist,
-        inplist=cl_inputs,
-        inputs=cl_inputs,
-        outlist=cl_outputs,
-        outputs=cl_outputs,
-        add_unused=True,
-        name=f"{plant.name}_{ctrl.name}",
-        states=state_labels if len(set(state_labels)) == len(state_labels) else None,
-    )
-    clsys.noise_cov = noise_cov
-    return ctrl, clsys
-
-
-def _plant(sys, args):
-    """The plant as a discrete ``control.StateSpace`` and the remaining arguments."""
-    if isinstance(sys, control.StateSpace):
-        if control.isctime(sys, strict=True):
-            raise FPDArgumentError(
-                "sys must be a discrete-time system (dt != 0), got a "
-                "continuous-time one; discretise it first, e.g. "
-                "control.c2d(sys, Ts)"
-            )
-        return sys, args
-    if isinstance(sys, control.InputOutputSystem) or isinstance(sys, control.LTI):
-        raise FPDArgumentError(
-            f"sys must be a control.StateSpace, got {type(sys).__name__}; "
-            f"convert it with control.ss(sys)"
-        )
-    if not args:
-        raise FPDArgumentError("create_fpd_iosystem() needs a system sys or the matrices A, B")
-    A, B, dt, _ = split_system((sys, args[0]), "create_fpd_iosystem")
-    n, m = B.shape
-    plant = control.ss(
-        A,
-        B,
-        np.eye(n),
-        np.zeros((n, m)),
-        dt,
-        inputs=[f"u[{j}]" for j in range(m)],
-        outputs=[f"x[{i}]" for i in range(n)],
-        states=[f"x[{i}]" for i in range(n)],
-        name="plant",
-    )
-    return plant, args[1:]
-
-
-def _estimator(estimator, plant):
-    """Check that ``estimator`` is a discrete I/O system compatible with ``plant``."""
-    if not isinstance(estimator, control.InputOutputSystem):
-        raise FPDArgumentError(
-            f"estimator must be a control.StateSpace or NonlinearIOSystem, "
-            f"got {type(estimator).__name__}"
-        )
-    if control.isctime(estimator, strict=True):
-        raise FPDArgumentError("estimator must be discrete-time, like the plant")
-    if estimator.noutputs < plant.nstates:
-        raise FPDArgumentError(
-            f"estimator output must include the full state: it has "
-            f"{estimator.noutputs} outputs for {plant.nstates} states"
-        )
-    return estimator
