@@ -10,9 +10,13 @@ Layer: may import :mod:`fpd_control.numerics` and :mod:`fpd_control.errors`; out
 distributed design and the lattices build on it.
 """
 
+# check_stabilisable, solve_riccati, controller_covariance: importable from here, as from the
+# flat layout's fpd_control.design module (not in __all__)
+from ..numerics.riccati import check_stabilisable, solve_riccati  # noqa: F401
 from .controller import FPDController, fpd_controller
-from .fpd import (
+from .fpd import (  # noqa: F401
     FPDDesign,
+    controller_covariance,
     dfpd,
     fpd_design,
     ideal_from_lqr,
