@@ -3,7 +3,7 @@
 A design can be stable in every local model while the true global loop
 ``A_cl = A - sum_i B_i K_i E_i`` is not; :class:`CertificateMixin` decides ``stable_`` from
 ``A_cl`` itself, once per fit, at a cost bounded by the fit's own message-passing rounds:
-dense eigenvalues up to 2000 nodes; above, ARPACK's estimate of the radius (with its
+dense eigenvalues up to 500 nodes; above, ARPACK's estimate of the radius (with its
 residual) and the rigorous proofs of :func:`fpd_control.numerics.stability.spectral_radius`
 that fit in ``max(seconds of the rounds, 1 s)``. ``certificate_`` says how the verdict was
 reached (:attr:`~fpd_control.numerics.stability.StabilityCertificate.proved`); a proof that
@@ -17,7 +17,6 @@ import warnings
 import numpy as np
 
 from ..errors import FPDArgumentError, FPDWarning
-from ..numerics.stability import DENSE_MAX_N
 from ..numerics.stability import certify as _prove
 from ..numerics.stability import spectral_radius as _certificate
 from ..numerics.validation import as_positive
@@ -26,6 +25,10 @@ __all__ = ["CertificateMixin"]
 
 #: Smallest budget, in seconds, of the fit's verdict (the rounds of a small network take less).
 MIN_VERDICT_SECONDS = 1.0
+#: The fit decides ``stable_`` by dense eigenvalues up to this many nodes (a few hundredths of a
+#: second); above, by ARPACK and the proofs within the budget (dense eigenvalues of 2000
+#: nodes take seconds, more than the rounds of a ring of that size).
+DENSE_VERDICT_MAX_N = 500
 
 
 class CertificateMixin:
@@ -42,7 +45,7 @@ class CertificateMixin:
         ``max(rounds_seconds, 1 s)``: sets ``_certificates``, ``certificate_`` and ``stable_``;
         returns the certificate."""
         Acl = self._closed_loop_matrix(K)
-        if self.n <= DENSE_MAX_N:
+        if self.n <= DENSE_VERDICT_MAX_N:
             cert = _certificate(Acl, method="dense")
         else:
             budget = max(float(rounds_seconds), MIN_VERDICT_SECONDS)
@@ -104,7 +107,7 @@ class CertificateMixin:
         Parameters
         ----------
         method : {'auto', 'dense', 'arpack', 'bound', 'norm'}
-            ``'auto'``: the fit's verdict, cached (dense eigenvalues up to 2000 nodes; above,
+            ``'auto'``: the fit's verdict, cached (dense eigenvalues up to 500 nodes; above,
             ARPACK's estimate and the proofs that fitted in the time of the rounds). Others,
             computed once and cached (see :func:`fpd_control.numerics.stability.spectral_radius`):
             ``'dense'`` eigenvalues; ``'arpack'``, an estimate with the residual of its
@@ -140,8 +143,6 @@ class CertificateMixin:
         self._check_fitted()
         if not isinstance(certificate, (bool, np.bool_)):
             raise FPDArgumentError(f"certificate must be True or False, got {certificate!r}")
-        if method == "auto" and not options and self.n <= DENSE_MAX_N:
-            method = "dense"  # what 'auto' computes: the fit's certificate
         key = (method, tuple(sorted(options.items())))
         cert = self._certificates.get(key)
         if cert is None:

@@ -189,10 +189,15 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     converged_ : bool
         Whether the message passing met its tolerance (``max |ΔK| < tol * damping``).
     stable_ : bool
-        Whether the true global loop ``A_cl = A - sum_i B_i K_i E_i`` is certified Schur
-        stable with the margin of :data:`fpd_control.numerics.riccati.STABILITY_MARGIN`.
+        The verdict on the true global loop ``A_cl = A - sum_i B_i K_i E_i``: Schur stable
+        with the margin of :data:`fpd_control.numerics.riccati.STABILITY_MARGIN`, proved or,
+        where no proof fitted in the time of the rounds, estimated (never ``True`` for an
+        estimated radius of one or more); ``certificate_.proved`` says which, and
+        :meth:`certify` proves an estimate.
     certificate_ : fpd_control.numerics.stability.StabilityCertificate
-        How ``stable_`` was decided: spectral radius, its rigorous upper bound, method, time.
+        How ``stable_`` was decided: the radius (dense, or ARPACK's estimate with its
+        residual), the proved upper bound, the method, the time (at most the time of the
+        rounds, or 1 s, for the proofs).
     history_ : dict of ndarray
         Per round: ``'residual'`` (``max |K^(k) - K^(k-1)|`` over all gain entries, with
         ``K^(0) = 0``), ``'spectral_radius'`` (of the true global loop, for networks of at
