@@ -455,7 +455,7 @@ def _filters(problems, P0, method):
     started from ``P0``, the previous pass's prior covariances); a problem the stack does not
     solve, or without sensors, goes to :func:`_local_filter`, which solves it or raises the
     named error. The filter gain and the a posteriori covariance are then those of
-    :func:`fpd_control.output.feedback.kalman_gains`.
+    :func:`fpd_control.output.kalman.kalman_gains`.
     """
     out = [None] * len(problems)
     groups = {}
