@@ -80,9 +80,11 @@ class FPDController(control.StateSpace):
     ----------
     design : FPDDesign
         A stationary design from :func:`~fpd_control.fpd_design` (``horizon=None``).
+    *args
+        ``dt`` and ``name`` by position, ``FPDController(design, dt, name)`` (keywords win).
     dt : float or True, optional
-        Sampling time; default ``design.dt`` (``True``, discrete with unspecified
-        sampling time, when the design was made from bare matrices).
+        Sampling time; default ``design.dt`` (``True``, discrete with unspecified sampling time,
+        when the design was made from bare matrices).
     name : str, optional
         System name (python-control's default ``sys[k]`` when omitted).
     offset_input : bool, optional
@@ -117,49 +119,41 @@ class FPDController(control.StateSpace):
         Lower Cholesky factor ``L`` of ``cov``.
     integral_action : (k, n - k) ndarray
         The integrated combinations of the measured state (``k = 0``: none).
-    offset_input : bool
-        True when the system has the constant input ``'one'``.
-    reference : bool
-        True when the system has the reference inputs ``xd``, ``ud``.
+    offset_input, reference : bool
+        Whether the system has the constant input ``'one'``, the reference inputs ``xd``, ``ud``.
     nstates_plant : int
         Number of states ``n`` of the design (the measured plant states and the integrator
         states); ``mean``, ``draw`` and ``logpdf`` take states of this size.
 
-    Without integral action the ``control.StateSpace`` part has no states, inputs
-    ``x[0..n-1]`` then ``v[0..m-1]`` (then ``'one'`` if ``offset_input``), outputs
-    ``u[0..m-1]`` and ``D = [-K, L]`` (``[-K, L, k0]`` with the offset input). With integral
-    action ``C`` (``k`` rows) it has the states ``z`` of the discrete integrators
-    ``z_{t+1} = z_t + C (x_t - xd_t)`` (python-control's) and ``u = ud - Kp (x - xd) -
-    Ki z + k0 + L v`` with ``K = [Kp, Ki]``.
+    Without integral action the ``control.StateSpace`` part has no states, inputs ``x[0..n-1]`` then
+    ``v[0..m-1]`` (then ``'one'`` if ``offset_input``), outputs ``u[0..m-1]`` and ``D = [-K, L]``
+    (``[-K, L, k0]`` with the offset input). With integral action ``C`` (``k`` rows) it has the
+    states ``z`` of the discrete integrators ``z_{t+1} = z_t + C (x_t - xd_t)`` (python-control's)
+    and ``u = ud - Kp (x - xd) - Ki z + k0 + L v`` with ``K = [Kp, Ki]``.
 
     Raises
     ------
     FPDArgumentError
-        ``design`` is not an :class:`FPDDesign` (for instance four matrices: use
-        :func:`fpd_controller` or ``control.ss``), is a finite-horizon design, ``dt`` is not
-        a positive sampling time or ``True``, ``name`` not a string, or
-        ``offset_input=False`` with ``k0 != 0``.
+        ``design`` is not a stationary :class:`FPDDesign` (for four matrices use
+        :func:`fpd_controller` or ``control.ss``), ``dt`` is not a positive sampling time or
+        ``True``, ``name`` not a string, or ``offset_input=False`` with ``k0 != 0``.
 
     Notes
     -----
-    Paper eq (21) writes the optimal controller as ``u = C x + eps`` with
-    ``eps ~ N(0, Gamma)``; the exact optimum has covariance ``controller_cov`` (strictly
-    smaller than ``Gamma``), which is what this class samples.
+    Paper eq (21) writes the optimal controller as ``u = C x + eps`` with ``eps ~ N(0, Gamma)``; the
+    exact optimum has covariance ``controller_cov`` (strictly smaller than ``Gamma``), which is what
+    this class samples.
 
-    The offset is never dropped: with ``k0 != 0`` the system carries the constant input
-    ``'one'``, and ``control.forced_response`` needs that input row set to 1 (a row of
-    the wrong length is an error, not a silent omission). :func:`~fpd_control.simulate`
-    holds it at 1 itself.
+    The offset is never dropped: with ``k0 != 0`` the system carries the constant input ``'one'``,
+    and ``control.forced_response`` needs that input row set to 1 (a row of the wrong length is an
+    error, not a silent omission). :func:`~fpd_control.simulate` holds it at 1 itself.
 
-    The system composes with python-control: ``control.forced_response``,
-    ``control.interconnect`` (signals by name: ``x[i]``, ``v[j]``, ``u[j]``) and
-    ``control.feedback(ctrl, plant, sign=1)`` with ``plant = ss(A, B, [I; 0], 0)``, which
-    leaves ``v`` as the closed loop's external input and has dynamics ``A - B K``
-    (``sign=1`` because ``-K`` is already inside ``D``). Operations that build new systems
-    (``feedback``, ``series``, ``ctrl * sys``, indexing) return plain
-    ``control.StateSpace`` objects. ``sample`` is python-control's
-    ``StateSpace.sample`` (continuous-to-discrete conversion, which refuses a discrete
-    system); random controls are drawn with :meth:`draw`.
+    The system composes with python-control: ``control.forced_response``, ``control.interconnect``
+    (signals by name: ``x[i]``, ``v[j]``, ``u[j]``) and ``control.feedback(ctrl, plant, sign=1)``
+    with ``plant = ss(A, B, [I; 0], 0)``, which leaves ``v`` as the closed loop's external input and
+    has dynamics ``A - B K`` (``sign=1`` because ``-K`` is already inside ``D``). Operations that
+    build new systems (``feedback``, ``series``, ``ctrl * sys``, indexing) return plain
+    ``control.StateSpace`` objects; ``sample`` is python-control's conversion to discrete time.
 
     Examples
     --------
@@ -235,9 +229,9 @@ class FPDController(control.StateSpace):
     ):
         """A randomised state feedback ``u = -K x + k0 + L v`` from its gain and covariance.
 
-        For gains that do not come from :func:`~fpd_control.fpd_design` (e.g. the message
-        passing of :class:`~fpd_control.DistributedFPD`, or a hand-tuned one); ``design`` is
-        then ``None``. Arguments as for the constructor.
+        For gains not from :func:`~fpd_control.fpd_design` (the message passing of
+        :class:`~fpd_control.DistributedFPD`, a hand-tuned one); ``design`` is then ``None``. Bad
+        arguments raise ``FPDArgumentError``, ``FPDDimensionError`` or ``FPDValueError``.
 
         Parameters
         ----------
@@ -249,10 +243,18 @@ class FPDController(control.StateSpace):
             ``k0``; default 0.
         integral_action : (k, n - k) array_like, optional
             The integrated combinations of the measured state.
+        dt : float or True, default True
+            Sampling time (``True``: discrete, unspecified).
+        name, offset_input, reference, inputs, outputs, states : optional
+            As for the constructor.
+
+        Returns
+        -------
+        FPDController
+            The controller ``u = -K x + k0 + L v`` (``L L' = controller_cov``), ``design=None``.
 
         Examples
         --------
-        >>> import numpy as np
         >>> import fpd_control as fpd
         >>> c = fpd.FPDController.from_gain([[0.5, 0.1]], [[0.2]])
         >>> c.design is None and c.input_labels == ['x[0]', 'x[1]', 'v[0]']
@@ -327,6 +329,7 @@ class FPDController(control.StateSpace):
         Returns
         -------
         (m,) or (..., m) ndarray
+            The mean control of each state, ``x @ (-K).T + k0``.
 
         Raises
         ------
@@ -381,11 +384,20 @@ class FPDController(control.StateSpace):
         return mu + z @ self.noise_gain.T
 
     def sample(self, Ts, *args, **kwargs):
-        """python-control's :meth:`control.StateSpace.sample` (continuous to discrete).
+        """Convert to discrete time: python-control's :meth:`control.StateSpace.sample`.
 
-        Kept with its python-control meaning (the controller is discrete-time, so
-        python-control refuses it). Random controls are drawn with :meth:`draw`; a call in
-        the old form ``sample(x, rng=...)`` or with an array says so.
+        Parameters
+        ----------
+        Ts : float
+            Sampling period. An array ``Ts`` or ``rng=``, the old form of drawing random
+            controls (now :meth:`draw`), raises :class:`~fpd_control.FPDArgumentError`.
+        *args, **kwargs
+            The other arguments of :meth:`control.StateSpace.sample`, passed on.
+
+        Returns
+        -------
+        control.StateSpace
+            What python-control returns (it raises ``ValueError``: the controller is discrete).
         """
         if "rng" in kwargs or np.ndim(Ts) > 0:
             raise FPDArgumentError(
@@ -543,6 +555,8 @@ def fpd_controller(*args, name=None, dt=None, **design_options):
     Returns
     -------
     FPDController
+        The optimal randomised state feedback ``u = -K x + k0 + L v`` of the stationary
+        design, its ``design`` attribute the :class:`~fpd_control.FPDDesign`.
 
     Raises
     ------

@@ -51,6 +51,26 @@ class SimulationResult(control.TimeResponseData):
     ``.outputs`` (p, n_runs, T), ``.inputs`` (the closed loop's external inputs, noise
     included, (q, n_runs, T)), signal names as indices (``res.outputs['u[0]']``),
     ``.plot()``, ``.to_pandas()``. ``T = steps + 1`` time points ``0, dt, ..., steps * dt``.
+    Made by :func:`simulate` and :func:`~fpd_control.simulate_output_feedback`; the arrays
+    are kept as given, without a copy.
+
+    Parameters
+    ----------
+    time : (T,) ndarray
+        The time points.
+    outputs : (p, n_runs, T) ndarray
+        The outputs of the loop, one trace per run.
+    states : (N, n_runs, T) ndarray
+        The states of the loop; ``states[:, :, 0]`` is ``x0``.
+    inputs : (q, n_runs, T) ndarray
+        Every input of the loop: the noise that was drawn and the deterministic inputs.
+    output_labels, state_labels, input_labels : list of str
+        The signal names, in the order of the rows of ``outputs``, ``states``, ``inputs``.
+    w_index, v_index : list of int
+        The rows of ``inputs`` that are process noise (``w[i]``) and standard-normal
+        controller noise (``v[j]``): what :attr:`w` and :attr:`v` return.
+    sysname : str, optional
+        Name of the simulated system (used in the plot title).
 
     Attributes
     ----------
@@ -61,6 +81,17 @@ class SimulationResult(control.TimeResponseData):
         the outputs at the last time.
     v : (n_v, n_runs, T) ndarray
         The standard-normal controller noise used (the inputs labelled ``v[j]``).
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> import fpd_control as fpd
+    >>> _, clsys = fpd.create_fpd_iosystem(np.array([[0.9]]), np.array([[1.0]]), 0.1, 1.0)
+    >>> res = fpd.simulate(clsys, [1.0], 10, n_runs=5, rng=0)
+    >>> isinstance(res, control.TimeResponseData) and res.ntraces == res.n_runs == 5
+    True
+    >>> bool(res.states.shape == (1, 5, 11) and np.all(res.states[:, :, 0] == 1.0))
+    True
     """
 
     def __init__(
@@ -124,9 +155,17 @@ class SimulationResult(control.TimeResponseData):
         (``plot_inputs=False``). Every keyword of :func:`control.time_response_plot`
         overrides these.
 
+        Parameters
+        ----------
+        *args, **kwargs
+            Passed to :meth:`control.TimeResponseData.plot` (the arguments of
+            :func:`control.time_response_plot`). Positional arguments (line formats) keep
+            python-control's line width and transparency instead of the thin lines.
+
         Returns
         -------
         control.ControlPlot
+            The plot object of python-control (``.figure``, ``.axes``, ``.lines``).
 
         Examples
         --------
@@ -148,14 +187,29 @@ class SimulationResult(control.TimeResponseData):
         return super().plot(*args, **kwargs)
 
     def mean_states(self):
-        """Mean state over the runs, (n, T)."""
+        """Mean state over the runs, (n, T).
+
+        Returns
+        -------
+        (n, T) ndarray
+            ``states.mean(axis=1)``: the mean of each state over the runs at each time point.
+        """
         return self.x.mean(axis=1)
 
     def state_covariance(self, step=-1):
         """Sample covariance (n, n) of the state over the runs at ``step`` (needs 2 runs).
 
-        ``step`` is an integer index into the ``T = steps + 1`` time points: ``0 .. steps``,
-        or negative from the end down to ``-(steps + 1)``.
+        Parameters
+        ----------
+        step : int, default -1
+            An index into the ``T = steps + 1`` time points: ``0 .. steps``, or negative from
+            the end down to ``-(steps + 1)`` (default the last time point).
+
+        Returns
+        -------
+        (n, n) ndarray
+            The unbiased sample covariance (normalised by ``n_runs - 1``) of the states of
+            the runs at that time point.
 
         Raises
         ------

@@ -130,6 +130,8 @@ def evaluate_output_feedback(
     Returns
     -------
     OutputFeedbackEvaluation
+        The KL rate (D2), the stability verdict and spectral radius of ``Acl``, and the
+        stationary covariances and means (``None`` when the loop is not stable).
 
     Raises
     ------
@@ -298,6 +300,28 @@ def output_feedback_kl_rate(sys, controller, **options):
     arguments (``Sigma``, ``Gamma``, ``QN``, ``RN``, ``reference``, ``ideal_state``,
     ``ideal_input``, ``max_order``); see :func:`evaluate_output_feedback` for the
     controller's form, the divergence computed (D2) and the cost.
+
+    Parameters
+    ----------
+    sys : control.StateSpace or (A, B, C)
+        The plant (discrete, ``D = 0``).
+    controller : control.StateSpace
+        The linear controller, in the form :func:`evaluate_output_feedback` takes.
+    **options
+        The keyword arguments of :func:`evaluate_output_feedback`: ``Sigma``, ``Gamma``,
+        ``QN`` and ``RN`` (required), ``reference``, ``ideal_state``, ``ideal_input``,
+        ``max_order``.
+
+    Returns
+    -------
+    float
+        The stationary KL rate (D2) of the loop from the ideal; ``inf`` when the loop is not
+        Schur stable or the controller covariance is singular.
+
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        As :func:`evaluate_output_feedback`.
 
     Examples
     --------

@@ -111,18 +111,28 @@ def split_plant_args(args, func):
 
 
 class KalmanGains(NamedTuple):
-    """The steady-state Kalman filter of :func:`kalman_gains` (shapes for ``n`` states,
-    ``p`` measurements)."""
+    """The steady-state Kalman filter of :func:`kalman_gains`.
 
-    #: (n, p) filter gain ``M`` of (K1).
+    Shapes for ``n`` states and ``p`` measurements.
+
+    Attributes
+    ----------
+    kalman_gain : (n, p) ndarray
+        Filter gain ``M`` of (K1).
+    predictor_gain : (n, p) ndarray
+        Predictor gain ``L = A M`` (``control.dlqe``'s ``L``).
+    prior_cov : (n, n) ndarray
+        A priori error covariance ``P`` (``control.dlqe``'s ``P``).
+    posterior_cov : (n, n) ndarray
+        A posteriori error covariance ``P_f``.
+    poles : (n,) ndarray
+        Eigenvalues of ``A - L C`` (``control.dlqe``'s ``E``).
+    """
+
     kalman_gain: np.ndarray
-    #: (n, p) predictor gain ``L = A M`` (``control.dlqe``'s ``L``).
     predictor_gain: np.ndarray
-    #: (n, n) a priori error covariance ``P`` (``control.dlqe``'s ``P``).
     prior_cov: np.ndarray
-    #: (n, n) a posteriori error covariance ``P_f``.
     posterior_cov: np.ndarray
-    #: (n,) eigenvalues of ``A - L C`` (``control.dlqe``'s ``E``).
     poles: np.ndarray
 
 
@@ -138,7 +148,9 @@ def kalman_gains(A, C, QN, RN, *, method=None, what="the plant"):
     Parameters
     ----------
     A : (n, n) ndarray
+        State matrix of the plant (the network matrix, or a window model).
     C : (p, n) ndarray
+        Output matrix: one row per measurement.
     QN, RN : (n, n), (p, p) ndarray
         Process and measurement noise covariances.
     method : {None, 'slycot', 'scipy'}
@@ -149,6 +161,8 @@ def kalman_gains(A, C, QN, RN, *, method=None, what="the plant"):
     Returns
     -------
     KalmanGains
+        The filter and predictor gains, the a priori and a posteriori error covariances and
+        the predictor's poles.
 
     Raises
     ------
