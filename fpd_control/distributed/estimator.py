@@ -305,12 +305,14 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
 
         Parameters
         ----------
-        A, Sigma, halo, external_weight, dt
-            As for the constructor.
+        A : (n, n) array_like or scipy.sparse matrix
+            Network matrix of ``x' = A x + sum_i B_i u_i + eta``, as for the constructor.
+        Sigma : float, (n,) array_like, (n, n) array_like or scipy.sparse matrix
+            Covariance of the ideal state pdf, as for the constructor.
         labels : (n,) array_like of int
             ``labels[j]``: the block (subsystem) owning node ``j``, e.g. from
-            :func:`fpd_control.distributed.partition`. Blocks are ordered by label; a negative label
-            leaves the node to nobody.
+            :func:`fpd_control.distributed.partition`. Blocks are ordered by label; a negative
+            label leaves the node to nobody.
         B : {'broadcast', 'node'} or array_like, default 'broadcast'
             Actuators: one broadcast input per block (``[1, ..., 1]'``), one input per node
             (identity), one ``(b, m)`` array for blocks that all have ``b`` nodes, or one array
@@ -319,10 +321,17 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         Gamma : float or array_like, default 1.0
             Ideal controller covariance: a variance times the identity, one ``(m, m)`` matrix
             for all blocks, or a ``(k, m, m)`` stack.
+        halo : int, default 1
+            Graph distance of the external nodes of each block, as for the constructor.
+        external_weight : float, default 0.5
+            Weight of the external nodes in each local ideal, as for the constructor.
+        dt : float or True, default 1
+            Time step of :meth:`closed_loop`.
 
         Returns
         -------
         DistributedFPD
+            The design, not yet fitted, with one subsystem per block.
 
         Examples
         --------
@@ -504,9 +513,25 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         estimates its window from the sensors ``y = C x + e`` it reads, and the certificate
         is that of the true global loop with all the estimators.
 
+        Parameters
+        ----------
+        C : (p, n) array_like or scipy.sparse matrix
+            Output matrix of the measurements ``y = C x + e``: one row per sensor.
+        RN : float, (p,) or (p, p) array_like
+            Covariance of the measurement noise ``e`` (SPD).
+        **options
+            The keywords of :func:`fpd_control.distributed_output_design` after ``RN``
+            (``sensors``, ``QN``, ``external_noise``, ``compare``, ...).
+
         Returns
         -------
         fpd_control.DistributedOutputDesign
+            The local filters, the global controller and the certificate of the global loop.
+
+        Raises
+        ------
+        FPDValueError
+            The design is not fitted (the other errors: as distributed_output_design).
         """
         self._check_fitted()
         return distributed_output_design(self, C, RN, **options)

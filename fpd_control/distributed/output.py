@@ -286,6 +286,8 @@ class DistributedOutputDesign:
         Returns
         -------
         control.StateSpace
+            The loop of the plant and the global controller, with the controller's ``dt``,
+            named ``'distributed_output_fpd_closed_loop'``.
 
         Examples
         --------

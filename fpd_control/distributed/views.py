@@ -40,20 +40,37 @@ class LocalViews:
 
     @property
     def Sigma(self):
-        """The ideal state covariance as given, validated: per-node variances (n,) for a
-        scalar, 1-D or diagonal ``Sigma``, else the (n, n) dense array or sparse matrix."""
+        """(n,) or (n, n) ndarray or scipy.sparse matrix: the ideal state covariance ``Sigma``.
+
+        As given, validated: per-node variances (n,) for a scalar, a 1-D ``Sigma`` or a
+        diagonal sparse matrix, else the (n, n) dense array (symmetrised) or sparse matrix.
+        """
         C = self._Sigma
         return C.diagonal if C.kind == "diag" else C.matrix()
 
     def sigma_matrix(self):
-        """The ideal state covariance as a dense (n, n) array (O(n^2) memory)."""
+        """The ideal state covariance as a dense (n, n) array (O(n^2) memory).
+
+        Returns
+        -------
+        (n, n) ndarray
+            ``Sigma``, the covariance of the ideal state pdf, densified.
+
+        Raises
+        ------
+        SizeLimitError
+            The array would exceed the default memory budget (4 GiB).
+        """
         check_memory(nbytes_of((self.n, self.n)), f"DistributedFPD.sigma_matrix() (n = {self.n})")
         return self._Sigma.toarray()
 
     @property
     def subsystems(self):
-        """The local controllers, as a sequence of :class:`Subsystem` (built on request for a
-        design made by :meth:`from_partition`)."""
+        """sequence of Subsystem: the local controllers.
+
+        The :class:`Subsystem` objects given to the constructor; for a design made by
+        :meth:`from_partition`, a sequence that builds each one on request.
+        """
         if self._subsystem_objects is not None:
             return self._subsystem_objects
         return _SubsystemSequence(self._table)
@@ -70,8 +87,25 @@ class LocalViews:
         return int(i)
 
     def window(self, i):
-        """Window ``W_i`` of subsystem ``i``: its own nodes (given order), then its external
-        nodes (sorted). Available before :meth:`fit`."""
+        """Window ``W_i`` of subsystem ``i``: its own nodes, then its external nodes.
+
+        Available before :meth:`fit`.
+
+        Parameters
+        ----------
+        i : int
+            Subsystem index, ``0 .. len(subsystems) - 1``.
+
+        Returns
+        -------
+        (s_i,) ndarray of int
+            The own nodes in the order given, then the external nodes sorted (a copy).
+
+        Raises
+        ------
+        FPDArgumentError
+            ``i`` is not a subsystem index.
+        """
         return self._layout.window(self._index(i)).copy()
 
     def local_problem(self, i, model=None):
@@ -169,6 +203,8 @@ class GlobalViews:
         Returns
         -------
         (n, sum m_i) ndarray, or scipy.sparse.csr_matrix when ``A`` is sparse
+            ``B = [B_1 | B_2 | ...]`` of ``x' = A x + B u + eta``, ``B_i`` on the rows of the
+            own nodes of subsystem ``i`` and zero elsewhere.
 
         Examples
         --------
@@ -356,9 +392,15 @@ class GlobalViews:
         Returns
         -------
         FPDDesign or fpd_control.CirculantDesign
+            The dense design for ``n <= max_n``; above, the exact design of a spatially
+            invariant network by :class:`~fpd_control.CirculantDesign`.
 
         Raises
         ------
+        FPDArgumentError
+            Unknown ``method`` or ``max_n`` not an integer.
+        FPDValueError
+            ``max_n`` below 1.
         SizeLimitError
             ``n > max_n`` and the network is not spatially invariant.
         """
