@@ -54,8 +54,7 @@ CAPTURE = ("global", "local")
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class LatticeSimulation:
-    """Trajectories of a controlled coupled map lattice, as returned by
-    :func:`simulate_lattice`.
+    """Trajectories of a controlled coupled map lattice, as returned by :func:`simulate_lattice`.
 
     Attributes
     ----------
@@ -120,8 +119,11 @@ class LatticeSimulation:
 
     @property
     def states(self):
-        """(L, n_runs, T + 1) ndarray: the deviations in python-control's layout (a view of
-        ``x``), as a multi-trace ``TimeResponseData.states``; ``states[:, :, 0]`` is ``x0``."""
+        """(L, n_runs, T + 1) ndarray: the deviations in python-control's layout.
+
+        A view of ``x``, laid out as a multi-trace ``TimeResponseData.states``;
+        ``states[:, :, 0]`` is ``x0``.
+        """
         return np.moveaxis(self.x, 0, 1)
 
     def settling_time(self, tol=0.05):
@@ -154,6 +156,15 @@ class LatticeSimulation:
         Returns
         -------
         (n_runs,) ndarray of bool
+            True for the runs whose ``max_j |x_j|`` is below ``tol`` at each of their last
+            ``last`` time points (all of them when the run is shorter).
+
+        Raises
+        ------
+        FPDArgumentError
+            ``tol`` not a real number or ``last`` not an integer.
+        FPDValueError
+            ``tol`` not finite and positive, or ``last`` below 1.
 
         Notes
         -----

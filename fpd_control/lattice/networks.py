@@ -51,6 +51,28 @@ def grid_graph(rows, cols, *, periodic=True):
     Node ``(r, c)`` is ``r * cols + c``. With ``periodic`` the lattice wraps around (a torus,
     the 2-D counterpart of the ring).
 
+    Parameters
+    ----------
+    rows, cols : int
+        Number of rows and columns of the lattice (at least 1 each).
+    periodic : bool, default True
+        Join the last row to the first and the last column to the first (a torus). Without
+        it the nodes on the border have fewer neighbours.
+
+    Returns
+    -------
+    (rows * cols, rows * cols) scipy.sparse.csr_matrix
+        The symmetric adjacency matrix (ones, no diagonal). On a torus every node has degree
+        4 when both sides have at least 3 nodes (a side of 1 or 2 nodes joins fewer distinct
+        neighbours).
+
+    Raises
+    ------
+    FPDArgumentError
+        ``rows`` or ``cols`` not an integer.
+    FPDValueError
+        ``rows`` or ``cols`` below 1.
+
     Examples
     --------
     >>> from fpd_control.lattice.networks import grid_graph
@@ -77,6 +99,29 @@ def random_geometric_graph(n, degree=6.0, *, rng=None):
     The radius is ``sqrt(degree / (pi n))`` (mean degree ``degree`` away from the border);
     the largest connected component is returned (a little fewer than ``n`` nodes).
 
+    Parameters
+    ----------
+    n : int
+        Number of nodes drawn (at least 2).
+    degree : float, default 6.0
+        The mean degree the radius is chosen for (away from the border, where nodes have
+        fewer neighbours).
+    rng : None, int or numpy.random.Generator, optional
+        Random source of the positions (never the global RNG).
+
+    Returns
+    -------
+    (k, k) scipy.sparse.csr_matrix
+        The symmetric adjacency matrix (ones, no diagonal) of the largest connected
+        component, ``k <= n`` nodes in the order they were drawn.
+
+    Raises
+    ------
+    FPDArgumentError
+        ``n`` not an integer, or ``rng`` not ``None``, an int or a Generator.
+    FPDValueError
+        ``n`` below 2.
+
     Examples
     --------
     >>> from fpd_control.lattice.networks import random_geometric_graph
@@ -93,8 +138,32 @@ def random_geometric_graph(n, degree=6.0, *, rng=None):
 
 
 def scale_free_graph(n, m=2, *, rng=None):
-    """A Barabasi-Albert graph: each new node joins ``m`` existing ones, chosen with
-    probability proportional to their degree (preferential attachment), from a star seed.
+    """A Barabasi-Albert graph of ``n`` nodes grown by preferential attachment.
+
+    Each new node joins ``m`` distinct existing ones, chosen with probability proportional to
+    their degree, starting from a star seed (node ``m`` joined to nodes ``0 .. m - 1``).
+
+    Parameters
+    ----------
+    n : int
+        Number of nodes (at least 2).
+    m : int, default 2
+        Edges added with each new node (``1 .. n - 1``), so that every node after the seed
+        has degree at least ``m``.
+    rng : None, int or numpy.random.Generator, optional
+        Random source of the attachments (never the global RNG).
+
+    Returns
+    -------
+    (n, n) scipy.sparse.csr_matrix
+        The symmetric adjacency matrix (ones, no diagonal); connected.
+
+    Raises
+    ------
+    FPDArgumentError
+        ``n`` or ``m`` not an integer, or ``rng`` not ``None``, an int or a Generator.
+    FPDValueError
+        ``n`` below 2, or ``m`` outside ``1 .. n - 1``.
 
     Examples
     --------
@@ -151,6 +220,16 @@ def coupled_map_network(adjacency, a, eps=0.33):
     Returns
     -------
     A : (n, n) scipy.sparse.csr_matrix
+        The network matrix of ``x' = A x + B u + w`` in deviation coordinates.
+
+    Raises
+    ------
+    FPDArgumentError
+        ``a`` not real numbers.
+    FPDDimensionError
+        ``adjacency`` not square.
+    FPDValueError
+        A node without neighbours, or ``eps`` outside [0, 1].
 
     Examples
     --------

@@ -97,16 +97,22 @@ class StabilityCertificate:
 
     @property
     def proved(self):
-        """True when Schur stability with the margin is proved: by dense eigenvalues (exact up
-        to rounding) or by a rigorous upper bound at most ``1 - margin``."""
+        """bool: whether Schur stability with the margin is proved.
+
+        Proved by dense eigenvalues (exact up to rounding) or by a rigorous upper bound at
+        most ``1 - margin``.
+        """
         if self.method == "dense":
             return bool(self.radius <= 1.0 - self.margin)
         return bool(self.upper <= 1.0 - self.margin)
 
     @property
     def stable(self):
-        """True when stability is proved, or, without a proof, estimated: ``radius + residual
-        <= 1 - margin`` for a finite estimate (never when the estimate is at least one)."""
+        """bool: whether stability is proved or, without a proof, estimated.
+
+        Estimated means ``radius + residual <= 1 - margin`` for a finite estimate (never when
+        the estimate is at least one).
+        """
         if self.proved:
             return True
         if self.method == "dense" or not np.isfinite(self.radius):
@@ -361,6 +367,8 @@ def spectral_radius(
     Returns
     -------
     StabilityCertificate
+        The spectral radius or its estimate, a rigorous upper bound when one was proved, the
+        method and the time spent; ``stable`` and ``proved`` give the verdict.
 
     Raises
     ------
@@ -369,7 +377,7 @@ def spectral_radius(
 
     See Also
     --------
-    certify : the proofs alone, with a budget of their own.
+    certify : The proofs alone, with a budget of their own.
 
     Examples
     --------
