@@ -321,7 +321,7 @@ def _dare_attempt(A, B, Q, R, method):
             warnings.simplefilter("ignore", RuntimeWarning)
             if SlycotWarning is not None:
                 warnings.simplefilter("error", SlycotWarning)  # an inaccurate slycot result
-            Ps, _, _ = control.dare(A, B, Qs, Rs, np.zeros((n, m)), method=method, _Ss="N")
+            Ps, _, _ = control.dare(A, B, Qs, Rs, np.zeros((n, m)), method=method)
     except _SOLVER_ERRORS as exc:  # inputs are validated: any failure is the solver's
         text = " ".join(str(exc).split())
         return None, f"{type(exc).__name__}: {text}"

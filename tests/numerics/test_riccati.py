@@ -73,6 +73,21 @@ def test_solver_results_are_refined_or_refused(monkeypatch):
         solve_riccati(A, B, np.eye(2), np.eye(1))
 
 
+@pytest.mark.parametrize("method", ["slycot", "scipy"])
+def test_control_dare_is_called_with_its_public_parameters_only(monkeypatch, method):
+    """python-control 0.10.0 names the private label arguments of dare ``S_s``, 0.10.1 and
+    later ``_Ss``: passing either made every design fail with a TypeError on the other."""
+    real = control.dare
+
+    def public_dare(A, B, Q, R, S=None, E=None, stabilizing=True, method=None):
+        return real(A, B, Q, R, S, E, stabilizing=stabilizing, method=method)
+
+    monkeypatch.setattr(control, "dare", public_dare)
+    A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    K, P, _ = solve_riccati(A, B, np.eye(2), np.eye(1), method=method)
+    assert riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-13
+
+
 def test_batched_residual_acceptance_refines_what_the_doubling_left_inaccurate():
     """A doubling stopped early (tol=0.1) "converges" to an inaccurate solution that two
     Newton steps do not repair for every problem: the residual acceptance must not return it
