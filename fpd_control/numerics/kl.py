@@ -53,7 +53,9 @@ def stationary_covariance(Acl, W):
     scaled back (``X`` is linear in ``W``). An ``X`` that overflows is returned with ``inf``
     entries.
     """
-    s = np.max(np.abs(W)) if np.size(W) else 0.0
+    if np.size(W) == 0:  # no states (scipy < 1.15 fails on an empty block)
+        return np.zeros(np.shape(W))
+    s = np.max(np.abs(W))
     if not (np.isfinite(s) and s > 0):
         return symmetrize(scipy.linalg.solve_discrete_lyapunov(Acl, W))
     return symmetrize(s * _doubling_lyapunov(Acl, W / s))
