@@ -1,6 +1,7 @@
 """Tests of fpd_control.design.controller: FPDController, fpd_controller, create_fpd_iosystem."""
 
 import copy
+import re
 
 import control
 import numpy as np
@@ -239,9 +240,12 @@ def test_sample_keeps_its_python_control_meaning():
     ctrl.sample(0.1) silently returned a random draw. Now sample is python-control's (which
     refuses a discrete system) and the draw is ctrl.draw."""
     ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
-    with pytest.raises(ValueError, match="continuous-time"):  # python-control's own error
+    with pytest.raises(ValueError) as own:  # python-control's own error, in its own words
+        control.ss(1.2, 1.0, 1.0, 0.0, dt=True).sample(0.1)
+    refusal = re.escape(str(own.value))
+    with pytest.raises(ValueError, match=refusal):
         ctrl.sample(0.1)
-    with pytest.raises(ValueError, match="continuous-time") as info:
+    with pytest.raises(ValueError, match=refusal) as info:
         control.StateSpace.sample(ctrl, 0.1)
     assert not isinstance(info.value, fpd.FPDError)
     with pytest.raises(fpd.FPDArgumentError, match=r"draw random controls with ctrl.draw"):
