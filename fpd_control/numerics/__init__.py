@@ -5,7 +5,8 @@ stationary covariances and Kullback-Leibler rates, dense and sparse
 (:mod:`~fpd_control.numerics.kl`), stability certificates of large sparse loops
 (:mod:`~fpd_control.numerics.stability`), node covariances that never densify a large network
 (:mod:`~fpd_control.numerics.node_covariance`) and the validation of every argument
-(:mod:`~fpd_control.numerics.validation`).
+(:mod:`~fpd_control.numerics.validation`, with the array arguments in
+:mod:`~fpd_control.numerics.array_validation`).
 
 Layer: imports only :mod:`fpd_control.errors` from the package (and numpy, scipy,
 python-control, slycot); no design code. Everything else may import it.
