@@ -1,6 +1,7 @@
 """The numerics every design stands on.
 
-Riccati equations, one at a time and in stacks (:mod:`~fpd_control.numerics.riccati`),
+Riccati equations, one at a time and in stacks (:mod:`~fpd_control.numerics.riccati`, with
+the stacked iterations in :mod:`~fpd_control.numerics.batched`),
 stationary covariances and Kullback-Leibler rates, dense and sparse
 (:mod:`~fpd_control.numerics.kl`), stability certificates of large sparse loops
 (:mod:`~fpd_control.numerics.stability`), node covariances that never densify a large network

@@ -1,4 +1,4 @@
-"""Riccati and Stein solvers, the stabilisability test and the stability certificate.
+"""Riccati solvers whose solutions are accurate and stabilising, or refused with the reason.
 
 The numerical layer below the designs, as python-control keeps ``mateqn`` below ``statefbk``:
 this module imports no design code; :mod:`fpd_control.design.fpd` and
@@ -8,7 +8,9 @@ this module imports no design code; :mod:`fpd_control.design.fpd` and
   :func:`control.dare`, with scaling, a fallback solver, Newton refinement and a residual check,
   so that a returned solution is accurate and stabilising, or a clear error says why not.
 - :func:`solve_riccati_batched`: many small DAREs at once (stacks ``(N, n, n)``), by
-  structure-preserving doubling or, from a previous solution, by Newton-Kleinman steps.
+  structure-preserving doubling or, from a previous solution, by Newton-Kleinman steps (the
+  stacked iterations of :mod:`fpd_control.numerics.batched`), each result accepted by the
+  same tests, the rest solved one by one by :func:`solve_riccati`.
 - :func:`solve_stein_batched`: stacked Stein equations ``X = A' X A + W`` by doubling.
 - :func:`check_stabilisable`: the PBH test on a balanced pair.
 - :func:`riccati_residual`, :func:`is_schur_stable` and :data:`STABILITY_MARGIN`: the
@@ -18,6 +20,7 @@ Every stack function also accepts complex (Hermitian) problems, which the spatia
 design of :func:`fpd_control.circulant_design` solves one per spatial frequency.
 """
 
+import dataclasses
 import threading
 import warnings
 
@@ -26,6 +29,16 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import DesignError, FPDDimensionError, NotStabilizableError
+from .batched import (
+    REFINE_TARGET,
+    conj_transpose,
+    hermitian_part,
+    newton_kleinman_batched,
+    riccati_gain,
+    riccati_residual,
+    sda_doubling,
+    solve_stein_batched,
+)
 
 __all__ = [
     "solve_riccati",
@@ -54,12 +67,11 @@ STABILITY_MARGIN = 1e-8
 #: most this.
 RESIDUAL_TOL = 1e-8
 
-# Newton refinement aims at a residual far below RESIDUAL_TOL; doubling stops at a relative
-# change below _SDA_TOL (quadratic convergence: the error is then far below rounding).
-_REFINE_TARGET = 1e-13
+# Newton refinement takes at most _REFINE_STEPS steps towards a residual of REFINE_TARGET,
+# far below RESIDUAL_TOL; doubling stops at a relative change below _SDA_TOL (quadratic
+# convergence: the error is then far below rounding).
 _REFINE_STEPS = 8
 _SDA_TOL = 1e-12
-_NEWTON_ACCEPT = 1e-8
 
 # python-control's dare() (and our own code around it) changes the process-wide warning
 # filters with warnings.catch_warnings(), which is not thread-safe: two threads interleaving
@@ -81,84 +93,9 @@ _SOLVER_ERRORS = tuple(
 )
 
 
-# ---------------------------------------------------------------------------------------------
-# Small helpers on single matrices and stacks
-
-
-def _H(M):
-    """Conjugate transpose of a matrix or of each matrix of a stack."""
-    return np.conj(np.swapaxes(M, -1, -2))
-
-
-def _herm(M):
-    """``(M + M^H) / 2``: the Hermitian (symmetric) part, of a matrix or a stack."""
-    return (M + _H(M)) / 2
-
-
-def _norm1(M):
-    """Entrywise 1-norm ``sum |M_ij|`` of a matrix, or of each matrix of a stack."""
-    return np.abs(M).sum(axis=(-2, -1))
-
-
-def _sqnorm(M):
-    """Squared Frobenius norm of each matrix of a stack (one pass, no temporaries)."""
-    if np.iscomplexobj(M):
-        return np.einsum("nij,nij->n", M.conj(), M).real
-    return np.einsum("nij,nij->n", M, M)
-
-
-def _Hc(M):
-    """Contiguous conjugate transpose of a stack: batched products with it are ~3x faster."""
-    return np.ascontiguousarray(_H(M))
-
-
 def _fmt_eig(lam):
     lam = complex(lam)
     return f"{lam.real:.6g}" if abs(lam.imag) < 1e-12 else f"{lam:.6g}"
-
-
-def riccati_residual(A, B, Q, R, P):
-    """Relative residual of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
-
-    Parameters
-    ----------
-    A, B, Q, R, P : ndarray
-        One problem ``(n, n), (n, m), (n, n), (m, m), (n, n)`` or stacks with a leading axis.
-
-    Returns
-    -------
-    float or (N,) ndarray
-        ``||Q + A'PA - A'PB (R + B'PB)^-1 B'PA - P||_1 / max(||P||_1, ||Q||_1)`` (entrywise
-        1-norms); ``inf`` where it is not finite.
-
-    Examples
-    --------
-    >>> import numpy as np, control
-    >>> from fpd_control.numerics.riccati import riccati_residual
-    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
-    >>> P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
-    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12)
-    True
-    """
-    with np.errstate(all="ignore"):
-        BtP = _H(B) @ P
-        try:
-            G = np.linalg.solve(R + BtP @ B, BtP @ A)
-        except np.linalg.LinAlgError:
-            return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
-        res = Q + _H(A) @ P @ A - _H(BtP @ A) @ G - P
-        rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
-    rel = np.where(np.isfinite(rel), rel, np.inf)
-    return float(rel) if np.ndim(rel) == 0 else rel
-
-
-def _gain(A, B, R, P):
-    """``K = (R + B'PB)^-1 B'PA`` (single or stacked; one input: a division)."""
-    BtP = (_Hc(B) if np.ndim(B) == 3 else _H(B)) @ P
-    H = _herm(R + BtP @ B)
-    if H.shape[-1] == 1:
-        return (BtP @ A) / H
-    return np.linalg.solve(H, BtP @ A)
 
 
 def is_schur_stable(Acl, margin=STABILITY_MARGIN):
@@ -281,7 +218,7 @@ def check_stabilisable(A, B, what="(A, B)"):
 
 def _stein(Acl, W):
     """Dense ``X = Acl' X Acl + W`` (Hermitian part)."""
-    return _herm(scipy.linalg.solve_discrete_lyapunov(_H(Acl), W))
+    return hermitian_part(scipy.linalg.solve_discrete_lyapunov(conj_transpose(Acl), W))
 
 
 def _newton_refine(A, B, Q, R, P, steps=_REFINE_STEPS):
@@ -289,17 +226,17 @@ def _newton_refine(A, B, Q, R, P, steps=_REFINE_STEPS):
     residual. Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``."""
     best, best_res = P, riccati_residual(A, B, Q, R, P)
     for _ in range(steps):
-        if best_res <= _REFINE_TARGET:
+        if best_res <= REFINE_TARGET:
             break
         with np.errstate(all="ignore"):
             try:
-                K = _gain(A, B, R, best)
+                K = riccati_gain(A, B, R, best)
                 Acl = A - B @ K
                 if not is_schur_stable(Acl, 0.0)[0]:
                     break
                 with WARNINGS_LOCK, warnings.catch_warnings():
                     warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
-                    P_new = _stein(Acl, Q + _H(K) @ R @ K)
+                    P_new = _stein(Acl, Q + conj_transpose(K) @ R @ K)
             except (np.linalg.LinAlgError, ValueError):
                 break
         res = riccati_residual(A, B, Q, R, P_new)
@@ -327,14 +264,14 @@ def _dare_attempt(A, B, Q, R, method):
         return None, f"{type(exc).__name__}: {text}"
     if not np.all(np.isfinite(Ps)):
         return None, "the solution is not finite"
-    Ps, res = _newton_refine(A, B, Qs, Rs, _herm(Ps))
+    Ps, res = _newton_refine(A, B, Qs, Rs, hermitian_part(Ps))
     if not res <= RESIDUAL_TOL:
         return None, (
             f"the solution is inaccurate (relative residual {res:.2g} > "
             f"{RESIDUAL_TOL:g} after Newton refinement)"
         )
     with np.errstate(all="ignore"):
-        K = _gain(A, B, Rs, Ps)
+        K = riccati_gain(A, B, Rs, Ps)
         E = np.linalg.eigvals(A - B @ K)
     if not np.all(np.isfinite(K)):
         return None, "the gain is not finite"
@@ -416,7 +353,7 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
 
         n, m = B.shape
         Kr, Pr, Er = solve_riccati(
-            emb(A), emb(B), _herm(emb(Q)), _herm(emb(R)), method=method, what=what
+            emb(A), emb(B), hermitian_part(emb(Q)), hermitian_part(emb(R)), method=method, what=what
         )
         E = np.linalg.eigvals(A - B @ (Kr[:m, :n] + 1j * Kr[m:, :n]))
         return Kr[:m, :n] + 1j * Kr[m:, :n], Pr[:n, :n] + 1j * Pr[n:, :n], E
@@ -436,7 +373,7 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
 
 
 # ---------------------------------------------------------------------------------------------
-# Stacks of DAREs and Stein equations
+# Stacks of DAREs
 
 
 def _check_stacks(A, B, Q, R):
@@ -454,156 +391,6 @@ def _check_stacks(A, B, Q, R):
     if R.shape != (N, m, m):
         raise FPDDimensionError(f"R must be a stack ({N}, {m}, {m}), got shape {R.shape}")
     return A, B, Q, R
-
-
-def _rel_change(new, old):
-    """Relative change ``||new - old||_F / ||new||_F`` of each matrix of a stack."""
-    return np.sqrt(_sqnorm(new - old) / np.maximum(_sqnorm(new), np.finfo(float).tiny))
-
-
-def _solve_stack(W, Y):
-    """``W^-1 Y`` for each problem; problems with a singular ``W`` get NaN."""
-    try:
-        return np.linalg.solve(W, Y)
-    except np.linalg.LinAlgError:
-        out = np.full(Y.shape, np.nan, dtype=np.result_type(W, Y))
-        for k in range(W.shape[0]):
-            try:
-                out[k] = np.linalg.solve(W[k], Y[k])
-            except np.linalg.LinAlgError:
-                pass
-        return out
-
-
-def _doubling(A, G, H, tol, max_iter):
-    """Structure-preserving doubling iterates ``(A_k, G_k, H_k)``; returns ``H`` (-> P) and a
-    converged mask. Problems leave the iteration as they converge."""
-    N, n, _ = A.shape
-    P = np.array(H, copy=True)
-    done = np.zeros(N, dtype=bool)
-    active = np.arange(N)
-    Ak, Gk, Hk = A.copy(), G.copy(), H.copy()
-    eye = np.eye(n)
-    for _ in range(max_iter):
-        if active.size == 0:
-            break
-        with np.errstate(all="ignore"):
-            # W = I + G_k H_k;  Z = W^-1 [A_k, G_k]
-            Z = _solve_stack(eye + Gk @ Hk, np.concatenate([Ak, Gk], axis=2))
-            ZA, ZG = Z[:, :, :n], Z[:, :, n:]
-            AkH = _Hc(Ak)
-            A_new = Ak @ ZA  # A_{k+1} = A_k W^-1 A_k
-            G_new = _herm(Gk + Ak @ ZG @ AkH)  # G_{k+1} = G_k + A_k W^-1 G_k A_k'
-            H_new = _herm(Hk + AkH @ Hk @ ZA)  # H_{k+1} = H_k + A_k' H_k W^-1 A_k
-            change = _rel_change(H_new, Hk)
-        finite = np.isfinite(change)
-        conv = finite & (change <= tol)
-        P[active[conv]] = H_new[conv]
-        done[active[conv]] = True
-        keep = finite & ~conv
-        active = active[keep]
-        Ak, Gk, Hk = A_new[keep], G_new[keep], H_new[keep]
-    return P, done
-
-
-def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
-    """Solutions of the stacked Stein (discrete Lyapunov) equations ``X = A' X A + W``.
-
-    Parameters
-    ----------
-    A : (N, n, n) array_like
-        Schur-stable matrices (real or complex).
-    W : (N, n, n) array_like
-        Hermitian right-hand sides.
-    tol : float
-        Stop a problem when the relative size of the last doubling term is below ``tol``.
-    max_iter : int
-        Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
-
-    Returns
-    -------
-    X : (N, n, n) ndarray
-        Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
-    converged : (N,) ndarray of bool
-
-    Notes
-    -----
-    Smith's doubling: ``X_{k+1} = X_k + A_k' X_k A_k``, ``A_{k+1} = A_k A_k``, from
-    ``X_0 = W``, ``A_0 = A``; ``X_k`` sums the first ``2^k`` terms of
-    ``sum_j (A')^j W A^j``. Only batched products: no solves.
-
-    Examples
-    --------
-    >>> import numpy as np, scipy.linalg
-    >>> from fpd_control.numerics.riccati import solve_stein_batched
-    >>> rng = np.random.default_rng(0)
-    >>> A = 0.2 * rng.standard_normal((50, 3, 3)); W = np.broadcast_to(np.eye(3), (50, 3, 3))
-    >>> X, ok = solve_stein_batched(A, W)
-    >>> ref = scipy.linalg.solve_discrete_lyapunov(A[4].T, np.eye(3))
-    >>> bool(ok.all() and np.allclose(X[4], ref, rtol=1e-12, atol=0))
-    True
-    """
-    A = np.asarray(A)
-    W = np.asarray(W)
-    dtype = np.result_type(A, W, float)
-    N = A.shape[0]
-    X = np.array(W, dtype=dtype, copy=True)
-    out = np.full(X.shape, np.nan, dtype=dtype)
-    done = np.zeros(N, dtype=bool)
-    active = np.arange(N)
-    Ak = np.array(A, dtype=dtype, copy=True)
-    for _ in range(max_iter):
-        if active.size == 0:
-            break
-        with np.errstate(all="ignore"):
-            term = _Hc(Ak) @ (X @ Ak)
-            X = X + term
-            nX = _sqnorm(X)
-            small = _sqnorm(term) <= tol * tol * nX
-        finite = np.isfinite(nX)
-        conv = finite & small
-        out[active[conv]] = _herm(X[conv])
-        done[active[conv]] = True
-        keep = finite & ~small
-        active, X = active[keep], X[keep]
-        with np.errstate(all="ignore"):
-            Ak = Ak[keep] @ Ak[keep]
-    return out, done
-
-
-def _newton_batched(A, B, Q, R, P0, tol, max_steps):
-    """Newton-Kleinman from ``P0`` for each problem; ``(P, converged mask)``."""
-    N = A.shape[0]
-    P = np.array(P0, copy=True)
-    out = np.full(P.shape, np.nan, dtype=P.dtype)
-    done = np.zeros(N, dtype=bool)
-    active = np.arange(N)
-    Aa, Ba, Qa, Ra = A, B, Q, R
-    for _ in range(max_steps):
-        if active.size == 0:
-            break
-        with np.errstate(all="ignore"):
-            try:
-                K = _gain(Aa, Ba, Ra, P)  # K = (R + B'PB)^-1 B'PA
-            except np.linalg.LinAlgError:
-                break
-            Acl = Aa - Ba @ K
-            P_new, ok = solve_stein_batched(Acl, _herm(Qa + _Hc(K) @ (Ra @ K)))
-            change = _rel_change(P_new, P)
-        # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;
-        # a larger change is accepted when the new iterate already satisfies the DARE
-        conv = ok & (change <= _NEWTON_ACCEPT)
-        check = ok & ~conv & (change <= 1e-3)
-        if check.any():
-            res = riccati_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
-            conv[np.flatnonzero(check)[res <= _REFINE_TARGET]] = True
-        out[active[conv]] = P_new[conv]
-        done[active[conv]] = True
-        keep = ok & ~conv
-        active = active[keep]
-        P = P_new[keep]
-        Aa, Ba, Qa, Ra = Aa[keep], Ba[keep], Qa[keep], Ra[keep]
-    return out, done
 
 
 def solve_riccati_batched(
@@ -723,82 +510,147 @@ def solve_riccati_batched(
     if errors not in ("raise", "return"):
         raise ValueError(f"errors must be 'raise' or 'return', got {errors!r}")
     A, B, Q, R = _check_stacks(A, B, Q, R)
-    N, n, m = B.shape
-    dtype = A.dtype
-    K = np.zeros((N, m, n), dtype=dtype)
-    P = np.zeros((N, n, n), dtype=dtype)
-    E = np.zeros((N, n), dtype=complex)
+    stack = _StackSolution.empty(A, B)
     failed = {}
-    if N == 0:
-        return (K, P, E, failed) if errors == "return" else (K, P, E)
-    ok = np.zeros(N, dtype=bool)
-    newton = np.zeros(N, dtype=bool)
-    if P0 is not None:
-        P0 = np.asarray(P0, dtype=dtype)
-        if P0.shape != (N, n, n):
-            raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
-        P, ok = _newton_batched(A, B, Q, R, _herm(P0), tol, _REFINE_STEPS)
-        newton = ok.copy()  # the last Stein series converged: A - BK is stable
-    cold = np.flatnonzero(~ok)
-    if cold.size:
-        with np.errstate(all="ignore"):  # weights near the float range: the fallback
-            Bc = B[cold]
-            G0 = _herm(Bc @ np.linalg.solve(R[cold], _H(Bc)))  # G_0 = B R^-1 B'
-            H0 = _herm(Q[cold])
-        Pc, okc = _doubling(A[cold], G0, H0, tol, max_iter)
-        P[cold], ok[cold] = Pc, okc
-    idx = np.flatnonzero(ok)
-    if idx.size:
-        # doubling results short of full accuracy get Newton steps from where they are
-        sda = idx[~newton[idx]]
-        rough = (
-            sda[riccati_residual(A[sda], B[sda], Q[sda], R[sda], P[sda]) > _REFINE_TARGET]
-            if sda.size
-            else sda
+    if A.shape[0]:
+        if P0 is not None:
+            _warm_start(stack, A, B, Q, R, P0, tol)
+        _doubling_start(stack, A, B, Q, R, tol, max_iter)
+        _polish(stack, A, B, Q, R, tol)
+        _accept(stack, A, B, Q, R, eigenvalues)
+        failed = _solve_one_by_one(stack, A, B, Q, R, names, method, errors)
+    K, P, E = stack.K, stack.P, stack.E
+    return (K, P, E, failed) if errors == "return" else (K, P, E)
+
+
+@dataclasses.dataclass
+class _StackSolution:
+    """The solutions of a stack of ``N`` DAREs as the steps of :func:`solve_riccati_batched`
+    fill them in: ``K`` (N, m, n), ``P`` (N, n, n), ``E`` (N, n), and the masks ``solved``
+    (the current ``P`` is a converged iterate, or accepted) and ``newton`` (solved by the
+    Newton-Kleinman steps of a warm start, whose last Stein series converged: ``A - BK`` is
+    stable)."""
+
+    K: np.ndarray
+    P: np.ndarray
+    E: np.ndarray
+    solved: np.ndarray
+    newton: np.ndarray
+
+    @classmethod
+    def empty(cls, A, B):
+        N, n, m = B.shape
+        return cls(
+            K=np.zeros((N, m, n), dtype=A.dtype),
+            P=np.zeros((N, n, n), dtype=A.dtype),
+            E=np.zeros((N, n), dtype=complex),
+            solved=np.zeros(N, dtype=bool),
+            newton=np.zeros(N, dtype=bool),
         )
-        if rough.size:
-            Pr, okr = _newton_batched(A[rough], B[rough], Q[rough], R[rough], P[rough], tol, 2)
-            P[rough[okr]] = Pr[okr]
-    if idx.size:
-        with np.errstate(all="ignore"):
-            Pk, Ak, Bk = P[idx], A[idx], B[idx]
-            try:
-                Kk = _gain(Ak, Bk, R[idx], Pk)  # K = (R + B'PB)^-1 B'PA
-            except np.linalg.LinAlgError:
-                Kk = np.full((idx.size, m, n), np.nan, dtype=dtype)
-            rel = riccati_residual(Ak, Bk, Q[idx], R[idx], Pk)
-            good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
-            Ek = np.full((idx.size, n), np.nan, dtype=complex)
-            if np.any(good):
-                Acl = Ak[good] - Bk[good] @ Kk[good]
-                if eigenvalues:
-                    Ek[good] = np.linalg.eigvals(Acl)
-                    stable = np.max(np.abs(Ek[good]), axis=1) <= 1.0 - STABILITY_MARGIN
-                else:
-                    stable = newton[idx[good]].copy()
-                    check = ~stable
-                    if check.any():
-                        stable[check] = _stein_certified(Acl[check], Pk[good][check])
-                good[np.flatnonzero(good)[~stable]] = False
-        K[idx[good]], E[idx[good]] = Kk[good], Ek[good]
-        P[idx[good]] = Pk[good]
-        ok[idx[~good]] = False
-    for k in np.flatnonzero(~ok):
+
+
+def _warm_start(stack, A, B, Q, R, P0, tol):
+    """Newton-Kleinman steps from the warm start ``P0`` for every problem."""
+    N, n, _ = A.shape
+    P0 = np.asarray(P0, dtype=A.dtype)
+    if P0.shape != (N, n, n):
+        raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
+    stack.P, stack.solved = newton_kleinman_batched(
+        A, B, Q, R, hermitian_part(P0), tol, _REFINE_STEPS
+    )
+    stack.newton = stack.solved.copy()  # the last Stein series converged: A - BK is stable
+
+
+def _doubling_start(stack, A, B, Q, R, tol, max_iter):
+    """Structure-preserving doubling for the problems not yet solved."""
+    cold = np.flatnonzero(~stack.solved)
+    if cold.size == 0:
+        return
+    with np.errstate(all="ignore"):  # weights near the float range: the fallback
+        Bc = B[cold]
+        G0 = hermitian_part(Bc @ np.linalg.solve(R[cold], conj_transpose(Bc)))  # G_0 = B R^-1 B'
+        H0 = hermitian_part(Q[cold])
+    stack.P[cold], stack.solved[cold] = sda_doubling(A[cold], G0, H0, tol, max_iter)
+
+
+def _polish(stack, A, B, Q, R, tol):
+    """Doubling results short of full accuracy get two Newton steps from where they are."""
+    idx = np.flatnonzero(stack.solved)
+    sda = idx[~stack.newton[idx]]
+    if sda.size == 0:
+        return
+    rough = sda[riccati_residual(A[sda], B[sda], Q[sda], R[sda], stack.P[sda]) > REFINE_TARGET]
+    if rough.size:
+        Pr, okr = newton_kleinman_batched(
+            A[rough], B[rough], Q[rough], R[rough], stack.P[rough], tol, 2
+        )
+        stack.P[rough[okr]] = Pr[okr]
+
+
+def _accept(stack, A, B, Q, R, eigenvalues):
+    """Keep the stacked solutions that pass the tests of :func:`solve_riccati` (finite gain,
+    relative residual at most RESIDUAL_TOL, stable closed loop); the others count as
+    unsolved."""
+    idx = np.flatnonzero(stack.solved)
+    if idx.size == 0:
+        return
+    N, n, m = B.shape
+    with np.errstate(all="ignore"):
+        Pk, Ak, Bk = stack.P[idx], A[idx], B[idx]
+        try:
+            Kk = riccati_gain(Ak, Bk, R[idx], Pk)  # K = (R + B'PB)^-1 B'PA
+        except np.linalg.LinAlgError:
+            Kk = np.full((idx.size, m, n), np.nan, dtype=A.dtype)
+        rel = riccati_residual(Ak, Bk, Q[idx], R[idx], Pk)
+        good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
+        Ek = np.full((idx.size, n), np.nan, dtype=complex)
+        if np.any(good):
+            Acl = Ak[good] - Bk[good] @ Kk[good]
+            stable, E_good = _stable_loops(Acl, Pk[good], stack.newton[idx[good]], eigenvalues)
+            if E_good is not None:
+                Ek[good] = E_good
+            good[np.flatnonzero(good)[~stable]] = False
+    stack.K[idx[good]], stack.E[idx[good]] = Kk[good], Ek[good]
+    stack.P[idx[good]] = Pk[good]
+    stack.solved[idx[~good]] = False
+
+
+def _stable_loops(Acl, P, newton, eigenvalues):
+    """``(stable mask, eigenvalues or None)`` of the closed loops ``Acl`` (N, n, n): by their
+    eigenvalues with the margin, or (``eigenvalues=False``) by the converged Stein series of
+    a warm start (``newton``) or else Stein's test on ``P``."""
+    if eigenvalues:
+        E = np.linalg.eigvals(Acl)
+        return np.max(np.abs(E), axis=1) <= 1.0 - STABILITY_MARGIN, E
+    stable = newton.copy()
+    check = ~stable
+    if check.any():
+        stable[check] = _stein_certified(Acl[check], P[check])
+    return stable, None
+
+
+def _solve_one_by_one(stack, A, B, Q, R, names, method, errors):
+    """The problems the stacked iterations did not solve, by :func:`check_stabilisable` and
+    :func:`solve_riccati`; with ``errors='return'`` their failures (results NaN), by index."""
+    failed = {}
+    for k in np.flatnonzero(~stack.solved):
         what = names[k] if names is not None else f"problem {k} of the stack"
         try:
             check_stabilisable(A[k], B[k], what)
-            K[k], P[k], E[k] = solve_riccati(A[k], B[k], Q[k], R[k], method=method, what=what)
+            stack.K[k], stack.P[k], stack.E[k] = solve_riccati(
+                A[k], B[k], Q[k], R[k], method=method, what=what
+            )
         except (NotStabilizableError, DesignError) as exc:
             if errors == "raise":
                 raise
             failed[int(k)] = exc
-            K[k], P[k], E[k] = np.nan, np.nan, np.nan
-    return (K, P, E, failed) if errors == "return" else (K, P, E)
+            stack.K[k], stack.P[k], stack.E[k] = np.nan, np.nan, np.nan
+    return failed
 
 
 def _stein_certified(Acl, P):
     """Stein's test per problem: ``P > 0`` and ``P - Acl' P Acl > 0`` (so ``rho(Acl) < 1``)."""
     with np.errstate(all="ignore"):
-        lam_P = np.linalg.eigvalsh(_herm(P))[:, 0]
-        lam_W = np.linalg.eigvalsh(_herm(P - _H(Acl) @ P @ Acl))[:, 0]
+        lam_P = np.linalg.eigvalsh(hermitian_part(P))[:, 0]
+        lam_W = np.linalg.eigvalsh(hermitian_part(P - conj_transpose(Acl) @ P @ Acl))[:, 0]
     return (lam_P > 0) & (lam_W > 0)

@@ -11,7 +11,7 @@ import scipy.linalg
 from strategies import random_spd, random_stabilizable
 
 import fpd_control as fpd
-from fpd_control.numerics import riccati
+from fpd_control.numerics import batched, riccati
 from fpd_control.numerics.riccati import (
     RESIDUAL_TOL,
     STABILITY_MARGIN,
@@ -82,7 +82,7 @@ def test_batched_residual_acceptance_refines_what_the_doubling_left_inaccurate()
     A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
     Q, R = np.stack([np.eye(4)] * 20), np.ones((20, 1, 1))
     G0 = B @ np.swapaxes(B, 1, 2)
-    P_rough, done = riccati._doubling(A, G0, Q.copy(), 0.1, 100)
+    P_rough, done = batched.sda_doubling(A, G0, Q.copy(), 0.1, 100)
     assert done.all() and riccati_residual(A, B, Q, R, P_rough).max() > 1e-3  # precondition
     K, P, E = solve_riccati_batched(A, B, Q, R, tol=0.1)
     assert riccati_residual(A, B, Q, R, P).max() <= RESIDUAL_TOL
@@ -528,7 +528,7 @@ def test_newton_steps_converge_to_the_dare_solution():
     R = np.stack([random_spd(rng, m) for _ in range(N)])
     _, P0, _ = solve_riccati_batched(A, B, Q, R)
     A2 = A * (1 + 1e-3)
-    P, done = riccati._newton_batched(A2, B, Q, R, P0, 1e-12, 8)
+    P, done = batched.newton_kleinman_batched(A2, B, Q, R, P0, 1e-12, 8)
     assert done.all()
     for k in range(N):
         ref = scipy.linalg.solve_discrete_are(A2[k], B[k], Q[k], R[k])
@@ -545,7 +545,7 @@ def test_a_newton_step_that_lands_on_the_solution_is_accepted_at_once():
     Q, R = np.eye(2)[None], np.ones((1, 1, 1))
     P_star = scipy.linalg.solve_discrete_are(A[0], B[0], Q[0], R[0])
     P0 = P_star + 1e-4 * np.abs(P_star).max() * np.diag([0.0, 1.0])
-    P, done = riccati._newton_batched(A, B, Q, R, P0[None], 1e-12, 1)
+    P, done = batched.newton_kleinman_batched(A, B, Q, R, P0[None], 1e-12, 1)
     assert done.all()
     np.testing.assert_allclose(P[0], P_star, rtol=1e-12)
 
@@ -683,7 +683,7 @@ def test_doubling_solve_gives_nan_only_to_the_problems_with_a_singular_matrix():
     W = rng.standard_normal((N, n, n)) + 1j * rng.standard_normal((N, n, n))
     W[1] = [[1.0, 2.0], [2.0, 4.0]]  # singular
     Y = rng.standard_normal((N, n, 3)) + 1j * rng.standard_normal((N, n, 3))
-    X = riccati._solve_stack(W, Y)
+    X = batched._solve_stack(W, Y)
     assert X.dtype == complex and np.all(np.isnan(X[1]))
     for k in (0, 2):
         np.testing.assert_allclose(X[k], np.linalg.solve(W[k], Y[k]), rtol=1e-14)
@@ -715,7 +715,7 @@ def test_loose_doubling_tolerance_is_refined_to_full_accuracy():
     A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
     Q, R = np.stack([np.eye(4)] * 10), np.ones((10, 1, 1))
     G0 = B @ np.swapaxes(B, 1, 2)
-    P_rough, _ = riccati._doubling(A, G0, Q.copy(), 1e-4, 100)
+    P_rough, _ = batched.sda_doubling(A, G0, Q.copy(), 1e-4, 100)
     assert riccati_residual(A, B, Q, R, P_rough).max() > 1e-12  # precondition
     _, P, _ = solve_riccati_batched(A, B, Q, R, tol=1e-4)
     assert riccati_residual(A, B, Q, R, P).max() < 1e-13

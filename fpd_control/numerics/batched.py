@@ -1,0 +1,280 @@
+"""Stacked iterations of the Riccati layer: many small problems at once, by batched products.
+
+The kernels under :func:`fpd_control.numerics.riccati.solve_riccati_batched` (which accepts
+their results one by one and solves the rest with the single-problem solver):
+
+- :func:`riccati_gain` and :func:`riccati_residual`: the DARE's gain and relative residual of
+  one problem or of each problem of a stack;
+- :func:`solve_stein_batched`: stacked Stein equations ``X = A' X A + W`` by Smith's doubling;
+- :func:`sda_doubling`: the structure-preserving doubling iteration of stacked DAREs;
+- :func:`newton_kleinman_batched`: Newton-Kleinman steps on a stack from given iterates.
+
+They return what they computed and a mask of the problems that converged; they raise nothing
+of their own and decide nothing about accuracy or stability. Every function accepts complex
+(Hermitian) problems, which the spatially invariant design of
+:func:`fpd_control.circulant_design` solves one per spatial frequency.
+"""
+
+import numpy as np
+
+__all__ = [
+    "REFINE_TARGET",
+    "conj_transpose",
+    "hermitian_part",
+    "riccati_gain",
+    "riccati_residual",
+    "solve_stein_batched",
+    "sda_doubling",
+    "newton_kleinman_batched",
+]
+
+#: Newton refinement aims at a relative residual far below ``RESIDUAL_TOL``
+#: (:mod:`fpd_control.numerics.riccati`): an iterate at or below this satisfies the DARE.
+REFINE_TARGET = 1e-13
+
+# A Newton-Kleinman step counts as converged at a relative change below this (quadratic
+# convergence: the error is then of order cond * 1e-16).
+_NEWTON_ACCEPT = 1e-8
+
+
+# ---------------------------------------------------------------------------------------------
+# Small helpers on single matrices and stacks
+
+
+def conj_transpose(M):
+    """Conjugate transpose of a matrix or of each matrix of a stack."""
+    return np.conj(np.swapaxes(M, -1, -2))
+
+
+def hermitian_part(M):
+    """``(M + M^H) / 2``: the Hermitian (symmetric) part, of a matrix or a stack."""
+    return (M + conj_transpose(M)) / 2
+
+
+def _norm1(M):
+    """Entrywise 1-norm ``sum |M_ij|`` of a matrix, or of each matrix of a stack."""
+    return np.abs(M).sum(axis=(-2, -1))
+
+
+def _sqnorm(M):
+    """Squared Frobenius norm of each matrix of a stack (one pass, no temporaries)."""
+    if np.iscomplexobj(M):
+        return np.einsum("nij,nij->n", M.conj(), M).real
+    return np.einsum("nij,nij->n", M, M)
+
+
+def _Hc(M):
+    """Contiguous conjugate transpose of a stack: batched products with it are ~3x faster."""
+    return np.ascontiguousarray(conj_transpose(M))
+
+
+def riccati_residual(A, B, Q, R, P):
+    """Relative residual of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
+
+    Parameters
+    ----------
+    A, B, Q, R, P : ndarray
+        One problem ``(n, n), (n, m), (n, n), (m, m), (n, n)`` or stacks with a leading axis.
+
+    Returns
+    -------
+    float or (N,) ndarray
+        ``||Q + A'PA - A'PB (R + B'PB)^-1 B'PA - P||_1 / max(||P||_1, ||Q||_1)`` (entrywise
+        1-norms); ``inf`` where it is not finite.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> from fpd_control.numerics.riccati import riccati_residual
+    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    >>> P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
+    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12)
+    True
+    """
+    with np.errstate(all="ignore"):
+        BtP = conj_transpose(B) @ P
+        try:
+            G = np.linalg.solve(R + BtP @ B, BtP @ A)
+        except np.linalg.LinAlgError:
+            return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
+        res = Q + conj_transpose(A) @ P @ A - conj_transpose(BtP @ A) @ G - P
+        rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
+    rel = np.where(np.isfinite(rel), rel, np.inf)
+    return float(rel) if np.ndim(rel) == 0 else rel
+
+
+def riccati_gain(A, B, R, P):
+    """``K = (R + B'PB)^-1 B'PA`` (single or stacked; one input: a division)."""
+    BtP = (_Hc(B) if np.ndim(B) == 3 else conj_transpose(B)) @ P
+    H = hermitian_part(R + BtP @ B)
+    if H.shape[-1] == 1:
+        return (BtP @ A) / H
+    return np.linalg.solve(H, BtP @ A)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stacked iterations
+
+
+def _rel_change(new, old):
+    """Relative change ``||new - old||_F / ||new||_F`` of each matrix of a stack."""
+    return np.sqrt(_sqnorm(new - old) / np.maximum(_sqnorm(new), np.finfo(float).tiny))
+
+
+def _solve_stack(W, Y):
+    """``W^-1 Y`` for each problem; problems with a singular ``W`` get NaN."""
+    try:
+        return np.linalg.solve(W, Y)
+    except np.linalg.LinAlgError:
+        out = np.full(Y.shape, np.nan, dtype=np.result_type(W, Y))
+        for k in range(W.shape[0]):
+            try:
+                out[k] = np.linalg.solve(W[k], Y[k])
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
+def sda_doubling(A, G, H, tol, max_iter):
+    """Structure-preserving doubling of stacked DAREs, from ``A_0 = A``, ``G_0 = G = B R^-1 B'``
+    and ``H_0 = H = Q`` (each ``(N, n, n)``).
+
+    Returns ``(P, converged)``: the last ``H_k`` (which tends to the stabilising solution) of
+    each problem whose relative change fell to ``tol`` within ``max_iter`` doublings, and the
+    mask of those problems. Problems leave the iteration as they converge, or as their
+    iterates stop being finite.
+    """
+    N, n, _ = A.shape
+    P = np.array(H, copy=True)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Ak, Gk, Hk = A.copy(), G.copy(), H.copy()
+    eye = np.eye(n)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            # W = I + G_k H_k;  Z = W^-1 [A_k, G_k]
+            Z = _solve_stack(eye + Gk @ Hk, np.concatenate([Ak, Gk], axis=2))
+            ZA, ZG = Z[:, :, :n], Z[:, :, n:]
+            AkH = _Hc(Ak)
+            A_new = Ak @ ZA  # A_{k+1} = A_k W^-1 A_k
+            G_new = hermitian_part(Gk + Ak @ ZG @ AkH)  # G_{k+1} = G_k + A_k W^-1 G_k A_k'
+            H_new = hermitian_part(Hk + AkH @ Hk @ ZA)  # H_{k+1} = H_k + A_k' H_k W^-1 A_k
+            change = _rel_change(H_new, Hk)
+        finite = np.isfinite(change)
+        conv = finite & (change <= tol)
+        P[active[conv]] = H_new[conv]
+        done[active[conv]] = True
+        keep = finite & ~conv
+        active = active[keep]
+        Ak, Gk, Hk = A_new[keep], G_new[keep], H_new[keep]
+    return P, done
+
+
+def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
+    """Solutions of the stacked Stein (discrete Lyapunov) equations ``X = A' X A + W``.
+
+    Parameters
+    ----------
+    A : (N, n, n) array_like
+        Schur-stable matrices (real or complex).
+    W : (N, n, n) array_like
+        Hermitian right-hand sides.
+    tol : float
+        Stop a problem when the relative size of the last doubling term is below ``tol``.
+    max_iter : int
+        Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
+
+    Returns
+    -------
+    X : (N, n, n) ndarray
+        Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
+    converged : (N,) ndarray of bool
+
+    Notes
+    -----
+    Smith's doubling: ``X_{k+1} = X_k + A_k' X_k A_k``, ``A_{k+1} = A_k A_k``, from
+    ``X_0 = W``, ``A_0 = A``; ``X_k`` sums the first ``2^k`` terms of
+    ``sum_j (A')^j W A^j``. Only batched products: no solves.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.linalg
+    >>> from fpd_control.numerics.riccati import solve_stein_batched
+    >>> rng = np.random.default_rng(0)
+    >>> A = 0.2 * rng.standard_normal((50, 3, 3)); W = np.broadcast_to(np.eye(3), (50, 3, 3))
+    >>> X, ok = solve_stein_batched(A, W)
+    >>> ref = scipy.linalg.solve_discrete_lyapunov(A[4].T, np.eye(3))
+    >>> bool(ok.all() and np.allclose(X[4], ref, rtol=1e-12, atol=0))
+    True
+    """
+    A = np.asarray(A)
+    W = np.asarray(W)
+    dtype = np.result_type(A, W, float)
+    N = A.shape[0]
+    X = np.array(W, dtype=dtype, copy=True)
+    out = np.full(X.shape, np.nan, dtype=dtype)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Ak = np.array(A, dtype=dtype, copy=True)
+    for _ in range(max_iter):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            term = _Hc(Ak) @ (X @ Ak)
+            X = X + term
+            nX = _sqnorm(X)
+            small = _sqnorm(term) <= tol * tol * nX
+        finite = np.isfinite(nX)
+        conv = finite & small
+        out[active[conv]] = hermitian_part(X[conv])
+        done[active[conv]] = True
+        keep = finite & ~small
+        active, X = active[keep], X[keep]
+        with np.errstate(all="ignore"):
+            Ak = Ak[keep] @ Ak[keep]
+    return out, done
+
+
+def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
+    """Newton-Kleinman steps on a stack of DAREs from the iterates ``P0`` (N, n, n).
+
+    Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``
+    (:func:`solve_stein_batched`). Returns ``(P, converged)``: the solutions of the problems
+    that converged within ``max_steps`` steps (NaN elsewhere) and their mask. ``tol`` is
+    unused (the steps stop at a relative change of 1e-8, or earlier once the iterate's
+    residual is at most :data:`REFINE_TARGET`); a problem whose Stein series diverges (its
+    gain does not stabilise ``A``) leaves the iteration unsolved.
+    """
+    N = A.shape[0]
+    P = np.array(P0, copy=True)
+    out = np.full(P.shape, np.nan, dtype=P.dtype)
+    done = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    Aa, Ba, Qa, Ra = A, B, Q, R
+    for _ in range(max_steps):
+        if active.size == 0:
+            break
+        with np.errstate(all="ignore"):
+            try:
+                K = riccati_gain(Aa, Ba, Ra, P)  # K = (R + B'PB)^-1 B'PA
+            except np.linalg.LinAlgError:
+                break
+            Acl = Aa - Ba @ K
+            P_new, ok = solve_stein_batched(Acl, hermitian_part(Qa + _Hc(K) @ (Ra @ K)))
+            change = _rel_change(P_new, P)
+        # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;
+        # a larger change is accepted when the new iterate already satisfies the DARE
+        conv = ok & (change <= _NEWTON_ACCEPT)
+        check = ok & ~conv & (change <= 1e-3)
+        if check.any():
+            res = riccati_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
+            conv[np.flatnonzero(check)[res <= REFINE_TARGET]] = True
+        out[active[conv]] = P_new[conv]
+        done[active[conv]] = True
+        keep = ok & ~conv
+        active = active[keep]
+        P = P_new[keep]
+        Aa, Ba, Qa, Ra = Aa[keep], Ba[keep], Qa[keep], Ra[keep]
+    return out, done
