@@ -126,13 +126,13 @@ def _labels(labels, k, name, default):
     return [str(s) for s in labels]
 
 
-def _axes_list(ax, count):
-    """``ax`` None | Axes | sequence of Axes -> (figure, list of ``count`` Axes)."""
+def _axes_list(ax, count, **figure):
+    """``ax`` None | Axes | sequence of Axes -> (figure, list of ``count`` Axes); ``None``: a
+    new figure of ``count`` stacked axes sharing the time axis (``figure``: more keywords of
+    ``plt.subplots``, e.g. ``figsize``)."""
     if ax is None:
-        plt = _pyplot()
-        fig, axes = plt.subplots(
-            count, 1, sharex=True, squeeze=False, figsize=(6.4, 2.6 + 2.2 * count)
-        )
+        figure.setdefault("figsize", (6.4, 2.6 + 2.2 * count))
+        fig, axes = _pyplot().subplots(count, 1, sharex=True, squeeze=False, **figure)
         return fig, list(axes[:, 0])
     expected = "an Axes" if count == 1 else f"{count} Axes"
     axes = list(ax) if isinstance(ax, (list, tuple, np.ndarray)) else [ax]
@@ -143,6 +143,11 @@ def _axes_list(ax, count):
     if len(axes) != count or not all(hasattr(a, "plot") for a in axes):
         raise FPDArgumentError(f"ax must be {expected} for this plot, got {ax!r}")
     return axes[0].figure, axes
+
+
+def _legend_outside(ax):
+    """The legend of ``ax`` to the right of the axes, outside the data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
 
 
 def plot_trajectories(
@@ -272,9 +277,7 @@ def plot_trajectories(
         a.set_ylabel(ylabel)
         a.grid(True, alpha=0.3)
         if Y.shape[0] <= _MAX_LEGEND:
-            a.legend(
-                loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0
-            )
+            _legend_outside(a)
     axes[-1].set_xlabel(xlabel)
     if title is not None:
         axes[0].set_title(title)
@@ -302,16 +305,31 @@ def _as_norm(norm, vmin, vmax, linthresh, finite):
     if norm != "symlog" and linthresh is not None:
         raise FPDArgumentError(f"linthresh is only used with norm='symlog', got norm={norm!r}")
     if norm == "linear":
-        lo = "vmin" if vmin is not None else "the data's minimum (default vmin)"
-        hi = "vmax" if vmax is not None else "the data's maximum (default vmax)"
-        if vmin is None:
-            vmin = float(finite.min()) if finite.size else 0.0
-        if vmax is None:
-            vmax = float(finite.max()) if finite.size else 1.0
-        if vmin > vmax:
-            raise FPDValueError(f"vmin must be <= vmax: {lo} = {vmin:g} > {hi} = {vmax:g}")
-        return colors.Normalize(vmin=vmin, vmax=vmax), False
-    # diverging scales, centred at zero: the limit is +-vmax (default max |z|)
+        return _linear_norm(vmin, vmax, finite), False
+    vmax = _centred_limit(norm, vmin, vmax, finite)
+    if norm == "centered":
+        return colors.Normalize(vmin=-vmax, vmax=vmax), True
+    return _symlog_norm(vmax, linthresh), True
+
+
+def _linear_norm(vmin, vmax, finite):
+    """``Normalize(vmin, vmax)``, each limit defaulting to the data's finite range."""
+    from matplotlib import colors
+
+    lo = "vmin" if vmin is not None else "the data's minimum (default vmin)"
+    hi = "vmax" if vmax is not None else "the data's maximum (default vmax)"
+    if vmin is None:
+        vmin = float(finite.min()) if finite.size else 0.0
+    if vmax is None:
+        vmax = float(finite.max()) if finite.size else 1.0
+    if vmin > vmax:
+        raise FPDValueError(f"vmin must be <= vmax: {lo} = {vmin:g} > {hi} = {vmax:g}")
+    return colors.Normalize(vmin=vmin, vmax=vmax)
+
+
+def _centred_limit(norm, vmin, vmax, finite):
+    """The limit ``vmax`` of a diverging scale ``-vmax .. vmax`` centred at zero: given, or
+    ``-vmin``, or ``max |z|`` (1 for all-zero data)."""
     if vmin is not None and vmax is not None and vmin != -vmax:
         raise FPDValueError(
             f"norm={norm!r} is centred at 0: give vmax (the scale is "
@@ -323,16 +341,20 @@ def _as_norm(norm, vmin, vmax, linthresh, finite):
         vmax = float(np.max(np.abs(finite), initial=0.0)) or 1.0
     if vmax <= 0:
         raise FPDValueError(f"vmax must be positive for norm={norm!r}, got {vmax:g}")
-    if norm == "centered":
-        return colors.Normalize(vmin=-vmax, vmax=vmax), True
+    return vmax
+
+
+def _symlog_norm(vmax, linthresh):
+    """Symmetric logarithmic scale ``-vmax .. vmax``, linear within ``+-linthresh`` (default
+    ``vmax / 100``)."""
+    from matplotlib import colors
+
     if linthresh is None:
         linthresh = vmax / 100
     linthresh = _as_limit(linthresh, "linthresh")
     if not 0 < linthresh < vmax:
         raise FPDValueError(f"linthresh must be in (0, vmax = {vmax:g}), got {linthresh:g}")
-    return colors.SymLogNorm(
-        linthresh=linthresh, linscale=0.5, vmin=-vmax, vmax=vmax, base=10
-    ), True
+    return colors.SymLogNorm(linthresh=linthresh, linscale=0.5, vmin=-vmax, vmax=vmax, base=10)
 
 
 def plot_spacetime(
@@ -476,38 +498,30 @@ def plot_spacetime(
     return fig
 
 
+#: Keys of a history record that hold the residual, then the spectral radius, of a round.
+_RESIDUAL_KEYS = ("residual", "residuals", "delta_K", "dK", "max_dK")
+_RADIUS_KEYS = ("spectral_radius", "rho", "spectral_radii")
+
+
+def _pick(record, keys):
+    """The value of the first of ``keys`` in ``record``, or ``None``."""
+    for k in keys:
+        if k in record:
+            return record[k]
+    return None
+
+
 def _history_arrays(history):
     """DistributedFPD | dict | list of dicts | 1-D residuals -> (residual, rho or None)."""
     if hasattr(history, "history_"):
         history = history.history_
-    keys_res = ("residual", "residuals", "delta_K", "dK", "max_dK")
-    keys_rho = ("spectral_radius", "rho", "spectral_radii")
-
-    def pick(d, keys):
-        for k in keys:
-            if k in d:
-                return d[k]
-        return None
-
     if isinstance(history, dict):
-        res, rho = pick(history, keys_res), pick(history, keys_rho)
+        res, rho = _pick(history, _RESIDUAL_KEYS), _pick(history, _RADIUS_KEYS)
     elif isinstance(history, (list, tuple)) and history and isinstance(history[0], dict):
-        for i, h in enumerate(history):
-            if not isinstance(h, dict):
-                raise FPDArgumentError(
-                    f"history[{i}] must be a dict of the round's values "
-                    f"like history[0], got {type(h).__name__}"
-                )
-            if pick(h, keys_res) is None:
-                raise FPDArgumentError(
-                    f"history[{i}] has no 'residual' (keys: {sorted(map(str, h))})"
-                )
-        res = [pick(h, keys_res) for h in history]
-        rho = [pick(h, keys_rho) for h in history]
-        rho = None if all(r is None for r in rho) else [np.nan if r is None else r for r in rho]
+        res, rho = _history_of_records(history)
     elif getattr(history, "dtype", None) is not None and history.dtype.names:  # record array
-        res = pick({k: history[k] for k in history.dtype.names}, keys_res)
-        rho = pick({k: history[k] for k in history.dtype.names}, keys_rho)
+        columns = {k: history[k] for k in history.dtype.names}
+        res, rho = _pick(columns, _RESIDUAL_KEYS), _pick(columns, _RADIUS_KEYS)
     else:
         res, rho = history, None
     if res is None:
@@ -515,6 +529,28 @@ def _history_arrays(history):
             "history must hold per-round residuals ('residual') and "
             "optionally 'spectral_radius', e.g. DistributedFPD.history_"
         )
+    return _history_numbers(res, rho)
+
+
+def _history_of_records(history):
+    """Residuals and spectral radii (``None`` if no round has one; ``nan`` for the rounds
+    without) of a list of per-round dicts."""
+    for i, h in enumerate(history):
+        if not isinstance(h, dict):
+            raise FPDArgumentError(
+                f"history[{i}] must be a dict of the round's values "
+                f"like history[0], got {type(h).__name__}"
+            )
+        if _pick(h, _RESIDUAL_KEYS) is None:
+            raise FPDArgumentError(f"history[{i}] has no 'residual' (keys: {sorted(map(str, h))})")
+    res = [_pick(h, _RESIDUAL_KEYS) for h in history]
+    rho = [_pick(h, _RADIUS_KEYS) for h in history]
+    rho = None if all(r is None for r in rho) else [np.nan if r is None else r for r in rho]
+    return res, rho
+
+
+def _history_numbers(res, rho):
+    """The residuals and spectral radii as float vectors of the same length."""
     check_real(res, "history (residuals)", "numbers, one per round")
     if rho is not None:
         check_real(rho, "history (spectral radii)", "numbers, one per round")
@@ -578,20 +614,13 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     if not spectral_radius:
         rho = None
     count = 1 if rho is None else 2
-    if ax is None:
-        plt = _pyplot()
-        fig, axes = plt.subplots(
-            count,
-            1,
-            sharex=True,
-            squeeze=False,
-            layout="constrained",
-            figsize=(6.4, 3.2 if count == 1 else 5.2),
-            height_ratios=None if count == 1 else [3, 2],
-        )
-        axes = list(axes[:, 0])
-    else:
-        fig, axes = _axes_list(ax, count)
+    fig, axes = _axes_list(
+        ax,
+        count,
+        layout="constrained",
+        figsize=(6.4, 3.2 if count == 1 else 5.2),
+        height_ratios=None if count == 1 else [3, 2],
+    )
     rounds = np.arange(1, res.size + 1)
     a = axes[0]
     positive = np.where(res > 0, res, np.nan)
@@ -617,7 +646,7 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
                 fontsize="small",
                 loc="left",
             )
-        b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
+        _legend_outside(b)
     from matplotlib.ticker import MaxNLocator
 
     axes[-1].set_xlabel("message-passing round")
