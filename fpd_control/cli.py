@@ -32,6 +32,7 @@ import os
 import sys
 import textwrap
 import time
+import typing
 import warnings
 
 import numpy as np
@@ -129,7 +130,13 @@ def build_parser():
     )
     sub = parser.add_subparsers(dest="command", metavar="{paper,lattice}")
     sub.required = True
+    _add_paper_parser(sub)
+    _add_lattice_parser(sub)
+    return parser
 
+
+def _add_paper_parser(sub):
+    """The options of ``paper``."""
     p = sub.add_parser(
         "paper",
         help="reproduce Fig. 1 of the paper (global vs distributed FPD, L = 5)",
@@ -137,19 +144,8 @@ def build_parser():
         "lattice (a = 3, eps = 0.33) under the global FPD pinning controller and "
         "the two distributed FPD controllers, and a table comparing them.",
     )
-    p.add_argument(
-        "--out",
-        default="figures",
-        metavar="DIR",
-        help="folder for the figures (default: ./figures)",
-    )
-    p.add_argument(
-        "--seed",
-        type=_nonneg_int,
-        default=0,
-        metavar="N",
-        help="seed of the noise and of the random initialisation (default 0)",
-    )
+    _add_out(p, "folder for the figures (default: ./figures)")
+    _add_seed(p, "N", "seed of the noise and of the random initialisation (default 0)")
     p.add_argument(
         "--steps",
         type=_positive_int,
@@ -181,6 +177,9 @@ def build_parser():
     )
     _add_format(p)
 
+
+def _add_lattice_parser(sub):
+    """The options of ``lattice``: the lattice and its design, then the run."""
     q = sub.add_parser(
         "lattice",
         help="control a large (chaotic) ring with distributed FPD",
@@ -222,6 +221,11 @@ def build_parser():
         metavar="B",
         help="nodes per subsystem, one broadcast actuator each (default 2)",
     )
+    _add_lattice_run_options(q)
+
+
+def _add_lattice_run_options(q):
+    """The options of a ``lattice`` run: its length, seed, output, noise, ideal, actuators."""
     q.add_argument(
         "--steps",
         type=lambda s: _positive_int(s, 3),
@@ -231,18 +235,9 @@ def build_parser():
         f"fewer above {MAX_CELLS // 150} sites: at most {MAX_CELLS:.0e} "
         "site-steps)",
     )
-    q.add_argument(
-        "--seed",
-        type=_nonneg_int,
-        default=0,
-        metavar="S",
-        help="seed of a-range, initial state, noise and initialisation (default 0)",
-    )
-    q.add_argument(
-        "--out",
-        default="figures",
-        metavar="DIR",
-        help="folder for the figures, whose names carry the run's parameters (default: ./figures)",
+    _add_seed(q, "S", "seed of a-range, initial state, noise and initialisation (default 0)")
+    _add_out(
+        q, "folder for the figures, whose names carry the run's parameters (default: ./figures)"
     )
     q.add_argument(
         "--noise",
@@ -277,7 +272,16 @@ def build_parser():
     )
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_format(q)
-    return parser
+
+
+def _add_out(parser, text):
+    """``--out DIR``: the folder for the figures (``text``: its help)."""
+    parser.add_argument("--out", default="figures", metavar="DIR", help=text)
+
+
+def _add_seed(parser, metavar, text):
+    """``--seed``: a non-negative integer, default 0 (``text``: its help)."""
+    parser.add_argument("--seed", type=_nonneg_int, default=0, metavar=metavar, help=text)
 
 
 def _add_format(parser):
@@ -517,10 +521,49 @@ def run_paper(
     R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
     Systems", §IV-B, §IV-C and Fig. 1.
     """
-    from .lattice import closed_loop
-    from .lattice.cml import coupled_map_lattice
-    from .numerics.kl import kl_rate
+    settings = _paper_settings(out, seed, steps, model, runs, controller_noise, fmt, dpi)
+    stream = sys.stdout if stream is None else stream
+    os.makedirs(out, exist_ok=True)
+    seeds = np.random.SeedSequence(seed).spawn(2)  # [distributed init, noise]
+    A, Sigma, designs = _paper_designs(seeds[0])
+    sims = {d.key: _simulate_paper_design(d, A, Sigma, settings, seeds[1]) for d in designs}
+    _print_paper_intro(settings, stream)
+    _print_paper_table(designs, sims, settings, stream)
+    written, figure = _paper_figures(designs[:2], sims, settings)
+    print("wrote " + ", ".join(written), file=stream)
+    rows = [
+        {
+            "name": d.name,
+            "actuators": d.actuators,
+            "settling": sims[d.key].settling,
+            "kl_rate": d.kl_opt,
+            "kl_rate_gamma": sims[d.key].kl_paper,
+            "mean_abs_u": sims[d.key].mean_u,
+            "rounds": d.rounds,
+            "spectral_radius": d.rho,
+        }
+        for d in designs
+    ]
+    return PaperRun(files=written, rows=rows, figure=figure)
 
+
+@dataclasses.dataclass(frozen=True)
+class _PaperSettings:
+    """The options of a ``paper`` run, checked, and the settling band ``band_tol``."""
+
+    out: str
+    seed: int
+    steps: int
+    model: str
+    runs: int
+    controller_noise: str
+    fmt: str
+    dpi: int
+    band_tol: float
+
+
+def _paper_settings(out, seed, steps, model, runs, controller_noise, fmt, dpi):
+    """The options of :func:`run_paper`, each checked against its choices or bound."""
     for value, name, choices in (
         (model, "model", MODELS),
         (controller_noise, "controller_noise", CONTROLLER_NOISE),
@@ -533,46 +576,71 @@ def run_paper(
     for value, name, low in ((runs, "runs", 2), (dpi, "dpi", 1), (steps, "steps", 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise FPDArgumentError(f"{name} must be an integer >= {low}, got {value!r}")
-    stream = sys.stdout if stream is None else stream
-    os.makedirs(out, exist_ok=True)
-    L = PAPER_L
-    seeds = np.random.SeedSequence(seed).spawn(2)  # [distributed init, noise]
-    A, Sigma, designs = _paper_designs(seeds[0])
-    band_tol = SETTLING_FRACTION * PAPER_X0
+    return _PaperSettings(
+        out, seed, steps, model, runs, controller_noise, fmt, dpi, SETTLING_FRACTION * PAPER_X0
+    )
 
-    sims = {}
-    for d in designs:
-        m = d.B.shape[1]
-        Gamma = PAPER_GAMMA * np.eye(m)
-        d.kl_paper = kl_rate(A, d.B, d.K, Gamma, Sigma=Sigma, Gamma=Gamma)
-        lat = coupled_map_lattice(L, PAPER_A, PAPER_EPS, noise_cov=PAPER_SIGMA, actuators=d.B)
-        mc = closed_loop.simulate_lattice(
-            lat,
-            d.ctrl,
-            PAPER_X0,
-            steps,
-            model=model,
-            n_runs=runs,
-            rng=np.random.default_rng(seeds[1]),
-            controller_cov=Gamma if controller_noise == "paper" else None,
-        )
-        mean = closed_loop.simulate_lattice(lat, d.ctrl, PAPER_X0, steps, model=model, noise=False)
-        ts = mean.settling_time(band_tol)[0]
-        d.settling = None if np.isnan(ts) else int(ts)
-        finite = np.all(np.isfinite(mc.x), axis=(1, 2))
-        d.diverged = int(np.sum(~finite))
-        d.mean_u = float(np.mean(np.abs(mc.u[finite]))) if finite.any() else float("nan")
-        sims[d.key] = (mc, mean)
 
+@dataclasses.dataclass(frozen=True)
+class _PaperSimulation:
+    """One design's closed loop in the ``paper`` run: the Monte-Carlo runs ``mc`` and the
+    noise-free response ``mean`` (:class:`~fpd_control.LatticeSimulation`), and the numbers of
+    its row: KL rate with Gamma as the controller covariance, settling step (``None``:
+    never), diverged runs, mean ``|u|`` over the finite runs."""
+
+    mc: object
+    mean: object
+    kl_paper: float
+    settling: int | None
+    diverged: int
+    mean_u: float
+
+
+def _simulate_paper_design(d, A, Sigma, settings, noise_seed):
+    """Simulate the lattice under design ``d``: ``settings.runs`` noisy runs (the same noise
+    for every design) and the noise-free response."""
+    from .lattice import closed_loop
+    from .lattice.cml import coupled_map_lattice
+    from .numerics.kl import kl_rate
+
+    Gamma = PAPER_GAMMA * np.eye(d.B.shape[1])
+    lat = coupled_map_lattice(PAPER_L, PAPER_A, PAPER_EPS, noise_cov=PAPER_SIGMA, actuators=d.B)
+    mc = closed_loop.simulate_lattice(
+        lat,
+        d.ctrl,
+        PAPER_X0,
+        settings.steps,
+        model=settings.model,
+        n_runs=settings.runs,
+        rng=np.random.default_rng(noise_seed),
+        controller_cov=Gamma if settings.controller_noise == "paper" else None,
+    )
+    mean = closed_loop.simulate_lattice(
+        lat, d.ctrl, PAPER_X0, settings.steps, model=settings.model, noise=False
+    )
+    ts = mean.settling_time(settings.band_tol)[0]
+    finite = np.all(np.isfinite(mc.x), axis=(1, 2))
+    return _PaperSimulation(
+        mc=mc,
+        mean=mean,
+        kl_paper=kl_rate(A, d.B, d.K, Gamma, Sigma=Sigma, Gamma=Gamma),
+        settling=None if np.isnan(ts) else int(ts),
+        diverged=int(np.sum(~finite)),
+        mean_u=float(np.mean(np.abs(mc.u[finite]))) if finite.any() else float("nan"),
+    )
+
+
+def _print_paper_intro(settings, stream):
+    """The paragraph above the ``paper`` table: the setting and what the numbers are."""
     print(
         textwrap.fill(
-            f"The setting of the paper's Fig. 1 (§IV-B, §IV-C): L = {L}, a = {PAPER_A:g}, "
+            f"The setting of the paper's Fig. 1 (§IV-B, §IV-C): L = {PAPER_L}, a = {PAPER_A:g}, "
             f"eps = {PAPER_EPS:g}, Sigma = {PAPER_SIGMA:g} I, Gamma = {PAPER_GAMMA:g} I, "
-            f"x0 = {PAPER_X0:g}; {steps} steps of the {model} lattice model, {runs} Monte-Carlo "
-            f"runs (seed {seed}), controller covariance: "
+            f"x0 = {PAPER_X0:g}; {settings.steps} steps of the {settings.model} lattice model, "
+            f"{settings.runs} Monte-Carlo runs (seed {settings.seed}), controller covariance: "
             + (
                 "Gamma (as the paper writes it)"
-                if controller_noise == "paper"
+                if settings.controller_noise == "paper"
                 else "the optimal inv(inv(Gamma) + B'SB)"
             )
             + ". The paper prints none of these "
@@ -581,13 +649,18 @@ def run_paper(
         ),
         file=stream,
     )
+
+
+def _print_paper_table(designs, sims, settings, stream):
+    """The table of the designs, the notes below it and a warning per design whose runs
+    diverged."""
     rows = [
         [
             d.name,
-            "never" if d.settling is None else f"{d.settling}",
+            "never" if sims[d.key].settling is None else f"{sims[d.key].settling}",
             f"{d.kl_opt:.4f}",
-            f"{d.kl_paper:.4f}",
-            f"{d.mean_u:.4f}",
+            f"{sims[d.key].kl_paper:.4f}",
+            f"{sims[d.key].mean_u:.4f}",
             d.rounds,
             _fmt_time(d.secs),
             f"{d.rho:.4f}",
@@ -614,104 +687,54 @@ def run_paper(
         + "; the last row is the global design with the distributed design's actuators "
         "(like for like)",
         f"settling: first step after which the noise-free response stays within "
-        f"max|x| < {band_tol:g} (2 % of x0)",
+        f"max|x| < {settings.band_tol:g} (2 % of x0)",
         "KL rate: stationary KL divergence per step from the ideal, with the optimal "
         "controller covariance; KL, Gamma as cov.: the same mean gains with Gamma",
-        f"mean |u|: over the {runs} runs, the steps and the actuators; rounds: message "
+        f"mean |u|: over the {settings.runs} runs, the steps and the actuators; rounds: message "
         "passing; rho(A_cl): spectral radius of the global closed loop",
     ):
         print(textwrap.fill(line, width=100, subsequent_indent="  "), file=stream)
     for d in designs:
-        if d.diverged:
+        if sims[d.key].diverged:
             print(
-                f"warning: {d.diverged} of {runs} runs of '{d.name}' diverged (left out of "
-                "the bands and of mean |u|)",
+                f"warning: {sims[d.key].diverged} of {settings.runs} runs of '{d.name}' diverged "
+                "(left out of the bands and of mean |u|)",
                 file=stream,
             )
 
-    written, figure = _paper_figures(
-        designs[:2], sims, out, fmt, dpi, steps, model, runs, controller_noise, seed, band_tol
-    )
-    print("wrote " + ", ".join(written), file=stream)
-    rows = [
-        {
-            "name": d.name,
-            "actuators": d.actuators,
-            "settling": d.settling,
-            "kl_rate": d.kl_opt,
-            "kl_rate_gamma": d.kl_paper,
-            "mean_abs_u": d.mean_u,
-            "rounds": d.rounds,
-            "spectral_radius": d.rho,
-        }
-        for d in designs
-    ]
-    return PaperRun(files=written, rows=rows, figure=figure)
+
+class _Panel(typing.NamedTuple):
+    """One panel of Fig. 1: its place in the combined figure (``row`` 0 states, 1 inputs;
+    ``col`` 0 global, 1 distributed), what it draws (``t``, ``data``, the other keywords of
+    :func:`~fpd_control.plotting.plot_trajectories`), the settling step to mark (states
+    only) and the file name of the panel on its own."""
+
+    row: int
+    col: int
+    t: np.ndarray
+    data: np.ndarray
+    kw: dict
+    settling: int | None
+    name: str
 
 
-def _paper_figures(
-    designs, sims, out, fmt, dpi, steps, model, runs, controller_noise, seed, band_tol
-):
+def _paper_figures(designs, sims, settings):
     """Fig. 1: states (top row) and control efforts (bottom row), global left, distributed
     right, shared y-limits per row; one file per panel and the combined figure."""
-    from . import plotting
-
-    L = PAPER_L
-    suffix = "" if controller_noise == "optimal" else "_paper-noise"
+    suffix = "" if settings.controller_noise == "optimal" else "_paper-noise"
     noise_text = (
         "controller covariance Gamma, as in the paper"
-        if controller_noise == "paper"
+        if settings.controller_noise == "paper"
         else "optimal controller covariance"
     )
     caption = (
-        f"bold: noise-free response; band: 5-95 % of {runs} runs ({noise_text})\n"
+        f"bold: noise-free response; band: 5-95 % of {settings.runs} runs ({noise_text})\n"
         "by the example's mirror symmetry x5 lies on x1, x4 on x2 and u2 on u1"
     )
     big, axes = _figure(2, 2, figsize=(12.5, 7.8))
-    letters = {"global": ("a", "b"), "distributed": ("c", "d")}
     panels = []
     for col, d in enumerate(designs):
-        mc, mean = sims[d.key]
-        ls, lu = letters[d.key]
-        nu = d.B.shape[1]
-        slabels = [f"$x_{j + 1}$" for j in range(L)]
-        ulabels = [f"$u_{k + 1}$" for k in range(nu)]
-        what = "global FPD" if d.key == "global" else "distributed FPD"
-        finite = np.all(np.isfinite(mc.x), axis=(1, 2))
-        state = dict(
-            t=mc.t,
-            states=mean.x[0],
-            state_runs=mc.x[finite],
-            state_labels=slabels,
-            state_ylabel="state $x = z - z^*$",
-            title=f"({ls}) states, {what}\n{d.actuators}",
-        )
-        inputs = dict(
-            t=mc.t[:-1],
-            states=mean.u[0],
-            state_runs=mc.u[finite],
-            state_labels=ulabels,
-            state_ylabel="control effort $u$",
-            title=f"({lu}) control efforts, {what}\n{d.actuators}",
-        )
-        for row, kw in ((0, state), (1, inputs)):
-            kw = dict(kw)
-            if np.sum(finite) < 2:
-                kw.pop("state_runs")
-            plotting.plot_trajectories(kw.pop("t"), kw.pop("states"), ax=axes[row, col], **kw)
-            panels.append(
-                (
-                    row,
-                    col,
-                    kw,
-                    d,
-                    mc,
-                    mean,
-                    f"fig1{ls if row == 0 else lu}_{d.key}_"
-                    f"{'states' if row == 0 else 'inputs'}{suffix}.{fmt}",
-                )
-            )
-        _mark_settling(axes[0, col], d.settling, band_tol, mc.t, mean.x[0])
+        panels += _draw_design_column(axes, col, d, sims[d.key], settings, suffix)
     for row in range(2):  # global and distributed comparable
         lo = min(axes[row, c].get_ylim()[0] for c in range(2))
         hi = max(axes[row, c].get_ylim()[1] for c in range(2))
@@ -719,22 +742,62 @@ def _paper_figures(
             axes[row, c].set_ylim(lo, hi)
     big.suptitle(
         f"States and control efforts of the non-chaotic coupled map lattice of the "
-        f"paper's Fig. 1: L = {L}, a = {PAPER_A:g}, eps = {PAPER_EPS:g} "
-        f"({model} model, seed {seed})\n{caption}"
+        f"paper's Fig. 1: L = {PAPER_L}, a = {PAPER_A:g}, eps = {PAPER_EPS:g} "
+        f"({settings.model} model, seed {settings.seed})\n{caption}"
     )
     written = []
-    for row, col, kw, d, mc, mean, name in panels:
-        fig, ax = _figure(figsize=(6.6, 4.2))
-        t = mc.t if row == 0 else mc.t[:-1]
-        data = mean.x[0] if row == 0 else mean.u[0]
-        plotting.plot_trajectories(t, data, ax=ax[0, 0], **kw)
-        if row == 0:
-            _mark_settling(ax[0, 0], d.settling, band_tol, mc.t, mean.x[0])
-        ax[0, 0].set_ylim(axes[row, col].get_ylim())
-        fig.suptitle(caption, fontsize="small")
-        _save(fig, out, name, written, dpi)
-    _save(big, out, f"fig1{suffix}.{fmt}", written, dpi)
+    for panel in panels:
+        _save_panel(panel, axes[panel.row, panel.col].get_ylim(), caption, settings, written)
+    _save(big, settings.out, f"fig1{suffix}.{settings.fmt}", written, settings.dpi)
     return written, big
+
+
+def _draw_design_column(axes, col, d, sim, settings, suffix):
+    """Draw design ``d``'s states (row 0) and control efforts (row 1) into column ``col`` of
+    the combined figure; the two :class:`_Panel`."""
+    from . import plotting
+
+    ls, lu = {"global": ("a", "b"), "distributed": ("c", "d")}[d.key]
+    what = "global FPD" if d.key == "global" else "distributed FPD"
+    mc, mean = sim.mc, sim.mean
+    finite = np.all(np.isfinite(mc.x), axis=(1, 2))
+    state = dict(
+        state_runs=mc.x[finite],
+        state_labels=[f"$x_{j + 1}$" for j in range(PAPER_L)],
+        state_ylabel="state $x = z - z^*$",
+        title=f"({ls}) states, {what}\n{d.actuators}",
+    )
+    inputs = dict(
+        state_runs=mc.u[finite],
+        state_labels=[f"$u_{k + 1}$" for k in range(d.B.shape[1])],
+        state_ylabel="control effort $u$",
+        title=f"({lu}) control efforts, {what}\n{d.actuators}",
+    )
+    panels = []
+    for row, t, data, kw in ((0, mc.t, mean.x[0], state), (1, mc.t[:-1], mean.u[0], inputs)):
+        if np.sum(finite) < 2:
+            kw.pop("state_runs")
+        plotting.plot_trajectories(t, data, ax=axes[row, col], **kw)
+        name = (
+            f"fig1{ls if row == 0 else lu}_{d.key}_"
+            f"{'states' if row == 0 else 'inputs'}{suffix}.{settings.fmt}"
+        )
+        panels.append(_Panel(row, col, t, data, kw, sim.settling if row == 0 else None, name))
+    _mark_settling(axes[0, col], sim.settling, settings.band_tol, mc.t, mean.x[0])
+    return panels
+
+
+def _save_panel(panel, ylim, caption, settings, written):
+    """Draw one panel of Fig. 1 on its own, with the combined figure's y-limits, and save it."""
+    from . import plotting
+
+    fig, ax = _figure(figsize=(6.6, 4.2))
+    plotting.plot_trajectories(panel.t, panel.data, ax=ax[0, 0], **panel.kw)
+    if panel.row == 0:
+        _mark_settling(ax[0, 0], panel.settling, settings.band_tol, panel.t, panel.data)
+    ax[0, 0].set_ylim(ylim)
+    fig.suptitle(caption, fontsize="small")
+    _save(fig, settings.out, panel.name, written, settings.dpi)
 
 
 def _mark_settling(ax, settling, tol, t, mean):
@@ -861,49 +924,134 @@ def run_lattice(
     near ``z*`` at once, which practically never happens for many sites; the local one of
     ``capture_radius`` works per subsystem window.
     """
-    from .distributed.estimator import DistributedFPD
-    from .lattice import closed_loop
-    from .lattice.cml import cml_jacobian, coupled_map_lattice
-
     stream = sys.stdout if stream is None else stream
     N = nodes
+    _check_lattice_options(N, block, a, a_range, fmt)
+    os.makedirs(out, exist_ok=True)
+    seeds = np.random.SeedSequence(seed).spawn(4)  # [a, x0, noise, init]
+    steps = default_lattice_steps(N) if steps is None else steps
+    model = _lattice_model(N, a, a_range, eps, block, seeds[0])
+    sizes = f"{block}" if N % block == 0 else f"{block} (the last of {N % block})"
+    print(
+        f"lattice: N = {N}, {model.a_text}, eps = {eps:g}, {model.n_sub} subsystems of {sizes} "
+        f"node(s), one broadcast actuator each, halo 1, noise variance {noise:g}",
+        file=stream,
+    )
+    dist, t_design = _lattice_design(model, noise, gamma, progress, stream)
+    ref = _lattice_reference(dist)
+    response = _lattice_response(model, dist, noise, steps, saturation, capture_radius, seeds[1:3])
+    written, figures = _lattice_figures(
+        model,
+        response,
+        dist,
+        saturation,
+        out,
+        fmt,
+        dpi,
+        lattice_run_name(N, a=a, a_range=a_range, eps=eps, block=block, seed=seed),
+    )
+    _print_table(_lattice_rows(dist, ref, response, t_design, steps), ["quantity", "value"], stream)
+    print("wrote " + ", ".join(written), file=stream)
+    return {
+        "rounds": dist.n_iter_,
+        "converged": dist.converged_,
+        "stable": dist.stable_,
+        "spectral_radius": _certified_radius(dist),
+        "kl_rate": ref.kl,
+        "ratio": ref.ratio,
+        "design_time": t_design,
+        "kl_time": ref.kl_time,
+        "central_time": ref.central_time,
+        "final_deviation": response.final,
+        "captured": response.captured,
+        "files": written,
+        "figures": figures,
+    }
+
+
+def _check_lattice_options(N, block, a, a_range, fmt):
+    """The options of :func:`run_lattice` that argparse cannot check on its own."""
     if block > N:
         raise argparse.ArgumentTypeError(f"--block must be at most --nodes = {N}, got {block}")
     for value in ([] if a is None else [a]) + ([] if a_range is None else list(a_range)):
         _check_logistic(value)
     if fmt not in FORMATS:
         raise argparse.ArgumentTypeError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
-    os.makedirs(out, exist_ok=True)
-    seeds = np.random.SeedSequence(seed).spawn(4)  # [a, x0, noise, init]
+
+
+@dataclasses.dataclass(frozen=True)
+class _LatticeModel:
+    """The lattice of a ``lattice`` run: ``N`` sites, the logistic parameter per site
+    (``a_sites``, as the summary writes it: ``a_text``), the coupling ``eps``, the sparse
+    Jacobian ``A`` at the fixed point, and the ``labels`` of the ``n_sub`` subsystems of
+    ``block`` consecutive sites."""
+
+    N: int
+    a_sites: object
+    a_text: str
+    eps: float
+    A: object
+    block: int
+    labels: np.ndarray
+    n_sub: int
+
+
+def _lattice_model(N, a, a_range, eps, block, seed_a):
+    """The lattice: ``a`` of every site (3.9 by default) or drawn from ``a_range``, the
+    Jacobian at its fixed point, and blocks of ``block`` consecutive sites."""
+    from .lattice.cml import cml_jacobian, coupled_map_lattice
+
     if a_range is not None:
-        a_sites = np.random.default_rng(seeds[0]).uniform(a_range[0], a_range[1], N)
+        a_sites = np.random.default_rng(seed_a).uniform(a_range[0], a_range[1], N)
         a_text = f"a ~ U({a_range[0]:g}, {a_range[1]:g}) per site"
     else:
         a_sites = 3.9 if a is None else a
         a_text = f"a = {a_sites:g}"
-    steps = default_lattice_steps(N) if steps is None else steps
     lat0 = coupled_map_lattice(N, a_sites, eps)  # the fixed point, validated
     A = cml_jacobian(N, a_sites, eps, at=lat0.fixed_point, sparse=True)
     labels = np.arange(N) // block  # blocks of `block` sites
-    n_sub = int(labels[-1]) + 1
+    return _LatticeModel(N, a_sites, a_text, eps, A, block, labels, int(labels[-1]) + 1)
 
-    sizes = f"{block}" if N % block == 0 else f"{block} (the last of {N % block})"
-    print(
-        f"lattice: N = {N}, {a_text}, eps = {eps:g}, {n_sub} subsystems of {sizes} "
-        f"node(s), one broadcast actuator each, halo 1, noise variance {noise:g}",
-        file=stream,
-    )
+
+def _lattice_design(model, noise, gamma, progress, stream):
+    """The distributed design with the defaults (warnings printed to ``stream``) and the
+    seconds it took (construction, fit and certificate)."""
+    from .distributed.estimator import DistributedFPD
+
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        dist = DistributedFPD.from_partition(A, noise, labels, B="broadcast", Gamma=gamma)
+        dist = DistributedFPD.from_partition(
+            model.A, noise, model.labels, B="broadcast", Gamma=gamma
+        )
         dist.fit(progress=progress)  # the defaults
     t_design = time.perf_counter() - t0
     for w in caught:
         if issubclass(w.category, UserWarning):
             print(f"warning: {w.message}", file=stream)
+    return dist, t_design
+
+
+def _certified_radius(dist):
+    """The certified spectral radius of the global loop, or its upper bound."""
     cert = dist.certificate_
-    rho = cert.radius if np.isfinite(cert.radius) else cert.upper
+    return cert.radius if np.isfinite(cert.radius) else cert.upper
+
+
+class _Reference(typing.NamedTuple):
+    """The distributed design's KL rate, its ratio to the exact centralised design's
+    (``nan`` with the reason in ``note`` when there is none) and the seconds each took."""
+
+    kl: float
+    kl_time: float
+    ratio: float
+    note: str
+    central_time: float
+
+
+def _lattice_reference(dist):
+    """The KL rate of the distributed design against the exact centralised one: the circulant
+    design of a homogeneous ring at any size, else the dense one up to 1500 sites."""
     t0 = time.perf_counter()
     kl = dist.kl_rate()
     t_kl = time.perf_counter() - t0
@@ -913,21 +1061,46 @@ def run_lattice(
             central = dist.centralised_design(max_n=1)
         except SizeLimitError:  # otherwise dense, up to 1500 sites
             central = dist.centralised_design()
-        ratio, central_note = kl / central.kl_rate, ""
+        ratio, note = kl / central.kl_rate, ""
     except FPDError as exc:
-        ratio, central_note = float("nan"), type(exc).__name__
-    t_central = time.perf_counter() - t0
+        ratio, note = float("nan"), type(exc).__name__
+    return _Reference(kl, t_kl, ratio, note, time.perf_counter() - t0)
 
-    lat = coupled_map_lattice(N, a_sites, eps, noise_cov=noise, actuators=dist.input_matrix())
+
+@dataclasses.dataclass(frozen=True)
+class _LatticeResponse:
+    """The nonlinear closed loop of a ``lattice`` run: ``x = z - z*`` (N, steps + 1), the
+    switch-on step ``t_on``, the largest deviation before it (``chaos``) and at the end
+    (``final``), whether it was captured, and the seconds the simulation took."""
+
+    x: np.ndarray
+    t_on: int
+    chaos: float
+    final: float
+    captured: bool
+    time: float
+
+
+def _lattice_response(model, dist, noise, steps, saturation, capture_radius, seeds):
+    """Simulate the nonlinear lattice from within +-0.05 of ``z*``, uncontrolled for a third
+    of the steps, then under the saturated distributed feedback (``seeds``: initial state,
+    noise)."""
+    from .lattice import closed_loop
+    from .lattice.cml import coupled_map_lattice
+
+    N = model.N
+    lat = coupled_map_lattice(
+        N, model.a_sites, model.eps, noise_cov=noise, actuators=dist.input_matrix()
+    )
     t_on = steps // 3
-    x0 = np.random.default_rng(seeds[1]).uniform(-0.05, 0.05, N)
+    x0 = np.random.default_rng(seeds[0]).uniform(-0.05, 0.05, N)
     t0 = time.perf_counter()
     sim = closed_loop.simulate_lattice(
         lat,
         dist,
         x0,
         steps,
-        rng=np.random.default_rng(seeds[2]),
+        rng=np.random.default_rng(seeds[1]),
         t_on=t_on,
         saturation=saturation if saturation > 0 else None,
         capture_radius=capture_radius,
@@ -938,69 +1111,47 @@ def run_lattice(
     final = float(np.max(np.abs(x[:, -1]))) if np.all(np.isfinite(x[:, -1])) else float("inf")
     captured = bool(sim.captured(tol=CAPTURE_TOL, last=min(10, steps - t_on))[0])
     chaos = float(np.nanmax(np.abs(x[:, max(t_on - 10, 0) : t_on + 1])))
+    return _LatticeResponse(x, t_on, chaos, final, captured, t_sim)
 
-    written, figures = _lattice_figures(
-        x,
-        dist,
-        out,
-        fmt,
-        dpi,
-        lattice_run_name(N, a=a, a_range=a_range, eps=eps, block=block, seed=seed),
-        a_text,
-        eps,
-        N,
-        block,
-        t_on,
-        saturation,
-    )
 
+def _lattice_rows(dist, ref, response, t_design, steps):
+    """The rows of the ``lattice`` summary table."""
+    certified = np.isfinite(dist.certificate_.radius)
     rho_what = (
-        "spectral radius rho(A_cl)"
-        if np.isfinite(cert.radius)
-        else "spectral radius rho(A_cl), upper bound"
+        "spectral radius rho(A_cl)" if certified else "spectral radius rho(A_cl), upper bound"
     )
-    rows = [
+    t_on = response.t_on
+    return [
         [
             "message-passing rounds",
             f"{dist.n_iter_}" + ("" if dist.converged_ else " (not converged)"),
         ],
-        [rho_what, f"{rho:.4f}" + ("" if dist.stable_ else " (NOT CERTIFIED STABLE)")],
-        ["KL rate D_dist (nats/step)", f"{kl:.4f}"],
+        [
+            rho_what,
+            f"{_certified_radius(dist):.4f}" + ("" if dist.stable_ else " (NOT CERTIFIED STABLE)"),
+        ],
+        ["KL rate D_dist (nats/step)", f"{ref.kl:.4f}"],
         [
             "D_dist / D_central",
-            f"{ratio:.5f}"
-            if np.isfinite(ratio)
-            else f"not computed ({central_note or 'unstable'}: heterogeneous lattices above "
+            f"{ref.ratio:.5f}"
+            if np.isfinite(ref.ratio)
+            else f"not computed ({ref.note or 'unstable'}: heterogeneous lattices above "
             f"1500 sites have no exact centralised reference)",
         ],
         ["design time (construction, fit, certificate)", _fmt_time(t_design)],
-        ["KL rate time", _fmt_time(t_kl)],
-        ["centralised design time", _fmt_time(t_central)],
-        ["simulation time", _fmt_time(t_sim)],
-        [f"max |z - z*| before switch-on (t = {max(t_on - 10, 0)}..{t_on})", f"{chaos:.3f}"],
-        [f"final max |z - z*| (t = {steps})", f"{final:.4f}"],
+        ["KL rate time", _fmt_time(ref.kl_time)],
+        ["centralised design time", _fmt_time(ref.central_time)],
+        ["simulation time", _fmt_time(response.time)],
+        [
+            f"max |z - z*| before switch-on (t = {max(t_on - 10, 0)}..{t_on})",
+            f"{response.chaos:.3f}",
+        ],
+        [f"final max |z - z*| (t = {steps})", f"{response.final:.4f}"],
         [
             f"captured (max |z - z*| < {CAPTURE_TOL:g} over the last 10 steps)",
-            "yes" if captured else "no",
+            "yes" if response.captured else "no",
         ],
     ]
-    _print_table(rows, ["quantity", "value"], stream)
-    print("wrote " + ", ".join(written), file=stream)
-    return {
-        "rounds": dist.n_iter_,
-        "converged": dist.converged_,
-        "stable": dist.stable_,
-        "spectral_radius": rho,
-        "kl_rate": kl,
-        "ratio": ratio,
-        "design_time": t_design,
-        "kl_time": t_kl,
-        "central_time": t_central,
-        "final_deviation": final,
-        "captured": captured,
-        "files": written,
-        "figures": figures,
-    }
 
 
 def lattice_run_name(nodes, *, a=None, a_range=None, eps=0.33, block=2, seed=0):
@@ -1022,11 +1173,12 @@ def lattice_run_name(nodes, *, a=None, a_range=None, eps=0.33, block=2, seed=0):
     return f"lattice_N{nodes}_{a_tag}_eps{eps:g}_block{block}_seed{seed}"
 
 
-def _lattice_figures(x, dist, out, fmt, dpi, stem, a_text, eps, N, block, t_on, saturation):
+def _lattice_figures(model, response, dist, saturation, out, fmt, dpi, stem):
     """The space-time picture of ``x = z - z*`` (diverging, symmetric-log colours centred at
     0) and the message-passing convergence (residual and spectral radius in two panels)."""
     from . import plotting
 
+    x, t_on, N = response.x, response.t_on, model.N
     written = []
     shown = min(N, SPACETIME_MAX_SITES)
     fig, ax = _figure(figsize=(10, 4.8))
@@ -1040,7 +1192,7 @@ def _lattice_figures(x, dist, out, fmt, dpi, stem, a_text, eps, N, block, t_on, 
         norm="symlog",
         label="deviation $z - z^*$",
         title=(
-            f"{a_text}, eps = {eps:g}, N = {N}"
+            f"{model.a_text}, eps = {model.eps:g}, N = {N}"
             + (f" (sites 0-{shown - 1} shown)" if shown < N else "")
             + f": uncontrolled, then distributed FPD{limit} from t = {t_on}"
         ),
@@ -1048,7 +1200,7 @@ def _lattice_figures(x, dist, out, fmt, dpi, stem, a_text, eps, N, block, t_on, 
     _save(fig, out, f"{stem}_spacetime.{fmt}", written, dpi)
     conv, ax = _figure(2, 1, figsize=(7.5, 5.6), sharex=True)
     plotting.plot_convergence(
-        dist, ax=list(ax[:, 0]), title=f"message passing, N = {N}, blocks of {block}"
+        dist, ax=list(ax[:, 0]), title=f"message passing, N = {N}, blocks of {model.block}"
     )
     _save(conv, out, f"{stem}_convergence.{fmt}", written, dpi)
     return written, [fig, conv]
