@@ -13,7 +13,6 @@ the ordinary discrete algebraic Riccati equation (DARE) with weights ``Q = inv(S
 
 import collections
 import dataclasses
-import os
 
 import control
 import numpy as np
@@ -21,8 +20,6 @@ import numpy as np
 from ..errors import (
     FPDArgumentError,
     FPDDimensionError,
-    FPDError,
-    FPDFileError,
     FPDValueError,
 )
 from ..numerics.kl import gaussian_kl_constant
@@ -39,6 +36,7 @@ from ..numerics.validation import (
     spd_inverse,
     split_system,
 )
+from .io import ARRAY_FIELDS, SCALAR_FIELDS, read_design, write_design
 
 __all__ = ["dfpd", "fpd_design", "FPDDesign", "ideal_from_lqr", "controller_covariance"]
 
@@ -339,30 +337,6 @@ def _stationary_gain(prob, method):
 # The full design
 
 
-_ARRAY_FIELDS = (
-    "A",
-    "B",
-    "Sigma",
-    "Gamma",
-    "noise_cov",
-    "ideal_state",
-    "ideal_input",
-    "K",
-    "k0",
-    "S",
-    "M",
-    "E",
-    "controller_cov",
-    "ideal_gain",
-    "integral_action",
-)
-_V1_ARRAY_FIELDS = _ARRAY_FIELDS[:13]  # files of version 1 lack the last two
-_SCALAR_FIELDS = ("kl_rate", "horizon", "method", "dt")
-_FILE_TAG = "fpd_control.FPDDesign"
-_FILE_VERSION = 2
-_FILE_KEYS_META = ("__tag__", "__version__")
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class FPDDesign:
     """An immutable fully probabilistic design, as returned by :func:`fpd_design`.
@@ -435,7 +409,7 @@ class FPDDesign:
             object.__setattr__(self, "ideal_gain", np.zeros((m, n)))
         if self.integral_action is None:
             object.__setattr__(self, "integral_action", np.zeros((0, n)))
-        for name in _ARRAY_FIELDS:
+        for name in ARRAY_FIELDS:
             value = np.asarray(getattr(self, name))
             object.__setattr__(self, name, readonly(value, dtype=value.dtype))
 
@@ -464,8 +438,8 @@ class FPDDesign:
             return NotImplemented
         return all(
             np.array_equal(getattr(self, f), getattr(other, f), equal_nan=True)
-            for f in _ARRAY_FIELDS
-        ) and all(_scalar_equal(getattr(self, f), getattr(other, f)) for f in _SCALAR_FIELDS)
+            for f in ARRAY_FIELDS
+        ) and all(_scalar_equal(getattr(self, f), getattr(other, f)) for f in SCALAR_FIELDS)
 
     __hash__ = None
 
@@ -499,32 +473,7 @@ class FPDDesign:
         >>> fpd.FPDDesign.load(path) == d
         True
         """
-        data = {name: getattr(self, name) for name in _ARRAY_FIELDS}
-        data["kl_rate"] = np.float64(self.kl_rate)
-        data["horizon"] = np.int64(-1 if self.horizon is None else self.horizon)
-        data["method"] = np.str_("" if self.method is None else self.method)
-        data["dt"] = np.float64(np.nan if self.dt is True else self.dt)
-        data["__tag__"] = np.str_(_FILE_TAG)
-        data["__version__"] = np.int64(_FILE_VERSION)
-        if hasattr(path, "write") and callable(path.write):
-            np.savez(path, **data)
-            return
-        path = _as_path(path, "save")
-        if os.path.isdir(path):
-            raise FPDFileError(
-                f"path {path!r} is a directory; give a file name, e.g. "
-                f"{os.path.join(path, 'design.npz')!r}"
-            )
-        folder = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(folder):
-            raise FPDFileError(f"cannot write {path!r}: the folder {folder!r} does not exist")
-        try:
-            with open(path, "wb") as f:  # np.savez(path) would append ".npz" to other names
-                np.savez(f, **data)
-        except OSError as exc:
-            raise FPDFileError(
-                f"cannot write FPDDesign file {path!r}: {type(exc).__name__}: {exc}"
-            ) from None
+        write_design(self, path)
 
     @classmethod
     def load(cls, path):
@@ -555,130 +504,7 @@ class FPDDesign:
         >>> fpd.FPDDesign.load(buf) == d
         True
         """
-        if not (hasattr(path, "read") and callable(path.read)):
-            path = _as_path(path, "load")
-        where = repr(getattr(path, "name", path)) if not isinstance(path, str) else repr(path)
-        try:
-            f = np.load(path, allow_pickle=False)
-            if not isinstance(f, np.lib.npyio.NpzFile):
-                raise FPDFileError(
-                    f"{where} holds a single array (.npy format), not an FPDDesign archive (.npz)"
-                )
-            with f:
-                data = {k: f[k] for k in f.files}
-        except FPDFileError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - any failure to parse is an unreadable file
-            # (zipfile, zlib, numpy's format parser and the OS each raise their own classes)
-            raise FPDFileError(
-                f"{where} is not a readable FPDDesign file ({type(exc).__name__}: {exc})"
-            ) from None
-        if str(data.get("__tag__", "")) != _FILE_TAG:
-            raise FPDFileError(f"{where} is not an FPDDesign file (no {_FILE_TAG!r} tag)")
-        try:
-            return cls(**_checked_fields(data))
-        except (_Inconsistent, FPDError) as exc:
-            raise FPDFileError(f"FPDDesign file {where} is inconsistent: {exc}") from None
-
-
-class _Inconsistent(Exception):
-    """Internal: a loaded field fails its check (turned into an FPDFileError)."""
-
-
-def _as_path(path, what):
-    if isinstance(path, (str, os.PathLike)):
-        try:
-            return os.fspath(path)
-        except TypeError:
-            pass
-    raise FPDArgumentError(
-        f"FPDDesign.{what}() needs path as a str, an os.PathLike or a binary "
-        f"file object, got {type(path).__name__} {path!r:.40}"
-    )
-
-
-def _checked_fields(data):
-    """The keyword arguments of FPDDesign from a loaded file, each field checked.
-
-    Raises :class:`_Inconsistent` (or a validation error) for anything a design written by
-    :meth:`FPDDesign.save` could not contain.
-    """
-    version = data.get("__version__")
-    if not (
-        isinstance(version, np.ndarray)
-        and version.shape == ()
-        and version.dtype.kind in "iu"
-        and int(version) in (1, _FILE_VERSION)
-    ):
-        raise _Inconsistent(
-            f"unsupported file version {version!r} (this version reads 1 and {_FILE_VERSION})"
-        )
-    fields = _V1_ARRAY_FIELDS if int(version) == 1 else _ARRAY_FIELDS
-    expected = set(fields) | set(_SCALAR_FIELDS) | set(_FILE_KEYS_META)
-    missing, extra = sorted(expected - set(data)), sorted(set(data) - expected)
-    if missing:
-        raise _Inconsistent(f"it lacks fields {missing}")
-    if extra:
-        raise _Inconsistent(f"it has unexpected fields {extra}")
-    for k in fields + _SCALAR_FIELDS:  # numpy dtype kinds each field may have
-        kinds = {"kl_rate": "f", "dt": "f", "horizon": "iu", "method": "U", "E": "fc"}.get(k, "fiu")
-        if data[k].dtype.kind not in kinds:
-            raise _Inconsistent(f"{k} has entries of type {data[k].dtype}")
-    for k in _SCALAR_FIELDS:
-        if data[k].shape != ():
-            raise _Inconsistent(f"{k} must be a scalar, got shape {data[k].shape}")
-    horizon, method = int(data["horizon"]), str(data["method"])
-    dt, kl = float(data["dt"]), float(data["kl_rate"])
-    if method not in ("", "slycot", "scipy"):
-        raise _Inconsistent(f"method {method!r} is not '', 'slycot' or 'scipy'")
-    if not (np.isnan(dt) or (np.isfinite(dt) and dt > 0)):
-        raise _Inconsistent(f"dt must be positive (or nan for True), got {dt}")
-    if horizon < -1 or horizon == 0:
-        raise _Inconsistent(f"horizon must be -1 (stationary) or positive, got {horizon}")
-    stationary = horizon == -1
-    if stationary != np.isfinite(kl):
-        raise _Inconsistent(f"kl_rate {kl} does not fit horizon {horizon}")
-    A = as_matrix(data["A"], "A")
-    if A.shape[0] != A.shape[1]:
-        raise _Inconsistent(f"A must be square, got {A.shape}")
-    n = A.shape[0]
-    B = as_matrix(data["B"], "B", (n, None))
-    m = B.shape[1]
-    out = dict(A=data["A"], B=data["B"])
-    for k in ("Sigma", "noise_cov"):
-        as_matrix(data[k], k, (n, n), spd=True)
-    as_matrix(data["Gamma"], "Gamma", (m, m), spd=True)
-    as_vector(data["ideal_state"], "ideal_state", n)
-    as_vector(data["ideal_input"], "ideal_input", m)
-    lead = () if stationary else (horizon,)
-    shapes = {
-        "K": lead + (m, n),
-        "k0": lead + (m,),
-        "S": lead + (n, n),
-        "M": lead + (n, n),
-        "E": lead + (n,),
-        "controller_cov": lead + (m, m),
-    }
-    if int(version) > 1:
-        ni = data["integral_action"].shape[0] if data["integral_action"].ndim == 2 else -1
-        shapes.update(ideal_gain=(m, n), integral_action=(max(ni, 0), n - max(ni, 0)))
-    for k, shape in shapes.items():
-        if data[k].shape != shape:
-            raise _Inconsistent(
-                f"{k} must be {shape} for n = {n}, m = {m}, horizon {horizon}, got {data[k].shape}"
-            )
-        if not np.all(np.isfinite(data[k])):
-            raise _Inconsistent(f"{k} has NaN or Inf entries")
-    for G in data["controller_cov"].reshape(-1, m, m):
-        as_matrix(G, "controller_cov", (m, m), spd=True)
-    out.update({k: data[k] for k in fields[2:]})
-    out.update(
-        kl_rate=kl,
-        horizon=None if stationary else horizon,
-        method=method or None,
-        dt=True if np.isnan(dt) else dt,
-    )
-    return out
+        return cls(**read_design(path))
 
 
 def _scalar_equal(a, b):
