@@ -8,12 +8,16 @@ Every exception derives from :class:`FPDError` and from the python-control
 - ``FPDDimensionError`` (also ``control.ControlDimension``, a ``ValueError``): wrong shape.
 - ``FPDValueError`` (also ``ValueError``): NaN/Inf, non-symmetric or non-positive-definite
   matrices, unreadable files.
-- ``NotStabilizableError`` (an ``FPDValueError``): ``(A, B)`` has an uncontrollable unstable
-  eigenvalue; the message names it.
-- ``DesignError`` (also ``ValueError``): the Riccati solver failed for another reason.
+- ``NotStabilizableError`` (an ``FPDValueError`` and a ``numpy.linalg.LinAlgError``): ``(A, B)``
+  has an uncontrollable unstable eigenvalue; the message names it.
+- ``DesignError`` (a ``numpy.linalg.LinAlgError``, hence a ``ValueError``): the Riccati solver
+  failed for another reason.
 
-Where python-control reports a mistake with a class other than the one above, the error is an
-instance of both, so that code written for python-control catches it:
+Every failure of a Riccati equation is a ``numpy.linalg.LinAlgError``, as the failures of
+``control.dare``/``control.dlqr`` with ``method='scipy'`` are, so that code written for
+python-control that catches ``LinAlgError`` catches them too. Where python-control reports a
+mistake with a class other than the one above, the error is an instance of both, so that code
+written for python-control catches it:
 
 - ``NotSymmetricError`` (an ``FPDValueError`` and an ``FPDArgumentError``): a matrix that must
   be symmetric is not (python-control's ``dare`` raises ``ControlArgument`` for this).
@@ -32,6 +36,7 @@ before its tolerance is met.
 """
 
 from control import ControlArgument, ControlDimension
+from numpy.linalg import LinAlgError
 
 __all__ = [
     "FPDError",
@@ -68,8 +73,11 @@ class FPDValueError(FPDError, ValueError):
     """An argument with invalid values: NaN/Inf, not symmetric, not positive definite."""
 
 
-class NotStabilizableError(FPDValueError):
+class NotStabilizableError(FPDValueError, LinAlgError):
     """``(A, B)`` is not stabilisable, so no design can stabilise the loop.
+
+    Also a ``numpy.linalg.LinAlgError``, as python-control's ``dare``/``dlqr`` report a
+    Riccati equation without a stabilising solution.
 
     Attributes
     ----------
@@ -82,8 +90,12 @@ class NotStabilizableError(FPDValueError):
         self.eigenvalue = eigenvalue
 
 
-class DesignError(FPDError, ValueError):
-    """The Riccati equation of a design could not be solved."""
+class DesignError(FPDError, LinAlgError):
+    """The Riccati equation of a design could not be solved.
+
+    A ``numpy.linalg.LinAlgError`` (a ``ValueError``), as python-control's ``dare``/``dlqr``
+    report a failed solve.
+    """
 
 
 class NotSymmetricError(FPDValueError, FPDArgumentError):

@@ -71,6 +71,88 @@ def test_exception_hierarchy():
     assert not issubclass(fpd.FPDValueError, TypeError)
 
 
+def test_every_riccati_failure_is_a_numpy_linalg_error(monkeypatch):
+    """Parity: python-control reports a Riccati equation it cannot solve with
+    ``numpy.linalg.LinAlgError``, so code written for ``control.dlqr`` catches that; every
+    Riccati failure here is one too (and keeps its own classes)."""
+    from fpd_control.numerics.riccati import solve_riccati, solve_riccati_batched
+
+    A = np.diag([0.3, -1.7, 0.8])  # the mode -1.7 is out of the actuators' reach
+    B = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    Q, R = np.eye(3), np.eye(2)
+    calls = {
+        "dfpd": lambda: fpd.dfpd(A, B, 0.5, 2.0),
+        "fpd_design": lambda: fpd.fpd_design(control.ss(A, B, np.eye(3), 0, dt=0.1), 0.5, 2.0),
+        "create_fpd_iosystem": lambda: fpd.create_fpd_iosystem(
+            control.ss(A, B, np.eye(3), 0, dt=1), 0.5, 2.0
+        ),
+        "solve_riccati": lambda: solve_riccati(A, B, Q, R),
+        "solve_riccati_batched": lambda: solve_riccati_batched(
+            np.stack([0.5 * A, A]), np.stack([B, B]), np.stack([Q, Q]), np.stack([R, R])
+        ),
+        "DistributedFPD.fit": lambda: fpd.DistributedFPD(
+            A, 0.5, [fpd.Subsystem([0, 1, 2], B, 2.0)]
+        ).fit(solver="dare"),
+    }
+    for name, call in calls.items():
+        try:
+            call()
+        except np.linalg.LinAlgError as exc:  # what a control.dlqr user writes
+            assert isinstance(exc, fpd.NotStabilizableError), name
+            assert isinstance(exc, fpd.FPDValueError) and "-1.7" in str(exc), name
+        else:
+            raise AssertionError(f"{name} solved a pair that is not stabilisable")
+
+    def failing(*args, **kwargs):  # a stabilisable pair on which every solver fails
+        raise ArithmeticError("the QZ algorithm failed")
+
+    monkeypatch.setattr(control, "dare", failing)
+    with pytest.raises(np.linalg.LinAlgError, match="could not be solved") as info:
+        fpd.dfpd(0.5 * A, B, 0.5, 2.0)
+    assert isinstance(info.value, fpd.DesignError) and isinstance(info.value, ValueError)
+
+
+def test_the_readme_error_table_says_what_each_error_extends():
+    """The README's table of errors lists every exception of fpd_control.errors, and its
+    "also a" column every base class of each (but FPDError), each truly a base."""
+    import builtins
+    import pathlib
+    import re
+
+    import fpd_control.errors as errors
+
+    readme = (pathlib.Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme.split("## Errors\n", 1)[1].split("\n## ", 1)[0]
+    rows = {
+        m[1]: re.findall(r"`([\w.]+)`", m[2])
+        for m in re.finditer(r"^\| `(\w+)` \|.*\| (.*) \|$", section, flags=re.M)
+    }
+
+    def resolve(name):
+        if name.startswith("control."):
+            return getattr(control, name.split(".", 1)[1])
+        if name == "numpy.linalg.LinAlgError":
+            return np.linalg.LinAlgError
+        return getattr(errors, name, None) or getattr(builtins, name)
+
+    exceptions = [
+        getattr(errors, n)
+        for n in errors.__all__
+        if issubclass(getattr(errors, n), errors.FPDError)
+    ]
+    assert sorted(rows) == sorted(e.__name__ for e in exceptions if e is not errors.FPDError)
+    for exc in exceptions:
+        if exc is errors.FPDError:
+            continue
+        listed = [resolve(name) for name in rows[exc.__name__]]
+        for base in listed:
+            assert issubclass(exc, base), (exc.__name__, base.__name__)
+        for base in exc.__bases__:
+            assert base is errors.FPDError or base in listed, (exc.__name__, base.__name__)
+    for warning in ("FPDWarning", "ConvergenceWarning", "StabilityWarning", "UserWarning"):
+        assert f"`{warning}`" in section
+
+
 def test_raised_errors_are_catchable_as_python_control_errors():
     with pytest.raises(control.ControlArgument):
         fpd.dfpd(A2, B2, S2, G1, method="nope")
