@@ -12,7 +12,7 @@ this module imports no design code; :mod:`fpd_control.design.fpd` and
   stacked iterations of :mod:`fpd_control.numerics.batched`), each result accepted by the
   same tests, the rest solved one by one by :func:`solve_riccati`.
 - :func:`solve_stein_batched`: stacked Stein equations ``X = A' X A + W`` by doubling.
-- :func:`check_stabilisable`: the PBH test on a balanced pair.
+- :func:`check_stabilisable`: the PBH test, in any units of the pair.
 - :func:`riccati_residual`, :func:`is_schur_stable` and :data:`STABILITY_MARGIN`: the
   acceptance tests every solution passes.
 
@@ -136,28 +136,54 @@ def is_schur_stable(Acl, margin=STABILITY_MARGIN):
 
 def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
     """An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` that fails the
-    PBH test ``rank [A - lam I, B] = n`` on the balanced pair, or ``None``."""
-    n, m = B.shape
+    PBH test ``rank [A - lam I, B] = n``, decided on the balanced matrix
+    (:func:`_equilibrated`), or ``None``."""
+    n = A.shape[0]
+    dtype = np.result_type(A, B, float)  # single precision is judged in double
+    A, B = np.asarray(A, dtype=dtype), np.asarray(B, dtype=dtype)
     try:
         with np.errstate(all="ignore"):
-            # Balance [[A, B], [0, 0]]: a diagonal scaling of the states and the inputs (a
-            # similarity that leaves controllability unchanged) evens out badly scaled B
-            # such as [1e6, 0.1]', whose small entry would otherwise count as rounding.
-            M = np.zeros((n + m, n + m), dtype=np.result_type(A, B, float))
-            M[:n, :n], M[:n, n:] = A, B
-            Mb = scipy.linalg.matrix_balance(M, permute=False)[0]
-            Ab, Bb = Mb[:n, :n], Mb[:n, n:]
-            lam = np.linalg.eigvals(Ab)
-            scale = max(1.0, np.linalg.norm(np.hstack([Ab, Bb]), 2))
-            if not np.isfinite(scale):  # entries near overflow: undecidable
-                return None
+            lam = np.linalg.eigvals(A)  # LAPACK balances A first
             for lam_k in sorted(lam[np.abs(lam) >= 1 - STABILITY_MARGIN], key=abs, reverse=True):
-                smin = scipy.linalg.svdvals(np.hstack([Ab - lam_k * np.eye(n), Bb]))[-1]
-                if smin <= tol * scale:
+                N = _equilibrated(np.hstack([A - lam_k * np.eye(n), B]))
+                if not np.all(np.isfinite(N)):  # entries near overflow: undecidable
+                    return None
+                sv = scipy.linalg.svdvals(N)
+                if sv[-1] <= tol * sv[0]:
                     return lam_k
     except (np.linalg.LinAlgError, ValueError):
         return None
     return None
+
+
+def _equilibrated(N, sweeps=100):
+    """``R N C`` with diagonal ``R``, ``C`` such that every row of the result has unit 2-norm
+    and every nonzero column the norm ``sqrt(rows / columns)`` (Sinkhorn and Knopp's
+    balancing of ``|N|^2``, ``sweeps`` alternating sweeps).
+
+    The rank of ``N`` does not depend on any scaling of its rows (the units of the states) or
+    columns (the units of the states and the inputs), and the balanced matrix hardly depends on
+    them either (it is unique where ``N`` has total support), so the numerical rank of the
+    result is that of the pair in any units: no entry counts as rounding because of the units
+    it was written in.
+    """
+    N = np.array(N)
+    rows, cols = N.shape
+    target = np.sqrt(rows / cols)
+    for _ in range(sweeps):
+        r = _norms(N, axis=1)
+        N = N / np.where(r > 0, r, 1.0)[:, None]
+        c = _norms(N, axis=0)
+        N = N * np.where(c > 0, target / np.where(c > 0, c, 1.0), 1.0)[None, :]
+    return N
+
+
+def _norms(N, axis):
+    """2-norms of the rows (``axis=1``) or columns (``axis=0``) of ``N``, without overflow or
+    underflow for entries near the ends of the float range."""
+    size = np.max(np.abs(N), axis=axis, keepdims=True)
+    safe = np.where(size > 0, size, 1.0)
+    return (safe * np.sqrt(np.sum(np.abs(N / safe) ** 2, axis=axis, keepdims=True))).reshape(-1)
 
 
 def check_stabilisable(A, B, what="(A, B)"):
@@ -166,7 +192,8 @@ def check_stabilisable(A, B, what="(A, B)"):
     An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` (on or outside the
     unit circle, up to the stability margin) is uncontrollable when
     ``rank [A - lam I, B] < n``, decided by the smallest singular value against a relative
-    tolerance of 1e-8 on the balanced pair (see Notes).
+    tolerance of 1e-8, on the balanced matrix: the decision does not depend on the units of
+    the states, the inputs or the time step (see Notes).
 
     Parameters
     ----------
@@ -182,12 +209,18 @@ def check_stabilisable(A, B, what="(A, B)"):
 
     Notes
     -----
-    The test runs on ``D^-1 [[A, B], [0, 0]] D`` balanced by
-    :func:`scipy.linalg.matrix_balance` (``D`` diagonal: a scaling of states and inputs, which
-    leaves controllability unchanged), so that a badly scaled ``B`` such as ``[1e6, 0.1]'`` is
-    not mistaken for a rank-deficient one. ``control.dare`` can return a "stabilising" gain of
-    enormous norm for a mode that is uncontrollable up to rounding (e.g. the antisymmetric mode
-    of a mirror-symmetric window with a symmetric actuator); this check rejects such problems.
+    The rank of ``N = [A - lam I, B]`` is that of ``R N C`` for any nonsingular diagonal ``R``
+    (a change of the units of the states) and ``C`` (of the states and the inputs), while its
+    smallest singular value relative to the largest is not: ``B = [1e6, 0.1]'`` (states in
+    different units), an input of 1 against an ``A`` of 1e8 (a slow actuator on a fast
+    plant), or a chain of couplings of 1e-4 (a state in small units) all look rank-deficient
+    as written. The singular values are therefore taken of ``N`` balanced by Sinkhorn and
+    Knopp's iteration (rows of unit norm, columns of equal norm), which these scalings hardly
+    change: the test decides on the pair, not on its units. A mode reached only through a
+    cancellation, such as the antisymmetric mode of a mirror-symmetric window with a
+    symmetric actuator, stays rank-deficient under any scaling and is still found;
+    ``control.dare`` can return a "stabilising" gain of enormous norm for such a mode, which
+    this check rejects.
 
     Examples
     --------
@@ -196,6 +229,7 @@ def check_stabilisable(A, B, what="(A, B)"):
     >>> from fpd_control.numerics.riccati import check_stabilisable
     >>> check_stabilisable(np.diag([2.0, 0.5]), np.array([[1.0], [0.0]]))   # stabilisable
     >>> check_stabilisable(np.diag([0.5, 2.0]), np.array([[1e6], [0.1]]))   # badly scaled
+    >>> check_stabilisable(1e8 * np.diag([0.5, 2.0]), np.array([[1.0], [1.0]]))   # fast plant
     >>> try:
     ...     check_stabilisable(np.diag([0.5, 2.0]), np.array([[1.0], [0.0]]))
     ... except fpd.NotStabilizableError as exc:

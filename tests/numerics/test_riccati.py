@@ -313,22 +313,65 @@ def test_the_most_unstable_unreachable_mode_is_named():
     assert info.value.eigenvalue == -3.0
 
 
-@pytest.mark.parametrize("lam", [1.5, 100.0])
-def test_pbh_tolerance_is_relative_to_the_norm_of_the_pair(lam):
-    """The mode ``lam`` is reached by an input of gain ``delta`` (the smallest singular value
-    of ``[A - lam I, B]``): the pair counts as uncontrollable iff ``delta <= 1e-8 ||[A, B]||_2``
-    (here ``||[A, B]||_2 = lam``), whatever the size of the plant."""
-    A = np.diag([lam, 0.5])
-    for factor, expected in [(0.8, False), (1.2, True)]:
-        B = np.diag([factor * 1e-8 * lam, 1.0])
-        assert scipy.linalg.svdvals(np.hstack([A - lam * np.eye(2), B]))[-1] == pytest.approx(
-            factor * 1e-8 * lam, rel=1e-12
-        )
-        if expected:
-            check_stabilisable(A, B)
-        else:
-            with pytest.raises(fpd.NotStabilizableError):
-                check_stabilisable(A, B)
+def in_units(A, B, time, inputs, states):
+    """The pair ``(A, B)`` in other units: ``A`` times ``time`` (a faster or slower plant,
+    the same modes relative to each other), inputs times ``inputs`` and the states scaled
+    by the diagonal ``states``: ``(T^-1 time A T, T^-1 B inputs)``."""
+    T = np.diag(states)
+    return time * np.linalg.solve(T, A @ T), np.linalg.solve(T, B) * inputs
+
+
+UNITS = [
+    (time, inputs, (1.0, 10.0**g, 10.0 ** (2 * g)))
+    for time in (1.0, 1e3, 1e6, 1e9, 1e12, 1e200)
+    for inputs in (1e-6, 1.0, 1e6)
+    for g in (-4, 0, 4)
+]
+
+
+def test_pbh_test_does_not_depend_on_the_units_of_the_pair():
+    """U5: a controllable pair written in other units (a fast plant, A of 1e3 to 1e200 against
+    an input of 1; inputs or states in other units) was called uncontrollable: the test is
+    now on the equilibrated [A - lam I, B], whose rank no unit changes. An exactly
+    uncontrollable mode is found in every unit."""
+    A = np.array([[1.3, 0.4, 0.0], [0.0, 0.7, 0.2], [0.0, 0.0, 1.05]])  # a chain from node 2
+    B = np.array([[0.0], [0.0], [1.0]])
+    B_short = np.array([[0.0], [1.0], [0.0]])  # misses node 2 and its mode 1.05
+    for time, inputs, states in UNITS:
+        check_stabilisable(*in_units(A, B, time, inputs, states))
+        with pytest.raises(fpd.NotStabilizableError) as info:
+            check_stabilisable(*in_units(A, B_short, time, inputs, states))
+        assert info.value.eigenvalue == pytest.approx(1.05 * time, rel=1e-12)
+
+
+def test_a_weak_actuator_is_reached_by_every_design_path():
+    """U5: an input of gain 3e-9 on the unstable node reaches it; dfpd solved the pair, but the
+    distributed design's local DARE (checked before it is solved) refused it as not
+    stabilisable. Every path now gives dfpd's gain."""
+    A, B = np.diag([0.5, 1.5, 0.8]), np.array([[0.2], [3e-9], [1.0]])
+    check_stabilisable(A, B)
+    K, _, E = fpd.dfpd(A, B, 1.0, 1.0)
+    assert np.max(np.abs(E)) < 1 and abs(K[0, 1]) > 1e8  # the weak input works hard
+    dist = fpd.DistributedFPD(A, 1.0, [fpd.Subsystem([0, 1, 2], B, 1.0)]).fit(solver="dare")
+    np.testing.assert_allclose(dist.gains_[0], K, rtol=1e-7)
+    Kb, _, _ = solve_riccati_batched(A[None], B[None], np.eye(3)[None], np.eye(1)[None])
+    np.testing.assert_allclose(Kb[0], K, rtol=1e-7)
+
+
+@pytest.mark.parametrize("lam", [-2.0, -100.0])
+def test_pbh_tolerance_is_relative_whatever_the_units(lam):
+    """A mode reached only through a difference ``delta`` of two actuator entries (the
+    antisymmetric mode ``lam`` of a mirror-symmetric pair): uncontrollable when ``delta`` is at
+    the level of rounding (1e-11 relative), controllable at 1e-6, in every unit of the pair
+    (the relative tolerance is 1e-8 on the equilibrated matrix)."""
+    a, b = (0.5 + lam) / 2, (0.5 - lam) / 2  # modes 0.5 on [1, 1], lam on [1, -1]
+    A = np.array([[a, b, 0.0], [b, a, 0.0], [0.0, 0.0, 0.3]])
+    for delta, reached in [(1e-6, True), (1e-11, False)]:
+        B = np.array([[1.0], [1.0 + delta], [0.2]])
+        for time, inputs, states in UNITS[::4]:
+            pair = in_units(A, B, time, inputs, states)
+            assert stabilisable(*pair) is reached, (delta, inputs, states)
+    assert scipy.linalg.svdvals(np.hstack([A - lam * np.eye(3), B]))[-1] < 1e-10
 
 
 def stabilisable(A, B):
@@ -364,6 +407,7 @@ def test_pbh_test_near_overflow_does_not_warn():
         warnings.simplefilter("error")
         with pytest.raises(fpd.NotStabilizableError) as info:
             check_stabilisable(A, B)
+        check_stabilisable(A, np.array([[1e308], [1e307]]))  # reached: row norms overflow
     assert info.value.eigenvalue == 2.0
 
 
