@@ -9,15 +9,52 @@ block, the discrete Fourier transform over the blocks decouples the centralised 
 """
 
 import dataclasses
+import typing
 
 import numpy as np
 import scipy.sparse
 
-from ..errors import FPDDimensionError, FPDValueError
+from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.riccati import solve_riccati_batched
-from ..numerics.validation import as_int, as_matrix, as_node_covariance, check_option, spd_inverse
+from ..numerics.validation import (
+    as_int,
+    as_matrix,
+    as_node_covariance,
+    as_real_array,
+    as_sparse_matrix,
+    check_option,
+    spd_inverse,
+)
 
 __all__ = ["circulant_design", "CirculantDesign", "circulant_structure"]
+
+
+class _Couplings(typing.NamedTuple):
+    """The nonzero entries ``A[row, col] = value`` of a network of ``N`` blocks of ``b``
+    nodes, sorted by ``key``: the offset ``(j - i) mod N`` of the blocks they couple and their
+    positions ``p``, ``q`` in the blocks. ``start`` and ``count`` say where each distinct key
+    (``keys``) begins and how many blocks have it."""
+
+    row: np.ndarray
+    col: np.ndarray
+    value: np.ndarray
+    key: np.ndarray
+    keys: np.ndarray
+    start: np.ndarray
+    count: np.ndarray
+
+
+def _couplings(A, b):
+    """The :class:`_Couplings` of ``A`` (dense or sparse, ``n`` a multiple of ``b``)."""
+    N = A.shape[0] // b
+    coo = scipy.sparse.coo_matrix(A)
+    keep = coo.data != 0
+    r, c, v = coo.row[keep], coo.col[keep], coo.data[keep]
+    key = (((c // b - r // b) % N) * b + r % b) * b + c % b
+    order = np.argsort(key, kind="stable")
+    r, c, v, key = r[order], c[order], v[order], key[order]
+    keys, start, count = np.unique(key, return_index=True, return_counts=True)
+    return _Couplings(r, c, v, key, keys, start, count)
 
 
 def _circulant_kernel(A, b):
@@ -27,22 +64,39 @@ def _circulant_kernel(A, b):
     if n % b:
         return None
     N = n // b
-    coo = scipy.sparse.coo_matrix(A)
-    keep = coo.data != 0
-    r, c, v = coo.row[keep], coo.col[keep], coo.data[keep]
-    d = (c // b - r // b) % N
-    key = (d * b + r % b) * b + c % b
-    order = np.argsort(key, kind="stable")
-    key, v = key[order], v[order]
-    uniq, start, count = np.unique(key, return_index=True, return_counts=True)
-    if np.any(count != N):
+    cp = _couplings(A, b)
+    if np.any(cp.count != N):
         return None
-    first = v[start]
-    if np.any(v != np.repeat(first, count)):
+    first = cp.value[cp.start]
+    if np.any(cp.value != np.repeat(first, cp.count)):
         return None
     kernel = np.zeros(N * b * b)
-    kernel[uniq] = first
+    kernel[cp.keys] = first
     return kernel.reshape(N, b, b)
+
+
+def _circulant_mismatch(A, b):
+    """Two entries of ``A`` that a block-circulant ``A`` would have equal, as a phrase: the
+    first coupling whose value differs from that of the first block with the same offset,
+    else the first coupling some block lacks."""
+    N = A.shape[0] // b
+    cp = _couplings(A, b)
+    first = np.repeat(cp.start, cp.count)
+    differs = np.flatnonzero(cp.value != cp.value[first])
+    if differs.size:
+        k = differs[0]
+        j = first[k]
+        return (
+            f"A[{cp.row[j]}, {cp.col[j]}] = {cp.value[j]:.6g} but "
+            f"A[{cp.row[k]}, {cp.col[k]}] = {cp.value[k]:.6g}"
+        )
+    k = int(np.flatnonzero(cp.count != N)[0])
+    j = cp.start[k]
+    blocks = cp.row[j : j + cp.count[k]] // b
+    i = int(np.setdiff1d(np.arange(N), blocks)[0])  # a block without this coupling
+    offset = (cp.col[j] // b - cp.row[j] // b) % N
+    row, col = i * b + cp.row[j] % b, ((i + offset) % N) * b + cp.col[j] % b
+    return f"A[{cp.row[j]}, {cp.col[j]}] = {cp.value[j]:.6g} but A[{row}, {col}] = 0"
 
 
 def circulant_structure(dist):
@@ -137,12 +191,7 @@ class CirculantDesign:
             kind, vals = as_node_covariance(
                 noise_cov, "noise_cov", dist.n, spd=True, keep_sparse=False
             )
-            if kind != "diag" or np.any(vals.reshape(-1, b) != vals[:b]):
-                raise FPDValueError(
-                    "noise_cov must be per-node variances periodic in the "
-                    "block for the spatially invariant design"
-                )
-            noise = vals[:b]
+            noise = _periodic_variances(kind, vals, b)
         return _design(kernel, B, var, Gamma, noise, method)
 
 
@@ -187,6 +236,26 @@ def _design(kernel, B, var, Gamma, noise_var, method):
     )
 
 
+def _periodic_variances(kind, vals, b):
+    """The ``b`` variances of one block of a noise covariance that must repeat them block by
+    block (``kind`` and ``vals`` as :func:`~fpd_control.numerics.validation.as_node_covariance`
+    returns them)."""
+    expected = (
+        "noise_cov must be per-node variances periodic in the block (of "
+        f"{b} nodes) for the spatially invariant design"
+    )
+    if kind != "diag":
+        raise FPDValueError(f"{expected}, got a covariance with off-diagonal entries")
+    off = np.flatnonzero(vals != np.tile(vals[:b], vals.size // b))
+    if off.size:
+        j = int(off[0])
+        raise FPDValueError(
+            f"{expected}, got noise_cov[{j}] = {vals[j]:.6g} but noise_cov[{j % b}] = "
+            f"{vals[j % b]:.6g}"
+        )
+    return vals[:b]
+
+
 def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
     """Centralised FPD of a spatially invariant network: one small DARE per spatial frequency.
 
@@ -214,10 +283,14 @@ def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
 
     Raises
     ------
+    FPDArgumentError
+        ``Sigma``, ``noise_cov`` not real numbers (``None``, strings, booleans).
     FPDDimensionError
-        ``n`` not a multiple of ``b``, ``B`` or ``Sigma`` of the wrong shape.
+        ``A`` not square, ``n`` not a multiple of ``b``, ``B`` or ``Sigma`` of the wrong shape.
     FPDValueError
-        ``A`` not block circulant (the message says so), covariances not SPD.
+        Complex, NaN or Inf entries (in ``A``, dense or sparse, and every other argument);
+        ``A`` not block circulant (the message names two entries that should be equal);
+        variances not positive, covariances not SPD.
     NotStabilizableError
         A spatial frequency is not stabilisable (named in the message).
 
@@ -249,14 +322,14 @@ def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
     """
     check_option(method, "method", (None, "slycot", "scipy"))
     b = as_int(block, "block", minimum=1, expected="a positive integer (nodes per block)")
-    if scipy.sparse.issparse(A):
-        A = scipy.sparse.csr_matrix(A, dtype=float)
-    else:
-        A = as_matrix(A, "A")
+    A = as_sparse_matrix(A, "A") if scipy.sparse.issparse(A) else as_matrix(A, "A")
     if A.shape[0] != A.shape[1]:
         raise FPDDimensionError(f"A must be square, got {A.shape}")
     if A.shape[0] % b:
-        raise FPDDimensionError(f"A has {A.shape[0]} nodes, not a multiple of block = {b}")
+        raise FPDDimensionError(
+            f"A must have a multiple of block = {b} nodes (N blocks of {b}), got "
+            f"{A.shape[0]} nodes, not a multiple of block = {b}"
+        )
     B = as_matrix(B, "B", (b, None))
     m = B.shape[1]
     var = _block_variances(Sigma, "Sigma", b)
@@ -266,20 +339,28 @@ def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
     if kernel is None:
         raise FPDValueError(
             f"A is not block circulant with blocks of {b} nodes: the coupling "
-            "of block i to block j must depend only on (j - i) mod N"
+            "of block i to block j must depend only on (j - i) mod N, got "
+            f"{_circulant_mismatch(A, b)} (the same coupling of other blocks)"
         )
     return _design(kernel, B, var, Gamma, noise, method)
 
 
 def _block_variances(v, name, b):
-    arr = np.asarray(v, dtype=float)
+    """A variance of every node, or ``(b,)`` variances per position in the block: real,
+    positive and finite."""
+    expected = f"a variance or ({b},) variances per position in the block"
+    arr = as_real_array(v, name, expected)
+    if np.asarray(v).dtype.kind == "b":  # readable: as_real_array read it
+        raise FPDArgumentError(f"{name} must be {expected}, got booleans ({v!r:.60})")
     if arr.ndim == 0:
         arr = np.full(b, float(arr))
     if arr.shape != (b,):
-        raise FPDDimensionError(
-            f"{name} must be a variance or ({b},) variances per position "
-            f"in the block, got shape {arr.shape}"
+        raise FPDDimensionError(f"{name} must be {expected}, got shape {arr.shape}")
+    bad = np.flatnonzero(~(np.isfinite(arr) & (arr > 0)))
+    if bad.size:
+        k = int(bad[0])
+        raise FPDValueError(
+            f"{name} must be positive finite variances, got {arr[k]:.6g} at position {k} "
+            "in the block"
         )
-    if not np.all(np.isfinite(arr) & (arr > 0)):
-        raise FPDValueError(f"{name} must be positive finite variances")
     return arr

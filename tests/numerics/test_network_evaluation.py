@@ -178,6 +178,89 @@ def test_circulant_structure_is_detected_only_where_it_holds():
         fpd.circulant_design(A, 3, np.ones((3, 1)), 1e-3, 0.1)
 
 
+def circulant_call(A=None, Sigma=1e-3, noise_cov=None, Gamma=0.1):
+    """circulant_design of the ring of 21 nodes in blocks of 3 (one actuator per block),
+    with one argument replaced; every failure must be a project error, with no warning."""
+    A = fpd.cml_jacobian(21, 3.7, 0.3, sparse=True) if A is None else A
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return fpd.circulant_design(A, 3, np.ones((3, 1)), Sigma, Gamma, noise_cov=noise_cov)
+
+
+def test_circulant_design_refuses_complex_input():
+    """W5: a sparse complex A and complex Sigma or noise_cov lost their imaginary parts with a
+    ComplexWarning (or a raw TypeError for a complex scalar), and gave the real design."""
+    A = fpd.cml_jacobian(21, 3.7, 0.3, sparse=True)
+    for kwargs, name in [
+        (dict(A=A + 0.25j * scipy.sparse.identity(21)), "A"),
+        (dict(A=A.toarray() + 0.25j * np.eye(21)), "A"),
+        (dict(Sigma=1e-3 + 1e-4j), "Sigma"),
+        (dict(Sigma=np.array([1e-3, 2e-3 + 1e-4j, 1e-3])), "Sigma"),
+        (dict(noise_cov=np.array([1e-3 + 1e-4j, 1e-3, 1e-3])), "noise_cov"),
+    ]:
+        with pytest.raises(fpd.FPDValueError, match=rf"^{name} must be real, got complex"):
+            circulant_call(**kwargs)
+
+
+def test_circulant_design_refuses_malformed_input_with_project_errors():
+    """C5: malformed inputs raised numpy's own errors (float() of a string or a complex, a
+    ComplexWarning), or went on to a misleading one (a sparse NaN A reported as not block
+    circulant, a sparse Inf A failing in the Riccati solver after invalid-value warnings)."""
+    A = fpd.cml_jacobian(21, 3.7, 0.3, sparse=True)
+    cases = [
+        (dict(A=A.multiply(np.nan).tocsr()), fpd.FPDValueError, r"^A must be finite"),
+        (dict(A=A.multiply(np.inf).tocsr()), fpd.FPDValueError, r"^A must be finite"),
+        (dict(Sigma="abc"), fpd.FPDArgumentError, r"^Sigma must be a variance or \(3,\) "),
+        (dict(Sigma=None), fpd.FPDArgumentError, r"^Sigma must be a variance .* got None"),
+        (dict(Sigma=True), fpd.FPDArgumentError, r"^Sigma must be .* got booleans"),
+        (dict(noise_cov=[[1e-3]] * 3), fpd.FPDDimensionError, r"^noise_cov must be .* \(3, 1\)"),
+        (dict(Sigma=[1e-3, [2e-3], 1e-3]), fpd.FPDArgumentError, r"^Sigma must be .*ragged"),
+    ]
+    for kwargs, exc, match in cases:
+        with pytest.raises(exc, match=match):
+            circulant_call(**kwargs)
+    assert circulant_call().kl_rate > 0  # the same call with valid arguments
+
+
+def test_circulant_validators_say_what_was_expected_and_what_was_given():
+    """U1: "Sigma must be positive finite variances", "A is not block circulant" and
+    "noise_cov must be ... periodic" did not say which entry broke the rule."""
+    A = fpd.cml_jacobian(21, 3.7, 0.3, sparse=True).tolil()
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"^Sigma must be positive finite variances, got -0\.002 at position 1 in the block",
+    ):
+        circulant_call(Sigma=[1e-3, -2e-3, 1e-3])
+    changed = A.copy()
+    changed[7, 8] = 0.5  # block 2 couples its own nodes 1, 2 differently
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"not block circulant .* must depend only on \(j - i\) mod N, got "
+        r"A\[1, 2\] = -?0\.\d+ but A\[7, 8\] = 0\.5",
+    ):
+        circulant_call(A=changed.tocsr())
+    missing = A.copy()
+    missing[20, 0] = 0.0  # the ring is cut between nodes 20 and 0 in one direction
+    with pytest.raises(fpd.FPDValueError, match=r"got A\[2, 3\] = -?[\d.]+ but A\[20, 0\] = 0"):
+        circulant_call(A=missing.tocsr())
+    with pytest.raises(fpd.FPDDimensionError, match=r"multiple of block = 3 .* got 20 nodes"):
+        circulant_call(A=fpd.cml_jacobian(20, 3.7, 0.3, sparse=True))
+    ring = fpd.cml_jacobian(60, 3.7, 0.3, sparse=True)
+    dist = fpd.DistributedFPD.from_partition(ring, 1e-3, np.arange(60) // 3, Gamma=0.1)
+    noise = np.tile([1e-3, 2e-3, 1e-3], 20)
+    noise[40] = 5e-3
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"periodic in the block \(of 3 nodes\) .* got noise_cov\[40\] = 0\.005 but "
+        r"noise_cov\[1\] = 0\.002",
+    ):
+        dist.centralised_design(noise_cov=noise, max_n=10)
+    with pytest.raises(fpd.FPDValueError, match=r"periodic .* off-diagonal entries"):
+        dist.centralised_design(
+            noise_cov=1e-3 * (np.eye(60) + 0.1 * np.eye(60, k=1) + 0.1 * np.eye(60, k=-1)), max_n=10
+        )
+
+
 # ---------------------------------------------------------------------------------------------
 # The series of network_kl_rate on small loops against the dense Lyapunov value
 
