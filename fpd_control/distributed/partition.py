@@ -8,18 +8,22 @@ METIS (the field's standard graph partitioner) through the optional ``pymetis`` 
 """
 
 import collections
+import warnings
 
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 
-from ..errors import FPDArgumentError, FPDDimensionError
+from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError, FPDWarning
 from ..numerics.validation import as_int, as_matrix, as_sparse_matrix, check_option
 from .layout import graph_adjacency
 
 __all__ = ["partition"]
 
 METHODS = ("auto", "bfs", "metis")
+#: The imbalance METIS allows by default (k-way partitioning, ``ufactor = 30``): a block of a
+#: connected component of ``n_c`` nodes in ``k`` parts may have up to ``1.03 n_c / k`` nodes.
+METIS_IMBALANCE = 1.03
 
 
 def partition(A, n_parts=None, *, block_size=None, method="auto"):
@@ -35,9 +39,9 @@ def partition(A, n_parts=None, *, block_size=None, method="auto"):
         Largest number of nodes of a block. Give exactly one of ``n_parts``, ``block_size``.
     method : {'auto', 'bfs', 'metis'}
         ``'bfs'``: blocks grown by breadth-first search (no dependency). ``'metis'``: METIS
-        k-way partitioning into contiguous parts by ``pymetis`` (an optional extra; a part
-        that is still disconnected, e.g. on a disconnected graph, is split into its connected
-        pieces). ``'auto'``: ``'bfs'``.
+        k-way partitioning into contiguous parts by ``pymetis`` (an optional extra), of each
+        connected component of the graph on its own (see Notes; a part that is still
+        disconnected is split into its connected pieces). ``'auto'``: ``'bfs'``.
 
     Returns
     -------
@@ -45,8 +49,8 @@ def partition(A, n_parts=None, *, block_size=None, method="auto"):
         ``labels[j]`` is the block of node ``j``, numbered ``0, 1, ...`` in the order of each
         block's smallest node. Every block is connected in the graph of ``A``; with
         ``'bfs'`` it has at most ``block_size`` nodes (a few blocks are smaller where the
-        growth is boxed in by blocks already made). METIS balances the parts to about 3 %
-        around ``n / n_parts`` instead.
+        growth is boxed in by blocks already made). METIS balances the parts of each
+        component to about 3 % around its size over its number of parts instead.
 
     Raises
     ------
@@ -55,6 +59,17 @@ def partition(A, n_parts=None, *, block_size=None, method="auto"):
         ``pymetis`` installed.
     FPDDimensionError
         ``A`` not square.
+    FPDValueError
+        METIS failed on a connected component (the message names it and METIS's reason).
+
+    Warns
+    -----
+    FPDWarning
+        ``method='metis'`` made a block larger than the balance METIS promises
+        (:data:`METIS_IMBALANCE` times the requested size, rounded up to whole nodes), as it
+        does on graphs that cannot be cut into contiguous parts that small (stars, or nearly
+        as many parts as nodes); the message gives the largest block and the requested size.
+        ``method='bfs'`` keeps every block within ``block_size``.
 
     Notes
     -----
@@ -64,6 +79,13 @@ def partition(A, n_parts=None, *, block_size=None, method="auto"):
     then blocks of fewer than ``block_size / 2`` nodes are merged into their smallest
     neighbouring block where the union has at most ``block_size`` nodes. O(n + edges) work
     (Python loops over nodes and blocks: about 2 s for 10**6 nodes).
+
+    ``'metis'``: METIS cannot partition a disconnected graph into contiguous parts (it fails,
+    or returns parts far from the requested size). Each connected component of ``n_c`` nodes
+    is therefore partitioned on its own, into ``ceil(n_c / block_size)`` parts or, with
+    ``n_parts``, its share ``ceil(n_c n_parts / n)``: a connected graph gets exactly
+    ``n_parts`` parts; a disconnected one gets at least one per component, so possibly more
+    than ``n_parts``, rather than parts larger than ``n / n_parts``.
 
     Examples
     --------
@@ -101,8 +123,7 @@ def partition(A, n_parts=None, *, block_size=None, method="auto"):
     )
     adj = graph_adjacency(A)
     if method == "metis":
-        labels = _metis(adj, n_parts if n_parts is not None else -(-n // block_size))
-        labels = _split_disconnected(adj, labels)
+        labels = _metis_blocks(adj, n_parts, block_size)
     else:
         labels = _bfs_blocks(adj, block_size)
     return _renumber(labels)
@@ -182,7 +203,7 @@ def _merge_fragments(adj, labels, size):
     return roots[labels]
 
 
-def _metis(adj, n_parts):
+def _pymetis():
     try:
         import pymetis
     except ImportError:
@@ -190,11 +211,76 @@ def _metis(adj, n_parts):
             "method='metis' needs the optional package pymetis: "
             'pip install "fpd_control[partition]"'
         ) from None
-    if n_parts == 1:
-        return np.zeros(adj.shape[0], dtype=np.int64)
-    graph = pymetis.CSRAdjacency(adj.indptr, adj.indices)
-    _, parts = pymetis.part_graph(int(n_parts), graph, options=pymetis.Options(contig=True))
+    return pymetis
+
+
+def _metis_blocks(adj, n_parts, block_size):
+    """METIS parts of each connected component (:func:`_parts_per_component` of them), split
+    into connected blocks, one label per node; warns when a block exceeds the balance METIS
+    promises."""
+    pymetis = _pymetis()
+    _, comp = scipy.sparse.csgraph.connected_components(adj, directed=False)
+    sizes = np.bincount(comp)
+    parts = _parts_per_component(sizes, n_parts, block_size)
+    first = np.cumsum(parts) - parts  # the first label of each component
+    labels = first[comp]
+    nodes_by_comp = np.argsort(comp, kind="stable")
+    starts = np.cumsum(sizes) - sizes
+    for c in np.flatnonzero(parts > 1).tolist():
+        nodes = nodes_by_comp[starts[c] : starts[c] + sizes[c]]
+        labels[nodes] = first[c] + _metis_parts(pymetis, adj[nodes][:, nodes], int(parts[c]), nodes)
+    labels = _split_disconnected(adj, labels)
+    _check_metis_sizes(labels, comp, sizes, parts, n_parts, block_size)
+    return labels
+
+
+def _parts_per_component(sizes, n_parts, block_size):
+    """Parts of each connected component of ``n_c`` nodes: ``ceil(n_c / block_size)``, or
+    with ``n_parts`` its share ``ceil(n_c n_parts / n)`` (exactly ``n_parts`` for a connected
+    graph; never parts larger than ``n / n_parts`` for the sake of the count)."""
+    if n_parts is None:
+        return -(-sizes // block_size)
+    return -(-(sizes * n_parts) // int(sizes.sum()))
+
+
+def _metis_parts(pymetis, sub, k, nodes):
+    """METIS k-way partition of the connected graph ``sub`` into ``k`` contiguous parts."""
+    if k >= sub.shape[0]:
+        return np.arange(sub.shape[0])
+    graph = pymetis.CSRAdjacency(sub.indptr, sub.indices)
+    try:
+        _, parts = pymetis.part_graph(k, graph, options=pymetis.Options(contig=True))
+    except Exception as exc:  # noqa: BLE001 - pymetis reports METIS errors as it likes
+        raise FPDValueError(
+            f"METIS could not partition the connected component of {nodes.size} nodes "
+            f"(nodes {nodes[:5].tolist()}{' ...' if nodes.size > 5 else ''}) into {k} parts: "
+            f"{type(exc).__name__}: {exc}; method='bfs' partitions any graph"
+        ) from None
     return np.asarray(parts, dtype=np.int64)
+
+
+def _check_metis_sizes(labels, comp, sizes, parts, n_parts, block_size):
+    """Warn when a block is larger than METIS's balance allows: ``METIS_IMBALANCE`` times its
+    component's size over its number of parts, rounded up."""
+    counts = np.bincount(labels)
+    block_comp = np.zeros(counts.size, dtype=np.int64)
+    block_comp[labels] = comp
+    bound = np.ceil(METIS_IMBALANCE * sizes / parts).astype(np.int64)[block_comp]
+    over = np.flatnonzero(counts > bound)
+    if over.size == 0:
+        return
+    worst = over[np.argmax(counts[over] / bound[over])]
+    c = block_comp[worst]
+    asked = f"n_parts = {n_parts}" if n_parts is not None else f"block_size = {block_size}"
+    warnings.warn(
+        f"METIS could not meet the requested block size ({asked}): a block of "
+        f"{int(counts[worst])} nodes where its connected component of {int(sizes[c])} nodes "
+        f"in {int(parts[c])} parts allows at most {int(bound[worst])} "
+        f"({over.size} block(s) over the bound); method='bfs' keeps every block within "
+        "block_size",
+        FPDWarning,
+        stacklevel=4,
+    )
 
 
 def _split_disconnected(adj, labels):

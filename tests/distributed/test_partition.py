@@ -87,6 +87,86 @@ def test_metis_parts_are_balanced_and_split_into_connected_blocks():
     assert labels.max() + 1 == 100 and sizes.max() <= 1.05 * adj.shape[0] / 100 + 1
 
 
+requires_pymetis = pytest.mark.skipif(
+    importlib.util.find_spec("pymetis") is None,
+    reason="the optional partition extra (pymetis) is not installed",
+)
+
+
+def three_components():
+    """A 5 x 6 grid (30 nodes), a ring of 17 and two isolated nodes: 49 nodes."""
+    return scipy.sparse.block_diag(
+        [networks.grid_graph(5, 6), networks.grid_graph(1, 17), scipy.sparse.csr_matrix((2, 2))]
+    ).tocsr()
+
+
+@requires_pymetis
+def test_metis_partitions_each_connected_component_on_its_own(capfd):
+    """W2, C1: on a disconnected graph METIS (contig=True) printed an error and either raised
+    a raw RuntimeError or returned blocks far from the requested size (the components
+    themselves). Each component is now partitioned on its own: no error, nothing printed,
+    connected blocks within METIS's balance of the requested size."""
+    import warnings
+
+    adj = three_components()
+    component = np.repeat([0, 1, 2, 3], [30, 17, 1, 1])
+    for kwargs, parts in [
+        (dict(n_parts=3), [2, 2, 1, 1]),  # ceil(n_c * 3 / 49) parts per component
+        (dict(n_parts=7), [5, 3, 1, 1]),
+        (dict(n_parts=12), [8, 5, 1, 1]),
+        (dict(n_parts=49), [30, 17, 1, 1]),
+        (dict(block_size=4), [8, 5, 1, 1]),
+        (dict(block_size=9), [4, 2, 1, 1]),
+    ]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            labels = fpd.partition(adj, method="metis", **kwargs)
+        sizes = assert_connected_blocks(adj, labels)
+        assert capfd.readouterr().err == "", kwargs  # METIS printed nothing
+        for c, (n_c, k_c) in enumerate(zip([30, 17, 1, 1], parts, strict=True)):
+            blocks = np.unique(labels[component == c])
+            assert blocks.size == k_c, (kwargs, c)
+            assert sizes[blocks].max() <= np.ceil(1.03 * n_c / k_c), (kwargs, c)
+
+
+@requires_pymetis
+def test_metis_says_when_it_cannot_meet_the_block_size():
+    """W2: a star cannot be cut into contiguous parts of 3 nodes (every leaf needs the hub):
+    METIS returns one large block, and the result now says so."""
+    import warnings
+
+    star = scipy.sparse.csr_matrix((np.ones(30), (np.zeros(30, int), np.arange(1, 31))), (31, 31))
+    with pytest.warns(
+        fpd.FPDWarning,
+        match=r"METIS could not meet the requested block size \(n_parts = 12\): a block of "
+        r"\d+ nodes where its connected component of 31 nodes in 12 parts allows at most 3",
+    ):
+        labels = fpd.partition(star + star.T, n_parts=12, method="metis")
+    assert np.bincount(labels).max() > 3
+    with warnings.catch_warnings():  # a lattice is partitioned within the balance
+        warnings.simplefilter("error")
+        fpd.partition(networks.grid_graph(9, 9), n_parts=9, method="metis")
+
+
+@requires_pymetis
+def test_a_metis_failure_is_a_project_error_naming_the_component(monkeypatch):
+    """C1: pymetis reports METIS errors as a bare RuntimeError("Caught an unknown
+    exception!"); it is now an FPDValueError saying which component failed."""
+    import pymetis
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("Caught an unknown exception!")
+
+    monkeypatch.setattr(pymetis, "part_graph", failing)
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"METIS could not partition the connected component of 30 nodes \(nodes "
+        r"\[0, 1, 2, 3, 4\] \.\.\.\) into 8 parts: RuntimeError: Caught an unknown "
+        r"exception!; method='bfs' partitions any graph",
+    ):
+        fpd.partition(three_components(), block_size=4, method="metis")
+
+
 def test_networks_are_what_they_say():
     g = networks.grid_graph(4, 6, periodic=False)
     assert g.shape == (24, 24) and int(g.sum()) == 2 * (4 * 5 + 3 * 6)
