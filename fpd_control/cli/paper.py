@@ -45,13 +45,30 @@ class PaperRun:
     figure: object
 
 
+@dataclasses.dataclass(frozen=True)
 class _PaperDesign:
-    """One design of the ``paper`` table: its name, actuators and the numbers in its row."""
+    """One design of the ``paper`` table: its ``key`` (figure letters, file names), ``name``
+    and ``actuators`` as the table writes them, the controller ``ctrl`` the lattice is
+    simulated with, its input matrix ``B`` and mean gain ``K``, and the numbers of its row:
+    the optimum's KL rate, message-passing ``rounds`` (``"—"`` for a global design), design
+    seconds and the spectral radius of the closed loop."""
 
-    def __init__(self, key, name, actuators, ctrl, B, K, opt_cov, kl_opt, rounds, secs, rho):
-        self.key, self.name, self.actuators = key, name, actuators
-        self.ctrl, self.B, self.K, self.opt_cov = ctrl, B, K, opt_cov
-        self.kl_opt, self.rounds, self.secs, self.rho = kl_opt, rounds, secs, rho
+    key: str
+    name: str
+    actuators: str
+    ctrl: object
+    B: np.ndarray
+    K: np.ndarray
+    kl_opt: float
+    rounds: str
+    secs: float
+    rho: float
+
+    @classmethod
+    def of_global(cls, key, name, actuators, design, B, secs):
+        """The row of a global design (an :class:`~fpd_control.FPDDesign`)."""
+        rho = float(np.max(np.abs(design.E)))
+        return cls(key, name, actuators, design, B, design.K, design.kl_rate, "—", secs, rho)
 
 
 def _paper_designs(seed_init):
@@ -84,57 +101,30 @@ def _paper_designs(seed_init):
     same = dist.centralised_design()
     t_same = time.perf_counter() - t0
 
-    def rho(design):
-        return float(np.max(np.abs(design.E)))
-
-    broadcast = "[1,1,1]' on nodes 1-3 and 3-5"
-    rounds = f"{dist.n_iter_}" + ("" if dist.converged_ else " (not converged)")
+    broadcast = "broadcast [1,1,1]' on nodes 1-3 and 3-5"
     Kd = dist.global_gain()
-    Kd = Kd.toarray() if hasattr(Kd, "toarray") else np.asarray(Kd, float)
-    import scipy.linalg
-
+    distributed = _PaperDesign(
+        "distributed",
+        "distributed FPD",
+        broadcast,
+        dist,
+        Bd,
+        Kd.toarray() if hasattr(Kd, "toarray") else np.asarray(Kd, float),
+        dist.kl_rate(),
+        f"{dist.n_iter_}" + ("" if dist.converged_ else " (not converged)"),
+        t_dist,
+        dist.spectral_radius(),
+    )
     return (
         A,
         Sigma,
         [
-            _PaperDesign(
-                "global",
-                "global FPD, pins 1, 5",
-                "pins at nodes 1 and 5",
-                glob,
-                B,
-                glob.K,
-                glob.controller_cov,
-                glob.kl_rate,
-                "—",
-                t_global,
-                rho(glob),
+            _PaperDesign.of_global(
+                "global", "global FPD, pins 1, 5", "pins at nodes 1 and 5", glob, B, t_global
             ),
-            _PaperDesign(
-                "distributed",
-                "distributed FPD",
-                f"broadcast {broadcast}",
-                dist,
-                Bd,
-                Kd,
-                scipy.linalg.block_diag(*dist.controller_covs_),
-                dist.kl_rate(),
-                rounds,
-                t_dist,
-                dist.spectral_radius(),
-            ),
-            _PaperDesign(
-                "same-actuators",
-                "global FPD, distributed's actuators",
-                f"broadcast {broadcast}",
-                same,
-                Bd,
-                same.K,
-                same.controller_cov,
-                same.kl_rate,
-                "—",
-                t_same,
-                rho(same),
+            distributed,
+            _PaperDesign.of_global(
+                "same-actuators", "global FPD, distributed's actuators", broadcast, same, Bd, t_same
             ),
         ],
     )
