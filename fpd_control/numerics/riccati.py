@@ -136,7 +136,7 @@ def is_schur_stable(Acl, margin=STABILITY_MARGIN):
 
 def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
     """An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` that fails the
-    PBH test ``rank [A - lam I, B] = n``, decided on the balanced matrix
+    PBH test ``rank [A - lam I, B] = n`` both as written and balanced
     (:func:`_equilibrated`), or ``None``."""
     n = A.shape[0]
     dtype = np.result_type(A, B, float)  # single precision is judged in double
@@ -145,21 +145,28 @@ def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
         with np.errstate(all="ignore"):
             lam = np.linalg.eigvals(A)  # LAPACK balances A first
             for lam_k in sorted(lam[np.abs(lam) >= 1 - STABILITY_MARGIN], key=abs, reverse=True):
-                N = _equilibrated(np.hstack([A - lam_k * np.eye(n), B]))
+                N = np.hstack([A - lam_k * np.eye(n), B])
                 if not np.all(np.isfinite(N)):  # entries near overflow: undecidable
                     return None
-                sv = scipy.linalg.svdvals(N)
-                if sv[-1] <= tol * sv[0]:
+                # full rank as written is full rank in any units; rank-deficient as written
+                # may be the units: decide on the balanced matrix
+                if _rank_deficient(N, tol) and _rank_deficient(_equilibrated(N), tol):
                     return lam_k
     except (np.linalg.LinAlgError, ValueError):
         return None
     return None
 
 
-def _equilibrated(N, sweeps=100):
-    """``R N C`` with diagonal ``R``, ``C`` such that every row of the result has unit 2-norm
-    and every nonzero column the norm ``sqrt(rows / columns)`` (Sinkhorn and Knopp's
-    balancing of ``|N|^2``, ``sweeps`` alternating sweeps).
+def _rank_deficient(N, tol):
+    """Whether the smallest singular value of ``N`` is at most ``tol`` times its largest."""
+    sv = scipy.linalg.svdvals(N)
+    return bool(sv[-1] <= tol * sv[0])
+
+
+def _equilibrated(N, sweeps=100, tol=0.1):
+    """``R N C`` with diagonal ``R``, ``C`` such that every nonzero column of ``|R N C|`` sums
+    to ``rows / columns`` and every nonzero row to 1 within ``tol`` (Sinkhorn and Knopp's
+    balancing of ``|N|``, at most ``sweeps`` alternating sweeps).
 
     The rank of ``N`` does not depend on any scaling of its rows (the units of the states) or
     columns (the units of the states and the inputs), and the balanced matrix hardly depends on
@@ -167,23 +174,23 @@ def _equilibrated(N, sweeps=100):
     result is that of the pair in any units: no entry counts as rounding because of the units
     it was written in.
     """
-    N = np.array(N)
-    rows, cols = N.shape
-    target = np.sqrt(rows / cols)
+    N = np.asarray(N)
+    K = np.abs(N)
+    largest = np.max(K)
+    if not largest > 0:
+        return N
+    K = K / largest  # entries at most 1: the sums neither overflow nor lose tiny entries
+    rows, cols = K.shape
+    u, v = np.ones(rows), np.ones(cols)
     for _ in range(sweeps):
-        r = _norms(N, axis=1)
-        N = N / np.where(r > 0, r, 1.0)[:, None]
-        c = _norms(N, axis=0)
-        N = N * np.where(c > 0, target / np.where(c > 0, c, 1.0), 1.0)[None, :]
-    return N
-
-
-def _norms(N, axis):
-    """2-norms of the rows (``axis=1``) or columns (``axis=0``) of ``N``, without overflow or
-    underflow for entries near the ends of the float range."""
-    size = np.max(np.abs(N), axis=axis, keepdims=True)
-    safe = np.where(size > 0, size, 1.0)
-    return (safe * np.sqrt(np.sum(np.abs(N / safe) ** 2, axis=axis, keepdims=True))).reshape(-1)
+        r = K @ v
+        u = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 1.0)
+        c = u @ K
+        v = np.where(c > 0, (rows / cols) / np.where(c > 0, c, 1.0), 1.0)
+        r = u * (K @ v)
+        if np.all(np.abs(r[r > 0] - 1.0) <= tol):
+            break
+    return (u[:, None] * (N / largest)) * v[None, :]
 
 
 def check_stabilisable(A, B, what="(A, B)"):
@@ -214,13 +221,14 @@ def check_stabilisable(A, B, what="(A, B)"):
     smallest singular value relative to the largest is not: ``B = [1e6, 0.1]'`` (states in
     different units), an input of 1 against an ``A`` of 1e8 (a slow actuator on a fast
     plant), or a chain of couplings of 1e-4 (a state in small units) all look rank-deficient
-    as written. The singular values are therefore taken of ``N`` balanced by Sinkhorn and
-    Knopp's iteration (rows of unit norm, columns of equal norm), which these scalings hardly
-    change: the test decides on the pair, not on its units. A mode reached only through a
-    cancellation, such as the antisymmetric mode of a mirror-symmetric window with a
-    symmetric actuator, stays rank-deficient under any scaling and is still found;
-    ``control.dare`` can return a "stabilising" gain of enormous norm for such a mode, which
-    this check rejects.
+    as written. A matrix that is full rank as written (smallest singular value above 1e-8 of
+    the largest) is full rank in any units; one that is not is tested again balanced by
+    Sinkhorn and Knopp's iteration (rows of equal sums, columns of equal sums of ``|N|``),
+    which these scalings hardly change: the test decides on the pair, not on its units. A
+    mode reached only through a cancellation, such as the antisymmetric mode of a
+    mirror-symmetric window with a symmetric actuator, stays rank-deficient under any
+    scaling and is still found; ``control.dare`` can return a "stabilising" gain of enormous
+    norm for such a mode, which this check rejects.
 
     Examples
     --------
