@@ -1,17 +1,18 @@
 """The numerics every design stands on.
 
 Riccati equations, one at a time and in stacks (:mod:`~fpd_control.numerics.riccati`),
-stationary covariances and Kullback-Leibler rates, dense and sparse
-(:mod:`~fpd_control.numerics.kl`), stability certificates of large sparse loops
-(:mod:`~fpd_control.numerics.stability`), node covariances that never densify a large network
-(:mod:`~fpd_control.numerics.node_covariance`) and the validation of every argument
+dense stationary covariances (:mod:`~fpd_control.numerics.lyapunov`), Kullback-Leibler rates,
+dense and sparse (:mod:`~fpd_control.numerics.kl`), stability certificates of large sparse
+loops (:mod:`~fpd_control.numerics.stability`), node covariances that never densify a large
+network (:mod:`~fpd_control.numerics.node_covariance`) and the validation of every argument
 (:mod:`~fpd_control.numerics.validation`).
 
 Layer: imports only :mod:`fpd_control.errors` from the package (and numpy, scipy,
 python-control, slycot); no design code. Everything else may import it.
 """
 
-from .kl import kl_rate, network_kl_rate, stationary_covariance
+from .kl import kl_rate, network_kl_rate
+from .lyapunov import RESIDUAL_LIMIT, stationary_covariance
 from .riccati import (
     RESIDUAL_TOL,
     STABILITY_MARGIN,
@@ -28,6 +29,7 @@ __all__ = [
     "kl_rate",
     "network_kl_rate",
     "stationary_covariance",
+    "RESIDUAL_LIMIT",
     "RESIDUAL_TOL",
     "STABILITY_MARGIN",
     "check_stabilisable",

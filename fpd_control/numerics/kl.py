@@ -2,17 +2,18 @@
 
 :func:`kl_rate` evaluates it for a dense closed loop (a dense Lyapunov equation) and, for
 sparse ones, through :func:`network_kl_rate`, which never forms an n x n array: networks of
-10**5-10**6 nodes.
+10**5-10**6 nodes. The dense stationary covariance is solved in
+:mod:`~fpd_control.numerics.lyapunov`.
 """
 
 import time
 
 import numpy as np
-import scipy.linalg
 import scipy.sparse
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError, SizeLimitError
-from .linalg import logdet_spd, symmetrize
+from .linalg import logdet_spd
+from .lyapunov import stationary_covariance
 from .node_covariance import NodeCovariance
 from .riccati import is_schur_stable
 from .validation import (
@@ -38,42 +39,6 @@ def gaussian_kl_constant(Sigma_inv, Sigma, noise_cov):
     """``½[tr(Σ⁻¹Σn) - n + ln|Σ| - ln|Σn|]``: KL of the plant noise to the ideal spread."""
     n = Sigma.shape[0]
     return 0.5 * (np.sum(Sigma_inv * noise_cov) - n + logdet_spd(Sigma) - logdet_spd(noise_cov))
-
-
-def stationary_covariance(Acl, W):
-    """Stationary covariance ``X = Acl X Acl' + W`` of a Schur-stable loop (dense).
-
-    Smith's doubling ``X_{k+1} = X_k + A_k X_k A_k'``, ``A_{k+1} = A_k^2`` from ``X_0 = W``
-    (``X_k`` sums the first ``2^k`` terms of ``sum_j Acl^j W Acl'^j``): a sum of positive
-    semidefinite terms, O(n^3) per doubling, about 30 doublings at the stability margin.
-    scipy's ``solve_discrete_lyapunov`` is not used: its bilinear method (n >= 10) loses all
-    accuracy on strongly non-normal loops (the chain ``0.99 I + 10 S`` of 10 nodes: a trace
-    ten orders of magnitude too small) and near eigenvalues -1 (63 % off at
-    ``rho = 1 - 1e-8``), silently. The equation is solved for ``W / max|W|`` and the solution
-    scaled back (``X`` is linear in ``W``). An ``X`` that overflows is returned with ``inf``
-    entries.
-    """
-    s = np.max(np.abs(W)) if np.size(W) else 0.0
-    if not (np.isfinite(s) and s > 0):
-        return symmetrize(scipy.linalg.solve_discrete_lyapunov(Acl, W))
-    return symmetrize(s * _doubling_lyapunov(Acl, W / s))
-
-
-def _doubling_lyapunov(Acl, W, max_doublings=64):
-    """``X = Acl X Acl' + W`` by Smith's doubling (see :func:`stationary_covariance`); sizes in
-    the max norm, which overflows only with ``X`` itself (``inf`` entries then)."""
-    X, Ak = np.array(W, dtype=np.result_type(Acl, W, float)), Acl
-    with np.errstate(all="ignore"):
-        for _ in range(max_doublings):
-            term = Ak @ X @ Ak.conj().T
-            X = X + term
-            size = np.max(np.abs(X))
-            if not np.isfinite(size):
-                break
-            if np.max(np.abs(term)) <= 1e-16 * size:
-                return X
-            Ak = Ak @ Ak
-    return np.full(X.shape, np.inf)
 
 
 def kl_rate(
@@ -127,7 +92,10 @@ def kl_rate(
     + ½[tr(Γ⁻¹G) - m + ln|Γ| - ln|G| + tr(Γ⁻¹ K Px K') + (μu-u_r)'Γ⁻¹(μu-u_r)]``.
 
     For dense arguments the Lyapunov equation is solved densely
-    (:func:`stationary_covariance`), O(n³) time and O(n²) memory. If ``A``, ``B``
+    (:func:`stationary_covariance`: Smith's doubling in a balanced basis, with its residual
+    checked; an :class:`~fpd_control.FPDWarning` gives the error bound when the check fails,
+    an :class:`~fpd_control.FPDValueError` refuses when that bound is 100 % or more),
+    O(n³) time and O(n²) memory. If ``A``, ``B``
     or ``K`` is ``scipy.sparse``, the rate is computed by :func:`network_kl_rate` (regulation
     only: no ``k0`` or ideal means), after a sparse stability certificate
     (:func:`fpd_control.numerics.stability.spectral_radius`): ``inf`` when the loop is not

@@ -470,3 +470,60 @@ def test_kl_rate_of_non_normal_loops_and_of_eigenvalues_near_minus_one_is_accura
                     Sigma=np.eye(n),
                     Gamma=1.0,
                 )
+
+
+# ---------------------------------------------------------------------------------------------
+# Noise sources many orders of magnitude apart
+
+
+def _diagonal_loop_rate(a, W, Sigma, noise_cov, G, Gamma):
+    """The rate of the decoupled loop x'_i = a_i x_i + noise (K = 0) in closed form:
+    Px = diag(W_ii / (1 - a_i^2))."""
+    n, m = len(a), G.shape[0]
+    Px = np.diag(np.diag(W) / (1 - a * a))
+    Si = np.linalg.inv(Sigma)
+    ld = lambda M: np.linalg.slogdet(M)[1]  # noqa: E731
+    state = 0.5 * (np.trace(Si @ noise_cov) - n + ld(Sigma) - ld(noise_cov))
+    state += 0.5 * np.trace(Si @ (Px - noise_cov))
+    return state + 0.5 * (np.trace(np.linalg.solve(Gamma, G)) - m + ld(Gamma) - ld(G))
+
+
+def test_kl_rate_with_noise_sources_orders_of_magnitude_apart_is_exact():
+    """Each covariance is well conditioned on its own (noise_cov spans 1e6, Sigma 1e15), but
+    the loop's noise B G B' + noise_cov spans 18 orders: 1e12 on a fast node, 1e-6 on a slow
+    one (pole 0.99995) that carries most of the rate. The doubling used to stop when the
+    largest entry had converged, and the rate was 90 % low; now it is the closed form."""
+    a = np.array([0.2, -0.6, 0.99995])
+    B, K = np.eye(3, 1), np.zeros((1, 3))
+    noise_cov, G = np.diag([1.0, 1e-3, 1e-6]), np.array([[1e12]])
+    Sigma, Gamma = np.diag([1e9, 1e-3, 1e-6]), np.array([[1e12]])
+    ref = _diagonal_loop_rate(a, B @ G @ B.T + noise_cov, Sigma, noise_cov, G, Gamma)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        D = fpd.kl_rate(np.diag(a), B, K, G, Sigma=Sigma, Gamma=Gamma, noise_cov=noise_cov)
+    assert D == pytest.approx(ref, rel=1e-12)
+
+
+def test_output_feedback_evaluation_with_noise_orders_of_magnitude_apart_is_exact():
+    """evaluate_output_feedback on A = diag(-0.3, 0.9999), one sensor on the fast state with
+    noise RN = 1e20 fed back by the static controller u = -0.5 y + v: the loop's noise spans
+    20 orders (QN = I). The slow state's variance 1/(1 - 0.9999^2) came out about 1 % of it
+    and the rate far too low; now both are the closed form
+    (x1' = (a1 - 0.5) x1 - 0.5 e + v + w1)."""
+    import control
+
+    A = np.diag([-0.3, 0.9999])
+    plant = control.ss(A, [[1.0], [0.0]], [[1.0, 0.0]], 0, dt=1)
+    ctrl = control.ss([], [], [], [[-0.5, 1.0]], dt=1)
+    Sigma, Gamma = np.diag([1e12, 1.0]), np.array([[1e20]])
+    QN, RN = np.eye(2), np.array([[1e20]])
+    ev = fpd.evaluate_output_feedback(plant, ctrl, Sigma=Sigma, Gamma=Gamma, QN=QN, RN=RN)
+    a = np.array([-0.8, 0.9999])  # closed-loop poles
+    W = np.diag([1.0 + 0.25 * 1e20 + 1.0, 1.0])  # w, -0.5 e, v on x1; w on x2
+    assert ev.state_cov[1, 1] == pytest.approx(1 / (1 - 0.9999**2), rel=1e-12)
+    assert ev.state_cov[0, 0] == pytest.approx(W[0, 0] / (1 - 0.64), rel=1e-12)
+    # mean control -0.5 (x1 + e): Pmu = 0.25 (Px_11 + RN); G = 1
+    Pmu = 0.25 * (W[0, 0] / (1 - 0.64) + 1e20)
+    G = np.eye(1)
+    ref = _diagonal_loop_rate(a, W, Sigma, QN, G, Gamma) + 0.5 * Pmu / 1e20
+    assert ev.kl_rate == pytest.approx(ref, rel=1e-12)
