@@ -1,10 +1,11 @@
 """The numerics every design stands on.
 
 Riccati equations, one at a time and in stacks (:mod:`~fpd_control.numerics.riccati`),
-dense stationary covariances (:mod:`~fpd_control.numerics.lyapunov`), Kullback-Leibler rates,
-dense and sparse (:mod:`~fpd_control.numerics.kl`), stability certificates of large sparse
-loops (:mod:`~fpd_control.numerics.stability`), node covariances that never densify a large
-network (:mod:`~fpd_control.numerics.node_covariance`) and the validation of every argument
+stationary covariances, dense and sparse (:mod:`~fpd_control.numerics.lyapunov`),
+Kullback-Leibler rates (:mod:`~fpd_control.numerics.kl`), stability certificates of large
+sparse loops (:mod:`~fpd_control.numerics.stability`), node covariances that never densify
+a large network (:mod:`~fpd_control.numerics.node_covariance`) and the validation of every
+argument
 (:mod:`~fpd_control.numerics.validation`).
 
 Layer: imports only :mod:`fpd_control.errors` from the package (and numpy, scipy,
@@ -12,7 +13,15 @@ python-control, slycot); no design code. Everything else may import it.
 """
 
 from .kl import kl_rate, network_kl_rate
-from .lyapunov import RESIDUAL_LIMIT, stationary_covariance
+from .lyapunov import (
+    RESIDUAL_LIMIT,
+    SeriesBound,
+    SeriesResult,
+    TraceWeight,
+    series_bound,
+    series_trace,
+    stationary_covariance,
+)
 from .riccati import (
     RESIDUAL_TOL,
     STABILITY_MARGIN,
@@ -30,6 +39,11 @@ __all__ = [
     "network_kl_rate",
     "stationary_covariance",
     "RESIDUAL_LIMIT",
+    "SeriesBound",
+    "SeriesResult",
+    "TraceWeight",
+    "series_bound",
+    "series_trace",
     "RESIDUAL_TOL",
     "STABILITY_MARGIN",
     "check_stabilisable",

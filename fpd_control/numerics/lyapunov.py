@@ -1,20 +1,37 @@
 """Stationary covariances ``X = Acl X Acl' + W`` of Schur-stable linear loops.
 
-:func:`stationary_covariance`, dense: Smith's doubling in a balanced basis, stopped when every
-variance has converged, with the residual of the equation checked afterwards.
+Two solvers, each with a stated accuracy:
+
+- :func:`stationary_covariance`, dense: Smith's doubling in a balanced basis, stopped when
+  every variance has converged, with the residual of the equation checked afterwards.
+- :func:`series_trace`, sparse, for networks of ``10**5``-``10**6`` nodes: ``tr(Q X)`` as the
+  truncated series ``sum_j tr(Z_j' Q Z_j)``, ``Z_j = Acl^j F`` (``W = F F'``), which never
+  forms an n x n array, stopped by a rigorous bound of its remainder
+  (:func:`series_bound`: a norm in which a power of ``Acl`` contracts).
 """
 
+import collections
+import dataclasses
+import time
 import warnings
 from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
 
-from ..errors import FPDValueError, FPDWarning
+from ..errors import FPDValueError, FPDWarning, SizeLimitError
 from .linalg import symmetrize
+from .validation import DEFAULT_MEMORY_LIMIT, check_memory
 
 __all__ = [
     "RESIDUAL_LIMIT",
+    "SeriesBound",
+    "SeriesResult",
+    "TraceWeight",
+    "series_bound",
+    "series_trace",
     "stationary_covariance",
 ]
 
@@ -218,3 +235,584 @@ def stationary_covariance(Acl, W):
     _check_residual(basis, doubled)
     with np.errstate(over="ignore", invalid="ignore"):
         return symmetrize(doubled.X * np.outer(basis.t, basis.t))
+
+
+# ---------------------------------------------------------------------------------------------
+# Sparse: a norm in which a power of the loop contracts
+
+
+class SeriesBound(NamedTuple):
+    """A contraction of the loop's powers: ``||Acl^p z||_d <= c ||z||_d`` for every ``z``.
+
+    ``||z||_d^2 = sum_i d_i |z_i|^2`` (the Euclidean norm when ``weights`` is ``None``).
+
+    Attributes
+    ----------
+    p : int
+        The power.
+    c : float
+        The bound (a certificate when below 1).
+    weights : (n,) ndarray or None
+        The weights ``d``.
+    gain : float
+        An upper bound of ``sum_{k>=0} ||Acl^k||_d^2`` (``inf`` when none is known; then no
+        entry of the series' iterates is dropped).
+    note : str
+        How the bound was found, or why no certificate was.
+    """
+
+    p: int
+    c: float
+    weights: np.ndarray | None
+    gain: float
+    note: str
+
+    @property
+    def certified(self):
+        """True when ``c < 1``: the series of the stationary covariance has a rigorous tail."""
+        return bool(self.c < 1)
+
+
+def _abs_powers(Acl, fill_budget, max_power):
+    """``(p, Acl^p)`` for ``p = 1, 2, 4, ...`` while the estimated fill of the next square
+    (``nnz^2 / n``) and its actual fill stay within ``fill_budget``, up to ``max_power``;
+    stops after a power that is 0."""
+    M, p = scipy.sparse.csr_matrix(Acl), 1
+    while True:
+        yield p, M
+        if p >= max_power or M.nnz == 0 or M.nnz**2 / max(M.shape[0], 1) > fill_budget:
+            return
+        with np.errstate(all="ignore"):
+            M = M @ M
+        p *= 2
+        if M.nnz > fill_budget:
+            return
+
+
+def _power_norms(Acl, fill_budget=2e7, max_power=64):
+    """``[(p, c_p)]`` with ``c_p = sqrt(||Acl^p||_1 ||Acl^p||_inf) >= ||Acl^p||_2`` for the
+    powers of :func:`_abs_powers`."""
+    out = []
+    for p, M in _abs_powers(Acl, fill_budget, max_power):
+        absM = abs(M)
+        with np.errstate(over="ignore"):  # norms beyond 1e308: c = inf, no bound
+            c = float(np.sqrt(absM.sum(axis=0).max() * absM.sum(axis=1).max())) if M.nnz else 0.0
+        out.append((p, c))
+    return out
+
+
+def _power_norm_bound(Acl, fill_budget=2e7, max_power=64):
+    """``(p, c)`` with ``||Acl^p||_2 <= c = sqrt(||Acl^p||_1 ||Acl^p||_inf)`` for the power
+    ``p`` in 1, 2, 4, ... (within the fill budget) minimising ``c^(1/p)``; ``c`` may be >= 1."""
+    best_p, best_c = 1, np.inf
+    for p, c in _power_norms(Acl, fill_budget, max_power):
+        if c ** (1.0 / p) < best_c ** (1.0 / best_p) or not np.isfinite(best_c):
+            best_p, best_c = p, c
+    return best_p, best_c
+
+
+#: Largest spread ``ln(max d / min d)`` of the weights of a certificate (1e300): within it,
+#: ``d`` and the weighted norms stay in the floating-point range.
+_MAX_LOG_SPREAD = float(np.log(1e300))
+#: A Collatz-Wielandt ratio is inflated by this relative amount for the rounding of ``M x``.
+_CW_ROUNDING = 1e-12
+
+
+def _schur_test(M, x, y):
+    """``c >= ||D^½ M D^-½||_2`` for the non-negative ``M``, positive ``x``, ``y`` and
+    ``D = diag(y / x)``: Schur's test with the vector ``sqrt(x y)`` gives
+    ``c^2 = max_i (M x)_i / x_i * max_i (M' y)_i / y_i`` (Collatz-Wielandt ratios of ``M``
+    and ``M'``), inflated by :data:`_CW_ROUNDING`; ``inf`` unless ``x``, ``y`` are positive
+    and finite."""
+    with np.errstate(all="ignore"):
+        ok = np.all(np.isfinite(x) & (x > 0)) and np.all(np.isfinite(y) & (y > 0))
+        if not ok:
+            return float("inf")
+        c = np.sqrt(float(np.max((M @ x) / x)) * float(np.max((M.T @ y) / y)))
+    return float(c) * (1.0 + _CW_ROUNDING) if np.isfinite(c) else float("inf")
+
+
+def _weights(x, y):
+    """``d = y / x`` scaled to a spread centred on 1, or ``None`` when its spread
+    ``max d / min d`` exceeds 1e300 (the weighted norms would leave the float range)."""
+    logd = np.log(y) - np.log(x)
+    if logd.max() - logd.min() > _MAX_LOG_SPREAD:
+        return None
+    return np.exp(logd - 0.5 * (logd.max() + logd.min()))
+
+
+class _Weighted(NamedTuple):
+    """A weighted Schur-test bound: ``c`` for ``|Acl^p|`` with the vectors ``x``, ``y``."""
+
+    c: float
+    x: np.ndarray
+    y: np.ndarray
+    d: np.ndarray
+
+
+def _weighted(M, x, y):
+    """:class:`_Weighted` of ``M`` at ``x``, ``y``, or ``None`` if it is no contraction."""
+    c = _schur_test(M, x, y)
+    d = _weights(x, y) if c < 1 else None
+    return None if d is None else _Weighted(c, x, y, d)
+
+
+def _perron_vector(M, steps=40):
+    """A positive approximate Perron vector of the non-negative ``M`` by power steps (with a
+    floor keeping it positive)."""
+    v = np.ones(M.shape[0])
+    for _ in range(steps):
+        w = M @ v + 1e-300
+        top = np.max(w)
+        if not np.isfinite(top) or top <= 1e-300:
+            break
+        v = np.maximum(w / top, 1e-12)
+    return v
+
+
+#: Largest loop whose resolvent ``(sigma I - |Acl^p|)⁻¹`` is factorised for weights.
+_RESOLVENT_MAX_N = 200_000
+_RESOLVENT_MAX_NNZ = 5_000_000
+
+
+def _resolvent_vectors(M, sigma):
+    """``x = (sigma I - M)⁻¹ 1`` and ``y = (sigma I - M')⁻¹ 1`` (one sparse LU), or ``None``
+    unless both are positive: they are exactly when ``sigma > rho(M)``, and then
+    ``M x = sigma x - 1 < sigma x``, a Collatz-Wielandt vector however non-normal ``M``."""
+    n = M.shape[0]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # SuperLU on a singular or ill-posed shift
+            lu = scipy.sparse.linalg.splu((sigma * scipy.sparse.identity(n) - M).tocsc())
+            ones = np.ones(n)
+            x, y = lu.solve(ones), lu.solve(ones, trans="T")
+    except (RuntimeError, ValueError):
+        return None
+    good = np.all(np.isfinite(x) & (x > 0)) and np.all(np.isfinite(y) & (y > 0))
+    return (x, y) if good else None
+
+
+def _terms_estimate(w):
+    """Terms (per power) a weighted tail bound needs: ``ln(spread(d) 1e10) / ln(1 / c^2)``."""
+    return float(np.log(w.d.max() / w.d.min() * 1e10) / -np.log(np.float64(w.c) ** 2))
+
+
+def _resolvent_bound(M):
+    """:class:`_Weighted` from :func:`_resolvent_vectors` at the smallest shift ``sigma``
+    found feasible by bisection (in ``log(1 - sigma)``) and at ``1 - (1 - sigma) / 2``,
+    whichever needs fewer terms; ``None`` if no shift below ``1 - 1e-9`` is feasible."""
+
+    def feasible(e):
+        return _resolvent_vectors(M, 1.0 - 10.0**e)
+
+    lo, hi = -9.0, np.log10(0.5)  # 1 - sigma = 10^e
+    best = feasible(hi)
+    if best is not None:
+        lo = hi
+    else:
+        best = feasible(lo)
+        if best is None:
+            return None
+        for _ in range(8):  # the feasible exponents are those below log10(1 - rho(M))
+            mid = 0.5 * (lo + hi)
+            found = feasible(mid)
+            if found is not None:
+                lo, best = mid, found
+            else:
+                hi = mid
+    wider = feasible(lo - np.log10(2.0))
+    options = [_weighted(M, *xy) for xy in (best, wider) if xy is not None]
+    options = [w for w in options if w is not None]
+    return min(options, key=_terms_estimate) if options else None
+
+
+def _weighted_bound(M):
+    """:class:`_Weighted` with ``c < 1`` for the non-negative ``M = |Acl^p|``, or ``None``:
+    Perron vectors first (cheap), then the resolvent (a sparse LU, for strongly non-normal
+    loops)."""
+    found = _weighted(M, _perron_vector(M), _perron_vector(M.T.tocsr()))
+    if found is not None:
+        return found
+    if M.shape[0] <= _RESOLVENT_MAX_N and M.nnz <= _RESOLVENT_MAX_NNZ:
+        return _resolvent_bound(M)
+    return None
+
+
+def series_bound(Acl, *, fill_budget=2e7, max_power=64):
+    """A norm in which a power of the sparse loop ``Acl`` contracts (:class:`SeriesBound`).
+
+    First the Euclidean norm: ``c = sqrt(||Acl^p||_1 ||Acl^p||_inf)`` for ``p = 1, 2, 4, ...``
+    (sparse squaring within ``fill_budget`` stored entries, ``p <= max_power``), the ``p``
+    minimising ``c^(1/p)``; with it ``gain = prod_{q < p} (1 + c_q^2) / (1 - c^2)`` (``q``
+    the powers of two below ``p``). If none of those is below 1 (a non-normal loop whose
+    powers grow before they decay), a diagonal weight: for ``M = |Acl^p|`` and positive
+    ``x``, ``y``, Schur's test bounds ``||D^½ Acl^p D^-½||_2`` by
+    ``c = sqrt(max (M x / x) max (M' y / y))`` with ``D = diag(y / x)``; ``x``, ``y`` are
+    Perron vectors of ``M``, ``M'`` (power steps), else ``(sigma I - M)⁻¹ 1`` and its
+    transpose (sparse LU, up to 200000 nodes), positive exactly when ``sigma > rho(M)``: a
+    certificate whenever ``rho(|Acl^p|) < 1`` (and the weights span at most 1e300), which
+    holds for a large enough ``p`` on every Schur-stable loop. Its ``gain`` is
+    ``sum_{r<p} c1^(2r) / (1 - c^2)`` with ``c1 >= ||Acl||_d`` by the same test on ``|Acl|``.
+    The bounds hold up to the rounding of the sparse products (exact for ``p = 1``).
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse
+    >>> n = 5                                         # the chain 0.99 I + S: ||A^p|| > 1 for
+    >>> A = scipy.sparse.diags([0.99 * np.ones(n), np.ones(n - 1)], [0, -1]).tocsr()
+    >>> b = series_bound(A)                           # every p <= 64, but a weighted norm
+    >>> bool(b.certified and b.p == 1 and 0.99 < b.c < 1 and b.weights is not None)
+    True
+    """
+    norms = _power_norms(Acl, fill_budget, max_power)
+    p, c = min(norms, key=lambda pc: (pc[1] ** (1.0 / pc[0]), pc[0]))
+    if c < 1:
+        with np.errstate(over="ignore"):
+            gain = float(np.prod([1.0 + cq * cq for q, cq in norms if q < p])) / (1.0 - c * c)
+        return SeriesBound(p, c, None, gain, f"||Acl^{p}||_2 <= {c:.6g}")
+    for q, M in _abs_powers(Acl, fill_budget, max_power):
+        w = _weighted_bound(abs(M))
+        if w is not None:
+            # sum_k ||Acl^k||_d^2 <= sum_{r<q} c1^(2r) / (1 - c^2), c1 >= ||Acl||_d
+            c1 = _schur_test(abs(scipy.sparse.csr_matrix(Acl)), w.x, w.y)
+            with np.errstate(over="ignore", invalid="ignore"):
+                gain = float(sum(c1 ** (2 * r) for r in range(q))) / (1.0 - w.c * w.c)
+            spread = w.d.max() / w.d.min()
+            note = f"||D^1/2 Acl^{q} D^-1/2||_2 <= {w.c:.6g} (weights spanning {spread:.2g})"
+            return SeriesBound(q, w.c, w.d, gain, note)
+    return SeriesBound(
+        p,
+        c,
+        None,
+        float("inf"),
+        f"no power Acl^p (p <= {norms[-1][0]} within the fill budget) contracts in the "
+        f"Euclidean norm (best ||Acl^{p}||_2 <= {c:.3g}) or in a diagonally weighted one "
+        f"(rho(|Acl^p|) >= 1, or the weights do not fit the floating-point range)",
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Sparse: the series of tr(Q X)
+
+
+@dataclasses.dataclass(frozen=True)
+class TraceWeight:
+    """The weight ``Q = S + K' R K`` of ``tr(Q X)``, kept in its parts (``K Z`` is cheaper
+    than ``K' R K Z``).
+
+    Attributes
+    ----------
+    S : (n, n) scipy.sparse matrix
+        Symmetric positive semidefinite.
+    K : (m, n) scipy.sparse matrix
+    R : (m, m) scipy.sparse matrix
+        Symmetric positive semidefinite.
+    S_diagonal : (n,) ndarray or None
+        The diagonal of ``S`` when ``S`` is diagonal (a weighted sum of squares then).
+    """
+
+    S: scipy.sparse.csr_matrix
+    K: scipy.sparse.csr_matrix
+    R: scipy.sparse.csr_matrix
+    S_diagonal: np.ndarray | None = None
+
+    def sparse(self, Z):
+        """``tr(Z' Q Z)`` of a sparse CSR ``Z``."""
+        KZ = self.K @ Z
+        t = float(KZ.multiply(self.R @ KZ).sum())
+        if self.S_diagonal is not None:
+            rows = np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))
+            return t + float(np.dot(Z.data * Z.data, self.S_diagonal[rows]))
+        return t + float(Z.multiply(self.S @ Z).sum())
+
+    def dense(self, Z):
+        """``tr(Z' Q Z)`` of a dense ``Z``."""
+        KZ = self.K @ Z
+        t = float(np.sum(KZ * (self.R @ KZ)))
+        if self.S_diagonal is not None:
+            return t + float(np.dot(self.S_diagonal, np.einsum("ij,ij->i", Z, Z)))
+        return t + float(np.sum(Z * (self.S @ Z)))
+
+    def norm_bound(self, weights=None):
+        """An upper bound of ``lambda_max(D^-½ Q D^-½)`` (``D = diag(weights)``, default
+        ``I``): the largest row sum of its absolute values (Gershgorin)."""
+        Q = abs((self.S + self.K.T @ self.R @ self.K).tocoo())
+        if weights is not None:
+            s = 1.0 / np.sqrt(weights)
+            Q = scipy.sparse.coo_matrix((Q.data * s[Q.row] * s[Q.col], (Q.row, Q.col)), Q.shape)
+        return float(Q.tocsr().sum(axis=1).max()) if Q.nnz else 0.0
+
+
+class SeriesResult(NamedTuple):
+    """``tr(Q X)`` by :func:`series_trace`: the sum of the terms computed, a rigorous bound of
+    its distance to the exact trace, and the most terms a block of columns needed."""
+
+    value: float
+    error: float
+    terms: int
+
+
+#: Columns of the noise factor iterated together by :func:`series_trace`.
+COLUMN_BLOCK = 2**16
+#: Fraction of stored entries above which a block of iterates continues as a dense array.
+DENSE_FILL = 0.25
+#: Entries of a sparse iterate below this fraction of its largest are dropped (with their
+#: effect bounded, see :func:`series_trace`).
+_DROP = 1e-17
+
+
+@dataclasses.dataclass
+class _Block:
+    """The running state of the series of one block of columns."""
+
+    Z: object  # the iterate Z_j: scipy.sparse CSR or ndarray
+    done: int  # columns of F finished before this block
+    j: int  # index of Z
+    total: float = 0.0  # sum of t_i = tr(Z_i' Q Z_i), i < j
+    window: collections.deque = None  # ||Z_i||_d^2 of the last p terms
+    dropped: float = 0.0  # sum of ||dropped part||_d over the terms
+    tail: float = float("inf")  # the tail bound of the last check
+
+    @property
+    def width(self):
+        return self.Z.shape[1]
+
+
+class _Series:
+    """``sum_j tr(Z_j' Q Z_j)``, ``Z_j = Acl^j F``, stopped by the tail bound of a
+    :class:`SeriesBound` (see :func:`series_trace`)."""
+
+    def __init__(self, Acl, weight, bound, tol, max_terms, memory_limit, time_limit, n_cols):
+        self.Acl, self.weight, self.bound = Acl, weight, bound
+        self.tol, self.max_terms = tol, max_terms
+        self.memory_limit, self.time_limit = memory_limit, time_limit
+        self.n_cols, self.start = n_cols, time.perf_counter()
+        self.mu = weight.norm_bound(bound.weights)  # >= lambda_max(D^-1/2 Q D^-1/2)
+        c2 = bound.c * bound.c
+        self.q = np.sqrt(c2 / (1.0 - c2))  # the tail: ||.||^2 sums to <= q^2 the last window
+        self.drop_scale = np.sqrt(self.mu * bound.gain)  # dropped d-norm -> error in sqrt(tr)
+        # drops are allowed while they move sqrt(tr) by at most kappa sqrt(sum): the stopping
+        # rule, b <= (tol / 2) sum for sub-blocks, then keeps the whole error below tol sum
+        self.kappa = tol / (8.0 * (1.0 + self.q) ** 2)
+        self.may_drop = bool(np.isfinite(self.drop_scale) and tol > 0)
+
+    # -- one term ---------------------------------------------------------------------------
+
+    def _sizes(self, Z, j):
+        """``(tr(Z' Q Z), ||Z||_d^2)`` of the iterate ``Z = Z_j``, after the memory check."""
+        d = self.bound.weights
+        if isinstance(Z, np.ndarray):
+            check_memory(
+                32 * Z.size,
+                f"network_kl_rate (dense block of {Z.shape[1]} columns)",
+                self.memory_limit,
+            )
+            sq = np.einsum("ij,ij->i", Z, Z)
+            return self.weight.dense(Z), float(sq.sum() if d is None else np.dot(d, sq))
+        check_memory(
+            16 * Z.nnz,
+            f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
+            self.memory_limit,
+        )
+        sq = Z.data * Z.data
+        if d is not None:
+            sq = sq * d[np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))]
+        return self.weight.sparse(Z), float(sq.sum())
+
+    def error(self, total, tail, dropped):
+        """A bound of ``|T - total|``, ``T`` the exact trace of the block: with ``s`` the
+        effect of the dropped entries on ``sqrt(T)``, ``T`` lies between
+        ``(sqrt(total) - s)^2`` and ``(sqrt(total) + s)^2 + (sqrt(tail) + q s)^2``."""
+        s = self.drop_scale * dropped if dropped else 0.0
+        if s == 0:
+            return tail
+        root = np.sqrt(total)
+        upper = (root + s) ** 2 + (np.sqrt(tail) + self.q * s) ** 2 - total
+        lower = total - max(0.0, root - s) ** 2
+        return float(max(upper, lower))
+
+    def _advance(self, block):
+        """``Z_{j+1} = Acl Z_j``, dropping the entries of a sparse iterate whose size in the
+        certificate's norm (``sqrt(d_i) |z|``) is below :data:`_DROP` of the largest, while
+        their accumulated effect fits the budget."""
+        Z = self.Acl @ block.Z
+        if isinstance(Z, np.ndarray):
+            return Z
+        Z = Z.tocsr()
+        if self.may_drop and Z.nnz:
+            size = np.abs(Z.data)
+            if self.bound.weights is not None:
+                rows = np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))
+                size = size * np.sqrt(self.bound.weights[rows])
+            small = size < _DROP * size.max()
+            if small.any():
+                dropped = block.dropped + float(np.sqrt(np.sum(size[small] ** 2)))
+                if self.drop_scale * dropped <= self.kappa * np.sqrt(block.total):
+                    Z.data[small] = 0.0
+                    Z.eliminate_zeros()
+                    block.dropped = dropped
+        return Z
+
+    # -- the stopping rule, the time limit ----------------------------------------------------
+
+    def _stopped(self, block, t_j, u_j, tol):
+        """Add term ``j``; True once the bound on the remainder (the last ``p`` terms'
+        ``||Z||_d^2`` times ``mu q^2``) and the drops' effect are within ``tol`` of the sum."""
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow ends the series
+            block.total += t_j
+            block.window.append(u_j)
+            if len(block.window) < self.bound.p:
+                return False
+            block.tail = self.mu * self.q * self.q * sum(block.window)
+            return self.error(block.total, block.tail, block.dropped) <= tol * block.total
+
+    def _check_time(self, block, k):
+        """Refuse a series whose time, extrapolated from the columns done and the fraction of
+        the current block's terms done (from the tail bound's decay by ``c^2`` every ``p``
+        terms), exceeds the limit."""
+        if self.time_limit is None:
+            return
+        elapsed = time.perf_counter() - self.start
+        if elapsed < min(1.0, self.time_limit / 10):  # too early to extrapolate
+            return
+        fraction, c = 0.5, self.bound.c
+        if len(block.window) >= self.bound.p and c > 0 and np.isfinite(block.tail):
+            ratio = self.tol * block.total / block.tail
+            if 0 < ratio < 1:
+                fraction = k / (k + self.bound.p * np.log(ratio) / np.log(c * c))
+        estimate = elapsed * self.n_cols / max(block.done + block.width * fraction, 1)
+        if estimate > self.time_limit or elapsed > self.time_limit:
+            raise SizeLimitError(
+                f"network_kl_rate would take about {estimate:.0f} s (term {block.j}, "
+                f"{block.done + block.width} of {self.n_cols} noise columns in {elapsed:.0f} "
+                f"s), more than time_limit = {self.time_limit:g} s: the iterates Acl^j F have "
+                f"filled in (a small-world or scale-free graph, whose stationary covariance "
+                f"is dense); raise time_limit or use the dense kl_rate for n up to a few "
+                f"thousand"
+            )
+
+    def _not_converged(self, block):
+        """The error of a series that reached ``max_terms``, with what it still needs."""
+        rel = self.error(block.total, block.tail, block.dropped) / max(block.total, 1e-300)
+        p, c = self.bound.p, self.bound.c
+        more = ""
+        if np.isfinite(rel) and rel > self.tol > 0 and c > 0:
+            more = f", about {p * np.log(self.tol / rel) / np.log(c * c):.0f} more terms"
+        return FPDValueError(
+            f"the stationary covariance series did not converge within max_terms = "
+            f"{self.max_terms} terms: the bound on its remainder is still {rel:.2g} of the "
+            f"sum (tol = {self.tol:g}), shrinking by {c * c:.6g} every {p} terms{more}; raise "
+            f"max_terms (a slow loop), or the loop is not (robustly) stable"
+        )
+
+    # -- a block of columns -------------------------------------------------------------------
+
+    def _split(self, block):
+        """A sparse block that has filled in continues dense, in sub-blocks of columns that
+        fit the memory budget (``Z``, ``Acl Z``, ``K Z`` and a product in flight: 4 arrays of
+        n x width doubles); ``None`` when it fits whole (it is made dense in place)."""
+        n = block.Z.shape[0]
+        limit = DEFAULT_MEMORY_LIMIT if self.memory_limit is None else self.memory_limit
+        sub = max(1, int(limit // (4 * 8 * n)))
+        if sub >= block.width:
+            block.Z = block.Z.toarray()
+            return None
+        Zc = block.Z.tocsc()
+        # each sub-block's tail is bounded against its own terms from j on; after drops, to
+        # tol / 2, which leaves the other half to the dropped entries (see __init__)
+        tol = self.tol / 2 if block.dropped else self.tol
+        parts = [
+            self.run_block(_Block(Zc[:, lo : lo + sub].toarray(), block.done + lo, block.j), tol)
+            for lo in range(0, block.width, sub)
+        ]
+        total = block.total + sum(v for v, _, _ in parts)
+        tail = sum(e for _, e, _ in parts)
+        return total, self.error(total, tail, block.dropped), max(t for _, _, t in parts)
+
+    def run_block(self, block, tol=None):
+        """``(sum, error bound, terms)`` of one block of columns from its term ``block.j``."""
+        tol = self.tol if tol is None else tol
+        block.window = collections.deque(maxlen=self.bound.p)
+        first = block.j
+        while block.j < self.max_terms:
+            Z = block.Z
+            if not isinstance(Z, np.ndarray) and Z.nnz > DENSE_FILL * Z.shape[0] * block.width:
+                split = self._split(block)
+                if split is not None:
+                    return split
+            t_j, u_j = self._sizes(block.Z, block.j)  # tr(Z_j' Q Z_j), ||Z_j||_d^2
+            if self._stopped(block, t_j, u_j, tol) or not np.isfinite(block.total):
+                err = self.error(block.total, block.tail, block.dropped)
+                return block.total, err, block.j + 1
+            self._check_time(block, block.j - first + 1)
+            block.Z = self._advance(block)  # Z_{j+1} = Acl Z_j
+            block.j += 1
+        raise self._not_converged(block)
+
+
+def series_trace(
+    Acl, F, weight, bound, *, tol=1e-10, max_terms=10000, memory_limit=None, time_limit=None
+):
+    """``tr(Q X)`` of the stationary covariance ``X = Acl X Acl' + F F'`` of a sparse loop.
+
+    Parameters
+    ----------
+    Acl : (n, n) scipy.sparse matrix
+        The loop, Schur stable.
+    F : (n, r) scipy.sparse matrix
+        A factor of the noise covariance ``W = F F'``.
+    weight : TraceWeight
+        ``Q``.
+    bound : SeriesBound
+        A certificate (``bound.certified``) from :func:`series_bound`.
+    tol : float
+        Relative accuracy.
+    max_terms : int
+        Most terms of the series.
+    memory_limit : int, optional
+        Budget in bytes for the iterates (default 4 GiB).
+    time_limit : float, optional
+        Seconds the series may take (checked from the first terms on, by extrapolation).
+
+    Returns
+    -------
+    SeriesResult
+        ``value`` and ``error`` with ``|tr(Q X) - value| <= error <= tol * value``.
+
+    Raises
+    ------
+    FPDValueError
+        The series does not converge within ``max_terms``.
+    SizeLimitError
+        Over the memory or the time budget.
+
+    Notes
+    -----
+    ``tr(Q X) = sum_j t_j``, ``t_j = tr(Z_j' Q Z_j)``, ``Z_j = Acl^j F`` (Smith's series),
+    by sparse products ``Z_{j+1} = Acl Z_j``, in blocks of :data:`COLUMN_BLOCK` columns (a
+    block that is a quarter full continues dense). Tail: with ``||Acl^p z||_d <= c ||z||_d``
+    (the certificate) and ``mu >= lambda_max(D^-½ Q D^-½)``, ``t_j <= mu ||Z_j||_d^2`` and
+    ``||Z_{j+p}||_d^2 <= c^2 ||Z_j||_d^2``, so the terms from ``J`` on sum to at most
+    ``b = mu c^2 / (1 - c^2) (||Z_{J-p}||_d^2 + ... + ||Z_{J-1}||_d^2)``. Entries of a sparse
+    iterate below ``1e-17`` of its largest (in the norm ``d``) are dropped while
+    ``s = sqrt(mu gain) sum_k ||dropped_k||_d`` (their effect on ``sqrt(tr)``, by Minkowski's
+    inequality: the dropped part of term ``k`` reappears as ``Acl^i dropped_k`` in term
+    ``k + i``) stays within ``tol / (8 (1 + q)^2) sqrt(S)``, ``q^2 = c^2 / (1 - c^2)``; the
+    exact trace then lies between ``(sqrt(S) - s)^2`` and ``(sqrt(S) + s)^2 + (sqrt(b) +
+    sqrt(c^2/(1-c^2)) s)^2`` (``S`` the sum computed). A block stops at the first ``J`` where
+    that error bound is at most ``tol S`` (``b <= tol S`` without drops): rigorous up to the
+    rounding of the sparse products.
+    """
+    Fc = scipy.sparse.csc_matrix(F)
+    series = _Series(Acl, weight, bound, tol, max_terms, memory_limit, time_limit, Fc.shape[1])
+    if not np.isfinite(series.mu):
+        raise FPDValueError(
+            f"the stationary covariance series has no usable bound: the weights of its "
+            f"certificate ({bound.note}) make the weight Q's norm overflow"
+        )
+    value = error = 0.0
+    terms = 0
+    for lo in range(0, Fc.shape[1], COLUMN_BLOCK):
+        v, e, t = series.run_block(_Block(Fc[:, lo : lo + COLUMN_BLOCK].tocsr(), lo, 0))
+        value, error, terms = value + v, error + e, max(terms, t)
+    return SeriesResult(float(value), float(error), terms)

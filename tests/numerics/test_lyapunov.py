@@ -1,16 +1,17 @@
-"""The stationary-covariance solver (fpd_control.numerics.lyapunov): the dense doubling in a
-balanced basis with its residual check."""
+"""The stationary-covariance solvers (fpd_control.numerics.lyapunov): the dense doubling in a
+balanced basis with its residual check, and the certificate of the sparse series."""
 
 import warnings
 
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.sparse
 from references import exact_lyapunov
 
 import fpd_control as fpd
 from fpd_control.numerics import lyapunov
-from fpd_control.numerics.lyapunov import stationary_covariance
+from fpd_control.numerics.lyapunov import series_bound, stationary_covariance
 
 # ---------------------------------------------------------------------------------------------
 # Dense: noise sources many orders of magnitude apart
@@ -118,3 +119,60 @@ def test_converged_solutions_pass_the_check_silently():
         X = stationary_covariance(Q @ np.diag(lam) @ Q.T, np.eye(12))
         assert np.trace(X) == pytest.approx(np.sum(1 / (1 - lam**2)), rel=1e-9)
         stationary_covariance(0.5 * np.eye(12) + 1e10 * np.eye(12, k=1), np.eye(12))
+
+
+# ---------------------------------------------------------------------------------------------
+# Sparse: the certificate of the series
+
+
+def _weighted_norm(Ap, d):
+    """``||D^½ A^p D^-½||_2``, densely."""
+    s = np.sqrt(d)
+    return np.linalg.norm(s[:, None] * Ap / s[None, :], 2)
+
+
+@pytest.mark.parametrize(
+    "loop",
+    ["contraction", "chain", "jordan", "nilpotent", "rotations"],
+)
+def test_series_bound_is_a_contraction_of_the_stated_power_in_the_stated_norm(loop):
+    """series_bound's (p, c, d): ||D^½ Acl^p D^-½||_2 <= c < 1, checked densely (Euclidean
+    when d is None), and sum_k ||Acl^k||_d^2 <= gain < inf. The loops:
+    a contraction (Euclidean; p = 64 minimises c^(1/p)), the chain 0.99 I + S behind a fast
+    node (weighted p = 1: its Euclidean powers grow to 4e5 by p = 64), a Jordan block
+    [[0.6, 1e17], [0, 0.6]] (weighted), a nilpotent shift of 40 nodes (c = 0 at p = 64: the
+    power vanishes) and a chain of rotations 1.386 [[1, 1], [-1, -0.5]] whose |Acl| has
+    spectral radius 2.5 (weighted, p = 64)."""
+    if loop == "contraction":
+        A = np.diag(np.linspace(0.1, 0.8, 6)) + 0.1 * np.eye(6, k=1)
+    elif loop == "chain":
+        A = scipy.linalg.block_diag([[0.1]], 0.99 * np.eye(5) + np.eye(5, k=-1))
+    elif loop == "jordan":
+        A = scipy.linalg.block_diag(*[np.array([[0.6, 1e17], [0.0, 0.6]])] * 3)
+    elif loop == "nilpotent":
+        A = np.eye(40, k=1)
+    else:
+        A = scipy.linalg.block_diag(*[1.386 * np.array([[1.0, 1.0], [-1.0, -0.5]])] * 4)
+        for i in range(1, 4):
+            A[2 * i, 2 * i - 2] = 3.0
+    b = series_bound(scipy.sparse.csr_matrix(A))
+    expected = {"contraction": (64, None), "chain": (1, "w"), "jordan": (1, "w")}
+    expected.update({"nilpotent": (64, None), "rotations": (64, "w")})
+    p, kind = expected[loop]
+    assert b.certified and b.p == p and (b.weights is None) == (kind is None)
+    Ap = np.linalg.matrix_power(A, b.p)
+    d = np.ones(A.shape[0]) if b.weights is None else b.weights
+    assert _weighted_norm(Ap, d) <= b.c * (1 + 1e-12) < 1
+    total, Ak, s = 0.0, np.eye(A.shape[0]), np.sqrt(d)
+    for _ in range(3000):  # sum_k ||Acl^k||_d^2, which bounds what dropped entries can do
+        total += np.linalg.norm(s[:, None] * Ak / s[None, :], 2) ** 2
+        Ak = A @ Ak
+    assert total <= b.gain < np.inf
+
+
+def test_series_bound_without_a_certificate_says_why():
+    """A loop with spectral radius 1 (a cyclic shift) has no contraction in any norm:
+    certified is False, and the note names what was tried."""
+    b = series_bound(scipy.sparse.csr_matrix(np.roll(np.eye(5), 1, axis=0)))
+    assert not b.certified
+    assert "no power Acl^p (p <= 64 within the fill budget) contracts" in b.note

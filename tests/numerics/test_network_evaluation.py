@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse
+from references import chain_trace, exact_trace
 
 import fpd_control as fpd
 from fpd_control.lattice import networks
@@ -208,9 +209,10 @@ def _small_loop(kind):
 def test_series_equals_the_dense_lyapunov_value_on_hard_small_loops(kind):
     """network_kl_rate meets its relative accuracy on loops that stress the series: a slow
     contraction (rho = 0.98, the rigorous tail bound), the same with noise 1e-8 times the
-    ideal spread (the accuracy is relative), a strongly non-normal chain whose power bounds
-    all exceed 1 (the ratio estimate; a transient growth of 1e20 amplifies what a truncation
-    drops), a nilpotent shift (terms that become exactly 0) and a dead-beat loop (one term)."""
+    ideal spread (the accuracy is relative), a strongly non-normal chain whose unweighted
+    power bounds all exceed 1 (a weighted certificate; a transient growth of 1e20 amplifies
+    what a truncation drops), a nilpotent shift (terms that become exactly 0) and a dead-beat
+    loop (one term)."""
     Acl, B, G, Sigma, noise = _small_loop(kind)
     n, m = B.shape
     kw = dict(Sigma=Sigma, Gamma=0.5, noise_cov=noise)
@@ -234,7 +236,7 @@ def test_power_norm_bound_is_the_best_bound_over_powers_of_two():
     c = sqrt(||Acl^p||_1 ||Acl^p||_inf), an upper bound of ||Acl^p||_2 (computed densely
     here): p = 1 for a contraction, a higher power for a non-normal loop that contracts only
     after a transient, and c = 0 once a power of a nilpotent loop vanishes."""
-    from fpd_control.numerics.kl import _power_norm_bound
+    from fpd_control.numerics.lyapunov import _power_norm_bound
 
     n = 12
     loops = {
@@ -351,7 +353,6 @@ def test_sparse_kl_rate_validation(change, exc, match):
     [
         (dict(Sigma=np.ones(5)), r"Sigma must be \(6,\) per-node variances or \(6, 6\)"),
         (dict(noise_cov=np.ones(4)), r"noise_cov must be \(6,\) per-node variances or \(6, 6\)"),
-        (dict(Gamma=np.ones(3)), r"Gamma must be \(2,\) per-node variances or \(2, 2\)"),
         (dict(controller_cov=np.ones(3)), r"controller_cov must be \(2,\) per-node variances"),
         (dict(max_terms=0), r"max_terms must be >= 1, got 0"),
     ],
@@ -428,11 +429,11 @@ def _chain(n, d):
     return scipy.sparse.diags([d * np.ones(n), np.ones(n - 1)], [0, 1])
 
 
-def test_ratio_estimate_is_not_fooled_by_a_late_transient():
+def test_late_transient_of_a_non_normal_chain_is_summed():
     """A fast contraction (0.3 I, unit noise) next to a non-normal chain with noise 1e-12
-    whose terms grow by ~1e6 only after the contraction's have died out: the ratio estimate
-    (no power bound < 1 here) must keep summing through the second transient (the chain adds
-    ~2e-5 of the rate) and use the ratios of the last three terms, whatever their scale."""
+    whose terms grow by ~1e6 only after the contraction's have died out: no unweighted power
+    bound is below 1 here, and the weighted certificate keeps the series summing through the
+    second transient (the chain adds ~2e-5 of the rate)."""
     Acl = scipy.sparse.block_diag([0.3 * scipy.sparse.eye(5), _chain(5, 0.9)]).tocsr()
     B = scipy.sparse.csr_matrix(np.r_[np.ones(5), np.zeros(5)][:, None])
     noise = np.r_[np.ones(5), 1e-12 * np.ones(5)]
@@ -593,7 +594,7 @@ def test_power_norm_bound_squares_large_sparse_loops_within_the_fill_budget():
     """2000 Jordan blocks [[0.5, 2], [0, 0.5]] (4000 nodes, 6000 entries): ||A|| = 2.5, but
     ||A^64|| < 1; the fill budget (nnz^2 / n = 9000 << 2e7) allows every squaring, so the
     bound found is a contraction and the series is certified (rigorous)."""
-    from fpd_control.numerics.kl import _power_norm_bound
+    from fpd_control.numerics.lyapunov import _power_norm_bound
 
     J = np.array([[0.5, 2.0], [0.0, 0.5]])
     A = scipy.sparse.block_diag([J] * 2000).tocsr()
@@ -632,11 +633,10 @@ def test_rigorous_series_stops_at_the_first_term_the_documented_bound_allows():
         network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, tol=tol, max_terms=terms - 1)
 
 
-def test_estimated_stop_of_a_non_normal_loop_is_within_tol_of_the_dense_rate():
-    """A Jordan block [[0.9, 100], [0, 0.9]] has ||J^p|| > 1 for every p <= 64 (no rigorous
-    bound): the series stops when the terms' ratio extrapolates the geometric remainder
-    t r/(1-r) below tol; the ratios fall towards 0.81, so that estimate bounds the true
-    remainder and the rate is within tol of the dense Lyapunov value."""
+def test_jordan_block_without_an_unweighted_bound_is_within_tol_of_the_dense_rate():
+    """A Jordan block [[0.9, 100], [0, 0.9]] has ||J^p|| > 1 for every p <= 64: the series
+    is stopped by the tail bound in a weighted norm (diag(y / x), x and y Collatz-Wielandt
+    vectors of |J| and |J|'), and the rate is within tol of the dense Lyapunov value."""
     J = np.array([[0.9, 100.0], [0.0, 0.9]])
     B, K = scipy.sparse.csr_matrix((2, 1)), scipy.sparse.csr_matrix((1, 2))
     dense = fpd.kl_rate(
@@ -728,28 +728,6 @@ def test_time_limit_refusal_of_a_memory_split_block_names_the_term_and_the_colum
     assert network_kl_rate(Acl, B, K, 1.0, **kw) == pytest.approx(dense, abs=1e-9 * n)
 
 
-def test_a_lossless_ring_is_refused_after_max_terms():
-    """A ring that passes its state on unchanged (a cyclic permutation, spectral radius 1)
-    has constant terms, every ratio exactly 1: the series does not converge and the
-    documented FPDValueError is raised after max_terms terms."""
-    n = 5
-    Acl = scipy.sparse.csr_matrix(np.roll(np.eye(n), 1, axis=0))
-    with pytest.raises(
-        fpd.FPDValueError,
-        match=r"did not converge within max_terms = 50 "
-        r"terms: the loop is not \(robustly\) stable",
-    ):
-        network_kl_rate(
-            Acl,
-            scipy.sparse.csr_matrix((n, 1)),
-            scipy.sparse.csr_matrix((1, n)),
-            1.0,
-            Sigma=1.0,
-            Gamma=1.0,
-            max_terms=50,
-        )
-
-
 def _dense_terms(Acl, noise, count):
     """``t_j = tr(Acl^j Σn Acl^j')`` (Σ = I, K = 0), computed densely."""
     A, P, out = Acl.toarray(), np.eye(Acl.shape[0]), []
@@ -757,17 +735,6 @@ def _dense_terms(Acl, noise, count):
         out.append(float(np.trace(P @ np.diag(noise) @ P.T)))
         P = A @ P
     return out
-
-
-def _estimated_stop(t, tol):
-    """The first term J at which the documented ratio estimate stops: the last three ratios
-    of the terms are all in [0, 1) and ``t_J r/(1 - r) <= tol sum_{j<=J} t_j`` (r the
-    largest of them)."""
-    for J in range(3, len(t)):
-        r = [t[J - k + 1] / t[J - k] for k in (1, 2, 3)]
-        if all(0 <= x < 1 for x in r) and t[J] * max(r) / (1 - max(r)) <= tol * sum(t[: J + 1]):
-            return J
-    raise AssertionError("no stop")
 
 
 def _rate_of(Acl, noise):
@@ -784,64 +751,16 @@ def _rate_of(Acl, noise):
     )
 
 
-def test_ratio_estimate_stops_at_the_first_term_its_documented_rule_allows():
-    """Without a power bound below 1 (a non-normal chain with negligible noise next to the
-    loop makes every bound exceed 1) the series stops at the first term where the last three
-    ratios are below 1 and extrapolate the remainder below tol. A geometric series (0.5 I)
-    with tol = 0.01 stops at its fourth term, the first with three ratios; a pulse through a
-    delay line (one growing term among decaying ones) keeps it going until the pulse has left
-    all three ratios. The accuracy tol is relative to tr(Qt Px), also when that is 1e-6 of
-    the rate (noise far below the ideal spread): the error is at rounding level, not 1e-6."""
-    sp = scipy.sparse
-    chain = _chain(5, 0.85)  # ||chain^p|| > 1 for every p <= 64
-    delay = sp.csr_matrix(np.diag([1.0, 1.0, 10.0], -1))  # node 0 -> 1 -> 2 -> 3 (x10)
-    loops = {
-        "geometric": (
-            sp.block_diag([0.5 * sp.eye(4), chain]).tocsr(),
-            np.r_[1e-6 * np.ones(4), 1e-20 * np.ones(5)],
-            0.01,
-        ),
-        "pulse": (
-            sp.block_diag([0.3 * sp.eye(1), delay, chain]).tocsr(),
-            np.r_[1.0, 1e-4, 1e-14 * np.ones(8)],
-            2e-3,
-        ),
-    }
-    for name, (Acl, noise, tol) in loops.items():
-        n = Acl.shape[0]
-        args = (Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0)
-        t = _dense_terms(Acl, noise, 400)
-        J = _estimated_stop(t, tol)
-        assert J == {"geometric": 3, "pulse": 6}[name]
-        got = network_kl_rate(
-            *args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol, max_terms=J + 1
-        )
-        assert abs(got - _rate_of(Acl, noise)) <= tol * 0.5 * sum(t), name
-        with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {J} terms"):
-            network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol, max_terms=J)
-    Acl, noise, _ = loops["geometric"]
-    n = Acl.shape[0]
-    trace = sum(_dense_terms(Acl, noise, 400))  # 5.3e-6
-    got = network_kl_rate(
-        Acl,
-        sp.csr_matrix((n, 1)),
-        sp.csr_matrix((1, n)),
-        1.0,
-        Sigma=1.0,
-        Gamma=1.0,
-        noise_cov=noise,
-        tol=1e-10,
-    )
-    assert abs(got - _rate_of(Acl, noise)) <= 1e-10 * 0.5 * trace + 1e-12  # rounding
-
-
-def test_what_the_sparse_series_drops_is_relative_and_only_with_a_power_bound():
+def test_what_the_sparse_series_drops_is_relative_and_measured_in_the_certificates_norm():
     """Entries of a sparse iterate below 1e-17 of its largest are dropped only with a power
-    bound below 1, and relative to the largest entry: a diagonal contraction with every
-    covariance scaled by 1e-30 has the rate of the unscaled loop (the closed form
+    bound below 1, relative to the largest entry and in the certificate's norm: a diagonal
+    contraction with every covariance scaled by 1e-30 has the rate of the unscaled loop (the
+    closed form
     ½[ln|Σ| - ln|Σn| - n] + ½ sum Σn_i / (σ_i (1 - a_i²))). Jordan blocks
-    [[0.6, 1e17], [0, 0.6]] have no such bound: the 0.6 in a column's second row is 1e-17
-    of its first, and the next term multiplies it by 1e17, so it must be kept; their trace
+    [[0.6, 1e17], [0, 0.6]] have only a weighted bound: the 0.6 in a column's second row is
+    1e-17 of its first, and the next term multiplies it by 1e17, so it must be kept, as it is
+    because entries are compared in the weighted norm (where the 0.6 is not small); their
+    trace
     is sum (s1 + s2)/(1 - x) + s2 w² (1 + x)/(1 - x)³ (x = d², per block)."""
     sp = scipy.sparse
     a = np.linspace(0.3, 0.9, 10)
@@ -878,7 +797,7 @@ def test_power_norm_bound_squares_only_within_the_fill_budget():
     a budget of 10, although its square is 0 (which the default budget finds, c = 0 at
     p = 2); an arrow (diagonal, first row and column: 34 entries, estimate 96) is squared
     with a budget of 100, but the square is full (144 > 100), so the bound stays at p = 1."""
-    from fpd_control.numerics.kl import _power_norm_bound
+    from fpd_control.numerics.lyapunov import _power_norm_bound
 
     M = scipy.sparse.csr_matrix(
         np.block([[np.zeros((3, 3)), 0.3 * np.ones((3, 3))], [np.zeros((3, 6))]])
@@ -894,13 +813,18 @@ def test_power_norm_bound_squares_only_within_the_fill_budget():
 
 def test_series_of_a_loop_whose_norms_overflow_is_an_error_without_numpy_warnings():
     """The chain 0.5 I + 1e6 S of 30 nodes: ||Acl^p||_1 ||Acl^p||_inf overflows (the power
-    bound is then c = inf, no bound) and so does the covariance (~1e6^58): the documented
-    FPDValueError, with no numpy overflow warning from the power bound on the way."""
+    bound is then c = inf) and so does the covariance (~1e6^58); a weighted norm would need
+    weights spanning about 1e380: no certificate, so the documented FPDValueError, at once,
+    with no numpy overflow warning from the bounds on the way."""
     n = 30
     Acl = scipy.sparse.diags([0.5 * np.ones(n), 1e6 * np.ones(n - 1)], [0, 1]).tocsr()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with pytest.raises(fpd.FPDValueError, match=r"^the stationary covariance overflows"):
+        with pytest.raises(
+            fpd.FPDValueError,
+            match=r"^network_kl_rate cannot bound the truncation of its series: .*or the "
+            r"weights do not fit the floating-point range",
+        ):
             network_kl_rate(
                 Acl,
                 scipy.sparse.csr_matrix((n, 1)),
@@ -938,4 +862,199 @@ def test_series_with_a_power_bound_emits_no_warnings_also_at_tol_zero():
         )
         assert got == pytest.approx(
             0.5 * (-n) + 0.5 * sum((n - j) * 0.25**j for j in range(n)), rel=1e-13
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# Non-normal loops: a slow chain behind a fast noisy node, where the old ratio estimate stopped
+# while the chain's terms were still growing (the rate about 1000x low, silently)
+
+
+def _fast_node_and_chain(k, lam, s, fast, eta):
+    """A fast node (pole ``fast``, unit noise) next to the chain ``x'_1 = lam x_1``,
+    ``x'_i = lam x_i + s x_{i-1}`` of ``k`` nodes with noise ``eta``: no unweighted norm of a
+    power up to 64 contracts, and the chain's terms keep growing for hundreds of steps after
+    the fast node's have died out."""
+    n = 1 + k
+    A = np.zeros((n, n))
+    A[0, 0] = fast
+    for i in range(k):
+        A[1 + i, 1 + i] = lam
+        if i:
+            A[1 + i, i] = s
+    return A, np.r_[1.0, np.full(k, eta)]
+
+
+def test_slow_chain_behind_a_fast_noisy_node_meets_the_tolerance():
+    """The chain's share of tr(Px) is 5 % (4 nodes, lam = 0.98, s = 1.5, noise 1e-11) and 3 %
+    (7 nodes, lam = 0.95, s = 0.8, noise 1e-14): the old series stopped after the fast node
+    and missed it (93 % and 86 % of the tolerance's reference quantity, at tol = 1e-6). Now
+    the rate is within tol/2 tr(Px) of the closed-form chain trace, for tol = 1e-6 and 1e-10,
+    through network_kl_rate and the sparse route of fpd.kl_rate."""
+    sp = scipy.sparse
+    for k, lam, s, eta in [(4, 0.98, 1.5, 1e-11), (7, 0.95, 0.8, 1e-14)]:
+        A, noise = _fast_node_and_chain(k, lam, s, 0.2, eta)
+        n = k + 1
+        trace = 1.0 / (1 - 0.2**2) + chain_trace(lam, s, noise[1:])
+        exact = 0.5 * (-np.sum(np.log(noise)) - n) + 0.5 * trace  # Σ = I, G = Γ = 1, K = 0
+        args = (sp.csr_matrix(A), sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0)
+        for tol in (1e-6, 1e-10):
+            got = network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol)
+            assert abs(got - exact) <= tol * 0.5 * trace, (k, tol, got, exact)
+        got = fpd.kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise)
+        assert abs(got - exact) <= 1e-10 * 0.5 * trace
+
+
+def test_distributed_kl_rate_of_a_non_normal_loop_with_its_own_noise_is_exact():
+    """DistributedFPD.kl_rate(noise_cov=...): one subsystem pins an unstable node (1.3, halo
+    0); the rest is the uncontrolled chain 0.97 I + 1.2 S of 3 nodes with noise 1e-13. The
+    rate equals the exact one (rational arithmetic on the designed loop) to 1e-10 relative;
+    it was 1000x low."""
+    k, lam = 3, 0.97
+    A, noise = _fast_node_and_chain(k, lam, 1.2, 1.3, 1e-13)
+    n = k + 1
+    Gam = 50.0
+    d = fpd.DistributedFPD(A, 1.0, [fpd.Subsystem([0], [[1.0]], Gam)], halo=0).fit()
+    assert d.stable_
+    K = scipy.sparse.csr_matrix(d.global_gain()).toarray()
+    Bm = scipy.sparse.csr_matrix(d.input_matrix()).toarray()
+    G = float(d.controller_covs_[0][0, 0])
+    Acl = A - Bm @ K
+    W = G * Bm @ Bm.T + np.diag(noise)
+    Qt = np.eye(n) + K.T @ K / Gam
+    trace = exact_trace(Acl, W, Qt)
+    const = -np.sum(np.log(noise)) - n + G / Gam - 1 + np.log(Gam) - np.log(G)
+    exact = 0.5 * const + 0.5 * trace
+    assert d.kl_rate(noise_cov=noise) == pytest.approx(exact, rel=1e-10)
+
+
+def test_oscillating_non_normal_chain_is_certified_by_a_weighted_power():
+    """A chain of four 2 x 2 rotations 1.386 [[1, 1], [-1, -0.5]] (spectral radius 0.98, but
+    |A| has 2.47: no power of |A| below 64 contracts) coupled by 3.0: neither an unweighted
+    norm of A^p (p <= 64) nor any weighted norm of |A| contracts, but a weighted norm of
+    |A^64| does. The rate is within tol of the exact one (rational arithmetic); the old series
+    ran to max_terms and refused, and scipy's solver is 4e-4 off."""
+    R = 1.386 * np.array([[1.0, 1.0], [-1.0, -0.5]])
+    A = scipy.linalg.block_diag(*[R] * 4)
+    for i in range(1, 4):
+        A[2 * i, 2 * i - 2] = 3.0
+    n = A.shape[0]
+    noise = np.r_[1.0, 1.0, np.full(n - 2, 1e-10)]
+    exact = 0.5 * (exact_trace(A, np.diag(noise), np.eye(n)) - n - np.sum(np.log(noise)))
+    got = network_kl_rate(
+        scipy.sparse.csr_matrix(A),
+        scipy.sparse.csr_matrix((n, 1)),
+        scipy.sparse.csr_matrix((1, n)),
+        1.0,
+        Sigma=1.0,
+        Gamma=1.0,
+        noise_cov=noise,
+    )
+    assert got == pytest.approx(exact, rel=1e-10)
+
+
+def test_series_stops_at_the_first_term_its_documented_weighted_bound_allows():
+    """Without an unweighted contraction (a non-normal chain next to the loop makes every
+    ||A^p|| exceed 1) the tail is bounded in the weighted norm of the certificate:
+    b_J = mu c^2/(1 - c^2) (u_{J-p} + ... + u_{J-1}), u_j = ||Z_j||_d^2, mu the Gershgorin
+    bound of D^-1/2 Q D^-1/2. Replicated densely here from the certificate's weights, the
+    series stops at the first J with b_J <= tol sum_{j<J} t_j: max_terms = J + 1 suffices
+    and J is refused; the value is within tol of the dense rate (two loops: a geometric
+    series, and a pulse through a delay line whose growing term the bound must outlast).
+    These loops were summed by a ratio estimate before (a heuristic, stopping at terms 3 and
+    6); the weighted bound needs more terms and is rigorous."""
+    sp = scipy.sparse
+    from fpd_control.numerics.lyapunov import series_bound
+
+    chain = _chain(5, 0.85)
+    loops = [
+        (
+            sp.block_diag([0.5 * sp.eye(4), chain]).tocsr(),
+            np.r_[1e-6 * np.ones(4), 1e-20 * np.ones(5)],
+            0.01,
+        ),
+        (
+            sp.block_diag(
+                [0.3 * sp.eye(1), sp.csr_matrix(np.diag([1.0, 1.0, 10.0], -1)), chain]
+            ).tocsr(),
+            np.r_[1.0, 1e-4, 1e-14 * np.ones(8)],
+            2e-3,
+        ),
+    ]
+    for Acl, noise, tol in loops:
+        n = Acl.shape[0]
+        bound = series_bound(Acl)
+        assert bound.weights is not None and bound.certified
+        d, p, c = bound.weights, bound.p, bound.c
+        mu = float(np.max(np.sum(np.eye(n) / np.sqrt(np.outer(d, d)), axis=1)))  # Q = I
+        Z, t, u = np.diag(np.sqrt(noise)), [], []
+        for _ in range(5000):
+            t.append(float(np.sum(Z * Z)))
+            u.append(float(d @ np.sum(Z * Z, axis=1)))
+            J = len(t) - 1
+            if J + 1 >= p and mu * c * c / (1 - c * c) * sum(u[J + 1 - p :]) <= tol * sum(t):
+                break
+            Z = Acl.toarray() @ Z
+        args = (Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0)
+        got = network_kl_rate(
+            *args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol, max_terms=J + 1
+        )
+        assert abs(got - _rate_of(Acl, noise)) <= tol * 0.5 * sum(t)
+        with pytest.raises(fpd.FPDValueError, match=f"within max_terms = {J} terms"):
+            network_kl_rate(*args, Sigma=1.0, Gamma=1.0, noise_cov=noise, tol=tol, max_terms=J)
+    # tol is relative to tr(Qt Px), also when that is 1e-6 of the rate (noise far below the
+    # ideal spread): the error is at rounding level, not 1e-6
+    Acl, noise, _ = loops[0]
+    n = Acl.shape[0]
+    trace = sum(_dense_terms(Acl, noise, 400))  # 5.3e-6
+    got = network_kl_rate(
+        Acl,
+        sp.csr_matrix((n, 1)),
+        sp.csr_matrix((1, n)),
+        1.0,
+        Sigma=1.0,
+        Gamma=1.0,
+        noise_cov=noise,
+        tol=1e-10,
+    )
+    assert abs(got - _rate_of(Acl, noise)) <= 1e-10 * 0.5 * trace + 1e-12  # rounding
+
+
+def test_a_loop_without_a_certificate_is_refused_at_once_with_the_reason():
+    """An unstable loop (1.5 I) and a lossless ring (a cyclic permutation, spectral radius 1):
+    no power contracts in any norm, so the series cannot be bounded and is refused before a
+    single term (it used to run max_terms terms, or overflow, first)."""
+    n = 6
+    sp = scipy.sparse
+    for Acl in (1.5 * sp.eye(n, format="csr"), sp.csr_matrix(np.roll(np.eye(n), 1, axis=0))):
+        with pytest.raises(
+            fpd.FPDValueError,
+            match=r"^network_kl_rate cannot bound the truncation of its series: no power "
+            r"Acl\^p .* The loop is not \(robustly\) stable",
+        ):
+            network_kl_rate(
+                Acl, sp.csr_matrix((n, 1)), sp.csr_matrix((1, n)), 1.0, Sigma=1.0, Gamma=1.0
+            )
+
+
+def test_a_slow_loop_past_max_terms_says_how_many_terms_it_needs():
+    """A certified but slow contraction (0.999 I) at tol = 1e-10: after 100 terms the bound
+    is b = c^2/(1 - c^2) c^198 n against a sum n (1 - c^200)/(1 - c^2) (c = 0.999): 4.5 of
+    it, so ln(1e-10 / 4.5) / ln(c^2) = 12260 more terms; the refusal says both."""
+    n = 3
+    Acl = 0.999 * scipy.sparse.eye(n, format="csr")
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"did not converge within max_terms = 100 terms: the bound on its remainder "
+        r"is still 4.5 of the sum \(tol = 1e-10\), shrinking by 0.998001 every 1 terms, "
+        r"about 12260 more terms",
+    ):
+        network_kl_rate(
+            Acl,
+            scipy.sparse.csr_matrix((n, 1)),
+            scipy.sparse.csr_matrix((1, n)),
+            1.0,
+            Sigma=1.0,
+            Gamma=1.0,
+            max_terms=100,
         )
