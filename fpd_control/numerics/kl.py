@@ -260,19 +260,25 @@ def _trace_weight(prob):
 
 
 def _noise_factor(prob):
-    """A sparse ``F`` with ``F F' = W = B G B' + Σn``: one column per node (the Cholesky
-    factor of ``W``'s correlated groups), or ``[B chol(G), chol(Σn)]`` (one column per noise)
-    when actuators shared by neighbours chain the groups beyond the largest factorised."""
+    """A sparse ``F`` with ``F F' = W = B G B' + Σn``, one column per node when ``W``'s
+    correlated groups factorise (grouped Cholesky), else ``[B chol(G), chol(Σn)]``: one
+    column per noise source, which needs no condition number of ``W`` (noise sources many
+    orders of magnitude apart)."""
     n = prob.Acl.shape[0]
     W = (
         prob.B @ scipy.sparse.csr_matrix(prob.G.matrix()) @ prob.B.T
         + scipy.sparse.csr_matrix(prob.noise.matrix())
     ).tocsr()
+    offdiag = W - scipy.sparse.diags(W.diagonal())
+    offdiag.eliminate_zeros()
+    if offdiag.nnz == 0:  # diagonal: F = sqrt(W)
+        return scipy.sparse.diags(np.sqrt(W.diagonal())).tocsr()
     try:
         return scipy.sparse.csr_matrix(
             NodeCovariance(W, "B controller_cov B' + noise_cov", n).factor()
         )
-    except SizeLimitError:  # groups chained by shared actuators: one column per noise
+    except (SizeLimitError, FPDValueError):  # groups chained by shared actuators, or W
+        # too ill-conditioned to factorise as one matrix: one column per noise
         return scipy.sparse.hstack(
             [
                 prob.B @ scipy.sparse.csr_matrix(prob.G.factor()),
@@ -355,8 +361,8 @@ def network_kl_rate(
     Notes
     -----
     With ``W = B G B' + Σn = F F'`` (``F`` the Cholesky factor of ``W``'s correlated groups,
-    sparse, one column per node; or ``[B chol(G), chol(Σn)]`` when the groups are too large)
-    and ``Qt = Σ⁻¹ + K' Γ⁻¹ K``,
+    sparse, one column per node; or ``[B chol(G), chol(Σn)]`` when the groups are too large
+    or ``W`` too ill-conditioned to factorise as one matrix) and ``Qt = Σ⁻¹ + K' Γ⁻¹ K``,
 
     ``D = ½[ln|Σ| - ln|Σn| - n + tr(Γ⁻¹G) - m + ln|Γ| - ln|G|] + ½ tr(Qt Px)``,
 

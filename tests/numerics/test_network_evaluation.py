@@ -507,7 +507,9 @@ def test_chained_noise_groups_fall_back_to_one_column_per_noise():
     """Actuators shared by neighbouring nodes chain W = B G B' + Σn into one correlated group;
     above the largest group factorised densely (4000 nodes) the noise factor is
     [B chol(G), chol(Σn)], with the same rate (here against the closed form of a diagonal
-    loop). A W too ill-conditioned to factorise is named in the error."""
+    loop). So is a W too ill-conditioned to factorise as one matrix (a controller noise 1e20
+    on two nodes next to plant noise about 1, on a chain): it was refused as numerically
+    singular, although only its factor is needed; the rate equals the dense one."""
     n = 4100
     B = scipy.sparse.diags([np.ones(n - 1), np.ones(n - 1)], [0, -1], shape=(n, n - 1)).tocsr()
     G, noise = np.linspace(0.1, 0.3, n - 1), np.linspace(0.5, 1.5, n)
@@ -517,20 +519,27 @@ def test_chained_noise_groups_fall_back_to_one_column_per_noise():
     )
     assert got == pytest.approx(_closed_form_rate(0.5, B, G, noise), rel=1e-9)
     m = 12
-    with pytest.raises(
-        fpd.FPDValueError,
-        match=r"^B controller_cov B' \+ noise_cov is "
-        r"numerically singular: condition number",
-    ):
-        network_kl_rate(
-            _chain(m, 0.5).tocsr(),
-            scipy.sparse.csr_matrix(np.eye(m, 1)),
-            scipy.sparse.csr_matrix((1, m)),
-            1e20,
-            Sigma=1.0,
-            Gamma=0.5,
-            noise_cov=noise[:m],
-        )
+    Bm = np.eye(m, 1) + np.eye(m, 1, k=-1)  # W = B G B' + Σn couples nodes 0 and 1
+    Gm = np.array([[1e20]])
+    got = network_kl_rate(
+        _chain(m, 0.5).tocsr(),
+        scipy.sparse.csr_matrix(Bm),
+        scipy.sparse.csr_matrix((1, m)),
+        Gm,
+        Sigma=1.0,
+        Gamma=0.5,
+        noise_cov=noise[:m],
+    )
+    dense = fpd.kl_rate(
+        _chain(m, 0.5).toarray(),
+        Bm,
+        np.zeros((1, m)),
+        Gm,
+        Sigma=np.eye(m),
+        Gamma=0.5 * np.eye(1),
+        noise_cov=np.diag(noise[:m]),
+    )
+    assert got == pytest.approx(dense, rel=1e-9)
 
 
 def test_rate_is_invariant_under_a_common_scale_and_the_column_blocks_add_up():
