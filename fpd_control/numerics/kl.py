@@ -20,8 +20,10 @@ from .validation import (
     as_int,
     as_matrix,
     as_positive,
+    as_real,
     as_sparse_matrix,
     as_vector,
+    check_memory,
     spd_inverse,
 )
 
@@ -215,13 +217,19 @@ def _as_node_covariance(C, name, n):
 
 
 def _network_problem(Acl, B, K, controller_cov, Sigma, Gamma, noise_cov):
-    """The loop as CSR matrices and the covariances as node covariances."""
-    Acl = scipy.sparse.csr_matrix(Acl)
+    """Validate the loop and the covariances; errors name the argument and what was
+    expected."""
+    Acl = as_sparse_matrix(Acl, "Acl")
+    if Acl.shape[0] != Acl.shape[1]:
+        raise FPDDimensionError(f"Acl must be square (the closed loop A - B K), got {Acl.shape}")
     n = Acl.shape[0]
-    B = scipy.sparse.csr_matrix(B)
-    K = scipy.sparse.csr_matrix(K)
+    B = as_sparse_matrix(B, "B", (n, None))
     m = B.shape[1]
+    K = as_sparse_matrix(K, "K", (m, n))
     Sigma = _as_node_covariance(Sigma, "Sigma", n)
+    for C, name, size in ((noise_cov, "noise_cov", n), (Gamma, "Gamma", m)):
+        if isinstance(C, NodeCovariance) and C.n != size:
+            raise FPDDimensionError(f"{name} must be a covariance of {size} nodes, got {C.n}")
     noise = Sigma if noise_cov is None else _as_node_covariance(noise_cov, "noise_cov", n)
     Gamma = _as_node_covariance(Gamma, "Gamma", m)
     G = _as_node_covariance(controller_cov, "controller_cov", m)
@@ -322,11 +330,11 @@ def network_kl_rate(
 
     Parameters
     ----------
-    Acl : (n, n) scipy.sparse matrix
+    Acl : (n, n) scipy.sparse matrix (or array_like)
         The closed loop ``A - B K``, Schur stable (e.g. certified by
-        :func:`fpd_control.numerics.stability.spectral_radius`).
-    B : (n, m) scipy.sparse matrix
-    K : (m, n) scipy.sparse matrix
+        :func:`fpd_control.numerics.stability.spectral_radius`); real and finite.
+    B : (n, m) scipy.sparse matrix (or array_like)
+    K : (m, n) scipy.sparse matrix (or array_like)
     controller_cov, Gamma : float, (m,), (m, m) array_like or scipy.sparse
         Controller and ideal controller covariances (block diagonal, e.g. one block per
         local controller).
@@ -349,6 +357,9 @@ def network_kl_rate(
 
     Raises
     ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        An argument of the wrong kind, shape or value (complex, NaN/Inf, empty, not square,
+        ``B``, ``K`` and the covariances of sizes that do not match); the message names it.
     FPDValueError
         No power of ``Acl`` contracts in a norm the bound can find (the loop is not stable,
         or its powers grow for longer than the bound follows), or the series does not reach
@@ -412,10 +423,11 @@ def network_kl_rate(
     >>> bool(abs(dist.kl_rate() - dense) <= 1e-9 * dense)
     True
     """
-    tol = float(tol)
+    tol = as_real(tol, "tol", 0.0, 1.0)
     max_terms = as_int(max_terms, "max_terms", minimum=1)
     if time_limit is not None:
         time_limit = as_positive(time_limit, "time_limit")
+    check_memory(0, "network_kl_rate", memory_limit)  # validates memory_limit
     prob = _network_problem(Acl, B, K, controller_cov, Sigma, Gamma, noise_cov)
     bound = _certified_bound(prob.Acl)  # ||Acl^p z||_d <= c ||z||_d, c < 1
     # tr(Qt Px), Px = sum_j Acl^j F F' Acl'^j (Smith's series), to the relative tol

@@ -1067,3 +1067,57 @@ def test_a_slow_loop_past_max_terms_says_how_many_terms_it_needs():
             Gamma=1.0,
             max_terms=100,
         )
+
+
+# ---------------------------------------------------------------------------------------------
+# network_kl_rate: every malformed input is a project error naming the argument
+
+
+@pytest.mark.parametrize(
+    ("change", "exc", "match"),
+    [
+        (dict(Acl=0.3j), fpd.FPDValueError, r"^Acl must be real, got complex entries"),
+        (dict(B=1j), fpd.FPDValueError, r"^B must be real, got complex entries"),
+        (dict(K=1j), fpd.FPDValueError, r"^K must be real, got complex entries"),
+        (dict(Acl=np.nan), fpd.FPDValueError, r"^Acl must be finite, got NaN or Inf"),
+        (dict(K=np.inf), fpd.FPDValueError, r"^K must be finite, got NaN or Inf"),
+        (
+            dict(Acl="rows"),
+            fpd.FPDDimensionError,
+            r"^Acl must be square \(the closed loop A - B K\), got \(6, 7\)",
+        ),
+        (dict(Acl="empty"), fpd.FPDDimensionError, r"^Acl must not be empty, got shape \(0, 0\)"),
+        (dict(B="rows"), fpd.FPDDimensionError, r"^B must be \(6, \?\), got \(7, 2\)"),
+        (dict(K="rows"), fpd.FPDDimensionError, r"^K must be \(2, 6\), got \(3, 6\)"),
+        (dict(tol=-1.0), fpd.FPDValueError, r"^tol must be in \[0, 1\], got -1.0"),
+        (dict(tol=float("nan")), fpd.FPDArgumentError, r"^tol must be a real number, got nan"),
+        (dict(tol="a"), fpd.FPDArgumentError, r"^tol must be a real number, got 'a'"),
+    ],
+)
+def test_network_kl_rate_refuses_malformed_input_naming_the_argument(change, exc, match):
+    """Complex entries were cast to real (a ComplexWarning and a wrong rate), NaN reported as
+    an overflow, wrong shapes as numpy's 'inconsistent shapes' or 'matmul: dimension
+    mismatch', and a bad tol as ValueError or a run to max_terms."""
+    sp = scipy.sparse
+    n, m = 6, 2
+    args = dict(
+        Acl=sp.csr_matrix(0.5 * np.eye(n) + 0.1 * np.eye(n, k=1)),
+        B=sp.csr_matrix(np.eye(n)[:, :m]),
+        K=sp.csr_matrix(0.1 * np.ones((m, n))),
+        controller_cov=1.0,
+    )
+    kw = dict(Sigma=1.0, Gamma=1.0)
+    for name, value in change.items():
+        if name in ("Acl", "B", "K") and isinstance(value, (complex, float)):
+            args[name] = args[name] + value * sp.csr_matrix(np.ones(args[name].shape))
+        elif isinstance(value, str) and value == "rows":
+            shape = {"Acl": (n, n + 1), "B": (n + 1, m), "K": (m + 1, n)}[name]
+            args[name] = sp.csr_matrix(np.ones(shape))
+        elif isinstance(value, str) and value == "empty":
+            args[name] = sp.csr_matrix((0, 0))
+        else:
+            kw[name] = value
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(exc, match=match):
+            network_kl_rate(args["Acl"], args["B"], args["K"], args["controller_cov"], **kw)
