@@ -22,7 +22,6 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from ..errors import FPDValueError, FPDWarning, SizeLimitError
-from .linalg import symmetrize
 from .validation import DEFAULT_MEMORY_LIMIT, check_memory
 
 __all__ = [
@@ -68,35 +67,56 @@ def _power_of_two(v):
     return np.exp2(np.round(np.log2(v)))
 
 
+#: Spread of the noise scales (``max t / min t``) above which the equation is solved in the
+#: balanced basis itself rather than with one common scale.
+_BALANCE_SPREAD = 2.0**64
+
+
 def _balanced_basis(Acl, W):
     """The basis in which every noise variance is about 1: ``t_i = sqrt(W_ii)`` rounded to a
-    power of two (exact scaling; ``t_i = sqrt(max W_jj)`` for a state without noise of its
-    own). Falls back to one common scale when the scaled loop overflows."""
+    power of two (``t_i = sqrt(max W_jj)`` for a state without noise of its own).
+
+    Scaling by powers of two is exact in floating point, and the doubling, its stopping test
+    and the residual check are invariant under it: only the range of the numbers changes.
+    So when the scales span at most :data:`_BALANCE_SPREAD`, one common scale (no copy of
+    ``Acl``) gives bit for bit the balanced result; beyond, the balanced basis keeps every
+    state in range. Falls back to the common scale when the scaled loop overflows."""
     d = np.abs(np.real(np.diagonal(W)))
     common = _power_of_two(np.sqrt(d.max()))
     t = np.where(d > 0, _power_of_two(np.sqrt(np.where(d > 0, d, 1.0))), common)
-    with np.errstate(all="ignore"):
-        A = Acl * (t[None, :] / t[:, None])  # T⁻¹ Acl T
-        Wt = W / np.outer(t, t)
-    if np.all(np.isfinite(A)) and np.all(np.isfinite(Wt)):
-        return _Basis(A, Wt, t)
-    t = np.full(d.shape, common)
-    return _Basis(np.asarray(Acl), W / (common * common), t)
+    if t.max() / t.min() > _BALANCE_SPREAD:
+        with np.errstate(all="ignore"):
+            A = Acl * t[None, :]  # T⁻¹ Acl T
+            A /= t[:, None]
+            Wt = W / t[:, None]  # T⁻¹ W T⁻¹
+            Wt /= t[None, :]
+        if np.all(np.isfinite(A)) and np.all(np.isfinite(Wt)):
+            return _Basis(A, Wt, t)
+    return _Basis(Acl, W / (common * common), np.full(d.shape, common))
+
+
+#: Rows of the residual computed at a time (its memory: 2 n x n arrays and a few row blocks).
+_RESIDUAL_ROWS = 256
 
 
 def _relative_residual(A, X, W):
     """``max_ij |R_ij| / (|X| + |A||X||A|' + |W|)_ij`` with ``R = X - A X A' - W``: the
     residual relative to the size of the equation's terms, entry by entry (0 where both are
-    0); ``inf`` when the residual is not finite."""
+    0; ``inf`` for a residual where the equation has no terms, or one that is not finite).
+    Computed in blocks of rows."""
+    absA, absX = np.abs(A), np.abs(X)
+    At = A.conj().T
+    worst = 0.0
     with np.errstate(all="ignore"):
-        R = X - A @ X @ A.conj().T - W
-        absA = np.abs(A)
-        size = np.abs(X) + absA @ np.abs(X) @ absA.T + np.abs(W)
-        if not np.all(np.isfinite(R)):
-            return float("inf")
-        ratio = np.where(size > 0, np.abs(R) / np.where(size > 0, size, 1.0), np.abs(R) * np.inf)
-    ratio = np.nan_to_num(ratio, nan=0.0)
-    return float(ratio.max()) if ratio.size else 0.0
+        for lo in range(0, X.shape[0], _RESIDUAL_ROWS):
+            rows = slice(lo, lo + _RESIDUAL_ROWS)
+            R = np.abs(X[rows] - (A[rows] @ X) @ At - W[rows])
+            size = absX[rows] + (absA[rows] @ absX) @ absA.T + np.abs(W[rows])
+            if not np.all(np.isfinite(R)) or np.any(R[size == 0] > 0):
+                return float("inf")
+            ratio = np.divide(R, size, out=np.zeros_like(R), where=size > 0)
+            worst = max(worst, float(np.nan_to_num(ratio.max(), nan=0.0)) if ratio.size else 0)
+    return worst
 
 
 def _doubling(A, W, max_doublings=64):
@@ -107,18 +127,21 @@ def _doubling(A, W, max_doublings=64):
     X, Ak = np.array(W, dtype=np.result_type(A, W, float)), A
     converged_at = None
     for k in range(max_doublings):
-        term = Ak @ X @ Ak.conj().T
-        X = X + term
+        term = Ak @ X
+        term = term @ Ak.conj().T
+        X += term
         if not np.all(np.isfinite(X)):
             return _Doubled(X, k + 1, float("inf"))
         # a variance-relative test: invariant under the scaling of each state
-        if np.all(np.abs(np.diagonal(term)) <= _DOUBLING_EPS * np.abs(np.diagonal(X))):
+        converged = np.all(np.abs(np.diagonal(term)) <= _DOUBLING_EPS * np.abs(np.diagonal(X)))
+        del term
+        if converged:
+            Ak = None  # the residual's memory; formed again below in the rare case it fails
             residual = _relative_residual(A, X, W)
-            if residual <= RESIDUAL_LIMIT:
-                return _Doubled(X, k + 1, residual)
             converged_at = k if converged_at is None else converged_at
-            if k >= converged_at + _EXTRA_DOUBLINGS:
+            if residual <= RESIDUAL_LIMIT or k >= converged_at + _EXTRA_DOUBLINGS:
                 return _Doubled(X, k + 1, residual)
+            Ak = np.linalg.matrix_power(A, 2**k)
         Ak = Ak @ Ak
     return _Doubled(X, max_doublings, _relative_residual(A, X, W))
 
@@ -193,7 +216,10 @@ def stationary_covariance(Acl, W):
     -----
     The equation is solved in a balanced basis ``T⁻¹ X T⁻¹`` with ``T = diag(t)``,
     ``t_i ~ sqrt(W_ii)`` (powers of two, so the scaling is exact), in which every noise
-    variance is about 1: noise sources 18 orders of magnitude apart cost no accuracy.
+    variance is about 1: noise sources 18 orders of magnitude apart cost no accuracy (and
+    noise 1e-300 next to 1e300 stays in range). The arithmetic below is invariant under that
+    scaling, so the basis is formed explicitly only when the scales span more than 2^64;
+    below, one common scale gives the same numbers bit for bit without a copy of ``Acl``.
     Smith's doubling ``X_{k+1} = X_k + A_k X_k A_k'``, ``A_{k+1} = A_k^2`` from ``X_0 = W``
     (``X_k`` sums the first ``2^k`` terms of ``sum_j Acl^j W Acl'^j``: positive semidefinite
     terms, O(n^3) per doubling, about 30 doublings at the stability margin) stops when no
@@ -233,8 +259,13 @@ def stationary_covariance(Acl, W):
     if not np.all(np.isfinite(doubled.X)):
         return np.full(W.shape, np.inf)
     _check_residual(basis, doubled)
+    X = doubled.X
     with np.errstate(over="ignore", invalid="ignore"):
-        return symmetrize(doubled.X * np.outer(basis.t, basis.t))
+        X *= basis.t[:, None]  # T X T, in place
+        X *= basis.t[None, :]
+        X += X.T  # exactly symmetric
+        X *= 0.5
+    return X
 
 
 # ---------------------------------------------------------------------------------------------
