@@ -61,9 +61,11 @@ def kl_rate(
 
     Parameters
     ----------
-    A : (n, n) array_like
-    B : (n, m) array_like
-    K : (m, n) array_like
+    A : (n, n) array_like or scipy.sparse matrix
+        State matrix of the plant.
+    B : (n, m) array_like or scipy.sparse matrix
+        Input matrix of the plant.
+    K : (m, n) array_like or scipy.sparse matrix
         Mean gain of the controller (``E[u | x] = -K x + k0``).
     controller_cov : (m, m) array_like
         Covariance ``G`` of the controller (SPD).
@@ -334,12 +336,18 @@ def network_kl_rate(
         The closed loop ``A - B K``, Schur stable (e.g. certified by
         :func:`fpd_control.numerics.stability.spectral_radius`); real and finite.
     B : (n, m) scipy.sparse matrix (or array_like)
+        How the controller noise ``eps`` enters the plant.
     K : (m, n) scipy.sparse matrix (or array_like)
-    controller_cov, Gamma : float, (m,), (m, m) array_like or scipy.sparse
-        Controller and ideal controller covariances (block diagonal, e.g. one block per
-        local controller).
-    Sigma, noise_cov : float, (n,), (n, n) array_like or scipy.sparse
-        Ideal state covariance and plant noise covariance (default ``Sigma``).
+        Mean gain of the controller (its cost ``tr(Γ⁻¹ K Px K')`` enters the rate).
+    controller_cov : float, (m,), (m, m) array_like or scipy.sparse
+        Covariance ``G`` of the controller (block diagonal, e.g. one block per local
+        controller).
+    Sigma : float, (n,), (n, n) array_like or scipy.sparse
+        Covariance of the ideal state pdf.
+    Gamma : float, (m,), (m, m) array_like or scipy.sparse
+        Covariance of the ideal controller pdf.
+    noise_cov : float, (n,), (n, n) array_like or scipy.sparse, optional
+        Plant noise covariance ``Σn``; default ``Sigma``.
     tol : float in [0, 1]
         Relative accuracy of ``tr(Qt Px)`` (see Notes); 0 sums a finite series to its end.
     max_terms : int

@@ -470,8 +470,25 @@ def _weighted_bound(M):
 
 
 def series_bound(Acl, *, fill_budget=2e7, max_power=64):
-    """A norm in which a power of the sparse loop ``Acl`` contracts (:class:`SeriesBound`).
+    """A norm in which a power of the sparse loop ``Acl`` contracts.
 
+    Parameters
+    ----------
+    Acl : (n, n) scipy.sparse matrix
+        The loop.
+    fill_budget : float
+        Most stored entries of a power ``Acl^p`` formed by squaring.
+    max_power : int
+        Largest power tried.
+
+    Returns
+    -------
+    SeriesBound
+        The certificate (``certified``) or, when there is none, the best unweighted bound
+        and the reason in ``note``.
+
+    Notes
+    -----
     First the Euclidean norm: ``c = sqrt(||Acl^p||_1 ||Acl^p||_inf)`` for ``p = 1, 2, 4, ...``
     (sparse squaring within ``fill_budget`` stored entries, ``p <= max_power``), the ``p``
     minimising ``c^(1/p)``; with it ``gain = prod_{q < p} (1 + c_q^2) / (1 - c^2)`` (``q``
@@ -528,8 +545,9 @@ def series_bound(Acl, *, fill_budget=2e7, max_power=64):
 
 @dataclasses.dataclass(frozen=True)
 class TraceWeight:
-    """The weight ``Q = S + K' R K`` of ``tr(Q X)``, kept in its parts (``K Z`` is cheaper
-    than ``K' R K Z``).
+    """The weight ``Q = S + K' R K`` of ``tr(Q X)``, kept in its parts.
+
+    ``K Z`` and ``R (K Z)`` are cheaper than ``(K' R K) Z``.
 
     Attributes
     ----------
@@ -548,7 +566,18 @@ class TraceWeight:
     S_diagonal: np.ndarray | None = None
 
     def sparse(self, Z):
-        """``tr(Z' Q Z)`` of a sparse CSR ``Z``."""
+        """``tr(Z' Q Z)`` of a sparse ``Z``.
+
+        Parameters
+        ----------
+        Z : (n, r) scipy.sparse.csr_matrix
+            Columns of an iterate of the series.
+
+        Returns
+        -------
+        float
+            The trace.
+        """
         KZ = self.K @ Z
         t = float(KZ.multiply(self.R @ KZ).sum())
         if self.S_diagonal is not None:
@@ -557,7 +586,18 @@ class TraceWeight:
         return t + float(Z.multiply(self.S @ Z).sum())
 
     def dense(self, Z):
-        """``tr(Z' Q Z)`` of a dense ``Z``."""
+        """``tr(Z' Q Z)`` of a dense ``Z``.
+
+        Parameters
+        ----------
+        Z : (n, r) ndarray
+            Columns of an iterate of the series.
+
+        Returns
+        -------
+        float
+            The trace.
+        """
         KZ = self.K @ Z
         t = float(np.sum(KZ * (self.R @ KZ)))
         if self.S_diagonal is not None:
@@ -565,8 +605,18 @@ class TraceWeight:
         return t + float(np.sum(Z * (self.S @ Z)))
 
     def norm_bound(self, weights=None):
-        """An upper bound of ``lambda_max(D^-½ Q D^-½)`` (``D = diag(weights)``, default
-        ``I``): the largest row sum of its absolute values (Gershgorin)."""
+        """An upper bound of ``lambda_max(D^-½ Q D^-½)``, ``D = diag(weights)``.
+
+        Parameters
+        ----------
+        weights : (n,) ndarray, optional
+            Positive weights; default ``D = I``.
+
+        Returns
+        -------
+        float
+            The largest row sum of ``|D^-½ Q D^-½|`` (Gershgorin).
+        """
         Q = abs((self.S + self.K.T @ self.R @ self.K).tocoo())
         if weights is not None:
             s = 1.0 / np.sqrt(weights)
@@ -575,8 +625,17 @@ class TraceWeight:
 
 
 class SeriesResult(NamedTuple):
-    """``tr(Q X)`` by :func:`series_trace`: the sum of the terms computed, a rigorous bound of
-    its distance to the exact trace, and the most terms a block of columns needed."""
+    """``tr(Q X)`` by :func:`series_trace`, with a rigorous bound of its error.
+
+    Attributes
+    ----------
+    value : float
+        The sum of the terms computed.
+    error : float
+        A bound of ``|tr(Q X) - value|`` (up to the rounding of the sparse products).
+    terms : int
+        The most terms a block of columns needed.
+    """
 
     value: float
     error: float
@@ -833,6 +892,18 @@ def series_trace(
     sqrt(c^2/(1-c^2)) s)^2`` (``S`` the sum computed). A block stops at the first ``J`` where
     that error bound is at most ``tol S`` (``b <= tol S`` without drops): rigorous up to the
     rounding of the sparse products.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse
+    >>> n = 6                                     # the chain 0.9 I + 2 S: ||A^p|| > 1 for
+    >>> A = scipy.sparse.diags([0.9 * np.ones(n), 2.0 * np.ones(n - 1)], [0, -1]).tocsr()
+    >>> I = scipy.sparse.identity(n, format="csr")   # every p <= 64 (Q = I, F = I)
+    >>> Q = TraceWeight(I, scipy.sparse.csr_matrix((1, n)), scipy.sparse.csr_matrix((1, 1)))
+    >>> res = series_trace(A, I, Q, series_bound(A), tol=1e-8)   # in a weighted norm
+    >>> exact = np.trace(scipy.linalg.solve_discrete_lyapunov(A.toarray(), np.eye(n)))
+    >>> bool(abs(res.value - exact) <= res.error <= 1e-8 * res.value)
+    True
     """
     Fc = scipy.sparse.csc_matrix(F)
     series = _Series(Acl, weight, bound, tol, max_terms, memory_limit, time_limit, Fc.shape[1])
