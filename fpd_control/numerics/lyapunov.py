@@ -790,7 +790,7 @@ class _Series:
             more = f", about {p * np.log(self.tol / rel) / np.log(c * c):.0f} more terms"
         return FPDValueError(
             f"the stationary covariance series did not converge within max_terms = "
-            f"{self.max_terms} terms: the bound on its remainder is still {rel:.2g} of the "
+            f"{self.max_terms} terms: the bound on its remainder is still {rel:.2g} times the "
             f"sum (tol = {self.tol:g}), shrinking by {c * c:.6g} every {p} terms{more}; raise "
             f"max_terms (a slow loop), or the loop is not (robustly) stable"
         )

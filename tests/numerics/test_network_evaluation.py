@@ -1055,7 +1055,7 @@ def test_a_slow_loop_past_max_terms_says_how_many_terms_it_needs():
     with pytest.raises(
         fpd.FPDValueError,
         match=r"did not converge within max_terms = 100 terms: the bound on its remainder "
-        r"is still 4.5 of the sum \(tol = 1e-10\), shrinking by 0.998001 every 1 terms, "
+        r"is still 4.5 times the sum \(tol = 1e-10\), shrinking by 0.998001 every 1 terms, "
         r"about 12260 more terms",
     ):
         network_kl_rate(
