@@ -141,8 +141,13 @@ class UnsupportedOptionError(FPDArgumentError, NotImplementedError):
 
 
 class ExecutorError(FPDError, RuntimeError):
-    """An executor running the local designs of a distributed design failed, returned
-    something other than the results asked for, or did not finish within the timeout."""
+    """The executor running the local designs of a distributed design round failed.
+
+    It raised (a killed worker, a broken pool, a Dask cluster left without workers), did not
+    finish within ``timeout`` seconds, or returned something other than one result per
+    local design. Errors of this package raised by a local design itself (an
+    :class:`FPDError`) are not wrapped. Also a ``RuntimeError``.
+    """
 
 
 class FPDWarning(UserWarning):
@@ -154,5 +159,13 @@ class ConvergenceWarning(FPDWarning):
 
 
 class StabilityWarning(FPDWarning):
-    """A design's true closed loop is not certified Schur stable (with the stability margin):
-    the result also says so (e.g. ``DistributedFPD.stable_ = False``)."""
+    """The true global closed loop of a distributed design is not certified Schur stable.
+
+    Issued by :meth:`DistributedFPD.fit <fpd_control.DistributedFPD.fit>` (the loop
+    ``A - sum_i B_i K_i E_i``; then ``stable_ = False``) and by
+    :func:`~fpd_control.distributed_output_design` (the loop with the local filters; then
+    ``stable = False`` and ``kl_rate = inf``). Certified stable means a spectral radius of
+    at most ``1 - STABILITY_MARGIN``: from dense eigenvalues, or, for the fit of a network
+    too large for them, proved by a bound or estimated
+    (:class:`~fpd_control.numerics.StabilityCertificate`).
+    """

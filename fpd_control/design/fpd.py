@@ -242,7 +242,10 @@ def dfpd(
     sys : control.StateSpace
         Discrete-time plant ``x' = A x + B u + noise``. Alternatively pass ``A, B``.
     A : (n, n) array_like
+        State matrix of the plant (the call form ``dfpd(A, B, Sigma, Gamma)``, as
+        :func:`control.dlqr`'s).
     B : (n, m) array_like
+        Input matrix of the plant: ``u`` (m inputs) enters the states through it.
     Sigma : (n, n) array_like, scalar or (n,) variances
         Covariance of the ideal state pdf ``N(0, Sigma)`` (symmetric positive definite;
         a scalar ``s`` means ``s I``, a 1-D array ``v`` means ``diag(v)``). With
@@ -480,12 +483,21 @@ class FPDDesign:
         """Read a design written by :meth:`save`; every field equals the saved one.
 
         The file is read without pickle and checked before anything is built from it: the
-        tag and version, the set of fields, their kinds (numbers only), the shapes implied
-        by ``A`` and ``B``, finite values, and positive definite covariances.
+        tag and version, the set of fields, their kinds (numbers, and a string for
+        ``method``), the shapes implied by ``A`` and ``B``, finite values, and positive
+        definite covariances.
 
         Parameters
         ----------
         path : str, os.PathLike or binary file object
+            The file written by :meth:`save`: its name (used as given, no ``.npz`` is
+            appended), or an object with a ``read`` method opened in binary mode.
+
+        Returns
+        -------
+        FPDDesign
+            The saved design. A file of format version 1 (written before ``ideal_gain`` and
+            ``integral_action`` were fields) loads with a zero ideal gain and no integrators.
 
         Raises
         ------
@@ -565,6 +577,9 @@ def fpd_design(
         Riccati solver for the stationary design, passed to :func:`control.dare`.
     memory_limit : int, optional
         Budget in bytes for the arrays of a finite-horizon design (default 4 GiB).
+    **kwargs
+        No other keyword is accepted: one raises :class:`~fpd_control.FPDArgumentError`
+        naming it (a ``TypeError``, as python-control raises for an unknown keyword).
 
     Returns
     -------

@@ -2,9 +2,9 @@
 
 A file holds the design's arrays and scalars as plain numpy arrays (no pickle), a tag and a
 version. Reading checks everything before a design is built from it: the tag and version, the
-set of fields, their kinds (numbers only), the shapes implied by ``A`` and ``B``, finite
-values and positive definite covariances. :meth:`FPDDesign.save` and :meth:`FPDDesign.load`
-call :func:`write_design` and :func:`read_design`.
+set of fields, their kinds (numbers, and a string for ``method``), the shapes implied by
+``A`` and ``B``, finite values and positive definite covariances. :meth:`FPDDesign.save`
+and :meth:`FPDDesign.load` call :func:`write_design` and :func:`read_design`.
 """
 
 import os
@@ -178,7 +178,8 @@ def _file_version(data):
 
 
 def _check_field_set(data, fields):
-    """Exactly the fields of the version, each of a kind it may have (numbers only)."""
+    """Exactly the fields of the version, each of a kind it may have (numbers, and a string
+    for ``method``)."""
     expected = set(fields) | set(SCALAR_FIELDS) | set(_FILE_KEYS_META)
     missing, extra = sorted(expected - set(data)), sorted(set(data) - expected)
     if missing:

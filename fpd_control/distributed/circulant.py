@@ -145,8 +145,8 @@ class CirculantDesign:
     E : (N b,) complex ndarray
         Closed-loop eigenvalues (those of every frequency's ``A_k - B K_k``).
     controller_cov : (m, m) ndarray
-        Covariance of each block's optimal controller (block-diagonal part of
-        ``inv(inv(Gamma) + B' S B)`` is not what is returned: see Notes).
+        Covariance of one block's input under the centralised optimal controller: the
+        diagonal block of the (block-circulant) optimal controller covariance (see Notes).
     kl_rate : float
         Stationary KL rate of the centralised optimum (the D_central of the distributed
         design's ratio).
@@ -176,15 +176,57 @@ class CirculantDesign:
         return float(np.max(np.abs(self.E)))
 
     def global_gain(self):
-        """The dense (N m, N b) global gain (for small networks: O(n^2) memory)."""
+        """The dense (N m, N b) global gain (for small networks: O(n^2) memory).
+
+        Returns
+        -------
+        (N m, N b) ndarray
+            The mean gain ``K`` of the whole network, ``E[u | x] = -K x``, inputs and
+            states in block order: the ``(m, b)`` block of block ``i``'s inputs and block
+            ``j``'s states is ``kernel[(j - i) mod N]``. It equals the gain of
+            :func:`~fpd_control.fpd_design` for the whole network with the same actuators.
+        """
         N, m, b = self.kernel.shape
         idx = (np.arange(N)[None, :] - np.arange(N)[:, None]) % N
         return self.kernel[idx].transpose(0, 2, 1, 3).reshape(N * m, N * b)
 
     @classmethod
     def from_distributed(cls, dist, structure, *, noise_cov=None, method=None):
-        """The centralised design of a :class:`~fpd_control.DistributedFPD` with
-        :func:`circulant_structure` ``structure``."""
+        """The exact centralised design of a spatially invariant distributed design problem.
+
+        :meth:`fpd_control.DistributedFPD.centralised_design` calls it above its dense size
+        limit; the result is what :func:`circulant_design` returns for the same ring.
+
+        Parameters
+        ----------
+        dist : DistributedFPD
+            The distributed design problem (its plant ``A``, ideal ``Sigma`` and subsystems;
+            it need not be fitted).
+        structure : tuple
+            What :func:`circulant_structure` returns for ``dist`` (not ``None``):
+            ``(b, a, B, Gamma, variances)``, the block size, the ``(N, b, b)`` kernel of the
+            block-circulant ``A``, the ``(b, m)`` actuators and the ``(m, m)`` ideal
+            controller covariance of every block, and the ``(b,)`` ideal state variances of
+            the nodes of a block.
+        noise_cov : float, (n,) array_like or diagonal scipy.sparse matrix, optional
+            Plant noise variances per node, for the KL rate; they must repeat block by block.
+            Default: the ideal variances ``Sigma``, as in the paper.
+        method : {None, 'slycot', 'scipy'}, optional
+            Solver of the fallback of the stacked DAREs (:func:`control.dare`).
+
+        Returns
+        -------
+        CirculantDesign
+            The centralised FPD optimum with the actuators and ideals of ``dist``: one
+            ``b``-state DARE per spatial frequency.
+
+        Raises
+        ------
+        FPDArgumentError, FPDDimensionError, FPDValueError
+            ``noise_cov`` not real numbers, not one or ``n`` variances, not positive and
+            finite, with off-diagonal entries (a dense matrix counts as such), or not
+            periodic in the block.
+        """
         b, kernel, B, Gamma, var = structure
         noise = None
         if noise_cov is not None:
@@ -280,6 +322,10 @@ def circulant_design(A, block, B, Sigma, Gamma, *, noise_cov=None, method=None):
     Returns
     -------
     CirculantDesign
+        The centralised optimum of the whole network: the kernel of its block-circulant mean
+        gain (:meth:`CirculantDesign.global_gain` gives the dense gain), the Riccati
+        solution of every spatial frequency, the closed-loop eigenvalues and the KL rate,
+        equal to those of :func:`~fpd_control.fpd_design` for the ``n``-state network.
 
     Raises
     ------

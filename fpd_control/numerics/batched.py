@@ -189,8 +189,11 @@ def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
     Returns
     -------
     X : (N, n, n) ndarray
-        Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
+        Hermitian solutions; NaN for problems that did not converge (``A`` not stable, or
+        ``max_iter`` doublings not enough).
     converged : (N,) ndarray of bool
+        True where the series converged to ``tol`` within ``max_iter`` doublings (``X``
+        finite).
 
     Notes
     -----

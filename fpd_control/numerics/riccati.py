@@ -103,14 +103,15 @@ def is_schur_stable(Acl, margin=STABILITY_MARGIN):
 
     Parameters
     ----------
-    Acl : (n, n) ndarray
-        Closed-loop matrix (dense).
+    Acl : (n, n) array_like
+        Closed-loop matrix, e.g. ``A - B K`` (dense).
     margin : float
         Distance from the unit circle required (default :data:`STABILITY_MARGIN`).
 
     Returns
     -------
     stable : bool
+        Whether ``rho <= 1 - margin``; ``False`` when ``Acl`` has NaN or Inf entries.
     rho : float
         ``max |eig(Acl)|`` (``inf`` for non-finite entries).
 
@@ -199,13 +200,16 @@ def check_stabilisable(A, B, what="(A, B)"):
     An eigenvalue ``lam`` of ``A`` with ``|lam| >= 1 - STABILITY_MARGIN`` (on or outside the
     unit circle, up to the stability margin) is uncontrollable when
     ``rank [A - lam I, B] < n``, decided by the smallest singular value against a relative
-    tolerance of 1e-8, on the balanced matrix: the decision does not depend on the units of
-    the states, the inputs or the time step (see Notes).
+    tolerance of 1e-8, as written and, when that is rank-deficient, again on the balanced
+    matrix: the decision does not depend on the units of the states, the inputs or the time
+    step (see Notes).
 
     Parameters
     ----------
     A : (n, n) ndarray
+        State matrix of the pair (a plant, or the local model of a subsystem's window).
     B : (n, m) ndarray
+        Input matrix of the pair: the actuators that must reach every unstable mode.
     what : str
         How the message names the pair, e.g. ``"subsystem 3 in round 2"``.
 
@@ -341,9 +345,16 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
     Parameters
     ----------
     A : (n, n) ndarray
+        State matrix of the plant (real, or complex for a Hermitian problem, which is solved
+        as its real embedding of twice the size).
     B : (n, m) ndarray
+        Input matrix.
     Q : (n, n) ndarray
+        State weight, e.g. ``inv(Sigma)`` (the precision of the ideal state pdf) in a global
+        FPD design.
     R : (m, m) ndarray
+        Input weight, e.g. ``inv(Gamma)`` (the precision of the ideal controller pdf) in a
+        global FPD design.
     method : {None, 'slycot', 'scipy'}
         Passed to :func:`control.dare`. ``None`` tries slycot, then scipy.
     what : str
@@ -354,7 +365,7 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
     K : (m, n) ndarray
         Gain, ``K = (R + B'PB)^-1 B'PA``.
     P : (n, n) ndarray
-        Stabilising Riccati solution, exactly symmetric.
+        Stabilising Riccati solution, exactly symmetric for a real problem.
     E : (n,) ndarray
         Eigenvalues of ``A - B K``, all of modulus at most ``1 - STABILITY_MARGIN``.
 
@@ -458,10 +469,16 @@ def solve_riccati_batched(
     Parameters
     ----------
     A : (N, n, n) array_like
+        State matrices, one per problem (real, or complex for Hermitian problems, as the
+        spatial frequencies of :func:`fpd_control.circulant_design`).
     B : (N, n, m) array_like
+        Input matrices.
     Q : (N, n, n) array_like
+        State weights, e.g. the ideal state precisions of the local designs of a round of
+        :class:`fpd_control.DistributedFPD`.
     R : (N, m, m) array_like
-        Real, or complex for Hermitian problems.
+        Input weights, e.g. the ideal controller precisions ``inv(Gamma_i)`` of those local
+        designs.
     P0 : (N, n, n) array_like, optional
         Warm start, e.g. the solutions of a nearby stack (the previous round of a distributed
         design): problems whose gain from ``P0`` stabilises ``A[k]`` are solved by
