@@ -197,6 +197,8 @@ def plot_trajectories(
     Returns
     -------
     matplotlib.figure.Figure
+        The figure drawn into: a new one (the states' axes, and the inputs' below them
+        when ``inputs`` is given), or that of ``ax``.
 
     Raises
     ------
@@ -384,6 +386,7 @@ def plot_spacetime(
     ax : matplotlib Axes, optional
         Where to draw; default a new figure.
     title : str, optional
+        Title of the axes (raised above the "control on" label when ``t_on`` is given).
     t_on : float, optional
         Time at which control switches on: drawn as a dashed vertical line, labelled above the
         axes (outside the data).
@@ -409,6 +412,8 @@ def plot_spacetime(
     Returns
     -------
     matplotlib.figure.Figure
+        The figure drawn into: a new one, or that of ``ax``, with the colour bar's axes
+        added when ``colorbar`` is true.
 
     Raises
     ------
@@ -590,6 +595,8 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     Returns
     -------
     matplotlib.figure.Figure
+        The figure drawn into: a new one, or that of ``ax``, with the residual panel first
+        and the spectral-radius panel (if drawn) second.
 
     Raises
     ------
