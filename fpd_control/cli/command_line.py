@@ -80,7 +80,25 @@ def _a_range(text):
 
 
 def build_parser():
-    """The ``argparse`` parser of the command line."""
+    """The ``argparse`` parser of the command line.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser of ``fpd-control``: a required command, ``paper`` or ``lattice``, and
+        its options (``fpd-control paper --help`` lists them). ``lattice --steps`` stays
+        ``None`` when not given; :func:`main` then takes
+        :func:`~fpd_control.cli.lattice.default_lattice_steps`.
+
+    Examples
+    --------
+    >>> from fpd_control.cli import build_parser
+    >>> args = build_parser().parse_args(["lattice", "--nodes", "1000", "--a-range", "3.8:3.95"])
+    >>> (args.command, args.nodes, args.a_range, args.block, args.steps)
+    ('lattice', 1000, (3.8, 3.95), 2, None)
+    >>> build_parser().parse_args(["paper", "--seed", "3"]).runs == 500   # the default
+    True
+    """
     parser = argparse.ArgumentParser(
         prog=PROG,
         description="Fully probabilistic design (FPD) of stochastic controllers: reproduce "
@@ -267,15 +285,28 @@ def _add_format(parser):
 def main(argv=None):
     """Run the command line; returns the exit code.
 
-    0: success; 1: the output could not be written, or (``lattice``) the distributed design
-    did not converge to a Schur-stable global loop (the summary is still printed); 2: bad
-    arguments (a message on stderr, no traceback).
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program's name, e.g. ``["lattice", "--nodes", "1000"]``;
+        default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        0: success (also ``--help``); 1: the output could not be written (or the reader of
+        the printed table went away), or (``lattice``) the distributed design did not
+        converge to a Schur-stable global loop (the summary is still printed); 2: bad
+        arguments, or a problem the library refuses or that does not fit in memory (a
+        message on stderr, no traceback).
 
     Examples
     --------
     >>> from fpd_control.cli import main
     >>> main(["--help"]) == 0                       # doctest: +ELLIPSIS
     usage: fpd-control ...
+    True
+    >>> main(["lattice", "--nodes", "2"]) == 2      # at least 3 sites: a message on stderr
     True
     """
     parser = build_parser()

@@ -80,7 +80,7 @@ def run_lattice(
         Nodes per subsystem; each has one broadcast actuator ``[1, ..., 1]'`` on its nodes.
     steps : int, optional
         Time steps; feedback is switched on at ``steps // 3``. Default
-        :func:`default_lattice_steps` (150 up to 666,666 sites).
+        :func:`default_lattice_steps` (150 up to 662,251 sites, fewer above).
     seed : int
         Seed of ``a_range``, the initial state (uniform within +-0.05 of ``z*``) and the
         noise.
@@ -109,9 +109,21 @@ def run_lattice(
     Returns
     -------
     dict
-        The summary figures (rounds, converged, spectral_radius, kl_rate, design_time,
-        final_deviation, captured), the written ``files`` and the two matplotlib
-        ``figures`` (space-time picture, convergence).
+        The numbers of the printed summary: ``rounds``, ``converged`` and ``stable`` (of
+        the distributed design), ``spectral_radius`` (the certificate's radius, or its
+        upper bound when there is no estimate), ``kl_rate``,
+        ``ratio`` (``D_dist / D_central``, ``nan`` without an exact centralised reference),
+        ``design_time``, ``kl_time``, ``central_time`` (seconds), ``final_deviation``
+        (``max |z - z*|`` at the last step) and ``captured``; the written ``files`` and the
+        two matplotlib ``figures`` (space-time picture, convergence).
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        ``block`` larger than ``nodes``, a logistic parameter outside ``(0, 4]`` or an
+        unknown ``fmt`` (the command line reports them as bad arguments).
+    FPDError
+        Values the library refuses, e.g. a ``noise`` or ``gamma`` that is not positive.
 
     Notes
     -----
@@ -124,6 +136,21 @@ def run_lattice(
     within a few steps. A global capture radius (OGY) would wait for the whole lattice to come
     near ``z*`` at once, which practically never happens for many sites; the local one of
     ``capture_radius`` works per subsystem window.
+
+    Examples
+    --------
+    A tiny ring (6 sites, 3 subsystems, 6 steps) into a temporary folder:
+
+    >>> import io, os, tempfile
+    >>> from fpd_control.cli import lattice_run_name, run_lattice
+    >>> with tempfile.TemporaryDirectory() as out:
+    ...     summary = run_lattice(6, steps=6, out=out, progress=False, dpi=10,
+    ...                           stream=io.StringIO())
+    ...     names = sorted(os.listdir(out))
+    >>> names == [lattice_run_name(6) + "_convergence.png", lattice_run_name(6) + "_spacetime.png"]
+    True
+    >>> bool(summary["converged"] and summary["stable"] and summary["ratio"] >= 1)
+    True
     """
     stream = sys.stdout if stream is None else stream
     N = nodes
@@ -356,8 +383,33 @@ def _lattice_rows(dist, ref, response, t_design, steps):
 
 
 def lattice_run_name(nodes, *, a=None, a_range=None, eps=0.33, block=2, seed=0):
-    """The stem of a ``lattice`` run's file names: its parameters, so runs do not overwrite
-    each other.
+    """The stem of a ``lattice`` run's file names, made of the run's parameters.
+
+    Runs on other lattices, blocks or seeds get other names; the other options (``steps``,
+    ``noise``, ``gamma``, ``saturation``, ``capture_radius``) are not in the name, so runs
+    that differ only in them write the same files.
+
+    Parameters
+    ----------
+    nodes : int
+        Number of sites ``N``.
+    a : float, optional
+        Logistic parameter of every site (default 3.9, as :func:`run_lattice`'s).
+    a_range : (float, float), optional
+        Interval of the per-site ``a``; the name then carries it instead of ``a``.
+    eps : float
+        Coupling strength.
+    block : int
+        Nodes per subsystem.
+    seed : int
+        Seed of the run.
+
+    Returns
+    -------
+    str
+        ``lattice_N{nodes}_a{a}_eps{eps}_block{block}_seed{seed}`` (``a{lo}-{hi}`` for
+        ``a_range``), ``a`` and ``eps`` in ``%g`` form; :func:`run_lattice` appends
+        ``_spacetime`` and ``_convergence`` and the format's extension.
 
     Examples
     --------

@@ -37,8 +37,26 @@ PAPER_RUNS = 500
 
 @dataclasses.dataclass(frozen=True)
 class PaperRun:
-    """What :func:`run_paper` wrote and printed: ``files``, the table ``rows`` and the
-    combined ``figure``."""
+    """What :func:`run_paper` wrote and printed: the figure files, the table and Fig. 1.
+
+    Attributes
+    ----------
+    files : list of str
+        Paths of the written figures, in the order written: the four panels
+        ``fig1a_global_states``, ``fig1b_global_inputs``, ``fig1c_distributed_states``,
+        ``fig1d_distributed_inputs``, then the combined ``fig1`` (with the suffix
+        ``_paper-noise`` for ``controller_noise='paper'``).
+    rows : list of dict
+        The rows of the printed table, one per design (the global pinning design, the
+        distributed design, the global design with the distributed design's actuators),
+        each with ``name``, ``actuators``, ``settling`` (a step, or ``None``: never),
+        ``kl_rate`` (the optimum's KL rate), ``kl_rate_gamma`` (the same mean gain with
+        ``Gamma`` as the controller covariance), ``mean_abs_u``, ``rounds`` (message-passing
+        rounds, ``"—"`` for a global design) and ``spectral_radius`` of the closed loop.
+    figure : matplotlib.figure.Figure
+        The combined Fig. 1: states (top) and control efforts (bottom) of the global (left)
+        and distributed (right) designs.
+    """
 
     files: list
     rows: list
@@ -178,9 +196,10 @@ def run_paper(
     Returns
     -------
     PaperRun
-        ``files`` (paths of the written figures), ``rows`` (one dict per design: ``name``,
-        ``actuators``, ``settling``, ``kl_rate``, ``kl_rate_gamma``, ``mean_abs_u``,
-        ``rounds``, ``spectral_radius``) and ``figure`` (the combined Fig. 1).
+        ``files`` (paths of the five written figures), ``rows`` (one dict per design:
+        ``name``, ``actuators``, ``settling``, ``kl_rate``, ``kl_rate_gamma``,
+        ``mean_abs_u``, ``rounds``, ``spectral_radius``) and ``figure`` (the combined
+        Fig. 1).
 
     Raises
     ------
@@ -201,6 +220,20 @@ def run_paper(
     ----------
     R. Herzallah, "A Fully Probabilistic Decentralised Control Design for Complex Stochastic
     Systems", §IV-B, §IV-C and Fig. 1.
+
+    Examples
+    --------
+    A tiny run (3 steps, 2 Monte-Carlo runs, low-resolution figures) into a temporary folder:
+
+    >>> import io, os, tempfile
+    >>> from fpd_control.cli import run_paper
+    >>> with tempfile.TemporaryDirectory() as out:
+    ...     run = run_paper(out=out, steps=3, runs=2, dpi=10, stream=io.StringIO())
+    ...     written = sorted(os.listdir(out))
+    >>> written[0], len(written), [row["name"] for row in run.rows][:2]
+    ('fig1.png', 5, ['global FPD, pins 1, 5', 'distributed FPD'])
+    >>> all(row["kl_rate"] < row["kl_rate_gamma"] for row in run.rows)   # the optimum's
+    True
     """
     settings = _paper_settings(out, seed, steps, model, runs, controller_noise, fmt, dpi)
     stream = sys.stdout if stream is None else stream
