@@ -135,3 +135,41 @@ def test_every_module_is_in_a_layer_and_the_subpackages_say_what_they_own():
         assert doc and len(doc) > 40, f"{mod} has no module docstring saying what it owns"
         if path.name == "__init__.py" and mod != "fpd_control":
             assert "Layer:" in doc, f"{mod}'s docstring does not say what it may import"
+
+
+def code_lines(src, node):
+    """Lines of code of a function: its lines without blank lines, comments and docstring."""
+    lines = [
+        line
+        for line in src[node.lineno - 1 : node.end_lineno]
+        if line.strip() and not line.strip().startswith("#")
+    ]
+    first = node.body[0] if node.body else None
+    doc = (
+        first.end_lineno - first.lineno + 1
+        if isinstance(first, ast.Expr)
+        and isinstance(first.value, ast.Constant)
+        and isinstance(first.value.value, str)
+        else 0
+    )
+    return len(lines) - doc
+
+
+def test_classes_are_one_job_and_functions_are_steps():
+    """No class over 400 lines (docstrings included) and no function over 80 lines of code
+    (docstrings, comments and blank lines aside)."""
+    long = []
+    for mod, path in MODULES.items():
+        src = path.read_text().splitlines()
+        for node in ast.walk(ast.parse("\n".join(src))):
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > 400:
+                long.append(
+                    f"{mod}:{node.lineno} class {node.name}: "
+                    f"{node.end_lineno - node.lineno + 1} lines"
+                )
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                if code_lines(src, node) > 80:
+                    long.append(
+                        f"{mod}:{node.lineno} {node.name}: {code_lines(src, node)} lines of code"
+                    )
+    assert not long, "too long: " + "; ".join(long)

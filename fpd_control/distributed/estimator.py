@@ -250,12 +250,6 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     part is taken once and every owner's control term is added. External nodes nobody owns
     keep their open-loop rows.
 
-    Safeguards (``fit(adaptive=True)``): a local design that fails in a later round keeps its
-    previous model and gain for that round; a residual ten times the best so far, or fifteen
-    rounds without a new best, halves the damping and restarts from the best iterate; below a
-    damping of 1/64 the fit stops with ``converged_ = False``. A fit that does not converge
-    keeps the best iterate.
-
     The applied control is ``u_i = -K_i x[W_i] + eps_i``, ``eps_i ~ N(0, Gamma*_i)``, so the
     true global loop is ``A_cl = A - sum_i B_i K_i E_i``. A design can be stable in every local
     model while ``A_cl`` is not: :attr:`stable_` and :meth:`spectral_radius` report ``A_cl``
@@ -427,9 +421,12 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             memory), or batched for windows of at most 4096 nodes and one by one above
             (``'auto'``).
         adaptive : bool, default True
-            The safeguards of the class Notes (back-off of failed local designs, damping
-            halved on divergence or stall, restart from the best iterate, early stop).
-            ``False``: fixed damping; a local design failing in a later round stops the fit.
+            The safeguards: a local design that fails in a later round keeps its previous
+            model and gain for that round; a residual ten times the best so far, or fifteen
+            rounds without a new best, halves the damping and restarts from the best iterate;
+            below a damping of 1/64 the fit stops with ``converged_ = False``. A fit that does
+            not converge keeps the best iterate. ``False``: fixed damping; a local design
+            failing in a later round stops the fit.
         timeout : float or None, default 600
             Seconds an ``executor`` may take for one round's local designs before
             :class:`~fpd_control.ExecutorError` is raised (``None``: no limit). A task that
