@@ -509,3 +509,15 @@ def test_unwritable_output_exits_1(tmp_path, capsys):
 def test_help_exits_0(capsys):
     assert main(["lattice", "--help"]) == 0
     assert "--a-range LO:HI" in capsys.readouterr().out
+
+
+def test_the_lattice_summary_says_when_stability_is_estimated_not_proved():
+    from fpd_control.cli.lattice import _verdict_note
+    from fpd_control.numerics.stability import StabilityCertificate
+
+    proved = StabilityCertificate(0.9, 0.95, 1e-12, "arpack+norm")
+    estimated = StabilityCertificate(0.9, np.inf, 1e-12, "arpack")
+    unstable = StabilityCertificate(1.2, np.inf, 1e-12, "arpack")
+    assert _verdict_note(proved) == ""
+    assert _verdict_note(estimated) == " (estimated stable, not proved)"
+    assert _verdict_note(unstable) == " (NOT CERTIFIED STABLE)"

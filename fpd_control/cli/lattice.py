@@ -266,6 +266,13 @@ def _certified_radius(dist):
     return cert.radius if np.isfinite(cert.radius) else cert.upper
 
 
+def _verdict_note(cert):
+    """What the summary adds to the radius: nothing when stability is proved."""
+    if cert.proved:
+        return ""
+    return " (estimated stable, not proved)" if cert.stable else " (NOT CERTIFIED STABLE)"
+
+
 class _Reference(typing.NamedTuple):
     """The distributed design's KL rate, its ratio to the exact centralised design's
     (``nan`` with the reason in ``note`` when there is none) and the seconds each took."""
@@ -356,7 +363,7 @@ def _lattice_rows(dist, ref, response, t_design, steps):
         ],
         [
             rho_what,
-            f"{_certified_radius(dist):.4f}" + ("" if dist.stable_ else " (NOT CERTIFIED STABLE)"),
+            f"{_certified_radius(dist):.4f}" + _verdict_note(dist.certificate_),
         ],
         ["KL rate D_dist (nats/step)", f"{ref.kl:.4f}"],
         [

@@ -45,11 +45,8 @@ class CertificateMixin:
         ``max(rounds_seconds, 1 s)``: sets ``_certificates``, ``certificate_`` and ``stable_``;
         returns the certificate."""
         Acl = self._closed_loop_matrix(K)
-        if self.n <= DENSE_VERDICT_MAX_N:
-            cert = _certificate(Acl, method="dense")
-        else:
-            budget = max(float(rounds_seconds), MIN_VERDICT_SECONDS)
-            cert = _certificate(Acl, method="auto", time_budget=budget)
+        budget = max(float(rounds_seconds), MIN_VERDICT_SECONDS)
+        cert = _certificate(Acl, method="auto", time_budget=budget, dense_max_n=DENSE_VERDICT_MAX_N)
         self._certificates = {("auto", ()): cert, (cert.method.split("+")[0], ()): cert}
         self.certificate_ = cert
         self.stable_ = cert.stable

@@ -45,7 +45,7 @@ import scipy.sparse.linalg
 from ..errors import FPDArgumentError
 from .definiteness import prove_norm_bound
 from .riccati import STABILITY_MARGIN
-from .validation import as_positive, check_option
+from .validation import as_int, as_positive, check_option
 
 __all__ = ["spectral_radius", "certify", "StabilityCertificate", "DENSE_MAX_N"]
 
@@ -338,6 +338,7 @@ def spectral_radius(
     maxiter=300,
     fill_budget=2e7,
     time_budget=DEFAULT_TIME_BUDGET,
+    dense_max_n=DENSE_MAX_N,
 ):
     """Spectral radius of a (sparse) matrix with a stability certificate.
 
@@ -347,9 +348,9 @@ def spectral_radius(
         The closed loop.
     method : {'auto', 'dense', 'arpack', 'bound', 'norm'}
         See the module notes: ``'dense'`` eigenvalues (O(n^2) memory, O(n^3) time;
-        ``'auto'`` up to 2000 states); ``'arpack'`` an estimate with its residual;
-        ``'bound'`` and ``'norm'`` rigorous upper bounds; ``'auto'`` above 2000 states the
-        estimate and the proofs that fit in ``time_budget``.
+        ``'auto'`` up to ``dense_max_n`` states); ``'arpack'`` an estimate with its
+        residual; ``'bound'`` and ``'norm'`` rigorous upper bounds; ``'auto'`` above
+        ``dense_max_n`` states the estimate and the proofs that fit in ``time_budget``.
     margin : float
         Stability margin of :attr:`StabilityCertificate.stable`.
     tol : float
@@ -363,6 +364,9 @@ def spectral_radius(
         Seconds the proofs may take (the bound stops squaring, the norm proof is not started
         when its factorisation is predicted to take longer). ARPACK is limited by
         ``maxiter``.
+    dense_max_n : int, default 2000
+        Largest matrix that ``'auto'`` decides by dense eigenvalues (a few seconds at 2000
+        states).
 
     Returns
     -------
@@ -392,10 +396,11 @@ def spectral_radius(
     """
     check_option(method, "method", METHODS)
     time_budget = as_positive(time_budget, "time_budget")
+    dense_max_n = as_int(dense_max_n, "dense_max_n", minimum=0)
     start = time.perf_counter()
     n = A.shape[0]
     if method == "auto":
-        method = "dense" if n <= DENSE_MAX_N else "sparse"
+        method = "dense" if n <= dense_max_n else "sparse"
     if method == "dense":
         return _dense_certificate(A, margin, start)
     A = scipy.sparse.csr_matrix(A)

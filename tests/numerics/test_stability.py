@@ -94,6 +94,23 @@ def test_budgets_are_respected():
         spectral_radius(scipy.sparse.identity(30000, format="csr"), method="dense")
 
 
+def test_the_fit_decides_densely_up_to_its_own_limit_and_sparsely_above():
+    """The fit's verdict is dense eigenvalues up to DENSE_VERDICT_MAX_N nodes, ARPACK and the
+    proofs above it (below spectral_radius's own dense limit of 2000: dense eigenvalues of
+    1000-2000 nodes cost more than the rounds); dense_max_n moves the limit of 'auto'."""
+    from fpd_control.distributed.certificate import DENSE_VERDICT_MAX_N
+
+    for n, method in ((DENSE_VERDICT_MAX_N, "dense"), (DENSE_VERDICT_MAX_N + 2, "arpack+")):
+        A = fpd.cml_jacobian(n, 3.9, 0.33, sparse=True)
+        d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(n) // 2, Gamma=0.1).fit()
+        assert d.certificate_.method.startswith(method) and d.certificate_.proved, n
+    A = scipy.sparse.diags([np.full(40, 0.5), np.full(39, 0.3)], [0, 1]).tocsr()
+    assert spectral_radius(A).method == "dense"
+    assert spectral_radius(A, dense_max_n=39).method.startswith("arpack")
+    with pytest.raises(fpd.FPDValueError, match="dense_max_n"):
+        spectral_radius(A, dense_max_n=-1)
+
+
 @pytest.mark.slow
 def test_the_fit_verdict_estimates_by_arpack_and_proves_what_fits_in_the_rounds_time():
     """Above 2000 nodes the fit's verdict is ARPACK's estimate plus the proofs that fit in
