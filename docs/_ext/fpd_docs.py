@@ -3,9 +3,11 @@
 At ``config-inited`` it writes generated sources, so that the site follows the code without
 hand-kept lists:
 
-- ``api_sections.rst`` (included by ``api.rst``): one autosummary section per defining
-  module of every name in ``fpd_control.__all__`` (new public names appear on their own),
-  then the public names of the modules imported by name (plotting, command line, Riccati);
+- ``api_sections.rst`` (included by ``api.rst``): one section per layer of the package
+  (``numerics``, ``design``, ``output``, ``distributed``, ``lattice``, ``plotting``, ``cli``,
+  ``errors``), in it one autosummary per defining module of the names in
+  ``fpd_control.__all__`` (new public names appear on their own) and of the modules used by
+  name (plotting, command line, Riccati, stability, networks);
 - ``_generated/cli_*.txt``: the ``--help`` text of the command line;
 - ``_generated/figures/``: Fig. 1, its printed table and a lattice run, made by the command
   line while the site is built.
@@ -27,16 +29,32 @@ EXTRA_MODULES = (
     "fpd_control.lattice.networks",
 )
 
+#: The package's layers, lowest first: the API reference has one section per layer.
+LAYERS = (
+    "fpd_control.numerics",
+    "fpd_control.design",
+    "fpd_control.output",
+    "fpd_control.distributed",
+    "fpd_control.lattice",
+    "fpd_control.plotting",
+    "fpd_control.cli",
+    "fpd_control.errors",
+)
+
 
 def _summary(module):
     doc = inspect.getdoc(module) or module.__name__
-    return doc.strip().splitlines()[0].rstrip(".")
+    return doc.strip().split("\n\n")[0].replace("\n", " ").rstrip(".")
 
 
-def _section(title, text, names):
+def _layer_of(module):
+    return next(layer for layer in LAYERS if module == layer or module.startswith(layer + "."))
+
+
+def _section(title, text, names, rule="~"):
     lines = [
         title,
-        "-" * len(title),
+        rule * len(title),
         "",
         text,
         "",
@@ -49,30 +67,49 @@ def _section(title, text, names):
     return lines + [""]
 
 
-def api_sections():
-    """reST of the API reference: the package's ``__all__`` grouped by defining module."""
+def _public_names():
+    """``{defining module: [qualified names]}``: ``fpd_control.__all__`` by defining module,
+    then the public names of :data:`EXTRA_MODULES` not already listed."""
     import fpd_control
 
-    groups = {}
+    groups, listed = {}, set()
     for name in fpd_control.__all__:
         obj = getattr(fpd_control, name)
         module = getattr(obj, "__module__", "fpd_control") or "fpd_control"
         groups.setdefault(module, []).append(f"fpd_control.{name}")
-    lines = []
-    for module, names in groups.items():
-        mod = importlib.import_module(module)
-        lines += _section(f"``{module}``", _summary(mod) + ".", names)
-    lines += [
-        "Modules used by name",
-        "====================",
-        "",
-        "These modules are imported as ``from fpd_control.<module> import <name>``.",
-        "",
-    ]
+        listed.add(id(obj))
     for module in EXTRA_MODULES:
         mod = importlib.import_module(module)
-        names = [f"{module}.{n}" for n in getattr(mod, "__all__", [])]
-        lines += _section(f"``{module}``", _summary(mod) + ".", names)
+        names = [n for n in getattr(mod, "__all__", []) if id(getattr(mod, n)) not in listed]
+        if names:
+            groups.setdefault(module, []).extend(f"{module}.{n}" for n in names)
+    return groups
+
+
+def api_sections():
+    """reST of the API reference: one section per layer (its subpackage's summary and the
+    layers it may import), in it one subsection per defining module of the public names."""
+    groups = _public_names()
+    lines = []
+    for layer in LAYERS:
+        modules = sorted(m for m in groups if _layer_of(m) == layer)
+        if not modules:
+            continue
+        title = f"``{layer}``"
+        mod = importlib.import_module(layer)
+        lines += [title, "-" * len(title), "", _summary(mod) + ".", ""]
+        layer_rule = [
+            p for p in (inspect.getdoc(mod) or "").split("\n\n") if p.startswith("Layer:")
+        ]
+        lines += [" ".join(layer_rule[0].split()), ""] if layer_rule else []
+        for module in modules:
+            names = groups[module]
+            text = _summary(importlib.import_module(module)) + "."
+            if module == layer:
+                lines += [".. autosummary::", "   :toctree: generated/", "   :nosignatures:", ""]
+                lines += [f"   {name}" for name in names] + [""]
+            else:
+                lines += _section(f"``{module}``", text, names)
     return "\n".join(lines)
 
 
