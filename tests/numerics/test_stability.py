@@ -184,6 +184,65 @@ def test_the_norm_proof_brackets_the_two_norm():
         assert not prove_norm_bound(A, 0.999 * sw, weights=w).proved
 
 
+def random_banded_spd(n=200, seed=1):
+    """``3 I - (S + S')`` plus a random symmetric perturbation: positive definite, smallest
+    eigenvalue about 0.6, fill-in under a minimum-degree ordering."""
+    T = toeplitz_tridiagonal(n, 3.0)
+    R = scipy.sparse.random(n, n, density=0.02, random_state=seed)
+    return (T + 0.3 * (R + R.T)).tocsc()
+
+
+def test_the_proof_is_of_m_minus_the_shift_and_its_bound_is_sound_and_not_vacuous():
+    """The proof factorises M - shift I: a shift above the smallest eigenvalue proves nothing.
+    Its slack is shift - bound, and the bound (i) is at least the true error term of the
+    identity P M P' = L D L' + (L G - E) + shift I, computed in extended precision from the
+    same factors, and (ii) decides: 2.5 times the bound as the shift proves, 0.9 times does
+    not."""
+    M = random_banded_spd()
+    lam = np.linalg.eigvalsh(M.toarray()).min()
+    refused = prove_positive_definite(M, 1.2 * lam)
+    assert not refused.proved and "not positive" in refused.reason
+    shift = 0.1
+    proof = prove_positive_definite(M, shift)
+    bound = shift - proof.slack
+    assert proof.proved and 0 < bound < 1e-11 and proof.factor_nnz >= M.shape[0]
+    Ms = M - shift * scipy.sparse.identity(M.shape[0], format="csc")
+    lu = scipy.sparse.linalg.splu(
+        Ms, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+    )
+    n, ld = M.shape[0], np.longdouble
+    Pr, Pc = np.eye(n)[:, lu.perm_r], np.eye(n)[lu.perm_c, :]  # Pr Ms Pc = L U
+    L, U = lu.L.toarray().astype(ld), lu.U.toarray().astype(ld)
+    exact = Pr.astype(ld) @ M.toarray().astype(ld) @ Pc.astype(ld) - ld(shift) * np.eye(n)
+    error = exact - L @ np.diag(np.diag(U)) @ L.T
+    assert float(np.abs(error).sum(axis=1).max()) <= bound
+    assert prove_positive_definite(M, 2.5 * bound).proved
+    tight = prove_positive_definite(M, 0.9 * bound)
+    assert not tight.proved and "exceeds the shift" in tight.reason and tight.slack < 0
+
+
+def test_positive_definiteness_of_degenerate_input():
+    empty = prove_positive_definite(scipy.sparse.csc_matrix((0, 0)), 0.5)
+    assert empty.proved and empty.slack == 0.5 and empty.factor_nnz == 0
+    M = random_banded_spd(20).tolil()
+    M[3, 3] = np.nan
+    proof = prove_positive_definite(M.tocsc(), 1e-3)
+    assert not proof.proved and proof.slack == -np.inf and proof.reason == "non-finite entries"
+    singular = scipy.sparse.csc_matrix(np.diag([1.0, 0.0, 1.0]))
+    proof = prove_positive_definite(singular, 1e-3)  # a pivot of -1e-3 or an exact zero
+    assert not proof.proved and proof.slack == -np.inf
+
+
+def test_the_norm_proofs_default_shift_scales_with_the_smallest_weight():
+    """Default shift 1e-3 c^2 min(weights): the slack is that shift minus a rounding bound
+    of order 1e-15."""
+    A = scipy.sparse.diags([0.5 * np.ones(50), 0.3 * np.ones(49)], [0, 1]).tocsr()
+    for w, c in ((np.ones(50), 0.85), (np.linspace(0.25, 4.0, 50), 2.0)):
+        proof = prove_norm_bound(A, c, weights=w)
+        assert proof.proved
+        assert proof.slack == pytest.approx(1e-3 * c * c * w.min(), rel=1e-9)
+
+
 def grid_near_the_edge(side=54, a=3.15):
     """The distributed design of a side x side grid of logistic maps near the edge of
     stability (blocks of three, one broadcast actuator each): rho(A_cl) about 0.986."""
