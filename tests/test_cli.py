@@ -20,6 +20,8 @@ FIG1 = [
     "fig1b_global_inputs.png",
     "fig1c_distributed_states.png",
     "fig1d_distributed_inputs.png",
+    "fig1e_same-actuators_states.png",
+    "fig1f_same-actuators_inputs.png",
     "fig1.png",
 ]
 LATTICE_30 = "lattice_N30_a3.9_eps0.33_block2_seed3"
@@ -93,7 +95,7 @@ def test_paper_writes_fig1(paper_run):
 @pytest.mark.slow
 def test_paper_png_is_300_dpi_by_default(paper_run):
     _, out, _ = paper_run
-    assert png_size(out / "fig1.png") == (3750, 2340)  # 12.5 x 7.8 in at 300 dpi
+    assert png_size(out / "fig1.png") == (3000, 2580)  # 10 x 8.6 in at 300 dpi
 
 
 @pytest.mark.slow
@@ -137,24 +139,97 @@ def test_paper_kl_rates_are_the_librarys(paper_result):
     assert [r["settling"] for r in paper_result.rows] == [14, 6, 6]
 
 
+def _panels(fig):
+    """The six response panels of Fig. 1 as a (2, 3) array (rows: states, inputs; columns:
+    global, distributed, like for like) and the settling panel (g)."""
+    titles = {ax: ax.get_title() or ax.get_title(loc="left") for ax in fig.axes}
+    by_letter = {t[1]: ax for ax, t in titles.items() if t[:1] == "(" and t[2:3] == ")"}
+    grid = np.array([[by_letter[c] for c in "ace"], [by_letter[c] for c in "bdf"]])
+    return grid, by_letter["g"]
+
+
+def _signal_lines(ax):
+    return [line for line in ax.get_lines() if line.get_label().startswith("$")]
+
+
 @pytest.mark.slow
 def test_paper_figure_shows_the_table(paper_result):
-    fig = paper_result.figure
-    (a, c), (b, d) = np.array(fig.axes[:4]).reshape(2, 2)  # the four panels, row by row
-    # shared y-limits per row: global and distributed comparable by eye
-    assert a.get_ylim() == c.get_ylim() and b.get_ylim() == d.get_ylim()
-    # the actuators are in the titles
-    assert "pins at nodes 1 and 5" in a.get_title() and "pins at nodes 1 and 5" in b.get_title()
-    assert "[1,1,1]' on nodes 1-3 and 3-5" in c.get_title()
+    grid, _ = _panels(paper_result.figure)
+    # shared y-limits per row: the three designs comparable by eye
+    for row in grid:
+        assert row[0].get_ylim() == row[1].get_ylim() == row[2].get_ylim()
+    # the actuators are in the titles, the like-for-like design drawn beside the others
+    assert "pins at nodes 1 and 5" in grid[0, 0].get_title()
+    assert "[1,1,1]' on nodes 1-3 and 3-5" in grid[0, 1].get_title()
+    assert "like for like" in grid[0, 2].get_title()
     # bold noise-free responses over Monte-Carlo bands
-    lines = [line for line in a.get_lines() if line.get_label().startswith("$x")]
-    assert len(lines) == 5 and all(line.get_linewidth() > 2 for line in lines)
-    assert len(a.collections) >= 5
-    # the table's settling steps are marked
-    for ax, row in ((a, paper_result.rows[0]), (c, paper_result.rows[1])):
+    for ax in grid.ravel():
+        lines = _signal_lines(ax)
+        assert lines and all(line.get_linewidth() > 2 for line in lines)
+        assert len(ax.collections) >= len(lines)
+    # the table's settling steps are marked: noise-free and the runs' median
+    for ax, row in zip(grid[0], paper_result.rows, strict=True):
         marks = [line for line in ax.get_lines() if line.get_label().startswith("settled")]
-        assert len(marks) == 1 and marks[0].get_xdata()[0] == row["settling"]
-        assert marks[0].get_label() == f"settled at t = {row['settling']}"
+        assert [m.get_label() for m in marks] == [
+            f"settled, runs: {row['settling_runs'][1]}",
+            f"settled, noise-free: {row['settling']}",
+        ]
+        assert marks[1].get_xdata()[0] == row["settling"]
+
+
+@pytest.mark.slow
+def test_paper_legends_list_the_visibly_distinct_lines(paper_result):
+    # by the mirror symmetry x1 = x5, x2 = x4, u1 = u2: three state lines, one input line,
+    # each named with the signals it stands for; no two drawn lines coincide
+    grid, _ = _panels(paper_result.figure)
+    for row, expected in ((0, ["$x_1 = x_5$", "$x_2 = x_4$", "$x_3$"]), (1, ["$u_1 = u_2$"])):
+        for ax in grid[row]:
+            lines = _signal_lines(ax)
+            assert [line.get_label() for line in lines] == expected
+            legend = [t.get_text() for t in ax.get_legend().get_texts()]
+            labelled = [ln.get_label() for ln in ax.get_lines() if ln.get_label()[0] != "_"]
+            assert legend == labelled  # and every labelled line is in the legend
+            for i, a in enumerate(lines):
+                for b in lines[i + 1 :]:
+                    assert np.max(np.abs(a.get_ydata() - b.get_ydata())) > 1e-2
+
+
+@pytest.mark.slow
+def test_paper_settling_of_the_runs(paper_result):
+    grid, g = _panels(paper_result.figure)
+    for ax, row in zip(grid[0], paper_result.rows, strict=True):
+        lo, med, hi = row["settling_runs"]
+        assert lo is not None and lo <= med <= hi  # 5 % <= median <= 95 %
+        # the noisy runs settle (into the noise band) before the noise-free response
+        # settles into 2 % of x0
+        assert med <= row["settling"]
+        # the shaded 5-95 % range of the runs
+        spans = [p for p in ax.patches if p.get_x() == lo]
+        assert len(spans) == 1 and spans[0].get_width() == hi - lo
+    # panel (g): one error bar (median, 5-95 %) and one noise-free marker per design
+    bars = [c for c in g.containers]
+    assert len(bars) == 3
+    meds = sorted(float(b.lines[0].get_xdata()[0]) for b in bars)
+    assert meds == sorted(float(r["settling_runs"][1]) for r in paper_result.rows)
+
+
+def test_settling_summary_quantiles():
+    from fpd_control.cli.paper_figure import settling_summary
+
+    steps = np.r_[np.arange(100.0), np.nan]  # one run never settles
+    lo, med, hi = settling_summary(steps)
+    assert (lo, med, hi) == (5, 50, 95)
+    assert settling_summary(np.r_[np.ones(10), np.full(90, np.nan)]) == (1, None, None)
+
+
+def test_distinct_groups():
+    from fpd_control.cli.paper_figure import distinct_groups
+
+    t = np.arange(10.0)
+    Y = np.array([np.sin(t), np.cos(t), np.sin(t) + 1e-6, np.cos(t), 2 * np.sin(t)])
+    assert distinct_groups(Y) == [[0, 2], [1, 3], [4]]
+    Y[2] += 0.1  # visibly apart
+    assert distinct_groups(Y) == [[0], [1, 3], [2], [4]]
 
 
 @pytest.mark.slow
@@ -175,7 +250,7 @@ def test_paper_formats(tmp_path, capsys):
 @pytest.mark.slow
 def test_paper_dpi(paper_result):
     png = [f for f in paper_result.files if f.endswith("fig1.png")][0]
-    assert png_size(png) == (500, 312)  # 12.5 x 7.8 in at 40 dpi
+    assert png_size(png) == (400, 344)  # 10 x 8.6 in at 40 dpi
 
 
 @pytest.mark.slow

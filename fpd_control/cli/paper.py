@@ -12,12 +12,13 @@ import os
 import sys
 import textwrap
 import time
-import typing
 
 import numpy as np
 
+from ..design.simulation import settled_from
 from ..errors import FPDArgumentError
-from .report import FORMATS, figure, fmt_time, print_table, save
+from .paper_figure import paper_figure, settling_summary
+from .report import FORMATS, fmt_time, print_table
 
 __all__ = ["PaperRun", "run_paper", "PAPER_RUNS", "MODELS", "CONTROLLER_NOISE"]
 
@@ -33,6 +34,8 @@ MODELS = ("linear", "nonlinear")
 CONTROLLER_NOISE = ("optimal", "paper")
 #: Monte-Carlo runs behind the bands of Fig. 1.
 PAPER_RUNS = 500
+#: The noisy runs' settling band, in standard deviations of the stationary noise.
+RUN_SETTLING_SIGMAS = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,20 +45,24 @@ class PaperRun:
     Attributes
     ----------
     files : list of str
-        Paths of the written figures, in the order written: the four panels
+        Paths of the written figures, in the order written: the six response panels
         ``fig1a_global_states``, ``fig1b_global_inputs``, ``fig1c_distributed_states``,
-        ``fig1d_distributed_inputs``, then the combined ``fig1`` (with the suffix
+        ``fig1d_distributed_inputs``, ``fig1e_same-actuators_states``,
+        ``fig1f_same-actuators_inputs``, then the combined ``fig1`` (with the suffix
         ``_paper-noise`` for ``controller_noise='paper'``).
     rows : list of dict
         The rows of the printed table, one per design (the global pinning design, the
         distributed design, the global design with the distributed design's actuators),
-        each with ``name``, ``actuators``, ``settling`` (a step, or ``None``: never),
-        ``kl_rate`` (the optimum's KL rate), ``kl_rate_gamma`` (the same mean gain with
-        ``Gamma`` as the controller covariance), ``mean_abs_u``, ``rounds`` (message-passing
+        each with ``name``, ``actuators``, ``settling`` (the noise-free response's step, or
+        ``None``: never), ``settling_runs`` (the 5 %, 50 % and 95 % points of the noisy
+        runs' settling steps, each a step or ``None``), ``kl_rate`` (the optimum's KL
+        rate), ``kl_rate_gamma`` (the same mean gain with ``Gamma`` as the controller
+        covariance), ``mean_abs_u``, ``rounds`` (message-passing
         rounds, ``"—"`` for a global design) and ``spectral_radius`` of the closed loop.
     figure : matplotlib.figure.Figure
-        The combined Fig. 1: states (top) and control efforts (bottom) of the global (left)
-        and distributed (right) designs.
+        The combined Fig. 1: states (top row) and control efforts (middle row) of the global
+        pinning, the distributed and the like-for-like design (columns), and their settling
+        steps (bottom panel).
     """
 
     files: list
@@ -196,8 +203,8 @@ def run_paper(
     Returns
     -------
     PaperRun
-        ``files`` (paths of the five written figures), ``rows`` (one dict per design:
-        ``name``, ``actuators``, ``settling``, ``kl_rate``, ``kl_rate_gamma``,
+        ``files`` (paths of the seven written figures), ``rows`` (one dict per design:
+        ``name``, ``actuators``, ``settling``, ``settling_runs``, ``kl_rate``, ``kl_rate_gamma``,
         ``mean_abs_u``, ``rounds``, ``spectral_radius``) and ``figure`` (the combined
         Fig. 1).
 
@@ -209,8 +216,12 @@ def run_paper(
     Notes
     -----
     Settling: the first step after which the noise-free response stays within
-    ``max_j |x_j| < 0.02 x0`` (the 2 % criterion, 0.005 here), drawn in the figure as a grey
-    band and a dotted line. Mean ``|u|``: over the Monte-Carlo runs, steps and actuators. KL
+    ``max_j |x_j| < 0.02 x0`` (the 2 % criterion, 0.005 here), drawn in the figure as a dotted
+    line. A noisy run never stays within that band (the noise is wider), so the runs'
+    settling steps use a band of 4 standard deviations of the stationary noise (the largest
+    per-node standard deviation over the second half of the runs): their median is drawn
+    dashed, their 5-95 % range shaded, and panel (g) sets all of them side by side. Mean
+    ``|u|``: over the Monte-Carlo runs, steps and actuators. KL
     rate: the stationary Kullback-Leibler divergence rate per step between the closed loop and
     the ideal, which FPD minimises; "KL, Gamma as cov." is the same loop with ``Gamma`` as the
     controller covariance. The optimum's rate is lower for every design. All simulations
@@ -231,7 +242,7 @@ def run_paper(
     ...     run = run_paper(out=out, steps=3, runs=2, dpi=10, stream=io.StringIO())
     ...     written = sorted(os.listdir(out))
     >>> written[0], len(written), [row["name"] for row in run.rows][:2]
-    ('fig1.png', 5, ['global FPD, pins 1, 5', 'distributed FPD'])
+    ('fig1.png', 7, ['global FPD, pins 1, 5', 'distributed FPD'])
     >>> all(row["kl_rate"] < row["kl_rate_gamma"] for row in run.rows)   # the optimum's
     True
     """
@@ -241,15 +252,18 @@ def run_paper(
     seeds = np.random.SeedSequence(seed).spawn(2)  # [distributed init, noise]
     A, Sigma, designs = _paper_designs(seeds[0])
     sims = {d.key: _simulate_paper_design(d, A, Sigma, settings, seeds[1]) for d in designs}
+    settings, settling = _run_settling(sims, settings)
     _print_paper_intro(settings, stream)
     _print_paper_table(designs, sims, settings, stream)
-    written, figure = _paper_figures(designs[:2], sims, settings)
+    _print_run_settling(designs, settling, settings, stream)
+    written, figure = paper_figure(designs, sims, settling, settings)
     print("wrote " + ", ".join(written), file=stream)
     rows = [
         {
             "name": d.name,
             "actuators": d.actuators,
             "settling": sims[d.key].settling,
+            "settling_runs": settling[d.key]["runs"],
             "kl_rate": d.kl_opt,
             "kl_rate_gamma": sims[d.key].kl_paper,
             "mean_abs_u": sims[d.key].mean_u,
@@ -274,6 +288,8 @@ class _PaperSettings:
     fmt: str
     dpi: int
     band_tol: float
+    run_tol: float = float("nan")
+    noise_std: float = float("nan")
 
 
 def _paper_settings(out, seed, steps, model, runs, controller_noise, fmt, dpi):
@@ -342,6 +358,59 @@ def _simulate_paper_design(d, A, Sigma, settings, noise_seed):
         diverged=int(np.sum(~finite)),
         mean_u=float(np.mean(np.abs(mc.u[finite]))) if finite.any() else float("nan"),
     )
+
+
+def _run_settling(sims, settings):
+    """The settling band of the noisy runs and every design's settling steps.
+
+    A noisy run never stays within the 2 % band of the noise-free response (the noise's
+    standard deviation is several times wider), so the runs settle into
+    ``RUN_SETTLING_SIGMAS`` standard deviations of the stationary noise: the largest
+    per-node standard deviation over the second half of every design's runs. Returns the
+    settings with ``run_tol`` and ``noise_std`` and, per design key,
+    ``{"noise_free": step or None, "runs": (p5, median, p95), "never": count}``."""
+    tails = []
+    for sim in sims.values():
+        finite = np.all(np.isfinite(sim.mc.x), axis=(1, 2))
+        x = sim.mc.x[finite][:, :, sim.mc.x.shape[2] // 2 :]
+        if x.size:
+            tails.append(np.max(np.std(x, axis=(0, 2))))
+    std = float(max(tails)) if tails else float("nan")
+    settings = dataclasses.replace(settings, run_tol=RUN_SETTLING_SIGMAS * std, noise_std=std)
+    settling = {}
+    for key, sim in sims.items():
+        finite = np.all(np.isfinite(sim.mc.x), axis=(1, 2))
+        inside = np.max(np.abs(sim.mc.x[finite]), axis=1) < settings.run_tol
+        k = settled_from(inside).astype(float)
+        k[k < 0] = np.nan
+        settling[key] = {
+            "noise_free": sim.settling,
+            "runs": settling_summary(k) if k.size else (None, None, None),
+            "never": int(np.sum(np.isnan(k))),
+        }
+    return settings, settling
+
+
+def _print_run_settling(designs, settling, settings, stream):
+    """Below the table: the settling steps of the noisy runs, median and 5-95 %."""
+
+    def step(s):
+        return "never" if s is None else str(s)
+
+    parts = []
+    for d in designs:
+        lo, med, hi = settling[d.key]["runs"]
+        never = settling[d.key]["never"]
+        parts.append(
+            f"{d.name}: {step(med)} [{step(lo)}-{step(hi)}]"
+            + (f" ({never} never)" if never else "")
+        )
+    line = (
+        f"settling of the {settings.runs} noisy runs, median [5-95 %], into max|x| < "
+        f"{settings.run_tol:.3g} ({RUN_SETTLING_SIGMAS} x the stationary noise's standard "
+        f"deviation {settings.noise_std:.3g}; no run stays within 2 % of x0): " + "; ".join(parts)
+    )
+    print(textwrap.fill(line, width=100, subsequent_indent="  "), file=stream)
 
 
 def _print_paper_intro(settings, stream):
@@ -415,129 +484,3 @@ def _print_paper_table(designs, sims, settings, stream):
                 "(left out of the bands and of mean |u|)",
                 file=stream,
             )
-
-
-class _Panel(typing.NamedTuple):
-    """One panel of Fig. 1: its place in the combined figure (``row`` 0 states, 1 inputs;
-    ``col`` 0 global, 1 distributed), what it draws (``t``, ``data``, the other keywords of
-    :func:`~fpd_control.plotting.plot_trajectories`), the settling step to mark (states
-    only) and the file name of the panel on its own."""
-
-    row: int
-    col: int
-    t: np.ndarray
-    data: np.ndarray
-    kw: dict
-    settling: int | None
-    name: str
-
-
-def _paper_figures(designs, sims, settings):
-    """Fig. 1: states (top row) and control efforts (bottom row), global left, distributed
-    right, shared y-limits per row; one file per panel and the combined figure."""
-    suffix = "" if settings.controller_noise == "optimal" else "_paper-noise"
-    noise_text = (
-        "controller covariance Gamma, as in the paper"
-        if settings.controller_noise == "paper"
-        else "optimal controller covariance"
-    )
-    caption = (
-        f"bold: noise-free response; band: 5-95 % of {settings.runs} runs ({noise_text})\n"
-        "by the example's mirror symmetry x5 lies on x1, x4 on x2 and u2 on u1"
-    )
-    big, axes = figure(2, 2, figsize=(12.5, 7.8))
-    panels = []
-    for col, d in enumerate(designs):
-        panels += _draw_design_column(axes, col, d, sims[d.key], settings, suffix)
-    for row in range(2):  # global and distributed comparable
-        lo = min(axes[row, c].get_ylim()[0] for c in range(2))
-        hi = max(axes[row, c].get_ylim()[1] for c in range(2))
-        for c in range(2):
-            axes[row, c].set_ylim(lo, hi)
-    big.suptitle(
-        f"States and control efforts of the non-chaotic coupled map lattice of the "
-        f"paper's Fig. 1: L = {PAPER_L}, a = {PAPER_A:g}, eps = {PAPER_EPS:g} "
-        f"({settings.model} model, seed {settings.seed})\n{caption}"
-    )
-    written = []
-    for panel in panels:
-        _save_panel(panel, axes[panel.row, panel.col].get_ylim(), caption, settings, written)
-    save(big, settings.out, f"fig1{suffix}.{settings.fmt}", written, settings.dpi)
-    return written, big
-
-
-def _draw_design_column(axes, col, d, sim, settings, suffix):
-    """Draw design ``d``'s states (row 0) and control efforts (row 1) into column ``col`` of
-    the combined figure; the two :class:`_Panel`."""
-    from .. import plotting
-
-    ls, lu = {"global": ("a", "b"), "distributed": ("c", "d")}[d.key]
-    what = "global FPD" if d.key == "global" else "distributed FPD"
-    mc, mean = sim.mc, sim.mean
-    finite = np.all(np.isfinite(mc.x), axis=(1, 2))
-    state = dict(
-        state_runs=mc.x[finite],
-        state_labels=[f"$x_{j + 1}$" for j in range(PAPER_L)],
-        state_ylabel="state $x = z - z^*$",
-        title=f"({ls}) states, {what}\n{d.actuators}",
-    )
-    inputs = dict(
-        state_runs=mc.u[finite],
-        state_labels=[f"$u_{k + 1}$" for k in range(d.B.shape[1])],
-        state_ylabel="control effort $u$",
-        title=f"({lu}) control efforts, {what}\n{d.actuators}",
-    )
-    panels = []
-    for row, t, data, kw in ((0, mc.t, mean.x[0], state), (1, mc.t[:-1], mean.u[0], inputs)):
-        if np.sum(finite) < 2:
-            kw.pop("state_runs")
-        plotting.plot_trajectories(t, data, ax=axes[row, col], **kw)
-        name = (
-            f"fig1{ls if row == 0 else lu}_{d.key}_"
-            f"{'states' if row == 0 else 'inputs'}{suffix}.{settings.fmt}"
-        )
-        panels.append(_Panel(row, col, t, data, kw, sim.settling if row == 0 else None, name))
-    _mark_settling(axes[0, col], sim.settling, settings.band_tol, mc.t, mean.x[0])
-    return panels
-
-
-def _save_panel(panel, ylim, caption, settings, written):
-    """Draw one panel of Fig. 1 on its own, with the combined figure's y-limits, and save it."""
-    from .. import plotting
-
-    fig, ax = figure(figsize=(6.6, 4.2))
-    plotting.plot_trajectories(panel.t, panel.data, ax=ax[0, 0], **panel.kw)
-    if panel.row == 0:
-        _mark_settling(ax[0, 0], panel.settling, settings.band_tol, panel.t, panel.data)
-    ax[0, 0].set_ylim(ylim)
-    fig.suptitle(caption, fontsize="small")
-    save(fig, settings.out, panel.name, written, settings.dpi)
-
-
-def _mark_settling(ax, settling, tol, t, mean):
-    """The +-tol band and the settling step of the noise-free response ``mean`` (n, T), with
-    an inset that zooms into the band so that the step the table reports can be read off."""
-    ax.axhspan(
-        -tol,
-        tol,
-        color="0.5",
-        alpha=0.25,
-        linewidth=0,
-        zorder=0,
-        label=f"|x| < {tol:g} (2 % of x0)",
-    )
-    if settling is not None:
-        ax.axvline(
-            settling, color="0.2", linestyle=":", linewidth=1.4, label=f"settled at t = {settling}"
-        )
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0.0)
-    inset = ax.inset_axes([0.42, 0.6, 0.56, 0.3])
-    for k in range(mean.shape[0]):
-        inset.plot(t, mean[k], linewidth=1.2, color=f"C{k}")
-    inset.axhspan(-tol, tol, color="0.5", alpha=0.25, linewidth=0)
-    if settling is not None:
-        inset.axvline(settling, color="0.2", linestyle=":", linewidth=1.4)
-    inset.set_ylim(-4 * tol, 4 * tol)
-    inset.set_xlim(t[0], t[-1])
-    inset.tick_params(labelsize="x-small")
-    inset.set_title(f"noise-free, zoomed to +-{4 * tol:g}", fontsize="x-small", pad=2)
