@@ -13,7 +13,7 @@ import numpy as np
 
 from .report import save
 
-__all__ = ["distinct_groups", "settling_summary", "paper_figure"]
+__all__ = []  # internal to the ``paper`` command (fpd_control.cli.paper)
 
 #: Rows that differ by at most this fraction of the largest |value| are drawn as one line
 #: (a thousandth of the axis range: far below a line's width).
