@@ -19,10 +19,17 @@ at nodes 2 and 4, ``y = C x + e`` with ``e ~ N(0, RN)``, ``RN = 1e-3 I``. Four c
 
 The script prints a table of stationary KL rates (a deterministic controller has an infinite
 one: its pdf is a point mass, not absolutely continuous with respect to the ideal's), the
-quadratic cost ``E[x'Qx + u'Ru]``, and the rms state and estimation error, and saves a PNG:
-the states of one run of controllers 1, 2 and 4 (the same noise for all), the rms estimation
-error of the filter and of the prediction over Monte-Carlo runs (every estimator starts at 0
-while ``x0 = 0.25``), and state against estimate at the unmeasured nodes 1 and 3.
+quadratic cost ``E[x'Qx + u'Ru]``, and the rms state and estimation error, and saves a PNG
+drawn from seeded Monte-Carlo runs (``--runs``, every estimator starting at 0 while
+``x0 = 0.25``): the median and 5-95 % band of the states under controllers 1, 2 and 4 (top
+row), the rms estimation error of the filter and of the prediction, and the band of the
+estimation error per node (bottom row). What to look at: the bands under output feedback
+(b, c) are wider than under the full state (a), the price of not seeing the state; the
+filter's error (e) is narrower at the sensor nodes 2 and 4 than at the unmeasured nodes 1, 3
+and 5, while the prediction's (f), which has not yet seen the current measurement, is as wide
+at every node, and its rms error (d) stays above the filter's. By the mirror symmetry of the
+example (actuators at nodes 1 and 5, sensors at 2 and 4) nodes 1 and 5 and nodes 2 and 4
+behave alike: each pair is drawn as one band of their pooled runs.
 Every number printed is computed here with the paper's data; the paper has no
 output-feedback results.
 
@@ -58,7 +65,7 @@ def parse_args(argv=None):
         "--runs",
         type=int,
         default=500,
-        help="Monte-Carlo runs for the estimation error (default 500)",
+        help="Monte-Carlo runs behind the figure's bands (default 500)",
     )
     return parser.parse_args(argv)
 
@@ -178,7 +185,8 @@ def main(argv=None):
         f"(joint-covariance route: {rows[1][2].kl_rate:.4f})"
     )
 
-    # One run of each loop on the same noise; every estimator starts at 0 (the prior mean).
+    # One run of python-control's LQG loop and of the linear controller evaluated above, on
+    # the same noise; every estimator starts at 0 (the prior mean).
     rng = np.random.default_rng(args.seed)
     T = args.steps
     w = np.linalg.cholesky(QN) @ rng.standard_normal((n, T + 1))
@@ -186,8 +194,6 @@ def main(argv=None):
     v = rng.standard_normal((m, T + 1))
     x0 = np.full(n, X0)
     t = np.arange(T + 1)
-    of = fpd.simulate_output_feedback(clsys, np.r_[x0, np.zeros(n)], T, noise=np.vstack([w, e, v]))
-    fs = full_state_run(A, B, Sigma, Gamma, x0, t, w, v)
     lqg = control.input_output_response(
         pc_lqg_loop(sys_, K_lqr, QN, RN, P_lqe),
         t,
@@ -204,30 +210,77 @@ def main(argv=None):
         f"max |d(x, xhat)| = {gap:.1e}"
     )
 
-    # Estimation error over many runs, from the prior mean 0 while x0 = 0.25
+    # Monte Carlo of every loop from the prior mean 0 while x0 = 0.25: the figure's bands
+    start = np.r_[x0, np.zeros(n)]
+    _, fs_clsys = fpd.create_fpd_iosystem(A, B, Sigma, Gamma)
+    loops = {
+        "full-state FPD": (fs_clsys, x0, None),
+        "output-feedback FPD": (clsys, start, None),
+        "python-control LQG": (lqg_clsys, start, clsys.noise_cov),
+        "FPD on prediction": (pred_clsys, start, None),
+    }
+    mc = {
+        label: monte_carlo(loop, init, T, args.runs, args.seed + 1, n, cov)
+        for label, (loop, init, cov) in loops.items()
+    }
     err = {}
-    for label, loop, cov in (
-        ("filter xhat[k|k]", clsys, d.posterior_cov),
-        ("prediction xhat[k|k-1]", pred_clsys, d.prior_cov),
+    for label, key, cov in (
+        ("filter xhat[k|k]", "output-feedback FPD", d.posterior_cov),
+        ("prediction xhat[k|k-1]", "FPD on prediction", d.prior_cov),
     ):
-        mc = fpd.simulate_output_feedback(
-            loop, np.r_[x0, np.zeros(n)], T, n_runs=args.runs, rng=args.seed + 1
-        )
-        rms = np.sqrt(np.mean((mc.outputs[:n] - mc.outputs[n : 2 * n]) ** 2, axis=(0, 1)))
+        rms = np.sqrt(np.mean(mc[key]["error"] ** 2, axis=(0, 1)))
         err[label] = (rms, np.sqrt(np.trace(cov) / n))
         print(
             f"rms x - {label:22s} over {args.runs} runs at step {T}: {rms[-1]:.4f} "
             f"(stationary {err[label][1]:.4f})"
         )
-
-    runs = [
-        ("(a) full-state FPD", fs, None),
-        ("(b) output-feedback FPD, Kalman filter", of.outputs[:n, 0], of.outputs[n : 2 * n, 0]),
-        ("(c) python-control LQG, dlqr + dlqe", lqg.outputs[:n], lqg.outputs[n : 2 * n]),
-    ]
-    path = save_figure(t, runs, err, args.out)
+    path = save_figure(t, mc, err, args.out)
     print(f"figure: {path}")
     return 0
+
+
+def monte_carlo(loop, x0, T, runs, seed, n, noise_cov=None):
+    """Seeded runs of a loop: states and estimation errors (n, runs, T + 1), and the
+    noise-free states (n, T + 1) that decide which nodes coincide."""
+    sim = fpd.simulate_output_feedback(loop, x0, T, n_runs=runs, rng=seed, noise_cov=noise_cov)
+    cov = loop.noise_cov if noise_cov is None else noise_cov
+    quiet = np.zeros((np.shape(cov)[0], T + 1))  # every noise input 0
+    free = fpd.simulate_output_feedback(loop, x0, T, noise=quiet, noise_cov=noise_cov)
+    x = sim.outputs[:n]
+    estimate = sim.outputs[n : 2 * n] if sim.outputs.shape[0] >= 2 * n else None
+    has_estimate = estimate is not None and loop.output_labels[n].startswith("xhat")
+    return {
+        "states": x,
+        "error": x - estimate if has_estimate else None,
+        "noise_free": free.outputs[:n, 0],
+    }
+
+
+def mirror_groups(x, atol=1e-9):
+    """Nodes whose noise-free responses (n, T) coincide with their mirror image: [[0, 4],
+    [1, 3], [2]] for the symmetric lattice; a node without its twin stands alone."""
+    n, groups = x.shape[0], []
+    for i in range((n + 1) // 2):
+        j = n - 1 - i
+        if i == j or np.allclose(x[i], x[j], rtol=0, atol=atol):
+            groups.append(sorted({i, j}))
+        else:
+            groups += [[i], [j]]
+    return groups
+
+
+def bands(samples, groups, q=(5, 50, 95)):
+    """Percentiles ``q`` (5 %, median, 95 %) over the pooled runs of each group of nodes:
+    samples (n, runs, T) -> (len(groups), len(q), T), in the order of ``q``."""
+    return np.stack(
+        [np.percentile(samples[g].reshape(-1, samples.shape[-1]), q, axis=0) for g in groups]
+    )
+
+
+def node_label(group):
+    names = ", ".join(str(i + 1) for i in group)
+    sensor = " (sensors)" if all(i in SENSORS for i in group) else ""
+    return f"node{'s' if len(group) > 1 else ''} {names}{sensor}"
 
 
 def full_state_stats(d):
@@ -258,50 +311,55 @@ def noisy_plant(sys_):
     )
 
 
-def full_state_run(A, B, Sigma, Gamma, x0, t, w, v):
-    """The full-state FPD loop of create_fpd_iosystem on the same w and v (inputs by label)."""
-    _, clsys = fpd.create_fpd_iosystem(A, B, Sigma, Gamma)
-    U = np.zeros((clsys.ninputs, len(t)))
-    for row, label in enumerate(clsys.input_labels):
-        kind, _, idx = label.partition("[")
-        if kind in ("w", "v"):
-            U[row] = (w if kind == "w" else v)[int(idx[:-1])]
-    return control.forced_response(clsys, t, U, x0).states
+def draw_bands(ax, t, samples, groups):
+    """Median (bold line) and 5-95 % band (shaded, edged by thin lines) of each group of
+    nodes; the groups drawn."""
+    for k, (group, (lo, med, hi)) in enumerate(zip(groups, bands(samples, groups), strict=True)):
+        ax.fill_between(t, lo, hi, color=f"C{k}", alpha=0.12, linewidth=0)
+        ax.plot(t, lo, color=f"C{k}", lw=0.7)
+        ax.plot(t, hi, color=f"C{k}", lw=0.7)
+        ax.plot(t, med, color=f"C{k}", lw=1.8, label=node_label(group))
+    return groups
 
 
-def save_figure(t, runs, err, out):
-    """Top: states of one run; bottom: estimation errors over runs and two estimated nodes."""
+def save_figure(t, mc, err, out):
+    """Top: the states under three controllers; bottom: estimation errors, all over runs."""
     os.makedirs(out, exist_ok=True)
-    fig = plt.figure(figsize=(13, 7), layout="constrained")  # pyplot: the gallery shows it
+    fig = plt.figure(figsize=(10, 6.8), layout="constrained")  # pyplot: the gallery shows it
     axes = fig.subplots(2, 3, sharex=True)
-    for ax, (title, x, _) in zip(axes[0], runs, strict=True):
-        for i in range(x.shape[0]):
-            tag = " (sensor)" if i in SENSORS else ""
-            ax.plot(t, x[i], lw=1.1, label=f"node {i + 1}{tag}")
-        ax.set(title=title, ylabel=r"state $x_k = z_k - z^*$")
-    axes[0, 0].legend(fontsize="small", ncol=2)
+    panels = (
+        (axes[0, 0], "(a) full-state FPD", "full-state FPD", "states"),
+        (axes[0, 1], "(b) FPD, Kalman filter", "output-feedback FPD", "states"),
+        (axes[0, 2], "(c) python-control LQG", "python-control LQG", "states"),
+        (axes[1, 1], "(e) error of the filter", "output-feedback FPD", "error"),
+        (axes[1, 2], "(f) of the prediction", "FPD on prediction", "error"),
+    )
+    legends = []
+    for ax, title, key, what in panels:
+        groups = draw_bands(ax, t, mc[key][what], mirror_groups(mc[key]["noise_free"]))
+        ax.set_title(title)
+        if groups not in legends:  # a legend where the drawn groups change
+            legends.append(groups)
+            ax.legend(fontsize="small")
+    axes[0, 0].set_ylabel(r"state $x_k = z_k - z^*$")
+    axes[1, 1].set_ylabel(r"estimation error $x - \hat x$")
     ax = axes[1, 0]
     for label, (rms, stationary), color in zip(err, err.values(), ("C0", "C3"), strict=True):
         ax.plot(t, rms, color=color, label=label)
         ax.axhline(stationary, color=color, ls=":", lw=1)
-    ax.set(
-        title="(d) rms estimation error over runs (dotted: stationary)", ylabel=r"rms $x - \hat x$"
-    )
+    ax.set(title="(d) rms error over runs", ylabel=r"rms $x - \hat x$ (dotted: stationary)")
     ax.legend(fontsize="small")
-    for ax, letter, (title, x, xhat) in zip(axes[1, 1:], "ef", runs[1:], strict=True):
-        for i, color in zip(UNMEASURED, ("C0", "C2"), strict=True):
-            ax.plot(t, x[i], color=color, lw=1.1, label=f"node {i + 1}: state")
-            ax.plot(t, xhat[i], color=color, ls="--", lw=1.1, label=f"node {i + 1}: estimate")
-        ax.set(
-            title=f"({letter}) {title[4:].split(',')[0]}: unmeasured nodes",
-            ylabel="state and estimate",
-        )
-        ax.legend(fontsize="small", ncol=2)
+    for row in (axes[0], axes[1, 1:]):  # comparable panels share their y-limits
+        lo, hi = min(a.get_ylim()[0] for a in row), max(a.get_ylim()[1] for a in row)
+        for a in row:
+            a.set_ylim(lo, hi)
     for ax in axes.flat:
         ax.axhline(0, color="0.6", lw=0.8)
         ax.grid(alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("time step k")
+    runs = mc["full-state FPD"]["states"].shape[1]
+    fig.suptitle(f"Median (bold) and 5-95 % band over {runs} seeded runs", fontsize="medium")
     path = os.path.join(out, "output_feedback.png")
     fig.savefig(path, dpi=110)
     return path
