@@ -389,7 +389,7 @@ def plot_spacetime(
         Title of the axes (raised above the "control on" label when ``t_on`` is given).
     t_on : float, optional
         Time at which control switches on: drawn as a dashed vertical line, labelled above the
-        axes (outside the data).
+        axes (outside the data), below the title (which is raised to clear the label).
     cmap : str or matplotlib.colors.Colormap, optional
         Colour map: a registered name (``matplotlib.colormaps``) or a ``Colormap``. Default
         ``'viridis'`` for ``norm='linear'`` and the diverging ``'RdBu_r'`` (white at zero)
@@ -468,19 +468,7 @@ def plot_spacetime(
         norm=cnorm,
         extent=(t[0] - dt / 2, t[-1] + dt / 2, -0.5, L - 0.5),
     )
-    if t_on is not None:
-        a.axvline(float(t_on), color="black", linestyle="--", linewidth=1.5, label="control on")
-        a.annotate(
-            "control on",
-            xy=(float(t_on), 1.0),
-            xycoords=("data", "axes fraction"),
-            xytext=(3, 2),
-            textcoords="offset points",
-            ha="left",
-            va="bottom",
-            fontsize="small",
-            annotation_clip=False,
-        )
+    on_label = None if t_on is None else _mark_switch_on(a, float(t_on), t[0], t[-1])
     a.set_xlabel("time step t")
     a.set_ylabel("site j")
     if colorbar:
@@ -499,8 +487,28 @@ def plot_spacetime(
             bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
             bar.ax.yaxis.set_minor_locator(NullLocator())
     if title is not None:
-        a.set_title(title, pad=14 if t_on is not None else 6)
+        # raised above the "control on" label by the label's height and a gap, in points
+        pad = 6.0 if on_label is None else 2.0 + 1.5 * on_label.get_fontsize() + 6.0
+        a.set_title(title, pad=pad)
     return fig
+
+
+def _mark_switch_on(ax, t_on, t_first, t_last):
+    """The dashed line at ``t_on`` and its "control on" label above the axes (outside the
+    data), to the right of the line, or to its left in the right half of the time axis."""
+    ax.axvline(t_on, color="black", linestyle="--", linewidth=1.5, label="control on")
+    right_half = t_on > (t_first + t_last) / 2
+    return ax.annotate(
+        "control on",
+        xy=(t_on, 1.0),
+        xycoords=("data", "axes fraction"),
+        xytext=(-3 if right_half else 3, 2),
+        textcoords="offset points",
+        ha="right" if right_half else "left",
+        va="bottom",
+        fontsize="small",
+        annotation_clip=False,
+    )
 
 
 #: Keys of a history record that hold the residual, then the spectral radius, of a round.

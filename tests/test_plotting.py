@@ -189,6 +189,32 @@ def test_spacetime_image_colorbar_and_switch_line():
     assert fig.axes[1].get_ylabel() == "z"
 
 
+@pytest.mark.parametrize("font_size", [10.0, 16.0])
+@pytest.mark.parametrize("t_on", [50, 120])
+@pytest.mark.parametrize("figsize", [(10, 4.8), (9, 4.5), (6.4, 4.0)])
+def test_spacetime_switch_on_label_clears_the_title(figsize, t_on, font_size):
+    # the CLI's and the gallery's figures: a long title centred over the axes, the label at
+    # the switch-on line; their drawn boxes must not overlap, with a gap of 3 points at least
+    import matplotlib
+
+    x = np.random.default_rng(1).uniform(-0.7, 0.7, size=(50, 150))
+    title = "a = 3.9, eps = 0.33, N = 200: uncontrolled, then distributed FPD from t = 50"
+    with matplotlib.rc_context({"font.size": font_size}):
+        fig = plt.figure(figsize=figsize, layout="constrained", dpi=100)
+        plot_spacetime(x, ax=fig.add_subplot(), t_on=t_on, norm="symlog", title=title)
+        fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    ax = fig.axes[0]
+    (note,) = [t for t in ax.texts if t.get_text() == "control on"]
+    label, head = note.get_window_extent(renderer), ax.title.get_window_extent(renderer)
+    frame = ax.get_window_extent(renderer)
+    assert label.y0 >= frame.y1  # above the image
+    assert not label.overlaps(head)
+    assert head.y0 - label.y1 >= 3 * fig.dpi / 72  # the gap, in pixels
+    assert frame.x0 <= label.x0 and label.x1 <= frame.x1  # within the axes' width
+    plt.close(fig)
+
+
 def test_spacetime_symlog_shows_chaos_and_residual():
     # chaos (|x| ~ 0.7) before t = 50, a controlled residual (|x| ~ 0.05) after it
     rng = np.random.default_rng(0)
