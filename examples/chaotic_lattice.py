@@ -76,7 +76,10 @@ for name, options in strategies.items():
 # ----------------
 # The deviation ``z - z*`` on a symmetric-logarithmic colour scale centred at zero, so that
 # both the chaos (``|z - z*|`` up to about 0.7) and the controlled residual (a few hundredths)
-# are visible.
+# are visible. What to look at: left of the dashed line the uncontrolled ring is chaotic
+# (dark red and blue stripes, deviations of tenths); from the switch-on at ``t = 40`` the
+# saturated distributed controllers bring every site, within a few steps, to the pale
+# speckle of the noise (a few hundredths), and it stays there.
 
 sim = results["always on, |u| <= 0.2"]
 fig, ax = plt.subplots(figsize=(9, 4.5), layout="constrained")

@@ -87,6 +87,10 @@ print(f"D_dist / D_central = {D_dist / D_central:.5f}")
 # %%
 # Convergence of the message passing
 # ----------------------------------
+# What to look at: the residual ``max |Delta K|`` (top, log scale) falls by more than a
+# decade per round, a geometric convergence, and the spectral radius of the true global
+# closed loop (bottom) stays at about 0.63 from the first round on, well below the
+# stability limit 1: every intermediate design already stabilises the ring.
 
 fig = plot_convergence(dist, title=f"Message passing, {L_NODES}-node ring, a = {args.a}")
 os.makedirs(args.out, exist_ok=True)

@@ -96,6 +96,11 @@ if not matches:
 # --------------------------
 # 500 seeded runs of the linearised lattice under the optimal randomised controller,
 # and the noise-free response: it settles (stays within 2 % of ``x0``) at the step marked.
+# What to look at: the noise-free response (bold) oscillates from one side of ``z*`` to the
+# other and has settled at step 14, while the runs stay in a band of about +-0.07 around
+# it, the stationary noise; the two pins act alike. By the mirror symmetry of the example
+# nodes 1 and 5, nodes 2 and 4 and the two pins have the same noise-free response: each
+# pair is one line ("nodes 1 = 5").
 
 lattice = fpd.coupled_map_lattice(L_NODES, A_LOGISTIC, EPS, noise_cov=1e-3, actuators=B)
 runs = fpd.simulate_lattice(
@@ -107,21 +112,46 @@ print(f"noise-free response within 2 % of x0 from step {settle} on")
 spread = runs.x[:, :, -1].std(axis=0)
 print(f"state std over {args.runs} runs at step {args.steps}: {spread.round(4)}")
 
+
+def coincident(rows):
+    """Groups of the rows (k, T) that coincide, each drawn once: [[0, 4], [1, 3], [2]]."""
+    groups = []
+    for j in range(rows.shape[0]):
+        twin = [g for g in groups if np.allclose(rows[g[0]], rows[j], rtol=0, atol=1e-9)]
+        if twin:
+            twin[0].append(j)
+        else:
+            groups.append([j])
+    return groups
+
+
+def label(groups, one, many, numbers):
+    """'node 3' for a row of its own, 'nodes 1 = 5' for rows that coincide."""
+    return [
+        f"{many if len(g) > 1 else one} " + " = ".join(str(numbers[j]) for j in g) for g in groups
+    ]
+
+
+x_groups, u_groups = coincident(mean.x[0]), coincident(mean.u[0])
+xs, us = [g[0] for g in x_groups], [g[0] for g in u_groups]
+x_labels = label(x_groups, "node", "nodes", range(1, L_NODES + 1))
+u_labels = label(u_groups, "pin at node", "pins at nodes", [j + 1 for j in PINS])
 fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, layout="constrained")
 plot_trajectories(
     runs.t,
-    mean.x[0],
-    mean.u[0],
-    state_runs=runs.x,
-    input_runs=runs.u,
+    mean.x[0][xs],
+    mean.u[0][us],
+    state_runs=runs.x[:, xs],
+    input_runs=runs.u[:, us],
     ax=axes,
-    state_labels=[f"node {j + 1}" for j in range(L_NODES)],
-    input_labels=[f"pin at node {j + 1}" for j in PINS],
+    state_labels=x_labels,
+    input_labels=u_labels,
     state_ylabel=r"$x_t = z_t - z^*$",
     input_ylabel=r"$u_t$",
     title="Global FPD, pins at nodes 1 and 5 (bold: noise-free; band: 5-95 %)",
 )
 axes[0].axvline(settle, color="0.2", linestyle=":", label=f"settled at t = {settle}")
+axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small", borderaxespad=0)
 os.makedirs(args.out, exist_ok=True)
 path = os.path.join(args.out, "global_pinning.png")
 fig.savefig(path, dpi=150)
