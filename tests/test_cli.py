@@ -89,6 +89,10 @@ def test_paper_writes_fig1(paper_run):
     assert code == 0
     assert_pngs(out, FIG1)
     assert "settling: first step after which the noise-free response" in text
+    words = " ".join(text.split())
+    # no noisy run stays within 2 % of x0: the runs' settling uses the noise band
+    assert "settling of the 100 noisy runs into max|x| <" in words
+    assert "0 of the runs of the designs stay within 2 % of x0" in words
     assert "The paper prints none of these numbers" in " ".join(text.split())
 
 
@@ -273,7 +277,10 @@ def test_paper_controller_noise_as_in_the_paper(paper_run, tmp_path, capsys):
         == 0
     )
     text = capsys.readouterr().out
-    assert "controller covariance: Gamma (as the paper writes it)" in " ".join(text.split())
+    words = " ".join(text.split())
+    assert "controller covariance: Gamma (as the paper writes it)" in words
+    # with Gamma the noise band of the runs is wider than x0: no settling to report
+    assert "settling of the noisy runs: not defined" in words
     for name in FIG1:
         assert (tmp_path / name.replace(".png", "_paper-noise.png")).is_file()
     opt_rows, paper_rows = table_cells(optimal), table_cells(text)

@@ -220,7 +220,8 @@ def run_paper(
     line. A noisy run never stays within that band (the noise is wider), so the runs'
     settling steps use a band of 4 standard deviations of the stationary noise (the largest
     per-node standard deviation over the second half of the runs): their median is drawn
-    dashed, their 5-95 % range shaded, and panel (g) sets all of them side by side. Mean
+    dashed, their 5-95 % range shaded, and panel (g) sets all of them side by side (none
+    when that band is wider than ``x0``, as with ``controller_noise='paper'``). Mean
     ``|u|``: over the Monte-Carlo runs, steps and actuators. KL
     rate: the stationary Kullback-Leibler divergence rate per step between the closed loop and
     the ideal, which FPD minimises; "KL, Gamma as cov." is the same loop with ``Gamma`` as the
@@ -290,6 +291,11 @@ class _PaperSettings:
     band_tol: float
     run_tol: float = float("nan")
     noise_std: float = float("nan")
+
+    @property
+    def noise_buries_x0(self):
+        """The runs' settling band is wider than the initial deviation ``x0``."""
+        return not self.run_tol < PAPER_X0
 
 
 def _paper_settings(out, seed, steps, model, runs, controller_noise, fmt, dpi):
@@ -368,7 +374,10 @@ def _run_settling(sims, settings):
     ``RUN_SETTLING_SIGMAS`` standard deviations of the stationary noise: the largest
     per-node standard deviation over the second half of every design's runs. Returns the
     settings with ``run_tol`` and ``noise_std`` and, per design key,
-    ``{"noise_free": step or None, "runs": (p5, median, p95), "never": count}``."""
+    ``{"noise_free": step or None, "runs": (p5, median, p95), "never": count}``; the runs'
+    steps are all ``None`` when that band is wider than ``x0`` (e.g. with ``Gamma`` as the
+    controller covariance): the runs start inside it, the initial deviation is lost in the
+    noise and there is nothing to settle."""
     tails = []
     for sim in sims.values():
         finite = np.all(np.isfinite(sim.mc.x), axis=(1, 2))
@@ -383,10 +392,12 @@ def _run_settling(sims, settings):
         inside = np.max(np.abs(sim.mc.x[finite]), axis=1) < settings.run_tol
         k = settled_from(inside).astype(float)
         k[k < 0] = np.nan
+        defined = k.size and not settings.noise_buries_x0
         settling[key] = {
             "noise_free": sim.settling,
-            "runs": settling_summary(k) if k.size else (None, None, None),
-            "never": int(np.sum(np.isnan(k))),
+            "runs": settling_summary(k) if defined else (None, None, None),
+            "never": int(np.sum(np.isnan(k))) if defined else 0,
+            "within_2pct": int(np.sum(np.isfinite(sim.mc.settling_time(settings.band_tol)))),
         }
     return settings, settling
 
@@ -405,11 +416,19 @@ def _print_run_settling(designs, settling, settings, stream):
             f"{d.name}: {step(med)} [{step(lo)}-{step(hi)}]"
             + (f" ({never} never)" if never else "")
         )
-    line = (
-        f"settling of the {settings.runs} noisy runs, median [5-95 %], into max|x| < "
-        f"{settings.run_tol:.3g} ({RUN_SETTLING_SIGMAS} x the stationary noise's standard "
-        f"deviation {settings.noise_std:.3g}; no run stays within 2 % of x0): " + "; ".join(parts)
-    )
+    sigmas = f"{RUN_SETTLING_SIGMAS} x the stationary noise's standard deviation"
+    if settings.noise_buries_x0:
+        line = (
+            f"settling of the noisy runs: not defined, {sigmas} ({settings.run_tol:.3g}) is "
+            f"wider than x0 = {PAPER_X0:g}: the runs start inside that band"
+        )
+    else:
+        within = sum(s["within_2pct"] for s in settling.values())
+        line = (
+            f"settling of the {settings.runs} noisy runs into max|x| < {settings.run_tol:.3g} "
+            f"({sigmas}, {settings.noise_std:.3g}; {within} of the runs of the designs stay "
+            "within 2 % of x0), median [5-95 %]: " + "; ".join(parts)
+        )
     print(textwrap.fill(line, width=100, subsequent_indent="  "), file=stream)
 
 

@@ -157,7 +157,12 @@ def _draw_settling(ax, designs, settling, settings):
         if s["noise_free"] is not None:
             ax.plot(s["noise_free"], yi, "D", color="C3", markersize=6)
     tol = f"{settings.run_tol:.3g}"
-    ax.plot([], [], "s-", color="C0", label=f"runs: median, 5-95 % (|x| < {tol})")
+    runs = (
+        f"runs: not defined, their band |x| < {tol} is wider than x0"
+        if settings.noise_buries_x0
+        else f"runs: median, 5-95 % (|x| < {tol})"
+    )
+    ax.plot([], [], "s-", color="C0", label=runs)
     ax.plot([], [], "D", color="C3", label=f"noise-free (|x| < {settings.band_tol:g})")
     ax.set_yticks(y, [f"({', '.join(LETTERS[d.key])}) {NAMES[d.key]}" for d in designs])
     ax.set_ylim(-0.6, len(designs) - 0.4)
