@@ -217,6 +217,35 @@ def test_paper_settling_of_the_runs(paper_result):
     assert meds == sorted(float(r["settling_runs"][1]) for r in paper_result.rows)
 
 
+@pytest.mark.slow
+def test_paper_figure_has_no_text_over_other_text(paper_result):
+    # titles, axis labels, legends, tick labels and the suptitle of all panels: drawn boxes
+    # pairwise apart
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = paper_result.figure
+    FigureCanvasAgg(fig)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [(fig.get_suptitle(), fig._suptitle.get_window_extent(renderer))]
+    for ax in fig.axes:
+        parts = [ax.title, ax._left_title, ax.xaxis.label, ax.yaxis.label]
+        for labels, (lo, hi), k in (
+            (ax.get_xticklabels(), sorted(ax.get_xlim()), 0),
+            (ax.get_yticklabels(), sorted(ax.get_ylim()), 1),
+        ):  # the tick labels drawn: those within the view
+            parts += [t for t in labels if t.get_visible() and lo <= t.get_position()[k] <= hi]
+        for text in parts:
+            if text.get_text():
+                boxes.append((text.get_text(), text.get_window_extent(renderer)))
+        if ax.get_legend() is not None:
+            boxes.append(("legend", ax.get_legend().get_window_extent(renderer)))
+    assert len(boxes) > 40
+    for i, (a, box_a) in enumerate(boxes):
+        for b, box_b in boxes[i + 1 :]:
+            assert not box_a.overlaps(box_b), (a, b)
+
+
 def test_settling_summary_quantiles():
     from fpd_control.cli.paper_figure import settling_summary
 
