@@ -261,11 +261,13 @@ def _kl_constant(prob):
 def _trace_weight(prob):
     """``Qt = Σ⁻¹ + K'Γ⁻¹K`` in its parts: ``tr(Qt Px) = tr(Σ⁻¹Px) + tr(Γ⁻¹ K Px K')``."""
     diag = 1.0 / prob.Sigma.diagonal if prob.Sigma.kind == "diag" else None
+    Gamma_diag = 1.0 / prob.Gamma.diagonal if prob.Gamma.kind == "diag" else None
     return TraceWeight(
         scipy.sparse.csr_matrix(prob.Sigma.inverse()),
         prob.K,
         scipy.sparse.csr_matrix(prob.Gamma.inverse()),
         diag,
+        Gamma_diag,
     )
 
 

@@ -543,6 +543,11 @@ def series_bound(Acl, *, fill_budget=2e7, max_power=64):
 # Sparse: the series of tr(Q X)
 
 
+def _entry_rows(Z):
+    """The row of every stored entry of the CSR matrix ``Z``."""
+    return np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))
+
+
 @dataclasses.dataclass(frozen=True)
 class TraceWeight:
     """The weight ``Q = S + K' R K`` of ``tr(Q X)``, kept in its parts.
@@ -558,12 +563,16 @@ class TraceWeight:
         Symmetric positive semidefinite.
     S_diagonal : (n,) ndarray or None
         The diagonal of ``S`` when ``S`` is diagonal (a weighted sum of squares then).
+    R_diagonal : (m,) ndarray or None
+        The diagonal of ``R`` when ``R`` is diagonal (``tr(Z' K' R K Z)`` is then a weighted
+        sum of the squares of ``K Z``, without the product ``R (K Z)``).
     """
 
     S: scipy.sparse.csr_matrix
     K: scipy.sparse.csr_matrix
     R: scipy.sparse.csr_matrix
     S_diagonal: np.ndarray | None = None
+    R_diagonal: np.ndarray | None = None
 
     def sparse(self, Z):
         """``tr(Z' Q Z)`` of a sparse ``Z``.
@@ -578,11 +587,13 @@ class TraceWeight:
         float
             The trace.
         """
-        KZ = self.K @ Z
-        t = float(KZ.multiply(self.R @ KZ).sum())
+        KZ = scipy.sparse.csr_matrix(self.K @ Z)
+        if self.R_diagonal is not None:
+            t = float(np.dot(KZ.data * KZ.data, self.R_diagonal[_entry_rows(KZ)]))
+        else:
+            t = float(KZ.multiply(self.R @ KZ).sum())
         if self.S_diagonal is not None:
-            rows = np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))
-            return t + float(np.dot(Z.data * Z.data, self.S_diagonal[rows]))
+            return t + float(np.dot(Z.data * Z.data, self.S_diagonal[_entry_rows(Z)]))
         return t + float(Z.multiply(self.S @ Z).sum())
 
     def dense(self, Z):
@@ -599,7 +610,10 @@ class TraceWeight:
             The trace.
         """
         KZ = self.K @ Z
-        t = float(np.sum(KZ * (self.R @ KZ)))
+        if self.R_diagonal is not None:
+            t = float(np.dot(self.R_diagonal, np.einsum("ij,ij->i", KZ, KZ)))
+        else:
+            t = float(np.sum(KZ * (self.R @ KZ)))
         if self.S_diagonal is not None:
             return t + float(np.dot(self.S_diagonal, np.einsum("ij,ij->i", Z, Z)))
         return t + float(np.sum(Z * (self.S @ Z)))
@@ -646,9 +660,54 @@ class SeriesResult(NamedTuple):
 COLUMN_BLOCK = 2**16
 #: Fraction of stored entries above which a block of iterates continues as a dense array.
 DENSE_FILL = 0.25
-#: Entries of a sparse iterate below this fraction of its largest are dropped (with their
-#: effect bounded, see :func:`series_trace`).
-_DROP = 1e-17
+#: Share of what is left of the drops' allowance (``tol / 2`` of the sum so far) that the
+#: entries dropped from one iterate may take (see :func:`series_trace`).
+_DROP_SHARE = 0.1
+
+
+def _smallest_entries(sq, allowed):
+    """A mask of the entries of ``sq >= 0`` in its lowest binary orders of magnitude (whole
+    octaves ``[2^(e-1), 2^e)``) whose sum is at most ``allowed``, or ``None`` if there is no
+    such octave."""
+    if not allowed > 0 or sq.size == 0:
+        return None
+    e = np.frexp(sq)[1]  # sq < 2^e
+    lo = int(e.min())
+    cum = np.cumsum(np.bincount(e - lo, weights=sq))
+    last = int(np.searchsorted(cum, allowed, side="right")) - 1
+    return e <= lo + last if last >= 0 else None
+
+
+@dataclasses.dataclass
+class _Drops:
+    """What the entries dropped from a block's sparse iterates may change in its trace.
+
+    Term ``k`` dropped ``d_k`` with ``a_k = sqrt(mu gain) ||d_k||_d``, when the block's sum
+    was ``before_k``; ``charged`` is the sum of the bounds ``2 a_k (sqrt(mu gain)
+    ||Z_k||_d + 2 sum_{l<k} a_l) + a_k^2`` taken at the drops (see :func:`series_trace`)."""
+
+    a: list = dataclasses.field(default_factory=list)
+    before: list = dataclasses.field(default_factory=list)
+    a_sum: float = 0.0
+    charged: float = 0.0
+
+    def add(self, a, before, charge):
+        """Record a drop of size ``a`` (the sum then being ``before``) and its charge."""
+        self.a.append(a)
+        self.before.append(before)
+        self.a_sum += a
+        self.charged += charge
+
+    def bound(self, total, tail):
+        """A bound of ``|T - T~|``, ``T~`` the trace of the iterates as dropped, whose terms sum
+        to ``total`` with a remainder at most ``tail``: the smaller of the charges and
+        ``2 sum_k a_k sqrt(total - before_k + tail) + (sum_k a_k)^2``."""
+        if not self.a:
+            return 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            future = np.sqrt(np.maximum(total - np.asarray(self.before), 0.0) + tail)
+            sharp = 2.0 * float(np.dot(np.asarray(self.a), future)) + self.a_sum**2
+        return float(min(self.charged, sharp))
 
 
 @dataclasses.dataclass
@@ -660,7 +719,7 @@ class _Block:
     j: int  # index of Z
     total: float = 0.0  # sum of t_i = tr(Z_i' Q Z_i), i < j
     window: collections.deque = None  # ||Z_i||_d^2 of the last p terms
-    dropped: float = 0.0  # sum of ||dropped part||_d over the terms
+    drops: _Drops = dataclasses.field(default_factory=_Drops)  # entries dropped so far
     tail: float = float("inf")  # the tail bound of the last check
 
     @property
@@ -680,13 +739,17 @@ class _Series:
         self.mu = weight.norm_bound(bound.weights)  # >= lambda_max(D^-1/2 Q D^-1/2)
         c2 = bound.c * bound.c
         self.q = np.sqrt(c2 / (1.0 - c2))  # the tail: ||.||^2 sums to <= q^2 the last window
-        self.drop_scale = np.sqrt(self.mu * bound.gain)  # dropped d-norm -> error in sqrt(tr)
-        # drops are allowed while they move sqrt(tr) by at most kappa sqrt(sum): the stopping
-        # rule, b <= (tol / 2) sum for sub-blocks, then keeps the whole error below tol sum
-        self.kappa = tol / (8.0 * (1.0 + self.q) ** 2)
-        self.may_drop = bool(np.isfinite(self.drop_scale) and tol > 0)
+        # ||stack of Q^1/2 Acl^i z, i >= 0|| <= sqrt(mu gain) ||z||_d: what a drop can do
+        self.drop_scale = np.sqrt(self.mu * bound.gain)
+        self.may_drop = bool(np.isfinite(self.drop_scale) and self.drop_scale > 0 and tol > 0)
 
     # -- one term ---------------------------------------------------------------------------
+
+    def _squares(self, Z):
+        """``d_i z^2`` of every stored entry ``z`` of the sparse ``Z`` (row ``i``)."""
+        sq = Z.data * Z.data
+        d = self.bound.weights
+        return sq if d is None else sq * d[_entry_rows(Z)]
 
     def _sizes(self, Z, j):
         """``(tr(Z' Q Z), ||Z||_d^2)`` of the iterate ``Z = Z_j``, after the memory check."""
@@ -704,44 +767,46 @@ class _Series:
             f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
             self.memory_limit,
         )
-        sq = Z.data * Z.data
-        if d is not None:
-            sq = sq * d[np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))]
-        return self.weight.sparse(Z), float(sq.sum())
+        return self.weight.sparse(Z), float(self._squares(Z).sum())
 
-    def error(self, total, tail, dropped):
-        """A bound of ``|T - total|``, ``T`` the exact trace of the block: with ``s`` the
-        effect of the dropped entries on ``sqrt(T)``, ``T`` lies between
-        ``(sqrt(total) - s)^2`` and ``(sqrt(total) + s)^2 + (sqrt(tail) + q s)^2``."""
-        s = self.drop_scale * dropped if dropped else 0.0
-        if s == 0:
-            return tail
-        root = np.sqrt(total)
-        upper = (root + s) ** 2 + (np.sqrt(tail) + self.q * s) ** 2 - total
-        lower = total - max(0.0, root - s) ** 2
-        return float(max(upper, lower))
+    def error(self, total, tail, drops):
+        """A bound of ``|T - total|``, ``T`` the exact trace of the block, whose terms (as
+        dropped) sum to ``total`` with a remainder at most ``tail``."""
+        return tail + drops.bound(total, tail)
 
     def _advance(self, block):
-        """``Z_{j+1} = Acl Z_j``, dropping the entries of a sparse iterate whose size in the
-        certificate's norm (``sqrt(d_i) |z|``) is below :data:`_DROP` of the largest, while
-        their accumulated effect fits the budget."""
+        """``Z_{j+1} = Acl Z_j``; a sparse iterate then drops its smallest entries (in the
+        certificate's norm) within the allowance of :meth:`_drop`."""
         Z = self.Acl @ block.Z
         if isinstance(Z, np.ndarray):
             return Z
-        Z = Z.tocsr()
+        Z = scipy.sparse.csr_matrix(Z)
         if self.may_drop and Z.nnz:
-            size = np.abs(Z.data)
-            if self.bound.weights is not None:
-                rows = np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))
-                size = size * np.sqrt(self.bound.weights[rows])
-            small = size < _DROP * size.max()
-            if small.any():
-                dropped = block.dropped + float(np.sqrt(np.sum(size[small] ** 2)))
-                if self.drop_scale * dropped <= self.kappa * np.sqrt(block.total):
-                    Z.data[small] = 0.0
-                    Z.eliminate_zeros()
-                    block.dropped = dropped
+            self._drop(block, Z)
         return Z
+
+    def _drop(self, block, Z):
+        """Drop the smallest entries of the new iterate ``Z`` (in place) whose charge
+        ``2 a (g ||Z||_d + 2 sum a_l) + a^2`` (``a = g ||dropped||_d``, ``g = sqrt(mu
+        gain)``) is within :data:`_DROP_SHARE` of what is left of ``tol / 2`` of the sum."""
+        allowance = _DROP_SHARE * (0.5 * self.tol * block.total - block.drops.charged)
+        if not allowance > 0:
+            return
+        sq = self._squares(Z)
+        g = self.drop_scale
+        with np.errstate(over="ignore", invalid="ignore"):
+            h = g * np.sqrt(float(sq.sum())) + 2.0 * block.drops.a_sum
+            a_max = allowance / (h + np.sqrt(h * h + allowance))  # 2 a h + a^2 <= allowance
+        if not np.isfinite(a_max):
+            return
+        small = _smallest_entries(sq, (a_max / g) ** 2)
+        if small is None:
+            return
+        a = g * np.sqrt(float(sq[small].sum()))
+        Z.data[small] = 0.0
+        Z.eliminate_zeros()
+        if a > 0:
+            block.drops.add(a, block.total, 2.0 * a * h + a * a)
 
     # -- the stopping rule, the time limit ----------------------------------------------------
 
@@ -754,7 +819,7 @@ class _Series:
             if len(block.window) < self.bound.p:
                 return False
             block.tail = self.mu * self.q * self.q * sum(block.window)
-            return self.error(block.total, block.tail, block.dropped) <= tol * block.total
+            return self.error(block.total, block.tail, block.drops) <= tol * block.total
 
     def _check_time(self, block, k):
         """Refuse a series whose time, extrapolated from the columns done and the fraction of
@@ -783,7 +848,7 @@ class _Series:
 
     def _not_converged(self, block):
         """The error of a series that reached ``max_terms``, with what it still needs."""
-        rel = self.error(block.total, block.tail, block.dropped) / max(block.total, 1e-300)
+        rel = self.error(block.total, block.tail, block.drops) / max(block.total, 1e-300)
         p, c = self.bound.p, self.bound.c
         more = ""
         if np.isfinite(rel) and rel > self.tol > 0 and c > 0:
@@ -809,15 +874,15 @@ class _Series:
             return None
         Zc = block.Z.tocsc()
         # each sub-block's tail is bounded against its own terms from j on; after drops, to
-        # tol / 2, which leaves the other half to the dropped entries (see __init__)
-        tol = self.tol / 2 if block.dropped else self.tol
+        # tol / 2, which leaves the other half to the dropped entries (see _drop)
+        tol = self.tol / 2 if block.drops.a else self.tol
         parts = [
             self.run_block(_Block(Zc[:, lo : lo + sub].toarray(), block.done + lo, block.j), tol)
             for lo in range(0, block.width, sub)
         ]
         total = block.total + sum(v for v, _, _ in parts)
         tail = sum(e for _, e, _ in parts)
-        return total, self.error(total, tail, block.dropped), max(t for _, _, t in parts)
+        return total, self.error(total, tail, block.drops), max(t for _, _, t in parts)
 
     def run_block(self, block, tol=None):
         """``(sum, error bound, terms)`` of one block of columns from its term ``block.j``."""
@@ -832,7 +897,7 @@ class _Series:
                     return split
             t_j, u_j = self._sizes(block.Z, block.j)  # tr(Z_j' Q Z_j), ||Z_j||_d^2
             if self._stopped(block, t_j, u_j, tol) or not np.isfinite(block.total):
-                err = self.error(block.total, block.tail, block.dropped)
+                err = self.error(block.total, block.tail, block.drops)
                 return block.total, err, block.j + 1
             self._check_time(block, block.j - first + 1)
             block.Z = self._advance(block)  # Z_{j+1} = Acl Z_j
@@ -883,15 +948,29 @@ def series_trace(
     block that is a quarter full continues dense). Tail: with ``||Acl^p z||_d <= c ||z||_d``
     (the certificate) and ``mu >= lambda_max(D^-½ Q D^-½)``, ``t_j <= mu ||Z_j||_d^2`` and
     ``||Z_{j+p}||_d^2 <= c^2 ||Z_j||_d^2``, so the terms from ``J`` on sum to at most
-    ``b = mu c^2 / (1 - c^2) (||Z_{J-p}||_d^2 + ... + ||Z_{J-1}||_d^2)``. Entries of a sparse
-    iterate below ``1e-17`` of its largest (in the norm ``d``) are dropped while
-    ``s = sqrt(mu gain) sum_k ||dropped_k||_d`` (their effect on ``sqrt(tr)``, by Minkowski's
-    inequality: the dropped part of term ``k`` reappears as ``Acl^i dropped_k`` in term
-    ``k + i``) stays within ``tol / (8 (1 + q)^2) sqrt(S)``, ``q^2 = c^2 / (1 - c^2)``; the
-    exact trace then lies between ``(sqrt(S) - s)^2`` and ``(sqrt(S) + s)^2 + (sqrt(b) +
-    sqrt(c^2/(1-c^2)) s)^2`` (``S`` the sum computed). A block stops at the first ``J`` where
-    that error bound is at most ``tol S`` (``b <= tol S`` without drops): rigorous up to the
-    rounding of the sparse products.
+    ``b = mu c^2 / (1 - c^2) (||Z_{J-p}||_d^2 + ... + ||Z_{J-1}||_d^2)``.
+
+    Drops. A sparse iterate's fill grows with its term (as ``j^2`` per column on a 2-D
+    graph) while its entries decay away from the column's nodes; the smallest entries (in the
+    norm ``d``, whole binary orders of magnitude) are dropped, within a charge that keeps the
+    result rigorous. Stack the terms: ``V = (Q^½ Z_0, Q^½ Z_1, ...)``, ``tr(Q X) = ||V||^2``.
+    If ``d_k`` is dropped from ``Z_k``, the exact stack is ``V = V~ + sum_k E_k`` with ``V~``
+    the stack of the iterates as dropped and ``E_k = (0, ..., 0, Q^½ d_k, Q^½ Acl d_k, ...)``
+    (from term ``k`` on), ``||E_k|| <= a_k = sqrt(mu gain) ||d_k||_d`` (``gain >= sum_i
+    ||Acl^i||_d^2``, from the certificate). As ``E_k`` starts at term ``k``,
+    ``|<V~, E_k>| <= a_k ||V~_{>=k}||``, and ``||V~_{>=k}||^2 <= S_{>=k} + b`` (the terms
+    computed from ``k`` on, and the remainder): so
+
+    ``|tr(Q X) - S| <= b + 2 sum_k a_k sqrt(S_{>=k} + b) + (sum_k a_k)^2``
+
+    (``S`` the sum computed). The drops are charged against the sum still to come, not the
+    whole: late iterates, whose terms are small, may lose entries far larger than early ones.
+    While the series runs, ``||V~_{>=k}|| <= sqrt(mu gain) ||Z_k||_d + sum_{l>k} a_l``
+    bounds the same error by the charges ``2 a_k (sqrt(mu gain) ||Z_k||_d + 2 sum_{l<k}
+    a_l) + a_k^2``; each iterate drops the most its charge allows within a tenth of what is
+    left of ``tol / 2`` of the sum so far, so the drops cost at most ``tol / 2`` of it. A block
+    stops at the first ``J`` where ``b`` plus the smaller of the two bounds of the drops is
+    at most ``tol S``: rigorous up to the rounding of the sparse products.
 
     Examples
     --------
@@ -905,7 +984,8 @@ def series_trace(
     >>> bool(abs(res.value - exact) <= res.error <= 1e-8 * res.value)
     True
     """
-    Fc = scipy.sparse.csc_matrix(F)
+    Fc = scipy.sparse.csc_matrix(F, copy=True)
+    Fc.sum_duplicates()  # the sums of squares of stored entries are then the norms
     series = _Series(Acl, weight, bound, tol, max_terms, memory_limit, time_limit, Fc.shape[1])
     if not np.isfinite(series.mu):
         raise FPDValueError(
