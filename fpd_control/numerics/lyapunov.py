@@ -548,6 +548,18 @@ def _entry_rows(Z):
     return np.repeat(np.arange(Z.shape[0]), np.diff(Z.indptr))
 
 
+def _weighted_square_sum(Z, w):
+    """``sum_i w_i sum_k Z_ik^2`` of the CSR matrix ``Z`` (row sums of the squares, by
+    ``np.add.reduceat``: no per-entry array of rows)."""
+    if Z.nnz == 0:
+        return 0.0
+    sq = Z.data * Z.data
+    starts = Z.indptr[:-1]
+    rows = np.add.reduceat(sq, np.minimum(starts, Z.nnz - 1))
+    rows[Z.indptr[1:] == starts] = 0.0  # empty rows
+    return float(np.dot(w, rows))
+
+
 @dataclasses.dataclass(frozen=True)
 class TraceWeight:
     """The weight ``Q = S + K' R K`` of ``tr(Q X)``, kept in its parts.
@@ -589,11 +601,11 @@ class TraceWeight:
         """
         KZ = scipy.sparse.csr_matrix(self.K @ Z)
         if self.R_diagonal is not None:
-            t = float(np.dot(KZ.data * KZ.data, self.R_diagonal[_entry_rows(KZ)]))
+            t = _weighted_square_sum(KZ, self.R_diagonal)
         else:
             t = float(KZ.multiply(self.R @ KZ).sum())
         if self.S_diagonal is not None:
-            return t + float(np.dot(Z.data * Z.data, self.S_diagonal[_entry_rows(Z)]))
+            return t + _weighted_square_sum(Z, self.S_diagonal)
         return t + float(Z.multiply(self.S @ Z).sum())
 
     def dense(self, Z):
@@ -671,7 +683,7 @@ def _smallest_entries(sq, allowed):
     such octave."""
     if not allowed > 0 or sq.size == 0:
         return None
-    e = np.frexp(sq)[1]  # sq < 2^e
+    e = sq.view(np.int64) >> 52  # the biased exponent: 0 <= sq < 2^(e - 1022)
     lo = int(e.min())
     cum = np.cumsum(np.bincount(e - lo, weights=sq))
     last = int(np.searchsorted(cum, allowed, side="right")) - 1
@@ -767,7 +779,8 @@ class _Series:
             f"network_kl_rate (term {j}: {Z.nnz} stored entries)",
             self.memory_limit,
         )
-        return self.weight.sparse(Z), float(self._squares(Z).sum())
+        u = float(np.dot(Z.data, Z.data)) if d is None else _weighted_square_sum(Z, d)
+        return self.weight.sparse(Z), u
 
     def error(self, total, tail, drops):
         """A bound of ``|T - total|``, ``T`` the exact trace of the block, whose terms (as
