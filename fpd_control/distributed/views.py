@@ -330,7 +330,8 @@ class GlobalViews:
         time_limit : float or None, default 300
             Seconds the series may take; a series estimated to take longer is refused at once
             with a :class:`~fpd_control.SizeLimitError` giving the estimate. Local networks
-            (rings, lattices, geometric graphs) take seconds at 10**5 nodes; on small-world
+            (rings, lattices, geometric graphs) take seconds (rings) to about the time of the
+            fit (fitted 2-D lattices, geometric graphs) at 10**5 nodes; on small-world
             and scale-free graphs the stationary covariance is dense and the time grows as
             ``n^2`` (about a minute at 10**4 nodes).
 

@@ -404,17 +404,24 @@ def network_kl_rate(
     ``b_J = mu c^2 / (1 - c^2) (u_{J-p} + ... + u_{J-1})``, and the series stops at the first
     ``J`` with ``b_J <= tol * sum_{j<J} t_j``: the relative truncation error of
     ``tr(Qt Px)`` is at most ``tol``, rigorously (up to the rounding of the sparse products),
-    however non-normal the loop. Entries of an iterate below ``1e-17`` of its largest (in
-    that norm) are dropped while their effect on the sum, bounded through the certificate's
-    ``gain >= sum_k ||Acl^k||_d^2``, stays a small fraction of ``tol``; the stopping test
-    then adds that effect to ``b_J``, so the total relative error of ``tr(Qt Px)`` is still
-    at most ``tol``. Without a certificate the rate is refused at once; a loop that contracts
-    slowly (``c^(2/p)`` close to 1) may need more than ``max_terms`` terms, and the refusal
-    estimates how many.
+    however non-normal the loop. On 2-D graphs a column of ``Z_j`` would fill in as
+    ``j^2``; instead each sparse iterate drops its smallest entries (in that norm, whole
+    binary orders of magnitude), and what a dropped ``d_k`` can still change in the sum
+    (it reappears as ``Acl^i d_k`` in every later term) is bounded through the
+    certificate's ``gain >= sum_i ||Acl^i||_d^2``: with ``a_k = sqrt(mu gain) ||d_k||_d``,
+    ``|tr(Qt Px) - S| <= b_J + 2 sum_k a_k sqrt(S_{>=k} + b_J) + (sum_k a_k)^2`` (``S`` the
+    sum computed, ``S_{>=k}`` its terms from ``k`` on). The drops are charged to at most
+    half of ``tol`` of the sum, the series then stops when ``b_J`` plus that bound is at most
+    ``tol * S``, so the total relative error of ``tr(Qt Px)`` is still at most ``tol``
+    (:func:`~fpd_control.numerics.lyapunov.series_trace`). Without a certificate the rate
+    is refused at once; a loop that contracts slowly (``c^(2/p)`` close to 1) may need more
+    than ``max_terms`` terms, and the refusal estimates how many.
 
     Cost: on a loop whose coupling is local (rings, lattices, geometric graphs) the iterates
-    stay sparse and the cost is about ``n`` times the number of terms times the nodes within
-    reach of a column, seconds at ``10**5`` nodes. On a small-world or scale-free graph the
+    stay sparse (the drops keep about 200 entries per column on a fitted 2-D lattice at the
+    default ``tol``) and the cost is about ``n`` times the number of terms times the entries
+    kept per column: about the time of the fit at ``10**5`` nodes on a fitted 2-D lattice or
+    random geometric graph. On a small-world or scale-free graph the
     iterates fill in within a few terms (the covariance is dense to the accuracy asked for);
     a block of columns that is a quarter full continues as a dense array, in sub-blocks that
     fit the memory budget, and the cost becomes ``O(n^2)`` per term: seconds to a minute at

@@ -846,14 +846,13 @@ def _rate_of(Acl, noise):
 
 
 def test_what_the_sparse_series_drops_is_relative_and_measured_in_the_certificates_norm():
-    """Entries of a sparse iterate below 1e-17 of its largest are dropped only with a power
-    bound below 1, relative to the largest entry and in the certificate's norm: a diagonal
-    contraction with every covariance scaled by 1e-30 has the rate of the unscaled loop (the
-    closed form
+    """The entries a sparse iterate drops are charged relative to the sum and in the
+    certificate's norm: a diagonal contraction with every covariance scaled by 1e-30 has
+    the rate of the unscaled loop (the closed form
     ½[ln|Σ| - ln|Σn| - n] + ½ sum Σn_i / (σ_i (1 - a_i²))). Jordan blocks
     [[0.6, 1e17], [0, 0.6]] have only a weighted bound: the 0.6 in a column's second row is
     1e-17 of its first, and the next term multiplies it by 1e17, so it must be kept, as it is
-    because entries are compared in the weighted norm (where the 0.6 is not small); their
+    because entries are measured in the weighted norm (where the 0.6 is not small); their
     trace
     is sum (s1 + s2)/(1 - x) + s2 w² (1 + x)/(1 - x)³ (x = d², per block)."""
     sp = scipy.sparse
