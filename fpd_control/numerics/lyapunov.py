@@ -553,11 +553,10 @@ def _weighted_square_sum(Z, w):
     ``np.add.reduceat``: no per-entry array of rows)."""
     if Z.nnz == 0:
         return 0.0
-    sq = Z.data * Z.data
+    sq = Z.data[: Z.nnz] * Z.data[: Z.nnz]
     starts = Z.indptr[:-1]
-    rows = np.add.reduceat(sq, np.minimum(starts, Z.nnz - 1))
-    rows[Z.indptr[1:] == starts] = 0.0  # empty rows
-    return float(np.dot(w, rows))
+    full = Z.indptr[1:] > starts  # the non-empty rows: each sum runs to the next one's start
+    return float(np.dot(w[full], np.add.reduceat(sq, starts[full])))
 
 
 @dataclasses.dataclass(frozen=True)

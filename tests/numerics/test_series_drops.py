@@ -70,8 +70,9 @@ def test_kl_rate_of_a_fitted_2d_network_equals_the_dense_value(net, n, monkeypat
     assert got == pytest.approx(_dense_rate(d), rel=1e-9)
 
 
-def _series_problem(d):
-    """``(Acl, F, weight, X-exact trace)`` of a fitted DistributedFPD's KL series."""
+def _series_problem(d, exact=True):
+    """``(Acl, F, weight, tr(Q X))`` of a fitted DistributedFPD's KL series (``tr(Q X)`` by
+    scipy's dense Lyapunov solver, or ``None``)."""
     from fpd_control.numerics import kl
 
     prob = kl._network_problem(
@@ -84,6 +85,8 @@ def _series_problem(d):
         None,
     )
     F, weight = kl._noise_factor(prob), kl._trace_weight(prob)
+    if not exact:
+        return prob.Acl, F, weight, None
     Acl = prob.Acl.toarray()
     X = scipy.linalg.solve_discrete_lyapunov(Acl, (F @ F.T).toarray())
     Q = (weight.S + weight.K.T @ weight.R @ weight.K).toarray()
@@ -165,7 +168,9 @@ def test_error_bound_of_a_non_normal_2d_loop_with_a_weighted_certificate(monkeyp
     """A strongly non-normal loop on a 20 x 20 open grid: 0.55 I + 0.9 E + 0.3 N (E, N the
     east and north neighbours, no wrap), whose Euclidean norm is 1.75, so the certificate
     is diagonally weighted and the drops are measured in its norm; with a general (not
-    diagonal) R the bound still holds against the dense covariance at every tolerance."""
+    diagonal) R the bound still holds against the dense covariance at every tolerance (the
+    iterates kept sparse throughout, as on a large grid: no dense continuation)."""
+    monkeypatch.setattr(lyapunov, "DENSE_FILL", 2.0)
     L = 20
     idx = np.arange(L * L).reshape(L, L)
     east = sp.csr_matrix(
@@ -208,3 +213,48 @@ def test_smallest_entries_takes_the_lowest_whole_octaves_within_the_allowance():
     assert _smallest_entries(sq, 2.0**-11).tolist() == [False, False, False, False, True]
     assert _smallest_entries(sq, 0.0) is None
     assert _smallest_entries(np.array([3.0]), 1.0) is None
+
+
+@pytest.mark.parametrize("tol", [1e-4, 1e-6])
+def test_what_the_drops_change_in_the_computed_terms_is_within_their_bound(tol, monkeypatch):
+    """On a fitted 32 x 32 torus (whose iterates never reach the dense fill) the drops alone
+    move the sum of the terms computed: against the same ``J`` terms of the exact iterates
+    ``Acl^j F`` (sparse products without drops), the difference is visible (well above the
+    rounding) and at most the drops' bound ``2 sum_k a_k sqrt(S_{>=k}) + (sum_k a_k)^2``
+    (the bound with no remainder), which a series that ignored its drops would violate."""
+    d = _fitted("grid", 1024)
+    Acl, F, weight, _ = _series_problem(d, exact=False)
+    seen = []
+    original = lyapunov._Drops.add
+
+    def add(drops, a, before, charge):
+        seen.append(drops)
+        return original(drops, a, before, charge)
+
+    monkeypatch.setattr(lyapunov._Drops, "add", add)
+    res = series_trace(Acl, F, weight, series_bound(Acl), tol=tol)
+    drops = seen[-1]
+    assert all(x is drops for x in seen)  # one block of columns
+    Q = (weight.S + weight.K.T @ weight.R @ weight.K).tocsr()
+    Z, exact_terms = F.toarray(), 0.0
+    for _ in range(res.terms):
+        exact_terms += float(np.sum(Z * (Q @ Z)))
+        Z = Acl @ Z
+    moved = abs(res.value - exact_terms)
+    assert 1e-12 * res.value < moved <= drops.bound(res.value, 0.0)
+
+
+def test_weighted_square_sum_counts_every_row_also_around_empty_ones():
+    """``sum_i w_i sum_k Z_ik^2`` by row sums of the stored squares: rows that are empty at
+    the start, in the middle and at the end (a shifted iterate of a nilpotent loop) take no
+    share of their neighbours' entries, against the dense sum."""
+    from fpd_control.numerics.lyapunov import _weighted_square_sum
+
+    Z = np.zeros((6, 3))
+    Z[1] = [1.0, 2.0, 0.0]
+    Z[2, 2] = 3.0
+    Z[4, 0] = 0.5
+    w = np.array([10.0, 1.0, 2.0, 100.0, 4.0, 1000.0])
+    expected = 1.0 * 5.0 + 2.0 * 9.0 + 4.0 * 0.25
+    assert _weighted_square_sum(sp.csr_matrix(Z), w) == pytest.approx(expected, rel=1e-15)
+    assert _weighted_square_sum(sp.csr_matrix((4, 2)), np.ones(4)) == 0.0
