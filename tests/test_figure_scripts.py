@@ -44,3 +44,19 @@ def test_capture_fraction(runs):
     controlled = {float(r[0]): float(r[1]) for r in rows}
     uncontrolled = {float(r[0]): float(r[2]) for r in rows}
     assert controlled[0.3] >= 0.9 and uncontrolled[0.3] == 0.0
+
+
+@pytest.mark.slow
+def test_bench_kl_scale_reports_the_kl_rate_against_the_fit():
+    """benchmarks/bench_kl_scale.py on a 20 x 20 torus: one row with the fit, the KL rate
+    (positive and finite), its time and the ratio of the two times."""
+    import re
+
+    out = run("bench_kl_scale.py", "grid", "400")
+    match = re.search(
+        r"^grid n=400 build [\d.]+ s  fit ([\d.]+) s \(\d+ rounds\)  kl_rate ([\d.e+]+) in "
+        r"([\d.]+) s  kl/fit ([\d.]+)  peak RSS [\d.]+ GB$",
+        out.strip(),
+    )
+    assert match, out
+    assert 0 < float(match.group(2)) < float("inf")
