@@ -682,6 +682,7 @@ def _smallest_entries(sq, allowed):
     such octave."""
     if not allowed > 0 or sq.size == 0:
         return None
+    sq = np.ascontiguousarray(sq, dtype=np.float64)  # its bits are read as float64
     e = sq.view(np.int64) >> 52  # the biased exponent: 0 <= sq < 2^(e - 1022)
     lo = int(e.min())
     cum = np.cumsum(np.bincount(e - lo, weights=sq))

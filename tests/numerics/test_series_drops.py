@@ -258,3 +258,12 @@ def test_weighted_square_sum_counts_every_row_also_around_empty_ones():
     expected = 1.0 * 5.0 + 2.0 * 9.0 + 4.0 * 0.25
     assert _weighted_square_sum(sp.csr_matrix(Z), w) == pytest.approx(expected, rel=1e-15)
     assert _weighted_square_sum(sp.csr_matrix((4, 2)), np.ones(4)) == 0.0
+
+
+def test_smallest_entries_of_single_precision_squares_are_read_as_doubles():
+    """Squares of a single-precision iterate (``series_trace`` does not convert ``F``) give
+    the same mask as their double-precision values, not one read from the wrong bits."""
+    from fpd_control.numerics.lyapunov import _smallest_entries
+
+    sq = np.array([1.5, 5.0, 2.0**-10, 1.0], dtype=np.float32)
+    assert _smallest_entries(sq, 2.6).tolist() == [True, False, True, True]
