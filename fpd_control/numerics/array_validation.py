@@ -29,6 +29,8 @@ from .linalg import (
 )
 
 __all__ = [
+    "as_array",
+    "ndim_of",
     "as_matrix",
     "as_square",
     "as_sparse_matrix",
@@ -83,6 +85,93 @@ def as_real_array(x, name, expected):
         raise FPDArgumentError(
             f"{name} must be {expected} (not ragged), got {type(x).__name__}"
         ) from None
+
+
+def ndim_of(x):
+    """``np.ndim(x)``, or ``None`` for a ragged nested sequence (or another input numpy cannot
+    read as an array), so that a validator can report it in its own words.
+
+    Examples
+    --------
+    >>> ndim_of([[1.0, 2.0], [3.0, 4.0]]), ndim_of([[1.0, 2.0], [3.0]]) is None
+    (2, True)
+    """
+    try:
+        return np.ndim(x)
+    except (TypeError, ValueError):
+        return None
+
+
+def as_array(x, name, shape=None, *, complex_ok=False, finite=True, square=False, expected=None):
+    """``x`` as a float (or, with ``complex_ok``, complex) ndarray of ``len(shape)``
+    dimensions, or a clear error naming ``name``.
+
+    The validator of the array arguments of the numerical building blocks (stacks of
+    matrices, operands of a Riccati or Stein equation), which take arrays as they are: no
+    scalar or 1-D forms, no symmetry test (see :func:`as_matrix` for those).
+
+    Parameters
+    ----------
+    x : array_like
+        The argument (integers and booleans read as numbers).
+    name : str
+        The argument's name, used in messages.
+    shape : tuple of (int or None), optional
+        Expected shape; ``None`` entries accept any size (including 0). Default: any shape.
+    complex_ok : bool
+        Accept complex entries (then the result is complex when ``x`` is).
+    finite : bool
+        Refuse NaN and Inf entries.
+    square : bool
+        Require the last two dimensions to be equal (a matrix, or a stack of matrices).
+    expected : str, optional
+        What the argument is, for the messages (default "an array of real numbers", or
+        "of real or complex numbers").
+
+    Raises
+    ------
+    FPDArgumentError
+        ``None``, strings, dates, objects or ragged nesting.
+    FPDDimensionError
+        Not of the expected shape.
+    FPDValueError
+        Complex entries (without ``complex_ok``), NaN/Inf (with ``finite``), masked entries.
+
+    Examples
+    --------
+    >>> as_array([[1, 2]], "B", (1, None)).dtype == float
+    True
+    >>> as_array([[[1j]]], "A", (None, 1, 1), complex_ok=True).dtype == complex
+    True
+    """
+    expected = expected or (
+        "an array of real or complex numbers" if complex_ok else "an array of real numbers"
+    )
+    if x is None:
+        raise FPDArgumentError(f"{name} must be {expected}, got None")
+    if np.ma.isMaskedArray(x) or not complex_ok:
+        check_real(x, name, expected)
+    kind = _dtype_kind(x)
+    if kind is not None and kind not in "biufc":
+        raise FPDArgumentError(
+            f"{name} must be {expected}, got entries of type {np.asarray(x).dtype}"
+        )
+    try:
+        arr = np.array(x, dtype=complex if kind == "c" else float)
+    except (TypeError, ValueError):
+        raise FPDArgumentError(
+            f"{name} must be {expected} (not ragged), got {type(x).__name__}"
+        ) from None
+    if shape is not None and arr.ndim != len(shape):
+        raise FPDDimensionError(
+            f"{name} must be {len(shape)}-D {_shape_str(shape)}, got shape {arr.shape}"
+        )
+    _check_shape(arr.shape, name, shape)
+    if square and (arr.ndim < 2 or arr.shape[-1] != arr.shape[-2]):
+        raise FPDDimensionError(f"{name} must be square, got shape {arr.shape}")
+    if finite and not np.isfinite(arr).all():
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    return arr
 
 
 def _dtype_kind(M):
@@ -304,7 +393,7 @@ def spd_inverse(M, name, n=None):
     return arr, symmetrize(inv)
 
 
-def as_sparse_matrix(M, name, shape=None, *, symmetric=False):
+def as_sparse_matrix(M, name, shape=None, *, symmetric=False, finite=True):
     """Return the ``scipy.sparse`` matrix ``M`` as a validated float CSR matrix.
 
     The sparse counterpart of :func:`as_matrix`, with the same checks and messages: real,
@@ -322,6 +411,9 @@ def as_sparse_matrix(M, name, shape=None, *, symmetric=False):
         Expected shape; ``None`` entries accept any size.
     symmetric : bool
         Require symmetry and return the symmetrised matrix ``(M + M.T) / 2``.
+    finite : bool
+        Refuse NaN and Inf entries (``False``: keep them, for a caller that reports them in
+        its result).
 
     Returns
     -------
@@ -362,7 +454,7 @@ def as_sparse_matrix(M, name, shape=None, *, symmetric=False):
     if 0 in S.shape:
         raise FPDDimensionError(f"{name} must not be empty, got shape {S.shape}")
     S.sum_duplicates()
-    if not np.isfinite(S.data).all():
+    if finite and not np.isfinite(S.data).all():
         raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
     if symmetric:
         S = scipy.sparse.csr_matrix(_symmetric(S, name))
@@ -484,9 +576,12 @@ def _node_variances(C, name, n, allow_zero):
 
 
 def as_vector(v, name, length, default=0.0):
-    """Return ``v`` as a finite float vector of ``length`` (a scalar is broadcast)."""
+    """Return ``v`` as a finite float vector of ``length`` (a scalar is broadcast; ``None`` is
+    ``default``; a boolean is refused, ``True`` is not a number here)."""
     if v is None:
         return np.full(length, float(default))
+    if isinstance(v, (bool, np.bool_)):
+        raise FPDArgumentError(f"{name} must be a vector of real numbers, got {v!r}")
     arr = as_real_array(v, name, "a vector of real numbers")
     if arr.ndim == 0:
         arr = np.full(length, float(arr))
@@ -562,10 +657,11 @@ def as_integral_action(integral_action, *, nmeasured=None, ntotal=None):
     >>> as_integral_action(None, ntotal=4).shape
     (0, 4)
     """
-    if integral_action is None or np.size(integral_action) == 0:
+    ndim = ndim_of(integral_action)
+    if integral_action is None or (ndim is not None and np.size(integral_action) == 0):
         return np.zeros((0, ntotal if nmeasured is None else nmeasured))
     C = as_matrix(
-        np.atleast_2d(integral_action) if np.ndim(integral_action) == 1 else integral_action,
+        np.atleast_2d(integral_action) if ndim == 1 else integral_action,
         "integral_action",
     )
     expected = ntotal - C.shape[0] if nmeasured is None else nmeasured

@@ -3,15 +3,17 @@
 The kernels under :func:`fpd_control.numerics.riccati.solve_riccati_batched` (which accepts
 their results one by one and solves the rest with the single-problem solver):
 
-- :func:`riccati_gain` and :func:`riccati_residual`: the DARE's gain and relative residual of
+- :func:`riccati_gain` and :func:`relative_residual`: the DARE's gain and relative residual of
   one problem or of each problem of a stack;
-- :func:`solve_stein_batched`: stacked Stein equations ``X = A' X A + W`` by Smith's doubling;
+- :func:`stein_doubling`: stacked Stein equations ``X = A' X A + W`` by Smith's doubling;
 - :func:`sda_doubling`: the structure-preserving doubling iteration of stacked DAREs;
 - :func:`newton_kleinman_batched`: Newton-Kleinman steps on a stack from given iterates.
 
 They return what they computed and a mask of the problems that converged; they raise nothing
-of their own and decide nothing about accuracy or stability. Every function accepts complex
-(Hermitian) problems, which the spatially invariant design of
+of their own, decide nothing about accuracy or stability and take their arrays as given (the
+public :func:`~fpd_control.numerics.riccati.riccati_residual` and
+:func:`~fpd_control.numerics.riccati.solve_stein_batched` validate theirs, then call these).
+Every function accepts complex (Hermitian) problems, which the spatially invariant design of
 :func:`fpd_control.circulant_design` solves one per spatial frequency.
 """
 
@@ -22,8 +24,8 @@ __all__ = [
     "conj_transpose",
     "hermitian_part",
     "riccati_gain",
-    "riccati_residual",
-    "solve_stein_batched",
+    "relative_residual",
+    "stein_doubling",
     "sda_doubling",
     "newton_kleinman_batched",
 ]
@@ -68,29 +70,10 @@ def _Hc(M):
     return np.ascontiguousarray(conj_transpose(M))
 
 
-def riccati_residual(A, B, Q, R, P):
-    """Relative residual of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
-
-    Parameters
-    ----------
-    A, B, Q, R, P : ndarray
-        One problem ``(n, n), (n, m), (n, n), (m, m), (n, n)`` or stacks with a leading axis.
-
-    Returns
-    -------
-    float or (N,) ndarray
-        ``||Q + A'PA - A'PB (R + B'PB)^-1 B'PA - P||_1 / max(||P||_1, ||Q||_1)`` (entrywise
-        1-norms); ``inf`` where it is not finite.
-
-    Examples
-    --------
-    >>> import numpy as np, control
-    >>> from fpd_control.numerics.riccati import riccati_residual
-    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
-    >>> P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
-    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12)
-    True
-    """
+def relative_residual(A, B, Q, R, P):
+    """The relative residual of :func:`~fpd_control.numerics.riccati.riccati_residual`, of
+    arrays taken as given (one problem or stacks with a leading axis): ``inf`` where it is not
+    finite, quietly."""
     with np.errstate(all="ignore"):
         BtP = conj_transpose(B) @ P
         try:
@@ -172,43 +155,10 @@ def sda_doubling(A, G, H, tol, max_iter):
     return P, done
 
 
-def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
-    """Solutions of the stacked Stein (discrete Lyapunov) equations ``X = A' X A + W``.
-
-    Parameters
-    ----------
-    A : (N, n, n) array_like
-        Schur-stable matrices (real or complex).
-    W : (N, n, n) array_like
-        Hermitian right-hand sides.
-    tol : float
-        Stop a problem when the relative size of the last doubling term is below ``tol``.
-    max_iter : int
-        Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
-
-    Returns
-    -------
-    X : (N, n, n) ndarray
-        Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
-    converged : (N,) ndarray of bool
-
-    Notes
-    -----
-    Smith's doubling: ``X_{k+1} = X_k + A_k' X_k A_k``, ``A_{k+1} = A_k A_k``, from
-    ``X_0 = W``, ``A_0 = A``; ``X_k`` sums the first ``2^k`` terms of
-    ``sum_j (A')^j W A^j``. Only batched products: no solves.
-
-    Examples
-    --------
-    >>> import numpy as np, scipy.linalg
-    >>> from fpd_control.numerics.riccati import solve_stein_batched
-    >>> rng = np.random.default_rng(0)
-    >>> A = 0.2 * rng.standard_normal((50, 3, 3)); W = np.broadcast_to(np.eye(3), (50, 3, 3))
-    >>> X, ok = solve_stein_batched(A, W)
-    >>> ref = scipy.linalg.solve_discrete_lyapunov(A[4].T, np.eye(3))
-    >>> bool(ok.all() and np.allclose(X[4], ref, rtol=1e-12, atol=0))
-    True
-    """
+def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
+    """Smith's doubling for the stacked Stein equations ``X = A' X A + W``, of arrays taken as
+    given: ``(X, converged)`` as :func:`~fpd_control.numerics.riccati.solve_stein_batched`
+    returns them (NaN for the problems that did not converge)."""
     A = np.asarray(A)
     W = np.asarray(W)
     dtype = np.result_type(A, W, float)
@@ -241,7 +191,7 @@ def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
     """Newton-Kleinman steps on a stack of DAREs from the iterates ``P0`` (N, n, n).
 
     Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``
-    (:func:`solve_stein_batched`). Returns ``(P, converged)``: the solutions of the problems
+    (:func:`stein_doubling`). Returns ``(P, converged)``: the solutions of the problems
     that converged within ``max_steps`` steps (NaN elsewhere) and their mask. ``tol`` is
     unused (the steps stop at a relative change of 1e-8, or earlier once the iterate's
     residual is at most :data:`REFINE_TARGET`); a problem whose Stein series diverges (its
@@ -262,14 +212,14 @@ def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
             except np.linalg.LinAlgError:
                 break
             Acl = Aa - Ba @ K
-            P_new, ok = solve_stein_batched(Acl, hermitian_part(Qa + _Hc(K) @ (Ra @ K)))
+            P_new, ok = stein_doubling(Acl, hermitian_part(Qa + _Hc(K) @ (Ra @ K)))
             change = _rel_change(P_new, P)
         # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;
         # a larger change is accepted when the new iterate already satisfies the DARE
         conv = ok & (change <= _NEWTON_ACCEPT)
         check = ok & ~conv & (change <= 1e-3)
         if check.any():
-            res = riccati_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
+            res = relative_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
             conv[np.flatnonzero(check)[res <= REFINE_TARGET]] = True
         out[active[conv]] = P_new[conv]
         done[active[conv]] = True

@@ -28,16 +28,26 @@ import control
 import numpy as np
 import scipy.linalg
 
-from ..errors import DesignError, FPDDimensionError, NotStabilizableError
+from ..errors import DesignError, FPDDimensionError, FPDValueError, NotStabilizableError
 from .batched import (
     REFINE_TARGET,
     conj_transpose,
     hermitian_part,
     newton_kleinman_batched,
+    relative_residual,
     riccati_gain,
-    riccati_residual,
     sda_doubling,
-    solve_stein_batched,
+    stein_doubling,
+)
+from .validation import (
+    as_array,
+    as_bool,
+    as_int,
+    as_labels,
+    as_positive,
+    as_real,
+    check_option,
+    ndim_of,
 )
 
 __all__ = [
@@ -49,7 +59,11 @@ __all__ = [
     "is_schur_stable",
     "STABILITY_MARGIN",
     "RESIDUAL_TOL",
+    "RICCATI_METHODS",
 ]
+
+#: The Riccati solvers of :func:`control.dare` (``None``: slycot, then scipy).
+RICCATI_METHODS = (None, "slycot", "scipy")
 
 try:  # slycot is a dependency; keep the error translation importable without it
     from slycot.exceptions import SlycotError, SlycotWarning
@@ -103,16 +117,22 @@ def is_schur_stable(Acl, margin=STABILITY_MARGIN):
 
     Parameters
     ----------
-    Acl : (n, n) ndarray
-        Closed-loop matrix (dense).
+    Acl : (n, n) array_like
+        Closed-loop matrix (dense, real or complex).
     margin : float
-        Distance from the unit circle required (default :data:`STABILITY_MARGIN`).
+        Distance from the unit circle required, in [0, 1] (default
+        :data:`STABILITY_MARGIN`).
 
     Returns
     -------
     stable : bool
     rho : float
-        ``max |eig(Acl)|`` (``inf`` for non-finite entries).
+        ``max |eig(Acl)|`` (``inf`` for non-finite entries: not stable).
+
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        ``Acl`` not a square array of numbers; ``margin`` not a number in [0, 1].
 
     Examples
     --------
@@ -123,11 +143,103 @@ def is_schur_stable(Acl, margin=STABILITY_MARGIN):
     >>> is_schur_stable(rotation)[0], is_schur_stable(0.5 * rotation)[0]
     (False, True)
     """
-    Acl = np.asarray(Acl)
+    Acl = as_array(Acl, "Acl", (None, None), complex_ok=True, finite=False, square=True)
+    margin = as_real(margin, "margin", 0.0, 1.0)
     if not np.all(np.isfinite(Acl)):
         return False, float("inf")
     rho = float(np.max(np.abs(np.linalg.eigvals(Acl)))) if Acl.size else 0.0
     return rho <= 1.0 - margin, rho
+
+
+def riccati_residual(A, B, Q, R, P):
+    """Relative residual of the DARE ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``.
+
+    Parameters
+    ----------
+    A, B, Q, R, P : array_like
+        One problem ``(n, n), (n, m), (n, n), (m, m), (n, n)`` or stacks with a leading axis
+        ``N``; real or complex, NaN and Inf allowed (they give ``inf``).
+
+    Returns
+    -------
+    float or (N,) ndarray
+        ``||Q + A'PA - A'PB (R + B'PB)^-1 B'PA - P||_1 / max(||P||_1, ||Q||_1)`` (entrywise
+        1-norms); ``inf`` where it is not finite.
+
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        Arguments that are not arrays of numbers of consistent shapes.
+
+    Examples
+    --------
+    >>> import numpy as np, control
+    >>> from fpd_control.numerics.riccati import riccati_residual
+    >>> A, B = np.array([[1.2, 0.3], [0.0, 0.8]]), np.array([[0.0], [1.0]])
+    >>> P, _, _ = control.dare(A, B, np.eye(2), np.eye(1))
+    >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12)
+    True
+    """
+    dims = 3 if ndim_of(A) == 3 else 2  # a stack, or one problem
+    A = as_array(A, "A", (None,) * dims, complex_ok=True, finite=False, square=True)
+    lead, n = A.shape[:-2], A.shape[-1]
+    B = as_array(B, "B", lead + (n, None), complex_ok=True, finite=False)
+    m = B.shape[-1]
+    Q, R, P = (
+        as_array(X, name, lead + shape, complex_ok=True, finite=False)
+        for X, name, shape in ((Q, "Q", (n, n)), (R, "R", (m, m)), (P, "P", (n, n)))
+    )
+    return relative_residual(A, B, Q, R, P)
+
+
+def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
+    """Solutions of the stacked Stein (discrete Lyapunov) equations ``X = A' X A + W``.
+
+    Parameters
+    ----------
+    A : (N, n, n) array_like
+        Schur-stable matrices (real or complex).
+    W : (N, n, n) array_like
+        Hermitian right-hand sides.
+    tol : float
+        Stop a problem when the relative size of the last doubling term is below ``tol``.
+    max_iter : int
+        Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
+
+    Returns
+    -------
+    X : (N, n, n) ndarray
+        Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
+    converged : (N,) ndarray of bool
+
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        ``A`` or ``W`` not stacks of finite numbers of one shape ``(N, n, n)``; ``tol`` not
+        positive, ``max_iter`` not a positive integer.
+
+    Notes
+    -----
+    Smith's doubling: ``X_{k+1} = X_k + A_k' X_k A_k``, ``A_{k+1} = A_k A_k``, from
+    ``X_0 = W``, ``A_0 = A``; ``X_k`` sums the first ``2^k`` terms of
+    ``sum_j (A')^j W A^j``. Only batched products: no solves.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.linalg
+    >>> from fpd_control.numerics.riccati import solve_stein_batched
+    >>> rng = np.random.default_rng(0)
+    >>> A = 0.2 * rng.standard_normal((50, 3, 3)); W = np.broadcast_to(np.eye(3), (50, 3, 3))
+    >>> X, ok = solve_stein_batched(A, W)
+    >>> ref = scipy.linalg.solve_discrete_lyapunov(A[4].T, np.eye(3))
+    >>> bool(ok.all() and np.allclose(X[4], ref, rtol=1e-12, atol=0))
+    True
+    """
+    A = as_array(A, "A", (None, None, None), complex_ok=True, square=True)
+    W = as_array(W, "W", A.shape, complex_ok=True)
+    tol = as_positive(tol, "tol")
+    max_iter = as_int(max_iter, "max_iter", minimum=1)
+    return stein_doubling(A, W, tol=tol, max_iter=max_iter)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -204,8 +316,9 @@ def check_stabilisable(A, B, what="(A, B)"):
 
     Parameters
     ----------
-    A : (n, n) ndarray
-    B : (n, m) ndarray
+    A : (n, n) array_like
+    B : (n, m) array_like
+        Finite, real or complex.
     what : str
         How the message names the pair, e.g. ``"subsystem 3 in round 2"``.
 
@@ -213,6 +326,8 @@ def check_stabilisable(A, B, what="(A, B)"):
     ------
     NotStabilizableError
         Naming the uncontrollable unstable eigenvalue (also its ``eigenvalue`` attribute).
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        ``A`` or ``B`` not arrays of finite numbers of shapes ``(n, n)`` and ``(n, m)``.
 
     Notes
     -----
@@ -244,6 +359,8 @@ def check_stabilisable(A, B, what="(A, B)"):
     ...     print(exc.eigenvalue == 2.0)
     True
     """
+    A = as_array(A, "A", (None, None), complex_ok=True, square=True)
+    B = as_array(B, "B", (A.shape[0], None), complex_ok=True)
     lam = _uncontrollable_unstable_eigenvalue(A, B)
     if lam is not None:
         raise NotStabilizableError(
@@ -266,7 +383,7 @@ def _stein(Acl, W):
 def _newton_refine(A, B, Q, R, P, steps=_REFINE_STEPS):
     """Newton-Kleinman steps from ``P`` while the residual falls; the best ``P`` and its
     residual. Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``."""
-    best, best_res = P, riccati_residual(A, B, Q, R, P)
+    best, best_res = P, relative_residual(A, B, Q, R, P)
     for _ in range(steps):
         if best_res <= REFINE_TARGET:
             break
@@ -281,7 +398,7 @@ def _newton_refine(A, B, Q, R, P, steps=_REFINE_STEPS):
                     P_new = _stein(Acl, Q + conj_transpose(K) @ R @ K)
             except (np.linalg.LinAlgError, ValueError):
                 break
-        res = riccati_residual(A, B, Q, R, P_new)
+        res = relative_residual(A, B, Q, R, P_new)
         if not res < best_res:
             break
         best, best_res = P_new, res
@@ -340,10 +457,11 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
 
     Parameters
     ----------
-    A : (n, n) ndarray
-    B : (n, m) ndarray
-    Q : (n, n) ndarray
-    R : (m, m) ndarray
+    A : (n, n) array_like
+    B : (n, m) array_like
+    Q : (n, n) array_like
+    R : (m, m) array_like
+        Finite, real or complex (a Hermitian problem).
     method : {None, 'slycot', 'scipy'}
         Passed to :func:`control.dare`. ``None`` tries slycot, then scipy.
     what : str
@@ -364,6 +482,9 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
         No solver succeeded and ``(A, B)`` fails :func:`check_stabilisable`.
     DesignError
         No solver succeeded for another reason; the message gives each solver's.
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        Arguments that are not arrays of finite numbers of consistent shapes; an unknown
+        ``method``.
 
     Notes
     -----
@@ -387,6 +508,8 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
     >>> bool(riccati_residual(A, B, np.eye(2), np.eye(1), P) < 1e-12 and max(abs(E)) < 1)
     True
     """
+    check_option(method, "method", RICCATI_METHODS)
+    A, B, Q, R = _one_problem(A, B, Q, R)
     if any(np.iscomplexobj(X) for X in (A, B, Q, R)):
         # a Hermitian problem as its real embedding M -> [[Re M, -Im M], [Im M, Re M]]
         def emb(M):
@@ -414,12 +537,28 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
     raise DesignError(f"the Riccati equation of {what} could not be solved: " + "; ".join(failures))
 
 
+def _one_problem(A, B, Q, R):
+    """``A (n, n), B (n, m), Q (n, n), R (m, m)`` as finite real or complex arrays."""
+    A = as_array(A, "A", (None, None), complex_ok=True, square=True)
+    n = A.shape[0]
+    B = as_array(B, "B", (n, None), complex_ok=True)
+    m = B.shape[1]
+    return (
+        A,
+        B,
+        as_array(Q, "Q", (n, n), complex_ok=True),
+        as_array(R, "R", (m, m), complex_ok=True),
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 # Stacks of DAREs
 
 
 def _check_stacks(A, B, Q, R):
-    A, B, Q, R = (np.asarray(X) for X in (A, B, Q, R))
+    """The four stacks as finite arrays of one common type (real or complex), of consistent
+    shapes."""
+    A, B, Q, R = (as_array(X, name, complex_ok=True) for X, name in zip((A, B, Q, R), "ABQR", strict=True))
     dtype = np.result_type(A, B, Q, R, float)
     A, B, Q, R = (X.astype(dtype, copy=False) for X in (A, B, Q, R))
     if A.ndim != 3 or A.shape[1] != A.shape[2]:
@@ -501,6 +640,10 @@ def solve_riccati_batched(
     ------
     FPDDimensionError
         Stacks of inconsistent shapes.
+    FPDArgumentError, FPDValueError
+        Stacks that are not arrays of finite numbers; ``tol`` not positive, ``max_iter`` not
+        a positive integer, ``eigenvalues`` not ``True`` or ``False``, ``names`` not ``N``
+        strings, an unknown ``method`` or ``errors``.
     NotStabilizableError, DesignError
         Raised by :func:`solve_riccati` for the first problem that the stacked solvers did not
         solve and the fallback could not solve either; the message names it.
@@ -549,9 +692,15 @@ def solve_riccati_batched(
     >>> bool(np.all(riccati_residual(A, B, Q, R, P2) <= 1e-8) and np.allclose(P2, P, rtol=1e-8))
     True
     """
-    if errors not in ("raise", "return"):
-        raise ValueError(f"errors must be 'raise' or 'return', got {errors!r}")
+    if not (isinstance(errors, str) and errors in ("raise", "return")):
+        raise FPDValueError(f"errors must be 'raise' or 'return', got {errors!r}")
+    check_option(method, "method", RICCATI_METHODS)
     A, B, Q, R = _check_stacks(A, B, Q, R)
+    tol = as_positive(tol, "tol")
+    max_iter = as_int(max_iter, "max_iter", minimum=1)
+    eigenvalues = as_bool(eigenvalues, "eigenvalues")
+    if names is not None:
+        names = as_labels(names, "names", A.shape[0], None)
     stack = _StackSolution.empty(A, B)
     failed = {}
     if A.shape[0]:
@@ -594,9 +743,10 @@ class _StackSolution:
 def _warm_start(stack, A, B, Q, R, P0, tol):
     """Newton-Kleinman steps from the warm start ``P0`` for every problem."""
     N, n, _ = A.shape
-    P0 = np.asarray(P0, dtype=A.dtype)
+    P0 = as_array(P0, "P0", complex_ok=True)
     if P0.shape != (N, n, n):
         raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
+    P0 = P0.astype(A.dtype, copy=False)
     stack.P, stack.solved = newton_kleinman_batched(
         A, B, Q, R, hermitian_part(P0), tol, _REFINE_STEPS
     )
@@ -621,7 +771,7 @@ def _polish(stack, A, B, Q, R, tol):
     sda = idx[~stack.newton[idx]]
     if sda.size == 0:
         return
-    rough = sda[riccati_residual(A[sda], B[sda], Q[sda], R[sda], stack.P[sda]) > REFINE_TARGET]
+    rough = sda[relative_residual(A[sda], B[sda], Q[sda], R[sda], stack.P[sda]) > REFINE_TARGET]
     if rough.size:
         Pr, okr = newton_kleinman_batched(
             A[rough], B[rough], Q[rough], R[rough], stack.P[rough], tol, 2
@@ -643,7 +793,7 @@ def _accept(stack, A, B, Q, R, eigenvalues):
             Kk = riccati_gain(Ak, Bk, R[idx], Pk)  # K = (R + B'PB)^-1 B'PA
         except np.linalg.LinAlgError:
             Kk = np.full((idx.size, m, n), np.nan, dtype=A.dtype)
-        rel = riccati_residual(Ak, Bk, Q[idx], R[idx], Pk)
+        rel = relative_residual(Ak, Bk, Q[idx], R[idx], Pk)
         good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
         Ek = np.full((idx.size, n), np.nan, dtype=complex)
         if np.any(good):

@@ -20,6 +20,7 @@ from ..errors import (
     SizeLimitError,
 )
 from .array_validation import (
+    as_array,
     as_initial_state,
     as_integral_action,
     as_matrix,
@@ -29,6 +30,7 @@ from .array_validation import (
     as_square,
     as_vector,
     check_real,
+    ndim_of,
     parse_system,
     spd_inverse,
     split_system,
@@ -36,6 +38,8 @@ from .array_validation import (
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT",
+    "as_array",
+    "ndim_of",
     "as_matrix",
     "as_square",
     "as_sparse_matrix",
@@ -51,6 +55,7 @@ __all__ = [
     "as_real",
     "as_real_array",
     "as_int",
+    "as_bool",
     "as_dt",
     "as_index_array",
     "as_initial_state",
@@ -60,6 +65,7 @@ __all__ = [
     "as_signal_indices",
     "check_keywords",
     "check_memory",
+    "as_memory_limit",
     "nbytes_of",
 ]
 
@@ -105,6 +111,28 @@ def as_int(v, name, *, minimum=None, maximum=None, expected=None):
     if maximum is not None and v > maximum:
         raise FPDValueError(f"{name} must be {expected or f'<= {maximum}'}, got {v}")
     return v
+
+
+def as_bool(v, name):
+    """``v`` as a Python ``bool``: only ``True`` or ``False`` (numpy booleans included).
+
+    A switch given as a string (``"False"`` is truthy), ``None``, a number or an array is
+    refused rather than read by its truth value.
+
+    Raises
+    ------
+    FPDArgumentError
+        Not a boolean.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> as_bool(np.bool_(True), "sparse"), as_bool(False, "sparse")
+    (True, False)
+    """
+    if not isinstance(v, (bool, np.bool_)):
+        raise FPDArgumentError(f"{name} must be True or False, got {v!r}")
+    return bool(v)
 
 
 def as_positive(v, name):
@@ -365,6 +393,28 @@ def nbytes_of(*shapes, itemsize=8):
     return total * itemsize
 
 
+def as_memory_limit(memory_limit):
+    """A memory budget in bytes: a positive integer, or ``None`` for
+    :data:`DEFAULT_MEMORY_LIMIT`; checked where it is given, even when the request it bounds
+    turns out small.
+
+    Raises
+    ------
+    FPDArgumentError
+        Not an integer.
+    FPDValueError
+        Below 1.
+
+    Examples
+    --------
+    >>> as_memory_limit(None) == DEFAULT_MEMORY_LIMIT, as_memory_limit(2**20)
+    (True, 1048576)
+    """
+    if memory_limit is None:
+        return DEFAULT_MEMORY_LIMIT
+    return as_int(memory_limit, "memory_limit", minimum=1)
+
+
 def check_memory(nbytes, what, memory_limit=None):
     """Refuse a request whose memory estimate ``nbytes`` exceeds the budget.
 
@@ -393,11 +443,7 @@ def check_memory(nbytes, what, memory_limit=None):
     ...     print(exc.nbytes, "bytes" in str(exc), isinstance(exc, MemoryError))
     8000000000000 True True
     """
-    limit = (
-        DEFAULT_MEMORY_LIMIT
-        if memory_limit is None
-        else as_int(memory_limit, "memory_limit", minimum=1)
-    )
+    limit = as_memory_limit(memory_limit)
     if nbytes > limit:
         raise SizeLimitError(
             f"{what} needs about {float(nbytes):.2g} bytes ({nbytes / 2**30:.2g} GiB), more "
