@@ -30,13 +30,16 @@ from ..errors import (
 )
 from ..numerics.linalg import readonly
 from ..numerics.validation import (
+    as_bool,
     as_dt,
     as_integral_action,
     as_labels,
     as_matrix,
     as_name,
+    as_real_array,
     as_rng,
     as_vector,
+    ndim_of,
 )
 from .fpd import FPDDesign, fpd_design
 
@@ -49,16 +52,12 @@ OFFSET_INPUT = "one"
 def as_points(x, name, size):
     """Return ``x`` as a float array of shape ``(size,)`` or ``(..., size)``.
 
-    A 0-d ``x`` is accepted when ``size == 1``. Raises :class:`FPDDimensionError` (naming
-    ``name``) for a wrong last dimension and :class:`FPDValueError` for NaN/Inf.
+    A 0-d ``x`` is accepted when ``size == 1``. Raises :class:`FPDArgumentError` for
+    anything but real numbers (complex, strings, ``None``: :func:`as_real_array`),
+    :class:`FPDDimensionError` (naming ``name``) for a wrong last dimension and
+    :class:`FPDValueError` for NaN/Inf.
     """
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(
-            f"{name} must be an array of real numbers of shape ({size},) or (..., {size}), "
-            f"got {type(x).__name__}"
-        ) from None
+    arr = as_real_array(x, name, f"an array of real numbers of shape ({size},) or (..., {size})")
     if arr.ndim == 0 and size == 1:
         arr = arr.reshape(1)
     if arr.ndim == 0 or arr.shape[-1] != size:
@@ -278,8 +277,7 @@ class FPDController(control.StateSpace):
         ni = C_int.shape[0]
         n0 = n - ni  # measured (plant) states
         offset_input = _offset_flag(offset_input, k0)
-        if not isinstance(reference, (bool, np.bool_)):
-            raise FPDArgumentError(f"reference must be True or False, got {reference!r}")
+        reference = as_bool(reference, "reference")
         name = as_name(name)
         # L L' = controller_cov (lower Cholesky; SPD by construction or validation)
         L = np.linalg.cholesky(cov)
@@ -397,14 +395,42 @@ class FPDController(control.StateSpace):
         Returns
         -------
         control.StateSpace
-            What python-control returns (it raises ``ValueError``: the controller is discrete).
+            What python-control returns for a continuous-time system; an FPDController is
+            discrete-time, so python-control refuses it (below).
+
+        Raises
+        ------
+        FPDValueError
+            Always for an FPDController, which is discrete-time: python-control's
+            ``ValueError`` ("System must be continuous-time system") as an FPD error, which
+            is also that ``ValueError``.
+        FPDArgumentError
+            An array ``Ts`` or ``rng=`` (the old way of drawing random controls).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import fpd_control as fpd
+        >>> ctrl = fpd.fpd_controller(np.array([[1.2]]), np.array([[1.0]]), 1.0, 1.0)
+        >>> try:
+        ...     ctrl.sample(0.1)
+        ... except ValueError as exc:
+        ...     print(isinstance(exc, fpd.FPDValueError), "continuous-time" in str(exc))
+        True True
         """
-        if "rng" in kwargs or np.ndim(Ts) > 0:
+        if "rng" in kwargs or ndim_of(Ts) != 0:
             raise FPDArgumentError(
                 "FPDController.sample is python-control's StateSpace.sample (continuous-to-"
                 "discrete conversion); draw random controls with ctrl.draw(x, rng=None)"
             )
-        return super().sample(Ts, *args, **kwargs)
+        try:
+            return super().sample(Ts, *args, **kwargs)
+        except ValueError as exc:
+            raise FPDValueError(
+                f"FPDController.sample: {exc} (python-control's StateSpace.sample converts a "
+                f"continuous-time system to discrete time; this controller is already "
+                f"discrete-time, dt={self.dt!r})"
+            ) from None
 
     def logpdf(self, u, x):
         """Log density ``ln N(u; -K x + k0, cov)`` of the controller pdf.

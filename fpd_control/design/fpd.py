@@ -24,10 +24,15 @@ from ..errors import (
 )
 from ..numerics.kl import gaussian_kl_constant
 from ..numerics.linalg import logdet_spd, readonly, symmetrize
-from ..numerics.riccati import check_stabilisable, solve_riccati  # noqa: F401 (check_stabilisable: kept importable from here)
+from ..numerics.riccati import (  # noqa: F401 (check_stabilisable: kept importable from here)
+    RICCATI_METHODS,
+    check_stabilisable,
+    solve_riccati,
+)
 from ..numerics.validation import (
     as_integral_action,
     as_matrix,
+    as_memory_limit,
     as_vector,
     check_keywords,
     check_memory,
@@ -40,7 +45,7 @@ from .io import ARRAY_FIELDS, SCALAR_FIELDS, read_design, write_design
 
 __all__ = ["dfpd", "fpd_design", "FPDDesign", "ideal_from_lqr", "controller_covariance"]
 
-METHODS = (None, "slycot", "scipy")
+METHODS = RICCATI_METHODS
 
 
 def controller_covariance(R, B, P):
@@ -564,7 +569,8 @@ def fpd_design(
     method : {None, 'slycot', 'scipy'}, optional
         Riccati solver for the stationary design, passed to :func:`control.dare`.
     memory_limit : int, optional
-        Budget in bytes for the arrays of a finite-horizon design (default 4 GiB).
+        Budget in bytes for the arrays of a finite-horizon design (default 4 GiB; a positive
+        integer, checked for a stationary design too).
 
     Returns
     -------
@@ -579,7 +585,8 @@ def fpd_design(
         A horizon whose arrays would exceed ``memory_limit``.
     FPDDimensionError, FPDValueError, NotSymmetricError, NotStabilizableError
         As :func:`dfpd`, also for ``noise_cov``, ``ideal_state``, ``ideal_input``,
-        ``ideal_gain``.
+        ``ideal_gain``; ``FPDValueError`` also for ideal means so large that the offset
+        ``k0`` or the KL rate overflows.
 
     Notes
     -----
@@ -640,6 +647,7 @@ def fpd_design(
     """
     check_keywords(kwargs, "fpd_design")
     check_option(method, "method", METHODS)
+    as_memory_limit(memory_limit)
     if isinstance(sys_or_A, control.LTI) or isinstance(sys_or_A, control.InputOutputSystem):
         # With a system the positional matrices after it are Sigma then Gamma (B is sys.B):
         # fpd_design(sys, S, G) and fpd_design(sys, S, Gamma=G) arrive as B = S.
@@ -694,14 +702,16 @@ def fpd_design(
         k0 = controller_cov @ Hk0
     else:
         Hk0 = k0 = np.zeros(m)
-    kl = (
-        gaussian_kl_constant(Sigma_inv, prob.Sigma, noise_cov)
-        + 0.5 * np.sum(M * noise_cov)
-        + 0.5 * (logdet_spd(prob.Gamma) - logdet_spd(controller_cov))  # ½ ln|I + Γ BᵀPB|
-        + 0.5 * x_r @ Sigma_inv @ x_r
-        + 0.5 * u_r @ Gamma_inv @ u_r
-        - 0.5 * k0 @ Hk0
-    )
+    with np.errstate(over="ignore", invalid="ignore"):
+        kl = (
+            gaussian_kl_constant(Sigma_inv, prob.Sigma, noise_cov)
+            + 0.5 * np.sum(M * noise_cov)
+            + 0.5 * (logdet_spd(prob.Gamma) - logdet_spd(controller_cov))  # ½ ln|I + Γ BᵀPB|
+            + 0.5 * x_r @ Sigma_inv @ x_r
+            + 0.5 * u_r @ Gamma_inv @ u_r
+            - 0.5 * k0 @ Hk0
+        )
+    _check_offset_finite(k0, kl)
     return FPDDesign(
         K=K,
         k0=k0,
@@ -713,6 +723,17 @@ def fpd_design(
         horizon=None,
         **common,
     )
+
+
+def _check_offset_finite(k0, kl):
+    """Refuse ideal means so large that the offset ``k0`` or the KL rate overflows (their
+    quadratic terms pass the float range), rather than return NaN."""
+    if not (np.all(np.isfinite(k0)) and np.isfinite(kl)):
+        raise FPDValueError(
+            "ideal_state and ideal_input are too large: the offset k0 or the KL rate of the "
+            f"design overflows (max |k0| = {np.max(np.abs(k0)):.3g}, kl_rate = {kl:.3g}); "
+            "give the ideal means in smaller units"
+        )
 
 
 def _finite_horizon(horizon, prob, common, memory_limit):

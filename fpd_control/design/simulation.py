@@ -21,6 +21,7 @@ import numpy as np
 from .._progress import Progress
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.validation import (
+    as_bool,
     as_initial_state,
     as_int,
     as_matrix,
@@ -648,9 +649,12 @@ def simulate_loop(
 
     Raises
     ------
+    FPDArgumentError
+        ``progress`` not ``True`` or ``False``.
     SizeLimitError
         The result and its work arrays would exceed ``memory_limit``.
     """
+    progress = as_bool(progress, "progress")
     N, nin, p, T = loop.nstates, loop.ninputs, loop.noutputs, steps + 1
     check_memory(
         nbytes_of((T, runs, N + nin + p), (NOISE_BLOCK, runs, 2 * N + 2 * p + nin)),

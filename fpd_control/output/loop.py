@@ -32,6 +32,7 @@ from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.validation import (
     as_labels,
     as_matrix,
+    as_name,
     check_option,
 )
 from .design import OutputFPDDesign
@@ -84,7 +85,8 @@ def kalman_estimator(
     Raises
     ------
     FPDArgumentError
-        ``design`` is not an :class:`OutputFPDDesign`, ``form`` unknown.
+        ``design`` is not an :class:`OutputFPDDesign`, ``form`` unknown, ``name`` not a
+        string.
     FPDDimensionError
         Label lists of the wrong length.
 
@@ -107,6 +109,7 @@ def kalman_estimator(
             f"got {type(design).__name__}"
         )
     check_option(form, "form", ESTIMATOR_FORMS)
+    name = as_name(name)
     A, B, C = design.A, design.B, design.C
     (n, m), p = B.shape, C.shape[0]
     M, L = design.kalman_gain, design.predictor_gain
