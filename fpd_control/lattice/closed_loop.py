@@ -34,6 +34,7 @@ from ..design.fpd import FPDDesign
 from ..design.simulation import initial_states, noise_blocks, settled_from
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.validation import (
+    as_bool,
     as_int,
     as_matrix,
     as_node_covariance,
@@ -41,7 +42,9 @@ from ..numerics.validation import (
     as_real_array,
     as_rng,
     as_vector,
+    check_memory,
     check_option,
+    nbytes_of,
 )
 from .cml import cml_jacobian, diffusive_coupling
 
@@ -361,6 +364,7 @@ def simulate_lattice(
     noise=True,
     method="fast",
     controller_cov=None,
+    memory_limit=None,
 ):
     """Simulate a stochastic coupled map lattice under linear randomised FPD feedback.
 
@@ -415,6 +419,10 @@ def simulate_lattice(
         per-input variances, or an SPD matrix), keeping its mean gain. For example the ideal
         controller's ``Gamma``, which is what the paper's eq (21) uses as the covariance of the
         randomised controller, instead of the optimal ``inv(inv(Gamma) + B' S B)``.
+    memory_limit : int, optional
+        Budget in bytes for the result and the noise (default 4 GiB): about
+        ``8 (steps + 1) n_runs (2 L + 2 m + p)`` bytes (``p`` controller noise inputs); a
+        larger request is refused before anything is allocated.
 
     Returns
     -------
@@ -426,6 +434,8 @@ def simulate_lattice(
     ------
     FPDArgumentError, FPDDimensionError, FPDValueError
         Invalid arguments; the controller's actuators differ from the lattice's.
+    SizeLimitError
+        The result and the noise would exceed ``memory_limit``.
 
     Notes
     -----
@@ -475,14 +485,19 @@ def simulate_lattice(
     check_option(method, "method", METHODS)
     check_option(model, "model", MODELS)
     check_option(capture, "capture", CAPTURE)
-    if not isinstance(noise, (bool, np.bool_)):
-        raise FPDArgumentError(f"noise must be True or False, got {noise!r}")
+    noise = as_bool(noise, "noise")
     _check_lattice(lattice)
     L = lattice.nsites
     steps = _count(steps, "steps")
     n_runs = _count(n_runs, "n_runs", minimum=1)
     t_on = _count(t_on, "t_on")
     law = _law(lattice, controller, controller_cov, t_on, saturation, capture_radius, capture)
+    m, p = lattice.actuators.shape[1], law.Lv.shape[1]
+    check_memory(
+        nbytes_of((steps + 1, n_runs, 2 * L + 2 * m + p)),
+        f"simulate_lattice(steps={steps}, n_runs={n_runs}) of {L} sites, {m} inputs",
+        memory_limit,
+    )
     zstar = np.asarray(lattice.fixed_point, float)
     X0 = _initial_states(x0, L, n_runs)
     rng = as_rng(rng)

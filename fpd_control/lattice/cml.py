@@ -26,6 +26,7 @@ import scipy.sparse.linalg
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.validation import (
+    as_bool,
     as_index_array,
     as_int,
     as_matrix,
@@ -34,6 +35,7 @@ from ..numerics.validation import (
     as_sparse_matrix,
     as_vector,
     check_memory,
+    ndim_of,
 )
 
 __all__ = ["coupled_map_lattice", "cml_jacobian", "cml_fixed_point", "pinning_matrix"]
@@ -52,19 +54,11 @@ def _as_size(L, name="L", *, bytes_per_site=None, what=None, memory_limit=None):
     return L
 
 
-def _ndim(x):
-    """``np.ndim(x)``, or ``None`` for a ragged nested sequence."""
-    try:
-        return np.ndim(x)
-    except (TypeError, ValueError):
-        return None
-
-
 def _as_a(a, L):
     """``a`` (scalar or (L,)) -> finite, non-zero (L,) array."""
     if a is None or isinstance(a, (bool, np.bool_)):
         raise FPDArgumentError(f"a must be a real number or an array of one per site, got {a!r}")
-    ndim = _ndim(a)
+    ndim = ndim_of(a)
     if ndim is None:
         raise FPDArgumentError(
             f"a must be a real number or a 1-D array of one per site, got "
@@ -165,7 +159,7 @@ def cml_fixed_point(a, eps=None):
     >>> bool(np.allclose(a * y * (1 - y), z, atol=1e-13, rtol=0))
     True
     """
-    ndim = _ndim(a)
+    ndim = ndim_of(a)
     if ndim is None:
         raise FPDArgumentError(
             f"a must be a real number or a 1-D array of one per site, got "
@@ -280,8 +274,8 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
     Raises
     ------
     FPDArgumentError, FPDDimensionError, FPDValueError
-        Bad ``L``, ``a`` (not a scalar or (L,)), ``eps`` or ``at``; no fixed point
-        (heterogeneous ``a``).
+        Bad ``L``, ``a`` (not a scalar or (L,)), ``eps``, ``at`` or ``sparse`` (not ``True``
+        or ``False``); no fixed point (heterogeneous ``a``).
     SizeLimitError
         The matrix would exceed ``memory_limit``.
 
@@ -317,9 +311,10 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
     True
     """
     L = _as_size(L)
+    sparse = as_bool(sparse, "sparse")
     check_memory(
         L * (120 + (0 if sparse else 8 * L)),  # CSR + work, or dense
-        f"cml_jacobian(L={L}, sparse={bool(sparse)})",
+        f"cml_jacobian(L={L}, sparse={sparse})",
         memory_limit,
     )
     a = _as_a(a, L)
@@ -333,7 +328,7 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
     else:
         y = diffusive_coupling(as_vector(at, "at", L), eps)
         d = a * (1.0 - 2.0 * y)  # f_j'(y_j) = a_j (1 - 2 y_j)
-    return _coupling(L, eps, d, bool(sparse))
+    return _coupling(L, eps, d, sparse)
 
 
 def pinning_matrix(L, sites, *, sparse=False, memory_limit=None):
@@ -360,7 +355,7 @@ def pinning_matrix(L, sites, *, sparse=False, memory_limit=None):
     Raises
     ------
     FPDArgumentError
-        ``L`` not an integer, ``sites`` not integers.
+        ``L`` not an integer, ``sites`` not integers, ``sparse`` not ``True`` or ``False``.
     FPDValueError
         ``sites`` empty, out of range or repeated.
 
@@ -380,9 +375,10 @@ def pinning_matrix(L, sites, *, sparse=False, memory_limit=None):
     """
     L = _as_size(L)
     idx = _site_indices(sites, L)
+    sparse = as_bool(sparse, "sparse")
     check_memory(
         8 * (L + 1) if sparse else 8 * L * idx.size,  # CSR row pointers | dense
-        f"pinning_matrix(L={L}, sparse={bool(sparse)})",
+        f"pinning_matrix(L={L}, sparse={sparse})",
         memory_limit,
     )
     k = np.arange(idx.size)
@@ -399,7 +395,7 @@ def _actuator_matrix(actuators, L):
         return np.zeros((L, 0))
     if scipy.sparse.issparse(actuators):
         return as_sparse_matrix(actuators, "actuators", (L, None))
-    ndim = _ndim(actuators)
+    ndim = ndim_of(actuators)
     if ndim is None:
         raise FPDArgumentError(
             "actuators must be a sequence of site indices or an (L, m) "

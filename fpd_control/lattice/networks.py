@@ -20,10 +20,33 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.spatial
 
-from ..errors import FPDDimensionError, FPDValueError
-from ..numerics.validation import as_int, as_real_array, as_rng
+from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
+from ..numerics.validation import (
+    as_bool,
+    as_int,
+    as_positive,
+    as_real,
+    as_rng,
+    as_sparse_matrix,
+    as_vector,
+    check_memory,
+)
 
 __all__ = ["grid_graph", "random_geometric_graph", "scale_free_graph", "coupled_map_network"]
+
+#: Bytes per stored edge end of a graph as it is built: the COO triplets, the CSR result and
+#: the sorting and deduplication work arrays (measured about 60; rounded up).
+BYTES_PER_EDGE_END = 80
+
+
+def _check_graph_memory(n, edge_ends, what, memory_limit):
+    """Refuse a graph whose construction would exceed the memory budget, before any array
+    of its size exists: ``edge_ends`` stored edge ends (twice the edges) and ``n`` nodes."""
+    check_memory(
+        BYTES_PER_EDGE_END * (int(edge_ends) + int(n)),
+        f"{what} ({n} nodes, about {int(edge_ends) // 2} edges)",
+        memory_limit,
+    )
 
 
 def _symmetric_adjacency(rows, cols, n):
@@ -45,7 +68,7 @@ def _largest_component(adj):
     return adj[keep][:, keep].tocsr()
 
 
-def grid_graph(rows, cols, *, periodic=True):
+def grid_graph(rows, cols, *, periodic=True, memory_limit=None):
     """A 2-D lattice of ``rows x cols`` nodes, each joined to its 4 neighbours.
 
     Node ``(r, c)`` is ``r * cols + c``. With ``periodic`` the lattice wraps around (a torus,
@@ -58,6 +81,9 @@ def grid_graph(rows, cols, *, periodic=True):
     periodic : bool, default True
         Join the last row to the first and the last column to the first (a torus). Without
         it the nodes on the border have fewer neighbours.
+    memory_limit : int, optional
+        Budget in bytes (default 4 GiB): about ``80 * 5 * rows * cols``; a larger lattice is
+        refused before anything is allocated.
 
     Returns
     -------
@@ -69,9 +95,11 @@ def grid_graph(rows, cols, *, periodic=True):
     Raises
     ------
     FPDArgumentError
-        ``rows`` or ``cols`` not an integer.
+        ``rows`` or ``cols`` not an integer, ``periodic`` not ``True`` or ``False``.
     FPDValueError
         ``rows`` or ``cols`` below 1.
+    SizeLimitError
+        The graph would exceed ``memory_limit``.
 
     Examples
     --------
@@ -82,6 +110,8 @@ def grid_graph(rows, cols, *, periodic=True):
     """
     rows = as_int(rows, "rows", minimum=1)
     cols = as_int(cols, "cols", minimum=1)
+    periodic = as_bool(periodic, "periodic")
+    _check_graph_memory(rows * cols, 4 * rows * cols, f"grid_graph({rows}, {cols})", memory_limit)
     idx = np.arange(rows * cols).reshape(rows, cols)
     if periodic:
         right, down = np.roll(idx, -1, axis=1), np.roll(idx, -1, axis=0)
@@ -93,7 +123,7 @@ def grid_graph(rows, cols, *, periodic=True):
     return _symmetric_adjacency(r, c, rows * cols)
 
 
-def random_geometric_graph(n, degree=6.0, *, rng=None):
+def random_geometric_graph(n, degree=6.0, *, rng=None, memory_limit=None):
     """Nodes uniform in the unit square, joined when closer than the radius giving ``degree``.
 
     The radius is ``sqrt(degree / (pi n))`` (mean degree ``degree`` away from the border);
@@ -104,10 +134,13 @@ def random_geometric_graph(n, degree=6.0, *, rng=None):
     n : int
         Number of nodes drawn (at least 2).
     degree : float, default 6.0
-        The mean degree the radius is chosen for (away from the border, where nodes have
-        fewer neighbours).
+        The mean degree the radius is chosen for (positive; away from the border, where
+        nodes have fewer neighbours).
     rng : None, int or numpy.random.Generator, optional
         Random source of the positions (never the global RNG).
+    memory_limit : int, optional
+        Budget in bytes (default 4 GiB): about ``80 n (1 + min(degree, n))``; a larger graph
+        is refused before anything is allocated.
 
     Returns
     -------
@@ -118,9 +151,12 @@ def random_geometric_graph(n, degree=6.0, *, rng=None):
     Raises
     ------
     FPDArgumentError
-        ``n`` not an integer, or ``rng`` not ``None``, an int or a Generator.
+        ``n`` not an integer, ``degree`` not a real number, or ``rng`` not ``None``, an int
+        or a Generator.
     FPDValueError
-        ``n`` below 2.
+        ``n`` below 2, ``degree`` not positive and finite.
+    SizeLimitError
+        The graph would exceed ``memory_limit``.
 
     Examples
     --------
@@ -130,14 +166,18 @@ def random_geometric_graph(n, degree=6.0, *, rng=None):
     True
     """
     n = as_int(n, "n", minimum=2)
+    degree = as_positive(degree, "degree")
     gen = as_rng(rng)
+    _check_graph_memory(
+        n, n * min(degree, n - 1), f"random_geometric_graph({n}, degree={degree:g})", memory_limit
+    )
     X = gen.uniform(size=(n, 2))
-    radius = np.sqrt(float(degree) / (np.pi * n))
+    radius = np.sqrt(degree / (np.pi * n))
     pairs = scipy.spatial.cKDTree(X).query_pairs(radius, output_type="ndarray")
     return _largest_component(_symmetric_adjacency(pairs[:, 0], pairs[:, 1], n))
 
 
-def scale_free_graph(n, m=2, *, rng=None):
+def scale_free_graph(n, m=2, *, rng=None, memory_limit=None):
     """A Barabasi-Albert graph of ``n`` nodes grown by preferential attachment.
 
     Each new node joins ``m`` distinct existing ones, chosen with probability proportional to
@@ -152,6 +192,9 @@ def scale_free_graph(n, m=2, *, rng=None):
         has degree at least ``m``.
     rng : None, int or numpy.random.Generator, optional
         Random source of the attachments (never the global RNG).
+    memory_limit : int, optional
+        Budget in bytes (default 4 GiB): about ``80 n (1 + 2 m)``; a larger graph is refused
+        before anything is allocated.
 
     Returns
     -------
@@ -164,6 +207,8 @@ def scale_free_graph(n, m=2, *, rng=None):
         ``n`` or ``m`` not an integer, or ``rng`` not ``None``, an int or a Generator.
     FPDValueError
         ``n`` below 2, or ``m`` outside ``1 .. n - 1``.
+    SizeLimitError
+        The graph would exceed ``memory_limit``.
 
     Examples
     --------
@@ -176,6 +221,7 @@ def scale_free_graph(n, m=2, *, rng=None):
     n = as_int(n, "n", minimum=2)
     m = as_int(m, "m", minimum=1, maximum=n - 1)
     gen = as_rng(rng)
+    _check_graph_memory(n, 2 * m * n, f"scale_free_graph({n}, m={m})", memory_limit)
     # endpoints of all edges so far: a node appears once per unit of degree
     ends = np.empty(2 * m * n, dtype=np.int64)
     rows, cols = [], []
@@ -225,11 +271,12 @@ def coupled_map_network(adjacency, a, eps=0.33):
     Raises
     ------
     FPDArgumentError
-        ``a`` not real numbers.
+        ``adjacency``, ``a`` or ``eps`` not real numbers.
     FPDDimensionError
-        ``adjacency`` not square.
+        ``adjacency`` not square or empty, ``a`` neither a scalar nor ``(n,)``.
     FPDValueError
-        A node without neighbours, or ``eps`` outside [0, 1].
+        NaN/Inf or complex entries in ``adjacency`` or ``a``, a node without neighbours, or
+        ``eps`` outside [0, 1].
 
     Examples
     --------
@@ -240,16 +287,16 @@ def coupled_map_network(adjacency, a, eps=0.33):
     >>> bool(np.allclose(A.sum(axis=1), 2 - 3.9))          # rows of a convex combination
     True
     """
-    adj = scipy.sparse.csr_matrix(adjacency, dtype=float)
+    adj = as_sparse_matrix(adjacency, "adjacency")
     n = adj.shape[0]
     if adj.shape != (n, n):
         raise FPDDimensionError(f"adjacency must be square, got {adj.shape}")
     deg = np.asarray(adj.sum(axis=1)).ravel()
     if np.any(deg <= 0):
         raise FPDValueError(f"adjacency has isolated nodes (e.g. node {int(np.argmin(deg))})")
-    alpha = 2.0 - np.broadcast_to(as_real_array(a, "a", "a real number or one per node"), (n,))
-    eps = float(eps)
-    if not 0.0 <= eps <= 1.0:
-        raise FPDValueError(f"eps must be in [0, 1], got {eps}")
+    if a is None:
+        raise FPDArgumentError("a must be a real number or one per node, got None")
+    alpha = 2.0 - as_vector(a, "a", n)
+    eps = as_real(eps, "eps", 0.0, 1.0)
     W = scipy.sparse.diags(1.0 / deg) @ adj
     return (scipy.sparse.diags(alpha) @ ((1.0 - eps) * scipy.sparse.identity(n) + eps * W)).tocsr()
