@@ -14,7 +14,7 @@ import numbers
 import numpy as np
 
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
-from .numerics.validation import as_real_array, check_real
+from .numerics.validation import as_bool, as_real_array, check_real
 
 __all__ = ["plot_trajectories", "plot_spacetime", "plot_convergence"]
 
@@ -96,12 +96,11 @@ def _as_runs(v, name, k, T):
 
 def _as_band(band):
     """Two percentiles ``0 <= lo < hi <= 100``."""
-    try:
-        lo, hi = (float(b) for b in band)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(
-            f"band must be two percentiles (lo, hi), e.g. (5, 95), got {band!r}"
-        ) from None
+    expected = "two percentiles (lo, hi), e.g. (5, 95)"
+    pair = as_real_array(band, "band", expected)
+    if pair.shape != (2,):
+        raise FPDArgumentError(f"band must be {expected}, got {band!r}")
+    lo, hi = (float(b) for b in pair)
     if not (0 <= lo < hi <= 100):
         raise FPDValueError(f"band must satisfy 0 <= lo < hi <= 100, got {band!r}")
     return lo, hi
@@ -432,6 +431,7 @@ def plot_spacetime(
     >>> bool(im.norm.vmin == -im.norm.vmax) and len(fig.axes) == 2   # centred; colour bar
     True
     """
+    colorbar = as_bool(colorbar, "colorbar")
     Z = as_real_array(z, "z", "an (L, T) array of real numbers")
     if Z.ndim != 2 or Z.size == 0:
         raise FPDDimensionError(
@@ -608,8 +608,7 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     >>> top.get_yscale() == "log" and len(bottom.get_lines()[0].get_xdata()) == 1
     True
     """
-    if not isinstance(spectral_radius, (bool, np.bool_)):
-        raise FPDArgumentError(f"spectral_radius must be True or False, got {spectral_radius!r}")
+    spectral_radius = as_bool(spectral_radius, "spectral_radius")
     res, rho = _history_arrays(history)
     if not spectral_radius:
         rho = None

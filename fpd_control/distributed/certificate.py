@@ -17,9 +17,10 @@ import warnings
 import numpy as np
 
 from ..errors import FPDArgumentError, FPDWarning
+from ..numerics.stability import METHODS
 from ..numerics.stability import certify as _prove
 from ..numerics.stability import spectral_radius as _certificate
-from ..numerics.validation import as_positive
+from ..numerics.validation import as_bool, as_positive, check_keywords, check_option
 
 __all__ = ["CertificateMixin"]
 
@@ -29,6 +30,27 @@ MIN_VERDICT_SECONDS = 1.0
 #: second); above, by ARPACK and the proofs within the budget (dense eigenvalues of 2000
 #: nodes take seconds, more than the rounds of a ring of that size).
 DENSE_VERDICT_MAX_N = 500
+#: The options of :meth:`CertificateMixin.spectral_radius`, passed to
+#: :func:`fpd_control.numerics.stability.spectral_radius`.
+SPECTRAL_OPTIONS = ("tol", "maxiter", "fill_budget", "time_budget")
+
+
+def _cache_key(method, options):
+    """The key of a certificate in the cache: the method and the options (known names; values
+    that can be keys, i.e. numbers, which :func:`~fpd_control.numerics.stability.spectral_radius`
+    then validates)."""
+    check_keywords(
+        {k: v for k, v in options.items() if k not in SPECTRAL_OPTIONS}, "spectral_radius"
+    )
+    key = (method, tuple(sorted(options.items())))
+    try:
+        hash(key)
+    except TypeError:
+        raise FPDArgumentError(
+            f"the options of spectral_radius ({', '.join(SPECTRAL_OPTIONS)}) must be numbers, "
+            f"got {options!r}"
+        ) from None
+    return key
 
 
 class CertificateMixin:
@@ -141,9 +163,9 @@ class CertificateMixin:
         True
         """
         self._check_fitted()
-        if not isinstance(certificate, (bool, np.bool_)):
-            raise FPDArgumentError(f"certificate must be True or False, got {certificate!r}")
-        key = (method, tuple(sorted(options.items())))
+        certificate = as_bool(certificate, "certificate")
+        check_option(method, "method", METHODS)
+        key = _cache_key(method, options)
         cert = self._certificates.get(key)
         if cert is None:
             cert = _certificate(self._closed_loop_matrix(self._K_flat), method=method, **options)

@@ -43,7 +43,14 @@ import scipy.sparse
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.node_covariance import NodeCovariance
-from ..numerics.validation import as_int, as_matrix, as_real, as_sparse_matrix
+from ..numerics.validation import (
+    as_bool,
+    as_int,
+    as_matrix,
+    as_real,
+    as_sparse_matrix,
+    ndim_of,
+)
 from .certificate import CertificateMixin
 from .diagnosis import warn_fit_end
 from .fit import FitOptions, message_passing
@@ -353,6 +360,11 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         obj = cls.__new__(cls)
         A_parsed, _ = _parse_A(A)
         n = A_parsed.shape[0]
+        if ndim_of(labels) is None:
+            raise FPDArgumentError(
+                f"labels must be a 1-D array of ({n},) integer block labels, got a ragged "
+                f"{type(labels).__name__}"
+            )
         lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
         if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
             raise FPDDimensionError(
@@ -474,7 +486,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             init=init,
             rng=rng,
             executor=executor,
-            progress=progress,
+            progress=as_bool(progress, "progress"),
             solver=solver,
             adaptive=adaptive,
             timeout=timeout,

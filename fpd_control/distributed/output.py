@@ -58,7 +58,7 @@ from ..errors import (
 from ..numerics.kl import stationary_covariance
 from ..numerics.linalg import readonly, symmetrize
 from ..numerics.riccati import STABILITY_MARGIN, is_schur_stable, solve_riccati_batched
-from ..numerics.validation import as_index_array, as_int, as_matrix, check_option
+from ..numerics.validation import as_bool, as_index_array, as_int, as_matrix, check_option
 from ..output import (
     MAX_ORDER,
     KalmanGains,
@@ -343,12 +343,6 @@ class DistributedOutputDesign:
 
 # ---------------------------------------------------------------------------------------------
 # Argument parsing
-
-
-def _as_bool(v, name):
-    if not isinstance(v, (bool, np.bool_)):
-        raise FPDArgumentError(f"{name} must be True or False, got {v!r}")
-    return bool(v)
 
 
 def _as_tol(v):
@@ -695,7 +689,7 @@ def distributed_output_design(
     check_option(external_noise, "external_noise", EXTERNAL_NOISES)
     max_iter = as_int(max_iter, "max_iter", minimum=1, expected="a positive integer")
     tol = _as_tol(tol)
-    compare = _as_bool(compare, "compare")
+    compare = as_bool(compare, "compare")
     max_order = as_int(max_order, "max_order", minimum=1, expected="a positive integer")
     net = _network(dist, C, RN, QN, sensors, max_order)  # (L1)
     fixed = _fixed_point(net, external_noise, max_iter, tol, method)  # (L2)-(L3)
