@@ -558,7 +558,9 @@ def _one_problem(A, B, Q, R):
 def _check_stacks(A, B, Q, R):
     """The four stacks as finite arrays of one common type (real or complex), of consistent
     shapes."""
-    A, B, Q, R = (as_array(X, name, complex_ok=True) for X, name in zip((A, B, Q, R), "ABQR", strict=True))
+    A, B, Q, R = (
+        as_array(X, name, complex_ok=True) for X, name in zip((A, B, Q, R), "ABQR", strict=True)
+    )
     dtype = np.result_type(A, B, Q, R, float)
     A, B, Q, R = (X.astype(dtype, copy=False) for X in (A, B, Q, R))
     if A.ndim != 3 or A.shape[1] != A.shape[2]:
