@@ -14,7 +14,7 @@ import numbers
 import numpy as np
 
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
-from .numerics.validation import as_bool, as_real_array, check_real
+from .numerics.validation import as_bool, as_name, as_real_array, check_real
 
 __all__ = ["plot_trajectories", "plot_spacetime", "plot_convergence"]
 
@@ -278,7 +278,7 @@ def plot_trajectories(
         if Y.shape[0] <= _MAX_LEGEND:
             _legend_outside(a)
     axes[-1].set_xlabel(xlabel)
-    if title is not None:
+    if as_name(title, "title") is not None:
         axes[0].set_title(title)
     return fig
 
@@ -493,7 +493,7 @@ def plot_spacetime(
             bar.set_ticks(np.concatenate([-pos[::-1], [0.0], pos]))
             bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
             bar.ax.yaxis.set_minor_locator(NullLocator())
-    if title is not None:
+    if as_name(title, "title") is not None:
         a.set_title(title, pad=14 if t_on is not None else 6)
     return fig
 
@@ -626,7 +626,7 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     a.semilogy(rounds, positive, "o-", color="C0", markersize=4, label="residual max |ΔK|")
     a.set_ylabel("residual max |ΔK|")
     a.grid(True, which="both", alpha=0.3)
-    if title is not None:
+    if as_name(title, "title") is not None:
         a.set_title(title)
     if rho is not None:
         b = axes[1]

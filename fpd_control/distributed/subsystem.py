@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.linalg import COND_LIMIT, checked_cholesky, freeze, stacked_cholesky, symmetrize
-from ..numerics.validation import as_matrix, as_real_array, spd_inverse
+from ..numerics.validation import as_matrix, as_real_array, ndim_of, spd_inverse
 
 __all__ = ["Subsystem", "SubsystemTable", "ragged_arange", "offsets"]
 
@@ -127,7 +127,7 @@ class Subsystem:
             raise FPDValueError("own must contain at least one node, got none")
         if own.min() < 0:
             raise FPDValueError(f"own must hold non-negative node indices, got {own.min()}")
-        if np.ndim(B) == 1 and np.shape(B)[0] == own.size and own.size > 1:
+        if ndim_of(B) == 1 and np.shape(B)[0] == own.size and own.size > 1:
             raise FPDDimensionError(
                 f"B must be ({own.size}, m), got a 1-D array of shape {np.shape(B)}; "
                 f"use np.reshape(B, (-1, 1)) for one input"
@@ -236,7 +236,8 @@ class SubsystemTable:
             return subsystems
         try:
             subsystems = list(subsystems)
-        except TypeError:
+        except Exception:  # noqa: BLE001 - any object that is not a sequence (a control system
+            # raises OSError, an ndarray of objects ValueError)
             raise FPDArgumentError(
                 f"subsystems must be a sequence of fpd.Subsystem, got {type(subsystems).__name__}"
             ) from None

@@ -113,7 +113,7 @@ def cml_fixed_point(a, eps=None):
     a : float or (L,) array_like
         Logistic parameter(s) ``a`` of ``f(z) = a z (1 - z)`` (finite, non-zero).
     eps : float, optional
-        Coupling strength. Only needed when ``a`` differs between sites: then the
+        Coupling strength, in [0, 1]. Only needed when ``a`` differs between sites: then the
         coupled lattice's fixed point is not ``1 - 1/a_j`` site by site, and it is computed
         by Newton's method (see Notes).
 
@@ -179,9 +179,9 @@ def cml_fixed_point(a, eps=None):
         return float(zstar[0])
     if eps is None or np.all(a_vec == a_vec[0]):
         if eps is not None:
-            as_real(eps, "eps")
+            as_real(eps, "eps", 0.0, 1.0)
         return zstar
-    return _lattice_fixed_point(a_vec, as_real(eps, "eps"), zstar)
+    return _lattice_fixed_point(a_vec, as_real(eps, "eps", 0.0, 1.0), zstar)
 
 
 def _newton(a, C, eye, z, tol, max_iter):
@@ -254,7 +254,7 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
     a : float or (L,) array_like
         Logistic parameter, one for all sites or one per site.
     eps : float
-        Coupling strength.
+        Coupling strength, in [0, 1].
     at : (L,) array_like, optional
         State ``z`` at which to linearise. Default: the lattice's fixed point,
         ``cml_fixed_point(a, eps)`` (``1 - 1/a`` for homogeneous ``a``).
@@ -318,7 +318,7 @@ def cml_jacobian(L, a, eps, *, at=None, sparse=False, memory_limit=None):
         memory_limit,
     )
     a = _as_a(a, L)
-    eps = as_real(eps, "eps")
+    eps = as_real(eps, "eps", 0.0, 1.0)
     if at is None:
         if np.all(a == a[0]):
             d = 2.0 - a  # f'(1 - 1/a) = 2 - a, exactly
@@ -428,7 +428,8 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None,
     a : float or (L,) array_like
         Logistic parameter ``a`` of ``f(z) = a z (1 - z)``, one for all sites or one per site.
     eps : float
-        Coupling strength (a convex combination of neighbours for ``0 <= eps <= 1/2``).
+        Coupling strength, in [0, 1] (a convex combination of neighbours for
+        ``0 <= eps <= 1/2``).
     noise_cov : float, (L,) or (L, L) array_like, optional
         Covariance of the additive noise ``kappa``: a variance for every site, per-site
         variances, or a full SPD matrix. Not used by the system itself (the noise enters as
@@ -490,7 +491,7 @@ def coupled_map_lattice(L, a, eps, *, noise_cov=None, actuators=None, name=None,
         raise FPDArgumentError(f"name must be None or a str, got {type(name).__name__}")
     L = _as_size(L, bytes_per_site=250, what="coupled_map_lattice", memory_limit=memory_limit)
     a = _as_a(a, L)
-    eps = as_real(eps, "eps")
+    eps = as_real(eps, "eps", 0.0, 1.0)
     B = _actuator_matrix(actuators, L)
     m = B.shape[1]
     nc = _noise_cov(noise_cov, L)

@@ -44,6 +44,7 @@ from .validation import (
     as_bool,
     as_int,
     as_labels,
+    as_name,
     as_positive,
     as_real,
     check_option,
@@ -484,7 +485,7 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
         No solver succeeded for another reason; the message gives each solver's.
     FPDArgumentError, FPDDimensionError, FPDValueError
         Arguments that are not arrays of finite numbers of consistent shapes; an unknown
-        ``method``.
+        ``method``; ``what`` not a string.
 
     Notes
     -----
@@ -509,6 +510,7 @@ def solve_riccati(A, B, Q, R, *, method=None, what="(A, B)"):
     True
     """
     check_option(method, "method", RICCATI_METHODS)
+    what = as_name(what, "what")
     A, B, Q, R = _one_problem(A, B, Q, R)
     if any(np.iscomplexobj(X) for X in (A, B, Q, R)):
         # a Hermitian problem as its real embedding M -> [[Re M, -Im M], [Im M, Re M]]

@@ -42,10 +42,10 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.sparse.linalg
 
-from ..errors import FPDArgumentError
+from ..errors import FPDArgumentError, FPDDimensionError
 from .definiteness import prove_norm_bound
 from .riccati import STABILITY_MARGIN
-from .validation import as_positive, check_option
+from .validation import as_array, as_int, as_positive, as_real, as_sparse_matrix, check_option
 
 __all__ = ["spectral_radius", "certify", "StabilityCertificate", "DENSE_MAX_N"]
 
@@ -329,6 +329,18 @@ def _dense_certificate(A, margin, start):
     return StabilityCertificate(rho, rho, 0.0, "dense", margin, time.perf_counter() - start)
 
 
+def _as_loop(A, margin):
+    """The closed loop ``A`` (a square real array or sparse matrix, NaN and Inf kept: they give
+    a "non-finite entries" certificate) and the margin in [0, 1), or a project error."""
+    if scipy.sparse.issparse(A):
+        A = as_sparse_matrix(A, "A", finite=False)
+    else:
+        A = as_array(A, "A", (None, None), finite=False, expected="a square real matrix")
+    if A.shape[0] != A.shape[1] or 0 in A.shape:
+        raise FPDDimensionError(f"A must be a non-empty square matrix, got shape {A.shape}")
+    return A, as_real(margin, "margin", 0.0, 1.0)
+
+
 def spectral_radius(
     A,
     *,
@@ -373,7 +385,13 @@ def spectral_radius(
     Raises
     ------
     FPDArgumentError
-        Unknown ``method``; ``'dense'`` for a matrix above 20000 states.
+        Unknown ``method``; ``'dense'`` for a matrix above 20000 states; ``A`` not a matrix
+        of real numbers, options not numbers.
+    FPDDimensionError
+        ``A`` not square or empty.
+    FPDValueError
+        ``margin`` outside [0, 1], ``tol``, ``fill_budget`` or ``time_budget`` not positive,
+        ``maxiter`` below 1.
 
     See Also
     --------
@@ -391,7 +409,11 @@ def spectral_radius(
     True
     """
     check_option(method, "method", METHODS)
+    A, margin = _as_loop(A, margin)
     time_budget = as_positive(time_budget, "time_budget")
+    tol = as_positive(tol, "tol")
+    maxiter = as_int(maxiter, "maxiter", minimum=1)
+    fill_budget = as_positive(fill_budget, "fill_budget")
     start = time.perf_counter()
     n = A.shape[0]
     if method == "auto":
@@ -469,6 +491,13 @@ def certify(A, *, timeout=60.0, margin=STABILITY_MARGIN, fill_budget=2e8, estima
     StabilityCertificate
         With :attr:`~StabilityCertificate.proved` true when a proof succeeded.
 
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        ``A`` not a non-empty square matrix of real numbers; ``timeout`` or ``fill_budget``
+        not positive, ``margin`` outside [0, 1]; ``estimate`` not a
+        :class:`StabilityCertificate`.
+
     Examples
     --------
     >>> import numpy as np, scipy.sparse
@@ -479,7 +508,13 @@ def certify(A, *, timeout=60.0, margin=STABILITY_MARGIN, fill_budget=2e8, estima
     >>> bool(cert.proved and 0.99 <= cert.upper < 0.9912)
     True
     """
+    A, margin = _as_loop(A, margin)
     timeout = as_positive(timeout, "timeout")
+    fill_budget = as_positive(fill_budget, "fill_budget")
+    if estimate is not None and not isinstance(estimate, StabilityCertificate):
+        raise FPDArgumentError(
+            f"estimate must be None or a StabilityCertificate, got {type(estimate).__name__}"
+        )
     start = time.perf_counter()
     if A.shape[0] <= DENSE_MAX_N:
         return _dense_certificate(A, margin, start)
