@@ -273,45 +273,12 @@ class FPDController(control.StateSpace):
 
     def _build(self, K, k0, cov, C_int, dt, name, offset_input, reference, inputs, outputs, states):
         """Assemble the state-space realisation (see the class docstring)."""
-        m, n = K.shape
-        ni = C_int.shape[0]
-        n0 = n - ni  # measured (plant) states
-        offset_input = _offset_flag(offset_input, k0)
-        reference = as_bool(reference, "reference")
-        name = as_name(name)
-        # L L' = controller_cov (lower Cholesky; SPD by construction or validation)
-        L = np.linalg.cholesky(cov)
-        Kp, Ki = K[:, :n0], K[:, n0:]
-        # u = ud - Kp (x - xd) - Ki z + L v (+ k0 * 1); z' = z + C (x - xd)
-        ref_cols = [Kp, np.eye(m)] if reference else []
-        D = np.hstack(ref_cols + [-Kp, L] + ([k0.reshape(m, 1)] if offset_input else []))
-        Bz = np.zeros((ni, D.shape[1]))
-        off = n0 + m if reference else 0
-        if reference:
-            Bz[:, :n0] = -C_int
-        Bz[:, off : off + n0] = C_int
-        labels = _input_labels(inputs, n0, m, reference, offset_input)
-        out_labels = as_labels(outputs, "outputs", m, "u[{i}]")
-        st_labels = as_labels(states, "states", ni, "z[{i}]") if ni else None
-        super().__init__(
-            np.eye(ni),
-            Bz,
-            -Ki,
-            D,
-            dt,
-            inputs=labels,
-            outputs=out_labels,
-            states=st_labels if ni else 0,
-            name=name,
-        )
-        self.gain = readonly(K)
-        self.offset = readonly(k0)
-        self.cov = readonly(cov)
-        self.noise_gain = readonly(L)
-        self.integral_action = readonly(C_int)
-        self.offset_input = bool(offset_input)
-        self.reference = bool(reference)
-        self.nstates_plant = n
+        r = _realisation(K, k0, cov, C_int, offset_input, reference, inputs, outputs, states)
+        super().__init__(*r["matrices"], dt, name=as_name(name), **r["labels"])
+        self.gain, self.offset, self.cov = readonly(K), readonly(k0), readonly(cov)
+        self.noise_gain, self.integral_action = readonly(r["L"]), readonly(C_int)
+        self.offset_input, self.reference = r["offset_input"], r["reference"]
+        self.nstates_plant = K.shape[1]
 
     # -- the controller pdf -----------------------------------------------------------------
 
@@ -496,6 +463,39 @@ class FPDController(control.StateSpace):
             f"FPDController(n={self.nstates_plant}, m={self.ninputs_plant}, "
             f"dt={self.dt!r}, offset_input={self.offset_input}, name={self.name!r})"
         )
+
+
+def _realisation(K, k0, cov, C_int, offset_input, reference, inputs, outputs, states):
+    """The matrices ``(A, B, C, D)``, the signal labels, the noise gain ``L`` and the flags of
+    an :class:`FPDController` (see its docstring)."""
+    m, n = K.shape
+    ni = C_int.shape[0]
+    n0 = n - ni  # measured (plant) states
+    offset_input = _offset_flag(offset_input, k0)
+    reference = as_bool(reference, "reference")
+    # L L' = controller_cov (lower Cholesky; SPD by construction or validation)
+    L = np.linalg.cholesky(cov)
+    Kp, Ki = K[:, :n0], K[:, n0:]
+    # u = ud - Kp (x - xd) - Ki z + L v (+ k0 * 1); z' = z + C (x - xd)
+    ref_cols = [Kp, np.eye(m)] if reference else []
+    D = np.hstack(ref_cols + [-Kp, L] + ([k0.reshape(m, 1)] if offset_input else []))
+    Bz = np.zeros((ni, D.shape[1]))
+    off = n0 + m if reference else 0
+    if reference:
+        Bz[:, :n0] = -C_int
+    Bz[:, off : off + n0] = C_int
+    labels = {
+        "inputs": _input_labels(inputs, n0, m, reference, offset_input),
+        "outputs": as_labels(outputs, "outputs", m, "u[{i}]"),
+        "states": as_labels(states, "states", ni, "z[{i}]") if ni else 0,
+    }
+    return {
+        "matrices": (np.eye(ni), Bz, -Ki, D),
+        "labels": labels,
+        "L": L,
+        "offset_input": bool(offset_input),
+        "reference": bool(reference),
+    }
 
 
 def _check_design_argument(design, args):

@@ -86,6 +86,21 @@ _FITTED = (
 # Argument parsing
 
 
+def _as_labels(labels, n):
+    """The block labels of :meth:`DistributedFPD.from_partition`: one per node (1-D)."""
+    if ndim_of(labels) is None:
+        raise FPDArgumentError(
+            f"labels must be a 1-D array of ({n},) integer block labels, got a ragged "
+            f"{type(labels).__name__}"
+        )
+    lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
+    if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
+        raise FPDDimensionError(
+            f"labels must be ({n},), one block label per node, got shape {np.shape(lab)}"
+        )
+    return lab
+
+
 def _parse_A(A):
     """``A`` as (dense ndarray | csr) and whether it is sparse."""
     if isinstance(A, (control.LTI, control.InputOutputSystem)):
@@ -257,12 +272,6 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     part is taken once and every owner's control term is added. External nodes nobody owns
     keep their open-loop rows.
 
-    Safeguards (``fit(adaptive=True)``): a local design that fails in a later round keeps its
-    previous model and gain for that round; a residual ten times the best so far, or fifteen
-    rounds without a new best, halves the damping and restarts from the best iterate; below a
-    damping of 1/64 the fit stops with ``converged_ = False``. A fit that does not converge
-    keeps the best iterate.
-
     The applied control is ``u_i = -K_i x[W_i] + eps_i``, ``eps_i ~ N(0, Gamma*_i)``, so the
     true global loop is ``A_cl = A - sum_i B_i K_i E_i``. A design can be stable in every local
     model while ``A_cl`` is not: :attr:`stable_` and :meth:`spectral_radius` report ``A_cl``
@@ -360,17 +369,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         obj = cls.__new__(cls)
         A_parsed, _ = _parse_A(A)
         n = A_parsed.shape[0]
-        if ndim_of(labels) is None:
-            raise FPDArgumentError(
-                f"labels must be a 1-D array of ({n},) integer block labels, got a ragged "
-                f"{type(labels).__name__}"
-            )
-        lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
-        if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
-            raise FPDDimensionError(
-                f"labels must be ({n},), one block label per node, got shape {np.shape(lab)}"
-            )
-        table = SubsystemTable.from_partition(lab, B=B, Gamma=Gamma)
+        table = SubsystemTable.from_partition(_as_labels(labels, n), B=B, Gamma=Gamma)
         obj._subsystem_objects = None
         obj._setup(A_parsed, Sigma, table, halo, external_weight, dt)
         return obj
@@ -439,9 +438,12 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             memory), or batched for windows of at most 4096 nodes and one by one above
             (``'auto'``).
         adaptive : bool, default True
-            The safeguards of the class Notes (back-off of failed local designs, damping
-            halved on divergence or stall, restart from the best iterate, early stop).
-            ``False``: fixed damping; a local design failing in a later round stops the fit.
+            The safeguards: a local design that fails in a later round keeps its previous
+            model and gain for that round; a residual ten times the best so far, or fifteen
+            rounds without a new best, halves the damping and restarts from the best iterate;
+            below a damping of 1/64 the fit stops with ``converged_ = False``. A fit that does
+            not converge keeps the best iterate. ``False``: fixed damping; a local design
+            failing in a later round stops the fit.
         timeout : float or None, default 600
             Seconds an ``executor`` may take for one round's local designs before
             :class:`~fpd_control.ExecutorError` is raised (``None``: no limit). A task that
