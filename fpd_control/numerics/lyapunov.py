@@ -21,8 +21,17 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from ..errors import FPDValueError, FPDWarning, SizeLimitError
-from .validation import DEFAULT_MEMORY_LIMIT, check_memory
+from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError, FPDWarning, SizeLimitError
+from .validation import (
+    DEFAULT_MEMORY_LIMIT,
+    as_array,
+    as_int,
+    as_memory_limit,
+    as_positive,
+    as_real,
+    as_sparse_matrix,
+    check_memory,
+)
 
 __all__ = [
     "RESIDUAL_LIMIT",
@@ -33,6 +42,36 @@ __all__ = [
     "series_trace",
     "stationary_covariance",
 ]
+
+# ---------------------------------------------------------------------------------------------
+# The arguments
+
+
+def _dense_operand(X, name, shape):
+    """``X`` as a finite real ndarray of ``shape`` (``None``: any size), without a copy when
+    it already is one (the dense solve keeps its memory near one copy of its operands)."""
+    if not (isinstance(X, np.ndarray) and X.dtype.kind == "f"):
+        X = as_array(X, name, shape)
+    elif X.ndim != len(shape) or any(
+        s is not None and s != k for s, k in zip(shape, X.shape, strict=True)
+    ):
+        raise FPDDimensionError(f"{name} must be of shape {shape}, got {X.shape}")
+    elif not np.all(np.isfinite(X)):
+        raise FPDValueError(f"{name} must be finite, got NaN or Inf entries")
+    return X
+
+
+def _sparse_loop(Acl):
+    """The sparse loop ``Acl`` of :func:`series_bound` and :func:`series_trace`: a square,
+    finite, real CSR matrix (kept as it is when it already is one)."""
+    if not (scipy.sparse.issparse(Acl) and Acl.format == "csr" and Acl.dtype.kind == "f"):
+        Acl = as_sparse_matrix(Acl, "Acl")
+    elif not np.all(np.isfinite(Acl.data)):
+        raise FPDValueError("Acl must be finite, got NaN or Inf entries")
+    if Acl.shape[0] != Acl.shape[1] or 0 in Acl.shape:
+        raise FPDDimensionError(f"Acl must be a non-empty square matrix, got shape {Acl.shape}")
+    return Acl
+
 
 # ---------------------------------------------------------------------------------------------
 # Dense: Smith's doubling in a balanced basis
@@ -204,7 +243,10 @@ def stationary_covariance(Acl, W):
     Raises
     ------
     FPDValueError
-        The residual check fails and bounds the error by no less than 100 % (see Notes).
+        The residual check fails and bounds the error by no less than 100 % (see Notes);
+        NaN, Inf or complex entries.
+    FPDArgumentError, FPDDimensionError
+        ``Acl`` not a square array of real numbers, ``W`` not of its shape.
 
     Warns
     -----
@@ -250,10 +292,13 @@ def stationary_covariance(Acl, W):
     >>> bool(np.isclose(X[1, 1], 1 / (1 - 0.99999**2), rtol=1e-12))
     True
     """
-    W = np.asarray(W)
+    Acl = _dense_operand(Acl, "Acl", (None, None))
+    if Acl.shape[0] != Acl.shape[1]:
+        raise FPDDimensionError(f"Acl must be square, got shape {Acl.shape}")
+    W = _dense_operand(W, "W", Acl.shape)
     if W.size == 0 or not np.any(W):
         return np.zeros(W.shape, dtype=np.result_type(Acl, W, float))
-    basis = _balanced_basis(np.asarray(Acl), W)
+    basis = _balanced_basis(Acl, W)
     with np.errstate(all="ignore"):
         doubled = _doubling(basis.A, basis.W)
     if not np.all(np.isfinite(doubled.X)):
@@ -487,6 +532,12 @@ def series_bound(Acl, *, fill_budget=2e7, max_power=64):
         The certificate (``certified``) or, when there is none, the best unweighted bound
         and the reason in ``note``.
 
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        ``Acl`` not a non-empty square sparse matrix of finite real numbers, ``fill_budget``
+        not positive, ``max_power`` not a positive integer.
+
     Notes
     -----
     First the Euclidean norm: ``c = sqrt(||Acl^p||_1 ||Acl^p||_inf)`` for ``p = 1, 2, 4, ...``
@@ -512,6 +563,9 @@ def series_bound(Acl, *, fill_budget=2e7, max_power=64):
     >>> bool(b.certified and b.p == 1 and 0.99 < b.c < 1 and b.weights is not None)
     True
     """
+    Acl = _sparse_loop(Acl)
+    fill_budget = as_positive(fill_budget, "fill_budget")
+    max_power = as_int(max_power, "max_power", minimum=1)
     norms = _power_norms(Acl, fill_budget, max_power)
     p, c = min(norms, key=lambda pc: (pc[1] ** (1.0 / pc[0]), pc[0]))
     if c < 1:
@@ -840,6 +894,19 @@ class _Series:
         raise self._not_converged(block)
 
 
+def _check_series_options(weight, bound, tol, max_terms, memory_limit, time_limit):
+    """Refuse the bad options of :func:`series_trace` before its first product."""
+    if not isinstance(weight, TraceWeight):
+        raise FPDArgumentError(f"weight must be a TraceWeight, got {type(weight).__name__}")
+    if not isinstance(bound, SeriesBound):
+        raise FPDArgumentError(f"bound must be a SeriesBound, got {type(bound).__name__}")
+    as_real(tol, "tol", 0.0, 1.0)
+    as_int(max_terms, "max_terms", minimum=1)
+    as_memory_limit(memory_limit)
+    if time_limit is not None:
+        as_positive(time_limit, "time_limit")
+
+
 def series_trace(
     Acl, F, weight, bound, *, tol=1e-10, max_terms=10000, memory_limit=None, time_limit=None
 ):
@@ -872,7 +939,12 @@ def series_trace(
     Raises
     ------
     FPDValueError
-        The series does not converge within ``max_terms``.
+        The series does not converge within ``max_terms`` or overflows; ``tol`` outside
+        [0, 1].
+    FPDArgumentError, FPDDimensionError
+        ``Acl`` or ``F`` not sparse matrices of finite real numbers of fitting shapes,
+        ``weight`` not a :class:`TraceWeight`, ``bound`` not a :class:`SeriesBound`, bad
+        ``max_terms``, ``memory_limit`` or ``time_limit``.
     SizeLimitError
         Over the memory or the time budget.
 
@@ -905,7 +977,9 @@ def series_trace(
     >>> bool(abs(res.value - exact) <= res.error <= 1e-8 * res.value)
     True
     """
-    Fc = scipy.sparse.csc_matrix(F)
+    Acl = _sparse_loop(Acl)
+    Fc = scipy.sparse.csc_matrix(as_sparse_matrix(F, "F", (Acl.shape[0], None)))
+    _check_series_options(weight, bound, tol, max_terms, memory_limit, time_limit)
     series = _Series(Acl, weight, bound, tol, max_terms, memory_limit, time_limit, Fc.shape[1])
     if not np.isfinite(series.mu):
         raise FPDValueError(
@@ -917,4 +991,9 @@ def series_trace(
     for lo in range(0, Fc.shape[1], COLUMN_BLOCK):
         v, e, t = series.run_block(_Block(Fc[:, lo : lo + COLUMN_BLOCK].tocsr(), lo, 0))
         value, error, terms = value + v, error + e, max(terms, t)
+    if not np.isfinite(value):
+        raise FPDValueError(
+            "the stationary covariance overflows: the closed loop is too close "
+            "to instability or the noise too large"
+        )
     return SeriesResult(float(value), float(error), terms)

@@ -213,6 +213,8 @@ def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
     X : (N, n, n) ndarray
         Hermitian solutions; NaN for problems that did not converge (``A`` not stable).
     converged : (N,) ndarray of bool
+        True where the series converged to ``tol`` within ``max_iter`` doublings (``X``
+        finite).
 
     Raises
     ------
