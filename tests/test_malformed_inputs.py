@@ -56,8 +56,6 @@ CALL_SECONDS = 8
 HEADROOM = 3 * 2**30
 #: Kinds of results: finite numbers, or for a case with ``inf_ok`` also ``inf`` (the KL
 #: rate of an unstable loop), with ``nan_ok`` also NaN (documented "never happened").
-KL_REWORK = pytest.mark.xfail(strict=False, reason="kl rework in progress")
-FIT_REWORK = "distributed fit/rounds/layout/subsystem optimisation in progress"
 
 A2 = np.array([[1.1, 0.2], [0.0, 0.9]])
 B2 = np.array([[0.0], [1.0]])
@@ -396,6 +394,11 @@ def fx():
     ns.stack_Q = np.stack([np.eye(2), 2 * np.eye(2)])
     ns.stack_R = np.stack([G1, G1])
     ns.P = fpd.dfpd(A2, B2, np.eye(2), np.eye(1))[1]
+    ns.trace_weight = numerics.TraceWeight(
+        scipy.sparse.identity(2, format="csr"),
+        scipy.sparse.csr_matrix(ns.design.K),
+        scipy.sparse.csr_matrix(np.eye(1)),
+    )
     return ns
 
 
@@ -610,7 +613,6 @@ CASES = {
             _kw(Sigma=S2, Gamma=G1, noise_cov=S2, k0=np.zeros(1), ideal_state=np.zeros(2)),
         ),
         inf_ok=True,
-        xfail={"*": "kl rework in progress"},
         A="matrix",
         B="matrix",
         K="matrix",
@@ -828,10 +830,10 @@ CASES = {
     "DistributedFPD.kl_rate": case(
         lambda: (fx().dist.kl_rate, [("noise_cov", 1e-3)], _kw(tol=1e-10, max_terms=10000)),
         inf_ok=True,
-        xfail={"*": "kl rework in progress"},
         noise_cov="positive",
+        ok={"tol": ("zero",)},  # 0: the whole finite series
         tol="positive",
-        max_terms="size",
+        max_terms="count",  # a cap on the terms, not an allocation
     ),
     "DistributedFPD.spectral_radius": case(
         lambda: (fx().dist.spectral_radius, [("method", "dense")], _kw(certificate=False)),
@@ -1030,21 +1032,53 @@ CASES = {
             ],
             _kw(Sigma=S2, Gamma=G1, tol=1e-10, max_terms=10000),
         ),
-        xfail={"*": "kl rework in progress"},
         Acl="sparse",
         B="sparse",
         K="sparse",
         controller_cov="cov",
         Sigma="cov",
         Gamma="cov",
+        ok={"tol": ("zero",)},  # 0: the whole finite series
         tol="positive",
-        max_terms="size",
+        max_terms="count",  # a cap on the terms, not an allocation
     ),
     "numerics.stationary_covariance": case(
         lambda: (numerics.stationary_covariance, [("Acl", fx().Acl), ("W", S2)], {}),
-        xfail={"*": "kl rework in progress"},
+        inf_ok=True,  # documented: inf entries when it overflows (an unstable Acl)
         Acl="matrix",
         W="cov",
+    ),
+    "numerics.series_bound": case(
+        lambda: (
+            numerics.series_bound,
+            [("Acl", scipy.sparse.csr_matrix(fx().Acl))],
+            _kw(fill_budget=1e5, max_power=8),
+        ),
+        inf_ok=True,  # no contraction: c and gain inf, with the reason in note
+        Acl="sparse",
+        fill_budget="positive",
+        max_power="count",
+    ),
+    "numerics.series_trace": case(
+        lambda: (
+            numerics.series_trace,
+            [
+                ("Acl", scipy.sparse.csr_matrix(fx().Acl)),
+                ("F", scipy.sparse.identity(2, format="csr")),
+                ("weight", fx().trace_weight),
+                ("bound", numerics.series_bound(scipy.sparse.csr_matrix(fx().Acl))),
+            ],
+            _kw(tol=1e-10, max_terms=10000, memory_limit=2**30, time_limit=60.0),
+        ),
+        ok={"tol": ("zero",), "time_limit": ("None",)},
+        Acl="sparse",
+        F="sparse",
+        weight="obj",
+        bound="obj",
+        tol="positive",
+        max_terms="count",
+        memory_limit="count",
+        time_limit="positive",
     ),
     "numerics.check_stabilisable": case(
         lambda: (numerics.check_stabilisable, [("A", A2), ("B", B2)], {}),
@@ -1243,6 +1277,9 @@ CASES = {
 #: Public classes whose constructors are records the package fills (results), not entry
 #: points: they are covered through the functions that return them.
 RECORDS = {
+    "SeriesBound",
+    "SeriesResult",
+    "TraceWeight",
     "FPDDesign",
     "SimulationResult",
     "OutputFPDDesign",
