@@ -251,7 +251,9 @@ def test_paper_nonlinear_model(tmp_path, capsys):
         (dict(controller_noise="ideal"), "controller_noise must be one of 'optimal', 'paper'"),
         (dict(fmt="jpg"), "fmt must be one of 'png', 'pdf', 'svg'"),
         (dict(runs=1), "runs must be an integer >= 2"),
-        (dict(dpi=0), "dpi must be an integer >= 1"),
+        (dict(dpi=0), "dpi must be an integer >= 10"),
+        (dict(dpi=5), r"dpi must be an integer >= 10 \(at lower resolutions the text"),
+        (dict(dpi=72.0), "dpi must be an integer >= 10"),
         (dict(steps=True), "steps must be an integer >= 1"),
     ],
 )
@@ -450,7 +452,10 @@ def test_lattice_unstable_design_exits_1(tmp_path, capsys):
         (["lattice", "--nodes", "10", "--a", "4.0001"], "a must be in (0, 4]"),
         (["lattice", "--nodes", "10", "--a-range", "3.5:4.2"], "a must be in (0, 4], got 4.2"),
         (["lattice", "--nodes", "10", "--format", "gif"], "invalid choice"),
-        (["lattice", "--nodes", "10", "--dpi", "0"], ">= 1"),
+        (["lattice", "--nodes", "10", "--dpi", "0"], "at least 10 dpi"),
+        (["lattice", "--nodes", "10", "--dpi", "1"], "at least 10 dpi (below, the text"),
+        (["paper", "--dpi", "1"], "expected a resolution of at least 10 dpi"),
+        (["paper", "--dpi", "6"], "got 6"),
         (["paper", "--format", "jpg"], "invalid choice"),
         (["paper", "--controller-noise", "ideal"], "invalid choice"),
         (["paper", "--runs", "1"], ">= 2"),
@@ -473,6 +478,14 @@ def test_bad_arguments_exit_2(argv, message, tmp_path, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "error" in err and message in err and "Traceback" not in err
+
+
+def test_run_lattice_refuses_a_tiny_dpi_before_it_computes(tmp_path):
+    """A resolution at which matplotlib's font renderer fails (a raw RuntimeError at the end
+    of the run) is refused before the design."""
+    with pytest.raises(fpd.FPDArgumentError, match="dpi must be an integer >= 10"):
+        cli.run_lattice(6, steps=6, out=str(tmp_path), progress=False, dpi=3)
+    assert not os.listdir(tmp_path)
 
 
 def test_library_errors_are_reported_not_raised(tmp_path, capsys):

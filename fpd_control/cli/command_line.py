@@ -12,7 +12,7 @@ import sys
 from ..errors import FPDError
 from .lattice import MAX_CELLS, check_logistic, default_lattice_steps, run_lattice
 from .paper import CONTROLLER_NOISE, MODELS, PAPER_L, PAPER_RUNS, run_paper
-from .report import FORMATS
+from .report import FORMATS, MIN_DPI
 
 __all__ = ["PROG", "build_parser", "main"]
 
@@ -30,6 +30,19 @@ def _positive_int(text, minimum=1):
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
     if value < minimum:
         raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+    return value
+
+
+def _dpi(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < MIN_DPI:
+        raise argparse.ArgumentTypeError(
+            f"expected a resolution of at least {MIN_DPI} dpi (below, the text of the figures "
+            f"is under one pixel and cannot be drawn), got {value}"
+        )
     return value
 
 
@@ -271,10 +284,10 @@ def _add_format(parser):
     )
     parser.add_argument(
         "--dpi",
-        type=_positive_int,
+        type=_dpi,
         default=300,
         metavar="DPI",
-        help="resolution of PNG figures (default 300)",
+        help=f"resolution of PNG figures (default 300, at least {MIN_DPI})",
     )
 
 

@@ -16,7 +16,7 @@ import warnings
 import numpy as np
 
 from ..errors import FPDError, SizeLimitError
-from .report import FORMATS, figure, fmt_time, print_table, save
+from .report import FORMATS, check_dpi, figure, fmt_time, print_table, save
 
 __all__ = [
     "run_lattice",
@@ -104,7 +104,7 @@ def run_lattice(
     fmt : {'png', 'pdf', 'svg'}
         File format of the figures.
     dpi : int
-        Resolution of PNG files.
+        Resolution of PNG files (at least 10).
 
     Returns
     -------
@@ -155,6 +155,7 @@ def run_lattice(
     stream = sys.stdout if stream is None else stream
     N = nodes
     _check_lattice_options(N, block, a, a_range, fmt)
+    check_dpi(dpi)
     os.makedirs(out, exist_ok=True)
     seeds = np.random.SeedSequence(seed).spawn(4)  # [a, x0, noise, init]
     steps = default_lattice_steps(N) if steps is None else steps

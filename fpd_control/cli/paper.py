@@ -17,7 +17,7 @@ import typing
 import numpy as np
 
 from ..errors import FPDArgumentError
-from .report import FORMATS, figure, fmt_time, print_table, save
+from .report import FORMATS, check_dpi, figure, fmt_time, print_table, save
 
 __all__ = ["PaperRun", "run_paper", "PAPER_RUNS", "MODELS", "CONTROLLER_NOISE"]
 
@@ -189,7 +189,7 @@ def run_paper(
     fmt : {'png', 'pdf', 'svg'}
         File format of the figures.
     dpi : int
-        Resolution of PNG files (default 300).
+        Resolution of PNG files (default 300; at least 10).
     stream : file, optional
         Where the table goes (default ``sys.stdout``).
 
@@ -204,7 +204,8 @@ def run_paper(
     Raises
     ------
     FPDArgumentError
-        An option outside its choices, ``runs < 2``, ``steps < 1`` or ``dpi < 1``.
+        An option outside its choices, ``runs < 2``, ``steps < 1`` or ``dpi`` below
+        10.
 
     Notes
     -----
@@ -287,9 +288,10 @@ def _paper_settings(out, seed, steps, model, runs, controller_noise, fmt, dpi):
             raise FPDArgumentError(
                 f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}"
             )
-    for value, name, low in ((runs, "runs", 2), (dpi, "dpi", 1), (steps, "steps", 1)):
+    for value, name, low in ((runs, "runs", 2), (steps, "steps", 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise FPDArgumentError(f"{name} must be an integer >= {low}, got {value!r}")
+    check_dpi(dpi)
     return _PaperSettings(
         out, seed, steps, model, runs, controller_noise, fmt, dpi, SETTLING_FRACTION * PAPER_X0
     )

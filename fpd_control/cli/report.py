@@ -2,10 +2,25 @@
 
 import os
 
-__all__ = ["FORMATS", "figure", "save", "print_table", "fmt_time"]
+from ..errors import FPDArgumentError
+
+__all__ = ["FORMATS", "MIN_DPI", "check_dpi", "figure", "save", "print_table", "fmt_time"]
 
 #: Figure formats the commands offer.
 FORMATS = ("png", "pdf", "svg")
+#: Lowest resolution of the figures: below about 7 dpi the smallest text of a figure is
+#: under one pixel, which matplotlib's font renderer refuses (a raw ``RuntimeError``).
+MIN_DPI = 10
+
+
+def check_dpi(dpi):
+    """``dpi`` as an integer >= :data:`MIN_DPI`, or an :class:`~fpd_control.FPDArgumentError`."""
+    if isinstance(dpi, bool) or not isinstance(dpi, int) or dpi < MIN_DPI:
+        raise FPDArgumentError(
+            f"dpi must be an integer >= {MIN_DPI} (at lower resolutions the text of the "
+            f"figures is under one pixel and cannot be drawn), got {dpi!r}"
+        )
+    return dpi
 
 
 def figure(nrows=1, ncols=1, figsize=(6.4, 4.0), sharex=False):
@@ -18,6 +33,7 @@ def figure(nrows=1, ncols=1, figsize=(6.4, 4.0), sharex=False):
 
 
 def save(fig, out, name, written, dpi=300):
+    check_dpi(dpi)
     path = os.path.join(out, name)
     fig.savefig(path, dpi=dpi)
     written.append(path)
