@@ -208,7 +208,7 @@ class CirculantDesign:
             block-circulant ``A``, the ``(b, m)`` actuators and the ``(m, m)`` ideal
             controller covariance of every block, and the ``(b,)`` ideal state variances of
             the nodes of a block.
-        noise_cov : float, (n,) array_like or diagonal scipy.sparse matrix, optional
+        noise_cov : float, (n,) array_like, or a diagonal (n, n) matrix, optional
             Plant noise variances per node, for the KL rate; they must repeat block by block.
             Default: the ideal variances ``Sigma``, as in the paper.
         method : {None, 'slycot', 'scipy'}, optional
@@ -224,8 +224,7 @@ class CirculantDesign:
         ------
         FPDArgumentError, FPDDimensionError, FPDValueError
             ``noise_cov`` not real numbers, not one or ``n`` variances, not positive and
-            finite, with off-diagonal entries (a dense matrix counts as such), or not
-            periodic in the block.
+            finite, with nonzero off-diagonal entries, or not periodic in the block.
         """
         b, kernel, B, Gamma, var = structure
         noise = None
@@ -286,6 +285,8 @@ def _periodic_variances(kind, vals, b):
         "noise_cov must be per-node variances periodic in the block (of "
         f"{b} nodes) for the spatially invariant design"
     )
+    if kind == "dense" and not np.any(vals - np.diag(np.diagonal(vals))):
+        kind, vals = "diag", np.array(np.diagonal(vals))  # a dense matrix that is diagonal
     if kind != "diag":
         raise FPDValueError(f"{expected}, got a covariance with off-diagonal entries")
     off = np.flatnonzero(vals != np.tile(vals[:b], vals.size // b))

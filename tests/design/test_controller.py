@@ -243,8 +243,9 @@ def test_sample_keeps_its_python_control_meaning():
     with pytest.raises(ValueError) as own:  # python-control's own error, in its own words
         control.ss(1.2, 1.0, 1.0, 0.0, dt=True).sample(0.1)
     refusal = re.escape(str(own.value))
-    with pytest.raises(ValueError, match=refusal):
+    with pytest.raises(fpd.FPDValueError, match=refusal) as mine:  # also that ValueError
         ctrl.sample(0.1)
+    assert isinstance(mine.value, ValueError) and "already discrete-time" in str(mine.value)
     with pytest.raises(ValueError, match=refusal) as info:
         control.StateSpace.sample(ctrl, 0.1)
     assert not isinstance(info.value, fpd.FPDError)

@@ -1016,6 +1016,31 @@ def test_centralised_design_paths_agree_and_bound_the_distributed_rate():
     assert sp_dense.kl_rate == pytest.approx(dense.kl_rate, rel=1e-10)
 
 
+def test_circulant_path_accepts_a_dense_noise_covariance_that_is_diagonal():
+    """The circulant path of centralised_design reads a dense (n, n) noise covariance that is
+    diagonal as its variances (it refused it as "with off-diagonal entries"), and the rate
+    is that of the dense design; a dense matrix with an off-diagonal entry is still refused."""
+    d = small_ring_design().fit()
+    variances = np.tile([2e-3, 5e-4], 6)
+    circ = d.centralised_design(noise_cov=np.diag(variances), max_n=1)
+    assert isinstance(circ, fpd.CirculantDesign)
+    assert circ.kl_rate == pytest.approx(
+        d.centralised_design(noise_cov=variances, max_n=1).kl_rate, rel=1e-14
+    )
+    ref = fpd.fpd_design(
+        fpd.cml_jacobian(12, 3.0, 0.33),
+        d.input_matrix(),
+        Sigma=1e-3 * np.eye(12),
+        Gamma=0.1 * np.eye(6),
+        noise_cov=np.diag(variances),
+    )
+    assert circ.kl_rate == pytest.approx(ref.kl_rate, rel=1e-10)
+    correlated = np.diag(variances)
+    correlated[0, 1] = correlated[1, 0] = 1e-4
+    with pytest.raises(fpd.FPDValueError, match="got a covariance with off-diagonal entries"):
+        d.centralised_design(noise_cov=correlated, max_n=1)
+
+
 def test_centralised_design_validation_and_refusal_above_max_n():
     A = fpd.cml_jacobian(1600, 3.0, 0.33, sparse=True).tolil()
     A[0, 0] += 0.01  # not spatially invariant any more

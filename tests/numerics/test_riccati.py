@@ -751,7 +751,9 @@ def test_doubling_solve_gives_nan_only_to_the_problems_with_a_singular_matrix():
 def test_batched_riccati_errors_argument_and_the_empty_stack():
     """``errors`` is 'raise' (three results) or 'return' (a fourth, the failures); anything
     else is refused by name. An empty stack returns empty results in the same form."""
-    with pytest.raises(ValueError, match=r"^errors must be 'raise' or 'return', got 'ignore'$"):
+    with pytest.raises(
+        fpd.FPDValueError, match=r"^errors must be 'raise' or 'return', got 'ignore'$"
+    ):
         solve_riccati_batched(
             np.ones((1, 1, 1)),
             np.ones((1, 1, 1)),
