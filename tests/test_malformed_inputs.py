@@ -40,6 +40,8 @@ import matplotlib
 import numpy as np
 import pytest
 import scipy.sparse
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import fpd_control as fpd
 import fpd_control.lattice.networks as networks
@@ -1508,3 +1510,68 @@ def test_malformed_argument_is_refused_or_harmless(cid, arg):
     if not _same(before, _fingerprint(again)):
         problems.append("the valid call returns something else after the malformed ones")
     assert not problems, f"{cid}:\n  " + "\n  ".join(problems)
+
+
+# ---------------------------------------------------------------------------------------------
+# The bad entry anywhere: a property test
+
+#: Kinds of the array arguments whose entries the property test corrupts.
+ARRAY_KINDS = ("matrix", "cov", "vector", "stack", "sparse")
+#: The bad entries, and the cases for which each is valid.
+ENTRIES = {"nan": np.nan, "inf": np.inf, "-inf": -np.inf, "complex": 1.0 + 1j}
+
+
+def _array_arguments():
+    """``(case id, argument)`` of every array argument of :data:`CASES` (sorted: the
+    property test draws from a fixed list)."""
+    return sorted(
+        (cid, arg) for cid, c in CASES.items() for arg, k in c.kinds.items() if k in ARRAY_KINDS
+    )
+
+
+def _corrupt(valid, label, index, axis, change):
+    """``valid`` with, with ``change``, one slice along ``axis`` dropped or repeated, then the
+    entry ``index`` (modulo its size) set to ``ENTRIES[label]``."""
+    sparse_in = scipy.sparse.issparse(valid)
+    V = np.array(
+        valid.toarray() if sparse_in else valid, dtype=complex if label == "complex" else float
+    )
+    if change and V.ndim and V.shape[axis % V.ndim] > 1:
+        axis = axis % V.ndim
+        V = (
+            np.delete(V, -1, axis)
+            if change == "drop"
+            else np.concatenate([V, np.take(V, [0], axis)], axis)
+        )
+    V.flat[index % V.size] = ENTRIES[label]
+    if sparse_in and V.ndim == 2:
+        return scipy.sparse.csr_matrix(V)
+    return V
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None)
+@given(
+    target=st.sampled_from(_array_arguments()),
+    label=st.sampled_from(sorted(ENTRIES)),
+    index=st.integers(0, 10**6),
+    axis=st.integers(0, 3),
+    change=st.sampled_from([None, "drop", "repeat"]),
+)
+def test_bad_entries_anywhere(target, label, index, axis, change):
+    """A NaN, an Inf or a complex entry anywhere in an array argument (in any position, and
+    with a wrong shape on top) is refused with an ``FPDError``, never a raw exception or a
+    hang; where the case documents it as valid, the answer is finite (or a documented
+    ``inf``/``nan``)."""
+    cid, arg = target
+    c = CASES[cid]
+    fn, pos, kw = c.make()
+    valid = dict(pos).get(arg, kw.get(arg))
+    if valid is None or np.size(valid.toarray() if scipy.sparse.issparse(valid) else valid) == 0:
+        return
+    allowed = (label == "complex" and c.complex_ok) or (label != "complex" and c.nonfinite_ok)
+    bad = Bad(label, _corrupt(valid, label, index, axis, change), refuse=not allowed)
+    p2, kw2 = _substitute(pos, kw, arg, bad.value)
+    why = _verdict(c, fn, p2, kw2, bad)
+    # a wrong shape may also be refused for its shape (still an FPDError: no problem), and a
+    # valid-shaped call that is refused anyway is what the test asks for
+    assert why is None, f"{cid}({arg} with {label} at {index}, {change or 'same'} shape): {why}"
