@@ -14,7 +14,7 @@ import numbers
 import numpy as np
 
 from .errors import FPDArgumentError, FPDDimensionError, FPDValueError
-from .numerics.validation import as_real_array, check_real
+from .numerics.validation import as_bool, as_name, as_real_array, check_real
 
 __all__ = ["plot_trajectories", "plot_spacetime", "plot_convergence"]
 
@@ -96,12 +96,11 @@ def _as_runs(v, name, k, T):
 
 def _as_band(band):
     """Two percentiles ``0 <= lo < hi <= 100``."""
-    try:
-        lo, hi = (float(b) for b in band)
-    except (TypeError, ValueError):
-        raise FPDArgumentError(
-            f"band must be two percentiles (lo, hi), e.g. (5, 95), got {band!r}"
-        ) from None
+    expected = "two percentiles (lo, hi), e.g. (5, 95)"
+    pair = as_real_array(band, "band", expected)
+    if pair.shape != (2,):
+        raise FPDArgumentError(f"band must be {expected}, got {band!r}")
+    lo, hi = (float(b) for b in pair)
     if not (0 <= lo < hi <= 100):
         raise FPDValueError(f"band must satisfy 0 <= lo < hi <= 100, got {band!r}")
     return lo, hi
@@ -281,7 +280,7 @@ def plot_trajectories(
         if Y.shape[0] <= _MAX_LEGEND:
             _legend_outside(a)
     axes[-1].set_xlabel(xlabel)
-    if title is not None:
+    if as_name(title, "title") is not None:
         axes[0].set_title(title)
     return fig
 
@@ -437,6 +436,7 @@ def plot_spacetime(
     >>> bool(im.norm.vmin == -im.norm.vmax) and len(fig.axes) == 2   # centred; colour bar
     True
     """
+    colorbar = as_bool(colorbar, "colorbar")
     Z = as_real_array(z, "z", "an (L, T) array of real numbers")
     if Z.ndim != 2 or Z.size == 0:
         raise FPDDimensionError(
@@ -486,7 +486,7 @@ def plot_spacetime(
             bar.set_ticks(np.concatenate([-pos[::-1], [0.0], pos]))
             bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
             bar.ax.yaxis.set_minor_locator(NullLocator())
-    if title is not None:
+    if as_name(title, "title") is not None:
         # raised above the "control on" label by the label's height and a gap, in points
         pad = 6.0 if on_label is None else 2.0 + 1.5 * on_label.get_fontsize() + 6.0
         a.set_title(title, pad=pad)
@@ -623,8 +623,7 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     >>> top.get_yscale() == "log" and len(bottom.get_lines()[0].get_xdata()) == 1
     True
     """
-    if not isinstance(spectral_radius, (bool, np.bool_)):
-        raise FPDArgumentError(f"spectral_radius must be True or False, got {spectral_radius!r}")
+    spectral_radius = as_bool(spectral_radius, "spectral_radius")
     res, rho = _history_arrays(history)
     if not spectral_radius:
         rho = None
@@ -642,7 +641,7 @@ def plot_convergence(history, *, ax=None, title=None, spectral_radius=True):
     a.semilogy(rounds, positive, "o-", color="C0", markersize=4, label="residual max |ΔK|")
     a.set_ylabel("residual max |ΔK|")
     a.grid(True, which="both", alpha=0.3)
-    if title is not None:
+    if as_name(title, "title") is not None:
         a.set_title(title)
     if rho is not None:
         b = axes[1]

@@ -18,7 +18,7 @@ import numpy as np
 from ..design.simulation import settled_from
 from ..errors import FPDArgumentError
 from .paper_figure import paper_figure, settling_summary
-from .report import FORMATS, fmt_time, print_table
+from .report import FORMATS, check_dpi, fmt_time, print_table
 
 __all__ = ["PaperRun", "run_paper", "PAPER_RUNS", "MODELS", "CONTROLLER_NOISE"]
 
@@ -196,7 +196,7 @@ def run_paper(
     fmt : {'png', 'pdf', 'svg'}
         File format of the figures.
     dpi : int
-        Resolution of PNG files (default 300).
+        Resolution of PNG files (default 300; at least 10).
     stream : file, optional
         Where the table goes (default ``sys.stdout``).
 
@@ -211,7 +211,8 @@ def run_paper(
     Raises
     ------
     FPDArgumentError
-        An option outside its choices, ``runs < 2``, ``steps < 1`` or ``dpi < 1``.
+        An option outside its choices, ``runs < 2``, ``steps < 1`` or ``dpi`` below
+        10.
 
     Notes
     -----
@@ -309,9 +310,10 @@ def _paper_settings(out, seed, steps, model, runs, controller_noise, fmt, dpi):
             raise FPDArgumentError(
                 f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}"
             )
-    for value, name, low in ((runs, "runs", 2), (dpi, "dpi", 1), (steps, "steps", 1)):
+    for value, name, low in ((runs, "runs", 2), (steps, "steps", 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise FPDArgumentError(f"{name} must be an integer >= {low}, got {value!r}")
+    check_dpi(dpi)
     return _PaperSettings(
         out, seed, steps, model, runs, controller_noise, fmt, dpi, SETTLING_FRACTION * PAPER_X0
     )

@@ -43,7 +43,14 @@ import scipy.sparse
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
 from ..numerics.node_covariance import NodeCovariance
-from ..numerics.validation import as_int, as_matrix, as_real, as_sparse_matrix
+from ..numerics.validation import (
+    as_bool,
+    as_int,
+    as_matrix,
+    as_real,
+    as_sparse_matrix,
+    ndim_of,
+)
 from .certificate import CertificateMixin
 from .diagnosis import warn_fit_end
 from .fit import FitOptions, message_passing
@@ -77,6 +84,21 @@ _FITTED = (
 
 # ---------------------------------------------------------------------------------------------
 # Argument parsing
+
+
+def _as_labels(labels, n):
+    """The block labels of :meth:`DistributedFPD.from_partition`: one per node (1-D)."""
+    if ndim_of(labels) is None:
+        raise FPDArgumentError(
+            f"labels must be a 1-D array of ({n},) integer block labels, got a ragged "
+            f"{type(labels).__name__}"
+        )
+    lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
+    if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
+        raise FPDDimensionError(
+            f"labels must be ({n},), one block label per node, got shape {np.shape(lab)}"
+        )
+    return lab
 
 
 def _parse_A(A):
@@ -347,12 +369,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         obj = cls.__new__(cls)
         A_parsed, _ = _parse_A(A)
         n = A_parsed.shape[0]
-        lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
-        if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
-            raise FPDDimensionError(
-                f"labels must be ({n},), one block label per node, got shape {np.shape(lab)}"
-            )
-        table = SubsystemTable.from_partition(lab, B=B, Gamma=Gamma)
+        table = SubsystemTable.from_partition(_as_labels(labels, n), B=B, Gamma=Gamma)
         obj._subsystem_objects = None
         obj._setup(A_parsed, Sigma, table, halo, external_weight, dt)
         return obj
@@ -471,7 +488,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             init=init,
             rng=rng,
             executor=executor,
-            progress=progress,
+            progress=as_bool(progress, "progress"),
             solver=solver,
             adaptive=adaptive,
             timeout=timeout,
