@@ -4,6 +4,7 @@ views."""
 import concurrent.futures
 import contextlib
 import re
+import sys
 import threading
 import time
 import warnings
@@ -1830,12 +1831,13 @@ def test_from_partition_defaults_and_an_unspecified_time_step():
     assert d.dt is True and quiet_fit(d).closed_loop().dt is True
 
 
-def test_the_progress_bar_names_the_rounds_and_says_how_the_fit_ended(capsys):
+def test_the_progress_bar_names_the_rounds_and_says_how_the_fit_ended(capsys, monkeypatch):
     """progress=False (the default) prints nothing. progress=True draws 'DistributedFPD
     rounds [bar] k/max_iter  time' on stderr: at the last round with that round's residual,
     at the end with whether the fit converged and the last residual."""
     d = small_ring_design().fit()
     assert capsys.readouterr() == ("", "")
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # frames are drawn on a terminal
     d.fit(progress=True)
     last = d.history_["residual"][-1]
     draws = capsys.readouterr().err.split("\r")
