@@ -6,6 +6,7 @@ runs it (``tests/test_docs.py``).
 """
 
 import os
+import pathlib
 import sys
 
 import matplotlib
@@ -86,22 +87,18 @@ html_theme_options = {
     "footer_start": ["copyright"],
     "footer_end": ["sphinx-version"],
 }
-# the section navigation only where a section has pages (the API and the gallery)
+# The section navigation (the primary sidebar) only where a section has pages: the API
+# reference and the gallery. Every other page of docs/ is a single page, whose sidebar would
+# be an empty "Section Navigation" heading (tests/test_docs.py checks that none is).
+SECTIONS = {"api"}
 html_sidebars = {
-    page: []
-    for page in (
-        "index",
-        "getting_started",
-        "from_dlqr",
-        "mathematics",
-        "distributed",
-        "dask",
-        "command_line",
-        "benchmarks",
-        "changelog",
-    )
+    page.stem: []
+    for page in pathlib.Path(__file__).parent.glob("*.rst")
+    if page.stem not in SECTIONS
 }
 html_show_sourcelink = False
+# "On this page" of an API page lists its members as "kl_rate", not "DistributedFPD.kl_rate"
+toc_object_entries_show_parents = "hide"
 math_number_all = False
 
 # Temporary (listed for the owners of distributed.py): its docstrings write shapes as

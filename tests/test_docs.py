@@ -1,5 +1,8 @@
 """The documentation: it builds with Sphinx with warnings as errors, documents every public
-name, shows every example of the gallery, and points nowhere outside the repository."""
+name, shows every example of the gallery, and points nowhere outside the repository; the
+built site shows no path of the build machine and no raw Markdown table, has no empty
+sidebar, and nothing on any page is cut off at 1280 px in headless Chromium
+(``tests/docs_browser.py``). One build serves all the tests of the docs stage."""
 
 import importlib.util
 import os
@@ -8,6 +11,7 @@ import re
 import subprocess
 import sys
 
+import docs_browser
 import pytest
 
 import fpd_control
@@ -17,7 +21,7 @@ DOCS = ROOT / "docs"
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 README = (ROOT / "README.md").read_text()
 
-DOCS_MODULES = ("sphinx", "numpydoc", "sphinx_gallery", "pydata_sphinx_theme")
+DOCS_MODULES = ("sphinx", "numpydoc", "sphinx_gallery", "pydata_sphinx_theme", "selenium")
 
 
 def require_docs_extra():
@@ -119,6 +123,74 @@ def test_command_line_page_shows_fig1_and_the_table(html):
     assert "fig1.png" in text and "lattice_spacetime.png" in text
     assert "global FPD, distributed" in text and "KL, Gamma as cov." in text
     assert (html / "_images" / "fig1.png").is_file()
+
+
+#: Text files of the built site (the pickled .doctrees are the build's cache, not the site).
+SITE_TEXT = (".html", ".txt", ".js", ".css", ".json", ".csv", ".py", ".ipynb", ".svg", ".inv")
+#: Folders that only a build machine has.
+MACHINE_FOLDERS = ("/work/", "/root/", "/tmp/", "/home/", "/Users/", "C:\\")
+#: A Markdown table's rule line: |---|---| (with optional colons and spaces)
+MARKDOWN_RULE = re.compile(r"^\s*\|?\s*:?-{3,}:?\s*(\|\s*:?-{3,}:?\s*)+\|?\s*$", re.M)
+
+
+def site_files(html):
+    return [p for p in html.rglob("*") if p.suffix in SITE_TEXT and ".doctrees" not in p.parts]
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_no_page_shows_a_path_of_the_build_machine(html):
+    forbidden = (str(ROOT), str(html), str(ROOT.resolve()), *MACHINE_FOLDERS)
+    found = {}
+    for path in site_files(html):
+        text = path.read_text(errors="replace")
+        hits = sorted({f for f in forbidden if f in text})
+        if hits:
+            found[str(path.relative_to(html))] = hits
+    assert not found, f"absolute paths in the built site: {found}"
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_no_page_shows_a_raw_markdown_table(html):
+    raw = []
+    for page in html.rglob("*.html"):
+        for block in re.findall(r"<pre[^>]*>(.*?)</pre>", page.read_text(), flags=re.S):
+            if MARKDOWN_RULE.search(re.sub(r"<[^>]+>", "", block)):
+                raw.append(str(page.relative_to(html)))
+    assert not raw, f"Markdown tables shown as text (use bench-table or list-table): {raw}"
+    bench = (html / "benchmarks.html").read_text()
+    assert bench.count('<table class="bench-table') >= 8  # every benchmark table is a table
+    maths = (html / "mathematics.html").read_text()
+    for threshold in ("0.3", "0.2", "0.15"):  # the capture rates name their threshold
+        assert f"captured, threshold {threshold}</p></th>" in maths, threshold
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_no_page_has_an_empty_sidebar(html):
+    empty = re.compile(
+        r'aria-label="Section Navigation">\s*<p class="bd-links__title"[^>]*>'
+        r'Section Navigation</p>\s*<div class="bd-toc-item navbar-nav">\s*</div>'
+    )
+    pages = [str(p.relative_to(html)) for p in html.rglob("*.html") if empty.search(p.read_text())]
+    assert not pages, f"an empty 'Section Navigation' sidebar on {pages}"
+    assert 'aria-label="Section Navigation"' in (html / "api.html").read_text()  # the API's stays
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_nothing_is_cut_off_at_1280_px_in_chromium(html):
+    browser, driver = docs_browser.find_chromium()
+    if browser is None or driver is None:
+        pytest.skip(
+            "chromium and chromedriver are not installed and could not be (.ci/run installs "
+            "them with apt-get install chromium chromium-driver): the pages were not measured"
+        )
+    results = docs_browser.measure(html, widths=(1280,))
+    assert len(results) >= len(EXAMPLES) + 10  # every page was read
+    bad = {page: r for page, r in results.items() if r[1280]["problems"]}
+    assert not bad, "cut off at 1280 px:\n" + docs_browser.report(bad)
 
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])

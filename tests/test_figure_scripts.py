@@ -1,7 +1,9 @@
 """The scripts in benchmarks/ that produce the figures quoted in closing notes still run and
 still give those figures' qualitative results."""
 
+import csv
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -37,10 +39,29 @@ def test_distributed_figures():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("runs", ["40"])
-def test_capture_fraction(runs):
-    out = run("capture_fraction.py", "--runs", runs)
-    rows = [line.split() for line in out.splitlines()[1:]]
-    controlled = {float(r[0]): float(r[1]) for r in rows}
-    uncontrolled = {float(r[0]): float(r[2]) for r in rows}
-    assert controlled[0.3] >= 0.9 and uncontrolled[0.3] == 0.0
+def test_capture_fraction(tmp_path):
+    table = tmp_path / "capture.csv"
+    out = run("capture_fraction.py", "--runs", "40", "--csv", str(table))
+    lines = out.splitlines()
+    assert re.split(r"\s{2,}", lines[0])[3:] == [
+        f"captured, threshold {t}" for t in ("0.3", "0.2", "0.15")
+    ]
+    rows = {
+        tuple(c[:2]): [float(x) for x in c[3:]]
+        for c in map(lambda x: re.split(r"\s{2,}", x), lines[1:])
+    }
+    ring = rows[("DistributedFPD, 30-node ring, blocks of 2", "within 0.05 of z*")]
+    assert ring[0] >= 0.9 and rows[("uncontrolled, 30-node ring", "within 0.05 of z*")] == [0, 0, 0]
+    near, anywhere = (
+        rows[("global FPD, 5-node lattice, pins 1 and 5", s)]
+        for s in ("within 0.05 of z*", "uniform in [0, 1]")
+    )
+    for fractions in (ring, near, anywhere):  # a lower threshold captures fewer runs
+        assert fractions == sorted(fractions, reverse=True)
+    assert anywhere[0] < near[0] < ring[0]  # linear feedback captures only near z*
+    # the CSV for the docs: a comment that names the command, then the same table
+    text = table.read_text().splitlines()
+    assert text[0].startswith("# ``python benchmarks/capture_fraction.py --runs 40``")
+    assert list(csv.reader(text[1:]))[1:] == [
+        [*k, "40", *(f"{v:.3f}" for v in f)] for k, f in rows.items()
+    ]

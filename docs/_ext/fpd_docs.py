@@ -11,12 +11,21 @@ hand-kept lists:
   line while the site is built.
 
 It also provides ``reset_argv`` for sphinx-gallery: every example runs with ``--out`` pointing
-into the build tree, as the test suite runs it with ``--out DIR``.
+into the build tree (a relative path: the site shows no folder of the build machine), as the
+test suite runs it with ``--out DIR``; and the ``bench-table`` directive, which renders a
+benchmark's CSV file as a table.
 """
 
+import csv
 import importlib
 import inspect
 import os
+import re
+
+from docutils import nodes
+from docutils.parsers.rst import directives
+from docutils.statemachine import StringList
+from sphinx.util.docutils import SphinxDirective
 
 #: Modules whose public names are used as ``fpd_control.<module>.<name>``.
 EXTRA_MODULES = (
@@ -120,13 +129,95 @@ def generate(app, config=None):
 
 
 def reset_argv(gallery_conf, script_vars):
-    """Arguments of every gallery example: ``--out`` inside the build tree."""
+    """Arguments of every gallery example: ``--out`` inside the build tree, relative to the
+    folder the example runs in (sphinx-gallery runs it in ``examples/``), so that what it
+    prints (``wrote ../docs/auto_examples/_out/...``) names no folder of the build machine."""
     out = os.path.join(gallery_conf["src_dir"], "auto_examples", "_out")
     os.makedirs(out, exist_ok=True)
-    return ["--out", out]
+    here = os.path.dirname(os.path.abspath(script_vars["src_file"]))
+    return ["--out", os.path.relpath(out, here)]
+
+
+#: A cell that reads as a number (right-aligned): ``1.00581``, ``<=0.6460``, ``1.5e+05``,
+#: ``12 %``, ``1.00651 (5 it)``, or a dash for none
+_NUMBER = re.compile(
+    r"^(<=|>=|<|>|~)?\s*[-+]?(\d[\d,]*\.?\d*|\.\d+)([eE][-+]?\d+)?\s*(%|x|\(\s*\d+ it\))?$"
+    r"|^[-—]$"
+)
+
+
+class BenchTable(SphinxDirective):
+    """``.. bench-table:: _static/NAME.csv``: a benchmark's CSV file as a table.
+
+    The file's first row that is not a comment is the header; lines starting with ``#`` are
+    reST shown under the table (say there which command printed the numbers, when and on
+    which machine). Cells that are numbers are right-aligned. Option ``:caption:`` (reST)
+    titles the table. A benchmark script writes such a file with the ``csv`` module::
+
+        print("# python benchmarks/NAME.py, 2-core machine", file=fh)
+        csv.writer(fh).writerows([header, *rows])
+    """
+
+    required_arguments = 1
+    has_content = False
+    option_spec = {"caption": directives.unchanged}
+
+    def run(self):
+        rel, path = self.env.relfn2path(self.arguments[0])
+        self.env.note_dependency(rel)
+        try:
+            with open(path, encoding="utf-8", newline="") as fh:
+                lines = fh.read().splitlines()
+        except OSError as exc:
+            raise self.error(f"bench-table: cannot read {self.arguments[0]}: {exc}") from exc
+        notes = [line[1:].strip() for line in lines if line.startswith("#")]
+        rows = list(csv.reader(line for line in lines if line.strip() and line[0] != "#"))
+        if not rows or any(len(r) != len(rows[0]) for r in rows):
+            raise self.error(
+                f"bench-table: {self.arguments[0]} needs a header row and rows of as many "
+                f"cells ({[len(r) for r in rows]})"
+            )
+        table = nodes.table(classes=["bench-table"])
+        if "caption" in self.options:
+            text, messages = self.state.inline_text(self.options["caption"], self.lineno)
+            table += nodes.title(self.options["caption"], "", *text, *messages)
+        group = nodes.tgroup(cols=len(rows[0]))
+        table += group
+        group += [nodes.colspec(colwidth=1) for _ in rows[0]]
+        group += nodes.thead("", self._row(rows[0]))
+        group += nodes.tbody("", *(self._row(r) for r in rows[1:]))
+        out = [table]
+        if notes:
+            note = nodes.container(classes=["bench-table-note"])
+            self.state.nested_parse(StringList(notes, rel), self.content_offset, note)
+            out.append(note)
+        return out
+
+    @staticmethod
+    def _row(cells):
+        row = nodes.row()
+        for cell in cells:
+            number = bool(_NUMBER.match(cell.strip()))
+            row += nodes.entry(
+                "", nodes.paragraph(text=cell.strip()), classes=["bench-number"] if number else []
+            )
+        return row
+
+
+def break_dotted_title(app, pagename, templatename, context, doctree):
+    """Let the title of an API page (``fpd_control.lattice.networks.coupled_map_network``)
+    wrap after its dots rather than inside a name: a ``<wbr>`` after every dot of its h1."""
+    body = context.get("body", "")
+    if not pagename.startswith("generated/") or "<h1>" not in body:
+        return
+    start = body.index("<h1>")
+    end = body.index("</h1>", start)  # the text, then the headerlink (no dot in either tag)
+    context["body"] = body[:start] + body[start:end].replace(".", ".<wbr>") + body[end:]
 
 
 def setup(app):
+    app.add_directive("bench-table", BenchTable)
+    app.connect("html-page-context", break_dotted_title)
     # before autosummary reads its sources (autosummary_generate lists the generated file)
     app.connect("config-inited", generate, priority=100)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
