@@ -4,6 +4,7 @@ built site shows no path of the build machine and no raw Markdown table, has no 
 sidebar, and nothing on any page is cut off at 1280 px in headless Chromium
 (``tests/docs_browser.py``). One build serves all the tests of the docs stage."""
 
+import csv
 import importlib.util
 import os
 import pathlib
@@ -200,6 +201,38 @@ def test_examples_have_a_gallery_title(script):
     match = re.match(r'"""\n(?P<title>[^\n]+)\n(?P<rule>=+)\n', text)
     assert match, f"{script.name}: the docstring must start with a title line and ==== below"
     assert len(match["rule"]) >= len(match["title"]), script.name
+
+
+def test_the_pages_state_the_budgets_and_thresholds_the_code_has():
+    """The sentences on timeouts, the verdict's budget and the capture threshold quote the
+    code's own defaults and constants."""
+    import inspect
+
+    from fpd_control.cli.lattice import CAPTURE_TOL
+    from fpd_control.distributed import certificate
+
+    fit = inspect.signature(fpd_control.DistributedFPD.fit).parameters
+    certify = inspect.signature(fpd_control.DistributedFPD.certify).parameters
+    captured = inspect.signature(fpd_control.LatticeSimulation.captured).parameters
+    distributed = (DOCS / "distributed.rst").read_text()
+    glossary = (DOCS / "glossary.rst").read_text()
+    assert "bounds the whole fit" not in distributed
+    assert f"``timeout={fit['timeout'].default:g}`` bounds one thing" in distributed
+    assert f"``max_iter`` (default {fit['max_iter'].default})" in distributed
+    budget = f"max(seconds of the rounds, {certificate.MIN_VERDICT_SECONDS:g} s)"
+    dense = f"dense eigenvalues up to {certificate.DENSE_VERDICT_MAX_N} nodes"
+    for page in (distributed, glossary):
+        assert budget in page and f"certify(timeout={certify['timeout'].default:g})" in page
+    assert dense in distributed and f"above {certificate.DENSE_VERDICT_MAX_N} nodes" in glossary
+    # the capture threshold: one default for captured() and the command line, named where
+    # capture rates are quoted
+    assert captured["tol"].default == CAPTURE_TOL
+    maths = (DOCS / "mathematics.rst").read_text()
+    assert f"whose default threshold {CAPTURE_TOL:g} is also the one" in maths
+    assert ".. bench-table:: _static/capture_fraction.csv" in maths
+    rows = (DOCS / "_static" / "capture_fraction.csv").read_text().splitlines()
+    header = next(csv.reader(r for r in rows if not r.startswith("#")))
+    assert header[-3:] == [f"captured, threshold {t}" for t in ("0.3", "0.2", "0.15")]
 
 
 def test_getting_started_has_the_readme_commands():

@@ -437,8 +437,10 @@ def simulate_lattice(
     Linear feedback from a linearisation captures the chaotic lattice only near ``z*``. At
     ``a = 3.9``, ``eps = 0.33``, pins at sites 1 and 5 of the 5-site lattice, noise variance
     ``1e-3`` and always-on feedback, 69 % of 1000 runs started within 0.05 of ``z*`` are
-    captured (:meth:`LatticeSimulation.captured` after 100 steps), against 5.1 % of 1000 runs
-    started uniformly in ``[0, 1]`` (measured with this function, seeds 0 and 1). Hence
+    captured after 100 steps (:meth:`LatticeSimulation.captured` at its default threshold
+    0.3; 30 % at 0.2, 9 % at 0.15), against 5.1 % of 1000 runs started uniformly in
+    ``[0, 1]`` (measured with this function, seeds 0 and 1, by
+    ``benchmarks/capture_fraction.py``). Hence
     ``capture_radius`` (OGY-style switching) and ``saturation``. Non-finite states of a
     diverged run stay non-finite (no warning).
 
