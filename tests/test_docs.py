@@ -141,13 +141,16 @@ def site_files(html):
 @pytest.mark.slow
 @pytest.mark.docs
 def test_no_page_shows_a_path_of_the_build_machine(html):
-    forbidden = (str(ROOT), str(html), str(ROOT.resolve()), *MACHINE_FOLDERS)
+    here = (str(ROOT), str(ROOT.resolve()), str(html))  # nowhere, not even in vendored files
     found = {}
     for path in site_files(html):
+        rel = path.relative_to(html)
+        # the theme's and MathJax's own files (_static/<folder>/) quote folders of theirs
+        vendored = rel.parts[0] == "_static" and len(rel.parts) > 2
         text = path.read_text(errors="replace")
-        hits = sorted({f for f in forbidden if f in text})
+        hits = sorted({f for f in here + (() if vendored else MACHINE_FOLDERS) if f in text})
         if hits:
-            found[str(path.relative_to(html))] = hits
+            found[str(rel)] = hits
     assert not found, f"absolute paths in the built site: {found}"
 
 
@@ -233,6 +236,30 @@ def test_the_pages_state_the_budgets_and_thresholds_the_code_has():
     rows = (DOCS / "_static" / "capture_fraction.csv").read_text().splitlines()
     header = next(csv.reader(r for r in rows if not r.startswith("#")))
     assert header[-3:] == [f"captured, threshold {t}" for t in ("0.3", "0.2", "0.15")]
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_every_benchmark_csv_is_a_table_on_a_page():  # docs: imports Sphinx
+    """Each CSV file of docs/_static has a header and rows of as many cells, and a page shows
+    it with the bench-table directive (whose number cells are right-aligned)."""
+    sys.path.insert(0, str(DOCS / "_ext"))
+    try:
+        import fpd_docs
+    finally:
+        sys.path.remove(str(DOCS / "_ext"))
+    for cell in ("1.00581", "<=0.6460", "1.5096e+05", "12 %", "1.00651 (5 it)", "-", "—"):
+        assert fpd_docs._NUMBER.match(cell), cell
+    for cell in ("ring", "scale-free *", "a=3.9, blocks of 2", "True", "0.1, 0.2"):
+        assert not fpd_docs._NUMBER.match(cell), cell
+    pages = "".join(p.read_text() for p in DOCS.glob("*.rst"))
+    tables = sorted((DOCS / "_static").glob("*.csv"))
+    assert tables
+    for path in tables:
+        lines = [r for r in path.read_text().splitlines() if r.strip() and r[0] != "#"]
+        rows = list(csv.reader(lines))
+        assert len(rows) >= 2 and {len(r) for r in rows} == {len(rows[0])}, path.name
+        assert f".. bench-table:: _static/{path.name}" in pages, f"{path.name} is on no page"
 
 
 def test_getting_started_has_the_readme_commands():
