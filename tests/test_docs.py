@@ -104,6 +104,8 @@ def test_gallery_shows_every_example_with_figures_and_output(html):
             f"{script.name}: no figure on its gallery page"
         )
         assert "sphx-glr-script-out" in text, f"{script.name}: no printed output"
+        # progress bars draw frames on a terminal only: no carriage-return frames here
+        assert "\r" not in text and "&#13;" not in text, f"{script.name}: progress frames"
 
 
 @pytest.mark.slow
