@@ -1,6 +1,10 @@
 """The documentation: it builds with Sphinx with warnings as errors, documents every public
-name, shows every example of the gallery, and points nowhere outside the repository."""
+name, shows every example of the gallery, and points nowhere outside the repository; the
+built site shows no path of the build machine and no raw Markdown table, has no empty
+sidebar, and nothing on any page is cut off at 1280 px in headless Chromium
+(``tests/docs_browser.py``). One build serves all the tests of the docs stage."""
 
+import csv
 import importlib.util
 import os
 import pathlib
@@ -8,6 +12,7 @@ import re
 import subprocess
 import sys
 
+import docs_browser
 import pytest
 
 import fpd_control
@@ -17,7 +22,7 @@ DOCS = ROOT / "docs"
 EXAMPLES = sorted((ROOT / "examples").glob("*.py"))
 README = (ROOT / "README.md").read_text()
 
-DOCS_MODULES = ("sphinx", "numpydoc", "sphinx_gallery", "pydata_sphinx_theme")
+DOCS_MODULES = ("sphinx", "numpydoc", "sphinx_gallery", "pydata_sphinx_theme", "selenium")
 
 
 def require_docs_extra():
@@ -99,6 +104,8 @@ def test_gallery_shows_every_example_with_figures_and_output(html):
             f"{script.name}: no figure on its gallery page"
         )
         assert "sphx-glr-script-out" in text, f"{script.name}: no printed output"
+        # progress bars draw frames on a terminal only: no carriage-return frames here
+        assert "\r" not in text and "&#13;" not in text, f"{script.name}: progress frames"
 
 
 @pytest.mark.slow
@@ -121,6 +128,77 @@ def test_command_line_page_shows_fig1_and_the_table(html):
     assert (html / "_images" / "fig1.png").is_file()
 
 
+#: Text files of the built site (the pickled .doctrees are the build's cache, not the site).
+SITE_TEXT = (".html", ".txt", ".js", ".css", ".json", ".csv", ".py", ".ipynb", ".svg", ".inv")
+#: Folders that only a build machine has.
+MACHINE_FOLDERS = ("/work/", "/root/", "/tmp/", "/home/", "/Users/", "C:\\")
+#: A Markdown table's rule line: |---|---| (with optional colons and spaces)
+MARKDOWN_RULE = re.compile(r"^\s*\|?\s*:?-{3,}:?\s*(\|\s*:?-{3,}:?\s*)+\|?\s*$", re.M)
+
+
+def site_files(html):
+    return [p for p in html.rglob("*") if p.suffix in SITE_TEXT and ".doctrees" not in p.parts]
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_no_page_shows_a_path_of_the_build_machine(html):
+    here = (str(ROOT), str(ROOT.resolve()), str(html))  # nowhere, not even in vendored files
+    found = {}
+    for path in site_files(html):
+        rel = path.relative_to(html)
+        # the theme's and MathJax's own files (_static/<folder>/) quote folders of theirs
+        vendored = rel.parts[0] == "_static" and len(rel.parts) > 2
+        text = path.read_text(errors="replace")
+        hits = sorted({f for f in here + (() if vendored else MACHINE_FOLDERS) if f in text})
+        if hits:
+            found[str(rel)] = hits
+    assert not found, f"absolute paths in the built site: {found}"
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_no_page_shows_a_raw_markdown_table(html):
+    raw = []
+    for page in html.rglob("*.html"):
+        for block in re.findall(r"<pre[^>]*>(.*?)</pre>", page.read_text(), flags=re.S):
+            if MARKDOWN_RULE.search(re.sub(r"<[^>]+>", "", block)):
+                raw.append(str(page.relative_to(html)))
+    assert not raw, f"Markdown tables shown as text (use bench-table or list-table): {raw}"
+    bench = (html / "benchmarks.html").read_text()
+    assert bench.count('<table class="bench-table') >= 8  # every benchmark table is a table
+    maths = (html / "mathematics.html").read_text()
+    for threshold in ("0.3", "0.2", "0.15"):  # the capture rates name their threshold
+        assert f"captured, threshold {threshold}</p></th>" in maths, threshold
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_no_page_has_an_empty_sidebar(html):
+    empty = re.compile(
+        r'aria-label="Section Navigation">\s*<p class="bd-links__title"[^>]*>'
+        r'Section Navigation</p>\s*<div class="bd-toc-item navbar-nav">\s*</div>'
+    )
+    pages = [str(p.relative_to(html)) for p in html.rglob("*.html") if empty.search(p.read_text())]
+    assert not pages, f"an empty 'Section Navigation' sidebar on {pages}"
+    assert 'aria-label="Section Navigation"' in (html / "api.html").read_text()  # the API's stays
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_nothing_is_cut_off_at_1280_px_in_chromium(html):
+    browser, driver = docs_browser.find_chromium()
+    if browser is None or driver is None:
+        pytest.skip(
+            "chromium and chromedriver are not installed and could not be (.ci/run installs "
+            "them with apt-get install chromium chromium-driver): the pages were not measured"
+        )
+    results = docs_browser.measure(html, widths=(1280,))
+    assert len(results) >= len(EXAMPLES) + 10  # every page was read
+    bad = {page: r for page, r in results.items() if r[1280]["problems"]}
+    assert not bad, "cut off at 1280 px:\n" + docs_browser.report(bad)
+
+
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_examples_have_a_gallery_title(script):
     """sphinx-gallery needs a module docstring that starts with a title and its underline."""
@@ -128,6 +206,62 @@ def test_examples_have_a_gallery_title(script):
     match = re.match(r'"""\n(?P<title>[^\n]+)\n(?P<rule>=+)\n', text)
     assert match, f"{script.name}: the docstring must start with a title line and ==== below"
     assert len(match["rule"]) >= len(match["title"]), script.name
+
+
+def test_the_pages_state_the_budgets_and_thresholds_the_code_has():
+    """The sentences on timeouts, the verdict's budget and the capture threshold quote the
+    code's own defaults and constants."""
+    import inspect
+
+    from fpd_control.cli.lattice import CAPTURE_TOL
+    from fpd_control.distributed import certificate
+
+    fit = inspect.signature(fpd_control.DistributedFPD.fit).parameters
+    certify = inspect.signature(fpd_control.DistributedFPD.certify).parameters
+    captured = inspect.signature(fpd_control.LatticeSimulation.captured).parameters
+    distributed = (DOCS / "distributed.rst").read_text()
+    glossary = (DOCS / "glossary.rst").read_text()
+    assert "bounds the whole fit" not in distributed
+    assert f"``timeout={fit['timeout'].default:g}`` bounds one thing" in distributed
+    assert f"``max_iter`` (default {fit['max_iter'].default})" in distributed
+    budget = f"max(seconds of the rounds, {certificate.MIN_VERDICT_SECONDS:g} s)"
+    dense = f"dense eigenvalues up to {certificate.DENSE_VERDICT_MAX_N} nodes"
+    for page in (distributed, glossary):
+        assert budget in page and f"certify(timeout={certify['timeout'].default:g})" in page
+    assert dense in distributed and f"above {certificate.DENSE_VERDICT_MAX_N} nodes" in glossary
+    # the capture threshold: one default for captured() and the command line, named where
+    # capture rates are quoted
+    assert captured["tol"].default == CAPTURE_TOL
+    maths = (DOCS / "mathematics.rst").read_text()
+    assert f"whose default threshold {CAPTURE_TOL:g} is also the one" in maths
+    assert ".. bench-table:: _static/capture_fraction.csv" in maths
+    rows = (DOCS / "_static" / "capture_fraction.csv").read_text().splitlines()
+    header = next(csv.reader(r for r in rows if not r.startswith("#")))
+    assert header[-3:] == [f"captured, threshold {t}" for t in ("0.3", "0.2", "0.15")]
+
+
+@pytest.mark.slow
+@pytest.mark.docs
+def test_every_benchmark_csv_is_a_table_on_a_page():  # docs: imports Sphinx
+    """Each CSV file of docs/_static has a header and rows of as many cells, and a page shows
+    it with the bench-table directive (whose number cells are right-aligned)."""
+    sys.path.insert(0, str(DOCS / "_ext"))
+    try:
+        import fpd_docs
+    finally:
+        sys.path.remove(str(DOCS / "_ext"))
+    for cell in ("1.00581", "<=0.6460", "1.5096e+05", "12 %", "1.00651 (5 it)", "-", "—"):
+        assert fpd_docs._NUMBER.match(cell), cell
+    for cell in ("ring", "scale-free *", "a=3.9, blocks of 2", "True", "0.1, 0.2"):
+        assert not fpd_docs._NUMBER.match(cell), cell
+    pages = "".join(p.read_text() for p in DOCS.glob("*.rst"))
+    tables = sorted((DOCS / "_static").glob("*.csv"))
+    assert tables
+    for path in tables:
+        lines = [r for r in path.read_text().splitlines() if r.strip() and r[0] != "#"]
+        rows = list(csv.reader(lines))
+        assert len(rows) >= 2 and {len(r) for r in rows} == {len(rows[0])}, path.name
+        assert f".. bench-table:: _static/{path.name}" in pages, f"{path.name} is on no page"
 
 
 def test_getting_started_has_the_readme_commands():
