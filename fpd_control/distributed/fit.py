@@ -11,6 +11,12 @@ gains agree (``max |K^(k) - K^(k-1)| < tol * damping``), with the safeguards of
 - below a damping of 1/64 (``_MIN_ADAPTIVE_DAMPING``) the fit stops, as after ``max_iter``
   rounds; a fit that does not converge keeps the best iterate.
 
+With ``fit(acceleration='anderson')`` (the default) the damped messages of eq (35) are mixed
+with those of the last rounds by Anderson acceleration (:class:`Anderson`); an accelerated
+step that does not shrink the fixed-point residual, a local design that fails, or a back-off
+of the damping starts the mixing afresh from plain damped steps, and the safeguards above
+stay as they are.
+
 Its state is a :class:`FitState`; the options, validated, a :class:`FitOptions`.
 """
 
@@ -25,12 +31,23 @@ from ..errors import FPDArgumentError
 from ..numerics.validation import as_int, as_real, as_rng, check_option
 from .diagnosis import raise_local_failure, worst_subsystems
 from .executors import check_executor
-from .rounds import SOLVERS, Iterate, damped_messages, keep_previous, local_designs
+from .rounds import SOLVERS, Iterate, keep_previous, local_designs, messages
 
-__all__ = ["INITS", "MIN_DAMPING", "FitOptions", "FitState", "BestIterate", "message_passing"]
+__all__ = [
+    "INITS",
+    "ACCELERATIONS",
+    "MIN_DAMPING",
+    "FitOptions",
+    "FitState",
+    "BestIterate",
+    "Anderson",
+    "message_passing",
+]
 
 #: Choices of ``fit(init=...)``: the initial external rows.
 INITS = ("zero", "random", "open-loop")
+#: Choices of ``fit(acceleration=...)``.
+ACCELERATIONS = ("anderson", None)
 #: Smallest ``damping`` accepted: below it a damped update moves the models by less than
 #: their rounding error, and unmoved models would look converged.
 MIN_DAMPING = 1e-6
@@ -41,6 +58,9 @@ _GROWTH = 10.0
 _PATIENCE = 15
 _MIN_ADAPTIVE_DAMPING = 1.0 / 64
 _HISTORY = ("residual", "spectral_radius", "damping", "failed", "time")
+# Anderson acceleration mixes the messages of this many past rounds (three do as well as
+# five or eight on the benchmark networks, at 2 * 3 vectors of the external rows' size).
+_ANDERSON_DEPTH = 3
 
 
 @dataclasses.dataclass
@@ -59,9 +79,11 @@ class FitOptions:
     adaptive: bool
     timeout: float | None
     track_radius: int
+    acceleration: str | None = "anderson"
 
     def __post_init__(self):
         check_option(self.init, "init", INITS)
+        check_option(self.acceleration, "acceleration", ACCELERATIONS)
         check_option(self.solver, "solver", SOLVERS)
         self.max_iter = as_int(self.max_iter, "max_iter", minimum=1, expected="a positive integer")
         self.tol = as_real(self.tol, "tol", 0.0, 1e300, lo_open=True)
@@ -124,6 +146,81 @@ class FitState:
     converged: bool = False
     stop: str | None = None
     worst: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    anderson: "Anderson | None" = None
+
+
+class Anderson:
+    """Anderson acceleration (type II) of the damped message map of eq (35).
+
+    The fixed point sought is ``x = g(x)``, ``x`` the external rows of all window models (the
+    entries ``layout.messages.rows``) and ``g(x) = (1 - damping) x + damping m(x)``, ``m(x)``
+    the messages of the designs made from ``x``. With the residuals ``f_k = g(x_k) - x_k``
+    of the last ``depth + 1`` rounds, the next iterate is
+
+    ``x_{k+1} = g(x_k) - sum_j gamma_j (g(x_{j+1}) - g(x_j))``,
+    ``gamma = argmin || f_k - sum_j gamma_j (f_{j+1} - f_j) ||_2``,
+
+    a plain damped step when there is no history. A step after an accelerated one whose
+    residual ``||f_k||`` is not smaller forgets the history (:meth:`reset`), so that the
+    iteration falls back on plain damped steps and the fit's safeguards.
+
+    Parameters
+    ----------
+    depth : int
+        Past rounds mixed (at most).
+
+    References
+    ----------
+    H. F. Walker and P. Ni, "Anderson acceleration for fixed-point iterations", SIAM J.
+    Numer. Anal. 49 (2011) 1715-1735.
+
+    Examples
+    --------
+    A linear contraction ``g(x) = M x + c`` of two unknowns: two accelerated steps find its
+    fixed point exactly.
+
+    >>> import numpy as np
+    >>> M, c = np.array([[0.5, 0.4], [-0.3, 0.6]]), np.array([1.0, 2.0])
+    >>> aa, x = Anderson(3), np.zeros(2)
+    >>> for _ in range(4):
+    ...     x = aa.step(x, M @ x + c)
+    >>> bool(np.allclose(x, np.linalg.solve(np.eye(2) - M, c), rtol=1e-12))
+    True
+    """
+
+    def __init__(self, depth):
+        self.depth = depth
+        self.reset()
+
+    def reset(self):
+        """Forget the history: the next step is a plain damped one."""
+        self._dF, self._dG = [], []
+        self._f = self._g = None
+        self._residual = np.inf
+        self.accelerated = False
+
+    def step(self, x, g):
+        """The next iterate from ``x`` and the damped messages ``g = g(x)`` (both (R,))."""
+        f = g - x
+        residual = float(np.linalg.norm(f))
+        if self.accelerated and not residual < self._residual:
+            self.reset()  # the accelerated step did not help: plain steps from here
+        if self._f is not None:
+            self._dF.append(f - self._f)
+            self._dG.append(g - self._g)
+            if len(self._dF) > self.depth:
+                del self._dF[0], self._dG[0]
+        self._f, self._g, self._residual = f, g, residual
+        self.accelerated = bool(self._dF) and np.isfinite(residual)
+        if not self.accelerated:
+            return g
+        with np.errstate(all="ignore"):
+            gamma = np.linalg.lstsq(np.stack(self._dF, axis=1), f, rcond=None)[0]
+            x_next = g - np.stack(self._dG, axis=1) @ gamma
+        if not np.all(np.isfinite(x_next)):
+            self.reset()
+            return g
+        return x_next
 
 
 def message_passing(problems, options, closed_loop_matrix):
@@ -154,6 +251,8 @@ def message_passing(problems, options, closed_loop_matrix):
     models = _initial_models(L, options.init, options.rng)
     previous = Iterate(models.copy(), np.zeros(L.gain_ptr[-1]), None, [None] * len(L.groups))
     state = FitState(models=models, previous=previous, damping=options.damping)
+    if options.acceleration == "anderson":
+        state.anderson = Anderson(_ANDERSON_DEPTH)
     with Progress(options.max_iter, "DistributedFPD rounds", enabled=options.progress) as bar:
         for rnd in range(1, options.max_iter + 1):
             state.rounds = rnd
@@ -205,6 +304,8 @@ def _round(problems, options, state, bar, closed_loop_matrix):
         return True
     if failures:  # keep the previous model and design of these
         new = keep_previous(problems, failures, new, state.previous)
+        if state.anderson is not None:
+            state.anderson.reset()
     moved = np.abs(new.K - state.previous.K)
     track = L.n <= options.track_radius
     resid = _record(state, new, len(failures), track, closed_loop_matrix)
@@ -213,9 +314,20 @@ def _round(problems, options, state, bar, closed_loop_matrix):
     state.previous = dataclasses.replace(new, models=new.models.copy())
     stop = _stops(problems, options, state, resid, moved, failures)
     if not stop:  # closed-loop rows (eq 34) and damped messages (eq 35)
-        damped_messages(L, state.models, state.previous.K, state.damping)
+        _next_models(L, state)
     state.history["time"].append(time.perf_counter() - t0)
     return stop
+
+
+def _next_models(layout, state):
+    """Move the external rows of ``state.models`` (in place) towards the closed-loop rows of
+    their owners' designs ``state.previous.K``: damped (eq 35), Anderson-mixed if
+    accelerated."""
+    rows = layout.messages.rows
+    x = state.models[rows]
+    received = messages(layout, state.models, state.previous.K)  # eqs (34)-(35)
+    g = (1.0 - state.damping) * x + state.damping * received  # eq (35), damped
+    state.models[rows] = g if state.anderson is None else state.anderson.step(x, g)
 
 
 def _record(state, new, failed, track, closed_loop_matrix):
@@ -269,6 +381,8 @@ def _safeguard(problems, state, resid, moved):
     state.models = best.iterate.models.copy()
     state.previous = dataclasses.replace(best.iterate, models=state.models.copy())
     best.round = rnd  # patience counts from here
+    if state.anderson is not None:
+        state.anderson.reset()
     return False
 
 

@@ -349,8 +349,12 @@ def test_fixed_damping_without_safeguards_stops_at_a_later_failure():
             match=r"a local design failed in round 3: the "
             r"Riccati equation of subsystem \d+ in round 3 could not be solved",
         ):
-            quiet = d.fit(adaptive=False)
-    assert quiet.n_iter_ == 2 and not quiet.converged_
+            quiet = d.fit(adaptive=False, acceleration=None)
+        assert quiet.n_iter_ == 2 and not quiet.converged_
+        # accelerated, the same: the first failed round stops the fit, its designs not kept
+        with pytest.warns(fpd.ConvergenceWarning, match=r"a local design failed in round (\d+)"):
+            fast = d.fit(adaptive=False)
+    assert fast.history_["residual"].size == fast.n_iter_ and not fast.converged_
 
 
 def test_tiny_damping_is_refused_and_a_crawl_is_not_convergence():
@@ -362,10 +366,15 @@ def test_tiny_damping_is_refused_and_a_crawl_is_not_convergence():
     ref = fpd.DistributedFPD(A, 1e-3, paper_subsystems()).fit()
     with pytest.warns(fpd.ConvergenceWarning, match="did not converge"):
         slow = fpd.DistributedFPD(A, 1e-3, paper_subsystems()).fit(
-            damping=1e-6, max_iter=20, adaptive=False
+            damping=1e-6, max_iter=20, adaptive=False, acceleration=None
         )
     assert not slow.converged_
     assert np.max(np.abs(slow.gains_[0] - ref.gains_[0])) > 1e-4
+    # Anderson acceleration extrapolates the damped steps to the fixed point itself
+    fast = fpd.DistributedFPD(A, 1e-3, paper_subsystems()).fit(
+        damping=1e-6, max_iter=20, adaptive=False
+    )
+    assert fast.converged_ and np.max(np.abs(fast.gains_[0] - ref.gains_[0])) < 1e-9
 
 
 def test_failed_refit_leaves_no_stale_results():
@@ -1432,7 +1441,8 @@ def test_designs_kept_after_later_failures_are_their_windows_dares():
     S = networks.scale_free_graph(30, 2, rng=6)
     A = networks.coupled_map_network(S, 3.9, 0.4)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
-    quiet_fit(d, max_iter=6)  # the best iterate kept has designs kept from before
+    # the best iterate kept has designs kept from before
+    quiet_fit(d, max_iter=6, acceleration=None)
     assert d.history_["failed"].tolist() == [0, 0, 2, 2, 5, 2]
     for i in range(len(d.subsystems)):
         Ai, Bi, Qi, Ri = d.local_problem(i)
@@ -1861,7 +1871,7 @@ def test_fit_defaults_and_the_damped_stopping_rule():
     tol * damping (here 5e-9), not before."""
     with pytest.warns(fpd.ConvergenceWarning, match=r"after 100 rounds"):
         crawl = fpd.DistributedFPD(ring(5, 3.0), 1e-3, paper_subsystems()).fit(
-            damping=1e-6, adaptive=False
+            damping=1e-6, adaptive=False, acceleration=None
         )
     assert crawl.n_iter_ == 100
     for n in (200, 201):
@@ -1923,7 +1933,7 @@ def test_a_later_failure_of_the_one_by_one_solver_names_the_subsystem_and_round(
             r"failed in round 3: the Riccati equation of subsystem \d+ in round 3 "
             r"could not be solved: slycot: ",
         ):
-            d.fit(adaptive=False, solver="dare")
+            d.fit(adaptive=False, solver="dare", acceleration=None)
     assert d.n_iter_ == 2 and not d.converged_
 
 
