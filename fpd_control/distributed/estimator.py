@@ -393,6 +393,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         timeout=600.0,
         track_radius=200,
         acceleration="anderson",
+        external_rank=None,
     ):
         """Run the message passing until the local gains agree; returns ``self``.
 
@@ -441,6 +442,13 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             ``'anderson'``: each round's damped messages are mixed with those of the three
             rounds before by Anderson acceleration (see the class Notes), which reaches the
             same fixed point in fewer rounds; ``None``: the plain damped messages of eq (35).
+        external_rank : int or None, default None
+            A window with more than this many external nodes designs its gain on a reduced
+            model of them: the block Krylov space, of at most ``external_rank`` directions,
+            that the own nodes' couplings span under the external dynamics (see
+            ``docs/distributed.rst``, "Hubs"). Exact when that space is invariant, an
+            approximation otherwise; a local design then costs ``O(s^2 r)`` instead of
+            ``O(s^3)`` for a window of ``s`` nodes. ``None``: every window in full.
 
         Returns
         -------
@@ -482,6 +490,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             timeout=timeout,
             track_radius=track_radius,
             acceleration=acceleration,
+            external_rank=external_rank,
         )
         self._reset()
         end = message_passing(self._problems, options, self._closed_loop_matrix)

@@ -80,6 +80,7 @@ class FitOptions:
     timeout: float | None
     track_radius: int
     acceleration: str | None = "anderson"
+    external_rank: int | None = None
 
     def __post_init__(self):
         check_option(self.init, "init", INITS)
@@ -98,6 +99,13 @@ class FitOptions:
             minimum=0,
             expected="a non-negative integer (largest n tracked)",
         )
+        if self.external_rank is not None:
+            self.external_rank = as_int(
+                self.external_rank,
+                "external_rank",
+                minimum=1,
+                expected="a positive integer or None",
+            )
         self.executor = check_executor(self.executor)
         self.rng = as_rng(self.rng)
 
@@ -295,6 +303,7 @@ def _round(problems, options, state, bar, closed_loop_matrix):
         solver=options.solver,
         executor=options.executor,
         timeout=options.timeout,
+        external_rank=options.external_rank,
     )  # eqs (31)-(32)
     if failures and (rnd == 1 or not options.adaptive):
         if rnd == 1:

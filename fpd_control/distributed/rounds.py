@@ -26,6 +26,8 @@ import dataclasses
 import typing
 
 import numpy as np
+import scipy.linalg
+import scipy.sparse
 
 from ..design.fpd import controller_covariance
 from ..errors import DesignError, NotStabilizableError
@@ -57,6 +59,9 @@ _DARE_CHUNK = 16  # local DAREs per executor task (solver 'dare')
 _BATCH_CHUNK = 8192  # most local DAREs per executor task (solver 'batched')
 # memory of one batched task: about 24 (s, s) float64 work arrays per problem
 _BATCH_MEMORY = 2**29
+# external_basis: a new direction whose size after orthogonalisation is below this fraction
+# of the block it came from is rounding (the space is invariant)
+_DEFLATION = 1e-10
 
 
 # ---------------------------------------------------------------------------------------------
@@ -107,13 +112,27 @@ class DesignJob(typing.NamedTuple):
     """
 
     solver: str  # 'batched' or 'dare'
-    subsystems: list  # their indices
+    subsystems: np.ndarray  # their indices
     round: int
     A: np.ndarray
     B: np.ndarray
     Q: np.ndarray
     R: np.ndarray
     P0: np.ndarray | None
+
+
+class _Names:
+    """``names[k]``: ``"subsystem j in round r"`` of the ``k``-th problem of a job, made only
+    for the problems an error message names (not one string per subsystem and round)."""
+
+    def __init__(self, subsystems, rnd):
+        self._subsystems, self._round = subsystems, rnd
+
+    def __getitem__(self, k):
+        return f"subsystem {int(self._subsystems[k])} in round {self._round}"
+
+    def __len__(self):
+        return len(self._subsystems)
 
 
 class DesignResult(typing.NamedTuple):
@@ -135,7 +154,7 @@ def design_job(job):
     process pools and Dask can pickle it.
     """
     N, s, m = job.B.shape
-    names = [f"subsystem {j} in round {job.round}" for j in job.subsystems]
+    names = _Names(job.subsystems, job.round)
     if job.solver == "batched":
         K, P, _, failed = solve_riccati_batched(
             job.A, job.B, job.Q, job.R, P0=job.P0, names=names, errors="return", eigenvalues=False
@@ -165,12 +184,143 @@ def design_job(job):
     return DesignResult(K, G, P, failures)
 
 
-def _jobs(problems, models, P, rnd, solver):
-    """The tasks of a round: every group's stack, in chunks of bounded size or memory, and
-    where each one's results go ``(group, slice of the group)``."""
+# ---------------------------------------------------------------------------------------------
+# Windows with many external nodes: designs on a reduced model of the external nodes
+
+
+def external_basis(A, Q, n_own, rank):
+    """An orthonormal basis ``V`` (n_e, r), ``r <= rank``, of the external nodes of a window
+    model that the own nodes see: the block Krylov space of ``A_ee``, ``A_ee'`` and ``Q_ee``
+    started from the couplings ``[A_eo, A_oe', Q_eo]`` (``o`` the first ``n_own`` window
+    nodes, ``e`` the others).
+
+    When the space is invariant (it is then found with ``r < rank``), the window's DARE splits
+    into one on ``own + V`` and one on the rest that neither the inputs nor the own nodes
+    reach, so the gain designed on the reduced model ``T' A T``, ``T = blockdiag(I, V)``, is
+    exact; otherwise the reduced model is the Galerkin projection of the external dynamics on
+    the ``r`` directions that matter most to the own nodes, and the gain an approximation.
+
+    Examples
+    --------
+    A hub with 50 identical neighbours that do not see each other: they reach the hub only
+    through their sum, a single direction.
+
+    >>> import numpy as np
+    >>> A = np.zeros((51, 51)); A[0, 0] = 1.2; A[0, 1:] = 0.01
+    >>> A[1:, 0] = 0.3; A[np.arange(1, 51), np.arange(1, 51)] = 0.5
+    >>> V = external_basis(A, np.eye(51), 1, rank=8)
+    >>> bool(V.shape == (50, 1) and np.allclose(np.abs(V[:, 0]), 1 / np.sqrt(50)))
+    True
+    """
+    no = n_own
+    ops = []
+    for M in (A[no:, no:], A[no:, no:].T, Q[no:, no:]):
+        M = scipy.sparse.csr_matrix(M)
+        size = np.max(np.abs(M.data)) if M.nnz else 0.0
+        if size > 0:
+            ops.append(M / size)  # even scales: each operator's directions count alike
+    V = np.empty((A.shape[0] - no, rank))
+    r, block = 0, np.hstack([A[no:, :no], A[:no, no:].T, Q[no:, :no]])
+    while r < rank and block.shape[1]:
+        first, r = r, _extend_basis(V, r, block)
+        W = V[:, first:r]
+        # the next block: each operator on each new direction, interleaved
+        block = np.stack([M @ W for M in ops], axis=2).reshape(W.shape[0], -1)
+    return V[:, :r]
+
+
+def _extend_basis(V, r, block):
+    """Extend the orthonormal columns ``V[:, :r]`` (in place) by the directions of
+    ``block``'s columns they lack, in order, while ``V`` has room; returns the new ``r``.
+
+    Classical Gram-Schmidt, twice; a column is dropped when what is left of it is below
+    ``_DEFLATION`` of its size. In a fixed order, so that the basis moves continuously
+    with the window model (no pivoting that would swap directions between rounds)."""
+    for c in block.T:
+        if r == V.shape[1]:
+            break
+        size = np.linalg.norm(c)
+        for _ in range(2):
+            c = c - V[:, :r] @ (V[:, :r].T @ c)
+        left = np.linalg.norm(c)
+        if left > _DEFLATION * size:
+            V[:, r] = c / left
+            r += 1
+    return r
+
+
+def _reduced_problem(A, B, Q, P0, n_own, rank):
+    """The reduced problem ``(T' A T, T' B, T' Q T, T' P0 T)`` of one window, ``T =
+    blockdiag(I, V)`` with ``V`` its :func:`external_basis`; and ``V``."""
+    no = n_own
+    V = external_basis(A, Q, no, rank)
+    r = no + V.shape[1]
+
+    def project(M):
+        out = np.empty((r, r))
+        out[:no, :no] = M[:no, :no]
+        out[:no, no:] = M[:no, no:] @ V
+        out[no:, :no] = V.T @ M[no:, :no]
+        out[no:, no:] = V.T @ (M[no:, no:] @ V)
+        return out
+
+    Pr = None if P0 is None else project(P0)
+    return project(A), B[:r], project(Q), Pr, V
+
+
+def _lift(Kr, Pr, V, n_own):
+    """The gain ``K_r T'`` and Riccati solution ``T P_r T'`` of a reduced design in the
+    window's coordinates."""
+    no = n_own
+    K = np.hstack([Kr[:, :no], Kr[:, no:] @ V.T])
+    PV = Pr[:, no:] @ V.T
+    P = np.block([[Pr[:no, :no], PV[:no]], [PV[:no].T, V @ PV[no:]]])
+    return K, P
+
+
+class _Reduced(typing.NamedTuple):
+    """Where the designs of a stack of reduced problems go: per problem, its group, its
+    position in the group and its basis ``V``."""
+
+    groups: list
+    positions: list
+    bases: list
+
+
+def _reduced_jobs(problems, models, P, rnd, solver, reduced, rank):
+    """The tasks of the windows to reduce, ``reduced`` a list of (group, position): their
+    reduced problems (external nodes reduced to at most ``rank``), stacked by size, and a
+    :class:`_Reduced` for each stack."""
+    solver = "dare" if solver == "dare" else "batched"  # the reduced problems are small
+    stacks = {}
+    for g, k in reduced:
+        grp = problems.layout.groups[g]
+        s, Q, R = grp.size, problems.ideals[g][0][k], problems.ideals[g][1][k]
+        A = models[grp.model_index[k]].reshape(s, s)
+        P0 = None if P[g] is None else P[g][k]
+        Ar, Br, Qr, Pr, V = _reduced_problem(A, grp.B[k], Q, P0, grp.n_own, rank)
+        stacks.setdefault((Ar.shape[0], grp.inputs, Pr is None), []).append(
+            (g, k, grp.subsystems[k], Ar, Br, Qr, R, Pr, V)
+        )
     jobs, where = [], []
+    for items in stacks.values():
+        g, k, J, Ar, Br, Qr, R, Pr, V = zip(*items, strict=True)
+        P0 = None if Pr[0] is None else np.stack(Pr)
+        jobs.append(DesignJob(solver, np.array(J), rnd, *map(np.stack, (Ar, Br, Qr, R)), P0))
+        where.append(_Reduced(list(g), list(k), list(V)))
+    return jobs, where
+
+
+def _jobs(problems, models, P, rnd, solver, external_rank=None):
+    """The tasks of a round: every group's stack, in chunks of bounded size or memory, and
+    where each one's results go ``(group, slice of the group)``; windows with more than
+    ``external_rank`` external nodes as reduced problems (:func:`_reduced_jobs`)."""
+    jobs, where, reduced = [], [], []
     for g, grp in enumerate(problems.layout.groups):
         N, s = grp.subsystems.size, grp.size
+        if external_rank is not None and s - grp.n_own > external_rank:
+            reduced += [(g, k) for k in range(N)]
+            continue
         batched = solver == "batched" or (solver == "auto" and s <= _BATCH_MAX_SIZE)
         chunk = (
             max(1, min(_BATCH_CHUNK, _BATCH_MEMORY // (24 * 8 * s * s))) if batched else _DARE_CHUNK
@@ -182,7 +332,7 @@ def _jobs(problems, models, P, rnd, solver):
             P0 = None if (P[g] is None or not batched) else P[g][sl]
             job = DesignJob(
                 "batched" if batched else "dare",
-                grp.subsystems[sl].tolist(),
+                grp.subsystems[sl],
                 rnd,
                 Ast[sl],
                 grp.B[sl],
@@ -192,10 +342,16 @@ def _jobs(problems, models, P, rnd, solver):
             )
             jobs.append(job)
             where.append((g, sl))
+    if reduced:
+        more_jobs, more_where = _reduced_jobs(
+            problems, models, P, rnd, solver, reduced, external_rank
+        )
+        jobs += more_jobs
+        where += more_where
     return jobs, where
 
 
-def local_designs(problems, models, P, rnd, *, solver, executor, timeout):
+def local_designs(problems, models, P, rnd, *, solver, executor, timeout, external_rank=None):
     """Eqs (31)-(32) for every subsystem of :class:`LocalProblems` ``problems``.
 
     Parameters
@@ -206,7 +362,7 @@ def local_designs(problems, models, P, rnd, *, solver, executor, timeout):
         The previous round's Riccati solutions per group (or ``None`` entries).
     rnd : int
         The round, for the messages.
-    solver, executor, timeout
+    solver, executor, timeout, external_rank
         As :meth:`fpd_control.DistributedFPD.fit`.
 
     Returns
@@ -217,7 +373,7 @@ def local_designs(problems, models, P, rnd, *, solver, executor, timeout):
         The local designs that failed, by subsystem.
     """
     L, Gptr = problems.layout, problems.Gamma_ptr
-    jobs, where = _jobs(problems, models, P, rnd, solver)
+    jobs, where = _jobs(problems, models, P, rnd, solver, external_rank)
     results = run_tasks(
         executor,
         design_job,
@@ -230,13 +386,21 @@ def local_designs(problems, models, P, rnd, *, solver, executor, timeout):
     G = np.empty(Gptr[-1])
     P_new = [np.empty((grp.subsystems.size, grp.size, grp.size)) for grp in L.groups]
     failures = []
-    for (g, sl), (Kj, Gj, Pj, fails) in zip(where, results, strict=True):
+    for at, (Kj, Gj, Pj, fails) in zip(where, results, strict=True):
+        failures += [LocalFailure(*f) for f in fails]
+        if isinstance(at, _Reduced):  # back in the windows' coordinates
+            for k, (g, pos, V) in enumerate(zip(*at, strict=True)):
+                grp = L.groups[g]
+                Kk, P_new[g][pos] = _lift(Kj[k], Pj[k], V, grp.n_own)
+                K[grp.gain_index[pos]] = Kk.ravel()
+                G[Gptr[grp.subsystems[pos]] + np.arange(grp.inputs**2)] = Gj[k].ravel()
+            continue
+        g, sl = at
         grp = L.groups[g]
         J = grp.subsystems[sl]
         K[grp.gain_index[sl]] = Kj.reshape(J.size, -1)
         G[Gptr[J][:, None] + np.arange(grp.inputs**2)] = Gj.reshape(J.size, -1)
         P_new[g][sl] = Pj
-        failures += [LocalFailure(*f) for f in fails]
     return Iterate(models, K, G, P_new), failures
 
 
