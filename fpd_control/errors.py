@@ -8,12 +8,16 @@ Every exception derives from :class:`FPDError` and from the python-control
 - ``FPDDimensionError`` (also ``control.ControlDimension``, a ``ValueError``): wrong shape.
 - ``FPDValueError`` (also ``ValueError``): NaN/Inf, non-symmetric or non-positive-definite
   matrices, unreadable files.
-- ``NotStabilizableError`` (an ``FPDValueError``): ``(A, B)`` has an uncontrollable unstable
-  eigenvalue; the message names it.
-- ``DesignError`` (also ``ValueError``): the Riccati solver failed for another reason.
+- ``NotStabilizableError`` (an ``FPDValueError`` and a ``numpy.linalg.LinAlgError``): ``(A, B)``
+  has an uncontrollable unstable eigenvalue; the message names it.
+- ``DesignError`` (a ``numpy.linalg.LinAlgError``, hence a ``ValueError``): the Riccati solver
+  failed for another reason.
 
-Where python-control reports a mistake with a class other than the one above, the error is an
-instance of both, so that code written for python-control catches it:
+Every failure of a Riccati equation is a ``numpy.linalg.LinAlgError``, as the failures of
+``control.dare``/``control.dlqr`` with ``method='scipy'`` are, so that code written for
+python-control that catches ``LinAlgError`` catches them too. Where python-control reports a
+mistake with a class other than the one above, the error is an instance of both, so that code
+written for python-control catches it:
 
 - ``NotSymmetricError`` (an ``FPDValueError`` and an ``FPDArgumentError``): a matrix that must
   be symmetric is not (python-control's ``dare`` raises ``ControlArgument`` for this).
@@ -32,6 +36,7 @@ before its tolerance is met.
 """
 
 from control import ControlArgument, ControlDimension
+from numpy.linalg import LinAlgError
 
 __all__ = [
     "FPDError",
@@ -68,8 +73,11 @@ class FPDValueError(FPDError, ValueError):
     """An argument with invalid values: NaN/Inf, not symmetric, not positive definite."""
 
 
-class NotStabilizableError(FPDValueError):
+class NotStabilizableError(FPDValueError, LinAlgError):
     """``(A, B)`` is not stabilisable, so no design can stabilise the loop.
+
+    Also a ``numpy.linalg.LinAlgError``, as python-control's ``dare``/``dlqr`` report a
+    Riccati equation without a stabilising solution.
 
     Attributes
     ----------
@@ -82,8 +90,12 @@ class NotStabilizableError(FPDValueError):
         self.eigenvalue = eigenvalue
 
 
-class DesignError(FPDError, ValueError):
-    """The Riccati equation of a design could not be solved."""
+class DesignError(FPDError, LinAlgError):
+    """The Riccati equation of a design could not be solved.
+
+    A ``numpy.linalg.LinAlgError`` (a ``ValueError``), as python-control's ``dare``/``dlqr``
+    report a failed solve.
+    """
 
 
 class NotSymmetricError(FPDValueError, FPDArgumentError):
@@ -129,8 +141,13 @@ class UnsupportedOptionError(FPDArgumentError, NotImplementedError):
 
 
 class ExecutorError(FPDError, RuntimeError):
-    """An executor running the local designs of a distributed design failed, returned
-    something other than the results asked for, or did not finish within the timeout."""
+    """The executor running the local designs of a distributed design round failed.
+
+    It raised (a killed worker, a broken pool, a Dask cluster left without workers), did not
+    finish within ``timeout`` seconds, or returned something other than one result per
+    local design. Errors of this package raised by a local design itself (an
+    :class:`FPDError`) are not wrapped. Also a ``RuntimeError``.
+    """
 
 
 class FPDWarning(UserWarning):
@@ -142,5 +159,13 @@ class ConvergenceWarning(FPDWarning):
 
 
 class StabilityWarning(FPDWarning):
-    """A design's true closed loop is not certified Schur stable (with the stability margin):
-    the result also says so (e.g. ``DistributedFPD.stable_ = False``)."""
+    """The true global closed loop of a distributed design is not certified Schur stable.
+
+    Issued by :meth:`DistributedFPD.fit <fpd_control.DistributedFPD.fit>` (the loop
+    ``A - sum_i B_i K_i E_i``; then ``stable_ = False``) and by
+    :func:`~fpd_control.distributed_output_design` (the loop with the local filters; then
+    ``stable = False`` and ``kl_rate = inf``). Certified stable means a spectral radius of
+    at most ``1 - STABILITY_MARGIN``: from dense eigenvalues, or, for the fit of a network
+    too large for them, proved by a bound or estimated
+    (:class:`~fpd_control.numerics.StabilityCertificate`).
+    """

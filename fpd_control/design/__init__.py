@@ -1,10 +1,11 @@
 """Global fully probabilistic design (paper §III-A).
 
 The design itself, a DARE with the ideal's weights (:mod:`~fpd_control.design.fpd`: ``dfpd``,
-``fpd_design``, ``FPDDesign``), the randomised controller as a ``control.StateSpace`` and the
-the closed loops it makes, one builder for every loop of the package
-(:mod:`~fpd_control.design.controller`, :mod:`~fpd_control.design.loop`), and the one
-Monte-Carlo simulation core of randomised linear loops (:mod:`~fpd_control.design.simulation`).
+``fpd_design``, ``FPDDesign``; its files in :mod:`~fpd_control.design.io`), the randomised
+controller as a ``control.StateSpace`` and the closed loops it makes, one builder for every
+loop of the package (:mod:`~fpd_control.design.controller`, :mod:`~fpd_control.design.loop`),
+and the one Monte-Carlo simulation core of randomised linear loops
+(:mod:`~fpd_control.design.simulation`).
 
 Layer: may import :mod:`fpd_control.numerics` and :mod:`fpd_control.errors`; output feedback,
 distributed design and the lattices build on it.

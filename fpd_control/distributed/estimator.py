@@ -189,10 +189,15 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     converged_ : bool
         Whether the message passing met its tolerance (``max |ΔK| < tol * damping``).
     stable_ : bool
-        Whether the true global loop ``A_cl = A - sum_i B_i K_i E_i`` is certified Schur
-        stable with the margin of :data:`fpd_control.numerics.riccati.STABILITY_MARGIN`.
+        The verdict on the true global loop ``A_cl = A - sum_i B_i K_i E_i``: Schur stable
+        with the margin of :data:`fpd_control.numerics.riccati.STABILITY_MARGIN`, proved or,
+        where no proof fitted in the time of the rounds, estimated (never ``True`` for an
+        estimated radius of one or more); ``certificate_.proved`` says which, and
+        :meth:`certify` proves an estimate.
     certificate_ : fpd_control.numerics.stability.StabilityCertificate
-        How ``stable_`` was decided: spectral radius, its rigorous upper bound, method, time.
+        How ``stable_`` was decided: the radius (dense, or ARPACK's estimate with its
+        residual), the proved upper bound, the method, the time (at most the time of the
+        rounds, or 1 s, for the proofs).
     history_ : dict of ndarray
         Per round: ``'residual'`` (``max |K^(k) - K^(k-1)|`` over all gain entries, with
         ``K^(0) = 0``), ``'spectral_radius'`` (of the true global loop, for networks of at
@@ -244,23 +249,6 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     ``row <- (1 - damping) row + damping message``. Several owners of a node: the open-loop
     part is taken once and every owner's control term is added. External nodes nobody owns
     keep their open-loop rows.
-
-    Acceleration (``fit(acceleration='anderson')``, the default): the external rows ``x`` of
-    all window models seek the fixed point of ``x -> g(x)``, the damped messages of eq (35).
-    Anderson acceleration (type II, Walker and Ni 2011) moves them instead to
-    ``g(x_k) - sum_j gamma_j (g(x_{j+1}) - g(x_j))`` over the last three rounds, with
-    ``gamma`` the least-squares fit of the residual ``f_k = g(x_k) - x_k`` by its past
-    changes: the same fixed point (the stopping rule is unchanged), in about 40 % fewer
-    rounds on scale-free networks and 25 % on geometric ones. An accelerated step whose
-    residual ``||f||`` does not shrink, a failed local design or a back-off of the damping
-    restarts the mixing from plain damped steps, and the safeguards below stay as they are.
-    It keeps two vectors of the external rows' size per round mixed.
-
-    Safeguards (``fit(adaptive=True)``): a local design that fails in a later round keeps its
-    previous model and gain for that round; a residual ten times the best so far, or fifteen
-    rounds without a new best, halves the damping and restarts from the best iterate; below a
-    damping of 1/64 the fit stops with ``converged_ = False``. A fit that does not converge
-    keeps the best iterate.
 
     The applied control is ``u_i = -K_i x[W_i] + eps_i``, ``eps_i ~ N(0, Gamma*_i)``, so the
     true global loop is ``A_cl = A - sum_i B_i K_i E_i``. A design can be stable in every local
@@ -316,12 +304,14 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
 
         Parameters
         ----------
-        A, Sigma, halo, external_weight, dt
-            As for the constructor.
+        A : (n, n) array_like or scipy.sparse matrix
+            Network matrix of ``x' = A x + sum_i B_i u_i + eta``, as for the constructor.
+        Sigma : float, (n,) array_like, (n, n) array_like or scipy.sparse matrix
+            Covariance of the ideal state pdf, as for the constructor.
         labels : (n,) array_like of int
             ``labels[j]``: the block (subsystem) owning node ``j``, e.g. from
-            :func:`fpd_control.distributed.partition`. Blocks are ordered by label; a negative label
-            leaves the node to nobody.
+            :func:`fpd_control.distributed.partition`. Blocks are ordered by label; a negative
+            label leaves the node to nobody.
         B : {'broadcast', 'node'} or array_like, default 'broadcast'
             Actuators: one broadcast input per block (``[1, ..., 1]'``), one input per node
             (identity), one ``(b, m)`` array for blocks that all have ``b`` nodes, or one array
@@ -330,10 +320,17 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         Gamma : float or array_like, default 1.0
             Ideal controller covariance: a variance times the identity, one ``(m, m)`` matrix
             for all blocks, or a ``(k, m, m)`` stack.
+        halo : int, default 1
+            Graph distance of the external nodes of each block, as for the constructor.
+        external_weight : float, default 0.5
+            Weight of the external nodes in each local ideal, as for the constructor.
+        dt : float or True, default 1
+            Time step of :meth:`closed_loop`.
 
         Returns
         -------
         DistributedFPD
+            The design, not yet fitted, with one subsystem per block.
 
         Examples
         --------
@@ -349,13 +346,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         """
         obj = cls.__new__(cls)
         A_parsed, _ = _parse_A(A)
-        n = A_parsed.shape[0]
-        lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
-        if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
-            raise FPDDimensionError(
-                f"labels must be ({n},), one block label per node, got shape {np.shape(lab)}"
-            )
-        table = SubsystemTable.from_partition(lab, B=B, Gamma=Gamma)
+        table = _partition_table(A_parsed.shape[0], labels, B, Gamma)
         obj._subsystem_objects = None
         obj._setup(A_parsed, Sigma, table, halo, external_weight, dt)
         return obj
@@ -426,9 +417,12 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             memory), or batched for windows of at most 4096 nodes and one by one above
             (``'auto'``).
         adaptive : bool, default True
-            The safeguards of the class Notes (back-off of failed local designs, damping
-            halved on divergence or stall, restart from the best iterate, early stop).
-            ``False``: fixed damping; a local design failing in a later round stops the fit.
+            The safeguards: a local design that fails in a later round keeps its previous
+            model and gain for that round; a residual ten times the best so far, or fifteen
+            rounds without a new best, halves the damping and restarts from the best iterate;
+            below a damping of 1/64 the fit stops with ``converged_ = False``. A fit that does
+            not converge keeps the best iterate. ``False``: fixed damping; a local design
+            failing in a later round stops the fit.
         timeout : float or None, default 600
             Seconds an ``executor`` may take for one round's local designs before
             :class:`~fpd_control.ExecutorError` is raised (``None``: no limit). A task that
@@ -439,16 +433,11 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             Record the global loop's spectral radius in ``history_`` every round for networks
             of at most this many nodes (dense eigenvalues); 0 records only the final one.
         acceleration : {'anderson', None}, default 'anderson'
-            ``'anderson'``: each round's damped messages are mixed with those of the three
-            rounds before by Anderson acceleration (see the class Notes), which reaches the
-            same fixed point in fewer rounds; ``None``: the plain damped messages of eq (35).
+            Anderson acceleration of the damped messages over the last three rounds (same
+            fixed point, fewer rounds; :mod:`fpd_control.distributed.fit`), or ``None``.
         external_rank : int or None, default None
-            A window with more than this many external nodes designs its gain on a reduced
-            model of them: the block Krylov space, of at most ``external_rank`` directions,
-            that the own nodes' couplings span under the external dynamics (see
-            ``docs/distributed.rst``, "Hubs"). Exact when that space is invariant, an
-            approximation otherwise; a local design then costs ``O(s^2 r)`` instead of
-            ``O(s^3)`` for a window of ``s`` nodes. ``None``: every window in full.
+            Windows with more external nodes design on a reduced model of them, at most this
+            many Krylov directions (``docs/distributed.rst``, "Hubs"). ``None``: in full.
 
         Returns
         -------
@@ -506,14 +495,10 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     def _store(self, end):
         """Keep the design of the :class:`~fpd_control.distributed.fit.FitState` ``end`` (its
         ``previous`` iterate) as the fitted attributes, and certify it."""
-        L, t = self._layout, self._table
         models, K, G = end.previous.models, end.previous.K, end.previous.G
         self._models, self._K_flat, self._G_flat = models, K, G
-        s, m = L.size, L.inputs
-        self.windows_ = _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),))
-        self.local_models_ = _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i])))
-        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
-        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
+        blocks = _fitted_blocks(self._layout, self._table, models, K, G)
+        self.windows_, self.local_models_, self.gains_, self.controller_covs_ = blocks
         self.n_iter_ = end.rounds
         self.converged_ = bool(end.converged)
         cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
@@ -530,9 +515,25 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         estimates its window from the sensors ``y = C x + e`` it reads, and the certificate
         is that of the true global loop with all the estimators.
 
+        Parameters
+        ----------
+        C : (p, n) array_like or scipy.sparse matrix
+            Output matrix of the measurements ``y = C x + e``: one row per sensor.
+        RN : float, (p,) or (p, p) array_like
+            Covariance of the measurement noise ``e`` (SPD).
+        **options
+            The keywords of :func:`fpd_control.distributed_output_design` after ``RN``
+            (``sensors``, ``QN``, ``external_noise``, ``compare``, ...).
+
         Returns
         -------
         fpd_control.DistributedOutputDesign
+            The local filters, the global controller and the certificate of the global loop.
+
+        Raises
+        ------
+        FPDValueError
+            The design is not fitted (the other errors: as distributed_output_design).
         """
         self._check_fitted()
         return distributed_output_design(self, C, RN, **options)
@@ -546,3 +547,25 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         return (
             f"DistributedFPD(n={self.n}, subsystems={self._table.count}, halo={self.halo}{fitted})"
         )
+
+
+def _partition_table(n, labels, B, Gamma):
+    """The :class:`SubsystemTable` of :meth:`DistributedFPD.from_partition`'s blocks."""
+    lab = np.asarray(labels) if not scipy.sparse.issparse(labels) else labels
+    if np.ndim(lab) != 1 or np.shape(lab)[0] != n:
+        raise FPDDimensionError(
+            f"labels must be ({n},), one block label per node, got shape {np.shape(lab)}"
+        )
+    return SubsystemTable.from_partition(lab, B=B, Gamma=Gamma)
+
+
+def _fitted_blocks(L, t, models, K, G):
+    """The per-subsystem views ``windows_, local_models_, gains_, controller_covs_`` of the
+    flat fitted vectors on the layout ``L`` of the table ``t``."""
+    s, m = L.size, L.inputs
+    return (
+        _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),)),
+        _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i]))),
+        _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i]))),
+        _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i]))),
+    )
