@@ -46,7 +46,7 @@ from ..numerics.node_covariance import NodeCovariance
 from ..numerics.validation import as_int, as_matrix, as_real, as_sparse_matrix
 from .certificate import CertificateMixin
 from .diagnosis import warn_fit_end
-from .fit import FitOptions, message_passing
+from .fit import DEFAULT_EXTERNAL_RANK, FitOptions, message_passing
 from .layout import WindowLayout
 from .output import distributed_output_design
 from .problems import LocalProblems, warn_dropped_couplings
@@ -384,7 +384,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         timeout=600.0,
         track_radius=200,
         acceleration="anderson",
-        external_rank=None,
+        external_rank=DEFAULT_EXTERNAL_RANK,
     ):
         """Run the message passing until the local gains agree; returns ``self``.
 
@@ -435,9 +435,10 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         acceleration : {'anderson', None}, default 'anderson'
             Anderson acceleration of the damped messages over the last three rounds (same
             fixed point, fewer rounds; :mod:`fpd_control.distributed.fit`), or ``None``.
-        external_rank : int or None, default None
-            Windows with more external nodes design on a reduced model of them, at most this
-            many Krylov directions (``docs/distributed.rst``, "Hubs"). ``None``: in full.
+        external_rank : int or None, default 64
+            A window with more external nodes (a hub's) designs on a reduced model of them:
+            at most this many Krylov directions that its own nodes see (``docs/distributed.rst``,
+            "Hubs"). ``None``: every window in full.
 
         Returns
         -------

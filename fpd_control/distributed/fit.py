@@ -37,6 +37,7 @@ __all__ = [
     "INITS",
     "ACCELERATIONS",
     "MIN_DAMPING",
+    "DEFAULT_EXTERNAL_RANK",
     "FitOptions",
     "FitState",
     "BestIterate",
@@ -48,6 +49,11 @@ __all__ = [
 INITS = ("zero", "random", "open-loop")
 #: Choices of ``fit(acceleration=...)``.
 ACCELERATIONS = ("anderson", None)
+#: Default of ``fit(external_rank=...)``: a window with more external nodes designs on a
+#: reduced model of at most this many of their directions. 64 keeps ``D`` of scale-free fits
+#: within 1e-6 relative of the full design at 10^3-10^4 nodes (docs/distributed.rst, "Hubs"),
+#: where 32 can stall the message passing at 10^4 nodes.
+DEFAULT_EXTERNAL_RANK = 64
 #: Smallest ``damping`` accepted: below it a damped update moves the models by less than
 #: their rounding error, and unmoved models would look converged.
 MIN_DAMPING = 1e-6
@@ -80,7 +86,7 @@ class FitOptions:
     timeout: float | None
     track_radius: int
     acceleration: str | None = "anderson"
-    external_rank: int | None = None
+    external_rank: int | None = DEFAULT_EXTERNAL_RANK
 
     def __post_init__(self):
         check_option(self.init, "init", INITS)

@@ -32,10 +32,10 @@ def scale_free_design(n=300, seed=0):
 def test_the_accelerated_fit_reaches_the_plain_fixed_point_in_fewer_rounds(make):
     """Same stopping rule, same fixed point: the gains agree to the tolerance's order, and
     the accelerated fit needs at least a fifth fewer rounds on these networks."""
-    d = make()
-    plain = d.fit(acceleration=None, tol=1e-12)
+    d = make()  # every window in full (external_rank=None): each gain a full window DARE
+    plain = d.fit(acceleration=None, tol=1e-12, external_rank=None)
     K_plain, rounds_plain = plain.global_gain().toarray(), plain.n_iter_
-    fast = d.fit(tol=1e-12)
+    fast = d.fit(tol=1e-12, external_rank=None)
     assert plain.converged_ and fast.converged_
     assert fast.n_iter_ <= 0.8 * rounds_plain
     np.testing.assert_allclose(fast.global_gain().toarray(), K_plain, rtol=0, atol=1e-10)

@@ -81,7 +81,7 @@ def test_reduced_hub_designs_cost_at_most_half_a_percent_of_the_objective():
     d = scale_free()
     n_ext = d._layout.n_external
     assert (n_ext > 8).sum() >= 10  # there is something to reduce
-    full = d.fit(tol=1e-10)
+    full = d.fit(tol=1e-10, external_rank=None)
     D_full, K_full = full.kl_rate(), full.global_gain().toarray()
     assert full.converged_ and full.stable_
     reduced = d.fit(tol=1e-10, external_rank=8)
@@ -89,6 +89,24 @@ def test_reduced_hub_designs_cost_at_most_half_a_percent_of_the_objective():
     assert abs(reduced.kl_rate() / D_full - 1) < 0.005
     same = d.fit(tol=1e-10, external_rank=int(n_ext.max()))
     np.testing.assert_array_equal(same.global_gain().toarray(), K_full)
+
+
+@pytest.mark.slow
+def test_the_default_reduces_only_windows_with_more_than_64_external_nodes():
+    """A hub window of a 1000-node scale-free graph has more than 64 external nodes: the
+    default fit reduces it (its gain differs from the full one, slightly), and leaves every
+    other window's problem as it is; D within 0.5 % of the full design's."""
+    d = scale_free(1000)
+    n_ext = d._layout.n_external
+    big = np.flatnonzero(n_ext > fpd.distributed.fit.DEFAULT_EXTERNAL_RANK)
+    assert big.size >= 1 and fpd.distributed.fit.DEFAULT_EXTERNAL_RANK == 64
+    default = d.fit()
+    D_default, gains = default.kl_rate(), [default.gains_[i].copy() for i in big]
+    assert default.converged_ and default.stable_
+    full = d.fit(external_rank=None)
+    assert full.converged_
+    assert abs(D_default / full.kl_rate() - 1) < 0.005
+    assert any(not np.array_equal(g, full.gains_[i]) for g, i in zip(gains, big, strict=True))
 
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5, "8"])
