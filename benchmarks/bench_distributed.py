@@ -1,40 +1,42 @@
-"""Benchmark: distributed FPD on large sparse networks, against the centralised design.
+"""Benchmark: distributed FPD on sparse networks, every time also in units of an in-run anchor.
 
 Usage::
 
-    python benchmarks/bench_distributed.py            # the full tables (about 15-25 minutes)
-    python benchmarks/bench_distributed.py --quick    # smoke run: 400 nodes, n = 100, 200
+    python benchmarks/bench_distributed.py             # 10^3 .. 10^6 nodes (an idle machine)
+    python benchmarks/bench_distributed.py --quick     # 10^3 and 10^4 nodes only
+    python benchmarks/bench_distributed.py --sizes 1000 100000 --networks ring grid
+    python benchmarks/bench_distributed.py --extra     # also the dlqr, Sigma-form and weight tables
 
-Networks (the defaults of ``DistributedFPD`` throughout: ``fit()`` with no arguments):
+*The anchor.* Before the rows, the run times a fixed computation that depends on nothing in
+this package: a stacked numpy doubling (SDA) of ``5 * 10^4`` independent, seeded 4-state,
+2-input DAREs (ten doubling steps, each a stacked ``numpy.linalg.solve``; its Riccati
+residual is checked), median of 3. Every time of the table is printed in seconds and as a
+multiple of it (``x``), so that figures measured on different machines compare.
+
+*Rows* (the defaults of ``DistributedFPD`` throughout: ``from_partition`` and ``fit()``
+without arguments; ``Sigma = 1e-3``):
 
 - ``ring``: the linearised chaotic coupled map lattice ``fpd.cml_jacobian(n, 3.9, 0.33)``,
   blocks of 2 nodes with one broadcast actuator ``[1, 1]'`` each, ``Gamma_i = 0.1``;
-- ``het-ring``: the same with ``a_j ~ U[3.6, 4]`` (seed 0), linearised at its own fixed point;
+- ``het-ring``: the same with ``a_j ~ U[3.6, 4]`` (seed 0);
 - ``grid``: a periodic 2-D lattice of logistic maps (4 neighbours, ``eps = 0.4``, ``a = 3.9``),
   blocks of 2 x 2 nodes with one actuator per node, ``Gamma_i = 1e-3 I``;
 - ``geometric``: a random geometric graph (mean degree 6, seed 0), ``scale-free``: a
   Barabasi-Albert graph (``m = 2``, seed 0, hubs of degree ~ sqrt(n)), both with the same node
   dynamics, split by ``fpd.partition(block_size=4)``, one actuator per node, ``Gamma = 1e-3``.
-  The scale-free graph runs at 10^3 and 10^4 nodes only: a block holding a hub of degree ``d``
-  has a window of about ``d`` nodes and a dense local DARE of ``O(d^3)`` per round; at 10^5
-  nodes 18 windows exceed 256 nodes, the largest 2173, and a fit takes hours.
 
-``Sigma = 1e-3`` everywhere. Every case runs in a fresh process (``--case``), which reports its
-own peak resident memory. Columns: ``build`` (network, partition and
-``DistributedFPD.from_partition``), ``rounds``, ``fit`` (all rounds, the final stability
-certificate included), ``per round``, ``peak RSS``, ``rho`` (the spectral radius of the true
-global loop: dense eigenvalues up to 2000 nodes, else the rigorous upper bound of the
-certificate, marked ``<=``), ``KL`` (``dist.kl_rate()`` by the sparse series), ``KL time``,
-``D_dist / D_central`` (centralised design with the same actuators: dense up to 1500 nodes,
-the exact circulant design for the homogeneous ring at any size; ``-`` where neither exists)
-and ``rho_central``.
+Each row runs in a fresh process, which reports its own peak resident memory
+(``resource.getrusage``). Columns: ``build`` (network, partition and
+``DistributedFPD.from_partition``), ``rounds``, ``fit`` (all rounds and the final stability
+certificate), ``KL`` (``dist.kl_rate()``), ``peak MB``, ``D/D_central`` (the centralised
+design with the same actuators: dense up to ``--central-max`` nodes, default 3000, and the
+exact circulant design of the homogeneous ring at any size; ``-`` elsewhere), ``stable`` and
+notes. A row whose estimated memory (from its window sizes, before the design is built)
+exceeds ``--memory-gb`` is skipped with the estimate printed.
 
-A second table runs ``control.dlqr`` (the centralised design, dense, ``inv(Sigma)``,
-``inv(Gamma)`` precomputed) on the ring at n = 100-800 interleaved with the distributed design
-(median of the per-repeat ratios), the anchor of the scaling. A third prints
-``D_dist / D_central`` against ``external_weight`` and ``halo``, and a fourth the time of
-construction + fit for every accepted form of ``Sigma`` (scalar, per node, sparse diagonal,
-sparse block diagonal) at 10^5 nodes.
+Output: a Markdown table on stdout (a date and machine line first) and the same rows as CSV
+(``--csv``, default ``docs/_static/bench_distributed.csv``; its first row is the date and
+machine line, then the header: ``.. csv-table:: :file: ... :header-rows: 2``).
 
 BLAS threads are pinned to 1 (``OPENBLAS_NUM_THREADS=1`` etc.) unless already set.
 """
@@ -45,7 +47,11 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import csv  # noqa: E402
+import datetime  # noqa: E402
 import json  # noqa: E402
+import pathlib  # noqa: E402
+import platform  # noqa: E402
 import resource  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
@@ -55,133 +61,241 @@ import warnings  # noqa: E402
 
 import control  # noqa: E402
 import numpy as np  # noqa: E402
+import scipy  # noqa: E402
+import scipy.sparse  # noqa: E402
 
 import fpd_control as fpd  # noqa: E402
-from fpd_control import networks  # noqa: E402
+from fpd_control.lattice import networks  # noqa: E402
 
 SIGMA = 1e-3
 NETWORKS = ("ring", "het-ring", "grid", "geometric", "scale-free")
-SIZES = {
-    "ring": (10**3, 10**4, 10**5, 10**6),
-    "het-ring": (10**3, 10**4, 10**5, 10**6),
-    "grid": (10**3, 10**4, 10**5),
-    "geometric": (10**3, 10**4, 10**5),
-    "scale-free": (10**3, 10**4),
-}  # 10**5: hub windows of ~2000 nodes (see below)
-QUICK_SIZES = (400,)
+SIZES = (10**3, 10**4, 10**5, 10**6)
+QUICK_SIZES = (10**3, 10**4)
+CSV_PATH = (
+    pathlib.Path(__file__).resolve().parents[1] / "docs" / "_static" / "bench_distributed.csv"
+)
+# memory model of a row (an upper estimate; the ring at 10^6 nodes measured 1.6-1.8 GB against
+# 2.2 GB estimated): bytes per
+# node (graph, partition, layout indices, sparse loop) plus, per entry of every dense window
+# model (sum of s_i^2), the flat models, their copies (previous, best, Anderson history),
+# the local ideals Q_i and the Riccati warm starts P_i.
+_BYTES_PER_NODE = 1200
+_BYTES_PER_WINDOW_ENTRY = 8 * 16
+COLUMNS = (
+    "network", "n", "build s", "build x", "rounds", "fit s", "fit x", "KL s", "KL x",
+    "peak MB", "D/D_central", "stable", "notes",
+)  # fmt: skip
 
 
-def build(net, n, external_weight=None, halo=1):
-    """``(DistributedFPD, description)`` of a benchmark network of about ``n`` nodes."""
-    kw = {} if external_weight is None else {"external_weight": external_weight}
+# ---------------------------------------------------------------------------------------------
+# The anchor: a fixed computation of numpy alone
+
+
+def anchor_problems(count=50_000, seed=0):
+    """``count`` seeded 4-state, 2-input DAREs ``(A, B, Q, R)``, stacked: ``A`` Gaussian scaled
+    to spectral radius 1.2 (open-loop unstable), ``B = I[:, :2] + 0.5 N(0, 1)``, ``Q = I``,
+    ``R = I``."""
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((count, 4, 4))
+    A *= 1.2 / np.max(np.abs(np.linalg.eigvals(A)), axis=1)[:, None, None]
+    B = np.eye(4)[:, :2] + 0.5 * rng.standard_normal((count, 4, 2))
+    Q = np.broadcast_to(np.eye(4), (count, 4, 4)).copy()
+    R = np.broadcast_to(np.eye(2), (count, 2, 2)).copy()
+    return A, B, Q, R
+
+
+def anchor_doubling(A, B, Q, R, steps=10):
+    """The stabilising solutions ``P`` of the stacked DAREs by ``steps`` steps of the
+    structure-preserving doubling algorithm: ``W = I + G H``,
+    ``A <- A W^-1 A``, ``G <- G + A W^-1 G A'``, ``H <- H + A' H W^-1 A`` from
+    ``G = B R^-1 B'``, ``H = Q``; ``H`` converges to ``P`` quadratically."""
+    G = B @ np.linalg.solve(R, np.swapaxes(B, 1, 2))
+    H, Ak, eye = Q.copy(), A.copy(), np.eye(A.shape[1])
+    for _ in range(steps):
+        W = eye + G @ H
+        WA = np.linalg.solve(W, Ak)  # W^-1 A
+        WG = np.linalg.solve(W, G)  # W^-1 G
+        At = np.swapaxes(Ak, 1, 2)
+        G, H, Ak = G + Ak @ WG @ At, H + At @ H @ WA, Ak @ WA
+        G, H = 0.5 * (G + np.swapaxes(G, 1, 2)), 0.5 * (H + np.swapaxes(H, 1, 2))
+    return H
+
+
+def anchor_residual(A, B, Q, R, P):
+    """Largest relative residual of ``P = A'PA - A'PB (R + B'PB)^-1 B'PA + Q``."""
+    At, Bt = np.swapaxes(A, 1, 2), np.swapaxes(B, 1, 2)
+    K = np.linalg.solve(R + Bt @ P @ B, Bt @ P @ A)
+    res = At @ P @ A - At @ P @ B @ K + Q - P
+    return float(np.max(np.abs(res).max(axis=(1, 2)) / np.abs(P).max(axis=(1, 2))))
+
+
+def anchor(repeats=3):
+    """Median seconds of :func:`anchor_doubling` on :func:`anchor_problems` (the problems
+    are made once, outside the timing); raises if the doubling did not solve them."""
+    problems = anchor_problems()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        P = anchor_doubling(*problems)
+        times.append(time.perf_counter() - t0)
+    residual = anchor_residual(*problems, P)
+    if not residual < 1e-8:
+        raise RuntimeError(f"the anchor's doubling did not converge: residual {residual:.3g}")
+    return statistics.median(times)
+
+
+# ---------------------------------------------------------------------------------------------
+# The rows
+
+
+def network(net, n):
+    """``(A, labels, B, Gamma)`` of a benchmark network of about ``n`` nodes."""
     if net in ("ring", "het-ring"):
         a = 3.9 if net == "ring" else np.random.default_rng(0).uniform(3.6, 4.0, n)
-        A = fpd.cml_jacobian(n, a, 0.33, sparse=True)
-        return fpd.DistributedFPD.from_partition(
-            A, SIGMA, np.arange(n) // 2, B="broadcast", Gamma=0.1, halo=halo, **kw
-        )
+        return fpd.cml_jacobian(n, a, 0.33, sparse=True), np.arange(n) // 2, "broadcast", 0.1
     if net == "grid":
         side = int(round(np.sqrt(n) / 2)) * 2
         A = networks.coupled_map_network(networks.grid_graph(side, side), 3.9, 0.4)
         idx = np.arange(side * side).reshape(side, side)
         labels = (((idx // side) // 2) * (side // 2) + (idx % side) // 2).ravel()
-        return fpd.DistributedFPD.from_partition(
-            A, SIGMA, labels, B="node", Gamma=1e-3, halo=halo, **kw
-        )
+        return A, labels, "node", 1e-3
     adj = (
         networks.random_geometric_graph(n, 6, rng=0)
         if net == "geometric"
         else networks.scale_free_graph(n, 2, rng=0)
     )
     A = networks.coupled_map_network(adj, 3.9, 0.4)
-    return fpd.DistributedFPD.from_partition(
-        A, SIGMA, fpd.partition(adj, block_size=4), B="node", Gamma=1e-3, halo=halo, **kw
-    )
+    return A, fpd.partition(adj, block_size=4), "node", 1e-3
 
 
-def run_case(net, n):
-    """One row, measured in this process (run in a fresh one by the table)."""
+def build(net, n, external_weight=None, halo=1):
+    """The :class:`fpd_control.DistributedFPD` of a benchmark network (not fitted)."""
+    kw = {} if external_weight is None else {"external_weight": external_weight}
+    A, labels, B, Gamma = network(net, n)
+    return fpd.DistributedFPD.from_partition(A, SIGMA, labels, B=B, Gamma=Gamma, halo=halo, **kw)
+
+
+def estimated_mb(A, labels):
+    """Estimated peak memory (MB) of a design of ``A`` on the blocks ``labels`` (halo 1),
+    from its window sizes: the model of ``_BYTES_PER_NODE`` and ``_BYTES_PER_WINDOW_ENTRY``."""
+    n = A.shape[0]
+    owners = scipy.sparse.csr_matrix((np.ones(n), (labels, np.arange(n))))
+    adj = scipy.sparse.csr_matrix(A, copy=True)
+    adj.data[:] = 1.0
+    windows = owners + owners @ adj
+    sizes = np.diff(windows.tocsr().indptr).astype(np.float64)
+    return (_BYTES_PER_NODE * n + _BYTES_PER_WINDOW_ENTRY * float(np.sum(sizes**2))) / 1e6
+
+
+def run_case(net, n, memory_mb, central_max):
+    """One row, measured in this process (run in a fresh one by :func:`rows`)."""
     t0 = time.perf_counter()
-    d = build(net, n)
+    A, labels, B, Gamma = network(net, n)
+    need = estimated_mb(A, labels)
+    if need > memory_mb:
+        return dict(net=net, n=n, skipped=f"needs about {need:.0f} MB > budget {memory_mb:.0f}")
+    d = fpd.DistributedFPD.from_partition(A, SIGMA, labels, B=B, Gamma=Gamma)
     t_build = time.perf_counter() - t0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", fpd.FPDWarning)
         t0 = time.perf_counter()
         d.fit()
         t_fit = time.perf_counter() - t0
-    cert = d.certificate_
     row = dict(
         net=net,
         n=d.n,
-        subsystems=len(d.subsystems),
         build=t_build,
         rounds=d.n_iter_,
         fit=t_fit,
-        per_round=float(np.median(d.history_["time"])),
         converged=d.converged_,
         stable=d.stable_,
-        rho=cert.radius if np.isfinite(cert.radius) else cert.upper,
-        rho_is_bound=not np.isfinite(cert.radius),
+        estimated_mb=need,
         warnings=sorted({w.category.__name__ for w in caught}),
     )
     t0 = time.perf_counter()
     row["kl"] = d.kl_rate()
     row["kl_time"] = time.perf_counter() - t0
-    row["ratio"] = row["rho_central"] = None
-    try:
-        t0 = time.perf_counter()
-        central = d.centralised_design()
-        row["central_time"] = time.perf_counter() - t0
-        row["ratio"] = row["kl"] / central.kl_rate
-        E = central.E
-        row["rho_central"] = float(np.max(np.abs(E)))
-    except fpd.FPDError as exc:
-        row["central_note"] = type(exc).__name__
-    row["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    row["ratio"] = None
+    if d.n <= central_max or net == "ring":
+        try:
+            row["ratio"] = row["kl"] / d.centralised_design(max_n=central_max).kl_rate
+        except fpd.FPDError as exc:
+            row["central_note"] = type(exc).__name__
+    row["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
     return row
 
 
-def table(rows):
-    head = (
-        f"{'network':>10} {'n':>8} {'build [s]':>9} {'rounds':>6} {'fit [s]':>8} "
-        f"{'per round':>9} {'RSS [GB]':>8} {'rho':>9} {'KL':>11} {'KL [s]':>7} "
-        f"{'Dd/Dc':>8} {'rho_c':>6}  notes"
-    )
-    lines = [head, "-" * len(head)]
-    for r in rows:
-        if "error" in r:
-            lines.append(f"{r['net']:>10} {r['n']:>8}  {r['error']}")
-            continue
-        rho = ("<=" if r["rho_is_bound"] else "  ") + f"{r['rho']:.4f}"
-        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.5f}"
-        rho_c = "-" if r["rho_central"] is None else f"{r['rho_central']:.3f}"
-        notes = [] if r["converged"] else ["not converged"]
-        notes += [] if r["stable"] else ["NOT STABLE"]
-        notes += r["warnings"]
-        lines.append(
-            f"{r['net']:>10} {r['n']:>8} {r['build']:9.2f} {r['rounds']:>6} "
-            f"{r['fit']:8.2f} {r['per_round']:9.3f} {r['peak_rss_gb']:8.2f} {rho:>9} "
-            f"{r['kl']:11.5g} {r['kl_time']:7.2f} {ratio:>8} {rho_c:>6}  "
-            f"{', '.join(notes)}"
+def cells(row, unit):
+    """The cells of :data:`COLUMNS` for one row; ``unit`` the anchor's seconds."""
+    if "skipped" in row or "error" in row:
+        return (
+            [row["net"], str(row["n"])]
+            + [""] * (len(COLUMNS) - 3)
+            + [row.get("skipped") or row["error"]]
         )
-    return "\n".join(lines)
+    notes = [] if row["converged"] else ["not converged"]
+    notes += row["warnings"] + ([row["central_note"]] if "central_note" in row else [])
+    ratio = "-" if row["ratio"] is None else f"{row['ratio']:.5f}"
+    return [
+        row["net"], str(row["n"]),
+        f"{row['build']:.2f}", f"{row['build'] / unit:.2f}",
+        str(row["rounds"]),
+        f"{row['fit']:.2f}", f"{row['fit'] / unit:.2f}",
+        f"{row['kl_time']:.2f}", f"{row['kl_time'] / unit:.2f}",
+        f"{row['peak_mb']:.0f}", ratio, "yes" if row["stable"] else "NO", "; ".join(notes),
+    ]  # fmt: skip
 
 
-def scale_table(sizes_of, nets):
-    rows = []
+def markdown_row(values):
+    return "| " + " | ".join(values) + " |"
+
+
+def rows(nets, sizes, args, unit):
+    """Every (network, size) row, each in a fresh process; printed as they come."""
+    out = []
     for net in nets:
-        for n in sizes_of(net):
+        for n in sizes:
             cmd = [sys.executable, __file__, "--case", net, "--n", str(n)]
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
-            if proc.returncode:
-                rows.append(dict(net=net, n=n, error=proc.stderr.strip().splitlines()[-1]))
+            cmd += ["--memory-gb", str(args.memory_gb), "--central-max", str(args.central_max)]
+            try:
+                proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
+            except subprocess.TimeoutExpired:
+                row = dict(net=net, n=n, error=f"stopped after {args.timeout:.0f} s")
             else:
-                rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-            print(table(rows[-1:]).splitlines()[-1], flush=True)
-    return rows
+                if proc.returncode:
+                    last = (proc.stderr.strip().splitlines() or ["exit code"])[-1]
+                    row = dict(net=net, n=n, error=last)
+                else:
+                    row = json.loads(proc.stdout.strip().splitlines()[-1])
+            out.append(row)
+            print(markdown_row(cells(row, unit)), flush=True)
+    return out
 
 
-def anchor(sizes, repeats):
+def machine_line(unit):
+    """The date and machine the run was measured on, and the anchor."""
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    return (
+        f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
+        f"{platform.node()}, {platform.machine()}, {os.cpu_count()} cores, "
+        f"load {load[0]:.1f}; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"scipy {scipy.__version__}, control {control.__version__}; "
+        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; "
+        f"anchor (stacked doubling of 5e4 4-state DAREs, median of 3) {unit:.3f} s = 1 x"
+    )
+
+
+def write_csv(path, line, table):
+    """The rows as CSV: the date and machine line, the header, the rows."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([line])
+        w.writerow(COLUMNS)
+        w.writerows(table)
+
+
+def dlqr_table(sizes, repeats):
     """control.dlqr (centralised) against the distributed design on the ring, interleaved."""
     print(
         f"\n{'n':>6} {'dist [s]':>9} {'dlqr [s]':>9} {'dlqr/dist':>10} {'rho_dist':>8} "
@@ -259,27 +373,36 @@ def weights_table(quick):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="small smoke run")
+    parser.add_argument("--quick", action="store_true", help="10^3 and 10^4 nodes only")
+    parser.add_argument("--sizes", nargs="+", type=int, help="network sizes (default 10^3..10^6)")
+    parser.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
+    parser.add_argument("--memory-gb", type=float, default=8.0, help="skip rows above (8)")
+    parser.add_argument("--central-max", type=int, default=3000, help="dense reference up to")
+    parser.add_argument("--timeout", type=float, default=3600.0, help="seconds per row")
+    parser.add_argument("--csv", type=pathlib.Path, default=CSV_PATH, help="CSV output")
+    parser.add_argument("--extra", action="store_true", help="also the older tables")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats of --extra tables")
     parser.add_argument("--case", choices=NETWORKS, help=argparse.SUPPRESS)
     parser.add_argument("--n", type=int, help=argparse.SUPPRESS)
-    parser.add_argument("--networks", nargs="+", choices=NETWORKS, default=list(NETWORKS))
-    parser.add_argument("--repeats", type=int, default=3, help="anchor repeats (default 3)")
     args = parser.parse_args(argv)
     if args.case:
-        print(json.dumps(run_case(args.case, args.n)))
+        print(json.dumps(run_case(args.case, args.n, 1e3 * args.memory_gb, args.central_max)))
         return 0
-    print(
-        f"DistributedFPD defaults (fit() without arguments), Sigma = {SIGMA}; "
-        f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}, control "
-        f"{control.__version__}, numpy {np.__version__}; one process per row"
-    )
-    print(table([]))
-    scale_table(
-        (lambda net: QUICK_SIZES) if args.quick else (lambda net: SIZES[net]), args.networks
-    )
-    anchor((100, 200) if args.quick else (100, 200, 400, 800), 1 if args.quick else args.repeats)
-    sigma_forms_table(10**4 if args.quick else 10**5, 1 if args.quick else args.repeats)
-    weights_table(args.quick)
+    sizes = args.sizes or (QUICK_SIZES if args.quick else SIZES)
+    unit = anchor(3)
+    line = machine_line(unit)
+    print(line + "\n")
+    print(markdown_row(COLUMNS))
+    print(markdown_row(["---"] * len(COLUMNS)), flush=True)
+    measured = rows(args.networks, sizes, args, unit)
+    after = anchor(3)
+    print(f"\nanchor again after the rows: {after:.3f} s ({after / unit:.2f} x the first)")
+    write_csv(args.csv, line, [cells(r, unit) for r in measured])
+    print(f"CSV: {args.csv}")
+    if args.extra:
+        dlqr_table((100, 200, 400, 800), args.repeats)
+        sigma_forms_table(10**5, args.repeats)
+        weights_table(False)
     return 0
 
 

@@ -1,0 +1,69 @@
+"""The in-run anchor and the row plumbing of benchmarks/bench_distributed.py: the anchor's
+stacked doubling solves its DAREs (against scipy), the memory estimate counts the windows,
+and a skipped row keeps the table's columns; a tiny run writes the Markdown and the CSV."""
+
+import csv
+import importlib.util
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "bench_distributed.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_distributed", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_anchor_doubling_solves_its_dares(bench):
+    A, B, Q, R = bench.anchor_problems(count=30, seed=3)
+    assert np.all(np.max(np.abs(np.linalg.eigvals(A)), axis=1) > 1.19)  # open-loop unstable
+    P = bench.anchor_doubling(A, B, Q, R)
+    for k in range(30):
+        ref = scipy.linalg.solve_discrete_are(A[k], B[k], Q[k], R[k])
+        np.testing.assert_allclose(P[k], ref, rtol=1e-8, atol=1e-10)
+    assert bench.anchor_residual(A, B, Q, R, P) < 1e-8
+    assert bench.anchor_residual(A, B, Q, R, bench.anchor_doubling(A, B, Q, R, steps=1)) > 1e-3
+
+
+def test_the_memory_estimate_counts_the_windows(bench):
+    """A ring in blocks of 2 has windows of 4 nodes: n bytes-per-node plus (n / 2) 16 entries."""
+    A, labels, _, _ = bench.network("ring", 1000)
+    expect = (bench._BYTES_PER_NODE * 1000 + bench._BYTES_PER_WINDOW_ENTRY * 500 * 16) / 1e6
+    assert bench.estimated_mb(A, labels) == pytest.approx(expect)
+    A, labels, _, _ = bench.network("scale-free", 1000)
+    assert bench.estimated_mb(A, labels) > expect  # hub windows
+
+
+def test_a_skipped_row_keeps_the_columns(bench):
+    row = bench.run_case("grid", 400, memory_mb=1e-3, central_max=0)
+    assert row["skipped"].startswith("needs about")
+    cells = bench.cells(row, 1.0)
+    assert len(cells) == len(bench.COLUMNS) and cells[-1] == row["skipped"]
+
+
+@pytest.mark.slow
+def test_a_tiny_run_writes_markdown_and_csv(tmp_path):
+    out = tmp_path / "bench.csv"
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--sizes", "60", "--networks", "ring", "--csv", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "| ring | 60 |" in proc.stdout and "anchor (stacked doubling" in proc.stdout
+    rows = list(csv.reader(out.open()))
+    assert "UTC" in rows[0][0] and rows[1][0] == "network" and rows[2][:2] == ["ring", "60"]
+    assert all(len(r) == 13 for r in rows[1:])
+    assert 1.0 <= float(rows[2][10]) < 1.1  # D / D_central of a 60-node ring
