@@ -53,7 +53,7 @@ from ..numerics.validation import (
 )
 from .certificate import CertificateMixin
 from .diagnosis import warn_fit_end
-from .fit import FitOptions, message_passing
+from .fit import DEFAULT_EXTERNAL_RANK, FitOptions, message_passing
 from .layout import WindowLayout
 from .output import distributed_output_design
 from .problems import LocalProblems, warn_dropped_couplings
@@ -406,6 +406,8 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         adaptive=True,
         timeout=600.0,
         track_radius=200,
+        acceleration="anderson",
+        external_rank=DEFAULT_EXTERNAL_RANK,
     ):
         """Run the message passing until the local gains agree; returns ``self``.
 
@@ -453,6 +455,13 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         track_radius : int, default 200
             Record the global loop's spectral radius in ``history_`` every round for networks
             of at most this many nodes (dense eigenvalues); 0 records only the final one.
+        acceleration : {'anderson', None}, default 'anderson'
+            Anderson acceleration of the damped messages over the last three rounds (same
+            fixed point, fewer rounds; :mod:`fpd_control.distributed.fit`), or ``None``.
+        external_rank : int or None, default 64
+            A window with more external nodes (a hub's) designs on a reduced model of them:
+            at most this many Krylov directions that its own nodes see (``docs/distributed.rst``,
+            "Hubs"). ``None``: every window in full.
 
         Returns
         -------
@@ -493,6 +502,8 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             adaptive=adaptive,
             timeout=timeout,
             track_radius=track_radius,
+            acceleration=acceleration,
+            external_rank=external_rank,
         )
         self._reset()
         end = message_passing(self._problems, options, self._closed_loop_matrix)
@@ -508,14 +519,10 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     def _store(self, end):
         """Keep the design of the :class:`~fpd_control.distributed.fit.FitState` ``end`` (its
         ``previous`` iterate) as the fitted attributes, and certify it."""
-        L, t = self._layout, self._table
         models, K, G = end.previous.models, end.previous.K, end.previous.G
         self._models, self._K_flat, self._G_flat = models, K, G
-        s, m = L.size, L.inputs
-        self.windows_ = _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),))
-        self.local_models_ = _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i])))
-        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
-        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
+        blocks = _fitted_blocks(self._layout, self._table, models, K, G)
+        self.windows_, self.local_models_, self.gains_, self.controller_covs_ = blocks
         self.n_iter_ = end.rounds
         self.converged_ = bool(end.converged)
         cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
@@ -564,3 +571,15 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         return (
             f"DistributedFPD(n={self.n}, subsystems={self._table.count}, halo={self.halo}{fitted})"
         )
+
+
+def _fitted_blocks(L, t, models, K, G):
+    """The per-subsystem views ``windows_, local_models_, gains_, controller_covs_`` of the
+    flat fitted vectors on the layout ``L`` of the table ``t``."""
+    s, m = L.size, L.inputs
+    return (
+        _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),)),
+        _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i]))),
+        _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i]))),
+        _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i]))),
+    )

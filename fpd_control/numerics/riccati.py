@@ -20,6 +20,7 @@ Every stack function also accepts complex (Hermitian) problems, which the spatia
 design of :func:`fpd_control.circulant_design` solves one per spatial frequency.
 """
 
+import collections.abc
 import dataclasses
 import threading
 import warnings
@@ -28,7 +29,13 @@ import control
 import numpy as np
 import scipy.linalg
 
-from ..errors import DesignError, FPDDimensionError, FPDValueError, NotStabilizableError
+from ..errors import (
+    DesignError,
+    FPDArgumentError,
+    FPDDimensionError,
+    FPDValueError,
+    NotStabilizableError,
+)
 from .batched import (
     REFINE_TARGET,
     conj_transpose,
@@ -590,6 +597,21 @@ def _check_stacks(A, B, Q, R):
     return A, B, Q, R
 
 
+def _problem_names(names, count):
+    """``names`` of :func:`solve_riccati_batched`: a sequence of ``count`` names, read only
+    for the problems a message names (a lazy sequence stays lazy, e.g. the distributed
+    design's ``"subsystem j in round r"`` of 10^6 subsystems)."""
+    if isinstance(names, (list, tuple)):
+        return as_labels(names, "names", count, None)
+    if isinstance(names, str) or not isinstance(names, collections.abc.Sequence):
+        raise FPDArgumentError(
+            f"names must be a sequence of {count} strings, got {type(names).__name__}"
+        )
+    if len(names) != count:
+        raise FPDDimensionError(f"names must list {count} names, got {len(names)}")
+    return names
+
+
 def solve_riccati_batched(
     A,
     B,
@@ -722,7 +744,7 @@ def solve_riccati_batched(
     max_iter = as_int(max_iter, "max_iter", minimum=1)
     eigenvalues = as_bool(eigenvalues, "eigenvalues")
     if names is not None:
-        names = as_labels(names, "names", A.shape[0], None)
+        names = _problem_names(names, A.shape[0])
     stack = _StackSolution.empty(A, B)
     failed = {}
     if A.shape[0]:

@@ -907,3 +907,31 @@ def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
     P = scipy.linalg.solve_discrete_are(0.5 * A, B, Q, R)
     finite = riccati_residual(0.5 * A, B, Q, R, P)
     assert type(finite) is float and finite < 1e-14  # the finite case too
+
+
+def test_batched_riccati_reads_a_lazy_sequence_of_names_only_where_a_message_needs_one():
+    """``names`` may be any sequence (the distributed rounds pass a lazy one over 10^6
+    subsystems): only the failing problem's name is read, and it is in the message."""
+    import collections.abc
+
+    class Lazy(collections.abc.Sequence):
+        def __init__(self):
+            self.read = []
+
+        def __len__(self):
+            return 2
+
+        def __getitem__(self, k):
+            self.read.append(k)
+            return f"lazy problem {k}"
+
+    A = np.stack([0.5 * np.eye(2), np.diag([2.0, 0.5])])
+    B = np.stack([np.eye(2)[:, :1], np.array([[0.0], [1.0]])])  # problem 1: mode 2.0 unreachable
+    Q, R = np.stack([np.eye(2)] * 2), np.stack([np.eye(1)] * 2)
+    names = Lazy()
+    _, _, _, failed = solve_riccati_batched(A, B, Q, R, names=names, errors="return")
+    assert set(failed) == {1} and "lazy problem 1" in str(failed[1]) and names.read == [1]
+    with pytest.raises(fpd.FPDArgumentError, match="sequence of 2 strings"):
+        solve_riccati_batched(A, B, Q, R, names=iter(["a", "b"]))
+    with pytest.raises(fpd.FPDDimensionError, match="must list 2 names, got 3"):
+        solve_riccati_batched(A, B, Q, R, names=range(3))
