@@ -366,10 +366,9 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         >>> bool(np.array_equal(one.global_gain(), two.global_gain()))
         True
         """
-        obj = cls.__new__(cls)
-        A_parsed, _ = _parse_A(A)
-        n = A_parsed.shape[0]
-        table = SubsystemTable.from_partition(_as_labels(labels, n), B=B, Gamma=Gamma)
+        obj, (A_parsed, _) = cls.__new__(cls), _parse_A(A)
+        lab = _as_labels(labels, A_parsed.shape[0])
+        table = SubsystemTable.from_partition(lab, B=B, Gamma=Gamma)
         obj._subsystem_objects = None
         obj._setup(A_parsed, Sigma, table, halo, external_weight, dt)
         return obj
