@@ -112,7 +112,7 @@ def worst_subsystems(moved, layout, count=5):
     return order[per[order] > 0]
 
 
-def warn_fit_end(end, certificate, *, tol, stacklevel):
+def warn_fit_end(end, certificate, *, tol, stacklevel, fallback=None):
     """Warn when a fit did not converge or its global loop is not certified stable.
 
     Parameters
@@ -125,6 +125,8 @@ def warn_fit_end(end, certificate, *, tol, stacklevel):
         The fit's tolerance.
     stacklevel : int
         The caller's own (the warnings name its caller at 2).
+    fallback : FallbackResult, optional
+        What the structured fallback did, if it ran: the warnings say so.
     """
     if not end.converged:
         why = end.stop or (
@@ -136,10 +138,15 @@ def warn_fit_end(end, certificate, *, tol, stacklevel):
             if end.worst.size
             else ""
         )
+        kept = (
+            f"the structured fallback replaced its best iterate ({fallback.reason}; {certificate})"
+            if fallback is not None and fallback.found
+            else f"the design keeps the best iterate ({certificate})"
+        )
         warnings.warn(
-            f"DistributedFPD did not converge: {why}{moved}; the design keeps the best "
-            f"iterate ({certificate}). Try a larger halo, more or other actuators "
-            "(e.g. one per node), another init, a smaller damping or more rounds",
+            f"DistributedFPD did not converge: {why}{moved}; {kept}. Try a larger halo, more "
+            "or other actuators (e.g. one per node), another init, a smaller damping or more "
+            "rounds",
             ConvergenceWarning,
             stacklevel=stacklevel + 1,
         )
@@ -150,6 +157,12 @@ def warn_fit_end(end, certificate, *, tol, stacklevel):
             + (
                 "; the local designs converged, but they are stable only in their own models"
                 if end.converged
+                else ""
+            )
+            + (
+                f"; the structured fallback found no stabilising controller with the windows' "
+                f"sparsity: {fallback.reason}"
+                if fallback is not None
                 else ""
             ),
             StabilityWarning,

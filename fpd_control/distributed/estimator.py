@@ -50,6 +50,7 @@ from .fit import FitOptions, message_passing
 from .layout import WindowLayout
 from .output import distributed_output_design
 from .problems import LocalProblems, warn_dropped_couplings
+from .refinement import FALLBACK_TIMEOUT, StructuredMixin, check_fallback
 from .subsystem import Subsystem, SubsystemTable
 from .views import GlobalViews, LocalViews
 
@@ -72,6 +73,12 @@ _FITTED = (
     "_K_flat",
     "_G_flat",
     "_certificates",
+    "method_used_",
+    "refinement_",
+    "fallback_",
+    "lower_bound_",
+    "optimality_gap_",
+    "_kl_known",
 )
 
 
@@ -148,7 +155,7 @@ class _Blocks:
 # DistributedFPD
 
 
-class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
+class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin):
     """Distributed FPD of a network by local controllers exchanging closed-loop messages.
 
     Parameters
@@ -386,6 +393,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         adaptive=True,
         timeout=600.0,
         track_radius=200,
+        fallback="structured",
     ):
         """Run the message passing until the local gains agree; returns ``self``.
 
@@ -430,6 +438,11 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         track_radius : int, default 200
             Record the global loop's spectral radius in ``history_`` every round for networks
             of at most this many nodes (dense eigenvalues); 0 records only the final one.
+        fallback : {'structured', None}, default 'structured'
+            Without a certified stable loop, look for a stabilising controller with the
+            windows' sparsity (:func:`~fpd_control.distributed.structured.structured_fallback`,
+            at most 10 minutes), then :meth:`refine` it; ``method_used_`` and ``fallback_``
+            say what happened (why it failed: ``stable_`` stays ``False``).
 
         Returns
         -------
@@ -471,10 +484,20 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             timeout=timeout,
             track_radius=track_radius,
         )
+        check_fallback(fallback)
         self._reset()
         end = message_passing(self._problems, options, self._closed_loop_matrix)
         self._store(end)
-        warn_fit_end(end, self.certificate_, tol=options.tol, stacklevel=2)
+        self.method_used_ = "message passing"
+        if fallback == "structured" and not self.stable_:
+            self._fallback(timeout=FALLBACK_TIMEOUT)
+        warn_fit_end(
+            end,
+            self.certificate_,
+            tol=options.tol,
+            stacklevel=2,
+            fallback=getattr(self, "fallback_", None),
+        )
         return self
 
     def _reset(self):
@@ -485,14 +508,13 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
     def _store(self, end):
         """Keep the design of the :class:`~fpd_control.distributed.fit.FitState` ``end`` (its
         ``previous`` iterate) as the fitted attributes, and certify it."""
-        L, t = self._layout, self._table
+        L = self._layout
         models, K, G = end.previous.models, end.previous.K, end.previous.G
-        self._models, self._K_flat, self._G_flat = models, K, G
-        s, m = L.size, L.inputs
+        self._models = models
+        s = L.size
         self.windows_ = _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),))
         self.local_models_ = _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i])))
-        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
-        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
+        self._keep(K, G)
         self.n_iter_ = end.rounds
         self.converged_ = bool(end.converged)
         cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
@@ -500,6 +522,16 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         if rho:  # the last round: the certificate's value
             rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper
         self.history_ = {k: np.array(v) for k, v in end.history.items()}
+
+    def _keep(self, K, G):
+        """Keep flat gains and covariances as ``gains_``, ``controller_covs_`` (views)."""
+        L, t = self._layout, self._table
+        s, m = L.size, L.inputs
+        self._K_flat, self._G_flat = K, G
+        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
+        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
+        self.__dict__.pop("_kl_known", None)  # the design changed
+        self.__dict__.pop("optimality_gap_", None)
 
     def output_feedback(self, C, RN, **options):
         """Output-feedback design on top of this fit: one Kalman filter per subsystem.

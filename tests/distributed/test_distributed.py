@@ -162,7 +162,8 @@ def test_blocks_of_three_converge_locally_but_are_reported_globally_unstable():
     """W1: the local designs converge, the true global loop is unstable (rho 1.25) while the
     centralised design with the same actuators is stable (0.78; 11 blocks: with an even number
     of blocks the ring's alternating antisymmetric mode is uncontrollable even centrally): the
-    result says so (stable_ = False), with a StabilityWarning."""
+    result says so (stable_ = False), with a StabilityWarning. (The message passing alone:
+    the default structured fallback finds a stabilising controller, tests/test_structured.py.)"""
     A = ring(33, 3.9)
     d = fpd.DistributedFPD(A, 1e-3, blocks(33, 3))
     with pytest.warns(
@@ -170,7 +171,7 @@ def test_blocks_of_three_converge_locally_but_are_reported_globally_unstable():
         match=r"not certified Schur stable \(spectral "
         r"radius 1\.25.*stable_ = False",
     ):
-        d.fit()
+        d.fit(fallback=None)
     assert d.converged_ and not d.stable_ and not d.certificate_.stable
     assert d.spectral_radius() == pytest.approx(1.2536, abs=1e-3)
     assert np.max(np.abs(d.centralised_design().E)) < 0.8
@@ -1432,7 +1433,7 @@ def test_designs_kept_after_later_failures_are_their_windows_dares():
     S = networks.scale_free_graph(30, 2, rng=6)
     A = networks.coupled_map_network(S, 3.9, 0.4)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, fpd.partition(S, block_size=2), Gamma=0.1)
-    quiet_fit(d, max_iter=6)  # the best iterate kept has designs kept from before
+    quiet_fit(d, max_iter=6, fallback=None)  # the best iterate has designs kept from before
     assert d.history_["failed"].tolist() == [0, 0, 2, 2, 5, 2]
     for i in range(len(d.subsystems)):
         Ai, Bi, Qi, Ri = d.local_problem(i)
@@ -1712,7 +1713,7 @@ def test_the_stability_warning_says_whether_the_local_designs_converged():
     """An unstable global loop after 3 rounds of a fit that did not converge, and after a
     converged fit (blocks of three on the chaotic ring: stable only in the local models)."""
     d = fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 3))
-    got = _fit_warnings(d, max_iter=3)
+    got = _fit_warnings(d, max_iter=3, fallback=None)
     assert set(got) == {fpd.ConvergenceWarning, fpd.StabilityWarning} and not d.converged_
     unstable = (
         "the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not "
@@ -1720,7 +1721,7 @@ def test_the_stability_warning_says_whether_the_local_designs_converged():
     )
     assert got[fpd.StabilityWarning] == unstable
     d = fpd.DistributedFPD(ring(33, 3.9), 1e-3, blocks(33, 3))
-    got = _fit_warnings(d)
+    got = _fit_warnings(d, fallback=None)
     assert d.converged_ and got == {
         fpd.StabilityWarning: (
             "the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not certified "
@@ -1988,7 +1989,7 @@ def test_non_finite_gains_from_a_task_are_an_infinite_residual_not_a_crash():
     d = executor_design()
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        d.fit(executor=MapTo(nan_gains), max_iter=2, adaptive=False)
+        d.fit(executor=MapTo(nan_gains), max_iter=2, adaptive=False, fallback=None)
     h = d.history_
     assert h["residual"][-1] == np.inf and h["spectral_radius"][-1] == np.inf and not d.stable_
     message = next(str(w.message) for w in record if w.category is fpd.ConvergenceWarning)
