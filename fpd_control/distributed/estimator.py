@@ -491,13 +491,8 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin)
         self.method_used_ = "message passing"
         if fallback == "structured" and not self.stable_:
             self._fallback(timeout=FALLBACK_TIMEOUT)
-        warn_fit_end(
-            end,
-            self.certificate_,
-            tol=options.tol,
-            stacklevel=2,
-            fallback=getattr(self, "fallback_", None),
-        )
+        fb = getattr(self, "fallback_", None)
+        warn_fit_end(end, self.certificate_, tol=options.tol, stacklevel=2, fallback=fb)
         return self
 
     def _reset(self):
