@@ -347,6 +347,10 @@ class DenseObjective:
         """The same objective for another (e.g. discounted) problem."""
         return type(self)(problem)
 
+    def certify(self, ev):
+        """``ev``: dense evaluations are proved stable by their eigenvalues already."""
+        return ev
+
     def evaluate(self, theta, G_flat=None, *, gradient=True, previous=None):
         """Evaluate at the gain entries ``theta``; ``G_flat`` fixes the covariances (default:
         the optimal ones). ``previous`` is ignored (no warm start)."""

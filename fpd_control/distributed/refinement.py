@@ -129,7 +129,7 @@ class StructuredMixin:
         objective = make_objective(StructuredProblem.of(self), options.solves)
         before, start = refine_start(objective, self._K_flat.copy(), self._G_flat.copy())
         if not start.ok or start.kl > before.kl:
-            start = objective.evaluate(before.theta, G_flat=before.G_flat)
+            start = objective.certify(objective.evaluate(before.theta, G_flat=before.G_flat))
         end = minimise(
             objective, start, max_iter=options.max_iter, tol=options.tol, deadline=deadline
         )

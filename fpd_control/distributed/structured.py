@@ -202,8 +202,10 @@ def _line_search(objective, cur, p, deadline):
     for _ in range(_HALVINGS):
         trial = objective.evaluate(cur.theta + t * p, previous=cur)
         count += 1
-        if trial.ok and trial.kl + trial.error + cur.error <= cur.kl + _ARMIJO * t * dg:
-            return trial, t, count
+        if trial.kl + trial.error + cur.error <= cur.kl + _ARMIJO * t * dg:
+            trial = objective.certify(trial)  # only a candidate is worth a proof
+            if trial.ok:
+                return trial, t, count
         if deadline is not None and time.perf_counter() > deadline:
             break
         t *= 0.5
@@ -315,7 +317,7 @@ def _continuation(objective, problem, theta, deadline):
     stages = []
     for _ in range(_MAX_STAGES):
         stage = objective.with_problem(problem.with_discount(gamma))
-        start = stage.evaluate(theta)
+        start = stage.certify(stage.evaluate(theta))
         if not start.ok:
             return theta, stages, f"the discounted loop at gamma = {gamma:.6g} is not stable"
         end = minimise(stage, start, max_iter=_STAGE_ITER, tol=_STAGE_TOL, deadline=deadline)
@@ -391,12 +393,12 @@ def structured_fallback(dist, *, solves="auto", timeout=None):
 def refine_start(objective, theta, G_flat):
     """The evaluations at the design's own covariances and at the optimal ones; refuses a
     loop that is not proved stable."""
-    before = objective.evaluate(theta, G_flat=G_flat, gradient=False)
+    before = objective.certify(objective.evaluate(theta, G_flat=G_flat, gradient=False))
     if not before.ok:
         raise FPDValueError(
             "refine() needs a stabilising design: the global loop of the current gains is not "
             f"proved stable ({before.note or 'no proof'}); fit(fallback='structured') looks "
             "for a stabilising structured controller"
         )
-    start = objective.evaluate(theta)
+    start = objective.certify(objective.evaluate(theta, previous=before))
     return before, start

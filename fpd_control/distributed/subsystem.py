@@ -16,7 +16,14 @@ import numbers
 import numpy as np
 
 from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
-from ..numerics.linalg import COND_LIMIT, checked_cholesky, freeze, stacked_cholesky, symmetrize
+from ..numerics.linalg import (
+    COND_LIMIT,
+    checked_cholesky,
+    freeze,
+    ragged_arange,
+    stacked_cholesky,
+    symmetrize,
+)
 from ..numerics.validation import as_matrix, as_real_array, spd_inverse
 
 __all__ = ["Subsystem", "SubsystemTable", "ragged_arange", "offsets"]
@@ -24,20 +31,6 @@ __all__ = ["Subsystem", "SubsystemTable", "ragged_arange", "offsets"]
 
 # ---------------------------------------------------------------------------------------------
 # Index helpers
-
-
-def ragged_arange(counts):
-    """``concatenate([arange(c) for c in counts])``, vectorised.
-
-    Examples
-    --------
-    >>> ragged_arange([2, 0, 3]).tolist()
-    [0, 1, 0, 1, 2]
-    """
-    counts = np.asarray(counts, dtype=np.int64)
-    total = int(counts.sum())
-    starts = np.cumsum(counts) - counts
-    return np.arange(total, dtype=np.int64) - np.repeat(starts, counts)
 
 
 def offsets(sizes):

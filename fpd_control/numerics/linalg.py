@@ -18,6 +18,7 @@ __all__ = [
     "checked_cholesky",
     "freeze",
     "logdet_spd",
+    "ragged_arange",
     "one_norm",
     "readonly",
     "stacked_cholesky",
@@ -129,3 +130,18 @@ def freeze(*arrays):
     """Make freshly built arrays read-only in place (no copy: for large index tables)."""
     for a in arrays:
         a.flags.writeable = False
+
+
+def ragged_arange(counts):
+    """``concatenate([arange(c) for c in counts])``, vectorised.
+
+    Examples
+    --------
+    >>> from fpd_control.numerics.linalg import ragged_arange
+    >>> ragged_arange([2, 0, 3]).tolist()
+    [0, 1, 0, 1, 2]
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    total = int(counts.sum())
+    starts = np.cumsum(counts) - counts
+    return np.arange(total, dtype=np.int64) - np.repeat(starts, counts)
