@@ -155,7 +155,45 @@ class _Blocks:
 # DistributedFPD
 
 
-class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin):
+class _FittedAttributes:
+    """Storing and forgetting the fitted attributes of a :class:`DistributedFPD` (a mixin:
+    the class provides ``_layout``, ``_table`` and ``_certify``)."""
+
+    def _reset(self):
+        """Forget a previous fit, so that a failed re-fit leaves no stale results."""
+        for name in _FITTED:
+            self.__dict__.pop(name, None)
+
+    def _store(self, end):
+        """Keep the design of the :class:`~fpd_control.distributed.fit.FitState` ``end`` (its
+        ``previous`` iterate) as the fitted attributes, and certify it."""
+        L = self._layout
+        models, K, G = end.previous.models, end.previous.K, end.previous.G
+        self._models = models
+        s = L.size
+        self.windows_ = _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),))
+        self.local_models_ = _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i])))
+        self._keep(K, G)
+        self.n_iter_ = end.rounds
+        self.converged_ = bool(end.converged)
+        cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
+        rho = end.history["spectral_radius"]
+        if rho:  # the last round: the certificate's value
+            rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper
+        self.history_ = {k: np.array(v) for k, v in end.history.items()}
+
+    def _keep(self, K, G):
+        """Keep flat gains and covariances as ``gains_``, ``controller_covs_`` (views)."""
+        L, t = self._layout, self._table
+        s, m = L.size, L.inputs
+        self._K_flat, self._G_flat = K, G
+        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
+        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
+        self.__dict__.pop("_kl_known", None)  # the design changed
+        self.__dict__.pop("optimality_gap_", None)
+
+
+class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin, _FittedAttributes):
     """Distributed FPD of a network by local controllers exchanging closed-loop messages.
 
     Parameters
@@ -500,39 +538,6 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin)
         fb = getattr(self, "fallback_", None)
         warn_fit_end(end, self.certificate_, tol=options.tol, stacklevel=2, fallback=fb)
         return self
-
-    def _reset(self):
-        """Forget a previous fit, so that a failed re-fit leaves no stale results."""
-        for name in _FITTED:
-            self.__dict__.pop(name, None)
-
-    def _store(self, end):
-        """Keep the design of the :class:`~fpd_control.distributed.fit.FitState` ``end`` (its
-        ``previous`` iterate) as the fitted attributes, and certify it."""
-        L = self._layout
-        models, K, G = end.previous.models, end.previous.K, end.previous.G
-        self._models = models
-        s = L.size
-        self.windows_ = _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),))
-        self.local_models_ = _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i])))
-        self._keep(K, G)
-        self.n_iter_ = end.rounds
-        self.converged_ = bool(end.converged)
-        cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
-        rho = end.history["spectral_radius"]
-        if rho:  # the last round: the certificate's value
-            rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper
-        self.history_ = {k: np.array(v) for k, v in end.history.items()}
-
-    def _keep(self, K, G):
-        """Keep flat gains and covariances as ``gains_``, ``controller_covs_`` (views)."""
-        L, t = self._layout, self._table
-        s, m = L.size, L.inputs
-        self._K_flat, self._G_flat = K, G
-        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
-        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
-        self.__dict__.pop("_kl_known", None)  # the design changed
-        self.__dict__.pop("optimality_gap_", None)
 
     def output_feedback(self, C, RN, **options):
         """Output-feedback design on top of this fit: one Kalman filter per subsystem.

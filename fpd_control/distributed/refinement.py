@@ -190,6 +190,7 @@ class StructuredMixin:
         Returns
         -------
         float
+            The bound ``LB`` (nats per step).
 
         Raises
         ------
@@ -223,6 +224,8 @@ class StructuredMixin:
         Returns
         -------
         str
+            Lines: size, rounds, the global loop's verdict, the method used, the fallback
+            and refinement if any, the KL rate, the lower bound and the optimality gap.
 
         Examples
         --------

@@ -308,7 +308,7 @@ def test_later_round_failures_back_off_and_a_divergent_fit_stops_early():
         warnings.simplefilter("ignore", fpd.StabilityWarning)
         with pytest.warns(fpd.ConvergenceWarning) as record:
             t0 = time.perf_counter()
-            d.fit(max_iter=100)
+            d.fit(max_iter=100, fallback=None)  # the message passing alone
             elapsed = time.perf_counter() - t0
     message = str(next(w.message for w in record if w.category is fpd.ConvergenceWarning))
     assert "diverged" in message or "stalled" in message
