@@ -10,8 +10,9 @@ Usage::
 message passing alone ends without a stable loop must end certified stable: the ring of 33
 logistic maps (a = 3.9, eps = 0.33) in blocks of 3 with one broadcast actuator; an 8 x 8
 periodic grid (a = 3.3) in BFS blocks of 4 from ``fpd.partition``; an 8 x 8 non-periodic grid
-(a = 3.6, eps = 0.4) in 2 x 2 tiles; a ring of 40 (a = 3.9) with blocks of 4 nodes at
-stride 2 (every node owned by two subsystems). Printed: the message passing alone
+(a = 3.6, eps = 0.4) in 2 x 2 tiles; a ring of 40 (a = 3.6; at 3.9 a local model is not
+stabilisable in round 1) with blocks of 4 nodes at stride 2 (every node owned by two
+subsystems). Printed: the message passing alone
 (``fit(fallback=None)``: stable?, rho), then the default fit: ``stable_``, the certificate,
 rho, D / D_central, D / lower bound, seconds, ``method_used_``.
 
@@ -74,8 +75,8 @@ def layouts():
         "grid 8x8 open, a 3.6, eps 0.4, 2x2 tiles": lambda: fpd.DistributedFPD.from_partition(
             g8np, 1e-3, tiles(8), Gamma=0.1
         ),
-        "ring 40, a 3.9, blocks of 4 at stride 2": lambda: fpd.DistributedFPD(
-            ring(40, 3.9), 1e-3, strided(40, 4, 2)
+        "ring 40, a 3.6, blocks of 4 at stride 2": lambda: fpd.DistributedFPD(
+            ring(40, 3.6), 1e-3, strided(40, 4, 2)
         ),
     }
 

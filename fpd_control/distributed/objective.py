@@ -38,6 +38,7 @@ import typing
 import numpy as np
 import scipy.sparse
 
+from ..errors import FPDValueError
 from ..numerics.kl import stationary_covariance
 from ..numerics.linalg import symmetrize
 from ..numerics.riccati import is_schur_stable
@@ -362,7 +363,10 @@ class DenseObjective:
         if not stable:
             return _unstable(theta, rho, f"spectral radius {rho:.6g}")
         Qt = symmetrize(self.Sigma_inv + K.T @ self.Gamma_inv @ K)
-        X = stationary_covariance(Acl.T, Qt)  # X = A_cl' X A_cl + Sigma^-1 + K' Gamma^-1 K
+        try:
+            X = stationary_covariance(Acl.T, Qt)  # X = A_cl' X A_cl + Sigma^-1 + K' Gamma^-1 K
+        except FPDValueError as exc:  # too close to instability for double precision
+            return _unstable(theta, rho, f"the cost to go is not accurate: {exc}")
         if not np.all(np.isfinite(X)):
             return _unstable(theta, rho, "the cost to go overflows")
         H_flat = p.Gamma_inv_flat + p.block_values(self.B.T @ X @ self.B)  # (H_K)_ii
@@ -386,7 +390,10 @@ class DenseObjective:
         if gradient:
             G = p.block_matrix(G_flat).toarray()
             W = symmetrize(self.B @ G @ self.B.T + self.noise)
-            Px = stationary_covariance(Acl, W)  # P_x = A_cl P_x A_cl' + B G B' + Sigma_n
+            try:
+                Px = stationary_covariance(Acl, W)  # P_x = A_cl P_x A_cl' + B G B' + Sigma_n
+            except FPDValueError as exc:
+                return _unstable(theta, rho, f"the state covariance is not accurate: {exc}")
             # dD/dK = (Gamma^-1 K - B' X A_cl) P_x, at the window entries
             M = self.Gamma_inv @ K - (self.B.T @ X) @ Acl
             grad = np.einsum("ij,ji->i", M[p.gain_rows], Px[:, p.gain_cols])

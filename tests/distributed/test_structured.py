@@ -251,3 +251,19 @@ def test_refine_gains_keep_the_dense_and_block_views_consistent(ring20):
         fpd.kl_rate(d.A, d.input_matrix(), K, G, Sigma=d.sigma_matrix(), Gamma=0.1 * np.eye(10)),
         rel=1e-10,
     )
+
+
+def test_an_inaccurate_stein_solve_is_a_rejected_step_not_a_crash(ring20, monkeypatch):
+    """Near instability the doubling may not reach working accuracy (FPDValueError): the
+    evaluation is then not ok (the line search halves the step), never an exception."""
+    from fpd_control.distributed import objective as objective_module
+
+    obj = DenseObjective(StructuredProblem.of(ring20))
+    assert obj.evaluate(ring20._K_flat).ok
+
+    def inaccurate(*args, **kw):
+        raise fpd.FPDValueError("did not converge to working accuracy")
+
+    monkeypatch.setattr(objective_module, "stationary_covariance", inaccurate)
+    ev = obj.evaluate(ring20._K_flat)
+    assert not ev.ok and "not accurate" in ev.note
