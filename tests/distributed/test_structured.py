@@ -267,3 +267,18 @@ def test_an_inaccurate_stein_solve_is_a_rejected_step_not_a_crash(ring20, monkey
     monkeypatch.setattr(objective_module, "stationary_covariance", inaccurate)
     ev = obj.evaluate(ring20._K_flat)
     assert not ev.ok and "not accurate" in ev.note
+
+
+@pytest.mark.slow
+def test_the_example_of_the_refine_section_of_the_docs_runs():
+    """The code block of docs/distributed.rst's 'Refining, bounding and the structured
+    fallback' runs (it is the page's running example)."""
+    import pathlib
+
+    page = (pathlib.Path(__file__).resolve().parents[2] / "docs" / "distributed.rst").read_text()
+    section = page.split("Refining, bounding and the structured fallback", 1)[1]
+    block = section.split(".. code-block:: python", 1)[1].split("\n- ", 1)[0]
+    code = "\n".join(line[3:] for line in block.splitlines())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", fpd.FPDWarning)
+        exec(compile(code, "docs/distributed.rst[refine]", "exec"), {})
