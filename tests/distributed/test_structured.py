@@ -178,6 +178,18 @@ def test_the_circulant_lower_bound_is_the_dense_one():
         d2.lower_bound(max_n=10)
 
 
+def test_the_circulant_lower_bound_of_a_2d_lattice_in_strips_is_the_dense_one():
+    """A periodic 2-D lattice owned in strips of whole rows is block circulant: the bound
+    by spatial frequencies equals the dense one (and lies above D_central)."""
+    from fpd_control.lattice import coupled_map_network, grid_graph
+
+    A = coupled_map_network(grid_graph(8, 8), 3.3)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(64) // 8, B="node", Gamma=0.1)
+    dense = d.lower_bound()
+    assert d.lower_bound(max_n=10) == pytest.approx(dense, rel=1e-10)
+    assert dense >= d.centralised_design().kl_rate * (1 - 1e-12)
+
+
 def test_the_fallback_stabilises_where_the_message_passing_fails():
     """The ring of 33 in blocks of 3 with one broadcast actuator: the message passing
     converges to an unstable global loop (rho 1.25); the default fit finds a stabilising
