@@ -42,8 +42,8 @@ from .objective import Evaluation, WindowPreconditioner
 __all__ = ["SparseObjective", "TARGET_DELTA"]
 
 #: The pattern grows until the cost to go's residual bound is below this.
-TARGET_DELTA = 1e-7
-_START_RADIUS = 6
+TARGET_DELTA = 1e-5
+_START_RADIUS = 8
 _GROW_RADIUS = 4
 _MAX_RADIUS = 80
 # a restricted solve with a larger relative residual is no solution

@@ -37,14 +37,16 @@ def grid():
 
 @pytest.mark.parametrize("case", ["ring200", "grid"])
 def test_the_sparse_objective_is_the_dense_one(case, request):
-    """With the default accuracy, D, the optimal G and the gradient agree with the dense
+    """With a tight accuracy, D, the optimal G and the gradient agree with the dense
     objective to 1e-9 (a wrong transposition of the loop, a missing B G B' in the covariance
     or a gradient of the wrong Stein solution would not), and the error bound covers the gap."""
     d, p = request.getfixturevalue(case)
     rng = np.random.default_rng(0)
     theta = d._K_flat * (1 + 0.05 * rng.standard_normal(d._K_flat.size))
     dense = DenseObjective(p).evaluate(theta)
-    sparse = SparseObjective(p)
+    default = SparseObjective(p).evaluate(theta)  # the default accuracy: within its bound
+    assert abs(default.kl - dense.kl) <= default.error < 1e-9 * abs(dense.kl)
+    sparse = SparseObjective(p, target=1e-10)
     ev = sparse.certify(sparse.evaluate(theta))
     assert ev.ok and dense.ok
     assert abs(ev.kl - dense.kl) <= ev.error < 1e-8 * abs(dense.kl)
