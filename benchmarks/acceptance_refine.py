@@ -115,7 +115,7 @@ def run_ring(n=1000, seed=3):
     t0 = time.perf_counter()
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(n) // 2, Gamma=0.1).fit()
     t_fit = time.perf_counter() - t0
-    mp = d.kl_rate()
+    mp, method = d.kl_rate(), d.method_used_
     t0 = time.perf_counter()
     lb = d.lower_bound()
     t_lb = time.perf_counter() - t0
@@ -126,10 +126,7 @@ def run_ring(n=1000, seed=3):
     r = d.refinement_
     ratio = r.kl_after / central
     print(f"heterogeneous ring of {n} (seed {seed}), blocks of 2, halo 1:")
-    print(
-        f"  message passing  D/D_central = {mp / central:.5f}  (fit {t_fit:.1f} s, "
-        f"{d.method_used_})"
-    )
+    print(f"  message passing  D/D_central = {mp / central:.5f}  (fit {t_fit:.1f} s, {method})")
     print(
         f"  refined          D/D_central = {ratio:.5f}  ({t_ref:.1f} s, {r.n_iter} steps, "
         f"{r.solves} solves, {r.message})"

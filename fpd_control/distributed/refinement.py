@@ -73,7 +73,15 @@ class StructuredMixin:
             (O(n^3) per evaluation, exact up to rounding) or on a sparsity pattern with a
             rigorous error bound
             (:class:`~fpd_control.distributed.sparse_objective.SparseObjective`); ``'auto'``:
-            dense up to 400 nodes.
+            dense up to 400 nodes. Budget per evaluation (one cost to go, one state
+            covariance): dense, O(n^3) time and a few (n, n) arrays (8 n^2 bytes each);
+            sparse, a few tens of sparse matrix-vector products on the pattern ``S`` of node
+            pairs within graph distance ``r`` of the loop (``r`` grown from 8 until the
+            residual bound is below 1e-5: 8-12 on rings, so ``|S|`` is about 25 n) and about
+            50 bytes per entry of ``S`` times the entries of a row of ``A - B K``, linear in
+            ``n`` on local networks. A refine takes a few evaluations per step (measured on a
+            loaded 2-core machine: 0.3 s per evaluation at 1000 nodes, linear in ``n``);
+            ``timeout`` caps it.
 
         Returns
         -------
