@@ -57,6 +57,7 @@ from .fit import DEFAULT_EXTERNAL_RANK, FitOptions, message_passing
 from .layout import WindowLayout
 from .output import distributed_output_design
 from .problems import LocalProblems, warn_dropped_couplings
+from .refinement import FALLBACK_TIMEOUT, StructuredMixin, check_fallback
 from .subsystem import Subsystem, SubsystemTable
 from .views import GlobalViews, LocalViews
 
@@ -79,6 +80,12 @@ _FITTED = (
     "_K_flat",
     "_G_flat",
     "_certificates",
+    "method_used_",
+    "refinement_",
+    "fallback_",
+    "lower_bound_",
+    "optimality_gap_",
+    "_kl_known",
 )
 
 
@@ -170,7 +177,45 @@ class _Blocks:
 # DistributedFPD
 
 
-class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
+class _FittedAttributes:
+    """Storing and forgetting the fitted attributes of a :class:`DistributedFPD` (a mixin:
+    the class provides ``_layout``, ``_table`` and ``_certify``)."""
+
+    def _reset(self):
+        """Forget a previous fit, so that a failed re-fit leaves no stale results."""
+        for name in _FITTED:
+            self.__dict__.pop(name, None)
+
+    def _store(self, end):
+        """Keep the design of the :class:`~fpd_control.distributed.fit.FitState` ``end`` (its
+        ``previous`` iterate) as the fitted attributes, and certify it."""
+        L = self._layout
+        models, K, G = end.previous.models, end.previous.K, end.previous.G
+        self._models = models
+        s = L.size
+        self.windows_ = _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),))
+        self.local_models_ = _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i])))
+        self._keep(K, G)
+        self.n_iter_ = end.rounds
+        self.converged_ = bool(end.converged)
+        cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
+        rho = end.history["spectral_radius"]
+        if rho:  # the last round: the certificate's value
+            rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper
+        self.history_ = {k: np.array(v) for k, v in end.history.items()}
+
+    def _keep(self, K, G):
+        """Keep flat gains and covariances as ``gains_``, ``controller_covs_`` (views)."""
+        L, t = self._layout, self._table
+        s, m = L.size, L.inputs
+        self._K_flat, self._G_flat = K, G
+        self.gains_ = _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i])))
+        self.controller_covs_ = _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i])))
+        self.__dict__.pop("_kl_known", None)  # the design changed
+        self.__dict__.pop("optimality_gap_", None)
+
+
+class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin, _FittedAttributes):
     """Distributed FPD of a network by local controllers exchanging closed-loop messages.
 
     Parameters
@@ -407,6 +452,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         track_radius=200,
         acceleration="anderson",
         external_rank=DEFAULT_EXTERNAL_RANK,
+        fallback="structured",
     ):
         """Run the message passing until the local gains agree; returns ``self``.
 
@@ -461,6 +507,11 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             A window with more external nodes (a hub's) designs on a reduced model of them:
             at most this many Krylov directions that its own nodes see (``docs/distributed.rst``,
             "Hubs"). ``None``: every window in full.
+        fallback : {'structured', None}, default 'structured'
+            Without a certified stable loop, look for a stabilising controller with the
+            windows' sparsity (:func:`~fpd_control.distributed.structured.structured_fallback`,
+            at most 10 minutes), then :meth:`refine` it; ``method_used_`` and ``fallback_``
+            say what happened (why it failed: ``stable_`` stays ``False``).
 
         Returns
         -------
@@ -504,31 +555,16 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
             acceleration=acceleration,
             external_rank=external_rank,
         )
+        check_fallback(fallback)
         self._reset()
         end = message_passing(self._problems, options, self._closed_loop_matrix)
         self._store(end)
-        warn_fit_end(end, self.certificate_, tol=options.tol, stacklevel=2)
+        self.method_used_ = "message passing"
+        if fallback == "structured" and not self.stable_:
+            self._fallback(timeout=FALLBACK_TIMEOUT)
+        fb = getattr(self, "fallback_", None)
+        warn_fit_end(end, self.certificate_, tol=options.tol, stacklevel=2, fallback=fb)
         return self
-
-    def _reset(self):
-        """Forget a previous fit, so that a failed re-fit leaves no stale results."""
-        for name in _FITTED:
-            self.__dict__.pop(name, None)
-
-    def _store(self, end):
-        """Keep the design of the :class:`~fpd_control.distributed.fit.FitState` ``end`` (its
-        ``previous`` iterate) as the fitted attributes, and certify it."""
-        models, K, G = end.previous.models, end.previous.K, end.previous.G
-        self._models, self._K_flat, self._G_flat = models, K, G
-        blocks = _fitted_blocks(self._layout, self._table, models, K, G)
-        self.windows_, self.local_models_, self.gains_, self.controller_covs_ = blocks
-        self.n_iter_ = end.rounds
-        self.converged_ = bool(end.converged)
-        cert = self._certify(K, rounds_seconds=float(np.sum(end.history["time"])))
-        rho = end.history["spectral_radius"]
-        if rho:  # the last round: the certificate's value
-            rho[-1] = cert.radius if np.isfinite(cert.radius) else cert.upper
-        self.history_ = {k: np.array(v) for k, v in end.history.items()}
 
     def output_feedback(self, C, RN, **options):
         """Output-feedback design on top of this fit: one Kalman filter per subsystem.
@@ -570,15 +606,3 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin):
         return (
             f"DistributedFPD(n={self.n}, subsystems={self._table.count}, halo={self.halo}{fitted})"
         )
-
-
-def _fitted_blocks(L, t, models, K, G):
-    """The per-subsystem views ``windows_, local_models_, gains_, controller_covs_`` of the
-    flat fitted vectors on the layout ``L`` of the table ``t``."""
-    s, m = L.size, L.inputs
-    return (
-        _Blocks(L.window_nodes, L.window_ptr, lambda i: (int(s[i]),)),
-        _Blocks(models, L.model_ptr, lambda i: (int(s[i]), int(s[i]))),
-        _Blocks(K, L.gain_ptr, lambda i: (int(m[i]), int(s[i]))),
-        _Blocks(G, t.Gamma_ptr, lambda i: (int(m[i]), int(m[i]))),
-    )
