@@ -6,6 +6,7 @@ Usage::
     python benchmarks/bench_structured.py           # 10^2 - 10^4 nodes (hours on 2 cores)
     python benchmarks/bench_structured.py --huge    # and 10^5
     python benchmarks/bench_structured.py --quick   # smoke run: 10^2 nodes, two layouts
+    python benchmarks/bench_structured.py --sizes 100 1000 --timeout 900   # a budget run
 
 Networks (coupled logistic maps, one broadcast actuator per block, ``Sigma = 1e-3``,
 ``Gamma = 0.1``, halo 1):
@@ -178,13 +179,15 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--huge", action="store_true", help="add 10^5 nodes")
+    parser.add_argument("--sizes", nargs="+", type=int, help="network sizes (default 10^2-10^4)")
+    parser.add_argument("--timeout", type=float, default=3600.0, help="seconds per row (3600)")
     parser.add_argument("--case", nargs=2, metavar=("KIND", "N"))
     parser.add_argument("--csv", default=str(HERE.parent / "docs/_static/bench_structured.csv"))
     args = parser.parse_args(argv)
     if args.case:
         print(json.dumps(run_case(args.case[0], int(args.case[1]))))
         return 0
-    sizes = SIZES + ((100000,) if args.huge else ())
+    sizes = tuple(args.sizes or SIZES) + ((100000,) if args.huge else ())
     cases = (
         QUICK
         if args.quick
@@ -196,8 +199,8 @@ def main(argv=None):
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     cpu = platform.processor() or platform.machine()
     print(
-        f"python benchmarks/bench_structured.py{' --quick' if args.quick else ''}"
-        f"{' --huge' if args.huge else ''}   # {stamp}, {platform.node()}, {os.cpu_count()} "
+        f"python benchmarks/bench_structured.py {' '.join(argv or sys.argv[1:])}   "
+        f"# {stamp}, {platform.node()}, {os.cpu_count()} "
         f"cores ({cpu}), OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}, "
         f"fpd_control {fpd.__version__}\n"
     )
@@ -208,14 +211,16 @@ def main(argv=None):
         cmd = [sys.executable, __file__, "--case", kind, str(n)]
         env = dict(os.environ, PYTHONPATH=str(HERE.parent))
         try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600, env=env)
+            proc = subprocess.run(
+                cmd, capture_output=True, text=True, timeout=args.timeout, env=env
+            )
             if proc.returncode:
                 tail = (proc.stderr.strip().splitlines() or ["failed"])[-1]
                 row = dict(kind=kind, n=n, error=tail)
             else:
                 row = json.loads(proc.stdout.strip().splitlines()[-1])
         except subprocess.TimeoutExpired:
-            row = dict(kind=kind, n=n, error="timeout (1 h)")
+            row = dict(kind=kind, n=n, error=f"timeout ({args.timeout:g} s)")
         rows.append(row)
         line = "| " + " | ".join(cell(row, k, f) for _, k, f in COLUMNS) + " |"
         print(line + (f" error: {row['error']}" if "error" in row else ""), flush=True)
