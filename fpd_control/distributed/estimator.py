@@ -57,7 +57,7 @@ from .fit import DEFAULT_EXTERNAL_RANK, FitOptions, message_passing
 from .layout import WindowLayout
 from .output import distributed_output_design
 from .problems import LocalProblems, warn_dropped_couplings
-from .refinement import FALLBACK_TIMEOUT, StructuredMixin, check_fallback
+from .refinement import StructuredMixin, check_fallback, fallback_budget
 from .subsystem import Subsystem, SubsystemTable
 from .views import GlobalViews, LocalViews
 
@@ -510,8 +510,8 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin,
         fallback : {'structured', None}, default 'structured'
             Without a certified stable loop, look for a stabilising controller with the
             windows' sparsity (:func:`~fpd_control.distributed.structured.structured_fallback`,
-            at most 10 minutes), then :meth:`refine` it; ``method_used_`` and ``fallback_``
-            say what happened (why it failed: ``stable_`` stays ``False``).
+            10 x the rounds' time, 1-10 min), then :meth:`refine` it; ``method_used_`` and
+            ``fallback_`` say what happened (why it failed: ``stable_`` stays ``False``).
 
         Returns
         -------
@@ -561,7 +561,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin,
         self._store(end)
         self.method_used_ = "message passing"
         if fallback == "structured" and not self.stable_:
-            self._fallback(timeout=FALLBACK_TIMEOUT)
+            self._fallback(timeout=fallback_budget(np.sum(end.history["time"])))
         fb = getattr(self, "fallback_", None)
         warn_fit_end(end, self.certificate_, tol=options.tol, stacklevel=2, fallback=fb)
         return self

@@ -24,12 +24,35 @@ from .structured import (
     structured_fallback,
 )
 
-__all__ = ["StructuredMixin", "FALLBACKS", "FALLBACK_TIMEOUT", "METHODS_USED", "check_fallback"]
+__all__ = [
+    "StructuredMixin",
+    "FALLBACKS",
+    "FALLBACK_TIMEOUT",
+    "METHODS_USED",
+    "check_fallback",
+    "fallback_budget",
+]
 
 #: Choices of ``fit(fallback=...)``.
 FALLBACKS = ("structured", None)
-#: Seconds the structured fallback of ``fit`` may take.
+#: Seconds the structured fallback of ``fit`` may take at most, and at least (its budget is
+#: ten times the message-passing rounds' time in between: :func:`fallback_budget`).
 FALLBACK_TIMEOUT = 600.0
+FALLBACK_MIN_TIMEOUT = 60.0
+
+
+def fallback_budget(rounds_seconds):
+    """Seconds the structured fallback may take after rounds of ``rounds_seconds``: ten times
+    the rounds, at least :data:`FALLBACK_MIN_TIMEOUT`, at most :data:`FALLBACK_TIMEOUT`.
+
+    Examples
+    --------
+    >>> fallback_budget(0.5), fallback_budget(20.0), fallback_budget(1e4)
+    (60.0, 200.0, 600.0)
+    """
+    return float(min(FALLBACK_TIMEOUT, max(FALLBACK_MIN_TIMEOUT, 10.0 * rounds_seconds)))
+
+
 #: Values of ``method_used_``.
 METHODS_USED = ("message passing", "message passing + refine", "structured fallback")
 

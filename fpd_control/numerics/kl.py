@@ -27,6 +27,10 @@ from .validation import (
     spd_inverse,
 )
 
+#: Largest loop that :func:`network_kl_rate` solves densely (:func:`kl_rate`) when its series
+#: has no contraction certificate (a dense Lyapunov solve of 1000 states takes seconds).
+DENSE_FALLBACK_MAX_N = 1000
+
 __all__ = [
     "kl_rate",
     "network_kl_rate",
@@ -299,17 +303,31 @@ def _noise_factor(prob):
         ).tocsr()
 
 
-def _certified_bound(Acl):
-    """The contraction certificate of the series (:func:`~fpd_control.numerics.lyapunov.
-    series_bound`), or a refusal saying why there is none."""
-    bound = series_bound(Acl)
+def _check_certified(bound):
+    """Refuse a series without a contraction certificate
+    (:func:`~fpd_control.numerics.lyapunov.series_bound`), saying why there is none."""
     if not bound.certified:
         raise FPDValueError(
             f"network_kl_rate cannot bound the truncation of its series: {bound.note}. The "
             f"loop is not (robustly) stable, or so non-normal that its powers grow for longer "
-            f"than the bound can follow; use the dense kl_rate (n up to a few thousand)"
+            f"than the bound can follow; above {DENSE_FALLBACK_MAX_N} nodes it is not solved "
+            f"densely (the dense kl_rate takes O(n^3) time and O(n^2) memory)"
         )
-    return bound
+
+
+def _dense_rate(prob, Acl):
+    """:func:`kl_rate` of the validated network problem with dense arrays (``Acl`` the dense
+    loop): for small stable loops whose series has no certificate."""
+    B, K = prob.B.toarray(), prob.K.toarray()
+    return kl_rate(
+        Acl + B @ K,
+        B,
+        K,
+        prob.G.toarray(),
+        Sigma=prob.Sigma.toarray(),
+        Gamma=prob.Gamma.toarray(),
+        noise_cov=prob.noise.toarray(),
+    )
 
 
 def network_kl_rate(
@@ -372,7 +390,9 @@ def network_kl_rate(
         ``B``, ``K`` and the covariances of sizes that do not match); the message names it.
     FPDValueError
         No power of ``Acl`` contracts in a norm the bound can find (the loop is not stable,
-        or its powers grow for longer than the bound follows), or the series does not reach
+        or its powers grow for longer than the bound follows) and the loop is not stable or
+        has more than :data:`DENSE_FALLBACK_MAX_N` nodes (smaller stable ones are then solved
+        densely by :func:`kl_rate`), or the series does not reach
         ``tol`` within ``max_terms`` (the message gives the bound reached and an estimate of
         the terms still needed).
     SizeLimitError
@@ -446,7 +466,12 @@ def network_kl_rate(
         time_limit = as_positive(time_limit, "time_limit")
     check_memory(0, "network_kl_rate", memory_limit)  # validates memory_limit
     prob = _network_problem(Acl, B, K, controller_cov, Sigma, Gamma, noise_cov)
-    bound = _certified_bound(prob.Acl)  # ||Acl^p z||_d <= c ||z||_d, c < 1
+    bound = series_bound(prob.Acl)  # ||Acl^p z||_d <= c ||z||_d, c < 1
+    if not bound.certified and prob.Acl.shape[0] <= DENSE_FALLBACK_MAX_N:
+        Acl = prob.Acl.toarray()
+        if is_schur_stable(Acl)[0]:  # too non-normal for the series' bound: solve densely
+            return _dense_rate(prob, Acl)
+    _check_certified(bound)
     # tr(Qt Px), Px = sum_j Acl^j F F' Acl'^j (Smith's series), to the relative tol
     result = series_trace(
         prob.Acl,

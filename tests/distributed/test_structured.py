@@ -220,6 +220,33 @@ def test_the_fallback_says_why_when_no_controller_exists():
     assert "structured fallback: failed" in d.summary()
 
 
+def test_the_fallback_gets_ten_times_the_rounds_within_one_to_ten_minutes(monkeypatch):
+    """fit() hands the structured fallback a budget proportional to the rounds (a failed fit
+    of 2001 nodes spent 10 minutes in it before): fallback_budget(time of the rounds)."""
+    from fpd_control.distributed import refinement
+
+    assert [refinement.fallback_budget(t) for t in (0.0, 6.0, 25.0, 1e5)] == [
+        60.0,
+        60.0,
+        250.0,
+        600.0,
+    ]
+    from fpd_control.distributed.structured import FallbackResult
+
+    seen = []
+
+    def spy(dist, *, timeout, **kw):
+        seen.append(timeout)
+        return None, FallbackResult(found=False, reason="spied", stages=(), seconds=0.0)
+
+    monkeypatch.setattr(refinement, "structured_fallback", spy)
+    d = fpd.DistributedFPD(fpd.cml_jacobian(33, 3.9, 0.33), 1e-3, blocks(33, 3))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d.fit()
+    assert seen == [refinement.fallback_budget(np.sum(d.history_["time"]))] and not d.stable_
+
+
 def test_fit_refuses_an_unknown_fallback():
     d = pairs(hetero_ring(6))
     with pytest.raises(fpd.FPDArgumentError, match="fallback must be 'structured' or None"):

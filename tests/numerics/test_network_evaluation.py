@@ -907,16 +907,16 @@ def test_power_norm_bound_squares_only_within_the_fill_budget():
 def test_series_of_a_loop_whose_norms_overflow_is_an_error_without_numpy_warnings():
     """The chain 0.5 I + 1e6 S of 30 nodes: ||Acl^p||_1 ||Acl^p||_inf overflows (the power
     bound is then c = inf) and so does the covariance (~1e6^58); a weighted norm would need
-    weights spanning about 1e380: no certificate, so the documented FPDValueError, at once,
-    with no numpy overflow warning from the bounds on the way."""
+    weights spanning about 1e380: no certificate; the dense solve a small loop then gets
+    overflows too: the documented FPDValueError, with no numpy overflow warning on the way."""
     n = 30
     Acl = scipy.sparse.diags([0.5 * np.ones(n), 1e6 * np.ones(n - 1)], [0, 1]).tocsr()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(
             fpd.FPDValueError,
-            match=r"^network_kl_rate cannot bound the truncation of its series: .*or the "
-            r"weights do not fit the floating-point range",
+            match=r"^the stationary state covariance overflows: the closed loop A - B K is "
+            r"too close to instability",
         ):
             network_kl_rate(
                 Acl,
@@ -1205,3 +1205,28 @@ def test_network_kl_rate_refuses_malformed_input_naming_the_argument(change, exc
         warnings.simplefilter("error")
         with pytest.raises(exc, match=match):
             network_kl_rate(args["Acl"], args["B"], args["K"], args["controller_cov"], **kw)
+
+
+def test_a_small_loop_without_a_series_certificate_is_solved_densely(monkeypatch):
+    """A stable loop whose powers neither contract in a norm the series' bound can find
+    (blocks [[0.5, 20], [-0.037, 0.5]]: |lambda| = 0.995, rho(|A^p|) > 1 for p <= 64) was
+    refused by network_kl_rate and by DistributedFPD.kl_rate on 64-node grids; up to
+    DENSE_FALLBACK_MAX_N nodes it is solved densely, equal to the dense kl_rate; above, the
+    refusal names the limit."""
+    from fpd_control.numerics import kl
+    from fpd_control.numerics.lyapunov import series_bound
+
+    blk = np.array([[0.5, 20.0], [-0.037, 0.5]])
+    A = scipy.sparse.block_diag([blk] * 30).tocsr()
+    assert not series_bound(A).certified and np.max(np.abs(np.linalg.eigvals(blk))) < 0.996
+    B = scipy.sparse.identity(60, format="csr")[:, :2]
+    K = scipy.sparse.csr_matrix(([1e-4, 1e-4], ([0, 1], [0, 1])), shape=(2, 60))
+    Acl, I2 = (A - B @ K).tocsr(), np.eye(2)
+    got = kl.network_kl_rate(Acl, B, K, 0.5, Sigma=1.0, Gamma=2.0)
+    dense = fpd.kl_rate(
+        A.toarray(), B.toarray(), K.toarray(), 0.5 * np.eye(2), Sigma=np.eye(60), Gamma=2.0 * I2
+    )
+    assert got == pytest.approx(dense, rel=1e-12) and np.isfinite(got)
+    monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 59)
+    with pytest.raises(fpd.FPDValueError, match="above 59 nodes it is not solved densely"):
+        kl.network_kl_rate(Acl, B, K, 0.5, Sigma=1.0, Gamma=2.0)

@@ -128,7 +128,8 @@ def test_the_fit_verdict_estimates_by_arpack_and_proves_what_fits_in_the_rounds_
     assert d.spectral_radius("arpack", certificate=True) is cert
     A = fpd.cml_jacobian(2001, 3.9, 0.33, sparse=True)
     with pytest.warns(fpd.StabilityWarning):
-        d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2001) // 3, Gamma=0.1).fit()
+        d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2001) // 3, Gamma=0.1)
+        d.fit(fallback=None)  # the message passing's own verdict
     cert = d.certificate_
     assert d.converged_ and not d.stable_ and cert.method == "arpack" and cert.upper == np.inf
     Acl = (A - d.input_matrix() @ d.global_gain()).tocsc()
