@@ -26,7 +26,8 @@ proved bound, if any), and ``certify [s]``: the time of the explicit rigorous ce
 ``spectral_radius() [s]`` after the fit checks that the verdict is cached.
 
 Each row runs in a fresh process (``--case``) with ``OPENBLAS_NUM_THREADS=1``; the header
-gives the date and the machine.
+gives the date and the machine. The rows also go to ``docs/_static/bench_certificate.csv``
+(``--csv``): a ``#`` note with the date and the machine, the header, the rows.
 """
 
 import os
@@ -35,8 +36,10 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import csv  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
+import pathlib  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
 import subprocess  # noqa: E402
@@ -51,6 +54,9 @@ import fpd_control as fpd  # noqa: E402
 from fpd_control.lattice import networks  # noqa: E402
 
 A_EDGE = 3.15
+CSV_PATH = (
+    pathlib.Path(__file__).resolve().parents[1] / "docs" / "_static" / "bench_certificate.csv"
+)
 CASES = [("grid", 1024), ("grid", 10000), ("grid", 100489), ("ieee118", 0), ("pegase2869", 0)]
 QUICK = [("grid", 1024), ("grid", 2916)]
 
@@ -131,6 +137,26 @@ def line(r):
     )
 
 
+CSV_HEADER = (
+    "network", "n", "rounds", "rounds [s]", "verdict [s]", "ratio", "rho", "upper",
+    "certify [s]", "spectral_radius() [s]", "peak RSS [GB]", "how the verdict was reached",
+)  # fmt: skip
+
+
+def cells(r):
+    """The CSV cells of a row (:data:`CSV_HEADER`)."""
+    if "error" in r:
+        return [r["kind"], str(r["n"])] + [""] * (len(CSV_HEADER) - 3) + [r["error"]]
+    ratio = r["verdict"] / max(r["rounds"], 1.0)
+    how = r["how"] + (f"; certify: {r['certify_how']}" if r.get("certify_how") else "")
+    return [
+        r["kind"], str(r["n"]), str(r["rounds_n"]), f"{r['rounds']:.2f}", f"{r['verdict']:.2f}",
+        f"{ratio:.2f}", f"{r['rho']:.5f}", f"{r['upper']:.5f}",
+        "=" if r["certify"] is None else f"{r['certify']:.2f}", f"{r['cached']:.4f}",
+        f"{r['peak_rss_gb']:.2f}", how,
+    ]  # fmt: skip
+
+
 HEAD = (
     f"{'network':>10} {'n':>7} {'rounds':>6} {'rounds [s]':>10} {'verdict [s]':>11} "
     f"{'ratio':>7} {'rho':>8} {'upper':>8} {'certify [s]':>11} {'cached':>8} "
@@ -142,6 +168,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--case", nargs=2, metavar=("KIND", "N"))
+    parser.add_argument("--csv", type=pathlib.Path, default=CSV_PATH, help="CSV output")
     args = parser.parse_args(argv)
     if args.case:
         print(json.dumps(run_case(args.case[0], int(args.case[1]))))
@@ -150,17 +177,19 @@ def main(argv=None):
 
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     cpu = platform.processor() or platform.machine()
-    print(
-        f"python benchmarks/bench_certificate.py   # {stamp}, {os.cpu_count()} cores ({cpu}), "
+    machine = (
+        f"{stamp}, {os.cpu_count()} cores ({cpu}), "
         f"OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}, control "
         f"{control.__version__}, numpy {np.__version__}, scipy {scipy.__version__}"
     )
+    print(f"python benchmarks/bench_certificate.py   # {machine}")
     print(
         "ratio = verdict / max(rounds, 1 s): the verdict's budget; certify = the explicit "
         "rigorous certificate where the verdict is an estimate"
     )
     print(HEAD)
     print("-" * len(HEAD))
+    rows = []
     for kind, n in QUICK if args.quick else CASES:
         cmd = [sys.executable, __file__, "--case", kind, str(n)]
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
@@ -170,6 +199,17 @@ def main(argv=None):
         else:
             row = json.loads(proc.stdout.strip().splitlines()[-1])
         print(line(row), flush=True)
+        rows.append(cells(row))
+    args.csv.parent.mkdir(parents=True, exist_ok=True)
+    with open(args.csv, "w", newline="") as fh:
+        fh.write(
+            f"# ``python benchmarks/bench_certificate.py{' --quick' if args.quick else ''}``, "
+            f"{machine}. ratio = verdict / max(rounds, 1 s), the verdict's budget; certify: "
+            f"the explicit rigorous certificate where the verdict is an estimate (``=``: the "
+            f"verdict is already a proof).\n"
+        )
+        csv.writer(fh).writerows([CSV_HEADER, *rows])
+    print(f"CSV: {args.csv}")
     return 0
 
 

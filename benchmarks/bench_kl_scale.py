@@ -21,11 +21,19 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import pathlib  # noqa: E402
 import resource  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 
 import fpd_control as fpd  # noqa: E402
 from fpd_control.lattice import networks  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from csv_rows import append_row  # noqa: E402
+
+HEADER = ("network", "n", "build [s]", "rounds", "fit [s]", "kl_rate", "KL [s]", "KL / fit",
+          "peak RSS [GB]")  # fmt: skip
 
 
 def adjacency(net, n):
@@ -40,6 +48,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("net", choices=("grid", "geometric"))
     parser.add_argument("n", type=int)
+    parser.add_argument("--csv", type=pathlib.Path, help="append the row to this CSV")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     adj = adjacency(args.net, args.n)
@@ -59,6 +68,11 @@ def main(argv=None):
         f"({dist.n_iter_} rounds)  kl_rate {kl:.12g} in {t_kl:.1f} s  "
         f"kl/fit {t_kl / t_fit:.2f}  peak RSS {peak:.2f} GB"
     )
+    if args.csv:
+        note = "``python benchmarks/bench_kl_scale.py NET N --csv FILE``, one row per run"
+        row = (args.net, dist.n, f"{t_build:.1f}", dist.n_iter_, f"{t_fit:.1f}", f"{kl:.12g}",
+               f"{t_kl:.1f}", f"{t_kl / t_fit:.2f}", f"{peak:.2f}")  # fmt: skip
+        append_row(args.csv, note, HEADER, row)
 
 
 if __name__ == "__main__":

@@ -21,14 +21,23 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
+import pathlib  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 import fpd_control as fpd  # noqa: E402
 from fpd_control.lattice import coupled_map_network, grid_graph  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from csv_rows import append_row  # noqa: E402
+
+HEADER = ("network", "n", "fit [s]", "rounds", "refine [s]", "solves", "steps", "evaluations",
+          "stopped", "D before", "D after", "error bound", "relative decrease",
+          "stable", "peak RSS [GB]")  # fmt: skip
 
 
 def network(n, lattice):
@@ -47,6 +56,7 @@ def main():
     parser.add_argument("--lattice", action="store_true")
     parser.add_argument("--max-iter", type=int, default=200)
     parser.add_argument("--timeout", type=float, default=600.0)
+    parser.add_argument("--csv", type=pathlib.Path, help="append the row to this CSV")
     args = parser.parse_args()
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     print(
@@ -69,6 +79,13 @@ def main():
         f"(error <= {r.error:.2g}, relative decrease {drop:.3g}); "
         f"stable_ {d.stable_}; peak RSS {rss:.2f} GB"
     )
+    if args.csv:
+        note = "``python benchmarks/scale_refine.py N [--lattice] --csv FILE``, one row per run"
+        row = ("lattice" if args.lattice else "ring", d.n, f"{t_fit:.1f}", d.n_iter_,
+               f"{t_ref:.1f}", r.solves, r.n_iter, r.n_evaluations, r.message,
+               f"{r.kl_before:.10g}", f"{r.kl_after:.10g}", f"{r.error:.2g}", f"{drop:.3g}",
+               d.stable_, f"{rss:.2f}")  # fmt: skip
+        append_row(args.csv, note, HEADER, row)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,38 @@
+"""One row at a time into a benchmark CSV of the docs' ``bench-table`` format.
+
+The one-row scripts (``bench_kl_scale.py``, ``scale_refine.py``) append their row with
+``--csv PATH``: a new file starts with a ``#`` note (the command) and the header; each row
+carries its own date and machine, so rows measured in separate runs stay dated.
+"""
+
+import csv
+import datetime
+import os
+import pathlib
+import platform
+
+
+def stamp():
+    """``'YYYY-MM-DD HH:MM UTC, <host>, <cores> cores'``: when and where a row was measured."""
+    now = datetime.datetime.now(datetime.timezone.utc)
+    return f"{now:%Y-%m-%d %H:%M} UTC, {platform.node()}, {os.cpu_count()} cores"
+
+
+def append_row(path, note, header, row):
+    """Append ``row`` (cells of ``header`` without the last, ``measured``, which is added)
+    to the CSV at ``path``, starting the file with ``# note`` and the header if it is new or
+    has another header."""
+    path = pathlib.Path(path)
+    header = [*header, "measured"]
+    fresh = True
+    if path.exists():
+        lines = [ln for ln in path.read_text().splitlines() if ln and not ln.startswith("#")]
+        fresh = not lines or next(csv.reader(lines[:1])) != header
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w" if fresh else "a", newline="") as fh:
+        if fresh:
+            fh.write(f"# {note}\n")
+        w = csv.writer(fh)
+        if fresh:
+            w.writerow(header)
+        w.writerow([*row, stamp()])
