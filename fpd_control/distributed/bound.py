@@ -23,7 +23,7 @@ equality for a single subsystem.
 
 import numpy as np
 
-from ..errors import SizeLimitError
+from ..errors import FPDValueError, SizeLimitError
 from ..numerics.node_covariance import NodeCovariance
 from ..numerics.validation import as_int, nbytes_of
 from .objective import StructuredProblem
@@ -37,7 +37,9 @@ def _dense_bound(dist, problem, max_n):
     P = design.S
     noise = problem.noise.toarray()
     B = problem.B.toarray()
-    return float(np.sum(P * noise)), problem.block_values(B.T @ P @ B)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused by the caller
+        trace = float(np.sum(P * noise))
+    return trace, problem.block_values(B.T @ P @ B)
 
 
 def _circulant_bound(dist, problem, structure):
@@ -81,6 +83,8 @@ def kl_lower_bound(dist, *, noise_cov=None, max_n=1500):
     ------
     SizeLimitError
         ``n > max_n`` and the network is not spatially invariant.
+    FPDValueError
+        The bound overflows (e.g. a noise covariance of 1e308).
     """
     max_n = as_int(max_n, "max_n", minimum=1)
     noise = None if noise_cov is None else NodeCovariance(noise_cov, "noise_cov", dist.n)
@@ -104,7 +108,17 @@ def kl_lower_bound(dist, *, noise_cov=None, max_n=1500):
         parts = _dense_bound(dist, problem, max_n)
     trace, BPB = parts
     H = problem.Gamma_inv_flat + BPB  # Gamma_i^-1 + B_i' P B_i
-    logdet = problem.blocks.inverse_and_logdet(H)[1]
+    with np.errstate(all="ignore"):
+        inv = problem.blocks.inverse_and_logdet(H) if np.all(np.isfinite(H)) else None
+    logdet = np.nan if inv is None else inv[1]
     m = problem.m
     # LB = c + 1/2 tr(P Sigma_n) + 1/2 sum_i (m_i + ln|Gamma_i^-1 + B_i' P B_i|)
-    return float(problem.constant + 0.5 * trace + 0.5 * (m + logdet))
+    with np.errstate(over="ignore", invalid="ignore"):
+        bound = float(problem.constant + 0.5 * trace + 0.5 * (m + logdet))
+    if not np.isfinite(bound):
+        raise FPDValueError(
+            f"lower_bound() overflows (tr(P Sigma_n) = {trace:.3g}, sum of ln|H_ii| = "
+            f"{logdet:.3g}): the noise covariance or the centralised cost to go P is too "
+            "large for double precision"
+        )
+    return bound

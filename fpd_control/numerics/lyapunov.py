@@ -978,6 +978,11 @@ def _check_series_options(weight, bound, tol, max_terms, memory_limit, time_limi
         raise FPDArgumentError(f"weight must be a TraceWeight, got {type(weight).__name__}")
     if not isinstance(bound, SeriesBound):
         raise FPDArgumentError(f"bound must be a SeriesBound, got {type(bound).__name__}")
+    if not bound.certified:  # c >= 1 or NaN: no tail bound, the series would run to max_terms
+        raise FPDValueError(
+            f"bound is no certificate (c = {bound.c:.6g}, not below 1: {bound.note}); "
+            "the series of the stationary covariance has no rigorous tail"
+        )
     as_real(tol, "tol", 0.0, 1.0)
     as_int(max_terms, "max_terms", minimum=1)
     as_memory_limit(memory_limit)
