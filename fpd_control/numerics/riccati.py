@@ -273,11 +273,26 @@ def _uncontrollable_unstable_eigenvalue(A, B, tol=1e-8):
                     return None
                 # full rank as written is full rank in any units; rank-deficient as written
                 # may be the units: decide on the balanced matrix
-                if _rank_deficient(N, tol) and _rank_deficient(_equilibrated(N), tol):
+                if _rank_deficient(N, tol) and _rank_deficient(
+                    _equilibrated(_exact(N, A, lam_k)), tol
+                ):
                     return lam_k
     except (np.linalg.LinAlgError, ValueError):
         return None
     return None
+
+
+def _exact(N, A, lam):
+    """``N = [A - lam I, B]`` with the diagonal entries that are zero up to the rounding of
+    the computed eigenvalue ``lam`` set to zero: balancing scales rows and columns
+    independently, and would magnify such an entry (``-1.14 - (-1.1400000000000008)``) into
+    one that reaches a mode no actuator reaches."""
+    N = N.copy()
+    d = np.arange(A.shape[0])
+    noise = 16 * np.finfo(float).eps * (np.abs(np.diagonal(A)) + abs(lam))
+    tiny = np.abs(N[d, d]) <= noise
+    N[d[tiny], d[tiny]] = 0.0
+    return N
 
 
 def _rank_deficient(N, tol):
@@ -353,7 +368,9 @@ def check_stabilisable(A, B, what="(A, B)"):
     as written. A matrix that is full rank as written (smallest singular value above 1e-8 of
     the largest) is full rank in any units; one that is not is tested again balanced by
     Sinkhorn and Knopp's iteration (rows of equal sums, columns of equal sums of ``|N|``),
-    which these scalings hardly change: the test decides on the pair, not on its units. A
+    which these scalings hardly change: the test decides on the pair, not on its units
+    (diagonal entries of ``A - lam I`` that are zero up to the rounding of the computed
+    ``lam`` are set to zero first, as balancing would magnify them). A
     mode reached only through a cancellation, such as the antisymmetric mode of a
     mirror-symmetric window with a symmetric actuator, stays rank-deficient under any
     scaling and is still found; ``control.dare`` can return a "stabilising" gain of enormous

@@ -935,3 +935,25 @@ def test_batched_riccati_reads_a_lazy_sequence_of_names_only_where_a_message_nee
         solve_riccati_batched(A, B, Q, R, names=iter(["a", "b"]))
     with pytest.raises(fpd.FPDDimensionError, match="must list 2 names, got 3"):
         solve_riccati_batched(A, B, Q, R, names=range(3))
+
+
+def test_pbh_balancing_does_not_magnify_the_rounding_of_the_eigenvalue():
+    """A window of a 6 x 6 lattice (a = 3.9, eps = 0.4) with one broadcast actuator on its
+    three own nodes: nodes 0 and 1 have the same dynamics (-1.14) and the same coupling to
+    node 2, so x0 - x1 at -1.14 is unreachable. The computed eigenvalue is off by 8e-16, and
+    balancing [A - lam I, B] magnified the two diagonal entries of that size into a reachable
+    mode (relative singular value 0.29): the pair was called stabilisable and the local
+    Riccati equation then failed as 'inaccurate'. The mode is now found, in any units."""
+    from fpd_control.lattice import networks
+
+    grid = networks.coupled_map_network(networks.grid_graph(6, 6), a=3.9, eps=0.4).toarray()
+    w = [15, 20, 21, 9, 14, 16, 19, 22, 26, 27]
+    A = grid[np.ix_(w, w)]
+    A[3:] = 0.0  # the external nodes of the local model, not yet regulated
+    B = np.r_[np.ones(3), np.zeros(7)][:, None]
+    for time, inputs, states in UNITS[::5]:
+        Au, Bu = in_units(A, B, time, inputs, (*states, *np.ones(7)))
+        with pytest.raises(fpd.NotStabilizableError) as info:
+            check_stabilisable(Au, Bu)
+        assert info.value.eigenvalue == pytest.approx(-1.14 * time, rel=1e-12)
+    check_stabilisable(A, np.eye(10)[:, :2] + B)  # an actuator on node 0 alone reaches it
