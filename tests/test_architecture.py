@@ -138,21 +138,37 @@ def test_every_module_is_in_a_layer_and_the_subpackages_say_what_they_own():
 
 
 def code_lines(src, node):
-    """Lines of code of a function: its lines without blank lines, comments and docstring."""
-    lines = [
-        line
-        for line in src[node.lineno - 1 : node.end_lineno]
-        if line.strip() and not line.strip().startswith("#")
-    ]
+    """Lines of code of a function: its lines without blank lines, comments and docstring
+    (the docstring's lines by number: subtracting its length from a count without blank
+    lines would also subtract the docstring's blank lines, a second time)."""
     first = node.body[0] if node.body else None
     doc = (
-        first.end_lineno - first.lineno + 1
+        range(first.lineno, first.end_lineno + 1)
         if isinstance(first, ast.Expr)
         and isinstance(first.value, ast.Constant)
         and isinstance(first.value.value, str)
-        else 0
+        else range(0)
     )
-    return len(lines) - doc
+    return sum(
+        1
+        for k in range(node.lineno, node.end_lineno + 1)
+        if k not in doc and src[k - 1].strip() and not src[k - 1].strip().startswith("#")
+    )
+
+
+def test_code_lines_count_neither_the_docstring_nor_its_blank_lines():
+    src = [
+        "def f(x):",
+        '    """Summary.',
+        "",
+        "    More.",
+        '    """',
+        "    # a comment",
+        "",
+        "    y = x",
+        "    return y",
+    ]
+    assert code_lines(src, ast.parse("\n".join(src)).body[0]) == 3
 
 
 def test_classes_are_one_job_and_functions_are_steps():

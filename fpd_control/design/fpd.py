@@ -663,19 +663,7 @@ def fpd_design(
     check_keywords(kwargs, "fpd_design")
     check_option(method, "method", METHODS)
     as_memory_limit(memory_limit)
-    if isinstance(sys_or_A, control.LTI) or isinstance(sys_or_A, control.InputOutputSystem):
-        # With a system the positional matrices after it are Sigma then Gamma (B is sys.B):
-        # fpd_design(sys, S, G) and fpd_design(sys, S, Gamma=G) arrive as B = S.
-        if B is not None:
-            if Sigma is not None and Gamma is not None:
-                raise FPDArgumentError(
-                    "fpd_design(sys, ...) got three matrices: with a system sys, B is sys.B; "
-                    "call fpd_design(sys, Sigma, Gamma)"
-                )
-            Sigma, Gamma = (B, Sigma) if Gamma is None else (B, Gamma)
-        positional = (sys_or_A,)
-    else:
-        positional = (sys_or_A, B)
+    positional, Sigma, Gamma = _call_form(sys_or_A, B, Sigma, Gamma)
     A, B, dt, Sigma, Gamma = _system_and_weights("fpd_design", positional, Sigma, Gamma)
     dt = True if dt is True else float(dt)
     prob = _design_problem(A, B, dt, Sigma, Gamma, ideal_gain, integral_action)
@@ -704,19 +692,10 @@ def fpd_design(
         return _finite_horizon(horizon, prob, common, memory_limit)
 
     K, P, E = _stationary_gain(prob, method)
-    F, Sigma_inv, Gamma_inv = prob.ideal_gain, prob.Sigma_inv, prob.Gamma_inv
+    Sigma_inv, Gamma_inv = prob.Sigma_inv, prob.Gamma_inv
     controller_cov = controller_covariance(Gamma_inv, B, P)  # Γ* = H⁻¹
     M = P - Sigma_inv  # eq (24): M = P - Σ⁻¹
-    # Offsets for non-zero ideal means (Notes above, in u~ = u + F x: K~ = K - F); both
-    # vanish for regulation.
-    if np.any(x_r) or np.any(u_r):
-        Acl = A - B @ K  # = (A - BF) - B K~
-        Kt = K - F
-        h = np.linalg.solve(np.eye(n) - Acl.T, Acl.T @ (Sigma_inv @ x_r) - Kt.T @ (Gamma_inv @ u_r))
-        Hk0 = Gamma_inv @ u_r + B.T @ (Sigma_inv @ x_r + h)  # H k0
-        k0 = controller_cov @ Hk0
-    else:
-        Hk0 = k0 = np.zeros(m)
+    k0, Hk0 = _offset(prob, K, controller_cov, x_r, u_r)
     with np.errstate(over="ignore", invalid="ignore"):
         kl = (
             gaussian_kl_constant(Sigma_inv, prob.Sigma, noise_cov)
@@ -738,6 +717,38 @@ def fpd_design(
         horizon=None,
         **common,
     )
+
+
+def _call_form(sys_or_A, B, Sigma, Gamma):
+    """The positional matrices of :func:`fpd_design` and its weights: with a system the
+    positional matrices after it are ``Sigma`` then ``Gamma`` (``B`` is ``sys.B``), so
+    ``fpd_design(sys, S, G)`` and ``fpd_design(sys, S, Gamma=G)`` arrive as ``B = S``."""
+    if not isinstance(sys_or_A, (control.LTI, control.InputOutputSystem)):
+        return (sys_or_A, B), Sigma, Gamma
+    if B is not None:
+        if Sigma is not None and Gamma is not None:
+            raise FPDArgumentError(
+                "fpd_design(sys, ...) got three matrices: with a system sys, B is sys.B; "
+                "call fpd_design(sys, Sigma, Gamma)"
+            )
+        Sigma, Gamma = (B, Sigma) if Gamma is None else (B, Gamma)
+    return (sys_or_A,), Sigma, Gamma
+
+
+def _offset(prob, K, controller_cov, x_r, u_r):
+    """The offset ``k0`` of the controller mean for non-zero ideal means, and ``H k0``
+    (Notes of :func:`fpd_design`, in ``u~ = u + F x``: ``K~ = K - F``); both vanish for
+    regulation."""
+    A, B = prob.A, prob.B
+    n, m = B.shape
+    if not (np.any(x_r) or np.any(u_r)):
+        return np.zeros(m), np.zeros(m)
+    Sigma_inv, Gamma_inv = prob.Sigma_inv, prob.Gamma_inv
+    Acl = A - B @ K  # = (A - BF) - B K~
+    Kt = K - prob.ideal_gain
+    h = np.linalg.solve(np.eye(n) - Acl.T, Acl.T @ (Sigma_inv @ x_r) - Kt.T @ (Gamma_inv @ u_r))
+    Hk0 = Gamma_inv @ u_r + B.T @ (Sigma_inv @ x_r + h)  # H k0
+    return controller_cov @ Hk0, Hk0
 
 
 def _check_offset_finite(k0, kl):

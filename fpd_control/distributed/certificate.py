@@ -69,7 +69,10 @@ class CertificateMixin:
         Acl = self._closed_loop_matrix(K)
         budget = max(float(rounds_seconds), MIN_VERDICT_SECONDS)
         cert = _certificate(Acl, method="auto", time_budget=budget, dense_max_n=DENSE_VERDICT_MAX_N)
-        self._certificates = {("auto", ()): cert, (cert.method.split("+")[0], ()): cert}
+        self._certificates = {("auto", ()): cert}
+        first = cert.method.split("+")[0]
+        if first in ("dense", "arpack"):  # also what those methods alone would give
+            self._certificates[(first, ())] = cert
         self.certificate_ = cert
         self.stable_ = cert.stable
         return cert
@@ -105,7 +108,7 @@ class CertificateMixin:
         >>> dist = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(3000) // 2,
         ...                                           Gamma=0.1).fit()
         >>> cert = dist.certify()
-        >>> bool(cert.proved and cert.radius <= cert.upper < 1 and dist.certificate_ is cert)
+        >>> bool(cert.proved and cert.upper < 1 and dist.certificate_ is cert)
         True
         """
         self._check_fitted()
@@ -127,7 +130,9 @@ class CertificateMixin:
         ----------
         method : {'auto', 'dense', 'arpack', 'bound', 'norm'}
             ``'auto'``: the fit's verdict, cached (dense eigenvalues up to 500 nodes; above,
-            ARPACK's estimate and the proofs that fitted in the time of the rounds). Others,
+            the one-pass bound, or ARPACK's estimate and the proofs that fitted in the time of
+            the rounds; a verdict proved without an estimate gets ARPACK's when the number is
+            asked for). Others,
             computed once and cached (see :func:`fpd_control.numerics.stability.spectral_radius`):
             ``'dense'`` eigenvalues; ``'arpack'``, an estimate with the residual of its
             eigenpair; ``'bound'``, a rigorous upper bound (Gelfand and Collatz-Wielandt on
@@ -155,8 +160,11 @@ class CertificateMixin:
         >>> A = fpd.cml_jacobian(3000, a=3.9, eps=0.33, sparse=True)
         >>> dist = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(3000) // 2,
         ...                                           Gamma=0.1).fit()
-        >>> cert = dist.spectral_radius(certificate=True)        # sparse: bound + ARPACK
-        >>> bool(dist.stable_ and cert.radius <= cert.upper < 1)
+        >>> cert = dist.spectral_radius(certificate=True)   # the verdict: a one-pass bound
+        >>> cert.method, cert.proved
+        ('bound(k=1)', True)
+        >>> rho = dist.spectral_radius()                    # ARPACK's estimate, on request
+        >>> bool(dist.stable_ and rho <= cert.upper < 1)
         True
         """
         self._check_fitted()
@@ -171,12 +179,18 @@ class CertificateMixin:
             return cert
         if method == "bound":
             return cert.upper
+        why = cert.note or cert.method
+        if not np.isfinite(cert.radius) and method == "auto":  # a proof without an estimate
+            estimate = self.spectral_radius("arpack", certificate=True, **options)
+            if np.isfinite(estimate.radius):
+                return estimate.radius
+            why = estimate.note or estimate.method
         if not np.isfinite(cert.radius):
             # ARPACK found no eigenvalue within its budget: the rigorous bound, never a NaN
             upper = cert.upper if np.isfinite(cert.upper) else self.spectral_radius("bound")
             warnings.warn(
                 f"the spectral radius could not be estimated within the budget "
-                f"({cert.note or cert.method}); returning its rigorous upper bound "
+                f"({why}); returning its rigorous upper bound "
                 f"{upper:.6g} (certificate=True gives the details)",
                 FPDWarning,
                 stacklevel=2,

@@ -24,11 +24,13 @@ two things apart:
     edge of stability the powers fill in (a minute at 3000 nodes for ``k = 32``). It is
     inflated by 1e-12 relative for the rounding of its own products.
 
-``'auto'`` (above 2000 nodes) estimates by ARPACK, then tries the proofs that fit in
-``time_budget``: the bound with ``k = 1`` (one pass over ``A``), the norm proof when the
-estimated ``||A||_2`` is below one and its factorisation is predicted to fit, the bound's
-squarings with the time left. :func:`certify` tries the proofs only, with a budget of its
-own. :attr:`StabilityCertificate.proved` says whether stability is proved,
+``'auto'`` (above 2000 nodes) first tries the bound with ``k = 1`` (one pass over ``A``):
+when it proves stability that is the verdict, without an estimate. Otherwise it estimates by
+ARPACK, stopped at ``time_budget`` (at least one second), then tries the proofs that fit in
+what is left: the norm proof when the estimated ``||A||_2`` is below one and its
+factorisation is predicted to fit, the bound's squarings with the time left.
+:func:`certify` tries the proofs only, with a budget of its own.
+:attr:`StabilityCertificate.proved` says whether stability is proved,
 :attr:`StabilityCertificate.stable` whether it is proved or estimated: an estimate counts
 only with its residual, ``radius + residual <= 1 - margin``.
 """
@@ -52,6 +54,8 @@ __all__ = ["spectral_radius", "certify", "StabilityCertificate", "DENSE_MAX_N"]
 METHODS = ("auto", "dense", "arpack", "bound", "norm")
 #: ``method='auto'`` computes dense eigenvalues up to this many states (about 4 s at 2000).
 DENSE_MAX_N = 2000
+#: Seconds ARPACK may always take for an estimate, however small ``time_budget`` is.
+ARPACK_MIN_SECONDS = 1.0
 #: Default seconds that ``method='auto'`` may spend on proofs after its estimate.
 DEFAULT_TIME_BUDGET = 10.0
 # The norm proof runs without a prediction of its cost up to this many states; above, the
@@ -373,9 +377,12 @@ def spectral_radius(
         Largest number of stored entries of a power ``A^k`` in ``'bound'`` (memory ~ 16 bytes
         per entry).
     time_budget : float, default 10
-        Seconds the proofs may take (the bound stops squaring, the norm proof is not started
-        when its factorisation is predicted to take longer). ARPACK is limited by
-        ``maxiter``.
+        Seconds that ``'auto'`` may take above ``dense_max_n`` states: first one pass of the
+        power bound over ``A`` (``O(nnz)``; when it proves stability, the verdict is that
+        bound, with no estimate of the radius), then ARPACK, stopped at the budget (at
+        least :data:`ARPACK_MIN_SECONDS`), then the proofs with what is left of it (the
+        bound stops squaring, the norm proof is not started when its factorisation is
+        predicted to take longer). ``'arpack'`` stops at the same time (and ``maxiter``).
     dense_max_n : int, default 2000
         Largest matrix that ``'auto'`` decides by dense eigenvalues (a few seconds at 2000
         states).
@@ -408,8 +415,10 @@ def spectral_radius(
     >>> n = 5000                       # an upper bidiagonal loop whose spectral radius is 0.9
     >>> d = np.linspace(0.0, 0.5, n); d[17] = 0.9
     >>> A = scipy.sparse.diags([d, 0.3 * np.ones(n - 1)], [0, 1]).tocsr()
-    >>> cert = spectral_radius(A)
-    >>> bool(cert.proved and abs(cert.radius - 0.9) < 1e-9 and 0.9 <= cert.upper < 0.99)
+    >>> cert = spectral_radius(A)      # one pass of the bound proves it: no estimate needed
+    >>> cert.method, bool(cert.proved and 0.9 <= cert.upper < 0.99)
+    ('bound(k=1)', True)
+    >>> bool(abs(spectral_radius(A, method="arpack").radius - 0.9) < 1e-9)
     True
     """
     check_option(method, "method", METHODS)
@@ -437,11 +446,21 @@ def spectral_radius(
             "non-finite entries",
         )
     upper, radius, residual, notes, used = np.inf, np.nan, np.nan, [], []
+    deadline = start + time_budget
+    if method == "sparse":  # one pass over A first: when it proves, no estimate is needed
+        one_pass, k = _power_bound(A, fill_budget, -np.inf, max_power=1)
+        if one_pass <= 1.0 - margin:
+            return StabilityCertificate(
+                np.nan, float(one_pass), np.nan, f"bound(k={k})", margin,
+                time.perf_counter() - start, "",
+            )  # fmt: skip
     if method in ("sparse", "arpack"):
-        radius, residual, note = _arpack(A, tol, maxiter)
+        # an estimate gets at least ARPACK_MIN_SECONDS, whatever the proofs' budget
+        radius, residual, note = _arpack(
+            A, tol, maxiter, start + max(time_budget, ARPACK_MIN_SECONDS)
+        )
         used.append("arpack")
         notes += [note] if note else []
-    deadline = start + time_budget
     if method == "sparse" and not (np.isfinite(radius) and radius >= 1.0 - margin):
         upper, more, proof_notes = _prove(A, margin, deadline, fill_budget)
         used += more
@@ -554,22 +573,39 @@ def certify(A, *, timeout=60.0, margin=STABILITY_MARGIN, fill_budget=2e8, estima
     )
 
 
-def _arpack(A, tol, maxiter):
+class _OutOfTime(Exception):
+    """Raised by :func:`_arpack`'s operator once its deadline has passed."""
+
+
+def _timed_operator(A, deadline):
+    """``A`` as a LinearOperator that raises :class:`_OutOfTime` after ``deadline``."""
+
+    def matvec(x):
+        if time.perf_counter() > deadline:
+            raise _OutOfTime
+        return A @ x
+
+    return scipy.sparse.linalg.LinearOperator(A.shape, matvec=matvec, dtype=A.dtype)
+
+
+def _arpack(A, tol, maxiter, deadline=None):
     """Largest-modulus eigenvalue by ARPACK: (|lambda|, residual, note). Two eigenvalues are
     asked for (a real pair +-r or a complex pair has two of the largest modulus); when ARPACK
-    does not converge within ``maxiter``, once more at a looser tolerance (1e-3)."""
+    does not converge within ``maxiter``, once more at a looser tolerance (1e-3). With a
+    ``deadline`` (``time.perf_counter()``), ARPACK stops there (no estimate)."""
     n = A.shape[0]
     if n < 4:
         lam = np.linalg.eigvals(A.toarray())
         return float(np.max(np.abs(lam))), 0.0, ""
     v0 = np.random.default_rng(0).standard_normal(n)  # fixed start: deterministic
+    op = A if deadline is None else _timed_operator(A, deadline)
     note = ""
     for tol_k in (tol, max(tol, 1e-3)):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 vals, vecs = scipy.sparse.linalg.eigs(
-                    A, k=2, which="LM", ncv=min(n - 1, 30), tol=tol_k, maxiter=maxiter, v0=v0
+                    op, k=2, which="LM", ncv=min(n - 1, 30), tol=tol_k, maxiter=maxiter, v0=v0
                 )
             if tol_k != tol:
                 note = f"ARPACK converged only to a relative tolerance of {tol_k:g}"
@@ -584,6 +620,8 @@ def _arpack(A, tol, maxiter):
                 break
         except (ValueError, RuntimeError) as exc:  # ARPACK error codes
             return np.nan, np.nan, f"ARPACK failed ({exc})"
+        except _OutOfTime:
+            return np.nan, np.nan, "ARPACK stopped at the time budget without an estimate"
     else:
         return np.nan, np.nan, "ARPACK found no eigenvalue within its budget"
     j = int(np.argmax(np.abs(vals)))

@@ -393,17 +393,17 @@ def test_failed_refit_leaves_no_stale_results():
 
 @pytest.mark.slow
 def test_large_networks_are_proved_stable_within_the_time_of_the_rounds():
-    """For n > 2000 the verdict is ARPACK's estimate and a rigorous proof (not a cached or
-    made-up number): the bound is at least the dense spectral radius and certifies the stable
-    ring; history_ ends with the estimate."""
+    """For n > 2000 the verdict is a rigorous proof (not a cached or made-up number): the
+    bound is at least the dense spectral radius and certifies the stable ring; history_
+    ends with it; spectral_radius() gives ARPACK's estimate."""
     A = fpd.cml_jacobian(2100, 3.9, 0.33, sparse=True)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2100) // 2, Gamma=0.1).fit()
     cert = d.certificate_
     assert "bound" in cert.method and cert.proved and d.stable_
     rho = np.max(np.abs(np.linalg.eigvals(d._closed_loop_matrix(d._K_flat).toarray())))
     assert rho <= cert.upper <= rho + 1e-3 and cert.upper <= 1 - STABILITY_MARGIN
-    assert cert.radius == pytest.approx(rho, rel=1e-6)
-    assert d.history_["spectral_radius"][-1] == cert.radius
+    assert d.spectral_radius() == pytest.approx(rho, rel=1e-6)
+    assert d.history_["spectral_radius"][-1] == cert.upper
     assert np.all(np.isnan(d.history_["spectral_radius"][:-1]))  # n > track_radius
     assert d.spectral_radius(method="arpack") == pytest.approx(rho, rel=1e-6)
 
@@ -1104,8 +1104,9 @@ def test_spectral_radius_methods_certificates_and_cache():
 
 
 def test_spectral_radius_without_an_arpack_estimate_returns_the_bound_with_a_warning():
-    """Above 2000 nodes 'auto' is the bound plus ARPACK; when ARPACK finds no eigenvalue
-    within its budget the rigorous bound is returned with an FPDWarning, never a NaN."""
+    """Above 2000 nodes 'auto' is the one-pass bound when it proves, and ARPACK's estimate on
+    request; when ARPACK finds no eigenvalue within its budget the rigorous bound is returned
+    with an FPDWarning, never a NaN."""
     A = fpd.cml_jacobian(2002, a=3.9, eps=0.33, sparse=True)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2002) // 2, Gamma=0.1).fit()
     with pytest.warns(fpd.FPDWarning) as record:
@@ -1120,8 +1121,8 @@ def test_spectral_radius_without_an_arpack_estimate_returns_the_bound_with_a_war
     )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        full = d.spectral_radius(certificate=True)  # bound + ARPACK within its default budget
-        assert d.spectral_radius() == full.radius <= full.upper
+        full = d.spectral_radius(certificate=True)  # the verdict: the one-pass bound
+        assert np.isnan(full.radius) and d.spectral_radius() <= full.upper  # + ARPACK's
     # method='arpack' alone has no bound of its own: the bound is computed, never a NaN
     with pytest.warns(fpd.FPDWarning, match="returning its rigorous upper bound"):
         value = d.spectral_radius("arpack", maxiter=1, tol=1e-14)
@@ -1660,8 +1661,8 @@ def test_spectral_radius_without_an_arpack_estimate_respects_the_callers_bound_b
     with pytest.warns(fpd.FPDWarning, match="returning its rigorous upper bound"):
         value = d.spectral_radius(**opts)
     cert = d.spectral_radius(certificate=True, **opts)
-    assert cert.method.startswith("arpack+bound(k=1)") and np.isnan(cert.radius) and cert.proved
-    assert value == cert.upper and "ARPACK found no eigenvalue" in cert.note
+    assert cert.method == "bound(k=1)" and np.isnan(cert.radius) and cert.proved
+    assert value == cert.upper
     assert d.spectral_radius("bound") < value < 1
 
 

@@ -79,8 +79,28 @@ def test_arpack_on_a_clustered_spectrum_returns_within_its_budget():
     assert rho <= c.upper
     if np.isfinite(c.radius):
         assert c.radius == pytest.approx(rho, rel=1e-3)
-    else:
-        assert "ARPACK" in c.note
+    else:  # the one-pass bound proved it: no estimate was needed
+        assert c.method == "bound(k=1)" and c.proved
+
+
+def test_arpack_in_the_verdict_stops_at_the_time_budget():
+    """A verdict that ARPACK would spend tens of seconds on (rings of 10^5 nodes: 8700
+    restarts, 28 s, in a fit whose rounds took 2.7 s) stops at time_budget: 50000 rotations
+    by 0.999 (all eigenvalues of one modulus; |A| has radius up to 1.41: the one-pass bound
+    cannot prove it) at ARPACK_MIN_SECONDS (1 s), no estimate, not proved, the note says
+    why."""
+    theta = np.linspace(0.1, 1.4, 50000)
+    c, s, i = 0.999 * np.cos(theta), 0.999 * np.sin(theta), np.arange(0, 100000, 2)
+    A = scipy.sparse.csr_matrix(
+        (np.r_[c, -s, s, c], (np.r_[i, i, i + 1, i + 1], np.r_[i, i + 1, i, i + 1])),
+        shape=(100000, 100000),
+    )
+    start = time.perf_counter()
+    c = spectral_radius(A, time_budget=0.2, tol=1e-12)
+    assert time.perf_counter() - start < 3.0
+    assert np.isnan(c.radius) and not c.proved and not c.stable
+    assert "ARPACK stopped at the time budget" in c.note
+    assert spectral_radius(A[:200, :200], method="arpack").radius == pytest.approx(0.999)
 
 
 def test_budgets_are_respected():
@@ -95,37 +115,39 @@ def test_budgets_are_respected():
 
 
 def test_the_fit_decides_densely_up_to_its_own_limit_and_sparsely_above():
-    """The fit's verdict is dense eigenvalues up to DENSE_VERDICT_MAX_N nodes, ARPACK and the
+    """The fit's verdict is dense eigenvalues up to DENSE_VERDICT_MAX_N nodes, the sparse
     proofs above it (below spectral_radius's own dense limit of 2000: dense eigenvalues of
-    1000-2000 nodes cost more than the rounds); dense_max_n moves the limit of 'auto'."""
+    1000-2000 nodes cost more than the rounds; on the chaotic ring the one-pass bound
+    proves it); dense_max_n moves the limit of 'auto'."""
     from fpd_control.distributed.certificate import DENSE_VERDICT_MAX_N
 
-    for n, method in ((DENSE_VERDICT_MAX_N, "dense"), (DENSE_VERDICT_MAX_N + 2, "arpack+")):
+    for n, method in ((DENSE_VERDICT_MAX_N, "dense"), (DENSE_VERDICT_MAX_N + 2, "bound(k=1)")):
         A = fpd.cml_jacobian(n, 3.9, 0.33, sparse=True)
         d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(n) // 2, Gamma=0.1).fit()
         assert d.certificate_.method.startswith(method) and d.certificate_.proved, n
     A = scipy.sparse.diags([np.full(40, 0.5), np.full(39, 0.3)], [0, 1]).tocsr()
     assert spectral_radius(A).method == "dense"
-    assert spectral_radius(A, dense_max_n=39).method.startswith("arpack")
+    assert spectral_radius(A, dense_max_n=39).method == "bound(k=1)"
     with pytest.raises(fpd.FPDValueError, match="dense_max_n"):
         spectral_radius(A, dense_max_n=-1)
 
 
 @pytest.mark.slow
 def test_the_fit_verdict_estimates_by_arpack_and_proves_what_fits_in_the_rounds_time():
-    """Above 2000 nodes the fit's verdict is ARPACK's estimate plus the proofs that fit in
-    the time of the rounds: on the chaotic ring in blocks of two, the one-pass bound (k = 1)
-    already proves it. Blocks of three leave the loop unstable: the estimate (checked against
-    scipy's eigs of A - B K) is above one, no proof is attempted, and history_ and
-    spectral_radius() report the estimate. spectral_radius() returns these certificates,
-    not recomputed ones."""
+    """Above 2000 nodes the fit's verdict is the one-pass bound when it proves stability (the
+    chaotic ring in blocks of two; ARPACK's estimate only on request), else ARPACK's
+    estimate plus the proofs that fit in the time of the rounds. Blocks of three leave the
+    loop unstable: the estimate (checked against scipy's eigs of A - B K) is above one, no
+    proof is attempted, and history_ and spectral_radius() report the estimate.
+    spectral_radius() returns these certificates, not recomputed ones."""
     A = fpd.cml_jacobian(2002, 3.9, 0.33, sparse=True)
     d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2002) // 2, Gamma=0.1).fit()
     cert = d.certificate_
-    assert d.stable_ and cert.proved and cert.method == "arpack+bound(k=1)"
-    assert cert.radius <= cert.upper < 1 and d.history_["spectral_radius"][-1] == cert.radius
+    assert d.stable_ and cert.proved and cert.method == "bound(k=1)" and np.isnan(cert.radius)
+    assert cert.upper < 1 and d.history_["spectral_radius"][-1] == cert.upper
     assert d.spectral_radius(certificate=True) is cert
-    assert d.spectral_radius("arpack", certificate=True) is cert
+    rho = d.spectral_radius()  # a proof without an estimate: ARPACK's on request, cached
+    assert rho <= cert.upper and d.spectral_radius("arpack", certificate=True).radius == rho
     A = fpd.cml_jacobian(2001, 3.9, 0.33, sparse=True)
     with pytest.warns(fpd.StabilityWarning):
         d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(2001) // 3, Gamma=0.1)
