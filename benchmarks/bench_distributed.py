@@ -213,10 +213,13 @@ def run_case(net, n, memory_mb, central_max):
         warnings=sorted({w.category.__name__ for w in caught}),
     )
     t0 = time.perf_counter()
-    row["kl"] = d.kl_rate()
+    try:
+        row["kl"] = d.kl_rate()
+    except fpd.SizeLimitError as exc:  # the fit's columns stay; the note says why
+        row["kl"], row["kl_note"] = np.nan, f"KL refused: {str(exc).split(':')[0]}"
     row["kl_time"] = time.perf_counter() - t0
     row["ratio"] = None
-    if d.n <= central_max or net == "ring":
+    if np.isfinite(row["kl"]) and (d.n <= central_max or net == "ring"):
         try:
             row["ratio"] = row["kl"] / d.centralised_design(max_n=central_max).kl_rate
         except fpd.FPDError as exc:
@@ -235,6 +238,7 @@ def cells(row, unit):
         )
     notes = [] if row["converged"] else ["not converged"]
     notes += row["warnings"] + ([row["central_note"]] if "central_note" in row else [])
+    notes += [row["kl_note"]] if "kl_note" in row else []
     ratio = "-" if row["ratio"] is None else f"{row['ratio']:.5f}"
     return [
         row["net"], str(row["n"]),

@@ -225,7 +225,8 @@ def main(argv=None):
         line = "| " + " | ".join(cell(row, k, f) for _, k, f in COLUMNS) + " |"
         print(line + (f" error: {row['error']}" if "error" in row else ""), flush=True)
     with open(args.csv, "w", newline="") as fh:
-        fh.write(f"# {stamp}, {platform.node()}, {os.cpu_count()} cores ({cpu})\n")
+        command = " ".join(["python benchmarks/bench_structured.py", *(argv or sys.argv[1:])])
+        fh.write(f"# ``{command}``, {stamp}, {platform.node()}, {os.cpu_count()} cores ({cpu})\n")
         w = csv.writer(fh)
         w.writerow([c[0] for c in COLUMNS] + ["error"])
         for row in rows:

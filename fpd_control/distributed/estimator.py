@@ -510,7 +510,7 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin,
         fallback : {'structured', None}, default 'structured'
             Without a certified stable loop, look for a stabilising controller with the
             windows' sparsity (:func:`~fpd_control.distributed.structured.structured_fallback`,
-            10 x the rounds' time, 1-10 min), then :meth:`refine` it; ``method_used_`` and
+            10 x the rounds' time, 3-10 min), then :meth:`refine` it; ``method_used_`` and
             ``fallback_`` say what happened (why it failed: ``stable_`` stays ``False``).
 
         Returns

@@ -38,7 +38,7 @@ FALLBACKS = ("structured", None)
 #: Seconds the structured fallback of ``fit`` may take at most, and at least (its budget is
 #: ten times the message-passing rounds' time in between: :func:`fallback_budget`).
 FALLBACK_TIMEOUT = 600.0
-FALLBACK_MIN_TIMEOUT = 60.0
+FALLBACK_MIN_TIMEOUT = 180.0
 
 
 def fallback_budget(rounds_seconds):
@@ -48,7 +48,7 @@ def fallback_budget(rounds_seconds):
     Examples
     --------
     >>> fallback_budget(0.5), fallback_budget(20.0), fallback_budget(1e4)
-    (60.0, 200.0, 600.0)
+    (180.0, 200.0, 600.0)
     """
     return float(min(FALLBACK_TIMEOUT, max(FALLBACK_MIN_TIMEOUT, 10.0 * rounds_seconds)))
 

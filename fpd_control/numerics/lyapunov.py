@@ -907,10 +907,10 @@ class _Series:
             raise SizeLimitError(
                 f"network_kl_rate would take about {estimate:.0f} s (term {block.j}, "
                 f"{block.done + block.width} of {self.n_cols} noise columns in {elapsed:.0f} "
-                f"s), more than time_limit = {self.time_limit:g} s: the iterates Acl^j F have "
-                f"filled in (a small-world or scale-free graph, whose stationary covariance "
-                f"is dense); raise time_limit or use the dense kl_rate for n up to a few "
-                f"thousand"
+                f"s), more than time_limit = {self.time_limit:g} s: a network this large, or "
+                f"iterates Acl^j F that have filled in (small-world and scale-free graphs, "
+                f"whose stationary covariance is dense); raise time_limit, or use the dense "
+                f"kl_rate for n up to a few thousand"
             )
 
     def _not_converged(self, block):

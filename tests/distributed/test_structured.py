@@ -220,14 +220,14 @@ def test_the_fallback_says_why_when_no_controller_exists():
     assert "structured fallback: failed" in d.summary()
 
 
-def test_the_fallback_gets_ten_times_the_rounds_within_one_to_ten_minutes(monkeypatch):
+def test_the_fallback_gets_ten_times_the_rounds_within_three_to_ten_minutes(monkeypatch):
     """fit() hands the structured fallback a budget proportional to the rounds (a failed fit
     of 2001 nodes spent 10 minutes in it before): fallback_budget(time of the rounds)."""
     from fpd_control.distributed import refinement
 
     assert [refinement.fallback_budget(t) for t in (0.0, 6.0, 25.0, 1e5)] == [
-        60.0,
-        60.0,
+        180.0,
+        180.0,
         250.0,
         600.0,
     ]
