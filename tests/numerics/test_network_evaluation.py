@@ -490,7 +490,8 @@ def test_series_over_its_time_limit_is_refused_with_the_estimate():
     with pytest.raises(
         fpd.SizeLimitError,
         match=r"network_kl_rate would take about \d+ s "
-        r".*more than time_limit = 1e-05 s: the iterates Acl\^j F have filled",
+        r".*more than time_limit = 1e-05 s: a network this large, or iterates Acl\^j F that "
+        r"have filled in",
     ):
         d.kl_rate(time_limit=1e-5)
     with pytest.raises(fpd.FPDValueError, match="time_limit must be a positive finite"):
