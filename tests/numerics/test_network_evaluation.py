@@ -1228,6 +1228,14 @@ def test_a_small_loop_without_a_series_certificate_is_solved_densely(monkeypatch
         A.toarray(), B.toarray(), K.toarray(), 0.5 * np.eye(2), Sigma=np.eye(60), Gamma=2.0 * I2
     )
     assert got == pytest.approx(dense, rel=1e-12) and np.isfinite(got)
+    noisy = kl.network_kl_rate(Acl, B, K, 0.5, Sigma=1.0, Gamma=2.0, noise_cov=0.3)
+    assert noisy == pytest.approx(  # the plant noise reaches the dense solve, not Sigma
+        fpd.kl_rate(
+            A.toarray(), B.toarray(), K.toarray(), 0.5 * I2, Sigma=np.eye(60), Gamma=2.0 * I2,
+            noise_cov=0.3 * np.eye(60),
+        ),
+        rel=1e-12,
+    )  # fmt: skip
     monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 59)
     with pytest.raises(fpd.FPDValueError, match="above 59 nodes it is not solved densely"):
         kl.network_kl_rate(Acl, B, K, 0.5, Sigma=1.0, Gamma=2.0)
