@@ -154,6 +154,18 @@ def kl_rate(
         )
     if not is_schur_stable(Acl)[0]:  # spectral radius above 1 - STABILITY_MARGIN
         return float("inf")
+    pairs = ((Sigma, Sigma_inv), (Gamma, Gamma_inv))
+    return _stable_loop_rate(Acl, W, B, K, G, pairs, noise_cov, (k0, x_r, u_r))
+
+
+def _stable_loop_rate(Acl, W, B, K, G, pairs, noise_cov, means):
+    """The rate of :func:`kl_rate` for the Schur-stable loop ``Acl`` itself (never
+    re-formed from ``A = Acl + B K``, which cancels digits when ``B K`` is large), with
+    ``W = B G B' + noise_cov``, ``pairs = ((Sigma, inv(Sigma)), (Gamma, inv(Gamma)))`` and
+    ``means = (k0, x_r, u_r)``."""
+    n, m = B.shape
+    (Sigma, Sigma_inv), (Gamma, Gamma_inv) = pairs
+    k0, x_r, u_r = means
     with np.errstate(over="ignore", invalid="ignore"):
         Px = stationary_covariance(Acl, W)  # Px = Acl Px Acl' + B G B' + Σn
     if not np.all(np.isfinite(Px)):
@@ -318,16 +330,16 @@ def _check_certified(bound):
 def _dense_rate(prob, Acl):
     """:func:`kl_rate` of the validated network problem with dense arrays (``Acl`` the dense
     loop): for small stable loops whose series has no certificate."""
-    B, K = prob.B.toarray(), prob.K.toarray()
-    return kl_rate(
-        Acl + B @ K,
-        B,
-        K,
-        prob.G.toarray(),
-        Sigma=prob.Sigma.toarray(),
-        Gamma=prob.Gamma.toarray(),
-        noise_cov=prob.noise.toarray(),
+    B, K, G, noise = prob.B.toarray(), prob.K.toarray(), prob.G.toarray(), prob.noise.toarray()
+    W = B @ G @ B.T + noise
+    if not np.all(np.isfinite(W)):
+        raise FPDValueError("B controller_cov B' + noise_cov overflows")
+    n, m = B.shape
+    pairs = tuple(
+        spd_inverse(C.toarray(), name, k)
+        for C, name, k in ((prob.Sigma, "Sigma", n), (prob.Gamma, "Gamma", m))
     )
+    return _stable_loop_rate(Acl, W, B, K, G, pairs, noise, (np.zeros(m), np.zeros(n), np.zeros(m)))
 
 
 def network_kl_rate(
