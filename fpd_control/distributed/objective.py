@@ -10,7 +10,7 @@ Stein equation and ``P_x`` the stationary state covariance,
     H_K = Gamma^-1 + B' X_K B
     P_x = A_cl P_x A_cl' + B G B' + Sigma_n                               (state covariance)
 
-the stationary KL rate (math.md §3, rewritten by ``tr(Q P_x) = tr(X_K W)``) is
+the stationary KL rate (the mathematics page of the docs, with ``tr(Q P_x) = tr(X_K W)``) is
 
     D(K, G) = c + 1/2 tr(X_K Sigma_n) + 1/2 sum_i [tr((H_K)_ii G_i) - ln|G_i|],
     c = 1/2 [-n + ln|Sigma| - ln|Sigma_n| - m + ln|Gamma|].
