@@ -36,7 +36,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import csv  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402
@@ -52,6 +51,9 @@ import scipy.sparse  # noqa: E402
 
 import fpd_control as fpd  # noqa: E402
 from fpd_control.lattice import networks  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from csv_rows import write_table  # noqa: E402
 
 A_EDGE = 3.15
 CSV_PATH = (
@@ -200,15 +202,13 @@ def main(argv=None):
             row = json.loads(proc.stdout.strip().splitlines()[-1])
         print(line(row), flush=True)
         rows.append(cells(row))
-    args.csv.parent.mkdir(parents=True, exist_ok=True)
-    with open(args.csv, "w", newline="") as fh:
-        fh.write(
-            f"# ``python benchmarks/bench_certificate.py{' --quick' if args.quick else ''}``, "
-            f"{machine}. ratio = verdict / max(rounds, 1 s), the verdict's budget; certify: "
-            f"the explicit rigorous certificate where the verdict is an estimate (``=``: the "
-            f"verdict is already a proof).\n"
-        )
-        csv.writer(fh).writerows([CSV_HEADER, *rows])
+    note = (
+        f"``python benchmarks/bench_certificate.py{' --quick' if args.quick else ''}``, "
+        f"{machine}. ratio = verdict / max(rounds, 1 s), the verdict's budget; certify: "
+        f"the explicit rigorous certificate where the verdict is an estimate (``=``: the "
+        f"verdict is already a proof)."
+    )
+    write_table(args.csv, note, CSV_HEADER, rows)
     print(f"CSV: {args.csv}")
     return 0
 

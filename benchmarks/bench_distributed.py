@@ -47,7 +47,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import csv  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402
@@ -66,6 +65,9 @@ import scipy.sparse  # noqa: E402
 
 import fpd_control as fpd  # noqa: E402
 from fpd_control.lattice import networks  # noqa: E402
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from csv_rows import write_table  # noqa: E402
 
 SIGMA = 1e-3
 NETWORKS = ("ring", "het-ring", "grid", "geometric", "scale-free")
@@ -289,17 +291,6 @@ def machine_line(unit):
     )
 
 
-def write_csv(path, line, table):
-    """The rows as CSV: the date and machine line as a ``#`` note (the docs' ``bench-table``
-    shows it under the table), the header, the rows."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
-        f.write(f"# ``python benchmarks/bench_distributed.py``, {line}\n")
-        w = csv.writer(f)
-        w.writerow(COLUMNS)
-        w.writerows(table)
-
-
 def dlqr_table(sizes, repeats):
     """control.dlqr (centralised) against the distributed design on the ring, interleaved."""
     print(
@@ -402,7 +393,8 @@ def main(argv=None):
     measured = rows(args.networks, sizes, args, unit)
     after = anchor(3)
     print(f"\nanchor again after the rows: {after:.3f} s ({after / unit:.2f} x the first)")
-    write_csv(args.csv, line, [cells(r, unit) for r in measured])
+    note = f"``python benchmarks/bench_distributed.py``, {line}"
+    write_table(args.csv, note, COLUMNS, [cells(r, unit) for r in measured])
     print(f"CSV: {args.csv}")
     if args.extra:
         dlqr_table((100, 200, 400, 800), args.repeats)

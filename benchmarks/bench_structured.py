@@ -38,7 +38,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
-import csv  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402
@@ -57,6 +56,7 @@ from fpd_control.lattice import coupled_map_network, grid_graph, scale_free_grap
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from acceptance_refine import layouts  # noqa: E402
+from csv_rows import write_table  # noqa: E402
 
 SIZES = (100, 1000, 10000)
 LAYOUTS = tuple(layouts())
@@ -224,13 +224,11 @@ def main(argv=None):
         rows.append(row)
         line = "| " + " | ".join(cell(row, k, f) for _, k, f in COLUMNS) + " |"
         print(line + (f" error: {row['error']}" if "error" in row else ""), flush=True)
-    with open(args.csv, "w", newline="") as fh:
-        command = " ".join(["python benchmarks/bench_structured.py", *(argv or sys.argv[1:])])
-        fh.write(f"# ``{command}``, {stamp}, {platform.node()}, {os.cpu_count()} cores ({cpu})\n")
-        w = csv.writer(fh)
-        w.writerow([c[0] for c in COLUMNS] + ["error"])
-        for row in rows:
-            w.writerow([cell(row, k, f) for _, k, f in COLUMNS] + [row.get("error", "")])
+    command = " ".join(["python benchmarks/bench_structured.py", *(argv or sys.argv[1:])])
+    note = f"``{command}``, {stamp}, {platform.node()}, {os.cpu_count()} cores ({cpu})"
+    header = [c[0] for c in COLUMNS] + ["error"]
+    table = [[cell(row, k, f) for _, k, f in COLUMNS] + [row.get("error", "")] for row in rows]
+    write_table(args.csv, note, header, table)
     return 0
 
 

@@ -1,8 +1,10 @@
-"""One row at a time into a benchmark CSV of the docs' ``bench-table`` format.
+"""Benchmark CSVs in the docs' ``bench-table`` format: ``#`` note lines, the header, the rows.
 
-The one-row scripts (``bench_kl_scale.py``, ``scale_refine.py``) append their row with
-``--csv PATH``: a new file starts with a ``#`` note (the command) and the header; each row
-carries its own date and machine, so rows measured in separate runs stay dated.
+:func:`write_table` writes a whole table (``bench_distributed.py``, ``bench_certificate.py``,
+``bench_structured.py``). The one-row scripts (``bench_kl_scale.py``, ``scale_refine.py``)
+append their row with :func:`append_row` (``--csv PATH``): a new file starts with a ``#``
+note (the command) and the header; each row carries its own date and machine, so rows
+measured in separate runs stay dated.
 """
 
 import csv
@@ -16,6 +18,15 @@ def stamp():
     """``'YYYY-MM-DD HH:MM UTC, <host>, <cores> cores'``: when and where a row was measured."""
     now = datetime.datetime.now(datetime.timezone.utc)
     return f"{now:%Y-%m-%d %H:%M} UTC, {platform.node()}, {os.cpu_count()} cores"
+
+
+def write_table(path, note, header, rows):
+    """Write ``# note``, ``header`` and ``rows`` to the CSV at ``path`` (folders created)."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        fh.write(f"# {note}\n")
+        csv.writer(fh).writerows([header, *rows])
 
 
 def append_row(path, note, header, row):
