@@ -18,7 +18,8 @@ sparsity, any gain) has
 which is ``D(K_central, G*)``, the centralised gain with the best block-diagonal covariance
 ``G*_i = inv(Gamma_i^-1 + B_i' P B_i)``: the bound is attained when the windows cover the
 network. By Fischer's inequality ``sum_i ln|H_ii| >= ln|H|``, so ``LB >= D_central``, with
-equality for a single subsystem.
+equality for a single subsystem. The computed bound is lowered by
+:data:`ROUNDING_ALLOWANCE` of the magnitude of its terms, what rounding may have added.
 """
 
 import numpy as np
@@ -29,6 +30,12 @@ from ..numerics.validation import as_int, nbytes_of
 from .objective import StructuredProblem
 
 __all__ = ["kl_lower_bound"]
+
+#: The bound is lowered by this relative amount of the magnitude of its terms: the rounding
+#: of the centralised Riccati solution ``P`` (accepted at a relative residual of at most
+#: 1e-8, typically ~1e-14) and of the sums, and the relative accuracy (``tol = 1e-10``) of the
+#: KL rates compared with it, so that ``D / LB - 1`` is never negative by rounding.
+ROUNDING_ALLOWANCE = 1e-9
 
 
 def _dense_bound(dist, problem, max_n):
@@ -115,6 +122,8 @@ def kl_lower_bound(dist, *, noise_cov=None, max_n=1500):
     # LB = c + 1/2 tr(P Sigma_n) + 1/2 sum_i (m_i + ln|Gamma_i^-1 + B_i' P B_i|)
     with np.errstate(over="ignore", invalid="ignore"):
         bound = float(problem.constant + 0.5 * trace + 0.5 * (m + logdet))
+        size = abs(problem.constant) + 0.5 * (abs(trace) + m + abs(logdet))
+        bound -= ROUNDING_ALLOWANCE * size  # what rounding may add to a rigorous bound
     if not np.isfinite(bound):
         raise FPDValueError(
             f"lower_bound() overflows (tr(P Sigma_n) = {trace:.3g}, sum of ln|H_ii| = "

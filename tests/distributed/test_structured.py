@@ -158,12 +158,14 @@ def test_the_lower_bound_is_attained_when_the_windows_cover_the_network():
     block-diagonal covariance), which is above D_central."""
     A = hetero_ring(10)
     one = fpd.DistributedFPD(A, 1e-3, [fpd.Subsystem(range(10), np.eye(10), 0.1)]).fit()
-    assert one.lower_bound() == pytest.approx(one.centralised_design().kl_rate, rel=1e-10)
+    # equal up to the bound's rounding allowance, which keeps it below: LB <= D always
+    central = one.centralised_design().kl_rate
+    assert central * (1 - 3e-9) < one.lower_bound() <= central
     d = pairs(A, halo=5).fit()
     assert all(len(w) == 10 for w in d.windows_)
     bound = d.lower_bound()
     d.refine(tol=1e-13)
-    assert d.kl_rate() == pytest.approx(bound, rel=1e-8)
+    assert bound <= d.kl_rate() == pytest.approx(bound, rel=1e-8) and d.optimality_gap_ >= 0
     assert bound > d.centralised_design().kl_rate * (1 + 1e-6)
 
 
