@@ -7,6 +7,7 @@ Usage::
     python benchmarks/bench_structured.py --huge    # and 10^5
     python benchmarks/bench_structured.py --quick   # smoke run: 10^2 nodes, two layouts
     python benchmarks/bench_structured.py --sizes 100 1000 --timeout 900   # a budget run
+    python benchmarks/bench_structured.py --sizes 100000 --kinds ring ring-h --append
 
 Networks (coupled logistic maps, one broadcast actuator per block, ``Sigma = 1e-3``,
 ``Gamma = 0.1``, halo 1):
@@ -56,9 +57,10 @@ from fpd_control.lattice import coupled_map_network, grid_graph, scale_free_grap
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from acceptance_refine import layouts  # noqa: E402
-from csv_rows import write_table  # noqa: E402
+from csv_rows import append_table, write_table  # noqa: E402
 
 SIZES = (100, 1000, 10000)
+KINDS = ("ring", "ring-h", "lattice", "scale-free")
 LAYOUTS = tuple(layouts())
 QUICK = [("ring", 100), ("ring-h", 100), ("lattice", 100), ("scale-free", 100)] + [
     (name, 0) for name in LAYOUTS[:2]
@@ -181,6 +183,16 @@ def main(argv=None):
     parser.add_argument("--huge", action="store_true", help="add 10^5 nodes")
     parser.add_argument("--sizes", nargs="+", type=int, help="network sizes (default 10^2-10^4)")
     parser.add_argument("--timeout", type=float, default=3600.0, help="seconds per row (3600)")
+    parser.add_argument(
+        "--kinds",
+        nargs="+",
+        choices=(*KINDS, "layouts"),
+        default=(*KINDS, "layouts"),
+        help="the networks (default all; 'layouts': the four fixed-size layouts)",
+    )
+    parser.add_argument(
+        "--append", action="store_true", help="add the rows to the CSV under their own note"
+    )
     parser.add_argument("--case", nargs=2, metavar=("KIND", "N"))
     parser.add_argument("--csv", default=str(HERE.parent / "docs/_static/bench_structured.csv"))
     args = parser.parse_args(argv)
@@ -192,8 +204,8 @@ def main(argv=None):
         QUICK
         if args.quick
         else (
-            [(k, n) for k in ("ring", "ring-h", "lattice", "scale-free") for n in sizes]
-            + [(name, 0) for name in LAYOUTS]
+            [(k, n) for k in KINDS if k in args.kinds for n in sizes]
+            + [(name, 0) for name in LAYOUTS if "layouts" in args.kinds]
         )
     )
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
@@ -228,7 +240,7 @@ def main(argv=None):
     note = f"``{command}``, {stamp}, {platform.node()}, {os.cpu_count()} cores ({cpu})"
     header = [c[0] for c in COLUMNS] + ["error"]
     table = [[cell(row, k, f) for _, k, f in COLUMNS] + [row.get("error", "")] for row in rows]
-    write_table(args.csv, note, header, table)
+    (append_table if args.append else write_table)(args.csv, note, header, table)
     return 0
 
 

@@ -1,10 +1,11 @@
 """Benchmark CSVs in the docs' ``bench-table`` format: ``#`` note lines, the header, the rows.
 
 :func:`write_table` writes a whole table (``bench_distributed.py``, ``bench_certificate.py``,
-``bench_structured.py``). The one-row scripts (``bench_kl_scale.py``, ``scale_refine.py``)
-append their row with :func:`append_row` (``--csv PATH``): a new file starts with a ``#``
-note (the command) and the header; each row carries its own date and machine, so rows
-measured in separate runs stay dated.
+``bench_structured.py``); :func:`append_table` adds another run's rows under their own
+note (``bench_structured.py --append``). The one-row scripts (``bench_kl_scale.py``,
+``scale_refine.py``) append their row with :func:`append_row` (``--csv PATH``): a new
+file starts with a ``#`` note (the command) and the header; each row carries its own date
+and machine, so rows measured in separate runs stay dated.
 """
 
 import csv
@@ -27,6 +28,20 @@ def write_table(path, note, header, rows):
     with open(path, "w", newline="") as fh:
         fh.write(f"# {note}\n")
         csv.writer(fh).writerows([header, *rows])
+
+
+def append_table(path, note, header, rows):
+    """Append ``rows`` of another run to the table at ``path`` under ``# note`` (after an
+    empty ``#`` line, a paragraph break under the rendered table); a new file, or one with
+    another header, is written afresh by :func:`write_table`."""
+    path = pathlib.Path(path)
+    lines = path.read_text().splitlines() if path.exists() else []
+    body = [ln for ln in lines if ln and not ln.startswith("#")]
+    if not body or next(csv.reader(body[:1])) != list(header):
+        return write_table(path, note, header, rows)
+    with open(path, "a", newline="") as fh:
+        fh.write(f"#\n# {note}\n")
+        csv.writer(fh).writerows(rows)
 
 
 def append_row(path, note, header, row):

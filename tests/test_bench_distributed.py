@@ -69,3 +69,21 @@ def test_a_tiny_run_writes_markdown_and_csv(tmp_path):
     assert rows[0][0] == "network" and rows[1][:2] == ["ring", "60"]
     assert all(len(r) == 13 for r in rows)
     assert 1.0 <= float(rows[1][10]) < 1.1  # D / D_central of a 60-node ring
+
+
+def test_append_table_adds_a_run_under_its_own_note(tmp_path):
+    """A second run's rows go under their own note (an empty ``#`` line between, a paragraph
+    break in the docs); a file with another header is rewritten, not mixed."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from csv_rows import append_table, write_table
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    path = tmp_path / "t.csv"
+    write_table(path, "run 1", ["a", "b"], [["1", "2"]])
+    append_table(path, "run 2", ["a", "b"], [["3", "4"], ["5", "6"]])
+    assert path.read_text().splitlines() == ["# run 1", "a,b", "1,2", "#", "# run 2", "3,4", "5,6"]
+    append_table(path, "run 3", ["a", "c"], [["7", "8"]])
+    assert path.read_text().splitlines() == ["# run 3", "a,c", "7,8"]
+    append_table(tmp_path / "new.csv", "fresh", ["x"], [["9"]])
+    assert (tmp_path / "new.csv").read_text().splitlines() == ["# fresh", "x", "9"]
