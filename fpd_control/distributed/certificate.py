@@ -2,7 +2,8 @@
 
 A design can be stable in every local model while the true global loop
 ``A_cl = A - sum_i B_i K_i E_i`` is not; :class:`CertificateMixin` decides ``stable_`` from
-``A_cl`` itself, once per fit, at a cost bounded by the fit's own message-passing rounds:
+``A_cl`` itself, once per fit, at a cost bounded by the fit's own message-passing rounds
+(``stable_`` is ``True`` only when stability is proved):
 dense eigenvalues up to 500 nodes; above, ARPACK's estimate of the radius (with its
 residual) and the rigorous proofs of :func:`fpd_control.numerics.stability.spectral_radius`
 that fit in ``max(seconds of the rounds, 1 s)``. ``certificate_`` says how the verdict was
@@ -74,7 +75,9 @@ class CertificateMixin:
         if first in ("dense", "arpack"):  # also what those methods alone would give
             self._certificates[(first, ())] = cert
         self.certificate_ = cert
-        self.stable_ = cert.stable
+        # an estimate is not a proof: on a strongly non-normal loop ARPACK can miss a
+        # localised mode at radius one, so only a proof makes the loop stable
+        self.stable_ = cert.proved
         return cert
 
     def certify(self, timeout=60.0):

@@ -150,7 +150,16 @@ def warn_fit_end(end, certificate, *, tol, stacklevel, fallback=None):
             ConvergenceWarning,
             stacklevel=stacklevel + 1,
         )
-    if not certificate.stable:
+    if certificate.stable and not certificate.proved:
+        warnings.warn(
+            f"the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is estimated "
+            f"Schur stable, but no proof fitted in the time of the rounds ({certificate}): "
+            f"stable_ = False. An estimate can miss a mode of a strongly non-normal loop; "
+            f"dist.certify(timeout=...) tries a proof with a budget of its own",
+            StabilityWarning,
+            stacklevel=stacklevel + 1,
+        )
+    elif not certificate.stable:
         warnings.warn(
             f"the global closed loop A - sum_i B_i K_i E_i of this DistributedFPD is not "
             f"certified Schur stable ({certificate}): stable_ = False"

@@ -41,7 +41,13 @@ import control
 import numpy as np
 import scipy.sparse
 
-from ..errors import FPDArgumentError, FPDDimensionError, FPDValueError
+from ..errors import (
+    DesignError,
+    FPDArgumentError,
+    FPDDimensionError,
+    FPDValueError,
+    NotStabilizableError,
+)
 from ..numerics.node_covariance import NodeCovariance
 from ..numerics.validation import (
     as_bool,
@@ -53,7 +59,7 @@ from ..numerics.validation import (
 )
 from .certificate import CertificateMixin
 from .diagnosis import warn_fit_end
-from .fit import DEFAULT_EXTERNAL_RANK, FitOptions, message_passing
+from .fit import DEFAULT_EXTERNAL_RANK, FitOptions, message_passing, unstarted
 from .layout import WindowLayout
 from .output import distributed_output_design
 from .problems import LocalProblems, warn_dropped_couplings
@@ -256,11 +262,12 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin,
     converged_ : bool
         Whether the message passing met its tolerance (``max |ΔK| < tol * damping``).
     stable_ : bool
-        The verdict on the true global loop ``A_cl = A - sum_i B_i K_i E_i``: Schur stable
-        with the margin of :data:`fpd_control.numerics.riccati.STABILITY_MARGIN`, proved or,
-        where no proof fitted in the time of the rounds, estimated (never ``True`` for an
-        estimated radius of one or more); ``certificate_.proved`` says which, and
-        :meth:`certify` proves an estimate.
+        Whether the true global loop ``A_cl = A - sum_i B_i K_i E_i`` is proved Schur
+        stable with the margin of :data:`fpd_control.numerics.riccati.STABILITY_MARGIN`.
+        ``False`` also when no proof fitted in the time of the rounds although ARPACK
+        estimates the loop stable (``certificate_.verdict`` is then ``'estimated stable (not
+        proved)'``; an estimate can miss a localised mode of a strongly non-normal loop):
+        :meth:`certify` tries a proof with a budget of its own.
     certificate_ : fpd_control.numerics.stability.StabilityCertificate
         How ``stable_`` was decided: the radius (dense, or ARPACK's estimate with its
         residual), the proved upper bound, the method, the time (at most the time of the
@@ -557,10 +564,17 @@ class DistributedFPD(LocalViews, GlobalViews, CertificateMixin, StructuredMixin,
         )
         check_fallback(fallback)
         self._reset()
-        end = message_passing(self._problems, options, self._closed_loop_matrix)
+        try:
+            end = message_passing(self._problems, options, self._closed_loop_matrix)
+        except (NotStabilizableError, DesignError) as exc:
+            if fallback != "structured":
+                raise
+            start = unstarted(self._problems, options, exc, self._table.Gamma_flat)
+            return self._fallback_unstarted(start, exc, options.tol)  # from zero gains
         self._store(end)
         self.method_used_ = "message passing"
-        if fallback == "structured" and not self.stable_:
+        # not estimated stable either: another controller (an estimate needs only a proof)
+        if fallback == "structured" and not self.certificate_.stable:
             self._fallback(timeout=fallback_budget(np.sum(end.history["time"])))
         fb = getattr(self, "fallback_", None)
         warn_fit_end(end, self.certificate_, tol=options.tol, stacklevel=2, fallback=fb)

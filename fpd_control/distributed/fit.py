@@ -281,6 +281,19 @@ def message_passing(problems, options, closed_loop_matrix):
     return state
 
 
+def unstarted(problems, options, error, Gamma_flat):
+    """The :class:`FitState` of a message passing whose first round failed with ``error``:
+    no round, zero gains, the ideal controller covariances ``Gamma_i`` (what the structured
+    fallback starts from, :func:`~fpd_control.distributed.structured.structured_fallback`)."""
+    L = problems.layout
+    models = _initial_models(L, options.init, options.rng)
+    zero = np.zeros(L.gain_ptr[-1])
+    previous = Iterate(models.copy(), zero, Gamma_flat.copy(), [None] * len(L.groups))
+    state = FitState(models=models, previous=previous, damping=options.damping)
+    state.stop = f"its first round could not be designed ({error})"
+    return state
+
+
 def _initial_models(layout, init, rng):
     """The flat window models of round 1: own rows from ``A``, external rows as ``init``."""
     rows = layout.messages.rows

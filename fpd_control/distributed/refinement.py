@@ -14,6 +14,7 @@ import numpy as np
 
 from ..errors import FPDArgumentError
 from .bound import kl_lower_bound
+from .diagnosis import warn_fit_end
 from .objective import StructuredProblem
 from .structured import (
     RefineOptions,
@@ -197,6 +198,24 @@ class StructuredMixin:
         remaining = None if timeout is None else max(timeout - result.seconds, 1.0)
         self.refinement_ = self._refine(RefineOptions(timeout=remaining))
 
+    def _fallback_unstarted(self, end, error, tol):
+        """After a first round that failed with ``error``: the structured fallback from the
+        zero gains of the :class:`~fpd_control.distributed.fit.FitState` ``end``. Returns
+        ``self``, or raises ``error``'s class with the fallback's reason (nothing fitted)."""
+        self._store(end)
+        self._fallback(timeout=fallback_budget(0.0))
+        if not self.stable_:
+            why = self.fallback_.reason
+            self._reset()
+            extra = {"eigenvalue": error.eigenvalue} if hasattr(error, "eigenvalue") else {}
+            raise type(error)(
+                f"{error}; the structured fallback found no stabilising controller with the "
+                f"windows' sparsity either ({why})",
+                **extra,
+            ) from error
+        warn_fit_end(end, self.certificate_, tol=tol, stacklevel=3, fallback=self.fallback_)
+        return self
+
     def lower_bound(self, *, noise_cov=None, max_n=1500):
         """A rigorous lower bound on the KL rate of any controller with independent local noises.
 
@@ -291,7 +310,7 @@ class StructuredMixin:
         known = getattr(self, "_kl_known", None)
         if known is not None:
             lines.append(f"KL rate: {known[0]:.10g} (error bound {known[1]:.2g})")
-        elif self.stable_ and self.n <= 20000:
+        elif self.certificate_.stable and self.n <= 20000:
             lines.append(f"KL rate: {self.kl_rate():.10g}")
         if hasattr(self, "lower_bound_"):
             gap = getattr(self, "optimality_gap_", np.nan)

@@ -373,8 +373,9 @@ def structured_fallback(dist, *, solves="auto", timeout=None):
     problem = StructuredProblem.of(dist)
     objective = make_objective(problem, solves)
     reasons, all_stages = [], []
-    starts = [("the message passing's best gains", dist._K_flat.copy())]
-    starts.append(("zero gains", np.zeros_like(dist._K_flat)))
+    starts = [("zero gains", np.zeros_like(dist._K_flat))]
+    if np.any(dist._K_flat):  # zero when the message passing could not start
+        starts.insert(0, ("the message passing's best gains", dist._K_flat.copy()))
     for name, theta in starts:
         if not np.all(np.isfinite(theta)):
             continue

@@ -338,7 +338,9 @@ class GlobalViews:
         Returns
         -------
         float
-            The KL rate (``inf`` if the global loop is not certified stable).
+            The KL rate; ``inf`` if the global loop is neither proved nor estimated stable
+            (``certificate_.verdict == 'not stable'``). A loop estimated stable but not proved
+            is evaluated: the series' own convergence test refuses one that is not stable.
 
         Examples
         --------
@@ -352,7 +354,7 @@ class GlobalViews:
         True
         """
         self._check_fitted()
-        if not self.stable_:
+        if not self.certificate_.stable:  # neither proved nor estimated stable
             return float("inf")
         t = self._table
         noise = self._Sigma if noise_cov is None else NodeCovariance(noise_cov, "noise_cov", self.n)

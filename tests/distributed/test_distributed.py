@@ -266,12 +266,17 @@ def test_random_start_draws_the_papers_random_diagonal():
 
 
 def test_open_loop_start_of_the_chaotic_ring_names_subsystem_round_and_mode():
-    with pytest.raises(
-        fpd.NotStabilizableError,
-        match=r"subsystem 0 in round 1 .* the open-loop "
-        r"start truncates the neighbours' rows \(try init='zero'\)",
-    ):
-        fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 2)).fit(init="open-loop")
+    """Without the fallback the first round's failure is raised, named; with it (the
+    default) the structured fallback starts from zero gains, finds a stabilising controller
+    with the windows' sparsity, and the warning still names the failure."""
+    named = r"subsystem 0 in round 1 .* the open-loop start truncates the neighbours' rows"
+    with pytest.raises(fpd.NotStabilizableError, match=named + r" \(try init='zero'\), or"):
+        fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 2)).fit(init="open-loop", fallback=None)
+    with pytest.warns(fpd.ConvergenceWarning, match="its first round could not be designed"):
+        d = fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 2)).fit(init="open-loop")
+    assert d.stable_ and d.method_used_ == "structured fallback" and d.n_iter_ == 0
+    assert d.fallback_.reason.startswith("continuation from zero gains")
+    assert d.spectral_radius() < 1 and np.isfinite(d.kl_rate())
 
 
 @pytest.mark.parametrize("solver", ["dare", "batched"])
@@ -285,10 +290,29 @@ def test_unreachable_own_mode_is_diagnosed_as_such(solver):
         fpd.NotStabilizableError,
         match=r"subsystem 0 in round 1 is not "
         r"stabilisable: the eigenvalue 2 .*own nodes \[1\]; its actuators B "
-        r"cannot reach it",
+        r"cannot reach it.*the structured fallback found no stabilising controller .* either",
     ) as info:
-        fpd.DistributedFPD(A, 1.0, subs).fit(solver=solver)
+        d = fpd.DistributedFPD(A, 1.0, subs)
+        d.fit(solver=solver)
     assert info.value.eigenvalue == pytest.approx(2.0)
+    assert not hasattr(d, "gains_") and not hasattr(d, "fallback_")  # nothing half-fitted
+
+
+def test_a_mode_one_subsystem_cannot_reach_is_stabilised_through_its_neighbour():
+    """Node 0 (eigenvalue 1.5) is driven only by node 2: subsystem 0's local model cannot
+    stabilise it (round 1 fails), subsystem 1 can, reading node 0 in its window. The default
+    fit finds that controller (the fallback, from zero gains), proved stable."""
+    A = np.diag([1.5, 0.5, 0.3, 0.4])
+    A[0, 2] = 0.5
+    A[2, 3] = A[3, 2] = 0.1
+    subs = [fpd.Subsystem([0, 1], [[0.0], [1.0]], 1.0), fpd.Subsystem([2, 3], np.eye(2), 1.0)]
+    with pytest.raises(fpd.NotStabilizableError, match="eigenvalue 1.5 .* own nodes \\[0\\]"):
+        fpd.DistributedFPD(A, 1.0, subs).fit(fallback=None)
+    with pytest.warns(fpd.ConvergenceWarning, match="first round could not be designed"):
+        d = fpd.DistributedFPD(A, 1.0, subs).fit()
+    assert d.stable_ and d.certificate_.method == "dense" and d.certificate_.radius < 0.9
+    assert d.method_used_ == "structured fallback" and abs(d.gains_[1][:, 2]).max() > 0.1
+    assert d.kl_rate() >= d.lower_bound()
 
 
 def divergent_scale_free_design():
@@ -384,7 +408,7 @@ def test_failed_refit_leaves_no_stale_results():
     d = fpd.DistributedFPD(ring(30, 3.9), 1e-3, blocks(30, 2)).fit()
     assert d.converged_
     with pytest.raises(fpd.NotStabilizableError):
-        d.fit(init="open-loop")
+        d.fit(init="open-loop", fallback=None)
     for name in ("gains_", "converged_", "stable_", "n_iter_", "history_"):
         assert not hasattr(d, name)
     with pytest.raises(fpd.FPDValueError, match=r"call fit\(\) first"):
@@ -1396,7 +1420,9 @@ def test_a_first_round_failure_without_a_mode_is_a_design_error_naming_the_windo
     raised as DesignError with the task's message and the local window."""
     msg = "the Riccati equation of subsystem 0 in round 1 could not be solved"
     with pytest.raises(fpd.DesignError) as info:
-        executor_design().fit(solver="dare", executor=_rewrite_failures([(0, cls, msg, None)]))
+        executor_design().fit(
+            solver="dare", executor=_rewrite_failures([(0, cls, msg, None)]), fallback=None
+        )
     assert str(info.value) == msg + " (local window [0, 1, 2, 11])"
 
 
@@ -1405,7 +1431,7 @@ def test_an_unreachable_own_mode_suggests_actuators():
     A[0, 2] = A[2, 0] = 0.1
     subs = [fpd.Subsystem([0, 1], [[1.0], [0.0]], 1.0), fpd.Subsystem([2, 3], np.eye(2), 1.0)]
     with pytest.raises(fpd.NotStabilizableError) as info:
-        fpd.DistributedFPD(A, 1.0, subs).fit()
+        fpd.DistributedFPD(A, 1.0, subs).fit(fallback=None)  # the local diagnosis alone
     assert str(info.value).endswith(
         "; the mode lives on own nodes [1]; its actuators B cannot reach it (in the local "
         "model, where the external nodes are not yet regulated): add or move actuators"
@@ -1419,7 +1445,7 @@ def test_an_unreachable_own_mode_suggests_actuators():
         match=r"the eigenvalue 2 .* the mode lives on "
         r"own nodes \[1, 2, 3\]; its actuators",
     ):
-        fpd.DistributedFPD(0.5 * np.eye(4) + 1.5 * np.outer(w, w), 1.0, one).fit()
+        fpd.DistributedFPD(0.5 * np.eye(4) + 1.5 * np.outer(w, w), 1.0, one).fit(fallback=None)
 
 
 @pytest.mark.parametrize("n", [12, 6])
@@ -1544,13 +1570,13 @@ def test_an_unactuated_own_node_coupled_to_a_neighbour_is_diagnosed_as_an_own_mo
             match=r"the mode lives on own nodes \[1\]; "
             r"its actuators B cannot reach it .*add or move actuators$",
         ):
-            fpd.DistributedFPD(A, 1.0, subs).fit(init=init, rng=0)
+            fpd.DistributedFPD(A, 1.0, subs).fit(init=init, rng=0, fallback=None)
     with pytest.raises(
         fpd.NotStabilizableError,
         match=r"own nodes \[1\] and external nodes "
         r"\[2\]: an unstable external mode .*try init='zero'",
     ):
-        fpd.DistributedFPD(A, 1.0, subs).fit(init="open-loop")
+        fpd.DistributedFPD(A, 1.0, subs).fit(init="open-loop", fallback=None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1569,7 +1595,7 @@ def test_an_unstable_unowned_external_node_is_diagnosed_as_such():
     subs = [fpd.Subsystem([0, 2], [[1.0], [0.0]], 1.0), fpd.Subsystem([3], [[1.0]], 1.0)]
     for init in ("zero", "random"):
         with pytest.raises(fpd.NotStabilizableError) as info:
-            fpd.DistributedFPD(A, 1.0, subs).fit(init=init, rng=0)
+            fpd.DistributedFPD(A, 1.0, subs).fit(init=init, rng=0, fallback=None)
         assert info.value.eigenvalue == pytest.approx(2.0)
         assert str(info.value).endswith(
             "; the mode lives on own nodes [2] and external nodes [1]: an unstable external "
@@ -1675,7 +1701,7 @@ def test_a_failed_refit_leaves_the_design_unfitted():
     W = d.window(0)
     assert not np.array_equal(d.local_problem(0)[0], A[np.ix_(W, W)])  # the fitted model
     with pytest.raises(fpd.NotStabilizableError):
-        d.fit(init="open-loop")
+        d.fit(init="open-loop", fallback=None)
     for name in (
         "gains_",
         "windows_",

@@ -8,6 +8,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 import fpd_control as fpd
+from fpd_control.errors import StabilityWarning
 from fpd_control.lattice.networks import coupled_map_network, grid_graph
 from fpd_control.numerics.definiteness import prove_norm_bound, prove_positive_definite
 from fpd_control.numerics.riccati import STABILITY_MARGIN
@@ -297,8 +298,9 @@ def test_a_grid_near_the_edge_is_proved_stable_by_the_norm_not_estimated():
 @pytest.mark.slow
 def test_an_estimate_is_reported_as_such_and_certify_proves_it_later(monkeypatch):
     """Without the time for a proof (no budget left after the estimate, a loop the one-pass
-    bound does not certify) the verdict is the estimate: stable_ but not proved, and says so;
-    certify() proves it with a budget of its own and replaces certificate_."""
+    bound does not certify) the verdict is the estimate, and says so: stable_ = False with a
+    StabilityWarning naming certify(), no fallback (the controller is not the problem);
+    certify() proves it with a budget of its own and sets stable_."""
     import fpd_control.distributed.certificate as certificate
 
     monkeypatch.setattr(
@@ -306,14 +308,46 @@ def test_an_estimate_is_reported_as_such_and_certify_proves_it_later(monkeypatch
         "_certificate",
         lambda A, **kw: spectral_radius(A, **{**kw, "time_budget": 1e-9}),
     )
-    d = grid_near_the_edge(side=46)
+    with pytest.warns(StabilityWarning, match=r"estimated Schur stable.*certify\(timeout"):
+        d = grid_near_the_edge(side=46)
     monkeypatch.undo()
     cert = d.certificate_
-    assert d.stable_ and not cert.proved and cert.stable and cert.upper > 1
+    assert not d.stable_ and not cert.proved and cert.stable and cert.upper > 1
     assert "estimated stable (not proved)" in str(cert) and cert.method.startswith("arpack")
+    assert d.method_used_ == "message passing" and not hasattr(d, "fallback_")
     proved = d.certify(timeout=120)
     assert proved.proved and d.certificate_ is proved and proved.radius == cert.radius
-    assert d.spectral_radius() == cert.radius and d.spectral_radius(certificate=True) is proved
+    assert d.stable_ and d.spectral_radius() == cert.radius
+    assert d.spectral_radius(certificate=True) is proved
+
+
+def test_an_estimate_that_misses_a_mode_of_a_non_normal_loop_is_not_stable(monkeypatch):
+    """A lower bidiagonal loop (eigenvalues its diagonal, one of them 1) with large
+    off-diagonal entries: ARPACK converges to a smaller Ritz value and estimates it stable,
+    so the fit's verdict is stable_ = False until a proof, which cannot come."""
+    import fpd_control.distributed.certificate as certificate
+
+    rng = np.random.default_rng(1)
+    n = 120
+    d = rng.uniform(-0.9, 0.9, n)
+    d[60] = 1.0
+    A = scipy.sparse.diags([d, rng.uniform(-3, 3, n - 1)], [0, -1]).tocsr()
+
+    class Loop(certificate.CertificateMixin):
+        _K_flat = None
+
+        def _closed_loop_matrix(self, K):
+            return A
+
+        def _check_fitted(self):
+            pass
+
+    monkeypatch.setattr(certificate, "DENSE_VERDICT_MAX_N", 0)
+    loop = Loop()
+    cert = loop._certify(None)
+    assert cert.stable and not cert.proved and cert.radius < 1  # the estimate is wrong
+    assert not loop.stable_ and max(abs(np.linalg.eigvals(A.toarray()))) == 1.0
+    assert not loop.certify(timeout=5).proved and not loop.stable_
 
 
 def test_certify_falls_back_to_the_power_bound_where_the_norm_is_above_one():
