@@ -87,7 +87,7 @@ def test_dask_executor_equals_serial(client, solver):
 @pytest.mark.slow
 def test_dask_executor_reports_local_failures_as_project_errors(client):
     with pytest.raises(fpd.NotStabilizableError, match="subsystem 0 in round 1"):
-        ring_design(30).fit(init="open-loop", executor=client)
+        ring_design(30).fit(init="open-loop", executor=client, fallback=None)
 
 
 def test_every_task_goes_to_the_executor_and_results_equal_serial():
