@@ -229,12 +229,31 @@ class Anderson:
         if not self.accelerated:
             return g
         with np.errstate(all="ignore"):
-            gamma = np.linalg.lstsq(np.stack(self._dF, axis=1), f, rcond=None)[0]
-            x_next = g - np.stack(self._dG, axis=1) @ gamma
+            gamma = _least_squares(self._dF, f)
+            x_next = g.copy()
+            for c, dg in zip(gamma, self._dG, strict=True):
+                x_next -= c * dg
         if not np.all(np.isfinite(x_next)):
             self.reset()
             return g
         return x_next
+
+
+def _least_squares(columns, f):
+    """``argmin_gamma || f - sum_j gamma_j columns[j] ||_2`` for a few long columns.
+
+    By the normal equations of the (k, k) Gram matrix, from ``k (k + 3) / 2`` dot products
+    (no (R, k) copy: at 10**5 nodes of a scale-free graph, R ~ 10**7, ``lstsq`` of the stacked
+    columns took 12 % of a fit), and the pseudo-inverse of the Gram matrix: directions
+    whose singular value is below ``1e-12`` of the largest, in the Gram matrix, are dropped.
+    """
+    k = len(columns)
+    gram = np.empty((k, k))
+    for i in range(k):
+        for j in range(i + 1):
+            gram[i, j] = gram[j, i] = columns[i] @ columns[j]
+    rhs = np.array([c @ f for c in columns])
+    return np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
 
 
 def message_passing(problems, options, closed_loop_matrix):
