@@ -4,10 +4,12 @@ import control
 import numpy as np
 import pytest
 import scipy.sparse
+import scipy.sparse.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import fpd_control as fpd
+from fpd_control.lattice import cml
 
 # The paper's printed Jacobian (eq 42): a = 3, eps = 0.33, L = 5.
 PAPER_A = np.array(
@@ -127,6 +129,53 @@ def test_heterogeneous_jacobian_at_the_lattice_fixed_point():
     np.testing.assert_array_equal(A, fpd.cml_jacobian(12, a, 0.33, at=z))
     num = numerical_jacobian(lambda v: lattice_map(v, a, 0.33), z)
     np.testing.assert_allclose(A, num, atol=1e-8)
+
+
+def _cyclic(diag, up, low, top, bottom):
+    """The sparse cyclic tridiagonal matrix of the given diagonals and corners."""
+    L = diag.size
+    J = scipy.sparse.diags([low, diag, up], [-1, 0, 1], shape=(L, L), format="lil")
+    J[0, L - 1], J[L - 1, 0] = top, bottom
+    return J.tocsr()
+
+
+@pytest.mark.parametrize("L", [3, 4, 5, 17, 400])
+def test_cyclic_tridiagonal_solve_matches_the_sparse_lu(L):
+    rng = np.random.default_rng(L)
+    for scale in (1.0, 0.3):  # diagonally dominant, and not
+        J = _cyclic(
+            rng.uniform(1, 2, L) * rng.choice([-1, 1], L),
+            scale * rng.standard_normal(L - 1),
+            scale * rng.standard_normal(L - 1),
+            rng.standard_normal(),
+            rng.standard_normal(),
+        )
+        g = rng.standard_normal(L)
+        x = cml.cyclic_tridiagonal_solve(J, g)
+        expected = scipy.sparse.linalg.spsolve(J.tocsc(), g)
+        np.testing.assert_allclose(x, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_cyclic_tridiagonal_solve_with_a_singular_band():
+    # the cyclic shift: its tridiagonal part is singular, the matrix a permutation
+    L = 8
+    J = _cyclic(np.zeros(L), np.ones(L - 1), np.zeros(L - 1), 0.0, 1.0)
+    g = np.arange(1.0, L + 1)
+    np.testing.assert_allclose(J @ cml.cyclic_tridiagonal_solve(J, g), g, atol=1e-14)
+    # a nearly singular band: Woodbury alone would lose the digits; the result is the LU's
+    J = _cyclic(np.full(L, 1e-9), np.ones(L - 1), np.full(L - 1, 1e-9), 1e-9, 1.0)
+    np.testing.assert_allclose(J @ cml.cyclic_tridiagonal_solve(J, g), g, rtol=1e-12)
+    # a zero row: singular
+    J = _cyclic(
+        np.r_[1.0, 0.0, np.ones(L - 2)], np.r_[0.5, 0.0, np.zeros(L - 3)], np.zeros(L - 1), 0.2, 0.3
+    )
+    assert cml.cyclic_tridiagonal_solve(J, g) is None
+
+
+def test_heterogeneous_fixed_point_at_scale_is_fixed():
+    a = np.random.default_rng(0).uniform(3.6, 4.0, 20_000)
+    z = fpd.cml_fixed_point(a, eps=0.33)
+    np.testing.assert_allclose(lattice_map(z, a, 0.33), z, rtol=0, atol=1e-13)
 
 
 def test_fixed_point_failure_is_reported():
