@@ -3,6 +3,7 @@
 The kernels under :func:`fpd_control.numerics.riccati.solve_riccati_batched` (which accepts
 their results one by one and solves the rest with the single-problem solver):
 
+- :func:`times_gain`: ``B K`` of stacks (an outer product for one input);
 - :func:`riccati_gain` and :func:`relative_residual`: the DARE's gain and relative residual of
   one problem or of each problem of a stack;
 - :func:`stein_doubling`: stacked Stein equations ``X = A' X A + W`` by Smith's doubling;
@@ -23,6 +24,7 @@ __all__ = [
     "REFINE_TARGET",
     "conj_transpose",
     "hermitian_part",
+    "times_gain",
     "riccati_gain",
     "relative_residual",
     "stein_doubling",
@@ -44,8 +46,11 @@ _NEWTON_ACCEPT = 1e-8
 
 
 def conj_transpose(M):
-    """Conjugate transpose of a matrix or of each matrix of a stack."""
-    return np.conj(np.swapaxes(M, -1, -2))
+    """Conjugate transpose of a matrix or of each matrix of a stack (for real ``M`` a
+    transposed view, not a copy: ``np.conj`` of a real array copies it, and that copy cost
+    more than the small batched products it fed)."""
+    T = np.swapaxes(M, -1, -2)
+    return np.conj(T) if np.iscomplexobj(T) else T
 
 
 def hermitian_part(M):
@@ -66,8 +71,16 @@ def _sqnorm(M):
 
 
 def _Hc(M):
-    """Contiguous conjugate transpose of a stack: batched products with it are ~3x faster."""
-    return np.ascontiguousarray(conj_transpose(M))
+    """Conjugate transpose of a stack for batched products: contiguous when complex (the
+    products are then faster), a view when real (as fast, and no copy)."""
+    T = conj_transpose(M)
+    return np.ascontiguousarray(T) if np.iscomplexobj(T) else T
+
+
+def times_gain(B, K):
+    """``B K`` of stacks ``B`` (N, n, m), ``K`` (N, m, n): one input, an outer product by
+    broadcasting (the same numbers as the product, without its per-matrix overhead)."""
+    return B * K if B.shape[-1] == 1 else B @ K
 
 
 def relative_residual(A, B, Q, R, P):
@@ -76,11 +89,12 @@ def relative_residual(A, B, Q, R, P):
     finite, quietly."""
     with np.errstate(all="ignore"):
         BtP = conj_transpose(B) @ P
+        BtPA, H = BtP @ A, R + BtP @ B
         try:
-            G = np.linalg.solve(R + BtP @ B, BtP @ A)
+            G = BtPA / H if H.shape[-1] == 1 else np.linalg.solve(H, BtPA)
         except np.linalg.LinAlgError:
             return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
-        res = Q + conj_transpose(A) @ P @ A - conj_transpose(BtP @ A) @ G - P
+        res = Q + conj_transpose(A) @ P @ A - conj_transpose(BtPA) @ G - P
         rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
     rel = np.where(np.isfinite(rel), rel, np.inf)
     return float(rel) if np.ndim(rel) == 0 else rel
@@ -172,18 +186,22 @@ def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
         if active.size == 0:
             break
         with np.errstate(all="ignore"):
-            term = _Hc(Ak) @ (X @ Ak)
-            X = X + term
+            term = _Hc(Ak) @ (X @ Ak)  # A_k' X_k A_k, A_k = A^(2^k)
+            X = X + term  # X_{k+1} = sum_{j < 2^(k+1)} A'^j W A^j
             nX = _sqnorm(X)
             small = _sqnorm(term) <= tol * tol * nX
+            Ak = Ak @ Ak
+            # or the tail A_{k+1}' X A_{k+1} <= ||A_{k+1}||^2 X is below tol X: the next
+            # term would pass the first test, and its contribution is below the rounding
+            small |= _sqnorm(Ak) <= tol
         finite = np.isfinite(nX)
         conv = finite & small
-        out[active[conv]] = hermitian_part(X[conv])
-        done[active[conv]] = True
+        if conv.any():
+            out[active[conv]] = hermitian_part(X[conv])
+            done[active[conv]] = True
         keep = finite & ~small
-        active, X = active[keep], X[keep]
-        with np.errstate(all="ignore"):
-            Ak = Ak[keep] @ Ak[keep]
+        if not keep.all():
+            active, X, Ak = active[keep], X[keep], Ak[keep]
     return out, done
 
 
@@ -211,7 +229,7 @@ def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
                 K = riccati_gain(Aa, Ba, Ra, P)  # K = (R + B'PB)^-1 B'PA
             except np.linalg.LinAlgError:
                 break
-            Acl = Aa - Ba @ K
+            Acl = Aa - times_gain(Ba, K)
             P_new, ok = stein_doubling(Acl, hermitian_part(Qa + _Hc(K) @ (Ra @ K)))
             change = _rel_change(P_new, P)
         # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;

@@ -45,6 +45,7 @@ from .batched import (
     riccati_gain,
     sda_doubling,
     stein_doubling,
+    times_gain,
 )
 from .validation import (
     as_array,
@@ -858,7 +859,7 @@ def _accept(stack, A, B, Q, R, eigenvalues):
         good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
         Ek = np.full((idx.size, n), np.nan, dtype=complex)
         if np.any(good):
-            Acl = Ak[good] - Bk[good] @ Kk[good]
+            Acl = Ak[good] - times_gain(Bk[good], Kk[good])
             stable, E_good = _stable_loops(Acl, Pk[good], stack.newton[idx[good]], eigenvalues)
             if E_good is not None:
                 Ek[good] = E_good

@@ -1,0 +1,119 @@
+"""The stacked kernels of :mod:`fpd_control.numerics.batched` against scipy and against the
+plain formulas they shortcut (the tail test of the Stein doubling, the one-input products)."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+from strategies import random_spd
+
+from fpd_control.numerics import batched
+
+
+def _term_rule_doubling(A, W, tol=1e-14, max_iter=60):
+    """Smith's doubling stopped only by the size of its last term (the rule before the tail
+    test), one problem at a time: ``(X, converged)``."""
+    X, Ak = W.astype(float), A.astype(float)
+    for _ in range(max_iter):
+        term = Ak.T @ X @ Ak
+        X = X + term
+        if not np.all(np.isfinite(X)):
+            return None, False
+        if np.linalg.norm(term) <= tol * np.linalg.norm(X):
+            return (X + X.T) / 2, True
+        Ak = Ak @ Ak
+    return None, False
+
+
+def _nonnormal_stack(rng, count, n, cond):
+    """``count`` stable ``(n, n)`` matrices ``S D S^-1`` with ``cond(S) ~ cond`` and spectral
+    radii uniform in [0.05, 0.99]."""
+    out = []
+    for rho in rng.uniform(0.05, 0.99, count):
+        U, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        V, _ = np.linalg.qr(rng.standard_normal((n, n)))
+        S = U @ np.diag(np.logspace(0, np.log10(cond), n)) @ V
+        D = np.diag(rho * rng.uniform(-1, 1, n))
+        D[0, 0] = rho
+        out.append(S @ D @ np.linalg.inv(S))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("n, cond", [(1, 1.0), (2, 10.0), (4, 1e3), (6, 1e2)])
+def test_stein_doubling_with_the_tail_test_matches_scipy_and_the_term_rule(n, cond):
+    rng = np.random.default_rng(n)
+    A = _nonnormal_stack(rng, 60, n, cond)
+    W = np.stack([random_spd(rng, n) for _ in range(60)])
+    d = np.logspace(-6, 0, n)
+    W[:10] *= np.outer(d, d)  # ill-conditioned weights (cond ~ 1e12)
+    W[10:20] = np.outer(*2 * [rng.standard_normal(n)])  # rank one
+    X, ok = batched.stein_doubling(A, W)
+    assert ok.all()
+    for k in range(60):
+        ref = scipy.linalg.solve_discrete_lyapunov(A[k].T, W[k])
+        scale = np.abs(ref).max()
+        np.testing.assert_allclose(X[k], ref, rtol=0, atol=1e-9 * cond**2 * scale)
+        old, old_ok = _term_rule_doubling(A[k], W[k])
+        assert old_ok
+        np.testing.assert_allclose(X[k], old, rtol=0, atol=1e-13 * np.abs(old).max())
+
+
+def test_stein_doubling_tail_test_never_certifies_an_unstable_matrix():
+    rng = np.random.default_rng(1)
+    A = _nonnormal_stack(rng, 20, 4, 1e2)
+    A[::3] *= 1.02 / np.max(np.abs(np.linalg.eigvals(A[::3])), axis=1)[:, None, None]
+    W = np.stack([random_spd(rng, 4) for _ in range(20)])
+    with np.errstate(all="ignore"):
+        X, ok = batched.stein_doubling(A, W)
+    unstable = np.max(np.abs(np.linalg.eigvals(A)), axis=1) > 1
+    assert unstable.sum() == 7
+    assert ok.tolist() == (~unstable).tolist()
+    assert np.all(np.isnan(X[unstable]))
+
+
+def test_stein_doubling_tail_test_saves_a_doubling(monkeypatch):
+    """At spectral radius 0.5 the powers fall below 1e-7 a doubling before the last term falls
+    below 1e-14 of the sum: the result is the same to the rounding, one doubling fewer."""
+    A = np.array([[[0.5, 0.3], [0.0, 0.4]]])
+    W = np.eye(2)[None]
+    steps, Hc = [], batched._Hc
+    monkeypatch.setattr(batched, "_Hc", lambda M: steps.append(1) or Hc(M))  # once a doubling
+    X, ok = batched.stein_doubling(A, W)
+    old, _ = _term_rule_doubling(A[0], W[0])
+    Ak, term_rule_steps = A[0], 1
+    while np.linalg.norm(Ak.T @ Ak) > 1e-14 * np.linalg.norm(W[0]):  # the term rule's count
+        Ak, term_rule_steps = Ak @ Ak, term_rule_steps + 1
+    assert ok[0] and len(steps) == term_rule_steps - 1 == 5
+    np.testing.assert_allclose(X[0], old, rtol=1e-15)
+    ref = scipy.linalg.solve_discrete_lyapunov(A[0].T, W[0])
+    np.testing.assert_allclose(X[0], ref, rtol=1e-14)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_times_gain_and_residual_shortcuts_equal_the_products(m):
+    rng = np.random.default_rng(m)
+    B, K = rng.standard_normal((50, 4, m)), rng.standard_normal((50, m, 4))
+    np.testing.assert_array_equal(batched.times_gain(B, K), B @ K)
+    A = rng.standard_normal((50, 4, 4))
+    Q = np.stack([random_spd(rng, 4) for _ in range(50)])
+    R = np.stack([random_spd(rng, m) for _ in range(50)])
+    P = np.stack([random_spd(rng, 4) for _ in range(50)])
+    rel = batched.relative_residual(A, B, Q, R, P)
+    for k in (0, 17, 49):
+        BtP = B[k].T @ P[k]
+        G = np.linalg.solve(R[k] + BtP @ B[k], BtP @ A[k])
+        res = Q[k] + A[k].T @ P[k] @ A[k] - (BtP @ A[k]).T @ G - P[k]
+        expected = np.abs(res).sum() / max(np.abs(P[k]).sum(), np.abs(Q[k]).sum())
+        np.testing.assert_allclose(rel[k], expected, rtol=1e-10)
+
+
+def test_conj_transpose_is_a_view_of_real_stacks_and_conjugates_complex_ones():
+    M = np.arange(24.0).reshape(2, 3, 4)
+    T = batched.conj_transpose(M)
+    assert T.shape == (2, 4, 3) and np.shares_memory(T, M)
+    np.testing.assert_array_equal(T, np.swapaxes(M, 1, 2))
+    Z = M + 1j * M[::-1]
+    np.testing.assert_array_equal(batched.conj_transpose(Z), np.conj(np.swapaxes(Z, 1, 2)))
+    S = Z[:, :3, :3]
+    np.testing.assert_array_equal(
+        batched.hermitian_part(S), (S + np.conj(np.swapaxes(S, 1, 2))) / 2
+    )
