@@ -3,7 +3,7 @@
 The kernels under :func:`fpd_control.numerics.riccati.solve_riccati_batched` (which accepts
 their results one by one and solves the rest with the single-problem solver):
 
-- :func:`times_gain`: ``B K`` of stacks (an outer product for one input);
+- :func:`thin_matmul`: products of stacks, by broadcasting for one input;
 - :func:`riccati_gain` and :func:`relative_residual`: the DARE's gain and relative residual of
   one problem or of each problem of a stack;
 - :func:`stein_doubling`: stacked Stein equations ``X = A' X A + W`` by Smith's doubling;
@@ -24,7 +24,7 @@ __all__ = [
     "REFINE_TARGET",
     "conj_transpose",
     "hermitian_part",
-    "times_gain",
+    "thin_matmul",
     "riccati_gain",
     "relative_residual",
     "stein_doubling",
@@ -77,10 +77,10 @@ def _Hc(M):
     return np.ascontiguousarray(T) if np.iscomplexobj(T) else T
 
 
-def times_gain(B, K):
-    """``B K`` of stacks ``B`` (N, n, m), ``K`` (N, m, n): one input, an outer product by
-    broadcasting (the same numbers as the product, without its per-matrix overhead)."""
-    return B * K if B.shape[-1] == 1 else B @ K
+def thin_matmul(X, Y):
+    """``X @ Y`` of stacks; with an inner dimension of 1 (one input: ``B K``, ``R K``,
+    ``K' (R K)``) by broadcasting, the same numbers without the per-matrix cost of a product."""
+    return X * Y if X.shape[-1] == 1 else X @ Y
 
 
 def relative_residual(A, B, Q, R, P):
@@ -94,7 +94,7 @@ def relative_residual(A, B, Q, R, P):
             G = BtPA / H if H.shape[-1] == 1 else np.linalg.solve(H, BtPA)
         except np.linalg.LinAlgError:
             return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
-        res = Q + conj_transpose(A) @ P @ A - conj_transpose(BtPA) @ G - P
+        res = Q + conj_transpose(A) @ P @ A - thin_matmul(conj_transpose(BtPA), G) - P
         rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
     rel = np.where(np.isfinite(rel), rel, np.inf)
     return float(rel) if np.ndim(rel) == 0 else rel
@@ -205,13 +205,15 @@ def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
     return out, done
 
 
-def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
+def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps, *, residuals=False):
     """Newton-Kleinman steps on a stack of DAREs from the iterates ``P0`` (N, n, n).
 
     Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``
     (:func:`stein_doubling`). Returns ``(P, converged)``: the solutions of the problems
-    that converged within ``max_steps`` steps (NaN elsewhere) and their mask. ``tol`` is
-    unused (the steps stop at a relative change of 1e-8, or earlier once the iterate's
+    that converged within ``max_steps`` steps (NaN elsewhere) and their mask; with
+    ``residuals=True`` also the :func:`relative_residual` of each solution where the steps
+    computed it (NaN elsewhere), so that their acceptance need not compute it again. ``tol``
+    is unused (the steps stop at a relative change of 1e-8, or earlier once the iterate's
     residual is at most :data:`REFINE_TARGET`); a problem whose Stein series diverges (its
     gain does not stabilise ``A``) leaves the iteration unsolved.
     """
@@ -219,6 +221,7 @@ def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
     P = np.array(P0, copy=True)
     out = np.full(P.shape, np.nan, dtype=P.dtype)
     done = np.zeros(N, dtype=bool)
+    known = np.full(N, np.nan)
     active = np.arange(N)
     Aa, Ba, Qa, Ra = A, B, Q, R
     for _ in range(max_steps):
@@ -229,20 +232,33 @@ def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
                 K = riccati_gain(Aa, Ba, Ra, P)  # K = (R + B'PB)^-1 B'PA
             except np.linalg.LinAlgError:
                 break
-            Acl = Aa - times_gain(Ba, K)
-            P_new, ok = stein_doubling(Acl, hermitian_part(Qa + _Hc(K) @ (Ra @ K)))
+            Acl = Aa - thin_matmul(Ba, K)
+            # W = Q + K'RK
+            W = hermitian_part(Qa + thin_matmul(_Hc(K), thin_matmul(Ra, K)))
+            P_new, ok = stein_doubling(Acl, W)
             change = _rel_change(P_new, P)
         # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;
         # a larger change is accepted when the new iterate already satisfies the DARE
         conv = ok & (change <= _NEWTON_ACCEPT)
-        check = ok & ~conv & (change <= 1e-3)
-        if check.any():
-            res = relative_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
-            conv[np.flatnonzero(check)[res <= REFINE_TARGET]] = True
+        check = np.flatnonzero(ok & ~conv & (change <= 1e-3))
+        res = np.full(active.size, np.nan)
+        if check.size:
+            res[check] = relative_residual(*_rows((Aa, Ba, Qa, Ra, P_new), check, active.size))
+            conv[check[res[check] <= REFINE_TARGET]] = True
         out[active[conv]] = P_new[conv]
         done[active[conv]] = True
+        known[active[conv]] = res[conv]
         keep = ok & ~conv
+        if keep.all():
+            P = P_new
+            continue
         active = active[keep]
-        P = P_new[keep]
-        Aa, Ba, Qa, Ra = Aa[keep], Ba[keep], Qa[keep], Ra[keep]
-    return out, done
+        P, Aa, Ba, Qa, Ra = _rows((P_new, Aa, Ba, Qa, Ra), keep, keep.size)
+    return (out, done, known) if residuals else (out, done)
+
+
+def _rows(arrays, index, size):
+    """The rows ``index`` (a mask or indices) of each of ``arrays``: the arrays themselves
+    when those are all ``size`` rows (no copies)."""
+    every = index.all() if index.dtype == bool else index.size == size
+    return arrays if every else tuple(X[index] for X in arrays)

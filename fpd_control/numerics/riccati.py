@@ -45,7 +45,7 @@ from .batched import (
     riccati_gain,
     sda_doubling,
     stein_doubling,
-    times_gain,
+    thin_matmul,
 )
 from .validation import (
     as_array,
@@ -782,13 +782,15 @@ class _StackSolution:
     fill them in: ``K`` (N, m, n), ``P`` (N, n, n), ``E`` (N, n), and the masks ``solved``
     (the current ``P`` is a converged iterate, or accepted) and ``newton`` (solved by the
     Newton-Kleinman steps of a warm start, whose last Stein series converged: ``A - BK`` is
-    stable)."""
+    stable); ``residual`` (N,) the relative residual of ``P`` where the Newton steps computed
+    it, NaN elsewhere."""
 
     K: np.ndarray
     P: np.ndarray
     E: np.ndarray
     solved: np.ndarray
     newton: np.ndarray
+    residual: np.ndarray
 
     @classmethod
     def empty(cls, A, B):
@@ -799,6 +801,7 @@ class _StackSolution:
             E=np.zeros((N, n), dtype=complex),
             solved=np.zeros(N, dtype=bool),
             newton=np.zeros(N, dtype=bool),
+            residual=np.full(N, np.nan),
         )
 
 
@@ -809,8 +812,8 @@ def _warm_start(stack, A, B, Q, R, P0, tol):
     if P0.shape != (N, n, n):
         raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
     P0 = P0.astype(A.dtype, copy=False)
-    stack.P, stack.solved = newton_kleinman_batched(
-        A, B, Q, R, hermitian_part(P0), tol, _REFINE_STEPS
+    stack.P, stack.solved, stack.residual = newton_kleinman_batched(
+        A, B, Q, R, hermitian_part(P0), tol, _REFINE_STEPS, residuals=True
     )
     stack.newton = stack.solved.copy()  # the last Stein series converged: A - BK is stable
 
@@ -855,11 +858,15 @@ def _accept(stack, A, B, Q, R, eigenvalues):
             Kk = riccati_gain(Ak, Bk, R[idx], Pk)  # K = (R + B'PB)^-1 B'PA
         except np.linalg.LinAlgError:
             Kk = np.full((idx.size, m, n), np.nan, dtype=A.dtype)
-        rel = relative_residual(Ak, Bk, Q[idx], R[idx], Pk)
+        rel = stack.residual[idx]  # known for the Newton steps' residual checks
+        unknown = np.flatnonzero(np.isnan(rel))
+        if unknown.size:
+            at = idx[unknown]
+            rel[unknown] = relative_residual(Ak[unknown], Bk[unknown], Q[at], R[at], Pk[unknown])
         good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
         Ek = np.full((idx.size, n), np.nan, dtype=complex)
         if np.any(good):
-            Acl = Ak[good] - times_gain(Bk[good], Kk[good])
+            Acl = Ak[good] - thin_matmul(Bk[good], Kk[good])
             stable, E_good = _stable_loops(Acl, Pk[good], stack.newton[idx[good]], eigenvalues)
             if E_good is not None:
                 Ek[good] = E_good

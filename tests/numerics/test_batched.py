@@ -4,9 +4,9 @@ plain formulas they shortcut (the tail test of the Stein doubling, the one-input
 import numpy as np
 import pytest
 import scipy.linalg
-from strategies import random_spd
+from strategies import random_spd, random_stabilizable
 
-from fpd_control.numerics import batched
+from fpd_control.numerics import batched, riccati
 
 
 def _term_rule_doubling(A, W, tol=1e-14, max_iter=60):
@@ -89,10 +89,13 @@ def test_stein_doubling_tail_test_saves_a_doubling(monkeypatch):
 
 
 @pytest.mark.parametrize("m", [1, 2])
-def test_times_gain_and_residual_shortcuts_equal_the_products(m):
+def test_thin_products_and_residual_shortcuts_equal_the_products(m):
     rng = np.random.default_rng(m)
     B, K = rng.standard_normal((50, 4, m)), rng.standard_normal((50, m, 4))
-    np.testing.assert_array_equal(batched.times_gain(B, K), B @ K)
+    np.testing.assert_array_equal(batched.thin_matmul(B, K), B @ K)
+    np.testing.assert_array_equal(
+        batched.thin_matmul(np.swapaxes(K, 1, 2), K[:, :, :m]), np.swapaxes(K, 1, 2) @ K[:, :, :m]
+    )
     A = rng.standard_normal((50, 4, 4))
     Q = np.stack([random_spd(rng, 4) for _ in range(50)])
     R = np.stack([random_spd(rng, m) for _ in range(50)])
@@ -117,3 +120,28 @@ def test_conj_transpose_is_a_view_of_real_stacks_and_conjugates_complex_ones():
     np.testing.assert_array_equal(
         batched.hermitian_part(S), (S + np.conj(np.swapaxes(S, 1, 2))) / 2
     )
+
+
+def test_newton_residuals_are_those_of_the_returned_solutions():
+    """``residuals=True``: where a residual is reported it is the returned solution's (not a
+    stale one of an earlier step), and the acceptance of a warm start uses it unchanged."""
+    rng = np.random.default_rng(7)
+    pairs = [random_stabilizable(rng, 4, 1) for _ in range(40)]
+    A, B = np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    Q = np.broadcast_to(np.eye(4), (40, 4, 4)).copy()
+    R = np.ones((40, 1, 1))
+    P_star = np.stack(
+        [scipy.linalg.solve_discrete_are(a, b, np.eye(4), np.ones((1, 1))) for a, b in pairs]
+    )
+    # warm starts from near (one step, a residual check) to far (several steps)
+    P0 = P_star * (1 + np.logspace(-9, -1, 40)[:, None, None])
+    P, done, res = batched.newton_kleinman_batched(A, B, Q, R, P0, 1e-12, 8, residuals=True)
+    assert done.all()
+    have = np.flatnonzero(np.isfinite(res))
+    assert 0 < have.size < 40  # some accepted by their residual, some by their change
+    np.testing.assert_array_equal(res[have], batched.relative_residual(A, B, Q, R, P)[have])
+    np.testing.assert_allclose(P, P_star, rtol=1e-10)
+    P2, done2 = batched.newton_kleinman_batched(A, B, Q, R, P0, 1e-12, 8)
+    np.testing.assert_array_equal(P2, P)
+    K, Pb, _ = riccati.solve_riccati_batched(A, B, Q, R, P0=P0, eigenvalues=False)
+    np.testing.assert_array_equal(Pb, P)
