@@ -853,16 +853,17 @@ def _accept(stack, A, B, Q, R, eigenvalues):
         return
     N, n, m = B.shape
     with np.errstate(all="ignore"):
-        Pk, Ak, Bk = stack.P[idx], A[idx], B[idx]
+        # the solved problems' rows (no copies when every problem was solved)
+        Pk, Ak, Bk, Qk, Rk = (X[idx] if idx.size < N else X for X in (stack.P, A, B, Q, R))
         try:
-            Kk = riccati_gain(Ak, Bk, R[idx], Pk)  # K = (R + B'PB)^-1 B'PA
+            Kk = riccati_gain(Ak, Bk, Rk, Pk)  # K = (R + B'PB)^-1 B'PA
         except np.linalg.LinAlgError:
             Kk = np.full((idx.size, m, n), np.nan, dtype=A.dtype)
         rel = stack.residual[idx]  # known for the Newton steps' residual checks
         unknown = np.flatnonzero(np.isnan(rel))
         if unknown.size:
-            at = idx[unknown]
-            rel[unknown] = relative_residual(Ak[unknown], Bk[unknown], Q[at], R[at], Pk[unknown])
+            rows = (X[unknown] if unknown.size < idx.size else X for X in (Ak, Bk, Qk, Rk, Pk))
+            rel[unknown] = relative_residual(*rows)
         good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
         Ek = np.full((idx.size, n), np.nan, dtype=complex)
         if np.any(good):
@@ -872,7 +873,8 @@ def _accept(stack, A, B, Q, R, eigenvalues):
                 Ek[good] = E_good
             good[np.flatnonzero(good)[~stable]] = False
     stack.K[idx[good]], stack.E[idx[good]] = Kk[good], Ek[good]
-    stack.P[idx[good]] = Pk[good]
+    if Pk is not stack.P:
+        stack.P[idx[good]] = Pk[good]
     stack.solved[idx[~good]] = False
 
 
