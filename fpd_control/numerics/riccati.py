@@ -914,6 +914,17 @@ def _solve_one_by_one(stack, A, B, Q, R, names, method, errors):
 def _stein_certified(Acl, P):
     """Stein's test per problem: ``P > 0`` and ``P - Acl' P Acl > 0`` (so ``rho(Acl) < 1``)."""
     with np.errstate(all="ignore"):
-        lam_P = np.linalg.eigvalsh(hermitian_part(P))[:, 0]
-        lam_W = np.linalg.eigvalsh(hermitian_part(P - conj_transpose(Acl) @ P @ Acl))[:, 0]
-    return (lam_P > 0) & (lam_W > 0)
+        W = hermitian_part(P - conj_transpose(Acl) @ P @ Acl)
+        return _positive_definite(hermitian_part(P)) & _positive_definite(W)
+
+
+def _positive_definite(M):
+    """Per matrix of the Hermitian stack ``M``: is it positive definite? A Cholesky
+    factorisation of the whole stack when it succeeds with finite factors (5x cheaper than
+    the eigenvalues), else the smallest eigenvalue of each."""
+    try:
+        if np.all(np.isfinite(np.linalg.cholesky(M))):
+            return np.ones(M.shape[0], dtype=bool)
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.eigvalsh(M)[:, 0] > 0

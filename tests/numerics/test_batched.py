@@ -145,3 +145,20 @@ def test_newton_residuals_are_those_of_the_returned_solutions():
     np.testing.assert_array_equal(P2, P)
     K, Pb, _ = riccati.solve_riccati_batched(A, B, Q, R, P0=P0, eigenvalues=False)
     np.testing.assert_array_equal(Pb, P)
+
+
+def test_positive_definite_by_cholesky_agrees_with_the_eigenvalues():
+    rng = np.random.default_rng(11)
+    M = np.stack([random_spd(rng, 4) for _ in range(30)])
+    M[3] *= 1e-12  # tiny, still definite
+    M[4] = np.diag([1.0, 1.0, 1.0, 1e-14])  # nearly singular, still definite
+    assert riccati._positive_definite(M).all()
+    assert np.all(np.linalg.eigvalsh(M)[:, 0] > 0)
+    M[7] = np.diag([1.0, 2.0, -1e-9, 3.0])  # indefinite: the stack's factorisation fails
+    M[9] = -M[9]
+    pd = riccati._positive_definite(M)
+    assert not pd[7] and not pd[9] and pd.sum() == 28
+    np.testing.assert_array_equal(pd, np.linalg.eigvalsh(M)[:, 0] > 0)
+    Z = M + 0.01j * (np.triu(M, 1) - np.swapaxes(np.triu(M, 1), 1, 2))  # Hermitian
+    np.testing.assert_array_equal(riccati._positive_definite(Z), np.linalg.eigvalsh(Z)[:, 0] > 0)
+    assert riccati._positive_definite(Z[:3]).all()
