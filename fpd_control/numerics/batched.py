@@ -161,11 +161,12 @@ def sda_doubling(A, G, H, tol, max_iter):
             change = _rel_change(H_new, Hk)
         finite = np.isfinite(change)
         conv = finite & (change <= tol)
-        P[active[conv]] = H_new[conv]
-        done[active[conv]] = True
+        if conv.any():
+            P[active[conv]] = H_new[conv]
+            done[active[conv]] = True
         keep = finite & ~conv
         active = active[keep]
-        Ak, Gk, Hk = A_new[keep], G_new[keep], H_new[keep]
+        Ak, Gk, Hk = _rows((A_new, G_new, H_new), keep, keep.size)
     return P, done
 
 
