@@ -173,7 +173,11 @@ def sda_doubling(A, G, H, tol, max_iter):
 def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
     """Smith's doubling for the stacked Stein equations ``X = A' X A + W``, of arrays taken as
     given: ``(X, converged)`` as :func:`~fpd_control.numerics.riccati.solve_stein_batched`
-    returns them (NaN for the problems that did not converge)."""
+    returns them (NaN for the problems that did not converge).
+
+    A problem stops when its last term is below ``tol`` of the sum, or when
+    ``||A^(2^(k+1))||_F^2 <= tol``: the rest of the series, ``A_{k+1}' X A_{k+1}``, is then
+    below ``tol`` of the solution, and (``tol < 1``) ``A`` is proved stable."""
     A = np.asarray(A)
     W = np.asarray(W)
     dtype = np.result_type(A, W, float)

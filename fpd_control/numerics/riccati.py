@@ -212,7 +212,9 @@ def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
     W : (N, n, n) array_like
         Hermitian right-hand sides.
     tol : float
-        Stop a problem when the relative size of the last doubling term is below ``tol``.
+        Stop a problem when the relative size of the last doubling term is below ``tol``, or
+        when ``||A^(2^k)||_F^2 <= tol`` bounds the rest of the series by ``tol`` times the
+        solution (the same solution to the rounding, a doubling earlier).
     max_iter : int
         Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
 
