@@ -3,6 +3,7 @@
 The kernels under :func:`fpd_control.numerics.riccati.solve_riccati_batched` (which accepts
 their results one by one and solves the rest with the single-problem solver):
 
+- :func:`thin_matmul`: products of stacks, by broadcasting for one input;
 - :func:`riccati_gain` and :func:`relative_residual`: the DARE's gain and relative residual of
   one problem or of each problem of a stack;
 - :func:`stein_doubling`: stacked Stein equations ``X = A' X A + W`` by Smith's doubling;
@@ -23,6 +24,7 @@ __all__ = [
     "REFINE_TARGET",
     "conj_transpose",
     "hermitian_part",
+    "thin_matmul",
     "riccati_gain",
     "relative_residual",
     "stein_doubling",
@@ -44,8 +46,11 @@ _NEWTON_ACCEPT = 1e-8
 
 
 def conj_transpose(M):
-    """Conjugate transpose of a matrix or of each matrix of a stack."""
-    return np.conj(np.swapaxes(M, -1, -2))
+    """Conjugate transpose of a matrix or of each matrix of a stack (for real ``M`` a
+    transposed view, not a copy: ``np.conj`` of a real array copies it, and that copy cost
+    more than the small batched products it fed)."""
+    T = np.swapaxes(M, -1, -2)
+    return np.conj(T) if np.iscomplexobj(T) else T
 
 
 def hermitian_part(M):
@@ -66,8 +71,16 @@ def _sqnorm(M):
 
 
 def _Hc(M):
-    """Contiguous conjugate transpose of a stack: batched products with it are ~3x faster."""
-    return np.ascontiguousarray(conj_transpose(M))
+    """Conjugate transpose of a stack for batched products: contiguous when complex (the
+    products are then faster), a view when real (as fast, and no copy)."""
+    T = conj_transpose(M)
+    return np.ascontiguousarray(T) if np.iscomplexobj(T) else T
+
+
+def thin_matmul(X, Y):
+    """``X @ Y`` of stacks; with an inner dimension of 1 (one input: ``B K``, ``R K``,
+    ``K' (R K)``) by broadcasting, the same numbers without the per-matrix cost of a product."""
+    return X * Y if X.shape[-1] == 1 else X @ Y
 
 
 def relative_residual(A, B, Q, R, P):
@@ -76,11 +89,12 @@ def relative_residual(A, B, Q, R, P):
     finite, quietly."""
     with np.errstate(all="ignore"):
         BtP = conj_transpose(B) @ P
+        BtPA, H = BtP @ A, R + BtP @ B
         try:
-            G = np.linalg.solve(R + BtP @ B, BtP @ A)
+            G = BtPA / H if H.shape[-1] == 1 else np.linalg.solve(H, BtPA)
         except np.linalg.LinAlgError:
             return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
-        res = Q + conj_transpose(A) @ P @ A - conj_transpose(BtP @ A) @ G - P
+        res = Q + conj_transpose(A) @ P @ A - thin_matmul(conj_transpose(BtPA), G) - P
         rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
     rel = np.where(np.isfinite(rel), rel, np.inf)
     return float(rel) if np.ndim(rel) == 0 else rel
@@ -147,18 +161,23 @@ def sda_doubling(A, G, H, tol, max_iter):
             change = _rel_change(H_new, Hk)
         finite = np.isfinite(change)
         conv = finite & (change <= tol)
-        P[active[conv]] = H_new[conv]
-        done[active[conv]] = True
+        if conv.any():
+            P[active[conv]] = H_new[conv]
+            done[active[conv]] = True
         keep = finite & ~conv
         active = active[keep]
-        Ak, Gk, Hk = A_new[keep], G_new[keep], H_new[keep]
+        Ak, Gk, Hk = _rows((A_new, G_new, H_new), keep, keep.size)
     return P, done
 
 
 def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
     """Smith's doubling for the stacked Stein equations ``X = A' X A + W``, of arrays taken as
     given: ``(X, converged)`` as :func:`~fpd_control.numerics.riccati.solve_stein_batched`
-    returns them (NaN for the problems that did not converge)."""
+    returns them (NaN for the problems that did not converge).
+
+    A problem stops when its last term is below ``tol`` of the sum, or when
+    ``||A^(2^(k+1))||_F^2 <= tol``: the rest of the series, ``A_{k+1}' X A_{k+1}``, is then
+    below ``tol`` of the solution, and (``tol < 1``) ``A`` is proved stable."""
     A = np.asarray(A)
     W = np.asarray(W)
     dtype = np.result_type(A, W, float)
@@ -172,28 +191,34 @@ def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
         if active.size == 0:
             break
         with np.errstate(all="ignore"):
-            term = _Hc(Ak) @ (X @ Ak)
-            X = X + term
+            term = _Hc(Ak) @ (X @ Ak)  # A_k' X_k A_k, A_k = A^(2^k)
+            X = X + term  # X_{k+1} = sum_{j < 2^(k+1)} A'^j W A^j
             nX = _sqnorm(X)
             small = _sqnorm(term) <= tol * tol * nX
+            Ak = Ak @ Ak
+            # or the tail A_{k+1}' X A_{k+1} <= ||A_{k+1}||^2 X is below tol X: the next
+            # term would pass the first test, and its contribution is below the rounding
+            small |= _sqnorm(Ak) <= tol
         finite = np.isfinite(nX)
         conv = finite & small
-        out[active[conv]] = hermitian_part(X[conv])
-        done[active[conv]] = True
+        if conv.any():
+            out[active[conv]] = hermitian_part(X[conv])
+            done[active[conv]] = True
         keep = finite & ~small
-        active, X = active[keep], X[keep]
-        with np.errstate(all="ignore"):
-            Ak = Ak[keep] @ Ak[keep]
+        if not keep.all():
+            active, X, Ak = active[keep], X[keep], Ak[keep]
     return out, done
 
 
-def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
+def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps, *, residuals=False):
     """Newton-Kleinman steps on a stack of DAREs from the iterates ``P0`` (N, n, n).
 
     Each step: ``K = (R + B'PB)^-1 B'PA``, ``P <- Stein(A - BK, Q + K'RK)``
     (:func:`stein_doubling`). Returns ``(P, converged)``: the solutions of the problems
-    that converged within ``max_steps`` steps (NaN elsewhere) and their mask. ``tol`` is
-    unused (the steps stop at a relative change of 1e-8, or earlier once the iterate's
+    that converged within ``max_steps`` steps (NaN elsewhere) and their mask; with
+    ``residuals=True`` also the :func:`relative_residual` of each solution where the steps
+    computed it (NaN elsewhere), so that their acceptance need not compute it again. ``tol``
+    is unused (the steps stop at a relative change of 1e-8, or earlier once the iterate's
     residual is at most :data:`REFINE_TARGET`); a problem whose Stein series diverges (its
     gain does not stabilise ``A``) leaves the iteration unsolved.
     """
@@ -201,6 +226,7 @@ def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
     P = np.array(P0, copy=True)
     out = np.full(P.shape, np.nan, dtype=P.dtype)
     done = np.zeros(N, dtype=bool)
+    known = np.full(N, np.nan)
     active = np.arange(N)
     Aa, Ba, Qa, Ra = A, B, Q, R
     for _ in range(max_steps):
@@ -211,20 +237,33 @@ def newton_kleinman_batched(A, B, Q, R, P0, tol, max_steps):
                 K = riccati_gain(Aa, Ba, Ra, P)  # K = (R + B'PB)^-1 B'PA
             except np.linalg.LinAlgError:
                 break
-            Acl = Aa - Ba @ K
-            P_new, ok = stein_doubling(Acl, hermitian_part(Qa + _Hc(K) @ (Ra @ K)))
+            Acl = Aa - thin_matmul(Ba, K)
+            # W = Q + K'RK
+            W = hermitian_part(Qa + thin_matmul(_Hc(K), thin_matmul(Ra, K)))
+            P_new, ok = stein_doubling(Acl, W)
             change = _rel_change(P_new, P)
         # quadratic convergence: after a change of 1e-8 the error is of order cond * 1e-16;
         # a larger change is accepted when the new iterate already satisfies the DARE
         conv = ok & (change <= _NEWTON_ACCEPT)
-        check = ok & ~conv & (change <= 1e-3)
-        if check.any():
-            res = relative_residual(Aa[check], Ba[check], Qa[check], Ra[check], P_new[check])
-            conv[np.flatnonzero(check)[res <= REFINE_TARGET]] = True
+        check = np.flatnonzero(ok & ~conv & (change <= 1e-3))
+        res = np.full(active.size, np.nan)
+        if check.size:
+            res[check] = relative_residual(*_rows((Aa, Ba, Qa, Ra, P_new), check, active.size))
+            conv[check[res[check] <= REFINE_TARGET]] = True
         out[active[conv]] = P_new[conv]
         done[active[conv]] = True
+        known[active[conv]] = res[conv]
         keep = ok & ~conv
+        if keep.all():
+            P = P_new
+            continue
         active = active[keep]
-        P = P_new[keep]
-        Aa, Ba, Qa, Ra = Aa[keep], Ba[keep], Qa[keep], Ra[keep]
-    return out, done
+        P, Aa, Ba, Qa, Ra = _rows((P_new, Aa, Ba, Qa, Ra), keep, keep.size)
+    return (out, done, known) if residuals else (out, done)
+
+
+def _rows(arrays, index, size):
+    """The rows ``index`` (a mask or indices) of each of ``arrays``: the arrays themselves
+    when those are all ``size`` rows (no copies)."""
+    every = index.all() if index.dtype == bool else index.size == size
+    return arrays if every else tuple(X[index] for X in arrays)

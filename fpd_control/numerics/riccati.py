@@ -45,6 +45,7 @@ from .batched import (
     riccati_gain,
     sda_doubling,
     stein_doubling,
+    thin_matmul,
 )
 from .validation import (
     as_array,
@@ -211,7 +212,9 @@ def solve_stein_batched(A, W, *, tol=1e-14, max_iter=60):
     W : (N, n, n) array_like
         Hermitian right-hand sides.
     tol : float
-        Stop a problem when the relative size of the last doubling term is below ``tol``.
+        Stop a problem when the relative size of the last doubling term is below ``tol``, or
+        when ``||A^(2^k)||_F^2 <= tol`` bounds the rest of the series by ``tol`` times the
+        solution (the same solution to the rounding, a doubling earlier).
     max_iter : int
         Maximal number of doublings (``k`` doublings sum ``2^k`` terms of the series).
 
@@ -781,13 +784,15 @@ class _StackSolution:
     fill them in: ``K`` (N, m, n), ``P`` (N, n, n), ``E`` (N, n), and the masks ``solved``
     (the current ``P`` is a converged iterate, or accepted) and ``newton`` (solved by the
     Newton-Kleinman steps of a warm start, whose last Stein series converged: ``A - BK`` is
-    stable)."""
+    stable); ``residual`` (N,) the relative residual of ``P`` where the Newton steps computed
+    it, NaN elsewhere."""
 
     K: np.ndarray
     P: np.ndarray
     E: np.ndarray
     solved: np.ndarray
     newton: np.ndarray
+    residual: np.ndarray
 
     @classmethod
     def empty(cls, A, B):
@@ -798,6 +803,7 @@ class _StackSolution:
             E=np.zeros((N, n), dtype=complex),
             solved=np.zeros(N, dtype=bool),
             newton=np.zeros(N, dtype=bool),
+            residual=np.full(N, np.nan),
         )
 
 
@@ -808,8 +814,8 @@ def _warm_start(stack, A, B, Q, R, P0, tol):
     if P0.shape != (N, n, n):
         raise FPDDimensionError(f"P0 must be a stack ({N}, {n}, {n}), got shape {P0.shape}")
     P0 = P0.astype(A.dtype, copy=False)
-    stack.P, stack.solved = newton_kleinman_batched(
-        A, B, Q, R, hermitian_part(P0), tol, _REFINE_STEPS
+    stack.P, stack.solved, stack.residual = newton_kleinman_batched(
+        A, B, Q, R, hermitian_part(P0), tol, _REFINE_STEPS, residuals=True
     )
     stack.newton = stack.solved.copy()  # the last Stein series converged: A - BK is stable
 
@@ -849,22 +855,28 @@ def _accept(stack, A, B, Q, R, eigenvalues):
         return
     N, n, m = B.shape
     with np.errstate(all="ignore"):
-        Pk, Ak, Bk = stack.P[idx], A[idx], B[idx]
+        # the solved problems' rows (no copies when every problem was solved)
+        Pk, Ak, Bk, Qk, Rk = (X[idx] if idx.size < N else X for X in (stack.P, A, B, Q, R))
         try:
-            Kk = riccati_gain(Ak, Bk, R[idx], Pk)  # K = (R + B'PB)^-1 B'PA
+            Kk = riccati_gain(Ak, Bk, Rk, Pk)  # K = (R + B'PB)^-1 B'PA
         except np.linalg.LinAlgError:
             Kk = np.full((idx.size, m, n), np.nan, dtype=A.dtype)
-        rel = relative_residual(Ak, Bk, Q[idx], R[idx], Pk)
+        rel = stack.residual[idx]  # known for the Newton steps' residual checks
+        unknown = np.flatnonzero(np.isnan(rel))
+        if unknown.size:
+            rows = (X[unknown] if unknown.size < idx.size else X for X in (Ak, Bk, Qk, Rk, Pk))
+            rel[unknown] = relative_residual(*rows)
         good = np.isfinite(rel) & (rel <= RESIDUAL_TOL) & np.all(np.isfinite(Kk), axis=(1, 2))
         Ek = np.full((idx.size, n), np.nan, dtype=complex)
         if np.any(good):
-            Acl = Ak[good] - Bk[good] @ Kk[good]
+            Acl = Ak[good] - thin_matmul(Bk[good], Kk[good])
             stable, E_good = _stable_loops(Acl, Pk[good], stack.newton[idx[good]], eigenvalues)
             if E_good is not None:
                 Ek[good] = E_good
             good[np.flatnonzero(good)[~stable]] = False
     stack.K[idx[good]], stack.E[idx[good]] = Kk[good], Ek[good]
-    stack.P[idx[good]] = Pk[good]
+    if Pk is not stack.P:
+        stack.P[idx[good]] = Pk[good]
     stack.solved[idx[~good]] = False
 
 
@@ -904,6 +916,17 @@ def _solve_one_by_one(stack, A, B, Q, R, names, method, errors):
 def _stein_certified(Acl, P):
     """Stein's test per problem: ``P > 0`` and ``P - Acl' P Acl > 0`` (so ``rho(Acl) < 1``)."""
     with np.errstate(all="ignore"):
-        lam_P = np.linalg.eigvalsh(hermitian_part(P))[:, 0]
-        lam_W = np.linalg.eigvalsh(hermitian_part(P - conj_transpose(Acl) @ P @ Acl))[:, 0]
-    return (lam_P > 0) & (lam_W > 0)
+        W = hermitian_part(P - conj_transpose(Acl) @ P @ Acl)
+        return _positive_definite(hermitian_part(P)) & _positive_definite(W)
+
+
+def _positive_definite(M):
+    """Per matrix of the Hermitian stack ``M``: is it positive definite? A Cholesky
+    factorisation of the whole stack when it succeeds with finite factors (5x cheaper than
+    the eigenvalues), else the smallest eigenvalue of each."""
+    try:
+        if np.all(np.isfinite(np.linalg.cholesky(M))):
+            return np.ones(M.shape[0], dtype=bool)
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.eigvalsh(M)[:, 0] > 0
