@@ -24,6 +24,7 @@ import dataclasses
 import time
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse
 
 from .._progress import Progress
@@ -242,18 +243,29 @@ class Anderson:
 def _least_squares(columns, f):
     """``argmin_gamma || f - sum_j gamma_j columns[j] ||_2`` for a few long columns.
 
-    By the normal equations of the (k, k) Gram matrix, from ``k (k + 3) / 2`` dot products
-    (no (R, k) copy: at 10**5 nodes of a scale-free graph, R ~ 10**7, ``lstsq`` of the stacked
-    columns took 12 % of a fit), and the pseudo-inverse of the Gram matrix: directions
-    whose singular value is below ``1e-12`` of the largest, in the Gram matrix, are dropped.
+    By modified Gram-Schmidt (the QR of the history of Walker and Ni), from dot products
+    and vector updates: no (R, k) stack and no SVD (at 10**5 nodes of a scale-free graph,
+    R ~ 10**7, ``lstsq`` of the stacked columns took 12 % of a fit), and as accurate as a
+    QR (the normal equations lose the small directions that extrapolate heavily damped
+    steps). A column within ``1e-13`` of the span of the previous ones is dropped.
     """
     k = len(columns)
-    gram = np.empty((k, k))
-    for i in range(k):
-        for j in range(i + 1):
-            gram[i, j] = gram[j, i] = columns[i] @ columns[j]
-    rhs = np.array([c @ f for c in columns])
-    return np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
+    R = np.zeros((k, k))
+    kept, basis = [], []
+    for j, column in enumerate(columns):
+        v = column.copy()
+        for i, q in zip(kept, basis, strict=True):
+            R[i, j] = q @ v
+            v -= R[i, j] * q
+        R[j, j] = np.linalg.norm(v)
+        if R[j, j] > 1e-13 * np.linalg.norm(column):  # not in the span of the kept ones
+            kept.append(j)
+            basis.append(v / R[j, j])
+    gamma = np.zeros(k)
+    if kept:
+        rhs = np.array([q @ f for q in basis])
+        gamma[kept] = scipy.linalg.solve_triangular(R[np.ix_(kept, kept)], rhs)
+    return gamma
 
 
 def message_passing(problems, options, closed_loop_matrix):

@@ -2320,3 +2320,23 @@ def test_halo_zero_on_decoupled_blocks_is_the_centralised_design():
     assert d.converged_ and d.stable_
     K = d.centralised_design().K
     np.testing.assert_allclose(d.global_gain(), K, rtol=1e-9, atol=1e-12)
+
+
+def test_anderson_least_squares_is_a_qr_of_the_history():
+    """The mixing coefficients solve the least-squares problem of the stacked history as
+    lstsq does, also when two columns are within 1e-9 of each other (the residual is what
+    counts there) and when one is in the span of the others (dropped, not a NaN)."""
+    from fpd_control.distributed.fit import _least_squares
+
+    rng = np.random.default_rng(5)
+    cols = [rng.standard_normal(500) for _ in range(3)]
+    f = rng.standard_normal(500)
+    ref = np.linalg.lstsq(np.stack(cols, axis=1), f, rcond=None)[0]
+    np.testing.assert_allclose(_least_squares(cols, f), ref, rtol=1e-12)
+    close = [cols[0], cols[0] + 1e-9 * cols[1], cols[2]]
+    M = np.stack(close, axis=1)
+    best = np.linalg.norm(f - M @ np.linalg.lstsq(M, f, rcond=None)[0])
+    assert np.linalg.norm(f - M @ _least_squares(close, f)) <= best * (1 + 1e-6)
+    dependent = [cols[0], cols[1], 2 * cols[0] - cols[1]]
+    gamma = _least_squares(dependent, f)
+    assert np.all(np.isfinite(gamma)) and gamma[2] == 0.0
