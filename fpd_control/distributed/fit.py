@@ -243,22 +243,28 @@ class Anderson:
 def _least_squares(columns, f):
     """``argmin_gamma || f - sum_j gamma_j columns[j] ||_2`` for a few long columns.
 
-    By modified Gram-Schmidt (the QR of the history of Walker and Ni), from dot products
+    By modified Gram-Schmidt with reorthogonalisation (the QR of the history of Walker and
+    Ni), from dot products
     and vector updates: no (R, k) stack and no SVD (at 10**5 nodes of a scale-free graph,
     R ~ 10**7, ``lstsq`` of the stacked columns took 12 % of a fit), and as accurate as a
     QR (the normal equations lose the small directions that extrapolate heavily damped
-    steps). A column within ``1e-13`` of the span of the previous ones is dropped.
+    steps). A column whose distance to the span of the previous ones is below ``1e-12`` of
+    the largest column's norm is dropped (the rank decision of ``lstsq``'s default
+    ``rcond``, which would otherwise fit the rounding with large coefficients).
     """
     k = len(columns)
     R = np.zeros((k, k))
     kept, basis = [], []
+    largest = max(np.linalg.norm(c) for c in columns)
     for j, column in enumerate(columns):
         v = column.copy()
-        for i, q in zip(kept, basis, strict=True):
-            R[i, j] = q @ v
-            v -= R[i, j] * q
+        for _ in range(2):  # twice is enough (a nearly dependent column loses orthogonality)
+            for i, q in zip(kept, basis, strict=True):
+                c = q @ v
+                R[i, j] += c
+                v -= c * q
         R[j, j] = np.linalg.norm(v)
-        if R[j, j] > 1e-13 * np.linalg.norm(column):  # not in the span of the kept ones
+        if R[j, j] > 1e-12 * largest:  # numerically outside the span of the kept ones
             kept.append(j)
             basis.append(v / R[j, j])
     gamma = np.zeros(k)

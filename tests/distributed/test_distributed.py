@@ -2340,3 +2340,22 @@ def test_anderson_least_squares_is_a_qr_of_the_history():
     dependent = [cols[0], cols[1], 2 * cols[0] - cols[1]]
     gamma = _least_squares(dependent, f)
     assert np.all(np.isfinite(gamma)) and gamma[2] == 0.0
+
+
+def test_anderson_least_squares_does_not_fit_the_rounding():
+    """A history column that is a combination of the others up to 1e-13 of the largest
+    column (as in a fit whose residuals shrink by 10^4 per round) is dropped, as lstsq's
+    rank decision drops it: kept, it took coefficients of 10^4 that fitted the rounding and
+    stalled the fit of a 2001-node ring (residual 0 in round 5, then halved dampings)."""
+    from fpd_control.distributed.fit import _least_squares
+
+    rng = np.random.default_rng(8)
+    a, b, noise = (rng.standard_normal(4000) for _ in range(3))
+    a *= 17.0 / np.linalg.norm(a)
+    c = 1e-3 * a + 5e-2 * b + 1e-13 * 17.0 * noise / np.linalg.norm(noise)
+    f = 0.3 * a - 0.2 * b + 1e-6 * rng.standard_normal(4000)
+    gamma = _least_squares([a, b, c], f)
+    ref = np.linalg.lstsq(np.stack([a, b, c], axis=1), f, rcond=None)[0]
+    assert np.max(np.abs(gamma)) < 1.0 and gamma[2] == 0.0
+    M = np.stack([a, b, c], axis=1)
+    assert np.linalg.norm(f - M @ gamma) <= np.linalg.norm(f - M @ ref) * (1 + 1e-9)
