@@ -6,6 +6,7 @@ Usage::
     python benchmarks/bench_distributed.py --quick     # 10^3 and 10^4 nodes only
     python benchmarks/bench_distributed.py --sizes 1000 100000 --networks ring grid
     python benchmarks/bench_distributed.py --extra     # also the dlqr, Sigma-form and weight tables
+    python benchmarks/bench_distributed.py --networks scale-free --timeout 420 --append
 
 *The anchor.* Before the rows, the run times a fixed computation that depends on nothing in
 this package: a stacked numpy doubling (SDA) of ``5 * 10^4`` independent, seeded 4-state,
@@ -67,7 +68,7 @@ import fpd_control as fpd  # noqa: E402
 from fpd_control.lattice import networks  # noqa: E402
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from csv_rows import write_table  # noqa: E402
+from csv_rows import append_table, write_table  # noqa: E402
 
 SIGMA = 1e-3
 NETWORKS = ("ring", "het-ring", "grid", "geometric", "scale-free")
@@ -376,6 +377,9 @@ def main(argv=None):
     parser.add_argument("--central-max", type=int, default=3000, help="dense reference up to")
     parser.add_argument("--timeout", type=float, default=3600.0, help="seconds per row")
     parser.add_argument("--csv", type=pathlib.Path, default=CSV_PATH, help="CSV output")
+    parser.add_argument(
+        "--append", action="store_true", help="add the rows to the CSV under their own note"
+    )
     parser.add_argument("--extra", action="store_true", help="also the older tables")
     parser.add_argument("--repeats", type=int, default=3, help="repeats of --extra tables")
     parser.add_argument("--case", choices=NETWORKS, help=argparse.SUPPRESS)
@@ -394,7 +398,9 @@ def main(argv=None):
     after = anchor(3)
     print(f"\nanchor again after the rows: {after:.3f} s ({after / unit:.2f} x the first)")
     note = f"``python benchmarks/bench_distributed.py``, {line}"
-    write_table(args.csv, note, COLUMNS, [cells(r, unit) for r in measured])
+    (append_table if args.append else write_table)(
+        args.csv, note, COLUMNS, [cells(r, unit) for r in measured]
+    )
     print(f"CSV: {args.csv}")
     if args.extra:
         dlqr_table((100, 200, 400, 800), args.repeats)
