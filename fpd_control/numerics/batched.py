@@ -175,9 +175,11 @@ def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
     given: ``(X, converged)`` as :func:`~fpd_control.numerics.riccati.solve_stein_batched`
     returns them (NaN for the problems that did not converge).
 
-    A problem stops when its last term is below ``tol`` of the sum, or when
-    ``||A^(2^(k+1))||_F^2 <= tol``: the rest of the series, ``A_{k+1}' X A_{k+1}``, is then
-    below ``tol`` of the solution, and (``tol < 1``) ``A`` is proved stable."""
+    A problem stops when ``||A^(2^(k+1))||_F < 1`` (so ``A`` is stable: a weight ``W`` blind
+    to an unstable mode makes the terms vanish as well) and either its last term is below
+    ``tol`` of the sum or ``||A^(2^(k+1))||_F^2 <= tol``: the rest of the series,
+    ``A_{k+1}' X A_{k+1}``, is then below ``tol`` of the solution. Either way a converged
+    problem's ``A`` is proved stable."""
     A = np.asarray(A)
     W = np.asarray(W)
     dtype = np.result_type(A, W, float)
@@ -194,11 +196,14 @@ def stein_doubling(A, W, *, tol=1e-14, max_iter=60):
             term = _Hc(Ak) @ (X @ Ak)  # A_k' X_k A_k, A_k = A^(2^k)
             X = X + term  # X_{k+1} = sum_{j < 2^(k+1)} A'^j W A^j
             nX = _sqnorm(X)
-            small = _sqnorm(term) <= tol * tol * nX
             Ak = Ak @ Ak
-            # or the tail A_{k+1}' X A_{k+1} <= ||A_{k+1}||^2 X is below tol X: the next
-            # term would pass the first test, and its contribution is below the rounding
-            small |= _sqnorm(Ak) <= tol
+            power = _sqnorm(Ak)
+            # a small last term, or the tail A_{k+1}' X A_{k+1} <= ||A_{k+1}||^2 X below tol X
+            # (the next term would pass the first test, and its contribution is below the
+            # rounding); either counts only with ||A_{k+1}||_F < 1, which proves A stable (a
+            # weight W blind to an unstable or unit-modulus mode makes the terms vanish too)
+            small = (_sqnorm(term) <= tol * tol * nX) | (power <= tol)
+            small &= power < 1.0
         finite = np.isfinite(nX)
         conv = finite & small
         if conv.any():

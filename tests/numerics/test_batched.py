@@ -162,3 +162,28 @@ def test_positive_definite_by_cholesky_agrees_with_the_eigenvalues():
     Z = M + 0.01j * (np.triu(M, 1) - np.swapaxes(np.triu(M, 1), 1, 2))  # Hermitian
     np.testing.assert_array_equal(riccati._positive_definite(Z), np.linalg.eigvalsh(Z)[:, 0] > 0)
     assert riccati._positive_definite(Z[:3]).all()
+
+
+def test_stein_doubling_never_certifies_an_unstable_matrix_a_weight_cannot_see():
+    """A weight blind to an unstable (or unit-modulus) mode makes every term of the series
+    vanish there: the last-term test alone would call ``A`` stable."""
+    A = np.stack([np.diag([0.5, 2.0]), [[0.0, -1.0], [1.0, 0.0]], 2 * np.eye(2), np.diag([1, 0.5])])
+    W = np.stack([np.diag([1.0, 0.0]), np.zeros((2, 2)), np.zeros((2, 2)), np.diag([0.0, 1.0])])
+    with np.errstate(all="ignore"):
+        X, ok = batched.stein_doubling(A, W)
+    assert not ok.any()
+    assert np.all(np.isnan(X))
+    X, ok = batched.stein_doubling(0.4 * A[:1], W[:1])  # the same weight, a stable matrix
+    assert ok[0]
+    np.testing.assert_allclose(X[0], scipy.linalg.solve_discrete_lyapunov(0.4 * A[0].T, W[0]))
+
+
+def test_newton_steps_from_a_gain_blind_to_an_unstable_mode_are_not_a_stabilising_solution():
+    """``Q = 0`` and ``P0 = 0``: the gain is zero, the Stein weight zero; the stacked solver must
+    still return the stabilising solution (P = 3 for A = 2, B = Q + 1 = R = 1)."""
+    A, B, R = np.full((1, 1, 1), 2.0), np.ones((1, 1, 1)), np.ones((1, 1, 1))
+    K, P, _ = riccati.solve_riccati_batched(
+        A, B, np.zeros((1, 1, 1)), R, P0=np.zeros((1, 1, 1)), eigenvalues=False
+    )
+    np.testing.assert_allclose(P[0], [[3.0]], rtol=1e-12)
+    assert abs(A[0, 0, 0] - K[0, 0, 0]) < 1
