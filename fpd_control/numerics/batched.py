@@ -101,12 +101,13 @@ def relative_residual(A, B, Q, R, P):
 
 
 def riccati_gain(A, B, R, P):
-    """``K = (R + B'PB)^-1 B'PA`` (single or stacked; one input: a division)."""
+    """``K = (R + B'PB)^-1 B'PA`` (single or stacked; one input: a division). In a stack, a
+    problem with a singular ``R + B'PB`` gets a NaN gain and the others their gains."""
     BtP = (_Hc(B) if np.ndim(B) == 3 else conj_transpose(B)) @ P
     H = hermitian_part(R + BtP @ B)
     if H.shape[-1] == 1:
         return (BtP @ A) / H
-    return np.linalg.solve(H, BtP @ A)
+    return _solve_stack(H, BtP @ A) if H.ndim == 3 else np.linalg.solve(H, BtP @ A)
 
 
 # ---------------------------------------------------------------------------------------------

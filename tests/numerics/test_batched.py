@@ -187,3 +187,19 @@ def test_newton_steps_from_a_gain_blind_to_an_unstable_mode_are_not_a_stabilisin
     )
     np.testing.assert_allclose(P[0], [[3.0]], rtol=1e-12)
     assert abs(A[0, 0, 0] - K[0, 0, 0]) < 1
+
+
+def test_newton_steps_on_a_stack_survive_one_problem_with_a_singular_gain_system():
+    """``R + B'PB`` exactly singular in one problem (``R`` and ``B'PB`` cancel) must leave
+    that problem unsolved, not every problem of the stack."""
+    rng = np.random.default_rng(5)
+    A, B = zip(*(random_stabilizable(rng, 3, 2) for _ in range(6)), strict=True)
+    A, B = np.stack(A), np.stack(B)
+    Q, R = np.broadcast_to(np.eye(3), (6, 3, 3)).copy(), np.broadcast_to(np.eye(2), (6, 2, 2))
+    R = R.copy()
+    P0 = np.stack([scipy.linalg.solve_discrete_are(*p) for p in zip(A, B, Q, R, strict=True)])
+    B[0] = 0.0
+    R[0] = np.diag([1.0, 0.0])  # R + B'P B = diag(1, 0)
+    P, ok = batched.newton_kleinman_batched(A, B, Q, R, P0, None, 8)
+    assert ok.tolist() == [False] + [True] * 5
+    np.testing.assert_allclose(P[1:], P0[1:], rtol=1e-9, atol=0)
