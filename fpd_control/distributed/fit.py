@@ -230,6 +230,9 @@ class Anderson:
             return g
         with np.errstate(all="ignore"):
             gamma = _least_squares(self._dF, f)
+            if not np.all(np.isfinite(gamma)):
+                self.reset()
+                return g
             x_next = g.copy()
             for c, dg in zip(gamma, self._dG, strict=True):
                 x_next -= c * dg
@@ -246,14 +249,41 @@ def _least_squares(columns, f):
     (no (R, k) copy: at 10**5 nodes of a scale-free graph, R ~ 10**7, ``lstsq`` of the stacked
     columns took 12 % of a fit), and the pseudo-inverse of the Gram matrix: directions
     whose singular value is below ``1e-12`` of the largest, in the Gram matrix, are dropped.
+    Products that overflow or underflow (entries near the float range) are computed again of
+    columns scaled to a largest entry of 1; columns that are zero or not finite, or ``f`` not
+    finite, get coefficient 0 (with no usable column, a plain step).
     """
+    with np.errstate(all="ignore"):
+        gram, rhs = _normal_equations(columns, f)
+        if not (np.all(np.isfinite(gram)) and np.all(np.isfinite(rhs))) or np.any(
+            np.diag(gram) < 1e-250
+        ):
+            return _scaled_least_squares(columns, f)
+        return np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
+
+
+def _normal_equations(columns, f):
+    """The Gram matrix of ``columns`` and their dot products with ``f``."""
     k = len(columns)
     gram = np.empty((k, k))
     for i in range(k):
         for j in range(i + 1):
             gram[i, j] = gram[j, i] = columns[i] @ columns[j]
-    rhs = np.array([c @ f for c in columns])
-    return np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
+    return gram, np.array([c @ f for c in columns])
+
+
+def _scaled_least_squares(columns, f):
+    """:func:`_least_squares` of columns and ``f`` scaled to a largest entry of 1."""
+    gamma = np.zeros(len(columns))
+    scale_f = np.max(np.abs(f)) if f.size else 0.0
+    scales = np.array([np.max(np.abs(c)) if c.size else 0.0 for c in columns])
+    use = np.flatnonzero(np.isfinite(scales) & (scales > 0))
+    if not (np.isfinite(scale_f) and scale_f > 0) or use.size == 0:
+        return gamma
+    gram, rhs = _normal_equations([columns[j] / scales[j] for j in use], f / scale_f)
+    if np.all(np.isfinite(gram)) and np.all(np.isfinite(rhs)):
+        gamma[use] = np.linalg.lstsq(gram, rhs, rcond=1e-12)[0] * (scale_f / scales[use])
+    return np.where(np.isfinite(gamma), gamma, 0.0)
 
 
 def message_passing(problems, options, closed_loop_matrix):

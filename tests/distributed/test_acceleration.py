@@ -94,3 +94,24 @@ def test_a_failing_local_design_after_an_accelerated_step_restarts_the_mixing():
             Anderson.reset = reset
     assert d.history_["failed"].max() > 0 and not d.converged_ and d.n_iter_ < 40
     assert len(restarts) > 1  # the construction's reset, then at least one fall-back
+
+
+@pytest.mark.parametrize("scale", [1e200, 1e-200])
+def test_anderson_coefficients_of_columns_near_the_float_range_are_the_least_squares_ones(scale):
+    """The Gram matrix of columns of size 1e200 overflows (1e-200: underflows to zero): the
+    coefficients must still be those of the least-squares problem, not of a broken Gram
+    matrix."""
+    from fpd_control.distributed.fit import _least_squares
+
+    rng = np.random.default_rng(0)
+    c, d, f = rng.standard_normal((3, 50))
+    columns = [scale * c, d]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gamma = _least_squares(columns, f)
+    scaled = np.column_stack([c, d])
+    ref = np.linalg.lstsq(scaled, f, rcond=None)[0] / np.array([scale, 1.0])
+    np.testing.assert_allclose(gamma, ref, rtol=1e-10)
+    gamma = _least_squares([c, np.full(50, np.nan), 2 * c], f)  # no usable NaN column
+    assert np.all(np.isfinite(gamma)) and gamma[1] == 0.0
+    assert np.all(_least_squares([c, d], np.full(50, np.inf)) == 0.0)  # a plain step
