@@ -90,10 +90,15 @@ def relative_residual(A, B, Q, R, P):
     with np.errstate(all="ignore"):
         BtP = conj_transpose(B) @ P
         BtPA, H = BtP @ A, R + BtP @ B
-        try:
-            G = BtPA / H if H.shape[-1] == 1 else np.linalg.solve(H, BtPA)
-        except np.linalg.LinAlgError:
-            return np.full(np.shape(P)[:-2], np.inf) if np.ndim(P) > 2 else float("inf")
+        if H.shape[-1] == 1:
+            G = BtPA / H
+        elif H.ndim == 3:
+            G = _solve_stack(H, BtPA)  # NaN (residual inf) for a singular problem only
+        else:
+            try:
+                G = np.linalg.solve(H, BtPA)
+            except np.linalg.LinAlgError:
+                return float("inf")
         res = Q + conj_transpose(A) @ P @ A - thin_matmul(conj_transpose(BtPA), G) - P
         rel = _norm1(res) / np.maximum(np.maximum(_norm1(P), _norm1(Q)), np.finfo(float).tiny)
     rel = np.where(np.isfinite(rel), rel, np.inf)

@@ -203,3 +203,15 @@ def test_newton_steps_on_a_stack_survive_one_problem_with_a_singular_gain_system
     P, ok = batched.newton_kleinman_batched(A, B, Q, R, P0, None, 8)
     assert ok.tolist() == [False] + [True] * 5
     np.testing.assert_allclose(P[1:], P0[1:], rtol=1e-9, atol=0)
+
+
+def test_relative_residual_of_a_stack_is_inf_only_for_the_problem_with_a_singular_system():
+    rng = np.random.default_rng(6)
+    A, B = zip(*(random_stabilizable(rng, 3, 2) for _ in range(4)), strict=True)
+    A, B = np.stack(A), np.stack(B)
+    Q, R = np.broadcast_to(np.eye(3), (4, 3, 3)).copy(), np.broadcast_to(np.eye(2), (4, 2, 2))
+    R = R.copy()
+    P = np.stack([scipy.linalg.solve_discrete_are(*p) for p in zip(A, B, Q, R, strict=True)])
+    B[2], R[2] = 0.0, np.diag([1.0, 0.0])  # R + B'PB singular
+    rel = batched.relative_residual(A, B, Q, R, P)
+    assert np.isinf(rel[2]) and np.all(rel[[0, 1, 3]] < 1e-12)

@@ -888,8 +888,8 @@ def test_stein_stack_norm_is_the_frobenius_norm_of_complex_terms():
 def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
     """``riccati_residual`` returns inf (a float for one problem), quietly, where the
     residual is not finite: an overflowing candidate ``P`` (1e308 with ``A = 2 I``), or a
-    singular ``R + B'PB`` (one problem, and the whole stack's entries when one problem of it
-    is singular)."""
+    singular ``R + B'PB`` (one problem, or that problem's entry of a stack: the others keep
+    their residuals)."""
     A, B, Q, R = 2.0 * np.eye(2), np.eye(2), np.eye(2), np.eye(2)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -903,7 +903,8 @@ def test_riccati_residual_is_inf_where_it_is_not_finite_without_warnings():
             np.stack([R, R]),
             np.stack([np.eye(2), -np.eye(2)]),
         )
-    assert stack.shape == (2,) and np.all(stack == np.inf)
+    assert stack.shape == (2,) and stack[1] == np.inf
+    assert stack[0] == riccati_residual(A, B, Q, R, np.eye(2)) < np.inf
     P = scipy.linalg.solve_discrete_are(0.5 * A, B, Q, R)
     finite = riccati_residual(0.5 * A, B, Q, R, P)
     assert type(finite) is float and finite < 1e-14  # the finite case too
