@@ -685,8 +685,9 @@ def solve_riccati_batched(
         ``K``, ``P``, ``E`` as NaN and report it in a fourth return value.
     eigenvalues : bool
         Compute ``E`` and check ``max |E| <= 1 - STABILITY_MARGIN``. With ``False``, ``E`` is
-        NaN and stability is certified instead by Stein's test (``P`` and ``P - Acl' P Acl``
-        positive definite), which proves ``max |E| < 1`` without the margin, or, for problems
+        NaN and stability is certified instead by Stein's test (``P`` and
+        ``(1 - STABILITY_MARGIN)^2 P - Acl' P Acl`` positive definite), which proves
+        ``max |E| < 1 - STABILITY_MARGIN``, or, for problems
         solved by Newton steps, by the convergence of the last step's Stein series.
 
     Returns
@@ -914,9 +915,15 @@ def _solve_one_by_one(stack, A, B, Q, R, names, method, errors):
 
 
 def _stein_certified(Acl, P):
-    """Stein's test per problem: ``P > 0`` and ``P - Acl' P Acl > 0`` (so ``rho(Acl) < 1``)."""
+    """Stein's test per problem, with the stability margin: ``P > 0`` and
+    ``P - Acl' P Acl - delta P > 0``, ``delta = 1 - (1 - STABILITY_MARGIN)^2``, so that
+    ``Acl' P Acl < (1 - STABILITY_MARGIN)^2 P`` and ``rho(Acl) < 1 - STABILITY_MARGIN``. Without
+    ``delta`` a marginal loop passes by the rounding: for a rotation and ``P = I``,
+    ``P - Acl' P Acl`` is rounding noise of order 1e-17, positive definite about one time
+    in four."""
+    delta = 1.0 - (1.0 - STABILITY_MARGIN) ** 2
     with np.errstate(all="ignore"):
-        W = hermitian_part(P - conj_transpose(Acl) @ P @ Acl)
+        W = hermitian_part((1.0 - delta) * P - conj_transpose(Acl) @ P @ Acl)
         return _positive_definite(hermitian_part(P)) & _positive_definite(W)
 
 

@@ -664,6 +664,11 @@ def test_stein_certificate_proves_stability_and_nothing_else():
         (2.0 * I2, I2, False),  # unstable
         (2.0 * I2, -I2, False),  # P - Acl'P Acl = 3 I > 0, but P < 0
         (np.diag([1.0, 0.5]), I2, False),  # marginal: P - Acl'P Acl = diag(0, 0.75)
+        # marginal to the rounding: P - Acl'P Acl is noise of order 1e-17, which a Cholesky
+        # factorisation or eigvalsh may find positive definite
+        *[(rotation(t), I2, False) for t in np.linspace(0.1, 3.0, 12)],
+        (0.999999995 * rotation(0.3), I2, False),  # within the margin 1e-8 of the unit circle
+        (0.9999999 * rotation(0.3), I2, True),
     ]
     Acl = np.stack([c[0] for c in cases])
     P = np.stack([c[1] for c in cases])
