@@ -64,6 +64,10 @@ _GROWTH = 10.0
 _PATIENCE = 15
 _MIN_ADAPTIVE_DAMPING = 1.0 / 64
 _HISTORY = ("residual", "spectral_radius", "damping", "failed", "time")
+# Below this ratio of its extreme singular values the Gram matrix of the Anderson history is
+# too ill-conditioned for the normal equations (the columns' condition number above 1e5).
+_GRAM_COND_LIMIT = 1e-10
+
 # Anderson acceleration mixes the messages of this many past rounds (three do as well as
 # five or eight on the benchmark networks, at 2 * 3 vectors of the external rows' size).
 _ANDERSON_DEPTH = 3
@@ -247,8 +251,9 @@ def _least_squares(columns, f):
 
     By the normal equations of the (k, k) Gram matrix, from ``k (k + 3) / 2`` dot products
     (no (R, k) copy: at 10**5 nodes of a scale-free graph, R ~ 10**7, ``lstsq`` of the stacked
-    columns took 12 % of a fit), and the pseudo-inverse of the Gram matrix: directions
-    whose singular value is below ``1e-12`` of the largest, in the Gram matrix, are dropped.
+    columns took 12 % of a fit). The Gram matrix squares the condition number of the columns:
+    when its condition number exceeds ``1e10`` (columns beyond ``1e5``, as the nearly
+    parallel histories of a heavily damped crawl), ``lstsq`` of the stacked columns instead.
     Products that overflow or underflow (entries near the float range) are computed again of
     columns scaled to a largest entry of 1; columns that are zero or not finite, or ``f`` not
     finite, get coefficient 0 (with no usable column, a plain step).
@@ -259,7 +264,7 @@ def _least_squares(columns, f):
             np.diag(gram) < 1e-250
         ):
             return _scaled_least_squares(columns, f)
-        return np.linalg.lstsq(gram, rhs, rcond=1e-12)[0]
+        return _solve_normal(gram, rhs, columns, f)
 
 
 def _normal_equations(columns, f):
@@ -272,6 +277,15 @@ def _normal_equations(columns, f):
     return gram, np.array([c @ f for c in columns])
 
 
+def _solve_normal(gram, rhs, columns, f):
+    """The least-squares coefficients from the finite normal equations, or from the stacked
+    columns when the Gram matrix is too ill-conditioned to give them accurately."""
+    sv = np.linalg.svd(gram, compute_uv=False)
+    if sv[-1] > _GRAM_COND_LIMIT * sv[0]:
+        return np.linalg.solve(gram, rhs)
+    return np.linalg.lstsq(np.stack(columns, axis=1), f, rcond=None)[0]
+
+
 def _scaled_least_squares(columns, f):
     """:func:`_least_squares` of columns and ``f`` scaled to a largest entry of 1."""
     gamma = np.zeros(len(columns))
@@ -280,9 +294,10 @@ def _scaled_least_squares(columns, f):
     use = np.flatnonzero(np.isfinite(scales) & (scales > 0))
     if not (np.isfinite(scale_f) and scale_f > 0) or use.size == 0:
         return gamma
-    gram, rhs = _normal_equations([columns[j] / scales[j] for j in use], f / scale_f)
+    scaled = [columns[j] / scales[j] for j in use]
+    gram, rhs = _normal_equations(scaled, f / scale_f)
     if np.all(np.isfinite(gram)) and np.all(np.isfinite(rhs)):
-        gamma[use] = np.linalg.lstsq(gram, rhs, rcond=1e-12)[0] * (scale_f / scales[use])
+        gamma[use] = _solve_normal(gram, rhs, scaled, f / scale_f) * (scale_f / scales[use])
     return np.where(np.isfinite(gamma), gamma, 0.0)
 
 

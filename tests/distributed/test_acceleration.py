@@ -115,3 +115,17 @@ def test_anderson_coefficients_of_columns_near_the_float_range_are_the_least_squ
     gamma = _least_squares([c, np.full(50, np.nan), 2 * c], f)  # no usable NaN column
     assert np.all(np.isfinite(gamma)) and gamma[1] == 0.0
     assert np.all(_least_squares([c, d], np.full(50, np.inf)) == 0.0)  # a plain step
+
+
+def test_anderson_coefficients_of_nearly_parallel_columns_are_the_least_squares_ones():
+    """Columns at an angle of 1e-7 (condition ~1e7, a heavily damped crawl): the Gram matrix
+    (condition ~1e14) alone would drop the direction that separates them."""
+    from fpd_control.distributed.fit import _least_squares
+
+    rng = np.random.default_rng(2)
+    c, d = rng.standard_normal((2, 200))
+    columns = [c, c + 1e-7 * d]
+    f = 0.3 * columns[0] - 0.7 * columns[1] + 1e-9 * rng.standard_normal(200)
+    ref = np.linalg.lstsq(np.stack(columns, axis=1), f, rcond=None)[0]
+    np.testing.assert_allclose(_least_squares(columns, f), ref, rtol=1e-6)
+    np.testing.assert_allclose(ref, [0.3, -0.7], rtol=1e-3)
