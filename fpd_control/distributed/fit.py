@@ -65,6 +65,7 @@ _GROWTH = 10.0
 _PATIENCE = 15
 _MIN_ADAPTIVE_DAMPING = 1.0 / 64
 _HISTORY = ("residual", "spectral_radius", "damping", "failed", "time")
+
 # Anderson acceleration mixes the messages of this many past rounds (three do as well as
 # five or eight on the benchmark networks, at 2 * 3 vectors of the external rows' size).
 _ANDERSON_DEPTH = 3
@@ -231,6 +232,9 @@ class Anderson:
             return g
         with np.errstate(all="ignore"):
             gamma = _least_squares(self._dF, f)
+            if not np.all(np.isfinite(gamma)):
+                self.reset()
+                return g
             x_next = g.copy()
             for c, dg in zip(gamma, self._dG, strict=True):
                 x_next -= c * dg
@@ -244,20 +248,28 @@ def _least_squares(columns, f):
     """``argmin_gamma || f - sum_j gamma_j columns[j] ||_2`` for a few long columns.
 
     By modified Gram-Schmidt with reorthogonalisation (the QR of the history of Walker and
-    Ni), from dot products
-    and vector updates: no (R, k) stack and no SVD (at 10**5 nodes of a scale-free graph,
-    R ~ 10**7, ``lstsq`` of the stacked columns took 12 % of a fit), and as accurate as a
-    QR (the normal equations lose the small directions that extrapolate heavily damped
-    steps). A column whose distance to the span of the previous ones is below ``1e-12`` of
-    the largest column's norm is dropped (the rank decision of ``lstsq``'s default
-    ``rcond``, which would otherwise fit the rounding with large coefficients).
+    Ni), from dot products and vector updates: no (R, k) stack and no SVD (at 10**5 nodes of
+    a scale-free graph, R ~ 10**7, ``lstsq`` of the stacked columns took 12 % of a fit), and
+    as accurate as a QR (the normal equations lose the small directions that extrapolate
+    heavily damped steps). The columns are scaled by one common factor and ``f`` by its own
+    (largest entry 1), so entries near the float range neither overflow nor underflow. A
+    column whose distance to the span of the previous ones is below ``1e-12`` of the
+    largest column's norm is dropped (the rank decision of ``lstsq``'s default ``rcond``,
+    which would otherwise fit the rounding with large coefficients); so are columns that
+    are not finite. ``f`` not finite, or no column left: all coefficients 0 (a plain step).
     """
     k = len(columns)
+    gamma = np.zeros(k)
+    usable = [j for j, c in enumerate(columns) if np.all(np.isfinite(c))]
+    scale = max((np.max(np.abs(columns[j]), initial=0.0) for j in usable), default=0.0)
+    scale_f = np.max(np.abs(f), initial=0.0)
+    if not (scale > 0 and np.isfinite(scale_f) and scale_f > 0):
+        return gamma
+    scaled = {j: columns[j] / scale for j in usable}
+    largest = max(np.linalg.norm(c) for c in scaled.values())
     R = np.zeros((k, k))
     kept, basis = [], []
-    largest = max(np.linalg.norm(c) for c in columns)
-    for j, column in enumerate(columns):
-        v = column.copy()
+    for j, v in scaled.items():
         for _ in range(2):  # twice is enough (a nearly dependent column loses orthogonality)
             for i, q in zip(kept, basis, strict=True):
                 c = q @ v
@@ -267,11 +279,11 @@ def _least_squares(columns, f):
         if R[j, j] > 1e-12 * largest:  # numerically outside the span of the kept ones
             kept.append(j)
             basis.append(v / R[j, j])
-    gamma = np.zeros(k)
     if kept:
-        rhs = np.array([q @ f for q in basis])
+        rhs = np.array([q @ (f / scale_f) for q in basis])
         gamma[kept] = scipy.linalg.solve_triangular(R[np.ix_(kept, kept)], rhs)
-    return gamma
+        gamma *= scale_f / scale
+    return np.where(np.isfinite(gamma), gamma, 0.0)
 
 
 def message_passing(problems, options, closed_loop_matrix):

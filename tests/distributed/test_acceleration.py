@@ -94,3 +94,40 @@ def test_a_failing_local_design_after_an_accelerated_step_restarts_the_mixing():
             Anderson.reset = reset
     assert d.history_["failed"].max() > 0 and not d.converged_ and d.n_iter_ < 40
     assert len(restarts) > 1  # the construction's reset, then at least one fall-back
+
+
+@pytest.mark.parametrize("scale", [1e200, 1e-200])
+def test_anderson_coefficients_of_columns_near_the_float_range_are_the_least_squares_ones(scale):
+    """Dot products of columns of size 1e200 overflow (1e-200: underflow to zero): the
+    coefficients must still be those of the least-squares problem (of a history whose
+    messages are all that large or small), not of broken products; a column 1e200 times
+    smaller than another is rounding beside it and dropped, as lstsq's rank decision does."""
+    from fpd_control.distributed.fit import _least_squares
+
+    rng = np.random.default_rng(0)
+    c, d, f = rng.standard_normal((3, 50))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gamma = _least_squares([scale * c, scale * d], f)
+        mixed = _least_squares([scale * c, d], f)
+    ref = np.linalg.lstsq(np.column_stack([c, d]), f, rcond=None)[0] / scale
+    np.testing.assert_allclose(gamma, ref, rtol=1e-10)
+    small = 1 if scale > 1 else 0  # the column that is rounding beside the other
+    assert mixed[small] == 0.0 and np.isfinite(mixed[1 - small])
+    gamma = _least_squares([c, np.full(50, np.nan), 2 * c], f)  # no usable NaN column
+    assert np.all(np.isfinite(gamma)) and gamma[1] == 0.0
+    assert np.all(_least_squares([c, d], np.full(50, np.inf)) == 0.0)  # a plain step
+
+
+def test_anderson_coefficients_of_nearly_parallel_columns_are_the_least_squares_ones():
+    """Columns at an angle of 1e-7 (condition ~1e7, a heavily damped crawl): the Gram matrix
+    (condition ~1e14) alone would drop the direction that separates them."""
+    from fpd_control.distributed.fit import _least_squares
+
+    rng = np.random.default_rng(2)
+    c, d = rng.standard_normal((2, 200))
+    columns = [c, c + 1e-7 * d]
+    f = 0.3 * columns[0] - 0.7 * columns[1] + 1e-9 * rng.standard_normal(200)
+    ref = np.linalg.lstsq(np.stack(columns, axis=1), f, rcond=None)[0]
+    np.testing.assert_allclose(_least_squares(columns, f), ref, rtol=1e-6)
+    np.testing.assert_allclose(ref, [0.3, -0.7], rtol=1e-3)

@@ -162,3 +162,56 @@ def test_positive_definite_by_cholesky_agrees_with_the_eigenvalues():
     Z = M + 0.01j * (np.triu(M, 1) - np.swapaxes(np.triu(M, 1), 1, 2))  # Hermitian
     np.testing.assert_array_equal(riccati._positive_definite(Z), np.linalg.eigvalsh(Z)[:, 0] > 0)
     assert riccati._positive_definite(Z[:3]).all()
+
+
+def test_stein_doubling_never_certifies_an_unstable_matrix_a_weight_cannot_see():
+    """A weight blind to an unstable (or unit-modulus) mode makes every term of the series
+    vanish there: the last-term test alone would call ``A`` stable."""
+    A = np.stack([np.diag([0.5, 2.0]), [[0.0, -1.0], [1.0, 0.0]], 2 * np.eye(2), np.diag([1, 0.5])])
+    W = np.stack([np.diag([1.0, 0.0]), np.zeros((2, 2)), np.zeros((2, 2)), np.diag([0.0, 1.0])])
+    with np.errstate(all="ignore"):
+        X, ok = batched.stein_doubling(A, W)
+    assert not ok.any()
+    assert np.all(np.isnan(X))
+    X, ok = batched.stein_doubling(0.4 * A[:1], W[:1])  # the same weight, a stable matrix
+    assert ok[0]
+    np.testing.assert_allclose(X[0], scipy.linalg.solve_discrete_lyapunov(0.4 * A[0].T, W[0]))
+
+
+def test_newton_steps_from_a_gain_blind_to_an_unstable_mode_are_not_a_stabilising_solution():
+    """``Q = 0`` and ``P0 = 0``: the gain is zero, the Stein weight zero; the stacked solver must
+    still return the stabilising solution (P = 3 for A = 2, B = Q + 1 = R = 1)."""
+    A, B, R = np.full((1, 1, 1), 2.0), np.ones((1, 1, 1)), np.ones((1, 1, 1))
+    K, P, _ = riccati.solve_riccati_batched(
+        A, B, np.zeros((1, 1, 1)), R, P0=np.zeros((1, 1, 1)), eigenvalues=False
+    )
+    np.testing.assert_allclose(P[0], [[3.0]], rtol=1e-12)
+    assert abs(A[0, 0, 0] - K[0, 0, 0]) < 1
+
+
+def test_newton_steps_on_a_stack_survive_one_problem_with_a_singular_gain_system():
+    """``R + B'PB`` exactly singular in one problem (``R`` and ``B'PB`` cancel) must leave
+    that problem unsolved, not every problem of the stack."""
+    rng = np.random.default_rng(5)
+    A, B = zip(*(random_stabilizable(rng, 3, 2) for _ in range(6)), strict=True)
+    A, B = np.stack(A), np.stack(B)
+    Q, R = np.broadcast_to(np.eye(3), (6, 3, 3)).copy(), np.broadcast_to(np.eye(2), (6, 2, 2))
+    R = R.copy()
+    P0 = np.stack([scipy.linalg.solve_discrete_are(*p) for p in zip(A, B, Q, R, strict=True)])
+    B[0] = 0.0
+    R[0] = np.diag([1.0, 0.0])  # R + B'P B = diag(1, 0)
+    P, ok = batched.newton_kleinman_batched(A, B, Q, R, P0, None, 8)
+    assert ok.tolist() == [False] + [True] * 5
+    np.testing.assert_allclose(P[1:], P0[1:], rtol=1e-9, atol=0)
+
+
+def test_relative_residual_of_a_stack_is_inf_only_for_the_problem_with_a_singular_system():
+    rng = np.random.default_rng(6)
+    A, B = zip(*(random_stabilizable(rng, 3, 2) for _ in range(4)), strict=True)
+    A, B = np.stack(A), np.stack(B)
+    Q, R = np.broadcast_to(np.eye(3), (4, 3, 3)).copy(), np.broadcast_to(np.eye(2), (4, 2, 2))
+    R = R.copy()
+    P = np.stack([scipy.linalg.solve_discrete_are(*p) for p in zip(A, B, Q, R, strict=True)])
+    B[2], R[2] = 0.0, np.diag([1.0, 0.0])  # R + B'PB singular
+    rel = batched.relative_residual(A, B, Q, R, P)
+    assert np.isinf(rel[2]) and np.all(rel[[0, 1, 3]] < 1e-12)
