@@ -55,6 +55,9 @@ _MIN_PROGRESS = 1e-3
 _STAGE_ITER = 200
 _STAGE_TOL = 1e-8
 _MAX_STAGES = 200
+# The most floating-point operations the fallback spends on the PBH test of (A, B) before
+# it starts (a few seconds).
+_PBH_MAX_FLOPS = 2e10
 
 
 @dataclasses.dataclass
@@ -286,13 +289,19 @@ def _radius(problem, theta):
 
 
 def _unreachable(dist):
-    """Why no controller at all stabilises ``(A, B)`` (dense test, up to 2000 nodes), or
-    ``None``."""
+    """Why no controller at all stabilises ``(A, B)``, or ``None`` (also when the dense PBH
+    test would cost more than :data:`_PBH_MAX_FLOPS`: one SVD of ``[A - lam I, B]`` per
+    unstable eigenvalue; a 1200-node chaotic ring has 600 of them, 6 minutes)."""
     if dist.n > 2000:
         return None
     A = dist.A.toarray() if scipy.sparse.issparse(dist.A) else dist.A
+    B = dist._input_matrix_sparse().toarray()
+    n, m = B.shape
+    unstable = np.count_nonzero(np.abs(np.linalg.eigvals(A)) >= 1.0 - STABILITY_MARGIN)
+    if 4.0 * unstable * n * n * (n + m) > _PBH_MAX_FLOPS:
+        return None  # too costly: the continuation finds out
     try:
-        check_stabilisable(A, dist._input_matrix_sparse().toarray(), "(A, B) of the network")
+        check_stabilisable(A, B, "(A, B) of the network")
     except NotStabilizableError as exc:
         return f"no controller with these actuators stabilises the network: {exc}"
     return None

@@ -1,6 +1,7 @@
 """Tests of the structured design: the KL rate and its gradient on the windows' gains,
 refine(), the lower bound, the structured fallback of fit() and summary()."""
 
+import time
 import warnings
 
 import numpy as np
@@ -323,3 +324,24 @@ def test_the_example_of_the_refine_section_of_the_docs_runs():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fpd.FPDWarning)
         exec(compile(code, "docs/distributed.rst[refine]", "exec"), {})
+
+
+def test_the_fallback_skips_a_pbh_test_that_would_cost_more_than_its_cap(monkeypatch):
+    """The PBH test of (A, B) costs an SVD per unstable eigenvalue (six minutes on a
+    1200-node chaotic ring, outside the fallback's budget): above its cap it is skipped and
+    the continuation finds out, here that the unreachable mode at 2 stalls it."""
+    import fpd_control.distributed.structured as structured
+
+    calls = []
+    monkeypatch.setattr(structured, "check_stabilisable", lambda *a: calls.append(a))
+    monkeypatch.setattr(structured, "_PBH_MAX_FLOPS", 1.0)
+    A = np.diag([0.5, 2.0, 0.3, 0.4])
+    A[0, 2] = A[2, 0] = 0.1
+    subs = [fpd.Subsystem([0, 1], [[1.0], [0.0]], 1.0), fpd.Subsystem([2, 3], np.eye(2), 1.0)]
+    t0 = time.perf_counter()
+    with pytest.raises(fpd.NotStabilizableError, match="structured fallback found no"):
+        fpd.DistributedFPD(A, 1.0, subs).fit()
+    assert not calls and time.perf_counter() - t0 < 60
+    monkeypatch.undo()  # the cap of 2e10 flops: 4 nodes are tested, the mode named
+    with pytest.raises(fpd.NotStabilizableError, match="no controller with these actuators"):
+        fpd.DistributedFPD(A, 1.0, subs).fit()
