@@ -23,11 +23,13 @@ Networks (coupled logistic maps, one broadcast actuator per block, ``Sigma = 1e-
 - the four layouts of ``benchmarks/acceptance_refine.py`` (fixed sizes).
 
 Columns: for the message passing alone (``fit(fallback=None)``), ``refine()`` (from the
-message passing's design when it is stable) and the structured fallback (``fit()`` when
-the message passing is not stable; it includes its refine): ``D / D_central``, the spectral
-radius and seconds; the centralised design's ``D`` and seconds, ``LB / D_central`` and the
-lower bound's seconds (``-`` where the dense centralised design is out of reach: above 1500
-nodes for networks that are not spatially invariant), and the peak RSS. Each row runs in a
+message passing's design when it is proved stable) and the structured fallback (``fit()``
+when the message passing is not even estimated stable; it includes its refine):
+``D / D_central``, the spectral radius and seconds (and the message passing's verdict:
+proved, estimated, not stable); the centralised design's ``D`` and seconds,
+``LB / D_central`` and the lower bound's seconds (``-`` where the dense centralised design
+is out of reach: above 1500 nodes for networks that are not spatially invariant), and the
+peak RSS. Each row runs in a
 fresh process with ``OPENBLAS_NUM_THREADS=1``. The Markdown table is printed; the CSV goes
 to ``docs/_static/bench_structured.csv`` (``--csv`` to change). The header gives the date
 and the machine.
@@ -61,6 +63,15 @@ from csv_rows import append_table, write_table  # noqa: E402
 
 SIZES = (100, 1000, 10000)
 KINDS = ("ring", "ring-h", "lattice", "scale-free")
+#: Seconds of each row's refine() (checked between its steps).
+REFINE_TIMEOUT = 120.0
+#: The message passing's verdict in the table: refine() needs a proof, the fallback runs where
+#: the loop is not even estimated stable (as in ``fit()``).
+VERDICTS = {
+    "proved stable": "proved",
+    "estimated stable (not proved)": "estimated",
+    "not stable": "not stable",
+}
 LAYOUTS = tuple(layouts())
 QUICK = [("ring", 100), ("ring-h", 100), ("lattice", 100), ("scale-free", 100)] + [
     (name, 0) for name in LAYOUTS[:2]
@@ -113,8 +124,9 @@ def run_case(kind, n):
         mp, row["mp_s"] = _timed(lambda: design(kind, n).fit(fallback=None))
     row["n"] = mp.n
     row["mp_stable"] = bool(mp.stable_)
+    row["mp_verdict"] = VERDICTS[mp.certificate_.verdict]
     row["mp_rho"] = float(mp.spectral_radius())
-    row["mp_D"] = _kl(mp) if mp.stable_ else float("inf")
+    row["mp_D"] = _kl(mp) if mp.certificate_.stable else float("inf")
     try:
         central, row["central_s"] = _timed(lambda: mp.centralised_design())
         row["central_D"] = float(central.kl_rate)
@@ -126,11 +138,11 @@ def run_case(kind, n):
     except fpd.FPDError:
         row["lb"], row["lb_s"] = float("nan"), float("nan")
     if mp.stable_:
-        _, row["refine_s"] = _timed(lambda: mp.refine())
+        _, row["refine_s"] = _timed(lambda: mp.refine(timeout=REFINE_TIMEOUT))
         row["refine_D"] = mp.refinement_.kl_after
         row["refine_rho"] = float(mp.spectral_radius())
         row["refine_solves"] = mp.refinement_.solves
-    else:
+    elif not mp.certificate_.stable:  # what fit() does: the fallback where not even estimated
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", fpd.FPDWarning)
             fb, row["fb_s"] = _timed(lambda: design(kind, n).fit())
@@ -148,6 +160,7 @@ COLUMNS = [
     ("n", "n", "{}"),
     ("MP D/Dc", "mp_D", "r"),
     ("MP rho", "mp_rho", "{:.4f}"),
+    ("MP verdict", "mp_verdict", "{}"),
     ("MP [s]", "mp_s", "{:.1f}"),
     ("refined D/Dc", "refine_D", "r"),
     ("refined rho", "refine_rho", "{:.4f}"),

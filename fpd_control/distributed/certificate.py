@@ -6,8 +6,11 @@ A design can be stable in every local model while the true global loop
 (``stable_`` is ``True`` only when stability is proved):
 dense eigenvalues up to 500 nodes; above, ARPACK's estimate of the radius (with its
 residual) and the rigorous proofs of :func:`fpd_control.numerics.stability.spectral_radius`
-that fit in ``max(seconds of the rounds, 1 s)``. ``certificate_`` says how the verdict was
-reached (:attr:`~fpd_control.numerics.stability.StabilityCertificate.proved`); a proof that
+that fit in ``max(seconds of the rounds, 1 s)``, and, where none proved it, dense
+eigenvalues up to 3000 nodes when their predicted time fits in that budget (the proofs then
+get the rest).
+``certificate_`` says how the verdict was reached
+(:attr:`~fpd_control.numerics.stability.StabilityCertificate.proved`); a proof that
 did not fit is :meth:`~CertificateMixin.certify`'s, with a budget of its own. Every
 certificate computed is cached, so :meth:`~CertificateMixin.spectral_radius` after ``fit``
 costs nothing.
@@ -31,9 +34,19 @@ MIN_VERDICT_SECONDS = 1.0
 #: second); above, by ARPACK and the proofs within the budget (dense eigenvalues of 2000
 #: nodes take seconds, more than the rounds of a ring of that size).
 DENSE_VERDICT_MAX_N = 500
+#: Without a proof, the fit's verdict falls back on dense eigenvalues (exact) up to this many
+#: nodes when their predicted time, :func:`_dense_seconds`, fits in the budget (the proofs
+#: then get the rest).
+DENSE_PROOF_MAX_N = 3000
 #: The options of :meth:`CertificateMixin.spectral_radius`, passed to
 #: :func:`fpd_control.numerics.stability.spectral_radius`.
 SPECTRAL_OPTIONS = ("tol", "maxiter", "fill_budget", "time_budget")
+
+
+def _dense_seconds(n):
+    """Predicted seconds of dense eigenvalues of ``n`` nodes on one core (0.58 s at 1000,
+    2.9 s at 2000 measured; ``n^3`` with a margin)."""
+    return 0.8 * (n / 1000.0) ** 3
 
 
 def _cache_key(method, options):
@@ -69,7 +82,13 @@ class CertificateMixin:
         returns the certificate."""
         Acl = self._closed_loop_matrix(K)
         budget = max(float(rounds_seconds), MIN_VERDICT_SECONDS)
-        cert = _certificate(Acl, method="auto", time_budget=budget, dense_max_n=DENSE_VERDICT_MAX_N)
+        # dense eigenvalues decide what no proof did, where they fit: keep their time
+        dense = _dense_seconds(self.n)
+        dense_ok = DENSE_VERDICT_MAX_N < self.n <= DENSE_PROOF_MAX_N and dense < budget
+        proofs = budget - dense if dense_ok else budget
+        cert = _certificate(Acl, method="auto", time_budget=proofs, dense_max_n=DENSE_VERDICT_MAX_N)
+        if dense_ok and not cert.proved:
+            cert = _certificate(Acl, method="dense")
         self._certificates = {("auto", ()): cert}
         first = cert.method.split("+")[0]
         if first in ("dense", "arpack"):  # also what those methods alone would give

@@ -22,7 +22,7 @@ import time
 import numpy as np
 import scipy.sparse
 
-from ..errors import FPDValueError, NotStabilizableError
+from ..errors import FPDValueError, NotStabilizableError, SizeLimitError
 from ..numerics.riccati import STABILITY_MARGIN, check_stabilisable
 from ..numerics.validation import as_int, as_real, check_option
 from .objective import DenseObjective, StructuredProblem
@@ -379,6 +379,15 @@ def structured_fallback(dist, *, solves="auto", timeout=None):
     why = _unreachable(dist)
     if why is not None:
         return None, FallbackResult(False, why, (), time.perf_counter() - t0)
+    try:
+        return _search(dist, solves, t0, deadline)
+    except SizeLimitError as exc:  # the sparse solves of a large 2-D network, say
+        why = f"its solves do not fit the memory budget ({exc})"
+        return None, FallbackResult(False, why, (), time.perf_counter() - t0)
+
+
+def _search(dist, solves, t0, deadline):
+    """The continuations of :func:`structured_fallback` from its starts."""
     problem = StructuredProblem.of(dist)
     objective = make_objective(problem, solves)
     reasons, all_stages = [], []

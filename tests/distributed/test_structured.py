@@ -345,3 +345,20 @@ def test_the_fallback_skips_a_pbh_test_that_would_cost_more_than_its_cap(monkeyp
     monkeypatch.undo()  # the cap of 2e10 flops: 4 nodes are tested, the mode named
     with pytest.raises(fpd.NotStabilizableError, match="no controller with these actuators"):
         fpd.DistributedFPD(A, 1.0, subs).fit()
+
+
+def test_a_fallback_whose_solves_exceed_the_memory_budget_fails_with_the_reason(monkeypatch):
+    """The sparse solves of the fallback on a 10**4-node lattice need 4.8 GiB: fit() must
+    not raise the SizeLimitError of a search it was not asked for; it ends with stable_ =
+    False and the reason in fallback_ and in the warning."""
+    import fpd_control.distributed.structured as structured
+
+    def too_big(*args, **kwargs):
+        raise fpd.SizeLimitError("the Stein operator needs about 5.1e+09 bytes", 5.1e9, 4e9)
+
+    monkeypatch.setattr(structured, "make_objective", too_big)
+    d = fpd.DistributedFPD(fpd.cml_jacobian(33, 3.9, 0.33), 1e-3, blocks(33, 3))
+    with pytest.warns(fpd.StabilityWarning, match="do not fit the memory budget"):
+        d.fit()
+    assert not d.stable_ and not d.fallback_.found and d.method_used_ == "message passing"
+    assert "5.1e+09 bytes" in d.fallback_.reason

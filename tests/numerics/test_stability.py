@@ -334,7 +334,7 @@ def test_an_estimate_that_misses_a_mode_of_a_non_normal_loop_is_not_stable(monke
     A = scipy.sparse.diags([d, rng.uniform(-3, 3, n - 1)], [0, -1]).tocsr()
 
     class Loop(certificate.CertificateMixin):
-        _K_flat = None
+        _K_flat, n = None, 120
 
         def _closed_loop_matrix(self, K):
             return A
@@ -343,11 +343,17 @@ def test_an_estimate_that_misses_a_mode_of_a_non_normal_loop_is_not_stable(monke
             pass
 
     monkeypatch.setattr(certificate, "DENSE_VERDICT_MAX_N", 0)
+    monkeypatch.setattr(certificate, "DENSE_PROOF_MAX_N", 0)
     loop = Loop()
     cert = loop._certify(None)
     assert cert.stable and not cert.proved and cert.radius < 1  # the estimate is wrong
     assert not loop.stable_ and max(abs(np.linalg.eigvals(A.toarray()))) == 1.0
     assert not loop.certify(timeout=5).proved and not loop.stable_
+    # where dense eigenvalues fit in the budget, they decide what no proof did: exactly
+    monkeypatch.setattr(certificate, "DENSE_PROOF_MAX_N", 3000)
+    cert = loop._certify(None)
+    assert cert.method == "dense" and cert.radius == 1.0 and cert.verdict == "not stable"
+    assert not loop.stable_ and loop.certificate_ is cert
 
 
 def test_certify_falls_back_to_the_power_bound_where_the_norm_is_above_one():
