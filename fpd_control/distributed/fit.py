@@ -310,10 +310,7 @@ def message_passing(problems, options, closed_loop_matrix):
     ExecutorError
         The executor failed or timed out.
     """
-    L = problems.layout
-    models = _initial_models(L, options.init, options.rng)
-    previous = Iterate(models.copy(), np.zeros(L.gain_ptr[-1]), None, [None] * len(L.groups))
-    state = FitState(models=models, previous=previous, damping=options.damping)
+    state = _first_state(problems.layout, options)
     if options.acceleration == "anderson":
         state.anderson = Anderson(_ANDERSON_DEPTH)
     with Progress(options.max_iter, "DistributedFPD rounds", enabled=options.progress) as bar:
@@ -334,13 +331,17 @@ def unstarted(problems, options, error, Gamma_flat):
     """The :class:`FitState` of a message passing whose first round failed with ``error``:
     no round, zero gains, the ideal controller covariances ``Gamma_i`` (what the structured
     fallback starts from, :func:`~fpd_control.distributed.structured.structured_fallback`)."""
-    L = problems.layout
-    models = _initial_models(L, options.init, options.rng)
-    zero = np.zeros(L.gain_ptr[-1])
-    previous = Iterate(models.copy(), zero, Gamma_flat.copy(), [None] * len(L.groups))
-    state = FitState(models=models, previous=previous, damping=options.damping)
+    state = _first_state(problems.layout, options, Gamma_flat.copy())
     state.stop = f"its first round could not be designed ({error})"
     return state
+
+
+def _first_state(layout, options, G=None):
+    """The state before round 1: the initial window models, zero gains, covariances ``G``."""
+    models = _initial_models(layout, options.init, options.rng)
+    zero = np.zeros(layout.gain_ptr[-1])
+    previous = Iterate(models.copy(), zero, G, [None] * len(layout.groups))
+    return FitState(models=models, previous=previous, damping=options.damping)
 
 
 def _initial_models(layout, init, rng):

@@ -189,15 +189,20 @@ def test_newton_steps_from_a_gain_blind_to_an_unstable_mode_are_not_a_stabilisin
     assert abs(A[0, 0, 0] - K[0, 0, 0]) < 1
 
 
+def _solved_stack(rng, count):
+    """``count`` stabilisable 3-state, 2-input problems (writable stacks) and scipy's P."""
+    A, B = zip(*(random_stabilizable(rng, 3, 2) for _ in range(count)), strict=True)
+    A, B = np.stack(A), np.stack(B)
+    Q = np.broadcast_to(np.eye(3), (count, 3, 3)).copy()
+    R = np.broadcast_to(np.eye(2), (count, 2, 2)).copy()
+    P = np.stack([scipy.linalg.solve_discrete_are(*p) for p in zip(A, B, Q, R, strict=True)])
+    return A, B, Q, R, P
+
+
 def test_newton_steps_on_a_stack_survive_one_problem_with_a_singular_gain_system():
     """``R + B'PB`` exactly singular in one problem (``R`` and ``B'PB`` cancel) must leave
     that problem unsolved, not every problem of the stack."""
-    rng = np.random.default_rng(5)
-    A, B = zip(*(random_stabilizable(rng, 3, 2) for _ in range(6)), strict=True)
-    A, B = np.stack(A), np.stack(B)
-    Q, R = np.broadcast_to(np.eye(3), (6, 3, 3)).copy(), np.broadcast_to(np.eye(2), (6, 2, 2))
-    R = R.copy()
-    P0 = np.stack([scipy.linalg.solve_discrete_are(*p) for p in zip(A, B, Q, R, strict=True)])
+    A, B, Q, R, P0 = _solved_stack(np.random.default_rng(5), 6)
     B[0] = 0.0
     R[0] = np.diag([1.0, 0.0])  # R + B'P B = diag(1, 0)
     P, ok = batched.newton_kleinman_batched(A, B, Q, R, P0, None, 8)
@@ -206,12 +211,7 @@ def test_newton_steps_on_a_stack_survive_one_problem_with_a_singular_gain_system
 
 
 def test_relative_residual_of_a_stack_is_inf_only_for_the_problem_with_a_singular_system():
-    rng = np.random.default_rng(6)
-    A, B = zip(*(random_stabilizable(rng, 3, 2) for _ in range(4)), strict=True)
-    A, B = np.stack(A), np.stack(B)
-    Q, R = np.broadcast_to(np.eye(3), (4, 3, 3)).copy(), np.broadcast_to(np.eye(2), (4, 2, 2))
-    R = R.copy()
-    P = np.stack([scipy.linalg.solve_discrete_are(*p) for p in zip(A, B, Q, R, strict=True)])
+    A, B, Q, R, P = _solved_stack(np.random.default_rng(6), 4)
     B[2], R[2] = 0.0, np.diag([1.0, 0.0])  # R + B'PB singular
     rel = batched.relative_residual(A, B, Q, R, P)
     assert np.isinf(rel[2]) and np.all(rel[[0, 1, 3]] < 1e-12)
