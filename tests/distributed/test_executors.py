@@ -8,11 +8,13 @@ import signal
 import threading
 import time
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 import pytest
 
 import fpd_control as fpd
+from fpd_control.distributed import executors
 
 distributed = pytest.importorskip("dask.distributed")
 
@@ -218,3 +220,120 @@ def test_repeatedly_killed_workers_raise_a_project_error_within_the_timeout():
         )
     else:  # every task outlived its workers' deaths: the same design
         assert_same_fit(ring_design(2000).fit(solver="dare"), result)
+
+
+class _Clock:
+    """A ``time`` module whose ``monotonic()`` is set by the test."""
+
+    def __init__(self, now=100.0):
+        self.now = now
+
+    def monotonic(self):
+        return self.now
+
+
+class _Cluster:
+    """A client whose scheduler reports ``workers`` workers (``None``: cannot say)."""
+
+    def __init__(self, workers):
+        self.workers = workers
+
+    def scheduler_info(self):
+        if self.workers is None:
+            raise OSError("scheduler gone")
+        return {"workers": {f"w{k}": {} for k in range(self.workers)}}
+
+
+def test_a_cluster_without_workers_fails_after_the_grace_period_and_not_before(monkeypatch):
+    """The watch of a dask wait: a cluster without workers fails the round once it has had
+    none for more than NO_WORKERS_GRACE seconds (not at exactly that long, not at first
+    sight); a worker coming back restarts the count; one worker, a client that cannot say
+    (counted as having workers) and no client never fail."""
+    clock = _Clock()
+    monkeypatch.setattr(executors, "time", clock)
+    grace = executors.NO_WORKERS_GRACE
+    cluster = _Cluster(0)
+    watch = executors._WorkerWatch(cluster)
+    watch.check(3)  # the first sight of no workers starts the count
+    clock.now += grace
+    watch.check(3)  # exactly the grace: not yet
+    cluster.workers = 1  # a worker is back: the count restarts
+    watch.check(3)
+    cluster.workers = 0
+    clock.now += 1.0
+    watch.check(3)
+    clock.now += grace
+    watch.check(3)
+    clock.now += 0.5
+    with pytest.raises(
+        RuntimeError,
+        match=rf"^the dask cluster has had no workers for {grace:g} s with 3 tasks pending$",
+    ):
+        watch.check(3)
+    for never in (
+        executors._WorkerWatch(_Cluster(1)),
+        executors._WorkerWatch(_Cluster(None)),
+        executors._WorkerWatch(None),
+    ):
+        never.check(2)
+        clock.now += 10 * grace
+        never.check(2)
+
+
+class PairResult(NamedTuple):
+    first: int
+    second: int
+
+
+def test_no_tasks_on_an_executor_give_no_results():
+    """A round without tasks returns no results on any executor (nothing to wait for)."""
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        for ex in (pool, MapOnly()):
+            assert (
+                executors.run_tasks(ex, abs, [], timeout=1.0, what="nothing", returns=PairResult)
+                == []
+            )
+
+
+def _sleep_then_pair(x):
+    time.sleep(60)
+    return (x, x)
+
+
+@pytest.mark.slow
+def test_a_real_cluster_left_without_workers_fails_the_round_with_the_reason(monkeypatch):
+    """A real LocalCluster scaled to zero workers while its tasks run: the round fails with
+    an ExecutorError that says the cluster has had no workers (the grace shortened to 1 s),
+    well before the round's timeout."""
+    monkeypatch.setattr(executors, "NO_WORKERS_GRACE", 1.0)
+    monkeypatch.setattr(executors, "_DASK_POLL", 0.2)
+    cluster, client = start_cluster()
+    try:
+        result = {}
+
+        def run():
+            try:
+                executors.run_tasks(
+                    client,
+                    _sleep_then_pair,
+                    [1, 2],
+                    timeout=50.0,
+                    what="two tasks",
+                    returns=PairResult,
+                )
+            except fpd.FPDError as exc:
+                result["error"] = exc
+
+        thread = threading.Thread(target=run)
+        start = time.perf_counter()
+        thread.start()
+        time.sleep(1.0)
+        cluster.scale(0)
+        thread.join(40)
+        elapsed = time.perf_counter() - start
+    finally:
+        client.close()
+        cluster.close()
+    assert isinstance(result.get("error"), fpd.ExecutorError)
+    assert "had no workers for 1 s with 2 tasks pending" in str(result["error"])
+    assert elapsed < 40

@@ -963,3 +963,66 @@ def test_pbh_balancing_does_not_magnify_the_rounding_of_the_eigenvalue():
             check_stabilisable(Au, Bu)
         assert info.value.eigenvalue == pytest.approx(-1.14 * time, rel=1e-12)
     check_stabilisable(A, np.eye(10)[:, :2] + B)  # an actuator on node 0 alone reaches it
+
+
+def test_riccati_residual_checks_each_argument_and_scores_nan_as_inf():
+    """``riccati_residual`` names the argument of a wrong shape (one problem or a stack whose
+    leading axis differs from ``A``'s), takes complex arguments, and gives ``inf`` for NaN or
+    Inf entries of any argument, as documented; its value is the relative residual of the
+    formula, computed here by hand for a ``P`` that is not the solution."""
+    A, B = np.array([[0.5, 1.0], [0.0, 0.3]]), np.array([[0.0], [1.0]])
+    Q, R = np.eye(2), 2 * np.eye(1)
+    good = dict(A=A, B=B, Q=Q, R=R, P=np.eye(2))
+    wrong = dict(A=np.ones((1, 2)), B=np.ones((3, 1)), Q=np.eye(3), R=np.eye(2), P=np.eye(3))
+    for name, value in wrong.items():
+        with pytest.raises(fpd.FPDDimensionError, match=rf"^{name} must be"):
+            riccati_residual(**{**good, name: value})
+    for A_bad in (np.ones(2), np.ones((1, 1, 2, 2))):  # neither one problem nor a stack
+        with pytest.raises(fpd.FPDDimensionError, match="^A must be"):
+            riccati_residual(**{**good, "A": A_bad})
+    stacks = {k: np.stack([v, v]) for k, v in good.items()}
+    for name in "BQRP":  # a stack of 3 where A is a stack of 2
+        with pytest.raises(fpd.FPDDimensionError, match=rf"^{name} must be \(2, "):
+            riccati_residual(**{**stacks, name: np.stack([good[name]] * 3)})
+    for name, value in good.items():
+        bad = np.array(value, dtype=float)
+        bad[0, 0] = np.nan
+        assert riccati_residual(**{**good, name: bad}) == np.inf
+    P = good["P"]
+    S = R + B.T @ P @ B
+    F = Q + A.T @ P @ A - A.T @ P @ B @ np.linalg.solve(S, B.T @ P @ A) - P
+    expected = np.abs(F).sum() / max(np.abs(P).sum(), np.abs(Q).sum())
+    assert riccati_residual(**good) == pytest.approx(expected, rel=1e-14)
+    assert riccati_residual(1j * A, B, Q, R, P) == pytest.approx(expected, rel=1e-14)  # A'PA
+    np.testing.assert_allclose(riccati_residual(**stacks), [expected, expected], rtol=1e-14)
+
+
+def test_solve_stein_batched_checks_its_arguments_and_honours_tol_and_max_iter():
+    """``solve_stein_batched`` takes stacks only and names what is wrong (``A`` not a
+    stack of square matrices, ``W`` of another shape, ``tol``, ``max_iter`` below 1);
+    ``max_iter`` and ``tol`` are the ones it is given: one doubling sums two terms of the
+    series, a loose ``tol`` stops early."""
+    A = np.array([[[0.9, 0.0], [0.0, 0.5]]])
+    W = np.eye(2)[None]
+    for bad, match in (
+        (dict(A=A[0]), r"^A must be"),
+        (dict(A=np.ones((1, 2, 3))), r"^A must be square"),
+        (dict(W=np.eye(3)[None]), r"^W must be \(1, 2, 2\)"),
+    ):
+        with pytest.raises(fpd.FPDDimensionError, match=match):
+            solve_stein_batched(**{"A": A, "W": W, **bad})
+    with pytest.raises(fpd.FPDValueError, match="^tol"):
+        solve_stein_batched(A, W, tol=0.0)
+    with pytest.raises(fpd.FPDValueError, match="^max_iter"):
+        solve_stein_batched(A, W, max_iter=0)
+    X1, ok1 = solve_stein_batched(A, W, max_iter=1, tol=1.0)  # W + A'WA, then stop
+    assert ok1.all()
+    np.testing.assert_allclose(X1[0], np.diag([1 + 0.81, 1 + 0.25]), rtol=1e-15)
+    X, ok = solve_stein_batched(A, W, max_iter=1)  # 2 terms are far from 1e-14
+    assert not ok.any() and np.isnan(X).all()
+    exact = np.diag([1 / (1 - 0.81), 1 / (1 - 0.25)])
+    Xl, okl = solve_stein_batched(A, W, tol=1e-3)
+    Xt, okt = solve_stein_batched(A, W)
+    assert okl.all() and okt.all()
+    np.testing.assert_allclose(Xt[0], exact, rtol=1e-13)
+    assert 1e-12 < np.max(np.abs(Xl[0] - exact) / exact.max()) < 1e-3  # stopped early
