@@ -176,22 +176,29 @@ def _stable_loop_rate(Acl, W, B, K, G, pairs, noise_cov, means):
     mu_x = np.linalg.solve(np.eye(n) - Acl, B @ k0)
     mu_u = -K @ mu_x + k0
     dx, du = mu_x - x_r, mu_u - u_r
-    # ½[tr(Σ⁻¹Σn) - n + ln|Σ| - ln|Σn|] + ½ tr(Σ⁻¹(Px - Σn)) + ½ (μx-x_r)'Σ⁻¹(μx-x_r)
-    state = (
-        gaussian_kl_constant(Sigma_inv, Sigma, noise_cov)
-        + 0.5 * np.sum(Sigma_inv * (Px - noise_cov))
-        + 0.5 * dx @ Sigma_inv @ dx
-    )
-    # ½[tr(Γ⁻¹G) - m + ln|Γ| - ln|G| + tr(Γ⁻¹ K Px K') + (μu-u_r)'Γ⁻¹(μu-u_r)]
-    control_part = 0.5 * (
-        np.sum(Gamma_inv * G)
-        - m
-        + logdet_spd(Gamma)
-        - logdet_spd(G)
-        + np.sum(Gamma_inv * (K @ Px @ K.T))
-        + du @ Gamma_inv @ du
-    )
-    return float(state + control_part)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below
+        # ½[tr(Σ⁻¹Σn) - n + ln|Σ| - ln|Σn|] + ½ tr(Σ⁻¹(Px - Σn)) + ½ (μx-x_r)'Σ⁻¹(μx-x_r)
+        state = (
+            gaussian_kl_constant(Sigma_inv, Sigma, noise_cov)
+            + 0.5 * np.sum(Sigma_inv * (Px - noise_cov))
+            + 0.5 * dx @ Sigma_inv @ dx
+        )
+        # ½[tr(Γ⁻¹G) - m + ln|Γ| - ln|G| + tr(Γ⁻¹ K Px K') + (μu-u_r)'Γ⁻¹(μu-u_r)]
+        control_part = 0.5 * (
+            np.sum(Gamma_inv * G)
+            - m
+            + logdet_spd(Gamma)
+            - logdet_spd(G)
+            + np.sum(Gamma_inv * (K @ Px @ K.T))
+            + du @ Gamma_inv @ du
+        )
+        rate = float(state + control_part)
+    if not np.isfinite(rate):
+        raise FPDValueError(
+            "the KL rate overflows: the stationary covariance or the noise covariance is "
+            "too large for double precision (rescale the problem)"
+        )
+    return rate
 
 
 def _sparse_kl_rate(A, B, K, controller_cov, Sigma, Gamma, noise_cov):
@@ -331,7 +338,8 @@ def _dense_rate(prob, Acl):
     """:func:`kl_rate` of the validated network problem with dense arrays (``Acl`` the dense
     loop): for small stable loops whose series has no certificate."""
     B, K, G, noise = prob.B.toarray(), prob.K.toarray(), prob.G.toarray(), prob.noise.toarray()
-    W = B @ G @ B.T + noise
+    with np.errstate(over="ignore", invalid="ignore"):
+        W = B @ G @ B.T + noise
     if not np.all(np.isfinite(W)):
         raise FPDValueError("B controller_cov B' + noise_cov overflows")
     n, m = B.shape
@@ -495,10 +503,6 @@ def network_kl_rate(
         memory_limit=memory_limit,
         time_limit=time_limit,
     )
-    if not np.isfinite(result.value):
-        raise FPDValueError(
-            "the stationary covariance overflows: the closed loop is too close "
-            "to instability or the noise too large"
-        )
+    # series_trace refuses a series that overflows
     # D = ½[ln|Σ| - ln|Σn| - n + tr(Γ⁻¹G) - m + ln|Γ| - ln|G|] + ½ tr(Qt Px)
     return float(_kl_constant(prob) + 0.5 * result.value)

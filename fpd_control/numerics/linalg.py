@@ -47,7 +47,8 @@ def symmetrize(M):
     ``scipy.sparse`` matrix.
     """
     Mt = M.T if scipy.sparse.issparse(M) or np.ndim(M) < 3 else np.swapaxes(M, -1, -2)
-    S = (M + Mt) / 2
+    with np.errstate(over="ignore", invalid="ignore"):
+        S = (M + Mt) / 2
     if not all_finite(S) and all_finite(M):
         S = M / 2 + Mt / 2
     return S

@@ -1086,9 +1086,10 @@ def series_trace(
         )
     value = error = 0.0
     terms = 0
-    for lo in range(0, Fc.shape[1], COLUMN_BLOCK):
-        v, e, t = series.run_block(_Block(Fc[:, lo : lo + COLUMN_BLOCK].tocsr(), lo, 0))
-        value, error, terms = value + v, error + e, max(terms, t)
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below
+        for lo in range(0, Fc.shape[1], COLUMN_BLOCK):
+            v, e, t = series.run_block(_Block(Fc[:, lo : lo + COLUMN_BLOCK].tocsr(), lo, 0))
+            value, error, terms = value + v, error + e, max(terms, t)
     if not np.isfinite(value):
         raise FPDValueError(
             "the stationary covariance overflows: the closed loop is too close "

@@ -12,6 +12,7 @@ from references import chain_trace, exact_trace
 import fpd_control as fpd
 from fpd_control.lattice import networks
 from fpd_control.numerics.kl import network_kl_rate
+from fpd_control.numerics.lyapunov import series_bound
 
 
 def dense_rate(d, noise_cov=None):
@@ -1239,3 +1240,96 @@ def test_a_small_loop_without_a_series_certificate_is_solved_densely(monkeypatch
     monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 59)
     with pytest.raises(fpd.FPDValueError, match="above 59 nodes it is not solved densely"):
         kl.network_kl_rate(Acl, B, K, 0.5, Sigma=1.0, Gamma=2.0)
+
+
+def _shear_loop(n=6):
+    """A stable loop too non-normal for the series' bound (so network_kl_rate solves it
+    densely up to DENSE_FALLBACK_MAX_N nodes), with simple weights."""
+    Acl = scipy.linalg.block_diag(*[np.array([[0.5, 20.0], [-0.037, 0.5]])] * (n // 2))
+    assert not series_bound(scipy.sparse.csr_matrix(Acl)).certified
+    return scipy.sparse.csr_matrix(Acl), np.ones((n, 1)), 0.01 * np.ones((1, n))
+
+
+def _lyapunov_rate(Acl, B, K, G, noise):
+    """The rate with Sigma = I, Gamma = 1 by scipy's Lyapunov solver (kl_rate's formula)."""
+    n = B.shape[0]
+    P = scipy.linalg.solve_discrete_lyapunov(Acl, G * B @ B.T + noise * np.eye(n))
+    state = n * noise - n - n * np.log(noise) + np.trace(P) - n * noise
+    return 0.5 * (state + G - 1 - np.log(G) + (K @ P @ K.T).item())
+
+
+def test_network_kl_rate_dense_route_limits_options_and_overflow(monkeypatch):
+    """The dense route of network_kl_rate (a stable loop the series cannot bound) is taken up
+    to DENSE_FALLBACK_MAX_N nodes, that many included, and equals scipy's value; one node
+    more is refused in words. memory_limit and time_limit are checked on either route
+    (time_limit=None: no limit). B controller_cov B' + noise_cov overflowing is refused in
+    words."""
+    from fpd_control.numerics import kl
+
+    Acl, B, K = _shear_loop()
+    kw = dict(Sigma=1.0, Gamma=1.0)
+    monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 6)
+    ref = _lyapunov_rate(Acl.toarray(), B, K, 0.7, 1e-3)
+    assert network_kl_rate(Acl, B, K, 0.7, noise_cov=1e-3, **kw) == pytest.approx(ref, rel=1e-10)
+    stable = scipy.sparse.csr_matrix(0.5 * np.eye(6))
+    for loop in (Acl, stable):
+        with pytest.raises(fpd.FPDValueError, match="^memory_limit must be"):
+            network_kl_rate(loop, B, K, 0.7, memory_limit=-1, **kw)
+        with pytest.raises(fpd.FPDValueError, match="^time_limit must be"):
+            network_kl_rate(loop, B, K, 0.7, time_limit=-1.0, **kw)
+    unlimited = network_kl_rate(stable, B, K, 0.7, noise_cov=1e-3, time_limit=None, **kw)
+    assert unlimited == pytest.approx(_lyapunov_rate(stable.toarray(), B, K, 0.7, 1e-3), rel=1e-9)
+    with pytest.raises(fpd.FPDValueError, match=r"^B controller_cov B' \+ noise_cov overflows$"):
+        network_kl_rate(Acl, B, K, 1e308, noise_cov=1e308, **kw)
+    monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 5)
+    with pytest.raises(fpd.FPDValueError, match="cannot bound the truncation of its series"):
+        network_kl_rate(Acl, B, K, 0.7, **kw)
+
+
+def test_kl_rates_that_overflow_are_refused_in_words_without_numpy_warnings(monkeypatch):
+    """A noise covariance at the float maximum: network_kl_rate refuses it on both routes
+    and fpd.kl_rate on the dense one (which returned NaN with numpy warnings); a loop whose
+    stationary covariance overflows, and a sparse A - B K that overflows, likewise."""
+    from fpd_control.numerics import kl
+
+    monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 6)
+    Acl, B, K = _shear_loop()
+    stable = 0.5 * np.eye(6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for loop in (Acl, scipy.sparse.csr_matrix(stable)):
+            with pytest.raises(fpd.FPDValueError, match="overflows"):
+                network_kl_rate(loop, B, K, 1.0, Sigma=1.0, Gamma=1.0, noise_cov=1e308)
+        with pytest.raises(fpd.FPDValueError, match="^the KL rate overflows"):
+            network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=1.0, noise_cov=1e308)
+        dense = dict(Sigma=np.eye(6), Gamma=np.eye(1))
+        with pytest.raises(fpd.FPDValueError, match="^the KL rate overflows"):
+            fpd.kl_rate(stable + B @ K, B, K, np.eye(1), noise_cov=1e308 * np.eye(6), **dense)
+        near = 0.999999 * np.eye(6)  # Px = 1e306 / (1 - 0.999999^2): overflows
+        with pytest.raises(fpd.FPDValueError, match="^the stationary state covariance overflows"):
+            fpd.kl_rate(near, B, 0 * K, np.eye(1), noise_cov=1e306 * np.eye(6), **dense)
+        huge = scipy.sparse.csr_matrix(np.full((1, 6), 1.5e308))
+        with pytest.raises(fpd.FPDValueError, match="^A - B K overflows"):
+            fpd.kl_rate(
+                scipy.sparse.csr_matrix(stable), 2 * B, huge, np.eye(1), Sigma=1.0, Gamma=np.eye(1)
+            )
+
+
+def test_network_kl_rate_names_covariances_of_the_wrong_size_or_kind():
+    """NodeCovariance arguments of another size, and a Gamma that is not a covariance, are
+    refused naming the argument."""
+    from fpd_control.numerics.node_covariance import NodeCovariance
+
+    Acl, B, K = _shear_loop()
+    kw = dict(Sigma=1.0, Gamma=1.0)
+    wrong = NodeCovariance(1.0, "C", 7)
+    with pytest.raises(
+        fpd.FPDDimensionError, match="^noise_cov must be a covariance of 6 nodes, got 7$"
+    ):
+        network_kl_rate(Acl, B, K, 1.0, noise_cov=wrong, **kw)
+    with pytest.raises(
+        fpd.FPDDimensionError, match="^Gamma must be a covariance of 1 nodes, got 7$"
+    ):
+        network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=wrong)
+    with pytest.raises(fpd.FPDValueError, match="^Gamma"):
+        network_kl_rate(Acl, B, K, 1.0, Sigma=1.0, Gamma=-1.0)
