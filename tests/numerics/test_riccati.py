@@ -1026,3 +1026,58 @@ def test_solve_stein_batched_checks_its_arguments_and_honours_tol_and_max_iter()
     assert okl.all() and okt.all()
     np.testing.assert_allclose(Xt[0], exact, rtol=1e-13)
     assert 1e-12 < np.max(np.abs(Xl[0] - exact) / exact.max()) < 1e-3  # stopped early
+
+
+def test_is_schur_stable_and_check_stabilisable_check_their_arguments():
+    """Both name what is wrong (an array that is not one square matrix, a B of other
+    rows) and take complex matrices; ``is_schur_stable`` scores NaN/Inf entries as
+    unstable (radius inf) instead of refusing them, ``check_stabilisable`` refuses them."""
+    for bad in (np.ones(3), np.ones((2, 2, 2)), np.ones((2, 3))):
+        with pytest.raises(fpd.FPDDimensionError, match="^Acl must be"):
+            is_schur_stable(bad)
+        with pytest.raises(fpd.FPDDimensionError, match="^A must be"):
+            check_stabilisable(bad, np.ones((2, 1)))
+    assert is_schur_stable(np.array([[0.5, np.nan], [0.0, 0.2]])) == (False, float("inf"))
+    with pytest.raises(fpd.FPDValueError, match="^A must be finite"):
+        check_stabilisable(np.array([[0.5, np.nan], [0.0, 0.2]]), np.ones((2, 1)))
+    stable, rho = is_schur_stable(0.9j * rotation(0.3))
+    assert stable and rho == pytest.approx(0.9, rel=1e-14)
+    for B in (np.ones((3, 1)), np.ones(2), np.ones((2, 1, 1))):
+        with pytest.raises(fpd.FPDDimensionError, match="^B must be"):
+            check_stabilisable(2.0 * np.eye(2), B)
+    check_stabilisable(2j * np.eye(2), np.eye(2))  # complex and stabilisable: no error
+    with pytest.raises(fpd.NotStabilizableError, match=r"eigenvalue 0\+2j of A"):
+        check_stabilisable(np.diag([2j, 0.5]), np.array([[0.0], [1.0]]))
+
+
+def test_is_schur_stable_margin_is_a_number_in_zero_one():
+    """``margin`` in [0, 1], both ends included; outside it is refused by name."""
+    A = 0.5 * np.eye(2)
+    assert is_schur_stable(A, margin=0.5) == (True, 0.5)
+    assert is_schur_stable(A, margin=1.0) == (False, 0.5)
+    for bad in (-0.1, 1.5):
+        with pytest.raises(fpd.FPDValueError, match="^margin"):
+            is_schur_stable(A, margin=bad)
+
+
+def test_equilibrated_balances_rows_and_columns_of_any_units_as_documented():
+    """The PBH test's balancing: every nonzero row of ``|R N C|`` sums to 1 within its
+    tolerance and every nonzero column to rows/columns, whatever the units of the rows and
+    columns (entries over 16 decades); zero rows and columns stay zero, quietly, and a zero
+    matrix is returned as it is."""
+    rng = np.random.default_rng(4)
+    N = rng.standard_normal((5, 7)) * np.logspace(-8, 8, 5)[:, None] * np.logspace(4, -4, 7)
+    N[2, :] = 0.0
+    N[:, 3] = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        M = np.abs(riccati._equilibrated(N))
+        assert not riccati._equilibrated(np.zeros((2, 3))).any()
+    rows, cols = M.sum(axis=1), M.sum(axis=0)
+    assert rows[2] == 0 and cols[3] == 0
+    keep_r, keep_c = np.arange(5) != 2, np.arange(7) != 3
+    np.testing.assert_allclose(rows[keep_r], 1.0, atol=0.1)
+    np.testing.assert_allclose(cols[keep_c], 5 / 7, rtol=1e-12)
+    # 4 nonzero rows of a generic matrix: rank 4, which the balanced matrix shows and the
+    # matrix in its units hides (numpy's rank tolerance is relative to the largest entry)
+    assert np.linalg.matrix_rank(M) == 4 > np.linalg.matrix_rank(N)
