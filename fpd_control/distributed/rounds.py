@@ -10,8 +10,8 @@ Every round of :meth:`fpd_control.DistributedFPD.fit` (Jacobi: all subsystems at
 2. **closed-loop rows** (eq 34): ``A_i - B_i K_i`` of every window, from the control terms
    ``B_i K_i`` (:func:`control_terms`);
 3. **damped messages** (eq 35): each external row moves the fraction ``damping`` of the way
-   to its owners' closed-loop rows (:func:`messages`, :func:`damped_messages`; the fit may
-   mix them with those of past rounds, :class:`~fpd_control.distributed.fit.Anderson`).
+   to its owners' closed-loop rows (:func:`messages`; the fit damps them and may mix them
+   with those of past rounds, :class:`~fpd_control.distributed.fit.Anderson`).
 
 The state between rounds is an :class:`Iterate`: the window models the designs were made
 from, the designs, and the Riccati solutions that warm-start the next round.
@@ -46,7 +46,6 @@ __all__ = [
     "keep_previous",
     "control_terms",
     "messages",
-    "damped_messages",
 ]
 
 #: Choices of ``fit(solver=...)``.
@@ -440,12 +439,3 @@ def messages(layout, models, K):
     BK = control_terms(layout, K)
     closed = models - BK  # eq (34): A_i - B_i K_i
     return layout.messages(closed, -BK)  # eq (35): the owners' rows, in the receivers' columns
-
-
-def damped_messages(layout, models, K, damping):
-    """Move the external rows of the flat ``models`` (in place) towards their owners'
-    closed-loop rows made with the gains ``K``: eqs (34)-(35)."""
-    received = messages(layout, models, K)
-    rows = layout.messages.rows
-    models[rows] = (1.0 - damping) * models[rows] + damping * received  # eq (35), damped
-    return models
