@@ -134,3 +134,24 @@ def test_subsystem_arrays_are_read_only():
         assert not arr.flags.writeable
         with pytest.raises(ValueError, match="read-only"):
             arr[0] = 7
+
+
+def test_stacked_covariances_are_checked_block_by_block_at_any_scale():
+    """The stacked check of the blocks of a partition's covariances: the asymmetry
+    tolerance (1e-10) is relative to each block, whatever the other blocks' sizes, and the
+    condition number of a block near the float maximum is judged at its own scale: a
+    block with condition number 1e16 or 1e17 (beyond 1/eps) is refused by name, also when
+    its entries are of order 1e6 and its companions are well conditioned."""
+    from fpd_control.distributed.subsystem import _stack_spd_inverse
+
+    S, inv = _stack_spd_inverse(np.stack([np.eye(2), 1e-6 * np.eye(2)]), "Sigma")
+    np.testing.assert_array_equal(inv, [1, 0, 0, 1, 1e6, 0, 0, 1e6])
+    within = np.array([[1.0, 5e-11], [0.0, 1.0]])  # asymmetry 1e-10 of a sum of 2
+    _stack_spd_inverse(np.stack([np.eye(2), within]), "Sigma")
+    beyond = np.array([[1.0, 1.5e-10], [0.0, 1.0]])  # 3e-10 of 2: refused beside identities
+    with pytest.raises(fpd.FPDValueError, match=r"^Sigma\[1\] must be symmetric$"):
+        _stack_spd_inverse(np.stack([np.eye(2), beyond, np.eye(2)]), "Sigma")
+    for c in (1e16, 1e17):
+        blocks = np.stack([np.eye(2), 1e6 * np.diag([1.0, 1.0 / c])])
+        with pytest.raises(fpd.FPDValueError, match=r"^Sigma\[1\] is numerically singular"):
+            _stack_spd_inverse(blocks, "Sigma")
