@@ -2359,3 +2359,20 @@ def test_anderson_least_squares_does_not_fit_the_rounding():
     assert np.max(np.abs(gamma)) < 1.0 and gamma[2] == 0.0
     M = np.stack([a, b, c], axis=1)
     assert np.linalg.norm(f - M @ gamma) <= np.linalg.norm(f - M @ ref) * (1 + 1e-9)
+
+
+def test_worst_subsystems_orders_by_the_largest_move_and_handles_no_moves():
+    """The subsystems named by a convergence warning: by their largest gain change, largest
+    first, at most ``count``, none that did not move (NaN counts as the largest move); no
+    gain entries at all give an empty integer array."""
+    from fpd_control.distributed.diagnosis import worst_subsystems
+
+    A = fpd.cml_jacobian(12, 3.9, 0.33, sparse=True)
+    layout = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(12) // 2, Gamma=0.1)._layout
+    moved = np.zeros(int(layout.gain_ptr[-1]))
+    starts = layout.gain_ptr[:-1]
+    moved[starts[4]], moved[starts[1]], moved[starts[2]] = 3.0, 1.0, np.nan
+    np.testing.assert_array_equal(worst_subsystems(moved, layout), [2, 4, 1])
+    np.testing.assert_array_equal(worst_subsystems(moved, layout, count=2), [2, 4])
+    empty = worst_subsystems(np.zeros(0), layout)
+    assert empty.shape == (0,) and empty.dtype == np.int64
