@@ -1081,3 +1081,24 @@ def test_equilibrated_balances_rows_and_columns_of_any_units_as_documented():
     # 4 nonzero rows of a generic matrix: rank 4, which the balanced matrix shows and the
     # matrix in its units hides (numpy's rank tolerance is relative to the largest entry)
     assert np.linalg.matrix_rank(M) == 4 > np.linalg.matrix_rank(N)
+
+
+def test_solve_riccati_names_its_options_and_the_problem_in_its_errors():
+    """``method`` and ``what`` are checked by name; ``what`` names the problem in a
+    stabilisability error, real or complex (the complex problem goes through its real
+    embedding); a complex problem's solution equals scipy's."""
+    A = np.array([[1.1 + 0.2j, 0.3], [0.1j, 0.7]])
+    B, Q, R = np.array([[1.0], [0.5j]]), np.eye(2), np.eye(1)
+    with pytest.raises(fpd.FPDArgumentError, match="^method must be one of"):
+        solve_riccati(A, B, Q, R, method="bogus")
+    with pytest.raises(fpd.FPDArgumentError, match="^what must be"):
+        solve_riccati(A, B, Q, R, what=3)
+    K, P, E = solve_riccati(A, B, Q, R, method="scipy")
+    np.testing.assert_allclose(
+        P, scipy.linalg.solve_discrete_are(A, B, Q, R), rtol=1e-12, atol=1e-13
+    )
+    assert np.iscomplexobj(K) and np.max(np.abs(E)) < 1
+    hidden = np.array([[0.0], [1.0]])
+    for lam in (2.0, 2.0j):
+        with pytest.raises(fpd.NotStabilizableError, match="^subsystem 7 is not stabilisable"):
+            solve_riccati(np.diag([lam, 0.5]), hidden, Q, R, what="subsystem 7")
