@@ -2376,3 +2376,25 @@ def test_worst_subsystems_orders_by_the_largest_move_and_handles_no_moves():
     np.testing.assert_array_equal(worst_subsystems(moved, layout, count=2), [2, 4])
     empty = worst_subsystems(np.zeros(0), layout)
     assert empty.shape == (0,) and empty.dtype == np.int64
+
+
+def test_certify_and_spectral_radius_check_their_options_by_name():
+    """``certify(timeout=)`` takes a positive number; ``spectral_radius`` refuses unknown
+    keywords naming itself and them."""
+    A = fpd.cml_jacobian(12, 3.9, 0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(12) // 2, Gamma=0.1).fit()
+    for bad in (-1.0, 0.0):
+        with pytest.raises(fpd.FPDValueError, match="^timeout must be a positive"):
+            d.certify(timeout=bad)
+    with pytest.raises(
+        fpd.FPDArgumentError, match=r"^spectral_radius\(\) got unrecognized keyword\(s\): bogus$"
+    ):
+        d.spectral_radius("dense", bogus=1)
+    with pytest.raises(fpd.FPDArgumentError, match="^method must be one of 'auto', 'dense'"):
+        d.spectral_radius("bogus")
+    with pytest.raises(
+        fpd.FPDArgumentError,
+        match=r"^the options of spectral_radius \(tol, maxiter, fill_budget, time_budget\) must "
+        r"be numbers, got \{'tol': \[1, 2\]\}$",
+    ):
+        d.spectral_radius("dense", tol=[1, 2])  # a list cannot be a key of the cache

@@ -1102,3 +1102,20 @@ def test_solve_riccati_names_its_options_and_the_problem_in_its_errors():
     for lam in (2.0, 2.0j):
         with pytest.raises(fpd.NotStabilizableError, match="^subsystem 7 is not stabilisable"):
             solve_riccati(np.diag([lam, 0.5]), hidden, Q, R, what="subsystem 7")
+
+
+def test_solve_riccati_names_the_argument_of_a_wrong_shape():
+    """One problem's arrays are checked by name: ``A`` one square matrix, ``B`` with its
+    rows, ``Q`` and ``R`` of the sizes that ``A`` and ``B`` fix."""
+    A, B, Q, R = 0.5 * np.eye(2), np.ones((2, 1)), np.eye(2), np.eye(1)
+    good = dict(A=A, B=B, Q=Q, R=R)
+    for name, bad, match in (
+        ("A", np.ones((2, 3)), r"^A must be square"),
+        ("A", np.ones(2), r"^A must be 2-D"),
+        ("B", np.ones((3, 1)), r"^B must be \(2, \?\), got \(3, 1\)"),
+        ("B", np.ones(2), r"^B must be 2-D"),
+        ("Q", np.eye(3), r"^Q must be \(2, 2\), got \(3, 3\)"),
+        ("R", np.eye(2), r"^R must be \(1, 1\), got \(2, 2\)"),
+    ):
+        with pytest.raises(fpd.FPDDimensionError, match=match):
+            solve_riccati(**{**good, name: bad})
