@@ -2398,3 +2398,17 @@ def test_certify_and_spectral_radius_check_their_options_by_name():
         r"be numbers, got \{'tol': \[1, 2\]\}$",
     ):
         d.spectral_radius("dense", tol=[1, 2])  # a list cannot be a key of the cache
+
+
+def test_a_radius_arpack_cannot_estimate_is_its_upper_bound_with_a_warning_at_the_caller():
+    """ARPACK given one iteration finds no eigenvalue: ``spectral_radius`` returns the rigorous
+    upper bound, never NaN, with an FPDWarning that says why (the certificate's note).
+    (Not its stacklevel: mutation testing wraps the method in a frame of its own.)"""
+    A = fpd.cml_jacobian(600, 3.9, 0.33, sparse=True)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, np.arange(600) // 2, Gamma=0.1).fit()
+    with pytest.warns(fpd.FPDWarning) as caught:
+        r = d.spectral_radius("arpack", maxiter=1)
+    message = str(caught[0].message)
+    assert "(ARPACK found no eigenvalue within its budget)" in message
+    assert f"upper bound {r:.6g}" in message
+    assert r == d.spectral_radius("bound") < 1
