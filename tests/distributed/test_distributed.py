@@ -2412,3 +2412,25 @@ def test_a_radius_arpack_cannot_estimate_is_its_upper_bound_with_a_warning_at_th
     assert "(ARPACK found no eigenvalue within its budget)" in message
     assert f"upper bound {r:.6g}" in message
     assert r == d.spectral_radius("bound") < 1
+
+
+def test_block_labels_are_one_per_node_and_a_ragged_list_is_named():
+    """``from_partition``'s labels: a ragged list, a 2-D array or a wrong count are refused
+    with what was expected and what was given; a plain list of labels works."""
+    A = fpd.cml_jacobian(6, 3.9, 0.33, sparse=True)
+    with pytest.raises(
+        fpd.FPDArgumentError,
+        match=r"^labels must be a 1-D array of \(6,\) integer block labels, got a ragged list$",
+    ):
+        fpd.DistributedFPD.from_partition(A, 1e-3, [[0, 1], [2]], Gamma=0.1)
+    for bad, shape in (
+        (np.array([[0, 0, 1], [1, 2, 2]]), r"\(2, 3\)"),
+        (np.zeros(5, int), r"\(5,\)"),
+    ):
+        with pytest.raises(
+            fpd.FPDDimensionError,
+            match=rf"^labels must be \(6,\), one block label per node, got shape {shape}$",
+        ):
+            fpd.DistributedFPD.from_partition(A, 1e-3, bad, Gamma=0.1)
+    d = fpd.DistributedFPD.from_partition(A, 1e-3, [0, 0, 1, 1, 2, 2], Gamma=0.1)
+    assert d._table.count == 3
