@@ -89,6 +89,13 @@ def kl_rate(
         ``inf`` when ``A - B K`` is not Schur stable with the margin of
         :data:`fpd_control.numerics.riccati.STABILITY_MARGIN` (spectral radius above ``1 - 1e-8``).
 
+    Raises
+    ------
+    FPDArgumentError, FPDDimensionError, FPDValueError
+        Arguments that are not arrays of finite numbers of consistent shapes, covariances that
+        are not SPD; ``A - B K``, ``B G B' + Σn``, the stationary covariance or the rate itself
+        overflowing double precision (a number is never returned as NaN).
+
     Notes
     -----
     With ``Px = (A-BK) Px (A-BK)' + B G B' + Σn`` the stationary covariance and ``μx``,
