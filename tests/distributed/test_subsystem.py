@@ -155,3 +155,20 @@ def test_stacked_covariances_are_checked_block_by_block_at_any_scale():
         blocks = np.stack([np.eye(2), 1e6 * np.diag([1.0, 1.0 / c])])
         with pytest.raises(fpd.FPDValueError, match=r"^Sigma\[1\] is numerically singular"):
             _stack_spd_inverse(blocks, "Sigma")
+
+
+def test_from_partition_refuses_nan_actuators_boolean_and_empty_labels_in_words():
+    """A block actuator matrix with NaN, boolean labels and labels that put no node in a
+    block are refused with the message that says so."""
+    A = fpd.cml_jacobian(6, 3.9, 0.33, sparse=True)
+    with pytest.raises(fpd.FPDValueError, match=r"^B must be finite, got NaN or Inf entries$"):
+        fpd.DistributedFPD.from_partition(
+            A, 1e-3, np.arange(6) // 2, Gamma=0.1, B=np.array([[1.0], [np.nan]])
+        )
+    with pytest.raises(fpd.FPDArgumentError, match=r"^labels must be integers"):
+        fpd.DistributedFPD.from_partition(A, 1e-3, np.array([True, False] * 3), Gamma=0.1)
+    with pytest.raises(
+        fpd.FPDValueError,
+        match=r"^labels must assign at least one node to a block, got none \(all negative\)$",
+    ):
+        fpd.DistributedFPD.from_partition(A, 1e-3, -np.ones(6, dtype=int), Gamma=0.1)
