@@ -1119,3 +1119,17 @@ def test_solve_riccati_names_the_argument_of_a_wrong_shape():
     ):
         with pytest.raises(fpd.FPDDimensionError, match=match):
             solve_riccati(**{**good, name: bad})
+
+
+def test_batched_warm_start_is_checked_by_name():
+    """A warm start ``P0`` with NaN entries, or not numbers, is refused naming ``P0``."""
+    A, B = 0.5 * np.stack([np.eye(2)] * 2), np.ones((2, 2, 1))
+    Q, R = np.stack([np.eye(2)] * 2), np.ones((2, 1, 1))
+    P0 = np.stack([np.eye(2)] * 2)
+    P0[1, 0, 0] = np.nan
+    with pytest.raises(fpd.FPDValueError, match=r"^P0 must be finite, got NaN or Inf entries$"):
+        solve_riccati_batched(A, B, Q, R, P0=P0)
+    with pytest.raises(
+        fpd.FPDArgumentError, match=r"^P0 must be an array of real or complex numbers"
+    ):
+        solve_riccati_batched(A, B, Q, R, P0="x")
