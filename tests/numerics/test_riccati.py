@@ -1133,3 +1133,15 @@ def test_batched_warm_start_is_checked_by_name():
         fpd.FPDArgumentError, match=r"^P0 must be an array of real or complex numbers"
     ):
         solve_riccati_batched(A, B, Q, R, P0="x")
+
+
+def test_batched_problem_names_are_checked_by_name():
+    """``names`` of a stack: one string per problem, refused by name otherwise."""
+    A, B = 0.5 * np.stack([np.eye(2)] * 2), np.ones((2, 2, 1))
+    Q, R = np.stack([np.eye(2)] * 2), np.ones((2, 1, 1))
+    with pytest.raises(
+        fpd.FPDArgumentError, match=r"^names must be a sequence of 2 strings, got int$"
+    ):
+        solve_riccati_batched(A, B, Q, R, names=3)
+    with pytest.raises(fpd.FPDDimensionError, match=r"^names must list 2 labels, got 1$"):
+        solve_riccati_batched(A, B, Q, R, names=["a"])
