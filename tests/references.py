@@ -1,10 +1,12 @@
 """Independent references for the stationary covariances of the tests: exact rational
-arithmetic and term-by-term sums of positive terms (no Lyapunov solver of the package)."""
+arithmetic, term-by-term sums of positive terms and scipy's Lyapunov solver (no Lyapunov solver of
+the package)."""
 
 import math
 from fractions import Fraction
 
 import numpy as np
+import scipy.linalg
 
 
 def exact_lyapunov(A, W):
@@ -67,3 +69,18 @@ def chain_trace(d, w, noise, weights=None):
         if j > n / (1 - abs(d)) + 10 and t < 1e-18 * total:
             return total
         j += 1
+
+
+def kl_rate_by_scipy(Acl, B, K, G, Sigma, Gamma, noise):
+    """The KL rate of the loop ``Acl`` (regulation case of ``kl_rate``'s formula) with the
+    stationary covariance from ``scipy.linalg.solve_discrete_lyapunov``; dense arrays."""
+    n, m = B.shape
+    P = scipy.linalg.solve_discrete_lyapunov(Acl, B @ G @ B.T + noise)
+    Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
+
+    def ld(X):
+        return np.linalg.slogdet(X)[1]
+
+    state = np.trace(Si @ noise) - n + ld(Sigma) - ld(noise) + np.trace(Si @ (P - noise))
+    control = np.trace(Gi @ G) - m + ld(Gamma) - ld(G) + np.trace(Gi @ K @ P @ K.T)
+    return 0.5 * (state + control)

@@ -4,22 +4,10 @@ references (scipy's Lyapunov solver and the rate formula of ``kl_rate``'s docstr
 import numpy as np
 import scipy.linalg
 import scipy.sparse
+from references import kl_rate_by_scipy
 
 from fpd_control.numerics.kl import network_kl_rate
 from fpd_control.numerics.lyapunov import series_bound
-
-
-def _reference_rate(Acl, B, K, G, Sigma, Gamma, noise):
-    n, m = B.shape
-    P = scipy.linalg.solve_discrete_lyapunov(Acl, B @ G @ B.T + noise)
-    Si, Gi = np.linalg.inv(Sigma), np.linalg.inv(Gamma)
-
-    def ld(X):
-        return np.linalg.slogdet(X)[1]
-
-    state = np.trace(Si @ noise) - n + ld(Sigma) - ld(noise) + np.trace(Si @ (P - noise))
-    control = np.trace(Gi @ G) - m + ld(Gamma) - ld(G) + np.trace(Gi @ K @ P @ K.T)
-    return 0.5 * (state + control)
 
 
 def test_dense_fallback_uses_the_loop_not_a_reformed_plant():
@@ -35,7 +23,7 @@ def test_dense_fallback_uses_the_loop_not_a_reformed_plant():
     X = rng.standard_normal((n, n))
     Sigma, noise = np.eye(n) + 0.1 * X @ X.T, 1e-3 * (np.eye(n) + 0.05 * (X + X.T) ** 2)
     G, Gamma = np.array([[0.7]]), np.array([[1.3]])
-    ref = _reference_rate(Acl, B, K, G, Sigma, Gamma, noise)
+    ref = kl_rate_by_scipy(Acl, B, K, G, Sigma, Gamma, noise)
     got = network_kl_rate(
         scipy.sparse.csr_matrix(Acl), B, K, G, Sigma=Sigma, Gamma=Gamma, noise_cov=noise
     )

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse
-from references import chain_trace, exact_trace
+from references import chain_trace, exact_trace, kl_rate_by_scipy
 
 import fpd_control as fpd
 from fpd_control.lattice import networks
@@ -1250,12 +1250,13 @@ def _shear_loop(n=6):
     return scipy.sparse.csr_matrix(Acl), np.ones((n, 1)), 0.01 * np.ones((1, n))
 
 
-def _lyapunov_rate(Acl, B, K, G, noise):
-    """The rate with Sigma = I, Gamma = 1 by scipy's Lyapunov solver (kl_rate's formula)."""
-    n = B.shape[0]
-    P = scipy.linalg.solve_discrete_lyapunov(Acl, G * B @ B.T + noise * np.eye(n))
-    state = n * noise - n - n * np.log(noise) + np.trace(P) - n * noise
-    return 0.5 * (state + G - 1 - np.log(G) + (K @ P @ K.T).item())
+def _unit_weight_rate(Acl):
+    """The reference rate of a loop of :func:`_shear_loop`'s B and K with Sigma = I,
+    Gamma = 1, controller_cov = 0.7, noise_cov = 1e-3 I."""
+    _, B, K = _shear_loop()
+    return kl_rate_by_scipy(
+        Acl.toarray(), B, K, 0.7 * np.eye(1), np.eye(6), np.eye(1), 1e-3 * np.eye(6)
+    )
 
 
 def test_network_kl_rate_dense_route_limits_options_and_overflow(monkeypatch):
@@ -1269,7 +1270,7 @@ def test_network_kl_rate_dense_route_limits_options_and_overflow(monkeypatch):
     Acl, B, K = _shear_loop()
     kw = dict(Sigma=1.0, Gamma=1.0)
     monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 6)
-    ref = _lyapunov_rate(Acl.toarray(), B, K, 0.7, 1e-3)
+    ref = _unit_weight_rate(Acl)
     assert network_kl_rate(Acl, B, K, 0.7, noise_cov=1e-3, **kw) == pytest.approx(ref, rel=1e-10)
     stable = scipy.sparse.csr_matrix(0.5 * np.eye(6))
     for loop in (Acl, stable):
@@ -1278,7 +1279,7 @@ def test_network_kl_rate_dense_route_limits_options_and_overflow(monkeypatch):
         with pytest.raises(fpd.FPDValueError, match="^time_limit must be"):
             network_kl_rate(loop, B, K, 0.7, time_limit=-1.0, **kw)
     unlimited = network_kl_rate(stable, B, K, 0.7, noise_cov=1e-3, time_limit=None, **kw)
-    assert unlimited == pytest.approx(_lyapunov_rate(stable.toarray(), B, K, 0.7, 1e-3), rel=1e-9)
+    assert unlimited == pytest.approx(_unit_weight_rate(stable), rel=1e-9)
     with pytest.raises(fpd.FPDValueError, match=r"^B controller_cov B' \+ noise_cov overflows$"):
         network_kl_rate(Acl, B, K, 1e308, noise_cov=1e308, **kw)
     monkeypatch.setattr(kl, "DENSE_FALLBACK_MAX_N", 5)
